@@ -1,0 +1,3 @@
+from dwqc_cli.cli import main
+
+main()

@@ -1,0 +1,157 @@
+"""The library API: one function per stage, typed results. The CLI and notebooks call these.
+
+    load(path)          -> LoadedScenario (schema-validated)
+    validate(path)      -> list of problems (schema + network), empty when the scenario is good
+    write_schema(path)  -> the JSON Schema of scenario files
+    simulate(path, ...) -> SimulationResult (run directory, KPIs)
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import resource
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from dwqc_cli import __version__
+from dwqc_cli.config import LoadedScenario, Scenario, dump_scenario, load_scenario
+from dwqc_cli.config.checks import check_scenario
+from dwqc_cli.control import build_controller
+from dwqc_cli.errors import ScenarioError
+from dwqc_cli.plant import epanet_version, file_sha256, read_network
+from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, timeseries_frame
+from dwqc_cli.results.tables import UNITS, parquet_bytes
+from dwqc_cli.simulate import RunRecord, run_closed_loop
+
+SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "scenario.schema.json"
+
+
+def scenario_json_schema() -> dict:
+    schema = Scenario.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["$id"] = "https://github.com/dwqc/dwqc/schemas/scenario.schema.json"
+    schema["title"] = "dwqc scenario"
+    return schema
+
+
+def schema_text() -> str:
+    return json.dumps(scenario_json_schema(), indent=2, sort_keys=True) + "\n"
+
+
+def write_schema(path: str | Path = SCHEMA_PATH) -> Path:
+    """Write the scenario JSON Schema (generated from the pydantic models)."""
+    return atomic_write_text(path, schema_text())
+
+
+def load(path: str | Path) -> LoadedScenario:
+    """Load and schema-validate a scenario (raises ScenarioError with every problem)."""
+    return load_scenario(path)
+
+
+def validate(path: str | Path) -> list[str]:
+    """Every problem of a scenario file, schema and network; [] when it is good."""
+    try:
+        loaded = load_scenario(path)
+    except ScenarioError as exc:
+        return exc.problems or [exc.one_line()]
+    net = read_network(loaded.scenario.network)
+    return check_scenario(loaded.scenario, net, str(path))
+
+
+def load_checked(path: str | Path) -> tuple[LoadedScenario, object]:
+    """Load a scenario and check it against its network; raise with every problem."""
+    loaded = load_scenario(path)
+    net = read_network(loaded.scenario.network)
+    problems = check_scenario(loaded.scenario, net, str(path))
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        raise ScenarioError(problems[0] + more, problems=problems)
+    return loaded, net
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    run_dir: Path
+    kpis: dict
+    record: RunRecord
+
+
+def default_run_dir(loaded: LoadedScenario) -> Path:
+    sc = loaded.scenario
+    return Path(sc.outputs.dir) if sc.outputs.dir else Path("runs") / loaded.name
+
+
+def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *,
+             csv: bool | None = None, report: bool | None = None,
+             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
+    """Run a scenario in closed loop against EPANET and write its run directory.
+
+    Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json,
+    and report.html unless ``report`` is False."""
+    stages: dict[str, float] = {}
+    t0 = time.perf_counter()
+    if isinstance(path, LoadedScenario):
+        loaded = path
+        net = read_network(loaded.scenario.network)
+        problems = check_scenario(loaded.scenario, net, str(loaded.path))
+        if problems:
+            raise ScenarioError(problems[0], problems=problems)
+    else:
+        loaded, net = load_checked(path)
+    sc = loaded.scenario
+    stages["load_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    controller = build_controller(sc, net, loaded=loaded, stages=stages)
+    stages["controller_setup_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    record = run_closed_loop(sc, net, controller, progress=progress)
+    stages["closed_loop_s"] = time.perf_counter() - t2
+    kpis = compute_kpis(record)
+    target = Path(out) if out is not None else default_run_dir(loaded)
+    write_csv = sc.outputs.csv if csv is None else csv
+    t3 = time.perf_counter()
+    with RunDirectory(target) as rd:
+        df = timeseries_frame(record)
+        meta = {"scenario": sc.name, "units": UNITS, "flow_units": net.flow_units,
+                "pressure_units": net.pressure_units, "dwqc_version": __version__}
+        rd.write_bytes("timeseries.parquet", parquet_bytes(df, meta))
+        if write_csv:
+            rd.write_text("timeseries.csv", df.to_csv(index=False))
+        rd.write_text("kpis.json", json.dumps(kpis, indent=2) + "\n")
+        rd.write_text("scenario.resolved.yaml",
+                      "# yaml-language-server: $schema=" + str(SCHEMA_PATH) + "\n"
+                      + dump_scenario(sc.model_copy(update={"time": sc.time.model_copy(
+                          update={"duration": float(record.times[-1])})})))
+        extra = getattr(controller, "artifacts", None)
+        if callable(extra):
+            extra(rd)
+        stages["write_s"] = time.perf_counter() - t3
+        want_report = sc.outputs.report if report is None else report
+        if want_report:
+            t4 = time.perf_counter()
+            try:
+                from dwqc_cli.results.report import write_report
+            except ImportError:
+                write_report = None
+            if write_report is not None:
+                write_report([rd.staging], rd.path("report.html"), record=record, kpis=kpis)
+            stages["report_s"] = time.perf_counter() - t4
+        manifest = {
+            "dwqc_version": __version__,
+            "epanet_version": epanet_version(),
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "command": sys.argv,
+            "inputs": {**loaded.hashes, str(net.path): file_sha256(net.path)},
+            "stages_s": stages,
+            "wall_s": time.perf_counter() - t0,
+            "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "plant_warnings": record.warnings[:50],
+        }
+        rd.write_text("manifest.json", json.dumps(manifest, indent=2) + "\n")
+        run_dir = rd.commit()
+    return SimulationResult(run_dir=run_dir, kpis=kpis, record=record)

@@ -1,0 +1,13 @@
+"""`dwqc scenario` — not built yet (see the project's issues)."""
+
+from __future__ import annotations
+
+import typer
+
+from dwqc_cli.cli._app import app, not_built
+
+
+@app.command("scenario", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def scenario(ctx: typer.Context) -> None:
+    """(not built yet)"""
+    not_built("scenario")

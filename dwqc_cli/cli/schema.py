@@ -1,0 +1,22 @@
+"""`dwqc schema` — write the scenario JSON Schema generated from the pydantic models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from dwqc_cli import api
+from dwqc_cli.cli._app import app, console, guarded
+
+
+@app.command("schema")
+@guarded
+def schema(out: Path = typer.Option(api.SCHEMA_PATH, "--out", "-o", help="Where to write it."),
+           stdout: bool = typer.Option(False, "--stdout", help="Print instead of writing.")) -> None:
+    """Write schemas/scenario.schema.json (editors validate scenarios against it)."""
+    if stdout:
+        typer.echo(api.schema_text(), nl=False)
+        return
+    path = api.write_schema(out)
+    console.print(f"wrote {path}", highlight=False)

@@ -1,0 +1,76 @@
+"""`dwqc simulate --scenario FILE` — the closed loop against EPANET."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.table import Table
+
+from dwqc_cli import api
+from dwqc_cli.cli._app import app, console, err_console, guarded
+
+DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
+
+
+def kpi_table(kpis: dict) -> Table:
+    t = Table(title=f"{kpis['scenario']} — controller {kpis['controller']}, window "
+                    f"{kpis['evaluation_window_h'][0]:g}-{kpis['evaluation_window_h'][1]:g} h")
+    t.add_column("monitored node")
+    t.add_column("band mg/L")
+    t.add_column("in band", justify="right")
+    t.add_column("below", justify="right")
+    t.add_column("above", justify="right")
+    t.add_column("min..max mg/L", justify="right")
+    for n, share in kpis["in_band_fraction"].items():
+        lo, hi = kpis["band_mg_L"][n]
+        c = kpis["chlorine_mg_L"][n]
+        style = "green" if share >= 0.99 else ("yellow" if share >= 0.9 else "red")
+        t.add_row(n, f"{lo:g}-{hi:g}", f"[{style}]{share:.3f}[/]",
+                  f"{kpis['below_band_fraction'][n]:.3f}", f"{kpis['above_band_fraction'][n]:.3f}",
+                  f"{c['min']:.3f}..{c['max']:.3f}")
+    overall = kpis["in_band_fraction_overall"]
+    t.add_section()
+    t.add_row("[bold]overall[/]", "", f"[bold]{overall:.3f}[/]" if overall is not None else "-",
+              "", "", "")
+    t.caption = (f"tightened band (±{kpis['safety_zone_mg_L']:g}) held "
+                 f"{kpis['tightened_band_fraction_overall']:.3f} · chlorine injected "
+                 f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
+                 f"{kpis['max_injection_step_mg_L']:.3f} mg/L")
+    s = kpis["solver"]
+    if s.get("steps"):
+        t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "
+                      f"infeasible steps {s['infeasible_steps']}")
+    return t
+
+
+@app.command("simulate")
+@guarded
+def simulate(
+    scenario: Path = typer.Option(DEFAULT_SCENARIO, "--scenario", "-s", help="Scenario YAML."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Run directory (default runs/<name>)."),
+    csv: bool = typer.Option(False, "--csv", help="Also write timeseries.csv."),
+    no_report: bool = typer.Option(False, "--no-report", help="Skip report.html."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+) -> None:
+    """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs."""
+    loaded, _ = api.load_checked(scenario)
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=err_console, transient=True, disable=quiet) as bar:
+        task = bar.add_task(f"simulating {loaded.name}", total=None)
+
+        def progress(k: int, total: int) -> None:
+            bar.update(task, completed=k, total=total)
+
+        result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
+                              progress=progress)
+    if not quiet:
+        console.print(kpi_table(result.kpis))
+        for w in result.record.warnings[:3]:
+            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+        if len(result.record.warnings) > 3:
+            err_console.print(f"[yellow]warning:[/] ... {len(result.record.warnings) - 3} more "
+                              "EPANET warnings (manifest.json)")
+    console.print(f"results in {result.run_dir}", highlight=False)

@@ -1,0 +1,403 @@
+"""Scenario models (pydantic v2, frozen, unknown keys rejected).
+
+Units: chlorine in mg/L, times in seconds (strings like '10:00' or '5 min' accepted on input),
+flows and emitter coefficients in the network's own flow units. Node and link ids are the
+.inp's ids, always strings.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal, Union
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from dwqc_cli.config.units import Seconds
+
+Id = Annotated[str, Field(min_length=1, description="an .inp node or link id")]
+
+
+def _to_str_id(value: Any) -> Any:
+    # YAML reads `node: 5` as an int; ids are strings in EPANET.
+    if isinstance(value, bool):
+        return value
+    if isinstance(value, (int, float)):
+        return str(int(value)) if float(value).is_integer() else str(value)
+    return value
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+
+class Band(Strict):
+    """A chlorine band [low, high] in mg/L."""
+
+    low: float = Field(0.25, ge=0, description="lower bound, mg/L")
+    high: float = Field(0.35, ge=0, description="upper bound, mg/L")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_pair(cls, value: Any) -> Any:
+        if isinstance(value, (list, tuple)):
+            if len(value) != 2:
+                raise ValueError("a band is [low, high] in mg/L")
+            return {"low": value[0], "high": value[1]}
+        return value
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Band":
+        if self.low >= self.high:
+            raise ValueError(f"band low {self.low} must be below high {self.high} mg/L")
+        return self
+
+
+class TimeSettings(Strict):
+    duration: Seconds | None = Field(None, description="simulated time; default the .inp's duration")
+    control_step: Seconds = Field(300.0, gt=0, description="control (sampling) step, s; 5 min default")
+
+
+class Booster(Strict):
+    """A chlorine booster: an EPANET source whose strength the controller sets each control step.
+
+    SETPOINT: u is the concentration leaving the node (mg/L). FLOWPACED: u is the dose added to
+    the inflow (mg/L). MASS: u is a mass rate (mg/min)."""
+
+    node: Id
+    type: Literal["SETPOINT", "FLOWPACED", "MASS"] = "SETPOINT"
+    u_min: float = Field(0.0, ge=0, description="lower injection bound")
+    u_max: float = Field(1.0, ge=0, description="upper injection bound")
+    initial: float | None = Field(None, ge=0, description="value at t=0; default the .inp's source strength or u_min")
+
+    _node = field_validator("node", mode="before")(_to_str_id)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_id(cls, value: Any) -> Any:
+        if isinstance(value, (str, int)) and not isinstance(value, bool):
+            return {"node": value}
+        return value
+
+    @model_validator(mode="after")
+    def _bounds(self) -> "Booster":
+        if self.u_min > self.u_max:
+            raise ValueError(f"booster {self.node}: u_min {self.u_min} exceeds u_max {self.u_max}")
+        if self.initial is not None and not self.u_min <= self.initial <= self.u_max:
+            raise ValueError(
+                f"booster {self.node}: initial {self.initial} outside [u_min, u_max] = "
+                f"[{self.u_min}, {self.u_max}]")
+        return self
+
+
+class Monitored(Strict):
+    """A monitored node; ``band`` overrides the scenario's default band."""
+
+    node: Id
+    band: Band | None = None
+
+    _node = field_validator("node", mode="before")(_to_str_id)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_id(cls, value: Any) -> Any:
+        if isinstance(value, (str, int)) and not isinstance(value, bool):
+            return {"node": value}
+        return value
+
+
+class Evaluation(Strict):
+    """KPI window; defaults to [6 h, 30 h] clipped to the duration."""
+
+    start: Seconds | None = None
+    end: Seconds | None = None
+
+
+# --------------------------------------------------------------------------- controllers
+
+class NoneController(Strict):
+    """No control: the .inp's own sources act as they are (the uncontrolled baseline)."""
+
+    type: Literal["none"] = "none"
+
+
+class ConstantController(Strict):
+    """Every booster held at a constant value (``values`` per node, else its ``initial``)."""
+
+    type: Literal["constant"] = "constant"
+    values: dict[str, float] = Field(default_factory=dict)
+
+
+class PIController(Strict):
+    """Per-booster PI on the worst (lowest-margin) monitored node of its zone."""
+
+    type: Literal["pi"] = "pi"
+    kp: float = 0.5
+    ki_per_h: float = Field(0.5, description="integral gain per hour")
+    reference: float | None = Field(None, description="target mg/L; default the band's midpoint")
+
+
+class Weights(Strict):
+    tracking: float = Field(1.0, ge=0, description="weight on (y_ref - y)^2")
+    du: float = Field(1.0, ge=0, description="lambda: weight on (delta u)^2")
+    nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
+
+
+class Switching(Strict):
+    mode: Literal["auto", "soft", "hard"] = Field(
+        "auto", description="auto: hard when robustly feasible sets intersect, else soft")
+    steps: int = Field(2, ge=1, description="Ts: control steps over which omega ramps 0 -> 1")
+    hold_steps: int = Field(1, ge=0, description="steps the last agreed trajectories are held")
+
+
+class Cooperation(Strict):
+    tolerance: float = Field(1e-4, gt=0)
+    max_iterations: int = Field(20, ge=1)
+    relaxation: float = Field(0.5, gt=0, le=1, description="convex-combination weight of new iterate")
+
+
+class FaultDetection(Strict):
+    mode: Literal["oracle", "residual"] = "oracle"
+    delay_steps: int = Field(1, ge=0, description="oracle: control steps until a fault is known")
+    threshold: float = Field(0.05, gt=0, description="residual: relative flow/pressure residual")
+
+
+class Emergency(Strict):
+    strategy: Literal["off", "hold", "constant"] = "off"
+    value: float | None = Field(None, ge=0, description="for 'constant', mg/L")
+
+
+class RFMPCController(Strict):
+    """Robustly feasible MPC settings (thesis ch. 4-6)."""
+
+    type: Literal["rfmpc"] = "rfmpc"
+    mode: Literal["centralized", "decentralized", "distributed"] = "distributed"
+    prediction_horizon: Seconds = Field(86400.0, gt=0, description="Hp, s (24 h)")
+    control_horizon: Seconds = Field(86400.0, gt=0, description="Hc, s (24 h)")
+    move_blocking: int = Field(1, ge=1, description="control steps per free move")
+    weights: Weights = Field(default_factory=Weights)
+    reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
+    safety_zone: float | Literal["auto"] = Field(0.03, description="band tightening each side, mg/L")
+    slack_penalty: float = Field(1e4, gt=0)
+    active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= predicted inflow + margin")
+    switching: Switching = Field(default_factory=Switching)
+    cooperation: Cooperation = Field(default_factory=Cooperation)
+    fault_detection: FaultDetection = Field(default_factory=FaultDetection)
+    emergency: Emergency = Field(default_factory=Emergency)
+
+
+Controller = Annotated[
+    Union[NoneController, ConstantController, PIController, RFMPCController],
+    Field(discriminator="type"),
+]
+
+
+# --------------------------------------------------------------------------- faults
+
+class _Fault(Strict):
+    id: Id
+    start: Seconds
+    end: Seconds | None = Field(None, description="repair time; none = until the end")
+
+    @model_validator(mode="after")
+    def _times(self) -> "_Fault":
+        if self.end is not None and self.end <= self.start:
+            raise ValueError(f"fault {self.id}: end {self.end:g} s must be after start {self.start:g} s")
+        return self
+
+
+class BreakOutflow(Strict):
+    """Water lost at a break, modelled as an emitter at one end node of the broken pipe."""
+
+    node: Id | None = Field(None, description="default: the pipe's start node")
+    coefficient: float = Field(..., gt=0, description="emitter coefficient, flow units / pressure^0.5")
+
+    _node = field_validator("node", mode="before")(_to_str_id)
+
+
+class PipeBreak(_Fault):
+    type: Literal["pipe_break"]
+    link: Id
+    outflow: BreakOutflow | None = None
+
+    _link = field_validator("link", mode="before")(_to_str_id)
+
+
+class PipeLeak(_Fault):
+    type: Literal["pipe_leak"]
+    link: Id
+    node: Id | None = Field(None, description="emitter node; default the pipe's end node")
+    coefficient: float = Field(..., gt=0, description="emitter coefficient, flow units / pressure^0.5")
+
+    _ids = field_validator("link", "node", mode="before")(_to_str_id)
+
+
+class ValveFault(_Fault):
+    """A valve stuck open/closed or at a setting. On a pipe it is the pipe's isolation valve:
+    ``status`` closes/opens the pipe, ``setting`` is the minor-loss coefficient of a valve stuck
+    part-way."""
+
+    type: Literal["valve_fault"]
+    link: Id
+    status: Literal["open", "closed"] | None = None
+    setting: float | None = Field(None, ge=0)
+
+    _link = field_validator("link", mode="before")(_to_str_id)
+
+    @model_validator(mode="after")
+    def _one(self) -> "ValveFault":
+        if (self.status is None) == (self.setting is None):
+            raise ValueError(f"valve fault {self.id}: give exactly one of 'status' or 'setting'")
+        return self
+
+
+class PumpFailure(_Fault):
+    type: Literal["pump_failure"]
+    link: Id
+
+    _link = field_validator("link", mode="before")(_to_str_id)
+
+
+class BoosterFailure(_Fault):
+    """A booster that stops injecting (``off``) or is stuck (at ``value``, else its last value)."""
+
+    type: Literal["booster_failure"]
+    node: Id
+    mode: Literal["off", "stuck"] = "off"
+    value: float | None = Field(None, ge=0)
+
+    _node = field_validator("node", mode="before")(_to_str_id)
+
+
+class SensorFault(_Fault):
+    """Corrupts measurements only, never the plant.
+
+    bias: + magnitude; drift: + magnitude per hour since start; stuck: held at ``value`` (else
+    the last good reading); dropout: NaN; noise: + N(0, magnitude^2) (seeded)."""
+
+    type: Literal["sensor_fault"]
+    node: Id | None = None
+    link: Id | None = None
+    variable: Literal["chlorine", "pressure", "flow"] = "chlorine"
+    kind: Literal["bias", "drift", "stuck", "dropout", "noise"]
+    magnitude: float = 0.0
+    value: float | None = None
+    seed: int = 0
+
+    _ids = field_validator("node", "link", mode="before")(_to_str_id)
+
+    @model_validator(mode="after")
+    def _target(self) -> "SensorFault":
+        if self.variable == "flow":
+            if self.link is None:
+                raise ValueError(f"sensor fault {self.id}: a flow sensor needs 'link'")
+        elif self.node is None:
+            raise ValueError(f"sensor fault {self.id}: a {self.variable} sensor needs 'node'")
+        return self
+
+
+Fault = Annotated[
+    Union[PipeBreak, PipeLeak, ValveFault, PumpFailure, BoosterFailure, SensorFault],
+    Field(discriminator="type"),
+]
+
+PLANT_FAULTS = ("pipe_break", "pipe_leak", "valve_fault", "pump_failure")
+
+
+# --------------------------------------------------------------------------- the rest
+
+class Uncertainty(Strict):
+    """Plant-side mismatch against the controller's models (relative half-widths, uniform)."""
+
+    demand: float = Field(0.0, ge=0, lt=1, description="each junction's demand x (1 +/- demand)")
+    demand_period: Seconds = Field(3600.0, gt=0, description="how often demand noise is redrawn")
+    bulk: float = Field(0.0, ge=0, lt=1, description="bulk coefficient x (1 +/- bulk), per pipe")
+    wall: float = Field(0.0, ge=0, lt=1, description="wall coefficient x (1 +/- wall), per pipe")
+    seed: int = 0
+
+    @property
+    def active(self) -> bool:
+        return self.demand > 0 or self.bulk > 0 or self.wall > 0
+
+
+class Source(Strict):
+    node: Id
+    type: Literal["CONCEN", "SETPOINT", "FLOWPACED", "MASS"] = "CONCEN"
+    value: float = Field(..., ge=0)
+
+    _node = field_validator("node", mode="before")(_to_str_id)
+
+
+class Quality(Strict):
+    """Chlorine set-up for networks whose .inp has none (or to override it)."""
+
+    bulk_coeff: float | None = Field(None, le=0, description="first-order bulk, 1/day (negative)")
+    wall_coeff: float | None = Field(None, le=0, description="first-order wall, length/day (negative)")
+    tank_bulk_coeff: float | None = Field(None, le=0, description="tank bulk, 1/day; default bulk_coeff")
+    initial: float | dict[str, float] | None = Field(
+        None, description="initial mg/L everywhere, or per node id")
+    sources: list[Source] = Field(default_factory=list)
+    tolerance: float | None = Field(None, gt=0, description="EPANET quality tolerance, mg/L")
+
+    @field_validator("initial", mode="before")
+    @classmethod
+    def _ids(cls, value: Any) -> Any:
+        if isinstance(value, dict):
+            return {str(_to_str_id(k)): v for k, v in value.items()}
+        return value
+
+
+class Outputs(Strict):
+    dir: str | None = Field(None, description="run directory; default runs/<scenario name>")
+    csv: bool = False
+    report: bool = True
+    nodes: Literal["monitored", "all"] = Field(
+        "monitored", description="chlorine recorded at monitored nodes and boosters, or at all nodes")
+
+
+class Scenario(Strict):
+    """One closed-loop run: network, time, boosters, monitored nodes, controller, faults."""
+
+    name: str | None = Field(None, description="default: the scenario file's stem")
+    description: str = ""
+    extends: str | None = Field(None, description="base scenario file, relative to this one")
+    network: str = Field(..., description=".inp path, relative to the scenario file")
+    time: TimeSettings = Field(default_factory=TimeSettings)
+    band: Band = Field(default_factory=Band, description="default band of monitored nodes, mg/L")
+    boosters: list[Booster] = Field(default_factory=list)
+    monitored: list[Monitored] = Field(default_factory=list)
+    evaluation: Evaluation = Field(default_factory=Evaluation)
+    controller: Controller = Field(default_factory=NoneController)
+    faults: list[Fault] = Field(default_factory=list)
+    uncertainty: Uncertainty = Field(default_factory=Uncertainty)
+    quality: Quality | None = None
+    outputs: Outputs = Field(default_factory=Outputs)
+
+    @model_validator(mode="after")
+    def _unique(self) -> "Scenario":
+        for what, ids in (("booster", [b.node for b in self.boosters]),
+                          ("monitored node", [m.node for m in self.monitored]),
+                          ("fault", [f.id for f in self.faults])):
+            dup = sorted({i for i in ids if ids.count(i) > 1})
+            if dup:
+                raise ValueError(f"duplicate {what} id(s): {', '.join(dup)}")
+        return self
+
+    def band_of(self, node: str) -> Band:
+        for m in self.monitored:
+            if m.node == node and m.band is not None:
+                return m.band
+        return self.band
+
+    @property
+    def booster_ids(self) -> list[str]:
+        return [b.node for b in self.boosters]
+
+    @property
+    def monitored_ids(self) -> list[str]:
+        return [m.node for m in self.monitored]
+
+    @property
+    def safety_zone(self) -> float:
+        c = self.controller
+        if isinstance(c, RFMPCController) and isinstance(c.safety_zone, float):
+            return c.safety_zone
+        return 0.03

@@ -1,0 +1,7 @@
+"""Controllers. Every controller is an object with ``make_step(time_s, measurements)`` returning
+booster values (mg/L; MASS boosters mg/min) in scenario booster order, or None to leave the
+plant's sources as they are."""
+
+from dwqc_cli.control.base import Controller, ConstantControl, NoControl, build_controller
+
+__all__ = ["ConstantControl", "Controller", "NoControl", "build_controller"]

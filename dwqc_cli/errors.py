@@ -1,0 +1,61 @@
+"""The dwqc exception family.
+
+Every error a user can cause is a :class:`DwqcError`; its ``str()`` is one line that names the
+file, the field (or line) and the fix. The CLI prints that line and exits with ``exit_code``.
+"""
+
+from __future__ import annotations
+
+
+class DwqcError(Exception):
+    """Base of all dwqc errors. ``exit_code`` is what the CLI returns."""
+
+    exit_code = 2
+
+    def __init__(self, message: str, *, file: str | None = None, field: str | None = None,
+                 fix: str | None = None):
+        self.message = message
+        self.file = file
+        self.field = field
+        self.fix = fix
+        super().__init__(self.one_line())
+
+    def one_line(self) -> str:
+        parts = []
+        if self.file:
+            parts.append(str(self.file))
+        if self.field:
+            parts.append(str(self.field))
+        head = ": ".join(parts)
+        text = f"{head}: {self.message}" if head else self.message
+        if self.fix:
+            text += f" (fix: {self.fix})"
+        return " ".join(text.split())
+
+
+class ScenarioError(DwqcError, ValueError):
+    """A scenario file is malformed or inconsistent with its network."""
+
+    def __init__(self, message: str, *, problems: list[str] | None = None, **kw):
+        self.problems = problems or []
+        super().__init__(message, **kw)
+
+
+class NetworkError(DwqcError, ValueError):
+    """An EPANET input file is missing, corrupt, or lacks what a scenario needs."""
+
+
+class PlantError(DwqcError, RuntimeError):
+    """EPANET failed while simulating (names the element and the time)."""
+
+    exit_code = 3
+
+
+class SolverError(DwqcError, RuntimeError):
+    """The QP solver failed in a way the soft constraints cannot absorb."""
+
+    exit_code = 3
+
+
+class NotBuiltError(DwqcError, NotImplementedError):
+    """A stage the CLI lists but this version does not provide yet."""

@@ -1,0 +1,69 @@
+"""Key performance indicators of a run, over its evaluation window, on the plant's true values."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dwqc_cli.config.checks import evaluation_window
+
+
+def _solver_block(stats: dict, step_seconds: np.ndarray) -> dict:
+    ms = np.asarray(stats.get("solve_ms", []), dtype=float)
+    block = {
+        "steps": int(ms.size),
+        "median_ms": float(np.median(ms)) if ms.size else None,
+        "p95_ms": float(np.percentile(ms, 95)) if ms.size else None,
+        "max_ms": float(ms.max()) if ms.size else None,
+        "mean_iterations": (float(np.mean(stats["iterations"])) if stats.get("iterations")
+                            else None),
+        "infeasible_steps": int(stats.get("infeasible_steps", 0)),
+        "controller_step_median_ms": float(np.median(step_seconds) * 1e3) if step_seconds.size else None,
+    }
+    for k, v in stats.items():
+        if k not in ("solve_ms", "iterations", "infeasible_steps") and k not in block:
+            block[k] = v
+    return block
+
+
+def compute_kpis(record) -> dict:
+    """``kpis.json`` content. Shares count control steps with start <= t <= end."""
+    sc = record.scenario
+    t = record.times
+    duration = float(t[-1]) if t.size else 0.0
+    start, end = evaluation_window(sc, float(sc.time.duration or duration))
+    win = (t >= start - 1e-9) & (t <= end + 1e-9)
+    y = record.chlorine[win]
+    mon = sc.monitored_ids
+    lo = np.array([sc.band_of(n).low for n in mon])
+    hi = np.array([sc.band_of(n).high for n in mon])
+    sz = sc.safety_zone
+    inside = (y >= lo) & (y <= hi)
+    tight = (y >= lo + sz) & (y <= hi - sz)
+    u = record.injection
+    du = np.abs(np.diff(u, axis=0)) if len(u) > 1 else np.zeros((0, u.shape[1]))
+    below = (y < lo).mean(axis=0) if y.size else np.zeros(len(mon))
+    above = (y > hi).mean(axis=0) if y.size else np.zeros(len(mon))
+    return {
+        "scenario": sc.name,
+        "controller": sc.controller.type,
+        "evaluation_window_h": [start / 3600.0, end / 3600.0],
+        "steps_in_window": int(win.sum()),
+        "band_mg_L": {n: [float(a), float(b)] for n, a, b in zip(mon, lo, hi)},
+        "in_band_fraction": {n: float(v) for n, v in zip(mon, inside.mean(axis=0))} if y.size else {},
+        "in_band_fraction_overall": float(inside.mean()) if y.size else None,
+        "below_band_fraction": {n: float(v) for n, v in zip(mon, below)},
+        "above_band_fraction": {n: float(v) for n, v in zip(mon, above)},
+        "safety_zone_mg_L": sz,
+        "tightened_band_fraction_overall": float(tight.mean()) if y.size else None,
+        "chlorine_mg_L": {
+            n: {"min": float(np.nanmin(y[:, k])), "max": float(np.nanmax(y[:, k])),
+                "mean": float(np.nanmean(y[:, k]))} for k, n in enumerate(mon)} if y.size else {},
+        "chlorine_injected_kg": float(np.sum(record.injected_kg)),
+        "chlorine_injected_kg_per_booster": {b: float(v) for b, v in
+                                             zip(sc.booster_ids, record.injected_kg)},
+        "max_injection_step_mg_L": float(np.nanmax(du)) if du.size else 0.0,
+        "fault_events": [{"time_s": float(tt), "time_h": float(tt) / 3600.0, "fault": f, "event": e}
+                         for tt, f, e in record.fault_events],
+        "plant_warnings": len(record.warnings),
+        "solver": _solver_block(record.controller_stats, record.step_seconds),
+    }
