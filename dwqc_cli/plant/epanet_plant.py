@@ -223,6 +223,7 @@ class EpanetPlant:
         apply_quality(ph, net, sc.quality, bool(sc.boosters))
         if self.drive:
             for b, i, u in zip(sc.boosters, self.booster_idx, self.u):
+                i = int(i)
                 en.setnodevalue(ph, i + 1, en.SOURCETYPE, _SOURCE_CODE[b.type])
                 en.setnodevalue(ph, i + 1, en.SOURCEPAT, 0)
                 en.setnodevalue(ph, i + 1, en.SOURCEQUAL, float(u))
