@@ -21,7 +21,7 @@ from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, dump_scenario, load_scenario
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.control import build_controller
-from dwqc_cli.errors import ScenarioError
+from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.plant import epanet_version, file_sha256, read_network
 from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, timeseries_frame
 from dwqc_cli.results.tables import UNITS, parquet_bytes
@@ -56,16 +56,26 @@ def validate(path: str | Path) -> list[str]:
     """Every problem of a scenario file, schema and network; [] when it is good."""
     try:
         loaded = load_scenario(path)
+        net = network_of(loaded)
     except ScenarioError as exc:
         return exc.problems or [exc.one_line()]
-    net = read_network(loaded.scenario.network)
     return check_scenario(loaded.scenario, net, str(path))
+
+
+def network_of(loaded: LoadedScenario):
+    """The scenario's network; a missing or corrupt .inp is reported against the scenario's
+    ``network`` field."""
+    try:
+        return read_network(loaded.scenario.network)
+    except NetworkError as exc:
+        raise ScenarioError(f"network {exc.file}: {exc.message}", file=str(loaded.path),
+                            field="network", fix=exc.fix) from None
 
 
 def load_checked(path: str | Path) -> tuple[LoadedScenario, object]:
     """Load a scenario and check it against its network; raise with every problem."""
     loaded = load_scenario(path)
-    net = read_network(loaded.scenario.network)
+    net = network_of(loaded)
     problems = check_scenario(loaded.scenario, net, str(path))
     if problems:
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
@@ -96,7 +106,7 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
     t0 = time.perf_counter()
     if isinstance(path, LoadedScenario):
         loaded = path
-        net = read_network(loaded.scenario.network)
+        net = network_of(loaded)
         problems = check_scenario(loaded.scenario, net, str(loaded.path))
         if problems:
             raise ScenarioError(problems[0], problems=problems)

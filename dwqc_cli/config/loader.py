@@ -103,9 +103,35 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def _field_names() -> set[str]:
+    import typing
+
+    from pydantic import BaseModel
+    names: set[str] = set()
+    todo: list[Any] = [Scenario]
+    seen: set[Any] = set()
+    while todo:
+        tp = todo.pop()
+        if tp in seen:
+            continue
+        seen.add(tp)
+        if isinstance(tp, type) and issubclass(tp, BaseModel):
+            for name, f in tp.model_fields.items():
+                names.add(name)
+                todo.append(f.annotation)
+        for arg in typing.get_args(tp):
+            todo.append(arg)
+    return names
+
+
 def _fix_for(err: dict[str, Any]) -> str:
+    import difflib
     kind = err.get("type", "")
     if kind == "extra_forbidden":
+        key = str(err["loc"][-1]) if err.get("loc") else ""
+        close = difflib.get_close_matches(key, sorted(_field_names()), n=1)
+        if close:
+            return f"did you mean '{close[0]}'?"
         return "remove the key or check its spelling (see schemas/scenario.schema.json)"
     if kind == "missing":
         return "add the field"

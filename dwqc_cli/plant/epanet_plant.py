@@ -233,6 +233,19 @@ class EpanetPlant:
         self._links = ArrayReader(ph, net.n_links, nodes=False)
         self._pstep = float(en.gettimeparam(ph, en.PATTERNSTEP)) or 3600.0
         self._pstart = float(en.gettimeparam(ph, en.PATTERNSTART))
+        self._demand_noise = sc.uncertainty.demand > 0
+        self._inp_sources = []
+        for i in self.booster_idx:
+            src = net.sources.get(net.node_ids[i])
+            if src is None:
+                self._inp_sources.append((0.0, None))
+                continue
+            pat = src[2]
+            factors = None
+            if pat > 0:
+                factors = [en.getpatternvalue(ph, pat, p + 1)
+                           for p in range(en.getpatternlen(ph, pat))]
+            self._inp_sources.append((src[1], factors))
         call(en.openH, ph, what="opening hydraulics")
         call(en.initH, ph, 0, what="initialising hydraulics")
         call(en.openQ, ph, what="opening water quality")
@@ -240,24 +253,30 @@ class EpanetPlant:
 
     # -- stepping ----------------------------------------------------------------------------
     def _solve_at(self, t: float) -> float:
-        self.switch.update(t)
-        self.uncertain.update(t)
-        w = self.warnings if self._record_warnings else None
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                tt = en.runH(self.ph)
-            except Warning as exc:
-                tt = t
-                if w is not None and len(w) < 200:
-                    w.append(f"hydraulics at t={t:g} s: EPANET warning ({exc}); active faults: "
-                             f"{self.active_faults(t) or 'none'}")
-            except Exception as exc:  # noqa: BLE001
-                raise PlantError(
-                    f"EPANET cannot solve the hydraulics at t={t:g} s ({t / 3600:.2f} h): {exc}; "
-                    f"active faults: {', '.join(self.active_faults(t)) or 'none'}",
-                    fix="check the faults active then (a closed pipe may isolate demand)") from None
-            call(en.runQ, self.ph, what="running water quality", at=t)
+        """Switch what is due at ``t``, then solve hydraulics and quality there. (The toolkit
+        raises EPANET warnings as ``Warning`` exceptions, not through ``warnings.warn``.)"""
+        if self.switch.faults:
+            self.switch.update(t)
+        if self._demand_noise:
+            self.uncertain.update(t)
+        try:
+            tt = en.runH(self.ph)
+        except Warning as exc:
+            tt = t
+            if self._record_warnings and len(self.warnings) < 200:
+                self.warnings.append(f"hydraulics at t={t:g} s: EPANET warning ({exc}); active "
+                                     f"faults: {', '.join(self.active_faults(t)) or 'none'}")
+        except Exception as exc:  # noqa: BLE001
+            raise PlantError(
+                f"EPANET cannot solve the hydraulics at t={t:g} s ({t / 3600:.2f} h): {exc}; "
+                f"active faults: {', '.join(self.active_faults(t)) or 'none'}",
+                fix="check the faults active then (a closed pipe may isolate demand)") from None
+        try:
+            en.runQ(self.ph)
+        except Warning:
+            pass
+        except Exception as exc:  # noqa: BLE001
+            raise PlantError(f"EPANET water quality failed at t={t:g} s: {exc}") from None
         return float(tt)
 
     def active_faults(self, t: float) -> list[str]:
@@ -303,8 +322,11 @@ class EpanetPlant:
             self._injection = self._inp_source_values()
         target = (self.k + 1) * self.dt
         while True:
-            tstep = call(en.nextH, self.ph, what="advancing hydraulics", at=self.t)
-            call(en.nextQ, self.ph, what="advancing water quality", at=self.t)
+            try:
+                tstep = en.nextH(self.ph)
+                en.nextQ(self.ph)
+            except Exception as exc:  # noqa: BLE001
+                raise PlantError(f"EPANET failed advancing from t={self.t:g} s: {exc}") from None
             if not tstep or tstep <= 0:
                 self.finished = True
                 break
@@ -318,18 +340,10 @@ class EpanetPlant:
         return self._measure()
 
     def _inp_source_values(self) -> np.ndarray:
-        vals = np.zeros(len(self.booster_idx))
+        """The .inp's own source strengths at the boosters now (strength x pattern factor)."""
         period = int((self.t + self._pstart) // self._pstep)
-        for k, i in enumerate(self.booster_idx):
-            src = self.net.sources.get(self.net.node_ids[i])
-            if src is None:
-                continue
-            s, pat = src[1], src[2]
-            if pat > 0:
-                n = en.getpatternlen(self.ph, pat)
-                s *= en.getpatternvalue(self.ph, pat, period % n + 1)
-            vals[k] = s
-        return vals
+        return np.array([s * (f[period % len(f)] if f is not None else 1.0)
+                         for s, f in self._inp_sources])
 
     def _measure(self) -> Measurements:
         t = self.t

@@ -1,0 +1,128 @@
+"""The command line: every bad input gives one clear line and exit 2, no traceback; runs are
+never half-written."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from typer.testing import CliRunner
+
+from dwqc_cli.cli import app
+
+from conftest import INP, ROOT, SCENARIOS
+
+runner = CliRunner()
+
+
+def _cli(*args):
+    return runner.invoke(app, list(map(str, args)))
+
+
+def test_help_lists_every_stage():
+    r = _cli("--help")
+    assert r.exit_code == 0
+    for cmd in ("validate", "schema", "partition", "identify", "simulate", "batch", "report"):
+        assert cmd in r.output
+
+
+GOOD = f"""
+network: {INP}
+time: {{duration: 12h}}
+boosters: [{{node: 5, initial: 0.3}}]
+monitored: [13]
+controller: {{type: constant}}
+"""
+
+BAD = {
+    "yaml_syntax": ("network: {INP}\nboosters: [5, 8\n", "YAML syntax error", "line"),
+    "unknown_key": (GOOD + "colour: blue\n", "unknown key 'colour'", "colour"),
+    "unknown_node": (GOOD.replace("node: 5", "node: 555"), "booster node '555' is not a node",
+                     "boosters[0].node"),
+    "unknown_link": (GOOD + "faults: [{id: f, type: pipe_break, link: 999, start: '1:00'}]\n",
+                     "broken pipe '999' is not a link", "faults[0]"),
+    "fault_outside": (GOOD + "faults: [{id: f, type: pipe_break, link: 17, start: '13:00'}]\n",
+                      "after the end of the run", "faults[0] (f).start"),
+    "inverted_bounds": (GOOD.replace("{node: 5, initial: 0.3}", "{node: 5, u_min: 0.9, u_max: 0.1}"),
+                        "u_min 0.9 exceeds u_max 0.1", "boosters[0]"),
+    "missing_inp": (GOOD.replace(str(INP), "nowhere.inp"), "network file not found", "network"),
+    "corrupt_inp": (GOOD.replace(str(INP), "corrupt.inp"), "EPANET cannot read it", "network"),
+    "pump_not_pump": (GOOD + "faults: [{id: p, type: pump_failure, link: 17, start: '1:00'}]\n",
+                      "pump '17' is a pipe", "faults[0]"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD))
+@pytest.mark.parametrize("command", ["validate", "simulate"])
+def test_bad_input_one_line_exit_2(tmp_path, case, command):
+    text, message, field = BAD[case]
+    (tmp_path / "corrupt.inp").write_text("[JUNCTIONS]\n1 abc 3\n[PIPES]\n1 1 2 100 12 100\n[END]\n")
+    p = tmp_path / "s.yaml"
+    p.write_text(text.replace("{INP}", str(INP)))
+    args = [command, p] if command == "validate" else [command, "--scenario", p, "--out",
+                                                       tmp_path / "run", "-q"]
+    r = _cli(*args)
+    assert r.exit_code == 2, r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert lines and all(ln.startswith("error:") for ln in lines), r.output
+    assert "Traceback" not in r.output
+    text_out = " ".join(r.output.split())
+    assert message in text_out and field in text_out and "fix:" in text_out
+    assert str(p) in text_out or "corrupt.inp" in text_out or "nowhere.inp" in text_out
+    assert not (tmp_path / "run").exists()
+
+
+def test_debug_shows_the_traceback(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text(GOOD + "colour: blue\n")
+    r = subprocess.run([sys.executable, "-m", "dwqc_cli", "--debug", "validate", str(p)],
+                       capture_output=True, text=True)
+    assert r.returncode != 0
+    r = subprocess.run([sys.executable, "-m", "dwqc_cli", "--debug", "simulate", "-s", str(p)],
+                       capture_output=True, text=True)
+    assert "Traceback" in r.stderr and "ScenarioError" in r.stderr
+
+
+def test_simulate_writes_the_run_directory(tmp_path):
+    p = tmp_path / "s.yaml"
+    p.write_text(GOOD)
+    r = _cli("simulate", "--scenario", p, "--out", tmp_path / "run", "--csv", "--no-report")
+    assert r.exit_code == 0, r.output
+    assert "overall" in r.output
+    files = {f.name for f in (tmp_path / "run").iterdir()}
+    assert {"timeseries.parquet", "timeseries.csv", "kpis.json", "manifest.json",
+            "scenario.resolved.yaml"} <= files
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["epanet_version"].startswith("2.") and str(INP) in manifest["inputs"]
+    assert not [f for f in tmp_path.iterdir() if f.name.startswith(".run.partial")]
+
+
+def test_killed_run_leaves_no_half_written_file(tmp_path):
+    out = tmp_path / "run"
+    p = tmp_path / "s.yaml"
+    p.write_text(GOOD)
+    assert _cli("simulate", "-s", p, "--out", out, "-q", "--no-report").exit_code == 0
+    before = {f.name: f.read_bytes() for f in out.iterdir()}
+    p.write_text(GOOD.replace("12h", "48h"))
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    for delay in (0.8, 1.6, 2.4):
+        proc = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "simulate", "-s", str(p), "--out",
+                                 str(out), "-q", "--csv"], env=env, cwd=ROOT)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        # the run directory holds either the old complete run or a new complete one
+        files = {f.name: f.read_bytes() for f in out.iterdir()}
+        if "timeseries.csv" in files:
+            assert {"kpis.json", "manifest.json", "timeseries.parquet"} <= set(files)
+            json.loads(files["kpis.json"])
+        else:
+            assert files == before
+    # a later run sweeps the staging directories the killed runs left behind
+    assert _cli("simulate", "-s", p, "--out", out, "-q", "--no-report").exit_code == 0
+    assert not [f for f in tmp_path.iterdir() if ".partial-" in f.name]
