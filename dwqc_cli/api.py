@@ -165,3 +165,14 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
         rd.write_text("manifest.json", json.dumps(manifest, indent=2) + "\n")
         run_dir = rd.commit()
     return SimulationResult(run_dir=run_dir, kpis=kpis, record=record)
+
+
+def report(run_dirs: "list[str | Path]", out: str | Path | None = None) -> Path:
+    """Write the HTML report of ``run_dirs`` (one run, or a comparison of several) and return
+    its path; default ``RUN_DIR/report.html`` for one run, ``./report.html`` for several."""
+    from dwqc_cli.results.report import write_report
+
+    dirs = [Path(d) for d in run_dirs]
+    target = Path(out) if out is not None else (
+        dirs[0] / "report.html" if len(dirs) == 1 else Path("report.html"))
+    return write_report(dirs, target)

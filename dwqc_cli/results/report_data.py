@@ -1,0 +1,258 @@
+"""What a report needs from a run directory, loaded once into plain arrays.
+
+Times are in hours (``t_h``), chlorine and bands in mg/L, booster values in mg/L (MASS boosters
+mg/min). Files read: ``timeseries.parquet``, ``kpis.json``, ``scenario.resolved.yaml`` (all
+required), ``manifest.json``, ``states.parquet``, ``partition.json``/``zones.json`` (optional).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import yaml
+
+from dwqc_cli.errors import DwqcError
+
+REQUIRED = ("timeseries.parquet", "kpis.json", "scenario.resolved.yaml")
+STATES_COLUMNS = ("time_s", "zone", "state", "omega")
+PLANT_FAULT_LINK_TYPES = ("pipe_break", "pipe_leak", "valve_fault", "pump_failure")
+
+
+class ReportError(DwqcError):
+    """A run directory cannot be reported (missing or unreadable files)."""
+
+
+@dataclass(frozen=True)
+class Series:
+    """Values over time: ``t_h`` (hours, shape (T,)) and ``values`` (T, len(ids))."""
+
+    t_h: np.ndarray
+    ids: tuple[str, ...]
+    values: np.ndarray
+
+    def column(self, element: str) -> np.ndarray:
+        return self.values[:, self.ids.index(element)]
+
+
+@dataclass(frozen=True)
+class FaultWindow:
+    """A fault from the scenario: ``start_h``..``end_h`` (None = until the end)."""
+
+    id: str
+    type: str
+    start_h: float
+    end_h: float | None
+    link: str | None = None
+    node: str | None = None
+
+
+@dataclass
+class RunData:
+    """One run directory, ready to plot and tabulate."""
+
+    path: Path
+    label: str
+    scenario: dict[str, Any]
+    kpis: dict[str, Any]
+    manifest: dict[str, Any] | None
+    chlorine: Series  # true chlorine at monitored nodes
+    measured: Series | None
+    injection: Series
+    band: dict[str, tuple[float, float]]
+    safety_zone: float
+    faults: list[FaultWindow]
+    states: pd.DataFrame | None
+    zones: dict[str, list[str]] | None
+    network: Any = None  # dwqc_cli.plant.Network, or None when the .inp is not readable
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def monitored(self) -> tuple[str, ...]:
+        return self.chlorine.ids
+
+    @property
+    def boosters(self) -> tuple[str, ...]:
+        return self.injection.ids
+
+    @property
+    def duration_h(self) -> float:
+        return float(self.chlorine.t_h[-1]) if self.chlorine.t_h.size else 0.0
+
+    @property
+    def faulted_links(self) -> list[FaultWindow]:
+        return [f for f in self.faults if f.link and f.type in PLANT_FAULT_LINK_TYPES]
+
+
+def _series(df: pd.DataFrame, variable: str, order: list[str] | None = None) -> Series | None:
+    sub = df[df["variable"] == variable]
+    if sub.empty:
+        return None
+    wide = sub.pivot_table(index="time_s", columns="element", values="value", aggfunc="first",
+                           observed=True, dropna=False)
+    cols = [str(c) for c in wide.columns]
+    wide.columns = cols
+    if order:
+        cols = [c for c in order if c in wide.columns] + [c for c in cols if c not in order]
+    wide = wide[cols]
+    return Series(t_h=wide.index.to_numpy(dtype=float) / 3600.0, ids=tuple(cols),
+                  values=wide.to_numpy(dtype=float))
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ReportError(f"cannot read: {exc}", file=str(path),
+                          fix="re-run the scenario to rewrite its run directory") from None
+
+
+def _zones(run_dir: Path) -> dict[str, list[str]] | None:
+    """Zone -> node ids from ``partition.json`` or ``zones.json`` in the run directory.
+
+    Accepted shapes: {"zones": {zone: [nodes]}}, {"zones": [{"name"|"id": z, "nodes": [...]}]},
+    {"node_zone": {node: zone}}, or {zone: [nodes]}."""
+    for name in ("partition.json", "zones.json"):
+        p = run_dir / name
+        if not p.is_file():
+            continue
+        try:
+            data = json.loads(p.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return None
+        return _zones_from(data)
+    return None
+
+
+def _zones_from(data: Any) -> dict[str, list[str]] | None:
+    if not isinstance(data, dict):
+        return None
+    if isinstance(data.get("node_zone"), dict):
+        out: dict[str, list[str]] = {}
+        for node, z in data["node_zone"].items():
+            out.setdefault(str(z), []).append(str(node))
+        return out
+    zones = data.get("zones", data)
+    if isinstance(zones, list):
+        out = {}
+        for k, z in enumerate(zones):
+            if isinstance(z, dict) and isinstance(z.get("nodes"), list):
+                out[str(z.get("name", z.get("id", k)))] = [str(n) for n in z["nodes"]]
+        return out or None
+    if isinstance(zones, dict):
+        out = {}
+        for z, v in zones.items():
+            nodes = v.get("nodes") if isinstance(v, dict) else v
+            if isinstance(nodes, list):
+                out[str(z)] = [str(n) for n in nodes]
+        return out or None
+    return None
+
+
+def _faults(scenario: dict[str, Any], duration_h: float) -> list[FaultWindow]:
+    out = []
+    for f in scenario.get("faults") or []:
+        try:
+            start = float(f["start"]) / 3600.0
+        except (KeyError, TypeError, ValueError):
+            continue
+        end = f.get("end")
+        out.append(FaultWindow(id=str(f.get("id")), type=str(f.get("type")), start_h=start,
+                               end_h=float(end) / 3600.0 if end is not None else None,
+                               link=None if f.get("link") is None else str(f["link"]),
+                               node=None if f.get("node") is None else str(f["node"])))
+    return out
+
+
+def _states(run_dir: Path) -> pd.DataFrame | None:
+    p = run_dir / "states.parquet"
+    if not p.is_file():
+        return None
+    try:
+        df = pd.read_parquet(p)
+    except Exception as exc:  # noqa: BLE001 - any parquet failure is the same user problem
+        raise ReportError(f"cannot read: {exc}", file=str(p),
+                          fix="re-run the scenario to rewrite states.parquet") from None
+    missing = [c for c in STATES_COLUMNS if c not in df.columns]
+    if missing:
+        raise ReportError(f"missing column(s) {', '.join(missing)}", file=str(p),
+                          fix="states.parquet needs time_s, zone, state, omega")
+    df = df.copy()
+    df["zone"] = df["zone"].astype(str)
+    df["state"] = df["state"].astype(str)
+    return df.sort_values(["zone", "time_s"]).reset_index(drop=True)
+
+
+def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = None,
+             label: str | None = None) -> RunData:
+    """Read a run directory (or a staging directory that has the three required files)."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise ReportError("not a directory", file=str(run_dir),
+                          fix="pass a run directory written by 'dwqc simulate'")
+    missing = [f for f in REQUIRED if not (run_dir / f).is_file()]
+    if missing:
+        raise ReportError(f"not a dwqc run directory (missing {', '.join(missing)})",
+                          file=str(run_dir), fix="pass a run directory written by 'dwqc simulate'")
+    try:
+        df = pd.read_parquet(run_dir / "timeseries.parquet")
+    except Exception as exc:  # noqa: BLE001
+        raise ReportError(f"cannot read timeseries.parquet: {exc}", file=str(run_dir),
+                          fix="re-run the scenario") from None
+    for c in ("element", "variable"):
+        df[c] = df[c].astype(str)
+    try:
+        scenario = yaml.safe_load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ReportError(f"cannot read scenario.resolved.yaml: {exc}", file=str(run_dir),
+                          fix="re-run the scenario") from None
+    kpis = kpis if kpis is not None else _read_json(run_dir / "kpis.json")
+    manifest = _read_json(run_dir / "manifest.json") if (run_dir / "manifest.json").is_file() else None
+    mon = [str(m["node"]) for m in scenario.get("monitored") or []]
+    boo = [str(b["node"]) for b in scenario.get("boosters") or []]
+    chl_all = _series(df, "chlorine_mg_L", mon)
+    if chl_all is None:
+        raise ReportError("timeseries.parquet has no chlorine_mg_L rows", file=str(run_dir),
+                          fix="re-run the scenario")
+    keep = [i for i, e in enumerate(chl_all.ids) if e in mon] if mon else list(range(len(chl_all.ids)))
+    chlorine = Series(chl_all.t_h, tuple(chl_all.ids[i] for i in keep), chl_all.values[:, keep])
+    measured = _series(df, "chlorine_measured_mg_L", list(chlorine.ids))
+    injection = _series(df, "injection_mg_L", boo) or Series(chlorine.t_h, (), np.zeros((len(chlorine.t_h), 0)))
+    band: dict[str, tuple[float, float]] = {}
+    for n, (lo, hi) in (kpis.get("band_mg_L") or {}).items():
+        band[str(n)] = (float(lo), float(hi))
+    default = scenario.get("band") or {"low": 0.25, "high": 0.35}
+    for n in chlorine.ids:
+        band.setdefault(n, (float(default["low"]), float(default["high"])))
+    sz = kpis.get("safety_zone_mg_L")
+    notes: list[str] = []
+    if network is None:
+        try:
+            from dwqc_cli.plant import read_network
+            network = read_network(scenario["network"])
+        except Exception as exc:  # noqa: BLE001 - the map is optional; say why it is missing
+            notes.append(f"network map omitted: cannot read {scenario.get('network')}: "
+                         f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+            network = None
+    data = RunData(path=run_dir, label=label or run_dir.name, scenario=scenario, kpis=kpis,
+                   manifest=manifest, chlorine=chlorine, measured=measured, injection=injection,
+                   band=band, safety_zone=float(sz) if sz is not None else 0.0,
+                   faults=[], states=_states(run_dir), zones=_zones(run_dir), network=network,
+                   notes=notes)
+    data.faults = _faults(scenario, data.duration_h)
+    return data
+
+
+def event_tables(kpis: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:
+    """Every list-of-records KPI whose key mentions events or switching (fault_events,
+    switching_events, ...), key -> rows."""
+    out = {}
+    for key, value in kpis.items():
+        if ("event" in key or "switch" in key) and isinstance(value, list) and value \
+                and all(isinstance(v, dict) for v in value):
+            out[key] = value
+    return out
