@@ -176,3 +176,21 @@ def report(run_dirs: "list[str | Path]", out: str | Path | None = None) -> Path:
     target = Path(out) if out is not None else (
         dirs[0] / "report.html" if len(dirs) == 1 else Path("report.html"))
     return write_report(dirs, target)
+
+
+def batch(files: "list[str | Path]", out: str | Path = "runs/batch", *,
+          grid: "list[str] | None" = None, monte_carlo: int | None = None, seed: int = 0,
+          workers: int | None = None, scheduler: str | None = None, report: bool | None = None,
+          progress=None):
+    """Expand ``files`` x ``grid`` (``key=v1,v2`` strings) x ``monte_carlo`` samples into runs,
+    execute those not yet complete in ``out`` on Dask (LocalCluster of ``workers`` processes,
+    or the scheduler at ``scheduler``) and write ``out/summary.parquet``. Returns a
+    :class:`dwqc_cli.batch.BatchResult`. See :mod:`dwqc_cli.batch.expand` for the rules."""
+    from dwqc_cli.batch import expand, parse_grid, run_batch
+
+    specs = expand(files, parse_grid(grid or []), monte_carlo=monte_carlo, seed=seed)
+    options = {"files": [str(f) for f in files], "grid": list(grid or []),
+               "monte_carlo": monte_carlo, "seed": seed, "workers": workers,
+               "scheduler": scheduler, "report": report}
+    return run_batch(specs, out, workers=workers, scheduler=scheduler, report=report,
+                     progress=progress, options=options)

@@ -1,13 +1,110 @@
-"""`dwqc batch` — not built yet (see the project's issues)."""
+"""`dwqc batch FILES... [--grid key=v1,v2 ...] [--monte-carlo N --seed S] [--out DIR]
+[--workers N] [--scheduler ADDRESS]` — many runs on Dask, resumable."""
 
 from __future__ import annotations
 
+import signal
+from pathlib import Path
+from typing import Any
+
 import typer
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn)
+from rich.table import Table
 
-from dwqc_cli.cli._app import app, not_built
+from dwqc_cli import api
+from dwqc_cli.cli._app import app, console, err_console, guarded
 
 
-@app.command("batch", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def batch(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    not_built("batch")
+def _sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def summary_table(df, limit: int = 30) -> Table:
+    t = Table(title=f"batch: {len(df)} runs")
+    for c in ("run", "status", "in band", "tightened", "min mg/L", "kg", "wall s"):
+        t.add_column(c, justify="left" if c in ("run", "status") else "right")
+
+    def f(v: Any, spec: str = ".3f") -> str:
+        try:
+            return "-" if v is None or v != v else format(v, spec)
+        except (TypeError, ValueError):
+            return str(v)
+
+    for _, r in df.head(limit).iterrows():
+        style = {"ok": "green", "failed": "red"}.get(r["status"], "yellow")
+        t.add_row(str(r["run_id"]), f"[{style}]{r['status']}[/]",
+                  f(r.get("in_band_fraction_overall")), f(r.get("tightened_band_fraction_overall")),
+                  f(r.get("chlorine_min_mg_L")), f(r.get("chlorine_injected_kg"), ".2f"),
+                  f(r.get("wall_s"), ".1f"))
+    if len(df) > limit:
+        t.caption = f"... {len(df) - limit} more rows in summary.parquet"
+    return t
+
+
+@app.command("batch")
+@guarded
+def batch(
+    files: list[Path] = typer.Argument(..., metavar="FILES...", help="Scenario YAML files."),
+    grid: list[str] = typer.Option([], "--grid", "-g", metavar="KEY=V1,V2",
+                                   help="Dotted scenario path and values, e.g. "
+                                        "controller.safety_zone=0.02,0.03 or time.duration=6h; "
+                                        "repeat for a Cartesian product."),
+    monte_carlo: int | None = typer.Option(None, "--monte-carlo", "-n", metavar="N",
+                                           help="Monte-Carlo samples of the 'uncertainty' section "
+                                                "per scenario and grid point (scenarios without "
+                                                "one get demand 0.1, bulk 0.2, wall 0.2)."),
+    seed: int = typer.Option(0, "--seed", help="Batch seed; sample i uses the same uncertainty "
+                                               "seed in every scenario."),
+    out: Path = typer.Option(Path("runs/batch"), "--out", "-o",
+                             help="Batch directory: summary.parquet, runs/<run_id>/, rows/."),
+    workers: int | None = typer.Option(None, "--workers", "-w", min=1,
+                                       help="LocalCluster worker processes (default: CPU count)."),
+    scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS",
+                                         help="Existing Dask scheduler, e.g. tcp://host:8786 "
+                                              "(workers need the same files at the same paths)."),
+    report: bool | None = typer.Option(None, "--report/--no-report",
+                                       help="Write each run's report.html (default: the "
+                                            "scenario's outputs.report)."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+) -> None:
+    """Run scenarios x grid x Monte-Carlo samples on Dask and write summary.parquet (one row
+    per run). Failed runs are recorded, not fatal; re-running the same command skips runs that
+    are complete with the same inputs (content hash), so an interrupted batch resumes. Exits 1
+    when any run failed (after the whole batch ran)."""
+    if scheduler and workers:
+        err_console.print("[yellow]warning:[/] --workers is ignored with --scheduler "
+                          "(the cluster's workers run the batch)")
+    previous = signal.signal(signal.SIGTERM, _sigterm)
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("[green]{task.fields[ok]} ok[/] [red]{task.fields[failed]} failed[/]"
+                          " [dim]{task.fields[skipped]} skipped[/]"),
+               TimeElapsedColumn(), TimeRemainingColumn())
+    try:
+        with Progress(*columns, console=err_console, disable=quiet) as bar:
+            task = bar.add_task("batch", total=None, ok=0, failed=0, skipped=0)
+            counts = {"ok": 0, "failed": 0}
+
+            def progress(done: int, total: int, row: dict | None) -> None:
+                if row is None:
+                    bar.update(task, completed=done, total=total, skipped=done)
+                    return
+                counts["ok" if row.get("status") == "ok" else "failed"] += 1
+                bar.update(task, completed=done, total=total, **counts,
+                           description=f"batch ({row['run_id']})")
+                if row.get("status") != "ok":
+                    bar.console.print(f"[red]failed:[/] {row['run_id']}: {row.get('error')}",
+                                      highlight=False, soft_wrap=True)
+
+            result = api.batch([str(f) for f in files], out, grid=grid, monte_carlo=monte_carlo,
+                               seed=seed, workers=workers, scheduler=scheduler, report=report,
+                               progress=progress)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    if not quiet:
+        console.print(summary_table(result.summary))
+    console.print(f"{result.total} runs: {result.ran} ran ({result.failed} failed), "
+                  f"{result.skipped} complete before; {result.wall_s:.1f} s; summary in "
+                  f"{result.summary_path}", highlight=False)
+    if result.failed:
+        raise typer.Exit(1)

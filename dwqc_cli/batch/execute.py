@@ -1,0 +1,104 @@
+"""One batch run, as a Dask worker executes it: simulate, then record the run's summary row.
+
+A run's row (``OUT/rows/<run_id>.json``, written atomically after its run directory is complete)
+is the batch's proof of completion: a re-run of the batch skips a run whose row says ``ok`` with
+the same input hash and whose run directory has its ``manifest.json``. A failed run's row holds
+its one-line error; it never raises, so one failure does not stop the batch.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import socket
+import time
+import traceback
+from pathlib import Path
+from typing import Any
+
+from dwqc_cli.batch.expand import RunSpec
+from dwqc_cli.errors import DwqcError
+from dwqc_cli.results.rundir import atomic_write_text
+
+ROWS = "rows"
+RUNS = "runs"
+
+
+def run_dir(out: str | Path, spec: RunSpec) -> Path:
+    return Path(out) / RUNS / spec.run_id
+
+
+def row_path(out: str | Path, spec: RunSpec) -> Path:
+    return Path(out) / ROWS / f"{spec.run_id}.json"
+
+
+def kpi_columns(kpis: dict[str, Any]) -> dict[str, Any]:
+    """The scalar KPIs of one run, as summary columns (shares 0..1, mg/L, kg, ms)."""
+    solver = kpis.get("solver") or {}
+    mins = [v.get("min") for v in (kpis.get("chlorine_mg_L") or {}).values()
+            if v.get("min") is not None]
+    switching = sum(len(v) for k, v in kpis.items() if "switch" in k and isinstance(v, list))
+    return {
+        "in_band_fraction_overall": kpis.get("in_band_fraction_overall"),
+        "tightened_band_fraction_overall": kpis.get("tightened_band_fraction_overall"),
+        "chlorine_min_mg_L": min(mins) if mins else None,
+        "chlorine_injected_kg": kpis.get("chlorine_injected_kg"),
+        "max_injection_step_mg_L": kpis.get("max_injection_step_mg_L"),
+        "steps_in_window": kpis.get("steps_in_window"),
+        "fault_events": len(kpis.get("fault_events") or []),
+        "switching_events": switching,
+        "plant_warnings": kpis.get("plant_warnings"),
+        "solver_median_ms": solver.get("median_ms"),
+        "solver_p95_ms": solver.get("p95_ms"),
+        "solver_infeasible_steps": solver.get("infeasible_steps"),
+        "solver_mean_iterations": solver.get("mean_iterations"),
+    }
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="milliseconds")
+
+
+def base_row(spec: RunSpec, out: str | Path) -> dict[str, Any]:
+    return {"run_id": spec.run_id, "scenario": spec.scenario_name,
+            "scenario_file": spec.scenario_file, "params": spec.params,
+            "mc_index": spec.mc_index, "seed": spec.seed, "input_hash": spec.input_hash,
+            "run_dir": str(run_dir(out, spec))}
+
+
+def execute_run(spec: RunSpec, out: str, report: bool | None = None) -> dict[str, Any]:
+    """Run ``spec`` into ``OUT/runs/<run_id>``; write and return its summary row."""
+    from dwqc_cli import api
+
+    started = _now()
+    t0 = time.perf_counter()
+    row = base_row(spec, out)
+    row.update(worker=f"{socket.gethostname()}:{os.getpid()}", started_at=started)
+    try:
+        result = api.simulate(spec.loaded(), run_dir(out, spec), report=report)
+        row.update(status="ok", error=None, **kpi_columns(result.kpis))
+    except DwqcError as exc:
+        row.update(status="failed", error=exc.one_line())
+    except Exception as exc:  # noqa: BLE001 - recorded, never fatal to the batch
+        tb = traceback.format_exc(limit=6).strip().splitlines()
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=tb[-6:])
+    row.update(wall_s=time.perf_counter() - t0, finished_at=_now())
+    atomic_write_text(row_path(out, spec), json.dumps(row, indent=1, default=str) + "\n")
+    return row
+
+
+def read_row(out: str | Path, spec: RunSpec) -> dict[str, Any] | None:
+    p = row_path(out, spec)
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def is_complete(out: str | Path, spec: RunSpec) -> bool:
+    """True when the run finished ``ok`` with these inputs and its directory is whole."""
+    row = read_row(out, spec)
+    return (row is not None and row.get("status") == "ok"
+            and row.get("input_hash") == spec.input_hash
+            and (run_dir(out, spec) / "manifest.json").is_file())

@@ -1,0 +1,171 @@
+"""Run a batch on Dask and write ``summary.parquet``.
+
+By default a :class:`distributed.LocalCluster` of ``workers`` processes (one thread each) on
+127.0.0.1 runs the batch; with ``scheduler="tcp://host:8786"`` an existing Dask scheduler does,
+so the same command runs on a real cluster (workers need dwqc installed and the scenario, .inp
+and output paths on a shared file system).
+
+Layout of ``OUT``::
+
+    OUT/summary.parquet        one row per run (pending rows when interrupted)
+    OUT/batch.json             the plan: command, runs and their input hashes
+    OUT/runs/<run_id>/         each run's directory (as ``dwqc simulate`` writes it)
+    OUT/rows/<run_id>.json     each finished run's row (written last: completion marker)
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import pandas as pd
+
+from dwqc_cli.batch.execute import base_row, execute_run, is_complete, read_row
+from dwqc_cli.batch.expand import BatchError, RunSpec
+from dwqc_cli.results.rundir import atomic_write_bytes, atomic_write_text
+from dwqc_cli.results.tables import parquet_bytes
+
+SUMMARY = "summary.parquet"
+FIRST_COLUMNS = ["run_id", "scenario", "status", "mc_index", "seed", "params"]
+
+# progress(done, total, row): called once with row=None when the plan is known, then per run.
+Progress = Callable[[int, int, "dict[str, Any] | None"], None]
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """What a batch did: ``ran`` runs executed now (``failed`` of them failed), ``skipped``
+    complete from before; ``summary`` is summary.parquet's content."""
+
+    out: Path
+    summary_path: Path
+    summary: pd.DataFrame
+    total: int
+    ran: int
+    skipped: int
+    failed: int
+    wall_s: float
+    interrupted: bool = False
+
+
+def summary_frame(specs: Sequence[RunSpec], out: Path) -> pd.DataFrame:
+    """One row per spec: its recorded row when its inputs match, else ``status = pending``."""
+    rows = []
+    keys = list(dict.fromkeys(k for s in specs for k in s.params))
+    for s in specs:
+        row = read_row(out, s)
+        if row is None or row.get("input_hash") != s.input_hash:
+            row = {**base_row(s, out), "status": "pending"}
+        row = dict(row)
+        row.pop("traceback", None)
+        params = row.get("params") or {}
+        row["params"] = json.dumps(params, sort_keys=True, default=str)
+        for k in keys:
+            row[f"param.{k}"] = params.get(k)
+        rows.append(row)
+    df = pd.DataFrame(rows)
+    for c in df.columns:
+        if c.startswith("param.") and df[c].map(type).nunique() > 1:
+            df[c] = df[c].map(lambda v: None if v is None else str(v))
+    for c in ("mc_index", "seed"):
+        if c in df.columns:
+            df[c] = df[c].astype("Int64")
+    order = [c for c in FIRST_COLUMNS if c in df.columns]
+    return df[order + [c for c in df.columns if c not in order]]
+
+
+def write_summary(specs: Sequence[RunSpec], out: Path) -> tuple[Path, pd.DataFrame]:
+    df = summary_frame(specs, out)
+    path = atomic_write_bytes(out / SUMMARY, parquet_bytes(df, {"runs": len(df)}))
+    return path, df
+
+
+def _plan_json(specs: Sequence[RunSpec], options: dict[str, Any]) -> str:
+    return json.dumps({"command": sys.argv, "options": options,
+                       "runs": [{"run_id": s.run_id, "scenario_file": s.scenario_file,
+                                 "params": s.params, "mc_index": s.mc_index, "seed": s.seed,
+                                 "input_hash": s.input_hash} for s in specs]},
+                      indent=1, default=str) + "\n"
+
+
+def _client(workers: int, scheduler: str | None):
+    """(client, cluster or None). Raises BatchError when the scheduler is unreachable."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="15s", set_as_default=False), None
+        except (OSError, TimeoutError) as exc:
+            raise BatchError(f"cannot reach the Dask scheduler at {scheduler}: {exc}",
+                             fix="start one with 'dask scheduler' and check the address "
+                                 "(tcp://host:8786)") from None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           host="127.0.0.1", dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    return Client(cluster, set_as_default=False), cluster
+
+
+def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None = None,
+              scheduler: str | None = None, report: bool | None = None,
+              progress: Progress | None = None, options: dict[str, Any] | None = None
+              ) -> BatchResult:
+    """Execute the runs of ``specs`` that are not complete in ``out``; write summary.parquet.
+
+    ``workers``: LocalCluster processes (default: CPU count, at most the runs to do).
+    ``report``: write each run's report.html (default: each scenario's ``outputs.report``).
+    A KeyboardInterrupt cancels what is left, writes the summary (pending rows) and re-raises."""
+    from dask.distributed import as_completed
+
+    t0 = time.perf_counter()
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "batch.json", _plan_json(specs, options or {}))
+    todo = [s for s in specs if not is_complete(out, s)]
+    skipped = len(specs) - len(todo)
+    if progress:
+        progress(skipped, len(specs), None)
+    failed = 0
+    interrupted = False
+    if todo:
+        n = workers or os.cpu_count() or 1
+        client, cluster = _client(max(1, min(n, len(todo))), scheduler)
+        futures = []
+        try:
+            futures = client.map(execute_run, todo, out=str(out), report=report, pure=False,
+                                 key=[f"dwqc-run-{s.run_id}-{s.input_hash[:12]}" for s in todo])
+            spec_of = {f.key: s for f, s in zip(futures, todo)}
+            done = skipped
+            for fut in as_completed(futures, loop=client.loop):
+                try:
+                    row = fut.result()
+                except Exception as exc:  # noqa: BLE001 - a worker died or could not run it
+                    spec = spec_of[fut.key]
+                    row = {**base_row(spec, out), "status": "failed",
+                           "error": f"{type(exc).__name__}: {exc}"}
+                    atomic_write_text(out / "rows" / f"{spec.run_id}.json",
+                                      json.dumps(row, indent=1, default=str) + "\n")
+                failed += row.get("status") != "ok"
+                done += 1
+                if progress:
+                    progress(done, len(specs), row)
+        except KeyboardInterrupt:
+            interrupted = True
+            for f in futures:
+                f.cancel()
+            raise
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+            path, df = write_summary(specs, out)
+    else:
+        path, df = write_summary(specs, out)
+    return BatchResult(out=out, summary_path=path, summary=df, total=len(specs), ran=len(todo),
+                       skipped=skipped, failed=failed, wall_s=time.perf_counter() - t0,
+                       interrupted=interrupted)
