@@ -1,0 +1,29 @@
+"""Flow-path analysis and partitioning (thesis 3.3, 3.4, 3.6, 6.2.3): who controls what.
+
+Public API (stable names; identification and MPC build on them)::
+
+    from dwqc_cli.hydraulics import operational_states, OperationalState
+    from dwqc_cli.partition import path_kernel, PathKernel, KernelTerms, partition, ...
+
+    path_kernel(network, state, boosters, targets, control_step_s=None, n_steps=None, *,
+                tau_s=None, booster_types=None, quality=None, prune=1e-6) -> PathKernel
+        Sparse time-varying kernel: PathKernel.terms (KernelTerms COO arrays b, row, k, d, coef)
+        means  y_target[row](k + d) += coef * u_booster[b](k),  d >= 1 control steps,
+        u_b(k) applied over [k dt, (k+1) dt). PathKernel.inflow: same for each booster node's
+        mixed inflow (rows = boosters), the SETPOINT activity constraint.
+        Helpers: pair(b, n), gain(b, n), gain_matrix(), impact(b, n), delay_set(b, n) ->
+        (n_min, n_max), as_model_terms() -> identify.model.Terms.
+    partition(loaded_scenario, network=None, *, thresholds=Thresholds(), states=None)
+        -> PartitionResult (per state: controls, delay/impact ranges, zones, regions,
+           uncontrolled, critical pipes, zone_state normal/disturbed/emergency)
+    node_to_node(network, state, control_step_s, ...) -> NodeToNode (thesis 3.4.1.2)
+    select_boosters(network, state, monitored, k, candidates=None) -> list[str]
+    pipe_transit(network, state, link, tau_s) -> (times_s, transit_s)
+"""
+
+from dwqc_cli.partition.kernel import (KernelTerms, PathKernel, booster_specs, masking_nodes,
+                                       path_kernel, step_gains)
+from dwqc_cli.partition.transport import Transport, decay_rates, link_transport
+
+__all__ = ["KernelTerms", "PathKernel", "Transport", "booster_specs", "decay_rates",
+           "link_transport", "masking_nodes", "path_kernel", "step_gains"]

@@ -66,6 +66,12 @@ class Network:
     report_step_s: float
     _index: dict[str, int] = field(default_factory=dict, repr=False)
     _lindex: dict[str, int] = field(default_factory=dict, repr=False)
+    # [OPTIONS] relative to water/chlorine (1.0 = 1.1e-5 ft^2/s, 1.3e-8 ft^2/s) and reaction orders
+    viscosity: float = 1.0
+    diffusivity: float = 1.0
+    bulk_order: float = 1.0
+    wall_order: float = 1.0
+    tank_order: float = 1.0
 
     @property
     def n_nodes(self) -> int:
@@ -136,6 +142,18 @@ def read_network(path: str | Path) -> Network:
     return _read_network(path, file_sha256(path))
 
 
+def _reaction_options(ph) -> dict[str, float]:
+    out = {}
+    for name, code in (("viscosity", en.SP_VISCOS), ("diffusivity", en.SP_DIFFUS),
+                       ("bulk_order", en.BULKORDER), ("wall_order", en.WALLORDER),
+                       ("tank_order", en.TANKORDER)):
+        try:
+            out[name] = float(en.getoption(ph, code))
+        except Exception:  # noqa: BLE001 - older toolkit without the option
+            pass
+    return out
+
+
 @lru_cache(maxsize=16)
 def _read_network(path: Path, sha: str) -> Network:
     with open_project(path) as ph:
@@ -183,5 +201,6 @@ def _read_network(path: Path, sha: str) -> Network:
             report_step_s=float(en.gettimeparam(ph, en.REPORTSTEP)),
             _index={k: i for i, k in enumerate(node_ids)},
             _lindex={k: j for j, k in enumerate(link_ids)},
+            **_reaction_options(ph),
         )
     return net

@@ -1,0 +1,552 @@
+"""Forward-tracking path analysis (thesis Algorithm 3.0, Figs 3.4-3.5) as a sparse dynamic
+programme on the tracking grid.
+
+Chlorine injected at booster b during control step k is tracked forward along the predicted
+flows: through each link with its Lagrangian transit time and first-order bulk + wall decay
+(:mod:`.transport`), mixed at junctions in proportion to the inflows, mixed completely in tanks
+(a draining tank is a source of what it holds), and stopped at every *active SETPOINT* source
+downstream (a SETPOINT booster resets the concentration it sends on, so it masks the boosters
+upstream of it; so do the .inp's own SETPOINT sources that are not boosters). FLOWPACED and MASS
+boosters add to what arrives. Water that leaves through demands or into reservoirs is gone.
+
+Instead of enumerating paths (which explodes on loops), the node concentrations at every tracking
+time t_j = j*tau are kept as sparse linear functionals of the booster inputs u_b(k): a row of
+G_j (nodes x (booster, step) columns) says how much of u_b(k) is in the node's mixed inflow at
+t_j. G_j is a sparse combination of earlier rows (exact link transit, linear interpolation
+between tracking times) plus the exact booster emissions; links shorter than tau are resolved on
+the same level by a nilpotent iteration (flow is acyclic at an instant).
+
+The result is the time-varying kernel of thesis eq. 3.25-3.27 in COO form:
+``y_n(m) = sum_b sum_d coef * u_b(m - d) + free_n(m)`` with entries (b, n, k = m - d, d, coef),
+d >= 1 control steps. u_b(k) is what booster b applies over [k*dt, (k+1)*dt).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from dwqc_cli.config.models import Booster, Quality
+from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.hydraulics import OperationalState
+from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor,
+                                          link_transport, reaction_coefficients)
+from dwqc_cli.plant import Network
+
+DEFAULT_PRUNE = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class KernelTerms:
+    """COO kernel entries: ``coef[e]`` multiplies u[b[e]](k[e]) in output ``row[e]`` at control
+    step ``k[e] + d[e]`` (injection step k, delay d >= 1 control steps)."""
+
+    b: np.ndarray
+    row: np.ndarray
+    k: np.ndarray
+    d: np.ndarray
+    coef: np.ndarray
+
+    @staticmethod
+    def empty() -> "KernelTerms":
+        z = np.zeros(0, dtype=np.int64)
+        return KernelTerms(z, z, z, z, np.zeros(0))
+
+    def __len__(self) -> int:
+        return int(self.b.size)
+
+    @property
+    def out_step(self) -> np.ndarray:
+        return self.k + self.d
+
+    def select(self, mask: np.ndarray) -> "KernelTerms":
+        return KernelTerms(self.b[mask], self.row[mask], self.k[mask], self.d[mask],
+                           self.coef[mask])
+
+    def gains(self, n_b: int, n_rows: int, n_steps: int) -> np.ndarray:
+        """(n_b, n_rows, n_steps + 1): sum of coefficients reaching each output step m — the
+        share of the node's chlorine at t_m a constant unit injection from b would give."""
+        g = np.zeros((n_b, n_rows, n_steps + 1))
+        m = np.minimum(self.out_step, n_steps)
+        np.add.at(g, (self.b, self.row, m), self.coef)
+        return g
+
+
+@dataclass(frozen=True, eq=False)
+class PathKernel:
+    """Path-analysis kernel of one operational state (see module docstring).
+
+    ``terms`` rows index ``targets``; ``inflow`` rows index ``boosters`` and give each booster
+    node's mixed inflow (before its own source) — for a SETPOINT booster that is the value it
+    must stay above to remain active (outlet = max(setpoint, inflow))."""
+
+    state: str
+    boosters: tuple[str, ...]
+    booster_types: tuple[str, ...]
+    targets: tuple[str, ...]
+    control_step_s: float
+    n_steps: int
+    tau_s: float
+    terms: KernelTerms
+    inflow: KernelTerms
+    disconnected: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+    meta: dict = field(default_factory=dict)
+
+    def _bn(self, booster: str | int, target: str | int) -> tuple[int, int]:
+        b = booster if isinstance(booster, int) else self.boosters.index(str(booster))
+        n = target if isinstance(target, int) else self.targets.index(str(target))
+        return b, n
+
+    def pair(self, booster: str | int, target: str | int) -> KernelTerms:
+        """Entries of one (booster, target) pair."""
+        b, n = self._bn(booster, target)
+        return self.terms.select((self.terms.b == b) & (self.terms.row == n))
+
+    def gain(self, booster: str | int, target: str | int) -> np.ndarray:
+        """(n_steps + 1,) share of target's chlorine at each control time t_m coming from a
+        constant unit injection at ``booster`` (decay included)."""
+        t = self.pair(booster, target)
+        g = np.zeros(self.n_steps + 1)
+        np.add.at(g, np.minimum(t.out_step, self.n_steps), t.coef)
+        return g
+
+    def gain_matrix(self) -> np.ndarray:
+        """(B, n_targets, n_steps + 1) of :meth:`gain` for every pair."""
+        return self.terms.gains(len(self.boosters), len(self.targets), self.n_steps)
+
+    def impact(self, booster: str | int, target: str | int) -> np.ndarray:
+        """(n_steps,) total impact of u_b(k) on target, summed over delays, per injection k."""
+        t = self.pair(booster, target)
+        out = np.zeros(self.n_steps)
+        np.add.at(out, t.k, t.coef)
+        return out
+
+    def delay_set(self, booster: str | int, target: str | int, *, min_coef: float = 1e-3,
+                  steps: tuple[int, int] | None = None) -> tuple[int, int] | None:
+        """(n_min, n_max) control-step delays with a coefficient >= ``min_coef`` (thesis eq.
+        3.23: I = {n_min, ..., n_max}), over injection steps in ``steps`` [k0, k1); None when
+        the booster never reaches the target."""
+        t = self.pair(booster, target)
+        m = t.coef >= min_coef
+        if steps is not None:
+            m &= (t.k >= steps[0]) & (t.k < steps[1])
+        if not m.any():
+            return None
+        return int(t.d[m].min()), int(t.d[m].max())
+
+    def as_model_terms(self, rel_width: float = 0.0):
+        """The kernel as :class:`dwqc_cli.identify.model.Terms` (output-step indexed), boxes
+        +/- ``rel_width`` x nominal — a prior for identification."""
+        from dwqc_cli.identify.model import Terms
+        t = self.terms
+        o = np.lexsort((t.d, t.b, t.row, t.out_step))
+        nom = t.coef[o]
+        return Terms(k=t.out_step[o], row=t.row[o], b=t.b[o], d=t.d[o], nominal=nom,
+                     lo=nom * (1 - rel_width), hi=nom * (1 + rel_width))
+
+
+# --------------------------------------------------------------------------- setup helpers
+
+def booster_specs(network: Network, boosters: Sequence[str | Booster],
+                  types: Sequence[str] | None = None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """Booster ids and types (SETPOINT default) from ids or scenario :class:`Booster` models."""
+    ids, tps = [], []
+    for k, b in enumerate(boosters):
+        if isinstance(b, Booster):
+            ids.append(b.node)
+            tps.append(b.type)
+        else:
+            ids.append(str(b))
+            tps.append(types[k] if types is not None else "SETPOINT")
+    for nid in ids:
+        if not network.has_node(nid):
+            raise ScenarioError(f"booster '{nid}' is not a node of {network.path.name}",
+                                fix="use a junction or tank id from the .inp")
+        if network.node_type(nid) == "reservoir":
+            raise ScenarioError(f"booster '{nid}' is a reservoir", fix="use a junction or tank")
+    return tuple(ids), tuple(tps)
+
+
+def masking_nodes(network: Network, boosters: Sequence[str], quality: Quality | None) -> set[str]:
+    """Non-booster nodes with a SETPOINT source (the .inp's or the scenario quality's): they
+    reset what passes them, so no booster upstream reaches past them."""
+    out = {n for n, (t, strength, pat) in network.sources.items() if t == "SETPOINT"}
+    if quality is not None and quality.sources:
+        for s in quality.sources:
+            if s.type == "SETPOINT":
+                out.add(s.node)
+            else:
+                out.discard(s.node)
+    return out - set(boosters)
+
+
+@dataclass
+class _Edges:
+    j: np.ndarray
+    lev: np.ndarray
+    node: np.ndarray
+    tgt: np.ndarray
+    w: np.ndarray
+
+
+def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: tuple[str, ...],
+           masked: set[str], tank_kb: dict[str, float], col_of, dt: float):
+    """Vectorised edge lists of the DP: past-level (interpolated), same-level, emissions."""
+    n_nodes = network.n_nodes
+    tau = tr.tau_s
+    n_lev = tr.times.size - 1
+    ntype = np.array(network.node_types)
+    is_tank = ntype == "tank"
+    is_res = ntype == "reservoir"
+    qa = np.abs(tr.flow)
+    flowing = tr.exit >= 0
+    jj = np.broadcast_to(np.arange(n_lev + 1)[:, None], tr.exit.shape)
+    # total inflow per (level, node) (including water that was already in the link at t=0)
+    sumin = np.zeros((n_lev + 1, n_nodes))
+    np.add.at(sumin, (jj[flowing], tr.exit[flowing]), qa[flowing])
+    supply = np.where((ntype == "junction")[None, :] & (tr.demand < 0), -tr.demand, 0.0)
+    denom = sumin + supply
+    # tanks: completely mixed, c_j = (c_{j-1} V_{j-1} e^{-k tau} + tau sum Qin c_in)/(V_{j-1} + tau Qin)
+    ff = flow_factor(network)
+    v_prev = np.vstack([tr.tank_volume[:1], tr.tank_volume[:-1]])
+    tank_den = np.where(is_tank[None, :], np.nan_to_num(v_prev) + tau * sumin * ff, 1.0)
+    # outflow per (level, node), for MASS boosters (L/min)
+    start, end = network.link_nodes[:, 0], network.link_nodes[:, 1]
+    upstream = np.where(tr.flow > 0, start[None, :], np.where(tr.flow < 0, end[None, :], -1))
+    sumout = np.zeros((n_lev + 1, n_nodes))
+    up_ok = upstream >= 0
+    np.add.at(sumout, (jj[up_ok], upstream[up_ok]), qa[up_ok])
+
+    valid = flowing & (tr.src >= 0) & ~is_res[np.maximum(tr.exit, 0)]
+    j_e = jj[valid]
+    e = tr.exit[valid]
+    s_node = tr.src[valid]
+    s_t = tr.entry_s[valid]
+    q_e = qa[valid]
+    tank_e = is_tank[e]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(tank_e, tau * q_e * ff / tank_den[j_e, e], q_e / denom[j_e, e])
+    w = np.nan_to_num(w) * tr.survive[valid]
+
+    bidx = {network.node_index(b): k for k, b in enumerate(boosters)}
+    role = np.zeros(n_nodes, dtype=np.int8)     # 0 plain, 1 SETPOINT booster, 2 FLOWPACED, 3 MASS, 4 masked
+    bpos = np.full(n_nodes, -1, dtype=np.int64)
+    for i, k in bidx.items():
+        role[i] = {"SETPOINT": 1, "FLOWPACED": 2, "MASS": 3}.get(btypes[k], 1)
+        bpos[i] = k
+    for m in masked:
+        if network.has_node(m):
+            role[network.node_index(m)] = 4
+    r = role[s_node]
+    # emissions: exact injection step of the entry time (u(k) acts over (t_k, t_k+1])
+    em = (r == 1) | (r == 2) | (r == 3)
+    k_em = np.ceil(s_t[em] / dt - 1e-9).astype(np.int64) - 1
+    w_em = w[em].copy()
+    if (r == 3).any():
+        mass = r[em] == 3
+        lev_s = np.clip(np.round(s_t[em][mass] / tau).astype(np.int64), 0, n_lev)
+        q_out = sumout[lev_s, s_node[em][mass]] * ff * LITRES_PER_VOLUME[network.si] * 60.0
+        w_em[mass] = np.where(q_out > 0, w_em[mass] / np.maximum(q_out, 1e-300), 0.0)
+    emis = (j_e[em], e[em], col_of(bpos[s_node[em]], np.maximum(k_em, 0)), w_em)
+    # interpolated edges from what the source node held (plain nodes, tanks, FLOWPACED/MASS inflow)
+    it = (r == 0) | (r == 2) | (r == 3)
+    f = s_t[it] / tau
+    j0 = np.floor(f + 1e-9).astype(np.int64)
+    j_it = j_e[it]
+    j0 = np.minimum(j0, j_it)
+    th = np.clip(f - j0, 0.0, 1.0)
+    th = np.where(j0 == j_it, 0.0, th)
+    lev = np.concatenate([j0, j0 + 1])
+    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
+    jt = np.concatenate([j_it, j_it])
+    nd = np.concatenate([s_node[it], s_node[it]])
+    tg = np.concatenate([e[it], e[it]])
+    keep = wt > 0
+    lev, wt, jt, nd, tg = lev[keep], wt[keep], jt[keep], nd[keep], tg[keep]
+    # tank self terms (what stays in the tank from the previous level)
+    t_idx = np.nonzero(is_tank & (role != 4) & (role != 1))[0]
+    if t_idx.size:
+        lam = np.array([-tank_kb.get(network.node_ids[i], 0.0) / 86400.0 for i in t_idx])
+        levels = np.arange(1, n_lev + 1)
+        vp = np.nan_to_num(v_prev[1:, t_idx])
+        alpha = vp * np.exp(-np.maximum(lam, 0.0) * tau)[None, :] / tank_den[1:, t_idx]
+        lj = np.repeat(levels, t_idx.size)
+        lt = np.tile(t_idx, levels.size)
+        la = np.nan_to_num(alpha.ravel())
+        ok = la > 0
+        lev = np.concatenate([lev, lj[ok] - 1])
+        wt = np.concatenate([wt, la[ok]])
+        jt = np.concatenate([jt, lj[ok]])
+        nd = np.concatenate([nd, lt[ok]])
+        tg = np.concatenate([tg, lt[ok]])
+    same = lev >= jt
+    past = _Edges(jt[~same], lev[~same], nd[~same], tg[~same], wt[~same])
+    samel = _Edges(jt[same], lev[same], nd[same], tg[same], wt[same])
+    return past, samel, emis
+
+
+def _by_level(j: np.ndarray, n_lev: int) -> tuple[np.ndarray, np.ndarray]:
+    o = np.argsort(j, kind="stable")
+    bounds = np.searchsorted(j[o], np.arange(n_lev + 2))
+    return o, bounds
+
+
+class _History:
+    """All G_j rows in one growing store: row (j, node) -> slice of (col, value) arrays."""
+
+    def __init__(self, n_lev: int, n_nodes: int):
+        self.start = np.zeros((n_lev + 1, n_nodes), dtype=np.int64)
+        self.count = np.zeros((n_lev + 1, n_nodes), dtype=np.int32)
+        self.cols = np.zeros(1 << 16, dtype=np.int64)
+        self.vals = np.zeros(1 << 16)
+        self.size = 0
+        self.n_nodes = n_nodes
+
+    def append(self, j: int, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
+        """Store level j; ``rows`` sorted ascending."""
+        nnz = rows.size
+        if self.size + nnz > self.cols.size:
+            cap = max(self.cols.size * 2, self.size + nnz)
+            self.cols = np.resize(self.cols, cap)
+            self.vals = np.resize(self.vals, cap)
+        self.cols[self.size:self.size + nnz] = cols
+        self.vals[self.size:self.size + nnz] = vals
+        cnt = np.bincount(rows, minlength=self.n_nodes)
+        self.start[j] = self.size + np.cumsum(cnt) - cnt
+        self.count[j] = cnt
+        self.size += nnz
+
+    def gather(self, lev: np.ndarray, node: np.ndarray, w: np.ndarray, tgt: np.ndarray):
+        """Entries w * G_lev[node] placed in row tgt (unreduced)."""
+        ct = self.count[lev, node].astype(np.int64)
+        tot = int(ct.sum())
+        if tot == 0:
+            return _EMPTY
+        st = self.start[lev, node]
+        offs = np.cumsum(ct) - ct
+        idx = np.repeat(st - offs, ct) + np.arange(tot)
+        return np.repeat(tgt, ct), self.cols[idx], self.vals[idx] * np.repeat(w, ct)
+
+
+_EMPTY = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+
+
+def _reduce(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n_cols: int, prune: float):
+    """Sum duplicate (row, col) entries, drop |v| < prune; result sorted by (row, col)."""
+    if rows.size == 0:
+        return _EMPTY
+    key = rows * n_cols + cols
+    o = np.argsort(key, kind="stable")
+    ks = key[o]
+    first = np.ones(ks.size, dtype=bool)
+    first[1:] = ks[1:] != ks[:-1]
+    starts = np.nonzero(first)[0]
+    v = np.add.reduceat(vals[o], starts)
+    k = ks[starts]
+    keep = np.abs(v) >= prune
+    k, v = k[keep], v[keep]
+    return k // n_cols, k % n_cols, v
+
+
+def _expand(x_rows, x_cols, x_vals, a_ptr, a_cnt, a_tgt, a_w):
+    """One same-level step: entries of X at node r pushed along the edges leaving r."""
+    ct = a_cnt[x_rows]
+    tot = int(ct.sum())
+    if tot == 0:
+        return _EMPTY
+    st = a_ptr[x_rows]
+    offs = np.cumsum(ct) - ct
+    idx = np.repeat(st - offs, ct) + np.arange(tot)
+    return a_tgt[idx], np.repeat(x_cols, ct), np.repeat(x_vals, ct) * a_w[idx]
+
+
+def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
+              btypes: tuple[str, ...], masked: set[str], tank_kb: dict[str, float], *,
+              n_cols: int, col_of, dt: float, sample_every: int, rows: np.ndarray,
+              prune: float = DEFAULT_PRUNE) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Run the DP; return, for each control time t_m (m = 1..), the entries (row index into
+    ``rows``, column, value) of G at that time."""
+    n_nodes = network.n_nodes
+    n_lev = tr.times.size - 1
+    past, same, emis = _edges(network, tr, boosters, btypes, masked, tank_kb, col_of, dt)
+    po, pb = _by_level(past.j, n_lev)
+    so, sb = _by_level(same.j, n_lev)
+    eo, eb = _by_level(emis[0], n_lev)
+    p_lev, p_node, p_w, p_tgt = past.lev[po], past.node[po], past.w[po], past.tgt[po]
+    e_tgt, e_col, e_w = emis[1][eo], emis[2][eo].astype(np.int64), emis[3][eo]
+    s_j, s_src, s_tgt, s_w = same.j[so], same.node[so], same.tgt[so], same.w[so]
+    hist = _History(n_lev, n_nodes)
+    for j in range(1, n_lev + 1):
+        a, b = pb[j], pb[j + 1]
+        r_, c_, v_ = hist.gather(p_lev[a:b], p_node[a:b], p_w[a:b], p_tgt[a:b])
+        a, b = eb[j], eb[j + 1]
+        if b > a:
+            r_ = np.concatenate([r_, e_tgt[a:b]])
+            c_ = np.concatenate([c_, e_col[a:b]])
+            v_ = np.concatenate([v_, e_w[a:b]])
+        r_, c_, v_ = _reduce(r_, c_, v_, n_cols, prune)
+        a, b = sb[j], sb[j + 1]
+        if b > a and r_.size:
+            src = s_src[a:b]
+            o = np.argsort(src, kind="stable")
+            a_tgt, a_w = s_tgt[a:b][o], s_w[a:b][o]
+            a_cnt = np.bincount(src, minlength=n_nodes)
+            a_ptr = np.cumsum(a_cnt) - a_cnt
+            parts = [(r_, c_, v_)]
+            x = (r_, c_, v_)
+            for _ in range(min(n_nodes, 200)):
+                x = _expand(*x, a_ptr, a_cnt, a_tgt, a_w)
+                if x[0].size == 0:
+                    break
+                x = _reduce(*x, n_cols, prune)
+                if x[0].size == 0:
+                    break
+                parts.append(x)
+            if len(parts) > 1:
+                r_, c_, v_ = _reduce(*(np.concatenate(p) for p in zip(*parts)), n_cols, prune)
+        hist.append(j, r_, c_, v_)
+    out = []
+    pos = np.arange(rows.size)
+    for j in range(sample_every, n_lev + 1, sample_every):
+        out.append(hist.gather(np.full(rows.size, j), rows, np.ones(rows.size), pos))
+    return out
+
+
+def _choose_tau(dt: float, tau_s: float | None) -> tuple[float, int]:
+    if tau_s is None:
+        tau_s = dt / 5.0
+    ratio = max(1, int(round(dt / tau_s)))
+    return dt / ratio, ratio
+
+
+def path_kernel(network: Network, state: OperationalState, boosters: Sequence[str | Booster],
+                targets: Sequence[str], control_step_s: float | None = None,
+                n_steps: int | None = None, *, tau_s: float | None = None,
+                booster_types: Sequence[str] | None = None, quality: Quality | None = None,
+                prune: float = DEFAULT_PRUNE) -> PathKernel:
+    """Forward-tracking path kernel of ``state`` (see module docstring).
+
+    ``boosters``: ids (types from ``booster_types``, default SETPOINT) or scenario Booster
+    models. ``targets``: node ids (monitored nodes). ``n_steps`` control steps of
+    ``control_step_s`` s (default: the state's horizon). ``tau_s``: tracking step (default
+    dt/5; dt/tau is made an integer; thesis eq. 3.30 asks dt/5 <= tau <= dt/2). Coefficients
+    below ``prune`` are dropped as they arise."""
+    if not state.ok:
+        raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
+                           fix="drop the fault combination or correct the network")
+    dt = float(control_step_s or state.control_step_s)
+    horizon = state.record.times[-1] + state.record.durations[-1]
+    if n_steps is None:
+        n_steps = int(np.floor(horizon / dt + 1e-9))
+    if n_steps * dt > horizon + 1e-6:
+        raise ScenarioError(f"{n_steps} control steps of {dt:g} s reach past the state's "
+                            f"hydraulics ({horizon:g} s)",
+                            fix="ask operational_states for a longer duration_s")
+    ids, tps = booster_specs(network, boosters, booster_types)
+    for t in targets:
+        if not network.has_node(str(t)):
+            raise ScenarioError(f"monitored node '{t}' is not a node of {network.path.name}",
+                                fix="use a node id from the .inp")
+    targets = tuple(str(t) for t in targets)
+    q = quality if quality is not None else state.quality
+    tau, ratio = _choose_tau(dt, tau_s)
+    tr = link_transport(network, state, tau, n_steps * dt, q)
+    _, _, tank_kb = reaction_coefficients(network, q)
+    masked = masking_nodes(network, ids, q)
+    n_b = len(ids)
+
+    def col_of(b: np.ndarray, k: np.ndarray) -> np.ndarray:
+        return b * n_steps + np.minimum(k, n_steps - 1)
+
+    t_idx = np.array([network.node_index(t) for t in targets], dtype=np.int64)
+    b_idx = np.array([network.node_index(b) for b in ids], dtype=np.int64)
+    rows = np.concatenate([t_idx, b_idx])
+    samples = propagate(network, tr, ids, tps, masked, tank_kb, n_cols=n_b * n_steps,
+                        col_of=col_of, dt=dt, sample_every=ratio, rows=rows, prune=prune)
+    terms = _collect(samples, 0, len(targets), n_steps)
+    inflow = _collect(samples, len(targets), len(ids), n_steps)
+    # a target that is itself a booster reports its outlet: u(m-1) for SETPOINT (+ inflow else)
+    extra = []
+    for n, tid in enumerate(targets):
+        if tid in ids:
+            b = ids.index(tid)
+            if tps[b] == "SETPOINT":
+                terms = terms.select(terms.row != n)
+            m = np.arange(1, n_steps + 1)
+            extra.append(KernelTerms(np.full(m.size, b), np.full(m.size, n), m - 1,
+                                     np.ones(m.size, dtype=np.int64), np.ones(m.size)))
+    if extra:
+        terms = KernelTerms(*(np.concatenate([getattr(terms, a)] + [getattr(x, a) for x in extra])
+                              for a in ("b", "row", "k", "d", "coef")))
+    disc = tuple(sorted(set(state.disconnected) & (set(targets) | set(ids))))
+    return PathKernel(state=state.name, boosters=ids, booster_types=tps, targets=targets,
+                      control_step_s=dt, n_steps=n_steps, tau_s=tau, terms=_sorted(terms),
+                      inflow=_sorted(inflow), disconnected=disc, warnings=state.warnings,
+                      meta={"masked": sorted(masked)})
+
+
+def _collect(samples, r0: int, n_rows: int, n_steps: int) -> KernelTerms:
+    bs, rs, ks, ds, cs = [], [], [], [], []
+    for m1, (row, col, val) in enumerate(samples):
+        sel = (row >= r0) & (row < r0 + n_rows)
+        if not sel.any():
+            continue
+        m = m1 + 1
+        b = col[sel] // n_steps
+        k = col[sel] % n_steps
+        bs.append(b)
+        rs.append(row[sel] - r0)
+        ks.append(k)
+        ds.append(np.maximum(m - k, 1))
+        cs.append(val[sel])
+    if not bs:
+        return KernelTerms.empty()
+    cat = [np.concatenate(x).astype(np.int64) for x in (bs, rs, ks, ds)]
+    return KernelTerms(*cat, np.concatenate(cs))
+
+
+def _sorted(t: KernelTerms) -> KernelTerms:
+    if len(t) == 0:
+        return t
+    o = np.lexsort((t.d, t.k, t.row, t.b))
+    return t.select(o)
+
+
+def step_gains(network: Network, state: OperationalState, candidates: Sequence[str],
+               targets: Sequence[str], *, control_step_s: float | None = None,
+               tau_s: float | None = None, quality: Quality | None = None,
+               acting_alone: bool = True, prune: float = DEFAULT_PRUNE) -> np.ndarray:
+    """(C, n_targets, n_steps) gains of a constant unit injection at each candidate node, one
+    column per candidate (cheap: no injection-step index). ``acting_alone`` treats candidates
+    as FLOWPACED (additive, no masking of one another: thesis 3.4.1.1 superposition)."""
+    dt = float(control_step_s or state.control_step_s)
+    horizon = state.record.times[-1] + state.record.durations[-1]
+    n_steps = int(np.floor(horizon / dt + 1e-9))
+    ids = tuple(str(c) for c in candidates)
+    tps = tuple("FLOWPACED" if acting_alone else "SETPOINT" for _ in ids)
+    q = quality if quality is not None else state.quality
+    tau, ratio = _choose_tau(dt, tau_s)
+    tr = link_transport(network, state, tau, n_steps * dt, q)
+    _, _, tank_kb = reaction_coefficients(network, q)
+    masked = masking_nodes(network, ids, q)
+    rows = np.array([network.node_index(t) for t in targets], dtype=np.int64)
+
+    def col_of(b: np.ndarray, k: np.ndarray) -> np.ndarray:
+        return b
+
+    samples = propagate(network, tr, ids, tps, masked, tank_kb, n_cols=len(ids), col_of=col_of,
+                        dt=dt, sample_every=ratio, rows=rows, prune=prune)
+    g = np.zeros((len(ids), len(rows), len(samples)))
+    for m, (row, col, val) in enumerate(samples):
+        np.add.at(g[:, :, m], (col, row), val)
+    # a candidate that is a target node itself sees its own injection fully
+    for c, cid in enumerate(ids):
+        for n, tid in enumerate(targets):
+            if cid == str(tid):
+                g[c, n, :] += 1.0
+    return g
+
+
