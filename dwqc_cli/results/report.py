@@ -118,21 +118,26 @@ def _share_class(v: Any) -> str:
     return "good" if v >= 0.99 else ("warn" if v >= 0.9 else "bad")
 
 
-def _table(head: Sequence[str], rows: Iterable[Sequence[Any]],
-           classes: Sequence[str | None] | None = None) -> str:
+class Share(float):
+    """A 0..1 share: its table cell is coloured (>= 0.99 good, >= 0.9 warning, else bad)."""
+
+
+def _table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
     out = ["<table><thead><tr>", *(f"<th>{_e(h)}</th>" for h in head), "</tr></thead><tbody>"]
     for row in rows:
         out.append("<tr>")
-        for j, cell in enumerate(row):
-            cls = ""
-            if classes and j < len(classes) and classes[j] == "share":
-                cls = _share_class(cell)
+        for cell in row:
+            cls = _share_class(cell) if isinstance(cell, Share) else ""
             out.append(f'<td class="{cls}">' if cls else "<td>")
-            out.append(_e(_fmt(cell)))
+            out.append(_e(_fmt(float(cell) if isinstance(cell, Share) else cell)))
             out.append("</td>")
         out.append("</tr>")
     out.append("</tbody></table>")
     return "".join(out)
+
+
+def _share(v: Any) -> Any:
+    return Share(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
 
 
 def _figure(name: str, data: bytes | None, caption: str) -> str:
@@ -186,21 +191,21 @@ def _kpi_tables(run: RunData) -> str:
     for n in run.monitored:
         c = (k.get("chlorine_mg_L") or {}).get(n, {})
         lo, hi = run.band[n]
-        rows.append([n, f"{lo:g}–{hi:g}", (k.get("in_band_fraction") or {}).get(n),
+        rows.append([n, f"{lo:g}–{hi:g}", _share((k.get("in_band_fraction") or {}).get(n)),
                      (k.get("below_band_fraction") or {}).get(n),
                      (k.get("above_band_fraction") or {}).get(n),
                      c.get("min"), c.get("mean"), c.get("max")])
     per_node = _table(["monitored node", "band mg/L", "in band", "below", "above", "min mg/L",
-                       "mean mg/L", "max mg/L"], rows,
-                      [None, None, "share", None, None, None, None, None])
+                       "mean mg/L", "max mg/L"], rows)
     overall = _table(["KPI", "value"], [
-        ["in band, all monitored nodes", k.get("in_band_fraction_overall")],
-        [f"in tightened band (±{run.safety_zone:g} mg/L)", k.get("tightened_band_fraction_overall")],
+        ["in band, all monitored nodes", _share(k.get("in_band_fraction_overall"))],
+        [f"in tightened band (±{run.safety_zone:g} mg/L)",
+         _share(k.get("tightened_band_fraction_overall"))],
         ["steps in evaluation window", k.get("steps_in_window")],
         ["chlorine injected (kg)", k.get("chlorine_injected_kg")],
         ["largest injection step (mg/L)", k.get("max_injection_step_mg_L")],
         ["EPANET warnings", k.get("plant_warnings")],
-    ], [None, "share"])
+    ])
     per_booster = ""
     kg = k.get("chlorine_injected_kg_per_booster") or {}
     if kg:
@@ -274,15 +279,15 @@ def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
         sw = sum(len(v) for key, v in event_tables(k).items() if "switch" in key)
         rows.append([lab, r.scenario.get("name"), _controller_text(r.scenario),
                      ", ".join(f.id for f in r.faults) or "none",
-                     k.get("in_band_fraction_overall"), k.get("tightened_band_fraction_overall"),
+                     _share(k.get("in_band_fraction_overall")),
+                     _share(k.get("tightened_band_fraction_overall")),
                      min(mins) if mins else None, k.get("chlorine_injected_kg"),
                      k.get("max_injection_step_mg_L"), s.get("median_ms"), s.get("p95_ms"),
                      s.get("infeasible_steps"), sw,
                      (r.manifest or {}).get("wall_s")])
     table = _table(["run", "scenario", "controller", "faults", "in band", "in tightened band",
                     "min mg/L", "injected kg", "max step mg/L", "solver median ms", "solver p95 ms",
-                    "infeasible steps", "switching events", "wall s"], rows,
-                   [None, None, None, None, "share", "share"])
+                    "infeasible steps", "switching events", "wall s"], rows)
     parts = ['<section id="comparison"><h2>Comparison</h2>', table,
              _figure("compare-in-band", plots.compare_in_band(runs, labels),
                      "In-band share per monitored node, one bar per run"),

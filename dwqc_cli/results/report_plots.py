@@ -241,6 +241,9 @@ def booster_values(run: RunData) -> bytes | None:
     for k, b in enumerate(inj.ids):
         ax.step(inj.t_h, inj.values[:, k], where="post", lw=1.1, color=COLORS[k % len(COLORS)],
                 label=f"booster {b}")
+    finite = inj.values[np.isfinite(inj.values)]
+    top = float(finite.max()) if finite.size else 1.0
+    ax.set_ylim(min(0.0, float(finite.min()) if finite.size else 0.0), max(top * 1.15, 1e-3))
     ax.set_xlabel("time (h)")
     ax.set_ylabel("injection (mg/L; MASS: mg/min)")
     ax.set_title("booster values")
@@ -321,12 +324,17 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
     if not common:
         return None
     fig, axes = _grid(len(common))
+    window = runs[0].kpis.get("evaluation_window_h") or [0.0, runs[0].duration_h]
     for j, (ax, node) in enumerate(zip(axes, common)):
         lo, hi = runs[0].band[node]
         ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.12, lw=0)
+        seen = []
         for k, (r, lab) in enumerate(zip(runs, labels)):
-            ax.plot(r.chlorine.t_h, r.chlorine.column(node), lw=1.0, color=COLORS[k % len(COLORS)],
-                    label=lab if j == 0 else None)
+            y = r.chlorine.column(node)
+            t = r.chlorine.t_h
+            seen.append(y[(t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)])
+            ax.plot(t, y, lw=1.0, color=COLORS[k % len(COLORS)], label=lab if j == 0 else None)
+        ax.set_ylim(*_ylim(lo, hi, np.concatenate(seen)))
         ax.set_title(f"node {node}", fontsize=9)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(4, len(axes)):]:

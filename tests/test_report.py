@@ -1,0 +1,147 @@
+"""The HTML report: built from real (short) closed-loop runs, checked for content and
+self-containment. The browser check is in test_report_browser.py."""
+
+from __future__ import annotations
+
+import base64
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from dwqc_cli import api
+from dwqc_cli.cli import app
+from dwqc_cli.results.report import plot_names, write_report
+from dwqc_cli.results.report_data import load_run
+
+ROOT = Path(__file__).resolve().parent.parent
+IMG = re.compile(r'<img data-plot="([^"]+)" alt="[^"]*" src="data:image/png;base64,([^"]+)"')
+
+
+def short_scenario(tmp: Path, base: str, name: str, hours: int = 12) -> Path:
+    """A scenario extending ``scenarios/<base>.yaml`` over ``hours`` (evaluation 2 h..end)."""
+    p = tmp / f"{name}.yaml"
+    p.write_text(f"extends: {ROOT / 'scenarios' / (base + '.yaml')}\nname: {name}\n"
+                 f"time: {{duration: {hours}h}}\nevaluation: {{start: 2h, end: {hours}h}}\n")
+    return p
+
+
+def add_states(run_dir: Path, soft: bool = True) -> None:
+    """A states.parquet for two zones (zone B disturbed 10-12 h, ω ramping back) plus zones and
+    switching events, as the RFMPC writes them."""
+    kp = json.loads((run_dir / "kpis.json").read_text())
+    t = np.arange(0, 12 * 3600 + 1, 300.0)
+    rows = []
+    for zone in ("A", "B"):
+        for k, ts in enumerate(t):
+            disturbed = zone == "B" and 10 * 3600 <= ts < 12 * 3600
+            omega = 0.0 if disturbed else 1.0
+            if soft and zone == "B" and 12 * 3600 <= ts < 12 * 3600 + 900:
+                omega = (ts - 12 * 3600) / 900
+            rows.append({"time_s": ts, "zone": zone, "state": "disturbed" if disturbed else "normal",
+                         "controller": "fault" if disturbed else "nominal", "omega": omega,
+                         "iterations": 3 + (k % 4)})
+    pd.DataFrame(rows).to_parquet(run_dir / "states.parquet")
+    nodes = kp["band_mg_L"].keys()
+    half = len(list(nodes)) // 2
+    ids = list(nodes)
+    (run_dir / "partition.json").write_text(json.dumps({"zones": {"A": ids[:half], "B": ids[half:]}}))
+    kp["switching_events"] = [{"time_s": 36000.0, "zone": "B", "from": "normal", "to": "disturbed"},
+                              {"time_s": 43200.0, "zone": "B", "from": "disturbed", "to": "normal"}]
+    (run_dir / "kpis.json").write_text(json.dumps(kp))
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory) -> dict[str, Path]:
+    """Two real runs: normal (report written by simulate) and the pipe 17 break."""
+    tmp = tmp_path_factory.mktemp("report_runs")
+    out = {}
+    for base in ("normal", "pipe17_break"):
+        res = api.simulate(short_scenario(tmp, base, base), tmp / "runs" / base)
+        out[base] = res.run_dir
+    return out
+
+
+def images(html: str) -> dict[str, bytes]:
+    return {name: base64.b64decode(b64) for name, b64 in IMG.findall(html)}
+
+
+def test_simulate_writes_a_self_contained_report(runs):
+    html = (runs["pipe17_break"] / "report.html").read_text()
+    imgs = images(html)
+    assert list(imgs) == ["run0-map", "run0-chlorine", "run0-boosters"]
+    for name, data in imgs.items():
+        assert data[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert len(data) > 5000, name
+    # no network: a strict CSP and no external references
+    assert "default-src 'none'" in html
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", html)
+    assert "<script" not in html
+    # the label is the run's name, not the staging directory's
+    assert "<title>dwqc report — pipe17_break</title>" in html
+    assert ".partial-" not in html.split("<main>")[0]
+    kpis = json.loads((runs["pipe17_break"] / "kpis.json").read_text())
+    for node in kpis["in_band_fraction"]:
+        assert f"<td>{node}</td>" in html
+    assert "pipe17" in html and "pipe_break" in html
+    assert f"±{kpis['safety_zone_mg_L']:g} mg/L" in html
+
+
+def test_report_shows_faulted_link_and_band_data(runs):
+    run = load_run(runs["pipe17_break"])
+    assert [f.link for f in run.faulted_links] == ["17"]
+    assert run.safety_zone == pytest.approx(0.03)
+    kpis = json.loads((runs["pipe17_break"] / "kpis.json").read_text())
+    node = next(iter(kpis["chlorine_mg_L"]))
+    t = run.chlorine.t_h
+    win = (t >= 2) & (t <= 12)
+    assert np.nanmin(run.chlorine.column(node)[win]) == pytest.approx(kpis["chlorine_mg_L"][node]["min"])
+    assert run.band[node] == tuple(kpis["band_mg_L"][node])
+    assert run.injection.values.shape == (len(t), 8)
+
+
+def test_states_zones_and_switching_events_are_shown(runs, tmp_path):
+    d = tmp_path / "with_states"
+    shutil.copytree(runs["pipe17_break"], d)
+    add_states(d)
+    out = write_report([d], tmp_path / "r.html")
+    html = out.read_text()
+    assert list(images(html)) == ["run0-map", "run0-chlorine", "run0-boosters", "run0-states"]
+    assert "switching events" in html and "<td>disturbed</td>" in html
+    assert "state changes" in html  # per-zone solver table
+    run = load_run(d)
+    assert run.zones is not None and set(run.zones) == {"A", "B"}
+    assert plot_names([run]) == list(images(html))
+
+
+def test_comparison_of_several_runs(runs, tmp_path):
+    a, b = tmp_path / "soft", tmp_path / "hard"
+    shutil.copytree(runs["normal"], a)
+    shutil.copytree(runs["pipe17_break"], b)
+    add_states(a, soft=True)
+    add_states(b, soft=False)
+    result = CliRunner().invoke(app, ["report", str(a), str(b), str(runs["normal"]),
+                                      "--out", str(tmp_path / "cmp.html")])
+    assert result.exit_code == 0, result.output
+    html = (tmp_path / "cmp.html").read_text()
+    names = list(images(html))
+    assert names[:3] == ["compare-in-band", "compare-chlorine", "compare-omega"]
+    assert {"run0-states", "run1-states", "run2-map"} <= set(names)
+    assert "run2-states" not in names
+    cmp = html.split('<section id="comparison">')[1].split("</section>")[0]
+    for label in ("soft", "hard", "normal"):
+        assert f"<td>{label}</td>" in cmp
+    assert cmp.count("<tr>") == 4  # header + three runs
+
+
+def test_report_errors_are_one_line(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["report", str(tmp_path), "--out", str(tmp_path / "x.html")])
+    assert r.exit_code == 2
+    assert "not a dwqc run directory" in r.output and "fix:" in r.output
+    assert not (tmp_path / "x.html").exists()
