@@ -21,9 +21,14 @@ Public API (stable names; identification and MPC build on them)::
     pipe_transit(network, state, link, tau_s) -> (times_s, transit_s)
 """
 
+from dwqc_cli.partition.core import (NodeToNode, PartitionResult, node_to_node, partition,
+                                     pipe_transit, select_boosters)
 from dwqc_cli.partition.kernel import (KernelTerms, PathKernel, booster_specs, masking_nodes,
                                        path_kernel, step_gains)
 from dwqc_cli.partition.transport import Transport, decay_rates, link_transport
+from dwqc_cli.partition.zones import StatePartition, Thresholds
 
-__all__ = ["KernelTerms", "PathKernel", "Transport", "booster_specs", "decay_rates",
-           "link_transport", "masking_nodes", "path_kernel", "step_gains"]
+__all__ = ["KernelTerms", "NodeToNode", "PartitionResult", "PathKernel", "StatePartition",
+           "Thresholds", "Transport", "booster_specs", "decay_rates", "link_transport",
+           "masking_nodes", "node_to_node", "partition", "path_kernel", "pipe_transit",
+           "select_boosters", "step_gains"]
