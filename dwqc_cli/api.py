@@ -194,3 +194,23 @@ def batch(files: "list[str | Path]", out: str | Path = "runs/batch", *,
                "scheduler": scheduler, "report": report}
     return run_batch(specs, out, workers=workers, scheduler=scheduler, report=report,
                      progress=progress, options=options)
+
+
+def partition(path: str | Path | LoadedScenario, *, select_boosters: int | None = None,
+              thresholds=None):
+    """Flow-path analysis and partition of every operational state of a scenario
+    (:class:`dwqc_cli.partition.PartitionResult`). ``select_boosters`` K also proposes K booster
+    locations (greedy coverage); a scenario without boosters is then partitioned with them."""
+    from dataclasses import replace as _replace
+
+    from dwqc_cli.partition import Thresholds, select_boosters as _select
+    from dwqc_cli.partition import partition as _partition
+    loaded = path if isinstance(path, LoadedScenario) else load_scenario(path)
+    net = read_network(loaded.scenario.network)
+    th = thresholds or Thresholds()
+    proposed: list[str] = []
+    if select_boosters:
+        proposed = _select(loaded, select_boosters, net, thresholds=th)
+    boosters = proposed if (proposed and not loaded.scenario.boosters) else None
+    result = _partition(loaded, net, thresholds=th, boosters=boosters)
+    return _replace(result, proposed_boosters=proposed) if proposed else result

@@ -1,13 +1,86 @@
-"""`dwqc partition` — not built yet (see the project's issues)."""
+"""`dwqc partition --scenario FILE` — flow-path analysis and partitioning per operational state."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import typer
+from rich.table import Table
 
-from dwqc_cli.cli._app import app, not_built
+from dwqc_cli.cli._app import app, console, err_console, guarded
+
+DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
 
-@app.command("partition", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def partition(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    not_built("partition")
+def state_table(sp) -> Table:
+    title = f"state [bold]{sp.name}[/]" + (f" — faults {', '.join(sp.active_faults)}"
+                                           if sp.active_faults else " — no faults")
+    t = Table(title=title)
+    t.add_column("booster")
+    t.add_column("controls")
+    t.add_column("delay (min)", justify="right")
+    t.add_column("impact", justify="right")
+    t.add_column("zone state")
+    for b, nodes in sp.controls.items():
+        if nodes:
+            d = [sp.delay_min[b][n] for n in nodes if n in sp.delay_min[b]]
+            im = [sp.impact[b][n] for n in nodes if n in sp.impact[b]]
+            drange = f"{min(x[0] for x in d):g}-{max(x[1] for x in d):g}" if d else "-"
+            irange = f"{min(x[0] for x in im):.3f}-{max(x[1] for x in im):.3f}" if im else "-"
+        else:
+            drange = irange = "-"
+        zs = sp.zone_state.get(b, "")
+        style = {"normal": "green", "disturbed": "yellow", "emergency": "bold red"}.get(zs, "")
+        t.add_row(b, ", ".join(nodes) or "[dim]none[/]", drange, irange,
+                  f"[{style}]{zs}[/]" if style else zs)
+    crit = ", ".join(f"{c['link']} (for {', '.join(c['boosters'])}"
+                     + (", faulted)" if c.get("faulted") else ")") for c in sp.critical_pipes)
+    t.caption = (f"uncontrolled: {', '.join(sp.uncontrolled) or 'none'} · critical pipes: "
+                 f"{crit or 'none'} · regions: "
+                 + "; ".join("{" + ", ".join(r) + "}" for r in sp.regions))
+    return t
+
+
+@app.command("partition")
+@guarded
+def partition(
+    scenario: Path = typer.Option(DEFAULT_SCENARIO, "--scenario", "-s", help="Scenario YAML."),
+    as_json: bool = typer.Option(False, "--json", help="Print the partition as JSON."),
+    out: Path | None = typer.Option(None, "--out", "-o",
+                                    help="Write partition.json and network maps (PNG, SVG) here."),
+    select: int | None = typer.Option(None, "--select-boosters", min=1,
+                                      help="Propose K booster locations (greedy coverage)."),
+) -> None:
+    """Which booster controls which monitored node, with delays and impacts, for every
+    operational state the scenario implies (normal, each fault, overlapping faults)."""
+    from dwqc_cli import api
+    result = api.partition(scenario, select_boosters=select)
+    data = result.to_json()
+    if out is not None:
+        from dwqc_cli.partition.plot import write_maps
+        from dwqc_cli.partition.zones import faulted_links
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "partition.json").write_text(json.dumps(data, indent=2) + "\n")
+        by_name = {s.name: s for s in result.states}
+        from dwqc_cli.hydraulics import operational_states
+        lost = {st.name: faulted_links(st) for st in operational_states(
+            api.load(scenario).scenario, result.network)}
+        write_maps(result.network, [s for s in result.states if not s.error],
+                   lambda sp: lost.get(sp.name, set()), out)
+        del by_name
+    if as_json:
+        typer.echo(json.dumps(data, indent=2))
+        return
+    if result.proposed_boosters:
+        console.print(f"proposed boosters: [bold]{', '.join(result.proposed_boosters)}[/]")
+    for sp in result.states:
+        if sp.error:
+            err_console.print(f"[bold red]state {sp.name}:[/] {sp.error}", highlight=False,
+                              soft_wrap=True)
+            continue
+        console.print(state_table(sp))
+        for w in sp.warnings[:3]:
+            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+    if out is not None:
+        console.print(f"partition written to {out}", highlight=False)

@@ -148,8 +148,12 @@ def critical_links(network: Network, boosters: list[str], normal_zones: dict[str
     simple = nx.Graph(g)
     # bridges of the multigraph: bridges of the simple graph that are single edges
     out: dict[str, dict] = {}
+    fed = set()
+    for comp in nx.connected_components(simple):
+        if comp & sources:
+            fed |= comp
     for a, b in nx.bridges(simple):
-        if g.number_of_edges(a, b) > 1:
+        if g.number_of_edges(a, b) > 1 or a not in fed:
             continue
         j = next(iter(g[a][b]))
         h = simple.copy()
