@@ -250,7 +250,19 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
         lev_s = np.clip(np.round(s_t[em][mass] / tau).astype(np.int64), 0, n_lev)
         q_out = sumout[lev_s, s_node[em][mass]] * ff * LITRES_PER_VOLUME[network.si] * 60.0
         w_em[mass] = np.where(q_out > 0, w_em[mass] / np.maximum(q_out, 1e-300), 0.0)
-    emis = (j_e[em], e[em], col_of(bpos[s_node[em]], np.maximum(k_em, 0)), w_em)
+    # a sample at t_j is the mean of what arrived over (t_j - tau, t_j] (as EPANET reports the
+    # mix of its last quality step): split the emission between the step holding s and the one
+    # before by the part of (s - tau, s] in each
+    s_em = s_t[em]
+    t_k = (k_em + 0) * dt
+    frac_in = np.clip((s_em - t_k) / tau, 0.0, 1.0)
+    bb = bpos[s_node[em]]
+    je, ee = j_e[em], e[em]
+    emis = (np.concatenate([je, je]), np.concatenate([ee, ee]),
+            np.concatenate([col_of(bb, np.maximum(k_em, 0)), col_of(bb, np.maximum(k_em - 1, 0))]),
+            np.concatenate([w_em * frac_in, w_em * (1 - frac_in)]))
+    keep_e = emis[3] > 0
+    emis = tuple(x[keep_e] for x in emis)
     # interpolated edges from what the source node held (plain nodes, tanks, FLOWPACED/MASS inflow)
     it = (r == 0) | (r == 2) | (r == 3)
     f = s_t[it] / tau
