@@ -18,6 +18,8 @@ from __future__ import annotations
 import json
 import logging
 import os
+import re
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -94,11 +96,28 @@ def _plan_json(specs: Sequence[RunSpec], options: dict[str, Any]) -> str:
                       indent=1, default=str) + "\n"
 
 
+def _probe(address: str) -> None:
+    """Fail at once (not after the client's timeout) when nothing listens at a tcp address."""
+    m = re.fullmatch(r"(?:tcp://)?\[?([^\]/]+?)\]?:(\d+)/?", address.strip())
+    if not m:
+        if address.startswith(("tls://", "ucx://", "inproc://", "ws://", "wss://")):
+            return
+        raise BatchError(f"--scheduler '{address}': expected tcp://host:port",
+                         fix="e.g. --scheduler tcp://127.0.0.1:8786")
+    try:
+        socket.create_connection((m.group(1), int(m.group(2))), timeout=5).close()
+    except OSError as exc:
+        raise BatchError(f"cannot reach the Dask scheduler at {address}: {exc.strerror or exc}",
+                         fix="start one with 'dask scheduler' and check the address "
+                             "(tcp://host:8786)") from None
+
+
 def _client(workers: int, scheduler: str | None):
     """(client, cluster or None). Raises BatchError when the scheduler is unreachable."""
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
+        _probe(scheduler)
         try:
             return Client(scheduler, timeout="15s", set_as_default=False), None
         except (OSError, TimeoutError) as exc:

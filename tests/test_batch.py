@@ -1,0 +1,117 @@
+"""Batch planning (grid, Monte-Carlo, hashes) and a real 2 x 2 batch on a 2-process LocalCluster."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from dwqc_cli import api
+from dwqc_cli.batch import MC_DEFAULTS, BatchError, expand, mc_seed, parse_grid
+from dwqc_cli.errors import ScenarioError
+
+ROOT = Path(__file__).resolve().parent.parent
+NORMAL = str(ROOT / "scenarios" / "normal.yaml")
+PIPE17 = str(ROOT / "scenarios" / "pipe17_break.yaml")
+SHORT = ["time.duration=12h", "evaluation.end=12h"]  # 12 h runs keep the suite fast
+
+
+def test_parse_grid_reads_yaml_values():
+    axes = parse_grid(["controller.safety_zone=0.02,0.03", "time.duration=6h,12h",
+                       "outputs.csv=true", "boosters.0.u_max=1"])
+    assert [a.key for a in axes] == ["controller.safety_zone", "time.duration", "outputs.csv",
+                                     "boosters.0.u_max"]
+    assert axes[0].values == (0.02, 0.03)
+    assert axes[1].values == ("6h", "12h")
+    assert axes[2].values == (True,)
+    assert axes[3].values == (1,)
+
+
+@pytest.mark.parametrize("bad, words", [
+    ("controller.safety_zone", "expected key=v1,v2"),
+    ("=1,2", "expected key=v1,v2"),
+    ("a..b=1", "not a dotted scenario path"),
+    ("time.duration=6h,", "empty value"),
+])
+def test_parse_grid_errors_are_one_line(bad, words):
+    with pytest.raises(BatchError) as exc:
+        parse_grid([bad])
+    assert words in str(exc.value) and "fix:" in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_expand_grid_times_monte_carlo():
+    specs = expand([NORMAL, PIPE17], parse_grid(SHORT + ["band.low=0.2,0.22"]),
+                   monte_carlo=3, seed=7)
+    assert len(specs) == 2 * 2 * 3
+    assert len({s.run_id for s in specs}) == len(specs)
+    assert len({s.input_hash for s in specs}) == len(specs)
+    # common random numbers: sample i has the same seed in every scenario and grid point
+    seeds = {(s.mc_index, s.seed) for s in specs}
+    assert seeds == {(i, mc_seed(7, i)) for i in range(3)}
+    assert len({mc_seed(7, i) for i in range(3)}) == 3
+    s = specs[0].loaded().scenario
+    assert s.time.duration == 12 * 3600 and s.band.low == 0.2
+    # normal.yaml has no uncertainty section: the documented defaults apply
+    assert (s.uncertainty.demand, s.uncertainty.bulk, s.uncertainty.wall) == \
+        (MC_DEFAULTS["demand"], MC_DEFAULTS["bulk"], MC_DEFAULTS["wall"])
+    assert s.uncertainty.seed == specs[0].seed
+    # without Monte-Carlo the scenario's uncertainty is untouched
+    plain = expand([NORMAL], parse_grid(SHORT))
+    assert len(plain) == 1 and plain[0].seed is None
+    assert not plain[0].loaded().scenario.uncertainty.active
+
+
+def test_input_hash_is_content_based():
+    a = expand([NORMAL], parse_grid(SHORT), monte_carlo=2, seed=1)
+    b = expand([NORMAL], parse_grid(SHORT), monte_carlo=2, seed=1)
+    c = expand([NORMAL], parse_grid(SHORT), monte_carlo=2, seed=2)
+    assert [s.input_hash for s in a] == [s.input_hash for s in b]
+    assert {s.input_hash for s in a}.isdisjoint(s.input_hash for s in c)
+    # the same run twice on the command line is one run
+    assert len(expand([NORMAL, NORMAL], parse_grid(SHORT))) == 1
+
+
+def test_bad_grid_key_fails_before_running(tmp_path):
+    with pytest.raises(ScenarioError) as exc:
+        api.batch([NORMAL], tmp_path, grid=["controller.safty_zone=0.02"])
+    msg = str(exc.value)
+    assert "normal.yaml" in msg and "safty_zone" in msg and "unknown key" in msg
+    with pytest.raises(BatchError, match="no index 99"):
+        expand([NORMAL], parse_grid(["boosters.99.u_max=1"]))
+    assert not (tmp_path / "summary.parquet").exists()
+
+
+def test_batch_2_scenarios_x_2_samples_on_2_workers(tmp_path):
+    """The issue's batch, shortened to 12 h: 4 rows, KPIs equal to each run's kpis.json, one
+    failed run recorded without stopping the batch."""
+    out = tmp_path / "batch"
+    seen = []
+    res = api.batch([NORMAL, PIPE17], out, grid=SHORT, monte_carlo=2, seed=0, workers=2,
+                    report=False, progress=lambda d, t, r: seen.append((d, t, r)))
+    assert (res.total, res.ran, res.skipped, res.failed) == (4, 4, 0, 0)
+    df = pd.read_parquet(out / "summary.parquet")
+    assert len(df) == 4 and list(df["status"]) == ["ok"] * 4
+    assert list(df["scenario"]) == ["normal", "normal", "pipe17_break", "pipe17_break"]
+    assert list(df["mc_index"]) == [0, 1, 0, 1]
+    assert list(df["param.time.duration"]) == ["12h"] * 4
+    for _, row in df.iterrows():
+        kpis = json.loads((Path(row["run_dir"]) / "kpis.json").read_text())
+        assert row["in_band_fraction_overall"] == pytest.approx(kpis["in_band_fraction_overall"])
+        assert row["chlorine_injected_kg"] == pytest.approx(kpis["chlorine_injected_kg"])
+        assert (Path(row["run_dir"]) / "manifest.json").is_file()
+        assert row["wall_s"] > 0
+        resolved = (Path(row["run_dir"]) / "scenario.resolved.yaml").read_text()
+        assert f"seed: {row['seed']}" in resolved
+    # different samples are different plant realisations
+    assert df["chlorine_injected_kg"].nunique() == 4
+    assert [x[0] for x in seen] == [0, 1, 2, 3, 4] and seen[0][2] is None
+
+    # a run that fails (a monitored node the network lacks) is recorded, the others run
+    res2 = api.batch([NORMAL], tmp_path / "b2", grid=SHORT + ["monitored.0.node=3,9999"],
+                     workers=1, report=False)
+    assert (res2.total, res2.failed) == (2, 1)
+    df2 = res2.summary.set_index("param.monitored.0.node")
+    assert df2.loc[3, "status"] == "ok"
+    assert df2.loc[9999, "status"] == "failed" and "9999" in df2.loc[9999, "error"]
