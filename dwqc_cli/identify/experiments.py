@@ -1,0 +1,145 @@
+"""Experiment design (thesis 3.8) and the parallel EPANET experiment runner.
+
+Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
+
+* **Ladder levels.** A SETPOINT booster is linear only while active (u >= inflow). The
+  booster-to-booster graph of the structure (inflow terms) orders the boosters; each booster gets
+  a band [lo_b, hi_b] whose low level lies above the largest inflow its upstream boosters (at
+  their high levels, priors as gains, plus the uncontrolled sources) can deliver, plus a margin.
+  Boosters fed only by reservoirs/tanks get a low band, their downstream boosters higher ones.
+* **Random binary sequences** between lo_b and hi_b, a new draw every ``hold_steps`` control
+  steps, independent across boosters and experiments (seeded: experiment e uses
+  ``SeedSequence([seed, e])``).
+* **Pass-through blocks.** Boosters with upstream boosters are set to 0 (pass-through, outlet =
+  inflow) in random blocks; then the node's quality *is* its inflow, which identifies the inflow
+  model. Equations whose regressors are not active are excluded from estimation.
+* Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
+  bulk/wall perturbation: ``uncertainty.seed + 1000 + e``).
+
+Experiments are independent EPANET runs; :func:`run_experiments` spreads them over processes.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import multiprocessing as mp
+import numpy as np
+
+from dwqc_cli.config.models import Scenario
+
+
+@dataclass(frozen=True)
+class Design:
+    """Excitation design of one operational state. Levels in mg/L (doses for FLOWPACED)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    passes: np.ndarray           # (B,) bool: booster gets pass-through blocks
+    hold_steps: int = 1
+    pass_prob: float = 0.3
+    pass_block_steps: int = 24
+
+    def to_dict(self) -> dict:
+        return {"lo_mg_L": [round(float(x), 6) for x in self.lo],
+                "hi_mg_L": [round(float(x), 6) for x in self.hi],
+                "pass_through": [bool(x) for x in self.passes], "hold_steps": self.hold_steps,
+                "pass_prob": self.pass_prob, "pass_block_steps": self.pass_block_steps}
+
+
+def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_steps: int,
+                  source_max: float, *, amplitude: float = 0.15, margin: float = 0.03,
+                  base_low: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(lo, hi, has_upstream) per booster from the inflow structure (k, row, b, d, prior).
+
+    The maximum inflow of booster r is bounded by max_k sum_b prior(k, r, b) * hi_b +
+    (1 - sum prior) * source_max; r's low level sits ``margin`` above it."""
+    B = len(scenario.boosters)
+    umin = np.array([b.u_min for b in scenario.boosters])
+    umax = np.array([b.u_max for b in scenario.boosters])
+    sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
+    k, row, b, _d, prior = inflow_terms
+    gain = np.zeros((n_steps, B, B))   # gain[k, row, b]
+    np.add.at(gain, (k, row, b), prior)
+    up = (gain.max(axis=0) > 0.02)
+    np.fill_diagonal(up, False)
+    lo0 = max(source_max + margin, 0.0) if base_low is None else base_low
+    lo = np.where(sp_mask, np.maximum(umin, lo0), umin)
+    hi = np.minimum(lo + amplitude, umax)
+    # relax to a fixed point in topological-ish order (cycles just saturate at u_max)
+    for _ in range(B + 1):
+        changed = False
+        for r in range(B):
+            if not sp_mask[r] or not up[r].any():
+                continue
+            g = gain[:, r, :].copy()
+            g[:, r] = 0.0
+            tot = np.clip(g.sum(axis=1), 0, 1)
+            peak = float(np.max(g @ hi + (1 - tot) * source_max))
+            new_lo = min(max(peak + margin, umin[r]), umax[r] - amplitude / 2)
+            if new_lo > lo[r] + 1e-9:
+                lo[r] = new_lo
+                hi[r] = min(new_lo + amplitude, umax[r])
+                changed = True
+        if not changed:
+            break
+    nonsp = ~sp_mask
+    lo[nonsp], hi[nonsp] = umin[nonsp], np.minimum(umin[nonsp] + amplitude, umax[nonsp])
+    return lo, hi, up.any(axis=1) & sp_mask
+
+
+def make_inputs(design: Design, n_steps: int, seed: int, e: int) -> np.ndarray:
+    """Input sequence (n_steps, B) of experiment ``e`` (deterministic for (seed, e))."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(e)]))
+    B = design.lo.size
+    n_draw = -(-n_steps // design.hold_steps)
+    bits = rng.integers(0, 2, size=(n_draw, B)).astype(float)
+    u = design.lo + bits * (design.hi - design.lo)
+    u = np.repeat(u, design.hold_steps, axis=0)[:n_steps]
+    nb = -(-n_steps // design.pass_block_steps)
+    blocks = rng.random((nb, B)) < design.pass_prob
+    blocks &= design.passes[None, :]
+    pas = np.repeat(blocks, design.pass_block_steps, axis=0)[:n_steps]
+    u[pas] = 0.0
+    return u
+
+
+@dataclass(frozen=True)
+class ExperimentResult:
+    """One EPANET experiment: inputs (K, B), node quality (K+1, n_nodes) at control times."""
+
+    u: np.ndarray
+    quality: np.ndarray
+    warnings: int
+
+
+def _run_one(args: tuple) -> ExperimentResult:
+    scenario, net, u = args
+    from dwqc_cli.plant import EpanetPlant
+    with EpanetPlant(scenario, net, drive_boosters=True, record_warnings=True) as plant:
+        m = plant.reset()
+        q = np.empty((u.shape[0] + 1, net.n_nodes))
+        q[0] = m.node_quality
+        for k in range(u.shape[0]):
+            q[k + 1] = plant.step(u[k]).node_quality
+        nw = len(plant.warnings)
+    return ExperimentResult(u=u, quality=q, warnings=nw)
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def run_experiments(scenarios: list[Scenario], net, inputs: list[np.ndarray],
+                    workers: int | None = None) -> list[ExperimentResult]:
+    """Run experiment i with ``scenarios[i]`` and ``inputs[i]``, in parallel over ``workers``
+    processes (fork), results in input order."""
+    jobs = list(zip(scenarios, [net] * len(inputs), inputs))
+    workers = default_workers() if workers is None else workers
+    if workers <= 1 or len(jobs) <= 1:
+        return [_run_one(j) for j in jobs]
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+        return list(ex.map(_run_one, jobs, chunksize=max(1, len(jobs) // (4 * workers))))

@@ -1,0 +1,376 @@
+"""Identification of one operational state, and of every state of a scenario.
+
+    identify_state(scenario, network, state, settings)  -> StateResult (model + diagnostics)
+    identify_scenario(loaded, network, settings)        -> list[StateResult]
+
+Steps per state: structure (partition path kernel; fallback: own tracking) -> excitation design
+(ladder levels, pass-through blocks) -> E estimation experiments + 1 validation experiment (fresh
+seed, same design) run in parallel through the plant adapter -> estimation of output rows and of
+SETPOINT-booster inflow rows (:mod:`.estimate`) -> :class:`StateModel` -> validation with the
+model's max terms (outlet = max(u, predicted inflow)).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dwqc_cli import __version__
+from dwqc_cli.config.models import PLANT_FAULTS, Scenario
+from dwqc_cli.identify.estimate import estimate
+from dwqc_cli.identify.experiments import (Design, default_workers, ladder_levels, make_inputs,
+                                           run_experiments)
+from dwqc_cli.identify.model import StateModel, Terms
+from dwqc_cli.identify.structure import Structure, tracking_structure
+from dwqc_cli.plant import Network, epanet_version, simulate_hydraulics
+
+
+@dataclass(frozen=True)
+class Settings:
+    """Identification settings (all part of the artifact cache key).
+
+    ``n_experiments`` estimation experiments per state; ``seed`` drives every random draw
+    (validation uses the same design with seed stream 'validation'); ``horizon_s`` is added to
+    the scenario duration (the MPC's prediction horizon) so models cover the run plus Hp;
+    ``structure``: 'kernel' (partition path kernel) or 'tracking' (own fallback);
+    ``prune``: prior coefficients below it are not estimated (they fall into the free response);
+    ``uncertainty``: run each experiment under its own draw of the scenario's uncertainty."""
+
+    n_experiments: int = 24
+    seed: int = 0
+    horizon_s: float | None = None
+    structure: str = "kernel"
+    prune: float = 5e-3
+    widen: int = 1
+    amplitude_mg_L: float = 0.15
+    margin_mg_L: float = 0.03
+    pass_prob: float = 0.3
+    pass_block_steps: int = 24
+    hold_steps: int = 1
+    ridge: float = 1e-3
+    residual_margin_mg_L: float = 1e-3
+    uncertainty: bool = False
+    workers: int | None = None
+
+    def key(self) -> dict:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "workers"}
+        return d
+
+
+@dataclass
+class StateResult:
+    model: StateModel
+    fit: dict
+    timings: dict
+    validation: dict = field(default_factory=dict)    # arrays for plots
+    design: Design | None = None
+
+
+def horizon_of(scenario: Scenario, settings: Settings) -> float:
+    if settings.horizon_s is not None:
+        return float(settings.horizon_s)
+    c = scenario.controller
+    return float(getattr(c, "prediction_horizon", 86400.0))
+
+
+def state_faults(scenario: Scenario) -> list[tuple[str, list]]:
+    """(name, plant faults held on) of every operational state: the partition stage's list when
+    available, else 'normal' plus each plant fault alone."""
+    plant = [f for f in scenario.faults if f.type in PLANT_FAULTS]
+    out = [("normal", [])]
+    try:
+        from dwqc_cli.hydraulics.states import fault_groups
+        groups = fault_groups(plant)
+    except ImportError:  # pragma: no cover - partition stage absent
+        groups = [(f,) for f in plant]
+    for g in groups:
+        out.append(("+".join(sorted(f.id for f in g)) if len(g) > 1 else g[0].id, list(g)))
+    return out
+
+
+def _structure(kind: str, scenario: Scenario, net: Network, faults: list, duration: float,
+               dt: float, K: int, name: str, widen: int | None = None) -> tuple[Structure, float]:
+    t0 = time.perf_counter()
+    bidx = [net.node_index(b) for b in scenario.booster_ids]
+    if kind == "kernel":
+        try:
+            from dwqc_cli.hydraulics import state_hydraulics
+            from dwqc_cli.partition import path_kernel
+        except ImportError:
+            kind = "tracking"
+    if kind == "kernel":
+        st = state_hydraulics(net, faults, duration_s=duration, control_step_s=dt,
+                              scenario=scenario, name=name)
+        pk = path_kernel(net, st, scenario.boosters, scenario.monitored_ids, dt, K)
+        parts = []
+        for kd, t in ((0, pk.terms), (1, pk.inflow)):
+            k = t.out_step
+            ok = (k < K) & (k >= 1)
+            parts.append((k[ok], t.row[ok], t.b[ok], t.d[ok], t.coef[ok],
+                          np.full(ok.sum(), kd)))
+        k, row, b, d, c, kd = (np.concatenate(x) for x in zip(*parts))
+        key = np.stack([kd, row, k, b, d], axis=1)
+        uniq, inv = np.unique(key, axis=0, return_inverse=True)
+        prior = np.zeros(len(uniq))
+        np.add.at(prior, inv.ravel(), c)
+        s = Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
+                      kind=uniq[:, 0], source="partition.path_kernel")
+        widen = 1 if widen is None else widen
+    else:
+        held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
+        hyd = simulate_hydraulics(net.path, held, duration_s=duration, control_step_s=dt,
+                                  scenario=scenario, network=net, hold=False)
+        s = tracking_structure(net, hyd, booster_nodes=bidx,
+                               setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
+                               monitored_nodes=[net.node_index(m) for m in scenario.monitored_ids],
+                               control_step_s=dt, n_steps=K)
+        widen = 0 if widen is None else widen
+    return _widen(s, widen, K), time.perf_counter() - t0
+
+
+def _widen(s: Structure, widen: int, K: int) -> Structure:
+    """Add, for every term, the same injection step arriving ``widen`` samples earlier/later
+    (prior 0): EPANET's arrival may fall a sample either side of the tracked one."""
+    if widen <= 0 or len(s.k) == 0:
+        return s
+    sh = np.arange(-widen, widen + 1)
+    n0 = s.k.size
+    k = np.tile(s.k, sh.size) + np.repeat(sh, n0)
+    d = np.tile(s.d, sh.size) + np.repeat(sh, n0)
+    row, b, kd = (np.tile(x, sh.size) for x in (s.row, s.b, s.kind))
+    c = np.concatenate([s.prior * (1.0 if x == 0 else 0.0) for x in sh])
+    ok = (k >= 1) & (k < K) & (d >= 1)
+    key = np.stack([kd[ok], row[ok], k[ok], b[ok], d[ok]], axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    prior = np.zeros(len(uniq))
+    np.add.at(prior, inv.ravel(), c[ok])
+    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
+                     kind=uniq[:, 0], source=s.source)
+
+
+def _source_max(scenario: Scenario, net: Network) -> float:
+    vals = [float(net.initial_quality[i]) for i, t in enumerate(net.node_types)
+            if t in ("reservoir", "tank")]
+    vals += [v[1] for n, v in net.sources.items() if n not in scenario.booster_ids]
+    if scenario.quality is not None:
+        vals += [s.value for s in scenario.quality.sources]
+    return max(vals) if vals else 0.0
+
+
+def _prune(s: Structure, thr: float) -> Structure:
+    # keep every term of a (kind, row, k, b) whose total prior reaches thr (the widened
+    # neighbours carry prior 0 and stay with their kernel term)
+    key = ((s.kind * 10_000_000 + s.row) * 100_000 + s.k) * 1000 + s.b
+    _u, inv = np.unique(key, return_inverse=True)
+    tot = np.bincount(inv.ravel(), weights=s.prior)
+    near = np.zeros(len(s.k), bool)
+    # a widened term survives when its own-injection kernel term does
+    key2 = ((s.kind * 10_000_000 + s.row) * 100_000 + (s.k - s.d)) * 1000 + s.b
+    strong = s.prior >= thr
+    near = np.isin(key2, key2[strong])
+    m = near & (s.d >= 1) & (tot[inv.ravel()] > 0)
+    m = (s.prior >= thr) & (s.d >= 1)
+    return Structure(s.k[m], s.row[m], s.b[m], s.d[m], s.prior[m], s.kind[m], s.source)
+
+
+def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
+                   settings: Settings) -> StateResult:
+    """Identify the model of one operational state (faults held on from t = 0)."""
+    tt: dict[str, float] = {}
+    t_start = time.perf_counter()
+    dt = float(scenario.time.control_step)
+    run = float(scenario.time.duration if scenario.time.duration is not None else net.duration_s)
+    K = int(round((run + horizon_of(scenario, settings)) / dt))
+    duration = K * dt
+    B, N = len(scenario.boosters), len(scenario.monitored)
+    structure, tt["structure_s"] = _structure(settings.structure, scenario, net, faults,
+                                              duration, dt, K, name, 0)
+    structure = _widen(_prune(structure, settings.prune), settings.widen, K)
+    outs, infl = structure.select(0), structure.select(1)
+    lo, hi, passes = ladder_levels(scenario, (infl.k, infl.row, infl.b, infl.d, infl.prior), K,
+                                   _source_max(scenario, net), amplitude=settings.amplitude_mg_L,
+                                   margin=settings.margin_mg_L)
+    design = Design(lo=lo, hi=hi, passes=passes, hold_steps=settings.hold_steps,
+                    pass_prob=settings.pass_prob, pass_block_steps=settings.pass_block_steps)
+    E = settings.n_experiments
+    inputs = [make_inputs(design, K, settings.seed, e) for e in range(E)]
+    inputs.append(make_inputs(design, K, settings.seed, 1_000_003))   # validation: fresh seed
+    held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
+    base = scenario.model_copy(update={
+        "time": scenario.time.model_copy(update={"duration": duration}), "faults": held})
+    scs = []
+    for e in range(E + 1):
+        unc = base.uncertainty
+        if settings.uncertainty and unc.active:
+            unc = unc.model_copy(update={"seed": int(unc.seed) + 1000 + e})
+        elif not settings.uncertainty:
+            unc = unc.model_copy(update={"demand": 0.0, "bulk": 0.0, "wall": 0.0})
+        scs.append(base.model_copy(update={"uncertainty": unc}))
+    t0 = time.perf_counter()
+    results = run_experiments(scs, net, inputs, workers=settings.workers)
+    tt["experiments_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    bidx = np.array([net.node_index(b) for b in scenario.booster_ids])
+    midx = np.array([net.node_index(m) for m in scenario.monitored_ids])
+    sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
+    est_res = results[:E]
+    U = np.stack([r.u for r in est_res])                           # (E, K, B)
+    Q = np.stack([r.quality for r in est_res])                     # (E, K+1, n)
+    V = Q[:, 1:, :][:, :, bidx]                                    # outlet over step j
+    X = np.where(sp_mask, V, U)
+    active = np.where(sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
+    Y = Q[:, :K, :][:, :, midx]
+    usable = np.ones_like(Y, dtype=bool)
+    eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X, active, Y, usable,
+                  ridge=settings.ridge, margin=settings.residual_margin_mg_L)
+    # inflow rows: observed at sample k when the booster passed its inflow on over step k-1
+    Yin = Q[:, :K, :][:, :, bidx]
+    usable_in = np.zeros_like(Yin, dtype=bool)
+    usable_in[:, 1:, :] = (V[:, :-1, :] > U[:, :-1, :] + 1e-6) | (U[:, :-1, :] == 0)
+    usable_in &= sp_mask
+    ei = estimate(infl.k, infl.row, infl.b, infl.d, infl.prior, B, X, active, Yin, usable_in,
+                  ridge=settings.ridge, margin=settings.residual_margin_mg_L)
+    # steps with no inflow observation keep the structure's prior and the sources' free level
+    no_obs = ei.n_used == 0
+    src = _source_max(scenario, net)
+    inflow_free = np.where(no_obs, src, ei.free) * sp_mask
+    tt["estimation_s"] = time.perf_counter() - t0
+    meta = {"dwqc_version": __version__, "epanet_version": epanet_version(),
+            "inp_sha256": net.sha256, "settings": settings.key(), "faults": [f.id for f in faults],
+            "structure_source": structure.source, "design": design.to_dict(),
+            "inflow_lo_hi_note": "inflow terms carry set-membership boxes (lo/hi)"}
+    model = StateModel(
+        state=name, boosters=tuple(scenario.booster_ids),
+        booster_types=tuple(b.type for b in scenario.boosters),
+        nodes=tuple(scenario.monitored_ids), control_step_s=dt, n_steps=K,
+        terms=Terms(outs.k, outs.row, outs.b, outs.d, eo.nominal, eo.lo, eo.hi).sorted_by_k(),
+        free=eo.free, free_lo=eo.free_lo, free_hi=eo.free_hi,
+        inflow_terms=Terms(infl.k, infl.row, infl.b, infl.d, ei.nominal, ei.lo,
+                           ei.hi).sorted_by_k(),
+        inflow_free=inflow_free, metadata=meta)
+    t0 = time.perf_counter()
+    val = results[E]
+    vq = val.quality
+    y_true = vq[:K][:, midx]
+    sim = simulate_with_max(model, val.u)
+    ls_model = StateModel(
+        state=name, boosters=model.boosters, booster_types=model.booster_types,
+        nodes=model.nodes, control_step_s=dt, n_steps=K,
+        terms=Terms(outs.k, outs.row, outs.b, outs.d, eo.ls, eo.ls, eo.ls).sorted_by_k(),
+        free=eo.free_ls, free_lo=eo.free_ls, free_hi=eo.free_ls,
+        inflow_terms=model.inflow_terms, inflow_free=model.inflow_free)
+    sim_ls = simulate_with_max(ls_model, val.u)
+    fit = validation_metrics(model, y_true, sim, sim_ls, k_from=1)
+    v_true = vq[1:K + 1][:, bidx]
+    fit["boosters_inactive_fraction_validation"] = float(
+        np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0)))
+    fit["n_experiments"] = E
+    fit["n_terms"] = int(len(model.terms))
+    fit["n_inflow_terms"] = int(len(model.inflow_terms))
+    fit["mean_usable_experiments"] = float(eo.n_used[1:].mean())
+    fit["design"] = design.to_dict()
+    fit["structure_source"] = structure.source
+    fit["impact_coefficients"] = impact_summary(model)
+    fit["plant_warnings"] = int(sum(r.warnings for r in results))
+    tt["validation_s"] = time.perf_counter() - t0
+    tt["total_s"] = time.perf_counter() - t_start
+    return StateResult(model=model, fit=fit, timings=tt, design=design,
+                       validation={"u": val.u, "y_true": y_true, **sim})
+
+
+def simulate_with_max(model: StateModel, u: np.ndarray) -> dict:
+    """Simulate outputs for inputs ``u`` (K, B), with each SETPOINT booster's outlet
+    v(j) = max(u(j), predicted inflow at t_{j+1}) (the model's max terms), sequentially.
+
+    Returns y (K, N) nominal, y_lo/y_hi from the parameter boxes (phi >= 0), v (K, B) and
+    inflow (K+1, B) predicted, all in mg/L; row k is sample t_k (row 0 the free response)."""
+    K = min(model.n_steps, u.shape[0])
+    B, N = model.n_inputs, model.n_outputs
+    sp_mask = np.array([t == "SETPOINT" for t in model.booster_types])
+    it = model.inflow_terms
+    inflow_free = model.inflow_free if model.inflow_free is not None else np.zeros((model.n_steps, B))
+    v = np.array(u[:K], dtype=float)
+    inflow = np.zeros((K + 1, B))
+    inflow[0] = inflow_free[0]
+    if len(it) and sp_mask.any():
+        o = np.argsort(it.k, kind="stable")
+        ks, rows, bs, ds, th = it.k[o], it.row[o], it.b[o], it.d[o], it.nominal[o]
+        bounds = np.searchsorted(ks, np.arange(K + 2))
+        for j in range(K):
+            kk = j + 1
+            if kk < model.n_steps:
+                s0, s1 = bounds[kk], bounds[kk + 1]
+                jj = kk - ds[s0:s1]
+                val = inflow_free[kk].copy()
+                np.add.at(val, rows[s0:s1], th[s0:s1] * np.where(jj >= 0, v[np.maximum(jj, 0), bs[s0:s1]], 0.0))
+                inflow[kk] = val
+            else:
+                inflow[kk] = inflow[kk - 1]
+            v[j] = np.where(sp_mask, np.maximum(u[j], inflow[kk]), u[j])
+    out = {}
+    for which, name in (("nominal", "y"), ("lo", "y_lo"), ("hi", "y_hi")):
+        out[name] = model.simulate(v, which)[:K]
+    out["v"] = v
+    out["inflow"] = inflow
+    return out
+
+
+def validation_metrics(model: StateModel, y_true: np.ndarray, sim: dict, sim_ls: dict,
+                       k_from: int = 1) -> dict:
+    """RMSE / max |error| / fraction inside the bounds interval, overall and per node."""
+    sl = slice(k_from, y_true.shape[0])
+    err = sim["y"][sl] - y_true[sl]
+    err_ls = sim_ls["y"][sl] - y_true[sl]
+    tol = 1e-9
+    inside = (y_true[sl] >= sim["y_lo"][sl] - tol) & (y_true[sl] <= sim["y_hi"][sl] + tol)
+    width = sim["y_hi"][sl] - sim["y_lo"][sl]
+    per = {}
+    for n, node in enumerate(model.nodes):
+        per[node] = {"validation_rmse_mg_L": float(np.sqrt(np.mean(err[:, n] ** 2))),
+                     "validation_max_abs_mg_L": float(np.max(np.abs(err[:, n]))),
+                     "validation_inside_bounds_fraction": float(np.mean(inside[:, n])),
+                     "ls_validation_rmse_mg_L": float(np.sqrt(np.mean(err_ls[:, n] ** 2))),
+                     "mean_interval_width_mg_L": float(np.mean(width[:, n]))}
+    return {"validation_rmse_mg_L": float(np.sqrt(np.mean(err ** 2))),
+            "validation_max_abs_mg_L": float(np.max(np.abs(err))),
+            "validation_inside_bounds_fraction": float(np.mean(inside)),
+            "ls_validation_rmse_mg_L": float(np.sqrt(np.mean(err_ls ** 2))),
+            "ls_validation_max_abs_mg_L": float(np.max(np.abs(err_ls))),
+            "mean_interval_width_mg_L": float(np.mean(width)),
+            "validation_steps": [int(k_from), int(y_true.shape[0] - 1)],
+            "nodes": per}
+
+
+def pair_coefficients(model: StateModel, booster: str, node: str, which: str = "nominal"
+                      ) -> np.ndarray:
+    """(n_steps,) impact coefficient of ``booster`` on ``node`` summed over its delay set,
+    per output step k (the quantity of thesis Figs 6.16-6.20)."""
+    t = model.terms
+    b, n = model.boosters.index(str(booster)), model.nodes.index(str(node))
+    m = (t.b == b) & (t.row == n)
+    out = np.zeros(model.n_steps)
+    np.add.at(out, t.k[m], getattr(t, which)[m])
+    return out
+
+
+def impact_summary(model: StateModel, hour: tuple[float, float] = (10.0, 11.0)) -> dict:
+    """Per (booster -> node) pair with terms: min/max of the nominal summed coefficient and of
+    its box in ``hour`` (h)."""
+    dt = model.control_step_s
+    k0, k1 = int(round(hour[0] * 3600 / dt)), int(round(hour[1] * 3600 / dt))
+    t = model.terms
+    out = {}
+    pairs = sorted(set(zip(t.b.tolist(), t.row.tolist())))
+    for b, n in pairs:
+        bid, nid = model.boosters[b], model.nodes[n]
+        nom = pair_coefficients(model, bid, nid)[k0:k1 + 1]
+        if not np.any(nom):
+            continue
+        lo = pair_coefficients(model, bid, nid, "lo")[k0:k1 + 1]
+        hi = pair_coefficients(model, bid, nid, "hi")[k0:k1 + 1]
+        out[f"{bid}->{nid}"] = {"hour": list(hour), "nominal_min": float(nom.min()),
+                                "nominal_max": float(nom.max()), "lo_min": float(lo.min()),
+                                "hi_max": float(hi.max())}
+    return out
