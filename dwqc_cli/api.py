@@ -214,3 +214,76 @@ def partition(path: str | Path | LoadedScenario, *, select_boosters: int | None 
     boosters = proposed if (proposed and not loaded.scenario.boosters) else None
     result = _partition(loaded, net, thresholds=th, boosters=boosters)
     return _replace(result, proposed_boosters=proposed) if proposed else result
+
+
+# --------------------------------------------------------------------------- identification
+# identify(path, out=None, settings=None) -> IdentifyResult   (dwqc identify; cached on disk)
+# models_for(loaded, network=None)        -> {state name: StateModel}  (controllers call this)
+
+@dataclass(frozen=True)
+class IdentifyResult:
+    scenario: str
+    directory: Path
+    fit: dict
+    models: dict
+    cached: bool
+    wall_s: float
+
+
+def identify(path: str | Path | LoadedScenario, out: str | Path | None = None, *,
+             settings=None, plots: bool | None = None) -> IdentifyResult:
+    """Identify a model with parameter bounds for every operational state of a scenario.
+
+    Reuses ``.dwqc-cache/identify/<key>/`` beside the scenario when nothing changed (key: .inp
+    hash, model-relevant scenario fields, settings, dwqc version). ``out`` also gets the models,
+    fit.json, manifest.json and (unless ``plots`` is False) the plots."""
+    import shutil
+    from dwqc_cli.identify.artifacts import (cache_dir, identify_all, load_models,
+                                             write_results)
+    from dwqc_cli.identify.pipeline import Settings
+    loaded, net = (path, read_network(path.scenario.network)) if isinstance(path, LoadedScenario) \
+        else load_checked(path)
+    settings = settings or Settings()
+    cdir = cache_dir(loaded, net, settings)
+    models = load_models(cdir)
+    cached = models is not None and (cdir / "fit.json").is_file()
+    t0 = time.perf_counter()
+    results = None
+    if models is None or (out is not None and plots is not False):
+        results, wall = identify_all(loaded, net, settings)
+        write_results(cdir, loaded, net, settings, results, wall)
+        models = {r.model.state: r.model for r in results}
+        cached = False
+    target = cdir
+    if out is not None:
+        target = Path(out)
+        if results is not None:
+            write_results(target, loaded, net, settings, results, wall, plots=plots is not False)
+        else:
+            shutil.copytree(cdir, target, dirs_exist_ok=True)
+    fit = json.loads((target / "fit.json").read_text())
+    return IdentifyResult(scenario=loaded.name, directory=target, fit=fit, models=models,
+                          cached=cached, wall_s=time.perf_counter() - t0)
+
+
+def models_for(loaded: LoadedScenario, network=None, settings=None) -> dict:
+    """{state name: StateModel} for every operational state of ``loaded`` (normal first), from
+    the on-disk cache when nothing changed, else identified now. Models span the run plus the
+    prediction horizon (n_steps = (duration + Hp) / control_step)."""
+    from dwqc_cli.identify.artifacts import models_for as _models_for
+    return _models_for(loaded, network, settings)
+
+
+def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,
+                 controller: str = "rfmpc", duration_h: float = 24.0, overwrite: bool = False):
+    """Generate a scenario for ``inp`` (see :mod:`dwqc_cli.scenario_gen`) and write it to
+    ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`."""
+    from dwqc_cli.scenario_gen import new_scenario
+
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
+    gen = new_scenario(inp, boosters, monitored, out=out, controller=controller,
+                       duration_h=duration_h, name=out.stem)
+    atomic_write_text(out, gen.yaml_text)
+    return gen
