@@ -1,13 +1,40 @@
-"""`dwqc scenario` — not built yet (see the project's issues)."""
+"""`dwqc scenario new --inp NET --boosters K --monitored M --out FILE` — set up any .inp."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
-from dwqc_cli.cli._app import app, not_built
+from dwqc_cli import api
+from dwqc_cli.cli._app import app, console, guarded
+
+scenario_app = typer.Typer(help="Create scenarios.", no_args_is_help=True)
+app.add_typer(scenario_app, name="scenario")
 
 
-@app.command("scenario", context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
-def scenario(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    not_built("scenario")
+@scenario_app.command("new")
+@guarded
+def new(
+    inp: Path = typer.Option(..., "--inp", help="EPANET .inp network."),
+    boosters: int = typer.Option(..., "--boosters", "-k", help="Number of boosters to place."),
+    monitored: int = typer.Option(..., "--monitored", "-m", help="Number of monitored nodes."),
+    out: Path = typer.Option(..., "--out", "-o", help="Scenario YAML to write."),
+    controller: str = typer.Option("rfmpc", "--controller",
+                                   help="Controller type written: rfmpc (distributed), pi, "
+                                        "constant or none."),
+    duration_h: float = typer.Option(24.0, "--duration-h", help="Simulated hours."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
+) -> None:
+    """Pick boosters (greedy controllability coverage) and monitored nodes (controlled by them,
+    spread over the network), add chlorine when the .inp has none (documented defaults), band
+    0.2-0.4 mg/L, and write a scenario that 'dwqc simulate' runs."""
+    gen = api.scenario_new(inp, boosters, monitored, out, controller=controller,
+                           duration_h=duration_h, overwrite=force)
+    console.print(f"boosters: {', '.join(gen.boosters)}", highlight=False)
+    console.print(f"monitored: {', '.join(gen.monitored)} ({len(gen.controlled)} controlled)",
+                  highlight=False)
+    if gen.chlorine_added:
+        console.print("chlorine: the .inp had none; default decay, sources and initial "
+                      "quality added", highlight=False)
+    console.print(f"scenario in {out} ({gen.stages_s['total_s']:.1f} s)", highlight=False)
