@@ -57,11 +57,12 @@ def _scenario(loaded: LoadedScenario | Scenario) -> Scenario:
 def partition(loaded: LoadedScenario | Scenario, network: Network | None = None, *,
               thresholds: Thresholds = Thresholds(), tau_s: float | None = None,
               states: list[OperationalState] | None = None, keep_kernels: bool = False,
-              boosters: list[str] | None = None) -> PartitionResult:
+              boosters: list[str] | None = None, prune: float = 1e-4) -> PartitionResult:
     """Partition every operational state of a scenario (thesis 3.4.1.1, 3.6).
 
     ``tau_s`` tracking step, default control_step/2 (thesis eq. 3.30). ``boosters`` overrides
-    the scenario's (e.g. proposed ones, as SETPOINT)."""
+    the scenario's (e.g. proposed ones, as SETPOINT). ``prune``: kernel coefficients below it
+    are dropped as they arise (controllability needs only shares >= min_impact)."""
     sc = _scenario(loaded)
     net = network or read_network(sc.network)
     problems = [p for p in check_scenario(sc, net, str(getattr(loaded, "path", sc.name)))
@@ -100,7 +101,7 @@ def partition(loaded: LoadedScenario | Scenario, network: Network | None = None,
             continue
         active = [b for b in bspec if (b if isinstance(b, str) else b.node)
                   not in st.booster_failures]
-        k = path_kernel(net, st, active, mon, dt, tau_s=tau)
+        k = path_kernel(net, st, active, mon, dt, tau_s=tau, prune=prune)
         controls, delays, impacts, shares = controllability(k, window, thresholds)
         for b in bids:
             controls.setdefault(b, [])

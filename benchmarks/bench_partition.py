@@ -1,0 +1,133 @@
+"""Benchmark of `partition` (path kernel + controllability for every state) — prints a table.
+
+    python benchmarks/bench_partition.py [--grid N] [--skip-grid]
+
+Cases: the thesis benchmark (all states of pipe17_break, 48 h), Net3 (24 h) and a synthetic
+N x N grid (default 100 x 100 = 10,000 junctions, 24 h, 10 boosters, 100 monitored nodes).
+Targets (issue 3): < 1 s, < 3 s, < 60 s and < 4 GB. Each case runs in a fresh process so its
+peak memory is its own; timings on a shared machine are noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def grid_inp(n: int, path: Path) -> None:
+    """N x N junction grid, 4 corner reservoirs, 8-12 in pipes of 300 ft, chlorine decay."""
+    lines = ["[JUNCTIONS]"]
+    jid = lambda i, j: f"J{i}_{j}"  # noqa: E731
+    for i in range(n):
+        for j in range(n):
+            lines.append(f"{jid(i, j)} 0 {2.0 + (i * 7 + j * 13) % 5} 1")
+    lines += ["[RESERVOIRS]", "R1 160", "R2 160", "R3 155", "R4 155", "[PIPES]"]
+    k = 0
+    for i in range(n):
+        for j in range(n):
+            for di, dj in ((0, 1), (1, 0)):
+                a, b = i + di, j + dj
+                if a < n and b < n:
+                    d = 12 if (i % 10 == 0 or j % 10 == 0) else 8
+                    lines.append(f"P{k} {jid(i, j)} {jid(a, b)} 300 {d} 110 0 Open")
+                    k += 1
+    for r, (i, j) in zip(("R1", "R2", "R3", "R4"), ((0, 0), (0, n - 1), (n - 1, 0), (n - 1, n - 1))):
+        lines.append(f"P{r} {r} {jid(i, j)} 100 36 130 0 Open")
+    lines += ["[PATTERNS]", "1 0.7 0.6 0.6 0.7 0.9 1.1 1.3 1.3 1.2 1.1 1.0 1.0",
+              "1 1.0 1.0 1.0 1.1 1.2 1.3 1.3 1.2 1.0 0.9 0.8 0.7",
+              "[TIMES]", "Duration 24:00", "Hydraulic Timestep 1:00", "Quality Timestep 0:05",
+              "Pattern Timestep 1:00", "Report Timestep 1:00",
+              "[REACTIONS]", "Order Bulk 1", "Order Wall 1", "Global Bulk -0.5", "Global Wall -1",
+              "[OPTIONS]", "Units GPM", "Headloss H-W", "Quality Chlorine mg/L",
+              "[QUALITY]"] + [f"R{q} 0.3" for q in range(1, 5)] + ["[COORDINATES]"]
+    for i in range(n):
+        for j in range(n):
+            lines.append(f"{jid(i, j)} {j * 300} {i * 300}")
+    lines += ["R1 -300 -300", f"R2 {n * 300} -300", f"R3 -300 {n * 300}",
+              f"R4 {n * 300} {n * 300}", "[END]"]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def grid_scenario(n: int, d: Path) -> Path:
+    inp = d / f"grid{n}.inp"
+    grid_inp(n, inp)
+    step = max(1, n // 4)
+    boosters = [f"J{i}_{j}" for i in range(step // 2, n, step) for j in range(step // 2, n, step)][:10]
+    mstep = max(1, n // 10)
+    monitored = [f"J{i}_{j}" for i in range(mstep // 2, n, mstep)
+                 for j in range(mstep // 2, n, mstep)][:100]
+    sc = d / f"grid{n}.yaml"
+    sc.write_text(textwrap.dedent(f"""\
+        network: {inp}
+        time: {{duration: 24h, control_step: 5 min}}
+        band: [0.2, 0.4]
+        boosters: [{', '.join(boosters)}]
+        monitored: [{', '.join(monitored)}]
+        evaluation: {{start: 4h, end: 24h}}
+        """))
+    return sc
+
+
+CHILD = """
+import json, resource, sys, time
+t0 = time.perf_counter()
+from dwqc_cli.config import load_scenario
+from dwqc_cli.hydraulics import operational_states
+from dwqc_cli.partition import partition
+from dwqc_cli.plant import read_network
+loaded = load_scenario(sys.argv[1]); net = read_network(loaded.scenario.network)
+t1 = time.perf_counter()
+states = operational_states(loaded, net)
+t2 = time.perf_counter()
+res = partition(loaded, net, states=states)
+t3 = time.perf_counter()
+print(json.dumps({"nodes": net.n_nodes, "links": net.n_links, "states": len(states),
+                  "hydraulics_s": t2 - t1, "partition_s": t3 - t2, "total_s": t3 - t1,
+                  "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def run_case(scenario: Path) -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, str(scenario)], capture_output=True,
+                         text=True, cwd=ROOT)
+    if out.returncode:
+        return {"error": out.stderr.strip().splitlines()[-1] if out.stderr else "failed"}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grid", type=int, default=100, help="grid side (N x N junctions)")
+    ap.add_argument("--skip-grid", action="store_true")
+    args = ap.parse_args()
+    cases = [("benchmark, pipe17_break (2 states, 48 h)", ROOT / "scenarios/pipe17_break.yaml", 1.0),
+             ("Net3 (24 h)", ROOT / "scenarios/net3.yaml", 3.0)]
+    tmp = tempfile.TemporaryDirectory()
+    if not args.skip_grid:
+        cases.append((f"grid {args.grid}x{args.grid} (24 h)",
+                      grid_scenario(args.grid, Path(tmp.name)), 60.0))
+    print(f"{'case':42} {'nodes':>6} {'states':>6} {'hydr s':>7} {'part s':>7} {'total s':>8} "
+          f"{'target s':>8} {'peak MB':>8}")
+    for name, sc, target in cases:
+        t = time.perf_counter()
+        r = run_case(sc)
+        if "error" in r:
+            print(f"{name:42} ERROR {r['error']}")
+            continue
+        ok = "ok" if r["total_s"] < target else "SLOW"
+        print(f"{name:42} {r['nodes']:6d} {r['states']:6d} {r['hydraulics_s']:7.2f} "
+              f"{r['partition_s']:7.2f} {r['total_s']:8.2f} {target:8.0f} {r['peak_MB']:8.0f} {ok}"
+              f"  (wall incl. start {time.perf_counter() - t:.1f} s)")
+    tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()
