@@ -337,5 +337,5 @@ def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None) -> Pat
         single = len(run_dirs) == 1
         runs.append(load_run(d, kpis=kpis if single else None,
                              network=getattr(record, "network", None) if single else None,
-                             label=run_label(d)))
+                             record=record if single else None, label=run_label(d)))
     return atomic_write_text(out, render_html(runs))

@@ -20,6 +20,7 @@ from dwqc_cli.errors import DwqcError
 
 REQUIRED = ("timeseries.parquet", "kpis.json", "scenario.resolved.yaml")
 STATES_COLUMNS = ("time_s", "zone", "state", "omega")
+REPORT_VARIABLES = ("chlorine_mg_L", "chlorine_measured_mg_L", "injection_mg_L")
 PLANT_FAULT_LINK_TYPES = ("pipe_break", "pipe_leak", "valve_fault", "pump_failure")
 
 
@@ -187,9 +188,38 @@ def _states(run_dir: Path) -> pd.DataFrame | None:
     return df.sort_values(["zone", "time_s"]).reset_index(drop=True)
 
 
+def _read_timeseries(run_dir: Path) -> pd.DataFrame:
+    """Only the report's variables (chlorine, bands, injections): a large network's flows and
+    pressures are most of the file and are never loaded."""
+    import pyarrow.compute as pc
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(run_dir / "timeseries.parquet",
+                              columns=["time_s", "element", "variable", "value"])
+        var = pc.cast(table["variable"], "string")
+        table = table.filter(pc.is_in(var, value_set=pa_array(REPORT_VARIABLES)))
+    except Exception as exc:  # noqa: BLE001 - any parquet failure is the same user problem
+        raise ReportError(f"cannot read timeseries.parquet: {exc}", file=str(run_dir),
+                          fix="re-run the scenario") from None
+    df = table.to_pandas()
+    for c in ("element", "variable"):
+        df[c] = df[c].astype(str)
+    return df
+
+
+def pa_array(values):
+    import pyarrow as pa
+
+    return pa.array(list(values), type=pa.string())
+
+
 def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = None,
-             label: str | None = None) -> RunData:
-    """Read a run directory (or a staging directory that has the three required files)."""
+             label: str | None = None, record: Any = None) -> RunData:
+    """Read a run directory (or a staging directory that has the three required files).
+
+    ``record`` (a RunRecord of this run) supplies the time series directly instead of
+    timeseries.parquet (used while ``dwqc simulate`` writes the run)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ReportError("not a directory", file=str(run_dir),
@@ -198,13 +228,8 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
     if missing:
         raise ReportError(f"not a dwqc run directory (missing {', '.join(missing)})",
                           file=str(run_dir), fix="pass a run directory written by 'dwqc simulate'")
-    try:
-        df = pd.read_parquet(run_dir / "timeseries.parquet")
-    except Exception as exc:  # noqa: BLE001
-        raise ReportError(f"cannot read timeseries.parquet: {exc}", file=str(run_dir),
-                          fix="re-run the scenario") from None
-    for c in ("element", "variable"):
-        df[c] = df[c].astype(str)
+    if record is None:
+        df = _read_timeseries(run_dir)
     try:
         scenario = yaml.safe_load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
@@ -214,14 +239,24 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
     manifest = _read_json(run_dir / "manifest.json") if (run_dir / "manifest.json").is_file() else None
     mon = [str(m["node"]) for m in scenario.get("monitored") or []]
     boo = [str(b["node"]) for b in scenario.get("boosters") or []]
-    chl_all = _series(df, "chlorine_mg_L", mon)
-    if chl_all is None:
-        raise ReportError("timeseries.parquet has no chlorine_mg_L rows", file=str(run_dir),
-                          fix="re-run the scenario")
-    keep = [i for i, e in enumerate(chl_all.ids) if e in mon] if mon else list(range(len(chl_all.ids)))
-    chlorine = Series(chl_all.t_h, tuple(chl_all.ids[i] for i in keep), chl_all.values[:, keep])
-    measured = _series(df, "chlorine_measured_mg_L", list(chlorine.ids))
-    injection = _series(df, "injection_mg_L", boo) or Series(chlorine.t_h, (), np.zeros((len(chlorine.t_h), 0)))
+    if record is not None:
+        t_h = np.asarray(record.times, dtype=float) / 3600.0
+        sc = record.scenario
+        chlorine = Series(t_h, tuple(sc.monitored_ids), np.asarray(record.chlorine, dtype=float))
+        measured = Series(t_h, tuple(sc.monitored_ids),
+                          np.asarray(record.chlorine_measured, dtype=float))
+        injection = Series(t_h, tuple(sc.booster_ids), np.asarray(record.injection, dtype=float))
+    else:
+        chl_all = _series(df, "chlorine_mg_L", mon)
+        if chl_all is None:
+            raise ReportError("timeseries.parquet has no chlorine_mg_L rows", file=str(run_dir),
+                              fix="re-run the scenario")
+        keep = ([i for i, e in enumerate(chl_all.ids) if e in mon] if mon
+                else list(range(len(chl_all.ids))))
+        chlorine = Series(chl_all.t_h, tuple(chl_all.ids[i] for i in keep), chl_all.values[:, keep])
+        measured = _series(df, "chlorine_measured_mg_L", list(chlorine.ids))
+        injection = (_series(df, "injection_mg_L", boo)
+                     or Series(chlorine.t_h, (), np.zeros((len(chlorine.t_h), 0))))
     band: dict[str, tuple[float, float]] = {}
     for n, (lo, hi) in (kpis.get("band_mg_L") or {}).items():
         band[str(n)] = (float(lo), float(hi))
