@@ -5,3 +5,6 @@ plant's sources as they are."""
 from dwqc_cli.control.base import Controller, ConstantControl, NoControl, build_controller
 
 __all__ = ["ConstantControl", "Controller", "NoControl", "build_controller"]
+
+# model-based controllers register themselves with build_controller on import
+from dwqc_cli.control import rfmpc as _rfmpc  # noqa: E402,F401

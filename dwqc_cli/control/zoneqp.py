@@ -1,0 +1,458 @@
+"""The RFMPC quadratic programme of one zone (thesis eqs. 4.10-4.11, 6.2-6.10, multi-output 6.3.6).
+
+Sparse non-condensed formulation. At control step k0 (t = k0 * dt), with H prediction steps,
+Hc control steps and move blocking m (nb = ceil(Hc / m) free moves per booster, the input held
+after Hc), the decision vector is
+
+    x = [ v (nb*Bz) | Y (H*Nz) | s (ns*Nz) | sa (ns*Na) ]
+
+v: the zone's booster moves, block-major (v[blk*Bz + b]), mg/L. U = T v is the input over the
+horizon (U[i] = v[blk(i)]). Y[i*Nz + n] = predicted y_n(k0+1+i), mg/L. s >= 0: the largest
+violation of node n's tightened band within slack block sb (``slack_blocking`` steps; an
+exact L1/L-infinity penalty, so s = 0 whenever the hard problem is feasible). sa >= 0: likewise
+for the SETPOINT active-booster constraint u_b(k0+i) >= inflow_b(k0+1+i) + margin.
+
+    min  sum w_n (Y - r_n)^2 + lam * sum (v_blk - v_blk-1)^2 (v_-1 = last applied input)
+         + rho * sum(s + sa) + rho2 * sum(s^2 + sa^2)
+    s.t. G T v - Y = -f               (prediction: Y = G T v + f, f = free response + past
+                                        inputs + other zones' planned inputs + bias)
+         Y + S s >= lo + eps,  Y - S s <= hi - eps      (soft, tightened band; S picks the
+                                                         slack of the row's node and block)
+         u_min <= v <= u_max,  s >= 0,  sa >= 0
+         v_b - (Gi T v)_b - Sa sa >= fi_b + margin      (SETPOINT boosters of the zone)
+
+P is constant; only the values of G (and Gi) in A, and the vectors q, l, u change from step
+to step, so the OSQP problem is set up once (on the union of the time-varying sparsity
+patterns) and updated in place. For issue 6 (blending, cooperation), :meth:`ZoneQP.step_data`
+exposes the step's P, q, A, l, u on this fixed layout, and ``u_others`` lets a caller pass the
+other boosters' planned trajectories.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from dwqc_cli.identify.model import StateModel, Terms
+from dwqc_cli.solver import QPProblem, QPSolution
+
+INF = np.inf
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A zone controller's scope: the boosters it drives and the monitored nodes it keeps in
+    band (ids as in the .inp)."""
+
+    name: str
+    boosters: tuple[str, ...]
+    nodes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ZoneSettings:
+    """Numbers a zone QP needs (all concentrations mg/L, horizons in control steps)."""
+
+    horizon: int = 288
+    control_horizon: int = 288
+    move_blocking: int = 1
+    u_min: np.ndarray | None = None     # (Bz,)
+    u_max: np.ndarray | None = None     # (Bz,)
+    band_lo: np.ndarray | None = None   # (Nz,) untightened band
+    band_hi: np.ndarray | None = None
+    safety_zone: np.ndarray | None = None  # (Nz,) tightening each side
+    reference: np.ndarray | None = None  # (Nz,)
+    node_weights: np.ndarray | None = None  # (Nz,) tracking weight
+    du_weight: float = 1.0
+    slack_penalty: float = 1e4
+    slack_quadratic: float = 10.0
+    active_margin: float = 0.005
+    active_constraints: bool = True
+    slack_blocking: int = 12
+    solver: dict = field(default_factory=dict)
+
+
+class _TermBlock:
+    """Time-varying impulse-response terms restricted to some output rows, split into the
+    decision part (columns = the zone's boosters, blocked) and the known part (past inputs,
+    other boosters). Precomputes, per (row, booster, delay) triple and horizon index i, the
+    position of the term in the fixed pattern of G T, so that each step is a gather and a
+    bincount."""
+
+    def __init__(self, terms: Terms, rows: np.ndarray, own: np.ndarray, n_boosters: int,
+                 H: int, blk: np.ndarray, nb: int):
+        row_map = -np.ones(int(max(terms.row.max(initial=-1), rows.max(initial=-1))) + 1, dtype=np.int64)
+        row_map[rows] = np.arange(rows.size)
+        own_map = -np.ones(n_boosters, dtype=np.int64)
+        own_map[own] = np.arange(own.size)
+        keep = np.zeros(terms.k.size, dtype=bool)
+        ok = terms.row < row_map.size
+        keep[ok] = row_map[terms.row[ok]] >= 0
+        o = np.argsort(terms.k[keep], kind="stable")
+        self.k = terms.k[keep][o].astype(np.int64)
+        self.r = row_map[terms.row[keep][o]]                # local row
+        self.b = terms.b[keep][o].astype(np.int64)          # global booster
+        self.d = terms.d[keep][o].astype(np.int64)
+        self.nominal = terms.nominal[keep][o].astype(float)
+        self.lo = terms.lo[keep][o].astype(float)
+        self.hi = terms.hi[keep][o].astype(float)
+        self.bl = own_map[self.b]                            # local booster or -1
+        self.R, self.Bz, self.H, self.nb = rows.size, own.size, H, nb
+        self.blk = blk
+        # triples of the decision part
+        mine = self.bl >= 0
+        trip = np.stack([self.r[mine], self.bl[mine], self.d[mine]], axis=1)
+        if trip.size:
+            utrip, inv = np.unique(trip, axis=0, return_inverse=True)
+        else:
+            utrip, inv = np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
+        self.trip_of = -np.ones(self.k.size, dtype=np.int64)
+        self.trip_of[mine] = inv.reshape(-1)
+        # pattern: for each triple and i in [0, H): jrel = i + 1 - d must be in [0, H)
+        T = utrip.shape[0]
+        i = np.arange(H)
+        jrel = i[None, :] + 1 - utrip[:, 2:3]                # (T, H)
+        valid = (jrel >= 0) & (jrel < H)
+        rows_p = i[None, :] * self.R + utrip[:, 0:1]
+        cols_p = self.blk[np.clip(jrel, 0, H - 1)] * self.Bz + utrip[:, 1:2]
+        keys = np.where(valid, cols_p.astype(np.int64) * (H * self.R) + rows_p, -1)
+        ukeys = np.unique(keys[valid])
+        self.pattern_rows = (ukeys % (H * self.R)).astype(np.int64)
+        self.pattern_cols = (ukeys // (H * self.R)).astype(np.int64)
+        pos = np.searchsorted(ukeys, np.where(valid, keys, 0))
+        self.table = np.where(valid, pos, -1).reshape(T, H)  # (triple, i) -> pattern index
+        self.nnz = ukeys.size
+        self._kstarts = None
+
+    def span(self, k_lo: int, k_hi: int) -> slice:
+        """Terms with k in [k_lo, k_hi]."""
+        a = int(np.searchsorted(self.k, k_lo, side="left"))
+        b = int(np.searchsorted(self.k, k_hi, side="right"))
+        return slice(a, b)
+
+    def assemble(self, k0: int, u_past: np.ndarray, u_future_other: np.ndarray | None,
+                 values: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(G T values on the pattern, known contribution (H*R,)) for Y = [y(k0+1..k0+H)].
+        ``u_past[j]`` = input applied at step j < k0 (all boosters); ``u_future_other[jrel]``
+        = planned inputs of all boosters from k0 on (only columns not in the zone are used;
+        None = hold the last past input)."""
+        H, R = self.H, self.R
+        sl = self.span(k0 + 1, k0 + H)
+        k, r, b, d = self.k[sl], self.r[sl], self.b[sl], self.d[sl]
+        v = (self.nominal if values is None else values)[sl]
+        i = k - k0 - 1
+        j = k - d
+        jrel = j - k0
+        mine = (self.bl[sl] >= 0) & (jrel >= 0) & (jrel < H)
+        tr = self.trip_of[sl][mine]
+        pos = self.table[tr, i[mine]]
+        gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
+        known = ~mine & (jrel < H)
+        kr = i[known] * R + r[known]
+        jk, bk = j[known], b[known]
+        uval = np.zeros(jk.size)
+        past = jk < k0
+        jp = jk[past]
+        okp = (jp >= 0) & (jp < len(u_past))
+        up = np.zeros(jp.size)
+        up[okp] = u_past[jp[okp], bk[past][okp]]
+        uval[past] = up
+        fut = ~past
+        if fut.any():
+            jr = jk[fut] - k0
+            if u_future_other is not None:
+                uval[fut] = u_future_other[np.minimum(jr, len(u_future_other) - 1), bk[fut]]
+            elif len(u_past):
+                uval[fut] = u_past[-1, bk[fut]]
+        known_vals = np.bincount(kr, weights=v[known] * uval, minlength=H * R)
+        return gvals, known_vals
+
+    def one_step(self, k: int, u_past: np.ndarray) -> np.ndarray:
+        """Sum of terms at step k from the applied inputs (k-d < len(u_past)), per local row."""
+        sl = self.span(k, k)
+        j = self.k[sl] - self.d[sl]
+        ok = (j >= 0) & (j < len(u_past))
+        out = np.zeros(self.R)
+        np.add.at(out, self.r[sl][ok], self.nominal[sl][ok] * u_past[j[ok], self.b[sl][ok]])
+        return out
+
+
+@dataclass
+class ZoneSolution:
+    """A zone QP's answer at one step: the input now (Bz,), the planned inputs over the horizon
+    (H, Bz), the predicted outputs (H, Nz), the band slack (H, Nz), the active-constraint slack
+    (H, Na), and the raw solver result."""
+
+    u_now: np.ndarray
+    U: np.ndarray
+    Y: np.ndarray
+    slack: np.ndarray
+    active_slack: np.ndarray
+    qp: QPSolution
+
+    def infeasible_nodes(self, tol: float = 1e-4) -> np.ndarray:
+        """Local indices of nodes whose tightened band needed slack anywhere in the horizon."""
+        return np.nonzero(self.slack.max(axis=0, initial=0.0) > tol)[0]
+
+
+class ZoneQP:
+    """One zone's RFMPC problem on one state model, set up once, updated each step."""
+
+    def __init__(self, model: StateModel, zone: Zone, settings: ZoneSettings, name: str = ""):
+        self.model, self.zone, self.s = model, zone, settings
+        self.name = name or zone.name
+        st = settings
+        self.bz = np.array([model.boosters.index(b) for b in zone.boosters], dtype=np.int64)
+        self.nz = np.array([model.nodes.index(n) for n in zone.nodes], dtype=np.int64)
+        self.Bz, self.Nz, self.B = self.bz.size, self.nz.size, model.n_inputs
+        H = self.H = int(st.horizon)
+        Hc = min(int(st.control_horizon), H)
+        m = max(1, int(st.move_blocking))
+        self.nb = nb = int(np.ceil(Hc / m))
+        self.blk = np.minimum(np.arange(H) // m, nb - 1)
+        self.m = m
+        Bz, Nz = self.Bz, self.Nz
+        # SETPOINT boosters of the zone that have an inflow model
+        has_inflow = np.zeros(self.B, dtype=bool)
+        if len(model.inflow_terms) or model.inflow_free is not None:
+            has_inflow[np.unique(model.inflow_terms.row)] = True
+            if model.inflow_free is not None:
+                has_inflow |= np.abs(model.inflow_free).max(axis=0, initial=0.0) > 0
+        act = [q for q, b in enumerate(self.bz)
+               if st.active_constraints and model.booster_types[b] == "SETPOINT" and has_inflow[b]]
+        self.act_local = np.array(act, dtype=np.int64)
+        self.act_global = self.bz[self.act_local]
+        Na = self.Na = self.act_local.size
+        self.out = _TermBlock(model.terms, self.nz, self.bz, self.B, H, self.blk, nb)
+        self.inf = (_TermBlock(model.inflow_terms, self.act_global, self.bz, self.B, H, self.blk, nb)
+                    if Na else None)
+        self._u_min = np.broadcast_to(np.asarray(st.u_min if st.u_min is not None else 0.0, float), (Bz,)).copy()
+        self._u_max = np.broadcast_to(np.asarray(st.u_max if st.u_max is not None else 1.0, float), (Bz,)).copy()
+        lo = np.broadcast_to(np.asarray(st.band_lo if st.band_lo is not None else 0.25, float), (Nz,))
+        hi = np.broadcast_to(np.asarray(st.band_hi if st.band_hi is not None else 0.35, float), (Nz,))
+        eps = np.broadcast_to(np.asarray(st.safety_zone if st.safety_zone is not None else 0.03, float), (Nz,))
+        self.band_lo, self.band_hi = lo.copy(), hi.copy()
+        self.lo_t, self.hi_t = lo + eps, hi - eps
+        self.ref = np.broadcast_to(np.asarray(st.reference if st.reference is not None else (lo + hi) / 2, float), (Nz,)).copy()
+        w = np.broadcast_to(np.asarray(st.node_weights if st.node_weights is not None else 1.0, float), (Nz,)).copy()
+        self.w = w
+        # variable / row offsets
+        sb = self.sblk_len = max(1, int(st.slack_blocking))
+        self.ns = int(np.ceil(H / sb))
+        self.sblk = np.arange(H) // sb
+        nv, ny, na = nb * Bz, H * Nz, H * Na
+        nsy, nsa = self.ns * Nz, self.ns * Na
+        self.iv, self.iy, self.is_, self.ia = 0, nv, nv + ny, nv + ny + nsy
+        self.n = nv + ny + nsy + nsa
+        self.r_eq, self.r_lo, self.r_hi = 0, ny, 2 * ny
+        self.r_v, self.r_s = 3 * ny, 3 * ny + nv
+        self.r_act, self.r_sa = 3 * ny + nv + nsy, 3 * ny + nv + nsy + na
+        self.mrows = 3 * ny + nv + nsy + na + nsa
+        self._build()
+        self._last_sol: ZoneSolution | None = None
+
+    # -- set-up -----------------------------------------------------------------------------
+    def _blocks_D(self) -> sp.csr_matrix:
+        """First difference over blocks per booster: (D v)[blk, b] = v[blk, b] - v[blk-1, b]."""
+        nb, Bz = self.nb, self.Bz
+        n = nb * Bz
+        main = sp.identity(n, format="csr")
+        off = sp.diags(np.ones(n - Bz), -Bz, shape=(n, n), format="csr") if nb > 1 else sp.csr_matrix((n, n))
+        return (main - off).tocsr()
+
+    def _slack_select(self, width: int) -> sp.csr_matrix:
+        """(H*width x ns*width): row i*width + c -> slack sblk(i)*width + c."""
+        H = self.H
+        i = np.repeat(np.arange(H), width)
+        c = np.tile(np.arange(width), H)
+        return sp.csr_matrix((np.ones(H * width), (i * width + c, self.sblk[i] * width + c)),
+                             shape=(H * width, self.ns * width))
+
+    def _build(self) -> None:
+        st, H, Nz, Bz, Na, nb = self.s, self.H, self.Nz, self.Bz, self.Na, self.nb
+        nv, ny, na = nb * Bz, H * Nz, H * Na
+        nsy, nsa = self.ns * Nz, self.ns * Na
+        lam = float(st.du_weight)
+        D = self._blocks_D()
+        Pv = 2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)
+        Py = sp.diags(np.tile(2.0 * self.w, H))
+        Ps = sp.diags(np.full(nsy + nsa, 2.0 * st.slack_quadratic))
+        self.P = sp.block_diag([Pv, Py, Ps], format="csc")
+        # A: fixed pattern
+        ob = self.out
+        G0 = sp.csr_matrix((np.ones(ob.nnz), (ob.pattern_rows, ob.pattern_cols)), shape=(ny, nv))
+        I_y, I_v = sp.identity(ny, format="csr"), sp.identity(nv, format="csr")
+        S = self._slack_select(Nz)
+        Z = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
+        blocks = [
+            [G0, -I_y, Z(ny, nsy), Z(ny, nsa)],
+            [Z(ny, nv), I_y, S, Z(ny, nsa)],
+            [Z(ny, nv), I_y, -S, Z(ny, nsa)],
+            [I_v, Z(nv, ny), Z(nv, nsy), Z(nv, nsa)],
+            [Z(nsy, nv), Z(nsy, ny), sp.identity(nsy), Z(nsy, nsa)],
+        ]
+        if Na:
+            ib = self.inf
+            # E v: v[blk(i), act_local] for row i*Na + a
+            i = np.repeat(np.arange(H), Na)
+            a = np.tile(np.arange(Na), H)
+            E = sp.csr_matrix((np.ones(na), (i * Na + a, self.blk[i] * Bz + self.act_local[a])), shape=(na, nv))
+            Gi0 = sp.csr_matrix((np.full(ib.nnz, 1e-3), (ib.pattern_rows, ib.pattern_cols)), shape=(na, nv))
+            Mact = (E + Gi0).tocsr()   # pattern union; values set per step
+            blocks += [[Mact, Z(na, ny), Z(na, nsy), self._slack_select(Na)],
+                       [Z(nsa, nv), Z(nsa, ny), Z(nsa, nsy), sp.identity(nsa)]]
+            self._E = E
+        A = sp.bmat(blocks, format="csc")
+        q0 = self._q(np.zeros(Bz))
+        l0, u0 = self._bounds(np.zeros(ny), np.zeros(na), np.ones(H, dtype=bool))
+        self.qp = QPProblem.build(self.P, q0, A, l0, u0, name=f"zone {self.name}", **(st.solver or {}))
+        pat = self.qp.A_pattern
+        # where the G block and the act block live in A's data
+        self._ax_base = pat.values(A)
+        self._ax_G = pat.index(ob.pattern_rows + self.r_eq, ob.pattern_cols + self.iv)
+        if Na:
+            ib = self.inf
+            self._ax_Gi = pat.index(ib.pattern_rows + self.r_act, ib.pattern_cols + self.iv)
+            Ec = sp.coo_matrix(self._E)
+            self._ax_E = pat.index(Ec.row + self.r_act, Ec.col + self.iv)
+            self._ax_base[self._ax_Gi] = 0.0
+            self._ax_base[self._ax_E] = 1.0
+        # shift maps for warm starts (new index -> old index)
+        self._shift_x, self._shift_y = self._shift_maps()
+
+    def _shift_maps(self) -> tuple[np.ndarray, np.ndarray]:
+        H, Nz, Bz, Na, nb, m = self.H, self.Nz, self.Bz, self.Na, self.nb, self.m
+
+        def bmap(n_blocks: int, length: int, of: np.ndarray, width: int) -> np.ndarray:
+            starts = np.minimum(np.arange(n_blocks) * length + 1, H - 1)
+            old = of[starts]
+            return (old[:, None] * width + np.arange(width)[None, :]).reshape(-1)
+
+        def tmap(width: int) -> np.ndarray:
+            i = np.minimum(np.arange(H) + 1, H - 1)
+            return (i[:, None] * width + np.arange(width)[None, :]).reshape(-1)
+
+        v_map = bmap(nb, m, self.blk, Bz)
+        sy_map = bmap(self.ns, self.sblk_len, self.sblk, Nz)
+        sa_map = bmap(self.ns, self.sblk_len, self.sblk, Na)
+        ym, am = tmap(Nz), tmap(Na)
+        x_map = np.concatenate([self.iv + v_map, self.iy + ym, self.is_ + sy_map, self.ia + sa_map])
+        y_map = np.concatenate([self.r_eq + ym, self.r_lo + ym, self.r_hi + ym, self.r_v + v_map,
+                                self.r_s + sy_map, self.r_act + am, self.r_sa + sa_map])
+        return x_map.astype(np.int64), y_map.astype(np.int64)
+
+    # -- per step ----------------------------------------------------------------------------
+    def _q(self, u_prev: np.ndarray) -> np.ndarray:
+        st, H, Bz = self.s, self.H, self.Bz
+        q = np.zeros(self.n)
+        q[self.iv:self.iv + Bz] = -2.0 * st.du_weight * u_prev
+        q[self.iy:self.is_] = np.tile(-2.0 * self.w * self.ref, H)
+        q[self.is_:] = st.slack_penalty
+        return q
+
+    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        H, Nz, Na, nb = self.H, self.Nz, self.Na, self.nb
+        l = np.empty(self.mrows)
+        u = np.empty(self.mrows)
+        l[self.r_eq:self.r_lo] = u[self.r_eq:self.r_lo] = -f
+        vrow = np.repeat(valid, Nz)
+        l[self.r_lo:self.r_hi] = np.where(vrow, np.tile(self.lo_t, H), -INF)
+        u[self.r_lo:self.r_hi] = INF
+        l[self.r_hi:self.r_v] = -INF
+        u[self.r_hi:self.r_v] = np.where(vrow, np.tile(self.hi_t, H), INF)
+        l[self.r_v:self.r_s] = np.tile(self._u_min, nb)
+        u[self.r_v:self.r_s] = np.tile(self._u_max, nb)
+        l[self.r_s:self.r_act] = 0.0
+        u[self.r_s:self.r_act] = INF
+        if Na:
+            arow = np.repeat(valid, Na)
+            l[self.r_act:self.r_sa] = np.where(arow, fi + self.s.active_margin, -INF)
+            u[self.r_act:self.r_sa] = INF
+            l[self.r_sa:] = 0.0
+            u[self.r_sa:] = INF
+        return l, u
+
+    def prediction_terms(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
+                         u_others: np.ndarray | None = None, which: str = "nominal"
+                         ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+        """(G T (H*Nz x nb*Bz), f (H*Nz), valid (H,)) so that Y = G T v + f on this zone's
+        nodes; ``bias`` (Nz,) is added to every step; ``which`` picks nominal/lo/hi terms."""
+        ob = self.out
+        vals = {"nominal": None, "lo": ob.lo, "hi": ob.hi}[which]
+        g, known = ob.assemble(k0, u_past, u_others, vals)
+        f = self._free(k0, which) + known
+        if bias is not None:
+            f = f + np.tile(bias, self.H)
+        GT = sp.csr_matrix((g, (ob.pattern_rows, ob.pattern_cols)), shape=(self.H * self.Nz, self.nb * self.Bz))
+        return GT, f, self._valid(k0)
+
+    def _valid(self, k0: int) -> np.ndarray:
+        return np.arange(k0 + 1, k0 + self.H + 1) <= self.model.n_steps - 1
+
+    def _free(self, k0: int, which: str = "nominal") -> np.ndarray:
+        free = {"nominal": self.model.free, "lo": self.model.free_lo, "hi": self.model.free_hi}[which]
+        idx = np.clip(np.arange(k0 + 1, k0 + self.H + 1), 0, self.model.n_steps - 1)
+        return free[idx][:, self.nz].reshape(-1)
+
+    def step_data(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
+                  u_others: np.ndarray | None = None) -> dict:
+        """The QP of step k0 on the fixed layout: dict(P, q, A, l, u, Ax) (P, A scipy CSC with
+        the fixed patterns; Ax the A values in pattern order). Issue 6 blends two of these."""
+        u_prev = u_past[-1, self.bz] if len(u_past) else self._u_min
+        g, known = self.out.assemble(k0, u_past, u_others)
+        f = self._free(k0) + known
+        if bias is not None:
+            f = f + np.tile(bias, self.H)
+        valid = self._valid(k0)
+        Ax = self._ax_base.copy()
+        Ax[self._ax_G] = g
+        fi = np.zeros(0)
+        if self.Na:
+            gi, known_i = self.inf.assemble(k0, u_past, u_others)
+            fidx = np.clip(np.arange(k0 + 1, k0 + self.H + 1), 0, self.model.n_steps - 1)
+            ifree = (self.model.inflow_free[fidx][:, self.act_global].reshape(-1)
+                     if self.model.inflow_free is not None else 0.0)
+            fi = ifree + known_i
+            np.add.at(Ax, self._ax_Gi, -gi)
+        l, u = self._bounds(f, fi, valid)
+        return {"P": self.qp.P, "q": self._q(u_prev), "A": self.qp.A_pattern.matrix(Ax),
+                "Ax": Ax, "l": l, "u": u, "f": f}
+
+    def solve(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
+              u_others: np.ndarray | None = None, data: dict | None = None) -> ZoneSolution:
+        """Update the QP for step k0 and solve it, warm-started from the previous solution
+        shifted by one step. ``u_past`` (k0, B): applied inputs of all boosters before k0
+        (row -1 = last applied); ``bias`` (Nz,): output-disturbance estimate added to the
+        prediction; ``u_others`` (H, B): planned inputs of all boosters from k0 (columns of
+        this zone ignored; None = others hold their last value). ``data`` overrides the step's
+        QP (same layout; e.g. a blend from :meth:`step_data`)."""
+        d = data if data is not None else self.step_data(k0, u_past, bias, u_others)
+        self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=d["Ax"])
+        if "Px" in d:
+            self.qp.update(Px=d["Px"])
+        if self._last_sol is not None:
+            x0, y0 = self.qp._x, self.qp._y
+            self.qp.warm_start(x0[self._shift_x], y0[self._shift_y])
+        sol = self.qp.solve()
+        x = sol.x
+        H, Nz, Bz, Na = self.H, self.Nz, self.Bz, self.Na
+        v = x[self.iv:self.iy].reshape(self.nb, Bz)
+        U = v[self.blk]
+        Y = x[self.iy:self.is_].reshape(H, Nz)
+        s = np.maximum(x[self.is_:self.ia].reshape(self.ns, Nz), 0.0)[self.sblk]
+        sa = (np.maximum(x[self.ia:].reshape(self.ns, Na), 0.0)[self.sblk] if Na
+              else np.zeros((H, 0)))
+        u_now = np.clip(U[0], self._u_min, self._u_max)
+        zs = ZoneSolution(u_now=u_now, U=np.clip(U, self._u_min, self._u_max), Y=Y, slack=s,
+                          active_slack=sa, qp=sol)
+        self._last_sol = zs
+        return zs
+
+    def objective(self, sol: ZoneSolution, u_prev: np.ndarray) -> float:
+        """Tracking + move cost of a solution (no slack terms), comparable across solvers."""
+        e = sol.Y - self.ref[None, :]
+        du = np.diff(np.vstack([u_prev[None, :], sol.U]), axis=0)
+        return float((self.w[None, :] * e ** 2).sum() + self.s.du_weight * (du ** 2).sum())
