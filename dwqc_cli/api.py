@@ -275,7 +275,8 @@ def models_for(loaded: LoadedScenario, network=None, settings=None) -> dict:
 
 
 def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,
-                 controller: str = "rfmpc", duration_h: float = 24.0, overwrite: bool = False):
+                 controller: str = "rfmpc", mode: str = "centralized", duration_h: float = 24.0,
+                 overwrite: bool = False):
     """Generate a scenario for ``inp`` (see :mod:`dwqc_cli.scenario_gen`) and write it to
     ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`."""
     from dwqc_cli.scenario_gen import new_scenario
@@ -283,7 +284,7 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     out = Path(out)
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
-    gen = new_scenario(inp, boosters, monitored, out=out, controller=controller,
+    gen = new_scenario(inp, boosters, monitored, out=out, controller=controller, mode=mode,
                        duration_h=duration_h, name=out.stem)
     atomic_write_text(out, gen.yaml_text)
     return gen

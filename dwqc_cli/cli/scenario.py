@@ -23,13 +23,15 @@ def new(
     controller: str = typer.Option("rfmpc", "--controller",
                                    help="Controller type written: rfmpc (distributed), pi, "
                                         "constant or none."),
+    mode: str = typer.Option("centralized", "--mode",
+                             help="rfmpc mode: centralized, decentralized or distributed."),
     duration_h: float = typer.Option(24.0, "--duration-h", help="Simulated hours."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
     """Pick boosters (greedy controllability coverage) and monitored nodes (controlled by them,
     spread over the network), add chlorine when the .inp has none (documented defaults), band
     0.2-0.4 mg/L, and write a scenario that 'dwqc simulate' runs."""
-    gen = api.scenario_new(inp, boosters, monitored, out, controller=controller,
+    gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=duration_h, overwrite=force)
     console.print(f"boosters: {', '.join(gen.boosters)}", highlight=False)
     console.print(f"monitored: {', '.join(gen.monitored)} ({len(gen.controlled)} controlled)",

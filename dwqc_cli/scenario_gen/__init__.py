@@ -18,7 +18,8 @@ Steps, all on sparse graph data (nothing dense in the node count):
 4. Monitored nodes: the pool nodes the chosen boosters control (same thresholds as the
    partition), spread by farthest-point sampling; uncontrolled pool nodes fill up only if too few
    are controlled (the report and the partition then show them as uncontrolled).
-5. Band 0.2-0.4 mg/L, duration 24 h, 5 min control step, controller ``rfmpc`` (distributed).
+5. Band 0.2-0.4 mg/L, duration 24 h, 5 min control step, controller ``rfmpc`` in ``centralized``
+   mode (``mode=`` / ``--mode`` picks decentralized or distributed).
 """
 
 from dwqc_cli.scenario_gen.generator import (DEFAULT_BULK_PER_DAY, DEFAULT_INITIAL_MG_L,

@@ -109,8 +109,9 @@ def _cover(net: Network, sc: Scenario, boosters: list[str], pool: list[str]) -> 
 
 
 def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | Path | None = None,
-                 controller: str = "rfmpc", duration_h: float = 24.0, band: tuple[float, float] = (0.2, 0.4),
-                 u_max: float = 1.0, name: str | None = None) -> GeneratedScenario:
+                 controller: str = "rfmpc", mode: str = "centralized", duration_h: float = 24.0,
+                 band: tuple[float, float] = (0.2, 0.4), u_max: float = 1.0,
+                 name: str | None = None) -> GeneratedScenario:
     """Generate (not write) a scenario for ``inp`` with ``boosters`` boosters and ``monitored``
     monitored nodes. ``out`` is where the YAML will live (its ``network:`` is relative to it)."""
     from dwqc_cli.partition import select_boosters
@@ -178,7 +179,7 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     stages["monitored_s"] = time.perf_counter() - t3
     ctrl: dict = {"type": controller}
     if controller == "rfmpc":
-        ctrl.update({"mode": "distributed"})
+        ctrl.update({"mode": mode})
     data = dict(base)
     data["boosters"] = [{"node": b, "type": "SETPOINT", "u_min": 0.0, "u_max": u_max,
                          "initial": round((band[0] + band[1]) / 2, 6)} for b in chosen]
