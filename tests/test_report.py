@@ -145,3 +145,16 @@ def test_report_errors_are_one_line(tmp_path):
     assert r.exit_code == 2
     assert "not a dwqc run directory" in r.output and "fix:" in r.output
     assert not (tmp_path / "x.html").exists()
+
+
+def test_zones_from_partition_json_and_other_shapes():
+    from dwqc_cli.results.report_data import _zones_from
+
+    part = {"scenario": "x", "states": [
+        {"name": "normal", "zones": [{"booster": "2", "nodes": ["3", "4"], "shared": []},
+                                     {"booster": "5", "nodes": ["4", "6"], "shared": ["4"]}]},
+        {"name": "pipe17", "zones": []}]}
+    assert _zones_from(part) == {"2": ["3", "4"], "5": ["4", "6"]}
+    assert _zones_from({"node_zone": {"3": "A", "4": "B", "6": "A"}}) == {"A": ["3", "6"], "B": ["4"]}
+    assert _zones_from({"Z1": [1, 2]}) == {"Z1": ["1", "2"]}
+    assert _zones_from([1, 2]) is None

@@ -115,7 +115,8 @@ def _read_json(path: Path) -> dict[str, Any]:
 def _zones(run_dir: Path) -> dict[str, list[str]] | None:
     """Zone -> node ids from ``partition.json`` or ``zones.json`` in the run directory.
 
-    Accepted shapes: {"zones": {zone: [nodes]}}, {"zones": [{"name"|"id": z, "nodes": [...]}]},
+    Accepted shapes: ``dwqc partition --out``'s partition.json (the normal state's zones, one per
+    booster), {"zones": {zone: [nodes]}}, {"zones": [{"name"|"id"|"booster": z, "nodes": [...]}]},
     {"node_zone": {node: zone}}, or {zone: [nodes]}."""
     for name in ("partition.json", "zones.json"):
         p = run_dir / name
@@ -132,6 +133,9 @@ def _zones(run_dir: Path) -> dict[str, list[str]] | None:
 def _zones_from(data: Any) -> dict[str, list[str]] | None:
     if not isinstance(data, dict):
         return None
+    if isinstance(data.get("states"), list) and data["states"]:  # dwqc partition --out
+        normal = data["states"][0]
+        return _zones_from({"zones": normal.get("zones")}) if isinstance(normal, dict) else None
     if isinstance(data.get("node_zone"), dict):
         out: dict[str, list[str]] = {}
         for node, z in data["node_zone"].items():
@@ -142,7 +146,8 @@ def _zones_from(data: Any) -> dict[str, list[str]] | None:
         out = {}
         for k, z in enumerate(zones):
             if isinstance(z, dict) and isinstance(z.get("nodes"), list):
-                out[str(z.get("name", z.get("id", k)))] = [str(n) for n in z["nodes"]]
+                zid = z.get("name", z.get("id", z.get("booster", k)))
+                out[str(zid)] = [str(n) for n in z["nodes"]]
         return out or None
     if isinstance(zones, dict):
         out = {}
