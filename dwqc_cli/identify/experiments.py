@@ -13,6 +13,13 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
 * **Pass-through blocks.** Boosters with upstream boosters are set to 0 (pass-through, outlet =
   inflow) in random blocks; then the node's quality *is* its inflow, which identifies the inflow
   model. Equations whose regressors are not active are excluded from estimation.
+* **Upstream held during pass-through.** While booster r passes its inflow on, every booster
+  upstream of it (transitively, from the inflow structure) holds its value from ``lead_r`` steps
+  before the block (the inflow's delay span) to the block's end. The inflow then varies only
+  with the hydraulics inside each control step, so the outlet sampled at t_k+1 is the outlet
+  over the whole step — what a per-step model can represent. (A random switch upstream would
+  arrive part-way through a step and the sampled outlet would be wrong by up to the jump.)
+  Closed loop has the same property: MPC moves are small and smooth.
 * Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
   bulk/wall perturbation: ``uncertainty.seed + 1000 + e``).
 
@@ -41,12 +48,17 @@ class Design:
     hold_steps: int = 1
     pass_prob: float = 0.3
     pass_block_steps: int = 24
+    upstream: np.ndarray | None = None     # (B, B) bool: upstream[r, b] b feeds r (closure)
+    lead: np.ndarray | None = None         # (B,) int: steps to hold upstream before r passes
 
     def to_dict(self) -> dict:
         return {"lo_mg_L": [round(float(x), 6) for x in self.lo],
                 "hi_mg_L": [round(float(x), 6) for x in self.hi],
                 "pass_through": [bool(x) for x in self.passes], "hold_steps": self.hold_steps,
-                "pass_prob": self.pass_prob, "pass_block_steps": self.pass_block_steps}
+                "pass_prob": self.pass_prob, "pass_block_steps": self.pass_block_steps,
+                "upstream_held": None if self.upstream is None else
+                [[int(x) for x in row] for row in self.upstream],
+                "lead_steps": None if self.lead is None else [int(x) for x in self.lead]}
 
 
 def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_steps: int,
@@ -101,9 +113,42 @@ def make_inputs(design: Design, n_steps: int, seed: int, e: int) -> np.ndarray:
     nb = -(-n_steps // design.pass_block_steps)
     blocks = rng.random((nb, B)) < design.pass_prob
     blocks &= design.passes[None, :]
-    pas = np.repeat(blocks, design.pass_block_steps, axis=0)[:n_steps]
+    L = design.pass_block_steps
+    pas = np.repeat(blocks, L, axis=0)[:n_steps]
+    if design.upstream is not None:
+        hold = np.zeros((n_steps, B), dtype=bool)
+        for bi, r in zip(*np.nonzero(blocks)):
+            a = max(0, bi * L - int(design.lead[r]))
+            hold[a:min(n_steps, (bi + 1) * L), design.upstream[r]] = True
+        for k in np.nonzero(hold.any(axis=1))[0]:
+            if k > 0:
+                u[k, hold[k]] = u[k - 1, hold[k]]
     u[pas] = 0.0
     return u
+
+
+def upstream_closure(inflow_terms: tuple[np.ndarray, ...], B: int, n_steps: int,
+                     threshold: float = 5e-3, min_coef: float = 1e-3
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(upstream (B, B) bool transitive closure of 'b feeds r's inflow with a summed prior
+    >= threshold', lead (B,) steps: the 99th percentile delay of r's inflow terms from other
+    boosters plus those of r's upstream boosters, + 2)."""
+    k, row, b, d, prior = inflow_terms
+    gain = np.zeros((n_steps, B, B))
+    np.add.at(gain, (k, row, b), prior)
+    up = gain.max(axis=0) >= threshold
+    np.fill_diagonal(up, False)
+    cl = up.copy()
+    for _ in range(B):
+        cl = cl | ((cl.astype(int) @ cl.astype(int)) > 0)
+    np.fill_diagonal(cl, False)
+    D = np.zeros(B, dtype=np.int64)
+    for r in range(B):
+        m = (row == r) & (prior >= min_coef) & (b != r)
+        if m.any():
+            D[r] = int(np.percentile(d[m], 99))
+    lead = np.array([D[r] + D[cl[r]].sum() + 2 for r in range(B)], dtype=np.int64)
+    return cl, lead
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from dwqc_cli import __version__
 from dwqc_cli.config.models import PLANT_FAULTS, Scenario
 from dwqc_cli.identify.estimate import estimate
 from dwqc_cli.identify.experiments import (Design, default_workers, ladder_levels, make_inputs,
-                                           run_experiments)
+                                           run_experiments, upstream_closure)
 from dwqc_cli.identify.model import StateModel, Terms
 from dwqc_cli.identify.structure import Structure, tracking_structure
 from dwqc_cli.plant import Network, epanet_version, simulate_hydraulics
@@ -52,6 +52,7 @@ class Settings:
     ridge: float = 1e-3
     residual_margin_mg_L: float = 1e-3
     uncertainty: bool = False
+    hold_upstream: bool = True
     workers: int | None = None
 
     def key(self) -> dict:
@@ -192,8 +193,10 @@ def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
     lo, hi, passes = ladder_levels(scenario, (infl.k, infl.row, infl.b, infl.d, infl.prior), K,
                                    _source_max(scenario, net), amplitude=settings.amplitude_mg_L,
                                    margin=settings.margin_mg_L)
+    upstream, lead = upstream_closure((infl.k, infl.row, infl.b, infl.d, infl.prior), B, K)
     design = Design(lo=lo, hi=hi, passes=passes, hold_steps=settings.hold_steps,
-                    pass_prob=settings.pass_prob, pass_block_steps=settings.pass_block_steps)
+                    pass_prob=settings.pass_prob, pass_block_steps=settings.pass_block_steps,
+                    upstream=upstream if settings.hold_upstream else None, lead=lead)
     E = settings.n_experiments
     inputs = [make_inputs(design, K, settings.seed, e) for e in range(E)]
     inputs.append(make_inputs(design, K, settings.seed, 1_000_003))   # validation: fresh seed
@@ -220,7 +223,9 @@ def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
     Q = np.stack([r.quality for r in est_res])                     # (E, K+1, n)
     V = Q[:, 1:, :][:, :, bidx]                                    # outlet over step j
     X = np.where(sp_mask, V, U)
-    active = np.where(sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
+    # with upstream held during pass-through the sampled outlet is the outlet over the step
+    active = np.ones_like(V, dtype=bool) if settings.hold_upstream else np.where(
+        sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
     Y = Q[:, :K, :][:, :, midx]
     usable = np.ones_like(Y, dtype=bool)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X, active, Y, usable,
