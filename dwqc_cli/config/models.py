@@ -176,8 +176,20 @@ class RFMPCController(Strict):
     weights: Weights = Field(default_factory=Weights)
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(0.03, description="band tightening each side, mg/L")
-    slack_penalty: float = Field(1e4, gt=0)
+    slack_penalty: float = Field(
+        100.0, gt=0, description="exact-penalty weight per mg/L of band violation (must exceed the "
+        "band constraints' multipliers, O(0.1) for unit weights; larger slows the solver)")
+    slack_blocking: int = Field(12, ge=1, description="control steps sharing one band slack per node")
     active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= predicted inflow + margin")
+    feedback_gain: float = Field(1.0, gt=0, le=1, description="filter gain of the output-bias "
+                                 "estimate (1: bias = measured - predicted each step)")
+    agents: Literal["region", "zone"] = Field(
+        "region", description="decentralized/distributed agents: one per region (boosters sharing "
+        "controlled nodes) or one per booster zone")
+    solver_tolerance: float = Field(1e-4, gt=0, description="OSQP eps_abs (mg/L); eps_rel = 10x")
+    feasibility_every: Seconds = Field(
+        10800.0, ge=0, description="spacing of the offline feasible-set boxes; 0 = none")
+    feasibility_horizon: Seconds = Field(21600.0, gt=0, description="horizon of the box LPs")
     switching: Switching = Field(default_factory=Switching)
     cooperation: Cooperation = Field(default_factory=Cooperation)
     fault_detection: FaultDetection = Field(default_factory=FaultDetection)

@@ -7,4 +7,5 @@ from dwqc_cli.control.base import Controller, ConstantControl, NoControl, build_
 __all__ = ["ConstantControl", "Controller", "NoControl", "build_controller"]
 
 # model-based controllers register themselves with build_controller on import
+from dwqc_cli.control import pi as _pi  # noqa: E402,F401
 from dwqc_cli.control import rfmpc as _rfmpc  # noqa: E402,F401

@@ -53,8 +53,12 @@ def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking:
     idx = np.clip(np.arange(k0 + 1, k0 + H + 1), 0, model.n_steps - 1)
     f = model.free[idx][:, nz].reshape(-1) + known
     out = np.full((Nz, 2), np.nan)
-    node_of_row = np.tile(np.arange(Nz), H)
-    lo_r, hi_r = np.tile(lo, H) - f, np.tile(hi, H) - f
+    # rows fixed by past inputs (transport delay at the head of the horizon) carry no condition
+    # on the decision: left out, as in the QP
+    keep = np.bincount(tb.pattern_rows, weights=np.abs(g), minlength=H * Nz) > 0
+    GT = GT[keep]
+    node_of_row = np.tile(np.arange(Nz), H)[keep]
+    lo_r, hi_r = (np.tile(lo, H) - f)[keep], (np.tile(hi, H) - f)[keep]
     bounds = [(a, b) for a, b in zip(np.tile(u_min, nb), np.tile(u_max, nb))] + [(None, None)]
     for n in range(Nz):
         e = sp.csr_matrix((node_of_row == n).astype(float)[:, None])

@@ -181,6 +181,8 @@ class RFMPC:
                             "safety_zone_mg_L": self.safety_zone}
         self.record: list[dict] = []
         self._k_last = -1
+        self._inactive_changed = False
+        self.stats["warnings"] = list(self.warnings)
 
     # -- helpers ---------------------------------------------------------------------------
     def _predicted_now(self, k0: int) -> np.ndarray:
@@ -217,11 +219,8 @@ class RFMPC:
         infeasible_here: list[str] = []
         status_counts = self.stats["solver_status"]
         for a in self.agents:
-            sol = a.qp.solve(k0, u_past_eff if k0 > 0 else u_past_eff, bias=self.bias[a.node_cols],
-                             u_others=plan)
-            if k0 == 0:
-                # history is empty: the initial value stands in for the past input
-                pass
+            # at k0 = 0 the initial values stand in for the (empty) input history
+            sol = a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
             a.last = sol
             u_model[a.booster_cols] = sol.u_now
             self.stats["solve_ms"].append(sol.qp.solve_ms)
@@ -244,11 +243,14 @@ class RFMPC:
             if self.feasibility is not None:
                 rec.update(self.feasibility.check(a.zone.name, k0, self.bias[a.node_cols]))
             self.record.append(rec)
+        self._k_last = k0
         if infeasible_here:
             self.stats["infeasible_steps"] += 1
             for n in infeasible_here:
                 self.stats["infeasible_nodes"][n] = self.stats["infeasible_nodes"].get(n, 0) + 1
-        self._k_last = k0
+        if infeasible_here or self._inactive_changed:
+            self.stats["warnings"] = self.finish_warnings()
+            self._inactive_changed = False
         return u_model[self.to_scenario]
 
     def _check_inactive(self, k0: int, meas: Any, applied: np.ndarray) -> None:
@@ -261,6 +263,7 @@ class RFMPC:
             b = self.scenario.boosters[k].node
             d = self.stats["inactive_booster_steps"]
             d[b] = d.get(b, 0) + 1
+            self._inactive_changed = True
 
     # -- outputs ---------------------------------------------------------------------------
     def finish_warnings(self) -> list[str]:
@@ -323,7 +326,7 @@ def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zon
         band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
         reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,
-        solver={"eps_abs": tol, "eps_rel": 10 * tol})
+        solver={"eps_abs": tol, "eps_rel": 10 * tol}, prune=1e-2)
 
 
 @register("rfmpc")

@@ -71,6 +71,7 @@ class ZoneSettings:
     active_margin: float = 0.005
     active_constraints: bool = True
     slack_blocking: int = 12
+    prune: float = 1e-2
     solver: dict = field(default_factory=dict)
 
 
@@ -82,7 +83,7 @@ class _TermBlock:
     bincount."""
 
     def __init__(self, terms: Terms, rows: np.ndarray, own: np.ndarray, n_boosters: int,
-                 H: int, blk: np.ndarray, nb: int):
+                 H: int, blk: np.ndarray, nb: int, prune: float = 0.0):
         row_map = -np.ones(int(max(terms.row.max(initial=-1), rows.max(initial=-1))) + 1, dtype=np.int64)
         row_map[rows] = np.arange(rows.size)
         own_map = -np.ones(n_boosters, dtype=np.int64)
@@ -102,7 +103,9 @@ class _TermBlock:
         self.R, self.Bz, self.H, self.nb = rows.size, own.size, H, nb
         self.blk = blk
         # triples of the decision part
-        mine = self.bl >= 0
+        # decision terms; |theta| < prune stay in the known part (evaluated at the planned /
+        # last inputs), which keeps G's entries within a few decades (OSQP's conditioning)
+        mine = (self.bl >= 0) & (np.abs(self.nominal) >= prune)
         trip = np.stack([self.r[mine], self.bl[mine], self.d[mine]], axis=1)
         if trip.size:
             utrip, inv = np.unique(trip, axis=0, return_inverse=True)
@@ -145,7 +148,7 @@ class _TermBlock:
         i = k - k0 - 1
         j = k - d
         jrel = j - k0
-        mine = (self.bl[sl] >= 0) & (jrel >= 0) & (jrel < H)
+        mine = (self.trip_of[sl] >= 0) & (jrel >= 0) & (jrel < H)
         tr = self.trip_of[sl][mine]
         pos = self.table[tr, i[mine]]
         gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
@@ -225,8 +228,9 @@ class ZoneQP:
         self.act_local = np.array(act, dtype=np.int64)
         self.act_global = self.bz[self.act_local]
         Na = self.Na = self.act_local.size
-        self.out = _TermBlock(model.terms, self.nz, self.bz, self.B, H, self.blk, nb)
-        self.inf = (_TermBlock(model.inflow_terms, self.act_global, self.bz, self.B, H, self.blk, nb)
+        self.out = _TermBlock(model.terms, self.nz, self.bz, self.B, H, self.blk, nb, st.prune)
+        self.inf = (_TermBlock(model.inflow_terms, self.act_global, self.bz, self.B, H, self.blk, nb,
+                               st.prune)
                     if Na else None)
         self._u_min = np.broadcast_to(np.asarray(st.u_min if st.u_min is not None else 0.0, float), (Bz,)).copy()
         self._u_max = np.broadcast_to(np.asarray(st.u_max if st.u_max is not None else 1.0, float), (Bz,)).copy()
@@ -306,7 +310,8 @@ class ZoneQP:
             self._E = E
         A = sp.bmat(blocks, format="csc")
         q0 = self._q(np.zeros(Bz))
-        l0, u0 = self._bounds(np.zeros(ny), np.zeros(na), np.ones(H, dtype=bool))
+        l0, u0 = self._bounds(np.zeros(ny), np.zeros(na), np.ones(ny, dtype=bool),
+                              np.ones(H, dtype=bool))
         self.qp = QPProblem.build(self.P, q0, A, l0, u0, name=f"zone {self.name}", **(st.solver or {}))
         pat = self.qp.A_pattern
         # where the G block and the act block live in A's data
@@ -352,13 +357,15 @@ class ZoneQP:
         q[self.is_:] = st.slack_penalty
         return q
 
-    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray
+    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
+        """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
+        horizon steps the model covers."""
         H, Nz, Na, nb = self.H, self.Nz, self.Na, self.nb
         l = np.empty(self.mrows)
         u = np.empty(self.mrows)
         l[self.r_eq:self.r_lo] = u[self.r_eq:self.r_lo] = -f
-        vrow = np.repeat(valid, Nz)
+        vrow = valid
         l[self.r_lo:self.r_hi] = np.where(vrow, np.tile(self.lo_t, H), -INF)
         u[self.r_lo:self.r_hi] = INF
         l[self.r_hi:self.r_v] = -INF
@@ -368,7 +375,7 @@ class ZoneQP:
         l[self.r_s:self.r_act] = 0.0
         u[self.r_s:self.r_act] = INF
         if Na:
-            arow = np.repeat(valid, Na)
+            arow = np.repeat(tvalid, Na)
             l[self.r_act:self.r_sa] = np.where(arow, fi + self.s.active_margin, -INF)
             u[self.r_act:self.r_sa] = INF
             l[self.r_sa:] = 0.0
@@ -406,7 +413,12 @@ class ZoneQP:
         f = self._free(k0) + known
         if bias is not None:
             f = f + np.tile(bias, self.H)
-        valid = self._valid(k0)
+        tvalid = self._valid(k0)
+        # rows no decision can influence (transport delay at the head of the horizon) are fixed
+        # by past inputs: their band rows are dropped (reported by the controller), the slack
+        # would only measure the past
+        infl = np.bincount(self.out.pattern_rows, weights=np.abs(g), minlength=self.H * self.Nz) > 0
+        valid = np.repeat(tvalid, self.Nz) & infl
         Ax = self._ax_base.copy()
         Ax[self._ax_G] = g
         fi = np.zeros(0)
@@ -417,9 +429,9 @@ class ZoneQP:
                      if self.model.inflow_free is not None else 0.0)
             fi = ifree + known_i
             np.add.at(Ax, self._ax_Gi, -gi)
-        l, u = self._bounds(f, fi, valid)
+        l, u = self._bounds(f, fi, valid, tvalid)
         return {"P": self.qp.P, "q": self._q(u_prev), "A": self.qp.A_pattern.matrix(Ax),
-                "Ax": Ax, "l": l, "u": u, "f": f}
+                "Ax": Ax, "l": l, "u": u, "f": f, "constrained": valid}
 
     def solve(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
               u_others: np.ndarray | None = None, data: dict | None = None) -> ZoneSolution:
