@@ -13,6 +13,7 @@ from dwqc_cli.config.models import Scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.hydraulics import OperationalState, operational_states
 from dwqc_cli.partition.kernel import path_kernel, step_gains
+from dwqc_cli.partition.reach import reach
 from dwqc_cli.partition.transport import link_transport
 from dwqc_cli.partition.zones import (StatePartition, Thresholds, controllability, critical_links,
                                       faulted_links, zone_states, zones_and_regions)
@@ -57,12 +58,19 @@ def _scenario(loaded: LoadedScenario | Scenario) -> Scenario:
 def partition(loaded: LoadedScenario | Scenario, network: Network | None = None, *,
               thresholds: Thresholds = Thresholds(), tau_s: float | None = None,
               states: list[OperationalState] | None = None, keep_kernels: bool = False,
-              boosters: list[str] | None = None, prune: float = 1e-4) -> PartitionResult:
+              boosters: list[str] | None = None, prune: float = 1e-4,
+              method: str = "auto") -> PartitionResult:
     """Partition every operational state of a scenario (thesis 3.4.1.1, 3.6).
 
     ``tau_s`` tracking step, default control_step/2 (thesis eq. 3.30). ``boosters`` overrides
-    the scenario's (e.g. proposed ones, as SETPOINT). ``prune``: kernel coefficients below it
-    are dropped as they arise (controllability needs only shares >= min_impact)."""
+    the scenario's (e.g. proposed ones, as SETPOINT). ``method``: ``"reach"`` per-booster
+    gains + arrival tracking (:mod:`.reach`; scales to 10,000-node grids), ``"kernel"`` the full
+    path kernel (``prune``: its coefficients below it are dropped as they arise), ``"auto"``
+    (default) the kernel when ``keep_kernels`` else reach. Both give the same controllability on
+    the benchmark (tests/test_partition_routes.py)."""
+    if method not in ("auto", "kernel", "reach"):
+        raise ScenarioError(f"partition method '{method}': use auto, kernel or reach")
+    use_kernel = method == "kernel" or (method == "auto" and keep_kernels)
     sc = _scenario(loaded)
     net = network or read_network(sc.network)
     problems = [p for p in check_scenario(sc, net, str(getattr(loaded, "path", sc.name)))
@@ -101,7 +109,11 @@ def partition(loaded: LoadedScenario | Scenario, network: Network | None = None,
             continue
         active = [b for b in bspec if (b if isinstance(b, str) else b.node)
                   not in st.booster_failures]
-        k = path_kernel(net, st, active, mon, dt, tau_s=tau, prune=prune)
+        if use_kernel:
+            k = path_kernel(net, st, active, mon, dt, tau_s=tau, prune=prune)
+            k.meta["min_coef"] = thresholds.delay_min_coef
+        else:
+            k = reach(net, st, active, mon, dt, tau_s=tau, min_coef=thresholds.delay_min_coef)
         controls, delays, impacts, shares = controllability(k, window, thresholds)
         for b in bids:
             controls.setdefault(b, [])
@@ -130,7 +142,8 @@ def partition(loaded: LoadedScenario | Scenario, network: Network | None = None,
                                   delay_min=delays, impact=impacts, share=shares, zones=zones,
                                   regions=regions, uncontrolled=unc, critical_pipes=crit,
                                   zone_state=zstate, disconnected=list(st.disconnected),
-                                  warnings=warns, kernel=k if keep_kernels else None))
+                                  warnings=warns, kernel=k if keep_kernels else None,
+                                  method="kernel" if use_kernel else "reach"))
     return PartitionResult(scenario=sc.name or "scenario", network=net, boosters=tuple(bids),
                            monitored=tuple(mon), states=out, window_s=(w0, w1),
                            thresholds=thresholds)

@@ -142,22 +142,45 @@ def _sparse_tables(w: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
     return mins, maxs
 
 
+def _merge_steps(t_h: np.ndarray, q: np.ndarray, demand: np.ndarray, tank_v: np.ndarray,
+                 rtol: float = 1e-6) -> np.ndarray:
+    """Indices of the hydraulic steps that start a run of steps with the same flows, demands
+    and (constant) tank volumes — EPANET re-solves an unchanged network at every control-aligned
+    step; merging those runs is exact and shortens the time axis of the transit search."""
+    if q.shape[0] <= 1:
+        return np.arange(q.shape[0])
+    scale = np.abs(q).max(axis=0) + 1e-12
+    same = np.all(np.abs(q[1:] - q[:-1]) <= rtol * scale, axis=1)
+    dscale = np.abs(demand).max(axis=0) + 1e-12
+    same &= np.all(np.abs(demand[1:] - demand[:-1]) <= rtol * dscale, axis=1)
+    tv = np.nan_to_num(tank_v)
+    same &= np.all(tv[1:] == tv[:-1], axis=1)
+    return np.concatenate([[0], np.nonzero(~same)[0] + 1])
+
+
 def link_transport(network: Network, state: OperationalState, tau_s: float, horizon_s: float,
-                   quality: Quality | None = None, chunk: int = 4096) -> Transport:
-    """Transport of every link on the grid j * tau_s, 0 <= j * tau_s <= horizon_s."""
+                   quality: Quality | None = None, chunk: int = 2048) -> Transport:
+    """Transport of every link on the grid j * tau_s, 0 <= j * tau_s <= horizon_s.
+
+    Runs of hydraulic steps with identical flows are merged first (exact); the transit search
+    then works link-chunk by link-chunk so temporaries stay (levels x chunk)."""
     rec = state.record
-    t_h = np.append(rec.times, rec.times[-1] + rec.durations[-1])   # breakpoints (T+1,)
-    big_t = rec.times.size
-    q = rec.flow * (rec.status > 0)
+    q_all = rec.flow * (rec.status > 0)
     if state.isolated is not None:
         iso = state.isolated
         a, b = network.link_nodes[:, 0], network.link_nodes[:, 1]
-        q = np.where(iso[:, a] | iso[:, b], 0.0, q)
+        q_all = np.where(iso[:, a] | iso[:, b], 0.0, q_all)
+    keep_steps = _merge_steps(rec.times, q_all, rec.demand, rec.tank_volume)
+    t_end = rec.times[-1] + rec.durations[-1]
+    t_h = np.append(rec.times[keep_steps], t_end)                   # breakpoints (T+1,)
+    big_t = keep_steps.size
+    q = q_all[keep_steps]
+    durs = np.diff(t_h)
     qv = q * flow_factor(network)                                    # volume/s
     area = np.pi / 4 * diameters(network) ** 2
     vel = np.where(area > 0, np.abs(qv) / np.where(area > 0, area, 1.0), 0.0)
     lam = decay_rates(network, vel, quality if quality is not None else state.quality)
-    dur = rec.durations[:, None]
+    dur = durs[:, None]
     cw = np.vstack([np.zeros((1, q.shape[1])), np.cumsum(qv * dur, axis=0)])   # (T+1, L)
     ck = np.vstack([np.zeros((1, q.shape[1])), np.cumsum(lam * dur, axis=0)])
     n_lev = int(round(horizon_s / tau_s))
@@ -165,26 +188,25 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
     seg = np.clip(np.searchsorted(t_h, times, side="left") - 1, 0, big_t - 1)   # left limit
     frac = (times - t_h[seg])[:, None]
     q_j = q[seg]                       # (J+1, L)
-    qv_j = qv[seg]
-    w_t = cw[seg] + qv_j * frac
-    k_t = ck[seg] + lam[seg] * frac
     vol = link_volumes(network)
     n_links = q.shape[1]
-    src = np.full((n_lev + 1, n_links), -1, dtype=np.int64)
+    src = np.full((n_lev + 1, n_links), -1, dtype=np.int32)
     entry = np.full((n_lev + 1, n_links), np.nan)
     survive = np.zeros((n_lev + 1, n_links))
     start, end = network.link_nodes[:, 0], network.link_nodes[:, 1]
-    exit_ = np.where(q_j > 0, end[None, :], np.where(q_j < 0, start[None, :], -1))
+    exit_ = np.where(q_j > 0, end[None, :], np.where(q_j < 0, start[None, :], -1)).astype(np.int32)
     exit_[0] = -1
     for c0 in range(0, n_links, chunk):
         sl = slice(c0, min(n_links, c0 + chunk))
         wv = cw[:, sl]
         mins, maxs = _sparse_tables(wv)
         qs = q_j[:, sl]
-        wt = w_t[:, sl]
+        qvs = qv[:, sl]
+        wt = cw[:, sl][seg] + qvs[seg] * frac
         v = vol[sl][None, :]
         lo = np.where(qs > 0, wt - v, wt)
         hi = np.where(qs > 0, wt, wt + v)
+        del wt
         cols = np.broadcast_to(np.arange(sl.stop - sl.start)[None, :], qs.shape)
         pos = np.broadcast_to(seg[:, None], qs.shape).copy()
         for kk in range(len(mins) - 1, -1, -1):
@@ -199,7 +221,8 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
         w_p = wv[p, cols]
         lower = w_p <= lo
         target = np.where(lower, lo, hi)
-        qp = qv[:, sl][p, cols]
+        del lo, hi
+        qp = qvs[p, cols]
         with np.errstate(invalid="ignore", divide="ignore"):
             s = t_h[p] + np.where(qp != 0, (target - w_p) / qp, 0.0)
         # zero-volume links (pumps, valves): instantaneous
@@ -212,16 +235,20 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
         src[:, sl] = np.where(found, node, -1)
         entry[:, sl] = np.where(found, s, np.nan)
         # decay: K(t) - K(s), K piecewise linear on the breakpoints
-        sidx = np.clip(np.searchsorted(t_h, np.nan_to_num(s), side="right") - 1, 0, big_t - 1)
-        k_s = ck[:, sl][sidx, cols] + lam[:, sl][sidx, cols] * (np.nan_to_num(s) - t_h[sidx])
-        survive[:, sl] = np.where(found, np.exp(-(k_t[:, sl] - k_s)), 0.0)
+        lams = lam[:, sl]
+        cks = ck[:, sl]
+        k_t = cks[seg] + lams[seg] * frac
+        s0 = np.nan_to_num(s)
+        sidx = np.clip(np.searchsorted(t_h, s0, side="right") - 1, 0, big_t - 1)
+        k_s = cks[sidx, cols] + lams[sidx, cols] * (s0 - t_h[sidx])
+        survive[:, sl] = np.where(found, np.exp(-(k_t - k_s)), 0.0)
     src[0] = -1
-    demand = rec.demand[seg]
-    tv = rec.tank_volume
+    demand = rec.demand[keep_steps][seg]
+    tv = rec.tank_volume[keep_steps]
     if np.isfinite(tv).any():
         # volumes are reported at step starts; interpolate linearly inside steps
         nxt = np.minimum(seg + 1, big_t - 1)
-        w = np.clip(frac[:, 0] / np.maximum(rec.durations[seg], 1e-9), 0.0, 1.0)[:, None]
+        w = np.clip(frac[:, 0] / np.maximum(durs[seg], 1e-9), 0.0, 1.0)[:, None]
         tank_v = tv[seg] * (1 - w) + tv[nxt] * w
     else:
         tank_v = np.full((n_lev + 1, network.n_nodes), np.nan)

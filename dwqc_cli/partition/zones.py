@@ -57,6 +57,7 @@ class StatePartition:
     warnings: list[str] = field(default_factory=list)
     error: str | None = None
     kernel: PathKernel | None = None
+    method: str = "kernel"                                # how controllability was computed
 
     def to_json(self) -> dict:
         return {
@@ -72,37 +73,64 @@ class StatePartition:
         }
 
 
-def controllability(kernel: PathKernel, window_steps: tuple[int, int],
+def delay_arrays(kernel) -> tuple[np.ndarray, np.ndarray]:
+    """(d_min, d_max) per (booster, target, output step m) in control steps, NaN where nothing
+    >= the threshold arrives: from a :class:`PathKernel` (entries >= ``meta['min_coef']``,
+    default 1e-3) or a :class:`~dwqc_cli.partition.reach.Reach` (tracked arrivals)."""
+    if hasattr(kernel, "delays"):
+        return kernel.delays()
+    shape = (len(kernel.boosters), len(kernel.targets), kernel.n_steps + 1)
+    t = kernel.terms
+    sel = t.coef >= kernel.meta.get("min_coef", Thresholds.delay_min_coef)
+    b, n, m, d = t.b[sel], t.row[sel], np.minimum(t.out_step[sel], kernel.n_steps), t.d[sel]
+    dmin = np.full(shape, np.inf)
+    dmax = np.full(shape, -np.inf)
+    np.minimum.at(dmin, (b, n, m), d)
+    np.maximum.at(dmax, (b, n, m), d)
+    return np.where(np.isfinite(dmin), dmin, np.nan), np.where(np.isfinite(dmax), dmax, np.nan)
+
+
+def controllability(kernel, window_steps: tuple[int, int],
                     th: Thresholds = Thresholds()) -> tuple[dict, dict, dict, dict]:
-    """(controls, delay ranges (min), impact ranges, shares) from a kernel over output steps
-    [m0, m1)."""
+    """(controls, delay ranges (min), impact ranges, shares) over output steps [m0, m1), from
+    a :class:`PathKernel` or a :class:`~dwqc_cli.partition.reach.Reach` (same answers on the
+    benchmark; the reach route is the one that scales)."""
     g = kernel.gain_matrix()
     m0, m1 = window_steps
     m1 = min(m1, g.shape[2])
     gw = g[:, :, m0:m1]
     share = (gw >= th.min_impact).mean(axis=2) if gw.shape[2] else np.zeros(g.shape[:2])
+    if hasattr(kernel, "delays"):
+        dmin, dmax = kernel.delays()
+    else:
+        if "min_coef" not in kernel.meta:
+            kernel.meta["min_coef"] = th.delay_min_coef
+        dmin, dmax = delay_arrays(kernel)
+    dmin, dmax = dmin[:, :, m0:m1], dmax[:, :, m0:m1]
+    with np.errstate(all="ignore"):
+        anyd = np.isfinite(dmin).any(axis=2)
+        lo = np.where(anyd, np.nanmin(np.where(anyd[:, :, None], dmin, 0), axis=2), np.nan)
+        hi = np.where(anyd, np.nanmax(np.where(anyd[:, :, None], dmax, 0), axis=2), np.nan)
+        big = np.where(gw >= th.min_impact, gw, np.nan)
+        has = (gw >= th.min_impact).any(axis=2)
+        imin = np.nanmin(np.where(has[:, :, None], big, 0), axis=2)
+        imax = np.nanmax(np.where(has[:, :, None], big, 0), axis=2)
     controls: dict[str, list[str]] = {}
     delays: dict[str, dict[str, tuple[float, float]]] = {}
     impacts: dict[str, dict[str, tuple[float, float]]] = {}
     shares: dict[str, dict[str, float]] = {}
-    t = kernel.terms
     dt_min = kernel.control_step_s / 60.0
     for b, bid in enumerate(kernel.boosters):
-        controls[bid] = []
+        controls[bid] = [kernel.targets[n] for n in np.flatnonzero(share[b] >= th.min_share)]
         delays[bid] = {}
         impacts[bid] = {}
         shares[bid] = {}
-        for n, nid in enumerate(kernel.targets):
-            if share[b, n] >= th.min_share:
-                controls[bid].append(nid)
-            if share[b, n] > 0:
-                shares[bid][nid] = round(float(share[b, n]), 4)
-            sel = (t.b == b) & (t.row == n) & (t.coef >= th.delay_min_coef) & \
-                  (t.out_step >= m0) & (t.out_step < m1)
-            if sel.any() and share[b, n] > 0:
-                delays[bid][nid] = (float(t.d[sel].min() * dt_min), float(t.d[sel].max() * dt_min))
-                gv = gw[b, n][gw[b, n] >= th.min_impact]
-                impacts[bid][nid] = (round(float(gv.min()), 4), round(float(gv.max()), 4))
+        for n in np.flatnonzero(share[b] > 0):
+            nid = kernel.targets[n]
+            shares[bid][nid] = round(float(share[b, n]), 4)
+            if anyd[b, n]:
+                delays[bid][nid] = (float(lo[b, n] * dt_min), float(hi[b, n] * dt_min))
+                impacts[bid][nid] = (round(float(imin[b, n]), 4), round(float(imax[b, n]), 4))
     return controls, delays, impacts, shares
 
 

@@ -1,0 +1,507 @@
+"""Cheap controllability route: per-booster fraction propagation with arrival tracking.
+
+The full path kernel (:mod:`.kernel`) keeps one column per (booster, injection step); on looped
+networks every node ends up depending on many of them, so it does not scale to 10,000-node grids.
+Controllability needs much less. This module runs the *same* forward-tracking dynamic programme
+(same link transport, junction/tank mixing weights, decay, SETPOINT masking, emissions averaged
+over the last tracking step) with
+
+* **one column per booster**: G_j[n, b] = share of node n's mixed inflow at t_j that a constant
+  unit injection at b supplies (decay included) — by linearity exactly the kernel's gain summed
+  over injection steps (no pruning needed);
+* **arrival tracking** (water-age style): for each (node, booster) the *latest* and the *earliest*
+  injection step whose chlorine is present with weight >= ``min_coef`` and that weight. At a
+  mixing node the latest of the incoming significant components wins (weights of ties summed);
+  the weight a component carries is the product of the mixing/decay weights along its best path.
+  This gives the kernel's delay range d_min = m - k_latest, d_max = m - k_earliest of the entries
+  >= ``min_coef`` without storing any per-step column. It is an approximation where many paths
+  each below ``min_coef`` add up to a significant coefficient (the kernel sums them; tracking
+  sees none) or where the youngest component fades below ``min_coef`` downstream while an older
+  one would not (tracking then reports nothing for that path) — rare, and it only ever narrows
+  the range. ``tests/test_partition_routes.py`` checks that both routes agree on the benchmark.
+* **bounded history**: only the last R levels are kept, R = the longest transit of any link on
+  the tracking grid (+2), in a ring buffer; arrays are float32 (gains, weights) and int16 steps.
+
+Memory: R x N x B x 16 bytes (R <= levels). Time: one gather + segment reduction per level over
+the flowing links (numpy ``reduceat`` on tracking edges pre-sorted in blocks of levels).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from dwqc_cli.config.models import Booster, Quality
+from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.hydraulics import OperationalState
+from dwqc_cli.partition.kernel import _choose_tau, booster_specs, masking_nodes
+from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor,
+                                          link_transport, reaction_coefficients)
+from dwqc_cli.plant import Network
+
+DEFAULT_MIN_COEF = 1e-3
+
+
+@dataclass(frozen=True, eq=False)
+class Reach:
+    """Per-booster gains and arrival tracking of one state at the control times t_m.
+
+    ``gain[b, n, m]``: share of target n's chlorine at t_m from a constant unit injection at b
+    (m = 0..n_steps; m = 0 is 0). ``k_latest[b, n, m]`` / ``k_earliest``: latest / earliest
+    injection step k (u_b(k) acts over [k dt, (k+1) dt)) with a coefficient >= ``min_coef`` in
+    target n's chlorine at t_m (-1 where none); ``w_latest`` / ``w_earliest`` their weights."""
+
+    state: str
+    boosters: tuple[str, ...]
+    booster_types: tuple[str, ...]
+    targets: tuple[str, ...]
+    control_step_s: float
+    n_steps: int
+    tau_s: float
+    min_coef: float
+    gain: np.ndarray
+    k_latest: np.ndarray
+    k_earliest: np.ndarray
+    w_latest: np.ndarray
+    w_earliest: np.ndarray
+    disconnected: tuple[str, ...] = ()
+    warnings: tuple[str, ...] = ()
+    meta: dict = field(default_factory=dict)
+
+    def _bn(self, booster: str | int, target: str | int) -> tuple[int, int]:
+        b = booster if isinstance(booster, int) else self.boosters.index(str(booster))
+        n = target if isinstance(target, int) else self.targets.index(str(target))
+        return b, n
+
+    def gain_matrix(self) -> np.ndarray:
+        """(B, n_targets, n_steps + 1), as :meth:`PathKernel.gain_matrix`."""
+        return self.gain
+
+    def delays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(d_min, d_max) per (b, n, m) in control steps (NaN where nothing significant)."""
+        m = np.arange(self.n_steps + 1)[None, None, :]
+        dmin = np.where(self.k_latest >= 0, np.maximum(m - self.k_latest, 1), np.nan)
+        dmax = np.where(self.k_earliest >= 0, np.maximum(m - self.k_earliest, 1), np.nan)
+        return dmin, dmax
+
+    def delay_set(self, booster: str | int, target: str | int, *,
+                  steps: tuple[int, int] | None = None) -> tuple[int, int] | None:
+        """(n_min, n_max) control-step delays over output steps in ``steps`` [m0, m1) (all
+        when None); None when nothing significant arrives."""
+        b, n = self._bn(booster, target)
+        dmin, dmax = self.delays()
+        lo, hi = dmin[b, n], dmax[b, n]
+        if steps is not None:
+            lo, hi = lo[steps[0]:steps[1]], hi[steps[0]:steps[1]]
+        if not np.isfinite(lo).any():
+            return None
+        return int(np.nanmin(lo)), int(np.nanmax(hi))
+
+
+# --------------------------------------------------------------------------- block edges
+
+@dataclass
+class _Block:
+    j0: int
+    j1: int
+    # past edges sorted by (level, tgt): flat history row, weight, group index; level bounds
+    p_row: np.ndarray
+    p_w: np.ndarray
+    p_grp: np.ndarray
+    p_bounds: np.ndarray        # (levels + 1,) edge offsets per level
+    g_bounds: np.ndarray        # (levels + 1,) group offsets per level
+    g_tgt: np.ndarray           # node of each group
+    g_start: np.ndarray         # first edge of each group (relative to its level's first edge)
+    # emission summaries per (level, cell): cell = node * B + b
+    e_bounds: np.ndarray
+    e_cell: np.ndarray
+    e_gain: np.ndarray
+    k_bounds: np.ndarray        # emission keys (see _key) per (level, key cell)
+    k_cell: np.ndarray
+    k_key: np.ndarray
+    # same-level edges sorted by (level, generation, tgt)
+    s_bounds: np.ndarray        # (levels + 1,)
+    s_src: np.ndarray
+    s_tgt: np.ndarray
+    s_w: np.ndarray
+    s_gen: np.ndarray
+    # same-level self-loops per (level, node): generation and factor 1 / (1 - w)
+    l_bounds: np.ndarray
+    l_node: np.ndarray
+    l_gen: np.ndarray
+    l_fac: np.ndarray
+
+
+class _Setup:
+    """Per-state constants of the DP (roles, mixing denominators are per level)."""
+
+    def __init__(self, network: Network, tr: Transport, boosters, btypes, masked, tank_kb,
+                 dt: float, n_steps: int):
+        self.net = network
+        self.tr = tr
+        self.n_nodes = network.n_nodes
+        self.n_b = len(boosters)
+        self.dt = dt
+        self.n_steps = n_steps
+        ntype = np.array(network.node_types)
+        self.is_tank = ntype == "tank"
+        self.is_res = ntype == "reservoir"
+        self.is_junction = ntype == "junction"
+        role = np.zeros(self.n_nodes, dtype=np.int8)  # 0 plain, 1 SETPOINT, 2 FLOWPACED, 3 MASS, 4 masked
+        bpos = np.full(self.n_nodes, -1, dtype=np.int64)
+        for k, b in enumerate(boosters):
+            i = network.node_index(b)
+            role[i] = {"SETPOINT": 1, "FLOWPACED": 2, "MASS": 3}.get(btypes[k], 1)
+            bpos[i] = k
+        for m in masked:
+            if network.has_node(m):
+                role[network.node_index(m)] = 4
+        self.role = role
+        self.bpos = bpos
+        self.ff = flow_factor(network)
+        self.start = network.link_nodes[:, 0]
+        self.end = network.link_nodes[:, 1]
+        t_idx = np.nonzero(self.is_tank & (role != 4) & (role != 1))[0]
+        self.tank_self = t_idx
+        self.tank_lam = np.array([max(-tank_kb.get(network.node_ids[i], 0.0) / 86400.0, 0.0)
+                                  for i in t_idx])
+        # ring size: the longest lag (levels) any edge reaches back, + the tank self term
+        tau = tr.tau_s
+        with np.errstate(invalid="ignore"):
+            lag = np.nanmax(np.where(tr.src >= 0, tr.times[:, None] - tr.entry_s, 0.0)) \
+                if tr.src.size else 0.0
+        self.ring = int(min(tr.times.size, np.floor(np.nan_to_num(lag) / tau + 1e-9) + 3))
+
+
+def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
+    """Edges of the levels [j0, j1) (vectorised over the block)."""
+    tr = su.tr
+    n, n_b, ring = su.n_nodes, su.n_b, su.ring
+    tau, dt = tr.tau_s, su.dt
+    lv = np.arange(j0, j1)
+    nl = lv.size
+    ex = tr.exit[j0:j1]
+    sr = tr.src[j0:j1]
+    ent = tr.entry_s[j0:j1]
+    qa = np.abs(tr.flow[j0:j1])
+    flowing = ex >= 0
+    jj = np.broadcast_to(np.arange(nl)[:, None], ex.shape)
+    sumin = np.zeros((nl, n))
+    np.add.at(sumin, (jj[flowing], ex[flowing]), qa[flowing])
+    dem = tr.demand[j0:j1]
+    denom = sumin + np.where(su.is_junction[None, :] & (dem < 0), -dem, 0.0)
+    tvol = tr.tank_volume
+    v_prev = np.nan_to_num(tvol[np.maximum(lv - 1, 0)])
+    tank_den = np.where(su.is_tank[None, :], v_prev + tau * sumin * su.ff, 1.0)
+
+    valid = flowing & (sr >= 0) & ~su.is_res[np.maximum(ex, 0)]
+    jl, li = np.nonzero(valid)
+    e = ex[jl, li].astype(np.int64)
+    s_node = sr[jl, li].astype(np.int64)
+    s_t = ent[jl, li]
+    q_e = qa[jl, li]
+    tank_e = su.is_tank[e]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w = np.where(tank_e, tau * q_e * su.ff / tank_den[jl, e], q_e / denom[jl, e])
+    w = np.nan_to_num(w) * tr.survive[j0:j1][jl, li]
+    r = su.role[s_node]
+    j_abs = jl + j0
+
+    # ---- emissions (exact injection step of the entry time, split over the last tau)
+    em = (r == 1) | (r == 2) | (r == 3)
+    if em.any():
+        s_em = s_t[em]
+        k_em = np.ceil(s_em / dt - 1e-9).astype(np.int64) - 1
+        w_em = w[em].copy()
+        mass = r[em] == 3
+        if mass.any():
+            start, end = su.start, su.end
+            lev_s = np.clip(np.round(s_em[mass] / tau).astype(np.int64), 0, tr.times.size - 1)
+            fl = tr.flow[lev_s]
+            up = np.where(fl > 0, start[None, :], np.where(fl < 0, end[None, :], -1))
+            q_out = ((up == s_node[em][mass][:, None]) * np.abs(fl)).sum(axis=1) \
+                * su.ff * LITRES_PER_VOLUME[su.net.si] * 60.0
+            w_em[mass] = np.where(q_out > 0, w_em[mass] / np.maximum(q_out, 1e-300), 0.0)
+        frac_in = np.clip((s_em - k_em * dt) / tau, 0.0, 1.0)
+        last = su.n_steps - 1
+        ek = np.concatenate([np.clip(k_em, 0, last), np.clip(k_em - 1, 0, last)])
+        ew = np.concatenate([w_em * frac_in, w_em * (1 - frac_in)])
+        ej = np.concatenate([jl[em], jl[em]])
+        ecell = np.concatenate([e[em], e[em]]) * n_b + np.concatenate([su.bpos[s_node[em]]] * 2)
+        ok = ew > 0
+        ek, ew, ej, ecell = ek[ok], ew[ok], ej[ok], ecell[ok]
+        key = ej * (n * n_b) + ecell
+        o = np.argsort(key, kind="stable")
+        key, ek, ew, ej, ecell = key[o], ek[o], ew[o], ej[o], ecell[o]
+        first = np.ones(key.size, dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        st = np.flatnonzero(first)
+        grp = np.cumsum(first) - 1
+        e_gain = np.add.reduceat(ew, st)
+        kl = np.maximum.reduceat(_key(ek, ew, thr, True, su.n_steps), st)
+        ke = np.maximum.reduceat(_key(ek, ew, thr, False, su.n_steps), st)
+        cn, cb = ecell[st] // n_b, ecell[st] % n_b
+        k_j = np.concatenate([ej[st], ej[st]])
+        k_cell = np.concatenate([cn * 2 * n_b + cb, cn * 2 * n_b + n_b + cb])
+        k_key = np.concatenate([kl, ke])
+        o = np.argsort(k_j, kind="stable")
+        k_j, k_cell, k_key = k_j[o], k_cell[o], k_key[o]
+        k_bounds = np.searchsorted(k_j, np.arange(nl + 1))
+        e_bounds = np.searchsorted(ej[st], np.arange(nl + 1))
+        e_cell = ecell[st]
+    else:
+        e_bounds = np.zeros(nl + 1, dtype=np.int64)
+        e_cell = np.zeros(0, dtype=np.int64)
+        e_gain = k_key = np.zeros(0)
+        k_cell = np.zeros(0, dtype=np.int64)
+        k_bounds = e_bounds
+
+    # ---- pass-through edges: interpolation between the levels around the entry time
+    it = (r == 0) | (r == 2) | (r == 3)
+    f = s_t[it] / tau
+    jt = j_abs[it]
+    lo = np.minimum(np.floor(f + 1e-9).astype(np.int64), jt)
+    th = np.clip(f - lo, 0.0, 1.0)
+    th = np.where(lo == jt, 0.0, th)
+    lev = np.concatenate([lo, lo + 1])
+    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
+    jt2 = np.concatenate([jt, jt])
+    nd = np.concatenate([s_node[it], s_node[it]])
+    tg = np.concatenate([e[it], e[it]])
+    keep = wt > 0
+    lev, wt, jt2, nd, tg = lev[keep], wt[keep], jt2[keep], nd[keep], tg[keep]
+    # tank self terms (what stays in the tank from the previous level)
+    if su.tank_self.size:
+        t_idx = su.tank_self
+        lv1 = lv[lv >= 1]
+        if lv1.size:
+            vp = np.nan_to_num(tvol[lv1 - 1][:, t_idx])
+            den = tank_den[lv1 - j0][:, t_idx]
+            alpha = np.nan_to_num(vp * np.exp(-su.tank_lam * tau)[None, :] / den).ravel()
+            lj = np.repeat(lv1, t_idx.size)
+            lt = np.tile(t_idx, lv1.size)
+            ok = alpha > 0
+            lev = np.concatenate([lev, lj[ok] - 1])
+            wt = np.concatenate([wt, alpha[ok]])
+            jt2 = np.concatenate([jt2, lj[ok]])
+            nd = np.concatenate([nd, lt[ok]])
+            tg = np.concatenate([tg, lt[ok]])
+    same = lev >= jt2
+    # past edges sorted by (level, tgt)
+    pj, pl, pn, pt, pw = jt2[~same], lev[~same], nd[~same], tg[~same], wt[~same]
+    key = (pj - j0) * n + pt
+    o = np.argsort(key, kind="stable")
+    pj, pl, pn, pt, pw, key = pj[o], pl[o], pn[o], pt[o], pw[o], key[o]
+    first = np.ones(key.size, dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    gst = np.flatnonzero(first)
+    p_bounds = np.searchsorted(pj - j0, np.arange(nl + 1))
+    g_bounds = np.searchsorted(gst, p_bounds)
+    grp_abs = np.cumsum(first) - 1
+    # group index relative to its level's first group, start relative to its level's first edge
+    lvl_of_grp = pj[gst] - j0
+    g_start = gst - p_bounds[lvl_of_grp]
+    p_grp = grp_abs - g_bounds[pj - j0]
+    p_row = (pl % ring) * n + pn
+    # same-level edges: generations (longest chain from a node fed only by past edges); a
+    # same-level self-loop (water that entered a link from its exit node within the last tau, at
+    # a flow reversal) is applied as the geometric sum 1 / (1 - w) once the node is final
+    sj, sn, st_, sw = jt2[same] - j0, nd[same], tg[same], wt[same]
+    loop = sn == st_
+    lj_, ln_, lw_ = sj[loop], sn[loop], sw[loop]
+    sj, sn, st_, sw = sj[~loop], sn[~loop], st_[~loop], sw[~loop]
+    depth = np.zeros(nl * n, dtype=np.int64)
+    if sj.size:
+        src_c, tgt_c = sj * n + sn, sj * n + st_
+        for _ in range(n + 1):
+            nd_ = depth.copy()
+            np.maximum.at(nd_, tgt_c, depth[src_c] + 1)
+            if np.array_equal(nd_, depth):
+                break
+            depth = nd_
+        else:
+            raise NetworkError("flow forms a loop through zero-travel-time links",
+                               fix="check pumps/valves in series with no pipe between them")
+    gen = depth[sj * n + st_]
+    o = np.lexsort((st_, gen, sj))
+    sj, sn, st_, sw, gen = sj[o], sn[o], st_[o], sw[o], gen[o]
+    s_bounds = np.searchsorted(sj, np.arange(nl + 1))
+    if lj_.size:
+        key = lj_ * n + ln_
+        uk, inv = np.unique(key, return_inverse=True)
+        lsum = np.zeros(uk.size)
+        np.add.at(lsum, inv.ravel(), lw_)
+        lj_, ln_ = uk // n, uk % n
+        lgen = depth[uk]
+        o = np.lexsort((ln_, lgen, lj_))
+        lj_, ln_, lgen = lj_[o], ln_[o], lgen[o]
+        lfac = 1.0 / (1.0 - np.minimum(lsum[o], 0.999))
+    else:
+        lgen = np.zeros(0, dtype=np.int64)
+        lfac = np.zeros(0)
+    l_bounds = np.searchsorted(lj_, np.arange(nl + 1))
+    f32 = np.float32
+    return _Block(j0, j1, p_row, pw.astype(f32)[:, None], p_grp, p_bounds, g_bounds,
+                  pt[gst], g_start, e_bounds, e_cell, e_gain.astype(f32), k_bounds, k_cell, k_key,
+                  s_bounds, sn, st_, sw.astype(f32)[:, None], gen,
+                  l_bounds, ln_, lgen, lfac.astype(f32)[:, None])
+
+
+def _key(k, w, thr: float, latest: bool, n_steps: int):
+    """One positive float per tracked component: ``1 + k + w/2`` (latest) or
+    ``n_steps + 1 - k + w/2`` (earliest), weight w clipped to 1, 0 (none) where ``w < thr`` —
+    so the maximum picks the latest (earliest) step and, among equal steps, the heaviest."""
+    half = 0.5 * np.minimum(w, 1.0)
+    return np.where(w >= thr, ((1 + k) if latest else (n_steps + 1 - k)) + half, 0.0)
+
+
+def _rescale(key, w, half_thr: float):
+    """Components ``key`` carried along edges of weight ``w`` <= 1 (arrays broadcast)."""
+    frac, ip = np.modf(key)
+    f = frac * w
+    return np.where(f >= half_thr, ip + f, 0.0)
+
+
+def _decode(key, latest: bool, n_steps: int):
+    frac, ip = np.modf(key)
+    ok = key > 0
+    k = np.where(ok, (ip - 1) if latest else (n_steps + 1 - ip), -1).astype(np.int32)
+    return k, np.where(ok, 2.0 * frac, 0.0).astype(np.float32)
+
+
+def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr: float,
+                    block_edges: int = 2_000_000):
+    """Run the DP; return gains (m, targets, B) and tracked keys (m, targets, 2B: latest |
+    earliest) at every control time."""
+    tr = su.tr
+    n, n_b, ring = su.n_nodes, su.n_b, su.ring
+    n_lev = tr.times.size - 1
+    gh = np.zeros((ring * n, n_b), dtype=np.float32)
+    kh = np.zeros((ring * n, 2 * n_b))
+    n_m = n_lev // sample_every
+    nt = targets_idx.size
+    out_g = np.zeros((n_m + 1, nt, n_b), dtype=np.float32)
+    out_k = np.zeros((n_m + 1, nt, 2 * n_b))
+    per_block = max(1, block_edges // max(1, tr.exit.shape[1]))
+    h = 0.5 * thr
+    j = 1
+    while j <= n_lev:
+        blk = _block(su, j, min(n_lev + 1, j + per_block), thr)
+        for jl in range(blk.j1 - blk.j0):
+            jj = blk.j0 + jl
+            base = (jj % ring) * n
+            g = gh[base:base + n]
+            kk = kh[base:base + n]
+            g.fill(0)
+            kk.fill(0)
+            a, b = blk.p_bounds[jl], blk.p_bounds[jl + 1]
+            if b > a:
+                rows = blk.p_row[a:b]
+                w = blk.p_w[a:b]
+                ga, gb = blk.g_bounds[jl], blk.g_bounds[jl + 1]
+                starts = blk.g_start[ga:gb]
+                tg = blk.g_tgt[ga:gb]
+                g[tg] = np.add.reduceat(gh[rows] * w, starts, axis=0)
+                frac, ip = np.modf(kh[rows])
+                frac *= w
+                kk[tg] = np.maximum.reduceat(np.where(frac >= h, ip + frac, 0.0), starts, axis=0)
+            a, b = blk.e_bounds[jl], blk.e_bounds[jl + 1]
+            if b > a:
+                g.reshape(-1)[blk.e_cell[a:b]] += blk.e_gain[a:b]
+                a, b = blk.k_bounds[jl], blk.k_bounds[jl + 1]
+                kf = kk.reshape(-1)
+                c = blk.k_cell[a:b]
+                kf[c] = np.maximum(kf[c], blk.k_key[a:b])
+            a, b = blk.s_bounds[jl], blk.s_bounds[jl + 1]
+            la, lb = blk.l_bounds[jl], blk.l_bounds[jl + 1]
+            if b > a and lb == la and blk.s_gen[a] == blk.s_gen[b - 1]:
+                src = blk.s_src[a:b]
+                tgt = blk.s_tgt[a:b]
+                w = blk.s_w[a:b]
+                np.add.at(g, tgt, g[src] * w)
+                np.maximum.at(kk, tgt, _rescale(kk[src], w, h))
+            elif b > a or lb > la:
+                gens = blk.s_gen[a:b]
+                lgens = blk.l_gen[la:lb]
+                for gg in np.unique(np.concatenate([gens, lgens])):
+                    sa, sb = np.searchsorted(gens, [gg, gg + 1])
+                    if sb > sa:
+                        src = blk.s_src[a + sa:a + sb]
+                        tgt = blk.s_tgt[a + sa:a + sb]
+                        w = blk.s_w[a + sa:a + sb]
+                        np.add.at(g, tgt, g[src] * w)
+                        np.maximum.at(kk, tgt, _rescale(kk[src], w, h))
+                    sa, sb = np.searchsorted(lgens, [gg, gg + 1])
+                    if sb > sa:
+                        nodes = blk.l_node[la + sa:la + sb]
+                        fac = blk.l_fac[la + sa:la + sb]
+                        g[nodes] *= fac
+                        frac, ip = np.modf(kk[nodes])
+                        kk[nodes] = np.where(frac > 0, ip + np.minimum(frac * fac, 0.5), 0.0)
+            if jj % sample_every == 0:
+                m = jj // sample_every
+                out_g[m] = g[targets_idx]
+                out_k[m] = kk[targets_idx]
+        j = blk.j1
+    return out_g, out_k
+
+
+def reach(network: Network, state: OperationalState, boosters: Sequence[str | Booster],
+          targets: Sequence[str], control_step_s: float | None = None,
+          n_steps: int | None = None, *, tau_s: float | None = None,
+          booster_types: Sequence[str] | None = None, quality: Quality | None = None,
+          min_coef: float = DEFAULT_MIN_COEF) -> Reach:
+    """Per-booster gains and arrival tracking of ``state`` (same arguments as
+    :func:`dwqc_cli.partition.path_kernel`; ``min_coef``: weight from which an arriving
+    component counts for the delay range)."""
+    if not state.ok:
+        raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
+                           fix="drop the fault combination or correct the network")
+    dt = float(control_step_s or state.control_step_s)
+    horizon = state.record.times[-1] + state.record.durations[-1]
+    if n_steps is None:
+        n_steps = int(np.floor(horizon / dt + 1e-9))
+    if n_steps * dt > horizon + 1e-6:
+        raise ScenarioError(f"{n_steps} control steps of {dt:g} s reach past the state's "
+                            f"hydraulics ({horizon:g} s)",
+                            fix="ask operational_states for a longer duration_s")
+    ids, tps = booster_specs(network, boosters, booster_types)
+    for t in targets:
+        if not network.has_node(str(t)):
+            raise ScenarioError(f"monitored node '{t}' is not a node of {network.path.name}",
+                                fix="use a node id from the .inp")
+    targets = tuple(str(t) for t in targets)
+    q = quality if quality is not None else state.quality
+    tau, ratio = _choose_tau(dt, tau_s)
+    tr = link_transport(network, state, tau, n_steps * dt, q)
+    _, _, tank_kb = reaction_coefficients(network, q)
+    masked = masking_nodes(network, ids, q)
+    su = _Setup(network, tr, ids, tps, masked, tank_kb, dt, n_steps)
+    del tr
+    t_idx = np.array([network.node_index(t) for t in targets], dtype=np.int64)
+    g, keys = propagate_reach(su, t_idx, ratio, min_coef)
+    tr_ = lambda x: np.ascontiguousarray(np.transpose(x, (2, 1, 0)))  # noqa: E731
+    g = tr_(g)
+    n_b = len(ids)
+    kl, wl = (tr_(x) for x in _decode(keys[:, :, :n_b], True, n_steps))
+    ke, we = (tr_(x) for x in _decode(keys[:, :, n_b:], False, n_steps))
+    # a target that is itself a booster reports its outlet: u(m-1) (SETPOINT: only that)
+    m = np.arange(n_steps + 1)
+    for n, tid in enumerate(targets):
+        if tid in ids:
+            b = ids.index(tid)
+            if tps[b] == "SETPOINT":
+                for x, v in ((g, 0), (kl, -1), (ke, -1), (wl, 0), (we, 0)):
+                    x[:, n, :] = v
+            g[b, n, 1:] += 1.0
+            kl[b, n, 1:] = m[1:] - 1
+            wl[b, n, 1:] = 1.0
+            ke[b, n, 1:] = np.where(ke[b, n, 1:] >= 0, ke[b, n, 1:], m[1:] - 1)
+            we[b, n, 1:] = np.where(we[b, n, 1:] > 0, we[b, n, 1:], 1.0)
+    disc = tuple(sorted(set(state.disconnected) & (set(targets) | set(ids))))
+    return Reach(state=state.name, boosters=ids, booster_types=tps, targets=targets,
+                 control_step_s=dt, n_steps=n_steps, tau_s=tau, min_coef=min_coef, gain=g,
+                 k_latest=kl, k_earliest=ke, w_latest=wl, w_earliest=we, disconnected=disc,
+                 warnings=state.warnings, meta={"masked": sorted(masked), "ring": su.ring})
