@@ -43,7 +43,7 @@ class Settings:
     horizon_s: float | None = None
     structure: str = "kernel"
     prune: float = 5e-3
-    widen: int = 1
+    widen: int = 0
     amplitude_mg_L: float = 0.15
     margin_mg_L: float = 0.03
     pass_prob: float = 0.3
