@@ -27,7 +27,12 @@ def identify(
 ) -> None:
     """Identify the model of every operational state (cached beside the scenario)."""
     from dwqc_cli import api
+    from dwqc_cli.errors import DwqcError
     from dwqc_cli.identify.pipeline import Settings
+    if structure not in ("kernel", "tracking"):
+        raise DwqcError(f"--structure must be 'kernel' or 'tracking', not '{structure}'")
+    if experiments < 2:
+        raise DwqcError(f"--experiments must be at least 2, not {experiments}")
     settings = Settings(n_experiments=experiments, seed=seed, uncertainty=uncertainty,
                         structure=structure, workers=workers)
     res = api.identify(scenario, out, settings=settings)

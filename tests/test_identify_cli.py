@@ -1,0 +1,63 @@
+"""`dwqc identify` end to end on a short benchmark run: artifacts, cache reload, bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from dwqc_cli.cli import app
+
+ROOT = Path(__file__).resolve().parent.parent
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def short_scenario(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("ident")
+    p = d / "short.yaml"
+    p.write_text(f"extends: {ROOT / 'scenarios' / 'normal.yaml'}\n"
+                 "time: {duration: 3h, control_step: 5 min}\nevaluation: {start: 1h, end: 3h}\n"
+                 "controller: {type: rfmpc, prediction_horizon: 1h}\n")
+    return p
+
+
+def _run(*args):
+    return runner.invoke(app, ["identify", *args])
+
+
+def test_identify_writes_models_fit_and_plots_then_reloads(short_scenario, tmp_path):
+    out = tmp_path / "out"
+    r = _run("--scenario", str(short_scenario), "--out", str(out), "-n", "4", "--workers", "1")
+    assert r.exit_code == 0, r.output
+    fit = json.loads((out / "fit.json").read_text())
+    st = fit["states"]["normal"]
+    for key in ("validation_rmse_mg_L", "validation_max_abs_mg_L",
+                "validation_inside_bounds_fraction"):
+        assert key in st and all(key in n for n in st["nodes"].values())
+    assert (out / "models" / "normal.npz").is_file() and (out / "models" / "normal.json").is_file()
+    man = json.loads((out / "manifest.json").read_text())
+    assert "total_s" in man["time_per_state_s"]["normal"]
+    assert list((out / "plots").glob("*.png"))
+    # same inputs again: served from the cache beside the scenario
+    r2 = _run("--scenario", str(short_scenario), "-n", "4", "--workers", "1")
+    assert r2.exit_code == 0, r2.output
+    assert "cached" in r2.output
+    from dwqc_cli import api
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.identify.pipeline import Settings
+    models = api.models_for(load_scenario(short_scenario), settings=Settings(n_experiments=4,
+                                                                               workers=1))
+    assert set(models) == {"normal"}
+    assert models["normal"].n_steps == int(4 * 3600 / 300)
+
+
+@pytest.mark.parametrize("args", [["--scenario", "does/not/exist.yaml"],
+                                  ["--scenario", "{scen}", "--structure", "nonsense"]])
+def test_bad_input_is_one_line_exit_2(short_scenario, args):
+    args = [a.replace("{scen}", str(short_scenario)) for a in args]
+    r = _run(*args)
+    assert r.exit_code == 2, r.output
+    assert len([ln for ln in r.output.strip().splitlines() if ln.strip()]) == 1, r.output
