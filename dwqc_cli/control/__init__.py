@@ -9,3 +9,4 @@ __all__ = ["ConstantControl", "Controller", "NoControl", "build_controller"]
 # model-based controllers register themselves with build_controller on import
 from dwqc_cli.control import pi as _pi  # noqa: E402,F401
 from dwqc_cli.control import rfmpc as _rfmpc  # noqa: E402,F401
+from dwqc_cli.control import dssrfmpc as _dssrfmpc  # noqa: E402,F401

@@ -119,6 +119,7 @@ class SwitchStatus:
     phase: str
     omega: float
     faults: frozenset[str]
+    previous_faults: frozenset[str] = frozenset()
 
     @property
     def switching(self) -> bool:
@@ -209,7 +210,8 @@ class Supervisor:
             elif tr.step >= 0:
                 tr.step += 1
             out[z] = SwitchStatus(zone=z, state=tr.state, previous=tr.previous, phase=phase,
-                                  omega=omega, faults=tr.faults)
+                                  omega=omega, faults=tr.faults,
+                                  previous_faults=tr.previous_faults)
             self.rows.append({"time_s": float(time_s), "zone": z, "state": tr.state,
                               "previous": tr.previous, "phase": phase, "omega": omega,
                               "faults": ",".join(sorted(tr.faults))})

@@ -1,0 +1,250 @@
+"""Cooperative distributed RFMPC pieces (thesis 4.3.2, eq. 4.27) and the soft-switching QP
+(chapter 5, eqs. 5.11-5.15), on top of the zone QPs of :mod:`dwqc_cli.control.zoneqp`.
+
+* :func:`cooperate` — Jacobi iterations of cooperative agents. Each agent's QP covers every
+  monitored node its boosters influence (its part of the global objective: the other nodes do
+  not depend on its inputs), with the other agents' last agreed trajectories fixed; the new
+  iterate of agent i is the convex combination ``(1 - a_i) U_i^c + a_i U_i*`` (``a_i`` the
+  relaxation when i is coupled to another iterating agent — they share a node — else 1: a
+  decoupled agent needs no averaging), until ``max |U_i* - U_i^c| <= tolerance`` for every agent
+  or the iteration cap. Every iterate stays within the input bounds (convex combination of
+  points of a box).
+* :class:`BlendQP` — the QP of a zone while it is softly switched from an old controller to a
+  new one: objective ``(1 - w) J_old + w J_new`` with each J evaluated on its own model's
+  prediction (eq. 5.14, scenario 1); band constraints of nodes both controllers keep act on the
+  blended prediction ``(1 - w) Y_old + w Y_new`` (eq. 5.15, scenario 2: the combined constraint
+  of the two models), those of nodes only one controller keeps stay on that controller's
+  prediction with their exact-penalty weight scaled by ``1 - w`` (leaving) or ``w`` (joining).
+  A controller that is idle (no nodes) contributes only the move penalty. Built fresh at each
+  use (only the Ts blend steps of a switch need it). The SETPOINT active-booster rows of the
+  zone QPs are not part of the blend.
+* :func:`global_cost` — the centralised objective (tracking + moves + band violation penalty)
+  of any plan of all boosters, on the centralised zone QP's prediction; used to compare the
+  distributed answer with the centralised one at the same step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
+from dwqc_cli.solver import QPProblem
+
+
+def _no_shift(qp: ZoneQP) -> None:
+    """Within one control step's iterations the previous solution must not be shifted again:
+    drop ZoneQP's shifted warm start so OSQP starts from its last iterate (same step)."""
+    if hasattr(qp, "_last_sol"):
+        qp._last_sol = None
+
+
+def blocks_of(U: np.ndarray, qp: ZoneQP) -> np.ndarray:
+    """The free moves v (nb*Bz) of a zone QP that reproduce the plan U (H, Bz) at block starts."""
+    starts = np.minimum(np.arange(qp.nb) * qp.m, qp.H - 1)
+    return U[starts].reshape(-1)
+
+
+def predict(qp: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray | None,
+            plan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Y (H, Nz), valid rows (H*Nz,) that some decision influences) of the zone's nodes for a
+    plan of all boosters (H, B)."""
+    GT, f, tvalid = qp.prediction_terms(k0, u_past, bias, plan)
+    v = blocks_of(plan[:, qp.bz], qp)
+    infl = np.asarray(abs(GT).sum(axis=1)).reshape(-1) > 0
+    valid = np.repeat(tvalid, qp.Nz) & infl
+    return (GT @ v + f).reshape(qp.H, qp.Nz), valid
+
+
+def global_cost(central: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray | None,
+                plan: np.ndarray, slack_penalty: float) -> float:
+    """Centralised objective of a plan (H, B): sum w (Y - r)^2 + lam sum du^2 + rho * sum over
+    nodes and slack blocks of the largest tightened-band violation (as the zone QPs price it)."""
+    Y, valid = predict(central, k0, u_past, bias, plan)
+    U = plan[:, central.bz]
+    u_prev = u_past[-1, central.bz]
+    e = Y - central.ref[None, :]
+    du = np.diff(np.vstack([u_prev[None, :], U]), axis=0)
+    cost = float((central.w[None, :] * e ** 2).sum() + central.s.du_weight * (du ** 2).sum())
+    viol = np.maximum(np.maximum(central.lo_t[None, :] - Y, Y - central.hi_t[None, :]), 0.0)
+    viol = np.where(valid.reshape(central.H, central.Nz), viol, 0.0)
+    sb = central.sblk
+    per_block = np.zeros((central.ns, central.Nz))
+    np.maximum.at(per_block, sb, viol)
+    return cost + slack_penalty * float(per_block.sum())
+
+
+# --------------------------------------------------------------------------- cooperation
+
+@dataclass
+class CoopAgent:
+    """One iterating agent at one step: ``solve(plan) -> ZoneSolution`` for a plan of all
+    boosters (others fixed), its model booster columns, and the agents it is coupled with."""
+
+    name: str
+    cols: np.ndarray
+    solve: object
+    coupled: bool = True
+
+
+@dataclass
+class CoopResult:
+    plan: np.ndarray
+    iterations: int
+    converged: bool
+    deltas: list
+    solutions: dict
+
+
+def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_iterations: int,
+              relaxation: float) -> CoopResult:
+    """Jacobi cooperative iterations from ``plan0`` (H, B); see the module docstring."""
+    plan = plan0.copy()
+    deltas: list[float] = []
+    sols: dict = {}
+    if not agents:
+        return CoopResult(plan, 0, True, deltas, sols)
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        new = plan.copy()
+        delta = 0.0
+        for a in agents:
+            sol = a.solve(plan, it)
+            sols[a.name] = sol
+            d = float(np.max(np.abs(sol.U - plan[:, a.cols]), initial=0.0))
+            delta = max(delta, d)
+            alpha = relaxation if a.coupled else 1.0
+            new[:, a.cols] = (1.0 - alpha) * plan[:, a.cols] + alpha * sol.U
+        plan = new
+        deltas.append(delta)
+        if delta <= tolerance:
+            converged = True
+            break
+    return CoopResult(plan, it, converged, deltas, sols)
+
+
+# --------------------------------------------------------------------------- soft switching
+
+class BlendQP:
+    """The blended QP of one zone between two controllers (either may be None = idle); see the
+    module docstring. ``old``/``new`` are zone QPs on the two states' models for the same
+    boosters (same horizon and move blocking); their node sets may differ."""
+
+    def __init__(self, old: ZoneQP | None, new: ZoneQP | None, omega: float):
+        ref = new if new is not None else old
+        if ref is None:
+            raise ValueError("a blend needs at least one controller")
+        self.old, self.new, self.w = old, new, float(omega)
+        self.ref = ref
+        if old is not None and new is not None and (old.H != new.H or old.nb != new.nb
+                                                     or list(old.bz) != list(new.bz)):
+            raise ValueError("blended controllers must share boosters, horizon and move blocking")
+        self.H, self.nb, self.Bz, self.m = ref.H, ref.nb, ref.Bz, ref.m
+        self.bz = ref.bz
+        names_o = list(old.zone.nodes) if old is not None else []
+        names_n = list(new.zone.nodes) if new is not None else []
+        self.nodes = list(dict.fromkeys(names_o + names_n))
+        self.io = {n: i for i, n in enumerate(names_o)}
+        self.in_ = {n: i for i, n in enumerate(names_n)}
+
+    def solve(self, k0: int, u_past: np.ndarray, bias_old: np.ndarray | None,
+              bias_new: np.ndarray | None, u_others: np.ndarray) -> ZoneSolution:
+        w, H, nb, Bz = self.w, self.H, self.nb, self.Bz
+        nv = nb * Bz
+        st = self.ref.s
+        lam = float(st.du_weight)
+        rho, rho2 = float(st.slack_penalty), float(st.slack_quadratic)
+        parts = []
+        for qp, bias, c in ((self.old, bias_old, 1.0 - w), (self.new, bias_new, w)):
+            if qp is None:
+                parts.append(None)
+                continue
+            GT, f, tvalid = qp.prediction_terms(k0, u_past, bias, u_others)
+            GT = sp.csr_matrix(GT)
+            infl = np.asarray(abs(GT).sum(axis=1)).reshape(-1) > 0
+            parts.append((qp, GT, f, np.repeat(tvalid, qp.Nz) & infl, c))
+        # objective in v: sum_c c * (GT v + f - r)' W (GT v + f - r) + lam |D v - e u_prev|^2
+        P = sp.csr_matrix((nv, nv))
+        q = np.zeros(nv)
+        for p in parts:
+            if p is None or p[4] <= 0:
+                continue
+            qp, GT, f, _, c = p
+            W = sp.diags(np.tile(qp.w, H))
+            r = np.tile(qp.ref, H)
+            P = P + 2.0 * c * (GT.T @ W @ GT)
+            q += 2.0 * c * (GT.T @ (W @ (f - r)))
+        D = (sp.identity(nv) - (sp.diags(np.ones(nv - Bz), -Bz, shape=(nv, nv))
+                                if nb > 1 else sp.csr_matrix((nv, nv)))).tocsr()
+        u_prev = u_past[-1, self.bz]
+        e0 = np.zeros(nv)
+        e0[:Bz] = u_prev
+        P = P + 2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)
+        q += -2.0 * lam * (D.T @ e0)
+        # band rows on the union of nodes: (H*Nu) rows, each Y_row = sum_s a_s (GT_s v + f_s)
+        rows_M, rows_c, lo_rows, hi_rows, pen = [], [], [], [], []
+        for node in self.nodes:
+            po = parts[0] if (parts[0] is not None and node in self.io) else None
+            pn = parts[1] if (parts[1] is not None and node in self.in_) else None
+            if po is not None and pn is not None:
+                a_o, a_n, weight = 1.0 - w, w, 1.0
+            elif po is not None:
+                a_o, a_n, weight = 1.0, 0.0, 1.0 - w
+            else:
+                a_o, a_n, weight = 0.0, 1.0, w
+            if weight <= 1e-12:
+                continue
+            M = None
+            cvec = np.zeros(H)
+            valid = np.zeros(H, dtype=bool)
+            lo_t = hi_t = None
+            for p, idx, a in ((po, self.io, a_o), (pn, self.in_, a_n)):
+                if p is None or a == 0.0:
+                    continue
+                qp, GT, f, vrow, _ = p
+                j = idx[node]
+                sel = np.arange(H) * qp.Nz + j
+                Mi = a * GT[sel]
+                M = Mi if M is None else M + Mi
+                cvec += a * f[sel]
+                valid |= vrow[sel]
+                lo_t, hi_t = qp.lo_t[j], qp.hi_t[j]
+            rows_M.append(M[valid])
+            rows_c.append(cvec[valid])
+            lo_rows.append(np.full(valid.sum(), lo_t))
+            hi_rows.append(np.full(valid.sum(), hi_t))
+            pen.append(np.full(valid.sum(), weight))
+        if rows_M:
+            M = sp.vstack(rows_M, format="csr")
+            cv = np.concatenate(rows_c)
+            lo_r, hi_r, wr = np.concatenate(lo_rows), np.concatenate(hi_rows), np.concatenate(pen)
+        else:
+            M, cv = sp.csr_matrix((0, nv)), np.zeros(0)
+            lo_r = hi_r = wr = np.zeros(0)
+        nr = M.shape[0]
+        # x = [v | s]; rows: M v + s >= lo - c ; M v - s <= hi - c ; v in box ; s >= 0
+        Pfull = sp.block_diag([P, sp.diags(2.0 * rho2 * wr) if nr else sp.csr_matrix((0, 0))],
+                              format="csc")
+        qfull = np.concatenate([q, rho * wr])
+        I_s = sp.identity(nr, format="csr")
+        A = sp.vstack([sp.hstack([M, I_s]), sp.hstack([M, -I_s]),
+                       sp.hstack([sp.identity(nv), sp.csr_matrix((nv, nr))]),
+                       sp.hstack([sp.csr_matrix((nr, nv)), I_s])], format="csc")
+        inf = np.inf
+        umin = np.tile(self.ref._u_min, nb)
+        umax = np.tile(self.ref._u_max, nb)
+        l = np.concatenate([lo_r - cv, np.full(nr, -inf), umin, np.zeros(nr)])
+        u = np.concatenate([np.full(nr, inf), hi_r - cv, umax, np.full(nr, inf)])
+        prob = QPProblem.build(Pfull, qfull, A, l, u, name="blend", **(st.solver or {}))
+        sol = prob.solve()
+        v = sol.x[:nv].reshape(nb, Bz)
+        U = np.clip(v[self.ref.blk], self.ref._u_min, self.ref._u_max)
+        s = np.maximum(sol.x[nv:], 0.0)
+        slack = np.zeros((H, max(len(self.nodes), 1)))
+        if nr:
+            slack[0, 0] = float(s.max())
+        return ZoneSolution(u_now=U[0].copy(), U=U, Y=np.zeros((H, len(self.nodes))),
+                            slack=slack, active_slack=np.zeros((H, 0)), qp=sol)
