@@ -152,6 +152,9 @@ class Cooperation(Strict):
     tolerance: float = Field(1e-4, gt=0)
     max_iterations: int = Field(20, ge=1)
     relaxation: float = Field(0.5, gt=0, le=1, description="convex-combination weight of new iterate")
+    compare_centralized: bool = Field(
+        False, description="diagnostic: also solve the centralised QP each step and record the "
+        "cost of the distributed plan against it (cooperation.parquet)")
 
 
 class FaultDetection(Strict):
