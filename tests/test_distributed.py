@@ -1,0 +1,79 @@
+"""Cooperative distributed RFMPC pieces and the soft-switching QP on synthetic models."""
+
+import numpy as np
+
+from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost
+from dwqc_cli.control.synthetic import synthetic_model
+from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
+
+SET = dict(horizon=36, control_horizon=36, move_blocking=6, slack_penalty=100.0,
+           solver={"eps_abs": 1e-6, "eps_rel": 1e-6, "max_iter": 20000})
+
+
+def _agents(m, k0, u_past, zones):
+    qps = [ZoneQP(m, z, ZoneSettings(**SET)) for z in zones]
+    out = []
+    for qp in qps:
+        cols = qp.bz
+
+        def solve(plan, it, qp=qp):
+            return qp.solve(k0, u_past, u_others=plan)
+        out.append(CoopAgent(qp.zone.name, cols, solve))
+    return qps, out
+
+
+def test_cooperation_reaches_the_centralised_cost_on_coupled_zones():
+    # two boosters reaching both nodes (coupled); the band is reachable (no slack), where the
+    # Jacobi fixed point is the centralised optimum (with active soft band constraints the
+    # nonsmooth exact penalty couples the agents and Jacobi may stop short of it)
+    m = synthetic_model(2, 2, n_steps=300, seed=6)
+    k0, u_past = 60, np.full((60, 2), 0.25)
+    nodes = tuple(m.nodes)
+    central = ZoneQP(m, Zone("c", tuple(m.boosters), nodes), ZoneSettings(**SET))
+    sol_c = central.solve(k0, u_past)
+    plan0 = np.tile(u_past[-1], (36, 1))
+    pc = plan0.copy()
+    pc[:, central.bz] = sol_c.U
+    cost_c = global_cost(central, k0, u_past, None, pc, 100.0)
+    # each agent: its own booster, every node (global objective)
+    _, agents = _agents(m, k0, u_past, [Zone("a0", ("b0",), nodes), Zone("a1", ("b1",), nodes)])
+    res = cooperate(agents, plan0, tolerance=1e-4, max_iterations=60, relaxation=0.5)
+    cost_d = global_cost(central, k0, u_past, None, res.plan, 100.0)
+    assert sol_c.slack.max() < 1e-6
+    assert res.converged
+    assert cost_d <= cost_c * 1.01 + 1e-6
+    assert res.deltas[0] > res.deltas[-1]
+    assert np.all(res.plan >= -1e-9) and np.all(res.plan <= 1 + 1e-9)
+
+
+def test_decoupled_agents_need_no_averaging():
+    links = [(0, 0), (1, 0), (2, 1), (3, 1)]
+    m = synthetic_model(4, 2, n_steps=300, seed=5, links=links)
+    k0, u_past = 60, np.full((60, 2), 0.25)
+    _, agents = _agents(m, k0, u_past, [Zone("a0", ("b0",), ("n0", "n1")),
+                                        Zone("a1", ("b1",), ("n2", "n3"))])
+    for a in agents:
+        a.coupled = False
+    res = cooperate(agents, np.tile(u_past[-1], (36, 1)), 1e-4, 20, 0.5)
+    assert res.converged and res.iterations <= 3
+
+
+def test_blend_endpoints_are_the_two_controllers_and_omega_moves_between():
+    m_old = synthetic_model(3, 2, n_steps=300, seed=6)
+    m_new = synthetic_model(3, 2, n_steps=300, seed=9, state="f")
+    k0, u_past = 80, np.full((80, 2), 0.3)
+    old = ZoneQP(m_old, Zone("z", ("b0",), ("n0", "n1")), ZoneSettings(**SET))
+    new = ZoneQP(m_new, Zone("z", ("b0",), ("n0", "n2")), ZoneSettings(**SET))
+    plan = np.tile(u_past[-1], (36, 1))
+    u_old = old.solve(k0, u_past, u_others=plan).U
+    u_new = new.solve(k0, u_past, u_others=plan).U
+    b0 = BlendQP(old, new, 0.0).solve(k0, u_past, None, None, plan).U
+    b1 = BlendQP(old, new, 1.0).solve(k0, u_past, None, None, plan).U
+    assert np.abs(b0 - u_old).max() < 1e-2   # per-row vs blocked band slack differ slightly
+    assert np.abs(b1 - u_new).max() < 1e-2   # per-row vs blocked band slack differ slightly
+    mids = [BlendQP(old, new, w).solve(k0, u_past, None, None, plan).U[0, 0] for w in (0.25, 0.5, 0.75)]
+    lo, hi = sorted([u_old[0, 0], u_new[0, 0]])
+    assert all(lo - 1e-2 <= x <= hi + 1e-2 for x in mids)
+    # idle old controller: only the move penalty on that side
+    bi = BlendQP(None, new, 1.0).solve(k0, u_past, None, None, plan).U
+    assert np.abs(bi - u_new).max() < 1e-2   # per-row vs blocked band slack differ slightly
