@@ -45,12 +45,17 @@ class Estimate:
 
 def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior: np.ndarray,
              n_rows: int, X: np.ndarray, active: np.ndarray, Y: np.ndarray, usable: np.ndarray, *,
-             ridge: float = 1e-3, margin: float = 1e-4, lp_chunk: int = 4000) -> Estimate:
+             ridge: float = 1e-3, margin: float = 1e-4, lp_chunk: int = 4000,
+             box: str = "scaled", free_ridge: float = 1e-9, free_prior: float = 0.0
+             ) -> Estimate:
     """Estimate terms (k, row, b, d, prior) from experiments.
 
     X (E, K, B) regressor values per input step; ``active`` (E, K, B) whether X is exact there;
     Y (E, K, R) observed outputs at sample k; ``usable`` (E, K, R) observation valid.
-    ``margin`` (mg/L) is added to every residual the box must explain."""
+    ``margin`` (mg/L) is added to every residual the box must explain.
+    ``box``: 'scaled' (closed form, see :func:`_radii_scaled`), 'lp' (HiGHS, :func:`_radii`)
+    or 'none' (nominal only: lo = hi = nominal, for cross-fitting). ``free_ridge`` pulls the free
+    term toward ``free_prior`` (mg/L)."""
     E, K, _B = X.shape
     R = n_rows
     T = k.size
@@ -89,7 +94,8 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
         pr = np.zeros((Gb, P))
         lam[tg, ts] = ridge
         pr[tg, ts] = prior[ti]
-        lam[:, P - 1] = 1e-9
+        lam[:, P - 1] = free_ridge
+        pr[:, P - 1] = free_prior
         AW = A * W[:, :, None]
         N = np.einsum("gep,geq->gpq", AW, A)
         rhs = np.einsum("gep,ge->gp", AW, y)
@@ -116,9 +122,12 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
     for groups, tg, ts, ti, A, W, need, real, th in lp_blocks:
         Gb, E_, P = A.shape
         rho = np.zeros((Gb, P))
-        for c0 in range(0, Gb, max(1, lp_chunk // P)):
-            c1 = min(Gb, c0 + max(1, lp_chunk // P))
-            rho[c0:c1] = _radii(A[c0:c1], W[c0:c1], need[c0:c1], real[c0:c1])
+        if box == "lp":
+            for c0 in range(0, Gb, max(1, lp_chunk // P)):
+                c1 = min(Gb, c0 + max(1, lp_chunk // P))
+                rho[c0:c1] = _radii(A[c0:c1], W[c0:c1], need[c0:c1], real[c0:c1])
+        elif box == "scaled":
+            rho = _radii_scaled(A, W, need, real, th)
         lo[ti] = th[tg, ts] - rho[tg, ts]
         hi[ti] = th[tg, ts] + rho[tg, ts]
         flo[groups] = th[:, P - 1] - rho[:, P - 1]
@@ -152,3 +161,41 @@ def _radii(A: np.ndarray, W: np.ndarray, need: np.ndarray, real: np.ndarray) -> 
         out[:, -1] = need.max(axis=1)
         return out
     return np.maximum(r.x.reshape(G, P), 0.0)
+
+
+_MIX = np.linspace(0.0, 1.0, 9)
+
+
+def _radii_scaled(A: np.ndarray, W: np.ndarray, need: np.ndarray, real: np.ndarray,
+                  th: np.ndarray) -> np.ndarray:
+    """Closed-form box radii, vectorised over all groups: the LP of :func:`_radii` restricted to
+    the cone rho = s * [(1 - lam) * |theta|, lam] (coefficients widened in proportion to their
+    size, the free term by lam mg/L). For a shape, the smallest feasible scale is
+    s = max_e need_e / (A_e . shape) (every experiment explained); of the shapes
+    lam in {0, 1/8, ..., 1} the one with the smallest mean interval width c . rho is taken.
+    Feasible for the LP, so every estimation experiment is still explained by the box."""
+    G, E, P = A.shape
+    cnt = np.maximum(W.sum(axis=1), 1.0)
+    c = (A * W[:, :, None]).sum(axis=1) / cnt[:, None]              # (G, P) mean regressor
+    coef = np.abs(th) * real
+    coef[:, -1] = 0.0
+    a_coef = np.einsum("gep,gp->ge", A, coef)                          # A_e . |theta|
+    a_free = A[:, :, -1]                                               # = 1
+    best = np.full(G, np.inf)
+    out = np.zeros((G, P))
+    has = (W > 0).any(axis=1)
+    for lam in _MIX:
+        den = (1.0 - lam) * a_coef + lam * a_free
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(W > 0, need / np.maximum(den, 1e-300), 0.0)
+            ratio = np.where((W > 0) & (den <= 1e-12) & (need > 0), np.inf, ratio)
+        sc = ratio.max(axis=1)
+        fin = np.isfinite(sc)
+        sc = np.where(fin, sc, 0.0)
+        obj = np.where(fin, sc * ((1.0 - lam) * (c * coef).sum(axis=1) + lam * c[:, -1]), np.inf)
+        better = obj < best - 1e-15
+        best = np.where(better, obj, best)
+        shape = np.concatenate([(1.0 - lam) * coef[:, :-1], np.full((G, 1), lam)], axis=1)
+        out = np.where(better[:, None], sc[:, None] * shape, out)
+    out[~has] = 0.0
+    return out * real

@@ -50,6 +50,7 @@ class Design:
     pass_block_steps: int = 24
     upstream: np.ndarray | None = None     # (B, B) bool: upstream[r, b] b feeds r (closure)
     lead: np.ndarray | None = None         # (B,) int: steps to hold upstream before r passes
+    pass_pattern: str = "random"           # 'random' (pass_prob) or 'alternate' (balanced)
 
     def to_dict(self) -> dict:
         return {"lo_mg_L": [round(float(x), 6) for x in self.lo],
@@ -58,7 +59,8 @@ class Design:
                 "pass_prob": self.pass_prob, "pass_block_steps": self.pass_block_steps,
                 "upstream_held": None if self.upstream is None else
                 [[int(x) for x in row] for row in self.upstream],
-                "lead_steps": None if self.lead is None else [int(x) for x in self.lead]}
+                "lead_steps": None if self.lead is None else [int(x) for x in self.lead],
+                "pass_pattern": self.pass_pattern}
 
 
 def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_steps: int,
@@ -112,6 +114,9 @@ def make_inputs(design: Design, n_steps: int, seed: int, e: int) -> np.ndarray:
     u = np.repeat(u, design.hold_steps, axis=0)[:n_steps]
     nb = -(-n_steps // design.pass_block_steps)
     blocks = rng.random((nb, B)) < design.pass_prob
+    if design.pass_pattern == "alternate":
+        # balanced: in every block half of the experiments pass each booster (e, block, b parity)
+        blocks = ((np.arange(nb)[:, None] + int(e) + np.arange(B)[None, :]) % 2) == 0
     blocks &= design.passes[None, :]
     L = design.pass_block_steps
     pas = np.repeat(blocks, L, axis=0)[:n_steps]

@@ -73,6 +73,9 @@ class StateModel:
     inflow_terms: Terms = field(default_factory=Terms.empty)   # rows = boosters
     inflow_free: np.ndarray | None = None                      # (n_steps, B)
     metadata: dict = field(default_factory=dict)
+    # calibrated output-error bound (n_steps, N), mg/L, ALREADY INCLUDED in free_lo/free_hi
+    # (informational; None for models saved before it existed)
+    output_error: np.ndarray | None = None
 
     @property
     def n_outputs(self) -> int:
@@ -116,6 +119,26 @@ class StateModel:
         free = {"nominal": self.free, "lo": self.free_lo, "hi": self.free_hi}[which]
         return self._predict_terms(self.terms, vals, free, k0, horizon, u_past, self.n_outputs)
 
+    def prediction_interval(self, k0: int, horizon: int, u_past: np.ndarray, U: np.ndarray
+                            ) -> tuple[np.ndarray, np.ndarray]:
+        """Numeric interval [Y_lo, Y_hi] (each H*N, time-major) the parameter boxes predict for
+        decisions ``U`` (H*B or (H, B)) and past inputs ``u_past``: each term contributes the
+        smaller/larger of lo*u and hi*u, so inputs of either sign are handled; the free response
+        contributes [free_lo, free_hi] (which include the calibrated output-error bound)."""
+        U = np.asarray(U, dtype=float).reshape(-1)
+        up = np.asarray(u_past, dtype=float)
+        Up, Un = np.maximum(U, 0.0), np.minimum(U, 0.0)
+        pp, pn = np.maximum(up, 0.0), np.minimum(up, 0.0)
+        zero = np.zeros_like(self.free)
+        t = self.terms
+        G_lo, f_lo = self._predict_terms(t, t.lo, self.free_lo, k0, horizon, pp, self.n_outputs)
+        G_hi, f_hi = self._predict_terms(t, t.hi, self.free_hi, k0, horizon, pp, self.n_outputs)
+        _, fn_lo = self._predict_terms(t, t.hi, zero, k0, horizon, pn, self.n_outputs)
+        _, fn_hi = self._predict_terms(t, t.lo, zero, k0, horizon, pn, self.n_outputs)
+        y_lo = G_lo @ Up + G_hi @ Un + f_lo + fn_lo
+        y_hi = G_hi @ Up + G_lo @ Un + f_hi + fn_hi
+        return np.minimum(y_lo, y_hi), np.maximum(y_lo, y_hi)
+
     def inflow_prediction(self, k0: int, horizon: int, u_past: np.ndarray
                           ) -> tuple[sp.csr_matrix, np.ndarray]:
         """Predicted inflow concentration at each booster, same layout as :meth:`prediction`
@@ -147,6 +170,8 @@ class StateModel:
                 arrays[prefix + name] = getattr(t, name)
         if self.inflow_free is not None:
             arrays["inflow_free"] = self.inflow_free
+        if self.output_error is not None:
+            arrays["output_error"] = self.output_error
         buf = io.BytesIO()
         np.savez(buf, **arrays)
         atomic_write_bytes(path.with_suffix(".npz"), buf.getvalue())
@@ -171,4 +196,5 @@ class StateModel:
                           terms=terms("t_"), free=z["free"], free_lo=z["free_lo"],
                           free_hi=z["free_hi"], inflow_terms=terms("i_"),
                           inflow_free=z["inflow_free"] if "inflow_free" in z else None,
-                          metadata=meta["metadata"])
+                          metadata=meta["metadata"],
+                          output_error=z["output_error"] if "output_error" in z else None)

@@ -36,7 +36,13 @@ class Settings:
     the scenario duration (the MPC's prediction horizon) so models cover the run plus Hp;
     ``structure``: 'kernel' (partition path kernel) or 'tracking' (own fallback);
     ``prune``: prior coefficients below it are not estimated (they fall into the free response);
-    ``uncertainty``: run each experiment under its own draw of the scenario's uncertainty."""
+    ``uncertainty``: run each experiment under its own draw of the scenario's uncertainty.
+    ``pass_prob``: pass-through blocks in the *output* experiments (default 0: every SETPOINT
+    booster active on its ladder level, the regime the MPC keeps); the inflow model comes from
+    ``n_inflow_experiments`` extra experiments with pass-through blocks (``inflow_pass_prob``).
+    ``box``: parameter box, 'scaled' (closed form) or 'lp' (HiGHS). The output-error bound is
+    cross-fitted over ``calibration_folds`` folds of the output experiments, enveloped over
+    +-``error_window_steps`` steps and scaled by ``error_factor``."""
 
     n_experiments: int = 24
     seed: int = 0
@@ -46,10 +52,17 @@ class Settings:
     widen: int = 0
     amplitude_mg_L: float = 0.15
     margin_mg_L: float = 0.03
-    pass_prob: float = 0.3
+    pass_prob: float = 0.0
+    n_inflow_experiments: int = 6
+    inflow_pass_prob: float = 0.5
+    box: str = "scaled"
+    calibration_folds: int = 2
+    error_window_steps: int = 6
+    error_factor: float = 1.0
     pass_block_steps: int = 24
     hold_steps: int = 1
     ridge: float = 1e-3
+    inflow_ridge: float = 1e-3
     residual_margin_mg_L: float = 1e-3
     uncertainty: bool = False
     hold_upstream: bool = True
@@ -176,77 +189,160 @@ def _prune(s: Structure, thr: float) -> Structure:
     return Structure(s.k[m], s.row[m], s.b[m], s.d[m], s.prior[m], s.kind[m], s.source)
 
 
-def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
-                   settings: Settings) -> StateResult:
-    """Identify the model of one operational state (faults held on from t = 0)."""
+@dataclass
+class Prepared:
+    """Everything of one state before the EPANET experiments run (see :func:`prepare_state`).
+
+    ``inputs``/``scenarios`` hold, in this order, the ``n_out`` output experiments (all SETPOINT
+    boosters active: the regime the MPC keeps), the ``n_in`` inflow experiments (pass-through
+    blocks, to observe booster inflows) and the validation experiment (fresh seed, output design)."""
+
+    name: str
+    faults: list
+    K: int
+    dt: float
+    structure: Structure
+    design: Design
+    inflow_design: Design | None
+    n_out: int
+    n_in: int
+    inputs: list
+    scenarios: list
+    timings: dict
+
+
+def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
+                  settings: Settings) -> Prepared:
+    """Structure, excitation designs, input sequences and per-experiment scenarios of a state."""
     tt: dict[str, float] = {}
-    t_start = time.perf_counter()
     dt = float(scenario.time.control_step)
     run = float(scenario.time.duration if scenario.time.duration is not None else net.duration_s)
     K = int(round((run + horizon_of(scenario, settings)) / dt))
     duration = K * dt
-    B, N = len(scenario.boosters), len(scenario.monitored)
+    B = len(scenario.boosters)
     structure, tt["structure_s"] = _structure(settings.structure, scenario, net, faults,
                                               duration, dt, K, name, 0)
     structure = _widen(_prune(structure, settings.prune), settings.widen, K)
-    outs, infl = structure.select(0), structure.select(1)
+    infl = structure.select(1)
     lo, hi, passes = ladder_levels(scenario, (infl.k, infl.row, infl.b, infl.d, infl.prior), K,
                                    _source_max(scenario, net), amplitude=settings.amplitude_mg_L,
                                    margin=settings.margin_mg_L)
     upstream, lead = upstream_closure((infl.k, infl.row, infl.b, infl.d, infl.prior), B, K)
-    design = Design(lo=lo, hi=hi, passes=passes, hold_steps=settings.hold_steps,
-                    pass_prob=settings.pass_prob, pass_block_steps=settings.pass_block_steps,
-                    upstream=upstream if settings.hold_upstream else None, lead=lead)
+    held_up = upstream if settings.hold_upstream else None
+    design = Design(lo=lo, hi=hi, passes=passes if settings.pass_prob > 0 else passes & False,
+                    hold_steps=settings.hold_steps, pass_prob=settings.pass_prob,
+                    pass_block_steps=settings.pass_block_steps, upstream=held_up, lead=lead)
+    n_in = settings.n_inflow_experiments if passes.any() else 0
+    inflow_design = Design(lo=lo, hi=hi, passes=passes, hold_steps=settings.hold_steps,
+                           pass_prob=settings.inflow_pass_prob,
+                           pass_block_steps=settings.pass_block_steps, upstream=held_up,
+                           lead=lead, pass_pattern="alternate") if n_in else None
     E = settings.n_experiments
     inputs = [make_inputs(design, K, settings.seed, e) for e in range(E)]
+    inputs += [make_inputs(inflow_design, K, settings.seed, 2_000_000 + i) for i in range(n_in)]
     inputs.append(make_inputs(design, K, settings.seed, 1_000_003))   # validation: fresh seed
     held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
     base = scenario.model_copy(update={
         "time": scenario.time.model_copy(update={"duration": duration}), "faults": held})
     scs = []
-    for e in range(E + 1):
+    for e in range(len(inputs)):
         unc = base.uncertainty
         if settings.uncertainty and unc.active:
             unc = unc.model_copy(update={"seed": int(unc.seed) + 1000 + e})
         elif not settings.uncertainty:
             unc = unc.model_copy(update={"demand": 0.0, "bulk": 0.0, "wall": 0.0})
         scs.append(base.model_copy(update={"uncertainty": unc}))
+    return Prepared(name=name, faults=faults, K=K, dt=dt, structure=structure, design=design,
+                    inflow_design=inflow_design, n_out=E, n_in=n_in, inputs=inputs,
+                    scenarios=scs, timings=tt)
+
+
+def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
+                   settings: Settings) -> StateResult:
+    """Identify the model of one operational state (faults held on from t = 0)."""
+    t_start = time.perf_counter()
+    prep = prepare_state(scenario, net, name, faults, settings)
     t0 = time.perf_counter()
-    results = run_experiments(scs, net, inputs, workers=settings.workers)
-    tt["experiments_s"] = time.perf_counter() - t0
+    results = run_experiments(prep.scenarios, net, prep.inputs, workers=settings.workers)
+    prep.timings["experiments_s"] = time.perf_counter() - t0
+    return fit_state(scenario, net, prep, results, settings, t_start)
+
+
+def _with_terms(model: StateModel, terms: Terms, free, free_lo, free_hi, **kw) -> StateModel:
+    return StateModel(state=model.state, boosters=model.boosters,
+                      booster_types=model.booster_types, nodes=model.nodes,
+                      control_step_s=model.control_step_s, n_steps=model.n_steps, terms=terms,
+                      free=free, free_lo=free_lo, free_hi=free_hi,
+                      inflow_terms=kw.get("inflow_terms", model.inflow_terms),
+                      inflow_free=kw.get("inflow_free", model.inflow_free),
+                      output_error=kw.get("output_error", model.output_error),
+                      metadata=kw.get("metadata", model.metadata))
+
+
+def _window_max(a: np.ndarray, w: int) -> np.ndarray:
+    """Running max over |k' - k| <= w along axis 0."""
+    if w <= 0:
+        return a.copy()
+    out = a.copy()
+    for s in range(1, w + 1):
+        out[s:] = np.maximum(out[s:], a[:-s])
+        out[:-s] = np.maximum(out[:-s], a[s:])
+    return out
+
+
+def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
+              settings: Settings, t_start: float | None = None) -> StateResult:
+    """Estimation, output-error calibration, model and validation of a prepared state from its
+    experiment results (in :class:`Prepared` order)."""
+    t_start = time.perf_counter() if t_start is None else t_start
+    tt = dict(prep.timings)
+    name, faults, K, dt = prep.name, prep.faults, prep.K, prep.dt
+    structure, design = prep.structure, prep.design
+    outs, infl = structure.select(0), structure.select(1)
+    B, N = len(scenario.boosters), len(scenario.monitored)
+    E, E_in = prep.n_out, prep.n_in
     t0 = time.perf_counter()
     bidx = np.array([net.node_index(b) for b in scenario.booster_ids])
     midx = np.array([net.node_index(m) for m in scenario.monitored_ids])
     sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
-    est_res = results[:E]
-    U = np.stack([r.u for r in est_res])                           # (E, K, B)
-    Q = np.stack([r.quality for r in est_res])                     # (E, K+1, n)
+    est_res = results[:E + E_in]
+    U = np.stack([r.u for r in est_res])                           # (E + E_in, K, B)
+    Q = np.stack([r.quality for r in est_res])                     # (E + E_in, K+1, n)
     V = Q[:, 1:, :][:, :, bidx]                                    # outlet over step j
     X = np.where(sp_mask, V, U)
     # with upstream held during pass-through the sampled outlet is the outlet over the step
     active = np.ones_like(V, dtype=bool) if settings.hold_upstream else np.where(
         sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
-    Y = Q[:, :K, :][:, :, midx]
+    Y = Q[:E, :K, :][:, :, midx]
     usable = np.ones_like(Y, dtype=bool)
-    eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X, active, Y, usable,
-                  ridge=settings.ridge, margin=settings.residual_margin_mg_L)
-    # inflow rows: observed at sample k when the booster passed its inflow on over step k-1
+    kw = dict(ridge=settings.ridge, margin=settings.residual_margin_mg_L, box=settings.box)
+    eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
+                  **kw)
+    # inflow rows (all experiments): observed at sample k when the booster passed its inflow
+    # on over step k-1
     Yin = Q[:, :K, :][:, :, bidx]
     usable_in = np.zeros_like(Yin, dtype=bool)
     usable_in[:, 1:, :] = (V[:, :-1, :] > U[:, :-1, :] + 1e-6) | (U[:, :-1, :] == 0)
     usable_in &= sp_mask
     ei = estimate(infl.k, infl.row, infl.b, infl.d, infl.prior, B, X, active, Yin, usable_in,
-                  ridge=settings.ridge, margin=settings.residual_margin_mg_L)
+                  ridge=settings.inflow_ridge, margin=settings.residual_margin_mg_L,
+                  box=settings.box, free_ridge=settings.inflow_ridge,
+                  free_prior=_source_max(scenario, net) * 0.5)
     # steps with no inflow observation keep the structure's prior and the sources' free level
-    no_obs = ei.n_used == 0
     src = _source_max(scenario, net)
-    inflow_free = np.where(no_obs, src, ei.free) * sp_mask
-    tt["estimation_s"] = time.perf_counter() - t0
+    # (no pass-through observed at that step: the sources fill what the boosters' terms leave)
+    csum = np.zeros((K, B))
+    np.add.at(csum, (infl.k, infl.row), ei.nominal)
+    inflow_free = np.where(ei.n_used == 0, np.clip(1.0 - csum, 0.0, 1.0) * src, ei.free) * sp_mask
     meta = {"dwqc_version": __version__, "epanet_version": epanet_version(),
             "inp_sha256": net.sha256, "settings": settings.key(), "faults": [f.id for f in faults],
             "structure_source": structure.source, "design": design.to_dict(),
-            "inflow_lo_hi_note": "inflow terms carry set-membership boxes (lo/hi)"}
-    model = StateModel(
+            "inflow_design": prep.inflow_design.to_dict() if prep.inflow_design else None,
+            "inflow_lo_hi_note": "inflow terms carry set-membership boxes (lo/hi)",
+            "output_error_note": "free_lo/free_hi include the calibrated output-error bound "
+                                 "output_error (mg/L, cross-fitted on the estimation "
+                                 "experiments, not the validation run)"}
+    box_model = StateModel(
         state=name, boosters=tuple(scenario.booster_ids),
         booster_types=tuple(b.type for b in scenario.boosters),
         nodes=tuple(scenario.monitored_ids), control_step_s=dt, n_steps=K,
@@ -255,71 +351,173 @@ def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
         inflow_terms=Terms(infl.k, infl.row, infl.b, infl.d, ei.nominal, ei.lo,
                            ei.hi).sorted_by_k(),
         inflow_free=inflow_free, metadata=meta)
+    tt["estimation_s"] = time.perf_counter() - t0
+    # -- output-error bound (thesis 3.7.2: bounded output error), from data not validated on:
+    # 2-fold cross-fitting over the output experiments. Each fold's nominal model (fitted on
+    # the other fold) is run with the max terms on the held-out inputs; what its residual
+    # exceeds beyond the parameter box's own interval (full model) is the output error. The
+    # bound at (k, node) is the envelope over the held-out experiments and |k' - k| <= w.
     t0 = time.perf_counter()
-    val = results[E]
+    folds = max(2, min(settings.calibration_folds, E))
+    Y_out = Q[:E, :K, :][:, :, midx]
+    resid = np.zeros((E, K, N))
+    full = simulate_with_max(box_model, U[:E])
+    for f in range(folds):
+        te = np.arange(E) % folds == f
+        tr = ~te
+        ef = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E][tr],
+                      active[:E][tr], Y_out[tr], usable[tr], ridge=settings.ridge, box="none")
+        mf = _with_terms(box_model, Terms(outs.k, outs.row, outs.b, outs.d, ef.nominal,
+                                          ef.nominal, ef.nominal).sorted_by_k(),
+                         ef.free, ef.free, ef.free)
+        resid[te] = Y_out[te] - simulate_with_max(mf, U[:E][te], bounds=False)["y"]
+    exc = np.maximum(resid - (full["y_hi"] - full["y"]), -resid - (full["y"] - full["y_lo"]))
+    exc = np.maximum(exc, 0.0)
+    exc[:, 0] = 0.0
+    sigma = _window_max(exc.max(axis=0), settings.error_window_steps) * settings.error_factor
+    meta["calibration"] = {"folds": folds, "window_steps": settings.error_window_steps,
+                           "factor": settings.error_factor,
+                           "cv_rmse_mg_L": float(np.sqrt(np.mean(resid[:, 1:] ** 2)))}
+    model = _with_terms(box_model, box_model.terms, eo.free, eo.free_lo - sigma,
+                        eo.free_hi + sigma, output_error=sigma, metadata=meta)
+    tt["calibration_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    val = results[E + E_in]
     vq = val.quality
     y_true = vq[:K][:, midx]
     sim = simulate_with_max(model, val.u)
-    ls_model = StateModel(
-        state=name, boosters=model.boosters, booster_types=model.booster_types,
-        nodes=model.nodes, control_step_s=dt, n_steps=K,
-        terms=Terms(outs.k, outs.row, outs.b, outs.d, eo.ls, eo.ls, eo.ls).sorted_by_k(),
-        free=eo.free_ls, free_lo=eo.free_ls, free_hi=eo.free_ls,
-        inflow_terms=model.inflow_terms, inflow_free=model.inflow_free)
-    sim_ls = simulate_with_max(ls_model, val.u)
+    ls_model = _with_terms(model, Terms(outs.k, outs.row, outs.b, outs.d, eo.ls, eo.ls,
+                                        eo.ls).sorted_by_k(), eo.free_ls, eo.free_ls, eo.free_ls)
+    sim_ls = simulate_with_max(ls_model, val.u, bounds=False)
     fit = validation_metrics(model, y_true, sim, sim_ls, k_from=1)
+    for n, node in enumerate(model.nodes):
+        fit["nodes"][node]["output_error_bound_mean_mg_L"] = float(sigma[1:, n].mean())
+        fit["nodes"][node]["cv_rmse_mg_L"] = float(np.sqrt(np.mean(resid[:, 1:, n] ** 2)))
     v_true = vq[1:K + 1][:, bidx]
     fit["boosters_inactive_fraction_validation"] = float(
         np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0)))
+    fit["inflow_fit"] = _inflow_fit(model, X, Yin, usable_in)
+    # the inflow model in the MPC regime: outlets the max terms predict on the output
+    # experiments (held out from the inflow fit where no booster passed) vs the measured ones
+    dv = np.abs(full["v"] - V[:E])
+    for bi, bid in enumerate(model.boosters):
+        if sp_mask[bi] and bid in fit["inflow_fit"]:
+            fit["inflow_fit"][bid]["outlet_error_output_experiments_max_mg_L"] = float(dv[:, :, bi].max())
+            fit["inflow_fit"][bid]["outlet_error_output_experiments_mean_mg_L"] = float(dv[:, :, bi].mean())
     fit["n_experiments"] = E
+    fit["n_inflow_experiments"] = E_in
     fit["n_terms"] = int(len(model.terms))
     fit["n_inflow_terms"] = int(len(model.inflow_terms))
     fit["mean_usable_experiments"] = float(eo.n_used[1:].mean())
     fit["design"] = design.to_dict()
+    fit["calibration"] = meta["calibration"]
     fit["structure_source"] = structure.source
     fit["impact_coefficients"] = impact_summary(model)
     fit["plant_warnings"] = int(sum(r.warnings for r in results))
     tt["validation_s"] = time.perf_counter() - t0
     tt["total_s"] = time.perf_counter() - t_start
     return StateResult(model=model, fit=fit, timings=tt, design=design,
-                       validation={"u": val.u, "y_true": y_true, **sim})
+                       validation={"u": val.u, "y_true": y_true, "v_true": v_true, **sim})
 
 
-def simulate_with_max(model: StateModel, u: np.ndarray) -> dict:
-    """Simulate outputs for inputs ``u`` (K, B), with each SETPOINT booster's outlet
-    v(j) = max(u(j), predicted inflow at t_{j+1}) (the model's max terms), sequentially.
+def _inflow_fit(model: StateModel, X: np.ndarray, Yin: np.ndarray, usable: np.ndarray) -> dict:
+    """In-sample one-step fit of the inflow rows on the observed pass-through samples (measured
+    regressors), per SETPOINT booster with observations."""
+    it = model.inflow_terms
+    K = min(model.n_steps, X.shape[1])
+    pred = np.broadcast_to(model.inflow_free[:K], (X.shape[0], K, model.n_inputs)).copy()
+    ok = (it.k < K) & (it.k - it.d >= 0)
+    k, r, b, d, v = it.k[ok], it.row[ok], it.b[ok], it.d[ok], it.nominal[ok]
+    for e in range(X.shape[0]):
+        np.add.at(pred[e], (k, r), v * X[e, k - d, b])
+    out = {}
+    for bi, bid in enumerate(model.boosters):
+        m = usable[:, :K, bi]
+        if m.sum() == 0:
+            continue
+        err = (pred[:, :, bi] - Yin[:, :K, bi])[m]
+        out[bid] = {"n_obs": int(m.sum()), "rmse_mg_L": float(np.sqrt(np.mean(err ** 2))),
+                    "max_abs_mg_L": float(np.max(np.abs(err)))}
+    return out
 
-    Returns y (K, N) nominal, y_lo/y_hi from the parameter boxes (phi >= 0), v (K, B) and
-    inflow (K+1, B) predicted, all in mg/L; row k is sample t_k (row 0 the free response)."""
-    K = min(model.n_steps, u.shape[0])
+
+def simulate_with_max(model: StateModel, u: np.ndarray, bounds: bool = True) -> dict:
+    """Simulate outputs for inputs ``u`` ((K, B), or (E, K, B) for a batch of experiments), with
+    each SETPOINT booster's outlet v(j) = max(u(j), predicted inflow at t_{j+1}) (the model's max
+    terms), sequentially.
+
+    Returns y (K, N) nominal, y_lo/y_hi the interval the parameter boxes predict (for each term
+    the smaller/larger of lo*v and hi*v, plus free_lo/free_hi: valid for inputs of either sign),
+    v (K, B) and inflow (K+1, B) predicted, all in mg/L; row k is sample t_k (row 0 the free
+    response). With a batch every array gets a leading experiment axis."""
+    single = u.ndim == 2
+    U = u[None] if single else u
+    Eb = U.shape[0]
+    K = min(model.n_steps, U.shape[1])
     B, N = model.n_inputs, model.n_outputs
     sp_mask = np.array([t == "SETPOINT" for t in model.booster_types])
     it = model.inflow_terms
     inflow_free = model.inflow_free if model.inflow_free is not None else np.zeros((model.n_steps, B))
-    v = np.array(u[:K], dtype=float)
-    inflow = np.zeros((K + 1, B))
-    inflow[0] = inflow_free[0]
+    v = np.array(U[:, :K], dtype=float)
+    inflow = np.zeros((Eb, K + 1, B))
+    inflow[:, 0] = inflow_free[0]
     if len(it) and sp_mask.any():
         o = np.argsort(it.k, kind="stable")
         ks, rows, bs, ds, th = it.k[o], it.row[o], it.b[o], it.d[o], it.nominal[o]
-        bounds = np.searchsorted(ks, np.arange(K + 2))
+        bnd = np.searchsorted(ks, np.arange(K + 2))
+        # one-hot scatter matrix per step: inflow[kk] = free + contrib @ S
         for j in range(K):
             kk = j + 1
             if kk < model.n_steps:
-                s0, s1 = bounds[kk], bounds[kk + 1]
+                s0, s1 = bnd[kk], bnd[kk + 1]
                 jj = kk - ds[s0:s1]
-                val = inflow_free[kk].copy()
-                np.add.at(val, rows[s0:s1], th[s0:s1] * np.where(jj >= 0, v[np.maximum(jj, 0), bs[s0:s1]], 0.0))
-                inflow[kk] = val
+                x = np.where(jj >= 0, v[:, np.maximum(jj, 0), bs[s0:s1]], 0.0)  # (Eb, M)
+                val = np.repeat(inflow_free[kk][None], Eb, axis=0)
+                if s1 > s0:
+                    S = np.zeros((s1 - s0, B))
+                    S[np.arange(s1 - s0), rows[s0:s1]] = th[s0:s1]
+                    val += x @ S
+                inflow[:, kk] = val
             else:
-                inflow[kk] = inflow[kk - 1]
-            v[j] = np.where(sp_mask, np.maximum(u[j], inflow[kk]), u[j])
-    out = {}
-    for which, name in (("nominal", "y"), ("lo", "y_lo"), ("hi", "y_hi")):
-        out[name] = model.simulate(v, which)[:K]
+                inflow[:, kk] = inflow[:, kk - 1]
+            v[:, j] = np.where(sp_mask, np.maximum(U[:, j], inflow[:, kk]), U[:, j])
+    out = {"y": _simulate_batch(model, v, "nominal")[:, :K]}
+    if bounds:
+        lo, hi = _interval_batch(model, v)
+        out["y_lo"], out["y_hi"] = lo[:, :K], hi[:, :K]
     out["v"] = v
     out["inflow"] = inflow
-    return out
+    return {k: a[0] for k, a in out.items()} if single else out
+
+
+def _simulate_batch(model: StateModel, v: np.ndarray, which: str) -> np.ndarray:
+    """model.simulate for a batch v (E, K, B) -> (E, K + 1, N)."""
+    Eb, K, B = v.shape
+    H = min(K, model.n_steps - 1)
+    G, f = model.prediction(0, H, np.zeros((0, B)), which)
+    y = (G @ v[:, :H].reshape(Eb, -1).T).T + f
+    free0 = {"nominal": model.free, "lo": model.free_lo, "hi": model.free_hi}[which][0]
+    return np.concatenate([np.broadcast_to(free0, (Eb, 1, model.n_outputs)),
+                           y.reshape(Eb, H, model.n_outputs)], axis=1)
+
+
+def _interval_batch(model: StateModel, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Interval outputs for a batch of inputs of either sign (see StateModel.prediction_interval)."""
+    vp, vn = np.maximum(v, 0.0), np.minimum(v, 0.0)
+    lo_p, hi_p = _simulate_batch(model, vp, "lo"), _simulate_batch(model, vp, "hi")
+    # negative parts: terms only (the free response is already in the positive part)
+    Eb, K, B = v.shape
+    H = min(K, model.n_steps - 1)
+    if np.any(vn):
+        Gl, _ = model.prediction(0, H, np.zeros((0, B)), "lo")
+        Gh, _ = model.prediction(0, H, np.zeros((0, B)), "hi")
+        x = vn[:, :H].reshape(Eb, -1).T
+        lo_n = (Gh @ x).T.reshape(Eb, H, -1)
+        hi_n = (Gl @ x).T.reshape(Eb, H, -1)
+        lo_p[:, 1:] += lo_n
+        hi_p[:, 1:] += hi_n
+    # lo <= hi term by term is guaranteed by the estimation; keep the order safe anyway
+    return np.minimum(lo_p, hi_p), np.maximum(lo_p, hi_p)
 
 
 def validation_metrics(model: StateModel, y_true: np.ndarray, sim: dict, sim_ls: dict,
