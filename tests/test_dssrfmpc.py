@@ -1,0 +1,167 @@
+"""DSSRFMPC closed loop on synthetic per-state models of the benchmark's boosters and nodes
+(plant = the model of the plant's current state; no EPANET): supervisor timeline of thesis 6.4,
+booster 8 taking over 9 and 12, emergency strategies, soft vs hard switching, outputs."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dwqc_cli.config import load_scenario
+from dwqc_cli.config.models import RFMPCController
+from dwqc_cli.control import build_controller
+from dwqc_cli.control.dssrfmpc import DSSRFMPC, StateInfo
+from dwqc_cli.identify.model import StateModel, Terms
+
+from conftest import SCENARIOS
+
+BOOSTERS = ("2", "5", "8", "10", "14", "20", "25", "24")
+NODES = ("3", "4", "6", "7", "9", "11", "12", "13", "15", "16", "22", "23", "27")
+NORMAL = {"2": ["3", "7"], "5": ["4", "6", "13"], "10": ["9", "11", "12"], "14": ["15", "16"],
+          "20": ["22", "23", "27"]}
+PIPE17 = {**NORMAL, "10": ["11"], "8": ["9", "12"]}
+PIPE25 = {k: v for k, v in NORMAL.items() if k != "14"}
+N_STEPS = 14 * 12 + 40
+
+
+def _model(controls: dict, state: str) -> StateModel:
+    k = np.arange(N_STEPS)
+    K, R, B, D, V = [], [], [], [], []
+    for b, nodes in controls.items():
+        for j, n in enumerate(nodes):
+            for s, w in ((2 + j, 0.5), (3 + j, 0.4)):        # delay 2-4 steps, gain 0.9
+                K.append(k[s:]); R.append(np.full(N_STEPS - s, NODES.index(n)))
+                B.append(np.full(N_STEPS - s, BOOSTERS.index(b))); D.append(np.full(N_STEPS - s, s))
+                V.append(np.full(N_STEPS - s, w))
+    kk, rr, bb, dd, vv = (np.concatenate(a) for a in (K, R, B, D, V))
+    terms = Terms(kk, rr, bb, dd, vv, vv * 0.97, vv * 1.03)
+    free = np.full((N_STEPS, len(NODES)), 0.02)
+    return StateModel(state=state, boosters=BOOSTERS, booster_types=("SETPOINT",) * 8, nodes=NODES,
+                      control_step_s=300.0, n_steps=N_STEPS, terms=terms, free=free,
+                      free_lo=free * 0.97, free_hi=free * 1.03, inflow_terms=Terms.empty(),
+                      inflow_free=None, metadata={"synthetic": True})
+
+
+def _info(name, faults, controls, zone_state, uncontrolled=()):
+    return StateInfo(name=name, faults=frozenset(faults), controls=controls, influence=controls,
+                     zone_state=zone_state, uncontrolled=list(uncontrolled))
+
+
+def _run(scenario_name: str, hours: float = 14.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
+    sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
+    c = RFMPCController(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
+                           "move_blocking": 3, "agents": "zone", "feasibility_every": 0,
+                           "solver_tolerance": 1e-5, **ctrl})
+    sc = sc.model_copy(update={"controller": c})
+    zs = {b: "normal" for b in NORMAL}
+    models = {"normal": _model(NORMAL, "normal")}
+    states = [_info("normal", (), NORMAL, zs)]
+    if "pipe17" in [f.id for f in sc.faults]:
+        models["pipe17"] = _model(PIPE17, "pipe17")
+        states.append(_info("pipe17", ("pipe17",), PIPE17, {**zs, "10": "disturbed", "2": "disturbed"}))
+    if "pipe25" in [f.id for f in sc.faults]:
+        models["pipe25"] = _model(PIPE25, "pipe25")
+        states.append(_info("pipe25", ("pipe25",), PIPE25, {**zs, "14": "emergency"}, ["15", "16"]))
+    ctrl_ = build_controller(sc, None, models=models, states=states)
+    assert isinstance(ctrl_, DSSRFMPC)
+    faults = [f for f in sc.faults]
+    K = int(hours * 12)
+    u_hist = np.zeros((K + 1, 8))
+    ys = np.zeros((K + 1, len(NODES)))
+    u = np.full(8, 0.3)
+    for k in range(K + 1):
+        t = k * 300.0
+        on = frozenset(f.id for f in faults if f.start <= t < (f.end or 1e18))
+        plant = models["+".join(sorted(on))] if on else models["normal"]
+        y = plant.simulate(u_hist[:max(k, 1)])[k] if k else plant.free[0]
+        ys[k] = y
+        meas = SimpleNamespace(injection=u, chlorine=np.array([y[NODES.index(n)] for n in sc.monitored_ids]))
+        u = ctrl_.make_step(t, meas)
+        u_hist[k] = u[[sc.booster_ids.index(b) for b in BOOSTERS]]
+    return ctrl_, u_hist, ys
+
+
+def _row(ctrl, zone, h, m=0):
+    t = h * 3600.0 + m * 60.0
+    return next(r for r in ctrl.supervisor_rows if r["zone"] == zone and r["time_s"] == t)
+
+
+@pytest.fixture(scope="module")
+def soft():
+    return _run("pipe17_break", switching={"mode": "soft"})
+
+
+def test_pipe17_timeline_and_booster_8_takes_over(soft):
+    ctrl, u, ys = soft
+    r = lambda h, m=0: _row(ctrl, "10", h, m)  # noqa: E731
+    assert r(10)["state"] == "normal" and r(10)["phase"] == "steady"
+    assert r(10, 5)["state"] == "disturbed" and r(10, 5)["phase"] == "hold"
+    assert r(10, 10)["phase"] == "blend" and r(10, 10)["omega"] == pytest.approx(1 / 3)
+    assert r(10, 15)["omega"] == pytest.approx(2 / 3)
+    assert r(10, 20)["phase"] == "steady" and r(10, 20)["controller"] == "pipe17"
+    assert r(12, 5)["state"] == "normal" and r(12, 5)["phase"] == "hold"
+    assert r(12, 20)["controller"] == "normal"
+    # booster 8: idle in normal, a controller of its own (9, 12) in the disturbed state
+    assert _row(ctrl, "8", 9)["controller"] == "idle"
+    assert _row(ctrl, "8", 11)["controller"] == "pipe17"
+    assert _row(ctrl, "8", 13)["controller"] == "idle"
+    k11 = 11 * 12
+    assert abs(u[k11, BOOSTERS.index("8")] - 0.3) > 1e-3       # booster 8 acts
+    # every monitored node in band from 2 h on (plant = model), transients included
+    late = ys[24:]
+    assert np.all((late >= 0.25 - 1e-3) & (late <= 0.35 + 1e-3))
+    s = ctrl.summary()
+    assert s["cooperation_iterations_median"] <= 5
+
+
+def test_soft_switching_moves_boosters_less_than_hard(soft):
+    hard = _run("pipe17_break", switching={"mode": "hard"})
+    def max_jump(u):
+        w = slice(int(9.5 * 12), int(10.5 * 12) + 1)
+        return np.abs(np.diff(u[w], axis=0)).max()
+    assert max_jump(soft[1]) <= max_jump(hard[1]) + 1e-6
+    assert any(e.get("switching") == "hard" for e in hard[0].supervisor.events)
+
+
+@pytest.mark.parametrize("strategy,value", [("off", 0.0), ("constant", 0.2), ("hold", None)])
+def test_emergency_zone_applies_the_strategy_others_stay_normal(strategy, value):
+    ctrl, u, ys = _run("pipe25_break", hours=12.0, emergency={"strategy": strategy, "value": value},
+                       switching={"mode": "hard"})
+    j = BOOSTERS.index("14")
+    k = 11 * 12
+    assert _row(ctrl, "14", 11)["state"] == "emergency"
+    if strategy == "hold":
+        assert u[k, j] == pytest.approx(u[10 * 12, j], abs=1e-9)
+    else:
+        assert u[k, j] == pytest.approx(value)
+    assert all(_row(ctrl, z, 11)["state"] == "normal" for z in ("2", "5", "10", "20"))
+    un = {r["node"]: r for r in ctrl.unserved()}
+    assert set(un) == {"15", "16"}
+    assert un["15"]["from_h"] == pytest.approx(10 + 5 / 60) and un["15"]["duration_h"] > 1.9
+
+
+def test_outputs_states_parquet_and_kpis(tmp_path, soft):
+    import pandas as pd
+    ctrl = soft[0]
+
+    class RD:
+        def path(self, n):
+            return tmp_path / n
+
+        def write_bytes(self, n, b):
+            (tmp_path / n).write_bytes(b)
+
+        def write_text(self, n, t):
+            (tmp_path / n).write_text(t)
+    (tmp_path / "kpis.json").write_text(json.dumps({"solver": {}}))
+    ctrl.artifacts(RD())
+    df = pd.read_parquet(tmp_path / "states.parquet")
+    assert {"time_s", "zone", "state", "controller", "omega", "iterations"} <= set(df.columns)
+    k = json.loads((tmp_path / "kpis.json").read_text())
+    ev = k["switching_events"]
+    assert any(e["event"] == "switch" and e["zone"] == "10" and e["to"] == "disturbed" for e in ev)
+    assert k["operational_state_events"][0]["time_h"] == pytest.approx(10 + 5 / 60)
+    assert "unserved_nodes" in k and "cooperation_iterations_median" in k["solver"]
