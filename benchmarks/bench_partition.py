@@ -22,14 +22,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def grid_inp(n: int, path: Path) -> None:
-    """N x N junction grid, 4 corner reservoirs, 8-12 in pipes of 300 ft, chlorine decay."""
+def grid_inp(n: int, path: Path, tanks: bool = True) -> None:
+    """N x N junction grid, 4 corner reservoirs (chlorine 0.3 mg/L), 8-12 in pipes of 300 ft
+    (every 10th row/column 12 in), 1 GPM base demand per junction on a 24 h pattern, chlorine
+    decay (bulk -0.5/day, wall -1 ft/day); ``tanks`` adds two 60 ft tanks at a third and two
+    thirds of the diagonal (they fill at night and drain by day, so flows change every step)."""
     lines = ["[JUNCTIONS]"]
     jid = lambda i, j: f"J{i}_{j}"  # noqa: E731
     for i in range(n):
         for j in range(n):
             lines.append(f"{jid(i, j)} 0 {2.0 + (i * 7 + j * 13) % 5} 1")
-    lines += ["[RESERVOIRS]", "R1 160", "R2 160", "R3 155", "R4 155", "[PIPES]"]
+    lines += ["[RESERVOIRS]", "R1 160", "R2 160", "R3 155", "R4 155"]
+    tank_at = [(n // 3, n // 3), (2 * n // 3, 2 * n // 3)] if tanks and n >= 6 else []
+    if tank_at:
+        lines += ["[TANKS]"] + [f"T{k + 1} 120 15 0 35 60 0" for k in range(len(tank_at))]
+    lines += ["[PIPES]"]
     k = 0
     for i in range(n):
         for j in range(n):
@@ -41,18 +48,23 @@ def grid_inp(n: int, path: Path) -> None:
                     k += 1
     for r, (i, j) in zip(("R1", "R2", "R3", "R4"), ((0, 0), (0, n - 1), (n - 1, 0), (n - 1, n - 1))):
         lines.append(f"P{r} {r} {jid(i, j)} 100 36 130 0 Open")
+    for k, (i, j) in enumerate(tank_at):
+        lines.append(f"PT{k + 1} T{k + 1} {jid(i, j)} 200 16 130 0 Open")
     lines += ["[PATTERNS]", "1 0.7 0.6 0.6 0.7 0.9 1.1 1.3 1.3 1.2 1.1 1.0 1.0",
               "1 1.0 1.0 1.0 1.1 1.2 1.3 1.3 1.2 1.0 0.9 0.8 0.7",
               "[TIMES]", "Duration 24:00", "Hydraulic Timestep 1:00", "Quality Timestep 0:05",
               "Pattern Timestep 1:00", "Report Timestep 1:00",
               "[REACTIONS]", "Order Bulk 1", "Order Wall 1", "Global Bulk -0.5", "Global Wall -1",
               "[OPTIONS]", "Units GPM", "Headloss H-W", "Quality Chlorine mg/L",
-              "[QUALITY]"] + [f"R{q} 0.3" for q in range(1, 5)] + ["[COORDINATES]"]
+              "[QUALITY]"] + [f"R{q} 0.3" for q in range(1, 5)] + \
+             [f"T{k + 1} 0.3" for k in range(len(tank_at))] + ["[COORDINATES]"]
     for i in range(n):
         for j in range(n):
             lines.append(f"{jid(i, j)} {j * 300} {i * 300}")
     lines += ["R1 -300 -300", f"R2 {n * 300} -300", f"R3 -300 {n * 300}",
-              f"R4 {n * 300} {n * 300}", "[END]"]
+              f"R4 {n * 300} {n * 300}"]
+    lines += [f"T{k + 1} {j * 300 + 150} {i * 300 + 150}" for k, (i, j) in enumerate(tank_at)]
+    lines += ["[END]"]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -79,25 +91,27 @@ def grid_scenario(n: int, d: Path) -> Path:
 CHILD = """
 import json, resource, sys, time
 t0 = time.perf_counter()
+method = sys.argv[2]
 from dwqc_cli.config import load_scenario
 from dwqc_cli.hydraulics import operational_states
 from dwqc_cli.partition import partition
 from dwqc_cli.plant import read_network
 loaded = load_scenario(sys.argv[1]); net = read_network(loaded.scenario.network)
-t1 = time.perf_counter()
+t1 = time.perf_counter(); c1 = time.process_time()
 states = operational_states(loaded, net)
 t2 = time.perf_counter()
-res = partition(loaded, net, states=states)
-t3 = time.perf_counter()
+res = partition(loaded, net, states=states, method=method)
+t3 = time.perf_counter(); c3 = time.process_time()
 print(json.dumps({"nodes": net.n_nodes, "links": net.n_links, "states": len(states),
                   "hydraulics_s": t2 - t1, "partition_s": t3 - t2, "total_s": t3 - t1,
+                  "cpu_s": c3 - c1,
                   "peak_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
-def run_case(scenario: Path) -> dict:
-    out = subprocess.run([sys.executable, "-c", CHILD, str(scenario)], capture_output=True,
-                         text=True, cwd=ROOT)
+def run_case(scenario: Path, method: str = "auto") -> dict:
+    out = subprocess.run([sys.executable, "-c", CHILD, str(scenario), method],
+                         capture_output=True, text=True, cwd=ROOT)
     if out.returncode:
         return {"error": out.stderr.strip().splitlines()[-1] if out.stderr else "failed"}
     return json.loads(out.stdout.strip().splitlines()[-1])

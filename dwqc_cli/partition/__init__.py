@@ -13,7 +13,13 @@ Public API (stable names; identification and MPC build on them)::
         mixed inflow (rows = boosters), the SETPOINT activity constraint.
         Helpers: pair(b, n), gain(b, n), gain_matrix(), impact(b, n), delay_set(b, n) ->
         (n_min, n_max), as_model_terms() -> identify.model.Terms.
-    partition(loaded_scenario, network=None, *, thresholds=Thresholds(), states=None)
+    reach(network, state, boosters, targets, control_step_s=None, n_steps=None, *,
+          tau_s=None, booster_types=None, quality=None, min_coef=1e-3) -> Reach
+        The cheap route for controllability: per-booster gains (= the kernel's gains summed
+        over injection steps) and latest/earliest significant arrivals (delay ranges), with a
+        ring-buffer history; gain_matrix(), delays(), delay_set(b, n).
+    partition(loaded_scenario, network=None, *, thresholds=Thresholds(), states=None,
+              method="auto")    # "reach" (default), or "kernel" (also when keep_kernels)
         -> PartitionResult (per state: controls, delay/impact ranges, zones, regions,
            uncontrolled, critical pipes, zone_state normal/disturbed/emergency)
     node_to_node(network, state, control_step_s, ...) -> NodeToNode (thesis 3.4.1.2)
@@ -25,10 +31,11 @@ from dwqc_cli.partition.core import (NodeToNode, PartitionResult, node_to_node, 
                                      pipe_transit, select_boosters)
 from dwqc_cli.partition.kernel import (KernelTerms, PathKernel, booster_specs, masking_nodes,
                                        path_kernel, step_gains)
+from dwqc_cli.partition.reach import Reach, reach
 from dwqc_cli.partition.transport import Transport, decay_rates, link_transport
 from dwqc_cli.partition.zones import StatePartition, Thresholds
 
-__all__ = ["KernelTerms", "NodeToNode", "PartitionResult", "PathKernel", "StatePartition",
+__all__ = ["KernelTerms", "NodeToNode", "PartitionResult", "PathKernel", "Reach", "StatePartition",
            "Thresholds", "Transport", "booster_specs", "decay_rates", "link_transport",
-           "masking_nodes", "node_to_node", "partition", "path_kernel", "pipe_transit",
+           "masking_nodes", "node_to_node", "partition", "path_kernel", "pipe_transit", "reach",
            "select_boosters", "step_gains"]

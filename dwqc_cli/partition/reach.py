@@ -106,14 +106,21 @@ class Reach:
 class _Block:
     j0: int
     j1: int
-    # past edges sorted by (level, tgt): flat history row, weight, group index; level bounds
+    # past edges sorted by (level, tgt): flat history row, weight; per level CSR row pointers
     p_row: np.ndarray
     p_w: np.ndarray
-    p_grp: np.ndarray
     p_bounds: np.ndarray        # (levels + 1,) edge offsets per level
+    p_ptr: np.ndarray           # (levels, n + 1) CSR indptr of each level
+    # tracking edges (w >= thr) per level ordered by (rank among the target's edges, target):
+    # rank 0 holds one edge of every target group, in group order; later ranks merge by max
+    t_row: np.ndarray
+    t_cost: np.ndarray          # (E, 1) log-weight cost of the edge (see _cost)
+    t_bounds: np.ndarray
+    t_rel: np.ndarray           # group index of each edge within its level
+    r_starts: np.ndarray        # first edge of each (level, rank) run
+    r_bounds: np.ndarray        # (levels + 1,) offsets into r_starts
     g_bounds: np.ndarray        # (levels + 1,) group offsets per level
     g_tgt: np.ndarray           # node of each group
-    g_start: np.ndarray         # first edge of each group (relative to its level's first edge)
     # emission summaries per (level, cell): cell = node * B + b
     e_bounds: np.ndarray
     e_cell: np.ndarray
@@ -132,6 +139,7 @@ class _Block:
     l_node: np.ndarray
     l_gen: np.ndarray
     l_fac: np.ndarray
+    l_cost: np.ndarray
 
 
 class _Setup:
@@ -188,8 +196,8 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
     qa = np.abs(tr.flow[j0:j1])
     flowing = ex >= 0
     jj = np.broadcast_to(np.arange(nl)[:, None], ex.shape)
-    sumin = np.zeros((nl, n))
-    np.add.at(sumin, (jj[flowing], ex[flowing]), qa[flowing])
+    sumin = np.bincount((jj[flowing] * n + ex[flowing]).astype(np.int64), weights=qa[flowing],
+                        minlength=nl * n).reshape(nl, n)
     dem = tr.demand[j0:j1]
     denom = sumin + np.where(su.is_junction[None, :] & (dem < 0), -dem, 0.0)
     tvol = tr.tank_volume
@@ -254,7 +262,8 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
     else:
         e_bounds = np.zeros(nl + 1, dtype=np.int64)
         e_cell = np.zeros(0, dtype=np.int64)
-        e_gain = k_key = np.zeros(0)
+        e_gain = np.zeros(0)
+        k_key = np.zeros(0, dtype=np.int64)
         k_cell = np.zeros(0, dtype=np.int64)
         k_bounds = e_bounds
 
@@ -289,22 +298,36 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
             nd = np.concatenate([nd, lt[ok]])
             tg = np.concatenate([tg, lt[ok]])
     same = lev >= jt2
-    # past edges sorted by (level, tgt)
+    # past edges sorted by (level, tgt): gains as one CSR product per level (rows = nodes,
+    # columns = flat history rows); tracking only along edges that can carry a significant
+    # component (w >= thr: weights never grow along a path), reduced by segments
     pj, pl, pn, pt, pw = jt2[~same], lev[~same], nd[~same], tg[~same], wt[~same]
     key = (pj - j0) * n + pt
     o = np.argsort(key, kind="stable")
     pj, pl, pn, pt, pw, key = pj[o], pl[o], pn[o], pt[o], pw[o], key[o]
-    first = np.ones(key.size, dtype=bool)
-    first[1:] = key[1:] != key[:-1]
-    gst = np.flatnonzero(first)
-    p_bounds = np.searchsorted(pj - j0, np.arange(nl + 1))
-    g_bounds = np.searchsorted(gst, p_bounds)
-    grp_abs = np.cumsum(first) - 1
-    # group index relative to its level's first group, start relative to its level's first edge
-    lvl_of_grp = pj[gst] - j0
-    g_start = gst - p_bounds[lvl_of_grp]
-    p_grp = grp_abs - g_bounds[pj - j0]
     p_row = (pl % ring) * n + pn
+    p_bounds = np.searchsorted(pj - j0, np.arange(nl + 1))
+    p_ptr = np.searchsorted(key, (np.arange(nl)[:, None] * n + np.arange(n + 1)[None, :]))
+    p_ptr -= p_bounds[:-1, None]
+    sig = pw >= thr
+    t_key, t_row, t_w, t_j = key[sig], p_row[sig], pw[sig], pj[sig] - j0
+    first = np.ones(t_key.size, dtype=bool)
+    first[1:] = t_key[1:] != t_key[:-1]
+    gst = np.flatnonzero(first)
+    gid = np.cumsum(first) - 1
+    g_tgt = t_key[gst] - t_j[gst] * n
+    g_bounds = np.searchsorted(t_j[gst], np.arange(nl + 1))
+    t_rel = gid - g_bounds[t_j]                  # group index within its level
+    rank = np.arange(t_key.size) - gst[gid]      # position of the edge among its target's
+    rk = t_j * (int(rank.max(initial=0)) + 1) + rank
+    o = np.argsort(rk, kind="stable")          # per level: rank 0 of every group, rank 1, ...
+    t_row, t_w, t_j, t_rel, rk = t_row[o], t_w[o], t_j[o], t_rel[o], rk[o]
+    t_bounds = np.searchsorted(t_j, np.arange(nl + 1))
+    r_first = np.ones(rk.size, dtype=bool)
+    r_first[1:] = rk[1:] != rk[:-1]
+    r_starts = np.flatnonzero(r_first)
+    r_bounds = np.searchsorted(r_starts, t_bounds)
+    t_cost = _cost(t_w)
     # same-level edges: generations (longest chain from a node fed only by past edges); a
     # same-level self-loop (water that entered a link from its exit node within the last tau, at
     # a flow reversal) is applied as the geometric sum 1 / (1 - w) once the node is final
@@ -338,54 +361,75 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
         o = np.lexsort((ln_, lgen, lj_))
         lj_, ln_, lgen = lj_[o], ln_[o], lgen[o]
         lfac = 1.0 / (1.0 - np.minimum(lsum[o], 0.999))
+        lcost = _cost(lfac, allow_gain=True)
     else:
         lgen = np.zeros(0, dtype=np.int64)
         lfac = np.zeros(0)
+        lcost = np.zeros(0, dtype=np.int32)
     l_bounds = np.searchsorted(lj_, np.arange(nl + 1))
     f32 = np.float32
-    return _Block(j0, j1, p_row, pw.astype(f32)[:, None], p_grp, p_bounds, g_bounds,
-                  pt[gst], g_start, e_bounds, e_cell, e_gain.astype(f32), k_bounds, k_cell, k_key,
-                  s_bounds, sn, st_, sw.astype(f32)[:, None], gen,
-                  l_bounds, ln_, lgen, lfac.astype(f32)[:, None])
+    return _Block(j0, j1, p_row, pw.astype(f32), p_bounds, p_ptr, t_row, t_cost[:, None],
+                  t_bounds, t_rel, r_starts, r_bounds, g_bounds, g_tgt, e_bounds, e_cell,
+                  e_gain.astype(f32), k_bounds, k_cell, k_key, s_bounds, sn, st_, sw.astype(f32)[:, None], gen,
+                  l_bounds, ln_, lgen, lfac.astype(f32)[:, None], lcost[:, None])
+
+
+# Tracked components are packed in one integer: (step code) << 16 | weight code, the step code
+# 1 + k (latest) or n_steps + 1 - k (earliest), the weight code 65535 - round(-ln(w) * SCALE)
+# (w <= 1). The maximum then picks the latest (earliest) step and, among equal steps, the
+# heaviest component; carrying a component along an edge of weight w subtracts the edge's
+# integer cost round(-ln(w) * SCALE) — multiplication in the log domain, exact to 0.1 % per
+# edge, in int32. 0 is "none".
+SCALE = 1024.0
+_LOW = 0xFFFF
+
+
+def _cost(w, allow_gain: bool = False):
+    c = np.round(-np.log(np.maximum(w, 1e-300)) * SCALE)
+    return np.clip(c, -_LOW if allow_gain else 0, _LOW).astype(np.int32)
+
+
+def _thr_code(thr: float) -> int:
+    return int(_LOW - _cost(np.array([thr]))[0])
 
 
 def _key(k, w, thr: float, latest: bool, n_steps: int):
-    """One positive float per tracked component: ``1 + k + w/2`` (latest) or
-    ``n_steps + 1 - k + w/2`` (earliest), weight w clipped to 1, 0 (none) where ``w < thr`` —
-    so the maximum picks the latest (earliest) step and, among equal steps, the heaviest."""
-    half = 0.5 * np.minimum(w, 1.0)
-    return np.where(w >= thr, ((1 + k) if latest else (n_steps + 1 - k)) + half, 0.0)
+    code = (1 + k) if latest else (n_steps + 1 - k)
+    key = (code.astype(np.int64) << 16) | (_LOW - _cost(np.minimum(w, 1.0))).astype(np.int64)
+    return np.where(w >= thr, key, 0)
 
 
-def _rescale(key, w, half_thr: float):
-    """Components ``key`` carried along edges of weight ``w`` <= 1 (arrays broadcast)."""
-    frac, ip = np.modf(key)
-    f = frac * w
-    return np.where(f >= half_thr, ip + f, 0.0)
+def _carry(x, cost, thr_code: int):
+    """Components ``x`` carried along edges of integer ``cost`` (>= 0)."""
+    low = x & _LOW
+    return np.where(low >= thr_code + cost, x - cost, 0)
 
 
 def _decode(key, latest: bool, n_steps: int):
-    frac, ip = np.modf(key)
+    code = key >> 16
     ok = key > 0
-    k = np.where(ok, (ip - 1) if latest else (n_steps + 1 - ip), -1).astype(np.int32)
-    return k, np.where(ok, 2.0 * frac, 0.0).astype(np.float32)
+    k = np.where(ok, (code - 1) if latest else (n_steps + 1 - code), -1).astype(np.int32)
+    w = np.exp(-(_LOW - (key & _LOW)) / SCALE)
+    return k, np.where(ok, w, 0.0).astype(np.float32)
 
 
 def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr: float,
-                    block_edges: int = 2_000_000):
+                    block_edges: int = 400_000, track: bool = True):
     """Run the DP; return gains (m, targets, B) and tracked keys (m, targets, 2B: latest |
     earliest) at every control time."""
+    import scipy.sparse as sp
     tr = su.tr
     n, n_b, ring = su.n_nodes, su.n_b, su.ring
     n_lev = tr.times.size - 1
+    kdt = np.int32 if su.n_steps + 2 < (1 << 15) else np.int64
     gh = np.zeros((ring * n, n_b), dtype=np.float32)
-    kh = np.zeros((ring * n, 2 * n_b))
+    kh = np.zeros((ring * n if track else n, 2 * n_b), dtype=kdt)   # tracking keys
     n_m = n_lev // sample_every
     nt = targets_idx.size
     out_g = np.zeros((n_m + 1, nt, n_b), dtype=np.float32)
-    out_k = np.zeros((n_m + 1, nt, 2 * n_b))
+    out_k = np.zeros((n_m + 1, nt, 2 * n_b), dtype=kdt)
     per_block = max(1, block_edges // max(1, tr.exit.shape[1]))
-    h = 0.5 * thr
+    tc = _thr_code(thr)
     j = 1
     while j <= n_lev:
         blk = _block(su, j, min(n_lev + 1, j + per_block), thr)
@@ -393,53 +437,60 @@ def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr:
             jj = blk.j0 + jl
             base = (jj % ring) * n
             g = gh[base:base + n]
-            kk = kh[base:base + n]
-            g.fill(0)
-            kk.fill(0)
+            kk = kh[base:base + n] if track else kh
             a, b = blk.p_bounds[jl], blk.p_bounds[jl + 1]
             if b > a:
-                rows = blk.p_row[a:b]
-                w = blk.p_w[a:b]
-                ga, gb = blk.g_bounds[jl], blk.g_bounds[jl + 1]
-                starts = blk.g_start[ga:gb]
-                tg = blk.g_tgt[ga:gb]
-                g[tg] = np.add.reduceat(gh[rows] * w, starts, axis=0)
-                frac, ip = np.modf(kh[rows])
-                frac *= w
-                kk[tg] = np.maximum.reduceat(np.where(frac >= h, ip + frac, 0.0), starts, axis=0)
+                m_ = sp.csr_array((blk.p_w[a:b], blk.p_row[a:b], blk.p_ptr[jl]),
+                                  shape=(n, ring * n))
+                g[:] = m_ @ gh
+            else:
+                g.fill(0)
+            if track:
+                kk.fill(0)
+            a, b = blk.t_bounds[jl], blk.t_bounds[jl + 1]
+            if b > a and track:
+                x = _carry(kh[blk.t_row[a:b]], blk.t_cost[a:b], tc)
+                rs = blk.r_starts[blk.r_bounds[jl]:blk.r_bounds[jl + 1]] - a
+                ends = np.append(rs[1:], b - a)
+                res = x[:ends[0]]
+                rel = blk.t_rel[a:b]
+                for r0, r1 in zip(rs[1:], ends[1:]):
+                    gi = rel[r0:r1]
+                    res[gi] = np.maximum(res[gi], x[r0:r1])
+                kk[blk.g_tgt[blk.g_bounds[jl]:blk.g_bounds[jl + 1]]] = res
             a, b = blk.e_bounds[jl], blk.e_bounds[jl + 1]
             if b > a:
                 g.reshape(-1)[blk.e_cell[a:b]] += blk.e_gain[a:b]
-                a, b = blk.k_bounds[jl], blk.k_bounds[jl + 1]
-                kf = kk.reshape(-1)
-                c = blk.k_cell[a:b]
-                kf[c] = np.maximum(kf[c], blk.k_key[a:b])
+                if track:
+                    a, b = blk.k_bounds[jl], blk.k_bounds[jl + 1]
+                    kf = kk.reshape(-1)
+                    c = blk.k_cell[a:b]
+                    kf[c] = np.maximum(kf[c], blk.k_key[a:b])
             a, b = blk.s_bounds[jl], blk.s_bounds[jl + 1]
             la, lb = blk.l_bounds[jl], blk.l_bounds[jl + 1]
-            if b > a and lb == la and blk.s_gen[a] == blk.s_gen[b - 1]:
-                src = blk.s_src[a:b]
-                tgt = blk.s_tgt[a:b]
-                w = blk.s_w[a:b]
-                np.add.at(g, tgt, g[src] * w)
-                np.maximum.at(kk, tgt, _rescale(kk[src], w, h))
-            elif b > a or lb > la:
+            if b > a or lb > la:
                 gens = blk.s_gen[a:b]
                 lgens = blk.l_gen[la:lb]
-                for gg in np.unique(np.concatenate([gens, lgens])):
-                    sa, sb = np.searchsorted(gens, [gg, gg + 1])
+                one = lb == la and gens[0] == gens[-1]
+                for gg in (gens[:1] if one else np.unique(np.concatenate([gens, lgens]))):
+                    sa, sb = (0, b - a) if one else np.searchsorted(gens, [gg, gg + 1])
                     if sb > sa:
                         src = blk.s_src[a + sa:a + sb]
                         tgt = blk.s_tgt[a + sa:a + sb]
                         w = blk.s_w[a + sa:a + sb]
                         np.add.at(g, tgt, g[src] * w)
-                        np.maximum.at(kk, tgt, _rescale(kk[src], w, h))
-                    sa, sb = np.searchsorted(lgens, [gg, gg + 1])
-                    if sb > sa:
-                        nodes = blk.l_node[la + sa:la + sb]
-                        fac = blk.l_fac[la + sa:la + sb]
-                        g[nodes] *= fac
-                        frac, ip = np.modf(kk[nodes])
-                        kk[nodes] = np.where(frac > 0, ip + np.minimum(frac * fac, 0.5), 0.0)
+                        if track:
+                            np.maximum.at(kk, tgt, _carry(kk[src], _cost(w), tc))
+                    if lb > la:
+                        sa, sb = np.searchsorted(lgens, [gg, gg + 1])
+                        if sb > sa:
+                            nodes = blk.l_node[la + sa:la + sb]
+                            g[nodes] *= blk.l_fac[la + sa:la + sb]
+                            if track:
+                                x = kk[nodes]
+                                low = x & _LOW
+                                up = np.minimum(low - blk.l_cost[la + sa:la + sb], _LOW)
+                                kk[nodes] = np.where(x > 0, x - low + up, 0)
             if jj % sample_every == 0:
                 m = jj // sample_every
                 out_g[m] = g[targets_idx]
@@ -452,10 +503,10 @@ def reach(network: Network, state: OperationalState, boosters: Sequence[str | Bo
           targets: Sequence[str], control_step_s: float | None = None,
           n_steps: int | None = None, *, tau_s: float | None = None,
           booster_types: Sequence[str] | None = None, quality: Quality | None = None,
-          min_coef: float = DEFAULT_MIN_COEF) -> Reach:
+          min_coef: float = DEFAULT_MIN_COEF, track: bool = True) -> Reach:
     """Per-booster gains and arrival tracking of ``state`` (same arguments as
     :func:`dwqc_cli.partition.path_kernel`; ``min_coef``: weight from which an arriving
-    component counts for the delay range)."""
+    component counts for the delay range; ``track=False``: gains only, no delays)."""
     if not state.ok:
         raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
                            fix="drop the fault combination or correct the network")
@@ -481,7 +532,7 @@ def reach(network: Network, state: OperationalState, boosters: Sequence[str | Bo
     su = _Setup(network, tr, ids, tps, masked, tank_kb, dt, n_steps)
     del tr
     t_idx = np.array([network.node_index(t) for t in targets], dtype=np.int64)
-    g, keys = propagate_reach(su, t_idx, ratio, min_coef)
+    g, keys = propagate_reach(su, t_idx, ratio, min_coef, track=track)
     tr_ = lambda x: np.ascontiguousarray(np.transpose(x, (2, 1, 0)))  # noqa: E731
     g = tr_(g)
     n_b = len(ids)

@@ -196,10 +196,12 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
     start, end = network.link_nodes[:, 0], network.link_nodes[:, 1]
     exit_ = np.where(q_j > 0, end[None, :], np.where(q_j < 0, start[None, :], -1)).astype(np.int32)
     exit_[0] = -1
+    # links whose flow never changes sign have a monotone W: the search is a searchsorted
+    up_all = np.all(q >= 0, axis=0)
+    mono = up_all | np.all(q <= 0, axis=0)
     for c0 in range(0, n_links, chunk):
         sl = slice(c0, min(n_links, c0 + chunk))
         wv = cw[:, sl]
-        mins, maxs = _sparse_tables(wv)
         qs = q_j[:, sl]
         qvs = qv[:, sl]
         wt = cw[:, sl][seg] + qvs[seg] * frac
@@ -209,12 +211,26 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
         del wt
         cols = np.broadcast_to(np.arange(sl.stop - sl.start)[None, :], qs.shape)
         pos = np.broadcast_to(seg[:, None], qs.shape).copy()
-        for kk in range(len(mins) - 1, -1, -1):
-            step = 1 << kk
-            ok = pos - step + 1 >= 0
-            p = np.maximum(pos, 0)
-            inside = ok & (mins[kk][p, cols] > lo) & (maxs[kk][p, cols] < hi)
-            pos = np.where(inside, pos - step, pos)
+        for c in np.flatnonzero(mono[sl]):
+            if up_all[c0 + c]:
+                pc = np.searchsorted(wv[:, c], lo[:, c], side="right") - 1
+            else:
+                pc = np.searchsorted(-wv[:, c], -hi[:, c], side="right") - 1
+            pos[:, c] = np.minimum(pc, seg)
+        nm = np.flatnonzero(~mono[sl])
+        if nm.size:
+            # general case (reversals): binary lifting over running min/max of W
+            mins, maxs = _sparse_tables(np.ascontiguousarray(wv[:, nm]))
+            lo_n, hi_n = lo[:, nm], hi[:, nm]
+            cn = np.broadcast_to(np.arange(nm.size)[None, :], (qs.shape[0], nm.size))
+            pn = np.broadcast_to(seg[:, None], cn.shape).copy()
+            for kk in range(len(mins) - 1, -1, -1):
+                step = 1 << kk
+                ok = pn - step + 1 >= 0
+                p = np.maximum(pn, 0)
+                inside = ok & (mins[kk][p, cn] > lo_n) & (maxs[kk][p, cn] < hi_n)
+                pn = np.where(inside, pn - step, pn)
+            pos[:, nm] = pn
         # after the loop pos is the last breakpoint <= seg outside (lo, hi), or -1 if none
         found = (pos >= 0) & (qs != 0)
         p = np.maximum(pos, 0)

@@ -107,14 +107,12 @@ def controllability(kernel, window_steps: tuple[int, int],
             kernel.meta["min_coef"] = th.delay_min_coef
         dmin, dmax = delay_arrays(kernel)
     dmin, dmax = dmin[:, :, m0:m1], dmax[:, :, m0:m1]
-    with np.errstate(all="ignore"):
-        anyd = np.isfinite(dmin).any(axis=2)
-        lo = np.where(anyd, np.nanmin(np.where(anyd[:, :, None], dmin, 0), axis=2), np.nan)
-        hi = np.where(anyd, np.nanmax(np.where(anyd[:, :, None], dmax, 0), axis=2), np.nan)
-        big = np.where(gw >= th.min_impact, gw, np.nan)
-        has = (gw >= th.min_impact).any(axis=2)
-        imin = np.nanmin(np.where(has[:, :, None], big, 0), axis=2)
-        imax = np.nanmax(np.where(has[:, :, None], big, 0), axis=2)
+    anyd = np.isfinite(dmin).any(axis=2)
+    lo = np.where(np.isfinite(dmin), dmin, np.inf).min(axis=2, initial=np.inf)
+    hi = np.where(np.isfinite(dmax), dmax, -np.inf).max(axis=2, initial=-np.inf)
+    over = gw >= th.min_impact
+    imin = np.where(over, gw, np.inf).min(axis=2, initial=np.inf)
+    imax = np.where(over, gw, -np.inf).max(axis=2, initial=-np.inf)
     controls: dict[str, list[str]] = {}
     delays: dict[str, dict[str, tuple[float, float]]] = {}
     impacts: dict[str, dict[str, tuple[float, float]]] = {}
@@ -161,43 +159,82 @@ def _idkey(s: str):
     return (0, int(s), "") if s.isdigit() else (1, 0, s)
 
 
+def _tree_intervals(pred: np.ndarray, root: int) -> tuple[np.ndarray, np.ndarray]:
+    """Preorder position and subtree size of every node of a rooted tree given by ``pred``
+    (-9999 / negative for the root and unreached nodes); unreached nodes get position -1."""
+    n = pred.size
+    kids = [[] for _ in range(n)]
+    for v in np.flatnonzero(pred >= 0):
+        kids[pred[v]].append(int(v))
+    pos = np.full(n, -1, dtype=np.int64)
+    size = np.ones(n, dtype=np.int64)
+    order = []
+    stack = [root]
+    while stack:
+        v = stack.pop()
+        pos[v] = len(order)
+        order.append(v)
+        stack.extend(reversed(kids[v]))
+    for v in reversed(order):
+        if pred[v] >= 0:
+            size[pred[v]] += size[v]
+    return pos, size
+
+
 def critical_links(network: Network, boosters: list[str], normal_zones: dict[str, list[str]],
                    closed: set[str] = frozenset()) -> list[dict]:
     """Links whose loss leaves booster b (or every node of its normal zone) without a path to a
-    reservoir or tank (see module docstring); ``closed`` links are taken out first."""
-    g = nx.MultiGraph()
-    g.add_nodes_from(range(network.n_nodes))
+    reservoir or tank (see module docstring); ``closed`` links are taken out first.
+
+    Linear time, no hydraulic run per link: with a super-source S joined to every reservoir
+    and tank, such links are exactly the bridges of the network graph + S, and the nodes a
+    bridge cuts off are the subtree below it in a spanning tree rooted at S (a preorder
+    interval). This is the topological part of criticality: a loss the hydraulics re-route
+    around (the zone still gets water, from another direction) is not listed — that shows as a
+    *disturbed* zone of the fault's own state."""
+    n = network.n_nodes
+    s_node = n
+    g = nx.Graph()
+    g.add_nodes_from(range(n + 1))
+    mult: dict[tuple[int, int], list[int]] = {}
     for j, (a, b) in enumerate(network.link_nodes):
         if network.link_ids[j] in closed or network.initial_status[j] == 0 and \
                 network.link_types[j] == "pipe":
             continue
-        g.add_edge(int(a), int(b), key=j)
-    sources = {i for i, t in enumerate(network.node_types) if t in ("reservoir", "tank")}
-    simple = nx.Graph(g)
-    # bridges of the multigraph: bridges of the simple graph that are single edges
+        a, b = int(a), int(b)
+        if a == b:
+            continue
+        mult.setdefault((min(a, b), max(a, b)), []).append(j)
+        g.add_edge(a, b)
+    sources = [i for i, t in enumerate(network.node_types) if t in ("reservoir", "tank")]
+    g.add_edges_from((s_node, i) for i in sources)
+    bridges = [(a, b) for a, b in nx.bridges(g, root=s_node)
+               if s_node not in (a, b) and len(mult[(min(a, b), max(a, b))]) == 1]
+    if not bridges:
+        return []
+    pred = np.full(n + 1, -1, dtype=np.int64)
+    for v, u in nx.bfs_predecessors(g, s_node):
+        pred[v] = u
+    pos, size = _tree_intervals(pred, s_node)
+    bidx = {bid: network.node_index(bid) for bid in boosters}
+    zone_idx = {bid: np.array([network.node_index(x) for x in normal_zones.get(bid, [])],
+                              dtype=np.int64) for bid in boosters}
     out: dict[str, dict] = {}
-    fed = set()
-    for comp in nx.connected_components(simple):
-        if comp & sources:
-            fed |= comp
-    for a, b in nx.bridges(simple):
-        if g.number_of_edges(a, b) > 1 or a not in fed:
+    for a, b in bridges:
+        c = a if pred[a] == b else b          # the child side: cut off from S
+        lo, hi = pos[c], pos[c] + size[c]
+        inside = lambda i: lo <= pos[i] < hi   # noqa: E731
+        hit = [bid for bid in boosters if inside(bidx[bid]) or
+               (zone_idx[bid].size and np.all((pos[zone_idx[bid]] >= lo)
+                                              & (pos[zone_idx[bid]] < hi)))]
+        if not hit:
             continue
-        j = next(iter(g[a][b]))
-        h = simple.copy()
-        h.remove_edge(a, b)
-        comp = nx.node_connected_component(h, a)
-        cut = comp if not (comp & sources) else nx.node_connected_component(h, b)
-        if cut & sources:
-            continue
-        for bid in boosters:
-            bi = network.node_index(bid)
-            zone_nodes = [network.node_index(n) for n in normal_zones.get(bid, [])]
-            if bi in cut or (zone_nodes and all(z in cut for z in zone_nodes)):
-                lid = network.link_ids[j]
-                entry = out.setdefault(lid, {"link": lid, "boosters": [], "nodes_cut_off": sorted(
-                    (network.node_ids[i] for i in cut), key=_idkey)})
-                entry["boosters"].append(bid)
+        j = mult[(min(a, b), max(a, b))][0]
+        cut = np.flatnonzero((pos >= lo) & (pos < hi))
+        lid = network.link_ids[j]
+        out[lid] = {"link": lid, "boosters": hit,
+                    "nodes_cut_off": sorted((network.node_ids[i] for i in cut if i < n),
+                                            key=_idkey)}
     return sorted(out.values(), key=lambda e: _idkey(e["link"]))
 
 
