@@ -50,6 +50,8 @@ class Settings:
     structure: str = "kernel"
     prune: float = 5e-3
     widen: int = 0
+    time_union: int = 1
+    time_union_jump: float = 0.1
     amplitude_mg_L: float = 0.15
     margin_mg_L: float = 0.03
     pass_prob: float = 0.0
@@ -164,6 +166,42 @@ def _widen(s: Structure, widen: int, K: int) -> Structure:
                      kind=uniq[:, 0], source=s.source)
 
 
+def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
+                gain_jump: float = 0.1) -> Structure:
+    """At *transition steps* add to an output step k of a row the (booster, delay) pairs its
+    neighbouring steps k +- 1..reach carry (prior 0). A transition step is one where some
+    booster's summed prior on the row changes by >= ``gain_jump`` from k-1 or to k+1 (a pump or
+    tank switch re-routes the water inside the step): EPANET's sample can fall on either side of
+    the switch, and without the neighbours' terms the free term absorbs a booster's share.
+    Elsewhere the structure is left alone (more terms would only cost variance)."""
+    if reach <= 0 or len(s.k) == 0:
+        return s
+    m = np.isin(s.kind, kinds)
+    R = int(s.row.max()) + 1
+    nb = int(s.b.max()) + 1
+    nk = 2
+    gain = np.zeros((nk, R, K + 1, nb))
+    np.add.at(gain, (s.kind[m], s.row[m], s.k[m], s.b[m]), s.prior[m])
+    dg = np.abs(np.diff(gain, axis=2)).max(axis=3)          # (nk, R, K): change k -> k+1
+    flag = np.zeros((nk, R, K + 1), bool)
+    flag[:, :, :-1] |= dg >= gain_jump
+    flag[:, :, 1:] |= dg >= gain_jump
+    parts = [(s.kind, s.row, s.k, s.b, s.d, s.prior)]
+    for sh in [x for r in range(1, reach + 1) for x in (-r, r)]:
+        k = s.k[m] + sh
+        kc = np.clip(k, 0, K)
+        ok = (k >= 1) & (k < K) & (k - s.d[m] >= 0) & flag[s.kind[m], s.row[m], kc]
+        parts.append((s.kind[m][ok], s.row[m][ok], k[ok], s.b[m][ok], s.d[m][ok],
+                      np.zeros(ok.sum())))
+    kd, row, k, b, d, c = (np.concatenate(x) for x in zip(*parts))
+    key = np.stack([kd, row, k, b, d], axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    prior = np.zeros(len(uniq))
+    np.add.at(prior, inv.ravel(), c)
+    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
+                     kind=uniq[:, 0], source=s.source)
+
+
 def _source_max(scenario: Scenario, net: Network) -> float:
     vals = [float(net.initial_quality[i]) for i, t in enumerate(net.node_types)
             if t in ("reservoir", "tank")]
@@ -223,6 +261,7 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
     structure, tt["structure_s"] = _structure(settings.structure, scenario, net, faults,
                                               duration, dt, K, name, 0)
     structure = _widen(_prune(structure, settings.prune), settings.widen, K)
+    structure = _time_union(structure, settings.time_union, K, gain_jump=settings.time_union_jump)
     infl = structure.select(1)
     lo, hi, passes = ladder_levels(scenario, (infl.k, infl.row, infl.b, infl.d, infl.prior), K,
                                    _source_max(scenario, net), amplitude=settings.amplitude_mg_L,
