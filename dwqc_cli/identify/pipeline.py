@@ -42,7 +42,8 @@ class Settings:
     ``n_inflow_experiments`` extra experiments with pass-through blocks (``inflow_pass_prob``).
     ``box``: parameter box, 'scaled' (closed form) or 'lp' (HiGHS). The output-error bound is
     cross-fitted over ``calibration_folds`` folds of the output experiments, enveloped over
-    +-``error_window_steps`` steps and scaled by ``error_factor``."""
+    +-``error_window_steps`` steps, floored per node by the pooled ``error_quantile`` of the
+    held-out excess, and scaled by ``error_factor``."""
 
     n_experiments: int = 24
     seed: int = 0
@@ -61,6 +62,7 @@ class Settings:
     calibration_folds: int = 2
     error_window_steps: int = 6
     error_factor: float = 1.0
+    error_quantile: float = 0.995
     pass_block_steps: int = 24
     hold_steps: int = 1
     ridge: float = 1e-3
@@ -392,29 +394,38 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         inflow_free=inflow_free, metadata=meta)
     tt["estimation_s"] = time.perf_counter() - t0
     # -- output-error bound (thesis 3.7.2: bounded output error), from data not validated on:
-    # 2-fold cross-fitting over the output experiments. Each fold's nominal model (fitted on
-    # the other fold) is run with the max terms on the held-out inputs; what its residual
-    # exceeds beyond the parameter box's own interval (full model) is the output error. The
-    # bound at (k, node) is the envelope over the held-out experiments and |k' - k| <= w.
+    # 2-fold cross-fitting over the output experiments. Each fold's model (nominal and box,
+    # fitted on the other fold) is run with the max terms on the held-out inputs; how far the
+    # held-out output falls outside the fold model's interval is the output error. The bound
+    # at (k, node) is the envelope over the held-out experiments and |k' - k| <= w.
     t0 = time.perf_counter()
     folds = max(2, min(settings.calibration_folds, E))
     Y_out = Q[:E, :K, :][:, :, midx]
     resid = np.zeros((E, K, N))
-    full = simulate_with_max(box_model, U[:E])
+    exc = np.zeros((E, K, N))
     for f in range(folds):
         te = np.arange(E) % folds == f
         tr = ~te
         ef = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E][tr],
-                      active[:E][tr], Y_out[tr], usable[tr], ridge=settings.ridge, box="none")
+                      active[:E][tr], Y_out[tr], usable[tr], **kw)
         mf = _with_terms(box_model, Terms(outs.k, outs.row, outs.b, outs.d, ef.nominal,
-                                          ef.nominal, ef.nominal).sorted_by_k(),
-                         ef.free, ef.free, ef.free)
-        resid[te] = Y_out[te] - simulate_with_max(mf, U[:E][te], bounds=False)["y"]
-    exc = np.maximum(resid - (full["y_hi"] - full["y"]), -resid - (full["y"] - full["y_lo"]))
+                                          ef.lo, ef.hi).sorted_by_k(),
+                         ef.free, ef.free_lo, ef.free_hi)
+        sf = simulate_with_max(mf, U[:E][te])
+        resid[te] = Y_out[te] - sf["y"]
+        exc[te] = np.maximum(Y_out[te] - sf["y_hi"], sf["y_lo"] - Y_out[te])
+    full = simulate_with_max(box_model, U[:E], bounds=False)
     exc = np.maximum(exc, 0.0)
     exc[:, 0] = 0.0
-    sigma = _window_max(exc.max(axis=0), settings.error_window_steps) * settings.error_factor
+    # local envelope (time-varying), floored per node by the pooled ``error_quantile`` of the
+    # excess over all held-out experiments and steps: a new run exchangeable with the
+    # estimation runs then falls inside at least that often per node (split-conformal argument)
+    floor = np.quantile(exc[:, 1:].reshape(-1, N), settings.error_quantile, axis=0)
+    sigma = np.maximum(_window_max(exc.max(axis=0), settings.error_window_steps), floor)
+    sigma = sigma * settings.error_factor
     meta["calibration"] = {"folds": folds, "window_steps": settings.error_window_steps,
+                           "quantile": settings.error_quantile,
+                           "floor_mg_L": {n: float(x) for n, x in zip(scenario.monitored_ids, floor)},
                            "factor": settings.error_factor,
                            "cv_rmse_mg_L": float(np.sqrt(np.mean(resid[:, 1:] ** 2)))}
     model = _with_terms(box_model, box_model.terms, eo.free, eo.free_lo - sigma,
