@@ -1,17 +1,21 @@
 """Benchmark of `partition` (path kernel + controllability for every state) — prints a table.
 
-    python benchmarks/bench_partition.py [--grid N] [--skip-grid]
+    python benchmarks/bench_partition.py [--grid N ...] [--skip-grid] [--method auto|reach|kernel]
 
-Cases: the thesis benchmark (all states of pipe17_break, 48 h), Net3 (24 h) and a synthetic
-N x N grid (default 100 x 100 = 10,000 junctions, 24 h, 10 boosters, 100 monitored nodes).
+Cases: the thesis benchmark (all states of pipe17_break, 48 h), Net3 (24 h) and synthetic
+N x N looped grids (default 30 x 30 ~ L-Town size and 100 x 100 = 10,000 junctions; 24 h, 4
+corner reservoirs, 2 tanks, 10 boosters, 100 monitored nodes, chlorine in the generated .inp).
 Targets (issue 3): < 1 s, < 3 s, < 60 s and < 4 GB. Each case runs in a fresh process so its
-peak memory is its own; timings on a shared machine are noisy.
+peak memory (ru_maxrss) is its own; "total s" is hydraulics + partition wall time (scenario
+loading excluded), "cpu s" the process CPU time over the same span — on a shared machine the
+wall time is noisy and "cpu s" is the steadier figure.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -68,9 +72,9 @@ def grid_inp(n: int, path: Path, tanks: bool = True) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def grid_scenario(n: int, d: Path) -> Path:
+def grid_scenario(n: int, d: Path, tanks: bool = True) -> Path:
     inp = d / f"grid{n}.inp"
-    grid_inp(n, inp)
+    grid_inp(n, inp, tanks=tanks)
     step = max(1, n // 4)
     boosters = [f"J{i}_{j}" for i in range(step // 2, n, step) for j in range(step // 2, n, step)][:10]
     mstep = max(1, n // 10)
@@ -119,27 +123,37 @@ def run_case(scenario: Path, method: str = "auto") -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--grid", type=int, default=100, help="grid side (N x N junctions)")
+    ap.add_argument("--grid", type=int, nargs="*", default=[30, 100],
+                    help="grid sides (N x N junctions); default 30 (L-Town size) and 100")
     ap.add_argument("--skip-grid", action="store_true")
+    ap.add_argument("--method", default="auto", choices=["auto", "reach", "kernel"],
+                    help="partition route (auto = reach)")
+    ap.add_argument("--no-tanks", action="store_true", help="grids without the two tanks")
     args = ap.parse_args()
-    cases = [("benchmark, pipe17_break (2 states, 48 h)", ROOT / "scenarios/pipe17_break.yaml", 1.0),
+    cases = [("benchmark, pipe17_break (2 states, 48 h)", ROOT / "scenarios/pipe17_break.yaml",
+              1.0),
              ("Net3 (24 h)", ROOT / "scenarios/net3.yaml", 3.0)]
     tmp = tempfile.TemporaryDirectory()
     if not args.skip_grid:
-        cases.append((f"grid {args.grid}x{args.grid} (24 h)",
-                      grid_scenario(args.grid, Path(tmp.name)), 60.0))
+        for n in args.grid:
+            cases.append((f"grid {n}x{n} (24 h)",
+                          grid_scenario(n, Path(tmp.name), tanks=not args.no_tanks),
+                          60.0 if n >= 100 else None))
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"partition route: {args.method}; {os.cpu_count()} cores, load average {load:.1f} "
+          "(wall times on a loaded machine exceed cpu s)")
     print(f"{'case':42} {'nodes':>6} {'states':>6} {'hydr s':>7} {'part s':>7} {'total s':>8} "
-          f"{'target s':>8} {'peak MB':>8}")
+          f"{'cpu s':>7} {'target s':>8} {'peak MB':>8}")
     for name, sc, target in cases:
-        t = time.perf_counter()
-        r = run_case(sc)
+        r = run_case(sc, args.method)
         if "error" in r:
             print(f"{name:42} ERROR {r['error']}")
             continue
-        ok = "ok" if r["total_s"] < target else "SLOW"
+        ok = "" if target is None else ("ok" if r["total_s"] < target else "SLOW")
+        tg = "-" if target is None else f"{target:.0f}"
         print(f"{name:42} {r['nodes']:6d} {r['states']:6d} {r['hydraulics_s']:7.2f} "
-              f"{r['partition_s']:7.2f} {r['total_s']:8.2f} {target:8.0f} {r['peak_MB']:8.0f} {ok}"
-              f"  (wall incl. start {time.perf_counter() - t:.1f} s)")
+              f"{r['partition_s']:7.2f} {r['total_s']:8.2f} {r['cpu_s']:7.2f} {tg:>8} "
+              f"{r['peak_MB']:8.0f} {ok}", flush=True)
     tmp.cleanup()
 
 

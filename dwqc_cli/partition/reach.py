@@ -133,6 +133,7 @@ class _Block:
     s_src: np.ndarray
     s_tgt: np.ndarray
     s_w: np.ndarray
+    s_cost: np.ndarray
     s_gen: np.ndarray
     # same-level self-loops per (level, node): generation and factor 1 / (1 - w)
     l_bounds: np.ndarray
@@ -140,6 +141,8 @@ class _Block:
     l_gen: np.ndarray
     l_fac: np.ndarray
     l_cost: np.ndarray
+    sched: list                 # [s_a, s_b, l_a, l_b] per (level, generation), in order
+    u_bounds: list              # (levels + 1,) offsets into sched
 
 
 class _Setup:
@@ -367,11 +370,20 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
         lfac = np.zeros(0)
         lcost = np.zeros(0, dtype=np.int32)
     l_bounds = np.searchsorted(lj_, np.arange(nl + 1))
+    # per-level schedule of generations: (same-edge slice, self-loop slice) per generation
+    top = int(max(gen.max(initial=0), lgen.max(initial=0))) + 1
+    ks, kl_ = sj * top + gen, lj_ * top + lgen
+    u = np.union1d(ks, kl_)
+    sched = np.stack([np.searchsorted(ks, u), np.searchsorted(ks, u + 1),
+                      np.searchsorted(kl_, u), np.searchsorted(kl_, u + 1)], axis=1).tolist()
+    u_bounds = np.searchsorted(u // top, np.arange(nl + 1)).tolist()
     f32 = np.float32
     return _Block(j0, j1, p_row, pw.astype(f32), p_bounds, p_ptr, t_row, t_cost[:, None],
                   t_bounds, t_rel, r_starts, r_bounds, g_bounds, g_tgt, e_bounds, e_cell,
-                  e_gain.astype(f32), k_bounds, k_cell, k_key, s_bounds, sn, st_, sw.astype(f32)[:, None], gen,
-                  l_bounds, ln_, lgen, lfac.astype(f32)[:, None], lcost[:, None])
+                  e_gain.astype(f32), k_bounds, k_cell, k_key, s_bounds, sn, st_,
+                  sw.astype(f32)[:, None], _cost(sw)[:, None], gen,
+                  l_bounds, ln_, lgen, lfac.astype(f32)[:, None], lcost[:, None], sched,
+                  u_bounds)
 
 
 # Tracked components are packed in one integer: (step code) << 16 | weight code, the step code
@@ -433,28 +445,35 @@ def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr:
     j = 1
     while j <= n_lev:
         blk = _block(su, j, min(n_lev + 1, j + per_block), thr)
+        for name in ("p_bounds", "t_bounds", "e_bounds", "k_bounds", "r_bounds", "g_bounds"):
+            setattr(blk, name, getattr(blk, name).tolist())
         for jl in range(blk.j1 - blk.j0):
             jj = blk.j0 + jl
             base = (jj % ring) * n
             g = gh[base:base + n]
             kk = kh[base:base + n] if track else kh
             a, b = blk.p_bounds[jl], blk.p_bounds[jl + 1]
-            if b > a:
+            if b - a > 4096:
                 m_ = sp.csr_array((blk.p_w[a:b], blk.p_row[a:b], blk.p_ptr[jl]),
                                   shape=(n, ring * n))
                 g[:] = m_ @ gh
             else:
                 g.fill(0)
+                if b > a:
+                    ptr = blk.p_ptr[jl]
+                    nz = np.flatnonzero(ptr[1:] > ptr[:-1])
+                    g[nz] = np.add.reduceat(gh[blk.p_row[a:b]] * blk.p_w[a:b, None], ptr[nz],
+                                            axis=0)
             if track:
                 kk.fill(0)
             a, b = blk.t_bounds[jl], blk.t_bounds[jl + 1]
             if b > a and track:
                 x = _carry(kh[blk.t_row[a:b]], blk.t_cost[a:b], tc)
-                rs = blk.r_starts[blk.r_bounds[jl]:blk.r_bounds[jl + 1]] - a
-                ends = np.append(rs[1:], b - a)
-                res = x[:ends[0]]
+                rs = (blk.r_starts[blk.r_bounds[jl]:blk.r_bounds[jl + 1]] - a).tolist()
+                rs.append(b - a)
+                res = x[:rs[1]]
                 rel = blk.t_rel[a:b]
-                for r0, r1 in zip(rs[1:], ends[1:]):
+                for r0, r1 in zip(rs[1:-1], rs[2:]):
                     gi = rel[r0:r1]
                     res[gi] = np.maximum(res[gi], x[r0:r1])
                 kk[blk.g_tgt[blk.g_bounds[jl]:blk.g_bounds[jl + 1]]] = res
@@ -466,31 +485,21 @@ def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr:
                     kf = kk.reshape(-1)
                     c = blk.k_cell[a:b]
                     kf[c] = np.maximum(kf[c], blk.k_key[a:b])
-            a, b = blk.s_bounds[jl], blk.s_bounds[jl + 1]
-            la, lb = blk.l_bounds[jl], blk.l_bounds[jl + 1]
-            if b > a or lb > la:
-                gens = blk.s_gen[a:b]
-                lgens = blk.l_gen[la:lb]
-                one = lb == la and gens[0] == gens[-1]
-                for gg in (gens[:1] if one else np.unique(np.concatenate([gens, lgens]))):
-                    sa, sb = (0, b - a) if one else np.searchsorted(gens, [gg, gg + 1])
-                    if sb > sa:
-                        src = blk.s_src[a + sa:a + sb]
-                        tgt = blk.s_tgt[a + sa:a + sb]
-                        w = blk.s_w[a + sa:a + sb]
-                        np.add.at(g, tgt, g[src] * w)
-                        if track:
-                            np.maximum.at(kk, tgt, _carry(kk[src], _cost(w), tc))
-                    if lb > la:
-                        sa, sb = np.searchsorted(lgens, [gg, gg + 1])
-                        if sb > sa:
-                            nodes = blk.l_node[la + sa:la + sb]
-                            g[nodes] *= blk.l_fac[la + sa:la + sb]
-                            if track:
-                                x = kk[nodes]
-                                low = x & _LOW
-                                up = np.minimum(low - blk.l_cost[la + sa:la + sb], _LOW)
-                                kk[nodes] = np.where(x > 0, x - low + up, 0)
+            for sa, sb, la, lb in blk.sched[blk.u_bounds[jl]:blk.u_bounds[jl + 1]]:
+                if sb > sa:
+                    src = blk.s_src[sa:sb]
+                    tgt = blk.s_tgt[sa:sb]
+                    np.add.at(g, tgt, g[src] * blk.s_w[sa:sb])
+                    if track:
+                        np.maximum.at(kk, tgt, _carry(kk[src], blk.s_cost[sa:sb], tc))
+                if lb > la:
+                    nodes = blk.l_node[la:lb]
+                    g[nodes] *= blk.l_fac[la:lb]
+                    if track:
+                        x = kk[nodes]
+                        low = x & _LOW
+                        up = np.minimum(low - blk.l_cost[la:lb], _LOW)
+                        kk[nodes] = np.where(x > 0, x - low + up, 0)
             if jj % sample_every == 0:
                 m = jj // sample_every
                 out_g[m] = g[targets_idx]
