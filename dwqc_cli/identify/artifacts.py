@@ -24,7 +24,12 @@ from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
-from dwqc_cli.identify.pipeline import Settings, StateResult, horizon_of, identify_state, state_faults
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
+from dwqc_cli.identify.experiments import _run_one, default_workers
+from dwqc_cli.identify.pipeline import (Settings, StateResult, fit_state, horizon_of,
+                                        identify_state, prepare_state, state_faults)
 from dwqc_cli.plant import Network, epanet_version, read_network
 
 CACHE_DIR = ".dwqc-cache"
@@ -87,12 +92,35 @@ def load_models(directory: Path) -> dict[str, StateModel] | None:
 
 def identify_all(loaded: LoadedScenario, net: Network | None = None,
                  settings: Settings | None = None) -> tuple[list[StateResult], float]:
+    """Identify every operational state. The states are pipelined over one process pool: while
+    the EPANET experiments of a state run on the workers, the main process builds the next
+    state's structure, then fits the finished states."""
     net = net or read_network(loaded.scenario.network)
     settings = settings or Settings()
     t0 = time.perf_counter()
-    res = [identify_state(loaded.scenario, net, name, faults, settings)
-           for name, faults in state_faults(loaded.scenario)]
-    return res, time.perf_counter() - t0
+    sc = loaded.scenario
+    states = state_faults(sc)
+    workers = default_workers() if settings.workers is None else settings.workers
+    if workers <= 1:
+        res = [identify_state(sc, net, name, faults, settings) for name, faults in states]
+        return res, time.perf_counter() - t0
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    out = []
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+        pending = []
+        for name, faults in states:
+            t_s = time.perf_counter()
+            prep = prepare_state(sc, net, name, faults, settings)
+            t_sub = time.perf_counter()
+            futs = [ex.submit(_run_one, (s, net, u)) for s, u in zip(prep.scenarios, prep.inputs)]
+            pending.append((prep, futs, t_s, t_sub))
+        for prep, futs, t_s, t_sub in pending:
+            results = [f.result() for f in futs]
+            # wall time from submission until this state's last experiment finished (the
+            # states' experiments overlap on the pool)
+            prep.timings["experiments_s"] = time.perf_counter() - t_sub
+            out.append(fit_state(sc, net, prep, results, settings, t_s))
+    return out, time.perf_counter() - t0
 
 
 def cache_dir(loaded: LoadedScenario, net: Network, settings: Settings) -> Path:

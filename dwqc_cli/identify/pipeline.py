@@ -67,9 +67,11 @@ class Settings:
     hold_steps: int = 1
     ridge: float = 1e-3
     inflow_ridge: float = 1e-3
+    free_ridge: float = 1e-9
     residual_margin_mg_L: float = 1e-3
     uncertainty: bool = False
     hold_upstream: bool = True
+    node_pairs: tuple[tuple[str, str], ...] = (("9", "12"),)
     workers: int | None = None
 
     def key(self) -> dict:
@@ -356,7 +358,8 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
     Y = Q[:E, :K, :][:, :, midx]
     usable = np.ones_like(Y, dtype=bool)
-    kw = dict(ridge=settings.ridge, margin=settings.residual_margin_mg_L, box=settings.box)
+    kw = dict(ridge=settings.ridge, margin=settings.residual_margin_mg_L, box=settings.box,
+              free_ridge=settings.free_ridge)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
                   **kw)
     # inflow rows (all experiments): observed at sample k when the booster passed its inflow
@@ -463,6 +466,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     fit["calibration"] = meta["calibration"]
     fit["structure_source"] = structure.source
     fit["impact_coefficients"] = impact_summary(model)
+    fit["node_to_node"] = node_to_node_fit(scenario, net, faults, K, dt, Q[:E], settings)
     fit["plant_warnings"] = int(sum(r.warnings for r in results))
     tt["validation_s"] = time.perf_counter() - t0
     tt["total_s"] = time.perf_counter() - t_start
@@ -594,6 +598,68 @@ def validation_metrics(model: StateModel, y_true: np.ndarray, sim: dict, sim_ls:
             "mean_interval_width_mg_L": float(np.mean(width)),
             "validation_steps": [int(k_from), int(y_true.shape[0] - 1)],
             "nodes": per}
+
+
+def node_to_node_fit(scenario: Scenario, net: Network, faults: list, K: int, dt: float,
+                     Q: np.ndarray, settings: Settings, hour: tuple[float, float] = (10.0, 11.0)
+                     ) -> dict:
+    """Node-to-node models (thesis 3.4.1.2) for ``settings.node_pairs`` (src, dst): the
+    structure (delays, prior coefficients of every link feeding dst) from the partition stage's
+    :func:`node_to_node` in this state's hydraulics, the coefficients estimated by the same
+    point-parametric estimator from the output experiments' node qualities ``Q`` (E, K+1, n).
+    Returns per pair the summed src -> dst coefficient over hour ``hour`` (prior / nominal / box)."""
+    if not settings.node_pairs:
+        return {}
+    try:
+        from dwqc_cli.hydraulics import state_hydraulics
+        from dwqc_cli.partition import node_to_node
+    except ImportError:  # pragma: no cover - partition stage absent
+        return {}
+    k0, k1 = int(round(hour[0] * 3600 / dt)), int(round(hour[1] * 3600 / dt))
+    out = {}
+    if k1 >= K:
+        return out
+    st = state_hydraulics(net, faults, duration_s=K * dt, control_step_s=dt, scenario=scenario)
+    n2n = node_to_node(net, st, dt)
+    for src, dst in settings.node_pairs:
+        if not (net.has_node(src) and net.has_node(dst)):
+            continue
+        j = net.node_index(dst)
+        sel = (n2n.dst == j) & (n2n.m >= 1) & (n2n.m < K) & (n2n.d >= 1)
+        srcs = np.unique(n2n.src[sel])
+        if srcs.size == 0:
+            continue
+        col = np.searchsorted(srcs, n2n.src[sel])
+        m, d, c = n2n.m[sel], n2n.d[sel], n2n.coef[sel]
+        key = np.stack([m, col, d], axis=1)
+        uq, inv = np.unique(key, axis=0, return_inverse=True)
+        prior = np.zeros(len(uq))
+        np.add.at(prior, inv.ravel(), c)
+        m, col, d = uq[:, 0], uq[:, 1], uq[:, 2]
+        Xn = Q[:, :K, :][:, :, srcs]                   # y_src(j) at sample j
+        Yn = Q[:, :K, j][:, :, None]
+        est = estimate(m, np.zeros_like(m), col, d, prior, 1, Xn, np.ones_like(Xn, bool), Yn,
+                       np.ones_like(Yn, bool), ridge=settings.ridge, box=settings.box)
+        s_i = int(np.searchsorted(srcs, net.node_index(src)))
+        if s_i >= srcs.size or srcs[s_i] != net.node_index(src):
+            out[f"{src}->{dst}"] = {"hour": list(hour), "linked": False}
+            continue
+        mine = col == s_i
+
+        def summed(v):
+            a = np.zeros(K)
+            np.add.at(a, m[mine], v[mine])
+            return a[k0:k1 + 1]
+
+        nom, pri = summed(est.nominal), summed(prior)
+        out[f"{src}->{dst}"] = {
+            "hour": list(hour), "linked": True,
+            "sources": [net.node_ids[i] for i in srcs],
+            "prior_min": float(pri.min()), "prior_max": float(pri.max()),
+            "nominal_min": float(nom.min()), "nominal_max": float(nom.max()),
+            "nominal_mean": float(nom.mean()), "lo_min": float(summed(est.lo).min()),
+            "hi_max": float(summed(est.hi).max())}
+    return out
 
 
 def pair_coefficients(model: StateModel, booster: str, node: str, which: str = "nominal"
