@@ -27,7 +27,8 @@ PIPE25 = {k: v for k, v in NORMAL.items() if k != "14"}
 N_STEPS = 14 * 12 + 40
 
 
-def _model(controls: dict, state: str) -> StateModel:
+def _model(controls: dict, state: str, n_steps: int = N_STEPS) -> StateModel:
+    N_STEPS = n_steps
     k = np.arange(N_STEPS)
     K, R, B, D, V = [], [], [], [], []
     for b, nodes in controls.items():

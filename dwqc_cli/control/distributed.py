@@ -16,8 +16,9 @@
   of the two models), those of nodes only one controller keeps stay on that controller's
   prediction with their exact-penalty weight scaled by ``1 - w`` (leaving) or ``w`` (joining).
   A controller that is idle (no nodes) contributes only the move penalty. Built fresh at each
-  use (only the Ts blend steps of a switch need it). The SETPOINT active-booster rows of the
-  zone QPs are not part of the blend.
+  use (only the Ts blend steps of a switch need it). The SETPOINT active-booster rows
+  (u >= predicted inflow + margin, soft) are blended the same way when both controllers have
+  them.
 * :func:`global_cost` — the centralised objective (tracking + moves + band violation penalty)
   of any plan of all boosters, on the centralised zone QP's prediction; used to compare the
   distributed answer with the centralised one at the same step.
@@ -224,6 +225,39 @@ class BlendQP:
         else:
             M, cv = sp.csr_matrix((0, nv)), np.zeros(0)
             lo_r = hi_r = wr = np.zeros(0)
+        # SETPOINT active-booster rows u_b >= inflow_b + margin (soft): blended like the band
+        # rows, (1 - w) rows_old + w rows_new, when both controllers have them (eq. 5.15)
+        act_parts = []
+        for qp, c in ((self.old, 1.0 - w), (self.new, w)):
+            if qp is None or not getattr(qp, "Na", 0) or c <= 0:
+                continue
+            ib = qp.inf
+            gi, known_i = ib.assemble(k0, u_past, u_others)
+            Gi = sp.csr_matrix((gi, (ib.pattern_rows, ib.pattern_cols)), shape=(H * qp.Na, nv))
+            fidx = np.clip(np.arange(k0 + 1, k0 + H + 1), 0, qp.model.n_steps - 1)
+            ifree = (qp.model.inflow_free[fidx][:, qp.act_global].reshape(-1)
+                     if qp.model.inflow_free is not None else 0.0)
+            i = np.repeat(np.arange(H), qp.Na)
+            aa = np.tile(np.arange(qp.Na), H)
+            E = sp.csr_matrix((np.ones(H * qp.Na), (i * qp.Na + aa, qp.blk[i] * Bz + qp.act_local[aa])),
+                              shape=(H * qp.Na, nv))
+            tv = np.repeat(np.arange(k0 + 1, k0 + H + 1) <= qp.model.n_steps - 1, qp.Na)
+            act_parts.append((tuple(qp.act_local), (E - Gi).tocsr(), ifree + known_i, tv, c))
+        if len(act_parts) == 2 and act_parts[0][0] != act_parts[1][0]:
+            act_parts = [max(act_parts, key=lambda p: p[4])]
+        if act_parts:
+            tot = sum(p[4] for p in act_parts)
+            Ma = sum((p[4] / tot) * p[1] for p in act_parts)
+            fa = sum((p[4] / tot) * p[2] for p in act_parts)
+            tv = act_parts[0][3]
+            for p in act_parts[1:]:
+                tv = tv & p[3]
+            Ma, la = Ma[tv], fa[tv] + st.active_margin
+            M = sp.vstack([M, Ma], format="csr") if M.shape[0] else Ma
+            cv = np.concatenate([cv, np.zeros(Ma.shape[0])])
+            lo_r = np.concatenate([lo_r, la])
+            hi_r = np.concatenate([hi_r, np.full(Ma.shape[0], np.inf)])
+            wr = np.concatenate([wr, np.ones(Ma.shape[0])])
         nr = M.shape[0]
         # x = [v | s]; rows: M v + s >= lo - c ; M v - s <= hi - c ; v in box ; s >= 0
         Pfull = sp.block_diag([P, sp.diags(2.0 * rho2 * wr) if nr else sp.csr_matrix((0, 0))],

@@ -47,7 +47,7 @@ from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_c
 from dwqc_cli.control.rfmpc import SLACK_TOL, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
-from dwqc_cli.errors import ScenarioError
+from dwqc_cli.errors import ScenarioError, SolverError
 
 _RANK = {"normal": 0, "disturbed": 1, "emergency": 2}
 
@@ -587,7 +587,11 @@ def _intersect(ctrl: DSSRFMPC, zone: str, a: frozenset, b: frozenset) -> bool:
     boxes = []
     for st in (sa, sb):
         m = st.model
-        box = offset_boxes(m, z, k0, Hf, max(1, c.move_blocking), u_ref, umin, umax, lo + eps, hi - eps)
+        try:
+            box = offset_boxes(m, z, k0, Hf, max(1, c.move_blocking), u_ref, umin, umax,
+                               lo + eps, hi - eps)
+        except SolverError:      # a node this controller cannot influence: unbounded offset
+            box = np.full((len(nodes), 2), np.nan)
         nz = [m.nodes.index(n) for n in nodes]
         tb = _TermBlock(m.terms, np.array(nz), np.zeros(0, dtype=np.int64), m.n_inputs, 1,
                         np.zeros(1, dtype=np.int64), 1)
