@@ -88,6 +88,7 @@ class SimulationResult:
     run_dir: Path
     kpis: dict
     record: RunRecord
+    warnings: tuple[str, ...] = ()   # controller warnings (infeasible steps, inactive boosters)
 
 
 def default_run_dir(loaded: LoadedScenario) -> Path:
@@ -139,6 +140,8 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
         extra = getattr(controller, "artifacts", None)
         if callable(extra):
             extra(rd)
+        # controller warnings (e.g. rfmpc infeasible steps): kpis.json, manifest and the CLI
+        ctrl_warnings = list((getattr(controller, "stats", None) or {}).get("warnings") or [])
         stages["write_s"] = time.perf_counter() - t3
         want_report = sc.outputs.report if report is None else report
         if want_report:
@@ -161,10 +164,12 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
             "wall_s": time.perf_counter() - t0,
             "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "plant_warnings": record.warnings[:50],
+            "controller_warnings": ctrl_warnings[:50],
         }
         rd.write_text("manifest.json", json.dumps(manifest, indent=2) + "\n")
         run_dir = rd.commit()
-    return SimulationResult(run_dir=run_dir, kpis=kpis, record=record)
+    return SimulationResult(run_dir=run_dir, kpis=kpis, record=record,
+                            warnings=tuple(ctrl_warnings))
 
 
 def report(run_dirs: "list[str | Path]", out: str | Path | None = None) -> Path:

@@ -73,4 +73,6 @@ def simulate(
         if len(result.record.warnings) > 3:
             err_console.print(f"[yellow]warning:[/] ... {len(result.record.warnings) - 3} more "
                               "EPANET warnings (manifest.json)")
+    for w in getattr(result, "warnings", ()):   # controller warnings, also with --quiet
+        err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
     console.print(f"results in {result.run_dir}", highlight=False)

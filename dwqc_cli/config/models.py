@@ -180,9 +180,14 @@ class RFMPCController(Strict):
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(0.03, description="band tightening each side, mg/L")
     slack_penalty: float = Field(
-        100.0, gt=0, description="exact-penalty weight per mg/L of band violation (must exceed the "
-        "band constraints' multipliers, O(0.1) for unit weights; larger slows the solver)")
+        3.0, gt=0, description="exact-penalty weight per mg/L of band violation and slack block "
+        "(must exceed the summed band multipliers of a block, O(1) for unit weights; larger slows "
+        "the solver)")
     slack_blocking: int = Field(12, ge=1, description="control steps sharing one band slack per node")
+    band_full: Seconds = Field(10800.0, ge=0, description="head of the horizon with band rows at "
+                               "every control step (s)")
+    band_every: Seconds = Field(1800.0, gt=0, description="spacing of the band rows after "
+                                "band_full (s); fewer rows, faster QP")
     active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= predicted inflow + margin")
     feedback_gain: float = Field(1.0, gt=0, le=1, description="filter gain of the output-bias "
                                  "estimate (1: bias = measured - predicted each step)")

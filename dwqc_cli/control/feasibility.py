@@ -35,7 +35,7 @@ from dwqc_cli.solver import solve_lp
 
 def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking: int,
                  u_ref: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, lo: np.ndarray,
-                 hi: np.ndarray) -> np.ndarray:
+                 hi: np.ndarray, _cache: dict | None = None) -> np.ndarray:
     """(Nz, 2) [min d_n, max d_n] of output offsets for which some admissible input sequence of
     the zone keeps every zone node in [lo, hi] over ``horizon`` steps from k0 (NaN rows when
     even d = 0 cannot be made feasible for the other nodes). ``u_ref`` (B,): all boosters'
@@ -45,7 +45,13 @@ def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking:
     H = int(min(horizon, model.n_steps - 1 - k0))
     nb = int(np.ceil(H / blocking))
     blk = np.minimum(np.arange(H) // blocking, nb - 1)
-    tb = _TermBlock(model.terms, nz, bz, model.n_inputs, H, blk, nb)
+    key = (H, blocking)
+    if _cache is not None and key in _cache:
+        tb = _cache[key]
+    else:
+        tb = _TermBlock(model.terms, nz, bz, model.n_inputs, H, blk, nb)
+        if _cache is not None:
+            _cache[key] = tb
     u_past = np.tile(u_ref, (max(k0, 1), 1))
     g, known = tb.assemble(k0, u_past, np.tile(u_ref, (H, 1)))
     Nz, Bz = nz.size, bz.size
@@ -87,8 +93,11 @@ class FeasibilitySets:
     wall_s: float = 0.0
 
     @staticmethod
-    def compute(scenario, models: dict[str, StateModel], zones: list[Zone], ctrl, c
-                ) -> "FeasibilitySets":
+    def compute(scenario, models: dict[str, StateModel], zones: list[Zone], ctrl, c,
+                cache_dir: "str | None" = None) -> "FeasibilitySets":
+        """Boxes for every state and zone (LPs). With ``cache_dir`` the result is kept on disk
+        under a key of everything it depends on (models, zones, bounds, bands, grid), so a
+        re-run of an unchanged set-up loads it instead of solving the LPs again."""
         import time
         t0 = time.perf_counter()
         dt = float(scenario.time.control_step)
@@ -97,6 +106,31 @@ class FeasibilitySets:
         dur = float(scenario.time.duration or (ctrl.model.n_steps - 1) * dt)
         K = int(round(dur / dt))
         bmap = {b.node: b for b in scenario.boosters}
+        path = None
+        if cache_dir is not None:
+            import hashlib
+            import pickle
+            from pathlib import Path
+            h = hashlib.sha256(b"feasibility-v1")
+            for st_name, mdl in sorted(models.items()):
+                h.update(st_name.encode())
+                for arr in (mdl.terms.k, mdl.terms.row, mdl.terms.b, mdl.terms.d, mdl.terms.nominal,
+                            mdl.free):
+                    h.update(np.ascontiguousarray(arr).tobytes())
+                h.update(repr((mdl.boosters, mdl.nodes)).encode())
+            for z in zones:
+                h.update(repr((z, [(bmap[b].u_min, bmap[b].u_max) for b in z.boosters],
+                               [(scenario.band_of(n).low, scenario.band_of(n).high,
+                                 ctrl.safety_zone.get(n, 0.0)) for n in z.nodes])).encode())
+            h.update(repr((dt, every, Hf, K, np.round(ctrl.u_init_model, 9).tolist())).encode())
+            path = Path(cache_dir) / (h.hexdigest()[:24] + ".pkl")
+            if path.is_file():
+                try:
+                    fs = pickle.loads(path.read_bytes())
+                    fs.wall_s = time.perf_counter() - t0
+                    return fs
+                except Exception:  # noqa: BLE001 - a broken cache entry is recomputed
+                    pass
         fs = FeasibilitySets(dt=dt, every_steps=every)
         for state, model in models.items():
             fs.boxes[state] = {}
@@ -120,14 +154,24 @@ class FeasibilitySets:
                 nz = [model.nodes.index(n) for n in z.nodes]
                 tb_all = _TermBlock(model.terms, np.array(nz), np.zeros(0, dtype=np.int64),
                                     model.n_inputs, 1, np.zeros(1, dtype=np.int64), 1)
+                tbc: dict = {}
                 for t, k in enumerate(ks):
-                    feas[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo, hi)
-                    rob[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo + eps, hi - eps)
+                    feas[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo, hi,
+                                           _cache=tbc)
+                    rob[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo + eps,
+                                          hi - eps, _cache=tbc)
                     yref[t] = model.free[k][nz] + tb_all.one_step(int(k), np.tile(u_ref, (max(int(k), 1), 1)))
                 fs.boxes[state][z.name] = {"k": ks, "times_s": ks * dt, "y_ref": yref,
                                            "feasible": feas, "robust": rob}
                 fs.nodes[z.name] = list(z.nodes)
         fs.wall_s = time.perf_counter() - t0
+        if path is not None:
+            try:
+                from dwqc_cli.results.rundir import atomic_write_bytes
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_bytes(path, pickle.dumps(fs))
+            except OSError:
+                pass
         return fs
 
     def _at(self, state: str, agent: str, k0: int) -> int | None:

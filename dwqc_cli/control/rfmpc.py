@@ -24,6 +24,7 @@ step, the nodes and the size of the slack are recorded. SETPOINT boosters found 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -326,7 +327,8 @@ def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zon
         band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
         reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,
-        solver={"eps_abs": tol, "eps_rel": 10 * tol}, prune=1e-2)
+        band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
+        solver={"eps_abs": tol, "eps_rel": 10 * tol}, prune=1e-3)
 
 
 @register("rfmpc")
@@ -396,7 +398,10 @@ def build_rfmpc(scenario: Scenario, network, **context: Any) -> RFMPC:
                  safety_zone=eps_by_node, warnings=warns)
     if c.feasibility_every > 0 and agents:
         from dwqc_cli.control.feasibility import FeasibilitySets
-        ctrl.feasibility = FeasibilitySets.compute(scenario, models, zones, ctrl, c)
+        loaded = context.get("loaded")
+        cdir = (Path(loaded.path).resolve().parent / ".dwqc-cache" / "feasibility"
+                if loaded is not None and getattr(loaded, "path", None) else None)
+        ctrl.feasibility = FeasibilitySets.compute(scenario, models, zones, ctrl, c, cache_dir=cdir)
     ctrl.stats["uncontrolled_nodes"] = uncontrolled
     ctrl.stats["state"] = state
     return ctrl

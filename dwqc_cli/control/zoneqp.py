@@ -66,12 +66,15 @@ class ZoneSettings:
     reference: np.ndarray | None = None  # (Nz,)
     node_weights: np.ndarray | None = None  # (Nz,) tracking weight
     du_weight: float = 1.0
-    slack_penalty: float = 1e4
+    slack_penalty: float = 3.0
+    active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
     slack_quadratic: float = 10.0
     active_margin: float = 0.005
     active_constraints: bool = True
     slack_blocking: int = 12
     prune: float = 1e-2
+    band_full: int | None = None        # steps with band rows at every step (None: the horizon)
+    band_every: int = 1                 # band rows every so many steps after band_full
     solver: dict = field(default_factory=dict)
 
 
@@ -106,9 +109,13 @@ class _TermBlock:
         # decision terms; |theta| < prune stay in the known part (evaluated at the planned /
         # last inputs), which keeps G's entries within a few decades (OSQP's conditioning)
         mine = (self.bl >= 0) & (np.abs(self.nominal) >= prune)
-        trip = np.stack([self.r[mine], self.bl[mine], self.d[mine]], axis=1)
-        if trip.size:
-            utrip, inv = np.unique(trip, axis=0, return_inverse=True)
+        # unique (row, booster, delay) triples via one int64 key (np.unique(axis=0) is slow)
+        dmax = int(self.d.max(initial=0)) + 1
+        tkey = (self.r[mine] * max(self.Bz, 1) + self.bl[mine]) * dmax + self.d[mine]
+        if tkey.size:
+            ukey, inv = np.unique(tkey, return_inverse=True)
+            utrip = np.stack([ukey // dmax // max(self.Bz, 1), (ukey // dmax) % max(self.Bz, 1),
+                              ukey % dmax], axis=1)
         else:
             utrip, inv = np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
         self.trip_of = -np.ones(self.k.size, dtype=np.int64)
@@ -200,8 +207,33 @@ class ZoneSolution:
         return np.nonzero(self.slack.max(axis=0, initial=0.0) > tol)[0]
 
 
+class _StepData(dict):
+    """A step's QP data; ``P`` and ``A`` (scipy CSC on the fixed patterns) are built from
+    ``Px``/``Ax`` only when asked for."""
+
+    def __init__(self, P_pattern, A_pattern, items: dict):
+        super().__init__(items)
+        self._pats = {"P": (P_pattern, "Px"), "A": (A_pattern, "Ax")}
+
+    def __missing__(self, key):
+        if key in self._pats:
+            pat, vk = self._pats[key]
+            return pat.matrix(dict.__getitem__(self, vk))
+        raise KeyError(key)
+
+    def __contains__(self, key) -> bool:
+        return key in self._pats or dict.__contains__(self, key)
+
+    def get(self, key, default=None):
+        return self[key] if key in self else default
+
+    def keys(self):
+        return list(dict.keys(self)) + [k for k in self._pats if not dict.__contains__(self, k)]
+
+
 class ZoneQP:
-    """One zone's RFMPC problem on one state model, set up once, updated each step."""
+    """One zone's RFMPC problem on one state model, set up once, updated each step
+    (condensed sparse formulation, see the module docstring)."""
 
     def __init__(self, model: StateModel, zone: Zone, settings: ZoneSettings, name: str = ""):
         self.model, self.zone, self.s = model, zone, settings
@@ -242,18 +274,26 @@ class ZoneQP:
         self.ref = np.broadcast_to(np.asarray(st.reference if st.reference is not None else (lo + hi) / 2, float), (Nz,)).copy()
         w = np.broadcast_to(np.asarray(st.node_weights if st.node_weights is not None else 1.0, float), (Nz,)).copy()
         self.w = w
+        self._wrow = np.tile(w, H)
         # variable / row offsets
         sb = self.sblk_len = max(1, int(st.slack_blocking))
         self.ns = int(np.ceil(H / sb))
         self.sblk = np.arange(H) // sb
-        nv, ny, na = nb * Bz, H * Nz, H * Na
+        # horizon steps that carry band rows: every step up to band_full, then every band_every
+        full = H if st.band_full is None else int(st.band_full)
+        every = max(1, int(st.band_every))
+        tk = np.arange(H)
+        self.tband = tk[(tk < full) | ((tk - full) % every == every - 1) | (tk == H - 1)]
+        self.rband = (self.tband[:, None] * Nz + np.arange(Nz)[None, :]).reshape(-1)
+        nv, ny, na = nb * Bz, self.tband.size * Nz, H * Na
         nsy, nsa = self.ns * Nz, self.ns * Na
-        self.iv, self.iy, self.is_, self.ia = 0, nv, nv + ny, nv + ny + nsy
-        self.n = nv + ny + nsy + nsa
-        self.r_eq, self.r_lo, self.r_hi = 0, ny, 2 * ny
-        self.r_v, self.r_s = 3 * ny, 3 * ny + nv
-        self.r_act, self.r_sa = 3 * ny + nv + nsy, 3 * ny + nv + nsy + na
-        self.mrows = 3 * ny + nv + nsy + na + nsa
+        self.nv, self.ny = nv, ny
+        self.iv, self.is_, self.ia = 0, nv, nv + nsy
+        self.n = nv + nsy + nsa
+        self.r_lo, self.r_hi = 0, ny
+        self.r_v, self.r_s = 2 * ny, 2 * ny + nv
+        self.r_act, self.r_sa = 2 * ny + nv + nsy, 2 * ny + nv + nsy + na
+        self.mrows = 2 * ny + nv + nsy + na + nsa
         self._build()
         self._last_sol: ZoneSolution | None = None
 
@@ -276,26 +316,35 @@ class ZoneQP:
 
     def _build(self) -> None:
         st, H, Nz, Bz, Na, nb = self.s, self.H, self.Nz, self.Bz, self.Na, self.nb
-        nv, ny, na = nb * Bz, H * Nz, H * Na
+        nv, ny, na = nb * Bz, self.ny, H * Na
         nsy, nsa = self.ns * Nz, self.ns * Na
         lam = float(st.du_weight)
         D = self._blocks_D()
-        Pv = 2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)
-        Py = sp.diags(np.tile(2.0 * self.w, H))
+        # P: dense upper triangle on v (tracking Hessian (GT)'W(GT) changes every step), diagonal
+        # on the slacks; the move-penalty part is constant
+        self._Pv_const = (2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)).toarray()
+        iu, ju = np.triu_indices(nv)
+        self._iu, self._ju = iu, ju
+        Pv = sp.csc_matrix((np.ones(iu.size), (iu, ju)), shape=(nv, nv))
         Ps = sp.diags(np.full(nsy + nsa, 2.0 * st.slack_quadratic))
-        self.P = sp.block_diag([Pv, Py, Ps], format="csc")
+        Pfull = sp.block_diag([Pv, Ps], format="csc")
         # A: fixed pattern
         ob = self.out
-        G0 = sp.csr_matrix((np.ones(ob.nnz), (ob.pattern_rows, ob.pattern_cols)), shape=(ny, nv))
-        I_y, I_v = sp.identity(ny, format="csr"), sp.identity(nv, format="csr")
-        S = self._slack_select(Nz)
+        # band rows: the G T pattern restricted to the band steps
+        rmap = -np.ones(H * Nz, dtype=np.int64)
+        rmap[self.rband] = np.arange(ny)
+        self._gsel = np.nonzero(rmap[ob.pattern_rows] >= 0)[0]
+        grows = rmap[ob.pattern_rows[self._gsel]]
+        gcols = ob.pattern_cols[self._gsel]
+        G0 = sp.csr_matrix((np.ones(grows.size), (grows, gcols)), shape=(ny, nv))
+        I_v = sp.identity(nv, format="csr")
+        S = self._slack_select(Nz)[self.rband]
         Z = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
         blocks = [
-            [G0, -I_y, Z(ny, nsy), Z(ny, nsa)],
-            [Z(ny, nv), I_y, S, Z(ny, nsa)],
-            [Z(ny, nv), I_y, -S, Z(ny, nsa)],
-            [I_v, Z(nv, ny), Z(nv, nsy), Z(nv, nsa)],
-            [Z(nsy, nv), Z(nsy, ny), sp.identity(nsy), Z(nsy, nsa)],
+            [G0, S, Z(ny, nsa)],
+            [G0, -S, Z(ny, nsa)],
+            [I_v, Z(nv, nsy), Z(nv, nsa)],
+            [Z(nsy, nv), sp.identity(nsy), Z(nsy, nsa)],
         ]
         if Na:
             ib = self.inf
@@ -305,18 +354,24 @@ class ZoneQP:
             E = sp.csr_matrix((np.ones(na), (i * Na + a, self.blk[i] * Bz + self.act_local[a])), shape=(na, nv))
             Gi0 = sp.csr_matrix((np.full(ib.nnz, 1e-3), (ib.pattern_rows, ib.pattern_cols)), shape=(na, nv))
             Mact = (E + Gi0).tocsr()   # pattern union; values set per step
-            blocks += [[Mact, Z(na, ny), Z(na, nsy), self._slack_select(Na)],
-                       [Z(nsa, nv), Z(nsa, ny), Z(nsa, nsy), sp.identity(nsa)]]
+            blocks += [[Mact, Z(na, nsy), self._slack_select(Na)],
+                       [Z(nsa, nv), Z(nsa, nsy), sp.identity(nsa)]]
             self._E = E
         A = sp.bmat(blocks, format="csc")
-        q0 = self._q(np.zeros(Bz))
-        l0, u0 = self._bounds(np.zeros(ny), np.zeros(na), np.ones(ny, dtype=bool),
+        q0 = np.zeros(self.n)
+        l0, u0 = self._bounds(np.zeros(H * Nz), np.zeros(na), np.ones(H * Nz, dtype=bool),
                               np.ones(H, dtype=bool))
-        self.qp = QPProblem.build(self.P, q0, A, l0, u0, name=f"zone {self.name}", **(st.solver or {}))
+        self.qp = QPProblem.build(Pfull, q0, A, l0, u0, name=f"zone {self.name}", **(st.solver or {}))
+        Pp = self.qp.P_pattern
+        self._px_v = Pp.index(iu, ju)
+        self._px_base = Pp.values(sp.triu(Pfull, format="csc"))
+        self._px_base[self._px_v] = self._Pv_const[iu, ju]
+        self.P = Pp.matrix(self._px_base)
         pat = self.qp.A_pattern
-        # where the G block and the act block live in A's data
+        # where the G blocks and the act block live in A's data
         self._ax_base = pat.values(A)
-        self._ax_G = pat.index(ob.pattern_rows + self.r_eq, ob.pattern_cols + self.iv)
+        self._ax_G = pat.index(grows + self.r_lo, gcols + self.iv)
+        self._ax_G2 = pat.index(grows + self.r_hi, gcols + self.iv)
         if Na:
             ib = self.inf
             self._ax_Gi = pat.index(ib.pattern_rows + self.r_act, ib.pattern_cols + self.iv)
@@ -324,6 +379,32 @@ class ZoneQP:
             self._ax_E = pat.index(Ec.row + self.r_act, Ec.col + self.iv)
             self._ax_base[self._ax_Gi] = 0.0
             self._ax_base[self._ax_E] = 1.0
+        # (GT)'W(GT) on the pattern: every pair of G T entries in one output row, c1 <= c2
+        pr, pc = ob.pattern_rows, ob.pattern_cols
+        o = np.lexsort((pc, pr))
+        starts = np.searchsorted(pr[o], np.arange(H * Nz + 1))
+        e1s, e2s = [], []
+        lens = np.diff(starts)
+        for L in np.unique(lens):
+            if L == 0:
+                continue
+            rws = np.nonzero(lens == L)[0]
+            a_, b_ = np.triu_indices(int(L))
+            base = starts[rws][:, None]
+            e1s.append(o[(base + a_[None, :]).reshape(-1)])
+            e2s.append(o[(base + b_[None, :]).reshape(-1)])
+        e1 = np.concatenate(e1s) if e1s else np.zeros(0, dtype=np.int64)
+        e2 = np.concatenate(e2s) if e2s else np.zeros(0, dtype=np.int64)
+        c1, c2 = pc[e1], pc[e2]
+        lo_c, hi_c = np.minimum(c1, c2), np.maximum(c1, c2)
+        self._pair_e1, self._pair_e2 = e1, e2
+        self._pair_w = 2.0 * self._wrow[pr[e1]]
+        self._pair_pos = Pp.index(lo_c, hi_c)
+        # G T as CSR without a COO conversion per step
+        oc = np.lexsort((pc, pr))
+        self._gt_perm = oc
+        self._gt_indices = pc[oc].astype(np.int32)
+        self._gt_indptr = np.searchsorted(pr[oc], np.arange(H * Nz + 1)).astype(np.int32)
         # shift maps for warm starts (new index -> old index)
         self._shift_x, self._shift_y = self._shift_maps()
 
@@ -342,34 +423,51 @@ class ZoneQP:
         v_map = bmap(nb, m, self.blk, Bz)
         sy_map = bmap(self.ns, self.sblk_len, self.sblk, Nz)
         sa_map = bmap(self.ns, self.sblk_len, self.sblk, Na)
-        ym, am = tmap(Nz), tmap(Na)
-        x_map = np.concatenate([self.iv + v_map, self.iy + ym, self.is_ + sy_map, self.ia + sa_map])
-        y_map = np.concatenate([self.r_eq + ym, self.r_lo + ym, self.r_hi + ym, self.r_v + v_map,
+        # band rows: the row of the band step at or after t + 1 (same node)
+        tb = self.tband
+        nxt = tb[np.minimum(np.searchsorted(tb, np.minimum(tb + 1, H - 1)), tb.size - 1)]
+        pos = np.searchsorted(tb, nxt)
+        ym = (pos[:, None] * Nz + np.arange(Nz)[None, :]).reshape(-1)
+        am = tmap(Na)
+        x_map = np.concatenate([self.iv + v_map, self.is_ + sy_map, self.ia + sa_map])
+        y_map = np.concatenate([self.r_lo + ym, self.r_hi + ym, self.r_v + v_map,
                                 self.r_s + sy_map, self.r_act + am, self.r_sa + sa_map])
         return x_map.astype(np.int64), y_map.astype(np.int64)
 
     # -- per step ----------------------------------------------------------------------------
-    def _q(self, u_prev: np.ndarray) -> np.ndarray:
-        st, H, Bz = self.s, self.H, self.Bz
+    def _GT(self, g: np.ndarray) -> sp.csr_matrix:
+        return sp.csr_matrix((g[self._gt_perm], self._gt_indices, self._gt_indptr),
+                             shape=(self.H * self.Nz, self.nv))
+
+    def _cost(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(Px, q) of the condensed cost for prediction Y = GT v + f."""
+        st, Bz = self.s, self.Bz
+        Px = self._px_base + np.bincount(
+            self._pair_pos, weights=self._pair_w * g[self._pair_e1] * g[self._pair_e2],
+            minlength=self._px_base.size)
         q = np.zeros(self.n)
-        q[self.iv:self.iv + Bz] = -2.0 * st.du_weight * u_prev
-        q[self.iy:self.is_] = np.tile(-2.0 * self.w * self.ref, H)
-        q[self.is_:] = st.slack_penalty
-        return q
+        ob = self.out
+        e = 2.0 * self._wrow * (f - np.tile(self.ref, self.H))
+        q[:self.nv] = np.bincount(ob.pattern_cols, weights=g * e[ob.pattern_rows], minlength=self.nv)
+        q[self.iv:self.iv + Bz] -= 2.0 * st.du_weight * u_prev
+        q[self.is_:self.ia] = st.slack_penalty
+        q[self.ia:] = st.active_penalty
+        return Px, q
 
     def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
         horizon steps the model covers."""
-        H, Nz, Na, nb = self.H, self.Nz, self.Na, self.nb
+        H, Na, nb = self.H, self.Na, self.nb
         l = np.empty(self.mrows)
         u = np.empty(self.mrows)
-        l[self.r_eq:self.r_lo] = u[self.r_eq:self.r_lo] = -f
-        vrow = valid
-        l[self.r_lo:self.r_hi] = np.where(vrow, np.tile(self.lo_t, H), -INF)
+        rb = self.rband
+        vb, fb = valid[rb], f[rb]
+        l[self.r_lo:self.r_hi] = np.where(vb, np.tile(self.lo_t, self.tband.size) - fb, -INF)
         u[self.r_lo:self.r_hi] = INF
         l[self.r_hi:self.r_v] = -INF
-        u[self.r_hi:self.r_v] = np.where(vrow, np.tile(self.hi_t, H), INF)
+        u[self.r_hi:self.r_v] = np.where(vb, np.tile(self.hi_t, self.tband.size) - fb, INF)
         l[self.r_v:self.r_s] = np.tile(self._u_min, nb)
         u[self.r_v:self.r_s] = np.tile(self._u_max, nb)
         l[self.r_s:self.r_act] = 0.0
@@ -393,8 +491,7 @@ class ZoneQP:
         f = self._free(k0, which) + known
         if bias is not None:
             f = f + np.tile(bias, self.H)
-        GT = sp.csr_matrix((g, (ob.pattern_rows, ob.pattern_cols)), shape=(self.H * self.Nz, self.nb * self.Bz))
-        return GT, f, self._valid(k0)
+        return self._GT(g), f, self._valid(k0)
 
     def _valid(self, k0: int) -> np.ndarray:
         return np.arange(k0 + 1, k0 + self.H + 1) <= self.model.n_steps - 1
@@ -406,8 +503,11 @@ class ZoneQP:
 
     def step_data(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
                   u_others: np.ndarray | None = None) -> dict:
-        """The QP of step k0 on the fixed layout: dict(P, q, A, l, u, Ax) (P, A scipy CSC with
-        the fixed patterns; Ax the A values in pattern order). Issue 6 blends two of these."""
+        """The QP of step k0 on the fixed layout: dict(P, Px, q, A, Ax, l, u, f, g,
+        constrained) — P, A scipy CSC on the fixed patterns, Px/Ax their values in pattern
+        order, f the prediction offset and g the G T values (Y = G T v + f), ``constrained``
+        the output rows that keep their band. Issue 6 blends two of these (blend Px with q so
+        the blended cost is the blend of the costs)."""
         u_prev = u_past[-1, self.bz] if len(u_past) else self._u_min
         g, known = self.out.assemble(k0, u_past, u_others)
         f = self._free(k0) + known
@@ -420,7 +520,8 @@ class ZoneQP:
         infl = np.bincount(self.out.pattern_rows, weights=np.abs(g), minlength=self.H * self.Nz) > 0
         valid = np.repeat(tvalid, self.Nz) & infl
         Ax = self._ax_base.copy()
-        Ax[self._ax_G] = g
+        Ax[self._ax_G] = g[self._gsel]
+        Ax[self._ax_G2] = g[self._gsel]
         fi = np.zeros(0)
         if self.Na:
             gi, known_i = self.inf.assemble(k0, u_past, u_others)
@@ -430,8 +531,10 @@ class ZoneQP:
             fi = ifree + known_i
             np.add.at(Ax, self._ax_Gi, -gi)
         l, u = self._bounds(f, fi, valid, tvalid)
-        return {"P": self.qp.P, "q": self._q(u_prev), "A": self.qp.A_pattern.matrix(Ax),
-                "Ax": Ax, "l": l, "u": u, "f": f, "constrained": valid}
+        Px, q = self._cost(g, f, u_prev)
+        return _StepData(self.qp.P_pattern, self.qp.A_pattern,
+                         {"Px": Px, "q": q, "Ax": Ax, "l": l, "u": u, "f": f, "g": g,
+                          "constrained": valid})
 
     def solve(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
               u_others: np.ndarray | None = None, data: dict | None = None) -> ZoneSolution:
@@ -440,20 +543,29 @@ class ZoneQP:
         (row -1 = last applied); ``bias`` (Nz,): output-disturbance estimate added to the
         prediction; ``u_others`` (H, B): planned inputs of all boosters from k0 (columns of
         this zone ignored; None = others hold their last value). ``data`` overrides the step's
-        QP (same layout; e.g. a blend from :meth:`step_data`)."""
+        QP (same layout; e.g. a blend from :meth:`step_data`; a missing ``Px`` is derived from
+        the G T values in ``Ax``, a missing ``f`` from the nominal prediction)."""
         d = data if data is not None else self.step_data(k0, u_past, bias, u_others)
-        self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=d["Ax"])
-        if "Px" in d:
-            self.qp.update(Px=d["Px"])
+        g = d["g"] if "g" in d else self.out.assemble(k0, u_past, u_others)[0]
+        if "f" in d:
+            f = d["f"]
+        else:
+            f = self._free(k0) + self.out.assemble(k0, u_past, u_others)[1]
+            if bias is not None:
+                f = f + np.tile(bias, self.H)
+        Px = d["Px"] if "Px" in d else self._cost(g, f, u_past[-1, self.bz] if len(u_past)
+                                                   else self._u_min)[0]
+        self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=d["Ax"], Px=Px)
         if self._last_sol is not None:
             x0, y0 = self.qp._x, self.qp._y
             self.qp.warm_start(x0[self._shift_x], y0[self._shift_y])
         sol = self.qp.solve()
         x = sol.x
         H, Nz, Bz, Na = self.H, self.Nz, self.Bz, self.Na
-        v = x[self.iv:self.iy].reshape(self.nb, Bz)
+        vflat = x[self.iv:self.is_]
+        v = vflat.reshape(self.nb, Bz)
         U = v[self.blk]
-        Y = x[self.iy:self.is_].reshape(H, Nz)
+        Y = (self._GT(g) @ vflat + f).reshape(H, Nz)
         s = np.maximum(x[self.is_:self.ia].reshape(self.ns, Nz), 0.0)[self.sblk]
         sa = (np.maximum(x[self.ia:].reshape(self.ns, Na), 0.0)[self.sblk] if Na
               else np.zeros((H, 0)))
