@@ -41,6 +41,7 @@ class Estimate:
     free_hi: np.ndarray
     free_ls: np.ndarray
     n_used: np.ndarray       # (K, R) usable experiments per step
+    loo_rms: np.ndarray | None = None   # (K, R) rms leave-one-out residual over experiments
 
 
 def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior: np.ndarray,
@@ -69,6 +70,7 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
     nominal = np.zeros(T); lo = np.zeros(T); hi = np.zeros(T); ls = np.zeros(T)
     free = np.zeros(R * K); flo = np.zeros(R * K); fhi = np.zeros(R * K); fls = np.zeros(R * K)
     n_used = np.zeros(R * K, dtype=np.int64)
+    loo_rms = np.zeros(R * K)
     lp_blocks: list[tuple] = []
     bucket_of = np.searchsorted(_BUCKETS, counts)
     for bi in np.unique(bucket_of):
@@ -114,6 +116,7 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
         free[groups] = th[:, P - 1]
         fls[groups] = th_ls[:, P - 1]
         n_used[groups] = W.sum(axis=1).astype(np.int64)
+        loo_rms[groups] = np.sqrt((loo ** 2 * W).sum(axis=1) / np.maximum(W.sum(axis=1), 1))
         real = np.zeros((Gb, P), dtype=bool)
         real[tg, ts] = True
         real[:, P - 1] = True
@@ -136,7 +139,7 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
     return Estimate(nominal=nominal, lo=lo, hi=hi, ls=ls,
                     free=free.reshape(shp).T.copy(), free_lo=flo.reshape(shp).T.copy(),
                     free_hi=fhi.reshape(shp).T.copy(), free_ls=fls.reshape(shp).T.copy(),
-                    n_used=n_used.reshape(shp).T.copy())
+                    n_used=n_used.reshape(shp).T.copy(), loo_rms=loo_rms.reshape(shp).T.copy())
 
 
 def _radii(A: np.ndarray, W: np.ndarray, need: np.ndarray, real: np.ndarray) -> np.ndarray:

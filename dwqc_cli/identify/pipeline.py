@@ -53,6 +53,9 @@ class Settings:
     widen: int = 0
     time_union: int = 1
     time_union_jump: float = 0.1
+    augment_reach: int = 2
+    augment_factor: float = 3.0
+    augment_floor_mg_L: float = 2e-3
     amplitude_mg_L: float = 0.15
     margin_mg_L: float = 0.03
     pass_prob: float = 0.0
@@ -204,6 +207,43 @@ def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
     np.add.at(prior, inv.ravel(), c)
     return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
                      kind=uniq[:, 0], source=s.source)
+
+
+def _augment(s: Structure, loo_rms: np.ndarray, reach: int, K: int, factor: float,
+             floor: float) -> tuple[Structure, int]:
+    """Add, at (row, k) whose leave-one-out rms residual exceeds ``factor`` x the row's median
+    (and ``floor`` mg/L), every (booster, delay + {-1, 0, 1}) pair the row carries at steps
+    k - reach .. k + reach (prior 0). Returns the structure and the number of flagged steps."""
+    R = loo_rms.shape[1]
+    med = np.median(loo_rms[1:], axis=0)
+    flag = (loo_rms > np.maximum(factor * med, floor)[None, :])
+    flag[0] = False
+    fk, fr = np.nonzero(flag)
+    if fk.size == 0:
+        return s, 0
+    parts = [(s.k, s.row, s.b, s.d, s.prior)]
+    # candidate pairs: every term of the row at k' in [k - reach, k + reach], moved to k
+    order = np.lexsort((s.k, s.row))
+    sk, sr, sb, sd = s.k[order], s.row[order], s.b[order], s.d[order]
+    key = sr * (K + 1) + sk
+    for r, k in zip(fr, fk):
+        a = np.searchsorted(key, r * (K + 1) + max(k - reach, 0))
+        z = np.searchsorted(key, r * (K + 1) + min(k + reach, K - 1), side="right")
+        if z <= a:
+            continue
+        bb = np.repeat(sb[a:z], 3)
+        dd = (sd[a:z][:, None] + np.array([-1, 0, 1])[None, :]).ravel()
+        ok = (dd >= 1) & (k - dd >= 0)
+        n = int(ok.sum())
+        parts.append((np.full(n, k), np.full(n, r), bb[ok], dd[ok], np.zeros(n)))
+    k, row, b, d, c = (np.concatenate(x) for x in zip(*parts))
+    kd = np.zeros_like(k)
+    keyu = np.stack([kd, row, k, b, d], axis=1)
+    uniq, inv = np.unique(keyu, axis=0, return_inverse=True)
+    prior = np.zeros(len(uniq))
+    np.add.at(prior, inv.ravel(), c)
+    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
+                     kind=uniq[:, 0], source=s.source), int(fk.size)
 
 
 def _source_max(scenario: Scenario, net: Network) -> float:
@@ -362,6 +402,16 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
               free_ridge=settings.free_ridge)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
                   **kw)
+    if settings.augment_reach > 0:
+        # residual-driven structure augmentation: where the leave-one-out residual of a
+        # (node, step) stands out, the path analysis missed a path (a switch inside the step);
+        # give that step the neighbouring steps' (booster, delay +- 1) pairs and refit
+        outs, n_flag = _augment(outs, eo.loo_rms, settings.augment_reach, K,
+                                settings.augment_factor, settings.augment_floor_mg_L)
+        if n_flag:
+            eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E],
+                          Y, usable, **kw)
+        tt["augmented_steps"] = float(n_flag)
     # inflow rows (all experiments): observed at sample k when the booster passed its inflow
     # on over step k-1
     Yin = Q[:, :K, :][:, :, bidx]
