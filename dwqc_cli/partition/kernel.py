@@ -36,7 +36,7 @@ from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_fac
 from dwqc_cli.plant import Network
 
 DEFAULT_PRUNE = 1e-6
-DENSE_MAX_CANDIDATES = 32
+DENSE_MAX_CANDIDATES = 1 << 30    # dense (batched) route for any count; sparse kept for reference
 
 
 @dataclass(frozen=True, eq=False)
@@ -531,21 +531,22 @@ def _sorted(t: KernelTerms) -> KernelTerms:
 def step_gains(network: Network, state: OperationalState, candidates: Sequence[str],
                targets: Sequence[str], *, control_step_s: float | None = None,
                tau_s: float | None = None, quality: Quality | None = None,
-               acting_alone: bool = True, prune: float = DEFAULT_PRUNE) -> np.ndarray:
+               acting_alone: bool = True, prune: float = DEFAULT_PRUNE,
+               dense: bool = True) -> np.ndarray:
     """(C, n_targets, n_steps) gains of a constant unit injection at each candidate node, one
     column per candidate (cheap: no injection-step index). ``acting_alone`` treats candidates
     as FLOWPACED (additive, no masking of one another: thesis 3.4.1.1 superposition).
 
-    Up to ``DENSE_MAX_CANDIDATES`` candidates run on the dense per-booster route
-    (:func:`dwqc_cli.partition.reach.reach` without tracking: no pruning, linear in levels);
-    more (e.g. every junction, for booster selection) on the sparse one, since each candidate
-    reaches only part of the network."""
+    Runs on the dense per-booster route (:func:`dwqc_cli.partition.reach.reach` without
+    tracking: no pruning, linear in levels, candidates in batches of 64 columns so memory stays
+    ring x nodes x 64); ``dense=False`` keeps the older sparse propagation (one sparse column
+    per candidate, pruned at ``prune``)."""
     dt = float(control_step_s or state.control_step_s)
     horizon = state.record.times[-1] + state.record.durations[-1]
     n_steps = int(np.floor(horizon / dt + 1e-9))
     ids = tuple(str(c) for c in candidates)
     tps = tuple("FLOWPACED" if acting_alone else "SETPOINT" for _ in ids)
-    if len(ids) <= DENSE_MAX_CANDIDATES:
+    if dense and len(ids) <= DENSE_MAX_CANDIDATES:
         from dwqc_cli.partition.reach import reach
         r = reach(network, state, ids, targets, dt, n_steps, tau_s=tau_s, booster_types=tps,
                   quality=quality, track=False)

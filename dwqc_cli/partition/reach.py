@@ -42,6 +42,7 @@ from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_fac
 from dwqc_cli.plant import Network
 
 DEFAULT_MIN_COEF = 1e-3
+GAIN_BATCH = 64          # booster columns per pass of gains-only runs (many candidates)
 
 
 @dataclass(frozen=True, eq=False)
@@ -425,13 +426,56 @@ def _decode(key, latest: bool, n_steps: int):
     return k, np.where(ok, w, 0.0).astype(np.float32)
 
 
+def _blocks(su: _Setup, thr: float, block_edges: int = 400_000):
+    """The DP's edge blocks over the whole horizon, lazily."""
+    n_lev = su.tr.times.size - 1
+    per_block = max(1, block_edges // max(1, su.tr.exit.shape[1]))
+    j = 1
+    while j <= n_lev:
+        blk = _block(su, j, min(n_lev + 1, j + per_block), thr)
+        for name in ("p_bounds", "t_bounds", "e_bounds", "k_bounds", "r_bounds", "g_bounds"):
+            setattr(blk, name, getattr(blk, name).tolist())
+        yield blk
+        j = blk.j1
+
+
+def _column_batch(blk: _Block, n_all: int, c0: int, c1: int) -> _Block:
+    """``blk`` with its emissions restricted to booster columns [c0, c1) (gains only)."""
+    col = blk.e_cell % n_all
+    keep = (col >= c0) & (col < c1)
+    cell = (blk.e_cell // n_all) * (c1 - c0) + col - c0
+    lev = np.repeat(np.arange(len(blk.e_bounds) - 1), np.diff(blk.e_bounds))
+    out = _Block(**{**blk.__dict__})
+    out.e_cell, out.e_gain = cell[keep], blk.e_gain[keep]
+    out.e_bounds = np.searchsorted(lev[keep], np.arange(len(blk.e_bounds))).tolist()
+    return out
+
+
+def gains_batched(su: _Setup, targets_idx: np.ndarray, sample_every: int,
+                  batch: int = 64) -> np.ndarray:
+    """Gains only (no tracking) for many boosters, ``batch`` columns at a time so the history
+    stays ring x N x batch; edge blocks are built once. Returns (m, targets, B) float32."""
+    blocks = list(_blocks(su, 1.0))
+    n_all = su.n_b
+    parts = []
+    for c0 in range(0, n_all, batch):
+        c1 = min(n_all, c0 + batch)
+        sub = [_column_batch(b, n_all, c0, c1) for b in blocks]
+        g, _ = propagate_reach(su, targets_idx, sample_every, 1.0, track=False, blocks=sub,
+                               n_cols=c1 - c0)
+        parts.append(g)
+    return np.concatenate(parts, axis=2)
+
+
 def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr: float,
-                    block_edges: int = 400_000, track: bool = True):
+                    block_edges: int = 400_000, track: bool = True, blocks=None,
+                    n_cols: int | None = None):
     """Run the DP; return gains (m, targets, B) and tracked keys (m, targets, 2B: latest |
-    earliest) at every control time."""
+    earliest) at every control time. ``blocks``/``n_cols``: precomputed edge blocks whose
+    emission cells index ``n_cols`` columns (see :func:`gains_batched`)."""
     import scipy.sparse as sp
     tr = su.tr
-    n, n_b, ring = su.n_nodes, su.n_b, su.ring
+    n, n_b, ring = su.n_nodes, (n_cols or su.n_b), su.ring
     n_lev = tr.times.size - 1
     kdt = np.int32 if su.n_steps + 2 < (1 << 15) else np.int64
     gh = np.zeros((ring * n, n_b), dtype=np.float32)
@@ -439,21 +483,16 @@ def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr:
     n_m = n_lev // sample_every
     nt = targets_idx.size
     out_g = np.zeros((n_m + 1, nt, n_b), dtype=np.float32)
-    out_k = np.zeros((n_m + 1, nt, 2 * n_b), dtype=kdt)
-    per_block = max(1, block_edges // max(1, tr.exit.shape[1]))
+    out_k = np.zeros((n_m + 1, nt, 2 * n_b) if track else (0, nt, 0), dtype=kdt)
     tc = _thr_code(thr)
-    j = 1
-    while j <= n_lev:
-        blk = _block(su, j, min(n_lev + 1, j + per_block), thr)
-        for name in ("p_bounds", "t_bounds", "e_bounds", "k_bounds", "r_bounds", "g_bounds"):
-            setattr(blk, name, getattr(blk, name).tolist())
+    for blk in (blocks if blocks is not None else _blocks(su, thr, block_edges)):
         for jl in range(blk.j1 - blk.j0):
             jj = blk.j0 + jl
             base = (jj % ring) * n
             g = gh[base:base + n]
             kk = kh[base:base + n] if track else kh
             a, b = blk.p_bounds[jl], blk.p_bounds[jl + 1]
-            if b - a > 4096:
+            if (b - a) * n_b > 16384:
                 m_ = sp.csr_array((blk.p_w[a:b], blk.p_row[a:b], blk.p_ptr[jl]),
                                   shape=(n, ring * n))
                 g[:] = m_ @ gh
@@ -503,8 +542,8 @@ def propagate_reach(su: _Setup, targets_idx: np.ndarray, sample_every: int, thr:
             if jj % sample_every == 0:
                 m = jj // sample_every
                 out_g[m] = g[targets_idx]
-                out_k[m] = kk[targets_idx]
-        j = blk.j1
+                if track:
+                    out_k[m] = kk[targets_idx]
     return out_g, out_k
 
 
@@ -541,16 +580,28 @@ def reach(network: Network, state: OperationalState, boosters: Sequence[str | Bo
     su = _Setup(network, tr, ids, tps, masked, tank_kb, dt, n_steps)
     del tr
     t_idx = np.array([network.node_index(t) for t in targets], dtype=np.int64)
-    g, keys = propagate_reach(su, t_idx, ratio, min_coef, track=track)
+    if not track and len(ids) > GAIN_BATCH:
+        g, keys = gains_batched(su, t_idx, ratio, GAIN_BATCH), None
+    else:
+        g, keys = propagate_reach(su, t_idx, ratio, min_coef, track=track)
     tr_ = lambda x: np.ascontiguousarray(np.transpose(x, (2, 1, 0)))  # noqa: E731
     g = tr_(g)
     n_b = len(ids)
-    kl, wl = (tr_(x) for x in _decode(keys[:, :, :n_b], True, n_steps))
-    ke, we = (tr_(x) for x in _decode(keys[:, :, n_b:], False, n_steps))
+    if track:
+        kl, wl = (tr_(x) for x in _decode(keys[:, :, :n_b], True, n_steps))
+        ke, we = (tr_(x) for x in _decode(keys[:, :, n_b:], False, n_steps))
+    else:     # no arrivals tracked: read-only "none" views, no memory
+        kl = ke = np.broadcast_to(np.int32(-1), g.shape)
+        wl = we = np.broadcast_to(np.float32(0), g.shape)
     # a target that is itself a booster reports its outlet: u(m-1) (SETPOINT: only that)
     m = np.arange(n_steps + 1)
     for n, tid in enumerate(targets):
-        if tid in ids:
+        if tid in ids and not track:
+            b = ids.index(tid)
+            if tps[b] == "SETPOINT":
+                g[:, n, :] = 0
+            g[b, n, 1:] += 1.0
+        elif tid in ids:
             b = ids.index(tid)
             if tps[b] == "SETPOINT":
                 for x, v in ((g, 0), (kl, -1), (ke, -1), (wl, 0), (we, 0)):

@@ -6,8 +6,12 @@ Volume coordinates make this exact for piecewise-constant flows: with W(t) = int
 cumulative volume through a link (+ from start to end node) and V its volume, a parcel leaving the
 end node at t (Q > 0) entered at the latest s < t where W(s) leaves the band (W(t) - V, W(t)):
 through the start node if W(s) = W(t) - V, back through the end node (flow reversal) if
-W(s) = W(t). Mirror for Q < 0. The search is a vectorised binary lifting over a sparse table of
-W's running min/max, so loops and reversals cost nothing special (no path enumeration).
+W(s) = W(t). Mirror for Q < 0. For a link whose flow never changes sign W is monotone and the
+search is a plain ``searchsorted``; otherwise it is a vectorised binary lifting over a sparse
+table of W's running min/max, so loops and reversals cost nothing special (no path
+enumeration). Runs of hydraulic steps whose flows agree to 1e-6 of each link's largest flow
+(EPANET re-solving an unchanged network at every control-aligned step) are merged first.
+Memory: a few (levels x links) arrays (int32 node indices, float64 times and survival).
 
 Units: the network's own (US: ft, ft^3, s; SI: m, m^3, s). Decay rates are 1/s, positive.
 """
@@ -145,8 +149,9 @@ def _sparse_tables(w: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
 def _merge_steps(t_h: np.ndarray, q: np.ndarray, demand: np.ndarray, tank_v: np.ndarray,
                  rtol: float = 1e-6) -> np.ndarray:
     """Indices of the hydraulic steps that start a run of steps with the same flows, demands
-    and (constant) tank volumes — EPANET re-solves an unchanged network at every control-aligned
-    step; merging those runs is exact and shortens the time axis of the transit search."""
+    and (constant) tank volumes, to ``rtol`` of each link's largest flow — EPANET re-solves an
+    unchanged network at every control-aligned step; merging those runs shortens the time axis
+    of the transit search and changes flows by at most that solver noise."""
     if q.shape[0] <= 1:
         return np.arange(q.shape[0])
     scale = np.abs(q).max(axis=0) + 1e-12

@@ -5,13 +5,24 @@ Definitions (defaults in :class:`Thresholds`, chosen so the benchmark reproduces
 * booster b **controls** monitored node n in a state when the gain g_bn(m) — the share of n's
   chlorine at control time t_m that a constant unit injection at b supplies, decay included —
   is >= ``min_impact`` (0.03) for at least ``min_share`` (50 %) of the control times in the
-  analysis window (the scenario's evaluation window, default [6 h, 30 h]).
+  analysis window (the scenario's evaluation window, default [6 h, 30 h]). The **delay range**
+  of a controlled pair is the smallest and largest delay (control steps, shown in minutes) of
+  an arrival with coefficient >= ``delay_min_coef`` (1e-3) at an output step in the window.
+  Both come from the per-booster reach route (:mod:`.reach`) by default, or from the full path
+  kernel (``method="kernel"``); they agree on the benchmark (the reach route's delay range can
+  only be narrower at its tail, see :mod:`.reach`).
 * the **zone** of b is b with the nodes it controls; nodes in several zones are the coupling
   that distributed MPC coordinates; **regions** are connected groups of zones (zones linked by
   a shared node).
 * **uncontrolled**: monitored nodes no booster controls in the state.
 * **critical pipe** of booster b: a link whose loss (the link is a bridge of the network graph)
-  leaves b, or every node of b's normal zone, without a path to any reservoir or tank.
+  leaves b, or every node of b's normal zone, without a path to any reservoir or tank. Found in
+  linear time (bridges of the graph with a super-source joined to every reservoir and tank, cut
+  sides as spanning-tree intervals), no hydraulic run per link. Approximation: it is the
+  topological part only — a loss the hydraulics re-route around is not critical here (the
+  thesis' pipe 17 for booster 10: the zone is *disturbed*, not lost), and a loss after which
+  water still arrives but too little or too late to control is not detected either (that needs
+  the fault's own state: ``partition`` of a scenario with that fault).
 * **zone state** of b's normal zone in a state: ``normal`` when b still controls exactly its
   normal nodes; ``disturbed`` when that changed but every node of the normal zone is still
   controlled by some booster; ``emergency`` when some node of the zone is controlled by none.
