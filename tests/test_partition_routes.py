@@ -98,3 +98,20 @@ def test_critical_links_match_brute_force(name):
     assert fast == _brute_critical(net, boosters, zones)
     if name == "normal":
         assert "14" in fast["25"]
+
+
+def test_step_gains_dense_batches_match_sparse(monkeypatch):
+    """Booster selection's gains: the dense route (in column batches) equals the sparse one."""
+    import sys
+    rmod = sys.modules["dwqc_cli.partition.reach"]
+    from dwqc_cli.partition import step_gains
+    loaded = load_scenario(SC / "normal.yaml")
+    net = read_network(loaded.scenario.network)
+    st = operational_states(loaded, net)[0]
+    cands = [n for n, t in zip(net.node_ids, net.node_types) if t == "junction"]
+    mon = loaded.scenario.monitored_ids
+    monkeypatch.setattr(rmod, "GAIN_BATCH", 8)          # 4 batches of 8 columns
+    dense = step_gains(net, st, cands, mon, control_step_s=300, tau_s=150)
+    sparse = step_gains(net, st, cands, mon, control_step_s=300, tau_s=150, dense=False)
+    assert dense.shape == sparse.shape
+    assert np.abs(dense - sparse).max() < 1e-4
