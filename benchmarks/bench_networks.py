@@ -154,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
                 status, wall, rss, err = run_stage(cmds[stage], a.stage_timeout)
                 total += wall
                 broken = status != "ok"
+                console.print(f"{name} {stage}: {status}, {wall:.1f} s, {rss:.0f} MB",
+                              highlight=False)
             t.add_row(name if k == 0 else "", f"{junctions}" if k == 0 else "",
                       f"{net.n_links}" if k == 0 else "", stage,
                       "-" if wall != wall else f"{wall:.1f}", "-" if rss != rss else f"{rss:.0f}",

@@ -15,7 +15,9 @@ from dwqc_cli.errors import ScenarioError
 ROOT = Path(__file__).resolve().parent.parent
 NORMAL = str(ROOT / "scenarios" / "normal.yaml")
 PIPE17 = str(ROOT / "scenarios" / "pipe17_break.yaml")
-SHORT = ["time.duration=12h", "evaluation.end=12h"]  # 12 h runs keep the suite fast
+# 12 h runs with constant boosters keep the suite fast (and independent of the library
+# scenarios' controller settings); the grid value replaces the whole controller section
+SHORT = ["time.duration=12h", "evaluation.end=12h", "controller={type: constant}"]
 
 
 def test_parse_grid_reads_yaml_values():
@@ -96,6 +98,7 @@ def test_batch_2_scenarios_x_2_samples_on_2_workers(tmp_path):
     assert list(df["scenario"]) == ["normal", "normal", "pipe17_break", "pipe17_break"]
     assert list(df["mc_index"]) == [0, 1, 0, 1]
     assert list(df["param.time.duration"]) == ["12h"] * 4
+    assert all(json.loads(p)["controller"] == {"type": "constant"} for p in df["params"])
     for _, row in df.iterrows():
         kpis = json.loads((Path(row["run_dir"]) / "kpis.json").read_text())
         assert row["in_band_fraction_overall"] == pytest.approx(kpis["in_band_fraction_overall"])

@@ -46,6 +46,7 @@ def test_killed_batch_resumes_only_missing_runs(tmp_path):
     out = tmp_path / "batch"
     # 2 scenarios x 4 samples = 8 runs; with each run's report a run takes about a second
     args = dwqc(NORMAL, PIPE17, "--grid", "time.duration=12h", "--grid", "evaluation.end=12h",
+                "--grid", "controller={type: constant}",
                 "--monte-carlo", "4", "--seed", "3", "--workers", "2", "--out", str(out),
                 "--report", "--quiet")
     proc = subprocess.Popen(args, cwd=tmp_path, start_new_session=True,
@@ -109,7 +110,8 @@ def test_batch_through_a_real_dask_scheduler(tmp_path):
         procs.append(worker)
         out = tmp_path / "batch"
         r = subprocess.run(dwqc(NORMAL, PIPE17, "--grid", "time.duration=12h", "--grid",
-                                "evaluation.end=12h", "--scheduler", address, "--out", str(out),
+                                "evaluation.end=12h", "--grid", "controller={type: constant}",
+                                "--scheduler", address, "--out", str(out),
                                 "--no-report"), cwd=tmp_path, text=True, capture_output=True,
                            timeout=120)
         assert r.returncode == 0, r.stdout + r.stderr

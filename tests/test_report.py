@@ -12,10 +12,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+import yaml
 from typer.testing import CliRunner
 
 from dwqc_cli import api
 from dwqc_cli.cli import app
+from dwqc_cli.config import load_scenario
 from dwqc_cli.results.report import plot_names, write_report
 from dwqc_cli.results.report_data import load_run
 
@@ -24,10 +26,15 @@ IMG = re.compile(r'<img data-plot="([^"]+)" alt="[^"]*" src="data:image/png;base
 
 
 def short_scenario(tmp: Path, base: str, name: str, hours: int = 12) -> Path:
-    """A scenario extending ``scenarios/<base>.yaml`` over ``hours`` (evaluation 2 h..end)."""
+    """``scenarios/<base>.yaml`` over ``hours`` (evaluation 2 h..end) with constant boosters, as
+    one standalone file (so the tests do not depend on the library scenarios' controller)."""
+    data = load_scenario(ROOT / "scenarios" / f"{base}.yaml").scenario.model_dump(
+        mode="json", exclude={"extends"})
+    data.update(name=name, controller={"type": "constant"},
+                time={"duration": hours * 3600.0, "control_step": 300.0},
+                evaluation={"start": 7200.0, "end": hours * 3600.0})
     p = tmp / f"{name}.yaml"
-    p.write_text(f"extends: {ROOT / 'scenarios' / (base + '.yaml')}\nname: {name}\n"
-                 f"time: {{duration: {hours}h}}\nevaluation: {{start: 2h, end: {hours}h}}\n")
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
     return p
 
 
