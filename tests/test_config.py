@@ -131,3 +131,15 @@ def test_valid_structures_validate_or_name_the_problem(tmp_path_factory, booster
     assert bool(problems) == (bad_bounds or bad_node)
     if bad_node and not bad_bounds:
         assert any("'999' is not a node" in x for x in problems)
+
+
+def test_extends_replaces_a_mapping_whose_type_changes(write_scenario):
+    base = write_scenario("""
+        network: {INP}
+        controller: {type: rfmpc, mode: decentralized, move_blocking: 12}
+        """, "base.yaml")
+    child = write_scenario(f"extends: {base}\ncontroller: {{type: none}}\n", "child.yaml")
+    same = write_scenario(f"extends: {base}\ncontroller: {{move_blocking: 6}}\n", "same.yaml")
+    assert load_scenario(child).scenario.controller.type == "none"
+    c = load_scenario(same).scenario.controller
+    assert (c.type, c.mode, c.move_blocking) == ("rfmpc", "decentralized", 6)

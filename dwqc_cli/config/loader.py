@@ -94,9 +94,13 @@ def _line_of(node: Any, loc: tuple[Any, ...]) -> int | None:
 
 
 def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """Mappings merge key by key, anything else is replaced. A mapping that names a different
+    ``type`` (e.g. ``controller: {type: none}`` over an rfmpc controller) replaces the base:
+    the other type's settings would not apply to it."""
     out = dict(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
+        if (isinstance(v, dict) and isinstance(out.get(k), dict)
+                and ("type" not in v or v.get("type") == out[k].get("type"))):
             out[k] = _deep_merge(out[k], v)
         else:
             out[k] = v
