@@ -27,7 +27,8 @@ def test_pipe17_extends_normal_and_fills_defaults():
     assert (f.type, f.link, f.start, f.end) == ("pipe_break", "17", 36000.0, 43200.0)
     assert sc.time.control_step == 300.0 and sc.time.duration == 172800.0
     assert sc.band.low == 0.25 and sc.band.high == 0.35
-    assert len(ls.files) == 2 and all(h for h in ls.hashes.values())
+    assert [f.name for f in ls.files][:2] == ["pipe17_break.yaml", "normal.yaml"]
+    assert all(h for h in ls.hashes.values())
 
 
 def test_every_shipped_scenario_validates_and_names_the_schema():
