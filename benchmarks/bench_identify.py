@@ -2,11 +2,15 @@
 
     python benchmarks/bench_identify.py [scenario.yaml]
 
-Prints time per stage and state, total wall time (target < 20 s on 2 cores) and the validation
-numbers. Not a test: timings depend on the machine's load."""
+Prints time per stage and state, the validation numbers per state and node, total wall time
+(target < 20 s on 2 cores) and the CPU seconds spent (main process + EPANET workers): on a
+shared machine the wall time depends on the others' load, CPU / workers is the load-free
+estimate. Not a test."""
 
 from __future__ import annotations
 
+import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -19,20 +23,44 @@ from dwqc_cli.plant import read_network
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _cpu() -> float:
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+
 def main() -> None:
     path = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "scenarios" / "pipe17_break.yaml"
     loaded = load_scenario(path)
     net = read_network(loaded.scenario.network)
-    t0 = time.perf_counter()
+    load0 = os.getloadavg()[0]
+    t0, c0 = time.perf_counter(), _cpu()
     results, wall = identify_all(loaded, net, Settings())
-    print(f"{'state':10s} {'struct s':>8s} {'exper s':>8s} {'estim s':>8s} {'total s':>8s} "
-          f"{'RMSE':>7s} {'max|e|':>7s} {'inside':>7s}")
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
+    print(f"{'state':10s} {'struct s':>8s} {'exper s':>8s} {'estim s':>8s} {'calib s':>8s} "
+          f"{'total s':>8s} {'RMSE':>7s} {'max|e|':>7s} {'inside':>7s} {'width':>7s}")
     for r in results:
         t, f = r.timings, r.fit
         print(f"{r.model.state:10s} {t['structure_s']:8.2f} {t['experiments_s']:8.2f} "
-              f"{t['estimation_s']:8.2f} {t['total_s']:8.2f} {f['validation_rmse_mg_L']:7.4f} "
-              f"{f['validation_max_abs_mg_L']:7.4f} {f['validation_inside_bounds_fraction']:7.3f}")
-    print(f"total wall {time.perf_counter() - t0:.2f} s (target < 20 s)")
+              f"{t['estimation_s']:8.2f} {t.get('calibration_s', 0):8.2f} {t['total_s']:8.2f} "
+              f"{f['validation_rmse_mg_L']:7.4f} {f['validation_max_abs_mg_L']:7.4f} "
+              f"{f['validation_inside_bounds_fraction']:7.3f} {f['mean_interval_width_mg_L']:7.4f}")
+    print("\nper node: RMSE / max|e| / inside / mean width (mg/L)")
+    for r in results:
+        print(f"{r.model.state}:")
+        for n, d in r.fit["nodes"].items():
+            flag = "" if (d["validation_rmse_mg_L"] <= 0.005 and d["validation_max_abs_mg_L"]
+                          <= 0.015 and d["validation_inside_bounds_fraction"] >= 0.99) else "  <- miss"
+            print(f"  {n:>4s} {d['validation_rmse_mg_L']:.4f} {d['validation_max_abs_mg_L']:.4f} "
+                  f"{d['validation_inside_bounds_fraction']:.3f} {d['mean_interval_width_mg_L']:.4f}{flag}")
+        ic = r.fit["impact_coefficients"].get("5->13")
+        if ic:
+            print(f"  5->13 hour [10, 11]: nominal {ic['nominal_min']:.3f}-{ic['nominal_max']:.3f}")
+        nn = r.fit.get("node_to_node", {}).get("9->12")
+        if nn and nn.get("linked"):
+            print(f"  9->12 node-to-node hour [10, 11]: nominal mean {nn['nominal_mean']:.3f} "
+                  f"({nn['nominal_min']:.3f}-{nn['nominal_max']:.3f}), sources {nn['sources']}")
+    print(f"\ntotal wall {wall:.2f} s (target < 20 s), CPU {cpu:.1f} s "
+          f"(CPU / 2 cores = {cpu / 2:.1f} s), load average at start {load0:.1f}")
 
 
 if __name__ == "__main__":

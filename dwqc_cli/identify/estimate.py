@@ -47,8 +47,8 @@ class Estimate:
 def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior: np.ndarray,
              n_rows: int, X: np.ndarray, active: np.ndarray, Y: np.ndarray, usable: np.ndarray, *,
              ridge: float = 1e-3, margin: float = 1e-4, lp_chunk: int = 4000,
-             box: str = "scaled", free_ridge: float = 1e-9, free_prior: float = 0.0
-             ) -> Estimate:
+             box: str = "scaled", free_ridge: float = 1e-9, free_prior: float = 0.0,
+             ridge_per_param: float = 0.0) -> Estimate:
     """Estimate terms (k, row, b, d, prior) from experiments.
 
     X (E, K, B) regressor values per input step; ``active`` (E, K, B) whether X is exact there;
@@ -94,7 +94,10 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
         W = (act & usable[:, gk, gr].T).astype(float)
         lam = np.full((Gb, P), 1.0)                               # padded slots -> 0
         pr = np.zeros((Gb, P))
-        lam[tg, ts] = ridge
+        # ridge grows with the parameter count per usable experiment (many-term steps, e.g.
+        # long looped paths, are otherwise estimated with a large variance)
+        nP = np.bincount(tg, minlength=Gb).astype(float)
+        lam[tg, ts] = ridge + ridge_per_param * (nP / max(E, 1))[tg]
         pr[tg, ts] = prior[ti]
         lam[:, P - 1] = free_ridge
         pr[:, P - 1] = free_prior

@@ -71,6 +71,7 @@ class Settings:
     ridge: float = 1e-3
     inflow_ridge: float = 1e-3
     free_ridge: float = 1e-9
+    ridge_per_param: float = 0.0
     residual_margin_mg_L: float = 1e-3
     uncertainty: bool = False
     hold_upstream: bool = True
@@ -399,7 +400,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     Y = Q[:E, :K, :][:, :, midx]
     usable = np.ones_like(Y, dtype=bool)
     kw = dict(ridge=settings.ridge, margin=settings.residual_margin_mg_L, box=settings.box,
-              free_ridge=settings.free_ridge)
+              free_ridge=settings.free_ridge, ridge_per_param=settings.ridge_per_param)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
                   **kw)
     if settings.augment_reach > 0:
@@ -669,8 +670,12 @@ def node_to_node_fit(scenario: Scenario, net: Network, faults: list, K: int, dt:
     out = {}
     if k1 >= K:
         return out
-    st = state_hydraulics(net, faults, duration_s=K * dt, control_step_s=dt, scenario=scenario)
+    # hydraulics only as far as the reported hour needs (plus the longest transit)
+    Kn = min(K, k1 + int(round(3 * 3600 / dt)))
+    st = state_hydraulics(net, faults, duration_s=Kn * dt, control_step_s=dt, scenario=scenario)
     n2n = node_to_node(net, st, dt)
+    K = Kn
+    Q = Q[:, :K + 1]
     for src, dst in settings.node_pairs:
         if not (net.has_node(src) and net.has_node(dst)):
             continue
