@@ -165,3 +165,11 @@ def test_zones_from_partition_json_and_other_shapes():
     assert _zones_from({"node_zone": {"3": "A", "4": "B", "6": "A"}}) == {"A": ["3", "6"], "B": ["4"]}
     assert _zones_from({"Z1": [1, 2]}) == {"Z1": ["1", "2"]}
     assert _zones_from([1, 2]) is None
+
+
+def test_zones_from_rfmpc_state_names():
+    from dwqc_cli.results.report_data import zones_from_state_names
+
+    assert zones_from_state_names(["2+5+20", "8+10", "14"], ["2", "5", "8", "10", "14", "20"]) == \
+        {"2+5+20": ["2", "5", "20"], "8+10": ["8", "10"], "14": ["14"]}
+    assert zones_from_state_names(["A", "B"], ["2", "5"]) is None

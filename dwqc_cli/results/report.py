@@ -327,15 +327,18 @@ def render_html(runs: Sequence[RunData]) -> str:
 def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None) -> Path:
     """Write the report of ``run_dirs`` to ``out`` (atomically) and return ``out``.
 
-    ``record`` (a RunRecord) and ``kpis`` may be given for a single run being written, so the
-    network is not read again and the KPIs are those just computed."""
+    ``record`` (a RunRecord) may be given for a single run being written, so neither the
+    network nor the time series is read again; ``kpis`` is used only when the directory has no
+    kpis.json yet (the file wins: controllers add switching events to it)."""
     if not run_dirs:
         raise ReportError("no run directories given", fix="pass at least one RUN_DIR")
     runs = []
     for k, d in enumerate(run_dirs):
         d = Path(d)
         single = len(run_dirs) == 1
-        runs.append(load_run(d, kpis=kpis if single else None,
+        # kpis.json on disk wins: controllers add to it (switching events) after the KPIs
+        use_kpis = kpis if single and not (d / "kpis.json").is_file() else None
+        runs.append(load_run(d, kpis=use_kpis,
                              network=getattr(record, "network", None) if single else None,
                              record=record if single else None, label=run_label(d)))
     return atomic_write_text(out, render_html(runs))

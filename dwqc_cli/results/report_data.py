@@ -284,7 +284,22 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
                    faults=[], states=_states(run_dir), zones=_zones(run_dir), network=network,
                    notes=notes)
     data.faults = _faults(scenario, data.duration_h)
+    if data.zones is None and data.states is not None:
+        data.zones = zones_from_state_names(list(dict.fromkeys(data.states["zone"])), boo)
     return data
+
+
+def zones_from_state_names(zones: list[str], boosters: list[str]) -> dict[str, list[str]] | None:
+    """Zones named by their boosters joined with '+' (as the RFMPC's states.parquet names them)
+    -> zone -> those booster nodes; None when the names are not of that form."""
+    out = {}
+    bset = set(boosters)
+    for z in zones:
+        parts = [p.strip() for p in str(z).split("+")]
+        if not parts or not all(p in bset for p in parts):
+            return None
+        out[str(z)] = parts
+    return out or None
 
 
 def event_tables(kpis: dict[str, Any]) -> dict[str, list[dict[str, Any]]]:

@@ -121,8 +121,11 @@ def network_map(run: RunData) -> bytes | None:
             ax.annotate(faulted[net.link_ids[j]].id, mid, color="#d62828", fontsize=8,
                         xytext=(3, 3), textcoords="offset points", zorder=6)
     index = {nid: i for i, nid in enumerate(net.node_ids)}
+    zone_color: dict[str, str] = {}
     if run.zones:
         for k, (z, nodes) in enumerate(sorted(run.zones.items())):
+            for x in nodes:
+                zone_color.setdefault(x, COLORS[k % len(COLORS)])
             idx = [index[x] for x in nodes if x in index]
             if idx:
                 c = COLORS[k % len(COLORS)]
@@ -145,9 +148,11 @@ def network_map(run: RunData) -> bytes | None:
         handles.append(Line2D([], [], marker="o", ls="", mfc="#ffffff", mec="#1d3557", mew=2,
                               label="monitored node"))
     if boo:
-        ax.scatter(xy[boo, 0], xy[boo, 1], marker="^", s=110, color="#2a9d8f",
-                   edgecolor="#1b4332", zorder=5)
-        handles.append(Line2D([], [], marker="^", ls="", color="#2a9d8f", label="booster"))
+        face = [zone_color.get(net.node_ids[i], "#2a9d8f") for i in boo]
+        ax.scatter(xy[boo, 0], xy[boo, 1], marker="^", s=130, c=face, edgecolor="#1b4332",
+                   zorder=5)
+        handles.append(Line2D([], [], marker="^", ls="", color="#2a9d8f",
+                              label="booster (zone colour)" if zone_color else "booster"))
     bad = [index[b] for b in failed_boosters | sensor_faults if b in index]
     if bad:
         ax.scatter(xy[bad, 0], xy[bad, 1], marker="x", s=140, color="#d62828", lw=2.5, zorder=6)
