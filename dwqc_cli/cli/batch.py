@@ -42,7 +42,7 @@ def summary_table(df, limit: int = 30) -> Table:
     return t
 
 
-@app.command("batch")
+@app.command("batch", short_help="Many runs (scenarios x grid x Monte-Carlo) on Dask; resumable; summary.parquet.")
 @guarded
 def batch(
     files: list[Path] = typer.Argument(..., metavar="FILES...", help="Scenario YAML files."),

@@ -10,7 +10,7 @@ from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, guarded
 
 
-@app.command("report")
+@app.command("report", short_help="Self-contained HTML report of one run or a comparison of several.")
 @guarded
 def report(
     run_dirs: list[Path] = typer.Argument(..., metavar="RUN_DIR...", help="Run directories written by 'dwqc simulate' "

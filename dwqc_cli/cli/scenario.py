@@ -9,7 +9,7 @@ import typer
 from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, guarded
 
-scenario_app = typer.Typer(help="Create scenarios.", no_args_is_help=True)
+scenario_app = typer.Typer(help="Create scenarios: `dwqc scenario new --inp NET ...` sets up any .inp.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
 
 
