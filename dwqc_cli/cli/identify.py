@@ -17,7 +17,9 @@ def identify(
     scenario: Path = typer.Option(..., "--scenario", "-s", help="Scenario YAML file."),
     out: Optional[Path] = typer.Option(None, "--out", "-o",
                                        help="Write models, fit.json, manifest.json and plots here."),
-    experiments: int = typer.Option(24, "--experiments", "-n", help="Estimation experiments per state."),
+    experiments: int = typer.Option(
+        32, "--experiments", "-n",
+        help="Output-estimation experiments per state (plus inflow experiments and a validation run)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the excitation design."),
     uncertainty: bool = typer.Option(False, "--uncertainty/--no-uncertainty",
                                      help="Run each experiment under the scenario's uncertainty."),
@@ -60,4 +62,16 @@ def identify(
             p.add_row(state, pair, f"{d['nominal_min']:.3f}", f"{d['nominal_max']:.3f}",
                       f"{d['lo_min']:.3f}", f"{d['hi_max']:.3f}")
     console.print(p)
+    nn = Table(title="node-to-node coefficients, hour [10, 11] (src -> dst, summed over delays)")
+    for c in ("state", "pair", "inflow sources", "prior", "nominal mean", "nominal min-max"):
+        nn.add_column(c)
+    for state, f in res.fit["states"].items():
+        for pair, d in sorted(f.get("node_to_node", {}).items()):
+            if not d.get("linked"):
+                continue
+            nn.add_row(state, pair, ", ".join(d["sources"]),
+                       f"{d['prior_min']:.3f}-{d['prior_max']:.3f}", f"{d['nominal_mean']:.3f}",
+                       f"{d['nominal_min']:.3f}-{d['nominal_max']:.3f}")
+    if nn.row_count:
+        console.print(nn)
     console.print(f"artifacts: {res.directory}")

@@ -7,14 +7,16 @@ and y_e(k) its observed output. Per (r, k), vectorised over all (r, k) at once:
 1. **Nominal** theta(k): least squares over the usable experiments, with a small ridge toward the
    structure's prior (so steps with fewer usable experiments than parameters stay well posed).
    ``ls`` is the same fit without the prior (pure LS, minimum-norm), reported for comparison.
-2. **Set-membership box** [theta - rho, theta + rho] (eqs. 3.50-3.52): the tightest box centred on
-   the nominal (its Chebyshev centre) such that *every experiment's output is explained by some
-   parameter vector in the box* — because phi >= 0 that is |y_e - phi_e' theta| <= phi_e' rho —
-   where the residuals are **leave-one-out** residuals: each experiment is explained by the box
-   even when the nominal was fitted without it, which is what makes the box hold for inputs
-   never seen. "Tightest" is measured as the mean interval width over the experiments,
-   sum_m mean_e(phi_em) rho_m, a linear objective; all (r, k) are solved as block-diagonal LPs
-   with HiGHS (``scipy.optimize.linprog``).
+2. **Set-membership box** [theta - rho, theta + rho] (eqs. 3.50-3.52): a box centred on the
+   nominal (its Chebyshev centre) such that *every experiment's output is explained by some
+   parameter vector in the box* -- because phi >= 0 that is |y_e - phi_e' theta| <= phi_e' rho --
+   where the residuals are **leave-one-out** residuals (each experiment is explained even when
+   the nominal was fitted without it). "Tight" is the mean interval width over the experiments,
+   sum_m mean_e(phi_em) rho_m. ``box='scaled'`` (default) solves it in closed form, vectorised
+   over all (r, k), on the cone rho = s [(1 - lam)|theta|, lam] (9 values of lam, the best kept;
+   feasible for the full LP, so the guarantee holds); ``box='lp'`` solves the full LP with HiGHS
+   (block-diagonal, slow). The output-error bound that makes the interval hold on new inputs is
+   calibrated on top of this box in :mod:`.pipeline`.
 
 Units: everything mg/L; coefficients dimensionless.
 """

@@ -10,9 +10,12 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
 * **Random binary sequences** between lo_b and hi_b, a new draw every ``hold_steps`` control
   steps, independent across boosters and experiments (seeded: experiment e uses
   ``SeedSequence([seed, e])``).
-* **Pass-through blocks.** Boosters with upstream boosters are set to 0 (pass-through, outlet =
-  inflow) in random blocks; then the node's quality *is* its inflow, which identifies the inflow
-  model. Equations whose regressors are not active are excluded from estimation.
+* **Pass-through blocks** (inflow experiments only, by default). Boosters with upstream boosters
+  are set to 0 (pass-through, outlet = inflow) in blocks -- ``pass_pattern='alternate'``: in
+  every block half of the experiments pass each booster, so every step has inflow
+  observations; 'random': with probability ``pass_prob``. Then the node's quality *is* its
+  inflow, which identifies the inflow model. The *output* experiments have no pass-through
+  blocks: every SETPOINT booster stays active on its ladder level, the regime the MPC keeps.
 * **Upstream held during pass-through.** While booster r passes its inflow on, every booster
   upstream of it (transitively, from the inflow structure) holds its value from ``lead_r`` steps
   before the block (the inflow's delay span) to the block's end. The inflow then varies only

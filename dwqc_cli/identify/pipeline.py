@@ -1,13 +1,28 @@
 """Identification of one operational state, and of every state of a scenario.
 
     identify_state(scenario, network, state, settings)  -> StateResult (model + diagnostics)
-    identify_scenario(loaded, network, settings)        -> list[StateResult]
+    prepare_state(...) / fit_state(...)                  the same in two halves (structure and
+                                                         design | estimation and validation)
 
-Steps per state: structure (partition path kernel; fallback: own tracking) -> excitation design
-(ladder levels, pass-through blocks) -> E estimation experiments + 1 validation experiment (fresh
-seed, same design) run in parallel through the plant adapter -> estimation of output rows and of
-SETPOINT-booster inflow rows (:mod:`.estimate`) -> :class:`StateModel` -> validation with the
-model's max terms (outlet = max(u, predicted inflow)).
+Steps per state:
+
+1. structure from the partition path kernel (fallback: own tracking), pruned; at *transition
+   steps* (a booster's share of a row jumps between samples) the neighbouring steps' delay
+   pairs are added (:func:`_time_union`);
+2. excitation: E *output experiments* in the regime the MPC keeps (every SETPOINT booster active
+   on its ladder level, random binary) + E_in *inflow experiments* with balanced pass-through
+   blocks (upstream held) that observe the boosters' inflows + 1 validation experiment (fresh
+   seed, the output design) -- all run in parallel through the plant adapter;
+3. estimation (:mod:`.estimate`): output rows from the output experiments, inflow rows from the
+   pass-through samples; steps whose leave-one-out residual stands out get richer structure and
+   are refitted (:func:`_augment`);
+4. output-error bound (thesis 3.7.2, bounded output error): 2-fold cross-fitting over the output
+   experiments, each fold's model run with the max terms on the held-out inputs; the excess of
+   the held-out outputs over the fold model's interval, enveloped over experiments and a time
+   window and floored by its pooled 99.5% quantile per node, is added to free_lo/free_hi (and
+   kept as ``StateModel.output_error``);
+5. validation with the model's max terms (outlet = max(u, predicted inflow)) on the fresh run;
+   node-to-node coefficients for ``settings.node_pairs`` (thesis 3.4.1.2).
 """
 
 from __future__ import annotations
@@ -45,7 +60,7 @@ class Settings:
     +-``error_window_steps`` steps, floored per node by the pooled ``error_quantile`` of the
     held-out excess, and scaled by ``error_factor``."""
 
-    n_experiments: int = 24
+    n_experiments: int = 32
     seed: int = 0
     horizon_s: float | None = None
     structure: str = "kernel"
