@@ -174,9 +174,11 @@ def test_other_networks(name):
 
 
 def test_bad_ids_give_one_line_errors(tmp_path):
-    text = (SC / "normal.yaml").read_text().replace("network: ../inp", f"network: {ROOT}/inp")
     bad = tmp_path / "bad.yaml"
-    bad.write_text(text.replace("monitored: [3,", "monitored: [999,"))
+    bad.write_text(f"network: {ROOT}/inp/thesis_benchmark.inp\n"
+                   "time: {duration: 4h, control_step: 5 min}\n"
+                   "boosters: [5, 10]\nmonitored: [999, 4, 13]\n"
+                   "evaluation: {start: 1h, end: 4h}\n")
     with pytest.raises(DwqcError) as e:
         partition(load_scenario(bad))
     assert "999" in str(e.value) and "\n" not in str(e.value)
