@@ -104,16 +104,17 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
         lam[:, P - 1] = free_ridge
         pr[:, P - 1] = free_prior
         AW = A * W[:, :, None]
-        N = np.einsum("gep,geq->gpq", AW, A)
-        rhs = np.einsum("gep,ge->gp", AW, y)
+        AWt = AW.transpose(0, 2, 1)
+        N = AWt @ A
+        rhs = (AWt @ y[:, :, None])[:, :, 0]
         idx = np.arange(P)
         N_r = N.copy(); N_r[:, idx, idx] += lam
         th = np.linalg.solve(N_r, (rhs + lam * pr)[:, :, None])[:, :, 0]
         N_l = N.copy(); N_l[:, idx, idx] += np.where(lam >= 1.0, 1.0, 1e-7)
         th_ls = np.linalg.solve(N_l, rhs[:, :, None])[:, :, 0]
         Ninv = np.linalg.inv(N_r)
-        h = np.einsum("gep,gpq,geq->ge", A, Ninv, A) * W
-        res = y - np.einsum("gep,gp->ge", A, th)
+        h = ((A @ Ninv) * A).sum(axis=2) * W
+        res = y - (A @ th[:, :, None])[:, :, 0]
         loo = res / np.maximum(1.0 - h, 0.05)
         need = (np.abs(loo) + margin) * W
         nominal[ti] = th[tg, ts]
@@ -187,7 +188,7 @@ def _radii_scaled(A: np.ndarray, W: np.ndarray, need: np.ndarray, real: np.ndarr
     c = (A * W[:, :, None]).sum(axis=1) / cnt[:, None]              # (G, P) mean regressor
     coef = np.abs(th) * real
     coef[:, -1] = 0.0
-    a_coef = np.einsum("gep,gp->ge", A, coef)                          # A_e . |theta|
+    a_coef = (A @ coef[:, :, None])[:, :, 0]                           # A_e . |theta|
     a_free = A[:, :, -1]                                               # = 1
     best = np.full(G, np.inf)
     out = np.zeros((G, P))
