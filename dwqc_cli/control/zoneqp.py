@@ -1,29 +1,32 @@
 """The RFMPC quadratic programme of one zone (thesis eqs. 4.10-4.11, 6.2-6.10, multi-output 6.3.6).
 
-Sparse non-condensed formulation. At control step k0 (t = k0 * dt), with H prediction steps,
-Hc control steps and move blocking m (nb = ceil(Hc / m) free moves per booster, the input held
+Condensed sparse formulation. At control step k0 (t = k0 * dt), with H prediction steps, Hc
+control steps and move blocking m (nb = ceil(Hc / m) free moves per booster, the input held
 after Hc), the decision vector is
 
-    x = [ v (nb*Bz) | Y (H*Nz) | s (ns*Nz) | sa (ns*Na) ]
+    x = [ v (nb*Bz) | s (ns*Nz) | sa (ns*Na) ]
 
-v: the zone's booster moves, block-major (v[blk*Bz + b]), mg/L. U = T v is the input over the
-horizon (U[i] = v[blk(i)]). Y[i*Nz + n] = predicted y_n(k0+1+i), mg/L. s >= 0: the largest
-violation of node n's tightened band within slack block sb (``slack_blocking`` steps; an
-exact L1/L-infinity penalty, so s = 0 whenever the hard problem is feasible). sa >= 0: likewise
-for the SETPOINT active-booster constraint u_b(k0+i) >= inflow_b(k0+1+i) + margin.
+v: the zone's booster moves, block-major (v[blk*Bz + b]), mg/L. The prediction is
+Y = G T v + f (Y[i*Nz + n] = y_n(k0+1+i); f = free response + past inputs + other zones'
+planned inputs + bias); it is substituted into the cost instead of being a block of equality
+rows, which made ADMM slow. With hourly blocking and short transport delays G T has a few
+nonzeros per output row, so A stays sparse and P is only (nb*Bz)^2 dense plus a diagonal.
+s >= 0: the largest violation of node n's tightened band within slack block sb
+(``slack_blocking`` steps; exact L1/L-infinity penalty). sa >= 0: likewise for the SETPOINT
+active-booster constraint u_b(k0+i) >= inflow_b(k0+1+i) + margin.
 
-    min  sum w_n (Y - r_n)^2 + lam * sum (v_blk - v_blk-1)^2 (v_-1 = last applied input)
-         + rho * sum(s + sa) + rho2 * sum(s^2 + sa^2)
-    s.t. G T v - Y = -f               (prediction: Y = G T v + f, f = free response + past
-                                        inputs + other zones' planned inputs + bias)
-         Y + S s >= lo + eps,  Y - S s <= hi - eps      (soft, tightened band; S picks the
-                                                         slack of the row's node and block)
+    min  (G T v + f - r)' W (G T v + f - r) + lam * sum (v_blk - v_blk-1)^2 (v_-1 = last input)
+         + rho * sum(s) + rho_a * sum(sa) + rho2 * sum(s^2 + sa^2)
+    s.t. G T v + S s >= lo + eps - f,   G T v - S s <= hi - eps - f   (soft, tightened band, on
+                                        the band steps: every step up to ``band_full``, then
+                                        every ``band_every`` steps)
          u_min <= v <= u_max,  s >= 0,  sa >= 0
-         v_b - (Gi T v)_b - Sa sa >= fi_b + margin      (SETPOINT boosters of the zone)
+         v_b - (Gi T v)_b + Sa sa >= fi_b + margin      (SETPOINT boosters of the zone)
 
-P is constant; only the values of G (and Gi) in A, and the vectors q, l, u change from step
-to step, so the OSQP problem is set up once (on the union of the time-varying sparsity
-patterns) and updated in place. For issue 6 (blending, cooperation), :meth:`ZoneQP.step_data`
+P = 2 (G T)' W (G T) + 2 lam D'D (+ slack diagonal) and the G T values in A change from step
+to step (time-varying model); the OSQP problem is set up once on the union of the patterns and
+updated in place (``Px``, ``Ax``, ``q``, ``l``, ``u``), warm-started from the shifted previous
+primal and dual solution. For issue 6 (blending, cooperation), :meth:`ZoneQP.step_data`
 exposes the step's P, q, A, l, u on this fixed layout, and ``u_others`` lets a caller pass the
 other boosters' planned trajectories.
 """

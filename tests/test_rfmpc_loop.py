@@ -1,0 +1,81 @@
+"""RFMPC in closed loop against EPANET on the benchmark (short horizon and run, so that the
+identification and the loop take seconds): band held, solver block, feasibility record,
+controller warnings, and an impossible request that runs to the end with a warning."""
+
+import json
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dwqc_cli import api
+from dwqc_cli.config.models import Booster
+from dwqc_cli.control import build_controller
+from dwqc_cli.simulate.loop import run_closed_loop
+from dwqc_cli.results.kpis import compute_kpis
+
+ROOT = Path(__file__).resolve().parents[1]
+SHORT = """
+extends: {normal}
+time: {{duration: 3h, control_step: 5 min}}
+evaluation: {{start: 1h, end: 3h}}
+controller:
+  type: rfmpc
+  mode: {mode}
+  prediction_horizon: 2h
+  control_horizon: 2h
+  move_blocking: 6
+  feasibility_every: 1h
+  feasibility_horizon: 1h
+"""
+
+
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rfmpc_loop")
+    f = d / "short.yaml"
+    f.write_text(textwrap.dedent(SHORT.format(normal=ROOT / "scenarios" / "normal.yaml",
+                                              mode="decentralized")))
+    res = api.simulate(f, d / "run", report=False)
+    return f, res
+
+
+def test_decentralized_rfmpc_holds_the_band_against_epanet(short_run):
+    _, res = short_run
+    k = res.kpis
+    assert k["controller"] == "rfmpc"
+    assert k["in_band_fraction_overall"] >= 0.97
+    s = k["solver"]
+    for key in ("steps", "median_ms", "p95_ms", "max_ms", "mean_iterations", "infeasible_steps"):
+        assert key in s
+    assert s["steps"] == 36 * len(s["agents"])
+    assert s["solver_status"].get("solved", 0) + s["solver_status"].get("solved_inaccurate", 0) == s["steps"]
+    rec = pd.read_parquet(res.run_dir / "feasibility_record.parquet")
+    assert {"robustly_feasible", "infeasible_nodes", "max_slack_mg_L", "in_robust_box"} <= set(rec.columns)
+    doc = json.loads((res.run_dir / "feasibility.json").read_text())
+    assert doc["infeasible_steps"] == s["infeasible_steps"]
+    # every infeasible step is a warning the CLI prints, and in the manifest
+    man = json.loads((res.run_dir / "manifest.json").read_text())
+    if s["infeasible_steps"]:
+        assert any("not robustly feasible" in w for w in res.warnings)
+    assert man["controller_warnings"] == list(res.warnings)
+
+
+def test_impossible_band_runs_to_the_end_and_reports(short_run):
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    models = api.models_for(loaded, net)
+    sc = loaded.scenario
+    capped = [Booster(**{**b.model_dump(), "u_max": 0.05, "initial": 0.05}) for b in sc.boosters]
+    sc = sc.model_copy(update={"boosters": capped})
+    ctrl = build_controller(sc, net, loaded=loaded, models=models)
+    rec = run_closed_loop(sc, net, ctrl)
+    assert rec.times[-1] == pytest.approx(3 * 3600.0)
+    assert np.nanmax(rec.injection) <= 0.05 + 1e-9                 # bounds never dropped
+    k = compute_kpis(rec)
+    assert k["in_band_fraction_overall"] < 0.5
+    st = ctrl.stats
+    assert st["infeasible_steps"] >= 30 and len(st["infeasible_nodes"]) >= 8
+    assert any("not robustly feasible" in w for w in st["warnings"])
