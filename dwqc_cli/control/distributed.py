@@ -129,6 +129,24 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
 
 # --------------------------------------------------------------------------- soft switching
 
+def ramp_box(u_prev: np.ndarray, u_new: np.ndarray, omega: float, steps: int,
+             share: tuple[float, float] = (0.5, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds of a blend step's first move that make the soft switch a monotone ramp from the
+    last applied value ``u_prev`` to the new controller's own first move ``u_new`` (the new
+    state's QP solved alone at this step): with ``r`` blend-or-engage steps left (this one
+    included; ``r = (1 - omega) (Ts + 1) + 1``) the move is between ``share[0]/r`` and
+    ``share[1]/r`` of the remaining distance ``u_new - u_prev``. So each booster moves towards
+    the new controller only (no dip below both controllers), and when ``u_new`` holds still the
+    hard jump ``J`` is split over the Ts + 1 steps: no single step moves more than
+    ``(1 - share[0]/(Ts+1)) (1 - share[0]/Ts) ... `` of it — 5J/12 for Ts = 2 and share 1/2 —
+    against ``J`` for hard switching. Within the box the blended objective and constraints
+    (eqs. 5.14-5.15) choose the move and the whole rest of the plan."""
+    r = max(1, int(round((1.0 - float(omega)) * (steps + 1))) + 1)
+    d = (np.asarray(u_new, float) - np.asarray(u_prev, float)) / r
+    a, b = u_prev + share[0] * d, u_prev + share[1] * d
+    return np.minimum(a, b), np.maximum(a, b)
+
+
 class BlendQP:
     """The blended QP of one zone between two controllers (either may be None = idle); see the
     module docstring. ``old``/``new`` are zone QPs on the two states' models for the same
@@ -152,7 +170,10 @@ class BlendQP:
         self.in_ = {n: i for i, n in enumerate(names_n)}
 
     def solve(self, k0: int, u_past: np.ndarray, bias_old: np.ndarray | None,
-              bias_new: np.ndarray | None, u_others: np.ndarray) -> ZoneSolution:
+              bias_new: np.ndarray | None, u_others: np.ndarray,
+              first_box: tuple[np.ndarray, np.ndarray] | None = None) -> ZoneSolution:
+        """``first_box`` (lo, hi) (Bz,): bounds of the first move block of each booster (the
+        monotone ramp of :func:`ramp_box`), intersected with the input bounds."""
         w, H, nb, Bz = self.w, self.H, self.nb, self.Bz
         nv = nb * Bz
         st = self.ref.s
@@ -270,6 +291,10 @@ class BlendQP:
         inf = np.inf
         umin = np.tile(self.ref._u_min, nb)
         umax = np.tile(self.ref._u_max, nb)
+        if first_box is not None:
+            lo_b = np.clip(np.asarray(first_box[0], float), self.ref._u_min, self.ref._u_max)
+            hi_b = np.clip(np.asarray(first_box[1], float), self.ref._u_min, self.ref._u_max)
+            umin[:Bz], umax[:Bz] = np.minimum(lo_b, hi_b), np.maximum(lo_b, hi_b)
         l = np.concatenate([lo_r - cv, np.full(nr, -inf), umin, np.zeros(nr)])
         u = np.concatenate([np.full(nr, inf), hi_r - cv, umax, np.full(nr, inf)])
         prob = QPProblem.build(Pfull, qfull, A, l, u, name="blend", **(st.solver or {}))

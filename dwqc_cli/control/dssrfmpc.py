@@ -43,7 +43,7 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
-from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost
+from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost, ramp_box
 from dwqc_cli.control.rfmpc import SLACK_TOL, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
@@ -142,6 +142,7 @@ class DSSRFMPC:
     supervisor: Supervisor
     zone_factory: Any = None
     drives_boosters: bool = True
+    ramp: bool = True                 # soft switching as a monotone ramp (distributed.ramp_box)
     warnings: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -291,11 +292,25 @@ class DSSRFMPC:
                     continue
                 blend = BlendQP(old_qp, new_qp, w)
                 kb_o, kb_n = prev.info.faults, cur.info.faults
+                box = None
+                if self.ramp:
+                    # monotone ramp towards the new controller's own first move (solved alone
+                    # at this step given the others' agreed plans; an idle one holds)
+                    if new_qp is not None:
+                        u_new = new_qp.solve(k0, u_past, bias=self.bias[kb_n][new_qp.nz],
+                                             u_others=plan0).U[0]
+                        used.add(id(new_qp))
+                        self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
+                    else:
+                        u_new = last[cols]
+                    box = ramp_box(last[cols], u_new, w, self.settings.switching.steps)
 
-                def solve(plan, it, blend=blend, old_qp=old_qp, new_qp=new_qp, kb_o=kb_o, kb_n=kb_n):
+                def solve(plan, it, blend=blend, old_qp=old_qp, new_qp=new_qp, kb_o=kb_o, kb_n=kb_n,
+                          box=box):
                     s = blend.solve(k0, u_past,
                                     self.bias[kb_o][old_qp.nz] if old_qp is not None else None,
-                                    self.bias[kb_n][new_qp.nz] if new_qp is not None else None, plan)
+                                    self.bias[kb_n][new_qp.nz] if new_qp is not None else None, plan,
+                                    first_box=box)
                     self.stats["blend_solves"] += 1
                     self.stats["solve_ms"].append(s.qp.solve_ms)
                     self.stats["iterations"].append(s.qp.iterations)
