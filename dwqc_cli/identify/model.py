@@ -9,7 +9,9 @@ u_b(j) is booster b's value applied over step j ([t_j, t_j+1)): for SETPOINT boo
 concentration leaving the booster, for FLOWPACED/MASS the added dose, mg/L. f_n(k) is the free
 response (reservoirs, tanks, uncontrolled sources, initial water). Parameters come as a nominal
 value (Chebyshev centre of the set-membership box) and the box [theta_lo, theta_hi]; the free
-response likewise [free_lo, free_hi].
+response likewise [free_lo, free_hi], which also carries the calibrated output-error bound
+(``output_error``, thesis 3.7.2), so ``prediction(which='lo'/'hi')`` bounds what EPANET does,
+not only what the parameters do. For inputs of either sign use :meth:`prediction_interval`.
 
 SETPOINT boosters make the plant piecewise linear: the outlet is max(u_b, inflow_b). The model
 holds a linear prediction of each SETPOINT booster's inflow in the same form (``inflow_*``,

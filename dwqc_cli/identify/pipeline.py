@@ -418,6 +418,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
               free_ridge=settings.free_ridge, ridge_per_param=settings.ridge_per_param)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
                   **kw)
+    n_flag = 0
     if settings.augment_reach > 0:
         # residual-driven structure augmentation: where the leave-one-out residual of a
         # (node, step) stands out, the path analysis missed a path (a switch inside the step);
@@ -427,7 +428,6 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         if n_flag:
             eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E],
                           Y, usable, **kw)
-        tt["augmented_steps"] = float(n_flag)
     # inflow rows (all experiments): observed at sample k when the booster passed its inflow
     # on over step k-1
     Yin = Q[:, :K, :][:, :, bidx]
@@ -525,6 +525,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
             fit["inflow_fit"][bid]["outlet_error_output_experiments_mean_mg_L"] = float(dv[:, :, bi].mean())
     fit["n_experiments"] = E
     fit["n_inflow_experiments"] = E_in
+    fit["augmented_steps"] = int(n_flag)
     fit["n_terms"] = int(len(model.terms))
     fit["n_inflow_terms"] = int(len(model.inflow_terms))
     fit["mean_usable_experiments"] = float(eo.n_used[1:].mean())
