@@ -82,7 +82,11 @@ def execute_run(spec: RunSpec, out: str, report: bool | None = None) -> dict[str
         row.update(status="failed", error=exc.one_line())
     except Exception as exc:  # noqa: BLE001 - recorded, never fatal to the batch
         tb = traceback.format_exc(limit=6).strip().splitlines()
-        row.update(status="failed", error=f"{type(exc).__name__}: {exc}", traceback=tb[-6:])
+        error = f"{type(exc).__name__}: {exc}"
+        if "daemonic processes are not allowed to have children" in str(exc):
+            error += (" (fix: start dask workers as non-daemonic processes: "
+                      "DASK_DISTRIBUTED__WORKER__DAEMON=False dask worker ADDRESS)")
+        row.update(status="failed", error=error, traceback=tb[-6:])
     row.update(wall_s=time.perf_counter() - t0, finished_at=_now())
     atomic_write_text(row_path(out, spec), json.dumps(row, indent=1, default=str) + "\n")
     return row

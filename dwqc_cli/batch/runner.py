@@ -1,9 +1,11 @@
 """Run a batch on Dask and write ``summary.parquet``.
 
-By default a :class:`distributed.LocalCluster` of ``workers`` processes (one thread each) on
-127.0.0.1 runs the batch; with ``scheduler="tcp://host:8786"`` an existing Dask scheduler does,
-so the same command runs on a real cluster (workers need dwqc installed and the scenario, .inp
-and output paths on a shared file system).
+By default a :class:`distributed.LocalCluster` of ``workers`` non-daemonic processes (one
+thread each) on 127.0.0.1 runs the batch; with ``scheduler="tcp://host:8786"`` an existing Dask
+scheduler does, so the same command runs on a real cluster (workers need dwqc installed, the
+scenario, .inp and output paths on a shared file system, and non-daemonic worker processes:
+``DASK_DISTRIBUTED__WORKER__DAEMON=False dask worker tcp://host:8786 --nthreads 1``, since a
+run may start processes of its own).
 
 Layout of ``OUT``::
 
@@ -124,9 +126,14 @@ def _client(workers: int, scheduler: str | None):
             raise BatchError(f"cannot reach the Dask scheduler at {scheduler}: {exc}",
                              fix="start one with 'dask scheduler' and check the address "
                                  "(tcp://host:8786)") from None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", dashboard_address=None,
-                           silence_logs=logging.ERROR)
+    import dask
+
+    # non-daemonic worker processes: a run may start processes of its own (parallel EPANET
+    # experiments in identification), which daemonic processes may not
+    with dask.config.set({"distributed.worker.daemon": False}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", dashboard_address=None,
+                               silence_logs=logging.ERROR)
     return Client(cluster, set_as_default=False), cluster
 
 

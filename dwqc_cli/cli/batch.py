@@ -62,7 +62,8 @@ def batch(
                                        help="LocalCluster worker processes (default: CPU count)."),
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS",
                                          help="Existing Dask scheduler, e.g. tcp://host:8786 "
-                                              "(workers need the same files at the same paths)."),
+                                              "(workers need the same files at the same paths "
+                                              "and DASK_DISTRIBUTED__WORKER__DAEMON=False)."),
     report: bool | None = typer.Option(None, "--report/--no-report",
                                        help="Write each run's report.html (default: the "
                                             "scenario's outputs.report)."),
