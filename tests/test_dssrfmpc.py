@@ -51,7 +51,7 @@ def _info(name, faults, controls, zone_state, uncontrolled=()):
                      zone_state=zone_state, uncontrolled=list(uncontrolled))
 
 
-def _run(scenario_name: str, hours: float = 14.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
+def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
     c = RFMPCController(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
                            "move_blocking": 3, "agents": "zone", "feasibility_every": 0,

@@ -74,7 +74,30 @@ def global_cost(central: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray |
     sb = central.sblk
     per_block = np.zeros((central.ns, central.Nz))
     np.maximum.at(per_block, sb, viol)
-    return cost + slack_penalty * float(per_block.sum())
+    cost += slack_penalty * float(per_block.sum())
+    return cost + central.s.active_penalty * float(active_violation(central, k0, u_past, plan).sum())
+
+
+def active_violation(qp: ZoneQP, k0: int, u_past: np.ndarray, plan: np.ndarray) -> np.ndarray:
+    """Per slack block and active (SETPOINT) booster of ``qp``, the largest violation of
+    ``u_b >= predicted inflow_b + margin`` by a plan (H, B), as the zone QP prices it."""
+    if not getattr(qp, "Na", 0):
+        return np.zeros((qp.ns, 0))
+    H, Bz = qp.H, qp.Bz
+    ib = qp.inf
+    gi, known_i = ib.assemble(k0, u_past, plan)
+    Gi = sp.csr_matrix((gi, (ib.pattern_rows, ib.pattern_cols)), shape=(H * qp.Na, qp.nb * Bz))
+    fidx = np.clip(np.arange(k0 + 1, k0 + H + 1), 0, qp.model.n_steps - 1)
+    ifree = (qp.model.inflow_free[fidx][:, qp.act_global].reshape(-1)
+             if qp.model.inflow_free is not None else 0.0)
+    inflow = (Gi @ blocks_of(plan[:, qp.bz], qp) + ifree + known_i).reshape(H, qp.Na)
+    ua = plan[:, qp.act_global]
+    viol = np.maximum(inflow + qp.s.active_margin - ua, 0.0)
+    tv = np.arange(k0 + 1, k0 + H + 1) <= qp.model.n_steps - 1
+    viol[~tv] = 0.0
+    per_block = np.zeros((qp.ns, qp.Na))
+    np.maximum.at(per_block, qp.sblk, viol)
+    return per_block
 
 
 # --------------------------------------------------------------------------- cooperation

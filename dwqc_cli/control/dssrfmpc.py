@@ -118,6 +118,7 @@ class StateSet:
     unserved: dict            # agent -> nodes of its normal zone nobody controls now
     term_block: Any = None
     central: ZoneQP | None = None
+    coop_qps: dict = field(default_factory=dict)   # agent -> (ZoneQP with pinned boosters, own, pinned)
 
 
 def _agent_name(boosters: tuple[str, ...]) -> str:
@@ -231,6 +232,32 @@ class DSSRFMPC:
             return sol
         return solve
 
+    def _pinned_solver(self, qp: ZoneQP, own: np.ndarray, pinned: np.ndarray, key: frozenset,
+                       k0: int, u_past: np.ndarray, used: set):
+        """Like :meth:`_qp_solver` for a zone QP whose extra (downstream) boosters are pinned at
+        the agreed plan through its input-bound rows (``step_data`` + ``solve(data=)``); the
+        solution is returned for the agent's own boosters."""
+        starts = np.minimum(np.arange(qp.nb) * qp.m, qp.H - 1)
+        gcols = qp.bz[pinned]
+
+        def solve(plan: np.ndarray, it: int) -> ZoneSolution:
+            if id(qp) in used and hasattr(qp, "_last_sol"):
+                qp._last_sol = None
+            used.add(id(qp))
+            b = self.bias[key][qp.nz]
+            d = qp.step_data(k0, u_past, b, plan)
+            l, u = d["l"], d["u"]
+            rows = qp.r_v + (np.arange(qp.nb)[:, None] * qp.Bz + pinned[None, :]).reshape(-1)
+            vals = plan[starts][:, gcols].reshape(-1)
+            l[rows] = vals
+            u[rows] = vals
+            sol = qp.solve(k0, u_past, bias=b, u_others=plan, data=d)
+            self.stats["solve_ms"].append(sol.qp.solve_ms)
+            self.stats["iterations"].append(sol.qp.iterations)
+            return ZoneSolution(u_now=sol.u_now[own].copy(), U=sol.U[:, own], Y=sol.Y,
+                                slack=sol.slack, active_slack=sol.active_slack, qp=sol.qp)
+        return solve
+
     # -- the step --------------------------------------------------------------------------
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
         t_step = time.perf_counter()
@@ -330,8 +357,12 @@ class DSSRFMPC:
                 plan0[:, cols] = last[cols]
                 continue
             labels[a] = cur.info.name
-            iterating.append(CoopAgent(a, cols, self._qp_solver(qp, cur.info.faults, k0, u_past, used)))
-            coupled_nodes[a] = set(qp.zone.nodes)
+            cq = cur.coop_qps.get(a)
+            solver = (self._pinned_solver(*cq, cur.info.faults, k0, u_past, used) if cq is not None
+                      else self._qp_solver(qp, cur.info.faults, k0, u_past, used))
+            iterating.append(CoopAgent(a, cols, solver))
+            coupled_nodes[a] = set(qp.zone.nodes) | {"u:" + b for b in (cq[0].zone.boosters if cq
+                                                                         else qp.zone.boosters)}
         for ag in iterating:
             ag.coupled = any(coupled_nodes[ag.name] & coupled_nodes[o.name]
                              for o in iterating if o.name != ag.name)
@@ -478,6 +509,35 @@ def _bad_nodes(sol) -> list:
 
 # --------------------------------------------------------------------------- build
 
+COOP_REACH = 0.01   # mean summed gain (mg/L per mg/L) above which a booster reaches a node
+
+
+def reach_of(model, boosters: tuple, threshold: float = COOP_REACH) -> set:
+    """Nodes of ``model`` on which the boosters' identified gain (sum of impulse-response terms,
+    averaged over the model's steps) is at least ``threshold``."""
+    t = model.terms
+    bi = [model.boosters.index(b) for b in boosters if b in model.boosters]
+    if not len(t) or not bi:
+        return set()
+    sel = np.isin(t.b, bi)
+    g = np.bincount(t.row[sel], weights=np.abs(t.nominal[sel]), minlength=model.n_outputs)
+    g = g / max(1, model.n_steps)
+    return {model.nodes[i] for i in np.nonzero(g >= threshold)[0]}
+
+
+def inflow_reach(model, boosters: tuple, threshold: float = COOP_REACH) -> list:
+    """SETPOINT boosters whose identified inflow the given boosters change by at least
+    ``threshold`` (mean summed gain)."""
+    t = model.inflow_terms
+    bi = [model.boosters.index(b) for b in boosters if b in model.boosters]
+    if t is None or not len(t) or not bi:
+        return []
+    sel = np.isin(t.b, bi)
+    g = np.bincount(t.row[sel], weights=np.abs(t.nominal[sel]), minlength=len(model.boosters))
+    g = g / max(1, model.n_steps)
+    return [model.boosters[i] for i in np.nonzero(g >= threshold)[0]]
+
+
 def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
     """Context keys (all optional): ``models`` {state name: StateModel}, ``states``
     [StateInfo] (else the partition stage), ``predicted`` {frozenset(faults): HydraulicRecord}
@@ -507,10 +567,14 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
     mon = scenario.monitored_ids
     eps = {n: float(c.safety_zone) if not isinstance(c.safety_zone, str) else 0.03 for n in mon}
 
+    coop_reach = float(context.get("coop_reach", COOP_REACH))
+
     def make_qp(st: StateSet, name: str, boosters_: tuple, nodes_: tuple) -> ZoneQP:
         z = Zone(name, boosters_, nodes_)
         return ZoneQP(st.model, z, zone_settings(scenario, c, st.model, z, eps), name=f"{st.info.name}:{name}")
 
+    live_all = {b for g in groups for b in g}
+    coop_active = bool(context.get("coop_active", False))   # measured: see bench --cases coop
     sets: dict = {}
     for s in infos:
         st = StateSet(info=s, model=models[s.name], qps={}, agent_state={}, own_nodes={}, unserved={})
@@ -520,12 +584,23 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
             state = max((s.zone_state.get(b, "normal") for b in g), key=_RANK.get, default="normal")
             st.agent_state[a] = state
             own = [n for n in mon if any(n in s.controls.get(b, []) for b in g)]
-            near = {n for b in g for n in s.influence.get(b, [])} & controlled
+            # the global objective restricted to what the agent's inputs change: every
+            # controlled node its boosters reach in this state's model (and the partition's
+            # influence), so that Jacobi cooperation converges to the centralised optimum
+            near = ({n for b in g for n in s.influence.get(b, [])}
+                    | reach_of(models[s.name], g, coop_reach)) & controlled
             nodes = tuple(n for n in mon if n in set(own) | near and n in st.model.nodes)
             st.own_nodes[a] = own
             normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
             st.unserved[a] = [n for n in mon if n in normal_nodes and n not in controlled]
             st.qps[a] = (make_qp(st, a, g, nodes) if own and state != "emergency" else None)
+            # cooperation sees the SETPOINT active rows its boosters' chlorine reaches (the
+            # downstream boosters' inflow): those boosters are pinned at the agreed plan
+            down = tuple(b for b in inflow_reach(st.model, g, coop_reach) if b not in g
+                         and b in live_all)
+            if st.qps[a] is not None and down and coop_active:
+                q2 = make_qp(st, a + ":coop", g + down, nodes)
+                st.coop_qps[a] = (q2, np.arange(len(g)), np.arange(len(g), len(g) + len(down)))
         sets[s.faults] = st
 
     def zone_factory(st: StateSet, name: str) -> ZoneQP | None:

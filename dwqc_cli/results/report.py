@@ -241,7 +241,12 @@ def _solver_tables(run: RunData) -> str:
 
 def _event_tables(run: RunData) -> str:
     out = ""
-    for key, rows in event_tables(run.kpis).items():
+    tables = dict(event_tables(run.kpis))
+    un = run.kpis.get("unserved_nodes") if isinstance(run.kpis, dict) else None
+    if isinstance(un, list) and un and all(isinstance(v, dict) for v in un):
+        # nodes of emergency zones that no booster could serve, and for how long (issue 6)
+        tables["unserved_nodes"] = un
+    for key, rows in tables.items():
         cols = list(dict.fromkeys(c for r in rows for c in r))
         out += f"<h3>{_e(key.replace('_', ' '))}</h3>" + _table(
             cols, [[r.get(c) for c in cols] for r in rows[:500]])
