@@ -1,9 +1,15 @@
 """The library API: one function per stage, typed results. The CLI and notebooks call these.
 
-    load(path)          -> LoadedScenario (schema-validated)
-    validate(path)      -> list of problems (schema + network), empty when the scenario is good
-    write_schema(path)  -> the JSON Schema of scenario files
-    simulate(path, ...) -> SimulationResult (run directory, KPIs)
+    load(path)             -> LoadedScenario (schema-validated)
+    validate(path)         -> list of problems (schema + network), empty when the scenario is good
+    write_schema(path)     -> the JSON Schema of scenario files
+    partition(path, ...)   -> PartitionResult (zones, controls, critical pipes per state)
+    identify(path, ...)    -> identification result (models per state, fit.json)
+    models_for(loaded)     -> {state: StateModel}, cached on disk (what controllers use)
+    simulate(path, ...)    -> SimulationResult (run directory, KPIs)
+    report(run_dirs, ...)  -> path of a self-contained HTML report
+    batch(files, ...)      -> batch summary (scenarios x grid x Monte Carlo on Dask)
+    scenario_new(inp, ...) -> a generated scenario file for any .inp
 """
 
 from __future__ import annotations
