@@ -328,7 +328,9 @@ def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zon
         reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,
         band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
-        solver={"eps_abs": tol, "eps_rel": 10 * tol}, prune=1e-3)
+        # no Ruiz scaling: it is redone on every matrix update and did not pay (fewer
+        # iterations without it on the benchmark zones)
+        solver={"eps_abs": tol, "eps_rel": 10 * tol, "scaling": 0}, prune=1e-3)
 
 
 @register("rfmpc")

@@ -78,6 +78,7 @@ class ZoneSettings:
     prune: float = 1e-2
     band_full: int | None = None        # steps with band rows at every step (None: the horizon)
     band_every: int = 1                 # band rows every so many steps after band_full
+    active_grid: bool = True            # SETPOINT active rows on the band steps (else every step)
     solver: dict = field(default_factory=dict)
 
 
@@ -288,9 +289,11 @@ class ZoneQP:
         tk = np.arange(H)
         self.tband = tk[(tk < full) | ((tk - full) % every == every - 1) | (tk == H - 1)]
         self.rband = (self.tband[:, None] * Nz + np.arange(Nz)[None, :]).reshape(-1)
-        nv, ny, na = nb * Bz, self.tband.size * Nz, H * Na
+        # horizon steps that carry SETPOINT active rows
+        self.tact = self.tband if st.active_grid else tk
+        nv, ny, na = nb * Bz, self.tband.size * Nz, self.tact.size * Na
         nsy, nsa = self.ns * Nz, self.ns * Na
-        self.nv, self.ny = nv, ny
+        self.nv, self.ny, self.na = nv, ny, na
         self.iv, self.is_, self.ia = 0, nv, nv + nsy
         self.n = nv + nsy + nsa
         self.r_lo, self.r_hi = 0, ny
@@ -319,7 +322,7 @@ class ZoneQP:
 
     def _build(self) -> None:
         st, H, Nz, Bz, Na, nb = self.s, self.H, self.Nz, self.Bz, self.Na, self.nb
-        nv, ny, na = nb * Bz, self.ny, H * Na
+        nv, ny, na = nb * Bz, self.ny, self.na
         nsy, nsa = self.ns * Nz, self.ns * Na
         lam = float(st.du_weight)
         D = self._blocks_D()
@@ -351,18 +354,25 @@ class ZoneQP:
         ]
         if Na:
             ib = self.inf
-            # E v: v[blk(i), act_local] for row i*Na + a
-            i = np.repeat(np.arange(H), Na)
-            a = np.tile(np.arange(Na), H)
-            E = sp.csr_matrix((np.ones(na), (i * Na + a, self.blk[i] * Bz + self.act_local[a])), shape=(na, nv))
-            Gi0 = sp.csr_matrix((np.full(ib.nnz, 1e-3), (ib.pattern_rows, ib.pattern_cols)), shape=(na, nv))
+            # act row j*Na + a (horizon step i = tact[j]): v[blk(i), act_local] - (Gi T v)
+            nt = self.tact.size
+            i = np.repeat(self.tact, Na)
+            a = np.tile(np.arange(Na), nt)
+            E = sp.csr_matrix((np.ones(na), (np.arange(na), self.blk[i] * Bz + self.act_local[a])), shape=(na, nv))
+            amap = -np.ones(H * Na, dtype=np.int64)
+            amap[(self.tact[:, None] * Na + np.arange(Na)[None, :]).reshape(-1)] = np.arange(na)
+            self._arow_sel = (self.tact[:, None] * Na + np.arange(Na)[None, :]).reshape(-1)
+            self._gisel = np.nonzero(amap[ib.pattern_rows] >= 0)[0]
+            girows = amap[ib.pattern_rows[self._gisel]]
+            gicols = ib.pattern_cols[self._gisel]
+            Gi0 = sp.csr_matrix((np.full(girows.size, 1e-3), (girows, gicols)), shape=(na, nv))
             Mact = (E + Gi0).tocsr()   # pattern union; values set per step
-            blocks += [[Mact, Z(na, nsy), self._slack_select(Na)],
+            blocks += [[Mact, Z(na, nsy), self._slack_select(Na)[self._arow_sel]],
                        [Z(nsa, nv), Z(nsa, nsy), sp.identity(nsa)]]
             self._E = E
         A = sp.bmat(blocks, format="csc")
         q0 = np.zeros(self.n)
-        l0, u0 = self._bounds(np.zeros(H * Nz), np.zeros(na), np.ones(H * Nz, dtype=bool),
+        l0, u0 = self._bounds(np.zeros(H * Nz), np.zeros(H * Na), np.ones(H * Nz, dtype=bool),
                               np.ones(H, dtype=bool))
         self.qp = QPProblem.build(Pfull, q0, A, l0, u0, name=f"zone {self.name}", **(st.solver or {}))
         Pp = self.qp.P_pattern
@@ -377,7 +387,7 @@ class ZoneQP:
         self._ax_G2 = pat.index(grows + self.r_hi, gcols + self.iv)
         if Na:
             ib = self.inf
-            self._ax_Gi = pat.index(ib.pattern_rows + self.r_act, ib.pattern_cols + self.iv)
+            self._ax_Gi = pat.index(girows + self.r_act, gicols + self.iv)
             Ec = sp.coo_matrix(self._E)
             self._ax_E = pat.index(Ec.row + self.r_act, Ec.col + self.iv)
             self._ax_base[self._ax_Gi] = 0.0
@@ -431,7 +441,10 @@ class ZoneQP:
         nxt = tb[np.minimum(np.searchsorted(tb, np.minimum(tb + 1, H - 1)), tb.size - 1)]
         pos = np.searchsorted(tb, nxt)
         ym = (pos[:, None] * Nz + np.arange(Nz)[None, :]).reshape(-1)
-        am = tmap(Na)
+        ta = self.tact
+        nxa = ta[np.minimum(np.searchsorted(ta, np.minimum(ta + 1, H - 1)), ta.size - 1)]
+        posa = np.searchsorted(ta, nxa)
+        am = (posa[:, None] * Na + np.arange(Na)[None, :]).reshape(-1)
         x_map = np.concatenate([self.iv + v_map, self.is_ + sy_map, self.ia + sa_map])
         y_map = np.concatenate([self.r_lo + ym, self.r_hi + ym, self.r_v + v_map,
                                 self.r_s + sy_map, self.r_act + am, self.r_sa + sa_map])
@@ -476,8 +489,8 @@ class ZoneQP:
         l[self.r_s:self.r_act] = 0.0
         u[self.r_s:self.r_act] = INF
         if Na:
-            arow = np.repeat(tvalid, Na)
-            l[self.r_act:self.r_sa] = np.where(arow, fi + self.s.active_margin, -INF)
+            arow = np.repeat(tvalid[self.tact], Na)
+            l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin, -INF)
             u[self.r_act:self.r_sa] = INF
             l[self.r_sa:] = 0.0
             u[self.r_sa:] = INF
@@ -532,7 +545,7 @@ class ZoneQP:
             ifree = (self.model.inflow_free[fidx][:, self.act_global].reshape(-1)
                      if self.model.inflow_free is not None else 0.0)
             fi = ifree + known_i
-            np.add.at(Ax, self._ax_Gi, -gi)
+            Ax[self._ax_Gi] -= gi[self._gisel]      # positions are unique
         l, u = self._bounds(f, fi, valid, tvalid)
         Px, q = self._cost(g, f, u_prev)
         return _StepData(self.qp.P_pattern, self.qp.A_pattern,
@@ -568,7 +581,9 @@ class ZoneQP:
         vflat = x[self.iv:self.is_]
         v = vflat.reshape(self.nb, Bz)
         U = v[self.blk]
-        Y = (self._GT(g) @ vflat + f).reshape(H, Nz)
+        ob = self.out
+        Y = (np.bincount(ob.pattern_rows, weights=g * vflat[ob.pattern_cols], minlength=H * Nz)
+             + f).reshape(H, Nz)
         s = np.maximum(x[self.is_:self.ia].reshape(self.ns, Nz), 0.0)[self.sblk]
         sa = (np.maximum(x[self.ia:].reshape(self.ns, Na), 0.0)[self.sblk] if Na
               else np.zeros((H, 0)))

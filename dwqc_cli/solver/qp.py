@@ -37,6 +37,8 @@ _BAD = {osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: "primal infeasible",
         osqp.SolverStatus.OSQP_SIGINT: "interrupted",
         osqp.SolverStatus.OSQP_UNSOLVED: "unsolved"}
 
+_INFTY = float(osqp.constant("OSQP_INFTY"))
+
 DEFAULT_SETTINGS = dict(eps_abs=1e-5, eps_rel=1e-4, max_iter=4000, polishing=False,
                         adaptive_rho=True, check_termination=5, verbose=False, warm_starting=True)
 
@@ -166,7 +168,16 @@ class QPProblem:
             kw["Ax"] = Ax
         if kw:
             try:
-                self._m.update(**kw)
+                # straight to the extension (the Python wrapper re-clips the vectors and keeps
+                # a derivative cache we do not use); inf bounds are clipped to OSQP_INFTY here
+                sv = self._m._solver
+                if "q" in kw or "l" in kw or "u" in kw:
+                    lk, uk = kw.get("l"), kw.get("u")
+                    sv.update_data_vec(q=kw.get("q"),
+                                       l=None if lk is None else np.maximum(lk, -_INFTY),
+                                       u=None if uk is None else np.minimum(uk, _INFTY))
+                if "Px" in kw or "Ax" in kw:
+                    sv.update_data_mat(P_x=kw.get("Px"), P_i=None, A_x=kw.get("Ax"), A_i=None)
             except Exception as exc:  # noqa: BLE001
                 raise SolverError(f"{self.name}: OSQP update failed: {exc}") from None
 
@@ -179,26 +190,28 @@ class QPProblem:
     # -- solving ------------------------------------------------------------------------------
     def solve(self) -> QPSolution:
         """Solve; raise SolverError on infeasible/non-convex/unsolved status."""
+        sv = self._m._solver
         if self._warm is not None:
-            self._m.warm_start(x=self._warm[0], y=self._warm[1])
+            sv.warm_start(self._warm[0], self._warm[1])
             self._warm = None
         t0 = time.perf_counter()
-        res = self._m.solve(raise_error=False)
+        sv.solve()
         ms = (time.perf_counter() - t0) * 1e3
-        st = osqp.SolverStatus(res.info.status_val)
-        it = int(res.info.iter)
+        info = sv.info
+        st = osqp.SolverStatus(info.status_val)
+        it = int(info.iter)
         self.history["iterations"].append(it)
         self.history["solve_ms"].append(ms)
         if st in _BAD:
             raise SolverError(f"{self.name}: OSQP reports the QP {_BAD[st]} after {it} iterations",
                               fix="check the bounds (u_min <= u_max) and that output constraints are soft")
-        x = np.asarray(res.x, dtype=float).copy()
-        y = np.asarray(res.y, dtype=float).copy()
+        x = np.array(sv.solution.x, dtype=float)
+        y = np.array(sv.solution.y, dtype=float)
         if not np.all(np.isfinite(x)):
             raise SolverError(f"{self.name}: OSQP returned a non-finite solution ({_OK.get(st, st)})")
         self._x, self._y = x, y
         return QPSolution(x=x, y=y, status=_OK[st], iterations=it, solve_ms=ms,
-                          objective=float(res.info.obj_val))
+                          objective=float(info.obj_val))
 
     @property
     def P(self) -> sp.csc_matrix:
