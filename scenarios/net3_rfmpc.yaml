@@ -1,6 +1,6 @@
 # yaml-language-server: $schema=../schemas/scenario.schema.json
 # Net3 (not the benchmark) under decentralized RFMPC with the thesis settings.
-description: Net3 with chlorine, 4 SETPOINT boosters, decentralized RFMPC (24 h horizon, 1 h blocking).
+description: Net3 with chlorine, 3 SETPOINT boosters, decentralized RFMPC (24 h horizon, 1 h blocking).
 extends: net3.yaml
 controller:
   type: rfmpc

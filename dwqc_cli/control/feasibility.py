@@ -33,6 +33,9 @@ from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import solve_lp
 
 
+D_CAP = 10.0      # mg/L, bound on the offset in the box LPs
+
+
 def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking: int,
                  u_ref: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, lo: np.ndarray,
                  hi: np.ndarray, _cache: dict | None = None) -> np.ndarray:
@@ -65,7 +68,10 @@ def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking:
     GT = GT[keep]
     node_of_row = np.tile(np.arange(Nz), H)[keep]
     lo_r, hi_r = (np.tile(lo, H) - f)[keep], (np.tile(hi, H) - f)[keep]
-    bounds = [(a, b) for a, b in zip(np.tile(u_min, nb), np.tile(u_max, nb))] + [(None, None)]
+    # d is boxed at +-D_CAP mg/L: a node with no row the decision influences in this horizon
+    # (transport delay longer than what is left of the model) puts no condition on d, and
+    # the LP would be unbounded; its box comes out as the whole [-D_CAP, D_CAP]
+    bounds = [(a, b) for a, b in zip(np.tile(u_min, nb), np.tile(u_max, nb))] + [(-D_CAP, D_CAP)]
     for n in range(Nz):
         e = sp.csr_matrix((node_of_row == n).astype(float)[:, None])
         A = sp.vstack([sp.hstack([GT, e]), sp.hstack([-GT, -e])], format="csr")
