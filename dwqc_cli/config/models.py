@@ -138,6 +138,9 @@ class PIController(Strict):
 class Weights(Strict):
     tracking: float = Field(1.0, ge=0, description="weight on (y_ref - y)^2")
     du: float = Field(1.0, ge=0, description="lambda: weight on (delta u)^2")
+    u: float = Field(0.05, ge=0, description="weight on (u - u_nominal)^2 per move block, "
+                     "u_nominal = the booster's initial value: anchors boosters that no "
+                     "monitored node needs, which would otherwise drift on a flat cost")
     nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
 
 

@@ -326,6 +326,9 @@ def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zon
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
         band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
         reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
+        u_weight=c.weights.u,
+        u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
+                            else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,
         band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
         # no Ruiz scaling: it is redone on every matrix update and did not pay (fewer

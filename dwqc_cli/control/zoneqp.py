@@ -69,6 +69,8 @@ class ZoneSettings:
     reference: np.ndarray | None = None  # (Nz,)
     node_weights: np.ndarray | None = None  # (Nz,) tracking weight
     du_weight: float = 1.0
+    u_weight: float = 0.0               # weight on (u - u_nominal)^2 per move block
+    u_nominal: np.ndarray | None = None  # (Bz,) mg/L; default the middle of [u_min, u_max]
     slack_penalty: float = 3.0
     active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
     slack_quadratic: float = 10.0
@@ -270,6 +272,8 @@ class ZoneQP:
                     if Na else None)
         self._u_min = np.broadcast_to(np.asarray(st.u_min if st.u_min is not None else 0.0, float), (Bz,)).copy()
         self._u_max = np.broadcast_to(np.asarray(st.u_max if st.u_max is not None else 1.0, float), (Bz,)).copy()
+        self._u_nom = (np.broadcast_to(np.asarray(st.u_nominal, float), (Bz,)).copy()
+                       if st.u_nominal is not None else (self._u_min + self._u_max) / 2)
         lo = np.broadcast_to(np.asarray(st.band_lo if st.band_lo is not None else 0.25, float), (Nz,))
         hi = np.broadcast_to(np.asarray(st.band_hi if st.band_hi is not None else 0.35, float), (Nz,))
         eps = np.broadcast_to(np.asarray(st.safety_zone if st.safety_zone is not None else 0.03, float), (Nz,))
@@ -328,7 +332,10 @@ class ZoneQP:
         D = self._blocks_D()
         # P: dense upper triangle on v (tracking Hessian (GT)'W(GT) changes every step), diagonal
         # on the slacks; the move-penalty part is constant
-        self._Pv_const = (2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)).toarray()
+        # + 2 u_weight I: the input reference term anchors boosters the band hardly needs
+        # (weak or no effect on the zone's nodes), which otherwise drift on a flat cost
+        self._Pv_const = (2.0 * lam * (D.T @ D)
+                          + (2.0 * float(st.u_weight) + 1e-8) * sp.identity(nv)).toarray()
         iu, ju = np.triu_indices(nv)
         self._iu, self._ju = iu, ju
         Pv = sp.csc_matrix((np.ones(iu.size), (iu, ju)), shape=(nv, nv))
@@ -467,6 +474,8 @@ class ZoneQP:
         e = 2.0 * self._wrow * (f - np.tile(self.ref, self.H))
         q[:self.nv] = np.bincount(ob.pattern_cols, weights=g * e[ob.pattern_rows], minlength=self.nv)
         q[self.iv:self.iv + Bz] -= 2.0 * st.du_weight * u_prev
+        if st.u_weight:
+            q[:self.nv] -= 2.0 * st.u_weight * np.tile(self._u_nom, self.nb)
         q[self.is_:self.ia] = st.slack_penalty
         q[self.ia:] = st.active_penalty
         return Px, q
