@@ -435,18 +435,29 @@ def _choose_tau(dt: float, tau_s: float | None) -> tuple[float, int]:
     return dt / ratio, ratio
 
 
-def path_kernel(network: Network, state: OperationalState, boosters: Sequence[str | Booster],
-                targets: Sequence[str], control_step_s: float | None = None,
-                n_steps: int | None = None, *, tau_s: float | None = None,
-                booster_types: Sequence[str] | None = None, quality: Quality | None = None,
-                prune: float = DEFAULT_PRUNE) -> PathKernel:
-    """Forward-tracking path kernel of ``state`` (see module docstring).
+@dataclass(frozen=True)
+class TrackingSetup:
+    """What both tracking routes (the full kernel, :func:`~dwqc_cli.partition.reach.reach`)
+    start from: control step dt (s), n_steps, booster ids and types, target ids, the quality
+    set-up, tracking step tau (s) and dt/tau, pipe transport, tank bulk rates, masking nodes."""
 
-    ``boosters``: ids (types from ``booster_types``, default SETPOINT) or scenario Booster
-    models. ``targets``: node ids (monitored nodes). ``n_steps`` control steps of
-    ``control_step_s`` s (default: the state's horizon). ``tau_s``: tracking step (default
-    dt/5; dt/tau is made an integer; thesis eq. 3.30 asks dt/5 <= tau <= dt/2). Coefficients
-    below ``prune`` are dropped as they arise."""
+    dt: float
+    n_steps: int
+    ids: tuple
+    tps: tuple
+    targets: tuple
+    quality: Quality | None
+    tau: float
+    ratio: int
+    transport: object
+    tank_kb: np.ndarray
+    masked: object
+
+
+def tracking_setup(network: Network, state: OperationalState, boosters, targets,
+                   control_step_s: float | None, n_steps: int | None, tau_s: float | None,
+                   booster_types, quality: Quality | None) -> TrackingSetup:
+    """Check the arguments of a tracking route and prepare its shared inputs."""
     if not state.ok:
         raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
                            fix="drop the fault combination or correct the network")
@@ -469,6 +480,27 @@ def path_kernel(network: Network, state: OperationalState, boosters: Sequence[st
     tr = link_transport(network, state, tau, n_steps * dt, q)
     _, _, tank_kb = reaction_coefficients(network, q)
     masked = masking_nodes(network, ids, q)
+    return TrackingSetup(dt=dt, n_steps=n_steps, ids=tuple(ids), tps=tuple(tps), targets=targets,
+                         quality=q, tau=tau, ratio=ratio, transport=tr, tank_kb=tank_kb,
+                         masked=masked)
+
+
+def path_kernel(network: Network, state: OperationalState, boosters: Sequence[str | Booster],
+                targets: Sequence[str], control_step_s: float | None = None,
+                n_steps: int | None = None, *, tau_s: float | None = None,
+                booster_types: Sequence[str] | None = None, quality: Quality | None = None,
+                prune: float = DEFAULT_PRUNE) -> PathKernel:
+    """Forward-tracking path kernel of ``state`` (see module docstring).
+
+    ``boosters``: ids (types from ``booster_types``, default SETPOINT) or scenario Booster
+    models. ``targets``: node ids (monitored nodes). ``n_steps`` control steps of
+    ``control_step_s`` s (default: the state's horizon). ``tau_s``: tracking step (default
+    dt/5; dt/tau is made an integer; thesis eq. 3.30 asks dt/5 <= tau <= dt/2). Coefficients
+    below ``prune`` are dropped as they arise."""
+    ts = tracking_setup(network, state, boosters, targets, control_step_s, n_steps, tau_s,
+                        booster_types, quality)
+    dt, n_steps, ids, tps, targets = ts.dt, ts.n_steps, list(ts.ids), list(ts.tps), ts.targets
+    ratio, tr, tank_kb, masked = ts.ratio, ts.transport, ts.tank_kb, ts.masked
     n_b = len(ids)
 
     def col_of(b: np.ndarray, k: np.ndarray) -> np.ndarray:

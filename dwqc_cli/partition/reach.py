@@ -34,11 +34,10 @@ from typing import Sequence
 import numpy as np
 
 from dwqc_cli.config.models import Booster, Quality
-from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.errors import NetworkError
 from dwqc_cli.hydraulics import OperationalState
-from dwqc_cli.partition.kernel import _choose_tau, booster_specs, masking_nodes
-from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor,
-                                          link_transport, reaction_coefficients)
+from dwqc_cli.partition.kernel import tracking_setup
+from dwqc_cli.partition.transport import LITRES_PER_VOLUME, Transport, flow_factor
 from dwqc_cli.plant import Network
 
 DEFAULT_MIN_COEF = 1e-3
@@ -555,28 +554,11 @@ def reach(network: Network, state: OperationalState, boosters: Sequence[str | Bo
     """Per-booster gains and arrival tracking of ``state`` (same arguments as
     :func:`dwqc_cli.partition.path_kernel`; ``min_coef``: weight from which an arriving
     component counts for the delay range; ``track=False``: gains only, no delays)."""
-    if not state.ok:
-        raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
-                           fix="drop the fault combination or correct the network")
-    dt = float(control_step_s or state.control_step_s)
-    horizon = state.record.times[-1] + state.record.durations[-1]
-    if n_steps is None:
-        n_steps = int(np.floor(horizon / dt + 1e-9))
-    if n_steps * dt > horizon + 1e-6:
-        raise ScenarioError(f"{n_steps} control steps of {dt:g} s reach past the state's "
-                            f"hydraulics ({horizon:g} s)",
-                            fix="ask operational_states for a longer duration_s")
-    ids, tps = booster_specs(network, boosters, booster_types)
-    for t in targets:
-        if not network.has_node(str(t)):
-            raise ScenarioError(f"monitored node '{t}' is not a node of {network.path.name}",
-                                fix="use a node id from the .inp")
-    targets = tuple(str(t) for t in targets)
-    q = quality if quality is not None else state.quality
-    tau, ratio = _choose_tau(dt, tau_s)
-    tr = link_transport(network, state, tau, n_steps * dt, q)
-    _, _, tank_kb = reaction_coefficients(network, q)
-    masked = masking_nodes(network, ids, q)
+    ts = tracking_setup(network, state, boosters, targets, control_step_s, n_steps, tau_s,
+                        booster_types, quality)
+    dt, n_steps, ids, tps, targets = ts.dt, ts.n_steps, list(ts.ids), list(ts.tps), ts.targets
+    tau, ratio, tr, tank_kb, masked = ts.tau, ts.ratio, ts.transport, ts.tank_kb, ts.masked
+    del ts
     su = _Setup(network, tr, ids, tps, masked, tank_kb, dt, n_steps)
     del tr
     t_idx = np.array([network.node_index(t) for t in targets], dtype=np.int64)
