@@ -500,7 +500,7 @@ def path_kernel(network: Network, state: OperationalState, boosters: Sequence[st
     ts = tracking_setup(network, state, boosters, targets, control_step_s, n_steps, tau_s,
                         booster_types, quality)
     dt, n_steps, ids, tps, targets = ts.dt, ts.n_steps, list(ts.ids), list(ts.tps), ts.targets
-    ratio, tr, tank_kb, masked = ts.ratio, ts.transport, ts.tank_kb, ts.masked
+    tau, ratio, tr, tank_kb, masked = ts.tau, ts.ratio, ts.transport, ts.tank_kb, ts.masked
     n_b = len(ids)
 
     def col_of(b: np.ndarray, k: np.ndarray) -> np.ndarray:
