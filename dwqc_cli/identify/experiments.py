@@ -72,7 +72,9 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     """(lo, hi, has_upstream) per booster from the inflow structure (k, row, b, d, prior).
 
     The maximum inflow of booster r is bounded by max_k sum_b prior(k, r, b) * hi_b +
-    (1 - sum prior) * source_max; r's low level sits ``margin`` above it."""
+    (1 - sum prior) * source_max; r's low level sits ``margin`` above it. That sum includes
+    r's own outlet where it comes back to r's inlet (recirculation, e.g. flow reversals under
+    a pipe break): lo_r >= (rest + s * amplitude + margin) / (1 - s) with s the self share."""
     B = len(scenario.boosters)
     umin = np.array([b.u_min for b in scenario.boosters])
     umax = np.array([b.u_max for b in scenario.boosters])
@@ -81,6 +83,10 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     gain = np.zeros((n_steps, B, B))   # gain[k, row, b]
     np.add.at(gain, (k, row, b), prior)
     up = (gain.max(axis=0) > 0.02)
+    # recirculation: r's own outlet water can come back to its inlet (flow reversals, loops,
+    # e.g. under a pipe break); r is only active if u_r also exceeds that returned share
+    selfg = np.clip(np.einsum("kbb->kb", gain), 0.0, 1.0)         # (n_steps, B)
+    loops = selfg.max(axis=0) > 0.02
     np.fill_diagonal(up, False)
     lo0 = max(source_max + margin, 0.0) if base_low is None else base_low
     lo = np.where(sp_mask, np.maximum(umin, lo0), umin)
@@ -89,13 +95,15 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     for _ in range(B + 1):
         changed = False
         for r in range(B):
-            if not sp_mask[r] or not up[r].any():
+            if not sp_mask[r] or not (up[r].any() or loops[r]):
                 continue
             g = gain[:, r, :].copy()
-            g[:, r] = 0.0
             tot = np.clip(g.sum(axis=1), 0, 1)
-            peak = float(np.max(g @ hi + (1 - tot) * source_max))
-            new_lo = min(max(peak + margin, umin[r]), umax[r] - amplitude / 2)
+            g[:, r] = 0.0
+            # lo_r >= others + (1 - tot) src + s (lo_r + amplitude) + margin, s: self share
+            s = np.minimum(selfg[:, r], 0.9) if loops[r] else np.zeros(n_steps)
+            need = (g @ hi + (1 - tot) * source_max + s * amplitude + margin) / (1.0 - s)
+            new_lo = min(max(float(np.max(need)), umin[r]), umax[r] - amplitude / 2)
             if new_lo > lo[r] + 1e-9:
                 lo[r] = new_lo
                 hi[r] = min(new_lo + amplitude, umax[r])

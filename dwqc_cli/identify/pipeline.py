@@ -196,6 +196,8 @@ def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
     booster's summed prior on the row changes by >= ``gain_jump`` from k-1 or to k+1 (a pump or
     tank switch re-routes the water inside the step): EPANET's sample can fall on either side of
     the switch, and without the neighbours' terms the free term absorbs a booster's share.
+    Also a step where a booster's mean delay on the row drifts by >= 1 step on both sides
+    (same direction): the sample mixes departures the neighbouring steps carry.
     Elsewhere the structure is left alone (more terms would only cost variance)."""
     if reach <= 0 or len(s.k) == 0:
         return s
@@ -209,6 +211,18 @@ def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
     flag = np.zeros((nk, R, K + 1), bool)
     flag[:, :, :-1] |= dg >= gain_jump
     flag[:, :, 1:] |= dg >= gain_jump
+    # sustained delay drift: a booster's (gain-weighted) mean delay on the row moves by >= 1
+    # step from k-1 to k and again from k to k+1 in the same direction (the flow accelerates
+    # or slows inside the steps): the sample mixes departures the kernel puts at k-1 or k+1
+    dsum = np.zeros((nk, R, K + 1, nb))
+    np.add.at(dsum, (s.kind[m], s.row[m], s.k[m], s.b[m]), s.prior[m] * s.d[m])
+    big = gain >= 0.2
+    mdel = np.where(big, dsum / np.where(big, gain, 1.0), np.nan)
+    dd = np.diff(mdel, axis=2)                                   # (nk, R, K, nb)
+    with np.errstate(invalid="ignore"):
+        drift = ((dd[:, :, :-1] <= -1) & (dd[:, :, 1:] <= -1)) | (
+            (dd[:, :, :-1] >= 1) & (dd[:, :, 1:] >= 1))
+    flag[:, :, 1:-1] |= drift.any(axis=3)
     parts = [(s.kind, s.row, s.k, s.b, s.d, s.prior)]
     for sh in [x for r in range(1, reach + 1) for x in (-r, r)]:
         k = s.k[m] + sh
