@@ -39,10 +39,22 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_+." else "_" for c in name)
 
 
+def code_sha256() -> str:
+    """Hash of the sources that make a model (identification and partition): a changed
+    experiment design or estimator must not be served from the cache of the old one."""
+    root = Path(__file__).resolve().parent.parent
+    h = hashlib.sha256()
+    for sub in ("identify", "partition", "hydraulics"):
+        for f in sorted((root / sub).glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
 def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
     sc = loaded.scenario
     relevant = {
-        "inp_sha256": net.sha256, "dwqc_version": __version__,
+        "inp_sha256": net.sha256, "dwqc_version": __version__, "code_sha256": _CODE_SHA,
         "boosters": [b.model_dump(mode="json") for b in sc.boosters],
         "monitored": sc.monitored_ids, "time": sc.time.model_dump(mode="json"),
         "faults": [f.model_dump(mode="json") for f in sc.faults if f.type in PLANT_FAULTS],
@@ -50,6 +62,9 @@ def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
         "uncertainty": sc.uncertainty.model_dump(mode="json"),
         "horizon_s": horizon_of(sc, settings), "settings": settings.key()}
     return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:20]
+
+
+_CODE_SHA = code_sha256()
 
 
 def _dump(obj) -> str:
