@@ -19,6 +19,7 @@ partitions in < 60 s.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -101,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--monitored", type=int, default=20)
     ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
     ap.add_argument("--controller", default=None, help="default: rfmpc when built, else constant")
-    ap.add_argument("--mode", default="centralized", help="rfmpc mode written by scenario new")
+    ap.add_argument("--mode", default=None, help="rfmpc mode written by scenario new (default: "
+                    "the generator's: centralized, decentralized over 300 junctions)")
     ap.add_argument("--stage-timeout", type=float, default=600.0)
     ap.add_argument("--work", type=Path, default=ROOT / ".benchmarks" / "networks")
     a = ap.parse_args(argv)
@@ -123,8 +125,9 @@ def main(argv: list[str] | None = None) -> int:
 
     t = Table(title=f"dwqc per-stage time and peak memory ({a.boosters} boosters, "
                     f"{a.monitored} monitored on large networks, controller {ctrl}"
-                    f"{' ' + a.mode if ctrl == 'rfmpc' else ''}, 24 h loop)")
+                    f"{' ' + (a.mode or 'generator mode') if ctrl == 'rfmpc' else ''}, 24 h loop)")
     errors: list[str] = []
+    kpis: list[tuple[str, dict]] = []
     for c in ("network", "junctions", "links", "stage", "wall s", "peak RSS MB", "status"):
         t.add_column(c, justify="left" if c in ("network", "stage", "status") else "right")
     dwqc = str(BIN / "dwqc")
@@ -138,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
         cmds = {
             "new": [dwqc, "scenario", "new", "--inp", str(inp), "--boosters", str(kb),
                     "--monitored", str(km), "--out", str(sc), "--controller", ctrl,
-                    "--mode", a.mode, "--force"],
+                    "--force", *(["--mode", a.mode] if a.mode else [])],
             "partition": [dwqc, "partition", "-s", str(sc), "--out", str(work / "partition")],
             "identify": [dwqc, "identify", "-s", str(sc), "--out", str(work / "identify")],
             "simulate": [dwqc, "simulate", "-s", str(sc), "--out", str(work / "run"), "-q",
@@ -163,11 +166,28 @@ def main(argv: list[str] | None = None) -> int:
             if status not in ("ok", "skipped"):
                 errors.append(f"{name} {stage}: {err}")
         t.add_row("", "", "", "[bold]total[/]", f"[bold]{total:.1f}[/]", "", "")
+        kp = work / "run" / "kpis.json"
+        if "simulate" in a.stages and not broken and kp.is_file():
+            kpis.append((name, json.loads(kp.read_text())))
         t.add_section()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     t.caption = (f"{cores} usable cores, load average {os.getloadavg()[0]:.2f} at the end; "
                  "each stage a separate process (dwqc CLI start-up included)")
     console.print(t)
+    for name, k in kpis:
+        below = k.get("below_band_fraction", {}) or {}
+        above = k.get("above_band_fraction", {}) or {}
+        n = max(len(below), 1)
+        console.print(
+            f"{name} 24 h loop ({k.get('controller')}): in band "
+            f"{k.get('in_band_fraction_overall', float('nan')):.3f}, tightened band "
+            f"{k.get('tightened_band_fraction_overall', float('nan')):.3f}, below "
+            f"{sum(below.values()) / n:.3f}, above {sum(above.values()) / n:.3f}, injected "
+            f"{k.get('chlorine_injected_kg', float('nan')):.2f} kg, largest move "
+            f"{k.get('max_injection_step_mg_L', float('nan')):.3f} mg/L, solver "
+            + json.dumps({x: k.get("solver", {}).get(x) for x in
+                          ("mode", "steps", "horizon_steps", "median_ms", "p95_ms",
+                           "infeasible_steps")}), highlight=False, soft_wrap=True)
     for e in errors:
         console.print(f"[red]{e}", highlight=False, soft_wrap=True)
     return 0

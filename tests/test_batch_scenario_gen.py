@@ -52,3 +52,25 @@ def test_farthest_points_spread_and_errors(tmp_path):
     r = CliRunner().invoke(app, ["scenario", "new", "--inp", str(ROOT / "inp" / "thesis_benchmark.inp"),
                                  "-k", "30", "-m", "30", "--out", str(tmp_path / "x.yaml")])
     assert r.exit_code == 2 and "exceed" in r.output and "fix:" in r.output
+
+
+def test_scenario_new_large_network_defaults(tmp_path, monkeypatch):
+    """Above LARGE_JUNCTIONS junctions the generator writes a 10 min step and a 12 h RFMPC
+    horizon (identification and QP cost grow with the steps); explicit values win."""
+    from dwqc_cli.scenario_gen import generator, new_scenario
+
+    inp = ROOT / "inp" / "Net3.inp"
+    small = new_scenario(inp, 3, 4, out=tmp_path / "a.yaml")
+    assert small.scenario.time.control_step == 300.0
+    assert small.scenario.controller.prediction_horizon == 86400.0
+    monkeypatch.setattr(generator, "LARGE_JUNCTIONS", 50)
+    big = new_scenario(inp, 3, 4, out=tmp_path / "b.yaml")
+    assert big.scenario.time.control_step == generator.LARGE_CONTROL_STEP_S
+    c = big.scenario.controller
+    assert c.prediction_horizon == c.control_horizon == generator.LARGE_HORIZON_S
+    assert c.mode == "decentralized" and small.scenario.controller.mode == "centralized"
+    assert "Large network" in big.yaml_text
+    own = new_scenario(inp, 3, 4, out=tmp_path / "c.yaml", control_step_s=300.0,
+                       horizon_s=21600.0)
+    assert own.scenario.time.control_step == 300.0
+    assert own.scenario.controller.prediction_horizon == 21600.0

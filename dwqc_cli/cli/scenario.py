@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -23,8 +24,9 @@ def new(
     controller: str = typer.Option("rfmpc", "--controller",
                                    help="Controller type written: rfmpc (distributed), pi, "
                                         "constant or none."),
-    mode: str = typer.Option("centralized", "--mode",
-                             help="rfmpc mode: centralized, decentralized or distributed."),
+    mode: Optional[str] = typer.Option(
+        None, "--mode", help="rfmpc mode: centralized, decentralized or distributed (default: "
+                             "centralized; decentralized on networks over 300 junctions)."),
     duration_h: float = typer.Option(24.0, "--duration-h", help="Simulated hours."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:

@@ -19,14 +19,19 @@ Steps, all on sparse graph data (nothing dense in the node count):
    partition), spread by farthest-point sampling; uncontrolled pool nodes fill up only if too few
    are controlled (the report and the partition then show them as uncontrolled).
 5. Band 0.2-0.4 mg/L, duration 24 h, 5 min control step, controller ``rfmpc`` in ``centralized``
-   mode (``mode=`` / ``--mode`` picks decentralized or distributed).
+   mode (``mode=`` / ``--mode`` picks decentralized or distributed). On networks with more than
+   :data:`LARGE_JUNCTIONS` junctions: 10 min control step, 12 h prediction/control horizon and
+   ``decentralized`` mode (identification's path kernel and the QPs grow with the number of
+   steps; L-Town's whole chain then takes ~75 s and 1.2 GB instead of > 5 min and 6 GB).
 """
 
 from dwqc_cli.scenario_gen.generator import (DEFAULT_BULK_PER_DAY, DEFAULT_INITIAL_MG_L,
                                              DEFAULT_SOURCE_MG_L, DEFAULT_WALL_M_PER_DAY,
+                                             LARGE_CONTROL_STEP_S, LARGE_HORIZON_S, LARGE_JUNCTIONS,
                                              MAX_BOOSTER_CANDIDATES, GeneratedScenario,
                                              farthest_points, new_scenario)
 
 __all__ = ["DEFAULT_BULK_PER_DAY", "DEFAULT_INITIAL_MG_L", "DEFAULT_SOURCE_MG_L",
-           "DEFAULT_WALL_M_PER_DAY", "MAX_BOOSTER_CANDIDATES", "GeneratedScenario",
+           "DEFAULT_WALL_M_PER_DAY", "LARGE_CONTROL_STEP_S", "LARGE_HORIZON_S",
+           "LARGE_JUNCTIONS", "MAX_BOOSTER_CANDIDATES", "GeneratedScenario",
            "farthest_points", "new_scenario"]
