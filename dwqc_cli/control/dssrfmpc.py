@@ -44,7 +44,7 @@ import numpy as np
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
 from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost, ramp_box
-from dwqc_cli.control.rfmpc import SLACK_TOL, resolve_models, zone_settings
+from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
 from dwqc_cli.errors import ScenarioError, SolverError
@@ -84,26 +84,7 @@ def agent_groups(infos: list[StateInfo], boosters: list[str], how: str) -> list[
     live = [b for b in boosters if any(s.controls.get(b) for s in infos)]
     if how == "zone":
         return [(b,) for b in live]
-    parent = {b: b for b in live}
-
-    def find(a):
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for s in infos:
-        owner: dict[str, str] = {}
-        for b in live:
-            for n in s.controls.get(b, []):
-                if n in owner:
-                    parent[find(b)] = find(owner[n])
-                else:
-                    owner[n] = b
-    groups: dict[str, list[str]] = {}
-    for b in live:
-        groups.setdefault(find(b), []).append(b)
-    return [tuple(g) for g in groups.values()]
+    return booster_groups([s.controls for s in infos], live)
 
 
 @dataclass

@@ -84,12 +84,10 @@ def controls_from_partition(scenario: Scenario, network, context: dict,
     return out
 
 
-def agents_of(controls: dict[str, list[str]], boosters: list[str], how: str) -> list[Zone]:
-    """Agents from booster -> nodes: 'zone' = one per booster that controls something;
-    'region' = connected groups of boosters sharing controlled nodes."""
-    live = [b for b in boosters if controls.get(b)]
-    if how == "zone":
-        return [Zone(f"zone_{b}", (b,), tuple(controls[b])) for b in live]
+def booster_groups(controls_per_state: "list[dict[str, list[str]]]", live: list[str]
+                   ) -> list[tuple[str, ...]]:
+    """Connected groups of the ``live`` boosters that share a controlled node in any of the
+    given booster -> nodes maps (union-find), in booster order."""
     parent = {b: b for b in live}
 
     def find(a: str) -> str:
@@ -98,18 +96,28 @@ def agents_of(controls: dict[str, list[str]], boosters: list[str], how: str) -> 
             a = parent[a]
         return a
 
-    owner: dict[str, str] = {}
-    for b in live:
-        for n in controls[b]:
-            if n in owner:
-                parent[find(b)] = find(owner[n])
-            else:
-                owner[n] = b
+    for controls in controls_per_state:
+        owner: dict[str, str] = {}
+        for b in live:
+            for n in controls.get(b, []):
+                if n in owner:
+                    parent[find(b)] = find(owner[n])
+                else:
+                    owner[n] = b
     groups: dict[str, list[str]] = {}
     for b in live:
         groups.setdefault(find(b), []).append(b)
+    return [tuple(g) for g in groups.values()]
+
+
+def agents_of(controls: dict[str, list[str]], boosters: list[str], how: str) -> list[Zone]:
+    """Agents from booster -> nodes: 'zone' = one per booster that controls something;
+    'region' = connected groups of boosters sharing controlled nodes."""
+    live = [b for b in boosters if controls.get(b)]
+    if how == "zone":
+        return [Zone(f"zone_{b}", (b,), tuple(controls[b])) for b in live]
     zones = []
-    for bs in groups.values():
+    for bs in booster_groups([controls], live):
         nodes = list(dict.fromkeys(n for b in bs for n in controls[b]))
         zones.append(Zone("region_" + "_".join(bs), tuple(bs), tuple(nodes)))
     return zones
