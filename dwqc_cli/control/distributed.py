@@ -26,6 +26,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ThreadPoolExecutor, wait
 from dataclasses import dataclass
 
 import numpy as np
@@ -122,9 +124,28 @@ class CoopResult:
     solutions: dict
 
 
+_POOL: dict = {}
+
+
+def agent_pool(workers: int | None = None) -> ThreadPoolExecutor | None:
+    """A shared thread pool for the agents' solves of one Jacobi iteration (independent: each
+    sees the same previous iterate; OSQP releases the GIL while solving), or None on one
+    CPU / ``workers <= 1`` (or ``DWQC_COOP_THREADS=1``)."""
+    if workers is None:
+        workers = int(os.environ.get("DWQC_COOP_THREADS", "0")) or min(4, os.cpu_count() or 1)
+    if workers <= 1:
+        return None
+    if workers not in _POOL:
+        _POOL[workers] = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="dwqc-coop")
+    return _POOL[workers]
+
+
 def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_iterations: int,
-              relaxation: float) -> CoopResult:
-    """Jacobi cooperative iterations from ``plan0`` (H, B); see the module docstring."""
+              relaxation: float, pool: ThreadPoolExecutor | None = None) -> CoopResult:
+    """Jacobi cooperative iterations from ``plan0`` (H, B); see the module docstring. With a
+    ``pool`` the agents of an iteration solve concurrently (same answers: each solve only
+    reads the previous iterate; the first failing agent's error is raised, after all
+    finished)."""
     plan = plan0.copy()
     deltas: list[float] = []
     sols: dict = {}
@@ -135,8 +156,17 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
     for it in range(1, max_iterations + 1):
         new = plan.copy()
         delta = 0.0
-        for a in agents:
-            sol = a.solve(plan, it)
+        got = None
+        if pool is not None and len(agents) > 1:
+            plan.flags.writeable = False
+            try:
+                futs = [pool.submit(a.solve, plan, it) for a in agents]
+                wait(futs)
+            finally:
+                plan.flags.writeable = True
+            got = [f.result() for f in futs]
+        for ia, a in enumerate(agents):
+            sol = got[ia] if got is not None else a.solve(plan, it)
             sols[a.name] = sol
             d = float(np.max(np.abs(sol.U - plan[:, a.cols]), initial=0.0))
             delta = max(delta, d)

@@ -35,6 +35,7 @@ zones that no booster can serve, with their time and measured out-of-band time).
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -43,7 +44,8 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
-from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost, ramp_box
+from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, global_cost,
+                                          ramp_box)
 from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
@@ -145,6 +147,7 @@ class DSSRFMPC:
         self._monitor_idx = {n: i for i, n in enumerate(self.monitored)}
         c = self.settings.cooperation
         self.tolerance = max(c.tolerance, 10.0 * self.settings.solver_tolerance)
+        self._stats_lock = threading.Lock()
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
                             "mode": "distributed", "agents_by": self.settings.agents,
                             "agents": {a: list(self.agent_boosters[a]) for a in self.agents},
@@ -319,7 +322,8 @@ class DSSRFMPC:
                                     self.bias[kb_o][old_qp.nz] if old_qp is not None else None,
                                     self.bias[kb_n][new_qp.nz] if new_qp is not None else None, plan,
                                     first_box=box)
-                    self.stats["blend_solves"] += 1
+                    with self._stats_lock:
+                        self.stats["blend_solves"] += 1
                     self.stats["solve_ms"].append(s.qp.solve_ms)
                     self.stats["iterations"].append(s.qp.iterations)
                     return s
@@ -355,7 +359,8 @@ class DSSRFMPC:
                 plan0[:, ag.cols] = s.U
                 self.stats["adaptive_presolves"] += 1
         c = self.settings.cooperation
-        res = cooperate(iterating, plan0, self.tolerance, c.max_iterations, c.relaxation)
+        res = cooperate(iterating, plan0, self.tolerance, c.max_iterations, c.relaxation,
+                        pool=agent_pool())
         plan = res.plan
         self.plan = plan
         self._labels = labels

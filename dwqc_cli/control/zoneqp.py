@@ -148,12 +148,10 @@ class _TermBlock:
         b = int(np.searchsorted(self.k, k_hi, side="right"))
         return slice(a, b)
 
-    def assemble(self, k0: int, u_past: np.ndarray, u_future_other: np.ndarray | None,
-                 values: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(G T values on the pattern, known contribution (H*R,)) for Y = [y(k0+1..k0+H)].
-        ``u_past[j]`` = input applied at step j < k0 (all boosters); ``u_future_other[jrel]``
-        = planned inputs of all boosters from k0 on (only columns not in the zone are used;
-        None = hold the last past input)."""
+    def _prepare(self, k0: int, u_past: np.ndarray, values: np.ndarray | None) -> dict:
+        """Everything of :meth:`assemble` at step k0 that does not depend on the planned
+        inputs: the G T values, the known terms' rows, weights and (past) input values, and
+        the positions/booster/step of the terms on the planned inputs."""
         H, R = self.H, self.R
         sl = self.span(k0 + 1, k0 + H)
         k, r, b, d = self.k[sl], self.r[sl], self.b[sl], self.d[sl]
@@ -176,14 +174,31 @@ class _TermBlock:
         up[okp] = u_past[jp[okp], bk[past][okp]]
         uval[past] = up
         fut = ~past
-        if fut.any():
-            jr = jk[fut] - k0
+        return {"g": gvals, "kr": kr, "vk": v[known], "uval": uval,
+                "fut": np.nonzero(fut)[0] if fut.any() else None,
+                "jr": jk[fut] - k0, "bf": bk[fut]}
+
+    def assemble(self, k0: int, u_past: np.ndarray, u_future_other: np.ndarray | None,
+                 values: np.ndarray | None = None, prep: dict | None = None
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """(G T values on the pattern, known contribution (H*R,)) for Y = [y(k0+1..k0+H)].
+        ``u_past[j]`` = input applied at step j < k0 (all boosters); ``u_future_other[jrel]``
+        = planned inputs of all boosters from k0 on (only columns not in the zone are used;
+        None = hold the last past input). ``prep``: :meth:`_prepare` of the same step, inputs
+        and values (reused across calls that only change ``u_future_other``)."""
+        H, R = self.H, self.R
+        if prep is None:
+            prep = self._prepare(k0, u_past, values)
+        uval = prep["uval"]
+        fut = prep["fut"]
+        if fut is not None:
+            uval = uval.copy()
             if u_future_other is not None:
-                uval[fut] = u_future_other[np.minimum(jr, len(u_future_other) - 1), bk[fut]]
+                uval[fut] = u_future_other[np.minimum(prep["jr"], len(u_future_other) - 1), prep["bf"]]
             elif len(u_past):
-                uval[fut] = u_past[-1, bk[fut]]
-        known_vals = np.bincount(kr, weights=v[known] * uval, minlength=H * R)
-        return gvals, known_vals
+                uval[fut] = u_past[-1, prep["bf"]]
+        known_vals = np.bincount(prep["kr"], weights=prep["vk"] * uval, minlength=H * R)
+        return prep["g"], known_vals
 
     def one_step(self, k: int, u_past: np.ndarray) -> np.ndarray:
         """Sum of terms at step k from the applied inputs (k-d < len(u_past)), per local row."""
@@ -465,44 +480,69 @@ class ZoneQP:
     def _cost(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
         """(Px, q) of the condensed cost for prediction Y = GT v + f."""
-        st, Bz = self.s, self.Bz
-        Px = self._px_base + np.bincount(
+        return self._Px_of(g), self._q_of(g, f, u_prev)
+
+    def _Px_of(self, g: np.ndarray) -> np.ndarray:
+        return self._px_base + np.bincount(
             self._pair_pos, weights=self._pair_w * g[self._pair_e1] * g[self._pair_e2],
             minlength=self._px_base.size)
-        q = np.zeros(self.n)
-        ob = self.out
-        e = 2.0 * self._wrow * (f - np.tile(self.ref, self.H))
-        q[:self.nv] = np.bincount(ob.pattern_cols, weights=g * e[ob.pattern_rows], minlength=self.nv)
-        q[self.iv:self.iv + Bz] -= 2.0 * st.du_weight * u_prev
-        if st.u_weight:
-            q[:self.nv] -= 2.0 * st.u_weight * np.tile(self._u_nom, self.nb)
-        q[self.is_:self.ia] = st.slack_penalty
-        q[self.ia:] = st.active_penalty
-        return Px, q
 
-    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
-        horizon steps the model covers."""
-        H, Na, nb = self.H, self.Na, self.nb
+    def _consts(self) -> dict:
+        """Step-independent vectors of the cost and bounds (tiles over the horizon, the fixed
+        rows of l and u), built on first use."""
+        c = getattr(self, "_cst", None)
+        if c is not None:
+            return c
+        st, H, Na, nb = self.s, self.H, self.Na, self.nb
+        nt = self.tband.size
         l = np.empty(self.mrows)
         u = np.empty(self.mrows)
-        rb = self.rband
-        vb, fb = valid[rb], f[rb]
-        l[self.r_lo:self.r_hi] = np.where(vb, np.tile(self.lo_t, self.tband.size) - fb, -INF)
         u[self.r_lo:self.r_hi] = INF
         l[self.r_hi:self.r_v] = -INF
-        u[self.r_hi:self.r_v] = np.where(vb, np.tile(self.hi_t, self.tband.size) - fb, INF)
         l[self.r_v:self.r_s] = np.tile(self._u_min, nb)
         u[self.r_v:self.r_s] = np.tile(self._u_max, nb)
         l[self.r_s:self.r_act] = 0.0
         u[self.r_s:self.r_act] = INF
         if Na:
-            arow = np.repeat(tvalid[self.tact], Na)
-            l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin, -INF)
             u[self.r_act:self.r_sa] = INF
             l[self.r_sa:] = 0.0
             u[self.r_sa:] = INF
+        q = np.zeros(self.n)
+        q[self.is_:self.ia] = st.slack_penalty
+        q[self.ia:] = st.active_penalty
+        c = self._cst = {"l": l, "u": u, "lo_t": np.tile(self.lo_t, nt), "hi_t": np.tile(self.hi_t, nt),
+                         "ref": np.tile(self.ref, H), "q": q,
+                         "unom": (2.0 * st.u_weight * np.tile(self._u_nom, self.nb)
+                                  if st.u_weight else None)}
+        return c
+
+    def _q_of(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+        st, Bz = self.s, self.Bz
+        c = self._consts()
+        q = c["q"].copy()
+        ob = self.out
+        e = 2.0 * self._wrow * (f - c["ref"])
+        q[:self.nv] = np.bincount(ob.pattern_cols, weights=g * e[ob.pattern_rows], minlength=self.nv)
+        q[self.iv:self.iv + Bz] -= 2.0 * st.du_weight * u_prev
+        if st.u_weight:
+            q[:self.nv] -= c["unom"]
+        return q
+
+    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
+        horizon steps the model covers."""
+        Na = self.Na
+        c = self._consts()
+        l = c["l"].copy()
+        u = c["u"].copy()
+        rb = self.rband
+        vb, fb = valid[rb], f[rb]
+        l[self.r_lo:self.r_hi] = np.where(vb, c["lo_t"] - fb, -INF)
+        u[self.r_hi:self.r_v] = np.where(vb, c["hi_t"] - fb, INF)
+        if Na:
+            arow = np.repeat(tvalid[self.tact], Na)
+            l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin, -INF)
         return l, u
 
     def prediction_terms(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
@@ -534,32 +574,56 @@ class ZoneQP:
         the output rows that keep their band. Issue 6 blends two of these (blend Px with q so
         the blended cost is the blend of the costs)."""
         u_prev = u_past[-1, self.bz] if len(u_past) else self._u_min
-        g, known = self.out.assemble(k0, u_past, u_others)
-        f = self._free(k0) + known
+        c = self._step_cache(k0, u_past)
+        g, known = self.out.assemble(k0, u_past, u_others, prep=c["out"])
+        f = c["free"] + known
         if bias is not None:
             f = f + np.tile(bias, self.H)
+        tvalid, valid = c["tvalid"], c["valid"]
+        fi = np.zeros(0)
+        if self.Na:
+            gi, known_i = self.inf.assemble(k0, u_past, u_others, prep=c["inf"])
+            fi = c["ifree"] + known_i
+        l, u = self._bounds(f, fi, valid, tvalid)
+        q = self._q_of(g, f, u_prev)
+        return _StepData(self.qp.P_pattern, self.qp.A_pattern,
+                         {"Px": c["Px"].copy(), "q": q, "Ax": c["Ax"].copy(), "l": l, "u": u,
+                          "f": f, "g": g, "constrained": valid.copy()})
+
+    def _step_cache(self, k0: int, u_past: np.ndarray) -> dict:
+        """The parts of step k0's QP that do not depend on the planned inputs of other
+        boosters nor on the bias (G T and inflow values, Ax, Px, free responses, valid rows),
+        kept for the calls of the same step (cooperation iterations only change
+        ``u_others``); recomputed when k0 or the applied inputs differ."""
+        c = getattr(self, "_sc", None)
+        if (c is not None and c["k0"] == k0 and c["u_past"].shape == u_past.shape
+                and np.array_equal(c["u_past"], u_past)):
+            return c
+        ob = self.out
+        prep = ob._prepare(k0, u_past, None)
+        g = prep["g"]
         tvalid = self._valid(k0)
         # rows no decision can influence (transport delay at the head of the horizon) are fixed
         # by past inputs: their band rows are dropped (reported by the controller), the slack
         # would only measure the past
-        infl = np.bincount(self.out.pattern_rows, weights=np.abs(g), minlength=self.H * self.Nz) > 0
+        infl = np.bincount(ob.pattern_rows, weights=np.abs(g), minlength=self.H * self.Nz) > 0
         valid = np.repeat(tvalid, self.Nz) & infl
         Ax = self._ax_base.copy()
         Ax[self._ax_G] = g[self._gsel]
         Ax[self._ax_G2] = g[self._gsel]
-        fi = np.zeros(0)
+        c = {"k0": k0, "u_past": np.array(u_past, dtype=float, copy=True), "out": prep,
+             "free": self._free(k0), "tvalid": tvalid, "valid": valid}
         if self.Na:
-            gi, known_i = self.inf.assemble(k0, u_past, u_others)
+            pi = self.inf._prepare(k0, u_past, None)
             fidx = np.clip(np.arange(k0 + 1, k0 + self.H + 1), 0, self.model.n_steps - 1)
-            ifree = (self.model.inflow_free[fidx][:, self.act_global].reshape(-1)
-                     if self.model.inflow_free is not None else 0.0)
-            fi = ifree + known_i
-            Ax[self._ax_Gi] -= gi[self._gisel]      # positions are unique
-        l, u = self._bounds(f, fi, valid, tvalid)
-        Px, q = self._cost(g, f, u_prev)
-        return _StepData(self.qp.P_pattern, self.qp.A_pattern,
-                         {"Px": Px, "q": q, "Ax": Ax, "l": l, "u": u, "f": f, "g": g,
-                          "constrained": valid})
+            c["ifree"] = (self.model.inflow_free[fidx][:, self.act_global].reshape(-1)
+                          if self.model.inflow_free is not None else 0.0)
+            c["inf"] = pi
+            Ax[self._ax_Gi] -= pi["g"][self._gisel]      # positions are unique
+        c["Ax"] = Ax
+        c["Px"] = self._Px_of(g)
+        self._sc = c
+        return c
 
     def solve(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
               u_others: np.ndarray | None = None, data: dict | None = None) -> ZoneSolution:
@@ -580,7 +644,15 @@ class ZoneQP:
                 f = f + np.tile(bias, self.H)
         Px = d["Px"] if "Px" in d else self._cost(g, f, u_past[-1, self.bz] if len(u_past)
                                                    else self._u_min)[0]
-        self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=d["Ax"], Px=Px)
+        Ax = d["Ax"]
+        pushed = getattr(self, "_pushed", None)
+        if (pushed is not None and np.array_equal(pushed[0], Px) and np.array_equal(pushed[1], Ax)):
+            # same matrices as the last update (iterations of one step only move q, l, u):
+            # no matrix update, so OSQP keeps its KKT factorisation
+            self.qp.update(q=d["q"], l=d["l"], u=d["u"])
+        else:
+            self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=Ax, Px=Px)
+            self._pushed = (np.array(Px, dtype=float, copy=True), np.array(Ax, dtype=float, copy=True))
         if self._last_sol is not None:
             x0, y0 = self.qp._x, self.qp._y
             self.qp.warm_start(x0[self._shift_x], y0[self._shift_y])
