@@ -265,20 +265,7 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
     keep_e = emis[3] > 0
     emis = tuple(x[keep_e] for x in emis)
     # interpolated edges from what the source node held (plain nodes, tanks, FLOWPACED/MASS inflow)
-    it = (r == 0) | (r == 2) | (r == 3)
-    f = s_t[it] / tau
-    j0 = np.floor(f + 1e-9).astype(np.int64)
-    j_it = j_e[it]
-    j0 = np.minimum(j0, j_it)
-    th = np.clip(f - j0, 0.0, 1.0)
-    th = np.where(j0 == j_it, 0.0, th)
-    lev = np.concatenate([j0, j0 + 1])
-    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
-    jt = np.concatenate([j_it, j_it])
-    nd = np.concatenate([s_node[it], s_node[it]])
-    tg = np.concatenate([e[it], e[it]])
-    keep = wt > 0
-    lev, wt, jt, nd, tg = lev[keep], wt[keep], jt[keep], nd[keep], tg[keep]
+    lev, wt, jt, nd, tg = interpolated_edges(r, s_t, tau, j_e, w, s_node, e)
     # tank self terms (what stays in the tank from the previous level)
     t_idx = np.nonzero(is_tank & (role != 4) & (role != 1))[0]
     if t_idx.size:
@@ -390,7 +377,7 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
     eo, eb = _by_level(emis[0], n_lev)
     p_lev, p_node, p_w, p_tgt = past.lev[po], past.node[po], past.w[po], past.tgt[po]
     e_tgt, e_col, e_w = emis[1][eo], emis[2][eo].astype(np.int64), emis[3][eo]
-    s_j, s_src, s_tgt, s_w = same.j[so], same.node[so], same.tgt[so], same.w[so]
+    s_src, s_tgt, s_w = same.node[so], same.tgt[so], same.w[so]
     hist = _History(n_lev, n_nodes)
     for j in range(1, n_lev + 1):
         a, b = pb[j], pb[j + 1]
@@ -433,6 +420,27 @@ def _choose_tau(dt: float, tau_s: float | None) -> tuple[float, int]:
         tau_s = dt / 5.0
     ratio = max(1, int(round(dt / tau_s)))
     return dt / ratio, ratio
+
+
+def interpolated_edges(r: np.ndarray, s_t: np.ndarray, tau: float, j_end: np.ndarray,
+                       w: np.ndarray, s_node: np.ndarray, e: np.ndarray):
+    """Edges for water that entered a link from a plain node, a tank or a FLOWPACED/MASS node
+    (roles 0, 2, 3): the entry time s_t (s) falls between two tracking levels, so the weight
+    w is split linearly between them (none on a level at or after the exit level j_end).
+    Returns (level, weight, exit level, source node, target) arrays, zero weights dropped."""
+    it = (r == 0) | (r == 2) | (r == 3)
+    f = s_t[it] / tau
+    jt = j_end[it]
+    lo = np.minimum(np.floor(f + 1e-9).astype(np.int64), jt)
+    th = np.clip(f - lo, 0.0, 1.0)
+    th = np.where(lo == jt, 0.0, th)
+    lev = np.concatenate([lo, lo + 1])
+    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
+    jt2 = np.concatenate([jt, jt])
+    nd = np.concatenate([s_node[it], s_node[it]])
+    tg = np.concatenate([e[it], e[it]])
+    keep = wt > 0
+    return lev[keep], wt[keep], jt2[keep], nd[keep], tg[keep]
 
 
 @dataclass(frozen=True)

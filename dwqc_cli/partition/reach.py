@@ -36,7 +36,7 @@ import numpy as np
 from dwqc_cli.config.models import Booster, Quality
 from dwqc_cli.errors import NetworkError
 from dwqc_cli.hydraulics import OperationalState
-from dwqc_cli.partition.kernel import tracking_setup
+from dwqc_cli.partition.kernel import interpolated_edges, tracking_setup
 from dwqc_cli.partition.transport import LITRES_PER_VOLUME, Transport, flow_factor
 from dwqc_cli.plant import Network
 
@@ -249,7 +249,6 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
         first = np.ones(key.size, dtype=bool)
         first[1:] = key[1:] != key[:-1]
         st = np.flatnonzero(first)
-        grp = np.cumsum(first) - 1
         e_gain = np.add.reduceat(ew, st)
         kl = np.maximum.reduceat(_key(ek, ew, thr, True, su.n_steps), st)
         ke = np.maximum.reduceat(_key(ek, ew, thr, False, su.n_steps), st)
@@ -271,19 +270,7 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
         k_bounds = e_bounds
 
     # ---- pass-through edges: interpolation between the levels around the entry time
-    it = (r == 0) | (r == 2) | (r == 3)
-    f = s_t[it] / tau
-    jt = j_abs[it]
-    lo = np.minimum(np.floor(f + 1e-9).astype(np.int64), jt)
-    th = np.clip(f - lo, 0.0, 1.0)
-    th = np.where(lo == jt, 0.0, th)
-    lev = np.concatenate([lo, lo + 1])
-    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
-    jt2 = np.concatenate([jt, jt])
-    nd = np.concatenate([s_node[it], s_node[it]])
-    tg = np.concatenate([e[it], e[it]])
-    keep = wt > 0
-    lev, wt, jt2, nd, tg = lev[keep], wt[keep], jt2[keep], nd[keep], tg[keep]
+    lev, wt, jt2, nd, tg = interpolated_edges(r, s_t, tau, j_abs, w, s_node, e)
     # tank self terms (what stays in the tank from the previous level)
     if su.tank_self.size:
         t_idx = su.tank_self
