@@ -197,7 +197,7 @@ class RFMPCController(Strict):
     agents: Literal["region", "zone"] = Field(
         "region", description="decentralized/distributed agents: one per region (boosters sharing "
         "controlled nodes) or one per booster zone")
-    solver_tolerance: float = Field(1e-4, gt=0, description="OSQP eps_abs (mg/L); eps_rel = 10x")
+    solver_tolerance: float = Field(3e-4, gt=0, description="OSQP eps_abs (mg/L); eps_rel = 10x")
     feasibility_every: Seconds = Field(
         10800.0, ge=0, description="spacing of the offline feasible-set boxes; 0 = none")
     feasibility_horizon: Seconds = Field(21600.0, gt=0, description="horizon of the box LPs")

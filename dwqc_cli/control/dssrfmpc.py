@@ -532,7 +532,7 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
     models = resolve_models(scenario, network, context)
     infos = context.get("states")
     if infos is None:
-        from dwqc_cli.partition import partition
+        from dwqc_cli.partition.cache import cached_partition as partition
         infos = states_from_partition(partition(context.get("loaded") or scenario, network))
     infos = [s for s in infos if s.name in models]
     if not infos:

@@ -74,7 +74,7 @@ def build_pi(scenario: Scenario, network, **context: Any) -> PIControl:
     controls = context.get("controls")
     if controls is None:
         try:
-            from dwqc_cli.partition import partition
+            from dwqc_cli.partition.cache import cached_partition as partition
             controls = partition(context.get("loaded") or scenario, network).states[0].controls
         except Exception:  # noqa: BLE001 - partition unavailable: every node for every booster
             controls = {b: list(mon) for b in scenario.booster_ids}

@@ -23,6 +23,7 @@ step, the nodes and the size of the slack are recorded. SETPOINT boosters found 
 
 from __future__ import annotations
 
+from concurrent.futures import wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import initial_values, register
+from dwqc_cli.control.distributed import agent_pool
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings, ZoneSolution, _TermBlock
 from dwqc_cli.errors import NotBuiltError, ScenarioError
 from dwqc_cli.identify.model import StateModel
@@ -66,7 +68,7 @@ def controls_from_partition(scenario: Scenario, network, context: dict,
     if context.get("controls"):
         return {b: list(v) for b, v in context["controls"].items()}
     try:
-        from dwqc_cli.partition import partition
+        from dwqc_cli.partition.cache import cached_partition as partition
         res = partition(context.get("loaded") or scenario, network)
         return {b: list(v) for b, v in res.states[0].controls.items()}
     except (ImportError, ScenarioError, KeyError, IndexError):
@@ -227,9 +229,25 @@ class RFMPC:
         u_model = last.copy() if k0 > 0 else self.u_init_model.copy()
         infeasible_here: list[str] = []
         status_counts = self.stats["solver_status"]
-        for a in self.agents:
-            # at k0 = 0 the initial values stand in for the (empty) input history
-            sol = a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
+        # at k0 = 0 the initial values stand in for the (empty) input history; the agents are
+        # independent (each sees the same hold-last plan), so they solve concurrently on the
+        # shared pool (OSQP releases the GIL; same answers as one after the other)
+        pool = agent_pool() if len(self.agents) > 1 else None
+        plan.flags.writeable = False
+        u_past_eff.flags.writeable = False
+        try:
+            solve = [lambda a=a: a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
+                     for a in self.agents]
+            if pool is not None:
+                futs = [pool.submit(f) for f in solve]
+                wait(futs)
+                sols = [f.result() for f in futs]
+            else:
+                sols = [f() for f in solve]
+        finally:
+            plan.flags.writeable = True
+            u_past_eff.flags.writeable = True
+        for a, sol in zip(self.agents, sols):
             a.last = sol
             u_model[a.booster_cols] = sol.u_now
             self.stats["solve_ms"].append(sol.qp.solve_ms)

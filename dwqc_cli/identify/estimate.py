@@ -27,7 +27,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.optimize import linprog
 
 _BUCKETS = (1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128)
 
@@ -163,6 +162,7 @@ def _radii(A: np.ndarray, W: np.ndarray, need: np.ndarray, real: np.ndarray) -> 
     A_ub = sp.csr_matrix((vals[keep], (rows[keep], cols[keep])), shape=(gi.size, G * P))
     b_ub = -need[gi, ei]
     bounds = np.column_stack([np.zeros(G * P), np.where(real, np.inf, 0.0).ravel()])
+    from scipy.optimize import linprog  # HiGHS; imported here (slow import, LP route only)
     r = linprog(c.ravel(), A_ub=A_ub, b_ub=b_ub, bounds=bounds, method="highs")
     if r.status != 0 or r.x is None:
         # infeasible cannot happen (the free column is all ones); fall back to the free term
