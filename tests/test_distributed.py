@@ -77,3 +77,58 @@ def test_blend_endpoints_are_the_two_controllers_and_omega_moves_between():
     # idle old controller: only the move penalty on that side
     bi = BlendQP(None, new, 1.0).solve(k0, u_past, None, None, plan).U
     assert np.abs(bi - u_new).max() < 1e-2   # per-row vs blocked band slack differ slightly
+
+
+def test_global_cost_is_minimised_by_the_centralised_plan():
+    # global_cost is the centralised QP's own objective: no plan in the box beats the
+    # (accurately solved) centralised one, also with an infeasible tightened band (slack)
+    m = synthetic_model(3, 2, n_steps=300, seed=4)
+    k0, u_past = 70, np.full((70, 2), 0.3)
+    s = {**SET, "slack_penalty": 3.0, "band_lo": 0.29, "band_hi": 0.31, "safety_zone": 0.0,
+         "u_weight": 0.5}
+    central = ZoneQP(m, Zone("c", tuple(m.boosters), tuple(m.nodes)), ZoneSettings(**s))
+    sol = central.solve(k0, u_past)
+    assert sol.slack.max() > 1e-3                       # the band needs slack here
+    plan = np.tile(u_past[-1], (36, 1))
+    pc = plan.copy()
+    pc[:, central.bz] = sol.U
+    best = global_cost(central, k0, u_past, None, pc)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        p = np.clip(pc + rng.normal(0, 0.02, pc.shape), 0, 1)
+        p = np.repeat(p[::6], 6, axis=0)[:36]            # keep the 6-step move blocking
+        assert global_cost(central, k0, u_past, None, p) >= best - 1e-6
+
+
+def test_flow_levels_order_upstream_first_and_cut_cycles():
+    from dwqc_cli.control.distributed import flow_levels
+    ups = {"b": {"a"}, "c": {"b", "a"}, "d": set()}
+    assert flow_levels(["a", "b", "c", "d"], ups) == {"a": 0, "b": 1, "c": 2, "d": 0}
+    # an upstream agent that is not iterating does not delay anyone
+    assert flow_levels(["b", "c"], ups) == {"b": 0, "c": 1}
+    lv = flow_levels(["x", "y"], {"x": {"y"}, "y": {"x"}})     # reversing flows: a cycle
+    assert set(lv.values()) <= {0, 1}
+
+
+def test_downstream_level_sees_the_upstream_plan_of_the_same_sweep():
+    # b's best answer depends on a's plan (a feeds b); a ignores b. Upstream-first sweeps
+    # settle in 2 iterations (one to solve, one to confirm), Jacobi needs one more
+    cols_a, cols_b = np.array([0]), np.array([1])
+
+    class S:
+        def __init__(self, U):
+            self.U = U
+
+    def solve_a(plan, it):
+        return S(np.full((4, 1), 0.5))
+
+    def solve_b(plan, it):
+        return S(0.5 * plan[:, cols_a])
+
+    plan0 = np.full((4, 2), 0.2)
+    gs = cooperate([CoopAgent("a", cols_a, solve_a, False, 0), CoopAgent("b", cols_b, solve_b, False, 1)],
+                   plan0, 1e-9, 10, 0.5)
+    jac = cooperate([CoopAgent("a", cols_a, solve_a, False, 0), CoopAgent("b", cols_b, solve_b, False, 0)],
+                    plan0, 1e-9, 10, 0.5)
+    assert gs.converged and gs.iterations == 2 and np.allclose(gs.plan[:, 1], 0.25)
+    assert jac.converged and jac.iterations == 3 and np.allclose(jac.plan, gs.plan)

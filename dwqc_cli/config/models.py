@@ -155,6 +155,9 @@ class Cooperation(Strict):
     tolerance: float = Field(1e-4, gt=0)
     max_iterations: int = Field(20, ge=1)
     relaxation: float = Field(0.5, gt=0, le=1, description="convex-combination weight of new iterate")
+    prices: bool = Field(
+        False, description="upstream agents add the downstream SETPOINT boosters' active-row prices "
+        "(multipliers) to their cost: closer to the centralised optimum, more iterations")
     compare_centralized: bool = Field(
         False, description="diagnostic: also solve the centralised QP each step and record the "
         "cost of the distributed plan against it (cooperation.parquet)")

@@ -1,14 +1,15 @@
 """Cooperative distributed RFMPC pieces (thesis 4.3.2, eq. 4.27) and the soft-switching QP
 (chapter 5, eqs. 5.11-5.15), on top of the zone QPs of :mod:`dwqc_cli.control.zoneqp`.
 
-* :func:`cooperate` — Jacobi iterations of cooperative agents. Each agent's QP covers every
+* :func:`cooperate` — cooperative iterations of the agents. Each agent's QP covers every
   monitored node its boosters influence (its part of the global objective: the other nodes do
-  not depend on its inputs), with the other agents' last agreed trajectories fixed; the new
-  iterate of agent i is the convex combination ``(1 - a_i) U_i^c + a_i U_i*`` (``a_i`` the
-  relaxation when i is coupled to another iterating agent — they share a node — else 1: a
-  decoupled agent needs no averaging), until ``max |U_i* - U_i^c| <= tolerance`` for every agent
-  or the iteration cap. Every iterate stays within the input bounds (convex combination of
-  points of a box).
+  not depend on its inputs), with the other agents' latest trajectories fixed. Agents are
+  swept by flow level (:func:`flow_levels`: upstream agents, whose chlorine reaches a
+  downstream SETPOINT booster's inflow, first — Gauss-Seidel across levels, Jacobi within a
+  level); the new iterate of agent i is the convex combination ``(1 - a_i) U_i^c + a_i U_i*``
+  (``a_i`` the relaxation when i shares a node with another agent of its level, else 1),
+  until ``max |U_i* - U_i^c| <= tolerance`` for every agent or the iteration cap. Every
+  iterate stays within the input bounds (convex combination of points of a box).
 * :class:`BlendQP` — the QP of a zone while it is softly switched from an old controller to a
   new one: objective ``(1 - w) J_old + w J_new`` with each J evaluated on its own model's
   prediction (eq. 5.14, scenario 1); band constraints of nodes both controllers keep act on the
@@ -19,9 +20,9 @@
   use (only the Ts blend steps of a switch need it). The SETPOINT active-booster rows
   (u >= predicted inflow + margin, soft) are blended the same way when both controllers have
   them.
-* :func:`global_cost` — the centralised objective (tracking + moves + band violation penalty)
-  of any plan of all boosters, on the centralised zone QP's prediction; used to compare the
-  distributed answer with the centralised one at the same step.
+* :func:`global_cost` — the centralised zone QP's own objective (tracking + moves + input
+  reference + exact and quadratic slack penalties) at any plan of all boosters; used to
+  compare the distributed answer with the centralised one at the same step.
 """
 
 from __future__ import annotations
@@ -62,27 +63,40 @@ def predict(qp: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray | None,
 
 
 def global_cost(central: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray | None,
-                plan: np.ndarray, slack_penalty: float) -> float:
-    """Centralised objective of a plan (H, B): sum w (Y - r)^2 + lam sum du^2 + rho * sum over
-    nodes and slack blocks of the largest tightened-band violation (as the zone QPs price it)."""
+                plan: np.ndarray, slack_penalty: float | None = None) -> float:
+    """The centralised zone QP's own objective at a plan (H, B) of all boosters, constants
+    included, with the slacks at their smallest feasible values: sum w (Y - r)^2 over the
+    horizon + lam sum over blocks (v_blk - v_blk-1)^2 + u_weight sum (v - u_nominal)^2 +
+    rho s + rho2 s^2 per node and slack block (s = the largest tightened-band violation on the
+    QP's band steps and constrained rows) + rho_a sa + rho2 sa^2 for the SETPOINT active rows.
+    The centralised optimum minimises exactly this, so cost(plan) / cost(centralised plan)
+    >= 1 up to solver tolerance. ``slack_penalty`` overrides rho (default: the QP's)."""
+    st = central.s
+    rho = float(st.slack_penalty if slack_penalty is None else slack_penalty)
+    rho2 = float(st.slack_quadratic)
     Y, valid = predict(central, k0, u_past, bias, plan)
-    U = plan[:, central.bz]
-    u_prev = u_past[-1, central.bz]
+    v = blocks_of(plan[:, central.bz], central).reshape(central.nb, central.Bz)
+    u_prev = u_past[-1, central.bz] if len(u_past) else central._u_min
     e = Y - central.ref[None, :]
-    du = np.diff(np.vstack([u_prev[None, :], U]), axis=0)
-    cost = float((central.w[None, :] * e ** 2).sum() + central.s.du_weight * (du ** 2).sum())
-    viol = np.maximum(np.maximum(central.lo_t[None, :] - Y, Y - central.hi_t[None, :]), 0.0)
-    viol = np.where(valid.reshape(central.H, central.Nz), viol, 0.0)
-    sb = central.sblk
+    dv = np.diff(np.vstack([u_prev[None, :], v]), axis=0)
+    cost = float((central.w[None, :] * e ** 2).sum() + float(st.du_weight) * (dv ** 2).sum())
+    if st.u_weight:
+        cost += float(st.u_weight) * float(((v - central._u_nom[None, :]) ** 2).sum())
+    tb = central.tband
+    Yb = Y[tb]
+    viol = np.maximum(np.maximum(central.lo_t[None, :] - Yb, Yb - central.hi_t[None, :]), 0.0)
+    viol = np.where(valid.reshape(central.H, central.Nz)[tb], viol, 0.0)
     per_block = np.zeros((central.ns, central.Nz))
-    np.maximum.at(per_block, sb, viol)
-    cost += slack_penalty * float(per_block.sum())
-    return cost + central.s.active_penalty * float(active_violation(central, k0, u_past, plan).sum())
+    np.maximum.at(per_block, central.sblk[tb], viol)
+    cost += rho * float(per_block.sum()) + rho2 * float((per_block ** 2).sum())
+    sa = active_violation(central, k0, u_past, plan)
+    return cost + float(st.active_penalty) * float(sa.sum()) + rho2 * float((sa ** 2).sum())
 
 
 def active_violation(qp: ZoneQP, k0: int, u_past: np.ndarray, plan: np.ndarray) -> np.ndarray:
     """Per slack block and active (SETPOINT) booster of ``qp``, the largest violation of
-    ``u_b >= predicted inflow_b + margin`` by a plan (H, B), as the zone QP prices it."""
+    ``u_b >= predicted inflow_b + margin`` by a plan (H, B) on the QP's active-row steps, as
+    the zone QP prices it."""
     if not getattr(qp, "Na", 0):
         return np.zeros((qp.ns, 0))
     H, Bz = qp.H, qp.Bz
@@ -97,8 +111,9 @@ def active_violation(qp: ZoneQP, k0: int, u_past: np.ndarray, plan: np.ndarray) 
     viol = np.maximum(inflow + qp.s.active_margin - ua, 0.0)
     tv = np.arange(k0 + 1, k0 + H + 1) <= qp.model.n_steps - 1
     viol[~tv] = 0.0
+    ta = qp.tact
     per_block = np.zeros((qp.ns, qp.Na))
-    np.maximum.at(per_block, qp.sblk, viol)
+    np.maximum.at(per_block, qp.sblk[ta], viol[ta])
     return per_block
 
 
@@ -113,6 +128,7 @@ class CoopAgent:
     cols: np.ndarray
     solve: object
     coupled: bool = True
+    level: int = 0          # Gauss-Seidel sweep order (upstream first), Jacobi within a level
 
 
 @dataclass
@@ -140,39 +156,67 @@ def agent_pool(workers: int | None = None) -> ThreadPoolExecutor | None:
     return _POOL[workers]
 
 
+def flow_levels(names: list[str], upstream: dict) -> dict[str, int]:
+    """Sweep level of each agent: 0 for agents no other listed agent feeds, else one more
+    than the highest level among the listed agents upstream of it (``upstream[a]``: agents
+    whose boosters' chlorine reaches a's SETPOINT boosters' inflow). A cycle (possible when
+    flows reverse over the horizon) is cut where the level would exceed the agent count."""
+    lv = {a: 0 for a in names}
+    present = set(names)
+    for _ in range(len(names)):
+        changed = False
+        for a in names:
+            ups = [u for u in upstream.get(a, ()) if u in present and u != a]
+            want = min(len(names) - 1, 1 + max((lv[u] for u in ups), default=-1))
+            if want > lv[a]:
+                lv[a] = want
+                changed = True
+        if not changed:
+            break
+    return lv
+
+
 def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_iterations: int,
               relaxation: float, pool: ThreadPoolExecutor | None = None) -> CoopResult:
-    """Jacobi cooperative iterations from ``plan0`` (H, B); see the module docstring. With a
-    ``pool`` the agents of an iteration solve concurrently (same answers: each solve only
-    reads the previous iterate; the first failing agent's error is raised, after all
-    finished)."""
+    """Cooperative iterations from ``plan0`` (H, B); see the module docstring. Each iteration
+    sweeps the agents' ``level``s in increasing order (upstream first): agents of one level
+    solve against the same iterate (Jacobi; concurrently with a ``pool``, same answers: each
+    solve only reads the iterate), and the next level sees their new trajectories
+    (Gauss-Seidel). With chlorine flowing downstream, an upstream agent's QP does not depend
+    on its downstream neighbours' plans, so one sweep already gives the downstream agents the
+    upstream plan they will be held to (e.g. a SETPOINT booster's inflow). The convex
+    combination (``relaxation``) applies to agents coupled to another agent of the same level
+    (sharing a node); the first failing agent's error is raised, after all finished."""
     plan = plan0.copy()
     deltas: list[float] = []
     sols: dict = {}
     if not agents:
         return CoopResult(plan, 0, True, deltas, sols)
+    order = sorted({a.level for a in agents})
+    by_level = [[a for a in agents if a.level == lv] for lv in order]
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):
-        new = plan.copy()
         delta = 0.0
-        got = None
-        if pool is not None and len(agents) > 1:
-            plan.flags.writeable = False
-            try:
-                futs = [pool.submit(a.solve, plan, it) for a in agents]
-                wait(futs)
-            finally:
-                plan.flags.writeable = True
-            got = [f.result() for f in futs]
-        for ia, a in enumerate(agents):
-            sol = got[ia] if got is not None else a.solve(plan, it)
-            sols[a.name] = sol
-            d = float(np.max(np.abs(sol.U - plan[:, a.cols]), initial=0.0))
-            delta = max(delta, d)
-            alpha = relaxation if a.coupled else 1.0
-            new[:, a.cols] = (1.0 - alpha) * plan[:, a.cols] + alpha * sol.U
-        plan = new
+        for group in by_level:
+            new = plan.copy()
+            got = None
+            if pool is not None and len(group) > 1:
+                plan.flags.writeable = False
+                try:
+                    futs = [pool.submit(a.solve, plan, it) for a in group]
+                    wait(futs)
+                finally:
+                    plan.flags.writeable = True
+                got = [f.result() for f in futs]
+            for ia, a in enumerate(group):
+                sol = got[ia] if got is not None else a.solve(plan, it)
+                sols[a.name] = sol
+                d = float(np.max(np.abs(sol.U - plan[:, a.cols]), initial=0.0))
+                delta = max(delta, d)
+                alpha = relaxation if a.coupled else 1.0
+                new[:, a.cols] = (1.0 - alpha) * plan[:, a.cols] + alpha * sol.U
+            plan = new
         deltas.append(delta)
         if delta <= tolerance:
             converged = True

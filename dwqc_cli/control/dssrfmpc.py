@@ -22,10 +22,15 @@ Each control step:
    while switching softly; idle agents (no node to control) hold their boosters;
 4. adaptive cooperation: an agent whose controller changed since the last step starts the
    exchange with its predicted trajectory under its new controller (one solve given the
-   others' agreed trajectories) instead of its last agreed one; then Jacobi iterations
-   (:func:`~dwqc_cli.control.distributed.cooperate`) until the tolerance or the iteration cap;
+   others' agreed trajectories) instead of its last agreed one; then cooperative sweeps
+   (:func:`~dwqc_cli.control.distributed.cooperate`), upstream agents first (those whose
+   chlorine reaches a downstream SETPOINT booster's inflow), until the tolerance or the
+   iteration cap. With ``cooperation.prices`` the upstream agents also pay the downstream
+   active rows' current multipliers (damped by ``PRICE_STEP``) per mg/L of inflow they cause,
+   so that a fixed point satisfies the centralised QP's optimality conditions;
 5. optional diagnostic (``cooperation.compare_centralized``): the centralised QP of the same
-   step and the ratio of the two plans' centralised costs.
+   step, solved to 1e-6, and the ratio of the two plans' centralised objectives
+   (:func:`~dwqc_cli.control.distributed.global_cost`).
 
 Outputs: ``states.parquet`` (time_s, zone, state, controller, omega, iterations, phase,
 previous, faults), ``cooperation.parquet`` (per step), and in ``kpis.json`` the
@@ -35,6 +40,7 @@ zones that no booster can serve, with their time and measured out-of-band time).
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -44,13 +50,14 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
-from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, global_cost,
-                                          ramp_box)
+from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, flow_levels,
+                                          global_cost, ramp_box)
 from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
 from dwqc_cli.errors import ScenarioError, SolverError
 
+PRICE_STEP = 0.3    # damped price update (dual ascent step): the price jumps at the kink
 _RANK = {"normal": 0, "disturbed": 1, "emergency": 2}
 
 
@@ -101,7 +108,10 @@ class StateSet:
     unserved: dict            # agent -> nodes of its normal zone nobody controls now
     term_block: Any = None
     central: ZoneQP | None = None
-    coop_qps: dict = field(default_factory=dict)   # agent -> (ZoneQP with pinned boosters, own, pinned)
+    prices: dict = field(default_factory=dict)     # agent -> (_TermBlock of the downstream
+    #                                                SETPOINT boosters' inflow on its moves, their model indices)
+    upstream: dict = field(default_factory=dict)   # agent -> agents whose chlorine reaches its
+    #                                                SETPOINT boosters' inflow (sweep order)
 
 
 def _agent_name(boosters: tuple[str, ...]) -> str:
@@ -127,6 +137,7 @@ class DSSRFMPC:
     zone_factory: Any = None
     drives_boosters: bool = True
     ramp: bool = True                 # soft switching as a monotone ramp (distributed.ramp_box)
+    price_active: bool = False        # upstream agents price downstream active rows (cooperation.prices)
     warnings: list = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -143,6 +154,8 @@ class DSSRFMPC:
         self.fixed_cols = np.nonzero(~in_agent)[0]
         self.plan: np.ndarray | None = None
         self._labels: dict[str, str] = {}
+        self._prices: dict[int, np.ndarray] = {}      # model booster -> active-row price (H,)
+        self._zero_price = np.zeros(self.H)
         self._emerg_hold: dict[str, np.ndarray] = {}
         self._monitor_idx = {n: i for i, n in enumerate(self.monitored)}
         c = self.settings.cooperation
@@ -205,41 +218,42 @@ class DSSRFMPC:
             val = lo.copy()
         return np.tile(val, (self.H, 1))
 
-    def _qp_solver(self, qp: ZoneQP, key: frozenset, k0: int, u_past: np.ndarray, used: set):
+    def _qp_solver(self, qp: ZoneQP, key: frozenset, k0: int, u_past: np.ndarray, used: set,
+                   priced: tuple | None = None):
+        """An agent's solve(plan, it) on its zone QP. ``priced`` (term block, downstream booster
+        indices): the inflow of downstream SETPOINT boosters depends on this agent's moves;
+        their active rows' current prices (the downstream QPs' multipliers: the rise of their
+        optimal cost per mg/L of inflow) enter this agent's cost as a linear term, so that at
+        a fixed point the agents' optimality conditions are the centralised QP's."""
         def solve(plan: np.ndarray, it: int) -> ZoneSolution:
             if id(qp) in used and hasattr(qp, "_last_sol"):
                 qp._last_sol = None      # same step: no second shift of the warm start
             used.add(id(qp))
-            sol = qp.solve(k0, u_past, bias=self.bias[key][qp.nz], u_others=plan)
+            b = self.bias[key][qp.nz]
+            data = None
+            if priced is not None:
+                tb, down = priced
+                price = np.stack([self._prices.get(int(j), self._zero_price) for j in down], axis=1)
+                if np.any(price):
+                    g, _ = tb.assemble(k0, u_past, plan)
+                    data = qp.step_data(k0, u_past, b, plan)
+                    q = data["q"].copy()
+                    q[:qp.nv] += np.bincount(tb.pattern_cols, weights=g * price.reshape(-1)[tb.pattern_rows],
+                                             minlength=qp.nv)
+                    data["q"] = q
+            sol = qp.solve(k0, u_past, bias=b, u_others=plan, data=data)
+            if qp.Na:
+                # prices of this agent's active rows for its upstream neighbours: -y of the
+                # rows (OSQP: y < 0 on an active lower bound), per horizon step
+                y = sol.qp.y[qp.r_act:qp.r_sa].reshape(qp.tact.size, qp.Na)
+                for ia, j in enumerate(qp.act_global):
+                    pr = np.zeros(qp.H)
+                    pr[qp.tact] = np.maximum(-y[:, ia], 0.0)
+                    old = self._prices.get(int(j))
+                    self._prices[int(j)] = pr if old is None else (1 - PRICE_STEP) * old + PRICE_STEP * pr
             self.stats["solve_ms"].append(sol.qp.solve_ms)
             self.stats["iterations"].append(sol.qp.iterations)
             return sol
-        return solve
-
-    def _pinned_solver(self, qp: ZoneQP, own: np.ndarray, pinned: np.ndarray, key: frozenset,
-                       k0: int, u_past: np.ndarray, used: set):
-        """Like :meth:`_qp_solver` for a zone QP whose extra (downstream) boosters are pinned at
-        the agreed plan through its input-bound rows (``step_data`` + ``solve(data=)``); the
-        solution is returned for the agent's own boosters."""
-        starts = np.minimum(np.arange(qp.nb) * qp.m, qp.H - 1)
-        gcols = qp.bz[pinned]
-
-        def solve(plan: np.ndarray, it: int) -> ZoneSolution:
-            if id(qp) in used and hasattr(qp, "_last_sol"):
-                qp._last_sol = None
-            used.add(id(qp))
-            b = self.bias[key][qp.nz]
-            d = qp.step_data(k0, u_past, b, plan)
-            l, u = d["l"], d["u"]
-            rows = qp.r_v + (np.arange(qp.nb)[:, None] * qp.Bz + pinned[None, :]).reshape(-1)
-            vals = plan[starts][:, gcols].reshape(-1)
-            l[rows] = vals
-            u[rows] = vals
-            sol = qp.solve(k0, u_past, bias=b, u_others=plan, data=d)
-            self.stats["solve_ms"].append(sol.qp.solve_ms)
-            self.stats["iterations"].append(sol.qp.iterations)
-            return ZoneSolution(u_now=sol.u_now[own].copy(), U=sol.U[:, own], Y=sol.Y,
-                                slack=sol.slack, active_slack=sol.active_slack, qp=sol.qp)
         return solve
 
     # -- the step --------------------------------------------------------------------------
@@ -264,6 +278,12 @@ class DSSRFMPC:
             plan0 = np.vstack([self.plan[1:], self.plan[-1:]])
             plan0[:, self.fixed_cols] = last[self.fixed_cols]
         used: set = set()
+        # last step's active-row prices, shifted one step, start this step's first sweep;
+        # only agents that run their steady QP this step keep publishing them
+        steady_cols = {int(j) for a in self.agents if status[a].phase not in ("hold", "blend")
+                       for j in self.cols[a]}
+        self._prices = {j: np.concatenate([p[1:], p[-1:]]) for j, p in self._prices.items()
+                        if j in steady_cols}
         iterating: list[CoopAgent] = []
         labels: dict[str, str] = {}
         coupled_nodes: dict[str, set] = {}
@@ -342,15 +362,26 @@ class DSSRFMPC:
                 plan0[:, cols] = last[cols]
                 continue
             labels[a] = cur.info.name
-            cq = cur.coop_qps.get(a)
-            solver = (self._pinned_solver(*cq, cur.info.faults, k0, u_past, used) if cq is not None
-                      else self._qp_solver(qp, cur.info.faults, k0, u_past, used))
+            solver = self._qp_solver(qp, cur.info.faults, k0, u_past, used,
+                                     priced=cur.prices.get(a) if self.price_active else None)
             iterating.append(CoopAgent(a, cols, solver))
-            coupled_nodes[a] = set(qp.zone.nodes) | {"u:" + b for b in (cq[0].zone.boosters if cq
-                                                                         else qp.zone.boosters)}
+            coupled_nodes[a] = set(qp.zone.nodes)
+        # sweep order: upstream agents first (their chlorine reaches downstream SETPOINT
+        # boosters' inflow), by the current and (while switching) previous state's flows
+        ups: dict = {}
+        for a in self.agents:
+            st = status[a]
+            for key in {st.faults, getattr(st, "previous_faults", st.faults)}:
+                for b, us in self._set(key).upstream.items():
+                    ups.setdefault(b, set()).update(us)
+        levels = flow_levels([ag.name for ag in iterating], ups)
         for ag in iterating:
-            ag.coupled = any(coupled_nodes[ag.name] & coupled_nodes[o.name]
-                             for o in iterating if o.name != ag.name)
+            ag.level = levels[ag.name]
+            # averaged update only when sharing a node with an agent of the same level (Jacobi);
+            # averaging the plans of priced agents as well was measured slower and no closer
+            ag.coupled = any(
+                coupled_nodes[ag.name] & coupled_nodes[o.name]
+                for o in iterating if o.name != ag.name and o.level == ag.level)
         # adaptive cooperation: a changed controller starts from its predicted trajectory
         changed = [ag for ag in iterating if self._labels.get(ag.name) != labels.get(ag.name)]
         if changed and self.plan is not None:
@@ -555,12 +586,18 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
 
     coop_reach = float(context.get("coop_reach", COOP_REACH))
 
-    def make_qp(st: StateSet, name: str, boosters_: tuple, nodes_: tuple) -> ZoneQP:
+    def make_qp(st: StateSet, name: str, boosters_: tuple, nodes_: tuple,
+                accurate: bool = False) -> ZoneQP:
         z = Zone(name, boosters_, nodes_)
-        return ZoneQP(st.model, z, zone_settings(scenario, c, st.model, z, eps), name=f"{st.info.name}:{name}")
+        zs = zone_settings(scenario, c, st.model, z, eps)
+        if accurate:
+            # the centralised comparator is a yardstick: solved to 1e-6, far below the agents'
+            # tolerance, so that cost ratios measure cooperation, not OSQP's stopping point
+            zs = dataclasses.replace(zs, solver={**zs.solver, "eps_abs": 1e-6, "eps_rel": 1e-6,
+                                                 "max_iter": 50000})
+        return ZoneQP(st.model, z, zs, name=f"{st.info.name}:{name}")
 
     live_all = {b for g in groups for b in g}
-    coop_active = bool(context.get("coop_active", False))   # measured: see bench --cases coop
     sets: dict = {}
     for s in infos:
         st = StateSet(info=s, model=models[s.name], qps={}, agent_state={}, own_nodes={}, unserved={})
@@ -584,15 +621,20 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
             # downstream boosters' inflow): those boosters are pinned at the agreed plan
             down = tuple(b for b in inflow_reach(st.model, g, coop_reach) if b not in g
                          and b in live_all)
-            if st.qps[a] is not None and down and coop_active:
-                q2 = make_qp(st, a + ":coop", g + down, nodes)
-                st.coop_qps[a] = (q2, np.arange(len(g)), np.arange(len(g), len(g) + len(down)))
+            for b in down:
+                owner = next(_agent_name(h) for h in groups if b in h)
+                st.upstream.setdefault(owner, set()).add(a)
+            if st.qps[a] is not None and down:
+                q = st.qps[a]
+                di = np.array([st.model.boosters.index(b) for b in down], dtype=np.int64)
+                st.prices[a] = (_TermBlock(st.model.inflow_terms, di, q.bz, st.model.n_inputs, q.H,
+                                           q.blk, q.nb), di)
         sets[s.faults] = st
 
     def zone_factory(st: StateSet, name: str) -> ZoneQP | None:
         live = tuple(b for g in groups for b in g)
         nodes = tuple(n for n in mon if any(n in st.info.controls.get(b, []) for b in live))
-        return make_qp(st, name, live, nodes) if nodes else None
+        return make_qp(st, name, live, nodes, accurate=True) if nodes else None
 
     # fault management and supervision
     fd = c.fault_detection
@@ -631,7 +673,8 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
     ctrl = DSSRFMPC(scenario=scenario, settings=c, sets=sets, agents=agents,
                     agent_boosters={_agent_name(g): g for g in groups}, boosters=boosters, dt=dt,
                     H=H, u_init_model=u0_m, to_scenario=to_scen, monitored=list(mon),
-                    supervisor=sup, zone_factory=zone_factory)
+                    supervisor=sup, zone_factory=zone_factory,
+                    price_active=bool(context.get("coop_prices", c.cooperation.prices)))
     ctrl_ref["c"] = ctrl
     ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
     return ctrl
