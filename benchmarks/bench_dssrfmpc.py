@@ -74,6 +74,7 @@ def main() -> None:
     p.add_argument("--blocking", type=int, default=3)
     p.add_argument("--agents", default="region")
     p.add_argument("--cases", default="soft,hard,coop,pipe25,residual")
+    p.add_argument("--coop-hours", type=float, default=10.0, help="length of the coop comparison")
     a = p.parse_args()
     cases = a.cases.split(",")
     print(f"Hp = Hc = {a.hp} h, {a.hours} h runs, move blocking {a.blocking}, agents {a.agents}")
@@ -98,19 +99,27 @@ def main() -> None:
         print(f"\n## soft vs hard, 9:30-13:00: band violations (node-steps) soft {int(vs.sum())}, "
               f"hard {int(vh.sum())}, soft-only {int((vs & ~vh).sum())}")
     if "coop" in cases:
-        print("\n## normal operation (pipe17_break scenario before 10:00 = normal.yaml's plant)")
-        hrs = a.hours
-        a2 = argparse.Namespace(**{**vars(a), "hours": min(hrs, 10.0)})
-        for agents in ("region", "zone"):
-            a3 = argparse.Namespace(**{**vars(a2), "agents": agents})
-            ctrl, rec, k, tb, tl = run("pipe17_break", a3, cooperation={"compare_centralized": True})
-            s = ctrl.summary()
-            print(f"   distributed ({agents} agents): in band {k['in_band_fraction_overall']:.4f}, "
-                  f"median iterations {s['cooperation_iterations_median']}, max {s['cooperation_iterations_max']}, "
-                  f"cost/centralised {s.get('cost_ratio_vs_centralized')}, loop {tl:.1f} s")
+        print(f"\n## normal.yaml's plant, distributed vs centralised ({a.coop_hours:g} h from 0 h; the "
+              "centralised QP of each step solved to 1e-6; cost = its exact objective)")
+        a2 = argparse.Namespace(**{**vars(a), "hours": a.coop_hours})
+        variants = [("sweeps", {}, {}),
+                    ("sweeps + prices", {"prices": True}, {}),
+                    ("sweeps, agents to 1e-6", {"tolerance": 1e-3}, {"solver_tolerance": 1e-6}),
+                    ("sweeps + prices, agents to 1e-6", {"prices": True, "tolerance": 1e-3},
+                     {"solver_tolerance": 1e-6})]
+        for label, coop, extra in variants:
+            ctrl, rec, k, tb, tl = run("normal", a2, mode="distributed",
+                                       cooperation={"compare_centralized": True, **coop}, **extra)
+            rows = [r for r in ctrl.coop_rows if r.get("cost_centralized", 0) > 0]
+            r = np.array([x["cost"] / x["cost_centralized"] for x in rows])
+            it = np.array([x["iterations"] for x in rows])
+            print(f"   {label:34s} steps {len(r)}: cost within 1% {np.mean(r <= 1.01):.3f}, "
+                  f"within 0.1% {np.mean(r <= 1.001):.3f}, ratio median {np.median(r):.4f} "
+                  f"p95 {np.percentile(r, 95):.4f}; iterations median {np.median(it):.0f} max "
+                  f"{it.max()}; converged {np.mean([x['converged'] for x in rows]):.2f}; loop {tl:.1f} s")
         for mode in ("centralized", "decentralized"):
-            ctrl, rec, k, tb, tl = run("pipe17_break", a2, mode=mode)
-            print(f"   {mode}: in band {k['in_band_fraction_overall']:.4f}, loop {tl:.1f} s")
+            ctrl, rec, k, tb, tl = run("normal", a2, mode=mode)
+            print(f"   {mode}: in band {k['in_band_fraction_overall']}, loop {tl:.1f} s")
     if "pipe25" in cases:
         ctrl, rec, k, tb, tl = run("pipe25_break", a)
         print(f"\n## pipe25_break: in band {k['in_band_fraction_overall']:.4f}; per node "

@@ -19,8 +19,10 @@ from dwqc_cli.control.synthetic import synthetic_model
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
 
+# the controller's defaults (dwqc_cli.control.rfmpc.zone_settings with RFMPCController())
+_TOL = __import__("dwqc_cli.config.models", fromlist=["x"]).RFMPCController().solver_tolerance
 SETTINGS = dict(horizon=288, control_horizon=288, slack_penalty=3.0, band_full=36, band_every=6,
-                prune=1e-3, solver={"eps_abs": 1e-4, "eps_rel": 1e-3})
+                prune=1e-3, solver={"eps_abs": _TOL, "eps_rel": 10 * _TOL, "scaling": 0})
 
 
 def bench_step(steps: int, blocking: int, nodes: int = 4, boosters: int = 3, model=None,
@@ -72,7 +74,7 @@ def bench_cvxpy(qp: ZoneQP, u_past: np.ndarray, steps: int) -> float | None:
         nt = rb.size // qp.Nz
         cons = [yb + S @ s >= np.tile(qp.lo_t, nt), yb - S @ s <= np.tile(qp.hi_t, nt),
                 v >= np.tile(qp._u_min, qp.nb), v <= np.tile(qp._u_max, qp.nb)]
-        cp.Problem(cp.Minimize(obj), cons).solve(solver=cp.OSQP, eps_abs=1e-4, eps_rel=1e-3)
+        cp.Problem(cp.Minimize(obj), cons).solve(solver=cp.OSQP, eps_abs=_TOL, eps_rel=10 * _TOL)
         times.append((time.perf_counter() - t) * 1e3)
     return float(np.median(times))
 
