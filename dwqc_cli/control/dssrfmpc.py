@@ -609,7 +609,7 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
             own = [n for n in mon if any(n in s.controls.get(b, []) for b in g)]
             # the global objective restricted to what the agent's inputs change: every
             # controlled node its boosters reach in this state's model (and the partition's
-            # influence), so that Jacobi cooperation converges to the centralised optimum
+            # influence), so that cooperation converges to the centralised optimum
             near = ({n for b in g for n in s.influence.get(b, [])}
                     | reach_of(models[s.name], g, coop_reach)) & controlled
             nodes = tuple(n for n in mon if n in set(own) | near and n in st.model.nodes)
