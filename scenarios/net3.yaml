@@ -23,17 +23,24 @@ boosters:
   #    so 50 (tank 2 outlet) doses the tank's water. 50 controls no node by the partition's
   #    rule (it reaches 255 < 50% of the window) and RFMPC holds it at its initial value.
   # 119 is dropped (121 upstream of it reaches 151 / 159 / 199 / 207 / 265 on its own).
-  # Bounds: a booster that a monitored node sees with gain ~1 (101 is monitored itself; 125 from
-  # 127, 241 from 239, 159 / 265 from 121, 207 from 205) is kept inside the band, 0.2-0.4 mg/L:
-  # with 0-1 mg/L the RFMPC over-doses those nodes (0.90 overall in band, every step needing
-  # band slack); with 0.2-0.5, 125 / 241 go above the band (0.98 / 0.99).
-  - {node: 101, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 121, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 205, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 127, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 239, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 50, type: SETPOINT, u_min: 0.2, u_max: 0.4, initial: 0.3}
-  - {node: 153, type: SETPOINT, u_min: 0.2, u_max: 0.6, initial: 0.45}
+  # Bounds 0.1-0.5 mg/L (153: 0.1-0.7, it doses 151 through gains of 0.2-0.77). They were held
+  # inside the band (0.2-0.4) as a workaround while the identified model mispredicted: the
+  # path kernel's delays are a sample off EPANET's on Net3, the unwidened terms carried only
+  # 0.5-0.7 of the gain and the free response the rest at the experiments' mean level, so over
+  # the 24 h horizon the prediction was off by up to 0.07 mg/L at 0.3 mg/L (0.15 on a ladder)
+  # and the RFMPC over-dosed with 0-1 mg/L (0.90 overall in band). With per-node widened
+  # delays (identify Settings.widen_select; tests/test_net3_prediction.py) net3_rfmpc holds
+  # 1.000 at every node with 0.1-0.5 (the old model: 0.994, 207 0.935), 0.999 with 0.1-0.6
+  # (241 0.991) and 0.993 with 0-1 (125 0.94, 241 0.98): the identification ladder levels
+  # saturate at u_max - 0.075, so the wider the bounds the further the excitation runs above
+  # the ~0.3 mg/L operating point (0.93-1.0 mg/L with 0-1).
+  - {node: 101, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 121, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 205, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 127, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 239, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 50, type: SETPOINT, u_min: 0.1, u_max: 0.5, initial: 0.3}
+  - {node: 153, type: SETPOINT, u_min: 0.1, u_max: 0.7, initial: 0.45}
 monitored: [101, 111, 117, 125, 151, 159, 189, 199, 207, 241, 255, 265]
 evaluation: {start: 6h, end: 24h}
 quality:

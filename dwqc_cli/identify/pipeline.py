@@ -55,6 +55,9 @@ class Settings:
     ``pass_prob``: pass-through blocks in the *output* experiments (default 0: every SETPOINT
     booster active on its ladder level, the regime the MPC keeps); the inflow model comes from
     ``n_inflow_experiments`` extra experiments with pass-through blocks (``inflow_pass_prob``).
+    ``widen_select``: per monitored node, the output structure widened by +-this many samples
+    (:func:`_widen`) replaces the kernel's own when it cuts the node's leave-one-out rms residual
+    below ``widen_select_gain`` x the unwidened one (:func:`_select_widen`; 0: off).
     ``box``: parameter box, 'scaled' (closed form) or 'lp' (HiGHS). The output-error bound is
     cross-fitted over ``calibration_folds`` folds of the output experiments, enveloped over
     +-``error_window_steps`` steps, floored per node by the pooled ``error_quantile`` of the
@@ -66,6 +69,8 @@ class Settings:
     structure: str = "kernel"
     prune: float = 5e-3
     widen: int = 0
+    widen_select: int = 1
+    widen_select_gain: float = 0.7
     time_union: int = 1
     time_union_jump: float = 0.1
     augment_reach: int = 2
@@ -276,6 +281,32 @@ def _augment(s: Structure, loo_rms: np.ndarray, reach: int, K: int, factor: floa
                      kind=uniq[:, 0], source=s.source), int(fk.size)
 
 
+def _select_widen(outs: Structure, eo, N: int, X: np.ndarray, active: np.ndarray,
+                  Y: np.ndarray, usable: np.ndarray, kw: dict, widen: int, gain: float, K: int):
+    """Per output row, keep the kernel's delays or widen them by +-``widen`` samples, whichever
+    the data explain better. The path kernel's transit times can be off by a sample from
+    EPANET's (Net3: long low-velocity mains, pump/tank switches inside a step); with excitation
+    that changes every step, a term one sample off is uncorrelated with what arrives, is
+    estimated ~0, and its share of the gain lands in the free term -- right only at the
+    experiments' mean input level, biased by (missing gain) x (u - mean) elsewhere (Net3 at a
+    constant 0.3 mg/L: up to 0.07 mg/L). A row takes the widened structure when its mean
+    leave-one-out rms residual drops below ``gain`` x the unwidened one (more parameters that
+    only fit noise do not pass: the benchmark keeps its structure). Returns (structure,
+    estimate, widened rows)."""
+    wide = _widen(outs, widen, K)
+    ew = estimate(wide.k, wide.row, wide.b, wide.d, wide.prior, N, X, active, Y, usable, **kw)
+    r0 = np.sqrt(np.mean(eo.loo_rms[1:] ** 2, axis=0))
+    r1 = np.sqrt(np.mean(ew.loo_rms[1:] ** 2, axis=0))
+    rows = np.nonzero(r1 < gain * r0)[0]
+    if rows.size == 0:
+        return outs, eo, []
+    keep0, keep1 = ~np.isin(outs.row, rows), np.isin(wide.row, rows)
+    s = Structure(*(np.concatenate([getattr(outs, a)[keep0], getattr(wide, a)[keep1]])
+                    for a in ("k", "row", "b", "d", "prior", "kind")), outs.source)
+    est = estimate(s.k, s.row, s.b, s.d, s.prior, N, X, active, Y, usable, **kw)
+    return s, est, [int(r) for r in rows]
+
+
 def _source_max(scenario: Scenario, net: Network) -> float:
     vals = [float(net.initial_quality[i]) for i, t in enumerate(net.node_types)
             if t in ("reservoir", "tank")]
@@ -432,6 +463,11 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
               free_ridge=settings.free_ridge, ridge_per_param=settings.ridge_per_param)
     eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
                   **kw)
+    widened_rows: list[int] = []
+    if settings.widen_select > 0:
+        outs, eo, widened_rows = _select_widen(outs, eo, N, X[:E], active[:E], Y, usable, kw,
+                                               settings.widen_select,
+                                               settings.widen_select_gain, K)
     n_flag = 0
     if settings.augment_reach > 0:
         # residual-driven structure augmentation: where the leave-one-out residual of a
@@ -540,6 +576,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     fit["n_experiments"] = E
     fit["n_inflow_experiments"] = E_in
     fit["augmented_steps"] = int(n_flag)
+    fit["widened_nodes"] = [model.nodes[r] for r in widened_rows]
     fit["n_terms"] = int(len(model.terms))
     fit["n_inflow_terms"] = int(len(model.inflow_terms))
     fit["mean_usable_experiments"] = float(eo.n_used[1:].mean())
