@@ -132,3 +132,12 @@ def test_downstream_level_sees_the_upstream_plan_of_the_same_sweep():
                     plan0, 1e-9, 10, 0.5)
     assert gs.converged and gs.iterations == 2 and np.allclose(gs.plan[:, 1], 0.25)
     assert jac.converged and jac.iterations == 3 and np.allclose(jac.plan, gs.plan)
+    # with what each QP reads declared (b reads a's column, a reads nothing), the first sweep
+    # is already the fixed point: no confirmation sweep
+    one = cooperate([CoopAgent("a", cols_a, solve_a, False, 0, deps=np.zeros(0, dtype=int)),
+                     CoopAgent("b", cols_b, solve_b, False, 1, deps=cols_a)], plan0, 1e-9, 10, 0.5)
+    assert one.converged and one.iterations == 1 and np.allclose(one.plan, gs.plan)
+    # but not when the downstream one is solved first (it saw a's old trajectory)
+    rev = cooperate([CoopAgent("a", cols_a, solve_a, False, 1, deps=np.zeros(0, dtype=int)),
+                     CoopAgent("b", cols_b, solve_b, False, 0, deps=cols_a)], plan0, 1e-9, 10, 0.5)
+    assert rev.iterations == 2 and np.allclose(rev.plan, gs.plan)

@@ -129,6 +129,16 @@ class CoopAgent:
     solve: object
     coupled: bool = True
     level: int = 0          # Gauss-Seidel sweep order (upstream first), Jacobi within a level
+    deps: np.ndarray | None = None   # other boosters' columns its QP reads (None: all of them)
+
+
+def plan_deps(qp: ZoneQP) -> np.ndarray:
+    """Model booster columns, other than the zone's own, whose planned trajectories enter the
+    zone QP's prediction (impulse-response terms of its nodes' outputs and SETPOINT inflows)."""
+    cols = [qp.out.b[qp.out.bl < 0]]
+    if getattr(qp, "inf", None) is not None:
+        cols.append(qp.inf.b[qp.inf.bl < 0])
+    return np.unique(np.concatenate(cols)).astype(np.int64)
 
 
 @dataclass
@@ -194,11 +204,15 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
         return CoopResult(plan, 0, True, deltas, sols)
     order = sorted({a.level for a in agents})
     by_level = [[a for a in agents if a.level == lv] for lv in order]
+    seen: dict = {}
     converged = False
     it = 0
     for it in range(1, max_iterations + 1):
         delta = 0.0
         for group in by_level:
+            for a in group:
+                if a.deps is not None:
+                    seen[a.name] = plan[:, a.deps].copy()
             new = plan.copy()
             got = None
             if pool is not None and len(group) > 1:
@@ -219,6 +233,14 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
             plan = new
         deltas.append(delta)
         if delta <= tolerance:
+            converged = True
+            break
+        # every agent already saw the final trajectories its QP reads (upstream levels were
+        # solved before it in this sweep, nothing it depends on moved after): another sweep
+        # would solve the same QPs again, so the sweep is the fixed point
+        if all(not a.coupled and a.deps is not None
+               and float(np.max(np.abs(plan[:, a.deps] - seen[a.name]), initial=0.0)) <= tolerance
+               for a in agents):
             converged = True
             break
     return CoopResult(plan, it, converged, deltas, sols)

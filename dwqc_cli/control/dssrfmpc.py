@@ -51,7 +51,7 @@ import numpy as np
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
 from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, flow_levels,
-                                          global_cost, ramp_box)
+                                          global_cost, plan_deps, ramp_box)
 from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
@@ -156,6 +156,7 @@ class DSSRFMPC:
         self._labels: dict[str, str] = {}
         self._prices: dict[int, np.ndarray] = {}      # model booster -> active-row price (H,)
         self._zero_price = np.zeros(self.H)
+        self._dep_cache: dict[int, np.ndarray] = {}
         self._emerg_hold: dict[str, np.ndarray] = {}
         self._monitor_idx = {n: i for i, n in enumerate(self.monitored)}
         c = self.settings.cooperation
@@ -217,6 +218,12 @@ class DSSRFMPC:
         else:
             val = lo.copy()
         return np.tile(val, (self.H, 1))
+
+    def _deps(self, qp: ZoneQP) -> np.ndarray:
+        d = self._dep_cache.get(id(qp))
+        if d is None:
+            d = self._dep_cache[id(qp)] = plan_deps(qp)
+        return d
 
     def _qp_solver(self, qp: ZoneQP, key: frozenset, k0: int, u_past: np.ndarray, used: set,
                    priced: tuple | None = None):
@@ -364,7 +371,10 @@ class DSSRFMPC:
             labels[a] = cur.info.name
             solver = self._qp_solver(qp, cur.info.faults, k0, u_past, used,
                                      priced=cur.prices.get(a) if self.price_active else None)
-            iterating.append(CoopAgent(a, cols, solver))
+            # the QP reads the others' plans through its terms; with prices it also reads the
+            # downstream prices, which change with the downstream plans: no shortcut then
+            priced = self.price_active and cur.prices.get(a) is not None
+            iterating.append(CoopAgent(a, cols, solver, deps=None if priced else self._deps(qp)))
             coupled_nodes[a] = set(qp.zone.nodes)
         # sweep order: upstream agents first (their chlorine reaches downstream SETPOINT
         # boosters' inflow), by the current and (while switching) previous state's flows

@@ -37,6 +37,12 @@ def png(fig: Figure) -> bytes:
     return buf.getvalue()
 
 
+def _title(ax, text: str, fontsize: float = 10) -> None:
+    """A title as plain axes text: ``set_title`` makes matplotlib measure every tick label of
+    the axes on each draw to place it (a third of the report's render time)."""
+    ax.text(0.5, 1.015, text, transform=ax.transAxes, ha="center", va="bottom", fontsize=fontsize)
+
+
 def _shade_faults(ax, run: RunData, label: bool = False) -> None:
     end = run.duration_h
     for k, f in enumerate(run.faults):
@@ -166,7 +172,7 @@ def network_map(run: RunData) -> bytes | None:
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_title(f"{net.path.name}: {net.n_nodes} nodes, {net.n_links} links")
+    _title(ax, f"{net.path.name}: {net.n_nodes} nodes, {net.n_links} links")
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
               frameon=False)
     return png(fig)
@@ -210,7 +216,7 @@ def chlorine_panels(run: RunData) -> bytes | None:
             ax.axvline(w, color="#6c757d", lw=0.7, ls=":",
                        label="evaluation window" if k == 0 and w == window[0] else None)
         ax.plot(t, y, color="#1d3557", lw=1.1, label="chlorine" if k == 0 else None)
-        ax.set_title(f"node {node}", fontsize=9)
+        _title(ax, f"node {node}", 9)
         ax.tick_params(labelsize=7)
         if not same:
             ax.set_ylim(*_ylim(lo, hi, y[in_win]))
@@ -251,7 +257,7 @@ def booster_values(run: RunData) -> bytes | None:
     ax.set_ylim(min(0.0, float(finite.min()) if finite.size else 0.0), max(top * 1.15, 1e-3))
     ax.set_xlabel("time (h)")
     ax.set_ylabel("injection (mg/L; MASS: mg/min)")
-    ax.set_title("booster values")
+    _title(ax, "booster values")
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
               ncol=1 if len(inj.ids) <= 16 else 2)
     fig.subplots_adjust(left=0.07, right=0.84 if len(inj.ids) <= 16 else 0.76, bottom=0.15,
@@ -288,7 +294,7 @@ def state_timeline(run: RunData) -> bytes | None:
         ax.set_ylabel(f"zone {z}", rotation=0, ha="right", va="center", fontsize=8)
         ax.tick_params(labelsize=7)
     axes[-1].set_xlabel("time (h)")
-    axes[0].set_title("operational state (colour) and ω (line) per zone")
+    _title(axes[0], "operational state (colour) and ω (line) per zone")
     handles = [Patch(color=colors[s], label=s) for s in states]
     handles.append(Line2D([], [], color="#1d3557", lw=1.2, label="ω"))
     fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False,
@@ -316,7 +322,7 @@ def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | N
     ax.set_xlabel("monitored node")
     ax.set_ylabel("share of steps in band")
     ax.set_ylim(0, 1.05)
-    ax.set_title("in-band share per monitored node (evaluation window)")
+    _title(ax, "in-band share per monitored node (evaluation window)")
     ax.legend(fontsize=8, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.subplots_adjust(left=0.07, right=0.8, bottom=0.15, top=0.9)
     return png(fig)
@@ -340,7 +346,7 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
             seen.append(y[(t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)])
             ax.plot(t, y, lw=1.0, color=COLORS[k % len(COLORS)], label=lab if j == 0 else None)
         ax.set_ylim(*_ylim(lo, hi, np.concatenate(seen)))
-        ax.set_title(f"node {node}", fontsize=9)
+        _title(ax, f"node {node}", 9)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(4, len(axes)):]:
         ax.set_xlabel("time (h)", fontsize=8)
@@ -363,7 +369,7 @@ def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | Non
                 ax.step(d["time_s"].to_numpy(float) / 3600.0, d["omega"].to_numpy(float),
                         where="post", lw=1.1, color=COLORS[k % len(COLORS)],
                         label=lab if j == 0 else None)
-        ax.set_title(f"zone {z}: ω", fontsize=9)
+        _title(ax, f"zone {z}: ω", 9)
         ax.set_ylim(-0.08, 1.08)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(2, len(axes)):]:
