@@ -113,10 +113,13 @@ def main() -> None:
             rows = [r for r in ctrl.coop_rows if r.get("cost_centralized", 0) > 0]
             r = np.array([x["cost"] / x["cost_centralized"] for x in rows])
             it = np.array([x["iterations"] for x in rows])
+            rt = np.array([x["cost_centralized_at_tolerance"] / x["cost_centralized"] for x in rows])
             print(f"   {label:34s} steps {len(r)}: cost within 1% {np.mean(r <= 1.01):.3f}, "
                   f"within 0.1% {np.mean(r <= 1.001):.3f}, ratio median {np.median(r):.4f} "
                   f"p95 {np.percentile(r, 95):.4f}; iterations median {np.median(it):.0f} max "
                   f"{it.max()}; converged {np.mean([x['converged'] for x in rows]):.2f}; loop {tl:.1f} s")
+            print(f"   {'':34s} (centralised at the agents' tolerance: within 1% {np.mean(rt <= 1.01):.3f}, "
+                  f"median {np.median(rt):.4f})")
         for mode in ("centralized", "decentralized"):
             ctrl, rec, k, tb, tl = run("normal", a2, mode=mode)
             print(f"   {mode}: in band {k['in_band_fraction_overall']}, loop {tl:.1f} s")

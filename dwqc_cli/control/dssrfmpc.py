@@ -107,7 +107,8 @@ class StateSet:
     own_nodes: dict           # agent -> nodes it controls
     unserved: dict            # agent -> nodes of its normal zone nobody controls now
     term_block: Any = None
-    central: ZoneQP | None = None
+    central: ZoneQP | None = None       # centralised comparator, solved to 1e-6
+    central_tol: ZoneQP | None = None   # the same at the agents' solver tolerance
     prices: dict = field(default_factory=dict)     # agent -> (_TermBlock of the downstream
     #                                                SETPOINT boosters' inflow on its moves, their model indices)
     upstream: dict = field(default_factory=dict)   # agent -> agents whose chlorine reaches its
@@ -414,7 +415,8 @@ class DSSRFMPC:
             self.stats["infeasible_steps"] += 1
         row = {"time_s": float(time_s), "iterations": res.iterations, "converged": res.converged,
                "agents_iterating": len(iterating), "last_delta_mg_L": res.deltas[-1] if res.deltas else 0.0,
-               "step_ms": 0.0, "cost": np.nan, "cost_centralized": np.nan}
+               "step_ms": 0.0, "cost": np.nan, "cost_centralized": np.nan,
+               "cost_centralized_at_tolerance": np.nan}
         if c.compare_centralized:
             key = self.supervisor.known if self.supervisor.known in self.sets else \
                 self._set(self.supervisor.known).info.faults
@@ -448,6 +450,15 @@ class DSSRFMPC:
         row["cost_centralized"] = global_cost(cq, k0, u_past, b, pc, rho)
         row["cost"] = global_cost(cq, k0, u_past, b, plan, rho)
         row["centralized_ms"] = sol.qp.solve_ms
+        # the same centralised QP at the agents' own solver tolerance: the cost a centralised
+        # controller would reach in the loop (the yardstick's noise floor)
+        if st.central_tol is None:
+            st.central_tol = self.zone_factory(st, "central_tol", accurate=False)
+        ct = st.central_tol
+        st_sol = ct.solve(k0, u_past, bias=b, u_others=plan0)
+        pt = plan0.copy()
+        pt[:, ct.bz] = st_sol.U
+        row["cost_centralized_at_tolerance"] = global_cost(cq, k0, u_past, b, pt, rho)
 
     def _track_unserved(self, k0: int, t: float, status: dict, y: np.ndarray) -> None:
         for a in self.agents:
@@ -484,6 +495,13 @@ class DSSRFMPC:
             out["cost_ratio_vs_centralized"] = {
                 "median": float(np.median(ratio)), "p95": float(np.percentile(ratio, 95)),
                 "share_within_1pct": float(np.mean(ratio <= 1.01))}
+            tol = np.array([r["cost_centralized_at_tolerance"] / r["cost_centralized"]
+                            for r in self.coop_rows if r.get("cost_centralized", 0) > 0
+                            and np.isfinite(r.get("cost_centralized_at_tolerance", np.nan))])
+            if tol.size:
+                out["centralized_at_tolerance_vs_centralized"] = {
+                    "median": float(np.median(tol)), "p95": float(np.percentile(tol, 95)),
+                    "share_within_1pct": float(np.mean(tol <= 1.01))}
         return out
 
     def unserved(self) -> list[dict]:
@@ -641,10 +659,10 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
                                            q.blk, q.nb), di)
         sets[s.faults] = st
 
-    def zone_factory(st: StateSet, name: str) -> ZoneQP | None:
+    def zone_factory(st: StateSet, name: str, accurate: bool = True) -> ZoneQP | None:
         live = tuple(b for g in groups for b in g)
         nodes = tuple(n for n in mon if any(n in st.info.controls.get(b, []) for b in live))
-        return make_qp(st, name, live, nodes, accurate=True) if nodes else None
+        return make_qp(st, name, live, nodes, accurate=accurate) if nodes else None
 
     # fault management and supervision
     fd = c.fault_detection
