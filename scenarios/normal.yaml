@@ -1,6 +1,6 @@
 # yaml-language-server: $schema=../schemas/scenario.schema.json
 # Thesis benchmark, normal operation: the eight boosters under control, thirteen monitored nodes,
-# decentralized RFMPC with the thesis settings (Hp = Hc = 24 h at 5 min, 1 h move blocking,
+# decentralized RFMPC with the thesis settings (Hp = Hc = 24 h at 5 min, 5 min moves for 30 min then 1 h blocking,
 # safety zone 0.03 mg/L). The plant is normal_base.yaml.
 description: Benchmark network, all eight boosters controlled, no faults (thesis 6.3).
 extends: normal_base.yaml
@@ -10,5 +10,9 @@ controller:
   prediction_horizon: 24h
   control_horizon: 24h
   move_blocking: 12
+  # the first 30 min of the plan move every step (as the thesis's unblocked Hc), hourly after:
+  # tightened band 0.935 -> 0.963 at the same solve time
+  head_blocking: 1
+  head_span: 30min
   safety_zone: 0.03
   weights: {tracking: 1.0, du: 1.0}

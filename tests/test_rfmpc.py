@@ -134,3 +134,26 @@ def test_step_data_exposes_blendable_qp():
     sol = qp.solve(40, u_past, data=blend)
     assert sol.qp.status.startswith("solved")
     assert d1["A"].shape == (qp.mrows, qp.n)
+
+
+def test_block_starts_fine_head_then_coarse_moves():
+    from dwqc_cli.control.zoneqp import block_starts
+    assert block_starts(288, 12).tolist() == list(range(0, 288, 12))
+    s = block_starts(288, 12, head_blocking=1, head_steps=6)
+    assert s[:7].tolist() == [0, 1, 2, 3, 4, 5, 6] and s[7] == 18 and s[-1] == 282
+    assert np.all(np.diff(s)[6:] == 12) and s.size == 6 + 24
+    # a head longer than the control horizon just gives the fine moves
+    assert block_starts(10, 12, head_blocking=2, head_steps=40).tolist() == [0, 2, 4, 6, 8]
+
+
+def test_fine_head_moves_are_free_and_coarse_tail_is_held():
+    from dwqc_cli.control.synthetic import synthetic_model
+    m = synthetic_model(2, 1, n_steps=400, seed=3)
+    z = Zone("z", tuple(m.boosters), tuple(m.nodes))
+    qp = ZoneQP(m, z, ZoneSettings(horizon=72, control_horizon=72, move_blocking=12,
+                                   head_blocking=1, head_steps=6))
+    sol = qp.solve(60, np.full((60, 1), 0.6))
+    U = sol.U[:, 0]
+    assert qp.nb == 6 + 6
+    for a, b in [(6, 18), (18, 30), (66, 72)]:
+        assert np.ptp(U[a:b]) < 1e-9          # held over each coarse block

@@ -182,6 +182,10 @@ class RFMPCController(Strict):
     prediction_horizon: Seconds = Field(86400.0, gt=0, description="Hp, s (24 h)")
     control_horizon: Seconds = Field(86400.0, gt=0, description="Hc, s (24 h)")
     move_blocking: int = Field(1, ge=1, description="control steps per free move")
+    head_blocking: int = Field(0, ge=0, description="control steps per free move over the head "
+                               "of the horizon (0: move_blocking throughout)")
+    head_span: Seconds = Field(0.0, ge=0, description="length of that head (s): finer moves where "
+                               "the next decisions are made, coarse ones after")
     weights: Weights = Field(default_factory=Weights)
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(0.03, description="band tightening each side, mg/L")

@@ -47,8 +47,7 @@ def _no_shift(qp: ZoneQP) -> None:
 
 def blocks_of(U: np.ndarray, qp: ZoneQP) -> np.ndarray:
     """The free moves v (nb*Bz) of a zone QP that reproduce the plan U (H, Bz) at block starts."""
-    starts = np.minimum(np.arange(qp.nb) * qp.m, qp.H - 1)
-    return U[starts].reshape(-1)
+    return U[np.minimum(qp.bstart, qp.H - 1)].reshape(-1)
 
 
 def predict(qp: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray | None,
@@ -278,9 +277,11 @@ class BlendQP:
         self.old, self.new, self.w = old, new, float(omega)
         self.ref = ref
         if old is not None and new is not None and (old.H != new.H or old.nb != new.nb
-                                                     or list(old.bz) != list(new.bz)):
+                                                     or list(old.bz) != list(new.bz)
+                                                     or not np.array_equal(old.bstart, new.bstart)):
             raise ValueError("blended controllers must share boosters, horizon and move blocking")
         self.H, self.nb, self.Bz, self.m = ref.H, ref.nb, ref.Bz, ref.m
+        self.bstart = ref.bstart
         self.bz = ref.bz
         names_o = list(old.zone.nodes) if old is not None else []
         names_n = list(new.zone.nodes) if new is not None else []

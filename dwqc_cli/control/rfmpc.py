@@ -348,6 +348,8 @@ def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zon
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
         move_blocking=c.move_blocking,
+        head_blocking=c.head_blocking,
+        head_steps=int(round(c.head_span / dt)),
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
         band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),

@@ -61,6 +61,8 @@ class ZoneSettings:
     horizon: int = 288
     control_horizon: int = 288
     move_blocking: int = 1
+    head_blocking: int = 0              # steps per move over the first head_steps (0: move_blocking)
+    head_steps: int = 0
     u_min: np.ndarray | None = None     # (Bz,)
     u_max: np.ndarray | None = None     # (Bz,)
     band_lo: np.ndarray | None = None   # (Nz,) untightened band
@@ -82,6 +84,25 @@ class ZoneSettings:
     band_every: int = 1                 # band rows every so many steps after band_full
     active_grid: bool = True            # SETPOINT active rows on the band steps (else every step)
     solver: dict = field(default_factory=dict)
+
+
+def block_starts(control_horizon: int, blocking: int, head_blocking: int = 0,
+                 head_steps: int = 0) -> np.ndarray:
+    """First horizon step of each free move: moves of ``head_blocking`` steps over the first
+    ``head_steps`` (a finer head, where the next decisions are made), then of ``blocking``
+    steps up to the control horizon; the last move is held to the end of the horizon."""
+    Hc, m = max(1, int(control_horizon)), max(1, int(blocking))
+    starts = []
+    t = 0
+    if head_blocking > 0 and head_steps > 0:
+        hb = int(head_blocking)
+        while t < min(int(head_steps), Hc):
+            starts.append(t)
+            t += hb
+    while t < Hc:
+        starts.append(t)
+        t += m
+    return np.array(starts, dtype=np.int64)
 
 
 class _TermBlock:
@@ -266,8 +287,9 @@ class ZoneQP:
         H = self.H = int(st.horizon)
         Hc = min(int(st.control_horizon), H)
         m = max(1, int(st.move_blocking))
-        self.nb = nb = int(np.ceil(Hc / m))
-        self.blk = np.minimum(np.arange(H) // m, nb - 1)
+        self.bstart = block_starts(Hc, m, int(st.head_blocking), int(st.head_steps))
+        self.nb = nb = self.bstart.size
+        self.blk = np.searchsorted(self.bstart, np.arange(H), side="right") - 1
         self.m = m
         Bz, Nz = self.Bz, self.Nz
         # SETPOINT boosters of the zone that have an inflow model
@@ -446,8 +468,9 @@ class ZoneQP:
     def _shift_maps(self) -> tuple[np.ndarray, np.ndarray]:
         H, Nz, Bz, Na, nb, m = self.H, self.Nz, self.Bz, self.Na, self.nb, self.m
 
-        def bmap(n_blocks: int, length: int, of: np.ndarray, width: int) -> np.ndarray:
-            starts = np.minimum(np.arange(n_blocks) * length + 1, H - 1)
+        def bmap(n_blocks: int, length: int, of: np.ndarray, width: int,
+                 starts: np.ndarray | None = None) -> np.ndarray:
+            starts = np.minimum((np.arange(n_blocks) * length if starts is None else starts) + 1, H - 1)
             old = of[starts]
             return (old[:, None] * width + np.arange(width)[None, :]).reshape(-1)
 
@@ -455,7 +478,7 @@ class ZoneQP:
             i = np.minimum(np.arange(H) + 1, H - 1)
             return (i[:, None] * width + np.arange(width)[None, :]).reshape(-1)
 
-        v_map = bmap(nb, m, self.blk, Bz)
+        v_map = bmap(nb, m, self.blk, Bz, self.bstart)
         sy_map = bmap(self.ns, self.sblk_len, self.sblk, Nz)
         sa_map = bmap(self.ns, self.sblk_len, self.sblk, Na)
         # band rows: the row of the band step at or after t + 1 (same node)
