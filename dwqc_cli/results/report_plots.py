@@ -33,7 +33,7 @@ def png(fig: Figure) -> bytes:
     """Render ``fig`` to PNG bytes."""
     FigureCanvasAgg(fig)
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI)
+    fig.savefig(buf, format="png", dpi=DPI, pil_kwargs={"compress_level": 3})
     return buf.getvalue()
 
 
@@ -66,7 +66,7 @@ def _grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3,
     for ax in flat[max(0, n - ncols):n]:  # the lowest visible axes of each column
         ax.xaxis.set_tick_params(labelbottom=True)
     for ax in flat[:n]:
-        ax.xaxis.set_major_locator(MaxNLocator(5, integer=True))
+        ax.xaxis.set_major_locator(MaxNLocator(4, integer=True))
         ax.yaxis.set_major_locator(MaxNLocator(4))
     return fig, flat[:n]
 
