@@ -47,12 +47,13 @@ def run(name: str, a, **ctrl):
     return ctrl_, rec, compute_kpis(rec), t1 - t0, t2 - t1
 
 
-def jumps(rec, events):
-    """Largest booster change in the hour around each switch (per 'switch' event time)."""
+def jumps(rec, events, after: bool = False):
+    """Largest booster change in the hour around each switch (per 'switch' event time):
+    centred on it, or (``after``) the hour from the step before it on."""
     out = []
     t = rec.times
     for tt in sorted({e["time_s"] for e in events if e.get("event") == "switch"}):
-        w = (t >= tt - 1800) & (t <= tt + 1800)
+        w = ((t >= tt - 300) & (t <= tt + 3600)) if after else ((t >= tt - 1800) & (t <= tt + 1800))
         u = rec.injection[w]
         out.append((tt / 3600, float(np.nanmax(np.abs(np.diff(u, axis=0)))) if len(u) > 1 else 0.0))
     return out
@@ -90,8 +91,10 @@ def main() -> None:
             for e in ctrl.supervisor.events:
                 if e.get("zone") in (None, "8+10", "10", "8"):
                     print("   ", {x: e[x] for x in e if x != "time_s"})
-            print("   largest booster change in the hour around each switch:",
+            print("   largest booster change in the hour around each switch (centred):",
                   [(round(h, 2), round(j, 4)) for h, j in jumps(rec, ctrl.supervisor.events)])
+            print("   ... in the hour from the switch on:",
+                  [(round(h, 2), round(j, 4)) for h, j in jumps(rec, ctrl.supervisor.events, after=True)])
     if "soft" in res and "hard" in res:
         sc = res["soft"][0].scenario
         vs = violations(res["soft"][1], sc, 9.5 * 3600, 13 * 3600)

@@ -247,6 +247,12 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
 
 # --------------------------------------------------------------------------- soft switching
 
+def ramp_steps(omega: float, steps: int) -> int:
+    """Blend-or-engage steps left at blend weight ``omega`` (this one included) of a soft
+    switch over ``steps`` blend steps: ``(1 - omega) (steps + 1) + 1``."""
+    return max(1, int(round((1.0 - float(omega)) * (steps + 1))) + 1)
+
+
 def ramp_box(u_prev: np.ndarray, u_new: np.ndarray, omega: float, steps: int,
              share: tuple[float, float] = (0.5, 1.0)) -> tuple[np.ndarray, np.ndarray]:
     """Bounds of a blend step's first move that make the soft switch a monotone ramp from the
@@ -259,7 +265,7 @@ def ramp_box(u_prev: np.ndarray, u_new: np.ndarray, omega: float, steps: int,
     ``(1 - share[0]/(Ts+1)) (1 - share[0]/Ts) ... `` of it — 5J/12 for Ts = 2 and share 1/2 —
     against ``J`` for hard switching. Within the box the blended objective and constraints
     (eqs. 5.14-5.15) choose the move and the whole rest of the plan."""
-    r = max(1, int(round((1.0 - float(omega)) * (steps + 1))) + 1)
+    r = ramp_steps(omega, steps)
     d = (np.asarray(u_new, float) - np.asarray(u_prev, float)) / r
     a, b = u_prev + share[0] * d, u_prev + share[1] * d
     return np.minimum(a, b), np.maximum(a, b)

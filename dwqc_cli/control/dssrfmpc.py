@@ -51,7 +51,7 @@ import numpy as np
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
 from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, flow_levels,
-                                          global_cost, plan_deps, ramp_box)
+                                          global_cost, plan_deps, ramp_box, ramp_steps)
 from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
@@ -333,11 +333,14 @@ class DSSRFMPC:
                 kb_o, kb_n = prev.info.faults, cur.info.faults
                 box = None
                 if self.ramp:
-                    # monotone ramp towards the new controller's own first move (solved alone
-                    # at this step given the others' agreed plans; an idle one holds)
+                    # monotone ramp towards where the new controller plans to be when it takes
+                    # over (solved alone at this step given the others' agreed plans: its plan
+                    # at the engage step, so that the ramp also absorbs the move it would make
+                    # then; an idle one holds)
                     if new_qp is not None:
+                        steps_left = ramp_steps(w, self.settings.switching.steps)
                         u_new = new_qp.solve(k0, u_past, bias=self.bias[kb_n][new_qp.nz],
-                                             u_others=plan0).U[0]
+                                             u_others=plan0).U[min(steps_left - 1, self.H - 1)]
                         used.add(id(new_qp))
                         self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
                     else:
