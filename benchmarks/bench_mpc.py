@@ -26,10 +26,11 @@ SETTINGS = dict(horizon=288, control_horizon=288, slack_penalty=3.0, band_full=3
 
 
 def bench_step(steps: int, blocking: int, nodes: int = 4, boosters: int = 3, model=None,
-               zone: Zone | None = None, k_start: int = 50) -> dict:
+               zone: Zone | None = None, k_start: int = 50, head: tuple[int, int] = (0, 0)) -> dict:
     m = model or synthetic_model(nodes, boosters, n_steps=400 + steps, series=[(0, 1)])
     zone = zone or Zone("z", m.boosters, m.nodes)
-    qp = ZoneQP(m, zone, ZoneSettings(move_blocking=blocking, **SETTINGS))
+    qp = ZoneQP(m, zone, ZoneSettings(move_blocking=blocking, head_blocking=head[0],
+                                      head_steps=head[1], **SETTINGS))
     up = np.full((k_start, m.n_inputs), 0.3)
     ms, it, wall, cpu = [], [], [], []
     for k0 in range(k_start, k_start + steps):
@@ -105,9 +106,14 @@ def main() -> None:
         zones = [Zone("2_5_20", ("2", "5", "20"), ("3", "6", "7", "22", "23", "27", "4", "13")),
                  Zone("10", ("10",), ("9", "11", "12")), Zone("14", ("14",), ("15", "16"))]
         for z in zones:
-            r = bench_step(a.steps, 12, model=model, zone=z, k_start=72)
+            # the scenario's blocking (normal.yaml: 5 min moves for 30 min, then 2 h)
+            c = loaded.scenario.controller
+            dt = loaded.scenario.time.control_step
+            head = (c.head_blocking, int(round(c.head_span / dt)))
+            r = bench_step(a.steps, c.move_blocking, model=model, zone=z, k_start=72, head=head)
             print(f"benchmark zone {z.name:7s} ({len(z.nodes)} nodes, {len(z.boosters)} boosters, "
-                  f"Hp=Hc=288, blocking 12): median solve {r['median_solve_ms']:.2f} ms, step "
+                  f"Hp=Hc=288, {head[1]} x {head[0]} + {c.move_blocking}-step moves): median solve "
+                  f"{r['median_solve_ms']:.2f} ms, step "
                   f"{r['median_step_ms']:.2f} ms (cpu {r['median_step_cpu_ms']:.2f} ms), "
                   f"iterations {r['median_iterations']:.0f}")
             if a.cvxpy:
