@@ -24,6 +24,7 @@ from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
+from dwqc_cli.sources import sources_sha256
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 
@@ -40,15 +41,8 @@ def _safe(name: str) -> str:
 
 
 def code_sha256() -> str:
-    """Hash of the sources that make a model (identification and partition): a changed
-    experiment design or estimator must not be served from the cache of the old one."""
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for sub in ("identify", "partition", "hydraulics"):
-        for f in sorted((root / sub).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
+    """Hash of the sources that make a model (identification, partition and hydraulics)."""
+    return sources_sha256("identify", "partition", "hydraulics")
 
 
 def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:

@@ -19,23 +19,14 @@ from pathlib import Path
 from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.partition.core import PartitionResult, partition
+from dwqc_cli.sources import sources_sha256
 
 CACHE_DIR = ".dwqc-cache"
 _PLANT_FIELDS = ("network", "time", "band", "boosters", "monitored", "evaluation", "faults",
                  "uncertainty", "quality")
 
 
-def _code_sha256() -> str:
-    root = Path(__file__).resolve().parent.parent
-    h = hashlib.sha256()
-    for sub in ("partition", "hydraulics", "plant"):
-        for f in sorted((root / sub).glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
-
-
-_CODE_SHA = _code_sha256()
+_CODE_SHA = sources_sha256("partition", "hydraulics", "plant")
 
 
 def partition_key(loaded: LoadedScenario, net) -> str:

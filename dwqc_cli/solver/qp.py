@@ -154,18 +154,14 @@ class QPProblem:
         if u is not None:
             self._u = np.asarray(u, dtype=float)
             kw["u"] = self._u
-        if Px is not None:
-            Px = np.asarray(Px, dtype=float)
-            if Px.shape != (self.P_pattern.nnz,):
-                raise SolverError(f"{self.name}: Px has {Px.size} values, the pattern {self.P_pattern.nnz}")
-            self._Px = Px
-            kw["Px"] = Px
-        if Ax is not None:
-            Ax = np.asarray(Ax, dtype=float)
-            if Ax.shape != (self.A_pattern.nnz,):
-                raise SolverError(f"{self.name}: Ax has {Ax.size} values, the pattern {self.A_pattern.nnz}")
-            self._Ax = Ax
-            kw["Ax"] = Ax
+        for key, vals, pat in (("Px", Px, self.P_pattern), ("Ax", Ax, self.A_pattern)):
+            if vals is None:
+                continue
+            vals = np.asarray(vals, dtype=float)
+            if vals.shape != (pat.nnz,):
+                raise SolverError(f"{self.name}: {key} has {vals.size} values, the pattern {pat.nnz}")
+            setattr(self, "_" + key, vals)
+            kw[key] = vals
         if kw:
             try:
                 # straight to the extension (the Python wrapper re-clips the vectors and keeps
