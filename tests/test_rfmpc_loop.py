@@ -79,3 +79,30 @@ def test_impossible_band_runs_to_the_end_and_reports(short_run):
     st = ctrl.stats
     assert st["infeasible_steps"] >= 30 and len(st["infeasible_nodes"]) >= 8
     assert any("not robustly feasible" in w for w in st["warnings"])
+
+
+@pytest.mark.parametrize("prices", [False, True])
+def test_distributed_sweeps_upstream_first_and_never_beat_the_centralised_optimum(short_run, prices):
+    # the benchmark's zones share no node; 2+5+20 feeds the inflow of SETPOINT boosters 10 and
+    # 14, so it is swept first. The centralised comparator is solved to 1e-6 and the cost is
+    # its own objective: no distributed plan may be cheaper (beyond the comparator's tolerance)
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    models = api.models_for(loaded, net)
+    sc = loaded.scenario
+    c = sc.controller.model_copy(update={"mode": "distributed", "cooperation": sc.controller.cooperation.model_copy(
+        update={"compare_centralized": True, "prices": prices})})
+    sc = sc.model_copy(update={"controller": c})
+    ctrl = build_controller(sc, net, loaded=loaded, models=models)
+    run_closed_loop(sc, net, ctrl)
+    normal = next(s for k, s in ctrl.sets.items() if not k)
+    ups = {a: sorted(u) for a, u in normal.upstream.items()}
+    down = [a for a in ups if set(a.split("+")) & {"10", "14"}]
+    assert len(down) == 2 and all(ups[a] == ["2+5+20"] for a in down)
+    rows = [r for r in ctrl.coop_rows if r.get("cost_centralized", 0) > 0]
+    assert len(rows) >= 30
+    ratio = np.array([r["cost"] / r["cost_centralized"] for r in rows])
+    assert ratio.min() >= 1.0 - 1e-3
+    assert np.mean([r["converged"] for r in rows]) >= 0.9
+    if not prices:   # each agent saw the final plans it reads after one sweep
+        assert np.median([r["iterations"] for r in rows]) == 1
