@@ -46,6 +46,13 @@ def test_decentralized_rfmpc_holds_the_band_against_epanet(short_run):
     _, res = short_run
     k = res.kpis
     assert k["controller"] == "rfmpc"
+    # the largest injection step over the evaluation window leaves out the start-up
+    u = res.record.injection
+    t = res.record.times
+    du = np.abs(np.diff(u, axis=0))
+    in_win = t[1:] >= 3600.0 - 1e-9
+    assert k["max_injection_step_in_window_mg_L"] == pytest.approx(du[in_win].max())
+    assert k["max_injection_step_mg_L"] == pytest.approx(du.max())
     assert k["in_band_fraction_overall"] >= 0.97
     s = k["solver"]
     for key in ("steps", "median_ms", "p95_ms", "max_ms", "mean_iterations", "infeasible_steps"):

@@ -45,6 +45,7 @@ def kpi_columns(kpis: dict[str, Any]) -> dict[str, Any]:
         "chlorine_min_mg_L": min(mins) if mins else None,
         "chlorine_injected_kg": kpis.get("chlorine_injected_kg"),
         "max_injection_step_mg_L": kpis.get("max_injection_step_mg_L"),
+        "max_injection_step_in_window_mg_L": kpis.get("max_injection_step_in_window_mg_L"),
         "steps_in_window": kpis.get("steps_in_window"),
         "fault_events": len(kpis.get("fault_events") or []),
         "switching_events": switching,

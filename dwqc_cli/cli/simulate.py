@@ -37,7 +37,8 @@ def kpi_table(kpis: dict) -> Table:
     t.caption = (f"tightened band (±{kpis['safety_zone_mg_L']:g}) held "
                  f"{kpis['tightened_band_fraction_overall']:.3f} · chlorine injected "
                  f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
-                 f"{kpis['max_injection_step_mg_L']:.3f} mg/L")
+                 f"{kpis.get('max_injection_step_in_window_mg_L', kpis['max_injection_step_mg_L']):.3f} mg/L "
+                 f"in the window ({kpis['max_injection_step_mg_L']:.3f} with start-up)")
     s = kpis["solver"]
     if s.get("steps"):
         t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "

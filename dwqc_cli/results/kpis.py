@@ -62,6 +62,9 @@ def compute_kpis(record) -> dict:
         "chlorine_injected_kg_per_booster": {b: float(v) for b, v in
                                              zip(sc.booster_ids, record.injected_kg)},
         "max_injection_step_mg_L": float(np.nanmax(du)) if du.size else 0.0,
+        # the same over the evaluation window (steps ending in it): start-up transients excluded
+        "max_injection_step_in_window_mg_L": (float(np.nanmax(du[win[1:]]))
+                                              if du.size and win[1:].any() else 0.0),
         "fault_events": [{"time_s": float(tt), "time_h": float(tt) / 3600.0, "fault": f, "event": e}
                          for tt, f, e in record.fault_events],
         "plant_warnings": len(record.warnings),

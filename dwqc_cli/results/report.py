@@ -204,6 +204,8 @@ def _kpi_tables(run: RunData) -> str:
         ["steps in evaluation window", k.get("steps_in_window")],
         ["chlorine injected (kg)", k.get("chlorine_injected_kg")],
         ["largest injection step (mg/L)", k.get("max_injection_step_mg_L")],
+        ["largest injection step in the evaluation window (mg/L)",
+         k.get("max_injection_step_in_window_mg_L")],
         ["EPANET warnings", k.get("plant_warnings")],
     ])
     per_booster = ""
