@@ -15,12 +15,13 @@ import time
 
 import numpy as np
 
+from dwqc_cli.config.models import RFMPCController
 from dwqc_cli.control.synthetic import synthetic_model
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
 
 # the controller's defaults (dwqc_cli.control.rfmpc.zone_settings with RFMPCController())
-_TOL = __import__("dwqc_cli.config.models", fromlist=["x"]).RFMPCController().solver_tolerance
+_TOL = RFMPCController().solver_tolerance
 SETTINGS = dict(horizon=288, control_horizon=288, slack_penalty=3.0, band_full=36, band_every=6,
                 prune=1e-3, solver={"eps_abs": _TOL, "eps_rel": 10 * _TOL, "scaling": 0})
 

@@ -165,6 +165,25 @@ def agent_pool(workers: int | None = None) -> ThreadPoolExecutor | None:
     return _POOL[workers]
 
 
+def solve_concurrently(calls: list, pool: ThreadPoolExecutor | None, *frozen: np.ndarray) -> list:
+    """Results of the zero-argument ``calls`` (agents' solves), on ``pool`` when there is one
+    and more than one call, else one after the other; the ``frozen`` arrays they all read are
+    made read-only meanwhile (a solve that wrote to them would break the others' answers).
+    The first failing call's error is raised, after all finished."""
+    if pool is None or len(calls) <= 1:
+        return [c() for c in calls]
+    flags = [a.flags.writeable for a in frozen]
+    for a in frozen:
+        a.flags.writeable = False
+    try:
+        futs = [pool.submit(c) for c in calls]
+        wait(futs)
+    finally:
+        for a, w in zip(frozen, flags):
+            a.flags.writeable = w
+    return [f.result() for f in futs]
+
+
 def flow_levels(names: list[str], upstream: dict) -> dict[str, int]:
     """Sweep level of each agent: 0 for agents no other listed agent feeds, else one more
     than the highest level among the listed agents upstream of it (``upstream[a]``: agents
@@ -213,17 +232,8 @@ def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_
                 if a.deps is not None:
                     seen[a.name] = plan[:, a.deps].copy()
             new = plan.copy()
-            got = None
-            if pool is not None and len(group) > 1:
-                plan.flags.writeable = False
-                try:
-                    futs = [pool.submit(a.solve, plan, it) for a in group]
-                    wait(futs)
-                finally:
-                    plan.flags.writeable = True
-                got = [f.result() for f in futs]
-            for ia, a in enumerate(group):
-                sol = got[ia] if got is not None else a.solve(plan, it)
+            got = solve_concurrently([lambda a=a: a.solve(plan, it) for a in group], pool, plan)
+            for a, sol in zip(group, got):
                 sols[a.name] = sol
                 d = float(np.max(np.abs(sol.U - plan[:, a.cols]), initial=0.0))
                 delta = max(delta, d)

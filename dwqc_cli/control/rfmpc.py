@@ -23,7 +23,6 @@ step, the nodes and the size of the slack are recorded. SETPOINT boosters found 
 
 from __future__ import annotations
 
-from concurrent.futures import wait
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +31,7 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import initial_values, register
-from dwqc_cli.control.distributed import agent_pool
+from dwqc_cli.control.distributed import agent_pool, solve_concurrently
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings, ZoneSolution, _TermBlock
 from dwqc_cli.errors import NotBuiltError, ScenarioError
 from dwqc_cli.identify.model import StateModel
@@ -232,21 +231,9 @@ class RFMPC:
         # at k0 = 0 the initial values stand in for the (empty) input history; the agents are
         # independent (each sees the same hold-last plan), so they solve concurrently on the
         # shared pool (OSQP releases the GIL; same answers as one after the other)
-        pool = agent_pool() if len(self.agents) > 1 else None
-        plan.flags.writeable = False
-        u_past_eff.flags.writeable = False
-        try:
-            solve = [lambda a=a: a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
-                     for a in self.agents]
-            if pool is not None:
-                futs = [pool.submit(f) for f in solve]
-                wait(futs)
-                sols = [f.result() for f in futs]
-            else:
-                sols = [f() for f in solve]
-        finally:
-            plan.flags.writeable = True
-            u_past_eff.flags.writeable = True
+        sols = solve_concurrently(
+            [lambda a=a: a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
+             for a in self.agents], agent_pool(), plan, u_past_eff)
         for a, sol in zip(self.agents, sols):
             a.last = sol
             u_model[a.booster_cols] = sol.u_now
