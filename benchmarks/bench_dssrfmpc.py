@@ -109,7 +109,10 @@ def main() -> None:
                     ("sweeps + prices", {"prices": True}, {}),
                     ("sweeps, agents to 1e-6", {"tolerance": 1e-3}, {"solver_tolerance": 1e-6}),
                     ("sweeps + prices, agents to 1e-6", {"prices": True, "tolerance": 1e-3},
-                     {"solver_tolerance": 1e-6})]
+                     {"solver_tolerance": 1e-6}),
+                    ("coupled inputs", {"coupled_inputs": True}, {}),
+                    ("coupled inputs, agents to 1e-5", {"coupled_inputs": True, "tolerance": 1e-3},
+                     {"solver_tolerance": 1e-5})]
         for label, coop, extra in variants:
             ctrl, rec, k, tb, tl = run("normal", a2, mode="distributed",
                                        cooperation={"compare_centralized": True, **coop}, **extra)

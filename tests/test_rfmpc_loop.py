@@ -113,3 +113,38 @@ def test_distributed_sweeps_upstream_first_and_never_beat_the_centralised_optimu
     assert np.mean([r["converged"] for r in rows]) >= 0.9
     if not prices:   # each agent saw the final plans it reads after one sweep
         assert np.median([r["iterations"] for r in rows]) == 1
+
+
+def test_coupled_inputs_reach_the_centralised_cost_in_one_sweep(short_run):
+    # Stewart et al.'s augmentation for coupled input constraints: 2+5+20 also plans the
+    # SETPOINT boosters 10 and 14 whose inflow it feeds (their nodes and active rows), applies
+    # only its own; the downstream agents' best responses then agree with it. Solved to 1e-6,
+    # the distributed plan costs what the centralised one does, after one sweep.
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    models = api.models_for(loaded, net)
+    sc = loaded.scenario
+
+    def run(coupled: bool):
+        c = sc.controller.model_copy(update={
+            "mode": "distributed", "solver_tolerance": 1e-6,
+            "cooperation": sc.controller.cooperation.model_copy(
+                update={"compare_centralized": True, "coupled_inputs": coupled, "tolerance": 1e-3})})
+        s = sc.model_copy(update={"controller": c})
+        ctrl = build_controller(s, net, loaded=loaded, models=models)
+        run_closed_loop(s, net, ctrl)
+        rows = [r for r in ctrl.coop_rows if r.get("cost_centralized", 0) > 0]
+        return ctrl, np.array([r["cost"] / r["cost_centralized"] for r in rows]), rows
+
+    ctrl, ratio, rows = run(True)
+    normal = next(s for k, s in ctrl.sets.items() if not k)
+    aug, own = normal.coupled["2+5+20"]
+    assert set(aug.zone.boosters) == {"2", "5", "20", "10", "14"} and list(own) == [0, 1, 2]
+    assert {"9", "11", "12", "15", "16"} <= set(aug.zone.nodes)
+    assert len(ratio) >= 30 and ratio.min() >= 1.0 - 1e-3
+    # (the 2 h horizon's costs fall to ~0.02 late in the run, where 1 % is solver noise)
+    assert np.mean(ratio <= 1.01) >= 0.9 and np.median(ratio) <= 1.001
+    assert np.median([r["iterations"] for r in rows]) == 1
+    # without the augmentation the upstream agent ignores what its inflow costs downstream
+    _, plain, _ = run(False)
+    assert np.median(plain) > np.median(ratio)

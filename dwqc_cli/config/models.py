@@ -158,6 +158,11 @@ class Cooperation(Strict):
     prices: bool = Field(
         False, description="upstream agents add the downstream SETPOINT boosters' active-row prices "
         "(multipliers) to their cost: closer to the centralised optimum, more iterations")
+    coupled_inputs: bool = Field(
+        False, description="an agent whose chlorine reaches a downstream SETPOINT booster's "
+        "inflow (a coupled input constraint) also plans that booster, over its nodes and active "
+        "rows, and applies only its own (Stewart et al. 2010): one sweep reaches the "
+        "centralised optimum; the upstream QP grows by its downstream neighbours")
     compare_centralized: bool = Field(
         False, description="diagnostic: also solve the centralised QP each step and record the "
         "cost of the distributed plan against it (cooperation.parquet)")

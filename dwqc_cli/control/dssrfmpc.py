@@ -27,7 +27,12 @@ Each control step:
    chlorine reaches a downstream SETPOINT booster's inflow), until the tolerance or the
    iteration cap. With ``cooperation.prices`` the upstream agents also pay the downstream
    active rows' current multipliers (damped by ``PRICE_STEP``) per mg/L of inflow they cause,
-   so that a fixed point satisfies the centralised QP's optimality conditions;
+   so that a fixed point satisfies the centralised QP's optimality conditions. With
+   ``cooperation.coupled_inputs`` (Stewart et al. 2010, coupled input constraints) such an
+   upstream agent instead also plans the downstream SETPOINT boosters it feeds, over their
+   nodes and active rows, and applies only its own boosters: its QP then sees what its inflow
+   costs downstream, the downstream agents' best responses agree with its plan, and one
+   sweep reaches the centralised optimum (its QP grows by its downstream neighbours');
 5. optional diagnostic (``cooperation.compare_centralized``): the centralised QP of the same
    step, solved to 1e-6, and the ratio of the two plans' centralised objectives
    (:func:`~dwqc_cli.control.distributed.global_cost`).
@@ -113,6 +118,8 @@ class StateSet:
     #                                                SETPOINT boosters' inflow on its moves, their model indices)
     upstream: dict = field(default_factory=dict)   # agent -> agents whose chlorine reaches its
     #                                                SETPOINT boosters' inflow (sweep order)
+    coupled: dict = field(default_factory=dict)    # agent -> (ZoneQP over its boosters and the
+    #                                                downstream ones it feeds, own local columns)
 
 
 def _agent_name(boosters: tuple[str, ...]) -> str:
@@ -373,6 +380,18 @@ class DSSRFMPC:
                 plan0[:, cols] = last[cols]
                 continue
             labels[a] = cur.info.name
+            aug = cur.coupled.get(a)
+            if aug is not None:
+                # plans its downstream neighbours' boosters too, applies its own
+                base = self._qp_solver(aug[0], cur.info.faults, k0, u_past, used)
+
+                def solve(plan, it, base=base, own=aug[1]):
+                    s = base(plan, it)
+                    U = s.U[:, own]
+                    return ZoneSolution(U[0].copy(), U, s.Y, s.slack, s.active_slack, s.qp)
+                iterating.append(CoopAgent(a, cols, solve, deps=self._deps(aug[0])))
+                coupled_nodes[a] = set(qp.zone.nodes)
+                continue
             solver = self._qp_solver(qp, cur.info.faults, k0, u_past, used,
                                      priced=cur.prices.get(a) if self.price_active else None)
             # the QP reads the others' plans through its terms; with prices it also reads the
@@ -660,6 +679,30 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
                 di = np.array([st.model.boosters.index(b) for b in down], dtype=np.int64)
                 st.prices[a] = (_TermBlock(st.model.inflow_terms, di, q.bz, st.model.n_inputs, q.H,
                                            q.blk, q.nb), di)
+        if c.cooperation.coupled_inputs:
+            # coupled input constraints (u_down >= inflow(u_up)): the upstream agent also plans
+            # the downstream SETPOINT boosters it feeds, with their nodes and active rows (the
+            # decision space augmented as in Stewart et al. 2010), so that its QP sees what its
+            # inflow costs downstream; it applies only its own boosters
+            for g in groups:
+                a = _agent_name(g)
+                q = st.qps.get(a)
+                if q is None:
+                    continue
+                down = [b for b in inflow_reach(st.model, g, coop_reach) if b not in g and b in live_all]
+                extra_b, extra_n = [], []
+                for b in down:
+                    owner = next(_agent_name(h) for h in groups if b in h)
+                    oq = st.qps.get(owner)
+                    if oq is None:        # idle or emergency downstream: its plan is fixed
+                        continue
+                    extra_b.append(b)
+                    extra_n.extend(oq.zone.nodes)
+                if not extra_b:
+                    continue
+                bz = tuple(g) + tuple(b for b in dict.fromkeys(extra_b))
+                nodes = tuple(n for n in mon if n in set(q.zone.nodes) | set(extra_n))
+                st.coupled[a] = (make_qp(st, a, bz, nodes), np.arange(len(g)))
         sets[s.faults] = st
 
     def zone_factory(st: StateSet, name: str, accurate: bool = True) -> ZoneQP | None:
