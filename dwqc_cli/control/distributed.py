@@ -342,7 +342,10 @@ class BlendQP:
         e0[:Bz] = u_prev
         P = P + 2.0 * lam * (D.T @ D) + 1e-8 * sp.identity(nv)
         q += -2.0 * lam * (D.T @ e0)
-        # band rows on the union of nodes: (H*Nu) rows, each Y_row = sum_s a_s (GT_s v + f_s)
+        # band rows on the union of nodes, on the zone QPs' band steps (every step over the
+        # head, sparser after: ZoneQP.tband), each Y_row = sum_s a_s (GT_s v + f_s)
+        on_grid = np.zeros(H, dtype=bool)
+        on_grid[self.ref.tband] = True
         rows_M, rows_c, lo_rows, hi_rows, pen = [], [], [], [], []
         for node in self.nodes:
             po = parts[0] if (parts[0] is not None and node in self.io) else None
@@ -370,6 +373,7 @@ class BlendQP:
                 cvec += a * f[sel]
                 valid |= vrow[sel]
                 lo_t, hi_t = qp.lo_t[j], qp.hi_t[j]
+            valid &= on_grid
             rows_M.append(M[valid])
             rows_c.append(cvec[valid])
             lo_rows.append(np.full(valid.sum(), lo_t))
@@ -398,7 +402,9 @@ class BlendQP:
             aa = np.tile(np.arange(qp.Na), H)
             E = sp.csr_matrix((np.ones(H * qp.Na), (i * qp.Na + aa, qp.blk[i] * Bz + qp.act_local[aa])),
                               shape=(H * qp.Na, nv))
-            tv = np.repeat(np.arange(k0 + 1, k0 + H + 1) <= qp.model.n_steps - 1, qp.Na)
+            on_act = np.zeros(H, dtype=bool)
+            on_act[qp.tact] = True
+            tv = np.repeat((np.arange(k0 + 1, k0 + H + 1) <= qp.model.n_steps - 1) & on_act, qp.Na)
             act_parts.append((tuple(qp.act_local), (E - Gi).tocsr(), ifree + known_i, tv, c))
         if len(act_parts) == 2 and act_parts[0][0] != act_parts[1][0]:
             act_parts = [max(act_parts, key=lambda p: p[4])]
@@ -434,6 +440,13 @@ class BlendQP:
         l = np.concatenate([lo_r - cv, np.full(nr, -inf), umin, np.zeros(nr)])
         u = np.concatenate([np.full(nr, inf), hi_r - cv, umax, np.full(nr, inf)])
         prob = QPProblem.build(Pfull, qfull, A, l, u, name="blend", **(st.solver or {}))
+        # start from the zone's current plan (the iterate it is part of), slacks at zero
+        x0 = np.zeros(nv + nr)
+        x0[:nv] = np.clip(blocks_of(u_others[:, self.bz], self),
+                          np.tile(self.ref._u_min, nb), np.tile(self.ref._u_max, nb))
+        if first_box is not None:
+            x0[:Bz] = np.clip(x0[:Bz], umin[:Bz], umax[:Bz])
+        prob.warm_start(x0, np.zeros(A.shape[0]))
         sol = prob.solve()
         v = sol.x[:nv].reshape(nb, Bz)
         U = np.clip(v[self.ref.blk], self.ref._u_min, self.ref._u_max)

@@ -365,7 +365,11 @@ class DSSRFMPC:
                     self.stats["solve_ms"].append(s.qp.solve_ms)
                     self.stats["iterations"].append(s.qp.iterations)
                     return s
-                iterating.append(CoopAgent(a, cols, solve))
+                # the blend reads the others' plans through both controllers' terms; the ramp
+                # box is fixed for the step
+                deps = np.unique(np.concatenate([self._deps(q) for q in (old_qp, new_qp)
+                                                 if q is not None]))
+                iterating.append(CoopAgent(a, cols, solve, deps=deps))
                 coupled_nodes[a] = set(blend.nodes)
                 continue
             # steady
