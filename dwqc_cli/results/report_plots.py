@@ -52,23 +52,29 @@ def _shade_faults(ax, run: RunData, label: bool = False) -> None:
 
 def _grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3,
           sharey: bool = False) -> tuple[Figure, list]:
-    """``n`` small axes in rows of ``ncols`` (fixed margins: no tight layout, which is slow)."""
+    """``n`` small axes in rows of ``ncols`` sharing x (and y with ``sharey``); only the ``n``
+    axes are made (axes are the costly part of a figure) and margins are fixed (no tight
+    layout, which is slow)."""
     ncols = max(1, min(ncols, n))
     nrows = max(1, math.ceil(n / ncols))
     height = h * nrows + 0.7
     fig = Figure(figsize=(w * ncols, height))
-    axes = fig.subplots(nrows, ncols, squeeze=False, sharex=True, sharey=sharey)
-    fig.subplots_adjust(left=0.06 if ncols > 1 else 0.12, right=0.98, bottom=0.5 / height,
-                        top=1 - 0.55 / height, wspace=0.12 if sharey else 0.28, hspace=0.35)
-    flat = list(axes.ravel())
-    for ax in flat[n:]:
-        ax.set_visible(False)
-    for ax in flat[max(0, n - ncols):n]:  # the lowest visible axes of each column
-        ax.xaxis.set_tick_params(labelbottom=True)
-    for ax in flat[:n]:
+    gs = fig.add_gridspec(nrows, ncols, left=0.06 if ncols > 1 else 0.12, right=0.98,
+                          bottom=0.5 / height, top=1 - 0.55 / height,
+                          wspace=0.12 if sharey else 0.28, hspace=0.35)
+    axes: list = []
+    for k in range(n):
+        r, c = divmod(k, ncols)
+        first = axes[0] if axes else None
+        ax = fig.add_subplot(gs[r, c], sharex=first, sharey=first if sharey else None)
+        # tick labels: x on the lowest axes of each column, y on the first column if shared
+        ax.xaxis.set_tick_params(labelbottom=k >= n - ncols)
+        if sharey and c > 0:
+            ax.yaxis.set_tick_params(labelleft=False)
         ax.xaxis.set_major_locator(MaxNLocator(4, integer=True))
         ax.yaxis.set_major_locator(MaxNLocator(4))
-    return fig, flat[:n]
+        axes.append(ax)
+    return fig, axes
 
 
 def _layout(run: RunData) -> np.ndarray | None:
@@ -195,35 +201,36 @@ def chlorine_panels(run: RunData) -> bytes | None:
     if not in_win.any():
         in_win[:] = True
     measured_labelled = False
+    t_end = float(t[-1]) if len(t) else run.duration_h
+    if same:
+        lo0, hi0 = run.band[ids[0]]
+        cols = [run.chlorine.ids.index(n) for n in ids]
+        shared_ylim = _ylim(lo0, hi0, run.chlorine.values[np.ix_(in_win, cols)])
     for k, (ax, node) in enumerate(zip(axes, ids)):
         lo, hi = run.band[node]
         y = run.chlorine.column(node)
+        # limits first and no autoscaling: each added artist would otherwise re-run the
+        # (shared-axes) autoscale, the larger part of this figure's build time
+        ax.set_xlim(0.0, t_end)
+        ax.set_ylim(*(shared_ylim if same else _ylim(lo, hi, y[in_win])))
+        ax.set_autoscale_on(False)
         _shade_faults(ax, run, label=(k == 0))
         ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.12, lw=0, label="band" if k == 0 else None)
-        ax.axhline(lo, color="#2a9d8f", lw=0.8)
-        ax.axhline(hi, color="#2a9d8f", lw=0.8)
+        ax.hlines([lo, hi], 0.0, t_end, colors="#2a9d8f", lw=0.8)
         if sz > 0:
-            ax.axhline(lo + sz, color="#2a9d8f", lw=0.8, ls="--",
-                       label="tightened band" if k == 0 else None)
-            ax.axhline(hi - sz, color="#2a9d8f", lw=0.8, ls="--")
+            ax.hlines([lo + sz, hi - sz], 0.0, t_end, colors="#2a9d8f", lw=0.8, linestyles="--",
+                      label="tightened band" if k == 0 else None)
         if run.measured is not None and node in run.measured.ids:
             ym = run.measured.column(node)
             if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
                 ax.plot(t, ym, color="#e76f51", lw=0.8, ls=":",
                         label=None if measured_labelled else "measured")
                 measured_labelled = True
-        for w in window:
-            ax.axvline(w, color="#6c757d", lw=0.7, ls=":",
-                       label="evaluation window" if k == 0 and w == window[0] else None)
+        ax.vlines(window, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors="#6c757d",
+                  lw=0.7, linestyles=":", label="evaluation window" if k == 0 else None)
         ax.plot(t, y, color="#1d3557", lw=1.1, label="chlorine" if k == 0 else None)
         _title(ax, f"node {node}", 9)
         ax.tick_params(labelsize=7)
-        if not same:
-            ax.set_ylim(*_ylim(lo, hi, y[in_win]))
-    if same:
-        lo, hi = run.band[ids[0]]
-        cols = [run.chlorine.ids.index(n) for n in ids]
-        axes[0].set_ylim(*_ylim(lo, hi, run.chlorine.values[np.ix_(in_win, cols)]))
     for ax in axes[-min(4, len(axes)):]:
         ax.set_xlabel("time (h)", fontsize=8)
     axes[0].set_ylabel("mg/L", fontsize=8)
