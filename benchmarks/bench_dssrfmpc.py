@@ -105,7 +105,8 @@ def main() -> None:
         print(f"\n## normal.yaml's plant, distributed vs centralised ({a.coop_hours:g} h from 0 h; the "
               "centralised QP of each step solved to 1e-6; cost = its exact objective)")
         a2 = argparse.Namespace(**{**vars(a), "hours": a.coop_hours})
-        variants = [("sweeps", {}, {}),
+        variants = [("no exchange (decentralised)", {"exchange": False}, {}),
+                    ("sweeps", {}, {}),
                     ("sweeps + prices", {"prices": True}, {}),
                     ("sweeps, agents to 1e-6", {"tolerance": 1e-3}, {"solver_tolerance": 1e-6}),
                     ("sweeps + prices, agents to 1e-6", {"prices": True, "tolerance": 1e-3},

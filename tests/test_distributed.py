@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, global_cost
+from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, decentralize, global_cost
 from dwqc_cli.control.synthetic import synthetic_model
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
@@ -44,6 +44,28 @@ def test_cooperation_reaches_the_centralised_cost_on_coupled_zones():
     assert cost_d <= cost_c * 1.01 + 1e-6
     assert res.deltas[0] > res.deltas[-1]
     assert np.all(res.plan >= -1e-9) and np.all(res.plan <= 1 + 1e-9)
+
+
+def test_no_exchange_costs_more_than_cooperation_on_coupled_zones():
+    # the decentralised baseline: each agent assumes the other holds its last value
+    m = synthetic_model(2, 2, n_steps=300, seed=6)
+    k0, u_past = 60, np.full((60, 2), 0.25)
+    nodes = tuple(m.nodes)
+    central = ZoneQP(m, Zone("c", tuple(m.boosters), nodes), ZoneSettings(**SET))
+    plan0 = np.tile(u_past[-1], (36, 1))
+    zones = [Zone("a0", ("b0",), nodes), Zone("a1", ("b1",), nodes)]
+    _, agents = _agents(m, k0, u_past, zones)
+    seen = []
+    for a in agents:
+        a.solve = (lambda f: (lambda plan, it: (seen.append(plan.copy()), f(plan, it))[1]))(a.solve)
+    dec = decentralize(agents, plan0, plan0)
+    # every agent saw the other's boosters at the held value
+    assert all(np.allclose(v, plan0) for v in seen)
+    _, agents = _agents(m, k0, u_past, zones)
+    coop = cooperate(agents, plan0, tolerance=1e-4, max_iterations=60, relaxation=0.5)
+    c_dec = global_cost(central, k0, u_past, None, dec.plan, 100.0)
+    c_coop = global_cost(central, k0, u_past, None, coop.plan, 100.0)
+    assert dec.iterations == 1 and c_dec > 1.05 * c_coop
 
 
 def test_decoupled_agents_need_no_averaging():

@@ -158,6 +158,10 @@ class Cooperation(Strict):
     prices: bool = Field(
         False, description="upstream agents add the downstream SETPOINT boosters' active-row prices "
         "(multipliers) to their cost: closer to the centralised optimum, more iterations")
+    exchange: bool = Field(
+        True, description="false: no exchange — every agent assumes the others hold their last "
+        "applied values, one pass (the decentralised baseline, with the same agents and cost "
+        "record)")
     coupled_inputs: bool = Field(
         False, description="an agent whose chlorine reaches a downstream SETPOINT booster's "
         "inflow (a coupled input constraint) also plans that booster, over its nodes and active "

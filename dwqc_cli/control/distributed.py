@@ -204,6 +204,26 @@ def flow_levels(names: list[str], upstream: dict) -> dict[str, int]:
     return lv
 
 
+def decentralize(agents: list[CoopAgent], plan0: np.ndarray, hold: np.ndarray,
+                 pool: ThreadPoolExecutor | None = None) -> CoopResult:
+    """No exchange (the decentralised baseline of the same agents): one pass in which every
+    agent solves with the others' boosters at ``hold`` (H, B; their last applied values) and
+    its own at ``plan0``; the plans are then put together as they are."""
+    plan = plan0.copy()
+    views = []
+    for a in agents:
+        v = hold.copy()
+        v[:, a.cols] = plan0[:, a.cols]
+        views.append(v)
+    got = solve_concurrently([lambda a=a, v=v: a.solve(v, 1) for a, v in zip(agents, views)],
+                             pool, *views)
+    sols = {}
+    for a, sol in zip(agents, got):
+        sols[a.name] = sol
+        plan[:, a.cols] = sol.U
+    return CoopResult(plan, 1 if agents else 0, True, [], sols)
+
+
 def cooperate(agents: list[CoopAgent], plan0: np.ndarray, tolerance: float, max_iterations: int,
               relaxation: float, pool: ThreadPoolExecutor | None = None) -> CoopResult:
     """Cooperative iterations from ``plan0`` (H, B); see the module docstring. Each iteration

@@ -55,8 +55,9 @@ import numpy as np
 
 from dwqc_cli.config.models import RFMPCController, Scenario
 from dwqc_cli.control.base import _BUILDERS, initial_values, register
-from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, flow_levels,
-                                          global_cost, plan_deps, ramp_box, ramp_steps)
+from dwqc_cli.control.distributed import (BlendQP, CoopAgent, agent_pool, cooperate, decentralize,
+                                          flow_levels, global_cost, plan_deps, ramp_box,
+                                          ramp_steps)
 from dwqc_cli.control.rfmpc import SLACK_TOL, booster_groups, resolve_models, zone_settings
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, _TermBlock
@@ -427,8 +428,11 @@ class DSSRFMPC:
                 plan0[:, ag.cols] = s.U
                 self.stats["adaptive_presolves"] += 1
         c = self.settings.cooperation
-        res = cooperate(iterating, plan0, self.tolerance, c.max_iterations, c.relaxation,
-                        pool=agent_pool())
+        if c.exchange:
+            res = cooperate(iterating, plan0, self.tolerance, c.max_iterations, c.relaxation,
+                            pool=agent_pool())
+        else:
+            res = decentralize(iterating, plan0, np.tile(last, (H, 1)), pool=agent_pool())
         plan = res.plan
         self.plan = plan
         self._labels = labels
