@@ -146,6 +146,9 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
         extra = getattr(controller, "artifacts", None)
         if callable(extra):
             extra(rd)
+            # controllers add to kpis.json (switching events, unserved nodes): the result
+            # carries what the file says
+            kpis = json.loads(rd.path("kpis.json").read_text())
         # controller warnings (e.g. rfmpc infeasible steps): kpis.json, manifest and the CLI
         ctrl_warnings = list((getattr(controller, "stats", None) or {}).get("warnings") or [])
         stages["write_s"] = time.perf_counter() - t3

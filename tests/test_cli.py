@@ -126,3 +126,28 @@ def test_killed_run_leaves_no_half_written_file(tmp_path):
     # a later run sweeps the staging directories the killed runs left behind
     assert _cli("simulate", "-s", p, "--out", out, "-q", "--no-report").exit_code == 0
     assert not [f for f in tmp_path.iterdir() if ".partial-" in f.name]
+
+
+def test_state_table_lists_the_fault_timeline_grouped_by_zone():
+    from rich.console import Console
+
+    from dwqc_cli.cli.simulate import state_table
+
+    sw = [{"time_h": 10 + 5 / 60, "zone": z, "event": "switch", "from": "normal", "to": "disturbed",
+           "switching": "soft"} for z in ("2+5+20", "8+10")]
+    sw += [{"time_h": 10 + 20 / 60, "zone": z, "event": "engaged", "state": "disturbed"}
+           for z in ("2+5+20", "8+10")]
+    kpis = {"switching_events": sw,
+            "fault_events": [{"time_h": 10.0, "fault": "pipe17", "event": "on"}],
+            "operational_state_events": [{"time_h": 10 + 5 / 60, "faults": ["pipe17"]}],
+            "unserved_nodes": [{"node": "15", "zone": "14", "state": "pipe25", "from_h": 10.1,
+                                "duration_h": 3.9, "out_of_band_h": 2.0}]}
+    c = Console(width=140, record=True)
+    c.print(state_table(kpis))
+    text = c.export_text()
+    lines = [ln for ln in text.splitlines() if ln.startswith("│")]
+    assert "10:00" in lines[0] and "fault pipe17 starts" in lines[0]
+    assert any("zone 2+5+20 / 8+10: normal → disturbed, soft switch, new controller alone from 10:20"
+               in ln for ln in lines)
+    assert any("node 15 unserved (zone 14, state pipe25) for 3.9 h, out of band 2.0 h" in ln for ln in lines)
+    assert state_table({"switching_events": [], "fault_events": []}) is None

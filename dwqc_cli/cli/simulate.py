@@ -46,6 +46,49 @@ def kpi_table(kpis: dict) -> Table:
     return t
 
 
+def _hhmm(h: float) -> str:
+    m = int(round(h * 60))
+    return f"{m // 60:02d}:{m % 60:02d}" if m < 24 * 60 else f"{m // 1440}d {m % 1440 // 60:02d}:{m % 60:02d}"
+
+
+def state_table(kpis: dict) -> Table | None:
+    """Fault timeline of a DSSRFMPC run: each fault on/off, when the fault management unit
+    assessed it, and per zone the state change, switching mode and engage time (zones with
+    the same change are grouped); plus the nodes no booster could serve."""
+    sw = kpis.get("switching_events") or []
+    faults = kpis.get("fault_events") or []
+    if not sw and not faults:
+        return None
+    t = Table(title="faults and operational states")
+    t.add_column("time")
+    t.add_column("event")
+    rows: list[tuple[float, str]] = []
+    for f in faults:
+        rows.append((f["time_h"], f"fault {f['fault']} {'starts' if f['event'] == 'on' else 'cleared'}"))
+    for e in kpis.get("operational_state_events") or []:
+        now = ", ".join(e.get("faults") or []) or "none"
+        rows.append((e["time_h"], f"assessed: faults {now}"))
+    groups: dict = {}
+    for k, e in enumerate(sw):
+        if e.get("event") != "switch":
+            continue
+        eng = next((x for x in sw[k + 1:] if x.get("event") == "engaged" and x.get("zone") == e["zone"]),
+                   None)
+        change = (f"{e['from']} → {e['to']}" if e["from"] != e["to"]
+                  else f"{e['to']} (controller for the new network)")
+        key = (e["time_h"], change, e.get("switching"), eng["time_h"] if eng else None)
+        groups.setdefault(key, []).append(e["zone"])
+    for (h, change, mode, eng_h), zones in groups.items():
+        tail = f", new controller alone from {_hhmm(eng_h)}" if eng_h is not None else ""
+        rows.append((h, f"zone {' / '.join(zones)}: {change}, {mode} switch{tail}"))
+    for u in kpis.get("unserved_nodes") or []:
+        rows.append((u["from_h"], f"node {u['node']} unserved (zone {u['zone']}, state {u['state']}) for "
+                                  f"{u['duration_h']:.1f} h, out of band {u['out_of_band_h']:.1f} h"))
+    for h, text in sorted(rows, key=lambda r: r[0]):
+        t.add_row(_hhmm(h), text)
+    return t
+
+
 @app.command("simulate")
 @guarded
 def simulate(
@@ -69,6 +112,9 @@ def simulate(
                               progress=progress)
     if not quiet:
         console.print(kpi_table(result.kpis))
+        st = state_table(result.kpis)
+        if st is not None:
+            console.print(st)
         for w in result.record.warnings[:3]:
             err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
         if len(result.record.warnings) > 3:
