@@ -272,6 +272,42 @@ class DSSRFMPC:
             return sol
         return solve
 
+    def _upstream(self, status: dict) -> dict:
+        """Sweep order: agent -> agents upstream of it (their chlorine reaches its SETPOINT
+        boosters' inflow), by the current and (while switching) previous state's flows."""
+        ups: dict = {}
+        for a in self.agents:
+            st = status[a]
+            for key in {st.faults, getattr(st, "previous_faults", st.faults)}:
+                for b, us in self._set(key).upstream.items():
+                    ups.setdefault(b, set()).update(us)
+        return ups
+
+    def _new_state_preview(self, status: dict, ups: dict, k0: int, u_past: np.ndarray,
+                           plan0: np.ndarray, used: set) -> np.ndarray:
+        """Where the new controllers of the agents being switched softly will take their
+        boosters: each blending agent's new-state QP solved alone, upstream first, given the
+        previews of the others (they switch together: at the engage step each meets the
+        others' new controllers, not their old plans) and the rest's agreed plans. The
+        ramp of each blend step aims at its agent's preview at the engage step."""
+        plan = plan0.copy()
+        todo = []
+        for a in self.agents:
+            st = status[a]
+            if st.phase != "blend":
+                continue
+            cur = self._set(st.faults)
+            qp = cur.qps.get(a)
+            if qp is not None and cur.agent_state.get(a) != "emergency":
+                todo.append((a, cur, qp))
+        lv = flow_levels([a for a, _, _ in todo], ups)
+        for a, cur, qp in sorted(todo, key=lambda t: lv[t[0]]):
+            sol = qp.solve(k0, u_past, bias=self.bias[cur.info.faults][qp.nz], u_others=plan)
+            used.add(id(qp))
+            plan[:, self.cols[a]] = sol.U
+            self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
+        return plan
+
     # -- the step --------------------------------------------------------------------------
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
         t_step = time.perf_counter()
@@ -300,6 +336,9 @@ class DSSRFMPC:
                        for j in self.cols[a]}
         self._prices = {j: np.concatenate([p[1:], p[-1:]]) for j, p in self._prices.items()
                         if j in steady_cols}
+        ups = self._upstream(status)
+        preview = (self._new_state_preview(status, ups, k0, u_past, plan0, used)
+                   if self.ramp and any(status[a].phase == "blend" for a in self.agents) else None)
         iterating: list[CoopAgent] = []
         labels: dict[str, str] = {}
         coupled_nodes: dict[str, set] = {}
@@ -347,10 +386,7 @@ class DSSRFMPC:
                     # then; an idle one holds)
                     if new_qp is not None:
                         steps_left = ramp_steps(w, self.settings.switching.steps)
-                        u_new = new_qp.solve(k0, u_past, bias=self.bias[kb_n][new_qp.nz],
-                                             u_others=plan0).U[min(steps_left - 1, self.H - 1)]
-                        used.add(id(new_qp))
-                        self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
+                        u_new = preview[min(steps_left - 1, self.H - 1), cols]
                     else:
                         u_new = last[cols]
                     box = ramp_box(last[cols], u_new, w, self.settings.switching.steps)
@@ -404,14 +440,6 @@ class DSSRFMPC:
             priced = self.price_active and cur.prices.get(a) is not None
             iterating.append(CoopAgent(a, cols, solver, deps=None if priced else self._deps(qp)))
             coupled_nodes[a] = set(qp.zone.nodes)
-        # sweep order: upstream agents first (their chlorine reaches downstream SETPOINT
-        # boosters' inflow), by the current and (while switching) previous state's flows
-        ups: dict = {}
-        for a in self.agents:
-            st = status[a]
-            for key in {st.faults, getattr(st, "previous_faults", st.faults)}:
-                for b, us in self._set(key).upstream.items():
-                    ups.setdefault(b, set()).update(us)
         levels = flow_levels([ag.name for ag in iterating], ups)
         for ag in iterating:
             ag.level = levels[ag.name]
