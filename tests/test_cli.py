@@ -151,3 +151,13 @@ def test_state_table_lists_the_fault_timeline_grouped_by_zone():
                in ln for ln in lines)
     assert any("node 15 unserved (zone 14, state pipe25) for 3.9 h, out of band 2.0 h" in ln for ln in lines)
     assert state_table({"switching_events": [], "fault_events": []}) is None
+    # a switch that never engaged (hard, no hold) does not borrow a later switch's engage time
+    later = [{"time_h": 10.0, "zone": "14", "event": "switch", "from": "normal", "to": "emergency",
+              "switching": "hard"},
+             {"time_h": 12.0, "zone": "14", "event": "switch", "from": "emergency", "to": "normal",
+              "switching": "soft"},
+             {"time_h": 12.25, "zone": "14", "event": "engaged", "state": "normal"}]
+    c = Console(width=140, record=True)
+    c.print(state_table({"switching_events": later, "fault_events": []}))
+    rows = [ln for ln in c.export_text().splitlines() if "zone 14" in ln]
+    assert "alone from" not in rows[0] and rows[1].rstrip(" │").endswith("alone from 12:15")

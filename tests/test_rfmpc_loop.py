@@ -138,9 +138,9 @@ def test_coupled_inputs_reach_the_centralised_cost_in_one_sweep(short_run):
 
     ctrl, ratio, rows = run(True)
     normal = next(s for k, s in ctrl.sets.items() if not k)
-    aug, own = normal.coupled["2+5+20"]
+    aug, own, owners = normal.coupled["2+5+20"]
     assert set(aug.zone.boosters) == {"2", "5", "20", "10", "14"} and list(own) == [0, 1, 2]
-    assert {"9", "11", "12", "15", "16"} <= set(aug.zone.nodes)
+    assert {"9", "11", "12", "15", "16"} <= set(aug.zone.nodes) and set(owners) == {"10", "14"}
     assert len(ratio) >= 30 and ratio.min() >= 1.0 - 1e-3
     # (the 2 h horizon's costs fall to ~0.02 late in the run, where 1 % is solver noise)
     assert np.mean(ratio <= 1.01) >= 0.9 and np.median(ratio) <= 1.001

@@ -72,8 +72,14 @@ def state_table(kpis: dict) -> Table | None:
     for k, e in enumerate(sw):
         if e.get("event") != "switch":
             continue
-        eng = next((x for x in sw[k + 1:] if x.get("event") == "engaged" and x.get("zone") == e["zone"]),
-                   None)
+        eng = None
+        for x in sw[k + 1:]:          # this switch's engage: before the zone's next switch
+            if x.get("zone") != e["zone"]:
+                continue
+            if x.get("event") == "engaged":
+                eng = x
+            if x.get("event") in ("engaged", "switch"):
+                break
         change = (f"{e['from']} → {e['to']}" if e["from"] != e["to"]
                   else f"{e['to']} (controller for the new network)")
         key = (e["time_h"], change, e.get("switching"), eng["time_h"] if eng else None)

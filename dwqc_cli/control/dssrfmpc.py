@@ -289,8 +289,12 @@ class DSSRFMPC:
         boosters: each blending agent's new-state QP solved alone, upstream first, given the
         previews of the others (they switch together: at the engage step each meets the
         others' new controllers, not their old plans) and the rest's agreed plans. The
-        ramp of each blend step aims at its agent's preview at the engage step."""
+        ramp of each blend step aims at its agent's preview at the engage step. Without
+        exchange (``cooperation.exchange: false``) each sees the others at their last
+        values instead."""
+        exchange = self.settings.cooperation.exchange
         plan = plan0.copy()
+        hold = np.tile(u_past[-1], (self.H, 1))
         todo = []
         for a in self.agents:
             st = status[a]
@@ -302,7 +306,8 @@ class DSSRFMPC:
                 todo.append((a, cur, qp))
         lv = flow_levels([a for a, _, _ in todo], ups)
         for a, cur, qp in sorted(todo, key=lambda t: lv[t[0]]):
-            sol = qp.solve(k0, u_past, bias=self.bias[cur.info.faults][qp.nz], u_others=plan)
+            sol = qp.solve(k0, u_past, bias=self.bias[cur.info.faults][qp.nz],
+                           u_others=plan if exchange else hold)
             used.add(id(qp))
             plan[:, self.cols[a]] = sol.U
             self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
@@ -422,7 +427,9 @@ class DSSRFMPC:
                 continue
             labels[a] = cur.info.name
             aug = cur.coupled.get(a)
-            if aug is not None:
+            # only while the downstream agents run their steady QPs too (a blending or held
+            # one follows its ramp or last plan, not the controller the copy assumes)
+            if aug is not None and all(status[o].phase not in ("hold", "blend") for o in aug[2]):
                 # plans its downstream neighbours' boosters too, applies its own
                 base = self._qp_solver(aug[0], cur.info.faults, k0, u_past, used)
 
@@ -431,7 +438,7 @@ class DSSRFMPC:
                     U = s.U[:, own]
                     return ZoneSolution(U[0].copy(), U, s.Y, s.slack, s.active_slack, s.qp)
                 iterating.append(CoopAgent(a, cols, solve, deps=self._deps(aug[0])))
-                coupled_nodes[a] = set(qp.zone.nodes)
+                coupled_nodes[a] = set(aug[0].zone.nodes)
                 continue
             solver = self._qp_solver(qp, cur.info.faults, k0, u_past, used,
                                      priced=cur.prices.get(a) if self.price_active else None)
@@ -443,6 +450,7 @@ class DSSRFMPC:
         levels = flow_levels([ag.name for ag in iterating], ups)
         for ag in iterating:
             ag.level = levels[ag.name]
+        for ag in iterating:        # (all levels set first: the test reads the others')
             # averaged update only when sharing a node with an agent of the same level (Jacobi);
             # averaging the plans of priced agents as well was measured slower and no closer
             ag.coupled = any(
@@ -450,12 +458,12 @@ class DSSRFMPC:
                 for o in iterating if o.name != ag.name and o.level == ag.level)
         # adaptive cooperation: a changed controller starts from its predicted trajectory
         changed = [ag for ag in iterating if self._labels.get(ag.name) != labels.get(ag.name)]
-        if changed and self.plan is not None:
+        c = self.settings.cooperation
+        if changed and self.plan is not None and c.exchange:
             for ag in changed:
                 s = ag.solve(plan0, 0)
                 plan0[:, ag.cols] = s.U
                 self.stats["adaptive_presolves"] += 1
-        c = self.settings.cooperation
         if c.exchange:
             res = cooperate(iterating, plan0, self.tolerance, c.max_iterations, c.relaxation,
                             pool=agent_pool())
@@ -726,7 +734,7 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
                 if q is None:
                     continue
                 down = [b for b in inflow_reach(st.model, g, coop_reach) if b not in g and b in live_all]
-                extra_b, extra_n = [], []
+                extra_b, extra_n, owners = [], [], []
                 for b in down:
                     owner = next(_agent_name(h) for h in groups if b in h)
                     oq = st.qps.get(owner)
@@ -734,11 +742,13 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
                         continue
                     extra_b.append(b)
                     extra_n.extend(oq.zone.nodes)
+                    owners.append(owner)
                 if not extra_b:
                     continue
                 bz = tuple(g) + tuple(b for b in dict.fromkeys(extra_b))
                 nodes = tuple(n for n in mon if n in set(q.zone.nodes) | set(extra_n))
-                st.coupled[a] = (make_qp(st, a, bz, nodes), np.arange(len(g)))
+                st.coupled[a] = (make_qp(st, a, bz, nodes), np.arange(len(g)),
+                                 tuple(dict.fromkeys(owners)))
         sets[s.faults] = st
 
     def zone_factory(st: StateSet, name: str, accurate: bool = True) -> ZoneQP | None:
