@@ -126,6 +126,25 @@ def test_states_zones_and_switching_events_are_shown(runs, tmp_path):
     assert plot_names([run]) == list(images(html))
 
 
+def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
+    d = tmp_path / "with_coop"
+    shutil.copytree(runs["pipe17_break"], d)
+    add_states(d)
+    t = np.arange(0, 6 * 3600 + 1, 300.0)
+    cc = 1.0 + 0.1 * np.sin(t / 3600)
+    cost = cc * np.where(np.arange(t.size) % 10 == 0, 1.03, 1.001)   # 1 step in 10 above 1 %
+    pd.DataFrame({"time_s": t, "iterations": 1 + np.arange(t.size) % 3, "cost": cost,
+                  "cost_centralized": cc}).to_parquet(d / "cooperation.parquet")
+    html = write_report([d], tmp_path / "r.html").read_text()
+    imgs = images(html)
+    assert list(imgs)[-1] == "run0-cooperation" and imgs["run0-cooperation"][:4] == b"\x89PNG"
+    assert plot_names([load_run(d)]) == list(imgs)
+    # without the comparison only the sweeps are drawn: a smaller figure, still there
+    pd.DataFrame({"time_s": t, "iterations": np.ones(t.size)}).to_parquet(d / "cooperation.parquet")
+    small = images(write_report([d], tmp_path / "r2.html").read_text())["run0-cooperation"]
+    assert len(small) < len(imgs["run0-cooperation"])
+
+
 def test_comparison_of_several_runs(runs, tmp_path):
     a, b = tmp_path / "soft", tmp_path / "hard"
     shutil.copytree(runs["normal"], a)

@@ -83,6 +83,8 @@ def plot_names(runs: Sequence[RunData]) -> list[str]:
             names.append(f"run{k}-boosters")
         if r.states is not None and not r.states.empty:
             names.append(f"run{k}-states")
+        if r.cooperation is not None and not r.cooperation.empty:
+            names.append(f"run{k}-cooperation")
     return names
 
 
@@ -271,6 +273,9 @@ def _run_section(k: int, run: RunData, label: str) -> str:
                          "Booster values over time"))
     parts.append(_figure(f"run{k}-states", plots.state_timeline(run),
                          "Operational state and ω per zone"))
+    parts.append(_figure(f"run{k}-cooperation", plots.cooperation_panel(run),
+                         "Distributed cooperation: sweeps per step and, when compared, the agreed "
+                         "plan's cost above the centralised QP's (1e-6 comparator), %"))
     parts.append(_kpi_tables(run))
     parts.append(_solver_tables(run))
     parts.append(_event_tables(run))

@@ -71,6 +71,7 @@ class RunData:
     zones: dict[str, list[str]] | None
     network: Any = None  # dwqc_cli.plant.Network, or None when the .inp is not readable
     notes: list[str] = field(default_factory=list)
+    cooperation: pd.DataFrame | None = None  # DSSRFMPC per step (cooperation.parquet)
 
     @property
     def monitored(self) -> tuple[str, ...]:
@@ -193,6 +194,21 @@ def _states(run_dir: Path) -> pd.DataFrame | None:
     return df.sort_values(["zone", "time_s"]).reset_index(drop=True)
 
 
+def _cooperation(run_dir: Path) -> pd.DataFrame | None:
+    """cooperation.parquet (time_s, iterations, and with the centralised comparison cost,
+    cost_centralized), or None; an unreadable file is a note-free omission (optional plot)."""
+    p = run_dir / "cooperation.parquet"
+    if not p.is_file():
+        return None
+    try:
+        df = pd.read_parquet(p)
+    except Exception:  # noqa: BLE001
+        return None
+    if not {"time_s", "iterations"} <= set(df.columns) or df.empty:
+        return None
+    return df.sort_values("time_s").reset_index(drop=True)
+
+
 def _read_timeseries(run_dir: Path) -> pd.DataFrame:
     """Only the report's variables (chlorine, bands, injections): a large network's flows and
     pressures are most of the file and are never loaded."""
@@ -282,7 +298,7 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
                    manifest=manifest, chlorine=chlorine, measured=measured, injection=injection,
                    band=band, safety_zone=float(sz) if sz is not None else 0.0,
                    faults=[], states=_states(run_dir), zones=_zones(run_dir), network=network,
-                   notes=notes)
+                   notes=notes, cooperation=_cooperation(run_dir))
     data.faults = _faults(scenario, data.duration_h)
     if data.zones is None and data.states is not None:
         data.zones = zones_from_state_names(list(dict.fromkeys(data.states["zone"])), boo)

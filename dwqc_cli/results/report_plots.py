@@ -312,6 +312,47 @@ def state_timeline(run: RunData) -> bytes | None:
     return png(fig)
 
 
+def cooperation_panel(run: RunData) -> bytes | None:
+    """Distributed runs: cooperative sweeps per step and, where the run compared each step
+    with the centralised QP (``cooperation.compare_centralized``), how much the agreed plan's
+    cost lies above the centralised optimum (%), with the 1 % line."""
+    df = run.cooperation
+    if df is None or df.empty:
+        return None
+    t = df["time_s"].to_numpy(float) / 3600.0
+    has_cost = {"cost", "cost_centralized"} <= set(df.columns)
+    if has_cost:
+        c, cc = df["cost"].to_numpy(float), df["cost_centralized"].to_numpy(float)
+        ok = np.isfinite(c) & np.isfinite(cc) & (cc > 0)
+        has_cost = bool(ok.any())
+    n = 2 if has_cost else 1
+    height = 1.9 * n + 0.9
+    fig = Figure(figsize=(11, height))
+    axes = fig.subplots(n, 1, squeeze=False, sharex=True).ravel()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.5 / height, top=1 - 0.5 / height,
+                        hspace=0.35)
+    ax = axes[0]
+    ax.step(t, df["iterations"].to_numpy(float), where="post", color="#1d3557", lw=1.0)
+    ax.set_ylabel("sweeps", fontsize=8)
+    ax.set_ylim(0, float(df["iterations"].max()) + 1.0)
+    ax.yaxis.set_major_locator(MaxNLocator(4, integer=True))
+    _title(ax, "cooperation per control step")
+    if has_cost:
+        ax = axes[1]
+        gap = 100.0 * (c[ok] / cc[ok] - 1.0)
+        ax.plot(t[ok], np.maximum(gap, 1e-4), color="#e76f51", lw=0.9, marker=".", ms=2)
+        ax.axhline(1.0, color="#6c757d", lw=0.8, ls="--")
+        ax.set_yscale("log")
+        ax.set_ylabel("cost above\ncentralised, %", fontsize=8)
+        within = float(np.mean(gap <= 1.0))
+        _title(ax, f"cost above the centralised optimum: within 1 % at {within:.3f} of "
+                   f"{int(ok.sum())} steps, median {np.median(gap):.3f} %", 9)
+    for a in axes:
+        a.tick_params(labelsize=7)
+    axes[-1].set_xlabel("time (h)", fontsize=8)
+    return png(fig)
+
+
 def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
     """Grouped bars: share of evaluation steps in band per monitored node, one bar per run."""
     nodes = list(dict.fromkeys(n for r in runs for n in (r.kpis.get("in_band_fraction") or {})))
