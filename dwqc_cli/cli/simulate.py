@@ -43,6 +43,13 @@ def kpi_table(kpis: dict) -> Table:
     if s.get("steps"):
         t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "
                       f"infeasible steps {s['infeasible_steps']}")
+    if s.get("cooperation_iterations_median") is not None:
+        t.caption += (f" · cooperation: median {s['cooperation_iterations_median']:g} sweep(s), "
+                      f"max {s.get('cooperation_iterations_max')}")
+        r = s.get("cost_ratio_vs_centralized")
+        if r:
+            t.caption += (f"; cost within 1 % of the centralised QP at {r['share_within_1pct']:.3f} "
+                          f"of steps (median ratio {r['median']:.4f})")
     return t
 
 
