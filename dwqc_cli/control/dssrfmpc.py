@@ -120,7 +120,8 @@ class StateSet:
     upstream: dict = field(default_factory=dict)   # agent -> agents whose chlorine reaches its
     #                                                SETPOINT boosters' inflow (sweep order)
     coupled: dict = field(default_factory=dict)    # agent -> (ZoneQP over its boosters and the
-    #                                                downstream ones it feeds, own local columns)
+    #                                                downstream ones it feeds, own local columns,
+    #                                                the downstream agents)
 
 
 def _agent_name(boosters: tuple[str, ...]) -> str:
@@ -696,6 +697,7 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
     for s in infos:
         st = StateSet(info=s, model=models[s.name], qps={}, agent_state={}, own_nodes={}, unserved={})
         controlled = {n for v in s.controls.values() for n in v}
+        downs: dict = {}      # agent -> {downstream SETPOINT booster it feeds: owning agent}
         for g in groups:
             a = _agent_name(g)
             state = max((s.zone_state.get(b, "normal") for b in g), key=_RANK.get, default="normal")
@@ -715,8 +717,8 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
             # downstream boosters' inflow): those boosters are pinned at the agreed plan
             down = tuple(b for b in inflow_reach(st.model, g, coop_reach) if b not in g
                          and b in live_all)
-            for b in down:
-                owner = next(_agent_name(h) for h in groups if b in h)
+            downs[a] = {b: next(_agent_name(h) for h in groups if b in h) for b in down}
+            for owner in downs[a].values():
                 st.upstream.setdefault(owner, set()).add(a)
             if st.qps[a] is not None and down:
                 q = st.qps[a]
@@ -733,10 +735,8 @@ def build_dssrfmpc(scenario: Scenario, network, **context: Any) -> DSSRFMPC:
                 q = st.qps.get(a)
                 if q is None:
                     continue
-                down = [b for b in inflow_reach(st.model, g, coop_reach) if b not in g and b in live_all]
                 extra_b, extra_n, owners = [], [], []
-                for b in down:
-                    owner = next(_agent_name(h) for h in groups if b in h)
+                for b, owner in downs[a].items():
                     oq = st.qps.get(owner)
                     if oq is None:        # idle or emergency downstream: its plan is fixed
                         continue
