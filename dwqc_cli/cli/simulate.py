@@ -42,7 +42,8 @@ def kpi_table(kpis: dict) -> Table:
     s = kpis["solver"]
     if s.get("steps"):
         t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "
-                      f"infeasible steps {s['infeasible_steps']}")
+                      f"tightened band relaxed somewhere in the plan at {s['infeasible_steps']} "
+                      f"control steps")
     if s.get("cooperation_iterations_median") is not None:
         t.caption += (f" · cooperation: median {s['cooperation_iterations_median']:g} sweep(s), "
                       f"max {s.get('cooperation_iterations_max')}")
