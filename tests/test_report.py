@@ -143,6 +143,10 @@ def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
     pd.DataFrame({"time_s": t, "iterations": np.ones(t.size)}).to_parquet(d / "cooperation.parquet")
     small = images(write_report([d], tmp_path / "r2.html").read_text())["run0-cooperation"]
     assert len(small) < len(imgs["run0-cooperation"])
+    # a file with no usable iterations is left out, and the plot list agrees
+    pd.DataFrame({"time_s": t, "iterations": np.full(t.size, np.nan)}).to_parquet(d / "cooperation.parquet")
+    none = images(write_report([d], tmp_path / "r3.html").read_text())
+    assert "run0-cooperation" not in none and plot_names([load_run(d)]) == list(none)
 
 
 def test_comparison_of_several_runs(runs, tmp_path):

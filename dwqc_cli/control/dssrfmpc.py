@@ -295,7 +295,8 @@ class DSSRFMPC:
         values instead."""
         exchange = self.settings.cooperation.exchange
         plan = plan0.copy()
-        hold = np.tile(u_past[-1], (self.H, 1))
+        last = u_past[-1]
+        hold = np.tile(last, (self.H, 1))
         todo = []
         for a in self.agents:
             st = status[a]
@@ -303,7 +304,11 @@ class DSSRFMPC:
                 continue
             cur = self._set(st.faults)
             qp = cur.qps.get(a)
-            if qp is not None and cur.agent_state.get(a) != "emergency":
+            if cur.agent_state.get(a) == "emergency":      # it will apply the strategy
+                plan[:, self.cols[a]] = self._emergency_plan(a, last)
+            elif qp is None:                               # idle: it will hold
+                plan[:, self.cols[a]] = last[self.cols[a]]
+            else:
                 todo.append((a, cur, qp))
         lv = flow_levels([a for a, _, _ in todo], ups)
         for a, cur, qp in sorted(todo, key=lambda t: lv[t[0]]):
@@ -311,7 +316,6 @@ class DSSRFMPC:
                            u_others=plan if exchange else hold)
             used.add(id(qp))
             plan[:, self.cols[a]] = sol.U
-            self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
         return plan
 
     # -- the step --------------------------------------------------------------------------
@@ -393,6 +397,7 @@ class DSSRFMPC:
                     if new_qp is not None:
                         steps_left = ramp_steps(w, self.settings.switching.steps)
                         u_new = preview[min(steps_left - 1, self.H - 1), cols]
+                        self.stats["ramp_solves"] = self.stats.get("ramp_solves", 0) + 1
                     else:
                         u_new = last[cols]
                     box = ramp_box(last[cols], u_new, w, self.settings.switching.steps)

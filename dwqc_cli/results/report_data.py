@@ -204,7 +204,8 @@ def _cooperation(run_dir: Path) -> pd.DataFrame | None:
         df = pd.read_parquet(p)
     except Exception:  # noqa: BLE001
         return None
-    if not {"time_s", "iterations"} <= set(df.columns) or df.empty:
+    if (not {"time_s", "iterations"} <= set(df.columns) or df.empty
+            or not np.isfinite(df["iterations"].to_numpy(float)).any()):
         return None
     return df.sort_values("time_s").reset_index(drop=True)
 
