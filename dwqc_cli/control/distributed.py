@@ -38,13 +38,6 @@ from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
 from dwqc_cli.solver import QPProblem
 
 
-def _no_shift(qp: ZoneQP) -> None:
-    """Within one control step's iterations the previous solution must not be shifted again:
-    drop ZoneQP's shifted warm start so OSQP starts from its last iterate (same step)."""
-    if hasattr(qp, "_last_sol"):
-        qp._last_sol = None
-
-
 def blocks_of(U: np.ndarray, qp: ZoneQP) -> np.ndarray:
     """The free moves v (nb*Bz) of a zone QP that reproduce the plan U (H, Bz) at block starts."""
     return U[np.minimum(qp.bstart, qp.H - 1)].reshape(-1)
@@ -154,7 +147,8 @@ _POOL: dict = {}
 
 def agent_pool(workers: int | None = None) -> ThreadPoolExecutor | None:
     """A shared thread pool for the agents' solves of one Jacobi iteration (independent: each
-    sees the same previous iterate; OSQP releases the GIL while solving), or None on one
+    sees the same previous iterate; OSQP 1.1 holds the GIL, so on the benchmark this
+    measured no faster than one after the other, and no slower), or None on one
     CPU / ``workers <= 1`` (or ``DWQC_COOP_THREADS=1``)."""
     if workers is None:
         workers = int(os.environ.get("DWQC_COOP_THREADS", "0")) or min(4, os.cpu_count() or 1)

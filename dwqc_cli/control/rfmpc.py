@@ -230,7 +230,8 @@ class RFMPC:
         status_counts = self.stats["solver_status"]
         # at k0 = 0 the initial values stand in for the (empty) input history; the agents are
         # independent (each sees the same hold-last plan), so they solve concurrently on the
-        # shared pool (OSQP releases the GIL; same answers as one after the other)
+        # shared pool (same answers as one after the other; OSQP 1.1 holds the GIL, so no
+        # faster on the benchmark either)
         sols = solve_concurrently(
             [lambda a=a: a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
              for a in self.agents], agent_pool(), plan, u_past_eff)
