@@ -33,24 +33,8 @@ from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, time
 from dwqc_cli.results.tables import UNITS, parquet_bytes
 from dwqc_cli.simulate import RunRecord, run_closed_loop
 
-SCHEMA_PATH = Path(__file__).resolve().parent.parent / "schemas" / "scenario.schema.json"
-
-
-def scenario_json_schema() -> dict:
-    schema = Scenario.model_json_schema()
-    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
-    schema["$id"] = "https://github.com/dwqc/dwqc/schemas/scenario.schema.json"
-    schema["title"] = "dwqc scenario"
-    return schema
-
-
-def schema_text() -> str:
-    return json.dumps(scenario_json_schema(), indent=2, sort_keys=True) + "\n"
-
-
-def write_schema(path: str | Path = SCHEMA_PATH) -> Path:
-    """Write the scenario JSON Schema (generated from the pydantic models)."""
-    return atomic_write_text(path, schema_text())
+# the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
+from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: E402,F401
 
 
 def load(path: str | Path) -> LoadedScenario:
