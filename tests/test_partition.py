@@ -142,7 +142,8 @@ def test_kernel_contract():
     # the inflow rows show what 5 sends to 14 (for the activity constraint u_14 >= inflow)
     b14 = kern.boosters.index("14")
     assert (kern.inflow.row == b14).any()
-    assert kern.as_model_terms().k.size == len(t)
+    from dwqc_cli.identify.model import Terms
+    assert Terms.from_kernel(kern.terms).k.size == len(t)
 
 
 def test_node_to_node_chains_to_path_kernel():

@@ -53,6 +53,16 @@ class Terms:
     def __len__(self) -> int:
         return int(self.k.size)
 
+    @staticmethod
+    def from_kernel(kernel_terms, rel_width: float = 0.0) -> "Terms":
+        """A path kernel's terms (:class:`dwqc_cli.partition.KernelTerms`) as model terms
+        indexed by output step, boxes +/- ``rel_width`` x nominal: a prior for identification."""
+        t = kernel_terms
+        o = np.lexsort((t.d, t.b, t.row, t.out_step))
+        nom = t.coef[o]
+        return Terms(k=t.out_step[o], row=t.row[o], b=t.b[o], d=t.d[o], nominal=nom,
+                     lo=nom * (1 - rel_width), hi=nom * (1 + rel_width))
+
     def sorted_by_k(self) -> "Terms":
         o = np.argsort(self.k, kind="stable")
         return Terms(*(a[o] for a in (self.k, self.row, self.b, self.d, self.nominal, self.lo, self.hi)))

@@ -12,7 +12,7 @@ Public API (stable names; identification and MPC build on them)::
         u_b(k) applied over [k dt, (k+1) dt). PathKernel.inflow: same for each booster node's
         mixed inflow (rows = boosters), the SETPOINT activity constraint.
         Helpers: pair(b, n), gain(b, n), gain_matrix(), impact(b, n), delay_set(b, n) ->
-        (n_min, n_max), as_model_terms() -> identify.model.Terms.
+        (n_min, n_max).
     reach(network, state, boosters, targets, control_step_s=None, n_steps=None, *,
           tau_s=None, booster_types=None, quality=None, min_coef=1e-3) -> Reach
         The cheap route for controllability: per-booster gains (= the kernel's gains summed
@@ -29,9 +29,10 @@ Public API (stable names; identification and MPC build on them)::
 
 from dwqc_cli.partition.core import (NodeToNode, PartitionResult, node_to_node, partition,
                                      pipe_transit, select_boosters)
-from dwqc_cli.partition.kernel import (KernelTerms, PathKernel, booster_specs, masking_nodes,
-                                       path_kernel, step_gains)
+from dwqc_cli.partition.gains import step_gains
+from dwqc_cli.partition.kernel import KernelTerms, PathKernel, path_kernel
 from dwqc_cli.partition.reach import Reach, reach
+from dwqc_cli.partition.tracking import booster_specs, masking_nodes
 from dwqc_cli.partition.transport import Transport, decay_rates, link_transport
 from dwqc_cli.partition.zones import StatePartition, Thresholds
 

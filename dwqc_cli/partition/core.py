@@ -12,7 +12,8 @@ from dwqc_cli.config.loader import LoadedScenario
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.hydraulics import OperationalState, operational_states
-from dwqc_cli.partition.kernel import path_kernel, step_gains
+from dwqc_cli.partition.gains import step_gains
+from dwqc_cli.partition.kernel import path_kernel
 from dwqc_cli.partition.reach import reach
 from dwqc_cli.partition.transport import link_transport
 from dwqc_cli.partition.zones import (StatePartition, Thresholds, controllability, critical_links,

@@ -29,10 +29,9 @@ from typing import Sequence
 import numpy as np
 
 from dwqc_cli.config.models import Booster, Quality
-from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.hydraulics import OperationalState
-from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor,
-                                          link_transport, reaction_coefficients)
+from dwqc_cli.partition.tracking import (interpolated_edges, tracking_setup)
+from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor)
 from dwqc_cli.plant import Network
 
 DEFAULT_PRUNE = 1e-6
@@ -137,51 +136,6 @@ class PathKernel:
         if not m.any():
             return None
         return int(t.d[m].min()), int(t.d[m].max())
-
-    def as_model_terms(self, rel_width: float = 0.0):
-        """The kernel as :class:`dwqc_cli.identify.model.Terms` (output-step indexed), boxes
-        +/- ``rel_width`` x nominal — a prior for identification."""
-        from dwqc_cli.identify.model import Terms
-        t = self.terms
-        o = np.lexsort((t.d, t.b, t.row, t.out_step))
-        nom = t.coef[o]
-        return Terms(k=t.out_step[o], row=t.row[o], b=t.b[o], d=t.d[o], nominal=nom,
-                     lo=nom * (1 - rel_width), hi=nom * (1 + rel_width))
-
-
-# --------------------------------------------------------------------------- setup helpers
-
-def booster_specs(network: Network, boosters: Sequence[str | Booster],
-                  types: Sequence[str] | None = None) -> tuple[tuple[str, ...], tuple[str, ...]]:
-    """Booster ids and types (SETPOINT default) from ids or scenario :class:`Booster` models."""
-    ids, tps = [], []
-    for k, b in enumerate(boosters):
-        if isinstance(b, Booster):
-            ids.append(b.node)
-            tps.append(b.type)
-        else:
-            ids.append(str(b))
-            tps.append(types[k] if types is not None else "SETPOINT")
-    for nid in ids:
-        if not network.has_node(nid):
-            raise ScenarioError(f"booster '{nid}' is not a node of {network.path.name}",
-                                fix="use a junction or tank id from the .inp")
-        if network.node_type(nid) == "reservoir":
-            raise ScenarioError(f"booster '{nid}' is a reservoir", fix="use a junction or tank")
-    return tuple(ids), tuple(tps)
-
-
-def masking_nodes(network: Network, boosters: Sequence[str], quality: Quality | None) -> set[str]:
-    """Non-booster nodes with a SETPOINT source (the .inp's or the scenario quality's): they
-    reset what passes them, so no booster upstream reaches past them."""
-    out = {n for n, (t, strength, pat) in network.sources.items() if t == "SETPOINT"}
-    if quality is not None and quality.sources:
-        for s in quality.sources:
-            if s.type == "SETPOINT":
-                out.add(s.node)
-            else:
-                out.discard(s.node)
-    return out - set(boosters)
 
 
 @dataclass
@@ -415,83 +369,6 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
     return out
 
 
-def _choose_tau(dt: float, tau_s: float | None) -> tuple[float, int]:
-    if tau_s is None:
-        tau_s = dt / 5.0
-    ratio = max(1, int(round(dt / tau_s)))
-    return dt / ratio, ratio
-
-
-def interpolated_edges(r: np.ndarray, s_t: np.ndarray, tau: float, j_end: np.ndarray,
-                       w: np.ndarray, s_node: np.ndarray, e: np.ndarray):
-    """Edges for water that entered a link from a plain node, a tank or a FLOWPACED/MASS node
-    (roles 0, 2, 3): the entry time s_t (s) falls between two tracking levels, so the weight
-    w is split linearly between them (none on a level at or after the exit level j_end).
-    Returns (level, weight, exit level, source node, target) arrays, zero weights dropped."""
-    it = (r == 0) | (r == 2) | (r == 3)
-    f = s_t[it] / tau
-    jt = j_end[it]
-    lo = np.minimum(np.floor(f + 1e-9).astype(np.int64), jt)
-    th = np.clip(f - lo, 0.0, 1.0)
-    th = np.where(lo == jt, 0.0, th)
-    lev = np.concatenate([lo, lo + 1])
-    wt = np.concatenate([w[it] * (1 - th), w[it] * th])
-    jt2 = np.concatenate([jt, jt])
-    nd = np.concatenate([s_node[it], s_node[it]])
-    tg = np.concatenate([e[it], e[it]])
-    keep = wt > 0
-    return lev[keep], wt[keep], jt2[keep], nd[keep], tg[keep]
-
-
-@dataclass(frozen=True)
-class TrackingSetup:
-    """What both tracking routes (the full kernel, :func:`~dwqc_cli.partition.reach.reach`)
-    start from: control step dt (s), n_steps, booster ids and types, target ids, the quality
-    set-up, tracking step tau (s) and dt/tau, pipe transport, tank bulk rates, masking nodes."""
-
-    dt: float
-    n_steps: int
-    ids: tuple
-    tps: tuple
-    targets: tuple
-    quality: Quality | None
-    tau: float
-    ratio: int
-    transport: object
-    tank_kb: np.ndarray
-    masked: object
-
-
-def tracking_setup(network: Network, state: OperationalState, boosters, targets,
-                   control_step_s: float | None, n_steps: int | None, tau_s: float | None,
-                   booster_types, quality: Quality | None) -> TrackingSetup:
-    """Check the arguments of a tracking route and prepare its shared inputs."""
-    if not state.ok:
-        raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
-                           fix="drop the fault combination or correct the network")
-    dt = float(control_step_s or state.control_step_s)
-    horizon = state.record.times[-1] + state.record.durations[-1]
-    if n_steps is None:
-        n_steps = int(np.floor(horizon / dt + 1e-9))
-    if n_steps * dt > horizon + 1e-6:
-        raise ScenarioError(f"{n_steps} control steps of {dt:g} s reach past the state's "
-                            f"hydraulics ({horizon:g} s)",
-                            fix="ask operational_states for a longer duration_s")
-    ids, tps = booster_specs(network, boosters, booster_types)
-    for t in targets:
-        if not network.has_node(str(t)):
-            raise ScenarioError(f"monitored node '{t}' is not a node of {network.path.name}",
-                                fix="use a node id from the .inp")
-    targets = tuple(str(t) for t in targets)
-    q = quality if quality is not None else state.quality
-    tau, ratio = _choose_tau(dt, tau_s)
-    tr = link_transport(network, state, tau, n_steps * dt, q)
-    _, _, tank_kb = reaction_coefficients(network, q)
-    masked = masking_nodes(network, ids, q)
-    return TrackingSetup(dt=dt, n_steps=n_steps, ids=tuple(ids), tps=tuple(tps), targets=targets,
-                         quality=q, tau=tau, ratio=ratio, transport=tr, tank_kb=tank_kb,
-                         masked=masked)
-
 
 def path_kernel(network: Network, state: OperationalState, boosters: Sequence[str | Booster],
                 targets: Sequence[str], control_step_s: float | None = None,
@@ -566,51 +443,3 @@ def _sorted(t: KernelTerms) -> KernelTerms:
         return t
     o = np.lexsort((t.d, t.k, t.row, t.b))
     return t.select(o)
-
-
-def step_gains(network: Network, state: OperationalState, candidates: Sequence[str],
-               targets: Sequence[str], *, control_step_s: float | None = None,
-               tau_s: float | None = None, quality: Quality | None = None,
-               acting_alone: bool = True, prune: float = DEFAULT_PRUNE,
-               dense: bool = True) -> np.ndarray:
-    """(C, n_targets, n_steps) gains of a constant unit injection at each candidate node, one
-    column per candidate (cheap: no injection-step index). ``acting_alone`` treats candidates
-    as FLOWPACED (additive, no masking of one another: thesis 3.4.1.1 superposition).
-
-    Runs on the dense per-booster route (:func:`dwqc_cli.partition.reach.reach` without
-    tracking: no pruning, linear in levels, candidates in batches of 64 columns so memory stays
-    ring x nodes x 64); ``dense=False`` keeps the older sparse propagation (one sparse column
-    per candidate, pruned at ``prune``)."""
-    dt = float(control_step_s or state.control_step_s)
-    horizon = state.record.times[-1] + state.record.durations[-1]
-    n_steps = int(np.floor(horizon / dt + 1e-9))
-    ids = tuple(str(c) for c in candidates)
-    tps = tuple("FLOWPACED" if acting_alone else "SETPOINT" for _ in ids)
-    if dense and len(ids) <= DENSE_MAX_CANDIDATES:
-        from dwqc_cli.partition.reach import reach
-        r = reach(network, state, ids, targets, dt, n_steps, tau_s=tau_s, booster_types=tps,
-                  quality=quality, track=False)
-        return r.gain[:, :, 1:].astype(np.float64)
-    q = quality if quality is not None else state.quality
-    tau, ratio = _choose_tau(dt, tau_s)
-    tr = link_transport(network, state, tau, n_steps * dt, q)
-    _, _, tank_kb = reaction_coefficients(network, q)
-    masked = masking_nodes(network, ids, q)
-    rows = np.array([network.node_index(t) for t in targets], dtype=np.int64)
-
-    def col_of(b: np.ndarray, k: np.ndarray) -> np.ndarray:
-        return b
-
-    samples = propagate(network, tr, ids, tps, masked, tank_kb, n_cols=len(ids), col_of=col_of,
-                        dt=dt, sample_every=ratio, rows=rows, prune=prune)
-    g = np.zeros((len(ids), len(rows), len(samples)))
-    for m, (row, col, val) in enumerate(samples):
-        np.add.at(g[:, :, m], (col, row), val)
-    # a candidate that is a target node itself sees its own injection fully
-    for c, cid in enumerate(ids):
-        for n, tid in enumerate(targets):
-            if cid == str(tid):
-                g[c, n, :] += 1.0
-    return g
-
-

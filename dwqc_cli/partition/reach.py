@@ -36,7 +36,7 @@ import numpy as np
 from dwqc_cli.config.models import Booster, Quality
 from dwqc_cli.errors import NetworkError
 from dwqc_cli.hydraulics import OperationalState
-from dwqc_cli.partition.kernel import interpolated_edges, tracking_setup
+from dwqc_cli.partition.tracking import interpolated_edges, tracking_setup
 from dwqc_cli.partition.transport import LITRES_PER_VOLUME, Transport, flow_factor
 from dwqc_cli.plant import Network
 
