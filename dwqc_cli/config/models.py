@@ -385,7 +385,15 @@ class Quality(Strict):
 
 
 class Outputs(Strict):
-    dir: str | None = Field(None, description="run directory; default runs/<scenario name>")
+    dir: str | None = Field(None, description="run directory; default runs/<scenario name>. "
+                            "Replaced only when it is a dwqc run directory or empty")
+
+    @field_validator("dir")
+    @classmethod
+    def _usable_dir(cls, value: str | None) -> str | None:
+        if value is not None and (not value.strip() or "\x00" in value):
+            raise ValueError("outputs.dir must be a directory path (not empty, no NUL)")
+        return value
     csv: bool = False
     report: bool = True
     nodes: Literal["monitored", "all"] = Field(
@@ -395,7 +403,17 @@ class Outputs(Strict):
 class Scenario(Strict):
     """One closed-loop run: network, time, boosters, monitored nodes, controller, faults."""
 
-    name: str | None = Field(None, description="default: the scenario file's stem")
+    name: str | None = Field(None, description="a plain name (no path separators, no leading "
+                             "'.'); default: the scenario file's stem")
+
+    @field_validator("name")
+    @classmethod
+    def _plain_name(cls, value: str | None) -> str | None:
+        if value is not None and (not value or len(value) > 120 or value.startswith(".")
+                                  or any(c in "/\\" or ord(c) < 32 for c in value)):
+            raise ValueError("name must be a plain name of 1-120 characters: no '/' or '\\', no "
+                             "leading '.' (so not '..'), no control characters")
+        return value
     description: str = ""
     extends: str | None = Field(None, description="base scenario file, relative to this one")
     network: str = Field(..., description=".inp path, relative to the scenario file")

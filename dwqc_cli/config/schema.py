@@ -19,6 +19,7 @@ network check's; a schema cannot state them.
 from __future__ import annotations
 
 import contextlib
+import copy
 import json
 import os
 import tempfile
@@ -70,11 +71,39 @@ def shorthand_models() -> set[str]:
                    for d in m.__pydantic_decorators__.model_validators.values())}
 
 
+LOOSE_TIME = r"^\s*([0-9]+:"   # how the models' time pattern starts
+
+
+def _ci(word: str) -> str:
+    return "".join(f"[{c.lower()}{c.upper()}]" if c.isalpha() else c for c in word)
+
+
+def time_pattern() -> str:
+    """The loader's time strings as one regular expression (ECMA and Python alike): h:mm,
+    h:mm:ss(.s), or a number with an optional unit from the loader's unit table, any case."""
+    from dwqc_cli.config.units import _UNITS
+    units = "|".join(_ci(u) for u in sorted(_UNITS, key=lambda u: (-len(u), u)))
+    return (r"^\s*([0-9]+:[0-5]?[0-9](:[0-5]?[0-9](\.[0-9]+)?)?"
+            r"|[0-9]*\.?[0-9]+([eE][-+]?[0-9]+)?\s*(" + units + r")?)\s*$")
+
+
+def _exact_times(node: Any, pattern: str) -> None:
+    """Replace the time strings' loose pattern (any letters as a unit) by the exact one."""
+    if isinstance(node, dict):
+        if node.get("type") == "string" and str(node.get("pattern", "")).startswith(LOOSE_TIME):
+            node["pattern"] = pattern
+        for v in node.values():
+            _exact_times(v, pattern)
+    elif isinstance(node, list):
+        for v in node:
+            _exact_times(v, pattern)
+
+
 def _widen_id(prop: dict[str, Any]) -> dict[str, Any]:
     keep = {k: v for k, v in prop.items() if k in ("title", "default", "description")}
     if "anyOf" in prop:  # Id | None
         branches = [b for b in prop["anyOf"] if b.get("type") != "string"]
-        return {**keep, "anyOf": [ID_INPUT] + branches}
+        return {**keep, "anyOf": [copy.deepcopy(ID_INPUT)] + branches}
     return {**keep, **{k: v for k, v in ID_INPUT.items() if k != "description"}}
 
 
@@ -89,7 +118,7 @@ def _strict_defs(schema: dict[str, Any]) -> None:
                 d["properties"][f] = _widen_id(d["properties"][f])
         if name in SHORTHANDS:
             obj = {k: d.pop(k) for k in list(d) if k not in ("title", "description")}
-            d["anyOf"] = [obj, *SHORTHANDS[name]]
+            d["anyOf"] = [obj, *copy.deepcopy(SHORTHANDS[name])]
 
 
 def _overlay(node: Any, defs: dict[str, Any], out_defs: dict[str, Any]) -> Any:
@@ -124,13 +153,14 @@ def _overlay(node: Any, defs: dict[str, Any], out_defs: dict[str, Any]) -> Any:
 def scenario_json_schema() -> dict[str, Any]:
     """The scenario JSON Schema (Draft 2020-12): a file with ``extends`` validates as an overlay
     of its base, any other file as a complete scenario."""
-    base = Scenario.model_json_schema()
+    base = copy.deepcopy(Scenario.model_json_schema())   # pydantic may share its dicts
     defs = base.pop("$defs")
     root = base
     root_name = "Scenario"
     defs[root_name] = root
     schema: dict[str, Any] = {"$defs": defs}
     _strict_defs(schema)
+    _exact_times(defs, time_pattern())
     overlay_defs: dict[str, Any] = {}
     _overlay({"$ref": f"#/$defs/{root_name}"}, defs, overlay_defs)
     overlay_root = overlay_defs["Overlay" + root_name]
