@@ -28,6 +28,7 @@ from dwqc_cli.config import LoadedScenario, Scenario, dump_scenario, load_scenar
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.control import build_controller
 from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import epanet_version, file_sha256, read_network
 from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, timeseries_frame
 from dwqc_cli.results.tables import UNITS, parquet_bytes
@@ -104,6 +105,8 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
     else:
         loaded, net = load_checked(path)
     sc = loaded.scenario
+    # refuse an unsafe or unwritable run directory before any work
+    target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     stages["load_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     controller = build_controller(sc, net, loaded=loaded, stages=stages)
@@ -112,7 +115,6 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
     record = run_closed_loop(sc, net, controller, progress=progress)
     stages["closed_loop_s"] = time.perf_counter() - t2
     kpis = compute_kpis(record)
-    target = Path(out) if out is not None else default_run_dir(loaded)
     write_csv = sc.outputs.csv if csv is None else csv
     t3 = time.perf_counter()
     with RunDirectory(target) as rd:

@@ -1,62 +1,43 @@
-"""Run directories that are never half-written.
+"""Run directories that are never half-written and never replace what is not dwqc's.
 
 A run is written into a hidden staging directory beside its target (``runs/.<name>.partial-<pid>``)
 and swapped into place when complete, so a killed run leaves the previous results untouched and
-no partial file under ``runs/<name>/``. Single files are written to a temporary name in the same
-directory and renamed (``os.replace`` is atomic on one file system).
+no partial file under ``runs/<name>/``. Every run directory holds the marker file
+:data:`~dwqc_cli.io.RUN_MARKER`; the target is replaced only when it is such a run directory (or
+an older dwqc run with its ``manifest.json``) or empty (:func:`~dwqc_cli.io.check_output_target`,
+checked when the directory is set up and again just before the swap).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 import tempfile
 from pathlib import Path
 
+from dwqc_cli import __version__
+from dwqc_cli.io import RUN_MARKER, check_output_target, pid_alive
+from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.chmod(tmp, 0o644)
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
-    return path
+__all__ = ["RunDirectory", "atomic_write_bytes", "atomic_write_text", "check_output_target"]
 
-
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
+_pid_alive = pid_alive     # old name
 
 
 class RunDirectory:
-    """Stage files for ``target``; :meth:`commit` swaps them in, :meth:`abort` drops them."""
+    """Stage files for ``target``; :meth:`commit` swaps them in, :meth:`abort` drops them.
+
+    Raises :class:`~dwqc_cli.errors.ScenarioError` (before anything is written) when ``target``
+    is not a place dwqc may write a run (see :func:`~dwqc_cli.io.check_output_target`)."""
 
     def __init__(self, target: str | Path):
-        self.target = Path(target).resolve()
+        self.target = check_output_target(target)
         self.target.parent.mkdir(parents=True, exist_ok=True)
         self._sweep()
         self.staging = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.partial-{os.getpid()}-",
                                              dir=self.target.parent))
         os.chmod(self.staging, 0o755)
+        atomic_write_text(self.staging / RUN_MARKER, f"dwqc {__version__} run directory\n")
 
     def _sweep(self) -> None:
         """Remove staging directories left by killed runs (their process is gone)."""
@@ -65,10 +46,15 @@ class RunDirectory:
                 pid = int(p.name.rsplit(".partial-", 1)[1].split("-")[0])
             except (IndexError, ValueError):
                 continue
-            if not _pid_alive(pid):
+            if p.is_dir() and not p.is_symlink() and not pid_alive(pid):
                 shutil.rmtree(p, ignore_errors=True)
         for p in self.target.parent.glob(f".{self.target.name}.old-*"):
-            shutil.rmtree(p, ignore_errors=True)
+            try:
+                pid = int(p.name.rsplit(".old-", 1)[1].split("-")[0])
+            except (IndexError, ValueError):
+                continue
+            if p.is_dir() and not p.is_symlink() and not pid_alive(pid):
+                shutil.rmtree(p, ignore_errors=True)
 
     def path(self, name: str) -> Path:
         return self.staging / name
@@ -80,6 +66,13 @@ class RunDirectory:
         return atomic_write_bytes(self.staging / name, data)
 
     def commit(self) -> Path:
+        """Swap the staged run into place. The target is checked again first: a directory that
+        appeared meanwhile and is not a dwqc run is never replaced (the staging is dropped)."""
+        try:
+            check_output_target(self.target)
+        except BaseException:
+            self.abort()
+            raise
         old = None
         if self.target.exists():
             old = self.target.parent / f".{self.target.name}.old-{os.getpid()}"

@@ -1,0 +1,91 @@
+"""Where dwqc may write a run: the rule that keeps a user's files safe.
+
+dwqc replaces a directory only when it is a dwqc run directory (it holds the :data:`RUN_MARKER`
+file dwqc writes into every run, or a ``manifest.json`` written by an older dwqc) or an empty
+directory. Anything else -- a file, a symbolic link, a directory with other content, the current
+directory or one of its parents, the file-system root -- is refused with a
+:class:`~dwqc_cli.errors.ScenarioError` (exit 2) that names the path and the fix, before any
+work. So is a target whose parent cannot be written.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+from dwqc_cli.errors import ScenarioError
+
+RUN_MARKER = ".dwqc-run"
+"""Name of the marker file in every run directory dwqc writes."""
+
+_FIX_NEW = "give a new directory (e.g. runs/NAME), an empty one, or one of dwqc's own run directories"
+
+
+def is_dwqc_run(directory: str | Path) -> bool:
+    """True when ``directory`` holds dwqc's run marker, or a ``manifest.json`` that an older
+    dwqc wrote (a JSON object with ``dwqc_version`` and ``stages_s``)."""
+    d = Path(directory)
+    if (d / RUN_MARKER).is_file():
+        return True
+    man = d / "manifest.json"
+    try:
+        if not man.is_file() or man.stat().st_size > 1 << 20:
+            return False
+        data = json.loads(man.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "dwqc_version" in data and "stages_s" in data
+
+
+def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> ScenarioError:
+    return ScenarioError(message, file=str(path), field=field, fix=fix)
+
+
+def check_output_target(path: str | Path, *, field: str | None = None) -> Path:
+    """The absolute run directory for ``path`` if dwqc may (re)place it, else raise
+    :class:`ScenarioError` naming ``path`` (and ``field``, e.g. ``outputs.dir``) and the fix.
+
+    Allowed: a path that does not exist yet (its nearest existing parent a writable directory),
+    an empty directory, or a dwqc run directory. Refused: an existing file, a symbolic link,
+    any other directory, the current directory or one of its parents, the root."""
+    text = str(path)
+    if not text.strip() or "\x00" in text:
+        raise _refuse(repr(text), "not a usable directory name", "give a directory path", field)
+    p = Path(os.path.abspath(os.path.expanduser(text)))
+    if p.is_symlink():
+        raise _refuse(text, "is a symbolic link; dwqc never replaces a link or what it points to",
+                      _FIX_NEW, field)
+    try:
+        target = p.resolve()
+        cwd = Path.cwd().resolve()
+    except (OSError, RuntimeError) as exc:
+        raise _refuse(text, f"cannot resolve the path ({exc})", "give a plain directory path",
+                      field) from None
+    if target == Path(target.anchor):
+        raise _refuse(text, "is the file-system root", _FIX_NEW, field)
+    if target == cwd or target in cwd.parents:
+        raise _refuse(text, "is the current directory or contains it; dwqc would replace it",
+                      _FIX_NEW, field)
+    if target.exists():
+        if not target.is_dir():
+            raise _refuse(text, "exists and is not a directory; dwqc never replaces a file",
+                          "give a directory path that is not an existing file", field)
+        try:
+            empty = not any(target.iterdir())
+        except OSError as exc:
+            raise _refuse(text, f"cannot list the directory ({exc.strerror or exc})", _FIX_NEW,
+                          field) from None
+        if not empty and not is_dwqc_run(target):
+            raise _refuse(text, f"exists and is not a dwqc run directory (no {RUN_MARKER} "
+                          "marker); dwqc replaces only its own run directories or empty ones",
+                          _FIX_NEW, field)
+    parent = target.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        raise _refuse(text, f"'{parent}' is a file, not a directory", _FIX_NEW, field)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise _refuse(text, f"cannot write in '{parent}' (permission denied)",
+                      "give a directory you can write to", field)
+    return target
