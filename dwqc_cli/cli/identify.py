@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from dwqc_cli.cli._app import app, console, guarded
+from dwqc_cli.cli._app import app, console, err_console, guarded
 
 
 @app.command("identify")
@@ -74,4 +74,7 @@ def identify(
                        f"{d['nominal_min']:.3f}-{d['nominal_max']:.3f}")
     if nn.row_count:
         console.print(nn)
+    for f in res.fit["states"].values():
+        for w in f.get("warnings", []):
+            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
     console.print(f"artifacts: {res.directory}")

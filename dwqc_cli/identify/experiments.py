@@ -54,6 +54,7 @@ class Design:
     upstream: np.ndarray | None = None     # (B, B) bool: upstream[r, b] b feeds r (closure)
     lead: np.ndarray | None = None         # (B,) int: steps to hold upstream before r passes
     pass_pattern: str = "random"           # 'random' (pass_prob) or 'alternate' (balanced)
+    center: np.ndarray | None = None       # (B,) operating level the levels stay around, mg/L
 
     def to_dict(self) -> dict:
         return {"lo_mg_L": [round(float(x), 6) for x in self.lo],
@@ -63,18 +64,31 @@ class Design:
                 "upstream_held": None if self.upstream is None else
                 [[int(x) for x in row] for row in self.upstream],
                 "lead_steps": None if self.lead is None else [int(x) for x in self.lead],
-                "pass_pattern": self.pass_pattern}
+                "pass_pattern": self.pass_pattern,
+                "center_mg_L": None if self.center is None else
+                [round(float(x), 6) for x in self.center]}
 
 
 def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_steps: int,
                   source_max: float, *, amplitude: float = 0.15, margin: float = 0.03,
-                  base_low: float | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                  base_low: float | None = None, center: np.ndarray | None = None,
+                  cap: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(lo, hi, has_upstream) per booster from the inflow structure (k, row, b, d, prior).
 
     The maximum inflow of booster r is bounded by max_k sum_b prior(k, r, b) * hi_b +
     (1 - sum prior) * source_max; r's low level sits ``margin`` above it. That sum includes
     r's own outlet where it comes back to r's inlet (recirculation, e.g. flow reversals under
-    a pipe break): lo_r >= (rest + s * amplitude + margin) / (1 - s) with s the self share."""
+    a pipe break): lo_r >= (rest + s * amplitude + margin) / (1 - s) with s the self share.
+
+    ``center`` (B,) mg/L, the operating level of each booster (see
+    :func:`dwqc_cli.identify.regime.operating_levels`): a SETPOINT booster's low level is then
+    at least ``center - amplitude/2``, and with ``cap`` at most ``center + amplitude/2`` (where
+    the upstream boosters' water can exceed that, the booster passes its inflow on part of the
+    time; the regressor is its measured outlet, but the max terms then decide the validation
+    error: on the thesis benchmark node 9's RMSE goes 0.003 -> 0.027 mg/L, so ``cap`` is off by
+    default and the generator bounds the boosters instead).
+    Every level lies within [u_min, u_max] and lo <= hi (the amplitude shrinks to the bounds'
+    span where that is smaller)."""
     B = len(scenario.boosters)
     umin = np.array([b.u_min for b in scenario.boosters])
     umax = np.array([b.u_max for b in scenario.boosters])
@@ -89,7 +103,14 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     loops = selfg.max(axis=0) > 0.02
     np.fill_diagonal(up, False)
     lo0 = max(source_max + margin, 0.0) if base_low is None else base_low
-    lo = np.where(sp_mask, np.maximum(umin, lo0), umin)
+    top = np.maximum(umin, umax - amplitude)                     # highest low level
+    if center is None:
+        floor_c, cap_c = np.full(B, -np.inf), np.full(B, np.inf)
+    else:
+        floor_c = np.asarray(center, float) - amplitude / 2
+        cap_c = np.asarray(center, float) + amplitude / 2 if cap else np.full(B, np.inf)
+    lo = np.where(sp_mask, np.maximum(umin, np.minimum(np.maximum(lo0, floor_c), cap_c)), umin)
+    lo = np.minimum(lo, top)
     hi = np.minimum(lo + amplitude, umax)
     # relax to a fixed point in topological-ish order (cycles just saturate at u_max)
     for _ in range(B + 1):
@@ -103,7 +124,8 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
             # lo_r >= others + (1 - tot) src + s (lo_r + amplitude) + margin, s: self share
             s = np.minimum(selfg[:, r], 0.9) if loops[r] else np.zeros(n_steps)
             need = (g @ hi + (1 - tot) * source_max + s * amplitude + margin) / (1.0 - s)
-            new_lo = min(max(float(np.max(need)), umin[r]), umax[r] - amplitude / 2)
+            new_lo = min(max(float(np.max(need)), umin[r]), umax[r] - amplitude / 2,
+                         max(cap_c[r], umin[r]))
             if new_lo > lo[r] + 1e-9:
                 lo[r] = new_lo
                 hi[r] = min(new_lo + amplitude, umax[r])
