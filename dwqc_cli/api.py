@@ -25,7 +25,7 @@ from typing import Callable
 
 from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, dump_scenario, load_scenario
-from dwqc_cli.config.checks import check_scenario
+from dwqc_cli.config.checks import check_scenario, output_problems
 from dwqc_cli.control import build_controller
 from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.io import check_output_target
@@ -50,7 +50,8 @@ def validate(path: str | Path) -> list[str]:
         net = network_of(loaded)
     except ScenarioError as exc:
         return exc.problems or [exc.one_line()]
-    return check_scenario(loaded.scenario, net, str(path))
+    return (check_scenario(loaded.scenario, net, str(path))
+            + output_problems(loaded.scenario, str(path)))
 
 
 def network_of(loaded: LoadedScenario):

@@ -219,6 +219,8 @@ def expand(files: Sequence[str | Path], grid: Sequence[GridAxis] = (), *,
                 if i is not None:
                     rid += f"__mc{i:03d}"
                 rid = _SAFE.sub("_", rid)
+                if not rid or rid.startswith("."):
+                    rid = "_" + rid        # a run directory inside OUT/runs, never '.' or '..'
                 if rid in seen:
                     if seen[rid].input_hash == h:
                         continue  # the same run listed twice

@@ -30,9 +30,10 @@ from typing import Any, Callable, Sequence
 
 import pandas as pd
 
-from dwqc_cli.batch.execute import base_row, execute_run, is_complete, read_row
+from dwqc_cli.batch.execute import base_row, execute_run, is_complete, read_row, run_dir
 from dwqc_cli.batch.expand import BatchError, RunSpec
-from dwqc_cli.results.rundir import atomic_write_bytes, atomic_write_text
+from dwqc_cli.io import BATCH_MARKER, check_output_target, is_dwqc_batch
+from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
 from dwqc_cli.results.tables import parquet_bytes
 
 SUMMARY = "summary.parquet"
@@ -137,6 +138,21 @@ def _client(workers: int, scheduler: str | None):
     return Client(cluster, set_as_default=False), cluster
 
 
+def _checked_targets(specs: Sequence[RunSpec], out: str | Path) -> Path:
+    """The absolute batch directory, after checking (before any work) that it is new, empty or a
+    dwqc batch, and that every run directory lies inside ``OUT/runs`` and may be replaced."""
+    out = check_output_target(out, owned=is_dwqc_batch, marker=BATCH_MARKER)
+    runs = out / "runs"
+    for s in specs:
+        target = Path(os.path.abspath(run_dir(out, s)))
+        if target.parent != runs:
+            raise BatchError(f"run '{s.run_id}' would be written outside {runs}",
+                             file=s.scenario_file, field="name",
+                             fix="give the scenario a plain name")
+        check_output_target(target)
+    return out
+
+
 def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None = None,
               scheduler: str | None = None, report: bool | None = None,
               progress: Progress | None = None, options: dict[str, Any] | None = None
@@ -149,8 +165,9 @@ def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None 
     from dask.distributed import as_completed
 
     t0 = time.perf_counter()
-    out = Path(out).resolve()
+    out = _checked_targets(specs, out)
     out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / BATCH_MARKER, "dwqc batch directory\n")
     atomic_write_text(out / "batch.json", _plan_json(specs, options or {}))
     todo = [s for s in specs if not is_complete(out, s)]
     skipped = len(specs) - len(todo)

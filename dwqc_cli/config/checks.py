@@ -22,6 +22,80 @@ def evaluation_window(scenario: Scenario, duration_s: float) -> tuple[float, flo
     return float(start), float(end)
 
 
+MAX_DURATION_S = 366 * 86400.0
+"""Longest run dwqc accepts: 366 days (plus the prediction horizon)."""
+MAX_CONTROL_STEPS = 100_000
+"""Most control steps of one run, prediction horizon included (347 days at 5 min)."""
+MAX_RECORD_BYTES = 4 << 30
+"""Largest in-memory record of a run (float64 series x steps); also at most half the RAM."""
+
+
+def _physical_memory() -> int | None:
+    try:
+        import os
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def run_size(scenario: Scenario, network) -> tuple[int, int, int]:
+    """(control steps incl. the prediction horizon, recorded series, record bytes) of a run:
+    the closed loop keeps chlorine (true and measured) at monitored nodes, injections, the
+    recorded quality nodes, every link's flow and every node's pressure per step."""
+    duration = resolved_duration(scenario, network)
+    horizon = float(getattr(scenario.controller, "prediction_horizon", 0.0) or 0.0)
+    dt = scenario.time.control_step
+    steps = int(min((duration + horizon) / dt, 1e15)) + 1
+    nm, nb = len(scenario.monitored), len(scenario.boosters)
+    nq = network.n_nodes if scenario.outputs.nodes == "all" else len(
+        set(scenario.monitored_ids) | set(scenario.booster_ids))
+    series = 2 * nm + nb + nq + network.n_links + network.n_nodes
+    return steps, series, 8 * steps * series
+
+
+def size_problems(scenario: Scenario, network, file: str) -> list[str]:
+    """A run too long or too large to record (limits :data:`MAX_DURATION_S`,
+    :data:`MAX_CONTROL_STEPS`, :data:`MAX_RECORD_BYTES` and half the machine's memory), refused
+    up front with the estimate."""
+    duration = resolved_duration(scenario, network)
+    if duration <= 0:
+        return []
+    steps, series, nbytes = run_size(scenario, network)
+    out = []
+    if duration > MAX_DURATION_S:
+        out.append(f"{file}: time.duration: {duration:g} s ({duration / 86400:.1f} days) is longer "
+                   f"than the {MAX_DURATION_S / 86400:g} days dwqc runs (fix: split the run or "
+                   "shorten time.duration)")
+    if steps > MAX_CONTROL_STEPS:
+        out.append(f"{file}: time.control_step: {steps} control steps (duration + prediction "
+                   f"horizon) exceed the limit of {MAX_CONTROL_STEPS} (fix: a longer "
+                   "time.control_step or a shorter time.duration)")
+    mem = _physical_memory()
+    limit = min(MAX_RECORD_BYTES, mem // 2) if mem else MAX_RECORD_BYTES
+    if nbytes > limit:
+        out.append(f"{file}: time.duration: the run would record {steps} steps x {series} series "
+                   f"= {nbytes / 2**30:.1f} GiB, more than the {limit / 2**30:.1f} GiB allowed "
+                   "(fix: shorten time.duration, a longer time.control_step, or outputs.nodes: "
+                   "monitored)")
+    return out
+
+
+def output_problems(scenario: Scenario, file: str) -> list[str]:
+    """The run directory ``simulate`` would write without ``--out`` (``outputs.dir``, else
+    ``runs/<name>``, relative to where dwqc runs) must be new, empty or a dwqc run directory."""
+    from pathlib import Path
+
+    from dwqc_cli.errors import ScenarioError
+    from dwqc_cli.io import check_output_target
+    field = "outputs.dir" if scenario.outputs.dir else "name"
+    target = Path(scenario.outputs.dir) if scenario.outputs.dir else Path("runs") / (scenario.name or "run")
+    try:
+        check_output_target(target)
+    except ScenarioError as exc:
+        return [f"{file}: {field}: run directory {exc.message} (fix: {exc.fix})"]
+    return []
+
+
 def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
     """All problems of ``scenario`` against ``network`` (a :class:`~dwqc_cli.plant.Network`)."""
     out: list[str] = []
@@ -42,6 +116,15 @@ def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
     if abs(dt - round(dt)) > 1e-9:
         bad("time.control_step", f"{dt:g} s is not a whole number of seconds",
             "EPANET steps in whole seconds")
+    out.extend(size_problems(scenario, network, file))
+    ctype = getattr(scenario.controller, "type", "none")
+    if ctype in ("pi", "rfmpc"):
+        if not scenario.boosters:
+            bad("boosters", f"a '{ctype}' controller needs at least one booster",
+                "list the boosters it sets, or use controller type none")
+        if not scenario.monitored:
+            bad("monitored", f"a '{ctype}' controller needs at least one monitored node",
+                "list the nodes whose chlorine it keeps in the band")
 
     def node(field: str, nid: str, what: str, allowed: tuple[str, ...] | None = None) -> bool:
         if not network.has_node(nid):

@@ -33,29 +33,137 @@ class LoadedScenario:
         return self.scenario.name or self.path.stem
 
 
-def _read_text(path: Path) -> str:
+MAX_FILE_BYTES = 1 << 20
+"""Largest scenario file (and file named by ``extends``) dwqc reads: 1 MiB."""
+MAX_EXTENDS_DEPTH = 16
+"""Longest ``extends`` chain."""
+MAX_NODES = 200_000
+"""Most YAML values in one file, counting every alias expansion (a 'billion laughs' document
+is refused instead of expanded)."""
+YAML_SUFFIXES = (".yaml", ".yml")
+
+
+def _short(value: Any, n: int = 40) -> str:
+    """A user's value as it may appear in a message: repr, cut at ``n`` characters."""
+    text = repr(value)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _read_text(path: Path, *, extended_from: Path | None = None) -> str:
+    """The UTF-8 text of a scenario file: a regular file of at most :data:`MAX_FILE_BYTES`
+    (and, for a file named by ``extends``, a .yaml/.yml one). Its content never appears in an
+    error message."""
+    where = str(extended_from) if extended_from is not None else str(path)
+    field = "extends" if extended_from is not None else None
+    if extended_from is not None and path.suffix.lower() not in YAML_SUFFIXES:
+        raise ScenarioError(f"'extends: {path}' is not a .yaml/.yml file", file=where, field=field,
+                            fix="extend another scenario YAML file")
     try:
-        return path.read_text(encoding="utf-8")
+        st = path.stat()
     except FileNotFoundError:
-        raise ScenarioError("file not found", file=str(path),
-                            fix="check the path (relative to where dwqc runs)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"cannot read: {exc}", file=str(path),
+        raise ScenarioError(f"file not found: {path}" if field else "file not found", file=where,
+                            field=field, fix="check the path (relative to "
+                            + ("the scenario file)" if field else "where dwqc runs)")) from None
+    except (OSError, ValueError) as exc:
+        raise ScenarioError(f"cannot read {path}: {getattr(exc, 'strerror', None) or exc}",
+                            file=where, field=field, fix="give a readable scenario file") from None
+    import stat as _stat
+    if not _stat.S_ISREG(st.st_mode):
+        raise ScenarioError(f"{path} is not a regular file", file=where, field=field,
+                            fix="give a scenario YAML file (not a directory or device)")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ScenarioError(f"{path} is {st.st_size} bytes, more than the {MAX_FILE_BYTES} a "
+                            "scenario file may have", file=where, field=field,
+                            fix="give a scenario YAML file (scenarios are a few kB)")
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ScenarioError(f"cannot read {path}: {exc.strerror or exc}", file=where, field=field,
+                            fix="give a readable scenario file") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ScenarioError(f"{path} has more than {MAX_FILE_BYTES} bytes", file=where,
+                            field=field, fix="give a scenario YAML file")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ScenarioError("not UTF-8 text", file=str(path),
                             fix="save the scenario as UTF-8 text") from None
+
+
+def _check_nodes(root: Any, path: Path) -> None:
+    """Refuse duplicate mapping keys (naming both lines) and documents whose aliases expand to
+    more than :data:`MAX_NODES` values or refer to themselves."""
+    size: dict[int, int] = {}
+    busy: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(root, False)]
+    while stack:
+        node, done = stack.pop()
+        if done:
+            busy.discard(id(node))
+            kids = ([k for kv in node.value for k in kv] if isinstance(node, yaml.MappingNode)
+                    else node.value)
+            size[id(node)] = 1 + sum(size[id(k)] for k in kids)
+            if size[id(node)] > MAX_NODES:
+                raise ScenarioError(f"the document expands to more than {MAX_NODES} values "
+                                    "(aliases)", file=str(path),
+                                    fix="write the scenario without repeated '*' aliases")
+            continue
+        if id(node) in size:
+            continue
+        if id(node) in busy:
+            raise ScenarioError("an alias refers to the node that contains it", file=str(path),
+                                field=f"line {node.start_mark.line + 1}",
+                                fix="remove the recursive '*' alias")
+        if not isinstance(node, (yaml.MappingNode, yaml.SequenceNode)):
+            size[id(node)] = 1
+            continue
+        busy.add(id(node))
+        stack.append((node, True))
+        if isinstance(node, yaml.MappingNode):
+            first: dict[Any, int] = {}
+            for k, _ in node.value:
+                if isinstance(k, yaml.ScalarNode) and k.value != "<<":
+                    key = (k.tag, k.value)
+                    line = k.start_mark.line + 1
+                    if key in first:
+                        raise ScenarioError(
+                            f"duplicate key {_short(k.value)} at line {first[key]} and line {line}",
+                            file=str(path), field=f"line {line}",
+                            fix="keep one of the two (YAML keys must be unique)")
+                    first[key] = line
+            kids = [k for kv in node.value for k in kv]
+        else:
+            kids = list(node.value)
+        stack.extend((k, False) for k in reversed(kids) if id(k) not in size)
 
 
 def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
     try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        if node is not None:
+            _check_nodes(node, path)
         data = yaml.safe_load(text)
-        node = yaml.compose(text)
+    except ScenarioError:
+        raise
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else None
-        problem = exc.problem or str(exc)
+        problem = exc.problem or "cannot parse"
         raise ScenarioError(f"YAML syntax error: {problem}", file=str(path), field=where,
                             fix="correct the YAML at that position (indentation, ':' after keys, quotes)") from None
     except yaml.YAMLError as exc:
-        raise ScenarioError(f"YAML error: {exc}", file=str(path), fix="correct the YAML") from None
+        detail = type(exc).__name__
+        if isinstance(exc, yaml.reader.ReaderError):
+            detail = f"special character at position {exc.position}"
+        raise ScenarioError(f"YAML error: {detail}", file=str(path),
+                            fix="correct the YAML (plain UTF-8 text, no control characters)") from None
+    except (RecursionError, MemoryError):
+        raise ScenarioError("the YAML is nested too deeply", file=str(path),
+                            fix="write the scenario as ordinary nested mappings") from None
+    except (ValueError, TypeError, OverflowError) as exc:   # a value YAML cannot build (e.g. a date)
+        raise ScenarioError(f"YAML value cannot be read ({type(exc).__name__})", file=str(path),
+                            fix="quote the value") from None
     if data is None:
         raise ScenarioError("the file is empty", file=str(path),
                             fix="a scenario needs at least 'network:'")
@@ -64,7 +172,7 @@ def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
                             fix="write the scenario as 'key: value' lines")
     bad = [k for k in data if not isinstance(k, str)]
     if bad:
-        raise ScenarioError(f"keys must be strings, got {bad[0]!r}", file=str(path),
+        raise ScenarioError(f"keys must be strings, got {_short(bad[0])}", file=str(path),
                             fix="quote the key")
     return data, node
 
@@ -172,17 +280,36 @@ def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
     return tuple(keep)
 
 
+def _plain_path(value: str, path: Path, field: str) -> Path:
+    """``value`` (relative to ``path``'s directory) as an absolute path, or a ScenarioError."""
+    if "\x00" in value or not value.strip():
+        raise ScenarioError(f"'{field}' is not a usable path", file=str(path), field=field,
+                            fix="give a file path")
+    try:
+        return (path.parent / value).resolve()
+    except (OSError, RuntimeError, ValueError):
+        raise ScenarioError(f"'{field}' cannot be resolved: {_short(value)}", file=str(path),
+                            field=field, fix="give a plain file path") from None
+
+
 def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple[Path, Any, str]]]:
     """Merged raw mapping of ``path`` and its ``extends`` chain; docs lists (file, yaml node, text)."""
-    path = path.resolve()
+    try:
+        path = path.resolve()
+    except (OSError, RuntimeError, ValueError):
+        raise ScenarioError("cannot resolve the path", file=str(path),
+                            fix="give a plain file path") from None
     if path in seen:
         chain = " -> ".join(p.name for p in (*seen, path))
         raise ScenarioError(f"'extends' forms a cycle: {chain}", file=str(seen[0]), field="extends",
                             fix="remove one of the extends links")
-    text = _read_text(path)
+    if len(seen) > MAX_EXTENDS_DEPTH:
+        raise ScenarioError(f"'extends' chain longer than {MAX_EXTENDS_DEPTH} files",
+                            file=str(seen[0]), field="extends", fix="shorten the chain")
+    text = _read_text(path, extended_from=seen[-1] if seen else None)
     data, node = _parse_yaml(text, path)
     if isinstance(data.get("network"), str):
-        data["network"] = str((path.parent / data["network"]).resolve())
+        data["network"] = str(_plain_path(data["network"], path, "network"))
     docs = [(path, node, text)]
     parent = data.get("extends")
     if parent is None:
@@ -190,7 +317,7 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     if not isinstance(parent, str):
         raise ScenarioError("'extends' must be a file path", file=str(path), field="extends",
                             fix="write extends: other.yaml")
-    base, base_docs = _raw(path.parent / parent, (*seen, path))
+    base, base_docs = _raw(_plain_path(parent, path, "extends"), (*seen, path))
     base.pop("name", None)
     merged = _deep_merge(base, data)
     return merged, docs + base_docs
@@ -205,6 +332,9 @@ def load_scenario(path: str | Path) -> LoadedScenario:
     data.pop("extends", None)
     try:
         scenario = Scenario.model_validate(data)
+    except (TypeError, OverflowError, ArithmeticError, RecursionError) as exc:
+        raise ScenarioError(f"a value cannot be read ({type(exc).__name__})", file=str(path),
+                            fix="check the values against schemas/scenario.schema.json") from None
     except ValidationError as exc:
         problems = []
         for err in exc.errors():
@@ -217,9 +347,9 @@ def load_scenario(path: str | Path) -> LoadedScenario:
                     where_file = f
                     break
             field = _format_loc(loc) + (f" (line {line})" if line else "")
-            msg = err["msg"]
+            msg = err["msg"] if len(err["msg"]) <= 300 else err["msg"][:297] + "..."
             if err.get("type") == "extra_forbidden":
-                msg = f"unknown key '{loc[-1] if loc else ''}'"
+                msg = f"unknown key {_short(loc[-1] if loc else '')}"
             problems.append(ScenarioError(msg, file=str(where_file), field=field,
                                           fix=_fix_for(err)).one_line())
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""

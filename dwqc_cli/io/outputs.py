@@ -13,11 +13,14 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from typing import Callable
 
 from dwqc_cli.errors import ScenarioError
 
 RUN_MARKER = ".dwqc-run"
 """Name of the marker file in every run directory dwqc writes."""
+BATCH_MARKER = ".dwqc-batch"
+"""Name of the marker file in every batch directory dwqc writes."""
 
 _FIX_NEW = "give a new directory (e.g. runs/NAME), an empty one, or one of dwqc's own run directories"
 
@@ -38,17 +41,36 @@ def is_dwqc_run(directory: str | Path) -> bool:
     return isinstance(data, dict) and "dwqc_version" in data and "stages_s" in data
 
 
+def is_dwqc_batch(directory: str | Path) -> bool:
+    """True when ``directory`` holds dwqc's batch marker, or a ``batch.json`` plan that an
+    older dwqc wrote (a JSON object with ``runs`` and ``options``)."""
+    d = Path(directory)
+    if (d / BATCH_MARKER).is_file():
+        return True
+    plan = d / "batch.json"
+    try:
+        if not plan.is_file() or plan.stat().st_size > 64 << 20:
+            return False
+        data = json.loads(plan.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and "runs" in data and "options" in data
+
+
 def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> ScenarioError:
     return ScenarioError(message, file=str(path), field=field, fix=fix)
 
 
-def check_output_target(path: str | Path, *, field: str | None = None) -> Path:
+def check_output_target(path: str | Path, *, field: str | None = None,
+                        owned: Callable[[Path], bool] = is_dwqc_run,
+                        marker: str = RUN_MARKER) -> Path:
     """The absolute run directory for ``path`` if dwqc may (re)place it, else raise
     :class:`ScenarioError` naming ``path`` (and ``field``, e.g. ``outputs.dir``) and the fix.
 
     Allowed: a path that does not exist yet (its nearest existing parent a writable directory),
     an empty directory, or a dwqc run directory. Refused: an existing file, a symbolic link,
-    any other directory, the current directory or one of its parents, the root."""
+    any other directory, the current directory or one of its parents, the root. ``owned`` and
+    ``marker`` say what counts as dwqc's own directory (default: a run directory)."""
     text = str(path)
     if not text.strip() or "\x00" in text:
         raise _refuse(repr(text), "not a usable directory name", "give a directory path", field)
@@ -76,10 +98,10 @@ def check_output_target(path: str | Path, *, field: str | None = None) -> Path:
         except OSError as exc:
             raise _refuse(text, f"cannot list the directory ({exc.strerror or exc})", _FIX_NEW,
                           field) from None
-        if not empty and not is_dwqc_run(target):
-            raise _refuse(text, f"exists and is not a dwqc run directory (no {RUN_MARKER} "
-                          "marker); dwqc replaces only its own run directories or empty ones",
-                          _FIX_NEW, field)
+        if not empty and not owned(target):
+            raise _refuse(text, f"exists and is not a dwqc {'run' if marker == RUN_MARKER else 'batch'} "
+                          f"directory (no {marker} marker); dwqc replaces or writes into only "
+                          "its own directories or empty ones", _FIX_NEW, field)
     parent = target.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
