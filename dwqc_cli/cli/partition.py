@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import typer
@@ -11,6 +12,49 @@ from rich.table import Table
 from dwqc_cli.cli._app import app, console, err_console, guarded
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
+
+
+def _finite(obj, path: str, notes: list[str]):
+    """``obj`` with every NaN/Infinity replaced by None (strict JSON), each replacement noted."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        notes.append(f"{path}: {obj!r} (no finite value) written as null")
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v, f"{path}.{k}", notes) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v, f"{path}[{i}]", notes) for i, v in enumerate(obj)]
+    return obj
+
+
+def strict_partition_json(data: dict) -> dict:
+    """The partition's JSON made strict: no NaN/Infinity (null, with the reason under each
+    state's ``nulls``), and every booster -> node pair listed under ``controls`` carrying a
+    ``delay_min`` and an ``impact`` entry (null with the reason in ``missing`` when the
+    partition recorded none for that pair)."""
+    out = dict(data)
+    states = []
+    for st in data.get("states", []):
+        notes: list[str] = []
+        st = _finite(st, st.get("name", "state"), notes)
+        for b, info in (st.get("boosters") or {}).items():
+            missing = {}
+            for n in info.get("controls", []):
+                for key in ("delay_min", "impact"):
+                    v = info.setdefault(key, {})
+                    if v.get(n) is None:
+                        v[n] = None
+                        missing.setdefault(n, []).append(key)
+            if missing:
+                info["missing"] = {n: f"{' and '.join(k)} not recorded for a listed pair (no "
+                                      f"arrival above the delay threshold in the window)"
+                                   for n, k in missing.items()}
+        st["nulls"] = notes[:50]
+        states.append(st)
+    if "states" in data:
+        out["states"] = states
+    out = _finite(out, "partition", [])
+    json.dumps(out, allow_nan=False)            # raises if anything non-finite is left
+    return out
 
 
 def state_table(sp) -> Table:
@@ -55,13 +99,18 @@ def partition(
     """Which booster controls which monitored node, with delays and impacts, for every
     operational state the scenario implies (normal, each fault, overlapping faults)."""
     from dwqc_cli import api
-    result = api.partition(scenario, select_boosters=select)
-    data = result.to_json()
+    if as_json:
+        result = api.partition(scenario, select_boosters=select)
+    else:
+        with err_console.status(f"partitioning {scenario} (hydraulics, flow paths, zones) ..."):
+            result = api.partition(scenario, select_boosters=select)
+    data = strict_partition_json(result.to_json())
     if out is not None:
         from dwqc_cli.partition.plot import write_maps
         from dwqc_cli.partition.zones import faulted_links
         out.mkdir(parents=True, exist_ok=True)
-        (out / "partition.json").write_text(json.dumps(data, indent=2) + "\n")
+        from dwqc_cli.results.rundir import atomic_write_text
+        atomic_write_text(out / "partition.json", json.dumps(data, indent=2, allow_nan=False) + "\n")
         by_name = {s.name: s for s in result.states}
         from dwqc_cli.hydraulics import operational_states
         lost = {st.name: faulted_links(st) for st in operational_states(
@@ -70,7 +119,7 @@ def partition(
                    lambda sp: lost.get(sp.name, set()), out)
         del by_name
     if as_json:
-        typer.echo(json.dumps(data, indent=2))
+        typer.echo(json.dumps(data, indent=2, allow_nan=False))
         return
     if result.proposed_boosters:
         console.print(f"proposed boosters: [bold]{', '.join(result.proposed_boosters)}[/]")
