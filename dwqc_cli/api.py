@@ -31,7 +31,7 @@ from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import epanet_version, file_sha256, read_network
 from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, timeseries_frame
-from dwqc_cli.results.tables import UNITS, parquet_bytes
+from dwqc_cli.results.tables import parquet_bytes, timeseries_metadata
 from dwqc_cli.simulate import RunRecord, run_closed_loop
 
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
@@ -120,8 +120,7 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
     t3 = time.perf_counter()
     with RunDirectory(target) as rd:
         df = timeseries_frame(record)
-        meta = {"scenario": sc.name, "units": UNITS, "flow_units": net.flow_units,
-                "pressure_units": net.pressure_units, "dwqc_version": __version__}
+        meta = timeseries_metadata(record, dwqc_version=__version__)
         rd.write_bytes("timeseries.parquet", parquet_bytes(df, meta))
         if write_csv:
             rd.write_text("timeseries.csv", df.to_csv(index=False))
@@ -139,6 +138,14 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
         # controller warnings (e.g. rfmpc infeasible steps): kpis.json, manifest and the CLI
         ctrl_warnings = list((getattr(controller, "stats", None) or {}).get("warnings") or [])
         stages["write_s"] = time.perf_counter() - t3
+        # -- uncontrolled baseline (one plain EPANET run) for the report's comparison --
+        if sc.controller.type != "none":
+            from dwqc_cli.results.tables import BASELINE, baseline_bytes
+            from dwqc_cli.simulate.baseline import run_uncontrolled
+            t5, base = time.perf_counter(), run_uncontrolled(sc, net)
+            rd.write_bytes(BASELINE, baseline_bytes(base, compute_kpis(base)))
+            stages["baseline_s"] = time.perf_counter() - t5
+        # -- end of the baseline --
         want_report = sc.outputs.report if report is None else report
         if want_report:
             t4 = time.perf_counter()

@@ -72,9 +72,8 @@ def test_baseline_kpis_match_the_measured_reference(tmp_path):
     for f in ("timeseries.parquet", "kpis.json", "scenario.resolved.yaml", "manifest.json"):
         assert (res.run_dir / f).is_file()
     df = pd.read_parquet(res.run_dir / "timeseries.parquet")
-    assert set(df.columns) == {"time_s", "element", "element_type", "variable", "value"}
-    assert {"chlorine_mg_L", "injection_mg_L", "band_low_mg_L", "band_high_mg_L", "flow_MGD",
-            "pressure_psi"} <= set(df["variable"].astype(str))
+    assert set(df.columns) == {"time_s", "element", "element_type", "role", "variable", "value"}
+    assert {"chlorine_mg_L", "injection_mg_L", "flow", "pressure"} <= set(df["variable"].astype(str))
     # the resolved scenario is itself a valid scenario that reproduces the run
     again = load_scenario(res.run_dir / "scenario.resolved.yaml").scenario
     assert again.controller.type == "none" and again.time.duration == 172800.0

@@ -96,6 +96,26 @@ def output_problems(scenario: Scenario, file: str) -> list[str]:
     return []
 
 
+def _conflicting_valve_faults(scenario: Scenario, file: str) -> list[str]:
+    """Overlapping valve faults on one link that disagree (stuck open and stuck closed, or two
+    settings) have no defined combined effect: refused. Overlaps that agree, and a closing
+    fault over a stuck-open valve (closed wins), compose (:mod:`dwqc_cli.plant.faults`)."""
+    out = []
+    vf = [(k, f) for k, f in enumerate(scenario.faults) if f.type == "valve_fault"]
+    for a, (ka, fa) in enumerate(vf):
+        for kb, fb in vf[a + 1:]:
+            if fa.link != fb.link:
+                continue
+            overlap = (fa.start < (fb.end if fb.end is not None else float("inf"))
+                       and fb.start < (fa.end if fa.end is not None else float("inf")))
+            if overlap and (fa.status, fa.setting) != (fb.status, fb.setting):
+                out.append(f"{file}: faults[{kb}] ({fb.id}): overlaps faults[{ka}] ({fa.id}) on "
+                           f"link {fb.link} with a different status or setting, which has no "
+                           "defined combined effect (fix: make the windows not overlap, or give "
+                           "both the same status/setting)")
+    return out
+
+
 def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
     """All problems of ``scenario`` against ``network`` (a :class:`~dwqc_cli.plant.Network`)."""
     out: list[str] = []
@@ -194,6 +214,7 @@ def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
             else:
                 link(f"{where}.link", f.link, "flow sensor link")
 
+    out.extend(_conflicting_valve_faults(scenario, file))
     start, end = evaluation_window(scenario, duration)
     if not 0 <= start < end <= duration + 1e-9:
         bad("evaluation", f"window [{start:g}, {end:g}] s is not inside the run [0, {duration:g}] s",

@@ -1,4 +1,11 @@
-"""Tidy tables: one row per (time, element, variable), units in the variable name."""
+"""Tidy tables: one row per (time, element, variable), and the uncontrolled baseline's table.
+
+``timeseries.parquet`` columns: ``time_s`` (s), ``element`` (the .inp id), ``element_type``
+(``node`` or ``link``), ``role`` (``monitored``, ``booster`` or ``other``), ``variable`` and
+``value``. Node and link ids may coincide in an .inp (node 10 and pipe 10): filter on
+``element_type`` first. Variable names do not depend on the network: units are in the file's
+``dwqc`` metadata (:func:`timeseries_metadata`), together with each monitored node's band.
+"""
 
 from __future__ import annotations
 
@@ -10,48 +17,78 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+ROLES = ("monitored", "booster", "other")
+ELEMENT_TYPES = ("node", "link")
 
-def _block(times: np.ndarray, values: np.ndarray, elements, variable: str,
-           kind: str) -> dict[str, np.ndarray]:
+# units of the variables whose unit does not depend on the network (flow, pressure: metadata)
+UNITS = {"time_s": "s", "chlorine_mg_L": "mg/L", "chlorine_measured_mg_L": "mg/L",
+         "injection_mg_L": "mg/L (MASS boosters: mg/min)"}
+
+
+def _block(times: np.ndarray, values: np.ndarray, elements, variable: str, kind: str,
+           roles: dict[str, str]) -> dict[str, np.ndarray]:
     values = np.asarray(values, dtype=float)
     n_t, n_e = values.shape
+    elements = np.asarray(elements, dtype=object)
+    role = np.array([roles.get(e, "other") for e in elements] if kind == "node"
+                    else ["other"] * n_e, dtype=object)
     return {
         "time_s": np.repeat(times.astype(float), n_e),
-        "element": np.tile(np.asarray(elements, dtype=object), n_t),
+        "element": np.tile(elements, n_t),
         "element_type": np.full(n_t * n_e, kind, dtype=object),
+        "role": np.tile(role, n_t),
         "variable": np.full(n_t * n_e, variable, dtype=object),
         "value": values.reshape(-1),
     }
 
 
+def node_roles(scenario) -> dict[str, str]:
+    """Node id -> ``booster`` or ``monitored`` (a booster that is also monitored: booster)."""
+    roles = {n: "monitored" for n in scenario.monitored_ids}
+    roles.update({b: "booster" for b in scenario.booster_ids})
+    return roles
+
+
 def timeseries_frame(record) -> pd.DataFrame:
-    """The run's time series as a tidy frame (columns time_s, element, element_type, variable,
-    value). Variables: chlorine_mg_L, chlorine_measured_mg_L, band_low_mg_L, band_high_mg_L
-    (monitored nodes), injection_mg_L (boosters; mg/min for MASS boosters), flow_<units>
-    (links), pressure_<psi|m> (nodes)."""
+    """The run's time series as a tidy frame (see the module docstring). Variables:
+    ``chlorine_mg_L`` (recorded nodes: monitored nodes and boosters, or all nodes),
+    ``chlorine_measured_mg_L`` (monitored nodes, as the controller saw them),
+    ``injection_mg_L`` (boosters, the value applied over the step starting at ``time_s``; mg/min
+    for MASS boosters), ``flow`` (links, the network's flow units, + in the link's direction)
+    and ``pressure`` (nodes, psi or m)."""
     sc, net, t = record.scenario, record.network, record.times
-    mon = sc.monitored_ids
-    lows = np.array([sc.band_of(n).low for n in mon])
-    highs = np.array([sc.band_of(n).high for n in mon])
-    ones = np.ones((len(t), 1))
+    roles = node_roles(sc)
     blocks = [
-        _block(t, record.node_quality, record.quality_nodes, "chlorine_mg_L", "node"),
-        _block(t, record.chlorine_measured, mon, "chlorine_measured_mg_L", "node"),
-        _block(t, ones * lows, mon, "band_low_mg_L", "node"),
-        _block(t, ones * highs, mon, "band_high_mg_L", "node"),
-        _block(t, record.injection, sc.booster_ids, "injection_mg_L", "booster"),
-        _block(t, record.flow, net.link_ids, f"flow_{net.flow_units}", "link"),
-        _block(t, record.pressure, net.node_ids, f"pressure_{net.pressure_units}", "node"),
+        _block(t, record.node_quality, record.quality_nodes, "chlorine_mg_L", "node", roles),
+        _block(t, record.chlorine_measured, sc.monitored_ids, "chlorine_measured_mg_L", "node",
+               roles),
+        _block(t, record.injection, sc.booster_ids, "injection_mg_L", "node", roles),
+        _block(t, record.flow, net.link_ids, "flow", "link", roles),
+        _block(t, record.pressure, net.node_ids, "pressure", "node", roles),
     ]
     cols = {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
     df = pd.DataFrame(cols)
-    for c in ("element", "element_type", "variable"):
-        df[c] = df[c].astype("category")
+    df["element"] = df["element"].astype("category")
+    df["element_type"] = pd.Categorical(df["element_type"], categories=ELEMENT_TYPES)
+    df["role"] = pd.Categorical(df["role"], categories=ROLES)
+    df["variable"] = df["variable"].astype("category")
     return df
 
 
-UNITS = {"time_s": "s", "chlorine_mg_L": "mg/L", "chlorine_measured_mg_L": "mg/L",
-         "band_low_mg_L": "mg/L", "band_high_mg_L": "mg/L", "injection_mg_L": "mg/L (MASS: mg/min)"}
+def timeseries_metadata(record, **extra) -> dict:
+    """The ``dwqc`` metadata of timeseries.parquet: units of every variable, each monitored
+    node's band (mg/L), the safety zone (mg/L), MASS boosters, plus ``extra``."""
+    sc, net = record.scenario, record.network
+    return {
+        "scenario": sc.name,
+        "units": {**UNITS, "flow": net.flow_units, "pressure": net.pressure_units},
+        "flow_units": net.flow_units,
+        "pressure_units": net.pressure_units,
+        "band_mg_L": {n: [sc.band_of(n).low, sc.band_of(n).high] for n in sc.monitored_ids},
+        "safety_zone_mg_L": sc.safety_zone,
+        "mass_boosters": [b.node for b in sc.boosters if b.type == "MASS"],
+        **extra,
+    }
 
 
 def parquet_bytes(df: pd.DataFrame, metadata: dict | None = None) -> bytes:
@@ -68,3 +105,31 @@ def parquet_bytes(df: pd.DataFrame, metadata: dict | None = None) -> bytes:
 def read_parquet_metadata(path) -> dict:
     meta = pq.read_schema(path).metadata or {}
     return json.loads(meta.get(b"dwqc", b"{}"))
+
+
+# --------------------------------------------------------------------------- baseline
+
+BASELINE = "baseline.parquet"
+
+
+def baseline_frame(record) -> pd.DataFrame:
+    """The uncontrolled run's chlorine at the monitored nodes, wide: column ``time_s`` (s) and
+    one column per monitored node id (mg/L, the plant's true values)."""
+    sc = record.scenario
+    data = {"time_s": np.asarray(record.times, dtype=float)}
+    for k, n in enumerate(sc.monitored_ids):
+        data[n] = np.asarray(record.chlorine[:, k], dtype=float)
+    return pd.DataFrame(data)
+
+
+def baseline_bytes(record, kpis: dict) -> bytes:
+    """``baseline.parquet``: :func:`baseline_frame` with the uncontrolled run's in-band shares
+    (0..1 over the evaluation window, from ``kpis`` = its compute_kpis) in the metadata."""
+    meta = {"what": "uncontrolled baseline: the .inp's own sources, same plant and faults",
+            "units": {"time_s": "s", "chlorine": "mg/L"},
+            "in_band_fraction": kpis.get("in_band_fraction"),
+            "in_band_fraction_overall": kpis.get("in_band_fraction_overall"),
+            "tightened_band_fraction_overall": kpis.get("tightened_band_fraction_overall"),
+            "evaluation_window_h": kpis.get("evaluation_window_h"),
+            "chlorine_mg_L": kpis.get("chlorine_mg_L")}
+    return parquet_bytes(baseline_frame(record), meta)
