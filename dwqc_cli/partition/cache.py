@@ -4,27 +4,30 @@ Every closed-loop run with an MPC controller needs the partition of its operatio
 (which boosters control which monitored nodes). That costs a hydraulic run per state plus the
 tracking (about 0.5 s on the benchmark), the same every run; the answer only depends on the
 .inp, the scenario's plant fields (boosters, monitored nodes, band, time, evaluation window,
-faults, quality, uncertainty) and the partition / hydraulics sources. It is kept in
-``.dwqc-cache/partition/<key>.pkl`` beside the scenario file (our own pickle; a file that fails
-to load is ignored and rewritten). Only the default call (``partition(loaded, net)``) is cached.
+faults, quality, uncertainty) and the partition / hydraulics / plant sources. It is kept as
+data (``partition.json`` + ``arrays.npz``, no pickle) in a verified entry
+``.dwqc-cache/partition/<key>/`` beside the scenario file (:mod:`dwqc_cli.io.cache`: a corrupt
+or foreign entry is discarded with a notice and rebuilt). Only the default call
+(``partition(loaded, net)``) is cached.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
-import pickle
 from pathlib import Path
 
 from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario
+from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
+from dwqc_cli.io.codec import CodecError, dumps, loads
 from dwqc_cli.partition.core import PartitionResult, partition
+from dwqc_cli.partition.zones import StatePartition, Thresholds
 from dwqc_cli.sources import sources_sha256
 
 CACHE_DIR = ".dwqc-cache"
 _PLANT_FIELDS = ("network", "time", "band", "boosters", "monitored", "evaluation", "faults",
                  "uncertainty", "quality")
-
+_ALLOWED = {f"{c.__module__}.{c.__qualname__}": c
+            for c in (PartitionResult, StatePartition, Thresholds)}
 
 _CODE_SHA = sources_sha256("partition", "hydraulics", "plant")
 
@@ -32,9 +35,26 @@ _CODE_SHA = sources_sha256("partition", "hydraulics", "plant")
 def partition_key(loaded: LoadedScenario, net) -> str:
     """Hash of everything the default partition depends on."""
     sc = loaded.scenario.model_dump(mode="json", include=set(_PLANT_FIELDS))
-    relevant = {"inp_sha256": net.sha256, "dwqc_version": __version__, "code_sha256": _CODE_SHA,
-                "scenario": sc}
-    return hashlib.sha256(json.dumps(relevant, sort_keys=True, default=str).encode()).hexdigest()[:20]
+    return make_key({"kind": "partition", "inp_sha256": net.sha256, "dwqc_version": __version__,
+                     "code_sha256": _CODE_SHA, "scenario": sc})
+
+
+def entry_dir(loaded: LoadedScenario, net) -> Path:
+    return (Path(loaded.path).resolve().parent / CACHE_DIR / "partition"
+            / partition_key(loaded, net))
+
+
+def _read(d: Path, net) -> PartitionResult | None:
+    try:
+        got = loads((d / "partition.json").read_bytes(), (d / "arrays.npz").read_bytes(),
+                    _ALLOWED, refs={"network": net})
+    except (OSError, CodecError, TypeError, ValueError, RecursionError) as exc:
+        discard(d, f"cannot be read ({type(exc).__name__})")
+        return None
+    if not isinstance(got, PartitionResult):
+        discard(d, "does not hold a partition")
+        return None
+    return got
 
 
 def cached_partition(loaded, net) -> PartitionResult:
@@ -42,19 +62,18 @@ def cached_partition(loaded, net) -> PartitionResult:
     changed (only for a :class:`LoadedScenario`, which knows where its file lives)."""
     if not isinstance(loaded, LoadedScenario) or getattr(net, "sha256", None) is None:
         return partition(loaded, net)
-    path = (Path(loaded.path).resolve().parent / CACHE_DIR / "partition"
-            / f"{partition_key(loaded, net)}.pkl")
-    try:
-        got = pickle.loads(path.read_bytes())
-        if isinstance(got, PartitionResult):
+    d = entry_dir(loaded, net)
+    key = d.name
+    if open_entry(d, key) is not None:
+        got = _read(d, net)
+        if got is not None:
             return got
-    except (OSError, pickle.UnpicklingError, EOFError, AttributeError, ImportError, TypeError):
-        pass
     res = partition(loaded, net)
-    try:
-        from dwqc_cli.results.rundir import atomic_write_bytes
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(path, pickle.dumps(res, protocol=pickle.HIGHEST_PROTOCOL))
-    except OSError:
-        pass          # a read-only tree still runs, just without the cache
+    text, npz = dumps(res, refs={"network": net})
+
+    def write(staging: Path) -> None:
+        (staging / "partition.json").write_bytes(text)
+        (staging / "arrays.npz").write_bytes(npz)
+
+    put_entry(d, key, write)        # None on a read-only tree: runs still work, uncached
     return res
