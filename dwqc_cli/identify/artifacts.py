@@ -6,24 +6,29 @@ Layout of an identification directory (``dwqc identify --out DIR`` or the cache 
     DIR/fit.json                           validation metrics per state and node, impact coeffs
     DIR/manifest.json                      versions, input hashes, settings, time per state
     DIR/plots/*.png                        (--out only) bounds over hour [10, 11], validation
+    DIR/.dwqc-entry.json                   sha256 of every file and the cache key (written last)
 
 The cache lives in ``.dwqc-cache/identify/<key>/`` beside the scenario file; ``key`` is a hash
 of the .inp sha256, everything in the scenario that shapes the plant model (boosters, monitored
-nodes, time, plant faults, quality, uncertainty, prediction horizon), the settings and the dwqc
-version. Models and fit.json are byte-for-byte deterministic for given inputs and seed.
+nodes, time, plant faults, quality, uncertainty, prediction horizon), the settings, the dwqc
+version and the sources of identify/, partition/, hydraulics/ and plant/. An entry is verified
+on every read (:mod:`dwqc_cli.io.cache`); a corrupt or foreign one is discarded with a notice and
+identified again. Models and fit.json are byte-for-byte deterministic for given inputs and seed.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import time
+import warnings
 from pathlib import Path
 
 from dwqc_cli import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
+from dwqc_cli.io.cache import (ENTRY, CacheNotice, check_entry, discard, make_key, put_entry,
+                               seal)
 from dwqc_cli.sources import sources_sha256
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
@@ -41,13 +46,15 @@ def _safe(name: str) -> str:
 
 
 def code_sha256() -> str:
-    """Hash of the sources that make a model (identification, partition and hydraulics)."""
-    return sources_sha256("identify", "partition", "hydraulics")
+    """Hash of the sources that make a model (identification, partition, hydraulics and the
+    EPANET plant that runs the experiments)."""
+    return sources_sha256("identify", "partition", "hydraulics", "plant")
 
 
 def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
     sc = loaded.scenario
     relevant = {
+        "kind": "identify",
         "inp_sha256": net.sha256, "dwqc_version": __version__, "code_sha256": _CODE_SHA,
         "boosters": [b.model_dump(mode="json") for b in sc.boosters],
         "monitored": sc.monitored_ids, "time": sc.time.model_dump(mode="json"),
@@ -55,7 +62,7 @@ def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
         "quality": sc.quality.model_dump(mode="json") if sc.quality else None,
         "uncertainty": sc.uncertainty.model_dump(mode="json"),
         "horizon_s": horizon_of(sc, settings), "settings": settings.key()}
-    return hashlib.sha256(json.dumps(relevant, sort_keys=True).encode()).hexdigest()[:20]
+    return make_key(relevant)
 
 
 _CODE_SHA = code_sha256()
@@ -85,18 +92,48 @@ def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Set
     if plots:
         from dwqc_cli.identify.plots import write_plots
         write_plots(out / "plots", results)
+    seal(out, manifest["cache_key"])       # every file's hash: verified when read back
+
+
+def _in_cache(directory: Path) -> bool:
+    return directory.parent.name == "identify" and directory.parent.parent.name == CACHE_DIR
 
 
 def load_models(directory: Path) -> dict[str, StateModel] | None:
+    """The models of an identification directory, or None when it is absent, partial, corrupt
+    or foreign. Every file is checked against the hashes its entry lists, under the key the
+    directory is named by (a cache entry) or the one it records (an ``--out`` directory). A bad
+    cache entry is discarded with a one-line notice (the caller rebuilds it); a bad ``--out``
+    directory is only reported, never removed."""
     directory = Path(directory)
-    man = directory / "manifest.json"
-    if not man.is_file():
+    if not directory.exists() and not directory.is_symlink():
         return None
-    states = json.loads(man.read_text())["states"]
+    cached = _in_cache(directory)
+    key = directory.name if cached else _recorded_key(directory)
+    reason = check_entry(directory, key) if key else "has no readable entry"
+    models = None
+    if reason is None:
+        try:
+            states = json.loads((directory / "manifest.json").read_text(encoding="utf-8"))["states"]
+            models = {s: StateModel.load(directory / "models" / _safe(s)) for s in states}
+        except Exception as exc:  # noqa: BLE001 - anything unreadable is a bad entry, not fatal
+            reason = f"cannot be read ({type(exc).__name__})"
+    if reason is None:
+        return models
+    if cached:
+        discard(directory, reason)
+    else:
+        warnings.warn(CacheNotice(f"identification directory {directory} {reason}: not used"),
+                      stacklevel=2)
+    return None
+
+
+def _recorded_key(directory: Path) -> str | None:
     try:
-        return {s: StateModel.load(directory / "models" / _safe(s)) for s in states}
-    except (OSError, KeyError, ValueError):
+        key = json.loads((directory / ENTRY).read_text(encoding="utf-8")).get("key")
+    except (OSError, ValueError, AttributeError):
         return None
+    return key if isinstance(key, str) else None
 
 
 def identify_all(loaded: LoadedScenario, net: Network | None = None,
@@ -148,5 +185,6 @@ def models_for(loaded: LoadedScenario, network: Network | None = None,
     if got is not None:
         return got
     results, wall = identify_all(loaded, net, settings)
-    write_results(d, loaded, net, settings, results, wall)
+    put_entry(d, cache_key(loaded, net, settings),
+              lambda staging: write_results(staging, loaded, net, settings, results, wall))
     return {r.model.state: r.model for r in results}
