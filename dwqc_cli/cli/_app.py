@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import functools
+import signal
 import sys
+import warnings
 from typing import Any, Callable
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from dwqc_cli import __version__
 from dwqc_cli.errors import DwqcError
@@ -25,6 +28,24 @@ err_console = Console(stderr=True)
 _state = {"debug": False}
 
 
+def esc(value: Any) -> str:
+    """``value`` as text that rich prints literally (a path with ``[/]`` or ``[bold]`` in it);
+    every message that shows a user's path or value goes through this."""
+    return escape(str(value))
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """dwqc's own notices (e.g. a discarded cache entry) as one line on stderr."""
+    from dwqc_cli.io.cache import CacheNotice
+    if issubclass(category, CacheNotice):
+        err_console.print(f"[yellow]notice:[/] {esc(message)}", highlight=False, soft_wrap=True)
+    else:
+        _python_showwarning(message, category, filename, lineno, file, line)
+
+
+_python_showwarning = warnings.showwarning
+
+
 def _version(value: bool) -> None:
     if value:
         from dwqc_cli.plant import epanet_version
@@ -39,6 +60,7 @@ def _root(
                                  help="Print the version and exit."),
 ) -> None:
     _state["debug"] = debug
+    warnings.showwarning = _show_warning
 
 
 def debug_enabled() -> bool:
@@ -59,7 +81,7 @@ def guarded(fn: Callable[..., Any]) -> Callable[..., Any]:
                 raise
             problems = getattr(exc, "problems", None) or [exc.one_line()]
             for p in problems:
-                err_console.print(f"[bold red]error:[/] {p}", highlight=False, soft_wrap=True)
+                err_console.print(f"[bold red]error:[/] {esc(p)}", highlight=False, soft_wrap=True)
             raise typer.Exit(exc.exit_code) from None
         except KeyboardInterrupt:
             err_console.print("[yellow]interrupted[/]")
@@ -67,7 +89,7 @@ def guarded(fn: Callable[..., Any]) -> Callable[..., Any]:
         except Exception as exc:  # noqa: BLE001
             if _state["debug"]:
                 raise
-            err_console.print(f"[bold red]internal error:[/] {type(exc).__name__}: {exc} "
+            err_console.print(f"[bold red]internal error:[/] {type(exc).__name__}: {esc(exc)} "
                               "(run with --debug for the traceback and report it)",
                               highlight=False, soft_wrap=True)
             raise typer.Exit(1) from None
@@ -80,8 +102,15 @@ def not_built(stage: str) -> None:
     raise typer.Exit(2)
 
 
+def _terminate(signum: int, frame: Any) -> None:
+    # SIGTERM unwinds like Ctrl-C: every ``finally`` runs (EPANET temp files, staging dirs)
+    raise KeyboardInterrupt
+
+
 def main() -> None:
     """Console-script entry point."""
+    if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         app()
     except SystemExit as exc:

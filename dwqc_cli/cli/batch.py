@@ -13,7 +13,7 @@ from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, 
 from rich.table import Table
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, err_console, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 
 def _sigterm(signum: int, frame: Any) -> None:
@@ -94,7 +94,7 @@ def batch(
                 bar.update(task, completed=done, total=total, **counts,
                            description=f"batch ({row['run_id']})")
                 if row.get("status") != "ok":
-                    bar.console.print(f"[red]failed:[/] {row['run_id']}: {row.get('error')}",
+                    bar.console.print(f"[red]failed:[/] {esc(row['run_id'])}: {esc(row.get('error'))}",
                                       highlight=False, soft_wrap=True)
 
             result = api.batch([str(f) for f in files], out, grid=grid, monte_carlo=monte_carlo,
@@ -106,6 +106,6 @@ def batch(
         console.print(summary_table(result.summary))
     console.print(f"{result.total} runs: {result.ran} ran ({result.failed} failed), "
                   f"{result.skipped} complete before; {result.wall_s:.1f} s; summary in "
-                  f"{result.summary_path}", highlight=False)
+                  f"{esc(result.summary_path)}", highlight=False)
     if result.failed:
         raise typer.Exit(1)

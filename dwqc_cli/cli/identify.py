@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 from rich.table import Table
 
-from dwqc_cli.cli._app import app, console, err_console, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 
 @app.command("identify")
@@ -76,5 +76,5 @@ def identify(
         console.print(nn)
     for f in res.fit["states"].values():
         for w in f.get("warnings", []):
-            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
-    console.print(f"artifacts: {res.directory}")
+            err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
+    console.print(f"artifacts: {esc(res.directory)}")

@@ -9,7 +9,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from dwqc_cli.cli._app import app, console, err_console, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
@@ -122,14 +122,14 @@ def partition(
         typer.echo(json.dumps(data, indent=2, allow_nan=False))
         return
     if result.proposed_boosters:
-        console.print(f"proposed boosters: [bold]{', '.join(result.proposed_boosters)}[/]")
+        console.print(f"proposed boosters: [bold]{esc(', '.join(result.proposed_boosters))}[/]")
     for sp in result.states:
         if sp.error:
-            err_console.print(f"[bold red]state {sp.name}:[/] {sp.error}", highlight=False,
+            err_console.print(f"[bold red]state {esc(sp.name)}:[/] {esc(sp.error)}", highlight=False,
                               soft_wrap=True)
             continue
         console.print(state_table(sp))
         for w in sp.warnings[:3]:
-            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+            err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
     if out is not None:
-        console.print(f"partition written to {out}", highlight=False)
+        console.print(f"partition written to {esc(out)}", highlight=False)

@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, guarded
+from dwqc_cli.cli._app import app, console, esc, guarded
 
 
 @app.command("report", short_help="Self-contained HTML report of one run or a comparison of several.")
@@ -23,4 +23,4 @@ def report(
     network map, chlorine against the band and the tightened band, booster values, operational
     states and omega, KPI and solver tables, and a side-by-side comparison of several runs."""
     path = api.report(run_dirs, out)
-    console.print(f"report in {path}", highlight=False)
+    console.print(f"report in {esc(path)}", highlight=False)

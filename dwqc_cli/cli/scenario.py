@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, guarded
+from dwqc_cli.cli._app import app, console, esc, guarded
 
 scenario_app = typer.Typer(help="Create scenarios: `dwqc scenario new --inp NET ...` sets up any .inp.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
@@ -35,10 +35,10 @@ def new(
     0.2-0.4 mg/L, and write a scenario that 'dwqc simulate' runs."""
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=duration_h, overwrite=force)
-    console.print(f"boosters: {', '.join(gen.boosters)}", highlight=False)
-    console.print(f"monitored: {', '.join(gen.monitored)} ({len(gen.controlled)} controlled)",
+    console.print(f"boosters: {esc(', '.join(gen.boosters))}", highlight=False)
+    console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} controlled)",
                   highlight=False)
     if gen.chlorine_added:
         console.print("chlorine: the .inp had none; default decay, sources and initial "
                       "quality added", highlight=False)
-    console.print(f"scenario in {out} ({gen.stages_s['total_s']:.1f} s)", highlight=False)
+    console.print(f"scenario in {esc(out)} ({gen.stages_s['total_s']:.1f} s)", highlight=False)

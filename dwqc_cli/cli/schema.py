@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, guarded
+from dwqc_cli.cli._app import app, console, esc, guarded
 
 
 @app.command("schema")
@@ -19,4 +19,4 @@ def schema(out: Path = typer.Option(api.SCHEMA_PATH, "--out", "-o", help="Where 
         typer.echo(api.schema_text(), nl=False)
         return
     path = api.write_schema(out)
-    console.print(f"wrote {path}", highlight=False)
+    console.print(f"wrote {esc(path)}", highlight=False)

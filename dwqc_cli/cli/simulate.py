@@ -9,13 +9,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, err_console, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
 
 def kpi_table(kpis: dict) -> Table:
-    t = Table(title=f"{kpis['scenario']} — controller {kpis['controller']}, window "
+    t = Table(title=f"{esc(kpis['scenario'])} — controller {kpis['controller']}, window "
                     f"{kpis['evaluation_window_h'][0]:g}-{kpis['evaluation_window_h'][1]:g} h")
     t.add_column("monitored node")
     t.add_column("band mg/L")
@@ -117,7 +117,7 @@ def simulate(
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
                TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=err_console, transient=True, disable=quiet) as bar:
-        task = bar.add_task(f"simulating {loaded.name}", total=None)
+        task = bar.add_task(f"simulating {esc(loaded.name)}", total=None)
 
         def progress(k: int, total: int) -> None:
             bar.update(task, completed=k, total=total)
@@ -130,10 +130,10 @@ def simulate(
         if st is not None:
             console.print(st)
         for w in result.record.warnings[:3]:
-            err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
+            err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
         if len(result.record.warnings) > 3:
             err_console.print(f"[yellow]warning:[/] ... {len(result.record.warnings) - 3} more "
                               "EPANET warnings (manifest.json)")
     for w in getattr(result, "warnings", ()):   # controller warnings, also with --quiet
-        err_console.print(f"[yellow]warning:[/] {w}", highlight=False, soft_wrap=True)
-    console.print(f"results in {result.run_dir}", highlight=False)
+        err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
+    console.print(f"results in {esc(result.run_dir)}", highlight=False)

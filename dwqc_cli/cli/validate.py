@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, err_console, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 
 @app.command("validate")
@@ -20,8 +20,8 @@ def validate(files: list[Path] = typer.Argument(..., help="Scenario YAML files."
         if problems:
             failed += 1
             for p in problems:
-                err_console.print(f"[bold red]error:[/] {p}", highlight=False, soft_wrap=True)
+                err_console.print(f"[bold red]error:[/] {esc(p)}", highlight=False, soft_wrap=True)
         else:
-            console.print(f"[green]ok[/] {f}", highlight=False)
+            console.print(f"[green]ok[/] {esc(f)}", highlight=False)
     if failed:
         raise typer.Exit(2)
