@@ -11,7 +11,9 @@ import contextlib
 import ctypes
 import os
 import re
+import shutil
 import tempfile
+import time
 import warnings
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -72,15 +74,60 @@ class ArrayReader:
         return self._view.copy()
 
 
+TMP_PREFIX = "dwqc-epanet-"
+_swept = {"pid": None}
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def sweep_temp_dirs(root: str | Path | None = None) -> list[Path]:
+    """Remove the EPANET temp directories (``dwqc-epanet-<pid>-*``) of processes that are gone
+    (killed runs), and ones of an older dwqc without a pid that are over a day old. Returns
+    what was removed. Only this user's directories are touched."""
+    root = Path(root or tempfile.gettempdir())
+    removed = []
+    uid = os.getuid() if hasattr(os, "getuid") else None
+    for p in root.glob(f"{TMP_PREFIX}*"):
+        try:
+            st = p.lstat()
+        except OSError:
+            continue
+        if p.is_symlink() or not p.is_dir() or (uid is not None and st.st_uid != uid):
+            continue
+        head = p.name[len(TMP_PREFIX):].split("-", 1)[0]
+        if head.isdigit():
+            dead = not _pid_alive(int(head))
+        else:
+            dead = time.time() - st.st_mtime > 86400
+        if dead:
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
+    return removed
+
+
 @contextlib.contextmanager
 def open_project(inp: str | Path) -> Iterator[Any]:
     """Open ``inp`` in a fresh EPANET project with private report/output files (so parallel runs
-    never collide); always closes and deletes the project."""
+    never collide) in ``$TMPDIR/dwqc-epanet-<pid>-*``; always closes and deletes the project and
+    removes the directory (on errors and Ctrl-C/SIGTERM too). The first project of a process
+    sweeps the directories of dead processes."""
     inp = Path(inp)
     if not inp.is_file():
         raise NetworkError("network file not found", file=str(inp),
                            fix="check 'network:' in the scenario (relative to the scenario file)")
-    tmpdir = tempfile.mkdtemp(prefix="dwqc-epanet-")
+    if _swept["pid"] != os.getpid():
+        _swept["pid"] = os.getpid()
+        with contextlib.suppress(OSError):
+            sweep_temp_dirs()
+    tmpdir = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-")
     rpt = os.path.join(tmpdir, "run.rpt")
     out = os.path.join(tmpdir, "run.out")
     ph = en.createproject()
@@ -116,8 +163,4 @@ def open_project(inp: str | Path) -> Iterator[Any]:
                 en.close(ph)
         with contextlib.suppress(Exception):
             en.deleteproject(ph)
-        for f in (rpt, out):
-            with contextlib.suppress(OSError):
-                os.remove(f)
-        with contextlib.suppress(OSError):
-            os.rmdir(tmpdir)
+        shutil.rmtree(tmpdir, ignore_errors=True)
