@@ -89,14 +89,73 @@ def test_simulate_writes_a_self_contained_report(runs):
     assert "default-src 'none'" in html
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", html)
     assert "<script" not in html
-    # the label is the run's name, not the staging directory's
+    # the label and the directory are the run's, never the staging directory's
     assert "<title>dwqc report — pipe17_break</title>" in html
-    assert ".partial-" not in html.split("<main>")[0]
+    assert ".partial-" not in html
+    assert f"<dd>{runs['pipe17_break'].resolve()}</dd>" in html
     kpis = json.loads((runs["pipe17_break"] / "kpis.json").read_text())
     for node in kpis["in_band_fraction"]:
         assert f"<td>{node}</td>" in html
-    assert "pipe17" in html and "pipe_break" in html
-    assert f"±{kpis['safety_zone_mg_L']:g} mg/L" in html
+    assert "pipe17: pipe break on link 17, 10:00 – 12:00 (2 h)" in html
+    assert "±0.03 mg/L" in html
+    assert "{'" not in html and "': " not in html         # no raw dict dumps
+
+
+def test_headline_comes_first_with_the_result_against_the_uncontrolled_baseline(runs):
+    from dwqc_cli.results.story import percent
+    from dwqc_cli.results.tables import read_parquet_metadata
+
+    d = runs["pipe17_break"]
+    html = (d / "report.html").read_text()
+    main = html.split("<main>")[1]
+    assert main.startswith('<section class="headline" id="run0-headline">')
+    head = main.split("</section>")[0]
+    kpis = json.loads((d / "kpis.json").read_text())
+    base = read_parquet_metadata(d / "baseline.parquet")
+    assert base["in_band_fraction_overall"] != kpis["in_band_fraction_overall"]
+    assert f"<b>{percent(kpis['in_band_fraction_overall'])}</b> of the evaluation window" in head
+    assert f"against <b>{percent(base['in_band_fraction_overall'])}</b> without control" in head
+    assert "<time>10:00</time> fault pipe17 starts" in head
+    assert "<time>12:00</time> fault pipe17 cleared" in head
+    # everything about the solver is folded away below
+    assert "<details><summary>" in html and "QP solves" in html.split("<details>")[1]
+    assert "solve_ms" not in html.split("<details>")[0]
+
+
+def test_percent_never_rounds_a_miss_up_and_clock_times_pass_midnight():
+    from dwqc_cli.results.story import clock, percent
+
+    assert percent(0.99996) == "99.9 %" and percent(1.0) == "100.0 %" and percent(None) == "–"
+    assert percent(0.5) == "50.0 %"
+    assert clock(10.0) == "10:00" and clock(10 + 5 / 60) == "10:05" and clock(30.0) == "+1d 06:00"
+
+
+def test_hour_ticks_every_6_hours_for_runs_up_to_three_days():
+    from dwqc_cli.results.report_plots import hour_step
+
+    assert hour_step(12) == hour_step(48) == hour_step(72) == 6.0
+    assert hour_step(100) == 12.0 and hour_step(240) == 24.0
+
+
+def test_unserved_nodes_are_listed(runs, tmp_path):
+    d = tmp_path / "unserved"
+    shutil.copytree(runs["pipe17_break"], d)
+    kp = json.loads((d / "kpis.json").read_text())
+    kp["unserved_nodes"] = [{"node": "15", "zone": "14", "state": "emergency", "from_h": 10.25,
+                             "duration_h": 1.75, "out_of_band_h": 0.5}]
+    (d / "kpis.json").write_text(json.dumps(kp))
+    html = write_report([d], tmp_path / "r.html").read_text()
+    table = html.split("<h3>Unserved nodes</h3>")[1].split("</table>")[0]
+    assert "<td>15</td><td>14</td><td>emergency</td><td>10:15</td><td>1 h 45 min</td>" in table
+    assert "<time>10:15</time> node 15 unserved" in html
+
+
+def test_boosters_that_control_nothing_are_found_from_the_partition(runs):
+    run = load_run(runs["pipe17_break"])
+    # the benchmark's normal state: boosters 8, 24 and 25 reach no monitored node
+    assert set(run.zoneless_boosters) == {"8", "24", "25"}
+    assert all(run.zones[b] for b in ("2", "5", "10", "14", "20"))
+    assert [c["link"] for c in run.critical_pipes] == ["25"]
 
 
 def test_report_shows_faulted_link_and_band_data(runs):

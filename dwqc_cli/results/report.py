@@ -2,10 +2,12 @@
 
 Everything is inline — figures as base64 PNG, CSS in a <style> block, no scripts — and a
 Content-Security-Policy forbids any other source, so the file opens offline and never touches
-the network. Sections: network map (zones, boosters, monitored nodes, faulted links dashed),
-chlorine per monitored node against the band and the tightened band (safety zone from
-``kpis.json``), booster values, operational state and ω per zone (when ``states.parquet``
-exists), KPI, solver and event tables; with several runs, a comparison first.
+the network. A run's section starts with its headline (what happened, when, and the result:
+in band against the uncontrolled baseline), then the network map coloured by in-band share,
+chlorine per monitored node against the band and the tightened band, each booster against its
+bounds, operational state and ω per zone (when ``states.parquet`` exists), the timeline and
+KPI tables in percentages and clock times; solver and run details are folded away
+(``<details>``). With several runs, a comparison comes first.
 
 Every figure is an ``<img data-plot="NAME">``; :func:`plot_names` lists the names a report of
 given runs contains (the browser test checks each one rendered).
@@ -20,10 +22,11 @@ import re
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.results import report_plots as plots
 from dwqc_cli.results.report_data import ReportError, RunData, event_tables, load_run
 from dwqc_cli.results.rundir import atomic_write_text
+from dwqc_cli.results.story import clock, duration_text, feasibility_note, percent, timeline
 
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
 _STAGING = re.compile(r"^\.(?P<name>.+)\.partial-\d+-.*$")
@@ -46,6 +49,18 @@ figure{margin:8px 0 14px}figure img{max-width:100%;height:auto;border:1px solid 
 figcaption{font-size:12px;color:#555}dl{display:grid;grid-template-columns:max-content auto;
 gap:2px 14px;font-size:13px;margin:4px 0}dt{font-weight:600}dd{margin:0}
 .note{color:#8a5a00;font-size:12.5px}
+.headline{border-left:6px solid #1d3557}.headline h2{font-size:22px}
+.lede{font-size:15px;line-height:1.45;margin:4px 0 12px;max-width:70em}
+.cards{display:flex;flex-wrap:wrap;gap:12px;margin:6px 0 12px}
+.card{background:#f1f3f5;border-radius:6px;padding:8px 14px;min-width:150px}
+.card b{display:block;font-size:26px;line-height:1.15}.card span{font-size:12px;color:#495057}
+.card.good b{color:#2b9348}.card.warn b{color:#b08900}.card.bad b{color:#c1121f}
+.card.base b{color:#6c757d}
+ol.timeline{list-style:none;padding:0;margin:4px 0 8px;font-size:13.5px}
+ol.timeline li{padding:2px 0}ol.timeline time{display:inline-block;min-width:5.5em;
+font-weight:600;font-variant-numeric:tabular-nums;color:#1d3557}
+details{margin:10px 0}summary{cursor:pointer;font-weight:600;color:#1d3557}
+.explain{background:#fff8e1;border-radius:4px;padding:6px 10px;font-size:13px;max-width:70em}
 """
 
 
@@ -121,7 +136,20 @@ def _share_class(v: Any) -> str:
 
 
 class Share(float):
-    """A 0..1 share: its table cell is coloured (>= 0.99 good, >= 0.9 warning, else bad)."""
+    """A 0..1 share of the evaluation window in band: shown in %, its cell coloured
+    (>= 99 % good, >= 90 % warning, else bad)."""
+
+
+class Pct(float):
+    """A 0..1 share shown in %, not coloured (e.g. the share below the band)."""
+
+
+def _cell(cell: Any) -> tuple[str, str]:
+    if isinstance(cell, Share):
+        return _share_class(cell), percent(float(cell))
+    if isinstance(cell, Pct):
+        return "", percent(float(cell))
+    return "", _fmt(cell)
 
 
 def _table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
@@ -129,9 +157,9 @@ def _table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
     for row in rows:
         out.append("<tr>")
         for cell in row:
-            cls = _share_class(cell) if isinstance(cell, Share) else ""
+            cls, text = _cell(cell)
             out.append(f'<td class="{cls}">' if cls else "<td>")
-            out.append(_e(_fmt(float(cell) if isinstance(cell, Share) else cell)))
+            out.append(_e(text))
             out.append("</td>")
         out.append("</tr>")
     out.append("</tbody></table>")
@@ -140,6 +168,10 @@ def _table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 
 def _share(v: Any) -> Any:
     return Share(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+
+
+def _pct(v: Any) -> Any:
+    return Pct(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
 
 
 def _figure(name: str, data: bytes | None, caption: str) -> str:
@@ -162,67 +194,204 @@ def _controller_text(sc: dict[str, Any]) -> str:
     return text
 
 
+FAULT_WORDS = {"pipe_break": "pipe break", "pipe_leak": "pipe leak", "valve_fault": "valve fault",
+               "pump_failure": "pump failure", "booster_failure": "booster failure",
+               "sensor_fault": "sensor fault"}
+
+
+def _fault_text(f) -> str:
+    where = f" on link {f.link}" if f.link else (f" at node {f.node}" if f.node else "")
+    when = (f"{clock(f.start_h)} – {clock(f.end_h)} ({duration_text(f.end_h - f.start_h)})"
+            if f.end_h is not None else f"from {clock(f.start_h)} to the end")
+    return f"{f.id}: {FAULT_WORDS.get(f.type, f.type)}{where}, {when}"
+
+
+def _card(value: str, what: str, cls: str = "") -> str:
+    return f'<div class="card {cls}"><b>{_e(value)}</b><span>{_e(what)}</span></div>'
+
+
+def _worst_node(run: RunData) -> tuple[str, float] | None:
+    c = run.kpis.get("chlorine_mg_L") or {}
+    mins = [(n, v.get("min")) for n, v in c.items() if v.get("min") is not None]
+    return min(mins, key=lambda x: x[1]) if mins else None
+
+
+def _headline(k: int, run: RunData) -> str:
+    """What happened, when, and the result against the uncontrolled baseline."""
+    kp, sc = run.kpis, run.scenario
+    win = kp.get("evaluation_window_h") or [0.0, run.duration_h]
+    inside = kp.get("in_band_fraction_overall")
+    base = run.baseline
+    faults = "; ".join(_fault_text(f) for f in run.faults)
+    lede = (f"{_e(sc.get('description') or 'Closed-loop run')} "
+            f"{'Faults: ' + _e(faults) + '.' if faults else 'No faults.'} "
+            f"Controller {_e(_controller_text(sc))}: the {len(run.monitored)} monitored nodes were "
+            f"in their band <b>{_e(percent(inside))}</b> of the evaluation window "
+            f"({_e(clock(win[0]))} – {_e(clock(win[1]))})")
+    if base is not None and base.in_band_fraction_overall is not None:
+        lede += (f", against <b>{_e(percent(base.in_band_fraction_overall))}</b> without control "
+                 "(the .inp's own sources, same plant and faults)")
+    lede += "."
+    cards = [_card(percent(inside), "in band (all monitored nodes)", _share_class(inside))]
+    if base is not None:
+        cards.append(_card(percent(base.in_band_fraction_overall), "in band without control",
+                           "base"))
+    tight = kp.get("tightened_band_fraction_overall")
+    cards.append(_card(percent(tight), f"in the tightened band (±{run.safety_zone:g} mg/L)"))
+    worst = _worst_node(run)
+    if worst:
+        cards.append(_card(f"{worst[1]:.3f} mg/L", f"lowest chlorine (node {worst[0]})"))
+    if kp.get("chlorine_injected_kg") is not None:
+        cards.append(_card(f"{kp['chlorine_injected_kg']:.2f} kg", "chlorine injected"))
+    events = timeline(kp)
+    story = ""
+    if events:
+        story = "<h3>What happened</h3><ol class=\"timeline\">" + "".join(
+            f"<li><time>{_e(clock(h))}</time> {_e(text)}</li>" for h, text in events[:40]) + "</ol>"
+        if len(events) > 40:
+            story += f'<p class="note">{len(events) - 40} more events in kpis.json</p>'
+    note = feasibility_note(kp, control_steps=max(len(run.chlorine.t_h) - 1, 0))
+    explain = f'<p class="explain">{_e(note)}</p>' if note else ""
+    name = sc.get("name")
+    title = run.label + (f" (scenario {name})" if name and name != run.label else "")
+    return (f'<section class="headline" id="run{k}-headline"><h2>{_e(title)}</h2>'
+            f'<p class="lede">{lede}</p><div class="cards">{"".join(cards)}</div>'
+            f"{story}{explain}</section>")
+
+
 def _summary(run: RunData) -> str:
     sc, k = run.scenario, run.kpis
     tm = sc.get("time") or {}
     items = [
-        ("scenario", sc.get("name")), ("description", sc.get("description") or "–"),
         ("network", Path(str(sc.get("network"))).name),
         ("controller", _controller_text(sc)),
-        ("duration", f"{run.duration_h:g} h, control step {float(tm.get('control_step', 0)) / 60:g} min"),
-        ("evaluation window", " – ".join(f"{h:g} h" for h in k.get("evaluation_window_h", []))),
+        ("duration", f"{duration_text(run.duration_h)}, control step "
+                     f"{duration_text(float(tm.get('control_step', 0)) / 3600)}"),
+        ("evaluation window", " – ".join(clock(h) for h in k.get("evaluation_window_h", []))),
         ("boosters", ", ".join(run.boosters) or "–"),
         ("monitored", ", ".join(run.monitored) or "–"),
         ("safety zone", f"±{run.safety_zone:g} mg/L (tightened band)"),
-        ("faults", "; ".join(f"{f.id} ({f.type}{' link ' + f.link if f.link else ''}"
-                             f"{' node ' + f.node if f.node else ''}) {f.start_h:g}–"
-                             f"{'end' if f.end_h is None else f'{f.end_h:g}'} h"
-                             for f in run.faults) or "none"),
-        ("directory", str(run.path)),
+        ("faults", "; ".join(_fault_text(f) for f in run.faults) or "none"),
+        ("run directory", str(run.display_dir or run.path)),
     ]
-    if run.manifest:
-        m = run.manifest
-        items.append(("wall time", f"{_fmt(m.get('wall_s'))} s, peak RSS "
-                                   f"{_fmt(m.get('peak_rss_MB'))} MB"))
     return "<dl>" + "".join(f"<dt>{_e(a)}</dt><dd>{_e(b)}</dd>" for a, b in items) + "</dl>"
 
 
 def _kpi_tables(run: RunData) -> str:
     k = run.kpis
+    base = run.baseline.in_band_fraction if run.baseline is not None else {}
     rows = []
     for n in run.monitored:
         c = (k.get("chlorine_mg_L") or {}).get(n, {})
         lo, hi = run.band[n]
-        rows.append([n, f"{lo:g}–{hi:g}", _share((k.get("in_band_fraction") or {}).get(n)),
-                     (k.get("below_band_fraction") or {}).get(n),
-                     (k.get("above_band_fraction") or {}).get(n),
-                     c.get("min"), c.get("mean"), c.get("max")])
-    per_node = _table(["monitored node", "band mg/L", "in band", "below", "above", "min mg/L",
-                       "mean mg/L", "max mg/L"], rows)
-    overall = _table(["KPI", "value"], [
+        row = [n, f"{lo:g}–{hi:g}", _share((k.get("in_band_fraction") or {}).get(n))]
+        if base:
+            row.append(_pct(base.get(n)))
+        rows.append(row + [_pct((k.get("below_band_fraction") or {}).get(n)),
+                           _pct((k.get("above_band_fraction") or {}).get(n)),
+                           c.get("min"), c.get("mean"), c.get("max")])
+    head = ["monitored node", "band mg/L", "in band"] + (["in band without control"] if base
+                                                         else [])
+    per_node = _table(head + ["below band", "above band", "min mg/L", "mean mg/L", "max mg/L"],
+                      rows)
+    overall_rows = [
         ["in band, all monitored nodes", _share(k.get("in_band_fraction_overall"))],
-        [f"in tightened band (±{run.safety_zone:g} mg/L)",
+        [f"in the tightened band (±{run.safety_zone:g} mg/L)",
          _share(k.get("tightened_band_fraction_overall"))],
-        ["steps in evaluation window", k.get("steps_in_window")],
+    ]
+    if run.baseline is not None:
+        overall_rows.append(["in band without control (uncontrolled baseline)",
+                             _pct(run.baseline.in_band_fraction_overall)])
+    overall_rows += [
+        ["control steps in the evaluation window", k.get("steps_in_window")],
         ["chlorine injected (kg)", k.get("chlorine_injected_kg")],
-        ["largest injection step (mg/L)", k.get("max_injection_step_mg_L")],
         ["largest injection step in the evaluation window (mg/L)",
          k.get("max_injection_step_in_window_mg_L")],
+        ["largest injection step, start-up included (mg/L)", k.get("max_injection_step_mg_L")],
         ["EPANET warnings", k.get("plant_warnings")],
-    ])
+    ]
+    overall = _table(["KPI", "value"], overall_rows)
     per_booster = ""
     kg = k.get("chlorine_injected_kg_per_booster") or {}
     if kg:
-        per_booster = _table(["booster", "injected kg"], [[b, v] for b, v in kg.items()])
+        bounds = run.bounds
+        zoneless = set(run.zoneless_boosters)
+        per_booster = _table(
+            ["booster", "type", "bounds", "injected kg", "controls"],
+            [[b, bounds.get(b, (0, 0, "?"))[2],
+              f"{bounds[b][0]:g}–{bounds[b][1]:g}" if b in bounds else "–", v,
+              "no monitored node" if b in zoneless else
+              (", ".join((run.zones or {}).get(b, [])) or "–")] for b, v in kg.items()])
     return (f"<h3>KPIs</h3>{overall}<h3>Per monitored node</h3>{per_node}"
             + (f"<h3>Per booster</h3>{per_booster}" if per_booster else ""))
 
 
-def _solver_tables(run: RunData) -> str:
+def _unserved(run: RunData) -> str:
+    un = run.kpis.get("unserved_nodes")
+    if not (isinstance(un, list) and un and all(isinstance(v, dict) for v in un)):
+        return ""
+    rows = [[u.get("node"), u.get("zone"), u.get("state"), clock(u.get("from_h")),
+             duration_text(float(u.get("duration_h") or 0)),
+             duration_text(float(u.get("out_of_band_h") or 0))] for u in un]
+    return ("<h3>Unserved nodes</h3><p class=\"note\">Monitored nodes of an emergency zone that "
+            "no booster could serve, and for how long.</p>"
+            + _table(["node", "zone", "state", "from", "for", "out of band"], rows))
+
+
+def _record_value(key: str, v: Any) -> Any:
+    if key == "time_h" and isinstance(v, (int, float)):
+        return clock(v)
+    if isinstance(v, list):
+        return ", ".join(str(x) for x in v) or "–"
+    return v
+
+
+def _event_tables(run: RunData) -> str:
+    """The event records of kpis.json (clock times, lists as text)."""
+    out = ""
+    for key, rows in event_tables(run.kpis).items():
+        if any("time_s" in r for r in rows):
+            rows = [{"time_h": r["time_s"] / 3600.0, **{c: v for c, v in r.items()
+                                                         if c not in ("time_s", "time_h")}}
+                    for r in rows]
+        cols = list(dict.fromkeys(c for r in rows for c in r))
+        head = ["time" if c == "time_h" else c.replace("_", " ") for c in cols]
+        out += f"<h3>{_e(key.replace('_', ' '))}</h3>" + _table(
+            head, [[_record_value(c, r.get(c)) for c in cols] for r in rows[:500]])
+        if len(rows) > 500:
+            out += f'<p class="note">{len(rows) - 500} more rows in kpis.json</p>'
+    return out
+
+
+SOLVER_WORDS = {"steps": "QP solves", "median_ms": "solve time, median (ms)",
+                "p95_ms": "solve time, 95th percentile (ms)", "max_ms": "solve time, max (ms)",
+                "mean_iterations": "OSQP iterations, mean",
+                "infeasible_steps": "steps not robustly feasible (tightened band relaxed)",
+                "controller_step_median_ms": "controller step, median (ms)"}
+
+
+def _nested_text(v: Any) -> str:
+    if isinstance(v, dict):
+        return "; ".join(f"{k}: {_nested_text(x)}" for k, x in v.items()) or "–"
+    if isinstance(v, list):
+        return ", ".join(_nested_text(x) for x in v) or "–"
+    return _fmt(v)
+
+
+def _details(run: RunData) -> str:
+    """Solver statistics, per-zone solver table, stage times, event records: folded away."""
     s = run.kpis.get("solver") or {}
-    rows = [[key, v] for key, v in s.items() if not isinstance(v, (list, dict))]
-    nested = [[key, v] for key, v in s.items() if isinstance(v, dict)]
-    out = "<h3>Solver statistics</h3>" + _table(["statistic", "value"], rows + nested)
+    rows = [[SOLVER_WORDS.get(key, key.replace("_", " ")), v] for key, v in s.items()
+            if not isinstance(v, (list, dict))]
+    rows += [[key.replace("_", " "), _nested_text(v)] for key, v in s.items()
+             if isinstance(v, dict) and key != "states"]
+    out = "<h3>Solver</h3>" + _table(["statistic", "value"], rows)
+    if isinstance(s.get("states"), dict):
+        out += "<h3>Operational states the controller was built for</h3>" + _table(
+            ["state", "faults", "zone states"],
+            [[name, ", ".join(d.get("faults") or []) or "none",
+              _nested_text(d.get("agent_state") or {})] for name, d in s["states"].items()
+             if isinstance(d, dict)])
     st = run.states
     if st is not None and not st.empty:
         zrows = []
@@ -237,48 +406,41 @@ def _solver_tables(run: RunData) -> str:
         out += "<h3>Per zone</h3>" + _table(
             ["zone", "steps", "state changes", "mean iterations", "max iterations", "controllers"],
             zrows)
-    if run.manifest and run.manifest.get("stages_s"):
-        out += "<h3>Stage times</h3>" + _table(
-            ["stage", "seconds"], [[a, b] for a, b in run.manifest["stages_s"].items()])
-    return out
-
-
-def _event_tables(run: RunData) -> str:
-    out = ""
-    tables = dict(event_tables(run.kpis))
-    un = run.kpis.get("unserved_nodes") if isinstance(run.kpis, dict) else None
-    if isinstance(un, list) and un and all(isinstance(v, dict) for v in un):
-        # nodes of emergency zones that no booster could serve, and for how long (issue 6)
-        tables["unserved_nodes"] = un
-    for key, rows in tables.items():
-        cols = list(dict.fromkeys(c for r in rows for c in r))
-        out += f"<h3>{_e(key.replace('_', ' '))}</h3>" + _table(
-            cols, [[r.get(c) for c in cols] for r in rows[:500]])
-        if len(rows) > 500:
-            out += f'<p class="note">{len(rows) - 500} more rows in kpis.json</p>'
-    return out
+    if run.manifest:
+        m = run.manifest
+        stages = m.get("stages_s") or {}
+        out += "<h3>Run</h3>" + _table(["", "value"], [
+            ["wall time (s)", m.get("wall_s")], ["peak memory (MB)", m.get("peak_rss_MB")],
+            ["dwqc", m.get("dwqc_version")], ["EPANET", m.get("epanet_version")],
+            *[[f"stage: {a.removesuffix('_s').replace('_', ' ')} (s)", b]
+              for a, b in stages.items()]])
+    out += _event_tables(run)
+    return f"<details><summary>Solver, run and event details</summary>{out}</details>"
 
 
 def _run_section(k: int, run: RunData, label: str) -> str:
-    parts = [f'<section id="run{k}"><h2>{_e(label)}</h2>', _summary(run)]
+    parts = [_headline(k, run), f'<section id="run{k}"><h2>{_e(label)}: details</h2>',
+             _summary(run)]
     for note in run.notes:
         parts.append(f'<p class="note">{_e(note)}</p>')
     parts.append(_figure(f"run{k}-map", plots.network_map(run) if run.network is not None else None,
-                         "Network map: boosters (triangles), monitored nodes (circles), "
-                         "faulted links (dashed red), zones (node colours)"))
+                         "Network map: monitored nodes filled by their in-band share and ringed "
+                         "in their zone's colour; boosters as triangles (hollow: controls no "
+                         "monitored node), critical pipes orange, faulted links dashed red"))
     parts.append(_figure(f"run{k}-chlorine", plots.chlorine_panels(run),
                          "Chlorine at each monitored node (mg/L) against the band (shaded) and "
-                         "the tightened band (dashed); fault windows grey"))
+                         "the tightened band (dashed), the uncontrolled run in grey, fault "
+                         "windows red, evaluation window dotted"))
     parts.append(_figure(f"run{k}-boosters", plots.booster_values(run),
-                         "Booster values over time"))
+                         "Each booster's value against its bounds (dashed)"))
     parts.append(_figure(f"run{k}-states", plots.state_timeline(run),
                          "Operational state and ω per zone"))
     parts.append(_figure(f"run{k}-cooperation", plots.cooperation_panel(run),
                          "Distributed cooperation: sweeps per step and, when compared, the agreed "
                          "plan's cost above the centralised QP's (1e-6 comparator), %"))
     parts.append(_kpi_tables(run))
-    parts.append(_solver_tables(run))
-    parts.append(_event_tables(run))
+    parts.append(_unserved(run))
+    parts.append(_details(run))
     parts.append("</section>")
     return "".join(parts)
 
@@ -287,22 +449,23 @@ def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
     rows = []
     for r, lab in zip(runs, labels):
         k, s = r.kpis, r.kpis.get("solver") or {}
-        mins = [v.get("min") for v in (k.get("chlorine_mg_L") or {}).values() if v.get("min") is not None]
+        worst = _worst_node(r)
         sw = sum(len(v) for key, v in event_tables(k).items() if "switch" in key)
         rows.append([lab, r.scenario.get("name"), _controller_text(r.scenario),
                      ", ".join(f.id for f in r.faults) or "none",
                      _share(k.get("in_band_fraction_overall")),
+                     _pct(r.baseline.in_band_fraction_overall) if r.baseline else None,
                      _share(k.get("tightened_band_fraction_overall")),
-                     min(mins) if mins else None, k.get("chlorine_injected_kg"),
-                     k.get("max_injection_step_mg_L"), s.get("median_ms"), s.get("p95_ms"),
-                     s.get("infeasible_steps"), sw,
-                     (r.manifest or {}).get("wall_s")])
-    table = _table(["run", "scenario", "controller", "faults", "in band", "in tightened band",
-                    "min mg/L", "injected kg", "max step mg/L", "solver median ms", "solver p95 ms",
-                    "infeasible steps", "switching events", "wall s"], rows)
+                     worst[1] if worst else None, k.get("chlorine_injected_kg"),
+                     k.get("max_injection_step_in_window_mg_L"), s.get("median_ms"),
+                     s.get("infeasible_steps"), sw, (r.manifest or {}).get("wall_s")])
+    table = _table(["run", "scenario", "controller", "faults", "in band", "without control",
+                    "in tightened band", "min mg/L", "injected kg", "max step mg/L",
+                    "solver median ms", "steps not robustly feasible", "switching events",
+                    "wall s"], rows)
     parts = ['<section id="comparison"><h2>Comparison</h2>', table,
              _figure("compare-in-band", plots.compare_in_band(runs, labels),
-                     "In-band share per monitored node, one bar per run"),
+                     "In-band share per monitored node, one marker per run"),
              _figure("compare-chlorine", plots.compare_chlorine(runs, labels),
                      "Chlorine per monitored node, every run over the band"),
              _figure("compare-omega", plots.compare_omega(runs, labels),
@@ -336,21 +499,31 @@ def render_html(runs: Sequence[RunData]) -> str:
             + "".join(body) + "</body></html>\n")
 
 
-def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None) -> Path:
+def display_dir(path: Path) -> Path:
+    """The directory a report names: the run's final directory while it is being staged."""
+    path = Path(path).resolve()
+    m = _STAGING.match(path.name)
+    return path.parent / m.group("name") if m else path
+
+
+def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None, baseline=None) -> Path:
     """Write the report of ``run_dirs`` to ``out`` (atomically) and return ``out``.
 
     ``record`` (a RunRecord) may be given for a single run being written, so neither the
     network nor the time series is read again; ``kpis`` is used only when the directory has no
-    kpis.json yet (the file wins: controllers add switching events to it)."""
+    kpis.json yet (the file wins: controllers add switching events to it); ``baseline`` (the
+    uncontrolled run's RunRecord, single run only) instead of ``baseline.parquet``."""
     if not run_dirs:
         raise ReportError("no run directories given", fix="pass at least one RUN_DIR")
     runs = []
-    for k, d in enumerate(run_dirs):
+    single = len(run_dirs) == 1
+    for d in run_dirs:
         d = Path(d)
-        single = len(run_dirs) == 1
         # kpis.json on disk wins: controllers add to it (switching events) after the KPIs
         use_kpis = kpis if single and not (d / "kpis.json").is_file() else None
         runs.append(load_run(d, kpis=use_kpis,
                              network=getattr(record, "network", None) if single else None,
-                             record=record if single else None, label=run_label(d)))
+                             record=record if single else None, label=run_label(d),
+                             baseline=baseline if single else None,
+                             display_dir=display_dir(d)))
     return atomic_write_text(out, render_html(runs))

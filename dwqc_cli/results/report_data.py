@@ -17,6 +17,9 @@ import pandas as pd
 import yaml
 
 from dwqc_cli.errors import DwqcError
+from dwqc_cli.results.kpis import compute_kpis
+from dwqc_cli.results.story import _sz_max
+from dwqc_cli.results.tables import BASELINE, read_parquet_metadata
 
 REQUIRED = ("timeseries.parquet", "kpis.json", "scenario.resolved.yaml")
 STATES_COLUMNS = ("time_s", "zone", "state", "omega")
@@ -52,6 +55,16 @@ class FaultWindow:
     node: str | None = None
 
 
+@dataclass(frozen=True)
+class Baseline:
+    """The uncontrolled run: chlorine at the monitored nodes and its in-band shares (0..1)."""
+
+    chlorine: Series
+    in_band_fraction: dict[str, float]
+    in_band_fraction_overall: float | None
+    tightened_band_fraction_overall: float | None = None
+
+
 @dataclass
 class RunData:
     """One run directory, ready to plot and tabulate."""
@@ -72,6 +85,9 @@ class RunData:
     network: Any = None  # dwqc_cli.plant.Network, or None when the .inp is not readable
     notes: list[str] = field(default_factory=list)
     cooperation: pd.DataFrame | None = None  # DSSRFMPC per step (cooperation.parquet)
+    baseline: "Baseline | None" = None        # the uncontrolled run (baseline.parquet)
+    critical_pipes: list[dict[str, Any]] = field(default_factory=list)  # normal state
+    display_dir: Path | None = None           # the final run directory (not the staging one)
 
     @property
     def monitored(self) -> tuple[str, ...]:
@@ -84,6 +100,24 @@ class RunData:
     @property
     def duration_h(self) -> float:
         return float(self.chlorine.t_h[-1]) if self.chlorine.t_h.size else 0.0
+
+    @property
+    def bounds(self) -> dict[str, tuple[float, float, str]]:
+        """Booster -> (u_min, u_max, source type) from the resolved scenario."""
+        out = {}
+        for b in self.scenario.get("boosters") or []:
+            out[str(b["node"])] = (float(b.get("u_min", 0.0)), float(b.get("u_max", 1.0)),
+                                   str(b.get("type", "SETPOINT")))
+        return out
+
+    @property
+    def zoneless_boosters(self) -> list[str]:
+        """Boosters in no zone: they control no monitored node (known only with zones)."""
+        if not self.zones:
+            return []
+        members = {x for nodes in self.zones.values() for x in nodes}
+        keyed = {z for z, nodes in self.zones.items() if nodes}
+        return [b for b in self.boosters if b not in members and b not in keyed]
 
     @property
     def faulted_links(self) -> list[FaultWindow]:
@@ -236,12 +270,61 @@ def pa_array(values):
     return pa.array(list(values), type=pa.string())
 
 
+def _baseline(run_dir: Path, given: Any, order: tuple[str, ...]) -> Baseline | None:
+    """``given`` (a RunRecord of the uncontrolled run, or a Baseline), else
+    ``baseline.parquet`` in the run directory, else None."""
+    if isinstance(given, Baseline):
+        return given
+    if given is not None:
+        k = compute_kpis(given)
+        ids = tuple(given.scenario.monitored_ids)
+        return Baseline(Series(np.asarray(given.times, float) / 3600.0, ids,
+                               np.asarray(given.chlorine, float)),
+                        k.get("in_band_fraction") or {}, k.get("in_band_fraction_overall"),
+                        k.get("tightened_band_fraction_overall"))
+    p = run_dir / BASELINE
+    if not p.is_file():
+        return None
+    try:
+        df = pd.read_parquet(p)
+        meta = read_parquet_metadata(p)
+    except Exception as exc:  # noqa: BLE001 - any parquet failure is the same user problem
+        raise ReportError(f"cannot read: {exc}", file=str(p),
+                          fix="re-run the scenario to rewrite baseline.parquet") from None
+    ids = tuple(n for n in order if n in df.columns) or tuple(c for c in df.columns
+                                                              if c != "time_s")
+    return Baseline(Series(df["time_s"].to_numpy(float) / 3600.0, ids,
+                           df[list(ids)].to_numpy(float)),
+                    {str(k): float(v) for k, v in (meta.get("in_band_fraction") or {}).items()},
+                    meta.get("in_band_fraction_overall"),
+                    meta.get("tightened_band_fraction_overall"))
+
+
+def partition_facts(scenario: dict[str, Any], network: Any) -> tuple[dict[str, list[str]], list[dict]]:
+    """Zones (booster -> monitored nodes it controls) and critical pipes of the normal state,
+    from the partition of the resolved scenario (one hydraulic run; 0.35 s on the benchmark)."""
+    from dwqc_cli.config.models import Scenario
+    from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.partition import partition
+
+    sc = Scenario.model_validate({k: v for k, v in scenario.items() if k != "extends"})
+    normal = operational_states(sc, network)[:1]
+    state = partition(sc, network, states=normal).to_json()["states"][0]
+    zones = _zones_from({"zones": state.get("zones")}) or {}
+    for b in state.get("boosters") or sc.booster_ids:     # boosters that control nothing
+        zones.setdefault(str(b), [])
+    return zones, list(state.get("critical_pipes") or [])
+
+
 def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = None,
-             label: str | None = None, record: Any = None) -> RunData:
+             label: str | None = None, record: Any = None, baseline: Any = None,
+             display_dir: Path | None = None) -> RunData:
     """Read a run directory (or a staging directory that has the three required files).
 
     ``record`` (a RunRecord of this run) supplies the time series directly instead of
-    timeseries.parquet (used while ``dwqc simulate`` writes the run)."""
+    timeseries.parquet (used while ``dwqc simulate`` writes the run); ``baseline`` (the
+    uncontrolled run's RunRecord) instead of baseline.parquet; ``display_dir`` is the directory
+    the report names (the final one while a run is staged)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ReportError("not a directory", file=str(run_dir),
@@ -297,10 +380,20 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
             network = None
     data = RunData(path=run_dir, label=label or run_dir.name, scenario=scenario, kpis=kpis,
                    manifest=manifest, chlorine=chlorine, measured=measured, injection=injection,
-                   band=band, safety_zone=float(sz) if sz is not None else 0.0,
+                   band=band, safety_zone=_sz_max(sz) if sz is not None else 0.0,
                    faults=[], states=_states(run_dir), zones=_zones(run_dir), network=network,
                    notes=notes, cooperation=_cooperation(run_dir))
     data.faults = _faults(scenario, data.duration_h)
+    data.baseline = _baseline(run_dir, baseline, chlorine.ids)
+    data.display_dir = display_dir or run_dir
+    if network is not None and boo:
+        try:
+            zones, data.critical_pipes = partition_facts(scenario, network)
+        except DwqcError as exc:
+            notes.append(f"zones and critical pipes omitted: {exc.one_line()}")
+        else:
+            if data.zones is None:
+                data.zones = zones
     if data.zones is None and data.states is not None:
         data.zones = zones_from_state_names(list(dict.fromkeys(data.states["zone"])), boo)
     return data

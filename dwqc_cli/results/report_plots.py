@@ -16,16 +16,18 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from matplotlib.ticker import MaxNLocator
+from matplotlib.ticker import MaxNLocator, MultipleLocator, PercentFormatter
 
 from dwqc_cli.results.report_data import RunData
+from dwqc_cli.results.story import natural_key, percent
 
 DPI = 96
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
           "#7f7f7f", "#bcbd22", "#17becf"]
 STATE_COLORS = {"normal": "#b7e4c7", "disturbed": "#f4a261", "fault": "#f4a261",
                 "recovering": "#a8dadc", "switching": "#90caf9", "emergency": "#e63946"}
-FAULT_SHADE = "#999999"
+FAULT_SHADE = "#e63946"
+FAULT_ALPHA = 0.16
 MAX_PANELS = 48
 
 
@@ -43,11 +45,26 @@ def _title(ax, text: str, fontsize: float = 10) -> None:
     ax.text(0.5, 1.015, text, transform=ax.transAxes, ha="center", va="bottom", fontsize=fontsize)
 
 
+def hour_step(duration_h: float) -> float:
+    """Major tick spacing of a time axis in hours: 6 h marks up to three days, then 12 h / 1 d."""
+    return 6.0 if duration_h <= 72 else (12.0 if duration_h <= 144 else 24.0)
+
+
+def _hour_ticks(ax, duration_h: float) -> None:
+    ax.xaxis.set_major_locator(MultipleLocator(hour_step(duration_h)))
+    if duration_h <= 72:
+        ax.xaxis.set_minor_locator(MultipleLocator(1.0))
+
+
 def _shade_faults(ax, run: RunData, label: bool = False) -> None:
+    """Fault windows: a red band with its edges drawn (visible at small sizes)."""
     end = run.duration_h
     for k, f in enumerate(run.faults):
-        ax.axvspan(f.start_h, f.end_h if f.end_h is not None else end, color=FAULT_SHADE,
-                   alpha=0.15, lw=0, label=("fault" if label and k == 0 else None))
+        stop = f.end_h if f.end_h is not None else end
+        ax.axvspan(f.start_h, stop, color=FAULT_SHADE, alpha=FAULT_ALPHA, lw=0,
+                   label=("fault window" if label and k == 0 else None))
+        ax.vlines([f.start_h, stop], 0.0, 1.0, transform=ax.get_xaxis_transform(),
+                  colors=FAULT_SHADE, lw=0.8, alpha=0.8)
 
 
 def _grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3,
@@ -71,7 +88,6 @@ def _grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3,
         ax.xaxis.set_tick_params(labelbottom=k >= n - ncols)
         if sharey and c > 0:
             ax.yaxis.set_tick_params(labelleft=False)
-        ax.xaxis.set_major_locator(MaxNLocator(4, integer=True))
         ax.yaxis.set_major_locator(MaxNLocator(4))
         axes.append(ax)
     return fig, axes
@@ -98,177 +114,249 @@ def _layout(run: RunData) -> np.ndarray | None:
 
 
 def network_map(run: RunData) -> bytes | None:
-    """Links (faulted ones dashed red), zones (node colours), boosters (triangles), monitored
-    nodes (circles), reservoirs and tanks (squares)."""
+    """The network with its monitored nodes coloured by their in-band share over the
+    evaluation window (red < 90 % < amber < 99 % < green), each ringed in its zone's colour;
+    boosters as triangles (zone colour; hollow grey: a booster that controls no monitored
+    node), critical pipes (their loss cuts a booster off) orange, faulted links dashed red,
+    reservoirs and tanks as squares. Every marker kind is in the legend."""
     net = run.network
     xy = _layout(run)
     if xy is None:
         return None
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
     n = net.n_nodes
     big = n > 500
-    fig = Figure(figsize=(10, 7.0))
+    fig = Figure(figsize=(11, 7.0))
     ax = fig.add_subplot()
-    fig.subplots_adjust(left=0.02, right=0.76, bottom=0.02, top=0.94)
+    fig.subplots_adjust(left=0.01, right=0.70, bottom=0.02, top=0.94)
     segs = xy[net.link_nodes]
     ok = np.isfinite(segs).all(axis=(1, 2))
     faulted = {f.link: f for f in run.faulted_links}
     fmask = np.array([lid in faulted for lid in net.link_ids])
+    critical = {str(c.get("link")): c for c in run.critical_pipes}
+    cmask = np.array([lid in critical for lid in net.link_ids]) & ~fmask
     kinds = np.array(net.link_types)
-    for kind, color, lw in (("pipe", "#8d99ae", 0.6 if big else 1.4), ("pump", "#6a4c93", 2.0),
-                            ("valve", "#e76f51", 2.0)):
-        m = ok & (kinds == kind) & ~fmask
+    handles: list = []
+    for kind, color, lw in (("pipe", "#8d99ae", 0.6 if big else 1.3), ("pump", "#6a4c93", 2.2),
+                            ("valve", "#e76f51", 2.2)):
+        m = ok & (kinds == kind) & ~fmask & ~cmask
         if m.any():
             ax.add_collection(LineCollection(segs[m], colors=color, linewidths=lw, zorder=1))
-    handles = [Line2D([], [], color="#8d99ae", lw=1.4, label="pipe")]
-    if (kinds == "pump").any():
-        handles.append(Line2D([], [], color="#6a4c93", lw=2, label="pump"))
-    if (kinds == "valve").any():
-        handles.append(Line2D([], [], color="#e76f51", lw=2, label="valve"))
+            handles.append(Line2D([], [], color=color, lw=lw + 0.4, label=kind))
+    if cmask.any():
+        ax.add_collection(LineCollection(segs[cmask & ok], colors="#f4a261", linewidths=4.0,
+                                         zorder=2))
+        for j in np.flatnonzero(cmask & ok):
+            c = critical[net.link_ids[j]]
+            ax.annotate(f"pipe {net.link_ids[j]}", segs[j].mean(axis=0), color="#b35c00",
+                        fontsize=7.5, xytext=(3, 3), textcoords="offset points", zorder=6)
+        handles.append(Line2D([], [], color="#f4a261", lw=4, label="critical pipe (its loss "
+                              "cuts a booster off)"))
     if fmask.any():
         ax.add_collection(LineCollection(segs[fmask & ok], colors="#d62828", linewidths=3.0,
                                          linestyles="dashed", zorder=3))
         handles.append(Line2D([], [], color="#d62828", lw=3, ls="--", label="faulted link"))
         for j in np.flatnonzero(fmask & ok):
-            mid = segs[j].mean(axis=0)
-            ax.annotate(faulted[net.link_ids[j]].id, mid, color="#d62828", fontsize=8,
-                        xytext=(3, 3), textcoords="offset points", zorder=6)
+            ax.annotate(faulted[net.link_ids[j]].id, segs[j].mean(axis=0), color="#d62828",
+                        fontsize=8, fontweight="bold", xytext=(3, 3), textcoords="offset points",
+                        zorder=6)
     index = {nid: i for i, nid in enumerate(net.node_ids)}
-    zone_color: dict[str, str] = {}
-    if run.zones:
-        for k, (z, nodes) in enumerate(sorted(run.zones.items())):
-            for x in nodes:
-                zone_color.setdefault(x, COLORS[k % len(COLORS)])
-            idx = [index[x] for x in nodes if x in index]
-            if idx:
-                c = COLORS[k % len(COLORS)]
-                ax.scatter(xy[idx, 0], xy[idx, 1], s=6 if big else 30, color=c, alpha=0.55,
-                           zorder=2, lw=0)
-                handles.append(Patch(color=c, alpha=0.55, label=f"zone {z}"))
-    else:
-        ax.scatter(xy[:, 0], xy[:, 1], s=2 if big else 10, color="#adb5bd", zorder=2, lw=0)
+    ax.scatter(xy[:, 0], xy[:, 1], s=2 if big else 8, color="#adb5bd", zorder=2, lw=0)
     src = [i for i, t in enumerate(net.node_types) if t in ("reservoir", "tank")]
     if src:
         ax.scatter(xy[src, 0], xy[src, 1], marker="s", s=70, color="#264653", zorder=4)
         handles.append(Line2D([], [], marker="s", ls="", color="#264653", label="reservoir / tank"))
+    # zones: each booster's colour, on its triangle and as a ring around the nodes it controls
+    zone_color: dict[str, str] = {}
+    zone_of_node: dict[str, str] = {}
+    for k, (z, nodes) in enumerate(sorted((run.zones or {}).items(), key=lambda kv: natural_key(kv[0]))):
+        if not nodes:
+            continue
+        zone_color[z] = COLORS[k % len(COLORS)]
+        for x in nodes:
+            zone_of_node.setdefault(x, z)
+    mon = [m for m in run.monitored if m in index]
+    share = run.kpis.get("in_band_fraction") or {}
+    if mon:
+        mi = [index[m] for m in mon]
+        rings = [zone_color.get(zone_of_node.get(m, ""), "#1d3557") for m in mon]
+        ax.scatter(xy[mi, 0], xy[mi, 1], marker="o", s=260, facecolor="none", edgecolor=rings,
+                   lw=3.0, zorder=5)
+        cmap = ListedColormap(["#c1121f", "#f4a261", "#2b9348"])
+        norm = BoundaryNorm([0.0, 0.9, 0.99, 1.0001], cmap.N)
+        vals = np.array([share.get(m, np.nan) for m in mon], dtype=float)
+        sc = ax.scatter(xy[mi, 0], xy[mi, 1], marker="o", s=110, c=vals, cmap=cmap, norm=norm,
+                        edgecolor="#ffffff", lw=1.0, zorder=6)
+        cax = fig.add_axes((0.72, 0.08, 0.015, 0.25))
+        cb = fig.colorbar(sc, cax=cax, ticks=[0.45, 0.945, 0.995])
+        cb.ax.set_yticklabels(["< 90 %", "90–99 %", "≥ 99 %"], fontsize=8)
+        cb.ax.set_title("in band", fontsize=8, loc="left")
+        handles.append(Line2D([], [], marker="o", ls="", mfc="#2b9348", mec="#1d3557", mew=2.5,
+                              ms=9, label="monitored node (fill: in-band share, ring: zone)"))
+    boo = [b for b in run.boosters if b in index]
+    zoneless = set(run.zoneless_boosters)
+    with_zone = [b for b in boo if b not in zoneless]
+    if with_zone:
+        bi = [index[b] for b in with_zone]
+        face = [zone_color.get(b, "#2a9d8f") for b in with_zone]
+        ax.scatter(xy[bi, 0], xy[bi, 1], marker="^", s=150, c=face, edgecolor="#1b4332",
+                   lw=1.2, zorder=7)
+        handles.append(Line2D([], [], marker="^", ls="", mfc="#2a9d8f", mec="#1b4332", ms=10,
+                              label="booster (colour: its zone)" if zone_color else "booster"))
+    free = [b for b in boo if b in zoneless]
+    if free:
+        bi = [index[b] for b in free]
+        ax.scatter(xy[bi, 0], xy[bi, 1], marker="^", s=150, facecolor="#ffffff",
+                   edgecolor="#6c757d", lw=1.8, zorder=7)
+        handles.append(Line2D([], [], marker="^", ls="", mfc="#ffffff", mec="#6c757d", mew=1.8,
+                              ms=10, label="booster controlling no monitored node"))
     failed_boosters = {f.node for f in run.faults if f.type == "booster_failure"}
     sensor_faults = {f.node for f in run.faults if f.type == "sensor_fault" and f.node}
-    mon = [index[m] for m in run.monitored if m in index]
-    boo = [index[b] for b in run.boosters if b in index]
-    if mon:
-        ax.scatter(xy[mon, 0], xy[mon, 1], marker="o", s=70, facecolor="#ffffff",
-                   edgecolor="#1d3557", lw=2, zorder=5)
-        handles.append(Line2D([], [], marker="o", ls="", mfc="#ffffff", mec="#1d3557", mew=2,
-                              label="monitored node"))
-    if boo:
-        face = [zone_color.get(net.node_ids[i], "#2a9d8f") for i in boo]
-        ax.scatter(xy[boo, 0], xy[boo, 1], marker="^", s=130, c=face, edgecolor="#1b4332",
-                   zorder=5)
-        handles.append(Line2D([], [], marker="^", ls="", color="#2a9d8f",
-                              label="booster (zone colour)" if zone_color else "booster"))
     bad = [index[b] for b in failed_boosters | sensor_faults if b in index]
     if bad:
-        ax.scatter(xy[bad, 0], xy[bad, 1], marker="x", s=140, color="#d62828", lw=2.5, zorder=6)
+        ax.scatter(xy[bad, 0], xy[bad, 1], marker="x", s=160, color="#d62828", lw=2.5, zorder=8)
         handles.append(Line2D([], [], marker="x", ls="", color="#d62828", mew=2.5,
                               label="faulted booster / sensor"))
-    if len(mon) + len(boo) <= 80:
-        for i in sorted(set(mon) | set(boo)):
-            ax.annotate(net.node_ids[i], xy[i], fontsize=7, xytext=(4, -9),
-                        textcoords="offset points", zorder=7)
+    if zone_color:
+        for z, c in zone_color.items():
+            handles.append(Patch(color=c, label=f"zone of booster {z}"))
+    labelled = set(mon) | set(boo)
+    if len(labelled) <= 80:
+        for x in sorted(labelled, key=natural_key):
+            ax.annotate(x, xy[index[x]], fontsize=7.5, xytext=(6, -11),
+                        textcoords="offset points", zorder=9)
     ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xticks([])
     ax.set_yticks([])
-    _title(ax, f"{net.path.name}: {net.n_nodes} nodes, {net.n_links} links")
+    for side in ax.spines.values():
+        side.set_visible(False)
+    _title(ax, f"{net.path.name}: {net.n_nodes} nodes, {net.n_links} links — monitored nodes "
+               "coloured by their in-band share", 10)
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
               frameon=False)
     return png(fig)
 
 
 def chlorine_panels(run: RunData) -> bytes | None:
-    """Per monitored node: chlorine against the band (shaded) and the tightened band (dashed),
-    the measured value where it differs, fault windows greyed (thesis Figs 6.22-6.31). The
-    y range covers the band and the evaluation window's values (start-up transients may fall
-    below it); dotted verticals mark the evaluation window."""
+    """Per monitored node: chlorine (every value from the evaluation window's start inside the
+    axes; a lower start-up transient is marked in the corner) against the
+    band (shaded) and the tightened band (dashed), the measured value where it differs, the
+    uncontrolled baseline (grey) when the run has one, fault windows in red, the evaluation
+    window's edges dotted; hour ticks every 6 h (thesis Figs 6.22-6.31)."""
     ids = run.monitored[:MAX_PANELS]
     if not ids:
         return None
     same = len({run.band[n] for n in ids}) == 1
-    fig, axes = _grid(len(ids), sharey=same)
+    fig, axes = _grid(len(ids), sharey=same, h=2.4)
     t = run.chlorine.t_h
     sz = run.safety_zone
     window = run.kpis.get("evaluation_window_h") or [0.0, run.duration_h]
-    in_win = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-    if not in_win.any():
-        in_win[:] = True
+    share = run.kpis.get("in_band_fraction") or {}
+    base = run.baseline
+    base_share = base.in_band_fraction if base is not None else {}
     measured_labelled = False
     t_end = float(t[-1]) if len(t) else run.duration_h
+    # every value from the evaluation window's start on is inside the axes (spikes too); the
+    # start-up transient before it (chlorine filling the network from 0) is marked, not scaled
+    settled = t >= min(window[0], 0.25 * t_end) - 1e-9
     if same:
         lo0, hi0 = run.band[ids[0]]
         cols = [run.chlorine.ids.index(n) for n in ids]
-        shared_ylim = _ylim(lo0, hi0, run.chlorine.values[np.ix_(in_win, cols)])
+        shared_ylim = _ylim(lo0, hi0, run.chlorine.values[np.ix_(settled, cols)])
     for k, (ax, node) in enumerate(zip(axes, ids)):
         lo, hi = run.band[node]
         y = run.chlorine.column(node)
         # limits first and no autoscaling: each added artist would otherwise re-run the
         # (shared-axes) autoscale, the larger part of this figure's build time
         ax.set_xlim(0.0, t_end)
-        ax.set_ylim(*(shared_ylim if same else _ylim(lo, hi, y[in_win])))
+        ylim = shared_ylim if same else _ylim(lo, hi, y[settled])
+        ax.set_ylim(*ylim)
         ax.set_autoscale_on(False)
+        early = y[~settled]
+        if early.size and np.nanmin(early, initial=ylim[0]) < ylim[0]:
+            ax.annotate(f"start-up from {np.nanmin(early):.2f}", (0.01, 0.03),
+                        xycoords="axes fraction", fontsize=6.5, color="#6c757d")
+        _hour_ticks(ax, t_end)
         _shade_faults(ax, run, label=(k == 0))
-        ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.12, lw=0, label="band" if k == 0 else None)
-        ax.hlines([lo, hi], 0.0, t_end, colors="#2a9d8f", lw=0.8)
+        ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.14, lw=0, label="band" if k == 0 else None)
+        ax.hlines([lo, hi], 0.0, t_end, colors="#2a9d8f", lw=0.9)
         if sz > 0:
-            ax.hlines([lo + sz, hi - sz], 0.0, t_end, colors="#2a9d8f", lw=0.8, linestyles="--",
+            ax.hlines([lo + sz, hi - sz], 0.0, t_end, colors="#2a9d8f", lw=0.9, linestyles="--",
                       label="tightened band" if k == 0 else None)
+        if base is not None and node in base.chlorine.ids:
+            ax.plot(base.chlorine.t_h, base.chlorine.column(node), color="#8d99ae", lw=1.0,
+                    label="uncontrolled" if k == 0 else None, zorder=2)
         if run.measured is not None and node in run.measured.ids:
             ym = run.measured.column(node)
             if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
                 ax.plot(t, ym, color="#e76f51", lw=0.8, ls=":",
                         label=None if measured_labelled else "measured")
                 measured_labelled = True
-        ax.vlines(window, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors="#6c757d",
-                  lw=0.7, linestyles=":", label="evaluation window" if k == 0 else None)
-        ax.plot(t, y, color="#1d3557", lw=1.1, label="chlorine" if k == 0 else None)
-        _title(ax, f"node {node}", 9)
+        ax.vlines(window, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors="#495057",
+                  lw=0.8, linestyles=":", label="evaluation window" if k == 0 else None)
+        ax.plot(t, y, color="#1d3557", lw=1.2, label="chlorine (controlled)" if k == 0 else None,
+                zorder=3)
+        title = f"node {node}: {percent(share.get(node), 1)} in band"
+        if node in base_share:
+            title += f" (uncontrolled {percent(base_share[node], 0)})"
+        _title(ax, title, 8.5)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(4, len(axes)):]:
         ax.set_xlabel("time (h)", fontsize=8)
-    axes[0].set_ylabel("mg/L", fontsize=8)
-    fig.legend(loc="upper center", ncol=6, fontsize=8, frameon=False)
+    axes[0].set_ylabel("chlorine, mg/L", fontsize=8)
+    fig.legend(loc="upper center", ncol=7, fontsize=8, frameon=False)
     return png(fig)
 
 
 def _ylim(lo: float, hi: float, y: np.ndarray) -> tuple[float, float]:
-    """Show the band with half a band-width around it, and all finite values."""
+    """The band with half a band-width around it, and every finite value."""
     span = hi - lo
     finite = np.asarray(y, dtype=float)
     finite = finite[np.isfinite(finite)]
     ymin = min(lo - 0.5 * span, float(finite.min()) if finite.size else lo)
     ymax = max(hi + 0.5 * span, float(finite.max()) if finite.size else hi)
-    return ymin - 0.02 * span, ymax + 0.02 * span
+    pad = 0.04 * (ymax - ymin)
+    return ymin - pad, ymax + pad
 
 
 def booster_values(run: RunData) -> bytes | None:
-    """Booster values over time (step-wise: each value holds over the step it starts)."""
+    """One small panel per booster: its value over time (step-wise: each value holds over the
+    step it starts) against its bounds u_min / u_max (dashed), fault windows in red; the title
+    gives the source type, the bounds and the chlorine injected."""
     inj = run.injection
     if not inj.ids:
         return None
-    fig = Figure(figsize=(11, 3.6))
-    ax = fig.add_subplot()
-    _shade_faults(ax, run, label=True)
-    for k, b in enumerate(inj.ids):
-        ax.step(inj.t_h, inj.values[:, k], where="post", lw=1.1, color=COLORS[k % len(COLORS)],
-                label=f"booster {b}")
-    finite = inj.values[np.isfinite(inj.values)]
-    top = float(finite.max()) if finite.size else 1.0
-    ax.set_ylim(min(0.0, float(finite.min()) if finite.size else 0.0), max(top * 1.15, 1e-3))
-    ax.set_xlabel("time (h)")
-    ax.set_ylabel("injection (mg/L; MASS: mg/min)")
-    _title(ax, "booster values")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False,
-              ncol=1 if len(inj.ids) <= 16 else 2)
-    fig.subplots_adjust(left=0.07, right=0.84 if len(inj.ids) <= 16 else 0.76, bottom=0.15,
-                        top=0.9)
+    ids = list(inj.ids)[:MAX_PANELS]
+    fig, axes = _grid(len(ids), h=1.9)
+    t = inj.t_h
+    t_end = float(t[-1]) if len(t) else run.duration_h
+    bounds = run.bounds
+    kg = run.kpis.get("chlorine_injected_kg_per_booster") or {}
+    zoneless = set(run.zoneless_boosters)
+    for k, (ax, b) in enumerate(zip(axes, ids)):
+        u = inj.values[:, inj.ids.index(b)]
+        lo, hi, kind = bounds.get(b, (0.0, float(np.nanmax(u, initial=1.0)), "SETPOINT"))
+        unit = "mg/min" if kind == "MASS" else "mg/L"
+        span = max(hi - lo, 1e-6)
+        ax.set_xlim(0.0, t_end)
+        ax.set_ylim(lo - 0.08 * span, hi + 0.08 * span)
+        ax.set_autoscale_on(False)
+        _hour_ticks(ax, t_end)
+        _shade_faults(ax, run, label=(k == 0))
+        ax.hlines([lo, hi], 0.0, t_end, colors="#6c757d", lw=0.9, linestyles="--",
+                  label="bounds u_min, u_max" if k == 0 else None)
+        ax.step(t, u, where="post", lw=1.2, color="#1d3557" if b not in zoneless else "#8d99ae",
+                label="injection" if k == 0 else None)
+        extra = f", {kg[b]:.2f} kg" if b in kg else ""
+        idle = " — controls no monitored node" if b in zoneless else ""
+        _title(ax, f"booster {b} ({kind}, {lo:g}–{hi:g} {unit}{extra}){idle}", 8)
+        ax.tick_params(labelsize=7)
+    for ax in axes[-min(4, len(axes)):]:
+        ax.set_xlabel("time (h)", fontsize=8)
+    axes[0].set_ylabel("injection", fontsize=8)
+    fig.legend(loc="upper center", ncol=4, fontsize=8, frameon=False)
     return png(fig)
 
 
@@ -301,6 +389,7 @@ def state_timeline(run: RunData) -> bytes | None:
         ax.set_ylabel(f"zone {z}", rotation=0, ha="right", va="center", fontsize=8)
         ax.tick_params(labelsize=7)
     axes[-1].set_xlabel("time (h)")
+    _hour_ticks(axes[-1], t_end)
     _title(axes[0], "operational state (colour) and ω (line) per zone")
     handles = [Patch(color=colors[s], label=s) for s in states]
     handles.append(Line2D([], [], color="#1d3557", lw=1.2, label="ω"))
@@ -349,30 +438,41 @@ def cooperation_panel(run: RunData) -> bytes | None:
                    f"{int(ok.sum())} steps, median {np.median(gap):.3f} %", 9)
     for a in axes:
         a.tick_params(labelsize=7)
+    _hour_ticks(axes[-1], max(float(t[-1]) if t.size else 0.0, run.duration_h))
     axes[-1].set_xlabel("time (h)", fontsize=8)
     return png(fig)
 
 
 def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
-    """Grouped bars: share of evaluation steps in band per monitored node, one bar per run."""
+    """Dot plot: in-band share (%) per monitored node (rows, natural order), one marker per
+    run; the axis starts just below the lowest share, so 97 % and 100 % are told apart."""
     nodes = list(dict.fromkeys(n for r in runs for n in (r.kpis.get("in_band_fraction") or {})))
     if not nodes:
         return None
-    fig = Figure(figsize=(max(8.0, 0.55 * len(nodes) * max(1, len(runs)) ** 0.5 + 2), 3.8))
+    nodes = sorted(nodes, key=natural_key)
+    vals = np.array([[(r.kpis.get("in_band_fraction") or {}).get(n, np.nan) for n in nodes]
+                     for r in runs], dtype=float) * 100.0
+    height = 0.28 * len(nodes) + 1.4
+    fig = Figure(figsize=(9.5, height))
     ax = fig.add_subplot()
-    width = 0.8 / len(runs)
-    x = np.arange(len(nodes))
-    for k, (r, lab) in enumerate(zip(runs, labels)):
-        frac = r.kpis.get("in_band_fraction") or {}
-        vals = [frac.get(n, np.nan) for n in nodes]
-        ax.bar(x - 0.4 + width * (k + 0.5), vals, width, color=COLORS[k % len(COLORS)], label=lab)
-    ax.set_xticks(x, nodes, fontsize=8)
-    ax.set_xlabel("monitored node")
-    ax.set_ylabel("share of steps in band")
-    ax.set_ylim(0, 1.05)
-    _title(ax, "in-band share per monitored node (evaluation window)")
+    y = np.arange(len(nodes))
+    lowest = float(np.nanmin(vals)) if np.isfinite(vals).any() else 0.0
+    left = max(0.0, min(95.0, np.floor((lowest - 1.0) / 5.0) * 5.0))
+    ax.set_xlim(left, 100.8)
+    ax.set_ylim(len(nodes) - 0.5, -0.5)
+    for k, (row, lab) in enumerate(zip(vals, labels)):
+        off = (k - (len(runs) - 1) / 2) * min(0.6 / max(len(runs), 1), 0.18)
+        ax.scatter(row, y + off, s=34, color=COLORS[k % len(COLORS)], label=lab, zorder=3,
+                   edgecolor="#ffffff", lw=0.6)
+    ax.hlines(y, left, 100.8, colors="#e9ecef", lw=0.8, zorder=1)
+    ax.axvline(99.0, color="#2b9348", lw=0.9, ls="--", zorder=2)
+    ax.set_yticks(y, [f"node {n}" for n in nodes], fontsize=8)
+    ax.xaxis.set_major_formatter(PercentFormatter(decimals=0))
+    ax.set_xlabel("share of the evaluation window in band (dashed: 99 %)", fontsize=8)
+    ax.tick_params(labelsize=8)
+    _title(ax, "in-band share per monitored node, every run")
     ax.legend(fontsize=8, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.subplots_adjust(left=0.07, right=0.8, bottom=0.15, top=0.9)
+    fig.subplots_adjust(left=0.1, right=0.74, bottom=0.9 / height, top=1 - 0.4 / height)
     return png(fig)
 
 
@@ -383,7 +483,6 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
     if not common:
         return None
     fig, axes = _grid(len(common))
-    window = runs[0].kpis.get("evaluation_window_h") or [0.0, runs[0].duration_h]
     for j, (ax, node) in enumerate(zip(axes, common)):
         lo, hi = runs[0].band[node]
         ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.12, lw=0)
@@ -391,9 +490,10 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
         for k, (r, lab) in enumerate(zip(runs, labels)):
             y = r.chlorine.column(node)
             t = r.chlorine.t_h
-            seen.append(y[(t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)])
+            seen.append(y)          # the whole signal inside the axes
             ax.plot(t, y, lw=1.0, color=COLORS[k % len(COLORS)], label=lab if j == 0 else None)
         ax.set_ylim(*_ylim(lo, hi, np.concatenate(seen)))
+        _hour_ticks(ax, max(r.duration_h for r in runs))
         _title(ax, f"node {node}", 9)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(4, len(axes)):]:
@@ -418,6 +518,7 @@ def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | Non
                         where="post", lw=1.1, color=COLORS[k % len(COLORS)],
                         label=lab if j == 0 else None)
         _title(ax, f"zone {z}: ω", 9)
+        _hour_ticks(ax, max(r.duration_h for r, _ in have))
         ax.set_ylim(-0.08, 1.08)
         ax.tick_params(labelsize=7)
     for ax in axes[-min(2, len(axes)):]:

@@ -1,0 +1,129 @@
+"""What happened in a run, in words: clock times, the fault timeline, the feasibility note.
+
+Used by the HTML report's headline and by ``dwqc simulate``'s printed timeline, so both tell
+the same story. Times are hours from the start of the run, shown as clock time ``hh:mm`` (and
+``+1d hh:mm`` past 24 h).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+
+def _sz_max(value: Any) -> float:
+    """The largest safety zone (mg/L) in kpis.json's ``safety_zone_mg_L`` (one number, or one
+    per monitored node)."""
+    if isinstance(value, dict):
+        return max((float(v) for v in value.values()), default=0.0)
+    return float(value or 0.0)
+
+
+def clock(hours: float | None) -> str:
+    """Hours from the start -> ``hh:mm`` (``+Nd hh:mm`` from the second day on)."""
+    if hours is None or hours != hours:
+        return "–"
+    m = int(round(float(hours) * 60))
+    day, rest = divmod(m, 24 * 60)
+    text = f"{rest // 60:02d}:{rest % 60:02d}"
+    return f"+{day}d {text}" if day else text
+
+
+def duration_text(hours: float) -> str:
+    """A duration in h and min (``2 h``, ``35 min``, ``1 h 30 min``)."""
+    m = int(round(hours * 60))
+    h, mm = divmod(m, 60)
+    if h and mm:
+        return f"{h} h {mm} min"
+    return f"{h} h" if h else f"{mm} min"
+
+
+def percent(share: float | None, digits: int = 1) -> str:
+    """A 0..1 share as a percentage (``99.9 %``); never rounds a miss up to 100 %."""
+    if share is None or share != share:
+        return "–"
+    v = 100.0 * float(share)
+    text = f"{v:.{digits}f}"
+    if v < 100.0 and float(text) >= 100.0:
+        text = f"{100 - 10 ** -digits:.{digits}f}"
+    return f"{text} %"
+
+
+def timeline(kpis: dict[str, Any]) -> list[tuple[float, str]]:
+    """The run's events in time order: faults on/off, the fault management unit's
+    assessments, per zone the state change, switching mode and when the new controller runs
+    alone (zones with the same change grouped), and nodes no booster could serve."""
+    rows: list[tuple[float, str]] = []
+    for f in kpis.get("fault_events") or []:
+        rows.append((float(f["time_h"]), f"fault {f['fault']} "
+                                         f"{'starts' if f['event'] == 'on' else 'cleared'}"))
+    for e in kpis.get("operational_state_events") or []:
+        now = ", ".join(e.get("faults") or []) or "none"
+        rows.append((float(e["time_h"]), f"fault management unit: active faults {now}"))
+    sw = kpis.get("switching_events") or []
+    groups: dict[tuple, list[str]] = {}
+    for k, e in enumerate(sw):
+        if e.get("event", "switch") != "switch" or "time_h" not in e:
+            continue
+        eng = None
+        for x in sw[k + 1:]:          # this switch's engage: before the zone's next switch
+            if x.get("zone") != e.get("zone"):
+                continue
+            if x.get("event") == "engaged":
+                eng = x
+            if x.get("event") in ("engaged", "switch"):
+                break
+        change = (f"{e.get('from')} → {e.get('to')}" if e.get("from") != e.get("to")
+                  else f"{e.get('to')} (controller for the new network)")
+        key = (e["time_h"], change, e.get("switching"), eng["time_h"] if eng else None)
+        groups.setdefault(key, []).append(str(e.get("zone")))
+    for (h, change, mode, eng_h), zones in groups.items():
+        tail = f", new controller alone from {clock(eng_h)}" if eng_h is not None else ""
+        how = f", {mode} switch" if mode else ""
+        rows.append((float(h), f"zone {' / '.join(zones)}: {change}{how}{tail}"))
+    for u in kpis.get("unserved_nodes") or []:
+        if isinstance(u, dict) and "from_h" in u:
+            rows.append((float(u["from_h"]),
+                         f"node {u.get('node')} unserved (zone {u.get('zone')}, state "
+                         f"{u.get('state')}) for {duration_text(float(u.get('duration_h', 0)))}, "
+                         f"out of band {duration_text(float(u.get('out_of_band_h', 0)))}"))
+    return sorted(rows, key=lambda r: r[0])
+
+
+def feasibility_note(kpis: dict[str, Any], control_steps: int | None = None) -> str | None:
+    """Why "N of M control steps were not robustly feasible" appears, and whether it matters:
+    None when no step needed slack. ``control_steps``: the run's number of control steps."""
+    s = kpis.get("solver") or {}
+    n = s.get("infeasible_steps") or 0
+    if not n:
+        return None
+    steps = control_steps or 0
+    sz = _sz_max(kpis.get("safety_zone_mg_L"))
+    bands = list((kpis.get("band_mg_L") or {}).values())
+    width = min(hi - lo for lo, hi in bands) if bands else None
+    inside = kpis.get("in_band_fraction_overall")
+    text = (f"{n} control steps{f' of {steps}' if steps else ''} were not robustly feasible: the "
+            f"plan computed at those steps had to relax the tightened band (the band shrunk by the "
+            f"safety zone, ±{sz:g} mg/L) somewhere in its horizon.")
+    if width is not None and sz:
+        tight = width - 2 * sz
+        text += (f" With a band {width:.2f} mg/L wide the tightened band is only "
+                 f"{max(tight, 0):.2f} mg/L wide, narrower than what the models' parameter "
+                 f"bounds allow over a long horizon, so a plan that keeps every worst case inside "
+                 f"it rarely exists: expected with this band and safety zone, not a fault.")
+    if inside is not None:
+        text += f" What counts is the true band, held {percent(inside)} of the evaluation window."
+    text += (" Where to look: kpis.json solver.infeasible_steps and solver.infeasible_nodes "
+             "(steps per node), feasibility_record.parquet when the run wrote one.")
+    return text
+
+
+def natural_key(text: Any) -> list[tuple[int, int, str]]:
+    """Sort key putting ids in natural order: 2, 10, 27, J-3, J-12 (not 10, 2, 27)."""
+    import re
+    return [(0, int(p), "") if p.isdigit() else (1, 0, p) for p in re.split(r"(\d+)", str(text))
+            if p]
+
+
+def natural_sorted(ids: Any) -> list:
+    return sorted(ids, key=natural_key)
