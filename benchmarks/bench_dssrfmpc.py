@@ -12,12 +12,14 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from dwqc_cli import api
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import RFMPCController
+from dwqc_cli.config.models import RFMPCSettings
+from dwqc_cli import pipeline
 from dwqc_cli.control import build_controller
 from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis
@@ -31,16 +33,17 @@ def run(name: str, a, **ctrl):
     net = read_network(loaded.scenario.network)
     models = api.models_for(loaded, net)
     sc = loaded.scenario
-    base = sc.controller.model_dump() if isinstance(sc.controller, RFMPCController) else {}
+    base = sc.controller.model_dump() if isinstance(sc.controller, RFMPCSettings) else {}
     base.update(prediction_horizon=a.hp * 3600, control_horizon=a.hp * 3600,
                 move_blocking=a.blocking, agents=a.agents, feasibility_every=0)
     for k, v in ctrl.items():
         base[k] = {**base.get(k, {}), **v} if isinstance(v, dict) else v
-    c = RFMPCController(**base)
+    c = RFMPCSettings(**base)
     sc = sc.model_copy(update={"controller": c, "time": sc.time.model_copy(update={"duration": a.hours * 3600}),
                                "evaluation": sc.evaluation.model_copy(update={"end": min(a.hours, 30) * 3600})})
     t0 = time.perf_counter()
-    ctrl_ = build_controller(sc, net, models=models, loaded=loaded)
+    ctrl_ = build_controller(sc, net, pipeline.controller_inputs(replace(loaded, scenario=sc), net,
+                                                                 models=models))
     t1 = time.perf_counter()
     rec = run_closed_loop(sc, net, ctrl_)
     t2 = time.perf_counter()

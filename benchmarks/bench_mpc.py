@@ -11,17 +11,21 @@ closed loop against EPANET. Wall and CPU (process) time are both printed: the ma
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from dwqc_cli.config.models import RFMPCController
-from dwqc_cli.control.synthetic import synthetic_model
+from dwqc_cli.config.models import RFMPCSettings
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+from synthetic import synthetic_model  # noqa: E402  (test helper, not shipped in the package)
 
-# the controller's defaults (dwqc_cli.control.rfmpc.zone_settings with RFMPCController())
-_TOL = RFMPCController().solver_tolerance
+
+# the controller's defaults (dwqc_cli.control.rfmpc.zone_settings with RFMPCSettings())
+_TOL = RFMPCSettings().solver_tolerance
 SETTINGS = dict(horizon=288, control_horizon=288, slack_penalty=3.0, band_full=36, band_every=6,
                 prune=1e-3, solver={"eps_abs": _TOL, "eps_rel": 10 * _TOL, "scaling": 0})
 

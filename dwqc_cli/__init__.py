@@ -11,7 +11,30 @@ Data flows one way through the subpackages:
     solver      the only OSQP importer
     simulate    the closed loop and its recorder
     results     run directory, tables, KPIs, report
+    pipeline    the stages above, sequenced for one run
     batch       scenario expansion on Dask
+    api         one function per stage (what the CLI and notebooks call)
+
+In a notebook::
+
+    import dwqc_cli as dwqc
+    res = dwqc.run("scenarios/pipe17_break.yaml", overrides={"controller.safety_zone": 0.02})
+    res.node["chlorine_mg_L"][["9", "12"]].plot()      # wide frame: index time_s, node columns
+    res.kpis["in_band_fraction_overall"]
+    res.save("runs/my_run")                            # the CLI's run directory
 """
 
-__version__ = "0.1.0"
+from dwqc_cli._version import __version__
+
+_API = ("run", "load", "validate", "simulate", "report", "batch", "partition", "identify",
+        "models_for", "scenario_new")
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str):
+    # the library API, imported on first use (``import dwqc_cli`` stays cheap for the CLI)
+    if name in _API:
+        from dwqc_cli import api
+        return getattr(api, name)
+    raise AttributeError(f"module 'dwqc_cli' has no attribute {name!r}")

@@ -1,4 +1,5 @@
-"""The library API: one function per stage, typed results. The CLI and notebooks call these.
+"""The library API: one function per stage, typed results. The CLI and notebooks call these;
+the stages are sequenced in :mod:`dwqc_cli.pipeline`.
 
     load(path)             -> LoadedScenario (schema-validated)
     validate(path)         -> list of problems (schema + network), empty when the scenario is good
@@ -6,6 +7,7 @@
     partition(path, ...)   -> PartitionResult (zones, controls, critical pipes per state)
     identify(path, ...)    -> identification result (models per state, fit.json)
     models_for(loaded)     -> {state: StateModel}, cached on disk (what controllers use)
+    run(path, overrides)   -> RunResults in memory (.node, .link, .kpis, .save(dir))
     simulate(path, ...)    -> SimulationResult (run directory, KPIs)
     report(run_dirs, ...)  -> path of a self-contained HTML report
     batch(files, ...)      -> batch summary (scenarios x grid x Monte Carlo on Dask)
@@ -15,27 +17,24 @@
 from __future__ import annotations
 
 import json
-import platform
-import resource
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Mapping
 
-from dwqc_cli import __version__
-from dwqc_cli.config import LoadedScenario, Scenario, dump_scenario, load_scenario
+from dwqc_cli.config import LoadedScenario, load_scenario
 from dwqc_cli.config.checks import check_scenario, output_problems
-from dwqc_cli.control import build_controller
-from dwqc_cli.errors import NetworkError, ScenarioError
-from dwqc_cli.io import check_output_target
-from dwqc_cli.plant import epanet_version, file_sha256, read_network
-from dwqc_cli.results import RunDirectory, atomic_write_text, compute_kpis, timeseries_frame
-from dwqc_cli.results.tables import parquet_bytes, timeseries_metadata
-from dwqc_cli.simulate import RunRecord, run_closed_loop
-
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
-from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: E402,F401
+from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: F401
+from dwqc_cli.errors import ScenarioError
+from dwqc_cli.pipeline import (default_run_dir, identification_settings, identified_models,  # noqa: F401
+                               load_checked, network_of)
+from dwqc_cli.pipeline import run as _run
+from dwqc_cli.pipeline import simulate as _simulate
+from dwqc_cli.plant import read_network
+from dwqc_cli.io import atomic_write_text
+from dwqc_cli.results.run import RunResults
+from dwqc_cli.simulate import RunRecord
 
 
 def load(path: str | Path) -> LoadedScenario:
@@ -54,25 +53,14 @@ def validate(path: str | Path) -> list[str]:
             + output_problems(loaded.scenario, str(path)))
 
 
-def network_of(loaded: LoadedScenario):
-    """The scenario's network; a missing or corrupt .inp is reported against the scenario's
-    ``network`` field."""
-    try:
-        return read_network(loaded.scenario.network)
-    except NetworkError as exc:
-        raise ScenarioError(f"network {exc.file}: {exc.message}", file=str(loaded.path),
-                            field="network", fix=exc.fix) from None
+def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
+        progress: Callable[[int, int], None] | None = None, baseline: bool = True) -> RunResults:
+    """Run a scenario in memory and return its results; nothing is written.
 
-
-def load_checked(path: str | Path) -> tuple[LoadedScenario, object]:
-    """Load a scenario and check it against its network; raise with every problem."""
-    loaded = load_scenario(path)
-    net = network_of(loaded)
-    problems = check_scenario(loaded.scenario, net, str(path))
-    if problems:
-        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
-        raise ScenarioError(problems[0] + more, problems=problems)
-    return loaded, net
+    ``overrides``: dotted keys -> values (``{"controller.safety_zone": 0.02}``). The result has
+    ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: index time in s, one column
+    per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory)."""
+    return _run(scenario, overrides, progress=progress, baseline=baseline)
 
 
 @dataclass(frozen=True)
@@ -81,98 +69,23 @@ class SimulationResult:
     kpis: dict
     record: RunRecord
     warnings: tuple[str, ...] = ()   # controller warnings (infeasible steps, inactive boosters)
-
-
-def default_run_dir(loaded: LoadedScenario) -> Path:
-    sc = loaded.scenario
-    return Path(sc.outputs.dir) if sc.outputs.dir else Path("runs") / loaded.name
+    results: RunResults | None = None
 
 
 def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *,
              csv: bool | None = None, report: bool | None = None,
-             progress: Callable[[int, int], None] | None = None) -> SimulationResult:
-    """Run a scenario in closed loop against EPANET and write its run directory.
+             progress: Callable[[int, int], None] | None = None,
+             on_stage: Callable[[str], None] | None = None,
+             overrides: Mapping[str, Any] | None = None) -> SimulationResult:
+    """Run a scenario in closed loop against EPANET and write its run directory (``out``, else
+    ``outputs.dir``, else ``runs/<name>``; checked before any work).
 
-    Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json,
-    and report.html unless ``report`` is False."""
-    stages: dict[str, float] = {}
-    t0 = time.perf_counter()
-    if isinstance(path, LoadedScenario):
-        loaded = path
-        net = network_of(loaded)
-        problems = check_scenario(loaded.scenario, net, str(loaded.path))
-        if problems:
-            raise ScenarioError(problems[0], problems=problems)
-    else:
-        loaded, net = load_checked(path)
-    sc = loaded.scenario
-    # refuse an unsafe or unwritable run directory before any work
-    target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
-    stages["load_s"] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    controller = build_controller(sc, net, loaded=loaded, stages=stages)
-    stages["controller_setup_s"] = time.perf_counter() - t1
-    t2 = time.perf_counter()
-    record = run_closed_loop(sc, net, controller, progress=progress)
-    stages["closed_loop_s"] = time.perf_counter() - t2
-    kpis = compute_kpis(record)
-    write_csv = sc.outputs.csv if csv is None else csv
-    t3 = time.perf_counter()
-    with RunDirectory(target) as rd:
-        df = timeseries_frame(record)
-        meta = timeseries_metadata(record, dwqc_version=__version__)
-        rd.write_bytes("timeseries.parquet", parquet_bytes(df, meta))
-        if write_csv:
-            rd.write_text("timeseries.csv", df.to_csv(index=False))
-        rd.write_text("kpis.json", json.dumps(kpis, indent=2) + "\n")
-        rd.write_text("scenario.resolved.yaml",
-                      "# yaml-language-server: $schema=" + str(SCHEMA_PATH) + "\n"
-                      + dump_scenario(sc.model_copy(update={"time": sc.time.model_copy(
-                          update={"duration": float(record.times[-1])})})))
-        extra = getattr(controller, "artifacts", None)
-        if callable(extra):
-            extra(rd)
-            # controllers add to kpis.json (switching events, unserved nodes): the result
-            # carries what the file says
-            kpis = json.loads(rd.path("kpis.json").read_text())
-        # controller warnings (e.g. rfmpc infeasible steps): kpis.json, manifest and the CLI
-        ctrl_warnings = list((getattr(controller, "stats", None) or {}).get("warnings") or [])
-        stages["write_s"] = time.perf_counter() - t3
-        # -- uncontrolled baseline (one plain EPANET run) for the report's comparison --
-        if sc.controller.type != "none":
-            from dwqc_cli.results.tables import BASELINE, baseline_bytes
-            from dwqc_cli.simulate.baseline import run_uncontrolled
-            t5, base = time.perf_counter(), run_uncontrolled(sc, net)
-            rd.write_bytes(BASELINE, baseline_bytes(base, compute_kpis(base)))
-            stages["baseline_s"] = time.perf_counter() - t5
-        # -- end of the baseline --
-        want_report = sc.outputs.report if report is None else report
-        if want_report:
-            t4 = time.perf_counter()
-            try:
-                from dwqc_cli.results.report import write_report
-            except ImportError:
-                write_report = None
-            if write_report is not None:
-                write_report([rd.staging], rd.path("report.html"), record=record, kpis=kpis)
-            stages["report_s"] = time.perf_counter() - t4
-        manifest = {
-            "dwqc_version": __version__,
-            "epanet_version": epanet_version(),
-            "python": platform.python_version(),
-            "platform": platform.platform(),
-            "command": sys.argv,
-            "inputs": {**loaded.hashes, str(net.path): file_sha256(net.path)},
-            "stages_s": stages,
-            "wall_s": time.perf_counter() - t0,
-            "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-            "plant_warnings": record.warnings[:50],
-            "controller_warnings": ctrl_warnings[:50],
-        }
-        rd.write_text("manifest.json", json.dumps(manifest, indent=2) + "\n")
-        run_dir = rd.commit()
-    return SimulationResult(run_dir=run_dir, kpis=kpis, record=record,
-                            warnings=tuple(ctrl_warnings))
+    Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json, the
+    controller's records, baseline.parquet and report.html unless ``report`` is False."""
+    res, run_dir = _simulate(path, out, overrides=overrides, csv=csv, report=report,
+                             progress=progress, on_stage=on_stage)
+    return SimulationResult(run_dir=run_dir, kpis=res.kpis, record=res.record,
+                            warnings=res.warnings, results=res)
 
 
 def report(run_dirs: "list[str | Path]", out: str | Path | None = None) -> Path:
@@ -239,19 +152,18 @@ class IdentifyResult:
 
 
 def identify(path: str | Path | LoadedScenario, out: str | Path | None = None, *,
-             settings=None, plots: bool | None = None) -> IdentifyResult:
-    """Identify a model with parameter bounds for every operational state of a scenario.
+             workers: int | None = None, plots: bool | None = None) -> IdentifyResult:
+    """Identify a model with parameter bounds for every operational state of a scenario, with
+    the scenario's ``identification`` settings (what ``simulate`` uses too).
 
     Reuses ``.dwqc-cache/identify/<key>/`` beside the scenario when nothing changed (key: .inp
-    hash, model-relevant scenario fields, settings, dwqc version). ``out`` also gets the models,
-    fit.json, manifest.json and (unless ``plots`` is False) the plots."""
+    hash, model-relevant scenario fields, settings, dwqc version, code). ``out`` also gets the
+    models, fit.json, manifest.json and (unless ``plots`` is False) the plots."""
     import shutil
     from dwqc_cli.identify.artifacts import (cache_dir, identify_all, load_models,
                                              write_results)
-    from dwqc_cli.identify.pipeline import Settings
-    loaded, net = (path, read_network(path.scenario.network)) if isinstance(path, LoadedScenario) \
-        else load_checked(path)
-    settings = settings or Settings()
+    loaded, net = load_checked(path)
+    settings = identification_settings(loaded.scenario, workers)
     cdir = cache_dir(loaded, net, settings)
     models = load_models(cdir)
     cached = models is not None and (cdir / "fit.json").is_file()
@@ -274,12 +186,11 @@ def identify(path: str | Path | LoadedScenario, out: str | Path | None = None, *
                           cached=cached, wall_s=time.perf_counter() - t0)
 
 
-def models_for(loaded: LoadedScenario, network=None, settings=None) -> dict:
+def models_for(loaded: LoadedScenario, network=None) -> dict:
     """{state name: StateModel} for every operational state of ``loaded`` (normal first), from
-    the on-disk cache when nothing changed, else identified now. Models span the run plus the
-    prediction horizon (n_steps = (duration + Hp) / control_step)."""
-    from dwqc_cli.identify.artifacts import models_for as _models_for
-    return _models_for(loaded, network, settings)
+    the on-disk cache when nothing changed, else identified now (the scenario's
+    ``identification`` settings). Models span the run plus the prediction horizon."""
+    return identified_models(loaded, network if network is not None else network_of(loaded))
 
 
 def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,

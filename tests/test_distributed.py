@@ -2,8 +2,9 @@
 
 import numpy as np
 
-from dwqc_cli.control.distributed import BlendQP, CoopAgent, cooperate, decentralize, global_cost
-from dwqc_cli.control.synthetic import synthetic_model
+from dwqc_cli.control.cooperation import CoopAgent, cooperate, decentralize, global_cost
+from dwqc_cli.control.switching import BlendQP
+from synthetic import synthetic_model
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
 SET = dict(horizon=36, control_horizon=36, move_blocking=6, slack_penalty=100.0,
@@ -89,15 +90,19 @@ def test_blend_endpoints_are_the_two_controllers_and_omega_moves_between():
     plan = np.tile(u_past[-1], (36, 1))
     u_old = old.solve(k0, u_past, u_others=plan).U
     u_new = new.solve(k0, u_past, u_others=plan).U
-    b0 = BlendQP(old, new, 0.0).solve(k0, u_past, None, None, plan).U
-    b1 = BlendQP(old, new, 1.0).solve(k0, u_past, None, None, plan).U
+    b0 = BlendQP(old, new).solve(k0, u_past, None, None, plan, 0.0).U
+    b1 = BlendQP(old, new).solve(k0, u_past, None, None, plan, 1.0).U
     assert np.abs(b0 - u_old).max() < 1e-2   # per-row vs blocked band slack differ slightly
     assert np.abs(b1 - u_new).max() < 1e-2   # per-row vs blocked band slack differ slightly
-    mids = [BlendQP(old, new, w).solve(k0, u_past, None, None, plan).U[0, 0] for w in (0.25, 0.5, 0.75)]
+    one = BlendQP(old, new)      # one blend per switch: set up once, updated per omega
+    mids = [one.solve(k0, u_past, None, None, plan, w).U[0, 0] for w in (0.25, 0.5, 0.75)]
+    fresh = [BlendQP(old, new).solve(k0, u_past, None, None, plan, w).U[0, 0] for w in (0.25, 0.5, 0.75)]
+    assert one.setups == 1
+    assert np.allclose(mids, fresh, atol=2e-3)
     lo, hi = sorted([u_old[0, 0], u_new[0, 0]])
     assert all(lo - 1e-2 <= x <= hi + 1e-2 for x in mids)
     # idle old controller: only the move penalty on that side
-    bi = BlendQP(None, new, 1.0).solve(k0, u_past, None, None, plan).U
+    bi = BlendQP(None, new).solve(k0, u_past, None, None, plan, 1.0).U
     assert np.abs(bi - u_new).max() < 1e-2   # per-row vs blocked band slack differ slightly
 
 
@@ -123,7 +128,7 @@ def test_global_cost_is_minimised_by_the_centralised_plan():
 
 
 def test_flow_levels_order_upstream_first_and_cut_cycles():
-    from dwqc_cli.control.distributed import flow_levels
+    from dwqc_cli.control.cooperation import flow_levels
     ups = {"b": {"a"}, "c": {"b", "a"}, "d": set()}
     assert flow_levels(["a", "b", "c", "d"], ups) == {"a": 0, "b": 1, "c": 2, "d": 0}
     # an upstream agent that is not iterating does not delay anyone

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import RFMPCController
-from dwqc_cli.control import build_controller
-from dwqc_cli.control.dssrfmpc import DSSRFMPC, StateInfo
+from dwqc_cli.config.models import RFMPCSettings
+from dwqc_cli.control import ControllerInputs, StateInfo, build_controller
+from dwqc_cli.control.dssrfmpc import DSSRFMPC
 from dwqc_cli.identify.model import StateModel, Terms
 
 from conftest import SCENARIOS
@@ -53,7 +53,7 @@ def _info(name, faults, controls, zone_state, uncontrolled=()):
 
 def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
-    c = RFMPCController(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
+    c = RFMPCSettings(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
                            "move_blocking": 3, "agents": "zone", "feasibility_every": 0,
                            "solver_tolerance": 1e-5, **ctrl})
     sc = sc.model_copy(update={"controller": c})
@@ -66,7 +66,7 @@ def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.
     if "pipe25" in [f.id for f in sc.faults]:
         models["pipe25"] = _model(PIPE25, "pipe25")
         states.append(_info("pipe25", ("pipe25",), PIPE25, {**zs, "14": "emergency"}, ["15", "16"]))
-    ctrl_ = build_controller(sc, None, models=models, states=states)
+    ctrl_ = build_controller(sc, None, ControllerInputs(models=models, states=states))
     assert isinstance(ctrl_, DSSRFMPC)
     faults = [f for f in sc.faults]
     K = int(hours * 12)
@@ -144,24 +144,13 @@ def test_emergency_zone_applies_the_strategy_others_stay_normal(strategy, value)
     assert un["15"]["from_h"] == pytest.approx(10 + 5 / 60) and un["15"]["duration_h"] > 1.9
 
 
-def test_outputs_states_parquet_and_kpis(tmp_path, soft):
-    import pandas as pd
+def test_outputs_states_parquet_and_kpis(soft):
     ctrl = soft[0]
-
-    class RD:
-        def path(self, n):
-            return tmp_path / n
-
-        def write_bytes(self, n, b):
-            (tmp_path / n).write_bytes(b)
-
-        def write_text(self, n, t):
-            (tmp_path / n).write_text(t)
-    (tmp_path / "kpis.json").write_text(json.dumps({"solver": {}}))
-    ctrl.artifacts(RD())
-    df = pd.read_parquet(tmp_path / "states.parquet")
+    out = ctrl.outputs()            # the records, handed to the pipeline once after the run
+    df, meta = out.tables["states.parquet"]
     assert {"time_s", "zone", "state", "controller", "omega", "iterations"} <= set(df.columns)
-    k = json.loads((tmp_path / "kpis.json").read_text())
+    assert meta["units"]["time_s"] == "s"
+    k = {**out.kpis, "solver": out.solver}
     ev = k["switching_events"]
     assert any(e["event"] == "switch" and e["zone"] == "10" and e["to"] == "disturbed" for e in ev)
     assert k["operational_state_events"][0]["time_h"] == pytest.approx(10 + 5 / 60)

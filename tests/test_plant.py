@@ -11,7 +11,7 @@ import pytest
 
 from dwqc_cli import api
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import ConstantController
+from dwqc_cli.config.models import ConstantSettings
 from dwqc_cli.control import build_controller
 from dwqc_cli.plant import EpanetPlant, plain_epanet_quality, read_network
 from dwqc_cli.simulate import run_closed_loop
@@ -23,7 +23,7 @@ def _run(name: str, **update):
     """Closed loop of a shipped scenario with boosters held constant (plant behaviour only)."""
     sc = load_scenario(SCENARIOS / f"{name}.yaml").scenario
     if sc.controller.type != "none":
-        update.setdefault("controller", ConstantController())
+        update.setdefault("controller", ConstantSettings())
     if update:
         sc = sc.model_copy(update=update)
     net = read_network(sc.network)
@@ -130,7 +130,7 @@ def test_booster_failure_and_sensor_dropout(write_scenario):
           - {id: s13, type: sensor_fault, node: 13, kind: dropout, start: "1:00", end: "2:00"}
         time: {duration: 6h}
         """ % (SCENARIOS / "normal.yaml"))
-    sc = load_scenario(p).scenario.model_copy(update={"controller": ConstantController()})
+    sc = load_scenario(p).scenario.model_copy(update={"controller": ConstantSettings()})
     net = read_network(sc.network)
     rec = run_closed_loop(sc, net, build_controller(sc, net))
     u5 = rec.injection[:, sc.booster_ids.index("5")]

@@ -8,7 +8,7 @@ import numpy as np
 
 from dwqc_cli import api
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import ConstantController
+from dwqc_cli.config.models import ConstantSettings
 from dwqc_cli.control import build_controller
 from dwqc_cli.plant import read_network
 from dwqc_cli.simulate import run_closed_loop
@@ -26,7 +26,7 @@ def _no_chlorine_inp(tmp_path):
 
 
 def _loop(path):
-    sc = load_scenario(path).scenario.model_copy(update={"controller": ConstantController()})
+    sc = load_scenario(path).scenario.model_copy(update={"controller": ConstantSettings()})
     net = read_network(sc.network)
     return run_closed_loop(sc, net, build_controller(sc, net))
 

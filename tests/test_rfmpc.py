@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dwqc_cli.control.feasibility import offset_boxes
-from dwqc_cli.control.synthetic import synthetic_model
+from synthetic import synthetic_model
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 
 
@@ -108,7 +108,8 @@ def test_active_booster_constraint_keeps_setpoint_above_inflow():
 def test_feasible_boxes_nest_and_shrink_by_the_safety_zone():
     m = synthetic_model(2, 2, n_steps=300, seed=6)
     z = _zone(m)
-    args = dict(horizon=36, blocking=6, u_ref=np.full(2, 0.3), u_min=np.zeros(2), u_max=np.ones(2))
+    args = dict(horizon=36, starts=np.arange(0, 36, 6), u_ref=np.full(2, 0.3), u_min=np.zeros(2),
+                u_max=np.ones(2))
     feas = offset_boxes(m, z, 40, lo=np.full(2, 0.25), hi=np.full(2, 0.35), **args)
     rob = offset_boxes(m, z, 40, lo=np.full(2, 0.28), hi=np.full(2, 0.32), **args)
     assert np.all(np.isfinite(feas))
@@ -116,7 +117,7 @@ def test_feasible_boxes_nest_and_shrink_by_the_safety_zone():
     assert np.all(feas[ok, 0] <= rob[ok, 0] + 1e-9) and np.all(rob[ok, 1] <= feas[ok, 1] + 1e-9)
     assert np.all(feas[ok, 1] - feas[ok, 0] > rob[ok, 1] - rob[ok, 0])
     # an input bound that cannot reach the band makes the set empty (NaN box), no exception
-    none = offset_boxes(m, z, 40, horizon=36, blocking=6, u_ref=np.zeros(2), u_min=np.zeros(2),
+    none = offset_boxes(m, z, 40, horizon=36, starts=np.arange(0, 36, 6), u_ref=np.zeros(2), u_min=np.zeros(2),
                         u_max=np.full(2, 1e-3), lo=np.full(2, 0.28), hi=np.full(2, 0.32))
     assert none.shape == (2, 2)
 
@@ -137,7 +138,7 @@ def test_step_data_exposes_blendable_qp():
 
 
 def test_block_starts_fine_head_then_coarse_moves():
-    from dwqc_cli.control.zoneqp import block_starts
+    from dwqc_cli.control.prediction import block_starts
     assert block_starts(288, 12).tolist() == list(range(0, 288, 12))
     s = block_starts(288, 12, head_blocking=1, head_steps=6)
     assert s[:7].tolist() == [0, 1, 2, 3, 4, 5, 6] and s[7] == 18 and s[-1] == 282
@@ -147,7 +148,7 @@ def test_block_starts_fine_head_then_coarse_moves():
 
 
 def test_fine_head_moves_are_free_and_coarse_tail_is_held():
-    from dwqc_cli.control.synthetic import synthetic_model
+    from synthetic import synthetic_model
     m = synthetic_model(2, 1, n_steps=400, seed=3)
     z = Zone("z", tuple(m.boosters), tuple(m.nodes))
     qp = ZoneQP(m, z, ZoneSettings(horizon=72, control_horizon=72, move_blocking=12,

@@ -4,6 +4,7 @@ controller warnings, and an impossible request that runs to the end with a warni
 
 import json
 import textwrap
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,6 +13,7 @@ import pytest
 
 from dwqc_cli import api
 from dwqc_cli.config.models import Booster
+from dwqc_cli import pipeline
 from dwqc_cli.control import build_controller
 from dwqc_cli.simulate.loop import run_closed_loop
 from dwqc_cli.results.kpis import compute_kpis
@@ -77,7 +79,7 @@ def test_impossible_band_runs_to_the_end_and_reports(short_run):
     sc = loaded.scenario
     capped = [Booster(**{**b.model_dump(), "u_max": 0.05, "initial": 0.05}) for b in sc.boosters]
     sc = sc.model_copy(update={"boosters": capped})
-    ctrl = build_controller(sc, net, loaded=loaded, models=models)
+    ctrl = build_controller(sc, net, pipeline.controller_inputs(loaded, net, models=models))
     rec = run_closed_loop(sc, net, ctrl)
     assert rec.times[-1] == pytest.approx(3 * 3600.0)
     assert np.nanmax(rec.injection) <= 0.05 + 1e-9                 # bounds never dropped
@@ -100,7 +102,7 @@ def test_distributed_sweeps_upstream_first_and_never_beat_the_centralised_optimu
     c = sc.controller.model_copy(update={"mode": "distributed", "cooperation": sc.controller.cooperation.model_copy(
         update={"compare_centralized": True, "prices": prices})})
     sc = sc.model_copy(update={"controller": c})
-    ctrl = build_controller(sc, net, loaded=loaded, models=models)
+    ctrl = build_controller(sc, net, pipeline.controller_inputs(loaded, net, models=models))
     run_closed_loop(sc, net, ctrl)
     normal = next(s for k, s in ctrl.sets.items() if not k)
     ups = {a: sorted(u) for a, u in normal.upstream.items()}
@@ -131,7 +133,8 @@ def test_coupled_inputs_reach_the_centralised_cost_in_one_sweep(short_run):
             "cooperation": sc.controller.cooperation.model_copy(
                 update={"compare_centralized": True, "coupled_inputs": coupled, "tolerance": 1e-3})})
         s = sc.model_copy(update={"controller": c})
-        ctrl = build_controller(s, net, loaded=loaded, models=models)
+        ctrl = build_controller(s, net, pipeline.controller_inputs(replace(loaded, scenario=s), net,
+                                                                   models=models))
         run_closed_loop(s, net, ctrl)
         rows = [r for r in ctrl.coop_rows if r.get("cost_centralized", 0) > 0]
         return ctrl, np.array([r["cost"] / r["cost_centralized"] for r in rows]), rows

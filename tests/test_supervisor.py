@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import ConstantController
+from dwqc_cli.config.models import ConstantSettings
 from dwqc_cli.control import build_controller
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.plant import read_network, simulate_hydraulics
@@ -70,7 +70,7 @@ def hydraulics():
 
 def _flows(name):
     sc = load_scenario(SCENARIOS / f"{name}.yaml").scenario
-    sc = sc.model_copy(update={"controller": ConstantController()})
+    sc = sc.model_copy(update={"controller": ConstantSettings()})
     net = read_network(sc.network)
     rec = run_closed_loop(sc, net, build_controller(sc, net))
     return rec.times, rec.flow

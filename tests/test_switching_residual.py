@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 
 from dwqc_cli.config import load_scenario
-from dwqc_cli.config.models import RFMPCController
-from dwqc_cli.control import build_controller
+from dwqc_cli.config.models import RFMPCSettings
+from dwqc_cli.control import ControllerInputs, build_controller
 from dwqc_cli.plant import read_network
 from dwqc_cli.simulate import run_closed_loop
 
@@ -19,7 +19,7 @@ from test_dssrfmpc import NORMAL, PIPE17, _info, _model
 def _loop(name: str, hours: float):
     loaded = load_scenario(SCENARIOS / f"{name}.yaml")
     sc = loaded.scenario
-    c = RFMPCController(mode="distributed", prediction_horizon=3600, control_horizon=3600,
+    c = RFMPCSettings(mode="distributed", prediction_horizon=3600, control_horizon=3600,
                         move_blocking=6, agents="region", feasibility_every=0,
                         fault_detection={"mode": "residual", "threshold": 0.05})
     sc = sc.model_copy(update={"controller": c,
@@ -30,7 +30,10 @@ def _loop(name: str, hours: float):
     states = [_info("normal", (), NORMAL, zs),
               _info("pipe17", ("pipe17",), PIPE17, {**zs, "10": "disturbed"})]
     net = read_network(sc.network)
-    ctrl = build_controller(sc, net, models=models, states=states, loaded=loaded)
+    from dwqc_cli.pipeline import predicted_hydraulics
+    predicted = predicted_hydraulics(loaded, net) if c.fault_detection.mode == "residual" else None
+    ctrl = build_controller(sc, net, ControllerInputs(models=models, states=states,
+                                                      predicted=predicted))
     run_closed_loop(sc, net, ctrl)
     return ctrl
 
@@ -52,7 +55,7 @@ def test_residual_detector_in_closed_loop_no_false_alarm_48h_normal():
         # normal.yaml with the pipe-17 state known to the detector but no fault in the plant
         loaded = load_scenario(SCENARIOS / "pipe17_break_residual.yaml")
         sc = loaded.scenario.model_copy(update={"faults": []})
-        c = RFMPCController(mode="distributed", prediction_horizon=3600, control_horizon=3600,
+        c = RFMPCSettings(mode="distributed", prediction_horizon=3600, control_horizon=3600,
                             move_blocking=6, agents="region", feasibility_every=0,
                             fault_detection={"mode": "residual", "threshold": 0.05})
         sc = sc.model_copy(update={"controller": c})
@@ -64,7 +67,8 @@ def test_residual_detector_in_closed_loop_no_false_alarm_48h_normal():
         net = read_network(sc.network)
         from dwqc_cli.hydraulics import operational_states
         predicted = {frozenset(o.active_faults): o.record for o in operational_states(loaded, net)}
-        ctrl = build_controller(sc, net, models=models, states=states, predicted=predicted)
+        ctrl = build_controller(sc, net, ControllerInputs(models=models, states=states,
+                                                           predicted=predicted))
         run_closed_loop(sc, net, ctrl)
     assert not [e for e in ctrl.supervisor.events if e["event"] == "assessed"]
     assert max(r for _, r in ctrl.supervisor.detector.residuals) < 0.05

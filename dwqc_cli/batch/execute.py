@@ -70,14 +70,14 @@ def base_row(spec: RunSpec, out: str | Path) -> dict[str, Any]:
 
 def execute_run(spec: RunSpec, out: str, report: bool | None = None) -> dict[str, Any]:
     """Run ``spec`` into ``OUT/runs/<run_id>``; write and return its summary row."""
-    from dwqc_cli import api
+    from dwqc_cli import pipeline
 
     started = _now()
     t0 = time.perf_counter()
     row = base_row(spec, out)
     row.update(worker=f"{socket.gethostname()}:{os.getpid()}", started_at=started)
     try:
-        result = api.simulate(spec.loaded(), run_dir(out, spec), report=report)
+        result, _ = pipeline.simulate(spec.loaded(), run_dir(out, spec), report=report)
         row.update(status="ok", error=None, **kpi_columns(result.kpis))
     except DwqcError as exc:
         row.update(status="failed", error=exc.one_line())

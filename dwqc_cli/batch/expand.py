@@ -31,7 +31,7 @@ import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, load_scenario
 from dwqc_cli.errors import DwqcError, ScenarioError
 

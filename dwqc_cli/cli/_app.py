@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.errors import DwqcError
 
 app = typer.Typer(

@@ -17,27 +17,14 @@ def identify(
     scenario: Path = typer.Option(..., "--scenario", "-s", help="Scenario YAML file."),
     out: Optional[Path] = typer.Option(None, "--out", "-o",
                                        help="Write models, fit.json, manifest.json and plots here."),
-    experiments: int = typer.Option(
-        32, "--experiments", "-n",
-        help="Output-estimation experiments per state (plus inflow experiments and a validation run)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the excitation design."),
-    uncertainty: bool = typer.Option(False, "--uncertainty/--no-uncertainty",
-                                     help="Run each experiment under the scenario's uncertainty."),
-    structure: str = typer.Option("kernel", "--structure",
-                                  help="'kernel' (partition path kernel) or 'tracking' (fallback)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel EPANET processes."),
 ) -> None:
-    """Identify the model of every operational state (cached beside the scenario)."""
+    """Identify the model of every operational state (cached beside the scenario).
+
+    The settings (experiments, seed, structure, uncertainty) are the scenario's
+    ``identification`` section, so ``dwqc simulate`` of the same scenario uses these models."""
     from dwqc_cli import api
-    from dwqc_cli.errors import DwqcError
-    from dwqc_cli.identify.pipeline import Settings
-    if structure not in ("kernel", "tracking"):
-        raise DwqcError(f"--structure must be 'kernel' or 'tracking', not '{structure}'")
-    if experiments < 2:
-        raise DwqcError(f"--experiments must be at least 2, not {experiments}")
-    settings = Settings(n_experiments=experiments, seed=seed, uncertainty=uncertainty,
-                        structure=structure, workers=workers)
-    res = api.identify(scenario, out, settings=settings)
+    res = api.identify(scenario, out, workers=workers)
     t = Table(title=f"identify {res.scenario} ({'cached' if res.cached else f'{res.wall_s:.1f} s'})")
     for c in ("state", "node", "RMSE mg/L", "max |e| mg/L", "inside bounds", "width mg/L"):
         t.add_column(c, justify="right" if c != "state" else "left")

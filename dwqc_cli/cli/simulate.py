@@ -9,6 +9,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from dwqc_cli import api
+from dwqc_cli.results.kpis import safety_zone_text
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
@@ -34,7 +35,7 @@ def kpi_table(kpis: dict) -> Table:
     t.add_section()
     t.add_row("[bold]overall[/]", "", f"[bold]{overall:.3f}[/]" if overall is not None else "-",
               "", "", "")
-    t.caption = (f"tightened band (±{kpis['safety_zone_mg_L']:g}) held "
+    t.caption = (f"tightened band ({safety_zone_text(kpis['safety_zone_mg_L'])}) held "
                  f"{kpis['tightened_band_fraction_overall']:.3f} · chlorine injected "
                  f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
                  f"{kpis.get('max_injection_step_in_window_mg_L', kpis['max_injection_step_mg_L']):.3f} mg/L "

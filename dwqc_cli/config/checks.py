@@ -3,7 +3,7 @@ bounds ordered. :func:`check_scenario` returns every problem at once, one line e
 
 from __future__ import annotations
 
-from dwqc_cli.config.models import (BoosterFailure, ConstantController, PipeBreak, PipeLeak,
+from dwqc_cli.config.models import (BoosterFailure, ConstantSettings, PipeBreak, PipeLeak,
                                     PumpFailure, Scenario, SensorFault, ValveFault)
 
 
@@ -172,7 +172,7 @@ def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
         node(f"boosters[{k}].node", b.node, "booster node", ("junction", "tank"))
     for k, m in enumerate(scenario.monitored):
         node(f"monitored[{k}].node", m.node, "monitored node")
-    if isinstance(scenario.controller, ConstantController):
+    if isinstance(scenario.controller, ConstantSettings):
         for nid in scenario.controller.values:
             if nid not in scenario.booster_ids:
                 bad(f"controller.values.{nid}", f"'{nid}' is not one of the scenario's boosters",

@@ -113,20 +113,22 @@ class Evaluation(Strict):
 
 # --------------------------------------------------------------------------- controllers
 
-class NoneController(Strict):
+DEFAULT_SAFETY_ZONE_MG_L = 0.03   # thesis 6.3: the band tightened by 0.03 mg/L each side
+
+class NoneSettings(Strict):
     """No control: the .inp's own sources act as they are (the uncontrolled baseline)."""
 
     type: Literal["none"] = "none"
 
 
-class ConstantController(Strict):
+class ConstantSettings(Strict):
     """Every booster held at a constant value (``values`` per node, else its ``initial``)."""
 
     type: Literal["constant"] = "constant"
     values: dict[str, float] = Field(default_factory=dict)
 
 
-class PIController(Strict):
+class PISettings(Strict):
     """Per-booster PI on the worst (lowest-margin) monitored node of its zone."""
 
     type: Literal["pi"] = "pi"
@@ -183,7 +185,7 @@ class Emergency(Strict):
     value: float | None = Field(None, ge=0, description="for 'constant', mg/L")
 
 
-class RFMPCController(Strict):
+class RFMPCSettings(Strict):
     """Robustly feasible MPC settings (thesis ch. 4-6)."""
 
     type: Literal["rfmpc"] = "rfmpc"
@@ -197,7 +199,9 @@ class RFMPCController(Strict):
                                "the next decisions are made, coarse ones after")
     weights: Weights = Field(default_factory=Weights)
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
-    safety_zone: float | Literal["auto"] = Field(0.03, description="band tightening each side, mg/L")
+    safety_zone: float | Literal["auto"] = Field(
+        DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "
+        "node, from the identified model's parameter bounds)")
     slack_penalty: float = Field(
         3.0, gt=0, description="exact-penalty weight per mg/L of band violation and slack block "
         "(must exceed the summed band multipliers of a block, O(1) for unit weights; larger slows "
@@ -224,7 +228,7 @@ class RFMPCController(Strict):
 
 
 Controller = Annotated[
-    Union[NoneController, ConstantController, PIController, RFMPCController],
+    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings],
     Field(discriminator="type"),
 ]
 
@@ -384,6 +388,19 @@ class Quality(Strict):
         return value
 
 
+class Identification(Strict):
+    """How the controller's models are identified (part of the model cache key, so that
+    ``dwqc identify`` and ``dwqc simulate`` of one scenario use the same models)."""
+
+    n_experiments: int = Field(32, ge=2, description="output-estimation experiments per state "
+                               "(plus inflow experiments and a validation run)")
+    seed: int = Field(0, ge=0, description="seed of the excitation design")
+    structure: Literal["kernel", "tracking"] = Field(
+        "kernel", description="model structure: the partition's path kernel, or own tracking")
+    uncertainty: bool = Field(False, description="run each experiment under its own draw of the "
+                              "scenario's uncertainty")
+
+
 class Outputs(Strict):
     dir: str | None = Field(None, description="run directory; default runs/<scenario name>. "
                             "Replaced only when it is a dwqc run directory or empty")
@@ -422,10 +439,11 @@ class Scenario(Strict):
     boosters: list[Booster] = Field(default_factory=list)
     monitored: list[Monitored] = Field(default_factory=list)
     evaluation: Evaluation = Field(default_factory=Evaluation)
-    controller: Controller = Field(default_factory=NoneController)
+    controller: Controller = Field(default_factory=NoneSettings)
     faults: list[Fault] = Field(default_factory=list)
     uncertainty: Uncertainty = Field(default_factory=Uncertainty)
     quality: Quality | None = None
+    identification: Identification = Field(default_factory=Identification)
     outputs: Outputs = Field(default_factory=Outputs)
 
     @model_validator(mode="after")
@@ -451,10 +469,3 @@ class Scenario(Strict):
     @property
     def monitored_ids(self) -> list[str]:
         return [m.node for m in self.monitored]
-
-    @property
-    def safety_zone(self) -> float:
-        c = self.controller
-        if isinstance(c, RFMPCController) and isinstance(c.safety_zone, float):
-            return c.safety_zone
-        return 0.03

@@ -1,12 +1,21 @@
-"""Controllers. Every controller is an object with ``make_step(time_s, measurements)`` returning
-booster values (mg/L; MASS boosters mg/min) in scenario booster order, or None to leave the
-plant's sources as they are."""
+"""Controllers, one module per role in the loop (do-mpc style):
 
-from dwqc_cli.control.base import Controller, ConstantControl, NoControl, build_controller
+* ``base`` — the protocol (``make_step(time_s, measurements)`` -> booster values in mg/L,
+  MASS boosters mg/min, scenario order; or None to leave the plant's sources), the baselines
+  and what it hands back after the run; ``factory`` — :func:`build_controller`;
+* ``inputs`` — what the factory is given (:class:`ControllerInputs`);
+* ``safety`` — the safety zone, resolved once; ``estimation`` — the output-bias estimate;
+  ``prediction`` — the models' prediction matrices; ``zone``/``zoneqp`` — the zone QP;
+  ``feasibility`` — feasible-set boxes and their intersection;
+* ``pi``, ``rfmpc`` — PI and the (de)centralised RFMPC; ``agents``, ``cooperation``,
+  ``switching``, ``supervisor``, ``dssrfmpc`` — the distributed softly switched RFMPC.
+"""
 
-__all__ = ["ConstantControl", "Controller", "NoControl", "build_controller"]
+from dwqc_cli.control.base import ConstantControl, Controller, ControllerOutputs, NoControl
+from dwqc_cli.control.factory import build_controller
+from dwqc_cli.control.inputs import ControllerInputs, StateInfo, needs, states_from_partition
+from dwqc_cli.control.safety import resolve_safety_zone
 
-# model-based controllers register themselves with build_controller on import
-from dwqc_cli.control import pi as _pi  # noqa: E402,F401
-from dwqc_cli.control import rfmpc as _rfmpc  # noqa: E402,F401
-from dwqc_cli.control import dssrfmpc as _dssrfmpc  # noqa: E402,F401
+__all__ = ["ConstantControl", "Controller", "ControllerInputs", "ControllerOutputs", "NoControl",
+           "StateInfo", "build_controller", "needs", "resolve_safety_zone",
+           "states_from_partition"]

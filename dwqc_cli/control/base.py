@@ -1,4 +1,5 @@
-"""The controller protocol, the baselines (``none``, ``constant``) and the factory."""
+"""The controller protocol, what a controller hands back after the run, and the baselines
+(``none``, ``constant``)."""
 
 from __future__ import annotations
 
@@ -7,16 +8,33 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from dwqc_cli.config.models import ConstantController, NoneController, Scenario
-from dwqc_cli.errors import NotBuiltError
+from dwqc_cli.config.models import Scenario
 
 
 class Controller(Protocol):
-    """One block of the loop (do-mpc style). ``stats`` is merged into the run's KPIs."""
+    """One block of the loop (do-mpc style). ``stats`` is merged into the run's KPIs
+    (``solver``); :meth:`outputs`, called once after the run, gives its records."""
 
     drives_boosters: bool
 
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray | None: ...
+
+    def outputs(self) -> "ControllerOutputs": ...
+
+
+@dataclass
+class ControllerOutputs:
+    """What a controller hands back after the run, written once by the pipeline.
+
+    ``tables``: file name -> (DataFrame, parquet metadata); ``documents``: file name -> JSON
+    object; ``kpis``: entries for kpis.json's top level; ``solver``: entries for its
+    ``solver`` block; ``warnings``: for the CLI, kpis.json and the manifest."""
+
+    tables: dict = field(default_factory=dict)
+    documents: dict = field(default_factory=dict)
+    kpis: dict = field(default_factory=dict)
+    solver: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
 
 
 @dataclass
@@ -28,6 +46,9 @@ class NoControl:
 
     def make_step(self, time_s: float, measurements: Any) -> None:
         return None
+
+    def outputs(self) -> ControllerOutputs:
+        return ControllerOutputs()
 
 
 @dataclass
@@ -41,6 +62,9 @@ class ConstantControl:
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
         return self.values
 
+    def outputs(self) -> ControllerOutputs:
+        return ControllerOutputs()
+
 
 def initial_values(scenario: Scenario, network) -> np.ndarray:
     """Each booster's value at t = 0: ``initial``, else the .inp's source strength, else u_min."""
@@ -53,33 +77,3 @@ def initial_values(scenario: Scenario, network) -> np.ndarray:
         else:
             out.append(b.u_min)
     return np.array(out, dtype=float)
-
-
-def build_controller(scenario: Scenario, network, **context: Any) -> Controller:
-    """The controller a scenario asks for. ``context`` carries stage outputs (models, partition)
-    that model-based controllers need."""
-    c = scenario.controller
-    if isinstance(c, NoneController):
-        return NoControl()
-    if isinstance(c, ConstantController):
-        vals = initial_values(scenario, network)
-        for k, b in enumerate(scenario.boosters):
-            if b.node in c.values:
-                vals[k] = c.values[b.node]
-        return ConstantControl(values=vals)
-    builder = _BUILDERS.get(c.type)
-    if builder is None:
-        raise NotBuiltError(f"controller type '{c.type}' is not built yet in this version",
-                            field="controller.type", fix="use 'none' or 'constant' for now")
-    return builder(scenario, network, **context)
-
-
-# Later stages register model-based controllers here: type name -> factory(scenario, net, **ctx)
-_BUILDERS: dict[str, Any] = {}
-
-
-def register(type_name: str):
-    def deco(factory):
-        _BUILDERS[type_name] = factory
-        return factory
-    return deco

@@ -14,7 +14,9 @@ constraints, to these linear feasibility problems. Their box approximation per n
 node, as in eqs. 4.15-4.24. In absolute terms the box on the initial output is
 y_ref(k) + [d_min, d_max], with y_ref(k) the model output at the reference inputs, which makes
 boxes of different states comparable: two states' robustly feasible sets *intersect* at k when
-their absolute boxes overlap at every node they share (issue 6 then may switch hard).
+their absolute boxes overlap at every node they share (``switching: auto`` then switches hard,
+:func:`sets_intersect`). The boxes' inputs are blocked as the controller blocks its moves
+(its QP's block starts, the finer head included).
 
 At run time the exact membership of the current initial output in the robustly feasible set is
 the RFMPC QP itself (no band slack needed, see ``rfmpc``); :meth:`FeasibilitySets.check`
@@ -23,12 +25,18 @@ adds the box test of the current offset.
 
 from __future__ import annotations
 
+import hashlib
+import io
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
 
-from dwqc_cli.control.zoneqp import Zone, _TermBlock
+from dwqc_cli.control.prediction import PredictionTerms
+from dwqc_cli.control.zone import Zone
+from dwqc_cli.errors import SolverError
 from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import solve_lp
 
@@ -36,23 +44,26 @@ from dwqc_cli.solver import solve_lp
 D_CAP = 10.0      # mg/L, bound on the offset in the box LPs
 
 
-def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, blocking: int,
+def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, starts: np.ndarray,
                  u_ref: np.ndarray, u_min: np.ndarray, u_max: np.ndarray, lo: np.ndarray,
                  hi: np.ndarray, _cache: dict | None = None) -> np.ndarray:
     """(Nz, 2) [min d_n, max d_n] of output offsets for which some admissible input sequence of
     the zone keeps every zone node in [lo, hi] over ``horizon`` steps from k0 (NaN rows when
     even d = 0 cannot be made feasible for the other nodes). ``u_ref`` (B,): all boosters'
-    inputs before k0 and other zones' inputs after it."""
+    inputs before k0 and other zones' inputs after it; ``starts``: the first horizon step of
+    each free move (the controller's blocking, :func:`dwqc_cli.control.prediction.block_starts`)."""
     bz = np.array([model.boosters.index(b) for b in zone.boosters], dtype=np.int64)
     nz = np.array([model.nodes.index(n) for n in zone.nodes], dtype=np.int64)
     H = int(min(horizon, model.n_steps - 1 - k0))
-    nb = int(np.ceil(H / blocking))
-    blk = np.minimum(np.arange(H) // blocking, nb - 1)
-    key = (H, blocking)
+    st = np.asarray(starts, dtype=np.int64)
+    st = st[st < H] if np.any(st < H) else np.zeros(1, dtype=np.int64)
+    nb = int(st.size)
+    blk = np.searchsorted(st, np.arange(H), side="right") - 1
+    key = (H, tuple(st.tolist()))
     if _cache is not None and key in _cache:
         tb = _cache[key]
     else:
-        tb = _TermBlock(model.terms, nz, bz, model.n_inputs, H, blk, nb)
+        tb = PredictionTerms(model.terms, nz, bz, model.n_inputs, H, blk, nb)
         if _cache is not None:
             _cache[key] = tb
     u_past = np.tile(u_ref, (max(k0, 1), 1))
@@ -99,49 +110,37 @@ class FeasibilitySets:
     wall_s: float = 0.0
 
     @staticmethod
-    def compute(scenario, models: dict[str, StateModel], zones: list[Zone], ctrl, c,
-                cache_dir: "str | None" = None) -> "FeasibilitySets":
-        """Boxes for every state and zone (LPs). With ``cache_dir`` the result is kept on disk
-        under a key of everything it depends on (models, zones, bounds, bands, grid), so a
-        re-run of an unchanged set-up loads it instead of solving the LPs again."""
+    def compute(scenario, models: dict[str, StateModel], zones: list[Zone], starts: dict,
+                u_init: np.ndarray, safety_zone: dict, c, cache_dir: "str | None" = None
+                ) -> "FeasibilitySets":
+        """Boxes for every state and zone (LPs). ``starts``: zone name -> the block starts of
+        its controller's moves; ``u_init`` (scenario booster order): the reference inputs;
+        ``safety_zone``: mg/L per node as resolved. With ``cache_dir`` the result is kept on
+        disk (verified arrays, no code) under a key of everything it depends on, so a re-run
+        of an unchanged set-up loads it instead of solving the LPs again."""
         import time
         t0 = time.perf_counter()
         dt = float(scenario.time.control_step)
         every = max(1, int(round(c.feasibility_every / dt)))
         Hf = max(1, int(round(min(c.feasibility_horizon, c.prediction_horizon) / dt)))
-        dur = float(scenario.time.duration or (ctrl.model.n_steps - 1) * dt)
+        n_steps = min(m.n_steps for m in models.values())
+        dur = float(scenario.time.duration or (n_steps - 1) * dt)
         K = int(round(dur / dt))
         bmap = {b.node: b for b in scenario.boosters}
-        path = None
+        path = key = None
         if cache_dir is not None:
-            import hashlib
-            import pickle
-            from pathlib import Path
-            h = hashlib.sha256(b"feasibility-v1")
-            for st_name, mdl in sorted(models.items()):
-                h.update(st_name.encode())
-                for arr in (mdl.terms.k, mdl.terms.row, mdl.terms.b, mdl.terms.d, mdl.terms.nominal,
-                            mdl.free):
-                    h.update(np.ascontiguousarray(arr).tobytes())
-                h.update(repr((mdl.boosters, mdl.nodes)).encode())
-            for z in zones:
-                h.update(repr((z, [(bmap[b].u_min, bmap[b].u_max) for b in z.boosters],
-                               [(scenario.band_of(n).low, scenario.band_of(n).high,
-                                 ctrl.safety_zone.get(n, 0.0)) for n in z.nodes])).encode())
-            h.update(repr((dt, every, Hf, K, np.round(ctrl.u_init_model, 9).tolist())).encode())
-            path = Path(cache_dir) / (h.hexdigest()[:24] + ".pkl")
-            if path.is_file():
-                try:
-                    fs = pickle.loads(path.read_bytes())
-                    fs.wall_s = time.perf_counter() - t0
-                    return fs
-                except Exception:  # noqa: BLE001 - a broken cache entry is recomputed
-                    pass
+            key = _cache_key(scenario, models, zones, starts, u_init, safety_zone,
+                             (dt, every, Hf, K))
+            path = Path(cache_dir) / (key[:24] + ".npz")
+            fs = _load(path, key, dt, every)
+            if fs is not None:
+                fs.wall_s = time.perf_counter() - t0
+                return fs
         fs = FeasibilitySets(dt=dt, every_steps=every)
         for state, model in models.items():
             fs.boxes[state] = {}
             u_ref = np.zeros(model.n_inputs)
-            for b, v in zip(scenario.booster_ids, ctrl.u_init_model[ctrl.to_scenario]):
+            for b, v in zip(scenario.booster_ids, u_init):
                 if b in model.boosters:
                     u_ref[model.boosters.index(b)] = v
             for z in zones:
@@ -150,7 +149,7 @@ class FeasibilitySets:
                     continue
                 lo = np.array([scenario.band_of(n).low for n in z.nodes])
                 hi = np.array([scenario.band_of(n).high for n in z.nodes])
-                eps = np.array([ctrl.safety_zone.get(n, 0.03) for n in z.nodes])
+                eps = np.array([safety_zone[n] for n in z.nodes])
                 umin = np.array([bmap[b].u_min for b in z.boosters])
                 umax = np.array([bmap[b].u_max for b in z.boosters])
                 ks = np.arange(0, min(K, model.n_steps - 2) + 1, every)
@@ -158,26 +157,21 @@ class FeasibilitySets:
                 rob = np.full_like(feas, np.nan)
                 yref = np.zeros((ks.size, len(z.nodes)))
                 nz = [model.nodes.index(n) for n in z.nodes]
-                tb_all = _TermBlock(model.terms, np.array(nz), np.zeros(0, dtype=np.int64),
-                                    model.n_inputs, 1, np.zeros(1, dtype=np.int64), 1)
+                tb_all = PredictionTerms.for_outputs(model.terms, model.n_outputs, model.n_inputs)
                 tbc: dict = {}
                 for t, k in enumerate(ks):
-                    feas[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo, hi,
-                                           _cache=tbc)
-                    rob[t] = offset_boxes(model, z, int(k), Hf, 12, u_ref, umin, umax, lo + eps,
-                                          hi - eps, _cache=tbc)
-                    yref[t] = model.free[k][nz] + tb_all.one_step(int(k), np.tile(u_ref, (max(int(k), 1), 1)))
+                    feas[t] = offset_boxes(model, z, int(k), Hf, starts[z.name], u_ref, umin, umax,
+                                           lo, hi, _cache=tbc)
+                    rob[t] = offset_boxes(model, z, int(k), Hf, starts[z.name], u_ref, umin, umax,
+                                          lo + eps, hi - eps, _cache=tbc)
+                    yref[t] = (model.free[k][nz]
+                               + tb_all.one_step(int(k), np.tile(u_ref, (max(int(k), 1), 1)))[nz])
                 fs.boxes[state][z.name] = {"k": ks, "times_s": ks * dt, "y_ref": yref,
                                            "feasible": feas, "robust": rob}
                 fs.nodes[z.name] = list(z.nodes)
         fs.wall_s = time.perf_counter() - t0
         if path is not None:
-            try:
-                from dwqc_cli.results.rundir import atomic_write_bytes
-                path.parent.mkdir(parents=True, exist_ok=True)
-                atomic_write_bytes(path, pickle.dumps(fs))
-            except OSError:
-                pass
+            _save(path, key, fs)
         return fs
 
     def _at(self, state: str, agent: str, k0: int) -> int | None:
@@ -237,3 +231,107 @@ class FeasibilitySets:
                         inter[f"{a}|{bst}|{ag}"] = [self.intersect(a, bst, ag, int(k)) for k in ks]
         doc["robust_sets_intersect"] = inter
         return doc
+
+
+# --------------------------------------------------------------------------- disk cache
+
+def _cache_key(scenario, models, zones, starts, u_init, safety_zone, grid) -> str:
+    """SHA-256 of everything the boxes depend on (models, zones, bounds, bands, safety zone,
+    blocking, grid, reference inputs)."""
+    bmap = {b.node: b for b in scenario.boosters}
+    h = hashlib.sha256(b"feasibility-v2")
+    for st_name, mdl in sorted(models.items()):
+        h.update(st_name.encode())
+        for arr in (mdl.terms.k, mdl.terms.row, mdl.terms.b, mdl.terms.d, mdl.terms.nominal,
+                    mdl.free):
+            h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(repr((mdl.boosters, mdl.nodes)).encode())
+    for z in zones:
+        h.update(repr((z, [(bmap[b].u_min, bmap[b].u_max) for b in z.boosters],
+                       [(scenario.band_of(n).low, scenario.band_of(n).high, safety_zone[n])
+                        for n in z.nodes], np.asarray(starts[z.name]).tolist())).encode())
+    h.update(repr((grid, np.round(np.asarray(u_init, float), 9).tolist())).encode())
+    return h.hexdigest()
+
+
+def _save(path: Path, key: str, fs: "FeasibilitySets") -> None:
+    """The boxes as plain arrays (``.npz``, no pickled objects) with the key and a digest of
+    the arrays, written atomically; a failure to write only costs the next run the LPs."""
+    from dwqc_cli.io import atomic_write_bytes
+    arrays, index = {}, []
+    for st, agents in fs.boxes.items():
+        for ag, b in agents.items():
+            i = len(index)
+            index.append({"state": st, "agent": ag, "nodes": fs.nodes[ag]})
+            for name in ("k", "times_s", "y_ref", "feasible", "robust"):
+                arrays[f"{i}_{name}"] = np.asarray(b[name])
+    head = {"key": key, "index": index, "digest": _digest(arrays)}
+    buf = io.BytesIO()
+    np.savez(buf, __head__=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8), **arrays)
+    try:
+        atomic_write_bytes(path, buf.getvalue())
+    except OSError:
+        pass
+
+
+def _digest(arrays: dict) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode() + str(a.dtype).encode() + repr(a.shape).encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def _load(path: Path, key: str, dt: float, every: int) -> "FeasibilitySets | None":
+    """The cached boxes when ``path`` holds exactly them (key and digest verified), else None
+    (a missing, corrupt or foreign entry is recomputed and overwritten)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            head = json.loads(bytes(z["__head__"]).decode())
+            arrays = {n: z[n] for n in z.files if n != "__head__"}
+        if head.get("key") != key or head.get("digest") != _digest(arrays):
+            return None
+        fs = FeasibilitySets(dt=dt, every_steps=every)
+        for i, ent in enumerate(head["index"]):
+            fs.boxes.setdefault(ent["state"], {})[ent["agent"]] = {
+                name: arrays[f"{i}_{name}"] for name in ("k", "times_s", "y_ref", "feasible", "robust")}
+            fs.nodes[ent["agent"]] = list(ent["nodes"])
+        return fs
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
+# --------------------------------------------------------------------------- switching: auto
+
+def sets_intersect(model_a, model_b, qp_a, qp_b, scenario, c, safety_zone: dict, k0: int,
+                   u_ref: np.ndarray) -> bool:
+    """Do the robustly feasible sets (offset boxes, thesis 4.2) of two controllers of one zone
+    (zone QPs ``qp_a`` on ``model_a``, ``qp_b`` on ``model_b``) intersect at step k0, on the
+    nodes of either? ``u_ref`` (B,): the inputs applied last, model booster order. The boxes
+    block moves as the controllers do (``qp_a``'s block starts)."""
+    nodes = tuple(dict.fromkeys(list(qp_a.zone.nodes) + list(qp_b.zone.nodes)))
+    dt = float(scenario.time.control_step)
+    Hf = max(1, int(round(min(c.feasibility_horizon, c.prediction_horizon) / dt)))
+    bmap = {x.node: x for x in scenario.boosters}
+    z = Zone(qp_a.zone.name, qp_a.zone.boosters, nodes)
+    umin = np.array([bmap[x].u_min for x in z.boosters])
+    umax = np.array([bmap[x].u_max for x in z.boosters])
+    lo = np.array([scenario.band_of(n).low for n in nodes])
+    hi = np.array([scenario.band_of(n).high for n in nodes])
+    eps = np.array([safety_zone[n] for n in nodes])
+    boxes = []
+    for m in (model_a, model_b):
+        try:
+            box = offset_boxes(m, z, k0, Hf, qp_a.bstart, u_ref, umin, umax, lo + eps, hi - eps)
+        except SolverError:      # a node this controller cannot influence: unbounded offset
+            box = np.full((len(nodes), 2), np.nan)
+        nz = [m.nodes.index(n) for n in nodes]
+        tb = PredictionTerms.for_outputs(m.terms, m.n_outputs, m.n_inputs)
+        yref = m.free[k0][nz] + tb.one_step(k0, np.tile(u_ref, (max(k0, 1), 1)))[nz]
+        boxes.append((yref + box[:, 0], yref + box[:, 1]))
+    (la, ha), (lb, hb) = boxes
+    if np.any(np.isnan(la) | np.isnan(ha) | np.isnan(lb) | np.isnan(hb)):
+        return False
+    return bool(np.all(np.maximum(la, lb) <= np.minimum(ha, hb)))

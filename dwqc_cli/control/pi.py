@@ -1,7 +1,7 @@
 """Per-booster PI on the zone's worst node (``controller.type: pi``) — the operator's first try.
 
-Each booster b controls the monitored nodes the partition gives it (fallback: all monitored
-nodes). Every control step its *worst* node is the one with the smallest margin to its band,
+Each booster b controls the monitored nodes the partition gives it in the normal state (a
+booster that controls none holds its initial value). Every control step its *worst* node is the one with the smallest margin to its band,
 min(y - low, high - y); the error is e = reference - y_worst (mg/L, reference default the band
 midpoint), and
 
@@ -17,8 +17,10 @@ from typing import Any
 
 import numpy as np
 
-from dwqc_cli.config.models import PIController, Scenario
-from dwqc_cli.control.base import initial_values, register
+from dwqc_cli.config.models import PISettings, Scenario
+from dwqc_cli.control.base import ControllerOutputs, initial_values
+from dwqc_cli.control.inputs import ControllerInputs
+from dwqc_cli.errors import ScenarioError
 
 
 @dataclass
@@ -66,18 +68,19 @@ class PIControl:
             u[b] = self.u0[b] + self.kp * e + self.ki_per_h * self.integral[b]
         return np.clip(u, self.u_min, self.u_max)
 
+    def outputs(self) -> ControllerOutputs:
+        return ControllerOutputs()
 
-@register("pi")
-def build_pi(scenario: Scenario, network, **context: Any) -> PIControl:
-    c: PIController = scenario.controller
+
+def build_pi(scenario: Scenario, network, inputs: ControllerInputs) -> PIControl:
+    """``controller.type: pi`` on the normal state's partition (``inputs.states``)."""
+    c: PISettings = scenario.controller
     mon = scenario.monitored_ids
-    controls = context.get("controls")
-    if controls is None:
-        try:
-            from dwqc_cli.partition.cache import cached_partition as partition
-            controls = partition(context.get("loaded") or scenario, network).states[0].controls
-        except Exception:  # noqa: BLE001 - partition unavailable: every node for every booster
-            controls = {b: list(mon) for b in scenario.booster_ids}
+    normal = inputs.normal
+    if normal is None:
+        raise ScenarioError("the PI controller needs the partition of the normal state",
+                            field="controller.type", fix="check the network's hydraulics (dwqc partition)")
+    controls = normal.controls
     nodes = [np.array([mon.index(n) for n in controls.get(b, []) if n in mon], dtype=np.int64)
              for b in scenario.booster_ids]
     lo = np.array([scenario.band_of(n).low for n in mon])

@@ -3,13 +3,13 @@
 ``mode: centralized`` — one QP over every booster and every controlled monitored node.
 ``mode: decentralized`` — one independent QP per agent (a region of boosters that share
 controlled nodes, or one booster's zone, see ``agents``); an agent assumes the other agents'
-boosters hold their last applied values (no exchange). ``distributed`` is issue 6.
+boosters hold their last applied values (no exchange). ``distributed`` is the DSSRFMPC
+(:mod:`dwqc_cli.control.dssrfmpc`).
 
 Each control step k0 (t = k0 * dt):
 
 1. the input applied over the last step (``measurements.injection``) is appended to the
-   history, and the model's one-step prediction of y(k0) from that history is compared with the
-   measured chlorine: bias d = d + g (y_meas - y_hat - d) per node (NaN readings keep d);
+   history, and the output bias is updated (:class:`~dwqc_cli.control.estimation.OutputBias`);
 2. every agent's QP (:class:`~dwqc_cli.control.zoneqp.ZoneQP`) is updated with the step's
    time-varying model terms, the free response + d, the other boosters' planned inputs, and
    solved warm-started from its shifted previous solution;
@@ -24,123 +24,31 @@ step, the nodes and the size of the slack are recorded. SETPOINT boosters found 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dwqc_cli.config.models import RFMPCController, Scenario
-from dwqc_cli.control.base import initial_values, register
-from dwqc_cli.control.distributed import agent_pool, solve_concurrently
-from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings, ZoneSolution, _TermBlock
-from dwqc_cli.errors import NotBuiltError, ScenarioError
+from dwqc_cli.config.models import RFMPCSettings, Scenario
+from dwqc_cli.control.agents import agent_name, booster_groups
+from dwqc_cli.control.base import ControllerOutputs, initial_values
+from dwqc_cli.control.cooperation import agent_pool, solve_concurrently
+from dwqc_cli.control.estimation import OutputBias
+from dwqc_cli.control.inputs import ControllerInputs
+from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
+from dwqc_cli.errors import ScenarioError
 from dwqc_cli.identify.model import StateModel
 
 SLACK_TOL = 5e-4          # mg/L of band slack counted as infeasibility (solver tolerance ~1e-4)
 INACTIVE_TOL = 1e-3       # mg/L: SETPOINT outlet above setpoint by more than this = inactive
 
 
-# --------------------------------------------------------------------------- context
-
-def resolve_models(scenario: Scenario, network, context: dict) -> dict[str, StateModel]:
-    """{state: StateModel}: ``context['models']`` if given, else the identification stage's
-    ``api.models_for`` (cached on disk)."""
-    models = context.get("models")
-    if models:
-        return dict(models)
-    loaded = context.get("loaded")
-    try:
-        from dwqc_cli.api import models_for
-    except ImportError:  # pragma: no cover - identification stage missing
-        models_for = None
-    if models_for is None or loaded is None:
-        raise NotBuiltError("the rfmpc controller needs identified models (dwqc identify)",
-                            field="controller.type", fix="run with a loaded scenario so models_for() can identify them")
-    return dict(models_for(loaded, network))
-
-
-def controls_from_partition(scenario: Scenario, network, context: dict,
-                            model: StateModel) -> dict[str, list[str]]:
-    """booster -> controlled monitored nodes of the normal state: ``context['controls']`` if
-    given, else the partition stage's analysis, else the model's gains (node -> boosters whose
-    mean gain is at least half the node's largest)."""
-    if context.get("controls"):
-        return {b: list(v) for b, v in context["controls"].items()}
-    try:
-        from dwqc_cli.partition.cache import cached_partition as partition
-        res = partition(context.get("loaded") or scenario, network)
-        return {b: list(v) for b, v in res.states[0].controls.items()}
-    except (ImportError, ScenarioError, KeyError, IndexError):
-        pass
-    B, N = model.n_inputs, model.n_outputs
-    g = np.zeros((N, B))
-    np.add.at(g, (model.terms.row, model.terms.b), model.terms.nominal)
-    g /= max(model.n_steps, 1)
-    out: dict[str, list[str]] = {b: [] for b in model.boosters}
-    for n in range(N):
-        if g[n].max() <= 0:
-            continue
-        for b in np.nonzero(g[n] >= 0.5 * g[n].max())[0]:
-            out[model.boosters[b]].append(model.nodes[n])
-    return out
-
-
-def booster_groups(controls_per_state: "list[dict[str, list[str]]]", live: list[str]
-                   ) -> list[tuple[str, ...]]:
-    """Connected groups of the ``live`` boosters that share a controlled node in any of the
-    given booster -> nodes maps (union-find), in booster order."""
-    parent = {b: b for b in live}
-
-    def find(a: str) -> str:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
-    for controls in controls_per_state:
-        owner: dict[str, str] = {}
-        for b in live:
-            for n in controls.get(b, []):
-                if n in owner:
-                    parent[find(b)] = find(owner[n])
-                else:
-                    owner[n] = b
-    groups: dict[str, list[str]] = {}
-    for b in live:
-        groups.setdefault(find(b), []).append(b)
-    return [tuple(g) for g in groups.values()]
-
-
 def agents_of(controls: dict[str, list[str]], boosters: list[str], how: str) -> list[Zone]:
     """Agents from booster -> nodes: 'zone' = one per booster that controls something;
     'region' = connected groups of boosters sharing controlled nodes."""
     live = [b for b in boosters if controls.get(b)]
-    if how == "zone":
-        return [Zone(f"zone_{b}", (b,), tuple(controls[b])) for b in live]
-    zones = []
-    for bs in booster_groups([controls], live):
-        nodes = list(dict.fromkeys(n for b in bs for n in controls[b]))
-        zones.append(Zone("region_" + "_".join(bs), tuple(bs), tuple(nodes)))
-    return zones
-
-
-def auto_safety_zone(model: StateModel, nodes: list[int], u_nominal: np.ndarray,
-                     band_width: np.ndarray) -> tuple[np.ndarray, list[str]]:
-    """``safety_zone: auto``: per node, the largest half-width of the model's output interval
-    (parameter and free-response boxes) at the nominal inputs over the run — if the nominal
-    prediction stays inside the band tightened by this much, every model in the box stays in
-    the band. Capped at 40% of the band width (with a warning)."""
-    u = np.tile(u_nominal, (model.n_steps, 1))
-    lo = model.simulate(u, "lo")[:, nodes]
-    hi = model.simulate(u, "hi")[:, nodes]
-    eps = np.max(np.abs(hi - lo), axis=0) / 2.0
-    warns = []
-    cap = 0.4 * band_width
-    for i, n in enumerate(nodes):
-        if eps[i] > cap[i]:
-            warns.append(f"safety_zone auto: node {model.nodes[n]} model uncertainty "
-                         f"{eps[i]:.3f} mg/L exceeds 40% of its band; capped at {cap[i]:.3f}")
-    return np.minimum(eps, cap), warns
+    groups = [(b,) for b in live] if how == "zone" else booster_groups([controls], live)
+    return [Zone(agent_name(bs), tuple(bs),
+                 tuple(dict.fromkeys(n for b in bs for n in controls[b]))) for bs in groups]
 
 
 # --------------------------------------------------------------------------- controller
@@ -161,11 +69,10 @@ class RFMPC:
     scenario: Scenario
     model: StateModel
     agents: list[Agent]
-    settings: RFMPCController
+    settings: RFMPCSettings
     dt: float
     u_init_model: np.ndarray            # (B,) initial values in model booster order
     to_scenario: np.ndarray             # scenario booster k -> model booster index
-    monitored_cols: np.ndarray          # scenario monitored m -> model node index (-1 none)
     booster_node_idx: np.ndarray        # scenario booster k -> network node index
     setpoint: np.ndarray                # scenario booster k is SETPOINT
     safety_zone: dict[str, float]
@@ -176,9 +83,8 @@ class RFMPC:
     def __post_init__(self) -> None:
         B = self.model.n_inputs
         self.u_hist = np.zeros((self.model.n_steps, B))
-        self.bias = np.zeros(self.model.n_outputs)
-        self._all = _TermBlock(self.model.terms, np.arange(self.model.n_outputs),
-                               np.zeros(0, dtype=np.int64), B, 1, np.zeros(1, dtype=np.int64), 1)
+        self.estimator = OutputBias(self.model, self.scenario.monitored_ids,
+                                    self.settings.feedback_gain)
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
                             "mode": self.settings.mode,
                             "agents": {a.zone.name: {"boosters": list(a.zone.boosters),
@@ -194,10 +100,10 @@ class RFMPC:
         self._inactive_changed = False
         self.stats["warnings"] = list(self.warnings)
 
-    # -- helpers ---------------------------------------------------------------------------
-    def _predicted_now(self, k0: int) -> np.ndarray:
-        f = self.model.free[min(k0, self.model.n_steps - 1)]
-        return f + self._all.one_step(k0, self.u_hist[:k0])
+    @property
+    def bias(self) -> np.ndarray:
+        """The output-bias estimate (model outputs), mg/L."""
+        return self.estimator.value
 
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
         k0 = int(round(time_s / self.dt))
@@ -210,15 +116,7 @@ class RFMPC:
             u = self.u_hist[k0 - 1]
             u[self.to_scenario] = applied
             self._check_inactive(k0, measurements, applied)
-        # output feedback: bias of the model's one-step prediction
-        y_hat = self._predicted_now(k0)
-        y = np.asarray(measurements.chlorine, dtype=float)
-        d_new = self.bias.copy()
-        ok = (self.monitored_cols >= 0) & np.isfinite(y)
-        cols = self.monitored_cols[ok]
-        d_new[cols] = y[ok] - y_hat[cols]
-        g = self.settings.feedback_gain
-        self.bias = self.bias + g * (d_new - self.bias)
+        self.estimator.update(k0, self.u_hist[:k0], np.asarray(measurements.chlorine, dtype=float))
         # hold-last plan for everyone, then each agent solves
         u_past = self.u_hist[:k0]
         last = u_past[-1] if k0 > 0 else self.u_init_model
@@ -300,67 +198,34 @@ class RFMPC:
     def all_warnings(self) -> list[str]:
         return self.finish_warnings()
 
-    def artifacts(self, rd) -> None:
-        """feasibility_record.parquet (per step and agent) and feasibility.json (offline boxes)."""
-        import json
-
+    def outputs(self) -> ControllerOutputs:
+        """feasibility_record.parquet (per step and agent), feasibility.json (offline boxes)."""
         import pandas as pd
 
-        from dwqc_cli.results.tables import parquet_bytes
+        tables = {}
         if self.record:
-            df = pd.DataFrame(self.record)
-            rd.write_bytes("feasibility_record.parquet", parquet_bytes(df, {"units": {
+            tables["feasibility_record.parquet"] = (pd.DataFrame(self.record), {"units": {
                 "time_s": "s", "max_slack_mg_L": "mg/L", "first_violation_min": "min",
-                "solve_ms": "ms"}}))
+                "solve_ms": "ms"}})
         doc = {"agents": self.stats["agents"], "safety_zone_mg_L": self.safety_zone,
                "slack_tolerance_mg_L": SLACK_TOL,
                "infeasible_steps": self.stats["infeasible_steps"],
                "infeasible_nodes": self.stats["infeasible_nodes"]}
         if self.feasibility is not None:
             doc["sets"] = self.feasibility.to_json()
-        rd.write_text("feasibility.json", json.dumps(doc, indent=1) + "\n")
         self.stats["warnings"] = self.finish_warnings()
+        return ControllerOutputs(tables=tables, documents={"feasibility.json": doc},
+                                 warnings=self.stats["warnings"])
 
 
-def zone_settings(scenario: Scenario, c: RFMPCController, model: StateModel, zone: Zone,
-                  eps_by_node: dict[str, float]) -> ZoneSettings:
-    dt = float(scenario.time.control_step)
-    bmap = {b.node: b for b in scenario.boosters}
-    lo = np.array([scenario.band_of(n).low for n in zone.nodes])
-    hi = np.array([scenario.band_of(n).high for n in zone.nodes])
-    ref = np.full(len(zone.nodes), np.nan) if c.reference is None else np.full(len(zone.nodes), c.reference)
-    ref = np.where(np.isnan(ref), (lo + hi) / 2, ref)
-    w = np.array([c.weights.tracking * c.weights.nodes.get(n, 1.0) for n in zone.nodes])
-    tol = c.solver_tolerance
-    return ZoneSettings(
-        horizon=int(round(c.prediction_horizon / dt)),
-        control_horizon=int(round(c.control_horizon / dt)),
-        move_blocking=c.move_blocking,
-        head_blocking=c.head_blocking,
-        head_steps=int(round(c.head_span / dt)),
-        u_min=np.array([bmap[b].u_min for b in zone.boosters]),
-        u_max=np.array([bmap[b].u_max for b in zone.boosters]),
-        band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
-        reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
-        u_weight=c.weights.u,
-        u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
-                            else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
-        active_margin=c.active_margin, slack_blocking=c.slack_blocking,
-        band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
-        # no Ruiz scaling: it is redone on every matrix update and did not pay (fewer
-        # iterations without it on the benchmark zones)
-        solver={"eps_abs": tol, "eps_rel": 10 * tol, "scaling": 0}, prune=1e-3)
-
-
-@register("rfmpc")
-def build_rfmpc(scenario: Scenario, network, **context: Any) -> RFMPC:
-    """Factory for ``controller.type: rfmpc``. Context keys: ``models`` ({state: StateModel}),
-    ``controls`` (booster -> nodes), ``loaded`` (for the identification/partition stages)."""
-    c: RFMPCController = scenario.controller
-    if c.mode == "distributed":
-        raise NotBuiltError("rfmpc mode 'distributed' (cooperative agents) is not built yet",
-                            field="controller.mode", fix="use 'centralized' or 'decentralized'")
-    models = resolve_models(scenario, network, context)
+def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
+    """``controller.type: rfmpc``, modes centralized / decentralized, on the normal state's
+    model and partition (``inputs``)."""
+    c: RFMPCSettings = scenario.controller
+    models = inputs.models
+    if not models:
+        raise ScenarioError("the rfmpc controller needs identified models", field="controller.type",
+                            fix="let the pipeline identify them (dwqc simulate / dwqc identify)")
     state = "normal" if "normal" in models else next(iter(models))
     model = models[state]
     dt = float(scenario.time.control_step)
@@ -371,8 +236,11 @@ def build_rfmpc(scenario: Scenario, network, **context: Any) -> RFMPC:
     if missing:
         raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
                             field="boosters", fix="re-run dwqc identify")
-    controls = controls_from_partition(scenario, network, context, model)
-    controls = {b: [n for n in v if n in model.nodes] for b, v in controls.items()
+    normal = inputs.normal
+    if normal is None:
+        raise ScenarioError("the partition found no operational state to control",
+                            field="boosters", fix="check the network's hydraulics (dwqc partition)")
+    controls = {b: [n for n in v if n in model.nodes] for b, v in normal.controls.items()
                 if b in model.boosters}
     bids = scenario.booster_ids
     if c.mode == "centralized":
@@ -381,48 +249,33 @@ def build_rfmpc(scenario: Scenario, network, **context: Any) -> RFMPC:
         zones = [Zone("central", tuple(bids), tuple(nodes))] if nodes else []
     else:
         zones = agents_of(controls, bids, c.agents)
-    warns: list[str] = []
+    warns: list[str] = list(inputs.warnings)
     mon = scenario.monitored_ids
-    if isinstance(c.safety_zone, str):
-        nodes_idx = [model.nodes.index(n) for n in mon if n in model.nodes]
-        width = np.array([scenario.band_of(model.nodes[i]).high - scenario.band_of(model.nodes[i]).low
-                          for i in nodes_idx])
-        u_nom = initial_values(scenario, network)
-        u_nom_m = np.zeros(model.n_inputs)
-        u_nom_m[[model.boosters.index(b) for b in bids]] = u_nom
-        eps, w = auto_safety_zone(model, nodes_idx, u_nom_m, width)
-        warns += w
-        eps_by_node = {model.nodes[i]: float(e) for i, e in zip(nodes_idx, eps)}
-    else:
-        eps_by_node = {n: float(c.safety_zone) for n in mon}
+    eps_by_node = dict(inputs.safety_zone)
     agents = []
     for z in zones:
-        zs = zone_settings(scenario, c, model, z, eps_by_node)
-        qp = ZoneQP(model, z, zs)
+        qp = ZoneQP(model, z, zone_settings(scenario, c, z, eps_by_node))
         agents.append(Agent(zone=z, qp=qp,
                             booster_cols=np.array([model.boosters.index(b) for b in z.boosters]),
                             node_cols=np.array([model.nodes.index(n) for n in z.nodes])))
-    u0 = initial_values(scenario, network)
     u0_m = np.zeros(model.n_inputs)
     to_scen = np.array([model.boosters.index(b) for b in bids], dtype=np.int64)
-    u0_m[to_scen] = u0
+    u0_m[to_scen] = initial_values(scenario, network)
     uncontrolled = [n for n in mon if not any(n in z.nodes for z in zones)]
     if uncontrolled:
         warns.append(f"rfmpc: monitored node(s) {', '.join(uncontrolled)} are controlled by no "
                      "booster (partition) and left out of the QPs")
     ctrl = RFMPC(scenario=scenario, model=model, agents=agents, settings=c, dt=dt,
                  u_init_model=u0_m, to_scenario=to_scen,
-                 monitored_cols=np.array([model.nodes.index(n) if n in model.nodes else -1
-                                          for n in mon], dtype=np.int64),
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),
                  setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                  safety_zone=eps_by_node, warnings=warns)
     if c.feasibility_every > 0 and agents:
         from dwqc_cli.control.feasibility import FeasibilitySets
-        loaded = context.get("loaded")
-        cdir = (Path(loaded.path).resolve().parent / ".dwqc-cache" / "feasibility"
-                if loaded is not None and getattr(loaded, "path", None) else None)
-        ctrl.feasibility = FeasibilitySets.compute(scenario, models, zones, ctrl, c, cache_dir=cdir)
+        cdir = inputs.cache_dir / "feasibility" if inputs.cache_dir is not None else None
+        ctrl.feasibility = FeasibilitySets.compute(
+            scenario, models, zones, {a.zone.name: a.qp.bstart for a in agents},
+            initial_values(scenario, network), eps_by_node, c, cache_dir=cdir)
     ctrl.stats["uncontrolled_nodes"] = uncontrolled
     ctrl.stats["state"] = state
     return ctrl

@@ -26,209 +26,24 @@ active-booster constraint u_b(k0+i) >= inflow_b(k0+1+i) + margin.
 P = 2 (G T)' W (G T) + 2 lam D'D (+ slack diagonal) and the G T values in A change from step
 to step (time-varying model); the OSQP problem is set up once on the union of the patterns and
 updated in place (``Px``, ``Ax``, ``q``, ``l``, ``u``), warm-started from the shifted previous
-primal and dual solution. For issue 6 (blending, cooperation), :meth:`ZoneQP.step_data`
+primal and dual solution. For blending and cooperation, :meth:`ZoneQP.step_data`
 exposes the step's P, q, A, l, u on this fixed layout, and ``u_others`` lets a caller pass the
 other boosters' planned trajectories.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
-from dwqc_cli.identify.model import StateModel, Terms
+from dwqc_cli.control.prediction import PredictionTerms, block_starts
+from dwqc_cli.control.zone import Zone, ZoneSettings, zone_settings  # noqa: F401 (re-exported)
+from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import QPProblem, QPSolution
 
 INF = np.inf
-
-
-@dataclass(frozen=True)
-class Zone:
-    """A zone controller's scope: the boosters it drives and the monitored nodes it keeps in
-    band (ids as in the .inp)."""
-
-    name: str
-    boosters: tuple[str, ...]
-    nodes: tuple[str, ...]
-
-
-@dataclass(frozen=True)
-class ZoneSettings:
-    """Numbers a zone QP needs (all concentrations mg/L, horizons in control steps)."""
-
-    horizon: int = 288
-    control_horizon: int = 288
-    move_blocking: int = 1
-    head_blocking: int = 0              # steps per move over the first head_steps (0: move_blocking)
-    head_steps: int = 0
-    u_min: np.ndarray | None = None     # (Bz,)
-    u_max: np.ndarray | None = None     # (Bz,)
-    band_lo: np.ndarray | None = None   # (Nz,) untightened band
-    band_hi: np.ndarray | None = None
-    safety_zone: np.ndarray | None = None  # (Nz,) tightening each side
-    reference: np.ndarray | None = None  # (Nz,)
-    node_weights: np.ndarray | None = None  # (Nz,) tracking weight
-    du_weight: float = 1.0
-    u_weight: float = 0.0               # weight on (u - u_nominal)^2 per move block
-    u_nominal: np.ndarray | None = None  # (Bz,) mg/L; default the middle of [u_min, u_max]
-    slack_penalty: float = 3.0
-    active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
-    slack_quadratic: float = 10.0
-    active_margin: float = 0.005
-    active_constraints: bool = True
-    slack_blocking: int = 12
-    prune: float = 1e-2
-    band_full: int | None = None        # steps with band rows at every step (None: the horizon)
-    band_every: int = 1                 # band rows every so many steps after band_full
-    active_grid: bool = True            # SETPOINT active rows on the band steps (else every step)
-    solver: dict = field(default_factory=dict)
-
-
-def block_starts(control_horizon: int, blocking: int, head_blocking: int = 0,
-                 head_steps: int = 0) -> np.ndarray:
-    """First horizon step of each free move: moves of ``head_blocking`` steps over the first
-    ``head_steps`` (a finer head, where the next decisions are made), then of ``blocking``
-    steps up to the control horizon; the last move is held to the end of the horizon."""
-    Hc, m = max(1, int(control_horizon)), max(1, int(blocking))
-    starts = []
-    t = 0
-    if head_blocking > 0 and head_steps > 0:
-        hb = int(head_blocking)
-        while t < min(int(head_steps), Hc):
-            starts.append(t)
-            t += hb
-    while t < Hc:
-        starts.append(t)
-        t += m
-    return np.array(starts, dtype=np.int64)
-
-
-class _TermBlock:
-    """Time-varying impulse-response terms restricted to some output rows, split into the
-    decision part (columns = the zone's boosters, blocked) and the known part (past inputs,
-    other boosters). Precomputes, per (row, booster, delay) triple and horizon index i, the
-    position of the term in the fixed pattern of G T, so that each step is a gather and a
-    bincount."""
-
-    def __init__(self, terms: Terms, rows: np.ndarray, own: np.ndarray, n_boosters: int,
-                 H: int, blk: np.ndarray, nb: int, prune: float = 0.0):
-        row_map = -np.ones(int(max(terms.row.max(initial=-1), rows.max(initial=-1))) + 1, dtype=np.int64)
-        row_map[rows] = np.arange(rows.size)
-        own_map = -np.ones(n_boosters, dtype=np.int64)
-        own_map[own] = np.arange(own.size)
-        keep = np.zeros(terms.k.size, dtype=bool)
-        ok = terms.row < row_map.size
-        keep[ok] = row_map[terms.row[ok]] >= 0
-        o = np.argsort(terms.k[keep], kind="stable")
-        self.k = terms.k[keep][o].astype(np.int64)
-        self.r = row_map[terms.row[keep][o]]                # local row
-        self.b = terms.b[keep][o].astype(np.int64)          # global booster
-        self.d = terms.d[keep][o].astype(np.int64)
-        self.nominal = terms.nominal[keep][o].astype(float)
-        self.lo = terms.lo[keep][o].astype(float)
-        self.hi = terms.hi[keep][o].astype(float)
-        self.bl = own_map[self.b]                            # local booster or -1
-        self.R, self.Bz, self.H, self.nb = rows.size, own.size, H, nb
-        self.blk = blk
-        # triples of the decision part
-        # decision terms; |theta| < prune stay in the known part (evaluated at the planned /
-        # last inputs), which keeps G's entries within a few decades (OSQP's conditioning)
-        mine = (self.bl >= 0) & (np.abs(self.nominal) >= prune)
-        # unique (row, booster, delay) triples via one int64 key (np.unique(axis=0) is slow)
-        dmax = int(self.d.max(initial=0)) + 1
-        tkey = (self.r[mine] * max(self.Bz, 1) + self.bl[mine]) * dmax + self.d[mine]
-        if tkey.size:
-            ukey, inv = np.unique(tkey, return_inverse=True)
-            utrip = np.stack([ukey // dmax // max(self.Bz, 1), (ukey // dmax) % max(self.Bz, 1),
-                              ukey % dmax], axis=1)
-        else:
-            utrip, inv = np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64)
-        self.trip_of = -np.ones(self.k.size, dtype=np.int64)
-        self.trip_of[mine] = inv.reshape(-1)
-        # pattern: for each triple and i in [0, H): jrel = i + 1 - d must be in [0, H)
-        T = utrip.shape[0]
-        i = np.arange(H)
-        jrel = i[None, :] + 1 - utrip[:, 2:3]                # (T, H)
-        valid = (jrel >= 0) & (jrel < H)
-        rows_p = i[None, :] * self.R + utrip[:, 0:1]
-        cols_p = self.blk[np.clip(jrel, 0, H - 1)] * self.Bz + utrip[:, 1:2]
-        keys = np.where(valid, cols_p.astype(np.int64) * (H * self.R) + rows_p, -1)
-        ukeys = np.unique(keys[valid])
-        self.pattern_rows = (ukeys % (H * self.R)).astype(np.int64)
-        self.pattern_cols = (ukeys // (H * self.R)).astype(np.int64)
-        pos = np.searchsorted(ukeys, np.where(valid, keys, 0))
-        self.table = np.where(valid, pos, -1).reshape(T, H)  # (triple, i) -> pattern index
-        self.nnz = ukeys.size
-        self._kstarts = None
-
-    def span(self, k_lo: int, k_hi: int) -> slice:
-        """Terms with k in [k_lo, k_hi]."""
-        a = int(np.searchsorted(self.k, k_lo, side="left"))
-        b = int(np.searchsorted(self.k, k_hi, side="right"))
-        return slice(a, b)
-
-    def _prepare(self, k0: int, u_past: np.ndarray, values: np.ndarray | None) -> dict:
-        """Everything of :meth:`assemble` at step k0 that does not depend on the planned
-        inputs: the G T values, the known terms' rows, weights and (past) input values, and
-        the positions/booster/step of the terms on the planned inputs."""
-        H, R = self.H, self.R
-        sl = self.span(k0 + 1, k0 + H)
-        k, r, b, d = self.k[sl], self.r[sl], self.b[sl], self.d[sl]
-        v = (self.nominal if values is None else values)[sl]
-        i = k - k0 - 1
-        j = k - d
-        jrel = j - k0
-        mine = (self.trip_of[sl] >= 0) & (jrel >= 0) & (jrel < H)
-        tr = self.trip_of[sl][mine]
-        pos = self.table[tr, i[mine]]
-        gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
-        known = ~mine & (jrel < H)
-        kr = i[known] * R + r[known]
-        jk, bk = j[known], b[known]
-        uval = np.zeros(jk.size)
-        past = jk < k0
-        jp = jk[past]
-        okp = (jp >= 0) & (jp < len(u_past))
-        up = np.zeros(jp.size)
-        up[okp] = u_past[jp[okp], bk[past][okp]]
-        uval[past] = up
-        fut = ~past
-        return {"g": gvals, "kr": kr, "vk": v[known], "uval": uval,
-                "fut": np.nonzero(fut)[0] if fut.any() else None,
-                "jr": jk[fut] - k0, "bf": bk[fut]}
-
-    def assemble(self, k0: int, u_past: np.ndarray, u_future_other: np.ndarray | None,
-                 values: np.ndarray | None = None, prep: dict | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
-        """(G T values on the pattern, known contribution (H*R,)) for Y = [y(k0+1..k0+H)].
-        ``u_past[j]`` = input applied at step j < k0 (all boosters); ``u_future_other[jrel]``
-        = planned inputs of all boosters from k0 on (only columns not in the zone are used;
-        None = hold the last past input). ``prep``: :meth:`_prepare` of the same step, inputs
-        and values (reused across calls that only change ``u_future_other``)."""
-        H, R = self.H, self.R
-        if prep is None:
-            prep = self._prepare(k0, u_past, values)
-        uval = prep["uval"]
-        fut = prep["fut"]
-        if fut is not None:
-            uval = uval.copy()
-            if u_future_other is not None:
-                uval[fut] = u_future_other[np.minimum(prep["jr"], len(u_future_other) - 1), prep["bf"]]
-            elif len(u_past):
-                uval[fut] = u_past[-1, prep["bf"]]
-        known_vals = np.bincount(prep["kr"], weights=prep["vk"] * uval, minlength=H * R)
-        return prep["g"], known_vals
-
-    def one_step(self, k: int, u_past: np.ndarray) -> np.ndarray:
-        """Sum of terms at step k from the applied inputs (k-d < len(u_past)), per local row."""
-        sl = self.span(k, k)
-        j = self.k[sl] - self.d[sl]
-        ok = (j >= 0) & (j < len(u_past))
-        out = np.zeros(self.R)
-        np.add.at(out, self.r[sl][ok], self.nominal[sl][ok] * u_past[j[ok], self.b[sl][ok]])
-        return out
 
 
 @dataclass
@@ -303,8 +118,8 @@ class ZoneQP:
         self.act_local = np.array(act, dtype=np.int64)
         self.act_global = self.bz[self.act_local]
         Na = self.Na = self.act_local.size
-        self.out = _TermBlock(model.terms, self.nz, self.bz, self.B, H, self.blk, nb, st.prune)
-        self.inf = (_TermBlock(model.inflow_terms, self.act_global, self.bz, self.B, H, self.blk, nb,
+        self.out = PredictionTerms(model.terms, self.nz, self.bz, self.B, H, self.blk, nb, st.prune)
+        self.inf = (PredictionTerms(model.inflow_terms, self.act_global, self.bz, self.B, H, self.blk, nb,
                                st.prune)
                     if Na else None)
         self._u_min = np.broadcast_to(np.asarray(st.u_min if st.u_min is not None else 0.0, float), (Bz,)).copy()
@@ -343,6 +158,12 @@ class ZoneQP:
         self.mrows = 2 * ny + nv + nsy + na + nsa
         self._build()
         self._last_sol: ZoneSolution | None = None
+        self._same_step = False
+
+    def resolve_same_step(self) -> None:
+        """The next solve is another solve of the same control step (a cooperation sweep):
+        warm-start it from the last solution as it is, not shifted by one step."""
+        self._same_step = True
 
     # -- set-up -----------------------------------------------------------------------------
     def _blocks_D(self) -> sp.csr_matrix:
@@ -676,9 +497,10 @@ class ZoneQP:
         else:
             self.qp.update(q=d["q"], l=d["l"], u=d["u"], Ax=Ax, Px=Px)
             self._pushed = (np.array(Px, dtype=float, copy=True), np.array(Ax, dtype=float, copy=True))
-        if self._last_sol is not None:
-            x0, y0 = self.qp._x, self.qp._y
+        if self._last_sol is not None and not self._same_step:
+            x0, y0 = self.qp.last_solution
             self.qp.warm_start(x0[self._shift_x], y0[self._shift_y])
+        self._same_step = False
         sol = self.qp.solve()
         x = sol.x
         H, Nz, Bz, Na = self.H, self.Nz, self.Bz, self.Na

@@ -23,7 +23,7 @@ import time
 import warnings
 from pathlib import Path
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.config.models import PLANT_FAULTS, Scenario
 from dwqc_cli.identify.diagnostics import (impact_summary, inflow_fit, missed_nodes,
                                            node_to_node_fit, pair_coefficients,

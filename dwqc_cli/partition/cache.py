@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
 from dwqc_cli.io.codec import CodecError, dumps, loads

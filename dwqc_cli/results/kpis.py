@@ -7,6 +7,22 @@ import numpy as np
 from dwqc_cli.config.checks import evaluation_window
 
 
+def safety_zone_range(value) -> tuple[float, float]:
+    """(smallest, largest) safety zone in mg/L of kpis.json's ``safety_zone_mg_L`` (a number in
+    files of older runs, per node now)."""
+    if isinstance(value, dict):
+        vals = [float(v) for v in value.values()] or [0.0]
+        return min(vals), max(vals)
+    v = float(value or 0.0)
+    return v, v
+
+
+def safety_zone_text(value) -> str:
+    """'±0.03 mg/L', or '±0.012-0.030 mg/L per node' when the nodes differ."""
+    lo, hi = safety_zone_range(value)
+    return f"±{hi:g} mg/L" if abs(hi - lo) < 1e-12 else f"±{lo:.3f}-{hi:.3f} mg/L per node"
+
+
 def _solver_block(stats: dict, step_seconds: np.ndarray) -> dict:
     ms = np.asarray(stats.get("solve_ms", []), dtype=float)
     block = {
@@ -26,7 +42,9 @@ def _solver_block(stats: dict, step_seconds: np.ndarray) -> dict:
 
 
 def compute_kpis(record) -> dict:
-    """``kpis.json`` content. Shares count control steps with start <= t <= end."""
+    """``kpis.json`` content. Shares count control steps with start <= t <= end; the tightened
+    band of node n is [low + eps_n, high - eps_n] with eps_n = ``record.safety_zone[n]`` (mg/L),
+    the values the controller used (:func:`dwqc_cli.control.resolve_safety_zone`)."""
     sc = record.scenario
     t = record.times
     duration = float(t[-1]) if t.size else 0.0
@@ -36,7 +54,7 @@ def compute_kpis(record) -> dict:
     mon = sc.monitored_ids
     lo = np.array([sc.band_of(n).low for n in mon])
     hi = np.array([sc.band_of(n).high for n in mon])
-    sz = sc.safety_zone
+    sz = np.array([float(record.safety_zone[n]) for n in mon])
     inside = (y >= lo) & (y <= hi)
     tight = (y >= lo + sz) & (y <= hi - sz)
     u = record.injection
@@ -53,7 +71,7 @@ def compute_kpis(record) -> dict:
         "in_band_fraction_overall": float(inside.mean()) if y.size else None,
         "below_band_fraction": {n: float(v) for n, v in zip(mon, below)},
         "above_band_fraction": {n: float(v) for n, v in zip(mon, above)},
-        "safety_zone_mg_L": sz,
+        "safety_zone_mg_L": {n: float(v) for n, v in zip(mon, sz)},
         "tightened_band_fraction_overall": float(tight.mean()) if y.size else None,
         "chlorine_mg_L": {
             n: {"min": float(np.nanmin(y[:, k])), "max": float(np.nanmax(y[:, k])),

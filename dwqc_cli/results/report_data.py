@@ -17,7 +17,7 @@ import pandas as pd
 import yaml
 
 from dwqc_cli.errors import DwqcError
-from dwqc_cli.results.kpis import compute_kpis
+from dwqc_cli.results.kpis import compute_kpis, safety_zone_range
 from dwqc_cli.results.story import _sz_max
 from dwqc_cli.results.tables import BASELINE, read_parquet_metadata
 
@@ -380,7 +380,7 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
             network = None
     data = RunData(path=run_dir, label=label or run_dir.name, scenario=scenario, kpis=kpis,
                    manifest=manifest, chlorine=chlorine, measured=measured, injection=injection,
-                   band=band, safety_zone=_sz_max(sz) if sz is not None else 0.0,
+                   band=band, safety_zone=safety_zone_range(sz)[1] if sz is not None else 0.0,
                    faults=[], states=_states(run_dir), zones=_zones(run_dir), network=network,
                    notes=notes, cooperation=_cooperation(run_dir))
     data.faults = _faults(scenario, data.duration_h)

@@ -15,7 +15,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from dwqc_cli import __version__
+from dwqc_cli._version import __version__
 from dwqc_cli.io import RUN_MARKER, check_output_target, pid_alive
 from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
 

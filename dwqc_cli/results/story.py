@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from dwqc_cli.results.kpis import safety_zone_range
 
 
 def _sz_max(value: Any) -> float:
@@ -98,7 +99,7 @@ def feasibility_note(kpis: dict[str, Any], control_steps: int | None = None) -> 
     if not n:
         return None
     steps = control_steps or 0
-    sz = _sz_max(kpis.get("safety_zone_mg_L"))
+    sz = safety_zone_range(kpis.get("safety_zone_mg_L"))[1]
     bands = list((kpis.get("band_mg_L") or {}).values())
     width = min(hi - lo for lo, hi in bands) if bands else None
     inside = kpis.get("in_band_fraction_overall")

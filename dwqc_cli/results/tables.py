@@ -77,7 +77,7 @@ def timeseries_frame(record) -> pd.DataFrame:
 
 def timeseries_metadata(record, **extra) -> dict:
     """The ``dwqc`` metadata of timeseries.parquet: units of every variable, each monitored
-    node's band (mg/L), the safety zone (mg/L), MASS boosters, plus ``extra``."""
+    node's band (mg/L), the safety zone per node (mg/L), MASS boosters, plus ``extra``."""
     sc, net = record.scenario, record.network
     return {
         "scenario": sc.name,
@@ -85,7 +85,7 @@ def timeseries_metadata(record, **extra) -> dict:
         "flow_units": net.flow_units,
         "pressure_units": net.pressure_units,
         "band_mg_L": {n: [sc.band_of(n).low, sc.band_of(n).high] for n in sc.monitored_ids},
-        "safety_zone_mg_L": sc.safety_zone,
+        "safety_zone_mg_L": {n: float(v) for n, v in record.safety_zone.items()},
         "mass_boosters": [b.node for b in sc.boosters if b.type == "MASS"],
         **extra,
     }

@@ -14,9 +14,10 @@ from dwqc_cli.plant import Network
 from dwqc_cli.simulate.loop import RunRecord, run_closed_loop
 
 
-def run_uncontrolled(scenario: Scenario, network: Network) -> RunRecord:
+def run_uncontrolled(scenario: Scenario, network: Network,
+                     safety_zone: dict[str, float] | None = None) -> RunRecord:
     """Run ``scenario``'s plant with no controller (the .inp's sources act as they are).
 
     The record keeps ``scenario`` as given (its bands, safety zone and evaluation window are
     those of the controlled run, so KPIs computed from it compare like with like)."""
-    return run_closed_loop(scenario, network, NoControl())
+    return run_closed_loop(scenario, network, NoControl(), safety_zone=safety_zone)

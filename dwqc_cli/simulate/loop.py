@@ -10,6 +10,7 @@ import numpy as np
 
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.control.base import Controller
+from dwqc_cli.control.safety import resolve_safety_zone
 from dwqc_cli.plant import EpanetPlant, Network
 
 
@@ -37,6 +38,8 @@ class RunRecord:
     step_seconds: np.ndarray
     controller_stats: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    safety_zone: dict = field(default_factory=dict)   # mg/L per monitored node: the run's
+    #                                                   tightened band (KPIs, report)
 
 
 def _quality_nodes(scenario: Scenario, net: Network) -> list[int]:
@@ -47,8 +50,15 @@ def _quality_nodes(scenario: Scenario, net: Network) -> list[int]:
 
 
 def run_closed_loop(scenario: Scenario, network: Network, controller: Controller,
-                    progress: Callable[[int, int], None] | None = None) -> RunRecord:
-    """Run ``scenario`` on EPANET with ``controller`` in the loop; ``progress(k, K)`` per step."""
+                    progress: Callable[[int, int], None] | None = None,
+                    safety_zone: dict[str, float] | None = None) -> RunRecord:
+    """Run ``scenario`` on EPANET with ``controller`` in the loop; ``progress(k, K)`` per step.
+    ``safety_zone`` (mg/L per monitored node, as the controller resolved it) is what the
+    record's tightened-band KPIs use; without it the controller's, else the scenario's number
+    (or the default)."""
+    if safety_zone is None:
+        safety_zone = (getattr(controller, "safety_zone", None)
+                       or resolve_safety_zone(scenario, None, network)[0])
     t_wall = time.perf_counter()
     with EpanetPlant(scenario, network, drive_boosters=controller.drives_boosters) as plant:
         K = plant.n_steps
@@ -88,6 +98,7 @@ def run_closed_loop(scenario: Scenario, network: Network, controller: Controller
             quality_nodes=tuple(network.node_ids[i] for i in qn), flow=flow[:n], pressure=pres[:n],
             injected_kg=injected, fault_events=list(plant.switch.events),
             warnings=list(plant.warnings), step_seconds=step_s[:k],
-            controller_stats=dict(getattr(controller, "stats", {}) or {}))
+            controller_stats=dict(getattr(controller, "stats", {}) or {}),
+            safety_zone=dict(safety_zone))
     record.wall_s = time.perf_counter() - t_wall
     return record

@@ -113,12 +113,16 @@ class QPProblem:
 
     @staticmethod
     def build(P: sp.spmatrix, q: np.ndarray, A: sp.spmatrix, l: np.ndarray, u: np.ndarray,
-              name: str = "qp", **settings) -> "QPProblem":
+              name: str = "qp", *, P_pattern: sp.spmatrix | None = None,
+              A_pattern: sp.spmatrix | None = None, **settings) -> "QPProblem":
         """Set the problem up once. ``P`` is symmetric (only its upper triangle is kept) and
         its pattern, like ``A``'s, must contain every entry that later updates will fill:
-        include explicit zeros for entries that are zero now but not later."""
+        include explicit zeros for entries that are zero now but not later, or pass matrices
+        whose patterns do as ``P_pattern`` / ``A_pattern`` (their values are not used)."""
         Pu = sp.triu(sp.csc_matrix(P), format="csc")
-        Pp, Ap = Pattern(Pu), Pattern(A)
+        Pp = Pattern(sp.triu(sp.csc_matrix(P_pattern), format="csc") if P_pattern is not None
+                     else Pu)
+        Ap = Pattern(A_pattern if A_pattern is not None else A)
         opts = {**DEFAULT_SETTINGS, **settings}
         qp = QPProblem(P_pattern=Pp, A_pattern=Ap, settings=opts, name=name)
         qp._m = osqp.OSQP()
@@ -208,6 +212,12 @@ class QPProblem:
         self._x, self._y = x, y
         return QPSolution(x=x, y=y, status=_OK[st], iterations=it, solve_ms=ms,
                           objective=float(info.obj_val))
+
+    @property
+    def last_solution(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) of the last solve (zeros before the first): what a caller shifts to warm-start
+        the next one."""
+        return self._x, self._y
 
     @property
     def P(self) -> sp.csc_matrix:

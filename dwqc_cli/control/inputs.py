@@ -1,0 +1,77 @@
+"""What a controller is built from: the typed outputs of the stages before it.
+
+The pipeline (:mod:`dwqc_cli.pipeline`) runs the stages in order and hands the controller
+factory (:func:`dwqc_cli.control.build_controller`) a :class:`ControllerInputs`; no controller
+fetches a stage itself. Which inputs a controller needs is :func:`needs`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from dwqc_cli.config.models import PISettings, RFMPCSettings, Scenario
+
+
+@dataclass(frozen=True)
+class StateInfo:
+    """What the partition stage says about one operational state."""
+
+    name: str
+    faults: frozenset
+    controls: dict            # booster -> monitored nodes it controls
+    influence: dict           # booster -> nodes it has an impact on
+    zone_state: dict          # booster -> normal | disturbed | emergency
+    uncontrolled: list = field(default_factory=list)
+
+
+def states_from_partition(result) -> list[StateInfo]:
+    """:class:`StateInfo` of every operational state a
+    :class:`dwqc_cli.partition.PartitionResult` could analyse (normal first)."""
+    out = []
+    for sp_ in result.states:
+        if sp_.error:
+            continue
+        out.append(StateInfo(name=sp_.name, faults=frozenset(sp_.active_faults),
+                             controls={b: list(v) for b, v in sp_.controls.items()},
+                             influence={b: list(v) for b, v in sp_.impact.items()},
+                             zone_state=dict(sp_.zone_state), uncontrolled=list(sp_.uncontrolled)))
+    return out
+
+
+@dataclass(frozen=True)
+class ControllerInputs:
+    """Stage outputs for the controller factory.
+
+    ``models``: {state name: StateModel}, normal first (identification); ``states``: the
+    partition of every operational state; ``predicted``: {frozenset(faults): HydraulicRecord}
+    of the predicted hydraulics (the residual fault detector compares flows with them);
+    ``safety_zone``: mg/L per monitored node, as resolved once
+    (:func:`dwqc_cli.control.safety.resolve_safety_zone`); ``warnings``: what resolving said;
+    ``cache_dir``: where the controller may keep verified data (offline feasible sets)."""
+
+    models: dict = field(default_factory=dict)
+    states: list = field(default_factory=list)
+    predicted: dict | None = None
+    safety_zone: dict = field(default_factory=dict)
+    warnings: tuple = ()
+    cache_dir: Path | None = None
+
+    @property
+    def normal(self) -> StateInfo | None:
+        return next((s for s in self.states if not s.faults), self.states[0] if self.states else None)
+
+
+def needs(scenario: Scenario) -> set[str]:
+    """The stages the scenario's controller reads: a subset of {'partition', 'models',
+    'hydraulics'} ('hydraulics': the predicted flows of every operational state, for the
+    residual fault detector)."""
+    c = scenario.controller
+    if isinstance(c, PISettings):
+        return {"partition"}
+    if isinstance(c, RFMPCSettings):
+        out = {"partition", "models"}
+        if c.mode == "distributed" and c.fault_detection.mode == "residual":
+            out.add("hydraulics")
+        return out
+    return set()

@@ -1,0 +1,84 @@
+"""A zone (the boosters a controller drives and the monitored nodes it keeps in band) and the
+numbers its QP needs, taken from the scenario and the controller settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dwqc_cli.config.models import RFMPCSettings, Scenario
+
+
+@dataclass(frozen=True)
+class Zone:
+    """A zone controller's scope: the boosters it drives and the monitored nodes it keeps in
+    band (ids as in the .inp)."""
+
+    name: str
+    boosters: tuple[str, ...]
+    nodes: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class ZoneSettings:
+    """Numbers a zone QP needs (all concentrations mg/L, horizons in control steps)."""
+
+    horizon: int = 288
+    control_horizon: int = 288
+    move_blocking: int = 1
+    head_blocking: int = 0              # steps per move over the first head_steps (0: move_blocking)
+    head_steps: int = 0
+    u_min: np.ndarray | None = None     # (Bz,)
+    u_max: np.ndarray | None = None     # (Bz,)
+    band_lo: np.ndarray | None = None   # (Nz,) untightened band
+    band_hi: np.ndarray | None = None
+    safety_zone: np.ndarray | None = None  # (Nz,) tightening each side
+    reference: np.ndarray | None = None  # (Nz,)
+    node_weights: np.ndarray | None = None  # (Nz,) tracking weight
+    du_weight: float = 1.0
+    u_weight: float = 0.0               # weight on (u - u_nominal)^2 per move block
+    u_nominal: np.ndarray | None = None  # (Bz,) mg/L; default the middle of [u_min, u_max]
+    slack_penalty: float = 3.0
+    active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
+    slack_quadratic: float = 10.0
+    active_margin: float = 0.005
+    active_constraints: bool = True
+    slack_blocking: int = 12
+    prune: float = 1e-2
+    band_full: int | None = None        # steps with band rows at every step (None: the horizon)
+    band_every: int = 1                 # band rows every so many steps after band_full
+    active_grid: bool = True            # SETPOINT active rows on the band steps (else every step)
+    solver: dict = field(default_factory=dict)
+
+
+def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
+                  eps_by_node: dict[str, float]) -> ZoneSettings:
+    """The zone QP's numbers from the scenario (bands, bounds, initial values) and the
+    controller settings; ``eps_by_node``: the resolved safety zone, mg/L per node."""
+    dt = float(scenario.time.control_step)
+    bmap = {b.node: b for b in scenario.boosters}
+    lo = np.array([scenario.band_of(n).low for n in zone.nodes])
+    hi = np.array([scenario.band_of(n).high for n in zone.nodes])
+    ref = np.full(len(zone.nodes), np.nan) if c.reference is None else np.full(len(zone.nodes), c.reference)
+    ref = np.where(np.isnan(ref), (lo + hi) / 2, ref)
+    w = np.array([c.weights.tracking * c.weights.nodes.get(n, 1.0) for n in zone.nodes])
+    tol = c.solver_tolerance
+    return ZoneSettings(
+        horizon=int(round(c.prediction_horizon / dt)),
+        control_horizon=int(round(c.control_horizon / dt)),
+        move_blocking=c.move_blocking,
+        head_blocking=c.head_blocking,
+        head_steps=int(round(c.head_span / dt)),
+        u_min=np.array([bmap[b].u_min for b in zone.boosters]),
+        u_max=np.array([bmap[b].u_max for b in zone.boosters]),
+        band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
+        reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
+        u_weight=c.weights.u,
+        u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
+                            else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
+        active_margin=c.active_margin, slack_blocking=c.slack_blocking,
+        band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
+        # no Ruiz scaling: it is redone on every matrix update and did not pay (fewer
+        # iterations without it on the benchmark zones)
+        solver={"eps_abs": tol, "eps_rel": 10 * tol, "scaling": 0}, prune=1e-3)

@@ -1,0 +1,198 @@
+"""The pipeline: one run, stage by stage, top to bottom.
+
+    scenario file (+ overrides) --load_checked-->  LoadedScenario, Network   (checked once)
+      --predicted_hydraulics-->  {faults: HydraulicRecord}   (only for the residual detector)
+      --partition_states------>  [StateInfo] per operational state   (cached on disk)
+      --identified_models----->  {state: StateModel}   (identification settings from the
+                                                        scenario; cached on disk)
+      --resolve_safety_zone--->  {monitored node: mg/L}  (the one place it is resolved)
+      --build_controller------>  Controller   (from ControllerInputs: nothing fetched inside)
+      --run_closed_loop------->  RunRecord    (EPANET in the loop)
+      --controller.outputs---->  its records; compute_kpis -> kpis   (written once)
+      --run_uncontrolled------>  the baseline for the report (one plain EPANET run)
+    -> RunResults (in memory; .save(dir) writes the run directory)
+
+Each stage reads only the typed output of the stages before it. :func:`run` stops at
+:class:`~dwqc_cli.results.run.RunResults`; :func:`simulate` also writes the run directory,
+checking the target before any work. ``dwqc simulate``, :mod:`dwqc_cli.api`, the batch
+workers and notebooks (``dwqc_cli.run``) all go through here.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+from dwqc_cli.config import LoadedScenario, load_scenario
+from dwqc_cli.config.checks import check_scenario
+from dwqc_cli.config.overrides import with_overrides
+from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
+                              states_from_partition)
+from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.io import check_output_target
+from dwqc_cli.plant import read_network
+from dwqc_cli.results.kpis import compute_kpis
+from dwqc_cli.results.run import RunResults, write_run_directory
+from dwqc_cli.simulate import run_closed_loop
+from dwqc_cli.simulate.baseline import run_uncontrolled
+
+CACHE_DIR = ".dwqc-cache"
+Stage = Callable[[str], None]      # told the name of each stage as it starts
+
+
+# --------------------------------------------------------------------------- the stages
+
+def network_of(loaded: LoadedScenario):
+    """The scenario's network; a missing or corrupt .inp is reported against the scenario's
+    ``network`` field."""
+    try:
+        return read_network(loaded.scenario.network)
+    except NetworkError as exc:
+        raise ScenarioError(f"network {exc.file}: {exc.message}", file=str(loaded.path),
+                            field="network", fix=exc.fix) from None
+
+
+def load_checked(source: str | Path | LoadedScenario,
+                 overrides: Mapping[str, Any] | None = None) -> tuple[LoadedScenario, Any]:
+    """Load a scenario (a path or an already loaded one), apply ``overrides`` (dotted keys,
+    e.g. ``{"controller.safety_zone": 0.02}``) and check it against its network; raise a
+    ScenarioError with every problem."""
+    loaded = source if isinstance(source, LoadedScenario) else load_scenario(source)
+    if overrides:
+        loaded = with_overrides(loaded, overrides)
+    net = network_of(loaded)
+    problems = check_scenario(loaded.scenario, net, str(loaded.path))
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        raise ScenarioError(problems[0] + more, problems=problems)
+    return loaded, net
+
+
+def cache_dir(loaded: LoadedScenario) -> Path:
+    """Where the verified caches of a scenario live: ``.dwqc-cache/`` beside its file."""
+    return Path(loaded.path).resolve().parent / CACHE_DIR
+
+
+def identification_settings(scenario, workers: int | None = None):
+    """The identification settings of a scenario (its ``identification`` section): what
+    ``dwqc identify`` and ``dwqc simulate`` both use, so they share one cache entry.
+    ``workers`` (EPANET processes) does not change the models."""
+    from dwqc_cli.identify.pipeline import Settings
+    return Settings(**scenario.identification.model_dump(), workers=workers)
+
+
+def predicted_hydraulics(loaded: LoadedScenario, net) -> dict:
+    """{frozenset(active faults): HydraulicRecord} of every operational state that solves."""
+    from dwqc_cli.hydraulics import operational_states
+    return {frozenset(o.active_faults): o.record for o in operational_states(loaded, net) if o.ok}
+
+
+def partition_states(loaded: LoadedScenario, net) -> list:
+    """The partition of every operational state (:class:`~dwqc_cli.control.StateInfo`)."""
+    from dwqc_cli.partition.cache import cached_partition
+    return states_from_partition(cached_partition(loaded, net))
+
+
+def identified_models(loaded: LoadedScenario, net, workers: int | None = None) -> dict:
+    """{state: StateModel} of every operational state, normal first, from the verified cache
+    when nothing changed, else identified now."""
+    from dwqc_cli.identify.artifacts import models_for
+    return dict(models_for(loaded, net, identification_settings(loaded.scenario, workers)))
+
+
+def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None,
+                      on_stage: Stage | None = None, models: dict | None = None,
+                      states: list | None = None) -> ControllerInputs:
+    """Run the stages the scenario's controller reads (:func:`dwqc_cli.control.needs`) and
+    resolve the safety zone. ``models``/``states`` given are used as they are (tests with
+    synthetic models)."""
+    sc = loaded.scenario
+    want = needs(sc)
+    stages = stages if stages is not None else {}
+
+    def timed(name: str, fn, *args):
+        if on_stage is not None:
+            on_stage(name)
+        t = time.perf_counter()
+        out = fn(*args)
+        stages[f"{name}_s"] = time.perf_counter() - t
+        return out
+
+    predicted = timed("hydraulics", predicted_hydraulics, loaded, net) if "hydraulics" in want else None
+    if states is None and "partition" in want:
+        states = timed("partition", partition_states, loaded, net)
+    if models is None and "models" in want:
+        models = timed("identification", identified_models, loaded, net)
+    safety, warns = resolve_safety_zone(sc, models, net)
+    return ControllerInputs(models=models or {}, states=states or [], predicted=predicted,
+                            safety_zone=safety, warnings=tuple(warns), cache_dir=cache_dir(loaded))
+
+
+# --------------------------------------------------------------------------- a run
+
+def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
+        progress: Callable[[int, int], None] | None = None, on_stage: Stage | None = None,
+        baseline: bool = True) -> RunResults:
+    """Run a scenario in closed loop against EPANET, in memory (nothing written).
+
+    ``overrides``: dotted scenario keys -> values; ``progress(k, K)`` after each control step;
+    ``on_stage(name)`` as each set-up stage starts; ``baseline``: also run the uncontrolled
+    plant (one plain EPANET run) for the comparison in the report."""
+    t0 = time.perf_counter()
+    stages: dict[str, float] = {}
+    loaded, net = load_checked(source, overrides)
+    stages["load_s"] = time.perf_counter() - t0
+    return _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage,
+                       baseline=baseline)
+
+
+def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progress=None,
+                on_stage: Stage | None = None, baseline: bool = True) -> RunResults:
+    sc = loaded.scenario
+    inputs = controller_inputs(loaded, net, stages=stages, on_stage=on_stage)
+    if on_stage is not None:
+        on_stage("controller")
+    t = time.perf_counter()
+    controller = build_controller(sc, net, inputs)
+    stages["controller_setup_s"] = time.perf_counter() - t
+    if on_stage is not None:
+        on_stage("closed loop")
+    t = time.perf_counter()
+    record = run_closed_loop(sc, net, controller, progress=progress,
+                             safety_zone=inputs.safety_zone)
+    stages["closed_loop_s"] = time.perf_counter() - t
+    outputs = controller.outputs()
+    kpis = compute_kpis(record)
+    kpis.update(outputs.kpis)
+    kpis["solver"].update(outputs.solver)
+    kpis["solver"]["warnings"] = list(outputs.warnings)
+    base = None
+    if baseline and sc.controller.type != "none":
+        t = time.perf_counter()
+        base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
+        stages["baseline_s"] = time.perf_counter() - t
+    return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
+                      baseline=base, stages_s=stages, started=t0)
+
+
+def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,
+             overrides: Mapping[str, Any] | None = None, csv: bool | None = None,
+             report: bool | None = None, progress: Callable[[int, int], None] | None = None,
+             on_stage: Stage | None = None) -> tuple[RunResults, Path]:
+    """:func:`run`, then its run directory (``out``, else the scenario's ``outputs.dir``, else
+    ``runs/<name>``): the target is checked before any work."""
+    t0 = time.perf_counter()
+    stages: dict[str, float] = {}
+    loaded, net = load_checked(source, overrides)
+    target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
+    stages["load_s"] = time.perf_counter() - t0
+    res = _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage)
+    if on_stage is not None:
+        on_stage("writing")
+    return res, write_run_directory(res, target, csv=csv, report=report)
+
+
+def default_run_dir(loaded: LoadedScenario) -> Path:
+    sc = loaded.scenario
+    return Path(sc.outputs.dir) if sc.outputs.dir else Path("runs") / loaded.name
