@@ -25,13 +25,16 @@ Steps, all on sparse graph data (nothing dense in the node count):
    steps; L-Town's whole chain then takes ~75 s and 1.2 GB instead of > 5 min and 6 GB).
 """
 
-from dwqc_cli.scenario_gen.generator import (DEFAULT_BULK_PER_DAY, DEFAULT_INITIAL_MG_L,
-                                             DEFAULT_SOURCE_MG_L, DEFAULT_WALL_M_PER_DAY,
+from dwqc_cli.scenario_gen.baseline import BestConstant, best_constant_values, constant_run
+from dwqc_cli.scenario_gen.chlorine import (DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY,
+                                            chlorine_setup, has_real_chlorine)
+from dwqc_cli.scenario_gen.generator import (DEFAULT_INITIAL_MG_L, DEFAULT_SOURCE_MG_L,
                                              LARGE_CONTROL_STEP_S, LARGE_HORIZON_S, LARGE_JUNCTIONS,
                                              MAX_BOOSTER_CANDIDATES, GeneratedScenario,
                                              farthest_points, new_scenario)
 
-__all__ = ["DEFAULT_BULK_PER_DAY", "DEFAULT_INITIAL_MG_L", "DEFAULT_SOURCE_MG_L",
+__all__ = ["BestConstant", "best_constant_values", "chlorine_setup", "constant_run",
+           "has_real_chlorine", "DEFAULT_BULK_PER_DAY", "DEFAULT_INITIAL_MG_L", "DEFAULT_SOURCE_MG_L",
            "DEFAULT_WALL_M_PER_DAY", "LARGE_CONTROL_STEP_S", "LARGE_HORIZON_S",
            "LARGE_JUNCTIONS", "MAX_BOOSTER_CANDIDATES", "GeneratedScenario",
            "farthest_points", "new_scenario"]

@@ -17,10 +17,9 @@ from dwqc_cli.config import Scenario
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
+from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
 
-DEFAULT_BULK_PER_DAY = -0.5
-DEFAULT_WALL_M_PER_DAY = -0.05
-DEFAULT_SOURCE_MG_L = 0.3
+DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
 MAX_BOOSTER_CANDIDATES = 300
 # Large networks (more junctions than LARGE_JUNCTIONS): a 10 min control step and a 12 h
@@ -30,7 +29,12 @@ MAX_BOOSTER_CANDIDATES = 300
 LARGE_JUNCTIONS = 300
 LARGE_CONTROL_STEP_S = 600.0
 LARGE_HORIZON_S = 43200.0
-M_TO_FT = 3.28084
+# a monitored node counts as held by a booster when its mean gain from it over the evaluation
+# window is at least HOLD_MIN_GAIN, it gets that booster's water >= half of the window, the water
+# arrives within HOLD_MAX_DELAY_S, and its gain is at least (low + 0.02) / (high - 0.02) of the
+# booster's strongest pool node's (one booster setting must put both in band)
+HOLD_MIN_GAIN = 0.1
+HOLD_MAX_DELAY_S = 12 * 3600.0
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,9 @@ class GeneratedScenario:
     controlled: list[str]          # monitored nodes some booster controls
     chlorine_added: bool
     stages_s: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    not_held: dict[str, str] = field(default_factory=dict)   # monitored node -> why not held
+    constant_values: dict[str, float] = field(default_factory=dict)  # best constant dosing
 
 
 def _adjacency(net: Network):
@@ -89,52 +96,347 @@ def farthest_points(net: Network, pool: Sequence[int], k: int, seeds: Sequence[i
     return picked
 
 
-def _quality(net: Network) -> dict | None:
-    if net.has_chlorine:
-        return None
-    wall = DEFAULT_WALL_M_PER_DAY * (1.0 if net.si else M_TO_FT)
-    sources = [{"node": nid, "type": "CONCEN", "value": DEFAULT_SOURCE_MG_L}
-               for nid, t in zip(net.node_ids, net.node_types) if t == "reservoir"]
-    return {"bulk_coeff": DEFAULT_BULK_PER_DAY, "wall_coeff": round(wall, 6),
-            "initial": DEFAULT_INITIAL_MG_L, "sources": sources}
+def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean gain, share of window steps >= the partition's min_impact, earliest and latest
+    arrival s) per (booster, node), each (B, N), over the scenario's evaluation window in the
+    normal state (delays inf where the booster's water never arrives)."""
+    from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.partition import partition
+
+    mean, share, _ = _pair_stats_gain_only(sc, net, boosters, nodes)
+    st = operational_states(sc, net)[0]
+    delay = np.full(mean.shape, np.inf)
+    data = sc.model_dump()
+    data["boosters"] = [{"node": b, "type": "SETPOINT"} for b in boosters]
+    data["monitored"] = [{"node": n} for n in nodes]
+    part = partition(Scenario.model_validate(data), net, states=[st]).states[0]
+    latest = delay.copy()
+    for i, b in enumerate(boosters):
+        for j, n in enumerate(nodes):
+            d = part.delay_min.get(b, {}).get(n)
+            if d is not None and np.isfinite(d[0]):
+                delay[i, j] = d[0] * 60.0
+                latest[i, j] = d[1] * 60.0 if np.isfinite(d[1]) else d[0] * 60.0
+    return mean, share, delay, latest
 
 
-def _cover(net: Network, sc: Scenario, boosters: list[str], pool: list[str]) -> np.ndarray:
-    """(len(pool),) True where some booster controls the node (partition's thresholds)."""
+def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """(candidate (N,) bool, best booster (N,), reason per node): the best booster's mean gain
+    >= HOLD_MIN_GAIN, its water there >= half of the window, arriving within HOLD_MAX_DELAY_S."""
+    best = np.argmax(mean, axis=0)
+    ok = np.zeros(mean.shape[1], bool)
+    why = []
+    for j in range(mean.shape[1]):
+        b = int(best[j])
+        g, sh, d = float(mean[b, j]), float(share[b, j]), float(delay[b, j])
+        if g < HOLD_MIN_GAIN:
+            why.append(f"largest mean booster gain {g:.3f} < {HOLD_MIN_GAIN}")
+        elif sh < 0.5:
+            why.append(f"booster water there only {sh:.0%} of the window")
+        elif d > HOLD_MAX_DELAY_S:
+            why.append(f"delay {d / 3600:.1f} h > {HOLD_MAX_DELAY_S / 3600:g} h")
+        else:
+            ok[j] = True
+            why.append(f"held by {b}: gain {g:.3f}, delay {d / 3600:.1f} h")
+    return ok, best, why
+
+
+def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndarray,
+                    best: np.ndarray, why: list[str], m: int, seeds: list[int],
+                    band: tuple[float, float]) -> tuple[list[int], list[str]]:
+    """Up to ``m`` pool positions, spread (farthest-point order from the boosters), each
+    accepted only if its best booster's gains over the nodes accepted for it stay within
+    (low + 0.02) / (high - 0.02) of each other (one booster setting holds all of them in band;
+    a node at gain 0.05 next to one at 0.7 is not held). Reasons updated in ``why``."""
+    ratio = min(0.9, (band[0] + 0.02) / max(band[1] - 0.02, 1e-6))
+    idx = [net.node_index(p) for p in pool]
+    cand = [idx[j] for j in range(len(pool)) if ok[j]]
+    order = farthest_points(net, cand, len(cand), seeds=seeds)
+    pos = {i: j for j, i in enumerate(idx)}
+    rng: dict[int, tuple[float, float]] = {}
+    picked = []
+    for i in order:
+        j = pos[i]
+        b, g = int(best[j]), float(mean[best[j], j])
+        lo, hi = rng.get(b, (g, g))
+        lo, hi = min(lo, g), max(hi, g)
+        if lo < ratio * hi:
+            why[j] = (f"gain {g:.3f} from its booster, whose other nodes sit at "
+                      f"{rng[b][0]:.3f}-{rng[b][1]:.3f}: no one setting holds both in band")
+            continue
+        rng[b] = (lo, hi)
+        picked.append(j)
+        if len(picked) >= m:
+            break
+    return picked, why
+
+
+def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) -> dict:
+    """Controller section: RFMPC with the measured horizon and benchmark-style blocking
+    (every step for the first 30 min, then ~12 moves over the horizon)."""
+    if controller == "constant":
+        return {"type": "constant", "values": values}
+    if controller != "rfmpc":
+        return {"type": controller}
+    return {"type": "rfmpc", "mode": mode, "prediction_horizon": hp, "control_horizon": hp,
+            "move_blocking": max(1, int(round(hp / 12 / dt))), "head_blocking": 1,
+            "head_span": 1800.0}
+
+
+def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[str],
+                    pool: list[str], k: int) -> tuple[list[str], list[str]]:
+    """Coverage saturated: up to ``k`` more candidates where they hold the most pool nodes
+    (mean gain >= HOLD_MIN_GAIN, ties by total gain); none that controls nothing."""
+    rest = [c for c in cand if c not in chosen]
+    if not rest or k <= 0:
+        return [], []
+    mean, share, _d = _pair_stats_gain_only(sc, net, rest, pool)
+    score = ((mean >= HOLD_MIN_GAIN) & (share >= 0.5)).sum(axis=1) + 1e-3 * mean.sum(axis=1)
+    order = [i for i in np.argsort(-score) if score[i] >= 1]
+    picked = [rest[i] for i in order[:k]]
+    return picked, [f"{rest[i]} holds {int(score[i])} pool nodes" for i in order[:k]]
+
+
+def _pair_stats_gain_only(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]):
+    """(mean gain, share of window steps >= min_impact, None) per (booster, node), (B, N)."""
     from dwqc_cli.config.checks import evaluation_window, resolved_duration
     from dwqc_cli.hydraulics import operational_states
     from dwqc_cli.partition import Thresholds, step_gains
 
-    th = Thresholds()
     st = operational_states(sc, net)[0]
     dt = float(sc.time.control_step)
-    g = step_gains(net, st, boosters, pool, control_step_s=dt, tau_s=dt / 2)
+    g = step_gains(net, st, boosters, nodes, control_step_s=dt, tau_s=dt / 2)
     w0, w1 = evaluation_window(sc, resolved_duration(sc, net))
-    m0, m1 = int(round(w0 / dt)) - 1, int(round(w1 / dt))
-    gw = g[:, :, max(m0, 0):m1]
-    return ((gw >= th.min_impact).mean(axis=2) >= th.min_share).any(axis=0)
+    gw = g[:, :, max(int(round(w0 / dt)) - 1, 0):int(round(w1 / dt))]
+    return gw.mean(axis=2), (gw >= Thresholds().min_impact).mean(axis=2), None
+
+
+def _choose_boosters(net: Network, sc_pool: Scenario, k: int, pool: list[str],
+                     junctions: list[int], notes: list[str]) -> list[str]:
+    """Greedy coverage (partition.select_boosters) over spread candidates and every junction
+    next to a reservoir or tank; when coverage saturates, the rest only where they hold nodes."""
+    from dwqc_cli.partition import select_boosters
+
+    near_src = set()
+    for a, b in net.link_nodes:
+        for x, y in ((a, b), (b, a)):
+            if net.node_types[x] in ("reservoir", "tank") and net.node_types[y] == "junction":
+                near_src.add(int(y))
+    spread = farthest_points(net, junctions, min(len(junctions), MAX_BOOSTER_CANDIDATES))
+    cand_all = [net.node_ids[i] for i in dict.fromkeys([*sorted(near_src), *spread])]
+    cand = [c for c in cand_all if c not in pool] or cand_all
+    chosen = select_boosters(sc_pool, k, net, candidates=cand)
+    notes.append(f"Boosters {', '.join(chosen)}: greedy coverage of the {len(pool)} candidate "
+                 f"monitored nodes (partition.select_boosters, normal state).")
+    if len(chosen) < k:
+        more, why = _spare_boosters(sc_pool, net, chosen, cand_all, pool, k - len(chosen))
+        chosen += more
+        notes.append(f"Coverage saturated after {len(chosen) - len(more)} boosters; "
+                     + (f"added where they hold the most nodes: {'; '.join(why)}."
+                        if more else "no other candidate holds a node: none added."))
+    return chosen
+
+
+def _bounds(chosen: list[str], mean: np.ndarray, held: list[int], best: np.ndarray,
+            band: tuple[float, float], u_max: float) -> dict[str, float]:
+    """u_max per booster: 1.25 x the level that lifts its weakest held node to the band's high
+    (gain from the partition), within [high, u_max], rounded up to 0.05 mg/L."""
+    out = {}
+    for b, bid in enumerate(chosen):
+        g = [float(mean[b, j]) for j in held if int(best[j]) == b]
+        need = 1.25 * band[1] / max(min(g), 1e-3) if g else u_max
+        out[bid] = float(min(u_max, max(band[1], np.ceil(need * 20) / 20)))
+    return out
 
 
 def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | Path | None = None,
                  controller: str = "rfmpc", mode: str | None = None, duration_h: float = 24.0,
                  band: tuple[float, float] = (0.2, 0.4), u_max: float = 1.0,
                  name: str | None = None, control_step_s: float | None = None,
-                 horizon_s: float | None = None) -> GeneratedScenario:
+                 horizon_s: float | None = None, baseline: bool = True) -> GeneratedScenario:
     """Generate (not write) a scenario for ``inp`` with ``boosters`` boosters and ``monitored``
-    monitored nodes. ``out`` is where the YAML will live (its ``network:`` is relative to it).
-    ``control_step_s`` / ``horizon_s`` (RFMPC prediction and control horizon): default 300 s /
-    the controller's own 24 h, or :data:`LARGE_CONTROL_STEP_S` / :data:`LARGE_HORIZON_S` on
-    networks with more than :data:`LARGE_JUNCTIONS` junctions. ``mode`` (RFMPC): default
-    centralized, decentralized on those large networks (regional QPs; on L-Town 4x faster
-    closed loop than the centralized QP for the same time in band)."""
-    from dwqc_cli.partition import select_boosters
-
+    monitored nodes (see the package docstring for every rule). ``out`` is where the YAML will
+    live (its ``network:`` is relative to it). ``control_step_s`` (default 300 s, 600 s above
+    LARGE_JUNCTIONS junctions), ``horizon_s`` (default: from the measured delays) and ``mode``
+    (default: decentralized when the partition's regions separate) override the generator.
+    ``baseline``: run the best-constant search (EPANET runs) for the boosters' initial values."""
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
     inp = Path(inp).resolve()
     net = read_network(inp)
-    stages["read_network_s"] = time.perf_counter() - t0
     junctions = [i for i, t in enumerate(net.node_types) if t == "junction"]
+    _check_counts(boosters, monitored, junctions, net, duration_h, inp)
+    large = len(junctions) > LARGE_JUNCTIONS
+    dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
+    notes = [f"Control step {dt:g} s: " + ("the default for networks over "
+             f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
+             if large else "5 min, the thesis benchmark's.")]
+    warns: list[str] = []
+    chl = chlorine_setup(net, band)
+    notes += chl.notes
+    warns += chl.warnings
+    consumers = [i for i in junctions if net.base_demand[i] > 0] or junctions
+    pool = [net.node_ids[i] for i in
+            farthest_points(net, consumers, min(len(consumers), max(5 * monitored, 50)))]
+    base = {"name": name or inp.stem,
+            "description": f"Generated by 'dwqc scenario new' for {inp.name}: {boosters} "
+                           f"boosters, {monitored} monitored nodes.",
+            "network": str(inp), "time": {"duration": duration_h * 3600.0, "control_step": dt},
+            "band": {"low": band[0], "high": band[1]}, "boosters": [],
+            "monitored": [{"node": n} for n in pool], "controller": {"type": "none"}}
+    if chl.quality:
+        base["quality"] = chl.quality
+    sc_pool = Scenario.model_validate(base)
+    stages["setup_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    chosen = _choose_boosters(net, sc_pool, boosters, pool, junctions, notes)
+    pool = [p for p in pool if p not in chosen]
+    sc_pool = sc_pool.model_copy(update={"monitored": [m for m in sc_pool.monitored
+                                                       if m.node in pool]})
+    stages["select_boosters_s"] = time.perf_counter() - t1
+    t2 = time.perf_counter()
+    mean, share, delay, latest = _pair_stats(sc_pool, net, chosen, pool)
+    ok, best, why = _basic_hold(mean, share, delay)
+    seeds = [net.node_index(c) for c in chosen]
+    picked, why = _pick_monitored(net, pool, mean, ok, best, why, monitored, seeds, band)
+    held = list(picked)
+    if len(picked) < monitored:      # fill with the best-fed of the rest, reported as not held
+        rest = sorted((j for j in range(len(pool)) if j not in picked),
+                      key=lambda j: -float(mean[:, j].max()))
+        picked += rest[:monitored - len(picked)]
+    mon = [pool[j] for j in picked]
+    not_held = {pool[j]: why[j] for j in picked if j not in held}
+    stages["monitored_s"] = time.perf_counter() - t2
+    d = _Draft(inp=inp, net=net, base=base, chosen=chosen, mon=mon, held=[pool[j] for j in held],
+               not_held=not_held, mean=mean[:, picked], best=best[picked], delay=latest[:, picked],
+               notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
+    return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
+                   horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0)
+
+
+@dataclass
+class _Draft:
+    inp: Path
+    net: Network
+    base: dict
+    chosen: list[str]
+    mon: list[str]
+    held: list[str]
+    not_held: dict[str, str]
+    mean: np.ndarray            # (B, M) mean gains to the chosen monitored nodes
+    best: np.ndarray            # (M,) best booster per node
+    delay: np.ndarray           # (B, M) latest arrival, s
+    notes: list[str]
+    warns: list[str]
+    chl: object
+    stages: dict
+    large: bool
+    dt: float
+
+
+def _horizon(d: _Draft, duration: float) -> tuple[float, float]:
+    """(prediction horizon, warm-up) s from the latest arrival over the held pairs: Hp covers
+    1.25 x that plus 1 h, whole hours in [3 h, 24 h] (12 h on large networks); the warm-up
+    (evaluation start) is that arrival rounded up to the hour, in [1 h, duration / 2]."""
+    lat = [float(d.delay[int(d.best[j]), j]) for j, n in enumerate(d.mon) if n in d.held]
+    lat = [x for x in lat if np.isfinite(x)]
+    dmax = max(lat) if lat else 6 * 3600.0
+    cap = LARGE_HORIZON_S if d.large else 86400.0
+    hp = float(min(cap, max(3 * 3600.0, np.ceil((1.25 * dmax + 3600.0) / 3600.0) * 3600.0)))
+    warm = float(min(duration / 2, max(3600.0, np.ceil(dmax / 3600.0) * 3600.0)))
+    return hp, warm
+
+
+def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baseline, k, m, t0
+            ) -> GeneratedScenario:
+    """Horizon, warm-up, mode, bounds, best constant, validation and the commented YAML."""
+    from dwqc_cli.partition.zones import zones_and_regions
+
+    t3 = time.perf_counter()
+    net, data = d.net, dict(d.base)
+    duration = float(data["time"]["duration"])
+    hp, warm = _horizon(d, duration)
+    if horizon_s is not None:
+        hp = float(horizon_s)
+    d.notes.append(f"Horizon {hp / 3600:g} h: the latest booster water reaches a held node "
+                   f"after {warm / 3600:g} h or less (1.25 x plus 1 h); moves every step for "
+                   f"30 min, then {max(1, int(round(hp / 12 / d.dt))) * d.dt / 60:g} min blocks.")
+    data["evaluation"] = {"start": warm, "end": duration}
+    d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
+                   f"delay among held nodes, rounded up to the hour) to the end.")
+    controls = {b: [n for j, n in enumerate(d.mon) if n in d.held and int(d.best[j]) == i]
+                for i, b in enumerate(d.chosen)}
+    _z, regions = zones_and_regions(controls)
+    nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
+    if mode is None:
+        mode = "decentralized" if nreg > 1 else "centralized"
+        d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters sharing held nodes"
+                       + (" (separate regions solve apart: same result, faster)." if nreg > 1
+                          else "."))
+    ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
+                 [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
+    d.notes.append("Booster bounds 0..u_max: 1.25 x the level that lifts each booster's weakest "
+                   "held node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
+                   + " mg/L).")
+    mid = round((band[0] + band[1]) / 2, 6)
+    data["boosters"] = [{"node": b, "type": "SETPOINT", "u_min": 0.0, "u_max": ub[b],
+                         "initial": min(mid, ub[b])} for b in d.chosen]
+    data["monitored"] = list(d.mon)
+    data["controller"] = {"type": "none"}
+    sc = Scenario.model_validate(data)
+    values = {b: min(mid, ub[b]) for b in d.chosen}
+    if baseline:
+        from dwqc_cli.scenario_gen.baseline import best_constant_values
+        bc = best_constant_values(sc, net, gains=d.mean.T)
+        values = bc.values
+        d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
+                       f"held constant; scenario_gen.baseline.best_constant_values): "
+                       + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
+        for n, y in bc.free_mean_mg_L.items():
+            if y > band[1]:
+                d.warns.append(f"node {n}: the network's own chlorine there averages {y:.3f} "
+                               f"mg/L with every booster off, above the band's high {band[1]:g}:"
+                               f" boosters cannot bring it into band")
+        for n, f in bc.per_node_in_band.items():
+            if f < 0.5 and n not in d.not_held:
+                d.not_held[n] = f"in band only {f:.2f} of the window at the best constant"
+        for bb in data["boosters"]:
+            bb["initial"] = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
+    d.stages["baseline_s"] = time.perf_counter() - t3
+    data["controller"] = _controller(controller, mode, d.dt, hp, values)
+    sc = Scenario.model_validate(data)
+    problems = check_scenario(sc, net, str(d.inp))
+    if problems:
+        raise ScenarioError(problems[0], problems=problems)
+    text = _yaml_text(d, data, out, k, m, values)
+    d.stages["total_s"] = time.perf_counter() - t0
+    return GeneratedScenario(scenario=sc, yaml_text=text, boosters=d.chosen, monitored=d.mon,
+                             controlled=[n for n in d.mon if n not in d.not_held],
+                             chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
+                             not_held=d.not_held, constant_values=values)
+
+
+def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
+    out_dir = Path(out).resolve().parent if out is not None else Path.cwd()
+    data = dict(data)
+    data["network"] = os.path.relpath(d.inp, out_dir)
+    lines = [f"# yaml-language-server: $schema={os.path.relpath(_schema(), out_dir)}",
+             f"# Generated by 'dwqc scenario new --inp {d.inp.name} --boosters {k} "
+             f"--monitored {m}'. Decisions and reasons:"]
+    lines += [f"# - {x}" for x in d.notes]
+    held = len(d.mon) - len(d.not_held)
+    lines.append(f"# Monitored: {held} of {len(d.mon)} held by the boosters (gain and delay).")
+    lines += [f"#   not held: {n}: {w}" for n, w in d.not_held.items()]
+    lines += [f"# WARNING: {w}" for w in d.warns]
+    lines.append("# Constant baseline (best constant dosing): controller: {type: constant, "
+                 "values: {" + ", ".join(f"'{b}': {v:g}" for b, v in values.items()) + "}}")
+    return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+
+def _check_counts(boosters: int, monitored: int, junctions: list, net: Network,
+                  duration_h: float, inp: Path) -> None:
     if boosters < 1 or monitored < 1:
         raise ScenarioError(f"--boosters {boosters} --monitored {monitored}: both must be >= 1",
                             fix="give positive counts")
@@ -144,92 +446,6 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
                             fix="ask for fewer boosters or monitored nodes")
     if net.duration_s <= 0 and duration_h <= 0:
         raise ScenarioError("no duration", file=str(inp), fix="give --duration")
-    large = len(junctions) > LARGE_JUNCTIONS
-    if control_step_s is None:
-        control_step_s = LARGE_CONTROL_STEP_S if large else 300.0
-    if horizon_s is None and large:
-        horizon_s = LARGE_HORIZON_S
-    if mode is None:
-        mode = "decentralized" if large else "centralized"
-    t1 = time.perf_counter()
-    consumers = [i for i in junctions if net.base_demand[i] > 0] or junctions
-    pool_idx = farthest_points(net, consumers, min(len(consumers), max(5 * monitored, 50)))
-    pool = [net.node_ids[i] for i in pool_idx]
-    stages["pool_s"] = time.perf_counter() - t1
-    quality = _quality(net)
-    base = {
-        "name": name or inp.stem,
-        "description": f"Generated by 'dwqc scenario new' for {inp.name}: {boosters} boosters, "
-                       f"{monitored} monitored nodes.",
-        "network": str(inp),
-        "time": {"duration": duration_h * 3600.0, "control_step": float(control_step_s)},
-        "band": {"low": band[0], "high": band[1]},
-        "boosters": [],
-        "monitored": [{"node": n} for n in pool],
-        "controller": {"type": "none"},
-    }
-    if quality:
-        base["quality"] = quality
-    sc_pool = Scenario.model_validate(base)
-    t2 = time.perf_counter()
-    near_src = set()
-    for a, b in net.link_nodes:
-        for x, y in ((a, b), (b, a)):
-            if net.node_types[x] in ("reservoir", "tank") and net.node_types[y] == "junction":
-                near_src.add(int(y))
-    spread = farthest_points(net, junctions, min(len(junctions), MAX_BOOSTER_CANDIDATES))
-    cand = [net.node_ids[i] for i in dict.fromkeys([*sorted(near_src), *spread])]
-    chosen = select_boosters(sc_pool, boosters, net, candidates=cand)
-    stages["select_boosters_s"] = time.perf_counter() - t2
-    if len(chosen) < boosters:  # coverage saturated: spread the rest away from the chosen ones
-        rest = [i for i in junctions if net.node_ids[i] not in chosen and net.node_ids[i] not in pool]
-        chosen += [net.node_ids[i] for i in farthest_points(
-            net, rest, boosters - len(chosen), seeds=[net.node_index(c) for c in chosen])]
-    t3 = time.perf_counter()
-    pool_left = [p for p in pool if p not in chosen]
-    covered = _cover(net, sc_pool, chosen, pool_left)
-    ok = [net.node_index(p) for p, c in zip(pool_left, covered) if c]
-    seeds = [net.node_index(c) for c in chosen]
-    mon_idx = farthest_points(net, ok, min(monitored, len(ok)), seeds=seeds)
-    if len(mon_idx) < monitored:
-        rest = [net.node_index(p) for p, c in zip(pool_left, covered) if not c]
-        mon_idx += farthest_points(net, rest, monitored - len(mon_idx), seeds=seeds + mon_idx)
-    mon = [net.node_ids[i] for i in mon_idx]
-    controlled = [net.node_ids[i] for i in mon_idx if i in set(ok)]
-    stages["monitored_s"] = time.perf_counter() - t3
-    ctrl: dict = {"type": controller}
-    if controller == "rfmpc":
-        ctrl.update({"mode": mode})
-        if horizon_s is not None:
-            ctrl.update({"prediction_horizon": float(horizon_s),
-                         "control_horizon": float(horizon_s)})
-    data = dict(base)
-    data["boosters"] = [{"node": b, "type": "SETPOINT", "u_min": 0.0, "u_max": u_max,
-                         "initial": round((band[0] + band[1]) / 2, 6)} for b in chosen]
-    data["monitored"] = mon
-    data["controller"] = ctrl
-    sc = Scenario.model_validate(data)
-    problems = check_scenario(sc, net, str(inp))
-    if problems:
-        raise ScenarioError(problems[0], problems=problems)
-    out_dir = Path(out).resolve().parent if out is not None else Path.cwd()
-    data["network"] = os.path.relpath(inp, out_dir)
-    header = (f"# yaml-language-server: $schema={os.path.relpath(_schema(), out_dir)}\n"
-              f"# Generated by 'dwqc scenario new --inp {inp.name} --boosters {boosters} "
-              f"--monitored {monitored}'.\n"
-              f"# Boosters: greedy coverage of monitored candidates (partition.select_boosters).\n"
-              f"# Monitored: {len(controlled)} of {len(mon)} controlled by the boosters.\n"
-              + (f"# Large network ({len(junctions)} junctions): control step "
-                 f"{control_step_s:g} s, RFMPC horizon {horizon_s / 3600:g} h, {mode} "
-                 f"(identification and QP cost grow with the steps).\n" if large and controller == "rfmpc" else "")
-              + ("# Chlorine: the .inp had none; documented defaults (dwqc_cli.scenario_gen).\n"
-                 if quality else ""))
-    text = header + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
-    stages["total_s"] = time.perf_counter() - t0
-    return GeneratedScenario(scenario=sc, yaml_text=text, boosters=chosen, monitored=mon,
-                             controlled=controlled, chlorine_added=quality is not None,
-                             stages_s=stages)
-
 
 def _schema() -> Path:
     return Path(__file__).resolve().parent.parent.parent / "schemas" / "scenario.schema.json"

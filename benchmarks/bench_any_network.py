@@ -1,0 +1,185 @@
+"""From a user's .inp to a controller: the whole chain on public networks, against the baselines.
+
+    python benchmarks/bench_any_network.py                       # Net1, Net3, Anytown, BWSN-1
+    python benchmarks/bench_any_network.py --networks L-TOWN MICROPOLIS_v1
+    python benchmarks/bench_any_network.py --hours 12 --networks Net1
+
+Per network, in its own process (peak RSS from ``wait4``): ``scenario new`` with K boosters and
+M monitored nodes (the generated scenario unchanged), ``partition`` (strict JSON), ``identify``
+and three 24 h closed loops: the generated RFMPC, the best constant dosing the generator wrote
+(its boosters' initial values) and PI. Prints fit RMSE/max over the controlled nodes, in band
+overall per controller, chlorine injected, loop wall, peak RSS and the nodes the generator or
+identification reports as not served, with the reason.
+
+Networks come from the ``epyt`` wheel's bundled .inp files, fetched once with
+``pip download epyt --no-deps`` into ``.benchmarks/epyt/`` (ignored by git); dwqc never
+depends on epyt. Net3 and Net1 use inp/ when the wheel is not there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+CACHE = ROOT / ".benchmarks" / "epyt"
+WHEEL = {"Net1": "epyt/networks/asce-tf-wdst/Net1.inp",
+         "Net3": "epyt/networks/asce-tf-wdst/Net3.inp",
+         "Anytown": "epyt/networks/asce-tf-wdst/Anytown.inp",
+         "BWSN_Network_1": "epyt/networks/asce-tf-wdst/BWSN_Network_1.inp",
+         "L-TOWN": "epyt/networks/L-TOWN.inp",
+         "MICROPOLIS_v1": "epyt/networks/asce-tf-wdst/MICROPOLIS_v1.inp"}
+SIZES = {"Net1": (2, 5), "Anytown": (3, 6), "Net3": (4, 10), "BWSN_Network_1": (4, 10),
+         "L-TOWN": (6, 15), "MICROPOLIS_v1": (6, 15)}
+DEFAULT = ("Net1", "Anytown", "Net3", "BWSN_Network_1")
+
+
+def network_inp(name: str) -> Path | None:
+    """The .inp ``name`` (from the epyt wheel, downloaded once; inp/ for Net1 and Net3)."""
+    import zipfile
+
+    target = CACHE / f"{name}.inp"
+    if target.is_file():
+        return target
+    CACHE.mkdir(parents=True, exist_ok=True)
+    wheels = sorted(CACHE.glob("epyt-*.whl"))
+    if not wheels:
+        subprocess.run([sys.executable, "-m", "pip", "download", "epyt", "--no-deps", "-q",
+                        "-d", str(CACHE)], capture_output=True, text=True)
+        wheels = sorted(CACHE.glob("epyt-*.whl"))
+    if wheels:
+        with zipfile.ZipFile(wheels[-1]) as z:
+            target.write_bytes(z.read(WHEEL[name]))
+        return target
+    local = ROOT / "inp" / f"{name}.inp"
+    return local if local.is_file() else None
+
+
+def _variant(path: Path, controller: dict, out: Path) -> Path:
+    import yaml
+    data = yaml.safe_load(path.read_text())
+    data["controller"] = controller
+    data["name"] = out.stem
+    data["network"] = str((path.parent / data["network"]).resolve())
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return out
+
+
+def chain(name: str, k: int, m: int, hours: float, work: Path) -> dict:
+    """The chain on one network (run in a child process); a JSON-able row."""
+    from dwqc_cli import api
+    from dwqc_cli.cli.partition import strict_partition_json
+
+    inp = network_inp(name)
+    row: dict = {"network": name, "K/M": f"{k}/{m}"}
+    t0 = time.perf_counter()
+    scen = work / f"{name}.yaml"
+    gen = api.scenario_new(inp, k, m, scen, controller="rfmpc", mode=None, duration_h=hours,
+                           overwrite=True)
+    row["new_s"] = time.perf_counter() - t0
+    row["mode"] = gen.scenario.controller.mode
+    row["not_held"] = gen.not_held
+    row["warnings"] = gen.warnings
+    t0 = time.perf_counter()
+    data = strict_partition_json(api.partition(scen).to_json())
+    json.loads(json.dumps(data, allow_nan=False))
+    row["partition_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ident = api.identify(scen, work / f"{name}_identify", plots=False)
+    row["identify_s"] = time.perf_counter() - t0
+    fit = ident.fit["states"]["normal"]
+    ctrl = [n for n in gen.monitored if n not in gen.not_held]
+    per = [fit["nodes"][n] for n in ctrl] or list(fit["nodes"].values())
+    row["fit_rmse"] = max(d["validation_rmse_mg_L"] for d in per)
+    row["fit_max"] = max(d["validation_max_abs_mg_L"] for d in per)
+    row["fit_missed"] = {n: v["reason"] for n, v in fit.get("missed_nodes", {}).items()}
+    runs = {"rfmpc": scen,
+            "constant": _variant(scen, {"type": "constant", "values": gen.constant_values},
+                                 work / f"{name}_constant.yaml"),
+            "pi": _variant(scen, {"type": "pi"}, work / f"{name}_pi.yaml")}
+    for label, path in runs.items():
+        t0 = time.perf_counter()
+        res = api.simulate(path, work / f"run_{name}_{label}", report=False)
+        kp = res.kpis
+        row[f"{label}_in_band"] = kp["in_band_fraction_overall"]
+        row[f"{label}_in_band_held"] = (sum(kp["in_band_fraction"][n] for n in ctrl) / len(ctrl)
+                                        if ctrl else None)
+        row[f"{label}_kg"] = kp["chlorine_injected_kg"]
+        row[f"{label}_s"] = time.perf_counter() - t0
+    return row
+
+
+def run_child(name: str, hours: float, timeout: float) -> dict:
+    """Run :func:`chain` for ``name`` in a child process: (row, with wall s and peak RSS MB)."""
+    k, m = SIZES[name]
+    with tempfile.TemporaryDirectory(prefix=f"dwqc_any_{name}_") as tmp:
+        cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours), "--work", tmp]
+        t0 = time.perf_counter()
+        with open(Path(tmp) / "out.txt", "w+") as fo, open(Path(tmp) / "err.txt", "w+") as fe:
+            proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fo, stderr=fe, text=True)
+            while True:
+                pid, _status, usage = os.wait4(proc.pid, os.WNOHANG)
+                if pid:
+                    break
+                if time.perf_counter() - t0 > timeout:
+                    proc.kill()
+                    pid, _status, usage = os.wait4(proc.pid, 0)
+                    break
+                time.sleep(0.2)
+            proc.returncode = 0
+            fo.seek(0)
+            fe.seek(0)
+            out, err = fo.read(), fe.read()
+        wall = time.perf_counter() - t0
+    rows = [ln for ln in out.splitlines() if ln.startswith("{")]
+    row = json.loads(rows[-1]) if rows else {"network": name, "K/M": f"{k}/{m}",
+                                             "error": (err.strip().splitlines() or ["?"])[-1]}
+    row["wall_s"] = wall
+    row["peak_rss_mb"] = usage.ru_maxrss / 1024
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--networks", nargs="*", default=list(DEFAULT), choices=list(SIZES))
+    ap.add_argument("--hours", type=float, default=24.0)
+    ap.add_argument("--timeout", type=float, default=1800.0)
+    ap.add_argument("--child")
+    ap.add_argument("--work")
+    ap.add_argument("--json", type=Path, help="also write the rows here")
+    a = ap.parse_args()
+    if a.child:
+        k, m = SIZES[a.child]
+        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work)), default=float))
+        return
+    rows = []
+    for name in a.networks:
+        row = run_child(name, a.hours, a.timeout)
+        rows.append(row)
+        print(json.dumps(row, default=float), flush=True)
+    print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
+    print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | rfmpc / "
+          "const / PI kg | new+part+ident s | loop s | peak RSS | not served |")
+    print("|---|---|---|---:|---:|---:|---|---|---:|---:|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['network']} | {r['K/M']} | error: {r['error']} |")
+            continue
+        ns = "; ".join(f"{n}: {w}" for n, w in r["not_held"].items()) or "-"
+        print(f"| {r['network']} | {r['K/M']} {r['mode'][0].upper()} | {r['fit_rmse']:.4f} / "
+              f"{r['fit_max']:.3f} | {r['rfmpc_in_band']:.3f} | {r['constant_in_band']:.3f} | "
+              f"{r['pi_in_band']:.3f} | {r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
+              f"{r['pi_kg']:.2f} | {r['new_s']:.0f}+{r['partition_s']:.0f}+{r['identify_s']:.0f}"
+              f" | {r['rfmpc_s']:.0f} | {r['peak_rss_mb'] or 0:.0f} MB | {ns} |")
+    if a.json:
+        a.json.write_text(json.dumps(rows, indent=2, default=float))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,166 @@
+"""`dwqc scenario new` on small networks, against EPANET: the chlorine set-up is real and the
+band reachable, every decision is commented, the boosters start at the best constant dosing,
+and identification experiments run on exactly the scenario's plant, around the band."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from dwqc_cli.config import Scenario
+from dwqc_cli.plant import read_network
+from dwqc_cli.scenario_gen import (best_constant_values, chlorine_setup, constant_run,
+                                   has_real_chlorine, new_scenario)
+
+ROOT = Path(__file__).resolve().parent.parent
+NET1 = ROOT / "inp" / "Net1.inp"
+
+
+@pytest.fixture(scope="module")
+def net1_gen(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gen") / "net1.yaml"
+    gen = new_scenario(NET1, 2, 5, out=out)
+    out.write_text(gen.yaml_text)
+    return gen, out
+
+
+def test_net1_sources_above_band_are_overridden_with_a_warning(net1_gen):
+    gen, out = net1_gen
+    net = read_network(NET1)
+    # Net1's reservoir 9 and tank 2 start at 1.0 mg/L: above the 0.4 high, out of reach
+    assert float(net.initial_quality[net.node_index("9")]) == 1.0
+    assert any("exceeds the band's high" in w and "9 1" in w for w in gen.warnings)
+    q = gen.scenario.quality
+    assert q is not None and q.initial == pytest.approx(0.3)
+    assert {s.node: s.value for s in q.sources} == {"9": pytest.approx(0.3)}
+    # the plant really runs at the override: with every booster passing, no node exceeds
+    # the band's high after the first hours
+    sc = gen.scenario
+    run = constant_run(sc, net, np.zeros(len(sc.boosters)))
+    assert run.y[36:].max() <= sc.band.high + 1e-6
+
+
+def test_generated_scenario_validates_and_comments_every_decision(net1_gen):
+    from dwqc_cli import api
+    gen, out = net1_gen
+    assert api.validate(out) == []
+    text = out.read_text()
+    for what in ("Control step", "Chlorine:", "Boosters", "Horizon", "Evaluation from",
+                 "Mode ", "Booster bounds", "best constant dosing", "Monitored:"):
+        assert what in text, what
+    data = yaml.safe_load(text)
+    c = data["controller"]
+    # horizon from the measured delays, blocking with a fine head (not the schema defaults)
+    assert c["head_blocking"] == 1 and c["head_span"] == 1800.0 and c["move_blocking"] > 1
+    assert 3 * 3600 <= c["prediction_horizon"] <= 86400
+    assert data["evaluation"]["start"] >= 3600.0
+    # every booster controls something: its initial value is its best constant
+    assert {b["node"]: b["initial"] for b in data["boosters"]} == pytest.approx(
+        {b: min(v, next(x["u_max"] for x in data["boosters"] if x["node"] == b))
+         for b, v in gen.constant_values.items()})
+    held = len(gen.monitored) - len(gen.not_held)
+    assert f"Monitored: {held} of {len(gen.monitored)} held" in text
+
+
+def test_best_constant_beats_passing_and_stays_in_bounds(net1_gen):
+    gen, _ = net1_gen
+    sc, net = gen.scenario, read_network(NET1)
+    bc = best_constant_values(sc, net, iterations=1, scales=())
+    free = constant_run(sc, net, np.zeros(len(sc.boosters)))
+    assert bc.in_band >= free.in_band
+    for b in sc.boosters:
+        assert b.u_min - 1e-9 <= bc.values[b.node] <= b.u_max + 1e-9
+    # the reported fraction is the EPANET run's at those values
+    again = constant_run(sc, net, np.array([bc.values[b] for b in sc.booster_ids]))
+    assert again.in_band == pytest.approx(bc.in_band)
+
+
+def _empty_chlorine_inp(tmp_path: Path) -> Path:
+    """Net1 with chlorine declared but empty: zero decay, zero initial quality, no source."""
+    text = NET1.read_text()
+    text = re.sub(r"\[QUALITY\].*?\n\n", "[QUALITY]\n\n", text, flags=re.S)
+    text = re.sub(r" Global Bulk\s+-?[\d.]+", " Global Bulk 0", text)
+    text = re.sub(r" Global Wall\s+-?[\d.]+", " Global Wall 0", text)
+    p = tmp_path / "empty_cl.inp"
+    p.write_text(text)
+    return p
+
+
+def test_declared_but_empty_chlorine_counts_as_none(tmp_path):
+    net = read_network(_empty_chlorine_inp(tmp_path))
+    assert net.has_chlorine
+    real, why = has_real_chlorine(net)
+    assert not real and "zero decay" in why
+    setup = chlorine_setup(net, (0.2, 0.4))
+    assert setup.added and setup.quality["bulk_coeff"] < 0
+    assert [s["node"] for s in setup.quality["sources"]] == ["9"]
+    real1, _ = has_real_chlorine(read_network(NET1))
+    assert real1
+
+
+def test_identification_uses_the_scenarios_sources_and_stays_in_bounds(net1_gen):
+    """The .inp says 1.0 mg/L at reservoir 9; the scenario's plant runs 0.3: the experiment
+    design must follow the plant (design levels inside the bounds, low <= high, near the band)."""
+    from dwqc_cli.identify.pipeline import Settings, prepare_state
+    from dwqc_cli.identify.regime import effective_source_max
+
+    gen, _ = net1_gen
+    sc, net = gen.scenario, read_network(NET1)
+    assert effective_source_max(sc, net) == pytest.approx(0.3)
+    bare = sc.model_copy(update={"quality": None})
+    assert effective_source_max(bare, net) == pytest.approx(1.0)
+    short = sc.model_copy(update={"time": sc.time.model_copy(update={"duration": 6 * 3600.0})})
+    prep = prepare_state(short, net, "normal", [], Settings(n_experiments=2, horizon_s=3600.0))
+    d = prep.design
+    umin = np.array([b.u_min for b in sc.boosters])
+    umax = np.array([b.u_max for b in sc.boosters])
+    assert np.all(d.lo >= umin - 1e-9) and np.all(d.hi <= umax + 1e-9) and np.all(d.lo <= d.hi)
+    # around the operating regime: the low level sits near the plant's 0.3 mg/L inflow, not
+    # the .inp's 1.0
+    assert d.lo.min() < 0.5 and d.center is not None
+    for u in prep.inputs:
+        assert u.min() >= 0.0 and u.max() <= umax.max() + 1e-9
+
+
+def test_ladder_levels_never_put_low_above_high():
+    """Sources above the bounds (the impossible band) used to give a low level above u_max."""
+    from dwqc_cli.identify.experiments import ladder_levels
+
+    sc = Scenario.model_validate({
+        "network": str(NET1), "band": {"low": 0.2, "high": 0.4},
+        "boosters": [{"node": "10", "u_max": 0.2}, {"node": "12", "u_max": 1.0}],
+        "monitored": ["21"]})
+    empty = tuple(np.zeros(0, int) for _ in range(4)) + (np.zeros(0),)
+    lo, hi, _ = ladder_levels(sc, empty, 10, 1.2, amplitude=0.15, margin=0.03)
+    assert np.all(lo <= hi) and np.all(hi <= np.array([0.2, 1.0]) + 1e-12)
+
+
+def test_partition_json_is_strict(tmp_path, net1_gen):
+    from dwqc_cli import api
+    from dwqc_cli.cli.partition import strict_partition_json
+
+    _gen, out = net1_gen
+    data = strict_partition_json(api.partition(out).to_json())
+
+    def refuse(c):
+        raise ValueError(f"non-strict JSON constant {c}")
+
+    back = json.loads(json.dumps(data, allow_nan=False), parse_constant=refuse)
+    for st in back["states"]:
+        for b, info in st["boosters"].items():
+            for n in info["controls"]:
+                assert n in info["delay_min"] and n in info["impact"]
+                if info["delay_min"][n] is None:
+                    assert n in info["missing"]
+    # the strict form replaces non-finite values and says where
+    raw = {"states": [{"name": "s", "boosters": {"b": {"controls": ["n"], "delay_min": {
+        "n": [float("-inf"), 3.0]}, "impact": {}}}}]}
+    fixed = strict_partition_json(raw)
+    assert fixed["states"][0]["boosters"]["b"]["delay_min"]["n"] == [None, 3.0]
+    assert fixed["states"][0]["boosters"]["b"]["missing"]["n"]
+    assert fixed["states"][0]["nulls"]
