@@ -164,6 +164,7 @@ def test_report_renders_in_headless_chromium(tmp_path):
               tables: document.querySelectorAll('table').length,
               height: document.documentElement.scrollHeight})"""}, session=s)
         info = json.loads(state["result"]["value"])
+        first = cdp.call("Page.captureScreenshot", {"format": "png"}, session=s)
         shot = cdp.call("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True},
                         session=s)
         cdp.drain(0.5)
@@ -172,6 +173,7 @@ def test_report_renders_in_headless_chromium(tmp_path):
     png = base64.b64decode(shot["data"])
     art = artifacts_dir()
     (art / "report_screenshot.png").write_bytes(png)
+    (art / "report_comparison_first_screen.png").write_bytes(base64.b64decode(first["data"]))
     shutil.copy(page, art / "report.html")
 
     assert [p["name"] for p in info["plots"]] == expected == info["declared"]
@@ -180,6 +182,47 @@ def test_report_renders_in_headless_chromium(tmp_path):
     assert problems(cdp.events) == []
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 100_000
     assert info["height"] > 5000  # the whole page, not one screen
+
+
+def _first_screen(page: Path, profile: Path) -> tuple[bytes, dict[str, Any], list[str]]:
+    """The first screen (1400 x 1000) of ``page`` as PNG, where the headline sits, problems."""
+    cdp = DevTools(profile)
+    try:
+        target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
+        s = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+        for domain in ("Page", "Runtime", "Log"):
+            cdp.call(f"{domain}.enable", session=s)
+        cdp.call("Emulation.setDeviceMetricsOverride",
+                 {"width": 1400, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session=s)
+        cdp.call("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
+        cdp.wait_event("Page.loadEventFired")
+        state = cdp.call("Runtime.evaluate", {"returnByValue": True, "expression": """
+            JSON.stringify((() => {
+              const h = document.querySelector('section.headline').getBoundingClientRect();
+              const cards = document.querySelectorAll('section.headline .card').length;
+              return {top: h.top, bottom: h.bottom, cards: cards,
+                      text: document.querySelector('section.headline').innerText};
+            })())"""}, session=s)
+        shot = cdp.call("Page.captureScreenshot", {"format": "png"}, session=s)
+        cdp.drain(0.3)
+    finally:
+        cdp.close()
+    return base64.b64decode(shot["data"]), json.loads(state["result"]["value"]), problems(cdp.events)
+
+
+def test_first_screen_tells_the_story(tmp_path):
+    """A single run's report opens on its headline: the result against the uncontrolled
+    baseline and the fault timeline fit the first screen; the screenshot is an artifact."""
+    res = api.simulate(short_scenario(tmp_path, "pipe17_break", "pipe17_break", 14),
+                       tmp_path / "runs" / "pipe17_break")
+    png, head, errs = _first_screen(res.run_dir / "report.html", tmp_path / "profile")
+    (artifacts_dir() / "report_pipe17_first_screen.png").write_bytes(png)
+    assert errs == []
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 30_000
+    assert head["top"] < 200 and head["bottom"] <= 1000, head
+    assert head["cards"] >= 4
+    assert "without control" in head["text"] and "10:00" in head["text"]
+    assert "fault pipe17 starts" in head["text"]
 
 
 def test_console_errors_are_caught(tmp_path):

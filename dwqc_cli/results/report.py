@@ -42,6 +42,7 @@ margin:16px 0;box-shadow:0 1px 3px rgba(0,0,0,.08)}
 h2{margin:4px 0 10px;font-size:19px}h3{font-size:15px;margin:18px 0 6px;color:#1d3557}
 table{border-collapse:collapse;font-size:12.5px;margin:6px 0 10px}
 th,td{border-bottom:1px solid #dee2e6;padding:3px 10px;text-align:right}
+td{white-space:nowrap}
 th:first-child,td:first-child{text-align:left}th{background:#f1f3f5}
 td.good{color:#2b9348;font-weight:600}td.warn{color:#b08900;font-weight:600}
 td.bad{color:#c1121f;font-weight:600}

@@ -490,7 +490,8 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
         for k, (r, lab) in enumerate(zip(runs, labels)):
             y = r.chlorine.column(node)
             t = r.chlorine.t_h
-            seen.append(y)          # the whole signal inside the axes
+            w0 = (r.kpis.get("evaluation_window_h") or [0.0])[0]
+            seen.append(y[t >= min(w0, 0.25 * r.duration_h) - 1e-9])   # settled values
             ax.plot(t, y, lw=1.0, color=COLORS[k % len(COLORS)], label=lab if j == 0 else None)
         ax.set_ylim(*_ylim(lo, hi, np.concatenate(seen)))
         _hour_ticks(ax, max(r.duration_h for r in runs))
