@@ -30,7 +30,7 @@ class LoadedScenario:
 
     @property
     def name(self) -> str:
-        return self.scenario.name or self.path.stem
+        return self.scenario.name or _plain_stem(self.path)
 
 
 MAX_FILE_BYTES = 1 << 20
@@ -323,6 +323,12 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     return merged, docs + base_docs
 
 
+def _plain_stem(path: Path) -> str:
+    """The file's stem as a plain run name (no leading '.', no control characters)."""
+    stem = "".join(c if ord(c) >= 32 and c not in "/\\" else "_" for c in path.stem)[:120]
+    return stem.lstrip(".") or "scenario"
+
+
 def load_scenario(path: str | Path) -> LoadedScenario:
     """Read, merge (``extends``) and validate a scenario file. Raises :class:`ScenarioError`
     carrying every schema problem at once (``.problems``), the first in its message."""
@@ -354,7 +360,7 @@ def load_scenario(path: str | Path) -> LoadedScenario:
                                           fix=_fix_for(err)).one_line())
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
         raise ScenarioError(problems[0] + more, problems=problems) from None
-    name = scenario.name or path.stem
+    name = scenario.name or _plain_stem(path)
     scenario = scenario.model_copy(update={"name": name})
     hashes = {str(f): hashlib.sha256(t.encode()).hexdigest() for f, _, t in docs}
     return LoadedScenario(scenario=scenario, path=path.resolve(),

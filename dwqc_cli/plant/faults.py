@@ -18,7 +18,8 @@ Pitfalls handled here: a pump with a speed pattern is reopened by its pattern, s
 clears the link pattern (and disables simple controls on the link) and restores both at repair;
 forcing a valve's status makes EPANET forget its setting, so the saved setting is given back at
 repair (that makes it active again); node ``LEAK_AREA`` set mid-run has no effect in EPANET
-2.3.5, so breaks and leaks are emitters.
+2.3.5, so breaks and leaks are emitters; and an emitter coefficient set back to 0 mid-run keeps
+its last outflow, so a repaired node gets a negligible coefficient (1e-12) instead.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from dwqc_cli.plant._toolkit import call
 from dwqc_cli.plant.network import Network
 
 PlantFault = PipeBreak | PipeLeak | ValveFault | PumpFailure
+_EMITTER_OFF = 1e-12   # emitter coefficient that stands for "none" once one was set mid-run
 
 
 def is_active(fault: Any, t: float) -> bool:
@@ -184,6 +186,9 @@ class FaultSwitch:
         base = self._emitters[i]
         total = base + sum(f.outflow.coefficient if isinstance(f, PipeBreak) else f.coefficient
                            for f in active)
-        call(en.setnodevalue, self.ph, i, en.EMITTER, total, what=what, at=t)
+        # EPANET 2.3.5 keeps the last emitter outflow of a node whose coefficient is set to 0
+        # mid-run (the leak never ends); a negligible coefficient does end it
+        call(en.setnodevalue, self.ph, i, en.EMITTER, total if total > 0 else _EMITTER_OFF,
+             what=what, at=t)
         if not active:
             del self._emitters[i]
