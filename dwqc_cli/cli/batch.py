@@ -68,11 +68,21 @@ def batch(
                                        help="Write each run's report.html (default: the "
                                             "scenario's outputs.report)."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+    require: list[str] = typer.Option(
+        [], "--require", "-r", metavar="KPI>=X",
+        help="CI gate: every run must meet it, e.g. \"in_band_fraction_overall>=0.99\" "
+             "(shares 0..1, or 99%; ops >= <= > < == !=; any summary.parquet KPI column); "
+             "repeat for several. Exit 1 when a run misses one, after the whole batch ran."),
+    junit: Path | None = typer.Option(None, "--junit", metavar="FILE",
+                                      help="Write JUnit XML: one testcase per run, failures "
+                                           "carry the KPI, its value and the threshold."),
 ) -> None:
     """Run scenarios x grid x Monte-Carlo samples on Dask and write summary.parquet (one row
     per run). Failed runs are recorded, not fatal; re-running the same command skips runs that
     are complete with the same inputs (content hash), so an interrupted batch resumes. Exits 1
-    when any run failed (after the whole batch ran)."""
+    when any run failed or missed a --require (after the whole batch ran)."""
+    from dwqc_cli.batch.gate import parse_requirements
+    requirements = parse_requirements(require)   # bad syntax: one line, exit 2, nothing run
     if scheduler and workers:
         err_console.print("[yellow]warning:[/] --workers is ignored with --scheduler "
                           "(the cluster's workers run the batch)")
@@ -107,5 +117,28 @@ def batch(
     console.print(f"{result.total} runs: {result.ran} ran ({result.failed} failed), "
                   f"{result.skipped} complete before; {result.wall_s:.1f} s; summary in "
                   f"{esc(result.summary_path)}", highlight=False)
-    if result.failed:
+    missed = _gate(result, requirements, junit) if (requirements or junit) else 0
+    if result.failed or missed:
         raise typer.Exit(1)
+
+
+def _gate(result, requirements, junit: Path | None) -> int:
+    """Check every run against the requirements, print the misses, write the JUnit file;
+    returns the number of runs that missed a requirement."""
+    from dwqc_cli.batch.gate import check, junit_xml, miss_text
+    from dwqc_cli.io.atomic import atomic_write_text
+
+    verdicts = check(result.summary.to_dict("records"), requirements)
+    missed = [v for v in verdicts if v.status == "ok" and v.misses]
+    for v in missed:
+        err_console.print(f"[red]requirement missed:[/] {esc(v.run_id)}: "
+                          + "; ".join(esc(miss_text(q, val)) for q, val in v.misses),
+                          highlight=False, soft_wrap=True)
+    if requirements:
+        ok = sum(v.passed for v in verdicts)
+        console.print(f"gate: {ok} of {len(verdicts)} runs meet "
+                      + ", ".join(esc(str(q)) for q in requirements), highlight=False)
+    if junit is not None:
+        path = atomic_write_text(junit, junit_xml(verdicts, requirements))
+        console.print(f"JUnit report in {esc(path)}", highlight=False)
+    return len(missed)
