@@ -5,7 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import (BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn,
+                           TimeRemainingColumn)
 from rich.table import Table
 
 from dwqc_cli import api
@@ -55,53 +56,28 @@ def kpi_table(kpis: dict) -> Table:
     return t
 
 
-def _hhmm(h: float) -> str:
-    m = int(round(h * 60))
-    return f"{m // 60:02d}:{m % 60:02d}" if m < 24 * 60 else f"{m // 1440}d {m % 1440 // 60:02d}:{m % 60:02d}"
-
-
 def state_table(kpis: dict) -> Table | None:
-    """Fault timeline of a DSSRFMPC run: each fault on/off, when the fault management unit
-    assessed it, and per zone the state change, switching mode and engage time (zones with
-    the same change are grouped); plus the nodes no booster could serve."""
-    sw = kpis.get("switching_events") or []
-    faults = kpis.get("fault_events") or []
-    if not sw and not faults:
+    """Fault timeline of a run (clock time): each fault on/off, when the fault management unit
+    assessed it, per zone the state change, switching mode and engage time (zones with the
+    same change grouped), and the nodes no booster could serve."""
+    from dwqc_cli.results.story import clock, timeline
+    rows = timeline(kpis)
+    if not rows:
         return None
     t = Table(title="faults and operational states")
     t.add_column("time")
     t.add_column("event")
-    rows: list[tuple[float, str]] = []
-    for f in faults:
-        rows.append((f["time_h"], f"fault {f['fault']} {'starts' if f['event'] == 'on' else 'cleared'}"))
-    for e in kpis.get("operational_state_events") or []:
-        now = ", ".join(e.get("faults") or []) or "none"
-        rows.append((e["time_h"], f"assessed: faults {now}"))
-    groups: dict = {}
-    for k, e in enumerate(sw):
-        if e.get("event") != "switch":
-            continue
-        eng = None
-        for x in sw[k + 1:]:          # this switch's engage: before the zone's next switch
-            if x.get("zone") != e["zone"]:
-                continue
-            if x.get("event") == "engaged":
-                eng = x
-            if x.get("event") in ("engaged", "switch"):
-                break
-        change = (f"{e['from']} → {e['to']}" if e["from"] != e["to"]
-                  else f"{e['to']} (controller for the new network)")
-        key = (e["time_h"], change, e.get("switching"), eng["time_h"] if eng else None)
-        groups.setdefault(key, []).append(e["zone"])
-    for (h, change, mode, eng_h), zones in groups.items():
-        tail = f", new controller alone from {_hhmm(eng_h)}" if eng_h is not None else ""
-        rows.append((h, f"zone {' / '.join(zones)}: {change}, {mode} switch{tail}"))
-    for u in kpis.get("unserved_nodes") or []:
-        rows.append((u["from_h"], f"node {u['node']} unserved (zone {u['zone']}, state {u['state']}) for "
-                                  f"{u['duration_h']:.1f} h, out of band {u['out_of_band_h']:.1f} h"))
-    for h, text in sorted(rows, key=lambda r: r[0]):
-        t.add_row(_hhmm(h), text)
+    for h, text in rows:
+        t.add_row(clock(h), esc(text))
     return t
+
+
+STAGE_TEXT = {"hydraulics": "predicting the hydraulics of each operational state",
+              "partition": "partitioning the network (flow paths per operational state)",
+              "identification": "identifying the chlorine models (cached after the first run)",
+              "controller": "setting up the controller (QPs, feasible sets)",
+              "closed loop": "closed loop against EPANET",
+              "writing": "writing the run directory, baseline and report"}
 
 
 @app.command("simulate")
@@ -115,16 +91,22 @@ def simulate(
 ) -> None:
     """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs."""
     loaded, _ = api.load_checked(scenario)
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
-               TimeElapsedColumn(), TimeRemainingColumn())
+    columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
+               TextColumn("{task.fields[steps]}"), TimeElapsedColumn(), TimeRemainingColumn())
     with Progress(*columns, console=err_console, transient=True, disable=quiet) as bar:
-        task = bar.add_task(f"simulating {esc(loaded.name)}", total=None)
+        name = esc(loaded.name)
+        task = bar.add_task(f"{name}: loading", total=None, steps="")
+
+        def on_stage(stage: str) -> None:   # set-up stages have no step count: phase text
+            text = STAGE_TEXT.get(stage, stage)
+            bar.update(task, description=f"{name}: {text}",
+                       **({} if stage == "closed loop" else {"total": None, "steps": ""}))
 
         def progress(k: int, total: int) -> None:
-            bar.update(task, completed=k, total=total)
+            bar.update(task, completed=k, total=total, steps=f"{k}/{total} control steps")
 
         result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
-                              progress=progress)
+                              progress=progress, on_stage=on_stage)
     if not quiet:
         console.print(kpi_table(result.kpis))
         st = state_table(result.kpis)
@@ -137,4 +119,10 @@ def simulate(
                               "EPANET warnings (manifest.json)")
     for w in getattr(result, "warnings", ()):   # controller warnings, also with --quiet
         err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
+        if "not robustly feasible" in w:
+            from dwqc_cli.results.story import feasibility_note
+            note = feasibility_note(result.kpis, control_steps=len(result.record.times) - 1)
+            if note:
+                err_console.print(f"  [dim]what it means:[/] {esc(note)}", highlight=False,
+                                  soft_wrap=True)
     console.print(f"results in {esc(result.run_dir)}", highlight=False)

@@ -86,8 +86,8 @@ def timeline(kpis: dict[str, Any]) -> list[tuple[float, str]]:
         if isinstance(u, dict) and "from_h" in u:
             rows.append((float(u["from_h"]),
                          f"node {u.get('node')} unserved (zone {u.get('zone')}, state "
-                         f"{u.get('state')}) for {duration_text(float(u.get('duration_h', 0)))}, "
-                         f"out of band {duration_text(float(u.get('out_of_band_h', 0)))}"))
+                         f"{u.get('state')}) for {float(u.get('duration_h', 0)):.1f} h, "
+                         f"out of band {float(u.get('out_of_band_h', 0)):.1f} h"))
     return sorted(rows, key=lambda r: r[0])
 
 
