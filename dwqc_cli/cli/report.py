@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, esc, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 
 @app.command("report", short_help="Self-contained HTML report of one run or a comparison of several.")
@@ -20,7 +20,12 @@ def report(
                                          "one run, ./report.html for several)."),
 ) -> None:
     """Write one self-contained HTML report (plots embedded; opens offline) of one or more runs:
-    network map, chlorine against the band and the tightened band, booster values, operational
-    states and omega, KPI and solver tables, and a side-by-side comparison of several runs."""
-    path = api.report(run_dirs, out)
+    a headline (what happened, when, in band against the uncontrolled baseline), the network
+    map coloured by in-band share, chlorine against the band and the tightened band, each
+    booster against its bounds, operational states and omega, KPI tables, solver details
+    folded away, and a side-by-side comparison of several runs."""
+    what = f"{len(run_dirs)} runs" if len(run_dirs) > 1 else esc(run_dirs[0])
+    with err_console.status(f"writing the report of {what} (reading the runs, partition, "
+                            "figures)", spinner="dots"):
+        path = api.report(run_dirs, out)
     console.print(f"report in {esc(path)}", highlight=False)

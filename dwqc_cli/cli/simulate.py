@@ -17,30 +17,32 @@ DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
 
 def kpi_table(kpis: dict) -> Table:
-    t = Table(title=f"{esc(kpis['scenario'])} — controller {kpis['controller']}, window "
-                    f"{kpis['evaluation_window_h'][0]:g}-{kpis['evaluation_window_h'][1]:g} h")
+    """The KPIs of a run: shares of the evaluation window in %, chlorine in mg/L."""
+    from dwqc_cli.results.story import clock, percent
+    win = kpis["evaluation_window_h"]
+    t = Table(title=f"{esc(kpis['scenario'])} — controller {kpis['controller']}, evaluation "
+                    f"window {clock(win[0])}-{clock(win[1])} ({win[1] - win[0]:g} h)")
     t.add_column("monitored node")
     t.add_column("band mg/L")
     t.add_column("in band", justify="right")
-    t.add_column("below", justify="right")
-    t.add_column("above", justify="right")
+    t.add_column("below band", justify="right")
+    t.add_column("above band", justify="right")
     t.add_column("min..max mg/L", justify="right")
     for n, share in kpis["in_band_fraction"].items():
         lo, hi = kpis["band_mg_L"][n]
         c = kpis["chlorine_mg_L"][n]
         style = "green" if share >= 0.99 else ("yellow" if share >= 0.9 else "red")
-        t.add_row(n, f"{lo:g}-{hi:g}", f"[{style}]{share:.3f}[/]",
-                  f"{kpis['below_band_fraction'][n]:.3f}", f"{kpis['above_band_fraction'][n]:.3f}",
+        t.add_row(esc(n), f"{lo:g}-{hi:g}", f"[{style}]{percent(share)}[/]",
+                  percent(kpis["below_band_fraction"][n]), percent(kpis["above_band_fraction"][n]),
                   f"{c['min']:.3f}..{c['max']:.3f}")
     overall = kpis["in_band_fraction_overall"]
     t.add_section()
-    t.add_row("[bold]overall[/]", "", f"[bold]{overall:.3f}[/]" if overall is not None else "-",
-              "", "", "")
+    t.add_row("[bold]overall[/]", "", f"[bold]{percent(overall)}[/]", "", "", "")
     t.caption = (f"tightened band ({safety_zone_text(kpis['safety_zone_mg_L'])}) held "
-                 f"{kpis['tightened_band_fraction_overall']:.3f} · chlorine injected "
+                 f"{percent(kpis['tightened_band_fraction_overall'])} · chlorine injected "
                  f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
                  f"{kpis.get('max_injection_step_in_window_mg_L', kpis['max_injection_step_mg_L']):.3f} mg/L "
-                 f"in the window ({kpis['max_injection_step_mg_L']:.3f} with start-up)")
+                 f"in the window ({kpis['max_injection_step_mg_L']:.3f} mg/L with start-up)")
     s = kpis["solver"]
     if s.get("steps"):
         t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "
@@ -51,8 +53,9 @@ def kpi_table(kpis: dict) -> Table:
                       f"max {s.get('cooperation_iterations_max')}")
         r = s.get("cost_ratio_vs_centralized")
         if r:
-            t.caption += (f"; cost within 1 % of the centralised QP at {r['share_within_1pct']:.3f} "
-                          f"of steps (median ratio {r['median']:.4f})")
+            t.caption += (f"; cost within 1 % of the centralised QP at "
+                          f"{percent(r['share_within_1pct'])} of steps (median ratio "
+                          f"{r['median']:.4f})")
     return t
 
 
