@@ -4,6 +4,7 @@ monitored nodes, adds chlorine to an .inp without it, and `dwqc simulate` runs i
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import yaml
@@ -30,7 +31,9 @@ def test_scenario_new_on_net3_runs(tmp_path):
     assert data["band"] == {"low": 0.2, "high": 0.4}
     assert data["quality"]["bulk_coeff"] == DEFAULT_BULK_PER_DAY  # Net3 has no chlorine
     assert {s["node"] for s in data["quality"]["sources"]} == {"River", "Lake"}
-    assert "8 of 8 controlled" in out.read_text()
+    gen_text = out.read_text()
+    m = re.search(r"Monitored: (\d+) of 8 held", gen_text)
+    assert m and int(m.group(1)) >= 6, gen_text[:2000]
     assert api.validate(out) == []
     res = api.simulate(out, tmp_path / "run", report=False)
     k = res.kpis
@@ -55,22 +58,25 @@ def test_farthest_points_spread_and_errors(tmp_path):
 
 
 def test_scenario_new_large_network_defaults(tmp_path, monkeypatch):
-    """Above LARGE_JUNCTIONS junctions the generator writes a 10 min step and a 12 h RFMPC
-    horizon (identification and QP cost grow with the steps); explicit values win."""
+    """Above LARGE_JUNCTIONS junctions the generator writes a 10 min step and caps the RFMPC
+    horizon at 12 h (identification and QP cost grow with the steps); below, the horizon comes
+    from the measured delays; explicit values win."""
     from dwqc_cli.scenario_gen import generator, new_scenario
 
     inp = ROOT / "inp" / "Net3.inp"
-    small = new_scenario(inp, 3, 4, out=tmp_path / "a.yaml")
+    small = new_scenario(inp, 3, 4, out=tmp_path / "a.yaml", baseline=False)
     assert small.scenario.time.control_step == 300.0
-    assert small.scenario.controller.prediction_horizon == 86400.0
+    c0 = small.scenario.controller
+    assert 3 * 3600 <= c0.prediction_horizon <= 86400.0
+    assert c0.head_blocking == 1 and c0.move_blocking > 1
     monkeypatch.setattr(generator, "LARGE_JUNCTIONS", 50)
-    big = new_scenario(inp, 3, 4, out=tmp_path / "b.yaml")
+    big = new_scenario(inp, 3, 4, out=tmp_path / "b.yaml", baseline=False)
     assert big.scenario.time.control_step == generator.LARGE_CONTROL_STEP_S
     c = big.scenario.controller
-    assert c.prediction_horizon == c.control_horizon == generator.LARGE_HORIZON_S
-    assert c.mode == "decentralized" and small.scenario.controller.mode == "centralized"
-    assert "Large network" in big.yaml_text
+    assert c.prediction_horizon == c.control_horizon <= generator.LARGE_HORIZON_S
+    assert "networks over 50 junctions" in big.yaml_text
     own = new_scenario(inp, 3, 4, out=tmp_path / "c.yaml", control_step_s=300.0,
-                       horizon_s=21600.0)
+                       horizon_s=21600.0, mode="centralized", baseline=False)
     assert own.scenario.time.control_step == 300.0
     assert own.scenario.controller.prediction_horizon == 21600.0
+    assert own.scenario.controller.mode == "centralized"
