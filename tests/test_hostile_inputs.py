@@ -489,6 +489,10 @@ _scalars = (st.none() | st.booleans() | st.integers(-10**12, 10**12)
 _docs = st.recursive(_scalars, lambda kids: st.lists(kids, max_size=4)
                      | st.dictionaries(st.sampled_from(_KEYS) | st.text(max_size=6), kids,
                                        max_size=5), max_leaves=25)
+_TOP = ["name", "time", "boosters", "monitored", "band", "controller", "faults", "outputs",
+        "quality", "evaluation", "uncertainty", "extends", "description"]
+_scenarios = st.fixed_dictionaries({"network": st.just(str(INP)) | _scalars},
+                                   optional={k: _docs for k in _TOP})
 
 
 def _load_only_dwqc_errors(path: Path) -> None:
@@ -499,7 +503,7 @@ def _load_only_dwqc_errors(path: Path) -> None:
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(doc=_docs | st.text(max_size=200))
+@given(doc=_scenarios | _docs | st.text(max_size=200))
 def test_loader_raises_only_dwqc_errors_on_random_documents(tmp_path, doc):
     p = tmp_path / "r.yaml"
     text = doc if isinstance(doc, str) else yaml.safe_dump(doc)
@@ -508,14 +512,14 @@ def test_loader_raises_only_dwqc_errors_on_random_documents(tmp_path, doc):
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(chain=st.lists(st.tuples(_docs, st.integers(-3, 5)), min_size=1, max_size=5))
+@given(chain=st.lists(st.tuples(_scenarios, st.integers(-6, 5)), min_size=1, max_size=5))
 def test_loader_raises_only_dwqc_errors_on_random_extends_chains(tmp_path, chain):
     names = [f"c{k}.yaml" for k in range(len(chain))]
-    specials = {-1: "missing.yaml", -2: "/dev/null", -3: "c0.txt"}
+    specials = {-1: "missing.yaml", -2: "/dev/null", -3: "c0.txt", -4: ".", -5: "a\x00.yaml",
+                -6: "/etc/passwd"}
     (tmp_path / "c0.txt").write_text("not: yaml: at: all\n")
     for k, (doc, link) in enumerate(chain):
-        data = doc if isinstance(doc, dict) else {"body": doc}
-        data = {"network": str(INP), **data}
+        data = dict(doc)
         if link in specials:
             data["extends"] = specials[link]
         elif link < len(chain):
