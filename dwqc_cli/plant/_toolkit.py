@@ -23,6 +23,7 @@ import numpy as np
 import epanet.toolkit as en
 
 from dwqc_cli.errors import NetworkError, PlantError
+from dwqc_cli.io.atomic import pid_alive
 
 _CODE = re.compile(r"Error\s+(\d+)")
 
@@ -78,16 +79,6 @@ TMP_PREFIX = "dwqc-epanet-"
 _swept = {"pid": None}
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True
-    return True
-
-
 def sweep_temp_dirs(root: str | Path | None = None) -> list[Path]:
     """Remove the EPANET temp directories (``dwqc-epanet-<pid>-*``) of processes that are gone
     (killed runs), and ones of an older dwqc without a pid that are over a day old. Returns
@@ -104,7 +95,7 @@ def sweep_temp_dirs(root: str | Path | None = None) -> list[Path]:
             continue
         head = p.name[len(TMP_PREFIX):].split("-", 1)[0]
         if head.isdigit():
-            dead = not _pid_alive(int(head))
+            dead = not pid_alive(int(head))
         else:
             dead = time.time() - st.st_mtime > 86400
         if dead:
