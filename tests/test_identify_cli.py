@@ -20,7 +20,8 @@ def short_scenario(tmp_path_factory) -> Path:
     p = d / "short.yaml"
     p.write_text(f"extends: {ROOT / 'scenarios' / 'normal.yaml'}\n"
                  "time: {duration: 3h, control_step: 5 min}\nevaluation: {start: 1h, end: 3h}\n"
-                 "controller: {type: rfmpc, prediction_horizon: 1h}\n")
+                 "controller: {type: rfmpc, prediction_horizon: 1h}\n"
+                 "identification: {n_experiments: 4}\n")
     return p
 
 
@@ -30,7 +31,7 @@ def _run(*args):
 
 def test_identify_writes_models_fit_and_plots_then_reloads(short_scenario, tmp_path):
     out = tmp_path / "out"
-    r = _run("--scenario", str(short_scenario), "--out", str(out), "-n", "4", "--workers", "1")
+    r = _run("--scenario", str(short_scenario), "--out", str(out), "--workers", "1")
     assert r.exit_code == 0, r.output
     fit = json.loads((out / "fit.json").read_text())
     st = fit["states"]["normal"]
@@ -42,22 +43,38 @@ def test_identify_writes_models_fit_and_plots_then_reloads(short_scenario, tmp_p
     assert "total_s" in man["time_per_state_s"]["normal"]
     assert list((out / "plots").glob("*.png"))
     # same inputs again: served from the cache beside the scenario
-    r2 = _run("--scenario", str(short_scenario), "-n", "4", "--workers", "1")
+    r2 = _run("--scenario", str(short_scenario), "--workers", "1")
     assert r2.exit_code == 0, r2.output
     assert "cached" in r2.output
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
-    from dwqc_cli.identify.pipeline import Settings
-    models = api.models_for(load_scenario(short_scenario), settings=Settings(n_experiments=4,
-                                                                               workers=1))
+    models = api.models_for(load_scenario(short_scenario))
     assert set(models) == {"normal"}
     assert models["normal"].n_steps == int(4 * 3600 / 300)
 
 
+def test_identify_then_simulate_identifies_once(short_scenario, tmp_path, monkeypatch):
+    """The scenario's identification section is the settings of both commands: simulate
+    reuses what identify cached (identifying again would raise here)."""
+    r = _run("--scenario", str(short_scenario), "--workers", "1")
+    assert r.exit_code == 0, r.output
+    from dwqc_cli.identify import artifacts
+
+    def no_second_identification(*a, **k):
+        raise AssertionError("simulate identified again")
+    monkeypatch.setattr(artifacts, "identify_all", no_second_identification)
+    r = runner.invoke(app, ["simulate", "--scenario", str(short_scenario), "--out",
+                            str(tmp_path / "run"), "--no-report", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "run" / "kpis.json").is_file()
+
+
 @pytest.mark.parametrize("args", [["--scenario", "does/not/exist.yaml"],
-                                  ["--scenario", "{scen}", "--structure", "nonsense"]])
+                                  ["--scenario", "{bad}"]])
 def test_bad_input_is_one_line_exit_2(short_scenario, args):
-    args = [a.replace("{scen}", str(short_scenario)) for a in args]
+    bad = short_scenario.parent / "bad_structure.yaml"
+    bad.write_text(f"extends: {short_scenario.name}\nidentification: {{structure: nonsense}}\n")
+    args = [a.replace("{bad}", str(bad)) for a in args]
     r = _run(*args)
     assert r.exit_code == 2, r.output
     assert len([ln for ln in r.output.strip().splitlines() if ln.strip()]) == 1, r.output

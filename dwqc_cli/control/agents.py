@@ -178,3 +178,38 @@ def _couple_inputs(st: StateSet, groups, downs: dict, factory: QPFactory) -> Non
         nodes = tuple(n for n in mon if n in set(q.zone.nodes) | set(extra_n))
         st.coupled[a] = (factory.make(st, a, bz, nodes), np.arange(len(g)),
                          tuple(dict.fromkeys(owners)))
+
+
+class UnservedLog:
+    """Nodes of emergency zones that no booster can serve in the current state: from when, for
+    how long (h) and how long out of band (h, measured), with the reason."""
+
+    REASON = "its zone is in emergency: no booster reaches it in this state"
+
+    def __init__(self, scenario: Scenario, dt: float):
+        self.scenario, self.dt = scenario, float(dt)
+        self._col = {n: i for i, n in enumerate(scenario.monitored_ids)}
+        self._recs: dict[tuple, dict] = {}
+
+    def add(self, agent: str, nodes: list, state: str, t: float, y: np.ndarray) -> None:
+        """One control step at time ``t`` (s) with measurements ``y`` (monitored order)."""
+        for n in nodes:
+            rec = self._recs.setdefault((agent, n, state), {
+                "zone": agent, "node": n, "state": state, "from_h": t / 3600.0, "steps": 0,
+                "out_of_band_steps": 0, "reason": self.REASON})
+            rec["until_h"] = (t + self.dt) / 3600.0
+            rec["steps"] += 1
+            i = self._col.get(n)
+            if i is not None and np.isfinite(y[i]):
+                band = self.scenario.band_of(n)
+                if not band.low <= y[i] <= band.high:
+                    rec["out_of_band_steps"] += 1
+
+    def records(self) -> list[dict]:
+        out = []
+        for rec in self._recs.values():
+            r = dict(rec)
+            r["duration_h"] = r["steps"] * self.dt / 3600.0
+            r["out_of_band_h"] = r["out_of_band_steps"] * self.dt / 3600.0
+            out.append(r)
+        return out

@@ -291,3 +291,88 @@ def inflow_reach(model, boosters: tuple, threshold: float = COOP_REACH) -> list:
     g = np.bincount(t.row[sel], weights=np.abs(t.nominal[sel]), minlength=len(model.boosters))
     g = g / max(1, model.n_steps)
     return [model.boosters[i] for i in np.nonzero(g >= threshold)[0]]
+
+
+# --------------------------------------------------------------------------- prices
+
+PRICE_STEP = 0.3    # damped price update (dual ascent step): the price jumps at the kink
+
+
+class ActivePrices:
+    """``cooperation.prices``: the multipliers of the downstream SETPOINT active rows (the rise
+    of the downstream QPs' optimal cost per mg/L of inflow), per model booster and horizon
+    step, damped by :data:`PRICE_STEP`; an upstream agent pays them per mg/L of inflow its
+    moves cause, so that at a fixed point the agents' optimality conditions are the
+    centralised QP's."""
+
+    def __init__(self, H: int):
+        self._p: dict[int, np.ndarray] = {}
+        self._zero = np.zeros(H)
+
+    def shift(self, keep: set) -> None:
+        """Last step's prices shifted one step; only the boosters in ``keep`` (agents running
+        their steady QP) keep publishing."""
+        self._p = {j: np.concatenate([p[1:], p[-1:]]) for j, p in self._p.items() if j in keep}
+
+    def linear_term(self, terms, down, k0: int, u_past: np.ndarray, plan: np.ndarray,
+                    nv: int) -> np.ndarray | None:
+        """The linear cost (nv,) on an agent's moves of the prices of the downstream boosters
+        ``down`` whose inflow its moves change (``terms``: their inflow on its moves); None
+        when every price is zero."""
+        price = np.stack([self._p.get(int(j), self._zero) for j in down], axis=1)
+        if not np.any(price):
+            return None
+        g, _ = terms.assemble(k0, u_past, plan)
+        return np.bincount(terms.pattern_cols, weights=g * price.reshape(-1)[terms.pattern_rows],
+                           minlength=nv)
+
+    def publish(self, qp: ZoneQP, sol) -> None:
+        """The prices of ``qp``'s active rows after a solve: -y of the rows (OSQP: y < 0 on an
+        active lower bound), per horizon step, damped."""
+        y = sol.qp.y[qp.r_act:qp.r_sa].reshape(qp.tact.size, qp.Na)
+        for ia, j in enumerate(qp.act_global):
+            pr = np.zeros(qp.H)
+            pr[qp.tact] = np.maximum(-y[:, ia], 0.0)
+            old = self._p.get(int(j))
+            self._p[int(j)] = pr if old is None else (1 - PRICE_STEP) * old + PRICE_STEP * pr
+
+
+# --------------------------------------------------------------------------- diagnostics
+
+def compare_centralized(central: ZoneQP, central_tol: ZoneQP | None, k0: int,
+                        u_past: np.ndarray, bias: np.ndarray, plan0: np.ndarray,
+                        plan: np.ndarray, slack_penalty: float) -> dict:
+    """The centralised QP of the same step (``central`` solved to 1e-6, ``central_tol`` at the
+    agents' tolerance: the yardstick's noise floor) from ``plan0``, and the centralised
+    objective (:func:`global_cost`) of the agents' ``plan`` and of each centralised plan."""
+    sol = central.solve(k0, u_past, bias=bias, u_others=plan0)
+    pc = plan0.copy()
+    pc[:, central.bz] = sol.U
+    out = {"cost_centralized": global_cost(central, k0, u_past, bias, pc, slack_penalty),
+           "cost": global_cost(central, k0, u_past, bias, plan, slack_penalty),
+           "centralized_ms": sol.qp.solve_ms}
+    if central_tol is not None:
+        st_sol = central_tol.solve(k0, u_past, bias=bias, u_others=plan0)
+        pt = plan0.copy()
+        pt[:, central_tol.bz] = st_sol.U
+        out["cost_centralized_at_tolerance"] = global_cost(central, k0, u_past, bias, pt,
+                                                           slack_penalty)
+    return out
+
+
+def cooperation_summary(rows: list[dict]) -> dict:
+    """Sweeps per step and, when compared (:func:`compare_centralized`), the ratio of each
+    plan's centralised objective to the centralised optimum (median, p95, share within 1 %)."""
+    it = np.array([r["iterations"] for r in rows]) if rows else np.zeros(0)
+    out = {"cooperation_iterations_median": float(np.median(it)) if it.size else None,
+           "cooperation_iterations_max": int(it.max()) if it.size else None,
+           "cooperation_converged_share": (float(np.mean([r["converged"] for r in rows]))
+                                           if rows else None)}
+    for name, num in (("cost_ratio_vs_centralized", "cost"),
+                      ("centralized_at_tolerance_vs_centralized", "cost_centralized_at_tolerance")):
+        ratio = np.array([r[num] / r["cost_centralized"] for r in rows
+                          if np.isfinite(r.get(num, np.nan)) and r.get("cost_centralized", 0) > 0])
+        if ratio.size:
+            out[name] = {"median": float(np.median(ratio)), "p95": float(np.percentile(ratio, 95)),
+                         "share_within_1pct": float(np.mean(ratio <= 1.01))}
+    return out

@@ -27,7 +27,8 @@ Each control step:
    (:func:`~dwqc_cli.control.cooperation.cooperate`), upstream agents first (those whose
    chlorine reaches a downstream SETPOINT booster's inflow), until the tolerance or the
    iteration cap. With ``cooperation.prices`` the upstream agents also pay the downstream
-   active rows' current multipliers (damped by ``PRICE_STEP``) per mg/L of inflow they cause,
+   active rows' current multipliers (damped, :class:`~dwqc_cli.control.cooperation.ActivePrices`)
+   per mg/L of inflow they cause,
    so that a fixed point satisfies the centralised QP's optimality conditions. With
    ``cooperation.coupled_inputs`` (Stewart et al. 2010, coupled input constraints) such an
    upstream agent instead also plans the downstream SETPOINT boosters it feeds, over their
@@ -47,6 +48,9 @@ Outputs (:meth:`DSSRFMPC.outputs`): ``states.parquet`` (time_s, zone, state, con
 previous, faults), ``cooperation.parquet`` (per step), and in ``kpis.json`` the
 ``switching_events``, ``operational_state_events`` and ``unserved_nodes`` (nodes of emergency
 zones that no booster can serve, with their time and measured out-of-band time).
+
+Long because the per-step algorithm is one class whose phases share the step's state (the
+set-up per state, cooperation, switching and feasibility live in their own modules).
 """
 
 
@@ -60,21 +64,19 @@ from typing import Any
 import numpy as np
 
 from dwqc_cli.config.models import RFMPCSettings, Scenario
-from dwqc_cli.control.agents import (QPFactory, StateSet, agent_groups, agent_name,
-                                     state_set)
-from dwqc_cli.control.base import ControllerOutputs, initial_values
-from dwqc_cli.control.cooperation import (COOP_REACH, CoopAgent, agent_pool, cooperate,
-                                          decentralize, flow_levels, global_cost, plan_deps)
+from dwqc_cli.control.agents import QPFactory, StateSet, UnservedLog
+from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.control.cooperation import (ActivePrices, CoopAgent, agent_pool, compare_centralized,
+                                          cooperate, cooperation_summary, decentralize,
+                                          flow_levels, plan_deps)
 from dwqc_cli.control.estimation import OutputBias
 from dwqc_cli.control.feasibility import sets_intersect
-from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.rfmpc import SLACK_TOL
-from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
+from dwqc_cli.control.supervisor import Supervisor
 from dwqc_cli.control.switching import BlendQP, ramp_box, ramp_steps
 from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
 from dwqc_cli.errors import ScenarioError
 
-PRICE_STEP = 0.3    # damped price update (dual ascent step): the price jumps at the kink
 
 
 @dataclass
@@ -133,12 +135,10 @@ class DSSRFMPC:
         self.plan: np.ndarray | None = None
         self._k0 = 0
         self._labels: dict[str, str] = {}
-        self._prices: dict[int, np.ndarray] = {}      # model booster -> active-row price (H,)
-        self._zero_price = np.zeros(self.H)
+        self._prices = ActivePrices(self.H)
         self._dep_cache: dict[int, np.ndarray] = {}
         self._blends: dict[tuple, BlendQP] = {}       # (agent, old QP id, new QP id) -> blend
         self._emerg_hold: dict[str, np.ndarray] = {}
-        self._monitor_idx = {n: i for i, n in enumerate(self.monitored)}
         c = self.settings.cooperation
         self.tolerance = max(c.tolerance, 10.0 * self.settings.solver_tolerance)
         self._stats_lock = threading.Lock()
@@ -161,7 +161,7 @@ class DSSRFMPC:
                             "safety_zone_mg_L": dict(self.safety_zone)}
         self.coop_rows: list[dict] = []
         self.supervisor_rows: list[dict] = []
-        self._unserved: dict[tuple, dict] = {}
+        self._unserved = UnservedLog(self.scenario, self.dt)
         self._k_last = -1
         self.supervisor.sets_intersect = self.sets_intersect
 
@@ -243,25 +243,14 @@ class DSSRFMPC:
             b = self.estimators[key].value[qp.nz]
             data = None
             if priced is not None:
-                tb, down = priced
-                price = np.stack([self._prices.get(int(j), self._zero_price) for j in down], axis=1)
-                if np.any(price):
-                    g, _ = tb.assemble(k0, u_past, plan)
+                lin = self._prices.linear_term(priced[0], priced[1], k0, u_past, plan, qp.nv)
+                if lin is not None:
                     data = qp.step_data(k0, u_past, b, plan)
-                    q = data["q"].copy()
-                    q[:qp.nv] += np.bincount(tb.pattern_cols, weights=g * price.reshape(-1)[tb.pattern_rows],
-                                             minlength=qp.nv)
-                    data["q"] = q
+                    data["q"] = data["q"].copy()
+                    data["q"][:qp.nv] += lin
             sol = qp.solve(k0, u_past, bias=b, u_others=plan, data=data)
             if qp.Na:
-                # prices of this agent's active rows for its upstream neighbours: -y of the
-                # rows (OSQP: y < 0 on an active lower bound), per horizon step
-                y = sol.qp.y[qp.r_act:qp.r_sa].reshape(qp.tact.size, qp.Na)
-                for ia, j in enumerate(qp.act_global):
-                    pr = np.zeros(qp.H)
-                    pr[qp.tact] = np.maximum(-y[:, ia], 0.0)
-                    old = self._prices.get(int(j))
-                    self._prices[int(j)] = pr if old is None else (1 - PRICE_STEP) * old + PRICE_STEP * pr
+                self._prices.publish(qp, sol)
             self._record_solve(sol)
             return sol
         return solve
@@ -359,8 +348,7 @@ class DSSRFMPC:
         # only agents that run their steady QP this step keep publishing them
         steady_cols = {int(j) for a in self.agents if status[a].phase not in ("hold", "blend")
                        for j in self.cols[a]}
-        self._prices = {j: np.concatenate([p[1:], p[-1:]]) for j, p in self._prices.items()
-                        if j in steady_cols}
+        self._prices.shift(keep=steady_cols)
         step = _Step(k0=k0, u_past=u_past, last=last, plan0=plan0, status=status,
                      ups=self._upstream(status), preview=None)
         if self.ramp and any(status[a].phase == "blend" for a in self.agents):
@@ -504,7 +492,9 @@ class DSSRFMPC:
             self._compare(row, self._set(self.supervisor.known), step, res.plan)
         row["step_ms"] = (time.perf_counter() - t_step) * 1e3
         self.coop_rows.append(row)
-        self._track_unserved(time_s, step.status, y)
+        for a in self.agents:
+            cur = self._set(step.status[a].faults)
+            self._unserved.add(a, cur.unserved.get(a, []), cur.info.name, time_s, y)
         for a in self.agents:
             st = step.status[a]
             cur = self._set(st.faults)
@@ -516,76 +506,24 @@ class DSSRFMPC:
         self._k_last = step.k0
 
     def _compare(self, row: dict, st: StateSet, step: _Step, plan: np.ndarray) -> None:
-        """The centralised QP of the same step, solved to 1e-6 and at the agents' tolerance,
-        and the centralised objective of each plan (``cooperation.compare_centralized``)."""
+        """``cooperation.compare_centralized``: the centralised QP of the same step and the
+        centralised objective of each plan, into ``row``."""
         if st.central is None:
             st.central = self.qp_factory.central(st, self.groups, "central")
-        cq = st.central
-        if cq is None:
-            return
-        k0, u_past, plan0 = step.k0, step.u_past, step.plan0
-        b = self.estimators[st.info.faults].value[cq.nz]
-        sol = cq.solve(k0, u_past, bias=b, u_others=plan0)
-        pc = plan0.copy()
-        pc[:, cq.bz] = sol.U
-        rho = float(self.settings.slack_penalty)
-        row["cost_centralized"] = global_cost(cq, k0, u_past, b, pc, rho)
-        row["cost"] = global_cost(cq, k0, u_past, b, plan, rho)
-        row["centralized_ms"] = sol.qp.solve_ms
-        # the same centralised QP at the agents' own solver tolerance: the cost a centralised
-        # controller would reach in the loop (the yardstick's noise floor)
-        if st.central_tol is None:
             st.central_tol = self.qp_factory.central(st, self.groups, "central_tol", accurate=False)
-        ct = st.central_tol
-        st_sol = ct.solve(k0, u_past, bias=b, u_others=plan0)
-        pt = plan0.copy()
-        pt[:, ct.bz] = st_sol.U
-        row["cost_centralized_at_tolerance"] = global_cost(cq, k0, u_past, b, pt, rho)
-
-    def _track_unserved(self, t: float, status: dict, y: np.ndarray) -> None:
-        for a in self.agents:
-            cur = self._set(status[a].faults)
-            for n in cur.unserved.get(a, []):
-                rec = self._unserved.setdefault((a, n, cur.info.name), {
-                    "zone": a, "node": n, "state": cur.info.name, "from_h": t / 3600.0,
-                    "steps": 0, "out_of_band_steps": 0,
-                    "reason": "its zone is in emergency: no booster reaches it in this state"})
-                rec["until_h"] = (t + self.dt) / 3600.0
-                rec["steps"] += 1
-                i = self._monitor_idx.get(n)
-                if i is not None and np.isfinite(y[i]):
-                    band = self.scenario.band_of(n)
-                    if not band.low <= y[i] <= band.high:
-                        rec["out_of_band_steps"] += 1
+        if st.central is not None:
+            row.update(compare_centralized(st.central, st.central_tol, step.k0, step.u_past,
+                                           self.estimators[st.info.faults].value[st.central.nz],
+                                           step.plan0, plan, float(self.settings.slack_penalty)))
 
     # -- outputs ---------------------------------------------------------------------------
     def summary(self) -> dict:
-        """Cooperation statistics: sweeps per step and, when compared, the cost ratio to the
-        centralised optimum."""
-        it = np.array([r["iterations"] for r in self.coop_rows]) if self.coop_rows else np.zeros(0)
-        out = {"cooperation_iterations_median": float(np.median(it)) if it.size else None,
-               "cooperation_iterations_max": int(it.max()) if it.size else None,
-               "cooperation_converged_share": (float(np.mean([r["converged"] for r in self.coop_rows]))
-                                               if self.coop_rows else None)}
-        for name, num in (("cost_ratio_vs_centralized", "cost"),
-                          ("centralized_at_tolerance_vs_centralized", "cost_centralized_at_tolerance")):
-            ratio = np.array([r[num] / r["cost_centralized"] for r in self.coop_rows
-                              if np.isfinite(r.get(num, np.nan)) and r.get("cost_centralized", 0) > 0])
-            if ratio.size:
-                out[name] = {"median": float(np.median(ratio)), "p95": float(np.percentile(ratio, 95)),
-                             "share_within_1pct": float(np.mean(ratio <= 1.01))}
-        return out
+        """Cooperation statistics (:func:`~dwqc_cli.control.cooperation.cooperation_summary`)."""
+        return cooperation_summary(self.coop_rows)
 
     def unserved(self) -> list[dict]:
-        """Nodes of emergency zones that no booster could serve: when, how long (h) and how
-        long out of band (h)."""
-        out = []
-        for rec in self._unserved.values():
-            r = dict(rec)
-            r["duration_h"] = r["steps"] * self.dt / 3600.0
-            r["out_of_band_h"] = r["out_of_band_steps"] * self.dt / 3600.0
-            out.append(r)
-        return out
+        """Nodes of emergency zones that no booster could serve (:class:`UnservedLog`)."""
+        return self._unserved.records()
 
     def outputs(self) -> ControllerOutputs:
         """states.parquet, cooperation.parquet and the kpis.json entries of the run."""
@@ -613,63 +551,3 @@ def _bad_nodes(sol) -> list:
     if sol is None or not sol.slack.size:
         return []
     return list(np.nonzero(sol.slack.max(axis=0) > SLACK_TOL)[0])
-
-
-# --------------------------------------------------------------------------- build
-
-def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
-                   coop_reach: float = COOP_REACH) -> DSSRFMPC:
-    """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
-    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector."""
-    c: RFMPCSettings = scenario.controller
-    models = inputs.models
-    infos = [s for s in inputs.states if s.name in models]
-    if not infos:
-        raise ScenarioError("no operational state has both a model and a partition",
-                            field="faults", fix="check dwqc partition and dwqc identify")
-    normal = next((s for s in infos if not s.faults), infos[0])
-    boosters = tuple(models[normal.name].boosters)
-    for s in infos:
-        if tuple(models[s.name].boosters) != boosters:
-            raise ScenarioError(f"state {s.name}: model boosters differ from the normal state's")
-    bids = scenario.booster_ids
-    missing = [b for b in bids if b not in boosters]
-    if missing:
-        raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
-                            field="boosters", fix="re-run dwqc identify")
-    groups = agent_groups(infos, list(bids), c.agents)
-    factory = QPFactory(scenario, c, dict(inputs.safety_zone))
-    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
-            for s in infos}
-    fd = c.fault_detection
-    if fd.mode == "residual":
-        if inputs.predicted is None:
-            raise ScenarioError("the residual fault detector needs the predicted hydraulics",
-                                field="controller.fault_detection.mode",
-                                fix="run through the pipeline (it predicts them)")
-        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold)
-    else:
-        dt = float(scenario.time.control_step)
-        detector = OracleDetector(scenario.faults, dt, fd.delay_steps)
-    agents = [agent_name(g) for g in groups]
-
-    def zone_states(faults: frozenset) -> dict:
-        best = faults if faults in sets else max((k for k in sets if k <= faults), key=len,
-                                                 default=frozenset())
-        return dict(sets[best].agent_state)
-
-    sw = c.switching
-    sup = Supervisor(zones=agents, zone_states=zone_states, detector=detector, steps=sw.steps,
-                     hold_steps=sw.hold_steps, mode=sw.mode)
-    dt = float(scenario.time.control_step)
-    u0_m = np.zeros(len(boosters))
-    to_scen = np.array([boosters.index(b) for b in bids], dtype=np.int64)
-    u0_m[to_scen] = initial_values(scenario, network)
-    ctrl = DSSRFMPC(scenario=scenario, settings=c, sets=sets, agents=agents,
-                    agent_boosters={agent_name(g): g for g in groups}, boosters=boosters, dt=dt,
-                    H=int(round(c.prediction_horizon / dt)), u_init_model=u0_m,
-                    to_scenario=to_scen, monitored=list(scenario.monitored_ids), supervisor=sup,
-                    qp_factory=factory, safety_zone=dict(inputs.safety_zone),
-                    price_active=bool(c.cooperation.prices), warnings=list(inputs.warnings))
-    ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
-    return ctrl

@@ -1,18 +1,25 @@
-"""The controller factory: the scenario's controller built from the stages' typed outputs."""
+"""The controller factory: the scenario's controller built from the stages' typed outputs
+(:class:`~dwqc_cli.control.inputs.ControllerInputs`). The distributed controller's set-up
+(agents, their controllers per operational state, fault detection, supervision) is here too."""
 
 from __future__ import annotations
 
 from dataclasses import replace
 
+import numpy as np
+
 from dwqc_cli.config.models import (ConstantSettings, NoneSettings, PISettings, RFMPCSettings,
                                     Scenario)
 from dwqc_cli.control.base import ConstantControl, Controller, NoControl, initial_values
-from dwqc_cli.control.dssrfmpc import build_dssrfmpc
+from dwqc_cli.control.agents import QPFactory, agent_groups, agent_name, state_set
+from dwqc_cli.control.cooperation import COOP_REACH
+from dwqc_cli.control.dssrfmpc import DSSRFMPC
+from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.pi import build_pi
 from dwqc_cli.control.rfmpc import build_rfmpc
 from dwqc_cli.control.safety import resolve_safety_zone
-from dwqc_cli.errors import NotBuiltError
+from dwqc_cli.errors import NotBuiltError, ScenarioError
 
 
 def build_controller(scenario: Scenario, network, inputs: ControllerInputs | None = None
@@ -42,3 +49,61 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
         return build_rfmpc(scenario, network, inputs)
     raise NotBuiltError(f"controller type '{c.type}' is not built in this version",
                         field="controller.type", fix="use none, constant, pi or rfmpc")
+
+
+def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
+                   coop_reach: float = COOP_REACH) -> DSSRFMPC:
+    """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
+    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector."""
+    c: RFMPCSettings = scenario.controller
+    models = inputs.models
+    infos = [s for s in inputs.states if s.name in models]
+    if not infos:
+        raise ScenarioError("no operational state has both a model and a partition",
+                            field="faults", fix="check dwqc partition and dwqc identify")
+    normal = next((s for s in infos if not s.faults), infos[0])
+    boosters = tuple(models[normal.name].boosters)
+    for s in infos:
+        if tuple(models[s.name].boosters) != boosters:
+            raise ScenarioError(f"state {s.name}: model boosters differ from the normal state's")
+    bids = scenario.booster_ids
+    missing = [b for b in bids if b not in boosters]
+    if missing:
+        raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
+                            field="boosters", fix="re-run dwqc identify")
+    groups = agent_groups(infos, list(bids), c.agents)
+    factory = QPFactory(scenario, c, dict(inputs.safety_zone))
+    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
+            for s in infos}
+    fd = c.fault_detection
+    if fd.mode == "residual":
+        if inputs.predicted is None:
+            raise ScenarioError("the residual fault detector needs the predicted hydraulics",
+                                field="controller.fault_detection.mode",
+                                fix="run through the pipeline (it predicts them)")
+        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold)
+    else:
+        dt = float(scenario.time.control_step)
+        detector = OracleDetector(scenario.faults, dt, fd.delay_steps)
+    agents = [agent_name(g) for g in groups]
+
+    def zone_states(faults: frozenset) -> dict:
+        best = faults if faults in sets else max((k for k in sets if k <= faults), key=len,
+                                                 default=frozenset())
+        return dict(sets[best].agent_state)
+
+    sw = c.switching
+    sup = Supervisor(zones=agents, zone_states=zone_states, detector=detector, steps=sw.steps,
+                     hold_steps=sw.hold_steps, mode=sw.mode)
+    dt = float(scenario.time.control_step)
+    u0_m = np.zeros(len(boosters))
+    to_scen = np.array([boosters.index(b) for b in bids], dtype=np.int64)
+    u0_m[to_scen] = initial_values(scenario, network)
+    ctrl = DSSRFMPC(scenario=scenario, settings=c, sets=sets, agents=agents,
+                    agent_boosters={agent_name(g): g for g in groups}, boosters=boosters, dt=dt,
+                    H=int(round(c.prediction_horizon / dt)), u_init_model=u0_m,
+                    to_scenario=to_scen, monitored=list(scenario.monitored_ids), supervisor=sup,
+                    qp_factory=factory, safety_zone=dict(inputs.safety_zone),
+                    price_active=bool(c.cooperation.prices), warnings=list(inputs.warnings))
+    ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
+    return ctrl

@@ -29,6 +29,9 @@ updated in place (``Px``, ``Ax``, ``q``, ``l``, ``u``), warm-started from the sh
 primal and dual solution. For blending and cooperation, :meth:`ZoneQP.step_data`
 exposes the step's P, q, A, l, u on this fixed layout, and ``u_others`` lets a caller pass the
 other boosters' planned trajectories.
+
+Long because the QP's fixed layout (offsets, patterns) and its per-step update must be read
+side by side: splitting them would split one data structure.
 """
 
 from __future__ import annotations
@@ -183,6 +186,8 @@ class ZoneQP:
                              shape=(H * width, self.ns * width))
 
     def _build(self) -> None:
+        """The OSQP problem on its fixed layout (long because every block of rows and columns
+        of the module docstring is laid out here, in order, next to its pattern)."""
         st, H, Nz, Bz, Na, nb = self.s, self.H, self.Nz, self.Bz, self.Na, self.nb
         nv, ny, na = nb * Bz, self.ny, self.na
         nsy, nsa = self.ns * Nz, self.ns * Na

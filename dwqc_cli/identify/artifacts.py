@@ -74,7 +74,7 @@ def _dump(obj) -> str:
 
 def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Settings,
                   results: list[StateResult], wall_s: float, plots: bool = False) -> None:
-    from dwqc_cli.results.rundir import atomic_write_text
+    from dwqc_cli.io import atomic_write_text
     out = Path(out)
     (out / "models").mkdir(parents=True, exist_ok=True)
     for r in results:

@@ -173,7 +173,7 @@ class StateModel:
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """Write ``<path>.npz`` (arrays) and ``<path>.json`` (metadata) deterministically."""
-        from dwqc_cli.results.rundir import atomic_write_bytes, atomic_write_text
+        from dwqc_cli.io import atomic_write_bytes, atomic_write_text
         import io
         path = Path(path)
         arrays = {"free": self.free, "free_lo": self.free_lo, "free_hi": self.free_hi}

@@ -68,7 +68,8 @@ def partition(loaded: LoadedScenario | Scenario, network: Network | None = None,
     gains + arrival tracking (:mod:`.reach`; scales to 10,000-node grids), ``"kernel"`` the full
     path kernel (``prune``: its coefficients below it are dropped as they arise), ``"auto"``
     (default) the kernel when ``keep_kernels`` else reach. Both give the same controllability on
-    the benchmark (tests/test_partition_routes.py)."""
+    the benchmark (tests/test_partition_routes.py). Long because it is the stage's sequence per
+    state (hydraulics, route, controllability, zones, critical pipes), read top to bottom."""
     if method not in ("auto", "kernel", "reach"):
         raise ScenarioError(f"partition method '{method}': use auto, kernel or reach")
     use_kernel = method == "kernel" or (method == "auto" and keep_kernels)

@@ -149,7 +149,8 @@ class _Edges:
 
 def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: tuple[str, ...],
            masked: set[str], tank_kb: dict[str, float], col_of, dt: float):
-    """Vectorised edge lists of the DP: past-level (interpolated), same-level, emissions."""
+    """Vectorised edge lists of the DP: past-level (interpolated), same-level, emissions (long
+    because the three edge kinds share the per-link arrays computed at its top)."""
     n_nodes = network.n_nodes
     tau = tr.tau_s
     n_lev = tr.times.size - 1

@@ -24,6 +24,9 @@ over the last tracking step) with
 
 Memory: R x N x B x 16 bytes (R <= levels). Time: one gather + segment reduction per level over
 the flowing links (numpy ``reduceat`` on tracking edges pre-sorted in blocks of levels).
+
+Long because the vectorised dynamic programme (set-up, block propagation, decoding of the
+packed keys) shares one array layout that reads best in one place.
 """
 
 from __future__ import annotations
@@ -187,7 +190,8 @@ class _Setup:
 
 
 def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
-    """Edges of the levels [j0, j1) (vectorised over the block)."""
+    """Edges of the levels [j0, j1) (vectorised over the block; long because every edge kind
+    of the block is built from the same gathered arrays, kept local for memory)."""
     tr = su.tr
     n, n_b, ring = su.n_nodes, su.n_b, su.ring
     tau, dt = tr.tau_s, su.dt

@@ -168,7 +168,8 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
     """Transport of every link on the grid j * tau_s, 0 <= j * tau_s <= horizon_s.
 
     Runs of hydraulic steps with identical flows are merged first (exact); the transit search
-    then works link-chunk by link-chunk so temporaries stay (levels x chunk)."""
+    then works link-chunk by link-chunk so temporaries stay (levels x chunk). Long because the
+    chunk loop's arrays (entry times, decay, exit levels) are built and consumed together."""
     rec = state.record
     q_all = rec.flow * (rec.status > 0)
     if state.isolated is not None:
