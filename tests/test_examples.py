@@ -1,0 +1,77 @@
+"""The examples run cleanly as ``python examples/X.py`` from an empty directory, write only
+where they are told (or into a temporary directory), and produce what they promise."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+EXAMPLES = ROOT / "examples"
+
+
+def _run(tmp_path: Path, script: str, *args: str) -> subprocess.CompletedProcess:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    env = {**os.environ, "TMPDIR": str(tmp), "MPLBACKEND": "Agg"}
+    r = subprocess.run([sys.executable, str(EXAMPLES / script), *args], cwd=empty, env=env,
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "Traceback" not in r.stderr and "Warning" not in r.stderr, r.stderr
+    assert list(empty.iterdir()) == [], "an example wrote into the working directory"
+    return r
+
+
+def test_every_example_is_tested_and_documented():
+    scripts = sorted(p.name for p in EXAMPLES.glob("*.py"))
+    assert len(scripts) >= 3
+    readme = (EXAMPLES / "README.md").read_text()
+    here = Path(__file__).read_text()
+    for s in scripts:
+        assert s in readme, f"{s} missing from examples/README.md"
+        assert f'"{s}"' in here, f"{s} has no test"
+
+
+def test_pipe17_story_plots_nodes_9_and_12(tmp_path):
+    r = _run(tmp_path, "pipe17_story.py", "--hours", "13")
+    png = Path(r.stdout.strip().splitlines()[-1].removeprefix("plot in "))
+    assert png.is_file() and png.read_bytes()[:4] == b"\x89PNG"
+    assert str(png).startswith(str(tmp_path / "tmp")), "the default output is a temp dir"
+    assert "in band:" in r.stdout and "normal -> disturbed" in r.stdout
+
+
+def test_own_network_sets_up_net3_and_reads_the_results(tmp_path):
+    out = tmp_path / "out"
+    r = _run(tmp_path, "own_network.py", "--out", str(out), "--hours", "6")
+    assert (out / "my_network.yaml").is_file()
+    run = out / "run"
+    for f in ("timeseries.parquet", "kpis.json", "baseline.parquet", "manifest.json"):
+        assert (run / f).is_file(), f
+    assert not (run / "report.html").exists()
+    assert "controls" in r.stdout and "links' flows in GPM" in r.stdout
+    assert list((tmp_path / "tmp").iterdir()) == []      # --out given: no temp dir
+
+
+def test_monte_carlo_batch_and_its_summary(tmp_path):
+    out = tmp_path / "out"
+    r = _run(tmp_path, "monte_carlo.py", "--out", str(out), "--samples", "2", "--hours", "3",
+             "--workers", "1")
+    df = pd.read_parquet(out / "batch" / "summary.parquet")
+    assert len(df) == 4 and set(df["status"]) == {"ok"}
+    assert df.groupby("scenario")["mc_index"].nunique().tolist() == [2, 2]
+    assert (out / "monte_carlo_in_band.png").is_file()
+    assert "4 runs: 4 ran" in r.stdout
+
+
+@pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py"])
+def test_examples_resolve_paths_from_their_own_file(script):
+    text = (EXAMPLES / script).read_text()
+    assert "Path(__file__).resolve()" in text
+    assert "os.chdir" not in text
