@@ -155,3 +155,16 @@ def test_outputs_states_parquet_and_kpis(soft):
     assert any(e["event"] == "switch" and e["zone"] == "10" and e["to"] == "disturbed" for e in ev)
     assert k["operational_state_events"][0]["time_h"] == pytest.approx(10 + 5 / 60)
     assert "unserved_nodes" in k and "cooperation_iterations_median" in k["solver"]
+
+
+def test_auto_safety_zone_is_resolved_once_per_node_and_used_by_every_qp():
+    ctrl, _, _ = _run("pipe17_break", hours=0.5, safety_zone="auto")
+    sz = ctrl.safety_zone
+    # the synthetic models' +-3 % boxes: every node alike, far from the 0.03 default
+    assert set(sz) == set(NODES) and all(0 < v < 0.02 for v in sz.values())
+    assert ctrl.stats["safety_zone_mg_L"] == sz
+    for st in ctrl.sets.values():
+        for qp in st.qps.values():
+            if qp is not None:
+                assert np.allclose(qp.lo_t - qp.band_lo, [sz[n] for n in qp.zone.nodes])
+                assert np.allclose(qp.band_hi - qp.hi_t, [sz[n] for n in qp.zone.nodes])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -78,3 +79,36 @@ def test_bad_input_is_one_line_exit_2(short_scenario, args):
     r = _run(*args)
     assert r.exit_code == 2, r.output
     assert len([ln for ln in r.output.strip().splitlines() if ln.strip()]) == 1, r.output
+
+
+def test_notebook_run_in_memory_then_save(short_scenario, tmp_path, monkeypatch):
+    """dwqc_cli.run: in memory (nothing written in the working directory), WNTR-style wide
+    frames, safety_zone 'auto' resolved once per node and used by the QPs and the KPIs alike;
+    .save(dir) writes the CLI's run directory with the same kpis."""
+    import dwqc_cli as dwqc
+    work = tmp_path / "empty"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    res = dwqc.run(short_scenario, overrides={"controller.safety_zone": "auto",
+                                              "controller.mode": "distributed"})
+    assert list(work.iterdir()) == []
+    chl = res.node["chlorine_mg_L"]
+    mon = res.scenario.monitored_ids
+    assert set(mon) <= set(chl.columns) and chl.index.name == "time_s"
+    assert chl.index[1] - chl.index[0] == 300.0
+    assert set(res.link["flow"].columns) == set(res.network.link_ids)
+    sz = res.kpis["safety_zone_mg_L"]
+    assert set(sz) == set(mon) and len({round(v, 6) for v in sz.values()}) > 1
+    assert sz == res.record.safety_zone
+    ctrl_sz = res.kpis["solver"]["safety_zone_mg_L"]        # what the controller's QPs used
+    assert ctrl_sz == sz
+    y = chl[mon].to_numpy()
+    lo, hi = 0.25, 0.35
+    start, end = (h * 3600 for h in res.kpis["evaluation_window_h"])
+    win = (chl.index >= start - 1e-9) & (chl.index <= end + 1e-9)
+    eps = np.array([sz[n] for n in mon])
+    tight = ((y[win] >= lo + eps) & (y[win] <= hi - eps)).mean()
+    assert res.kpis["tightened_band_fraction_overall"] == pytest.approx(tight)
+    out = res.save(tmp_path / "run")
+    assert json.loads((out / "kpis.json").read_text()) == json.loads(json.dumps(res.kpis))
+    assert list(work.iterdir()) == []
