@@ -18,11 +18,8 @@ network check's; a schema cannot state them.
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -185,18 +182,6 @@ def schema_text() -> str:
 
 
 def write_schema(path: str | Path = SCHEMA_PATH) -> Path:
-    """Write the scenario JSON Schema (generated from the pydantic models), atomically (a
-    temporary file in the same directory, then renamed)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(schema_text())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        raise
-    return path
+    """Write the scenario JSON Schema (generated from the pydantic models), atomically."""
+    from dwqc_cli.io.atomic import atomic_write_text
+    return atomic_write_text(path, schema_text())
