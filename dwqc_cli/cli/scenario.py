@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, esc, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 scenario_app = typer.Typer(help="Create scenarios: `dwqc scenario new --inp NET ...` sets up any .inp.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
@@ -26,19 +26,29 @@ def new(
                                         "constant or none."),
     mode: Optional[str] = typer.Option(
         None, "--mode", help="rfmpc mode: centralized, decentralized or distributed (default: "
-                             "centralized; decentralized on networks over 300 junctions)."),
+                             "decentralized where the partition's regions separate, else "
+                             "centralized)."),
     duration_h: float = typer.Option(24.0, "--duration-h", help="Simulated hours."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
-    """Pick boosters (greedy controllability coverage) and monitored nodes (controlled by them,
-    spread over the network), add chlorine when the .inp has none (documented defaults), band
-    0.2-0.4 mg/L, and write a scenario that 'dwqc simulate' runs."""
+    """Pick boosters (greedy controllability coverage, only where they hold nodes) and
+    monitored nodes the boosters can hold (gain and delay), set up real chlorine (the .inp's
+    when it is real and within the band, else documented defaults or overridden sources, with
+    a warning), measure horizon and warm-up from the delays, start the boosters at the best
+    constant dosing, and write a scenario that 'dwqc simulate' runs (every decision a comment)."""
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=duration_h, overwrite=force)
     console.print(f"boosters: {esc(', '.join(gen.boosters))}", highlight=False)
-    console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} controlled)",
-                  highlight=False)
+    console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} held "
+                  f"by the boosters)", highlight=False)
+    for n, why in gen.not_held.items():
+        console.print(f"  not held: {esc(n)}: {esc(why)}", highlight=False)
     if gen.chlorine_added:
         console.print("chlorine: the .inp had none; default decay, sources and initial "
                       "quality added", highlight=False)
+    if gen.constant_values:
+        console.print("best constant dosing (the boosters' initial values): " + esc(", ".join(
+            f"{b} {v:g}" for b, v in gen.constant_values.items())) + " mg/L", highlight=False)
+    for w in gen.warnings:
+        err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
     console.print(f"scenario in {esc(out)} ({gen.stages_s['total_s']:.1f} s)", highlight=False)
