@@ -111,7 +111,7 @@ def test_kernel_matches_epanet_pulse():
     resp = _pulse_response(sc, net, "5", k0, ["13", "6"])
     for n, node in enumerate(["13", "6"]):
         pair = kern.pair("5", node)
-        s = pair.k == k0
+        s = pair.inj_step == k0
         pred = np.zeros(resp.shape[0])
         np.add.at(pred, pair.d[s] - 1, pair.coef[s])
         d_pred = int(np.argmax(pred)) + 1
@@ -119,7 +119,7 @@ def test_kernel_matches_epanet_pulse():
         assert abs(d_pred - d_ep) <= 1, (node, d_pred, d_ep)
         assert pred.max() == pytest.approx(resp[:, n].max(), rel=0.02)
     pair = kern.pair("5", "13")
-    total = pair.coef[pair.k == k0].sum()
+    total = pair.coef[pair.inj_step == k0].sum()
     assert total == pytest.approx(resp[:, 0].sum(), rel=0.02)
     # the kernel's decay is EPANET's: 4500 ft at ~2.4 ft/s loses about 6-7 % (thesis Fig 6.16)
     assert 0.925 <= pred.max() <= 0.965 or 0.925 <= resp[:, 0].max() <= 0.965
@@ -132,7 +132,7 @@ def test_kernel_contract():
     kern = path_kernel(net, st, sc.boosters, sc.monitored_ids, n_steps=200, tau_s=150)
     t = kern.terms
     assert len(t) > 0 and (t.d >= 1).all() and (t.coef > 0).all()
-    assert (t.k + t.d <= kern.n_steps).all()
+    assert (t.inj_step + t.d <= kern.n_steps).all()
     g = kern.gain_matrix()
     assert g.max() <= 1.0 + 1e-6          # decay only removes chlorine
     n_min, n_max = kern.delay_set("5", "13")

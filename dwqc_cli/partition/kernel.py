@@ -40,12 +40,13 @@ DENSE_MAX_CANDIDATES = 1 << 30    # dense (batched) route for any count; sparse 
 
 @dataclass(frozen=True, eq=False)
 class KernelTerms:
-    """COO kernel entries: ``coef[e]`` multiplies u[b[e]](k[e]) in output ``row[e]`` at control
-    step ``k[e] + d[e]`` (injection step k, delay d >= 1 control steps)."""
+    """COO kernel entries: ``coef[e]`` multiplies u[b[e]](inj_step[e]) in output ``row[e]`` at
+    control step ``out_step[e] = inj_step[e] + d[e]`` (delay d >= 1 control steps). (The
+    identified models' :class:`~dwqc_cli.identify.model.Terms` index by output step ``k``.)"""
 
     b: np.ndarray
     row: np.ndarray
-    k: np.ndarray
+    inj_step: np.ndarray
     d: np.ndarray
     coef: np.ndarray
 
@@ -59,10 +60,10 @@ class KernelTerms:
 
     @property
     def out_step(self) -> np.ndarray:
-        return self.k + self.d
+        return self.inj_step + self.d
 
     def select(self, mask: np.ndarray) -> "KernelTerms":
-        return KernelTerms(self.b[mask], self.row[mask], self.k[mask], self.d[mask],
+        return KernelTerms(self.b[mask], self.row[mask], self.inj_step[mask], self.d[mask],
                            self.coef[mask])
 
     def gains(self, n_b: int, n_rows: int, n_steps: int) -> np.ndarray:
@@ -121,7 +122,7 @@ class PathKernel:
         """(n_steps,) total impact of u_b(k) on target, summed over delays, per injection k."""
         t = self.pair(booster, target)
         out = np.zeros(self.n_steps)
-        np.add.at(out, t.k, t.coef)
+        np.add.at(out, t.inj_step, t.coef)
         return out
 
     def delay_set(self, booster: str | int, target: str | int, *, min_coef: float = 1e-3,
@@ -132,7 +133,7 @@ class PathKernel:
         t = self.pair(booster, target)
         m = t.coef >= min_coef
         if steps is not None:
-            m &= (t.k >= steps[0]) & (t.k < steps[1])
+            m &= (t.inj_step >= steps[0]) & (t.inj_step < steps[1])
         if not m.any():
             return None
         return int(t.d[m].min()), int(t.d[m].max())
@@ -411,7 +412,7 @@ def path_kernel(network: Network, state: OperationalState, boosters: Sequence[st
                                      np.ones(m.size, dtype=np.int64), np.ones(m.size)))
     if extra:
         terms = KernelTerms(*(np.concatenate([getattr(terms, a)] + [getattr(x, a) for x in extra])
-                              for a in ("b", "row", "k", "d", "coef")))
+                              for a in ("b", "row", "inj_step", "d", "coef")))
     disc = tuple(sorted(set(state.disconnected) & (set(targets) | set(ids))))
     return PathKernel(state=state.name, boosters=ids, booster_types=tps, targets=targets,
                       control_step_s=dt, n_steps=n_steps, tau_s=tau, terms=_sorted(terms),
@@ -442,5 +443,5 @@ def _collect(samples, r0: int, n_rows: int, n_steps: int) -> KernelTerms:
 def _sorted(t: KernelTerms) -> KernelTerms:
     if len(t) == 0:
         return t
-    o = np.lexsort((t.d, t.k, t.row, t.b))
+    o = np.lexsort((t.d, t.inj_step, t.row, t.b))
     return t.select(o)
