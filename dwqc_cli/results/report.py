@@ -15,54 +15,21 @@ given runs contains (the browser test checks each one rendered).
 
 from __future__ import annotations
 
-import base64
 import datetime as _dt
-import html
 import re
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 from dwqc_cli._version import __version__
 from dwqc_cli.results import report_plots as plots
 from dwqc_cli.results.report_data import ReportError, RunData, event_tables, load_run
+from dwqc_cli.results.report_html import CSS, figure, fmt, pct, share, share_class, table
+from dwqc_cli.results.report_html import esc_html as _e
 from dwqc_cli.results.rundir import atomic_write_text
 from dwqc_cli.results.story import clock, duration_text, feasibility_note, percent, timeline
 
 CSP = "default-src 'none'; img-src data:; style-src 'unsafe-inline'"
 _STAGING = re.compile(r"^\.(?P<name>.+)\.partial-\d+-.*$")
-
-CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,sans-serif;margin:0;color:#1b263b;
-background:#f8f9fa}
-header{background:#1d3557;color:#fff;padding:14px 28px}header h1{margin:0;font-size:22px}
-header p{margin:4px 0 0;opacity:.85;font-size:13px}
-nav{padding:8px 28px;background:#e9ecef;font-size:13px}nav span{margin-right:14px}
-main{padding:8px 28px 40px}section{background:#fff;border-radius:6px;padding:14px 20px;
-margin:16px 0;box-shadow:0 1px 3px rgba(0,0,0,.08)}
-h2{margin:4px 0 10px;font-size:19px}h3{font-size:15px;margin:18px 0 6px;color:#1d3557}
-table{border-collapse:collapse;font-size:12.5px;margin:6px 0 10px}
-th,td{border-bottom:1px solid #dee2e6;padding:3px 10px;text-align:right}
-td{white-space:nowrap}
-th:first-child,td:first-child{text-align:left}th{background:#f1f3f5}
-td.good{color:#2b9348;font-weight:600}td.warn{color:#b08900;font-weight:600}
-td.bad{color:#c1121f;font-weight:600}
-figure{margin:8px 0 14px}figure img{max-width:100%;height:auto;border:1px solid #eee}
-figcaption{font-size:12px;color:#555}dl{display:grid;grid-template-columns:max-content auto;
-gap:2px 14px;font-size:13px;margin:4px 0}dt{font-weight:600}dd{margin:0}
-.note{color:#8a5a00;font-size:12.5px}
-.headline{border-left:6px solid #1d3557}.headline h2{font-size:22px}
-.lede{font-size:15px;line-height:1.45;margin:4px 0 12px;max-width:70em}
-.cards{display:flex;flex-wrap:wrap;gap:12px;margin:6px 0 12px}
-.card{background:#f1f3f5;border-radius:6px;padding:8px 14px;min-width:150px}
-.card b{display:block;font-size:26px;line-height:1.15}.card span{font-size:12px;color:#495057}
-.card.good b{color:#2b9348}.card.warn b{color:#b08900}.card.bad b{color:#c1121f}
-.card.base b{color:#6c757d}
-ol.timeline{list-style:none;padding:0;margin:4px 0 8px;font-size:13.5px}
-ol.timeline li{padding:2px 0}ol.timeline time{display:inline-block;min-width:5.5em;
-font-weight:600;font-variant-numeric:tabular-nums;color:#1d3557}
-details{margin:10px 0}summary{cursor:pointer;font-weight:600;color:#1d3557}
-.explain{background:#fff8e1;border-radius:4px;padding:6px 10px;font-size:13px;max-width:70em}
-"""
 
 
 def run_label(path: Path) -> str:
@@ -102,85 +69,6 @@ def plot_names(runs: Sequence[RunData]) -> list[str]:
         if r.cooperation is not None and not r.cooperation.empty:
             names.append(f"run{k}-cooperation")
     return names
-
-
-# --------------------------------------------------------------------------- html helpers
-
-def _e(x: Any) -> str:
-    return html.escape(str(x), quote=True)
-
-
-def _fmt(v: Any, digits: int = 3) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, float):
-        if v != v:
-            return "–"
-        if v == 0:
-            return "0"
-        if abs(v) >= 1000 or abs(v) < 1e-3:
-            return f"{v:.{digits}g}"
-        return f"{v:.{digits}f}".rstrip("0").rstrip(".") if abs(v) < 1 else f"{v:.{digits}g}"
-    if isinstance(v, (list, tuple)):
-        return ", ".join(_fmt(x, digits) for x in v)
-    if isinstance(v, dict):
-        return ", ".join(f"{k}: {_fmt(x, digits)}" for k, x in v.items())
-    return str(v)
-
-
-def _share_class(v: Any) -> str:
-    if not isinstance(v, (int, float)) or v != v:
-        return ""
-    return "good" if v >= 0.99 else ("warn" if v >= 0.9 else "bad")
-
-
-class Share(float):
-    """A 0..1 share of the evaluation window in band: shown in %, its cell coloured
-    (>= 99 % good, >= 90 % warning, else bad)."""
-
-
-class Pct(float):
-    """A 0..1 share shown in %, not coloured (e.g. the share below the band)."""
-
-
-def _cell(cell: Any) -> tuple[str, str]:
-    if isinstance(cell, Share):
-        return _share_class(cell), percent(float(cell))
-    if isinstance(cell, Pct):
-        return "", percent(float(cell))
-    return "", _fmt(cell)
-
-
-def _table(head: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    out = ["<table><thead><tr>", *(f"<th>{_e(h)}</th>" for h in head), "</tr></thead><tbody>"]
-    for row in rows:
-        out.append("<tr>")
-        for cell in row:
-            cls, text = _cell(cell)
-            out.append(f'<td class="{cls}">' if cls else "<td>")
-            out.append(_e(text))
-            out.append("</td>")
-        out.append("</tr>")
-    out.append("</tbody></table>")
-    return "".join(out)
-
-
-def _share(v: Any) -> Any:
-    return Share(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
-
-
-def _pct(v: Any) -> Any:
-    return Pct(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else v
-
-
-def _figure(name: str, data: bytes | None, caption: str) -> str:
-    if data is None:
-        return ""
-    b64 = base64.b64encode(data).decode("ascii")
-    return (f'<figure data-plot="{_e(name)}"><img data-plot="{_e(name)}" alt="{_e(caption)}" '
-            f'src="data:image/png;base64,{b64}"><figcaption>{_e(caption)}</figcaption></figure>')
 
 
 # --------------------------------------------------------------------------- sections
@@ -233,7 +121,7 @@ def _headline(k: int, run: RunData) -> str:
         lede += (f", against <b>{_e(percent(base.in_band_fraction_overall))}</b> without control "
                  "(the .inp's own sources, same plant and faults)")
     lede += "."
-    cards = [_card(percent(inside), "in band (all monitored nodes)", _share_class(inside))]
+    cards = [_card(percent(inside), "in band (all monitored nodes)", share_class(inside))]
     if base is not None:
         cards.append(_card(percent(base.in_band_fraction_overall), "in band without control",
                            "base"))
@@ -285,24 +173,24 @@ def _kpi_tables(run: RunData) -> str:
     for n in run.monitored:
         c = (k.get("chlorine_mg_L") or {}).get(n, {})
         lo, hi = run.band[n]
-        row = [n, f"{lo:g}–{hi:g}", _share((k.get("in_band_fraction") or {}).get(n))]
+        row = [n, f"{lo:g}–{hi:g}", share((k.get("in_band_fraction") or {}).get(n))]
         if base:
-            row.append(_pct(base.get(n)))
-        rows.append(row + [_pct((k.get("below_band_fraction") or {}).get(n)),
-                           _pct((k.get("above_band_fraction") or {}).get(n)),
+            row.append(pct(base.get(n)))
+        rows.append(row + [pct((k.get("below_band_fraction") or {}).get(n)),
+                           pct((k.get("above_band_fraction") or {}).get(n)),
                            c.get("min"), c.get("mean"), c.get("max")])
     head = ["monitored node", "band mg/L", "in band"] + (["in band without control"] if base
                                                          else [])
-    per_node = _table(head + ["below band", "above band", "min mg/L", "mean mg/L", "max mg/L"],
+    per_node = table(head + ["below band", "above band", "min mg/L", "mean mg/L", "max mg/L"],
                       rows)
     overall_rows = [
-        ["in band, all monitored nodes", _share(k.get("in_band_fraction_overall"))],
+        ["in band, all monitored nodes", share(k.get("in_band_fraction_overall"))],
         [f"in the tightened band (±{run.safety_zone:g} mg/L)",
-         _share(k.get("tightened_band_fraction_overall"))],
+         share(k.get("tightened_band_fraction_overall"))],
     ]
     if run.baseline is not None:
         overall_rows.append(["in band without control (uncontrolled baseline)",
-                             _pct(run.baseline.in_band_fraction_overall)])
+                             pct(run.baseline.in_band_fraction_overall)])
     overall_rows += [
         ["control steps in the evaluation window", k.get("steps_in_window")],
         ["chlorine injected (kg)", k.get("chlorine_injected_kg")],
@@ -311,13 +199,13 @@ def _kpi_tables(run: RunData) -> str:
         ["largest injection step, start-up included (mg/L)", k.get("max_injection_step_mg_L")],
         ["EPANET warnings", k.get("plant_warnings")],
     ]
-    overall = _table(["KPI", "value"], overall_rows)
+    overall = table(["KPI", "value"], overall_rows)
     per_booster = ""
     kg = k.get("chlorine_injected_kg_per_booster") or {}
     if kg:
         bounds = run.bounds
         zoneless = set(run.zoneless_boosters)
-        per_booster = _table(
+        per_booster = table(
             ["booster", "type", "bounds", "injected kg", "controls"],
             [[b, bounds.get(b, (0, 0, "?"))[2],
               f"{bounds[b][0]:g}–{bounds[b][1]:g}" if b in bounds else "–", v,
@@ -336,7 +224,7 @@ def _unserved(run: RunData) -> str:
              duration_text(float(u.get("out_of_band_h") or 0))] for u in un]
     return ("<h3>Unserved nodes</h3><p class=\"note\">Monitored nodes of an emergency zone that "
             "no booster could serve, and for how long.</p>"
-            + _table(["node", "zone", "state", "from", "for", "out of band"], rows))
+            + table(["node", "zone", "state", "from", "for", "out of band"], rows))
 
 
 def _record_value(key: str, v: Any) -> Any:
@@ -357,7 +245,7 @@ def _event_tables(run: RunData) -> str:
                     for r in rows]
         cols = list(dict.fromkeys(c for r in rows for c in r))
         head = ["time" if c == "time_h" else c.replace("_", " ") for c in cols]
-        out += f"<h3>{_e(key.replace('_', ' '))}</h3>" + _table(
+        out += f"<h3>{_e(key.replace('_', ' '))}</h3>" + table(
             head, [[_record_value(c, r.get(c)) for c in cols] for r in rows[:500]])
         if len(rows) > 500:
             out += f'<p class="note">{len(rows) - 500} more rows in kpis.json</p>'
@@ -376,7 +264,7 @@ def _nested_text(v: Any) -> str:
         return "; ".join(f"{k}: {_nested_text(x)}" for k, x in v.items()) or "–"
     if isinstance(v, list):
         return ", ".join(_nested_text(x) for x in v) or "–"
-    return _fmt(v)
+    return fmt(v)
 
 
 def _details(run: RunData) -> str:
@@ -386,9 +274,9 @@ def _details(run: RunData) -> str:
             if not isinstance(v, (list, dict))]
     rows += [[key.replace("_", " "), _nested_text(v)] for key, v in s.items()
              if isinstance(v, dict) and key != "states"]
-    out = "<h3>Solver</h3>" + _table(["statistic", "value"], rows)
+    out = "<h3>Solver</h3>" + table(["statistic", "value"], rows)
     if isinstance(s.get("states"), dict):
-        out += "<h3>Operational states the controller was built for</h3>" + _table(
+        out += "<h3>Operational states the controller was built for</h3>" + table(
             ["state", "faults", "zone states"],
             [[name, ", ".join(d.get("faults") or []) or "none",
               _nested_text(d.get("agent_state") or {})] for name, d in s["states"].items()
@@ -404,13 +292,13 @@ def _details(run: RunData) -> str:
                           float(it.max()) if it is not None else None,
                           ", ".join(sorted(d["controller"].astype(str).unique()))
                           if "controller" in d.columns else "–"])
-        out += "<h3>Per zone</h3>" + _table(
+        out += "<h3>Per zone</h3>" + table(
             ["zone", "steps", "state changes", "mean iterations", "max iterations", "controllers"],
             zrows)
     if run.manifest:
         m = run.manifest
         stages = m.get("stages_s") or {}
-        out += "<h3>Run</h3>" + _table(["", "value"], [
+        out += "<h3>Run</h3>" + table(["", "value"], [
             ["wall time (s)", m.get("wall_s")], ["peak memory (MB)", m.get("peak_rss_MB")],
             ["dwqc", m.get("dwqc_version")], ["EPANET", m.get("epanet_version")],
             *[[f"stage: {a.removesuffix('_s').replace('_', ' ')} (s)", b]
@@ -424,19 +312,19 @@ def _run_section(k: int, run: RunData, label: str) -> str:
              _summary(run)]
     for note in run.notes:
         parts.append(f'<p class="note">{_e(note)}</p>')
-    parts.append(_figure(f"run{k}-map", plots.network_map(run) if run.network is not None else None,
+    parts.append(figure(f"run{k}-map", plots.network_map(run) if run.network is not None else None,
                          "Network map: monitored nodes filled by their in-band share and ringed "
                          "in their zone's colour; boosters as triangles (hollow: controls no "
                          "monitored node), critical pipes orange, faulted links dashed red"))
-    parts.append(_figure(f"run{k}-chlorine", plots.chlorine_panels(run),
+    parts.append(figure(f"run{k}-chlorine", plots.chlorine_panels(run),
                          "Chlorine at each monitored node (mg/L) against the band (shaded) and "
                          "the tightened band (dashed), the uncontrolled run in grey, fault "
                          "windows red, evaluation window dotted"))
-    parts.append(_figure(f"run{k}-boosters", plots.booster_values(run),
+    parts.append(figure(f"run{k}-boosters", plots.booster_values(run),
                          "Each booster's value against its bounds (dashed)"))
-    parts.append(_figure(f"run{k}-states", plots.state_timeline(run),
+    parts.append(figure(f"run{k}-states", plots.state_timeline(run),
                          "Operational state and ω per zone"))
-    parts.append(_figure(f"run{k}-cooperation", plots.cooperation_panel(run),
+    parts.append(figure(f"run{k}-cooperation", plots.cooperation_panel(run),
                          "Distributed cooperation: sweeps per step and, when compared, the agreed "
                          "plan's cost above the centralised QP's (1e-6 comparator), %"))
     parts.append(_kpi_tables(run))
@@ -454,22 +342,22 @@ def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
         sw = sum(len(v) for key, v in event_tables(k).items() if "switch" in key)
         rows.append([lab, r.scenario.get("name"), _controller_text(r.scenario),
                      ", ".join(f.id for f in r.faults) or "none",
-                     _share(k.get("in_band_fraction_overall")),
-                     _pct(r.baseline.in_band_fraction_overall) if r.baseline else None,
-                     _share(k.get("tightened_band_fraction_overall")),
+                     share(k.get("in_band_fraction_overall")),
+                     pct(r.baseline.in_band_fraction_overall) if r.baseline else None,
+                     share(k.get("tightened_band_fraction_overall")),
                      worst[1] if worst else None, k.get("chlorine_injected_kg"),
                      k.get("max_injection_step_in_window_mg_L"), s.get("median_ms"),
                      s.get("infeasible_steps"), sw, (r.manifest or {}).get("wall_s")])
-    table = _table(["run", "scenario", "controller", "faults", "in band", "without control",
-                    "in tightened band", "min mg/L", "injected kg", "max step mg/L",
-                    "solver median ms", "steps not robustly feasible", "switching events",
-                    "wall s"], rows)
-    parts = ['<section id="comparison"><h2>Comparison</h2>', table,
-             _figure("compare-in-band", plots.compare_in_band(runs, labels),
+    summary = table(["run", "scenario", "controller", "faults", "in band", "without control",
+                     "in tightened band", "min mg/L", "injected kg", "max step mg/L",
+                     "solver median ms", "steps not robustly feasible", "switching events",
+                     "wall s"], rows)
+    parts = ['<section id="comparison"><h2>Comparison</h2>', summary,
+             figure("compare-in-band", plots.compare_in_band(runs, labels),
                      "In-band share per monitored node, one marker per run"),
-             _figure("compare-chlorine", plots.compare_chlorine(runs, labels),
+             figure("compare-chlorine", plots.compare_chlorine(runs, labels),
                      "Chlorine per monitored node, every run over the band"),
-             _figure("compare-omega", plots.compare_omega(runs, labels),
+             figure("compare-omega", plots.compare_omega(runs, labels),
                      "ω per zone, every run with operational states"),
              "</section>"]
     return "".join(parts)
