@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from dwqc_cli._version import __version__
+from dwqc_cli.results import report_compare as compare
 from dwqc_cli.results import report_plots as plots
 from dwqc_cli.results.report_data import ReportError, RunData, event_tables, load_run
 from dwqc_cli.results.report_html import CSS, figure, fmt, pct, share, share_class, table
@@ -353,11 +354,11 @@ def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
                      "solver median ms", "steps not robustly feasible", "switching events",
                      "wall s"], rows)
     parts = ['<section id="comparison"><h2>Comparison</h2>', summary,
-             figure("compare-in-band", plots.compare_in_band(runs, labels),
+             figure("compare-in-band", compare.compare_in_band(runs, labels),
                      "In-band share per monitored node, one marker per run"),
-             figure("compare-chlorine", plots.compare_chlorine(runs, labels),
+             figure("compare-chlorine", compare.compare_chlorine(runs, labels),
                      "Chlorine per monitored node, every run over the band"),
-             figure("compare-omega", plots.compare_omega(runs, labels),
+             figure("compare-omega", compare.compare_omega(runs, labels),
                      "ω per zone, every run with operational states"),
              "</section>"]
     return "".join(parts)
