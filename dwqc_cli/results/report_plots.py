@@ -12,6 +12,7 @@ import math
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
+from matplotlib.colors import BoundaryNorm, ListedColormap
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -112,23 +113,10 @@ def _layout(run: RunData) -> np.ndarray | None:
     return np.array([pos[i] for i in range(net.n_nodes)])
 
 
-def network_map(run: RunData) -> bytes | None:
-    """The network with its monitored nodes coloured by their in-band share over the
-    evaluation window (red < 90 % < amber < 99 % < green), each ringed in its zone's colour;
-    boosters as triangles (zone colour; hollow grey: a booster that controls no monitored
-    node), critical pipes (their loss cuts a booster off) orange, faulted links dashed red,
-    reservoirs and tanks as squares. Every marker kind is in the legend."""
+def _map_links(ax, run: RunData, xy: np.ndarray, big: bool) -> list:
+    """Pipes, pumps and valves; critical pipes orange, faulted links dashed red; legend
+    handles."""
     net = run.network
-    xy = _layout(run)
-    if xy is None:
-        return None
-    from matplotlib.colors import BoundaryNorm, ListedColormap
-
-    n = net.n_nodes
-    big = n > 500
-    fig = Figure(figsize=(11, 7.0))
-    ax = fig.add_subplot()
-    fig.subplots_adjust(left=0.01, right=0.70, bottom=0.02, top=0.94)
     segs = xy[net.link_nodes]
     ok = np.isfinite(segs).all(axis=(1, 2))
     faulted = {f.link: f for f in run.faulted_links}
@@ -160,6 +148,15 @@ def network_map(run: RunData) -> bytes | None:
             ax.annotate(faulted[net.link_ids[j]].id, segs[j].mean(axis=0), color="#d62828",
                         fontsize=8, fontweight="bold", xytext=(3, 3), textcoords="offset points",
                         zorder=6)
+    return handles
+
+
+def _map_nodes(fig, ax, run: RunData, xy: np.ndarray, big: bool) -> list:
+    """Reservoirs and tanks, monitored nodes (fill: in-band share, ring: zone), boosters
+    (zone colour; hollow: controls no monitored node), faulted boosters and sensors, zone
+    patches and labels; legend handles."""
+    net = run.network
+    handles: list = []
     index = {nid: i for i, nid in enumerate(net.node_ids)}
     ax.scatter(xy[:, 0], xy[:, 1], s=2 if big else 8, color="#adb5bd", zorder=2, lw=0)
     src = [i for i, t in enumerate(net.node_types) if t in ("reservoir", "tank")]
@@ -225,6 +222,25 @@ def network_map(run: RunData) -> bytes | None:
         for x in sorted(labelled, key=natural_key):
             ax.annotate(x, xy[index[x]], fontsize=7.5, xytext=(6, -11),
                         textcoords="offset points", zorder=9)
+    return handles
+
+
+def network_map(run: RunData) -> bytes | None:
+    """The network with its monitored nodes coloured by their in-band share over the
+    evaluation window (red < 90 % < amber < 99 % < green), each ringed in its zone's colour;
+    boosters as triangles (zone colour; hollow grey: a booster that controls no monitored
+    node), critical pipes (their loss cuts a booster off) orange, faulted links dashed red,
+    reservoirs and tanks as squares. Every marker kind is in the legend."""
+    net = run.network
+    xy = _layout(run)
+    if xy is None:
+        return None
+    big = net.n_nodes > 500
+    fig = Figure(figsize=(11, 7.0))
+    ax = fig.add_subplot()
+    fig.subplots_adjust(left=0.01, right=0.70, bottom=0.02, top=0.94)
+    handles = _map_links(ax, run, xy, big)
+    handles += _map_nodes(fig, ax, run, xy, big)
     ax.autoscale_view()
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xticks([])
