@@ -113,3 +113,24 @@ def test_bad_require_exits_2_before_running(tmp_path):
     assert r.exit_code == 2
     assert "expected KPI<op>NUMBER" in r.output and "Traceback" not in r.output
     assert not (tmp_path / "b").exists()
+
+
+from hypothesis import given, strategies as st  # noqa: E402
+
+
+@given(kpi=st.sampled_from(gate_kpis()), op=st.sampled_from([">=", "<=", ">", "<", "==", "!="]),
+       x=st.floats(-1e6, 1e6, allow_nan=False), spaces=st.sampled_from(["", " ", "  "]))
+def test_a_written_requirement_reads_back(kpi, op, x, spaces):
+    req = parse_requirement(f"{spaces}{kpi}{spaces}{op}{spaces}{x!r}{spaces}")
+    assert (req.kpi, req.op, req.threshold) == (kpi, op, x)
+    assert parse_requirement(str(req)) == Requirement(kpi, op, float(f"{x:g}"))
+
+
+@given(st.text(max_size=40))
+def test_any_text_either_parses_or_is_a_one_line_batch_error(text):
+    try:
+        req = parse_requirement(text)
+    except BatchError as exc:
+        assert "\n" not in exc.one_line()
+    else:
+        assert req.kpi in gate_kpis()
