@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
-                           TimeRemainingColumn)
+from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn,
+                           TimeElapsedColumn, TimeRemainingColumn)
 from rich.table import Table
 
 from dwqc_cli import api
@@ -87,18 +87,22 @@ def batch(
         err_console.print("[yellow]warning:[/] --workers is ignored with --scheduler "
                           "(the cluster's workers run the batch)")
     previous = signal.signal(signal.SIGTERM, _sigterm)
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+    columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
+               MofNCompleteColumn(),
                TextColumn("[green]{task.fields[ok]} ok[/] [red]{task.fields[failed]} failed[/]"
                           " [dim]{task.fields[skipped]} skipped[/]"),
                TimeElapsedColumn(), TimeRemainingColumn())
     try:
         with Progress(*columns, console=err_console, disable=quiet) as bar:
-            task = bar.add_task("batch", total=None, ok=0, failed=0, skipped=0)
+            task = bar.add_task("batch: planning the runs", total=None, ok=0, failed=0,
+                                skipped=0)
             counts = {"ok": 0, "failed": 0}
 
             def progress(done: int, total: int, row: dict | None) -> None:
-                if row is None:
-                    bar.update(task, completed=done, total=total, skipped=done)
+                if row is None:    # the plan is known; the workers start next
+                    bar.update(task, completed=done, total=total, skipped=done,
+                               description="batch: running on Dask (workers starting)"
+                               if done < total else "batch: every run complete before")
                     return
                 counts["ok" if row.get("status") == "ok" else "failed"] += 1
                 bar.update(task, completed=done, total=total, **counts,
