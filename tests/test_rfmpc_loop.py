@@ -151,3 +151,32 @@ def test_coupled_inputs_reach_the_centralised_cost_in_one_sweep(short_run):
     # without the augmentation the upstream agent ignores what its inflow costs downstream
     _, plain, _ = run(False)
     assert np.median(plain) > np.median(ratio)
+
+
+def test_feasibility_boxes_are_cached_as_verified_data(short_run):
+    """The offline boxes are kept as a verified entry (JSON + npz, no pickle): an unchanged
+    set-up loads them; a corrupt entry is discarded with a notice and recomputed."""
+    from dwqc_cli.io.cache import CacheNotice
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+
+    def boxes():
+        ctrl = build_controller(loaded.scenario, net, pipeline.controller_inputs(loaded, net))
+        return ctrl.feasibility
+    import shutil
+    shutil.rmtree(f.parent / ".dwqc-cache" / "feasibility", ignore_errors=True)
+    first = boxes()
+    entries = [p for p in (f.parent / ".dwqc-cache" / "feasibility").iterdir()
+               if not p.name.startswith(".")]
+    assert len(entries) == 1 and (entries[0] / "boxes.npz").is_file()
+    assert not list(entries[0].glob("*.pkl"))
+    again = boxes()
+    for st, agents in first.boxes.items():
+        for ag, b in agents.items():
+            np.testing.assert_array_equal(b["robust"], again.boxes[st][ag]["robust"])
+    (entries[0] / "boxes.npz").write_bytes(b"PK\x03\x04 truncated")
+    with pytest.warns(CacheNotice):
+        rebuilt = boxes()
+    for st, agents in first.boxes.items():
+        for ag, b in agents.items():
+            np.testing.assert_allclose(b["robust"], rebuilt.boxes[st][ag]["robust"], equal_nan=True)

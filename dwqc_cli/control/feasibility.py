@@ -37,6 +37,7 @@ import scipy.sparse as sp
 from dwqc_cli.control.prediction import PredictionTerms
 from dwqc_cli.control.zone import Zone
 from dwqc_cli.errors import SolverError
+from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
 from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import solve_lp
 
@@ -131,7 +132,7 @@ class FeasibilitySets:
         if cache_dir is not None:
             key = _cache_key(scenario, models, zones, starts, u_init, safety_zone,
                              (dt, every, Hf, K))
-            path = Path(cache_dir) / (key[:24] + ".npz")
+            path = Path(cache_dir) / key
             fs = _load(path, key, dt, every)
             if fs is not None:
                 fs.wall_s = time.perf_counter() - t0
@@ -236,8 +237,8 @@ class FeasibilitySets:
 # --------------------------------------------------------------------------- disk cache
 
 def _cache_key(scenario, models, zones, starts, u_init, safety_zone, grid) -> str:
-    """SHA-256 of everything the boxes depend on (models, zones, bounds, bands, safety zone,
-    blocking, grid, reference inputs)."""
+    """The cache key (:func:`dwqc_cli.io.cache.make_key`) of everything the boxes depend on:
+    models (by content), zones, bounds, bands, safety zone, blocking, grid, reference inputs."""
     bmap = {b.node: b for b in scenario.boosters}
     h = hashlib.sha256(b"feasibility-v2")
     for st_name, mdl in sorted(models.items()):
@@ -251,55 +252,49 @@ def _cache_key(scenario, models, zones, starts, u_init, safety_zone, grid) -> st
                        [(scenario.band_of(n).low, scenario.band_of(n).high, safety_zone[n])
                         for n in z.nodes], np.asarray(starts[z.name]).tolist())).encode())
     h.update(repr((grid, np.round(np.asarray(u_init, float), 9).tolist())).encode())
-    return h.hexdigest()
+    return make_key({"kind": "feasibility", "content_sha256": h.hexdigest()})
 
 
 def _save(path: Path, key: str, fs: "FeasibilitySets") -> None:
-    """The boxes as plain arrays (``.npz``, no pickled objects) with the key and a digest of
-    the arrays, written atomically; a failure to write only costs the next run the LPs."""
-    from dwqc_cli.io import atomic_write_bytes
+    """The boxes as plain arrays (``boxes.npz``, no pickled objects) and their index
+    (``boxes.json``) in a verified cache entry (:mod:`dwqc_cli.io.cache`); a failure to write
+    only costs the next run the LPs."""
     arrays, index = {}, []
     for st, agents in fs.boxes.items():
         for ag, b in agents.items():
             i = len(index)
             index.append({"state": st, "agent": ag, "nodes": fs.nodes[ag]})
-            for name in ("k", "times_s", "y_ref", "feasible", "robust"):
+            for name in _ARRAYS:
                 arrays[f"{i}_{name}"] = np.asarray(b[name])
-    head = {"key": key, "index": index, "digest": _digest(arrays)}
     buf = io.BytesIO()
-    np.savez(buf, __head__=np.frombuffer(json.dumps(head).encode(), dtype=np.uint8), **arrays)
-    try:
-        atomic_write_bytes(path, buf.getvalue())
-    except OSError:
-        pass
+    np.savez(buf, **arrays)
+
+    def write(staging: Path) -> None:
+        (staging / "boxes.json").write_text(json.dumps({"index": index}))
+        (staging / "boxes.npz").write_bytes(buf.getvalue())
+    put_entry(path, key, write)
 
 
-def _digest(arrays: dict) -> str:
-    h = hashlib.sha256()
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(name.encode() + str(a.dtype).encode() + repr(a.shape).encode() + a.tobytes())
-    return h.hexdigest()
+_ARRAYS = ("k", "times_s", "y_ref", "feasible", "robust")
 
 
 def _load(path: Path, key: str, dt: float, every: int) -> "FeasibilitySets | None":
-    """The cached boxes when ``path`` holds exactly them (key and digest verified), else None
-    (a missing, corrupt or foreign entry is recomputed and overwritten)."""
-    if not path.is_file():
+    """The cached boxes when ``path`` is a verified entry for ``key`` (else None: a missing
+    entry is computed, a corrupt or foreign one discarded with a notice and recomputed)."""
+    if open_entry(path, key) is None:
         return None
     try:
-        with np.load(path, allow_pickle=False) as z:
-            head = json.loads(bytes(z["__head__"]).decode())
-            arrays = {n: z[n] for n in z.files if n != "__head__"}
-        if head.get("key") != key or head.get("digest") != _digest(arrays):
-            return None
+        index = json.loads((path / "boxes.json").read_text())["index"]
+        with np.load(path / "boxes.npz", allow_pickle=False) as z:
+            arrays = {n: z[n] for n in z.files}
         fs = FeasibilitySets(dt=dt, every_steps=every)
-        for i, ent in enumerate(head["index"]):
+        for i, ent in enumerate(index):
             fs.boxes.setdefault(ent["state"], {})[ent["agent"]] = {
-                name: arrays[f"{i}_{name}"] for name in ("k", "times_s", "y_ref", "feasible", "robust")}
+                name: arrays[f"{i}_{name}"] for name in _ARRAYS}
             fs.nodes[ent["agent"]] = list(ent["nodes"])
         return fs
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        discard(path, f"cannot be read ({type(exc).__name__})")
         return None
 
 
