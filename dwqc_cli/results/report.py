@@ -207,7 +207,8 @@ def _kpi_tables(run: RunData) -> str:
         bounds = run.bounds
         zoneless = set(run.zoneless_boosters)
         per_booster = table(
-            ["booster", "type", "bounds", "injected kg", "controls"],
+            ["booster", "type", "bounds mg/L (MASS: mg/min)", "injected kg",
+             "controls (normal state)"],
             [[b, bounds.get(b, (0, 0, "?"))[2],
               f"{bounds[b][0]:g}–{bounds[b][1]:g}" if b in bounds else "–", v,
               "no monitored node" if b in zoneless else
@@ -316,7 +317,8 @@ def _run_section(k: int, run: RunData, label: str) -> str:
     parts.append(figure(f"run{k}-map", plots.network_map(run) if run.network is not None else None,
                          "Network map: monitored nodes filled by their in-band share and ringed "
                          "in their zone's colour; boosters as triangles (hollow: controls no "
-                         "monitored node), critical pipes orange, faulted links dashed red"))
+                         "monitored node in the normal state), critical pipes orange, faulted "
+                         "links dashed red"))
     parts.append(figure(f"run{k}-chlorine", plots.chlorine_panels(run),
                          "Chlorine at each monitored node (mg/L) against the band (shaded) and "
                          "the tightened band (dashed), the uncontrolled run in grey, fault "

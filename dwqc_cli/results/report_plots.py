@@ -206,7 +206,7 @@ def _map_nodes(fig, ax, run: RunData, xy: np.ndarray, big: bool) -> list:
         ax.scatter(xy[bi, 0], xy[bi, 1], marker="^", s=150, facecolor="#ffffff",
                    edgecolor="#6c757d", lw=1.8, zorder=7)
         handles.append(Line2D([], [], marker="^", ls="", mfc="#ffffff", mec="#6c757d", mew=1.8,
-                              ms=10, label="booster controlling no monitored node"))
+                              ms=10, label="booster controlling no monitored node\n(normal state)"))
     failed_boosters = {f.node for f in run.faults if f.type == "booster_failure"}
     sensor_faults = {f.node for f in run.faults if f.type == "sensor_fault" and f.node}
     bad = [index[b] for b in failed_boosters | sensor_faults if b in index]
@@ -364,9 +364,11 @@ def booster_values(run: RunData) -> bytes | None:
                   label="bounds u_min, u_max" if k == 0 else None)
         ax.step(t, u, where="post", lw=1.2, color="#1d3557" if b not in zoneless else "#8d99ae",
                 label="injection" if k == 0 else None)
-        extra = f", {kg[b]:.2f} kg" if b in kg else ""
-        idle = " — controls no monitored node" if b in zoneless else ""
-        _title(ax, f"booster {b} ({kind}, {lo:g}–{hi:g} {unit}{extra}){idle}", 8)
+        extra = f" · {kg[b]:.2f} kg" if b in kg else ""
+        _title(ax, f"booster {b} · {kind} {lo:g}–{hi:g} {unit}{extra}", 8)
+        if b in zoneless:
+            ax.text(0.5, 0.62, "no monitored node in the normal state", transform=ax.transAxes,
+                    ha="center", fontsize=7.5, color="#6c757d")
         ax.tick_params(labelsize=7)
     for ax in axes[-min(4, len(axes)):]:
         ax.set_xlabel("time (h)", fontsize=8)
@@ -380,7 +382,7 @@ def state_timeline(run: RunData) -> bytes | None:
     df = run.states
     if df is None or df.empty:
         return None
-    zones = list(dict.fromkeys(df["zone"]))
+    zones = sorted(dict.fromkeys(df["zone"]), key=natural_key)
     fig = Figure(figsize=(11, 0.95 * len(zones) + 1.2))
     axes = fig.subplots(len(zones), 1, squeeze=False, sharex=True).ravel()
     states = list(dict.fromkeys(df["state"]))
@@ -400,6 +402,7 @@ def state_timeline(run: RunData) -> bytes | None:
         om = d["omega"].to_numpy(float)
         ax.step(t, om, where="post", color="#1d3557", lw=1.2)
         ax.set_ylim(-0.08, 1.08)
+        ax.set_xlim(0.0, t_end)
         ax.set_yticks([0, 1])
         ax.set_ylabel(f"zone {z}", rotation=0, ha="right", va="center", fontsize=8)
         ax.tick_params(labelsize=7)
@@ -453,6 +456,8 @@ def cooperation_panel(run: RunData) -> bytes | None:
                    f"{int(ok.sum())} steps, median {np.median(gap):.3f} %", 9)
     for a in axes:
         a.tick_params(labelsize=7)
-    _hour_ticks(axes[-1], max(float(t[-1]) if t.size else 0.0, run.duration_h))
+    t_end = max(float(t[-1]) if t.size else 0.0, run.duration_h)
+    axes[-1].set_xlim(0.0, t_end)
+    _hour_ticks(axes[-1], t_end)
     axes[-1].set_xlabel("time (h)", fontsize=8)
     return png(fig)
