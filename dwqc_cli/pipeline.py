@@ -8,7 +8,8 @@
       --resolve_safety_zone--->  {monitored node: mg/L}  (the one place it is resolved)
       --build_controller------>  Controller   (from ControllerInputs: nothing fetched inside)
       --run_closed_loop------->  RunRecord    (EPANET in the loop)
-      --controller.outputs---->  its records; compute_kpis -> kpis   (written once)
+      --controller.outputs---->  its records; compute_kpis -> kpis   (written once), with
+                                 the nodes it cannot serve and why (serviceability)
       --run_uncontrolled------>  the baseline for the report (one plain EPANET run)
     -> RunResults (in memory; .save(dir) writes the run directory)
 
@@ -29,6 +30,7 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
+from dwqc_cli.control.serviceability import unserved_nodes
 from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
@@ -129,6 +131,19 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
                             safety_zone=safety, warnings=tuple(warns), cache_dir=cache_dir(loaded))
 
 
+def unserved_in_normal_state(scenario, inputs: ControllerInputs) -> list[dict]:
+    """The monitored nodes an MPC controller cannot serve, with the reason
+    (:func:`dwqc_cli.control.serviceability.unserved_nodes`); [] for controllers without
+    models."""
+    normal = inputs.normal
+    if not inputs.models or normal is None:
+        return []
+    model = inputs.models.get("normal", next(iter(inputs.models.values())))
+    c = scenario.controller
+    horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
+    return unserved_nodes(scenario, model, normal.controls, horizon)
+
+
 # --------------------------------------------------------------------------- a run
 
 def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
@@ -163,8 +178,11 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
                              safety_zone=inputs.safety_zone)
     stages["closed_loop_s"] = time.perf_counter() - t
     outputs = controller.outputs()
+    unserved = unserved_in_normal_state(sc, inputs)
+    outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
     kpis = compute_kpis(record)
     kpis.update(outputs.kpis)
+    kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
     base = None

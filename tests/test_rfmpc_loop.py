@@ -180,3 +180,26 @@ def test_feasibility_boxes_are_cached_as_verified_data(short_run):
     for st, agents in first.boxes.items():
         for ag, b in agents.items():
             np.testing.assert_allclose(b["robust"], rebuilt.boxes[st][ag]["robust"], equal_nan=True)
+
+
+def test_unserved_nodes_are_named_with_their_reason(short_run):
+    """The benchmark's nodes are all servable; capped boosters make the band unattainable (with
+    the numbers), a node no booster controls is unreachable, one reached only after the
+    horizon is past it."""
+    from dwqc_cli.control.serviceability import unserved_nodes
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    inputs = pipeline.controller_inputs(loaded, net)
+    sc, model, controls = loaded.scenario, inputs.models["normal"], inputs.normal.controls
+    assert unserved_nodes(sc, model, controls, 24) == []
+    capped = sc.model_copy(update={"boosters": [
+        Booster(**{**b.model_dump(), "u_max": 0.05, "initial": 0.05}) for b in sc.boosters]})
+    got = {u["node"]: u for u in unserved_nodes(capped, model, controls, 24)}
+    assert len(got) >= 8
+    assert all(u["reason"] == "band unattainable within bounds" and u["side"] == "below"
+               and u["best_mg_L"] < 0.25 for u in got.values())
+    orphan = {b: [n for n in v if n != "9"] for b, v in controls.items()}
+    assert {"node": "9", "reason": "unreachable"}.items() <= \
+        next(u for u in unserved_nodes(sc, model, orphan, 24) if u["node"] == "9").items()
+    far = unserved_nodes(sc, model, controls, 0)            # a zero-step horizon sees nothing
+    assert {u["reason"] for u in far} == {"delay past horizon"}
