@@ -39,6 +39,12 @@ HOLD_MIN_GAIN = 0.1
 # Measured (24 h, generated scenarios): BWSN Network 1 in band 0.810 (schema's 0.05) -> 0.890
 # (0.5) -> 0.916 (2) -> 0.905 (8); Net3 0.968 -> 0.974 (0.5-8); constant 0.877 / 0.973
 U_WEIGHT = 2.0
+# booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
+# The excitation design climbs towards u_max where upstream or recirculated water could exceed
+# a booster's level (it saturates at u_max - 0.075): Micropolis' VN1060 at 0.925-1.0 mg/L with
+# the loop near 0.4 drove the boosters downstream inactive, validation RMSE 0.19 mg/L
+REGIME_FACTOR = 1.5
+REGIME_MARGIN_MG_L = 0.2
 HOLD_MAX_DELAY_S = 12 * 3600.0
 
 
@@ -410,7 +416,15 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
             if f < 0.5 and n not in d.not_held:
                 d.not_held[n] = f"in band only {f:.2f} of the window at the best constant"
         for bb in data["boosters"]:
-            bb["initial"] = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
+            c = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
+            bb["initial"] = c
+            bb["u_max"] = float(min(bb["u_max"], max(band[1], np.ceil(
+                max(REGIME_FACTOR * c, c + REGIME_MARGIN_MG_L) * 20 - 1e-9) / 20)))
+        d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
+                       f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
+                       f"keeps; identification's excitation stays inside the bounds): "
+                       + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
+                       + " mg/L.")
     d.stages["baseline_s"] = time.perf_counter() - t3
     data["controller"] = _controller(controller, mode, d.dt, hp, values)
     sc = Scenario.model_validate(data)
