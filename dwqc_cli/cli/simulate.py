@@ -45,7 +45,9 @@ def kpi_table(kpis: dict) -> Table:
                  f"in the window ({kpis['max_injection_step_mg_L']:.3f} mg/L with start-up)")
     s = kpis["solver"]
     if s.get("steps"):
-        t.caption += (f" · solver median {s['median_ms']:.2f} ms, p95 {s['p95_ms']:.2f} ms, "
+        t.caption += (f" · controller step median {s['controller_step_median_ms']:.1f} ms, p95 "
+                      f"{s['controller_step_p95_ms']:.1f} ms (of which QP solves median "
+                      f"{s['median_ms']:.2f} ms each), "
                       f"tightened band relaxed somewhere in the plan at {s['infeasible_steps']} "
                       f"control steps")
     if s.get("cooperation_iterations_median") is not None:

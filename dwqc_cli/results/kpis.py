@@ -33,7 +33,12 @@ def _solver_block(stats: dict, step_seconds: np.ndarray) -> dict:
         "mean_iterations": (float(np.mean(stats["iterations"])) if stats.get("iterations")
                             else None),
         "infeasible_steps": int(stats.get("infeasible_steps", 0)),
+        # the whole controller step (estimation, every agent's QP update and solve, exchange),
+        # of which the solves above are a part
         "controller_step_median_ms": float(np.median(step_seconds) * 1e3) if step_seconds.size else None,
+        "controller_step_p95_ms": (float(np.percentile(step_seconds, 95) * 1e3)
+                                   if step_seconds.size else None),
+        "controller_total_s": float(np.sum(step_seconds)) if step_seconds.size else None,
     }
     for k, v in stats.items():
         if k not in ("solve_ms", "iterations", "infeasible_steps") and k not in block:
