@@ -52,8 +52,6 @@ def hour_step(duration_h: float) -> float:
 
 def _hour_ticks(ax, duration_h: float) -> None:
     ax.xaxis.set_major_locator(MultipleLocator(hour_step(duration_h)))
-    if duration_h <= 72:
-        ax.xaxis.set_minor_locator(MultipleLocator(1.0))
 
 
 def _shade_faults(ax, run: RunData, label: bool = False) -> None:
