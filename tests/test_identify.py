@@ -166,3 +166,30 @@ def test_artifacts_are_deterministic(short, tmp_path):
     back = StateModel.load(tmp_path / "m0")
     assert np.array_equal(back.terms.nominal, r.model.terms.nominal)
     assert np.array_equal(back.output_error, r.model.output_error)
+
+
+def test_fit_names_the_nodes_it_misses_and_why(short):
+    """fit.json's missed_nodes lists exactly the monitored nodes whose validation error (the
+    fresh EPANET run) exceeds the tolerances, each with a reason and a warning line."""
+    from dwqc_cli.identify.diagnostics import missed_nodes
+    from dwqc_cli.identify.regime import mean_gains
+
+    sc, net, settings, r = short
+    f = r.fit
+    over = {n for n, d in f["nodes"].items()
+            if d["validation_rmse_mg_L"] > settings.fit_rmse_mg_L
+            or d["validation_max_abs_mg_L"] > settings.fit_max_mg_L}
+    assert set(f["missed_nodes"]) == over
+    assert len(f["warnings"]) == len(over)
+    m = r.model
+    g = mean_gains(m.terms.k, m.terms.row, m.terms.b, m.terms.nominal, m.n_outputs,
+                   m.n_inputs, k_from=1, k_to=m.n_steps)
+    strict = missed_nodes(m, f, g, m.n_steps, rmse_tol=0.0, max_tol=0.0)
+    assert set(strict) == set(m.nodes)
+    for node, d in strict.items():
+        assert d["reason"] and d["handling"]
+        j = m.nodes.index(node)
+        if g[j].max() < 0.05:
+            assert "no booster reaches it" in d["reason"]
+        else:
+            assert "controlled" in d["reason"] or "horizon" in d["reason"]
