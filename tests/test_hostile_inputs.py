@@ -526,3 +526,15 @@ def test_loader_raises_only_dwqc_errors_on_random_extends_chains(tmp_path, chain
             data["extends"] = names[link]
         (tmp_path / names[k]).write_text(yaml.safe_dump(data))
     _load_only_dwqc_errors(tmp_path / names[0])
+
+
+def test_identification_output_never_writes_into_a_foreign_directory(tmp_path, loaded_net):
+    from dwqc_cli.identify.artifacts import write_results
+    from dwqc_cli.identify.pipeline import Settings
+    loaded, net = loaded_net
+    (tmp_path / "thesis").mkdir()
+    (tmp_path / "thesis" / "fit.json").write_text("my own fit\n")
+    for out in (tmp_path / "thesis", tmp_path / "thesis" / "fit.json"):
+        with pytest.raises(ScenarioError):
+            write_results(out, loaded, net, Settings(), [], 0.0)
+    assert tree(tmp_path) == {"thesis/fit.json": b"my own fit\n"}

@@ -141,7 +141,7 @@ def _client(workers: int, scheduler: str | None):
 def _checked_targets(specs: Sequence[RunSpec], out: str | Path) -> Path:
     """The absolute batch directory, after checking (before any work) that it is new, empty or a
     dwqc batch, and that every run directory lies inside ``OUT/runs`` and may be replaced."""
-    out = check_output_target(out, owned=is_dwqc_batch, marker=BATCH_MARKER)
+    out = check_output_target(out, owned=is_dwqc_batch, marker=BATCH_MARKER, what="batch")
     runs = out / "runs"
     for s in specs:
         target = Path(os.path.abspath(run_dir(out, s)))

@@ -27,6 +27,7 @@ from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
+from dwqc_cli.io import check_output_target
 from dwqc_cli.io.cache import (ENTRY, CacheNotice, check_entry, discard, make_key, put_entry,
                                seal)
 from dwqc_cli.sources import sources_sha256
@@ -75,7 +76,8 @@ def _dump(obj) -> str:
 def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Settings,
                   results: list[StateResult], wall_s: float, plots: bool = False) -> None:
     from dwqc_cli.io import atomic_write_text
-    out = Path(out)
+    out = check_output_target(out, owned=is_identification_dir, marker=ENTRY,
+                              what="identification")
     (out / "models").mkdir(parents=True, exist_ok=True)
     for r in results:
         r.model.save(out / "models" / _safe(r.model.state))
@@ -93,6 +95,19 @@ def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Set
         from dwqc_cli.identify.plots import write_plots
         write_plots(out / "plots", results)
     seal(out, manifest["cache_key"])       # every file's hash: verified when read back
+
+
+def is_identification_dir(directory: Path) -> bool:
+    """True for a directory dwqc wrote identification results into (its entry file, or an
+    older one's manifest.json with a cache key): only such a directory (or an empty or new
+    one) is written into."""
+    d = Path(directory)
+    if (d / ENTRY).is_file():
+        return True
+    try:
+        return "cache_key" in json.loads((d / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError, TypeError):
+        return False
 
 
 def _in_cache(directory: Path) -> bool:

@@ -63,14 +63,15 @@ def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> Scen
 
 def check_output_target(path: str | Path, *, field: str | None = None,
                         owned: Callable[[Path], bool] = is_dwqc_run,
-                        marker: str = RUN_MARKER) -> Path:
+                        marker: str = RUN_MARKER, what: str = "run") -> Path:
     """The absolute run directory for ``path`` if dwqc may (re)place it, else raise
     :class:`ScenarioError` naming ``path`` (and ``field``, e.g. ``outputs.dir``) and the fix.
 
     Allowed: a path that does not exist yet (its nearest existing parent a writable directory),
     an empty directory, or a dwqc run directory. Refused: an existing file, a symbolic link,
     any other directory, the current directory or one of its parents, the root. ``owned`` and
-    ``marker`` say what counts as dwqc's own directory (default: a run directory)."""
+    ``marker`` say what counts as dwqc's own directory (default: a run directory), ``what``
+    names it in the message."""
     text = str(path)
     if not text.strip() or "\x00" in text:
         raise _refuse(repr(text), "not a usable directory name", "give a directory path", field)
@@ -99,9 +100,9 @@ def check_output_target(path: str | Path, *, field: str | None = None,
             raise _refuse(text, f"cannot list the directory ({exc.strerror or exc})", _FIX_NEW,
                           field) from None
         if not empty and not owned(target):
-            raise _refuse(text, f"exists and is not a dwqc {'run' if marker == RUN_MARKER else 'batch'} "
-                          f"directory (no {marker} marker); dwqc replaces or writes into only "
-                          "its own directories or empty ones", _FIX_NEW, field)
+            raise _refuse(text, f"exists and is not a dwqc {what} directory (no {marker} "
+                          "marker); dwqc replaces or writes into only its own directories or "
+                          "empty ones", _FIX_NEW, field)
     parent = target.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
