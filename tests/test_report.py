@@ -142,12 +142,18 @@ def test_unserved_nodes_are_listed(runs, tmp_path):
     shutil.copytree(runs["pipe17_break"], d)
     kp = json.loads((d / "kpis.json").read_text())
     kp["unserved_nodes"] = [{"node": "15", "zone": "14", "state": "emergency", "from_h": 10.25,
-                             "duration_h": 1.75, "out_of_band_h": 0.5}]
+                             "duration_h": 1.75, "out_of_band_h": 0.5},
+                            {"node": "27", "reason": "delay past horizon", "delay_h": 30.0,
+                             "detail": "node 27: the nearest booster reaches it after 30.0 h"}]
     (d / "kpis.json").write_text(json.dumps(kp))
     html = write_report([d], tmp_path / "r.html").read_text()
     table = html.split("<h3>Unserved nodes</h3>")[1].split("</table>")[0]
     assert "<td>15</td><td>14</td><td>emergency</td><td>10:15</td><td>1 h 45 min</td>" in table
     assert "<time>10:15</time> node 15 unserved" in html
+    never = html.split("<h3>Nodes no booster can serve</h3>")[1].split("</table>")[0]
+    assert "<td>27</td><td>delay past horizon</td><td>node 27: the nearest booster" in never
+    head = html.split('<section class="headline"')[1].split("</section>")[0]
+    assert "No booster can serve node 27 (delay past horizon)" in head
 
 
 def test_boosters_that_control_nothing_are_found_from_the_partition(runs):

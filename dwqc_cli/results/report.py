@@ -142,6 +142,11 @@ def _headline(k: int, run: RunData) -> str:
             story += f'<p class="note">{len(events) - 40} more events in kpis.json</p>'
     note = feasibility_note(kp, control_steps=max(len(run.chlorine.t_h) - 1, 0))
     explain = f'<p class="explain">{_e(note)}</p>' if note else ""
+    never, _ = _unserved_records(run)
+    if never:
+        explain += ('<p class="explain">No booster can serve ' + _e("; ".join(
+            f"node {u.get('node')} ({u.get('reason')})" for u in never)) + ": see "
+            "<i>Nodes no booster can serve</i> below.</p>")
     name = sc.get("name")
     title = run.label + (f" (scenario {name})" if name and name != run.label else "")
     return (f'<section class="headline" id="run{k}-headline"><h2>{_e(title)}</h2>'
@@ -217,16 +222,32 @@ def _kpi_tables(run: RunData) -> str:
             + (f"<h3>Per booster</h3>{per_booster}" if per_booster else ""))
 
 
-def _unserved(run: RunData) -> str:
+def _unserved_records(run: RunData) -> tuple[list[dict], list[dict]]:
+    """kpis.json's unserved nodes: (nodes no booster can serve in the normal state, with the
+    reason; nodes of emergency zones left unserved during a fault, with when and how long)."""
     un = run.kpis.get("unserved_nodes")
-    if not (isinstance(un, list) and un and all(isinstance(v, dict) for v in un)):
-        return ""
-    rows = [[u.get("node"), u.get("zone"), u.get("state"), clock(u.get("from_h")),
-             duration_text(float(u.get("duration_h") or 0)),
-             duration_text(float(u.get("out_of_band_h") or 0))] for u in un]
-    return ("<h3>Unserved nodes</h3><p class=\"note\">Monitored nodes of an emergency zone that "
-            "no booster could serve, and for how long.</p>"
-            + table(["node", "zone", "state", "from", "for", "out of band"], rows))
+    if not isinstance(un, list):
+        return [], []
+    recs = [u for u in un if isinstance(u, dict)]
+    return ([u for u in recs if "from_h" not in u], [u for u in recs if "from_h" in u])
+
+
+def _unserved(run: RunData) -> str:
+    never, during = _unserved_records(run)
+    out = ""
+    if never:
+        out += ("<h3>Nodes no booster can serve</h3><p class=\"note\">Found before the loop from "
+                "the partition and the models of the normal state.</p>"
+                + table(["node", "reason", "detail"],
+                        [[u.get("node"), u.get("reason"), u.get("detail")] for u in never]))
+    if during:
+        rows = [[u.get("node"), u.get("zone"), u.get("state"), clock(u.get("from_h")),
+                 duration_text(float(u.get("duration_h") or 0)),
+                 duration_text(float(u.get("out_of_band_h") or 0))] for u in during]
+        out += ("<h3>Unserved nodes</h3><p class=\"note\">Monitored nodes of an emergency zone "
+                "that no booster could serve, and for how long.</p>"
+                + table(["node", "zone", "state", "from", "for", "out of band"], rows))
+    return out
 
 
 def _record_value(key: str, v: Any) -> Any:

@@ -316,6 +316,33 @@ def partition_facts(scenario: dict[str, Any], network: Any) -> tuple[dict[str, l
     return zones, list(state.get("critical_pipes") or [])
 
 
+def _run_series(run_dir: Path, scenario: dict[str, Any], record: Any
+                ) -> tuple[Series, Series | None, Series]:
+    """(chlorine at the monitored nodes, as measured, booster values) from ``record`` when
+    given, else from timeseries.parquet."""
+    if record is not None:
+        t_h = np.asarray(record.times, dtype=float) / 3600.0
+        sc = record.scenario
+        mon, boo = tuple(sc.monitored_ids), tuple(sc.booster_ids)
+        return (Series(t_h, mon, np.asarray(record.chlorine, dtype=float)),
+                Series(t_h, mon, np.asarray(record.chlorine_measured, dtype=float)),
+                Series(t_h, boo, np.asarray(record.injection, dtype=float)))
+    mon = [str(m["node"]) for m in scenario.get("monitored") or []]
+    boo = [str(b["node"]) for b in scenario.get("boosters") or []]
+    df = _read_timeseries(run_dir)
+    chl_all = _series(df, "chlorine_mg_L", mon)
+    if chl_all is None:
+        raise ReportError("timeseries.parquet has no chlorine_mg_L rows", file=str(run_dir),
+                          fix="re-run the scenario")
+    keep = ([i for i, e in enumerate(chl_all.ids) if e in mon] if mon
+            else list(range(len(chl_all.ids))))
+    chlorine = Series(chl_all.t_h, tuple(chl_all.ids[i] for i in keep), chl_all.values[:, keep])
+    measured = _series(df, "chlorine_measured_mg_L", list(chlorine.ids))
+    injection = (_series(df, "injection_mg_L", boo)
+                 or Series(chlorine.t_h, (), np.zeros((len(chlorine.t_h), 0))))
+    return chlorine, measured, injection
+
+
 def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = None,
              label: str | None = None, record: Any = None, baseline: Any = None,
              display_dir: Path | None = None) -> RunData:
@@ -333,8 +360,6 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
     if missing:
         raise ReportError(f"not a dwqc run directory (missing {', '.join(missing)})",
                           file=str(run_dir), fix="pass a run directory written by 'dwqc simulate'")
-    if record is None:
-        df = _read_timeseries(run_dir)
     try:
         scenario = yaml.safe_load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
@@ -342,26 +367,8 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
                           fix="re-run the scenario") from None
     kpis = kpis if kpis is not None else _read_json(run_dir / "kpis.json")
     manifest = _read_json(run_dir / "manifest.json") if (run_dir / "manifest.json").is_file() else None
-    mon = [str(m["node"]) for m in scenario.get("monitored") or []]
     boo = [str(b["node"]) for b in scenario.get("boosters") or []]
-    if record is not None:
-        t_h = np.asarray(record.times, dtype=float) / 3600.0
-        sc = record.scenario
-        chlorine = Series(t_h, tuple(sc.monitored_ids), np.asarray(record.chlorine, dtype=float))
-        measured = Series(t_h, tuple(sc.monitored_ids),
-                          np.asarray(record.chlorine_measured, dtype=float))
-        injection = Series(t_h, tuple(sc.booster_ids), np.asarray(record.injection, dtype=float))
-    else:
-        chl_all = _series(df, "chlorine_mg_L", mon)
-        if chl_all is None:
-            raise ReportError("timeseries.parquet has no chlorine_mg_L rows", file=str(run_dir),
-                              fix="re-run the scenario")
-        keep = ([i for i, e in enumerate(chl_all.ids) if e in mon] if mon
-                else list(range(len(chl_all.ids))))
-        chlorine = Series(chl_all.t_h, tuple(chl_all.ids[i] for i in keep), chl_all.values[:, keep])
-        measured = _series(df, "chlorine_measured_mg_L", list(chlorine.ids))
-        injection = (_series(df, "injection_mg_L", boo)
-                     or Series(chlorine.t_h, (), np.zeros((len(chlorine.t_h), 0))))
+    chlorine, measured, injection = _run_series(run_dir, scenario, record)
     band: dict[str, tuple[float, float]] = {}
     for n, (lo, hi) in (kpis.get("band_mg_L") or {}).items():
         band[str(n)] = (float(lo), float(hi))
