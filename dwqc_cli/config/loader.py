@@ -138,7 +138,34 @@ def _check_nodes(root: Any, path: Path) -> None:
         stack.extend((k, False) for k in reversed(kids) if id(k) not in size)
 
 
+MAX_DEPTH = 64
+"""Deepest nesting of ``[``/``{`` and of indentation levels (in 256 columns) dwqc parses; a
+deeper document is refused before parsing (PyYAML's scanner is quadratic in the depth)."""
+
+
+def _too_deep(text: str) -> bool:
+    depth = top = 0
+    quote = ""
+    for ch in text:
+        if quote:
+            if ch == quote or ch == "\n":
+                quote = ""
+        elif ch in "'\"":
+            quote = ch
+        elif ch in "[{":
+            depth += 1
+            top = max(top, depth)
+        elif ch in "]}":
+            depth -= 1
+    if top > MAX_DEPTH:
+        return True
+    return any(len(ln) - len(ln.lstrip(" ")) > 4 * MAX_DEPTH for ln in text.splitlines())
+
+
 def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
+    if _too_deep(text):
+        raise ScenarioError(f"the YAML is nested more than {MAX_DEPTH} levels deep",
+                            file=str(path), fix="write the scenario as ordinary nested mappings")
     try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         if node is not None:
