@@ -160,9 +160,11 @@ def identify(path: str | Path | LoadedScenario, out: str | Path | None = None, *
     hash, model-relevant scenario fields, settings, dwqc version, code). ``out`` also gets the
     models, fit.json, manifest.json and (unless ``plots`` is False) the plots."""
     import shutil
-    from dwqc_cli.identify.artifacts import (cache_dir, identify_all, load_models,
-                                             write_results)
+    from dwqc_cli.identify.artifacts import (cache_dir, check_identify_out, identify_all,
+                                             load_models, write_results)
     loaded, net = load_checked(path)
+    if out is not None:
+        check_identify_out(out)            # a foreign directory is refused before any work
     settings = identification_settings(loaded.scenario, workers)
     cdir = cache_dir(loaded, net, settings)
     models = load_models(cdir)

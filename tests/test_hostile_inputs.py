@@ -538,3 +538,14 @@ def test_identification_output_never_writes_into_a_foreign_directory(tmp_path, l
         with pytest.raises(ScenarioError):
             write_results(out, loaded, net, Settings(), [], 0.0)
     assert tree(tmp_path) == {"thesis/fit.json": b"my own fit\n"}
+
+
+def test_identify_refuses_a_foreign_out_directory_before_any_work(workdir):
+    root, s = workdir
+    before = tree(root)
+    t0 = time.perf_counter()
+    r = cli("identify", "--scenario", s, "--out", root / "foreign")
+    assert r.exit_code == 2 and "not a dwqc identification directory" in r.output, r.output
+    assert time.perf_counter() - t0 < 5
+    no_traceback(r)
+    assert tree(root) == before

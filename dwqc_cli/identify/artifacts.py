@@ -76,8 +76,7 @@ def _dump(obj) -> str:
 def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Settings,
                   results: list[StateResult], wall_s: float, plots: bool = False) -> None:
     from dwqc_cli.io import atomic_write_text
-    out = check_output_target(out, owned=is_identification_dir, marker=ENTRY,
-                              what="identification")
+    out = check_identify_out(out)
     (out / "models").mkdir(parents=True, exist_ok=True)
     for r in results:
         r.model.save(out / "models" / _safe(r.model.state))
@@ -95,6 +94,13 @@ def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Set
         from dwqc_cli.identify.plots import write_plots
         write_plots(out / "plots", results)
     seal(out, manifest["cache_key"])       # every file's hash: verified when read back
+
+
+def check_identify_out(out: str | Path) -> Path:
+    """The absolute ``out`` if identification results may be written there (new, empty, or an
+    identification directory), else :class:`~dwqc_cli.errors.ScenarioError` with the fix."""
+    return check_output_target(out, owned=is_identification_dir, marker=ENTRY,
+                               what="identification")
 
 
 def is_identification_dir(directory: Path) -> bool:
