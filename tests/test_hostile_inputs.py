@@ -549,3 +549,36 @@ def test_identify_refuses_a_foreign_out_directory_before_any_work(workdir):
     assert time.perf_counter() - t0 < 5
     no_traceback(r)
     assert tree(root) == before
+
+
+_plain = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**60, 2**60) | st.floats(allow_nan=False)
+    | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=3) | st.tuples(kids, kids)
+    | st.dictionaries(st.text(max_size=4) | st.integers(-5, 5), kids, max_size=3), max_leaves=15)
+
+
+@settings(max_examples=150, deadline=None)
+@given(obj=_plain, arr=st.lists(st.floats(allow_nan=False), max_size=6))
+def test_cache_codec_round_trips_plain_data(obj, arr):
+    from dwqc_cli.io.codec import dumps, loads
+    text, npz = dumps({"obj": obj, "arr": np.array(arr)})
+    back = loads(text, npz, allowed={})
+    assert back["obj"] == obj and np.array_equal(back["arr"], np.array(arr))
+
+
+@settings(max_examples=200, deadline=None)
+@given(tree_=_docs)
+def test_cache_codec_refuses_anything_it_did_not_write(tree_):
+    import json
+
+    from dwqc_cli.io.codec import CodecError, dumps, loads
+    from dwqc_cli.partition.zones import Thresholds
+    _, empty_npz = dumps(None)
+    text = json.dumps(tree_, default=str).encode()
+    try:
+        got = loads(text, empty_npz, allowed={"x.Thresholds": Thresholds})
+    except CodecError:
+        return
+    # what it accepts is plain data: the JSON tree itself, with no object made from it
+    assert json.dumps(got, default=repr) == json.dumps(json.loads(text))
