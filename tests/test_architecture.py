@@ -138,12 +138,13 @@ def test_files_and_functions_stay_small_or_say_why():
     for p in PKG.rglob("*.py"):
         text = p.read_text(encoding="utf-8")
         n = text.count("\n")
-        if n > MAX_FILE_LINES and REASON not in text.split('"""')[1 if text.startswith('"""') else 0].lower():
+        head = " ".join(text.split('"""')[1].split()).lower() if text.startswith('"""') else ""
+        if n > MAX_FILE_LINES and REASON not in head:
             long_files.append(f"{p.relative_to(PKG)} ({n} lines)")
         for node in ast.walk(ast.parse(text)):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 length = (node.end_lineno or node.lineno) - node.lineno + 1
-                doc = (ast.get_docstring(node) or "").lower()
+                doc = " ".join((ast.get_docstring(node) or "").split()).lower()
                 if length > MAX_FUNCTION_LINES and REASON not in doc:
                     long_funcs.append(f"{p.relative_to(PKG)}:{node.lineno} {node.name} ({length} lines)")
     assert not long_files, "files over ~500 lines without a reason at the top: " + ", ".join(long_files)
