@@ -33,6 +33,7 @@ from pydantic import ValidationError
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, load_scenario
+from dwqc_cli.config.overrides import set_dotted
 from dwqc_cli.errors import DwqcError, ScenarioError
 
 MC_DEFAULTS: dict[str, float] = {"demand": 0.1, "bulk": 0.2, "wall": 0.2}
@@ -107,32 +108,11 @@ def mc_seed(seed: int, index: int) -> int:
 
 
 def _set_dotted(data: dict[str, Any], key: str, value: Any, where: str) -> None:
-    parts = key.split(".")
-    node: Any = data
-    for depth, part in enumerate(parts):
-        last = depth == len(parts) - 1
-        if isinstance(node, list):
-            if not part.isdigit() or int(part) >= len(node):
-                raise BatchError(f"--grid {key}: '{'.'.join(parts[:depth])}' has {len(node)} "
-                                 f"entries, no index {part}", file=where,
-                                 fix="use an index that exists (0-based)")
-            idx = int(part)
-            if last:
-                node[idx] = value
-            else:
-                if node[idx] is None:
-                    node[idx] = {}
-                node = node[idx]
-            continue
-        if not isinstance(node, dict):
-            raise BatchError(f"--grid {key}: '{'.'.join(parts[:depth])}' is a value, not a section",
-                             file=where, fix="point the key at a field of the scenario")
-        if last:
-            node[part] = value
-        else:
-            if node.get(part) is None:
-                node[part] = {}
-            node = node[part]
+    try:
+        set_dotted(data, key, value)
+    except ValueError as exc:
+        raise BatchError(f"--grid {key}: {exc}", file=where,
+                         fix="point the key at a field of the scenario (list indices are 0-based)") from None
 
 
 def _validate(data: dict[str, Any], where: str, what: str) -> Scenario:
