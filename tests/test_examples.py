@@ -70,6 +70,17 @@ def test_monte_carlo_batch_and_its_summary(tmp_path):
     assert "4 runs: 4 ran" in r.stdout
 
 
+def test_example_scenario_validates_and_overrides_its_base():
+    from dwqc_cli import api
+    from dwqc_cli.config import load_scenario
+
+    path = EXAMPLES / "pipe17_safety_zone.yaml"
+    assert api.validate(path) == []
+    sc = load_scenario(path).scenario
+    assert sc.controller.safety_zone == 0.02 and sc.controller.mode == "distributed"
+    assert [f.id for f in sc.faults] == ["pipe17"]
+
+
 @pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py"])
 def test_examples_resolve_paths_from_their_own_file(script):
     text = (EXAMPLES / script).read_text()
