@@ -203,3 +203,16 @@ def test_unserved_nodes_are_named_with_their_reason(short_run):
         next(u for u in unserved_nodes(sc, model, orphan, 24) if u["node"] == "9").items()
     far = unserved_nodes(sc, model, controls, 0)            # a zero-step horizon sees nothing
     assert {u["reason"] for u in far} == {"delay past horizon"}
+
+
+def test_centralized_qp_carries_only_boosters_that_act_on_its_nodes(short_run):
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    c = loaded.scenario.controller.model_copy(update={"mode": "centralized",
+                                                     "feasibility_every": 0})
+    sc = loaded.scenario.model_copy(update={"controller": c})
+    ctrl = build_controller(sc, net, pipeline.controller_inputs(replace(loaded, scenario=sc), net))
+    (zone,) = [a.zone for a in ctrl.agents]
+    # the benchmark's 8, 25 and 24 control no monitored node and reach none: they hold
+    assert {"8", "25", "24"}.isdisjoint(zone.boosters)
+    assert {"2", "5", "10", "14", "20"} <= set(zone.boosters)

@@ -31,7 +31,7 @@ import numpy as np
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.agents import agent_name, booster_groups
 from dwqc_cli.control.base import ControllerOutputs, initial_values
-from dwqc_cli.control.cooperation import agent_pool, solve_concurrently
+from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
 from dwqc_cli.control.estimation import OutputBias
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
@@ -246,7 +246,10 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     if c.mode == "centralized":
         nodes = list(dict.fromkeys(n for b in bids for n in controls.get(b, [])))
         nodes = [n for n in scenario.monitored_ids if n in nodes]
-        zones = [Zone("central", tuple(bids), tuple(nodes))] if nodes else []
+        # a booster that controls no node and whose identified gain reaches none of them only
+        # costs the QP time: it holds its initial value, as in the decentralized mode
+        live = tuple(b for b in bids if controls.get(b) or reach_of(model, (b,)) & set(nodes))
+        zones = [Zone("central", live, tuple(nodes))] if nodes else []
     else:
         zones = agents_of(controls, bids, c.agents)
     warns: list[str] = list(inputs.warnings)
