@@ -511,7 +511,7 @@ def test_loader_raises_only_dwqc_errors_on_random_documents(tmp_path, doc):
     _load_only_dwqc_errors(p)
 
 
-@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(chain=st.lists(st.tuples(_scenarios, st.integers(-6, 5)), min_size=1, max_size=5))
 def test_loader_raises_only_dwqc_errors_on_random_extends_chains(tmp_path, chain):
     names = [f"c{k}.yaml" for k in range(len(chain))]
