@@ -25,14 +25,12 @@ import pandas as pd
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config import dump_scenario
+from dwqc_cli.config.schema import SCHEMA_PATH
 from dwqc_cli.plant import epanet_version, file_sha256
 from dwqc_cli.results.kpis import compute_kpis
 from dwqc_cli.results.rundir import RunDirectory
 from dwqc_cli.results.tables import (BASELINE, baseline_bytes, parquet_bytes, timeseries_frame,
                                      timeseries_metadata)
-
-SCHEMA_PATH = Path(__file__).resolve().parent.parent.parent / "schemas" / "scenario.schema.json"
-
 
 def _wide(times: np.ndarray, values: np.ndarray, ids) -> pd.DataFrame:
     df = pd.DataFrame(np.asarray(values, dtype=float), columns=list(ids),
