@@ -261,3 +261,24 @@ def test_zones_from_rfmpc_state_names():
     assert zones_from_state_names(["2+5+20", "8+10", "14"], ["2", "5", "8", "10", "14", "20"]) == \
         {"2+5+20": ["2", "5", "20"], "8+10": ["8", "10"], "14": ["14"]}
     assert zones_from_state_names(["A", "B"], ["2", "5"]) is None
+
+
+def test_map_legend_names_every_marker_kind(runs):
+    """Critical pipes, the faulted link, boosters that control nothing and each zone are in
+    the map's legend, and the monitored nodes are coloured by their in-band share."""
+    from matplotlib.figure import Figure
+
+    from dwqc_cli.results.report_plots import _layout, _map_links, _map_nodes
+
+    run = load_run(runs["pipe17_break"])
+    fig = Figure()
+    ax = fig.add_subplot()
+    xy = _layout(run)
+    labels = [h.get_label() for h in _map_links(ax, run, xy, False) + _map_nodes(fig, ax, run, xy, False)]
+    assert "faulted link" in labels
+    assert any(lab.startswith("critical pipe") for lab in labels)
+    assert any(lab.startswith("booster controlling no monitored node") for lab in labels)
+    assert {f"zone of booster {b}" for b in ("2", "5", "10", "14", "20")} <= set(labels)
+    fills = [c for c in ax.collections if c.get_array() is not None]
+    shares = [run.kpis["in_band_fraction"][n] for n in run.monitored]
+    assert len(fills) == 1 and list(fills[0].get_array()) == pytest.approx(shares)
