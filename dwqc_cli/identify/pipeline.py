@@ -34,6 +34,7 @@ import numpy as np
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config.models import PLANT_FAULTS, Scenario
+from dwqc_cli.identify.calibration import _window_max, _with_terms, calibrate_output_error
 from dwqc_cli.identify.diagnostics import (impact_summary, inflow_fit, missed_nodes,
                                            node_to_node_fit, pair_coefficients,
                                            validation_metrics)
@@ -247,28 +248,6 @@ def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
     return fit_state(scenario, net, prep, results, settings, t_start)
 
 
-def _with_terms(model: StateModel, terms: Terms, free, free_lo, free_hi, **kw) -> StateModel:
-    return StateModel(state=model.state, boosters=model.boosters,
-                      booster_types=model.booster_types, nodes=model.nodes,
-                      control_step_s=model.control_step_s, n_steps=model.n_steps, terms=terms,
-                      free=free, free_lo=free_lo, free_hi=free_hi,
-                      inflow_terms=kw.get("inflow_terms", model.inflow_terms),
-                      inflow_free=kw.get("inflow_free", model.inflow_free),
-                      output_error=kw.get("output_error", model.output_error),
-                      metadata=kw.get("metadata", model.metadata))
-
-
-def _window_max(a: np.ndarray, w: int) -> np.ndarray:
-    """Running max over |k' - k| <= w along axis 0."""
-    if w <= 0:
-        return a.copy()
-    out = a.copy()
-    for s in range(1, w + 1):
-        out[s:] = np.maximum(out[s:], a[:-s])
-        out[:-s] = np.maximum(out[:-s], a[s:])
-    return out
-
-
 def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
               settings: Settings, t_start: float | None = None) -> StateResult:
     """Estimation, output-error calibration, model and validation of a prepared state from its
@@ -347,41 +326,10 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
                            ei.hi).sorted_by_k(),
         inflow_free=inflow_free, metadata=meta)
     tt["estimation_s"] = time.perf_counter() - t0
-    # -- output-error bound (thesis 3.7.2: bounded output error), from data not validated on:
-    # 2-fold cross-fitting over the output experiments. Each fold's model (nominal and box,
-    # fitted on the other fold) is run with the max terms on the held-out inputs; how far the
-    # held-out output falls outside the fold model's interval is the output error. The bound
-    # at (k, node) is the envelope over the held-out experiments and |k' - k| <= w.
     t0 = time.perf_counter()
-    folds = max(2, min(settings.calibration_folds, E))
-    Y_out = Q[:E, :K, :][:, :, midx]
-    resid = np.zeros((E, K, N))
-    exc = np.zeros((E, K, N))
-    for f in range(folds):
-        te = np.arange(E) % folds == f
-        tr = ~te
-        ef = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E][tr],
-                      active[:E][tr], Y_out[tr], usable[tr], **kw)
-        mf = _with_terms(box_model, Terms(outs.k, outs.row, outs.b, outs.d, ef.nominal,
-                                          ef.lo, ef.hi).sorted_by_k(),
-                         ef.free, ef.free_lo, ef.free_hi)
-        sf = simulate_with_max(mf, U[:E][te])
-        resid[te] = Y_out[te] - sf["y"]
-        exc[te] = np.maximum(Y_out[te] - sf["y_hi"], sf["y_lo"] - Y_out[te])
-    full = simulate_with_max(box_model, U[:E], bounds=False)
-    exc = np.maximum(exc, 0.0)
-    exc[:, 0] = 0.0
-    # local envelope (time-varying), floored per node by the pooled ``error_quantile`` of the
-    # excess over all held-out experiments and steps: a new run exchangeable with the
-    # estimation runs then falls inside at least that often per node (split-conformal argument)
-    floor = np.quantile(exc[:, 1:].reshape(-1, N), settings.error_quantile, axis=0)
-    sigma = np.maximum(_window_max(exc.max(axis=0), settings.error_window_steps), floor)
-    sigma = sigma * settings.error_factor
-    meta["calibration"] = {"folds": folds, "window_steps": settings.error_window_steps,
-                           "quantile": settings.error_quantile,
-                           "floor_mg_L": {n: float(x) for n, x in zip(scenario.monitored_ids, floor)},
-                           "factor": settings.error_factor,
-                           "cv_rmse_mg_L": float(np.sqrt(np.mean(resid[:, 1:] ** 2)))}
+    sigma, resid, full, meta["calibration"] = calibrate_output_error(
+        box_model, outs, X[:E], active[:E], usable, U[:E], Q[:E, :K, :][:, :, midx],
+        settings, kw, scenario.monitored_ids)
     model = _with_terms(box_model, box_model.terms, eo.free, eo.free_lo - sigma,
                         eo.free_hi + sigma, output_error=sigma, metadata=meta)
     tt["calibration_s"] = time.perf_counter() - t0

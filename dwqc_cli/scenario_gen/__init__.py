@@ -1,28 +1,31 @@
 """`dwqc scenario new`: a ready-to-run scenario for any .inp (boosters, monitored nodes, chlorine).
 
-    new_scenario(inp, boosters=10, monitored=20) -> GeneratedScenario (.scenario, .yaml_text)
+    new_scenario(inp, boosters=10, monitored=20) -> GeneratedScenario (.scenario, .yaml_text,
+                                                    .warnings, .not_held, .constant_values)
+    best_constant_values(scenario, network)     -> BestConstant (the constant baseline)
 
-Steps, all on sparse graph data (nothing dense in the node count):
+Every decision and its reason is written into the YAML as a comment. Steps:
 
-1. Chlorine set-up when the .inp has none (its quality is not CHEMICAL): first-order bulk decay
-   :data:`DEFAULT_BULK_PER_DAY` (1/day) on every pipe and tank, wall decay
-   :data:`DEFAULT_WALL_M_PER_DAY` (m/day, converted to ft/day for US units), every reservoir a
-   CONCEN source of :data:`DEFAULT_SOURCE_MG_L`, initial quality :data:`DEFAULT_INITIAL_MG_L`
-   everywhere (shortens the start-up transient). An .inp with chlorine keeps its own.
-2. A pool of candidate monitored nodes: consumer junctions (base demand > 0; all junctions if
-   none) spread over the network by farthest-point sampling on hop distance (at most
-   ``5 * monitored`` and at least 50 nodes).
-3. Boosters: :func:`dwqc_cli.partition.select_boosters` (greedy coverage of the pool in the normal
-   state, thesis 3.4.1.1) over at most :data:`MAX_BOOSTER_CANDIDATES` spread junctions plus every
-   junction next to a reservoir or tank. SETPOINT boosters, 0..``u_max`` mg/L.
-4. Monitored nodes: the pool nodes the chosen boosters control (same thresholds as the
-   partition), spread by farthest-point sampling; uncontrolled pool nodes fill up only if too few
-   are controlled (the report and the partition then show them as uncontrolled).
-5. Band 0.2-0.4 mg/L, duration 24 h, 5 min control step, controller ``rfmpc`` in ``centralized``
-   mode (``mode=`` / ``--mode`` picks decentralized or distributed). On networks with more than
-   :data:`LARGE_JUNCTIONS` junctions: 10 min control step, 12 h prediction/control horizon and
-   ``decentralized`` mode (identification's path kernel and the QPs grow with the number of
-   steps; L-Town's whole chain then takes ~75 s and 1.2 GB instead of > 5 min and 6 GB).
+1. Control step 5 min (10 min above :data:`LARGE_JUNCTIONS` junctions).
+2. Chlorine (:mod:`.chlorine`): the .inp's when it is real and within the band; a
+   declared-but-empty section (zero decay, zero initial quality, no source) counts as none and
+   gets documented defaults; sources above the band's high are overridden to the band centre,
+   with a warning that gives the numbers (SETPOINT boosters only add chlorine).
+3. A pool of candidate monitored nodes (consumer junctions spread by farthest-point sampling).
+4. Boosters: greedy coverage of the pool (:func:`dwqc_cli.partition.select_boosters`); when
+   coverage saturates, the rest only where they hold pool nodes (none that controls nothing).
+5. Monitored nodes the boosters can hold: best booster's mean gain >= ``HOLD_MIN_GAIN``, its
+   water there >= half of the window, arriving within ``HOLD_MAX_DELAY_S``, and the gains of
+   one booster's nodes within (low + 0.02) / (high - 0.02) of each other (one setting must
+   put all of them in band). Others fill up only if too few are held, reported with the reason.
+6. Horizon from the latest booster-to-node arrival (1.25 x + 1 h, 3-24 h; 12 h cap on large
+   networks), blocking with a fine head (every step for 30 min, then ~12 moves), evaluation
+   after a measured warm-up (that arrival), mode decentralized where the partition's regions
+   separate.
+7. Bounds from the gains (1.25 x the level that lifts the weakest held node to the high), the
+   boosters start at the best constant dosing (:mod:`.baseline`, EPANET runs), u_max at most
+   max(1.5 x, + 0.2 mg/L) that constant (the regime identification excites), RFMPC
+   ``weights.u`` 2 anchoring the boosters at it.
 """
 
 from dwqc_cli.scenario_gen.baseline import BestConstant, best_constant_values, constant_run
