@@ -1,7 +1,9 @@
 """The pipeline: one run, stage by stage, top to bottom.
 
     scenario file (+ overrides) --load_checked-->  LoadedScenario, Network   (checked once)
-      --predicted_hydraulics-->  {faults: HydraulicRecord}   (only for the residual detector)
+      --Hydraulics------------>  operational states and their predicted hydraulics (computed
+                                 once, when the residual detector or an uncached partition
+                                 needs them)
       --partition_states------>  [StateInfo] per operational state   (cached on disk)
       --identified_models----->  {state: StateModel}   (identification settings from the
                                                         scenario; cached on disk)
@@ -84,16 +86,36 @@ def identification_settings(scenario, workers: int | None = None):
     return Settings(**scenario.identification.model_dump(), workers=workers)
 
 
+class Hydraulics:
+    """The predicted hydraulics of every operational state (``normal``, each plant fault,
+    overlapping faults), computed on first use and once: the partition needs them only when
+    it is not cached, the residual fault detector always."""
+
+    def __init__(self, loaded: LoadedScenario, net):
+        self.loaded, self.net = loaded, net
+        self._states = None
+
+    def states(self) -> list:
+        if self._states is None:
+            from dwqc_cli.hydraulics import operational_states
+            self._states = operational_states(self.loaded, self.net)
+        return self._states
+
+    def predicted(self) -> dict:
+        """{frozenset(active faults): HydraulicRecord} of every state that solves."""
+        return {frozenset(o.active_faults): o.record for o in self.states() if o.ok}
+
+
 def predicted_hydraulics(loaded: LoadedScenario, net) -> dict:
     """{frozenset(active faults): HydraulicRecord} of every operational state that solves."""
-    from dwqc_cli.hydraulics import operational_states
-    return {frozenset(o.active_faults): o.record for o in operational_states(loaded, net) if o.ok}
+    return Hydraulics(loaded, net).predicted()
 
 
-def partition_states(loaded: LoadedScenario, net) -> list:
+def partition_states(loaded: LoadedScenario, net, hydraulics: Hydraulics | None = None) -> list:
     """The partition of every operational state (:class:`~dwqc_cli.control.StateInfo`)."""
     from dwqc_cli.partition.cache import cached_partition
-    return states_from_partition(cached_partition(loaded, net))
+    hyd = hydraulics or Hydraulics(loaded, net)
+    return states_from_partition(cached_partition(loaded, net, states=hyd.states))
 
 
 def identified_models(loaded: LoadedScenario, net, workers: int | None = None) -> dict:
@@ -121,9 +143,10 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
         stages[f"{name}_s"] = time.perf_counter() - t
         return out
 
-    predicted = timed("hydraulics", predicted_hydraulics, loaded, net) if "hydraulics" in want else None
+    hyd = Hydraulics(loaded, net)
+    predicted = timed("hydraulics", hyd.predicted) if "hydraulics" in want else None
     if states is None and "partition" in want:
-        states = timed("partition", partition_states, loaded, net)
+        states = timed("partition", partition_states, loaded, net, hyd)
     if models is None and "models" in want:
         models = timed("identification", identified_models, loaded, net)
     safety, warns = resolve_safety_zone(sc, models, net)

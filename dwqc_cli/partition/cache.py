@@ -57,18 +57,25 @@ def _read(d: Path, net) -> PartitionResult | None:
     return got
 
 
-def cached_partition(loaded, net) -> PartitionResult:
+def cached_partition(loaded, net, states=None) -> PartitionResult:
     """``partition(loaded, net)``, from ``.dwqc-cache/partition/`` when nothing it depends on
-    changed (only for a :class:`LoadedScenario`, which knows where its file lives)."""
+    changed (only for a :class:`LoadedScenario`, which knows where its file lives).
+    ``states``: the scenario's operational states (``hydraulics.operational_states``), or a
+    callable giving them, used only when the partition has to be computed."""
+    if callable(states):
+        get_states = states
+    else:
+        def get_states():
+            return states
     if not isinstance(loaded, LoadedScenario) or getattr(net, "sha256", None) is None:
-        return partition(loaded, net)
+        return partition(loaded, net, states=get_states())
     d = entry_dir(loaded, net)
     key = d.name
     if open_entry(d, key) is not None:
         got = _read(d, net)
         if got is not None:
             return got
-    res = partition(loaded, net)
+    res = partition(loaded, net, states=get_states())
     text, npz = dumps(res, refs={"network": net})
 
     def write(staging: Path) -> None:
