@@ -89,7 +89,7 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     the upstream boosters' water can exceed that, the booster passes its inflow on part of the
     time; the regressor is its measured outlet, but the max terms then decide the validation
     error: on the thesis benchmark node 9's RMSE goes 0.003 -> 0.027 mg/L, so ``cap`` is off by
-    default). Without ``cap`` a limit of ``center + amplitude`` still applies to a booster
+    default). Without ``cap`` the same limit still applies to a booster
     whose own returned water makes up >= :data:`SELF_CAP` of its inflow at some step (a tank it
     refills): no level makes it active there, and the ladder would only drive it to u_max
     (Net3's booster at the river pump: 0.925-1.0 mg/L against an operating level of 0.4).
@@ -116,7 +116,6 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
         floor_c = np.asarray(center, float) - amplitude / 2
         cap_c = np.asarray(center, float) + amplitude / 2
         if not cap:
-            cap_c = cap_c + amplitude / 2
             # only where the ladder cannot make the booster active anyway: its own water
             # makes up >= SELF_CAP of its inflow at some step (need / (1 - s) unbounded)
             cap_c = np.where(selfg.max(axis=0) >= SELF_CAP, cap_c, np.inf)
