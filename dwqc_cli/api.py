@@ -93,10 +93,12 @@ def report(run_dirs: "list[str | Path]", out: str | Path | None = None) -> Path:
     its path; default ``RUN_DIR/report.html`` for one run, ``./report.html`` for several."""
     from dwqc_cli.results.report import write_report
 
+    from dwqc_cli.io.outputs import check_report_target
     dirs = [Path(d) for d in run_dirs]
     target = Path(out) if out is not None else (
         dirs[0] / "report.html" if len(dirs) == 1 else Path("report.html"))
-    return write_report(dirs, target)
+    # never over a file that is not one of dwqc's reports, checked before any work
+    return write_report(dirs, check_report_target(target))
 
 
 def batch(files: "list[str | Path]", out: str | Path = "runs/batch", *,

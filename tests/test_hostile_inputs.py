@@ -582,3 +582,23 @@ def test_cache_codec_refuses_anything_it_did_not_write(tree_):
         return
     # what it accepts is plain data: the JSON tree itself, with no object made from it
     assert json.dumps(got, default=repr) == json.dumps(json.loads(text))
+
+
+def test_report_never_replaces_a_file_it_did_not_write(tmp_path):
+    """``dwqc report --out FILE``: an existing foreign file, a directory or a link is refused
+    (exit 2, before any work, the file untouched); a report dwqc wrote may be replaced."""
+    from dwqc_cli.io import check_report_target
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    r = CliRunner().invoke(app, ["report", str(tmp_path / "no-such-run"), "--out", str(notes)])
+    assert r.exit_code == 2 and "not a report dwqc wrote" in r.output
+    assert notes.read_text() == "my notes\n"
+    link = tmp_path / "link.html"
+    link.symlink_to(notes)
+    for bad in (tmp_path, link):
+        with pytest.raises(ScenarioError):
+            check_report_target(bad)
+    own = tmp_path / "old_report.html"
+    own.write_text('<!doctype html><html><head><meta name="dwqc-plots" content="x"></head></html>')
+    assert check_report_target(own) == own
+    assert check_report_target(tmp_path / "new.html") == tmp_path / "new.html"

@@ -112,3 +112,44 @@ def check_output_target(path: str | Path, *, field: str | None = None,
         raise _refuse(text, f"cannot write in '{parent}' (permission denied)",
                       "give a directory you can write to", field)
     return target
+
+
+REPORT_MARK = b'name="dwqc-plots"'
+"""What every report.html dwqc writes carries in its head (a ``<meta name="dwqc-plots">``)."""
+
+
+def is_dwqc_report(path: str | Path) -> bool:
+    """True when ``path`` is a regular file whose first 4 KiB carry dwqc's report mark."""
+    p = Path(path)
+    try:
+        if p.is_symlink() or not p.is_file():
+            return False
+        with open(p, "rb") as fh:
+            return REPORT_MARK in fh.read(4096)
+    except OSError:
+        return False
+
+
+def check_report_target(path: str | Path) -> Path:
+    """The absolute report file for ``path`` if dwqc may write it (new, or a report dwqc wrote),
+    else raise :class:`ScenarioError` naming it and the fix: a directory, a link or any other
+    existing file is never replaced; the parent must be writable."""
+    text = str(path)
+    fix = "give a new file name (e.g. report.html) or one of dwqc's own reports"
+    if not text.strip() or "\x00" in text:
+        raise _refuse(repr(text), "not a usable file name", fix, "--out")
+    p = Path(os.path.abspath(os.path.expanduser(text)))
+    if p.is_symlink():
+        raise _refuse(text, "is a symbolic link; dwqc never replaces a link", fix, "--out")
+    if p.is_dir():
+        raise _refuse(text, "is a directory, not a report file", fix, "--out")
+    if p.exists() and not is_dwqc_report(p):
+        raise _refuse(text, "exists and is not a report dwqc wrote; dwqc never replaces "
+                      "another file", fix, "--out")
+    parent = p.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise _refuse(text, f"cannot write in '{parent}'", "give a directory you can write to",
+                      "--out")
+    return p
