@@ -253,9 +253,8 @@ def network_map(run: RunData) -> bytes | None:
 
 
 def chlorine_panels(run: RunData) -> bytes | None:
-    """Per monitored node: chlorine (every value from the evaluation window's start inside the
-    axes; a lower start-up transient is marked in the corner) against the
-    band (shaded) and the tightened band (dashed), the measured value where it differs, the
+    """Per monitored node: chlorine (every value inside the axes but the start-up fill from
+    0 mg/L before the band is first reached, marked in the corner) against the band (shaded) and the tightened band (dashed), the measured value where it differs, the
     uncontrolled baseline (grey) when the run has one, fault windows in red, the evaluation
     window's edges dotted; hour ticks every 6 h (thesis Figs 6.22-6.31)."""
     ids = run.monitored[:MAX_PANELS]
@@ -271,23 +270,23 @@ def chlorine_panels(run: RunData) -> bytes | None:
     base_share = base.in_band_fraction if base is not None else {}
     measured_labelled = False
     t_end = float(t[-1]) if len(t) else run.duration_h
-    # every value from the evaluation window's start on is inside the axes (spikes too); the
-    # start-up transient before it (chlorine filling the network from 0) is marked, not scaled
-    settled = t >= min(window[0], 0.25 * t_end) - 1e-9
+    # every value is inside the axes (spikes too) except the start-up fill from 0 before the
+    # chlorine first reaches the band, which is marked in the corner instead of scaled
+    filled = {n: _after_fill(run.chlorine.column(n), run.band[n][0]) for n in ids}
     if same:
         lo0, hi0 = run.band[ids[0]]
-        cols = [run.chlorine.ids.index(n) for n in ids]
-        shared_ylim = _ylim(lo0, hi0, run.chlorine.values[np.ix_(settled, cols)])
+        shared_ylim = _ylim(lo0, hi0, np.concatenate([run.chlorine.column(n)[filled[n]]
+                                                      for n in ids]))
     for k, (ax, node) in enumerate(zip(axes, ids)):
         lo, hi = run.band[node]
         y = run.chlorine.column(node)
         # limits first and no autoscaling: each added artist would otherwise re-run the
         # (shared-axes) autoscale, the larger part of this figure's build time
         ax.set_xlim(0.0, t_end)
-        ylim = shared_ylim if same else _ylim(lo, hi, y[settled])
+        ylim = shared_ylim if same else _ylim(lo, hi, y[filled[node]])
         ax.set_ylim(*ylim)
         ax.set_autoscale_on(False)
-        early = y[~settled]
+        early = y[~filled[node]]
         if early.size and np.nanmin(early, initial=ylim[0]) < ylim[0]:
             ax.annotate(f"start-up from {np.nanmin(early):.2f}", (0.01, 0.03),
                         xycoords="axes fraction", fontsize=6.5, color="#6c757d")
@@ -321,6 +320,17 @@ def chlorine_panels(run: RunData) -> bytes | None:
     axes[0].set_ylabel("chlorine, mg/L", fontsize=8)
     fig.legend(loc="upper center", ncol=7, fontsize=8, frameon=False)
     return png(fig)
+
+
+def _after_fill(y: np.ndarray, low: float) -> np.ndarray:
+    """Mask of the values from the first one at or above ``low`` on (all of them when the
+    signal never gets there): the start-up fill before it is left out of the axis range, and
+    so is nothing else."""
+    reached = np.flatnonzero(np.asarray(y, dtype=float) >= low)
+    mask = np.ones(len(y), dtype=bool)
+    if reached.size:
+        mask[:reached[0]] = False
+    return mask
 
 
 def _ylim(lo: float, hi: float, y: np.ndarray) -> tuple[float, float]:
