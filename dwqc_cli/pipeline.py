@@ -125,6 +125,30 @@ def identified_models(loaded: LoadedScenario, net, workers: int | None = None) -
     return dict(models_for(loaded, net, identification_settings(loaded.scenario, workers)))
 
 
+def identification_fit(loaded: LoadedScenario, net) -> dict:
+    """fit.json of the scenario's cached models ({} when there is none): per state the
+    validation errors and ``missed_nodes`` (nodes whose fit misses, why and how the controller
+    handles them)."""
+    import json
+    from dwqc_cli.identify.artifacts import cache_dir as identify_cache_dir
+    p = identify_cache_dir(loaded, net, identification_settings(loaded.scenario)) / "fit.json"
+    try:
+        return json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+
+
+def model_misfits(fit: dict) -> list[dict]:
+    """The monitored nodes whose identified model misses fresh EPANET runs (validation RMSE or
+    max error past the tolerance), one record per state and node with the reason and the
+    handling (kpis.json ``model_misfit_nodes``)."""
+    out = []
+    for state, f in (fit.get("states") or {}).items():
+        for node, m in (f.get("missed_nodes") or {}).items():
+            out.append({"state": state, "node": node, **m})
+    return out
+
+
 def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None,
                       on_stage: Stage | None = None, models: dict | None = None,
                       states: list | None = None) -> ControllerInputs:
@@ -203,9 +227,15 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
     outputs = controller.outputs()
     unserved = unserved_in_normal_state(sc, inputs)
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
+    misfits = model_misfits(identification_fit(loaded, net)) if inputs.models else []
+    outputs.warnings.extend(
+        f"model: state {m['state']}, node {m['node']}: validation RMSE "
+        f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "
+        f"{m['reason']}; {m['handling']}" for m in misfits)
     kpis = compute_kpis(record)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
+    kpis["model_misfit_nodes"] = misfits
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
     base = None

@@ -109,6 +109,12 @@ def test_notebook_run_in_memory_then_save(short_scenario, tmp_path, monkeypatch)
     eps = np.array([sz[n] for n in mon])
     tight = ((y[win] >= lo + eps) & (y[win] <= hi - eps)).mean()
     assert res.kpis["tightened_band_fraction_overall"] == pytest.approx(tight)
+    # the identification's misfits (fit.json) reach kpis.json and the warnings
+    from dwqc_cli import pipeline
+    fit = pipeline.identification_fit(res.loaded, res.network)
+    assert fit and {(m["state"], m["node"]) for m in res.kpis["model_misfit_nodes"]} == {
+        (s, n) for s, f in fit["states"].items() for n in f.get("missed_nodes", {})}
+    assert sum("model: state" in w for w in res.warnings) == len(res.kpis["model_misfit_nodes"])
     out = res.save(tmp_path / "run")
     assert json.loads((out / "kpis.json").read_text()) == json.loads(json.dumps(res.kpis))
     assert list(work.iterdir()) == []
