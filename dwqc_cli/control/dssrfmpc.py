@@ -318,7 +318,7 @@ class DSSRFMPC:
         for a in self.agents:
             phase = status[a].phase
             if phase == "hold":
-                step.labels[a] = "hold"             # plan0 rows = last agreed, shifted
+                self._hold(step, a)
             elif phase == "blend":
                 self._blend(step, a)
             elif self._set(status[a].faults).agent_state.get(a) == "emergency":
@@ -354,6 +354,11 @@ class DSSRFMPC:
         if self.ramp and any(status[a].phase == "blend" for a in self.agents):
             step.preview = self._new_state_preview(step)
         return step
+
+    def _hold(self, step: _Step, a: str) -> None:
+        """Just assessed, switching (Algorithm 5.1, hold): the last agreed trajectory, shifted
+        (``plan0``'s rows as they are), applied and exchanged; no solve."""
+        step.labels[a] = "hold"
 
     def _emergency(self, step: _Step, a: str) -> None:
         """Emergency zone, steady: the emergency strategy (no injection, hold, constant)."""
