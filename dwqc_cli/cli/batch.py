@@ -14,6 +14,7 @@ from rich.table import Table
 
 from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.results.story import percent
 
 
 def _sigterm(signum: int, frame: Any) -> None:
@@ -22,7 +23,8 @@ def _sigterm(signum: int, frame: Any) -> None:
 
 def summary_table(df, limit: int = 30) -> Table:
     t = Table(title=f"batch: {len(df)} runs")
-    for c in ("run", "status", "in band", "tightened", "min mg/L", "kg", "wall s"):
+    for c in ("run", "status", "in band", "tightened", "min mg/L", "injected kg",
+              "wall s"):
         t.add_column(c, justify="left" if c in ("run", "status") else "right")
 
     def f(v: Any, spec: str = ".3f") -> str:
@@ -31,10 +33,17 @@ def summary_table(df, limit: int = 30) -> Table:
         except (TypeError, ValueError):
             return str(v)
 
+    def pct(v: Any) -> str:
+        try:
+            return "-" if v is None or v != v else percent(float(v))
+        except (TypeError, ValueError):
+            return str(v)
+
     for _, r in df.head(limit).iterrows():
         style = {"ok": "green", "failed": "red"}.get(r["status"], "yellow")
         t.add_row(str(r["run_id"]), f"[{style}]{r['status']}[/]",
-                  f(r.get("in_band_fraction_overall")), f(r.get("tightened_band_fraction_overall")),
+                  pct(r.get("in_band_fraction_overall")),
+                  pct(r.get("tightened_band_fraction_overall")),
                   f(r.get("chlorine_min_mg_L")), f(r.get("chlorine_injected_kg"), ".2f"),
                   f(r.get("wall_s"), ".1f"))
     if len(df) > limit:
