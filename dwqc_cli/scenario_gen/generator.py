@@ -42,9 +42,12 @@ U_WEIGHT = 2.0
 # booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
 # The excitation design climbs towards u_max where upstream or recirculated water could exceed
 # a booster's level (it saturates at u_max - 0.075): Micropolis' VN1060 at 0.925-1.0 mg/L with
-# the loop near 0.4 drove the boosters downstream inactive, validation RMSE 0.19 mg/L
-REGIME_FACTOR = 1.5
-REGIME_MARGIN_MG_L = 0.2
+# the loop near 0.4 drove the boosters downstream inactive, validation RMSE 0.19 mg/L. The
+# bound also limits how far a poorly fitted model can move the MPC from the best constant.
+# Measured (1.5 x / +0.2 -> 1.25 x / +0.1), in band: Micropolis 0.949 -> 0.999, Net3 0.974 ->
+# 0.974 (worst fit 0.0157 -> 0.0078 mg/L RMSE), BWSN-1 0.917 -> 0.905, Net1 0.364 -> 0.349
+REGIME_FACTOR = 1.25
+REGIME_MARGIN_MG_L = 0.1
 HOLD_MAX_DELAY_S = 12 * 3600.0
 
 
