@@ -149,6 +149,8 @@ def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
             why.append(f"largest mean booster gain {g:.3f} < {HOLD_MIN_GAIN}")
         elif sh < 0.5:
             why.append(f"booster water there only {sh:.0%} of the window")
+        elif not np.isfinite(d):
+            why.append("the partition records no arrival of the booster's water in the window")
         elif d > HOLD_MAX_DELAY_S:
             why.append(f"delay {d / 3600:.1f} h > {HOLD_MAX_DELAY_S / 3600:g} h")
         else:
