@@ -33,7 +33,7 @@ from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
 from dwqc_cli.control.serviceability import unserved_nodes
-from dwqc_cli.errors import NetworkError, ScenarioError
+from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis
@@ -205,8 +205,10 @@ def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None
     stages: dict[str, float] = {}
     loaded, net = load_checked(source, overrides)
     stages["load_s"] = time.perf_counter() - t0
-    return _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage,
-                       baseline=baseline)
+    res = _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage,
+                      baseline=baseline)
+    res.overrides = dict(overrides or {})
+    return res
 
 
 def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progress=None,
@@ -241,7 +243,10 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
     base = None
     if baseline and sc.controller.type != "none":
         t = time.perf_counter()
-        base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
+        try:        # only the report's comparison: a failure costs it, never the run
+            base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
+        except (PlantError, NetworkError) as exc:
+            outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
         stages["baseline_s"] = time.perf_counter() - t
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
                       baseline=base, stages_s=stages, started=t0)
@@ -259,6 +264,7 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     stages["load_s"] = time.perf_counter() - t0
     res = _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage)
+    res.overrides = dict(overrides or {})
     if on_stage is not None:
         on_stage("writing")
     return res, write_run_directory(res, target, csv=csv, report=report)

@@ -59,7 +59,10 @@ def with_overrides(loaded: LoadedScenario, overrides: Mapping[str, Any]) -> Load
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
+        # the controller/fault union's tag is not part of the user's key
+        tags = {"none", "constant", "pi", "rfmpc", "pipe_break", "pipe_leak", "valve_fault",
+                "pump_failure", "booster_failure", "sensor_fault"}
+        loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p in tags))
         msg = "unknown key" if err.get("type") == "extra_forbidden" else err["msg"]
         raise ScenarioError(f"overrides make the scenario invalid: {loc}: {msg}",
                             file=str(loaded.path), field=loc or None,

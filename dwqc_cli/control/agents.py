@@ -195,7 +195,8 @@ class UnservedLog:
         """One control step at time ``t`` (s) with measurements ``y`` (monitored order)."""
         for n in nodes:
             rec = self._recs.setdefault((agent, n, state), {
-                "zone": agent, "node": n, "state": state, "from_h": t / 3600.0, "steps": 0,
+                "kind": "emergency", "zone": agent, "node": n, "state": state,
+                "from_h": t / 3600.0, "steps": 0,
                 "out_of_band_steps": 0, "reason": self.REASON})
             rec["until_h"] = (t + self.dt) / 3600.0
             rec["steps"] += 1

@@ -137,7 +137,8 @@ class DSSRFMPC:
         self._labels: dict[str, str] = {}
         self._prices = ActivePrices(self.H)
         self._dep_cache: dict[int, np.ndarray] = {}
-        self._blends: dict[tuple, BlendQP] = {}       # (agent, old QP id, new QP id) -> blend
+        self._blends: dict[tuple, BlendQP] = {}       # (agent, old QP id, new QP id) -> the
+        #                                               blend of the switch under way
         self._emerg_hold: dict[str, np.ndarray] = {}
         c = self.settings.cooperation
         self.tolerance = max(c.tolerance, 10.0 * self.settings.solver_tolerance)
@@ -173,14 +174,6 @@ class DSSRFMPC:
             return self.sets[faults]
         best = max((k for k in self.sets if k <= faults), key=len, default=frozenset())
         return self.sets[best]
-
-    def zone_states(self, faults: frozenset) -> dict:
-        """agent -> normal | disturbed | emergency in the state of ``faults``."""
-        return dict(self._set(faults).agent_state)
-
-    def bias(self, faults: frozenset) -> np.ndarray:
-        """The output-bias estimate of the state's model, mg/L."""
-        return self.estimators[self._set(faults).info.faults].value
 
     def sets_intersect(self, zone: str, a: frozenset, b: frozenset) -> bool:
         """``switching: auto``: do the robustly feasible sets of the old and new controllers of
@@ -326,6 +319,9 @@ class DSSRFMPC:
             else:
                 self._steady(step, a)
         res = self._exchange(step)
+        # a switch's blend QP serves that switch only: dropped when its zone stops blending
+        for key in [k for k in self._blends if status[k[0]].phase != "blend"]:
+            self.stats["blend_setups"] += self._blends.pop(key).setups
         self.plan = res.plan
         self._labels = step.labels
         u_model = step.last.copy()
@@ -534,7 +530,8 @@ class DSSRFMPC:
         """states.parquet, cooperation.parquet and the kpis.json entries of the run."""
         import pandas as pd
 
-        self.stats["blend_setups"] = sum(b.setups for b in self._blends.values())
+        self.stats["blend_setups"] += sum(b.setups for b in self._blends.values())
+        self._blends.clear()
         summary = self.summary()
         self.stats.update(summary)
         tables = {}

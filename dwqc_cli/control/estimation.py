@@ -32,11 +32,6 @@ class OutputBias:
                               dtype=np.int64)
         self.value = np.zeros(model.n_outputs)
 
-    @property
-    def monitored_cols(self) -> np.ndarray:
-        """Scenario monitored node m -> model output index (-1: not in the model)."""
-        return self._cols
-
     def predict(self, k0: int, u_past: np.ndarray) -> np.ndarray:
         """The model's y(k0) (n_outputs,) from ``u_past`` (k0, B): the inputs applied before
         k0, in model booster order."""

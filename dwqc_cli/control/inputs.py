@@ -59,7 +59,8 @@ class ControllerInputs:
 
     @property
     def normal(self) -> StateInfo | None:
-        return next((s for s in self.states if not s.faults), self.states[0] if self.states else None)
+        """The fault-free state's partition (None when the partition could not analyse it)."""
+        return next((s for s in self.states if not s.faults), None)
 
 
 def needs(scenario: Scenario) -> set[str]:

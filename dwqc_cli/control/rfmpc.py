@@ -1,6 +1,7 @@
 """Robustly feasible MPC in closed loop (``controller.type: rfmpc``; thesis ch. 4, 6.3).
 
-``mode: centralized`` — one QP over every booster and every controlled monitored node.
+``mode: centralized`` — one QP over every controlled monitored node and every booster that
+acts on one (the others hold their initial value).
 ``mode: decentralized`` — one independent QP per agent (a region of boosters that share
 controlled nodes, or one booster's zone, see ``agents``); an agent assumes the other agents'
 boosters hold their last applied values (no exchange). ``distributed`` is the DSSRFMPC
@@ -194,10 +195,6 @@ class RFMPC:
                        + ", ".join(f"{b}: {v} steps" for b, v in ina.items()))
         return out
 
-    @property
-    def all_warnings(self) -> list[str]:
-        return self.finish_warnings()
-
     def outputs(self) -> ControllerOutputs:
         """feasibility_record.parquet (per step and agent), feasibility.json (offline boxes)."""
         import pandas as pd
@@ -215,7 +212,7 @@ class RFMPC:
             doc["sets"] = self.feasibility.to_json()
         self.stats["warnings"] = self.finish_warnings()
         return ControllerOutputs(tables=tables, documents={"feasibility.json": doc},
-                                 warnings=self.stats["warnings"])
+                                 warnings=list(self.stats["warnings"]))
 
 
 def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
@@ -264,10 +261,8 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     u0_m = np.zeros(model.n_inputs)
     to_scen = np.array([model.boosters.index(b) for b in bids], dtype=np.int64)
     u0_m[to_scen] = initial_values(scenario, network)
+    # (nodes no booster controls are named with the reason by the pipeline's serviceability)
     uncontrolled = [n for n in mon if not any(n in z.nodes for z in zones)]
-    if uncontrolled:
-        warns.append(f"rfmpc: monitored node(s) {', '.join(uncontrolled)} are controlled by no "
-                     "booster (partition) and left out of the QPs")
     ctrl = RFMPC(scenario=scenario, model=model, agents=agents, settings=c, dt=dt,
                  u_init_model=u0_m, to_scenario=to_scen,
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),

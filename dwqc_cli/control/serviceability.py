@@ -44,8 +44,8 @@ def _gain_and_delay(model, row: int, cols: list[int]) -> tuple[np.ndarray, np.nd
 
 def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_steps: int) -> list[dict]:
     """The monitored nodes the boosters cannot serve in the normal state (see the module
-    docstring): one record per node with ``node``, ``reason`` (one of the three), ``detail``
-    (a sentence with the numbers) and the numbers themselves."""
+    docstring): one record per node with ``kind`` ('normal_state'), ``node``, ``reason`` (one
+    of the three), ``detail`` (a sentence with the numbers) and the numbers themselves."""
     dt = float(model.control_step_s)
     duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
     start, end = evaluation_window(scenario, duration)
@@ -56,7 +56,7 @@ def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_step
         band = scenario.band_of(n)
         ctl = [b for b in scenario.booster_ids if n in controls.get(b, []) and b in model.boosters]
         if not ctl or n not in model.nodes:
-            out.append({"node": n, "reason": "unreachable",
+            out.append({"kind": "normal_state", "node": n, "reason": "unreachable",
                         "detail": f"no booster controls node {n} in the normal state (partition)"})
             continue
         row = model.nodes.index(n)
@@ -64,7 +64,7 @@ def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_step
         gain, dmin = _gain_and_delay(model, row, cols)
         if int(dmin.min()) > horizon_steps:
             h = float(dmin.min()) * dt / 3600.0
-            out.append({"node": n, "reason": "delay past horizon", "delay_h": h,
+            out.append({"kind": "normal_state", "node": n, "reason": "delay past horizon", "delay_h": h,
                         "horizon_h": horizon_steps * dt / 3600.0,
                         "detail": f"node {n}: the nearest booster ({ctl[int(np.argmin(dmin))]}) "
                                   f"reaches it after {h:.1f} h, beyond the {horizon_steps * dt / 3600:.1f} h "
@@ -81,13 +81,13 @@ def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_step
         low_share = float(np.mean(y_max < band.low))
         high_share = float(np.mean(y_min > band.high))
         if low_share >= UNATTAINABLE_SHARE:
-            out.append({"node": n, "reason": "band unattainable within bounds", "side": "below",
+            out.append({"kind": "normal_state", "node": n, "reason": "band unattainable within bounds", "side": "below",
                         "share_of_window": low_share, "best_mg_L": float(np.median(y_max)),
                         "detail": f"node {n}: with booster(s) {', '.join(ctl)} at their upper bounds "
                                   f"it reaches only {np.median(y_max):.3f} mg/L (median) against a "
                                   f"low of {band.low:g} mg/L for {low_share:.0%} of the window"})
         elif high_share >= UNATTAINABLE_SHARE:
-            out.append({"node": n, "reason": "band unattainable within bounds", "side": "above",
+            out.append({"kind": "normal_state", "node": n, "reason": "band unattainable within bounds", "side": "above",
                         "share_of_window": high_share, "best_mg_L": float(np.median(y_min)),
                         "detail": f"node {n}: even with booster(s) {', '.join(ctl)} at their lower "
                                   f"bounds it holds {np.median(y_min):.3f} mg/L (median) against a "

@@ -11,10 +11,10 @@ eqs. 5.11-5.15, Algorithm 5.1).
   prediction with their exact-penalty weight scaled by ``1 - w`` (leaving) or ``w`` (joining).
   A controller that is idle (no nodes) contributes only the move penalty. The SETPOINT
   active-booster rows (u >= predicted inflow + margin, soft) are blended the same way when both
-  controllers have them. One BlendQP serves one (old, new) pair for the whole switch: its
+  controllers have them. One BlendQP serves one switch of one zone (an old, new pair): its
   OSQP problem is set up at the first blend step and updated in place at the next ones (set up
   again only when the rows change shape, e.g. the active rows of the other controller take
-  over at omega = 1/2).
+  over at omega = 1/2, or an entry falls outside the pattern).
 
 Units: chlorine and inputs in mg/L; omega in [0, 1].
 """
@@ -70,7 +70,7 @@ class BlendQP:
                                                      or list(old.bz) != list(new.bz)
                                                      or not np.array_equal(old.bstart, new.bstart)):
             raise ValueError("blended controllers must share boosters, horizon and move blocking")
-        self.H, self.nb, self.Bz, self.m = ref.H, ref.nb, ref.Bz, ref.m
+        self.H, self.nb, self.Bz = ref.H, ref.nb, ref.Bz
         self.bstart = ref.bstart
         self.bz = ref.bz
         names_o = list(old.zone.nodes) if old is not None else []
@@ -84,7 +84,8 @@ class BlendQP:
         self._on_grid = np.zeros(self.H, dtype=bool)
         self._on_grid[ref.tband] = True
         self._prob: QPProblem | None = None
-        self.setups = 0            # OSQP set-ups over the switch (1 unless the rows changed shape)
+        self._pushed: tuple | None = None   # (Px, Ax) last sent to OSQP
+        self.setups = 0            # OSQP set-ups (1 unless the rows changed shape or pattern)
 
     # -- the step's data ----------------------------------------------------------------------
     def _parts(self, k0, u_past, bias_old, bias_new, u_others, w):
@@ -199,9 +200,11 @@ class BlendQP:
         return Ma[grid], la, np.where(tv[grid], 1.0, 0.0)
 
     # -- set up once, update after --------------------------------------------------------------
-    def _push(self, P, q, A, l, u, nr: int):
-        """Update the OSQP problem with the step's data, or set it up (first step, or rows of
-        another shape: the union of the patterns so far is kept)."""
+    def _push(self, P, q, A, l, u):
+        """Update the OSQP problem with the step's data, or set it up (first use, rows of
+        another shape, or an entry outside the pattern: the union of the patterns so far is
+        kept). P and A depend on the step only (not on the others' plans), so the sweeps of one
+        step update q, l, u alone and OSQP keeps its factorisation."""
         prob = self._prob
         if prob is not None and prob.A_pattern.shape == A.shape:
             try:
@@ -211,7 +214,12 @@ class BlendQP:
                 pat_P = abs(prob.P_pattern.matrix()) + abs(P)
                 pat_A = abs(prob.A_pattern.matrix()) + abs(A)
             else:
-                prob.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+                last = self._pushed
+                if last is not None and np.array_equal(last[0], Px) and np.array_equal(last[1], Ax):
+                    prob.update(q=q, l=l, u=u)
+                else:
+                    prob.update(q=q, l=l, u=u, Px=Px, Ax=Ax)
+                    self._pushed = (Px, Ax)
                 return prob
         else:
             pat_P, pat_A = P, A
@@ -221,6 +229,7 @@ class BlendQP:
         self._prob = QPProblem.build(P, q, A, l, u, name=f"blend:{self.ref.name}",
                                      P_pattern=abs(pat_P), A_pattern=abs(pat_A),
                                      **(st.solver or {}))
+        self._pushed = None
         self.setups += 1
         return self._prob
 
@@ -264,7 +273,7 @@ class BlendQP:
         l = np.concatenate([lo_r - cv, np.full(nr, -inf), umin, np.zeros(nr)])
         # a row kept only for the layout (weight 0, infinite bounds) has its slack pinned at 0
         u = np.concatenate([np.full(nr, inf), hi_r - cv, umax, np.where(wr > 0, inf, 0.0)])
-        prob = self._push(Pfull, qfull, A, l, u, nr)
+        prob = self._push(Pfull, qfull, A, l, u)
         # start from the zone's current plan (the iterate it is part of), slacks at zero
         x0 = np.zeros(nv + nr)
         x0[:nv] = np.clip(blocks_of(u_others[:, self.bz], self),

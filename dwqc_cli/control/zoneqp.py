@@ -420,8 +420,8 @@ class ZoneQP:
         """The QP of step k0 on the fixed layout: dict(P, Px, q, A, Ax, l, u, f, g,
         constrained) — P, A scipy CSC on the fixed patterns, Px/Ax their values in pattern
         order, f the prediction offset and g the G T values (Y = G T v + f), ``constrained``
-        the output rows that keep their band. Issue 6 blends two of these (blend Px with q so
-        the blended cost is the blend of the costs)."""
+        the output rows that keep their band. Used to add terms to one step's QP (the
+        cooperation prices' linear cost)."""
         u_prev = u_past[-1, self.bz] if len(u_past) else self._u_min
         c = self._step_cache(k0, u_past)
         g, known = self.out.assemble(k0, u_past, u_others, prep=c["out"])

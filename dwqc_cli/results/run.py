@@ -56,6 +56,7 @@ class RunResults:
     baseline: Any = None
     stages_s: dict = field(default_factory=dict)
     started: float = field(default_factory=time.perf_counter)
+    overrides: dict = field(default_factory=dict)     # dotted keys applied over the file
 
     @property
     def scenario(self):
@@ -63,7 +64,8 @@ class RunResults:
 
     @property
     def warnings(self) -> tuple[str, ...]:
-        """Controller warnings (infeasible steps, inactive boosters, unserved nodes)."""
+        """The run's warnings: controller (infeasible steps, inactive boosters, safety zone),
+        unserved nodes and model misfits."""
         return tuple(self.outputs.warnings)
 
     @property
@@ -134,9 +136,11 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
             "python": platform.python_version(),
             "platform": platform.platform(),
             "command": sys.argv,
+            "overrides": res.overrides,
             "inputs": {**res.loaded.hashes, str(res.network.path): file_sha256(res.network.path)},
             "stages_s": stages,
-            "wall_s": time.perf_counter() - res.started,
+            # the run's own stages (a later save() in a notebook does not count the idle time)
+            "wall_s": float(sum(stages.values())),
             "peak_rss_MB": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "plant_warnings": rec.warnings[:50],
             "controller_warnings": list(res.warnings)[:50],

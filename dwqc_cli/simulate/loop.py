@@ -57,8 +57,9 @@ def run_closed_loop(scenario: Scenario, network: Network, controller: Controller
     record's tightened-band KPIs use; without it the controller's, else the scenario's number
     (or the default)."""
     if safety_zone is None:
-        safety_zone = (getattr(controller, "safety_zone", None)
-                       or resolve_safety_zone(scenario, None, network)[0])
+        safety_zone = getattr(controller, "safety_zone", None)
+    default = resolve_safety_zone(scenario, None, network)[0]
+    safety_zone = {**default, **(safety_zone or {})}
     t_wall = time.perf_counter()
     with EpanetPlant(scenario, network, drive_boosters=controller.drives_boosters) as plant:
         K = plant.n_steps
