@@ -18,7 +18,6 @@ import yaml
 
 from dwqc_cli.errors import DwqcError
 from dwqc_cli.results.kpis import compute_kpis, safety_zone_range
-from dwqc_cli.results.story import _sz_max
 from dwqc_cli.results.tables import BASELINE, read_parquet_metadata
 
 REQUIRED = ("timeseries.parquet", "kpis.json", "scenario.resolved.yaml")

@@ -133,7 +133,6 @@ def _map_links(ax, run: RunData, xy: np.ndarray, big: bool) -> list:
         ax.add_collection(LineCollection(segs[cmask & ok], colors="#f4a261", linewidths=4.0,
                                          zorder=2))
         for j in np.flatnonzero(cmask & ok):
-            c = critical[net.link_ids[j]]
             ax.annotate(f"pipe {net.link_ids[j]}", segs[j].mean(axis=0), color="#b35c00",
                         fontsize=7.5, xytext=(3, 3), textcoords="offset points", zorder=6)
         handles.append(Line2D([], [], color="#f4a261", lw=4, label="critical pipe (its loss "
