@@ -14,6 +14,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from dwqc_cli.config import Scenario
+from dwqc_cli.config.models import Monitored
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
@@ -157,6 +158,20 @@ def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
             ok[j] = True
             why.append(f"held by {b}: gain {g:.3f}, delay {d / 3600:.1f} h")
     return ok, best, why
+
+
+def _near_boosters(net: Network, chosen: list[str], consumers: list[int], pool: list[str],
+                   n: int) -> list[str]:
+    """The pool plus up to ``n`` consumer junctions nearest the boosters (hop distance, the
+    boosters' own neighbourhoods first): a pool spread over a large network holds few nodes a
+    handful of boosters reach."""
+    adj = _adjacency(net)
+    src = [net.node_index(c) for c in chosen]
+    dist = shortest_path(adj, unweighted=True, indices=src, directed=False).min(axis=0)
+    taken = set(pool) | set(chosen)
+    near = sorted((i for i in consumers if net.node_ids[i] not in taken and np.isfinite(dist[i])),
+                  key=lambda i: dist[i])
+    return pool + [net.node_ids[i] for i in near[:n]]
 
 
 def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndarray,
@@ -313,6 +328,8 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
                                                        if m.node in pool]})
     stages["select_boosters_s"] = time.perf_counter() - t1
     t2 = time.perf_counter()
+    pool = _near_boosters(net, chosen, consumers, pool, 5 * monitored)
+    sc_pool = sc_pool.model_copy(update={"monitored": [Monitored(node=n) for n in pool]})
     mean, share, delay, latest = _pair_stats(sc_pool, net, chosen, pool)
     ok, best, why = _basic_hold(mean, share, delay)
     seeds = [net.node_index(c) for c in chosen]
