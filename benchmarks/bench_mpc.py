@@ -115,9 +115,9 @@ def main() -> None:
             c = loaded.scenario.controller
             dt = loaded.scenario.time.control_step
             head = (c.head_blocking, int(round(c.head_span / dt)))
-            r = bench_step(a.steps, c.move_blocking, model=model, zone=z, k_start=72, head=head)
+            r = bench_step(a.steps, c.moves_every(300.0), model=model, zone=z, k_start=72, head=head)
             print(f"benchmark zone {z.name:7s} ({len(z.nodes)} nodes, {len(z.boosters)} boosters, "
-                  f"Hp=Hc=288, {head[1]} x {head[0]} + {c.move_blocking}-step moves): median solve "
+                  f"Hp=Hc=288, {head[1]} x {head[0]} + {c.moves_every(300.0)}-step moves): median solve "
                   f"{r['median_solve_ms']:.2f} ms, step "
                   f"{r['median_step_ms']:.2f} ms (cpu {r['median_step_cpu_ms']:.2f} ms), "
                   f"iterations {r['median_iterations']:.0f}")

@@ -54,7 +54,7 @@ def _info(name, faults, controls, zone_state, uncontrolled=()):
 def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
     c = RFMPCSettings(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
-                           "move_blocking": 3, "agents": "zone", "feasibility_every": 0,
+                           "move_blocking": 3, "head_blocking": 0, "agents": "zone", "feasibility_every": 0,
                            "solver_tolerance": 1e-5, **ctrl})
     sc = sc.model_copy(update={"controller": c})
     zs = {b: "normal" for b in NORMAL}

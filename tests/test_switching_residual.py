@@ -20,7 +20,7 @@ def _loop(name: str, hours: float):
     loaded = load_scenario(SCENARIOS / f"{name}.yaml")
     sc = loaded.scenario
     c = RFMPCSettings(mode="distributed", prediction_horizon=3600, control_horizon=3600,
-                        move_blocking=6, agents="region", feasibility_every=0,
+                        move_blocking=6, head_blocking=0, agents="region", feasibility_every=0,
                         fault_detection={"mode": "residual", "threshold": 0.05})
     sc = sc.model_copy(update={"controller": c,
                                "time": sc.time.model_copy(update={"duration": hours * 3600})})
@@ -56,7 +56,7 @@ def test_residual_detector_in_closed_loop_no_false_alarm_48h_normal():
         loaded = load_scenario(SCENARIOS / "pipe17_break_residual.yaml")
         sc = loaded.scenario.model_copy(update={"faults": []})
         c = RFMPCSettings(mode="distributed", prediction_horizon=3600, control_horizon=3600,
-                            move_blocking=6, agents="region", feasibility_every=0,
+                            move_blocking=6, head_blocking=0, agents="region", feasibility_every=0,
                             fault_detection={"mode": "residual", "threshold": 0.05})
         sc = sc.model_copy(update={"controller": c})
         n = 48 * 12 + 20

@@ -114,6 +114,7 @@ class Evaluation(Strict):
 # --------------------------------------------------------------------------- controllers
 
 DEFAULT_SAFETY_ZONE_MG_L = 0.03   # thesis 6.3: the band tightened by 0.03 mg/L each side
+DEFAULT_MOVE_SPAN_S = 7200.0      # a free move every 2 h after the head (benchmark scenarios)
 
 class NoneSettings(Strict):
     """No control: the .inp's own sources act as they are (the uncontrolled baseline)."""
@@ -186,17 +187,28 @@ class Emergency(Strict):
 
 
 class RFMPCSettings(Strict):
-    """Robustly feasible MPC settings (thesis ch. 4-6)."""
+    """Robustly feasible MPC settings (thesis ch. 4-6).
+
+    The defaults are the benchmark's working settings, not placeholders: 24 h horizons, moves
+    every control step for the first 30 min and every 2 h after (about 18 free moves per
+    booster instead of 288), the 0.03 mg/L safety zone; ``dwqc scenario new`` fits the horizon
+    and blocking to a network's measured delays."""
+
+    def moves_every(self, control_step_s: float) -> int:
+        """``move_blocking``, or its default: 2 h of control steps."""
+        return int(self.move_blocking or max(1, round(DEFAULT_MOVE_SPAN_S / float(control_step_s))))
 
     type: Literal["rfmpc"] = "rfmpc"
     mode: Literal["centralized", "decentralized", "distributed"] = "distributed"
     prediction_horizon: Seconds = Field(86400.0, gt=0, description="Hp, s (24 h)")
     control_horizon: Seconds = Field(86400.0, gt=0, description="Hc, s (24 h)")
-    move_blocking: int = Field(1, ge=1, description="control steps per free move")
-    head_blocking: int = Field(0, ge=0, description="control steps per free move over the head "
+    move_blocking: int | None = Field(
+        None, ge=1, description="control steps per free move after the head; default: 2 h of "
+        "control steps (12 moves over a 24 h horizon)")
+    head_blocking: int = Field(1, ge=0, description="control steps per free move over the head "
                                "of the horizon (0: move_blocking throughout)")
-    head_span: Seconds = Field(0.0, ge=0, description="length of that head (s): finer moves where "
-                               "the next decisions are made, coarse ones after")
+    head_span: Seconds = Field(1800.0, ge=0, description="length of that head (s): finer moves "
+                               "where the next decisions are made, coarse ones after")
     weights: Weights = Field(default_factory=Weights)
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(

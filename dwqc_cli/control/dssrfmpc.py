@@ -151,7 +151,7 @@ class DSSRFMPC:
                                                      "nodes": s.own_nodes}
                                        for k, s in self.sets.items()},
                             "horizon_steps": self.H,
-                            "move_blocking": self.settings.move_blocking,
+                            "move_blocking": self.settings.moves_every(self.dt),
                             "switching": {"mode": self.settings.switching.mode,
                                           "steps": self.settings.switching.steps,
                                           "hold_steps": self.settings.switching.hold_steps},

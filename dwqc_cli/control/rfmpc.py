@@ -91,7 +91,7 @@ class RFMPC:
                             "agents": {a.zone.name: {"boosters": list(a.zone.boosters),
                                                      "nodes": list(a.zone.nodes)} for a in self.agents},
                             "horizon_steps": self.agents[0].qp.H if self.agents else 0,
-                            "move_blocking": self.settings.move_blocking,
+                            "move_blocking": self.settings.moves_every(self.dt),
                             "solve_ms_per_agent": {a.zone.name: [] for a in self.agents},
                             "inactive_booster_steps": {}, "active_constraint_relaxed_steps": 0,
                             "infeasible_nodes": {}, "solver_status": {},

@@ -67,7 +67,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
-        move_blocking=c.move_blocking,
+        move_blocking=c.moves_every(dt),
         head_blocking=c.head_blocking,
         head_steps=int(round(c.head_span / dt)),
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
