@@ -13,8 +13,8 @@ Steps per state:
    on its ladder level, random binary) + E_in *inflow experiments* with balanced pass-through
    blocks (upstream held) that observe the boosters' inflows + 1 validation experiment (fresh
    seed, the output design) -- all run in parallel through the plant adapter;
-3. estimation (:mod:`.estimate`): output rows from the output experiments, inflow rows from the
-   pass-through samples; steps whose leave-one-out residual stands out get richer structure and
+3. estimation (:mod:`.estimate`): output rows from the output and inflow experiments
+   (``Settings.output_from_inflow``), inflow rows from the pass-through samples; steps whose leave-one-out residual stands out get richer structure and
    are refitted (:func:`_augment`);
 4. output-error bound (thesis 3.7.2, bounded output error): 2-fold cross-fitting over the output
    experiments, each fold's model run with the max terms on the held-out inputs; the excess of
@@ -79,7 +79,12 @@ class Settings:
     held-out excess, and scaled by ``error_factor``. ``design_center``: each SETPOINT booster's
     low design level is at least its operating level (the constant that puts its nodes
     mid-band per the structure's gains, :func:`.regime.operating_levels`) - amplitude/2;
-    ``design_cap`` also keeps it at most + amplitude/2 (see :func:`.experiments.ladder_levels`). ``fit_rmse_mg_L`` /
+    ``design_cap`` also keeps it at most + amplitude/2 (see :func:`.experiments.ladder_levels`).
+    ``output_from_inflow``: the output rows are also fitted on the inflow experiments (their
+    pass-through blocks put boosters below their inflow: the regime a constant near the
+    sources' level runs in; the regressors are the measured outlets either way). With the
+    scenario's real sources the output design alone excites only above the inflow, and the
+    model extrapolates: net3_rfmpc at a constant 0.3 mg/L, mean bias 0.017 -> <= 0.01 mg/L. ``fit_rmse_mg_L`` /
     ``fit_max_mg_L``: a monitored node whose validation RMSE or max error exceeds them is listed
     in fit.json's ``missed_nodes`` with the reason, and warned about."""
 
@@ -119,6 +124,7 @@ class Settings:
     workers: int | None = None
     design_center: bool = True
     design_cap: bool = False
+    output_from_inflow: bool = True
     fit_rmse_mg_L: float = 0.005
     fit_max_mg_L: float = 0.02
 
@@ -271,15 +277,16 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     # with upstream held during pass-through the sampled outlet is the outlet over the step
     active = np.ones_like(V, dtype=bool) if settings.hold_upstream else np.where(
         sp_mask, (np.abs(V - U) < 1e-6) & (U > 0), True)
-    Y = Q[:E, :K, :][:, :, midx]
+    Eo = E + E_in if settings.output_from_inflow else E
+    Y = Q[:Eo, :K, :][:, :, midx]
     usable = np.ones_like(Y, dtype=bool)
     kw = dict(ridge=settings.ridge, margin=settings.residual_margin_mg_L, box=settings.box,
               free_ridge=settings.free_ridge, ridge_per_param=settings.ridge_per_param)
-    eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E], Y, usable,
+    eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:Eo], active[:Eo], Y, usable,
                   **kw)
     widened_rows: list[int] = []
     if settings.widen_select > 0:
-        outs, eo, widened_rows = _select_widen(outs, eo, N, X[:E], active[:E], Y, usable, kw,
+        outs, eo, widened_rows = _select_widen(outs, eo, N, X[:Eo], active[:Eo], Y, usable, kw,
                                                settings.widen_select,
                                                settings.widen_select_gain, K)
     n_flag = 0
@@ -290,7 +297,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         outs, n_flag = _augment(outs, eo.loo_rms, settings.augment_reach, K,
                                 settings.augment_factor, settings.augment_floor_mg_L)
         if n_flag:
-            eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:E], active[:E],
+            eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:Eo], active[:Eo],
                           Y, usable, **kw)
     # inflow rows (all experiments): observed at sample k when the booster passed its inflow
     # on over step k-1
@@ -328,7 +335,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     tt["estimation_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sigma, resid, full, meta["calibration"] = calibrate_output_error(
-        box_model, outs, X[:E], active[:E], usable, U[:E], Q[:E, :K, :][:, :, midx],
+        box_model, outs, X[:E], active[:E], usable[:E], U[:E], Q[:E, :K, :][:, :, midx],
         settings, kw, scenario.monitored_ids)
     model = _with_terms(box_model, box_model.terms, eo.free, eo.free_lo - sigma,
                         eo.free_hi + sigma, output_error=sigma, metadata=meta)
