@@ -57,7 +57,9 @@ def estimate(k: np.ndarray, row: np.ndarray, b: np.ndarray, d: np.ndarray, prior
     ``margin`` (mg/L) is added to every residual the box must explain.
     ``box``: 'scaled' (closed form, see :func:`_radii_scaled`), 'lp' (HiGHS, :func:`_radii`)
     or 'none' (nominal only: lo = hi = nominal, for cross-fitting). ``free_ridge`` pulls the free
-    term toward ``free_prior`` (mg/L)."""
+    term toward ``free_prior`` (mg/L). Long because the least squares, leave-one-out
+    residuals and box radii are one vectorised pass over all (row, step) groups, bucketed by
+    parameter count; splitting it would copy the group arrays between functions."""
     E, K, _B = X.shape
     R = n_rows
     T = k.size

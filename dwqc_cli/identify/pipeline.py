@@ -254,10 +254,42 @@ def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
     return fit_state(scenario, net, prep, results, settings, t_start)
 
 
+def _inflow_record(model: StateModel, X: np.ndarray, Yin: np.ndarray, usable_in: np.ndarray,
+                   v_pred: np.ndarray, v_meas: np.ndarray, sp_mask: np.ndarray) -> dict:
+    """The inflow fit per SETPOINT booster, plus the inflow model in the MPC regime: outlets
+    the max terms predict on the output experiments (held out from the inflow fit where no
+    booster passed) against the measured ones (mg/L)."""
+    rec = inflow_fit(model, X, Yin, usable_in)
+    dv = np.abs(v_pred - v_meas)
+    for bi, bid in enumerate(model.boosters):
+        if sp_mask[bi] and bid in rec:
+            rec[bid]["outlet_error_output_experiments_max_mg_L"] = float(dv[:, :, bi].max())
+            rec[bid]["outlet_error_output_experiments_mean_mg_L"] = float(dv[:, :, bi].mean())
+    return rec
+
+
+def _misfits(fit: dict, model: StateModel, name: str, horizon_steps: int, settings: Settings
+             ) -> None:
+    """fit['missed_nodes'] (validation past the tolerances, with the reason) and one warning
+    line each in fit['warnings']."""
+    t = model.terms
+    gains = mean_gains(t.k, t.row, t.b, t.nominal, model.n_outputs, model.n_inputs, k_from=1,
+                       k_to=model.n_steps)
+    fit["missed_nodes"] = missed_nodes(model, fit, gains, horizon_steps, settings.fit_rmse_mg_L,
+                                       settings.fit_max_mg_L)
+    fit["warnings"] = [f"state {name}: node {n} validation RMSE {m['validation_rmse_mg_L']:.4f} "
+                       f"/ max {m['validation_max_abs_mg_L']:.4f} mg/L (tolerance "
+                       f"{settings.fit_rmse_mg_L:g} / {settings.fit_max_mg_L:g}): {m['reason']}; "
+                       f"{m['handling']}" for n, m in fit["missed_nodes"].items()]
+
+
 def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
               settings: Settings, t_start: float | None = None) -> StateResult:
     """Estimation, output-error calibration, model and validation of a prepared state from its
-    experiment results (in :class:`Prepared` order)."""
+    experiment results (in :class:`Prepared` order). Long because it is one pass over the
+    experiment arrays (X, V, Q) that every stage shares -- output rows with widening and
+    augmentation, inflow rows, calibration (:mod:`.calibration`), validation and the fit
+    record (:mod:`.diagnostics`); the stages themselves live in those modules."""
     t_start = time.perf_counter() if t_start is None else t_start
     tt = dict(prep.timings)
     name, faults, K, dt = prep.name, prep.faults, prep.K, prep.dt
@@ -355,14 +387,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     v_true = vq[1:K + 1][:, bidx]
     fit["boosters_inactive_fraction_validation"] = float(
         np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0)))
-    fit["inflow_fit"] = inflow_fit(model, X, Yin, usable_in)
-    # the inflow model in the MPC regime: outlets the max terms predict on the output
-    # experiments (held out from the inflow fit where no booster passed) vs the measured ones
-    dv = np.abs(full["v"] - V[:E])
-    for bi, bid in enumerate(model.boosters):
-        if sp_mask[bi] and bid in fit["inflow_fit"]:
-            fit["inflow_fit"][bid]["outlet_error_output_experiments_max_mg_L"] = float(dv[:, :, bi].max())
-            fit["inflow_fit"][bid]["outlet_error_output_experiments_mean_mg_L"] = float(dv[:, :, bi].mean())
+    fit["inflow_fit"] = _inflow_record(model, X, Yin, usable_in, full["v"], V[:E], sp_mask)
     fit["n_experiments"] = E
     fit["n_inflow_experiments"] = E_in
     fit["augmented_steps"] = int(n_flag)
@@ -376,15 +401,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     fit["impact_coefficients"] = impact_summary(model)
     fit["node_to_node"] = node_to_node_fit(scenario, net, faults, K, dt, Q[:E], settings)
     fit["plant_warnings"] = int(sum(r.warnings for r in results))
-    gains = mean_gains(model.terms.k, model.terms.row, model.terms.b, model.terms.nominal, N, B,
-                       k_from=1, k_to=K)
-    hp = int(round(horizon_of(scenario, settings) / dt))
-    fit["missed_nodes"] = missed_nodes(model, fit, gains, hp, settings.fit_rmse_mg_L,
-                                       settings.fit_max_mg_L)
-    fit["warnings"] = [f"state {name}: node {n} validation RMSE {m['validation_rmse_mg_L']:.4f} "
-                       f"/ max {m['validation_max_abs_mg_L']:.4f} mg/L (tolerance "
-                       f"{settings.fit_rmse_mg_L:g} / {settings.fit_max_mg_L:g}): {m['reason']}; "
-                       f"{m['handling']}" for n, m in fit["missed_nodes"].items()]
+    _misfits(fit, model, name, int(round(horizon_of(scenario, settings) / dt)), settings)
     tt["validation_s"] = time.perf_counter() - t0
     tt["total_s"] = time.perf_counter() - t_start
     return StateResult(model=model, fit=fit, timings=tt, design=design,

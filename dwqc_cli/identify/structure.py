@@ -61,7 +61,9 @@ def tracking_structure(net: Network, hyd: HydraulicRecord, *, booster_nodes: lis
     """Forward tracking (FALLBACK when the partition kernel is unavailable; see module doc).
 
     ``booster_nodes``/``monitored_nodes`` are 0-based node indices; ``setpoint`` marks SETPOINT
-    boosters (which absorb parcels). ``n_steps`` control steps of ``control_step_s`` s."""
+    boosters (which absorb parcels). ``n_steps`` control steps of ``control_step_s`` s.
+    Long because it is one Lagrangian tracking loop (parcel state shared across the steps);
+    it is the fallback route, the kernel route is the one in use."""
     dt = float(control_step_s)
     T = len(hyd.times)
     bounds = np.append(hyd.times, hyd.times[-1] + hyd.durations[-1])
