@@ -198,10 +198,11 @@ def models_for(loaded: LoadedScenario, network=None) -> dict:
 
 
 def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,
-                 controller: str = "rfmpc", mode: str = "centralized", duration_h: float = 24.0,
+                 controller: str = "rfmpc", mode: str | None = None, duration_h: float = 24.0,
                  overwrite: bool = False):
     """Generate a scenario for ``inp`` (see :mod:`dwqc_cli.scenario_gen`) and write it to
-    ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`."""
+    ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`.
+    ``mode`` None: the generator's choice from the partition's regions."""
     from dwqc_cli.scenario_gen import new_scenario
 
     out = Path(out)
