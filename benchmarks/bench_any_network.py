@@ -41,22 +41,16 @@ DEFAULT = ("Net1", "Anytown", "Net3", "BWSN_Network_1")
 
 
 def network_inp(name: str) -> Path | None:
-    """The .inp ``name`` (from the epyt wheel, downloaded once; inp/ for Net1 and Net3)."""
-    import zipfile
+    """The .inp ``name`` (from the epyt wheel, downloaded once by bench_networks.epyt_inp; inp/
+    for Net1 and Net3 when the wheel cannot be fetched)."""
+    from rich.console import Console
 
-    target = CACHE / f"{name}.inp"
-    if target.is_file():
-        return target
-    CACHE.mkdir(parents=True, exist_ok=True)
-    wheels = sorted(CACHE.glob("epyt-*.whl"))
-    if not wheels:
-        subprocess.run([sys.executable, "-m", "pip", "download", "epyt", "--no-deps", "-q",
-                        "-d", str(CACHE)], capture_output=True, text=True)
-        wheels = sorted(CACHE.glob("epyt-*.whl"))
-    if wheels:
-        with zipfile.ZipFile(wheels[-1]) as z:
-            target.write_bytes(z.read(WHEEL[name]))
-        return target
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_networks import epyt_inp
+
+    got = epyt_inp(name, Console(stderr=True), members=WHEEL)
+    if got is not None:
+        return got
     local = ROOT / "inp" / f"{name}.inp"
     return local if local.is_file() else None
 

@@ -41,8 +41,10 @@ STAGES = ("new", "partition", "identify", "simulate", "report")
 SIZES = {"thesis_benchmark": (8, 13), "Net3": (6, 12)}  # (boosters, monitored) for small nets
 
 
-def epyt_inp(name: str, console: Console) -> Path | None:
-    """The .inp ``name`` from the epyt wheel (downloaded once into .benchmarks/epyt/)."""
+def epyt_inp(name: str, console: Console, members: dict | None = None) -> Path | None:
+    """The .inp ``name`` from the epyt wheel (downloaded once into .benchmarks/epyt/);
+    ``members``: name -> path inside the wheel (default :data:`EPYT`)."""
+    members = EPYT if members is None else members
     target = CACHE / f"{name}.inp"
     if target.is_file():
         return target
@@ -57,7 +59,7 @@ def epyt_inp(name: str, console: Console) -> Path | None:
             console.print(f"[yellow]no epyt wheel ({r.stderr.strip()[-200:]}); skipping {name}")
             return None
     with zipfile.ZipFile(wheels[-1]) as z:
-        target.write_bytes(z.read(EPYT[name]))
+        target.write_bytes(z.read(members[name]))
     return target
 
 

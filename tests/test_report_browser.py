@@ -132,6 +132,19 @@ def artifacts_dir() -> Path:
     return d
 
 
+def _open(cdp, page: Path) -> str:
+    """A 1400 x 1000 tab with ``page`` loaded; its session id."""
+    target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
+    s = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
+    for domain in ("Page", "Runtime", "Log"):
+        cdp.call(f"{domain}.enable", session=s)
+    cdp.call("Emulation.setDeviceMetricsOverride",
+             {"width": 1400, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session=s)
+    cdp.call("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
+    cdp.wait_event("Page.loadEventFired")
+    return s
+
+
 def test_report_renders_in_headless_chromium(tmp_path):
     runs = []
     for base, hours in (("pipe17_break", 12), ("sensor11_bias", 16)):
@@ -147,14 +160,7 @@ def test_report_renders_in_headless_chromium(tmp_path):
 
     cdp = DevTools(tmp_path / "chromium-profile")
     try:
-        target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
-        s = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-        for domain in ("Page", "Runtime", "Log"):
-            cdp.call(f"{domain}.enable", session=s)
-        cdp.call("Emulation.setDeviceMetricsOverride",
-                 {"width": 1400, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session=s)
-        cdp.call("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
-        cdp.wait_event("Page.loadEventFired")
+        s = _open(cdp, page)
         state = cdp.call("Runtime.evaluate", {"returnByValue": True, "expression": """
             JSON.stringify({
               plots: Array.from(document.querySelectorAll('img[data-plot]')).map(i => ({
@@ -188,14 +194,7 @@ def _first_screen(page: Path, profile: Path) -> tuple[bytes, dict[str, Any], lis
     """The first screen (1400 x 1000) of ``page`` as PNG, where the headline sits, problems."""
     cdp = DevTools(profile)
     try:
-        target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
-        s = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
-        for domain in ("Page", "Runtime", "Log"):
-            cdp.call(f"{domain}.enable", session=s)
-        cdp.call("Emulation.setDeviceMetricsOverride",
-                 {"width": 1400, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session=s)
-        cdp.call("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
-        cdp.wait_event("Page.loadEventFired")
+        s = _open(cdp, page)
         state = cdp.call("Runtime.evaluate", {"returnByValue": True, "expression": """
             JSON.stringify((() => {
               const h = document.querySelector('section.headline').getBoundingClientRect();
