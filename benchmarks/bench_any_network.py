@@ -97,10 +97,20 @@ def chain(name: str, k: int, m: int, hours: float, work: Path) -> dict:
             "constant": _variant(scen, {"type": "constant", "values": gen.constant_values},
                                  work / f"{name}_constant.yaml"),
             "pi": _variant(scen, {"type": "pi"}, work / f"{name}_pi.yaml")}
+    # where the band is within the boosters' reach (the rfmpc's models): every controller is
+    # also judged on those node-steps only
+    from dwqc_cli import pipeline
+    from dwqc_cli.results.kpis import in_band_where_attainable
+    loaded, net = pipeline.load_checked(scen)
+    service = pipeline.serviceability_of(loaded.scenario, pipeline.controller_inputs(loaded, net))
+    row["unserved"] = {u["node"]: u["reason"] for u in service.records}
     for label, path in runs.items():
         t0 = time.perf_counter()
         res = api.simulate(path, work / f"run_{name}_{label}", report=False)
         kp = res.kpis
+        att = in_band_where_attainable(res.record, service.attainable)
+        row[f"{label}_in_band_attainable"] = att["in_band_fraction_where_attainable"]
+        row["attainable_fraction"] = att["attainable_fraction"]
         row[f"{label}_in_band"] = kp["in_band_fraction_overall"]
         row[f"{label}_in_band_held"] = (sum(kp["in_band_fraction"][n] for n in ctrl) / len(ctrl)
                                         if ctrl else None)
@@ -158,17 +168,21 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
-    print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | rfmpc / "
-          "const / PI kg | new+part+ident s | loop s | peak RSS | not served |")
-    print("|---|---|---|---:|---:|---:|---|---|---:|---:|---|")
+    print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | where attainable "
+          "(share): rfmpc / const / PI | rfmpc / const / PI kg | new+part+ident s | loop s | "
+          "peak RSS | not served |")
+    print("|---|---|---|---:|---:|---:|---|---|---|---:|---:|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['network']} | {r['K/M']} | error: {r['error']} |")
             continue
-        ns = "; ".join(f"{n}: {w}" for n, w in r["not_held"].items()) or "-"
+        ns = "; ".join([f"{n}: {w}" for n, w in r["not_held"].items()]
+                       + [f"{n}: {w}" for n, w in r.get("unserved", {}).items()]) or "-"
         print(f"| {r['network']} | {r['K/M']} {r['mode'][0].upper()} | {r['fit_rmse']:.4f} / "
               f"{r['fit_max']:.3f} | {r['rfmpc_in_band']:.3f} | {r['constant_in_band']:.3f} | "
-              f"{r['pi_in_band']:.3f} | {r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
+              f"{r['pi_in_band']:.3f} | ({r['attainable_fraction']:.3f}) "
+              f"{r['rfmpc_in_band_attainable']:.3f} / {r['constant_in_band_attainable']:.3f} / "
+              f"{r['pi_in_band_attainable']:.3f} | {r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
               f"{r['pi_kg']:.2f} | {r['new_s']:.0f}+{r['partition_s']:.0f}+{r['identify_s']:.0f}"
               f" | {r['rfmpc_s']:.0f} | {r['peak_rss_mb'] or 0:.0f} MB | {ns} |")
     if a.json:

@@ -32,11 +32,11 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
-from dwqc_cli.control.serviceability import unserved_nodes
+from dwqc_cli.control.serviceability import serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
-from dwqc_cli.results.kpis import compute_kpis
+from dwqc_cli.results.kpis import compute_kpis, in_band_where_attainable
 from dwqc_cli.results.run import RunResults, write_run_directory
 from dwqc_cli.simulate import run_closed_loop
 from dwqc_cli.simulate.baseline import run_uncontrolled
@@ -178,17 +178,17 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
                             safety_zone=safety, warnings=tuple(warns), cache_dir=cache_dir(loaded))
 
 
-def unserved_in_normal_state(scenario, inputs: ControllerInputs) -> list[dict]:
-    """The monitored nodes an MPC controller cannot serve, with the reason
-    (:func:`dwqc_cli.control.serviceability.unserved_nodes`); [] for controllers without
+def serviceability_of(scenario, inputs: ControllerInputs):
+    """What the boosters can do for each monitored node in the normal state, with the reasons
+    (:func:`dwqc_cli.control.serviceability.serviceability`); None for controllers without
     models."""
     normal = inputs.normal
     if not inputs.models or normal is None:
-        return []
+        return None
     model = inputs.models.get("normal", next(iter(inputs.models.values())))
     c = scenario.controller
     horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
-    return unserved_nodes(scenario, model, normal.controls, horizon)
+    return serviceability(scenario, model, normal.controls, horizon)
 
 
 # --------------------------------------------------------------------------- a run
@@ -227,7 +227,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
                              safety_zone=inputs.safety_zone)
     stages["closed_loop_s"] = time.perf_counter() - t
     outputs = controller.outputs()
-    unserved = unserved_in_normal_state(sc, inputs)
+    service = serviceability_of(sc, inputs)
+    unserved = service.records if service is not None else []
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
     misfits = model_misfits(identification_fit(loaded, net)) if inputs.models else []
     outputs.warnings.extend(
@@ -237,6 +238,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
     kpis = compute_kpis(record)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
+    if service is not None:
+        kpis.update(in_band_where_attainable(record, service.attainable))
     kpis["model_misfit_nodes"] = misfits
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)

@@ -216,3 +216,38 @@ def test_centralized_qp_carries_only_boosters_that_act_on_its_nodes(short_run):
     # the benchmark's 8, 25 and 24 control no monitored node and reach none: they hold
     assert {"8", "25", "24"}.isdisjoint(zone.boosters)
     assert {"2", "5", "10", "14", "20"} <= set(zone.boosters)
+
+
+def test_in_band_is_also_judged_where_the_band_is_within_reach(short_run):
+    """A node whose band is out of the boosters' reach for some hours is named with those
+    hours, and kpis judge the run on the node-steps within reach too."""
+    from dwqc_cli.control.serviceability import serviceability
+    from dwqc_cli.results.kpis import in_band_where_attainable
+    f, res = short_run
+    loaded, net = api.load_checked(f)
+    inputs = pipeline.controller_inputs(loaded, net)
+    sc, model, controls = loaded.scenario, inputs.models["normal"], inputs.normal.controls
+    full = serviceability(sc, model, controls, 24)
+    assert full.attainable.shape == (model.n_steps, len(sc.monitored_ids))
+    assert full.attainable[12:].all()    # the benchmark: every node at every step of the window
+    k = res.kpis
+    assert k["in_band_fraction_where_attainable"] == pytest.approx(k["in_band_fraction_overall"])
+    assert k["attainable_fraction"] == 1.0
+    # node 9 out of reach for the second hour: boosters capped to nothing then is not
+    # expressible as bounds, so cut its gain in the model for those steps instead
+    t = model.terms
+    i9 = model.nodes.index("9")
+    cut = (t.row == i9) & (t.k >= 12) & (t.k < 24)
+    from dataclasses import replace as dc_replace
+    from dwqc_cli.identify.model import Terms
+    terms = Terms(t.k, t.row, t.b, t.d, np.where(cut, 0.0, t.nominal), t.lo, t.hi)
+    free = model.free.copy()
+    free[12:24, i9] = 0.1                               # its own chlorine below the band then
+    cut_model = dc_replace(model, terms=terms, free=free)
+    part = serviceability(sc, cut_model, controls, 24)
+    rec = next(r for r in part.records if r["node"] == "9")
+    assert rec["reason"] == "band unattainable part of the time" and rec["side"] == "below"
+    assert rec["hours"][0] == pytest.approx([1.0, 2.0], abs=0.1)
+    att = in_band_where_attainable(res.record, part.attainable)
+    assert att["attainable_fraction"] < 1.0
+    assert att["in_band_fraction_where_attainable_per_node"]["9"] is not None

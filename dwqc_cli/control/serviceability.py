@@ -10,7 +10,13 @@ A monitored node is *unserved* when, in the normal state,
 * ``band unattainable within bounds`` — at most of the evaluation window, even every booster
   that reaches it at its upper bound keeps it below the band, or every booster at its lower
   bound leaves it above (the network's own chlorine already exceeds the band: boosters only
-  add chlorine). Judged on the identified model: y = free response + gain x u, constant u.
+  add chlorine); ``band unattainable part of the time`` — the same for some hours only (e.g.
+  while the flows that carry a booster's water to it reverse), with the hours. Judged on the
+  identified model: y = free response + gain x u, constant u.
+
+Besides the records, :class:`Serviceability` gives the per-step mask of where the band is
+within reach; kpis.json reports the in-band share over those node-steps too
+(``in_band_fraction_where_attainable``): what the controller achieved where it could.
 
 The controller still does its best for such nodes (they stay in its QP where it has them);
 kpis.json lists them under ``unserved_nodes`` with the reason and the numbers, and the CLI
@@ -22,9 +28,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from dwqc_cli.config.checks import evaluation_window
 
 UNATTAINABLE_SHARE = 0.5   # share of the window the band is out of reach for "unattainable"
+PART_MIN_STEPS = 3         # control steps out of reach that make "part of the time"
 
 
 def _gain_and_delay(model, row: int, cols: list[int]) -> tuple[np.ndarray, np.ndarray]:
@@ -42,55 +51,112 @@ def _gain_and_delay(model, row: int, cols: list[int]) -> tuple[np.ndarray, np.nd
     return gain, dmin
 
 
-def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_steps: int) -> list[dict]:
-    """The monitored nodes the boosters cannot serve in the normal state (see the module
-    docstring): one record per node with ``kind`` ('normal_state'), ``node``, ``reason`` (one
-    of the three), ``detail`` (a sentence with the numbers) and the numbers themselves."""
+@dataclass(frozen=True)
+class Serviceability:
+    """What the boosters can do for each monitored node in the normal state.
+
+    ``records``: one per node that cannot be served (always or for part of the evaluation
+    window), with ``kind`` ('normal_state'), ``node``, ``reason``, ``detail`` (a sentence with the
+    numbers) and the numbers; ``attainable`` (n_steps, n_monitored) bool: at output step k the
+    band is within reach of the node's boosters per the identified model (for a node no booster
+    serves: its own chlorine is in the band)."""
+
+    records: list
+    attainable: np.ndarray
+
+
+def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
+    """[from_h, to_h] of the runs of True in ``mask`` over the control steps ``steps``."""
+    out, start = [], None
+    for k, on in zip(steps, mask):
+        if on and start is None:
+            start = k
+        if not on and start is not None:
+            out.append([float(start * dt / 3600.0), float(k * dt / 3600.0)])
+            start = None
+    if start is not None:
+        out.append([float(start * dt / 3600.0), float((steps[-1] + 1) * dt / 3600.0)])
+    return out
+
+
+def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int
+                   ) -> Serviceability:
+    """See :class:`Serviceability` and the module docstring."""
     dt = float(model.control_step_s)
     duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
     start, end = evaluation_window(scenario, duration)
     win = np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, model.n_steps))
     bmap = {b.node: b for b in scenario.boosters}
+    mon = scenario.monitored_ids
+    attainable = np.ones((model.n_steps, len(mon)), dtype=bool)
     out = []
-    for n in scenario.monitored_ids:
+    for j, n in enumerate(mon):
         band = scenario.band_of(n)
         ctl = [b for b in scenario.booster_ids if n in controls.get(b, []) and b in model.boosters]
-        if not ctl or n not in model.nodes:
+        row = model.nodes.index(n) if n in model.nodes else None
+        own = (model.free[:, row] if row is not None else None)
+        if not ctl or row is None:
+            if own is not None:
+                attainable[:, j] = (own >= band.low) & (own <= band.high)
             out.append({"kind": "normal_state", "node": n, "reason": "unreachable",
                         "detail": f"no booster controls node {n} in the normal state (partition)"})
             continue
-        row = model.nodes.index(n)
-        cols = [model.boosters.index(b) for b in ctl]
-        gain, dmin = _gain_and_delay(model, row, cols)
+        _, dmin = _gain_and_delay(model, row, [model.boosters.index(b) for b in ctl])
         if int(dmin.min()) > horizon_steps:
+            attainable[:, j] = (own >= band.low) & (own <= band.high)
             h = float(dmin.min()) * dt / 3600.0
-            out.append({"kind": "normal_state", "node": n, "reason": "delay past horizon", "delay_h": h,
-                        "horizon_h": horizon_steps * dt / 3600.0,
+            out.append({"kind": "normal_state", "node": n, "reason": "delay past horizon",
+                        "delay_h": h, "horizon_h": horizon_steps * dt / 3600.0,
                         "detail": f"node {n}: the nearest booster ({ctl[int(np.argmin(dmin))]}) "
-                                  f"reaches it after {h:.1f} h, beyond the {horizon_steps * dt / 3600:.1f} h "
-                                  "prediction horizon"})
+                                  f"reaches it after {h:.1f} h, beyond the "
+                                  f"{horizon_steps * dt / 3600:.1f} h prediction horizon"})
             continue
+        # reach with every booster (not only those that control the node) at its bounds
+        every = [b for b in scenario.booster_ids if b in model.boosters]
+        g_all, _ = _gain_and_delay(model, row, [model.boosters.index(b) for b in every])
+        y_max = own + g_all @ np.array([bmap[b].u_max for b in every])
+        y_min = own + g_all @ np.array([bmap[b].u_min for b in every])
+        below, above = y_max < band.low, y_min > band.high
+        attainable[:, j] = ~(below | above)
         if not win.size:
             continue
-        u_lo = np.array([bmap[b].u_min for b in ctl])
-        u_hi = np.array([bmap[b].u_max for b in ctl])
-        free = model.free[win, row]
-        g = gain[win]
-        y_max = free + g @ u_hi
-        y_min = free + g @ u_lo
-        low_share = float(np.mean(y_max < band.low))
-        high_share = float(np.mean(y_min > band.high))
-        if low_share >= UNATTAINABLE_SHARE:
-            out.append({"kind": "normal_state", "node": n, "reason": "band unattainable within bounds", "side": "below",
-                        "share_of_window": low_share, "best_mg_L": float(np.median(y_max)),
-                        "detail": f"node {n}: with booster(s) {', '.join(ctl)} at their upper bounds "
-                                  f"it reaches only {np.median(y_max):.3f} mg/L (median) against a "
-                                  f"low of {band.low:g} mg/L for {low_share:.0%} of the window"})
-        elif high_share >= UNATTAINABLE_SHARE:
-            out.append({"kind": "normal_state", "node": n, "reason": "band unattainable within bounds", "side": "above",
-                        "share_of_window": high_share, "best_mg_L": float(np.median(y_min)),
-                        "detail": f"node {n}: even with booster(s) {', '.join(ctl)} at their lower "
-                                  f"bounds it holds {np.median(y_min):.3f} mg/L (median) against a "
-                                  f"high of {band.high:g} mg/L for {high_share:.0%} of the window "
-                                  "(the network's own chlorine; boosters only add)"})
-    return out
+        rec = _unattainable(n, ctl, band, below[win], above[win], y_max[win], y_min[win],
+                            win, dt)
+        if rec is not None:
+            out.append(rec)
+    return Serviceability(records=out, attainable=attainable)
+
+
+def _unattainable(n, ctl, band, below, above, y_max, y_min, win, dt) -> dict | None:
+    """The record of a node whose band is out of reach for all (>= ``UNATTAINABLE_SHARE``) or
+    part (``PART_MIN_STEPS`` steps or more) of the window, else None."""
+    low_share, high_share = float(np.mean(below)), float(np.mean(above))
+    if low_share >= UNATTAINABLE_SHARE:
+        return {"kind": "normal_state", "node": n, "reason": "band unattainable within bounds",
+                "side": "below", "share_of_window": low_share, "best_mg_L": float(np.median(y_max)),
+                "detail": f"node {n}: with booster(s) {', '.join(ctl)} at their upper bounds "
+                          f"it reaches only {np.median(y_max):.3f} mg/L (median) against a "
+                          f"low of {band.low:g} mg/L for {low_share:.0%} of the window"}
+    if high_share >= UNATTAINABLE_SHARE:
+        return {"kind": "normal_state", "node": n, "reason": "band unattainable within bounds",
+                "side": "above", "share_of_window": high_share, "best_mg_L": float(np.median(y_min)),
+                "detail": f"node {n}: even with booster(s) {', '.join(ctl)} at their lower "
+                          f"bounds it holds {np.median(y_min):.3f} mg/L (median) against a "
+                          f"high of {band.high:g} mg/L for {high_share:.0%} of the window "
+                          "(the network's own chlorine; boosters only add)"}
+    off = below | above
+    if off.sum() < PART_MIN_STEPS:
+        return None
+    spans = _spans(off, win, dt)
+    when = ", ".join(f"{a:.1f}-{b:.1f} h" for a, b in spans[:4]) + (" ..." if len(spans) > 4 else "")
+    side = "below" if below.sum() >= above.sum() else "above"
+    return {"kind": "normal_state", "node": n, "reason": "band unattainable part of the time",
+            "side": side, "share_of_window": float(off.mean()), "hours": spans,
+            "detail": f"node {n}: the band is out of reach of booster(s) {', '.join(ctl)} within "
+                      f"their bounds at {when} ({off.mean():.0%} of the window: "
+                      f"{'their water does not reach it then, or too little' if side == 'below' else 'its own chlorine is above the band'})"}
+
+
+def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_steps: int) -> list[dict]:
+    """The records of :func:`serviceability`."""
+    return serviceability(scenario, model, controls, horizon_steps).records

@@ -93,3 +93,27 @@ def compute_kpis(record) -> dict:
         "plant_warnings": len(record.warnings),
         "solver": _solver_block(record.controller_stats, record.step_seconds),
     }
+
+
+def in_band_where_attainable(record, attainable: np.ndarray) -> dict:
+    """In-band shares over the evaluation window's node-steps where the band was within the
+    boosters' reach (``attainable`` (n_steps, n_monitored) bool, by control step:
+    :class:`dwqc_cli.control.serviceability.Serviceability`): overall, per node, and the share
+    of node-steps that were attainable."""
+    sc, t = record.scenario, record.times
+    duration = float(t[-1]) if t.size else 0.0
+    start, end = evaluation_window(sc, float(sc.time.duration or duration))
+    win = (t >= start - 1e-9) & (t <= end + 1e-9)
+    dt = float(sc.time.control_step)
+    k = np.clip(np.round(t[win] / dt).astype(int), 0, attainable.shape[0] - 1)
+    ok = attainable[k]
+    y = record.chlorine[win]
+    mon = sc.monitored_ids
+    lo = np.array([sc.band_of(n).low for n in mon])
+    hi = np.array([sc.band_of(n).high for n in mon])
+    inside = (y >= lo) & (y <= hi)
+    per = {n: (float(inside[ok[:, j], j].mean()) if ok[:, j].any() else None)
+           for j, n in enumerate(mon)}
+    return {"in_band_fraction_where_attainable": float(inside[ok].mean()) if ok.any() else None,
+            "in_band_fraction_where_attainable_per_node": per,
+            "attainable_fraction": float(ok.mean()) if ok.size else None}
