@@ -602,3 +602,20 @@ def test_report_never_replaces_a_file_it_did_not_write(tmp_path):
     own.write_text('<!doctype html><html><head><meta name="dwqc-plots" content="x"></head></html>')
     assert check_report_target(own) == own
     assert check_report_target(tmp_path / "new.html") == tmp_path / "new.html"
+
+
+def test_element_ids_with_markup_print_as_they_are():
+    """Node, booster and fault ids come from the user's files: a table never reads them as
+    rich markup (an id like 'J[bold]' or '[/]' prints literally, no error)."""
+    from types import SimpleNamespace
+    from rich.console import Console
+    from dwqc_cli.cli.partition import state_table
+    sp = SimpleNamespace(name="pipe[/]x", active_faults=["f[bold]"], controls={"B[red]": ["N[/]1"]},
+                         delay_min={"B[red]": {"N[/]1": (2.0, 3.0)}},
+                         impact={"B[red]": {"N[/]1": (0.5, 0.6)}}, zone_state={"B[red]": "normal"},
+                         critical_pipes=[], uncontrolled=["U[/]"], regions=[["B[red]"]])
+    con = Console(record=True, width=200)
+    con.print(state_table(sp))
+    text = con.export_text()
+    for literal in ("pipe[/]x", "f[bold]", "B[red]", "N[/]1", "U[/]"):
+        assert literal in text

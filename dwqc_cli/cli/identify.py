@@ -33,12 +33,12 @@ def identify(
     for c in ("state", "node", "RMSE mg/L", "max |e| mg/L", "inside bounds %", "width mg/L"):
         t.add_column(c, justify="right" if c != "state" else "left")
     for state, f in res.fit["states"].items():
-        t.add_row(state, "all", f"{f['validation_rmse_mg_L']:.4f}",
+        t.add_row(esc(state), "all", f"{f['validation_rmse_mg_L']:.4f}",
                   f"{f['validation_max_abs_mg_L']:.4f}",
                   f"{100 * f['validation_inside_bounds_fraction']:.1f}",
                   f"{f['mean_interval_width_mg_L']:.4f}", style="bold")
         for node, d in natural_sorted(f["nodes"].items()):
-            t.add_row("", node, f"{d['validation_rmse_mg_L']:.4f}",
+            t.add_row("", esc(node), f"{d['validation_rmse_mg_L']:.4f}",
                       f"{d['validation_max_abs_mg_L']:.4f}",
                       f"{100 * d['validation_inside_bounds_fraction']:.1f}",
                       f"{d['mean_interval_width_mg_L']:.4f}")
@@ -51,7 +51,7 @@ def identify(
         for pair, d in natural_sorted(f["impact_coefficients"].items()):
             if d["nominal_max"] < 0.05:
                 continue
-            p.add_row(state, pair, f"{d['nominal_min']:.3f}", f"{d['nominal_max']:.3f}",
+            p.add_row(esc(state), esc(pair), f"{d['nominal_min']:.3f}", f"{d['nominal_max']:.3f}",
                       f"{d['lo_min']:.3f}", f"{d['hi_max']:.3f}")
     console.print(p)
     nn = Table(title="node-to-node coefficients, hour [10, 11] (src -> dst, summed over delays; "
@@ -62,7 +62,7 @@ def identify(
         for pair, d in natural_sorted(f.get("node_to_node", {}).items()):
             if not d.get("linked"):
                 continue
-            nn.add_row(state, pair, ", ".join(d["sources"]),
+            nn.add_row(esc(state), esc(pair), esc(", ".join(d["sources"])),
                        f"{d['prior_min']:.3f}-{d['prior_max']:.3f}", f"{d['nominal_mean']:.3f}",
                        f"{d['nominal_min']:.3f}-{d['nominal_max']:.3f}")
     if nn.row_count:

@@ -58,8 +58,8 @@ def strict_partition_json(data: dict) -> dict:
 
 
 def state_table(sp) -> Table:
-    title = f"state [bold]{sp.name}[/]" + (f" — faults {', '.join(sp.active_faults)}"
-                                           if sp.active_faults else " — no faults")
+    title = f"state [bold]{esc(sp.name)}[/]" + (f" — faults {esc(', '.join(sp.active_faults))}"
+                                                if sp.active_faults else " — no faults")
     t = Table(title=title)
     t.add_column("booster")
     t.add_column("controls")
@@ -76,13 +76,13 @@ def state_table(sp) -> Table:
             drange = irange = "-"
         zs = sp.zone_state.get(b, "")
         style = {"normal": "green", "disturbed": "yellow", "emergency": "bold red"}.get(zs, "")
-        t.add_row(b, ", ".join(nodes) or "[dim]none[/]", drange, irange,
+        t.add_row(esc(b), esc(", ".join(nodes)) or "[dim]none[/]", drange, irange,
                   f"[{style}]{zs}[/]" if style else zs)
     crit = ", ".join(f"{c['link']} (for {', '.join(c['boosters'])}"
                      + (", faulted)" if c.get("faulted") else ")") for c in sp.critical_pipes)
-    t.caption = (f"uncontrolled: {', '.join(sp.uncontrolled) or 'none'} · critical pipes: "
-                 f"{crit or 'none'} · regions: "
-                 + "; ".join("{" + ", ".join(r) + "}" for r in sp.regions))
+    t.caption = esc(f"uncontrolled: {', '.join(sp.uncontrolled) or 'none'} · critical pipes: "
+                    f"{crit or 'none'} · regions: "
+                    + "; ".join("{" + ", ".join(r) + "}" for r in sp.regions))
     return t
 
 
