@@ -194,10 +194,6 @@ class RFMPCSettings(Strict):
     booster instead of 288), the 0.03 mg/L safety zone; ``dwqc scenario new`` fits the horizon
     and blocking to a network's measured delays."""
 
-    def moves_every(self, control_step_s: float) -> int:
-        """``move_blocking``, or its default: 2 h of control steps."""
-        return int(self.move_blocking or max(1, round(DEFAULT_MOVE_SPAN_S / float(control_step_s))))
-
     type: Literal["rfmpc"] = "rfmpc"
     mode: Literal["centralized", "decentralized", "distributed"] = "distributed"
     prediction_horizon: Seconds = Field(86400.0, gt=0, description="Hp, s (24 h)")
@@ -237,6 +233,10 @@ class RFMPCSettings(Strict):
     cooperation: Cooperation = Field(default_factory=Cooperation)
     fault_detection: FaultDetection = Field(default_factory=FaultDetection)
     emergency: Emergency = Field(default_factory=Emergency)
+
+    def moves_every(self, control_step_s: float) -> int:
+        """``move_blocking``, or its default: 2 h of control steps."""
+        return int(self.move_blocking or max(1, round(DEFAULT_MOVE_SPAN_S / float(control_step_s))))
 
 
 Controller = Annotated[
