@@ -65,6 +65,8 @@ def test_decentralized_rfmpc_holds_the_band_against_epanet(short_run):
     assert {"robustly_feasible", "infeasible_nodes", "max_slack_mg_L", "in_robust_box"} <= set(rec.columns)
     doc = json.loads((res.run_dir / "feasibility.json").read_text())
     assert doc["infeasible_steps"] == s["infeasible_steps"]
+    # slack somewhere in the 24 h plan vs slack within its first hour (what bites now)
+    assert 0 <= s["infeasible_steps_next_hour"] <= s["infeasible_steps"]
     # every infeasible step is a warning the CLI prints, and in the manifest
     man = json.loads((res.run_dir / "manifest.json").read_text())
     if s["infeasible_steps"]:
@@ -87,6 +89,7 @@ def test_impossible_band_runs_to_the_end_and_reports(short_run):
     assert k["in_band_fraction_overall"] < 0.5
     st = ctrl.stats
     assert st["infeasible_steps"] >= 30 and len(st["infeasible_nodes"]) >= 8
+    assert st["infeasible_steps_next_hour"] >= 30      # out of reach now, not only far ahead
     assert any("not robustly feasible" in w for w in st["warnings"])
 
 

@@ -71,7 +71,7 @@ from dwqc_cli.control.cooperation import (ActivePrices, CoopAgent, agent_pool, c
                                           flow_levels, plan_deps)
 from dwqc_cli.control.estimation import OutputBias
 from dwqc_cli.control.feasibility import sets_intersect
-from dwqc_cli.control.rfmpc import SLACK_TOL
+from dwqc_cli.control.rfmpc import NEAR_TERM_S, SLACK_TOL, needs_slack_within
 from dwqc_cli.control.supervisor import Supervisor
 from dwqc_cli.control.switching import BlendQP, ramp_box, ramp_steps
 from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
@@ -144,6 +144,7 @@ class DSSRFMPC:
         self.tolerance = max(c.tolerance, 10.0 * self.settings.solver_tolerance)
         self._stats_lock = threading.Lock()
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
+                            "infeasible_steps_next_hour": 0,
                             "mode": "distributed", "agents_by": self.settings.agents,
                             "agents": {a: list(self.agent_boosters[a]) for a in self.agents},
                             "states": {s.info.name: {"faults": sorted(k),
@@ -484,6 +485,9 @@ class DSSRFMPC:
         bad = [n for ag in step.iterating for n in _bad_nodes(res.solutions.get(ag.name))]
         if bad:
             self.stats["infeasible_steps"] += 1
+            self.stats["infeasible_steps_next_hour"] += int(any(
+                needs_slack_within(s.slack, NEAR_TERM_S / self.dt)
+                for s in res.solutions.values() if s is not None))
         row = {"time_s": float(time_s), "iterations": res.iterations, "converged": res.converged,
                "agents_iterating": len(step.iterating),
                "last_delta_mg_L": res.deltas[-1] if res.deltas else 0.0,

@@ -40,6 +40,15 @@ from dwqc_cli.errors import ScenarioError
 from dwqc_cli.identify.model import StateModel
 
 SLACK_TOL = 5e-4          # mg/L of band slack counted as infeasibility (solver tolerance ~1e-4)
+NEAR_TERM_S = 3600.0      # s: slack needed within this head of the plan is the one that bites now
+
+
+def needs_slack_within(slack: np.ndarray, steps: float, tol: float = SLACK_TOL) -> bool:
+    """Does a plan's band slack (H, nodes) exceed ``tol`` within its first ``steps`` steps?
+    (Slack far ahead in a 24 h plan is the model uncertainty growing with the horizon; slack in
+    the next hour says the tightened band is out of reach now.)"""
+    h = max(1, int(round(steps)))
+    return bool(slack.size and slack[:h].max(initial=0.0) > tol)
 INACTIVE_TOL = 1e-3       # mg/L: SETPOINT outlet above setpoint by more than this = inactive
 
 
@@ -87,6 +96,7 @@ class RFMPC:
         self.estimator = OutputBias(self.model, self.scenario.monitored_ids,
                                     self.settings.feedback_gain)
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
+                            "infeasible_steps_next_hour": 0,
                             "mode": self.settings.mode,
                             "agents": {a.zone.name: {"boosters": list(a.zone.boosters),
                                                      "nodes": list(a.zone.nodes)} for a in self.agents},
@@ -126,6 +136,7 @@ class RFMPC:
         plan = np.tile(last, (H, 1))
         u_model = last.copy() if k0 > 0 else self.u_init_model.copy()
         infeasible_here: list[str] = []
+        soon = False                   # slack needed within the plan's first hour
         status_counts = self.stats["solver_status"]
         # at k0 = 0 the initial values stand in for the (empty) input history; the agents are
         # independent (each sees the same hold-last plan), so they solve concurrently on the
@@ -147,6 +158,7 @@ class RFMPC:
                 self.stats["active_constraint_relaxed_steps"] += 1
             nodes_bad = [a.zone.nodes[i] for i in bad]
             infeasible_here += nodes_bad
+            soon = soon or needs_slack_within(sol.slack, NEAR_TERM_S / self.dt)
             rec = {"time_s": float(time_s), "agent": a.zone.name,
                    "robustly_feasible": not nodes_bad, "max_slack_mg_L": float(sol.slack.max(initial=0.0)),
                    "infeasible_nodes": ",".join(nodes_bad),
@@ -160,6 +172,7 @@ class RFMPC:
         self._k_last = k0
         if infeasible_here:
             self.stats["infeasible_steps"] += 1
+            self.stats["infeasible_steps_next_hour"] += int(soon)
             for n in infeasible_here:
                 self.stats["infeasible_nodes"][n] = self.stats["infeasible_nodes"].get(n, 0) + 1
         if infeasible_here or self._inactive_changed:
@@ -187,8 +200,10 @@ class RFMPC:
         if n:
             nodes = ", ".join(f"{k} ({v} steps)" for k, v in sorted(
                 self.stats["infeasible_nodes"].items(), key=lambda kv: -kv[1]))
+            near = self.stats["infeasible_steps_next_hour"]
             out.append(f"rfmpc: {n} of {self._k_last + 1} control steps were not robustly feasible "
-                       f"(tightened band needed slack) at node(s) {nodes}; see feasibility_record.parquet")
+                       f"(tightened band needed slack) at node(s) {nodes}; {near} of them within "
+                       "the plan's first hour; see feasibility_record.parquet")
         ina = self.stats["inactive_booster_steps"]
         if ina:
             out.append("rfmpc: SETPOINT booster(s) inactive (inflow above setpoint) for "
