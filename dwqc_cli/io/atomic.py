@@ -46,3 +46,19 @@ def pid_alive(pid: int) -> bool:
     except OSError:
         return False
     return True
+
+
+def sweep_dead(parent: Path, prefix: str) -> list[Path]:
+    """Remove the directories ``parent/<prefix><pid>-*`` (staging or old copies named after
+    the process that made them) whose process is gone; a killed writer leaves nothing for
+    ever. Links, files and live processes' directories are left alone. Returns what went."""
+    import shutil
+
+    removed = []
+    for p in Path(parent).glob(f"{prefix}*"):
+        head = p.name[len(prefix):].split("-", 1)[0]
+        if not head.isdigit() or p.is_symlink() or not p.is_dir() or pid_alive(int(head)):
+            continue
+        shutil.rmtree(p, ignore_errors=True)
+        removed.append(p)
+    return removed

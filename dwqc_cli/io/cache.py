@@ -22,7 +22,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable
 
-from dwqc_cli.io.atomic import atomic_write_text, pid_alive
+from dwqc_cli.io.atomic import atomic_write_text, sweep_dead
 
 ENTRY = ".dwqc-entry.json"
 FORMAT = 1
@@ -122,13 +122,7 @@ def open_entry(directory: str | Path, key: str) -> Path | None:
 
 
 def _sweep(parent: Path, name: str) -> None:
-    for p in parent.glob(f".{name}.partial-*"):
-        try:
-            pid = int(p.name.rsplit(".partial-", 1)[1].split("-")[0])
-        except (IndexError, ValueError):
-            continue
-        if not pid_alive(pid):
-            shutil.rmtree(p, ignore_errors=True)
+    sweep_dead(parent, f".{name}.partial-")
 
 
 def put_entry(directory: str | Path, key: str, write: Callable[[Path], None]) -> Path | None:

@@ -25,36 +25,31 @@ BATCH_MARKER = ".dwqc-batch"
 _FIX_NEW = "give a new directory (e.g. runs/NAME), an empty one, or one of dwqc's own run directories"
 
 
+def _has_json_keys(path: Path, keys: tuple[str, ...], max_bytes: int) -> bool:
+    """True when ``path`` is a JSON object (at most ``max_bytes``) holding every key."""
+    try:
+        if not path.is_file() or path.stat().st_size > max_bytes:
+            return False
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and all(k in data for k in keys)
+
+
 def is_dwqc_run(directory: str | Path) -> bool:
     """True when ``directory`` holds dwqc's run marker, or a ``manifest.json`` that an older
     dwqc wrote (a JSON object with ``dwqc_version`` and ``stages_s``)."""
     d = Path(directory)
-    if (d / RUN_MARKER).is_file():
-        return True
-    man = d / "manifest.json"
-    try:
-        if not man.is_file() or man.stat().st_size > 1 << 20:
-            return False
-        data = json.loads(man.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and "dwqc_version" in data and "stages_s" in data
+    return (d / RUN_MARKER).is_file() or _has_json_keys(d / "manifest.json",
+                                                         ("dwqc_version", "stages_s"), 1 << 20)
 
 
 def is_dwqc_batch(directory: str | Path) -> bool:
     """True when ``directory`` holds dwqc's batch marker, or a ``batch.json`` plan that an
     older dwqc wrote (a JSON object with ``runs`` and ``options``)."""
     d = Path(directory)
-    if (d / BATCH_MARKER).is_file():
-        return True
-    plan = d / "batch.json"
-    try:
-        if not plan.is_file() or plan.stat().st_size > 64 << 20:
-            return False
-        data = json.loads(plan.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(data, dict) and "runs" in data and "options" in data
+    return (d / BATCH_MARKER).is_file() or _has_json_keys(d / "batch.json",
+                                                           ("runs", "options"), 64 << 20)
 
 
 def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> ScenarioError:

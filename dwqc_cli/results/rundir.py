@@ -17,6 +17,7 @@ from pathlib import Path
 
 from dwqc_cli._version import __version__
 from dwqc_cli.io import RUN_MARKER, check_output_target, pid_alive
+from dwqc_cli.io.atomic import sweep_dead
 from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
 
 __all__ = ["RunDirectory", "atomic_write_bytes", "atomic_write_text", "check_output_target"]
@@ -41,20 +42,8 @@ class RunDirectory:
 
     def _sweep(self) -> None:
         """Remove staging directories left by killed runs (their process is gone)."""
-        for p in self.target.parent.glob(f".{self.target.name}.partial-*"):
-            try:
-                pid = int(p.name.rsplit(".partial-", 1)[1].split("-")[0])
-            except (IndexError, ValueError):
-                continue
-            if p.is_dir() and not p.is_symlink() and not pid_alive(pid):
-                shutil.rmtree(p, ignore_errors=True)
-        for p in self.target.parent.glob(f".{self.target.name}.old-*"):
-            try:
-                pid = int(p.name.rsplit(".old-", 1)[1].split("-")[0])
-            except (IndexError, ValueError):
-                continue
-            if p.is_dir() and not p.is_symlink() and not pid_alive(pid):
-                shutil.rmtree(p, ignore_errors=True)
+        for tag in ("partial", "old"):
+            sweep_dead(self.target.parent, f".{self.target.name}.{tag}-")
 
     def path(self, name: str) -> Path:
         return self.staging / name
