@@ -205,13 +205,13 @@ def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None
     stages: dict[str, float] = {}
     loaded, net = load_checked(source, overrides)
     stages["load_s"] = time.perf_counter() - t0
-    res = _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage,
+    res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
                       baseline=baseline)
     res.overrides = dict(overrides or {})
     return res
 
 
-def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progress=None,
+def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
                 on_stage: Stage | None = None, baseline: bool = True) -> RunResults:
     sc = loaded.scenario
     inputs = controller_inputs(loaded, net, stages=stages, on_stage=on_stage)
@@ -252,7 +252,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, t0: float, *, progres
             outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
         stages["baseline_s"] = time.perf_counter() - t
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
-                      baseline=base, stages_s=stages, started=t0)
+                      baseline=base, stages_s=stages)
 
 
 def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,
@@ -266,7 +266,7 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
     loaded, net = load_checked(source, overrides)
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     stages["load_s"] = time.perf_counter() - t0
-    res = _run_loaded(loaded, net, stages, t0, progress=progress, on_stage=on_stage)
+    res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage)
     res.overrides = dict(overrides or {})
     if on_stage is not None:
         on_stage("writing")

@@ -55,7 +55,6 @@ class RunResults:
     outputs: Any
     baseline: Any = None
     stages_s: dict = field(default_factory=dict)
-    started: float = field(default_factory=time.perf_counter)
     overrides: dict = field(default_factory=dict)     # dotted keys applied over the file
 
     @property
