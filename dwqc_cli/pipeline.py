@@ -188,7 +188,8 @@ def serviceability_of(scenario, inputs: ControllerInputs):
     model = inputs.models.get("normal", next(iter(inputs.models.values())))
     c = scenario.controller
     horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
-    return serviceability(scenario, model, normal.controls, horizon)
+    cache = Path(inputs.cache_dir) / "joint" if inputs.cache_dir is not None else None
+    return serviceability(scenario, model, normal.controls, horizon, cache_dir=cache)
 
 
 # --------------------------------------------------------------------------- a run
@@ -240,6 +241,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     if service is not None:
         kpis.update(in_band_where_attainable(record, service.attainable))
+        kpis["joint_attainability_checked"] = bool(service.joint is not None
+                                                     and service.joint.solved)
     kpis["model_misfit_nodes"] = misfits
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)

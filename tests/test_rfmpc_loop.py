@@ -254,3 +254,50 @@ def test_in_band_is_also_judged_where_the_band_is_within_reach(short_run):
     att = in_band_where_attainable(res.record, part.attainable)
     assert att["attainable_fraction"] < 1.0
     assert att["in_band_fraction_where_attainable_per_node"]["9"] is not None
+
+
+def test_nodes_that_cannot_be_held_together_are_named(short_run):
+    """Two nodes each within the boosters' reach, but never both: the joint check (best
+    schedule on the model, the future known) names them with the nodes they compete with,
+    and the attainable mask leaves those node-steps out."""
+    from dataclasses import replace as dc_replace
+
+    from dwqc_cli.config.models import Band
+    from dwqc_cli.control.serviceability import serviceability
+    from dwqc_cli.identify.model import Terms
+    f, _ = short_run
+    loaded, net = api.load_checked(f)
+    inputs = pipeline.controller_inputs(loaded, net)
+    sc, model, controls = loaded.scenario, inputs.models["normal"], inputs.normal.controls
+    base = serviceability(sc, model, controls, 24)
+    assert base.joint is not None and base.joint.solved
+    assert not [r for r in base.records if "jointly" in r["reason"]]    # the benchmark: none
+    assert (base.attainable <= base.joint.ok).all()          # the mask includes the joint check
+    # A and B share a booster; B becomes A's twin in the model, with a band A cannot share
+    a, b = next((v[0], v[1]) for v in controls.values() if len(v) >= 2)
+    ia, ib = model.nodes.index(a), model.nodes.index(b)
+    t = model.terms
+    keep = t.row != ib
+    twin = t.row == ia
+    cat = lambda x, y: np.concatenate([x[keep], y[twin]])        # noqa: E731
+    terms = Terms(cat(t.k, t.k), cat(t.row, np.full(t.row.size, ib)), cat(t.b, t.b),
+                  cat(t.d, t.d), cat(t.nominal, t.nominal), cat(t.lo, t.lo), cat(t.hi, t.hi))
+    free = model.free.copy()
+    free[:, ib] = free[:, ia]
+    twin_model = dc_replace(model, terms=terms, free=free)
+    bands = {a: Band(low=0.25, high=0.28), b: Band(low=0.32, high=0.35)}
+    sc2 = sc.model_copy(update={"monitored": [
+        m.model_copy(update={"band": bands[m.node]}) if m.node in bands else m
+        for m in sc.monitored]})
+    got = serviceability(sc2, twin_model, controls, 24)
+    alone = [r for r in got.records if r["node"] in (a, b) and "jointly" not in r["reason"]]
+    assert not alone                                          # each is within reach on its own
+    joint = {r["node"]: r for r in got.records if "jointly" in r["reason"]}
+    assert set(joint) & {a, b}
+    rec = next(iter(r for n, r in joint.items() if n in (a, b)))
+    other = b if rec["node"] == a else a
+    assert other in rec["shares_boosters_with"] and rec["hours"]
+    ja, jb = sc2.monitored_ids.index(a), sc2.monitored_ids.index(b)
+    both = got.attainable[:, ja] & got.attainable[:, jb]
+    K = int(round(sc2.time.duration / sc2.time.control_step))
+    assert not both[12:K + 1].any()                           # never both, within the window

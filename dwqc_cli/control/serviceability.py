@@ -12,7 +12,12 @@ A monitored node is *unserved* when, in the normal state,
   bound leaves it above (the network's own chlorine already exceeds the band: boosters only
   add chlorine); ``band unattainable part of the time`` — the same for some hours only (e.g.
   while the flows that carry a booster's water to it reverse), with the hours. Judged on the
-  identified model: y = free response + gain x u, constant u.
+  identified model: y = free response + gain x u, constant u;
+* ``band unattainable jointly`` (``... part of the time``) — within reach on its own, but no
+  schedule of the boosters within their bounds holds it in band *together with* the other
+  monitored nodes (a booster that must dose high for a far node over-doses a near one, or
+  raises a SETPOINT booster's inflow above a nearby node's high): the best joint schedule on the
+  identified model, the future known (:mod:`.attainability`), leaves it out of band there.
 
 Besides the records, :class:`Serviceability` gives the per-step mask of where the band is
 within reach; kpis.json reports the in-band share over those node-steps too
@@ -63,6 +68,7 @@ class Serviceability:
 
     records: list
     attainable: np.ndarray
+    joint: object = None      # control.attainability.JointReach (None: not checked)
 
 
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
@@ -79,9 +85,11 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
     return out
 
 
-def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int
-                   ) -> Serviceability:
-    """See :class:`Serviceability` and the module docstring."""
+def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int,
+                   joint_check: bool = True, cache_dir=None) -> Serviceability:
+    """See :class:`Serviceability` and the module docstring. ``joint_check``: also the joint
+    question (:mod:`.attainability`): node-steps no schedule holds in band with the others
+    (kept under ``cache_dir`` when given)."""
     dt = float(model.control_step_s)
     duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
     start, end = evaluation_window(scenario, duration)
@@ -124,7 +132,45 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
                             win, dt)
         if rec is not None:
             out.append(rec)
-    return Serviceability(records=out, attainable=attainable)
+    joint = None
+    if joint_check and win.size:
+        from dwqc_cli.control.attainability import joint_reach
+        joint = joint_reach(scenario, model, cache_dir=cache_dir)
+        if joint.solved:
+            out += _joint_records(scenario, controls, attainable, joint.ok, win, dt)
+            attainable = attainable & joint.ok
+    return Serviceability(records=out, attainable=attainable, joint=joint)
+
+
+def _joint_records(scenario, controls: dict, alone: np.ndarray, joint: np.ndarray,
+                   win: np.ndarray, dt: float) -> list[dict]:
+    """Records of the nodes within reach on their own but not together with the others
+    (``alone`` True, ``joint`` False) at ``PART_MIN_STEPS`` or more steps of the window."""
+    out = []
+    mon = scenario.monitored_ids
+    for j, n in enumerate(mon):
+        off = alone[win, j] & ~joint[win, j]
+        if off.sum() < PART_MIN_STEPS:
+            continue
+        mine = {b for b, v in controls.items() if n in v}
+        rivals = [m for i, m in enumerate(mon) if i != j and mine & {b for b, v in controls.items()
+                                                                    if m in v}]
+        spans = _spans(off, win, dt)
+        when = ", ".join(f"{a:.1f}-{b:.1f} h" for a, b in spans[:4]) + (
+            " ..." if len(spans) > 4 else "")
+        share = float(off.mean())
+        out.append({
+            "kind": "normal_state", "node": n, "share_of_window": share, "hours": spans,
+            "reason": ("band unattainable jointly" if share >= UNATTAINABLE_SHARE
+                       else "band unattainable jointly part of the time"),
+            "shares_boosters_with": rivals,
+            "detail": f"node {n}: within the boosters' reach on its own, but no schedule of "
+                      f"booster(s) {', '.join(sorted(mine)) or '-'} within their bounds holds it "
+                      f"in band together with the other monitored nodes"
+                      f"{' (' + ', '.join(rivals[:6]) + ')' if rivals else ''} at {when} "
+                      f"({share:.0%} of the window; best joint schedule on the identified model, "
+                      "the future known)"})
+    return out
 
 
 def _unattainable(n, ctl, band, below, above, y_max, y_min, win, dt) -> dict | None:
