@@ -164,3 +164,23 @@ def test_partition_json_is_strict(tmp_path, net1_gen):
     assert fixed["states"][0]["boosters"]["b"]["delay_min"]["n"] == [None, 3.0]
     assert fixed["states"][0]["boosters"]["b"]["missing"]["n"]
     assert fixed["states"][0]["nulls"]
+
+
+def test_mode_plans_together_boosters_whose_water_meets(net1_gen):
+    """Boosters whose water both reach one held node (mean gain >= COUPLE_MIN_GAIN each, the
+    gains computed additively so a SETPOINT booster's inflow counts) are one region: the
+    generated mode is decentralized only when no held node couples two regions."""
+    from dwqc_cli.partition.zones import zones_and_regions
+    from dwqc_cli.scenario_gen.generator import COUPLE_MIN_GAIN, _pair_stats_gain_only
+    gen, _ = net1_gen
+    sc = gen.scenario
+    net = read_network(NET1)
+    held = [n for n in sc.monitored_ids if n not in gen.not_held]
+    mean, _, _ = _pair_stats_gain_only(sc, net, sc.booster_ids, held)
+    coupled = {b: [n for j, n in enumerate(held) if mean[i, j] >= COUPLE_MIN_GAIN]
+               for i, b in enumerate(sc.booster_ids)}
+    _, regions = zones_and_regions(coupled)
+    shared = any(sum(mean[:, j] >= COUPLE_MIN_GAIN) > 1 for j in range(len(held)))
+    assert sc.controller.mode == ("centralized" if shared or len(regions) <= 1
+                                  else "decentralized")
+    assert "planned together" in gen.yaml_text or "solve apart" in gen.yaml_text

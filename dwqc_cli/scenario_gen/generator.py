@@ -50,6 +50,10 @@ U_WEIGHT = 2.0
 REGIME_FACTOR = 1.25
 REGIME_MARGIN_MG_L = 0.1
 HOLD_MAX_DELAY_S = 12 * 3600.0
+# boosters whose water both reach one held node with at least this mean gain each are planned
+# together (one region): what one doses there changes what the other must (also through a
+# SETPOINT booster's inflow, which the gains see: they are computed additively, unmasked)
+COUPLE_MIN_GAIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -401,15 +405,18 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
                    f"delay among held nodes, rounded up to the hour) to the end.")
-    controls = {b: [n for j, n in enumerate(d.mon) if n in d.held and int(d.best[j]) == i]
-                for i, b in enumerate(d.chosen)}
-    _z, regions = zones_and_regions(controls)
+    coupled = {b: [n for j, n in enumerate(d.mon) if n in d.held
+                   and (int(d.best[j]) == i or d.mean[i, j] >= COUPLE_MIN_GAIN)]
+               for i, b in enumerate(d.chosen)}
+    _z, regions = zones_and_regions(coupled)
     nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
     if mode is None:
         mode = "decentralized" if nreg > 1 else "centralized"
-        d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters sharing held nodes"
+        d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters whose water meets at a held "
+                       f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
+                       "SETPOINT booster's inflow)"
                        + (" (separate regions solve apart: same result, faster)." if nreg > 1
-                          else "."))
+                          else ": planned together."))
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
     d.notes.append("Booster bounds 0..u_max: 1.25 x the level that lifts each booster's weakest "
