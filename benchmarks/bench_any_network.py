@@ -65,7 +65,8 @@ def _variant(path: Path, controller: dict, out: Path) -> Path:
     return out
 
 
-def chain(name: str, k: int, m: int, hours: float, work: Path) -> dict:
+def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str = "SETPOINT"
+          ) -> dict:
     """The chain on one network (run in a child process); a JSON-able row."""
     from dwqc_cli import api
     from dwqc_cli.cli.partition import strict_partition_json
@@ -75,7 +76,7 @@ def chain(name: str, k: int, m: int, hours: float, work: Path) -> dict:
     t0 = time.perf_counter()
     scen = work / f"{name}.yaml"
     gen = api.scenario_new(inp, k, m, scen, controller="rfmpc", mode=None, duration_h=hours,
-                           overwrite=True)
+                           overwrite=True, booster_type=booster_type)
     row["new_s"] = time.perf_counter() - t0
     row["mode"] = gen.scenario.controller.mode
     row["not_held"] = gen.not_held
@@ -119,11 +120,12 @@ def chain(name: str, k: int, m: int, hours: float, work: Path) -> dict:
     return row
 
 
-def run_child(name: str, hours: float, timeout: float) -> dict:
+def run_child(name: str, hours: float, timeout: float, booster_type: str = "SETPOINT") -> dict:
     """Run :func:`chain` for ``name`` in a child process: (row, with wall s and peak RSS MB)."""
     k, m = SIZES[name]
     with tempfile.TemporaryDirectory(prefix=f"dwqc_any_{name}_") as tmp:
-        cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours), "--work", tmp]
+        cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours), "--work", tmp,
+               "--booster-type", booster_type]
         t0 = time.perf_counter()
         with open(Path(tmp) / "out.txt", "w+") as fo, open(Path(tmp) / "err.txt", "w+") as fe:
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fo, stderr=fe, text=True)
@@ -155,16 +157,17 @@ def main() -> None:
     ap.add_argument("--hours", type=float, default=24.0)
     ap.add_argument("--timeout", type=float, default=1800.0)
     ap.add_argument("--child")
+    ap.add_argument("--booster-type", default="SETPOINT", choices=["SETPOINT", "FLOWPACED"])
     ap.add_argument("--work")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     a = ap.parse_args()
     if a.child:
         k, m = SIZES[a.child]
-        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work)), default=float))
+        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), a.booster_type), default=float))
         return
     rows = []
     for name in a.networks:
-        row = run_child(name, a.hours, a.timeout)
+        row = run_child(name, a.hours, a.timeout, a.booster_type)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")

@@ -199,7 +199,7 @@ def models_for(loaded: LoadedScenario, network=None) -> dict:
 
 def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,
                  controller: str = "rfmpc", mode: str | None = None, duration_h: float = 24.0,
-                 overwrite: bool = False):
+                 overwrite: bool = False, booster_type: str = "SETPOINT"):
     """Generate a scenario for ``inp`` (see :mod:`dwqc_cli.scenario_gen`) and write it to
     ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`.
     ``mode`` None: the generator's choice from the partition's regions."""
@@ -209,6 +209,6 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
     gen = new_scenario(inp, boosters, monitored, out=out, controller=controller, mode=mode,
-                       duration_h=duration_h, name=out.stem)
+                       duration_h=duration_h, name=out.stem, booster_type=booster_type)
     atomic_write_text(out, gen.yaml_text)
     return gen

@@ -184,3 +184,21 @@ def test_mode_plans_together_boosters_whose_water_meets(net1_gen):
     assert sc.controller.mode == ("centralized" if shared or len(regions) <= 1
                                   else "decentralized")
     assert "planned together" in gen.yaml_text or "solve apart" in gen.yaml_text
+
+
+def test_flowpaced_boosters_get_doses_that_beat_no_dosing(tmp_path):
+    """--booster-type FLOWPACED: the boosters are written FLOWPACED, their initial values are
+    doses (the best constant dosing on EPANET beats dosing nothing), and the scenario says so."""
+    out = tmp_path / "fp.yaml"
+    gen = new_scenario(NET1, 2, 5, out=out, booster_type="FLOWPACED")
+    sc = gen.scenario
+    assert {b.type for b in sc.boosters} == {"FLOWPACED"}
+    assert "Boosters FLOWPACED" in gen.yaml_text
+    net = read_network(NET1)
+    u = np.array([b.initial for b in sc.boosters])
+    assert (u >= 0).all() and (u <= [b.u_max for b in sc.boosters]).all()
+    dosed = constant_run(sc, net, u)
+    passing = constant_run(sc, net, np.zeros(len(u)))
+    assert dosed.in_band > passing.in_band
+    with pytest.raises(Exception, match="SETPOINT or FLOWPACED"):
+        new_scenario(NET1, 2, 5, out=out, booster_type="MASS")

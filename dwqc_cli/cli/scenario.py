@@ -29,6 +29,10 @@ def new(
                              "decentralized where the partition's regions separate, else "
                              "centralized)."),
     duration_h: float = typer.Option(24.0, "--duration-h", help="Simulated hours."),
+    booster_type: str = typer.Option(
+        "SETPOINT", "--booster-type", help="SETPOINT (the booster holds its outlet at the "
+        "set-point when the inflow is below it, as in the thesis) or FLOWPACED (a dose added to "
+        "whatever arrives: the network's response is linear in the doses)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
     """Pick boosters (greedy controllability coverage, only where they hold nodes) and
@@ -37,7 +41,8 @@ def new(
     a warning), measure horizon and warm-up from the delays, start the boosters at the best
     constant dosing, and write a scenario that 'dwqc simulate' runs (every decision a comment)."""
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
-                           duration_h=duration_h, overwrite=force)
+                           duration_h=duration_h, overwrite=force,
+                           booster_type=booster_type.upper())
     console.print(f"boosters: {esc(', '.join(gen.boosters))}", highlight=False)
     console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} held "
                   f"by the boosters)", highlight=False)

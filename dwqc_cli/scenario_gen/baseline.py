@@ -4,7 +4,7 @@
     best_constant_values(scenario, network)      -> BestConstant (.values {booster: mg/L}, ...)
 
 Model: SETPOINT booster b raises its outlet from its inflow v_b to max(u_b, v_b); a node's
-chlorine is y = y_free + G (u - v)_+ with y_free the node's chlorine with every booster passing
+chlorine is y = y_free + G (u - v)_+ (FLOWPACED: the dose adds, v_b = 0 in that formula) with y_free the node's chlorine with every booster passing
 its inflow on (u = 0) and G (N, B) the mean booster -> node gains over the evaluation window
 (from the EPANET runs themselves: a finite difference around the current point). Each booster
 is set to the constant that puts the monitored nodes nearest their band centres in least
@@ -105,7 +105,9 @@ def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None
     mid = np.array([(sc.band_of(n).low + sc.band_of(n).high) / 2 for n in sc.monitored_ids])
     free = constant_run(sc, net, np.zeros(B))
     y0, v0 = free.y[w].mean(axis=0), free.v[w].mean(axis=0)
-    base = np.clip(v0 + probe_mg_L, umin, umax)
+    sp_mask = np.array([b.type == "SETPOINT" for b in sc.boosters])
+    v_eff = np.where(sp_mask, v0, 0.0)          # FLOWPACED / MASS: the dose adds to the inflow
+    base = np.clip(v_eff + probe_mg_L, umin, umax)
     r_base = constant_run(sc, net, base)
     G = np.zeros((len(mid), B)) if gains is None else np.asarray(gains, float)
     for b in range(B if gains is None else 0):
@@ -118,7 +120,7 @@ def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None
             continue
         G[:, b] = (constant_run(sc, net, u).y[w].mean(axis=0) - r_base.y[w].mean(axis=0)) / du
     G = np.clip(G, 0.0, None)
-    lo_u = np.clip(np.maximum(umin, v0), umin, umax)
+    lo_u = np.clip(np.maximum(umin, v_eff), umin, umax)
     tried = [(base, r_base)]
     u = _lsq(G, mid - r_base.y[w].mean(axis=0), lo_u, umax, base)
     for _ in range(max(iterations, 1)):

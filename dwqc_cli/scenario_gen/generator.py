@@ -290,13 +290,19 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
                  controller: str = "rfmpc", mode: str | None = None, duration_h: float = 24.0,
                  band: tuple[float, float] = (0.2, 0.4), u_max: float = 1.0,
                  name: str | None = None, control_step_s: float | None = None,
-                 horizon_s: float | None = None, baseline: bool = True) -> GeneratedScenario:
+                 horizon_s: float | None = None, baseline: bool = True,
+                 booster_type: str = "SETPOINT") -> GeneratedScenario:
     """Generate (not write) a scenario for ``inp`` with ``boosters`` boosters and ``monitored``
     monitored nodes (see the package docstring for every rule). ``out`` is where the YAML will
     live (its ``network:`` is relative to it). ``control_step_s`` (default 300 s, 600 s above
     LARGE_JUNCTIONS junctions), ``horizon_s`` (default: from the measured delays) and ``mode``
     (default: decentralized when the partition's regions separate) override the generator.
-    ``baseline``: run the best-constant search (EPANET runs) for the boosters' initial values."""
+    ``baseline``: run the best-constant search (EPANET runs) for the boosters' initial values.
+    ``booster_type``: SETPOINT (outlet held at the set-point, the thesis) or FLOWPACED (a dose
+    added to the inflow; values are then doses, mg/L)."""
+    if booster_type not in ("SETPOINT", "FLOWPACED"):
+        raise ScenarioError(f"booster type {booster_type!r} is not SETPOINT or FLOWPACED",
+                            fix="pass --booster-type SETPOINT or FLOWPACED")
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
     inp = Path(inp).resolve()
@@ -350,7 +356,8 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
                not_held=not_held, mean=mean[:, picked], best=best[picked], delay=latest[:, picked],
                notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
     return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
-                   horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0)
+                   horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0,
+                   booster_type=booster_type)
 
 
 @dataclass
@@ -386,8 +393,8 @@ def _horizon(d: _Draft, duration: float) -> tuple[float, float]:
     return hp, warm
 
 
-def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baseline, k, m, t0
-            ) -> GeneratedScenario:
+def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baseline, k, m, t0,
+            booster_type: str = "SETPOINT") -> GeneratedScenario:
     """Horizon, warm-up, mode, bounds, best constant, validation and the commented YAML."""
     from dwqc_cli.partition.zones import zones_and_regions
 
@@ -423,8 +430,12 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                    "held node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
                    + " mg/L).")
     mid = round((band[0] + band[1]) / 2, 6)
-    data["boosters"] = [{"node": b, "type": "SETPOINT", "u_min": 0.0, "u_max": ub[b],
+    data["boosters"] = [{"node": b, "type": booster_type, "u_min": 0.0, "u_max": ub[b],
                          "initial": min(mid, ub[b])} for b in d.chosen]
+    if booster_type == "FLOWPACED":
+        d.notes.append("Boosters FLOWPACED: each adds a dose to whatever arrives, so the "
+                       "network's chlorine is linear in the doses (superposition) and a booster "
+                       "never masks the ones upstream of it; values below are doses, mg/L.")
     data["monitored"] = list(d.mon)
     data["controller"] = {"type": "none"}
     sc = Scenario.model_validate(data)
