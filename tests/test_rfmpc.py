@@ -158,3 +158,20 @@ def test_fine_head_moves_are_free_and_coarse_tail_is_held():
     assert qp.nb == 6 + 6
     for a, b in [(6, 18), (18, 30), (66, 72)]:
         assert np.ptp(U[a:b]) < 1e-9          # held over each coarse block
+
+
+def test_model_inputs_take_an_inactive_setpoint_boosters_outlet():
+    """The model's regressors are the boosters' outlets: a SETPOINT booster whose inflow
+    exceeded its set-point delivered the inflow, and the history says so; an active one, a
+    FLOWPACED one and a missing reading keep the applied value."""
+    from types import SimpleNamespace
+
+    from dwqc_cli.control.estimation import model_inputs
+    q = np.array([0.9, 0.52, 0.30, 0.8, np.nan])          # network node quality, mg/L
+    meas = SimpleNamespace(node_quality=q)
+    applied = np.array([0.40, 0.35, 0.20, 0.10])
+    setpoint = np.array([True, True, False, True])
+    idx = np.array([1, 2, 3, 4])                           # booster k -> node index
+    got = model_inputs(applied, meas, setpoint, idx)
+    np.testing.assert_allclose(got, [0.52, 0.35, 0.20, 0.10])
+    np.testing.assert_allclose(model_inputs(applied, SimpleNamespace(), setpoint, idx), applied)

@@ -69,7 +69,7 @@ from dwqc_cli.control.base import ControllerOutputs
 from dwqc_cli.control.cooperation import (ActivePrices, CoopAgent, agent_pool, compare_centralized,
                                           cooperate, cooperation_summary, decentralize,
                                           flow_levels, plan_deps)
-from dwqc_cli.control.estimation import OutputBias
+from dwqc_cli.control.estimation import OutputBias, model_inputs
 from dwqc_cli.control.feasibility import sets_intersect
 from dwqc_cli.control.rfmpc import NEAR_TERM_S, SLACK_TOL, needs_slack_within
 from dwqc_cli.control.supervisor import Supervisor
@@ -118,6 +118,8 @@ class DSSRFMPC:
     ramp: bool = True                 # soft switching as a monotone ramp (switching.ramp_box)
     price_active: bool = False        # upstream agents price downstream active rows (cooperation.prices)
     warnings: list = field(default_factory=list)
+    setpoint: np.ndarray | None = None          # scenario booster k is SETPOINT
+    booster_node_idx: np.ndarray | None = None  # scenario booster k -> network node index
 
     def __post_init__(self) -> None:
         B = len(self.boosters)
@@ -302,7 +304,11 @@ class DSSRFMPC:
             raise ScenarioError(f"the models cover {self.n_steps} control steps; the run asks "
                                 f"for step {k0}", fix="identify with the scenario's duration + horizon")
         if k0 > 0:
-            self.u_hist[k0 - 1][self.to_scenario] = np.asarray(measurements.injection, dtype=float)
+            applied = np.asarray(measurements.injection, dtype=float)
+            if self.setpoint is not None and self.booster_node_idx is not None:
+                applied = model_inputs(applied, measurements, self.setpoint,
+                                       self.booster_node_idx)
+            self.u_hist[k0 - 1][self.to_scenario] = applied
         y = np.asarray(measurements.chlorine, dtype=float)
         for est in self.estimators.values():
             est.update(k0, self.u_hist[:k0], y)

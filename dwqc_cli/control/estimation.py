@@ -48,3 +48,20 @@ class OutputBias:
         d_new[cols] = y[ok] - y_hat[cols]
         self.value = self.value + self.gain * (d_new - self.value)
         return self.value
+
+
+def model_inputs(applied: np.ndarray, measurements, setpoint: np.ndarray,
+                 booster_node_idx: np.ndarray) -> np.ndarray:
+    """What the identified model's inputs were over the last step, mg/L (scenario booster
+    order): the values applied, except a SETPOINT booster whose measured outlet is above its
+    set-point (inactive: its inflow exceeded the set-point, outlet = max(u, inflow)) takes the
+    outlet. Identification's regressors are those outlets (sampled at the step's end), so the
+    history the predictions and the bias estimate run on must be the same; with the set-point
+    instead, every node downstream of an inactive booster is predicted from water it never
+    got (BWSN-1's JUNCTION-116 at 0.40 mg/L predicted, 0.50 delivered)."""
+    applied = np.asarray(applied, dtype=float)
+    q = getattr(measurements, "node_quality", None)
+    if q is None or not np.any(setpoint):
+        return applied
+    outlet = np.asarray(q, dtype=float)[booster_node_idx]
+    return np.where(setpoint & np.isfinite(outlet), np.maximum(applied, outlet), applied)

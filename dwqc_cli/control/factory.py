@@ -104,6 +104,9 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
                     H=int(round(c.prediction_horizon / dt)), u_init_model=u0_m,
                     to_scenario=to_scen, monitored=list(scenario.monitored_ids), supervisor=sup,
                     qp_factory=factory, safety_zone=dict(inputs.safety_zone),
-                    price_active=bool(c.cooperation.prices), warnings=list(inputs.warnings))
+                    price_active=bool(c.cooperation.prices), warnings=list(inputs.warnings),
+                    setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
+                    booster_node_idx=(np.array([network.node_index(b) for b in bids],
+                                               dtype=np.int64) if network is not None else None))
     ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
     return ctrl

@@ -33,7 +33,7 @@ from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.agents import agent_name, booster_groups
 from dwqc_cli.control.base import ControllerOutputs, initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
-from dwqc_cli.control.estimation import OutputBias
+from dwqc_cli.control.estimation import OutputBias, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
 from dwqc_cli.errors import ScenarioError
@@ -125,7 +125,8 @@ class RFMPC:
         if k0 > 0:
             applied = np.asarray(measurements.injection, dtype=float)
             u = self.u_hist[k0 - 1]
-            u[self.to_scenario] = applied
+            u[self.to_scenario] = model_inputs(applied, measurements, self.setpoint,
+                                               self.booster_node_idx)
             self._check_inactive(k0, measurements, applied)
         self.estimator.update(k0, self.u_hist[:k0], np.asarray(measurements.chlorine, dtype=float))
         # hold-last plan for everyone, then each agent solves
