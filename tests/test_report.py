@@ -156,6 +156,21 @@ def test_unserved_nodes_are_listed(runs, tmp_path):
     assert "No booster can serve node 27 (delay past horizon)" in head
 
 
+def test_headline_judges_the_run_where_the_band_was_within_reach(runs, tmp_path):
+    """Where part of the node-steps are out of every schedule's reach, the headline also gives
+    the in-band share over the rest (kpis in_band_fraction_where_attainable)."""
+    d = tmp_path / "reach"
+    shutil.copytree(runs["pipe17_break"], d)
+    kp = json.loads((d / "kpis.json").read_text())
+    kp.update({"in_band_fraction_where_attainable": 0.995, "attainable_fraction": 0.9})
+    (d / "kpis.json").write_text(json.dumps(kp))
+    head = write_report([d], tmp_path / "r.html").read_text().split(
+        '<section class="headline"')[1].split("</section>")[0]
+    assert "in band where the boosters could hold it (90" in head
+    full = write_report([runs["pipe17_break"]], tmp_path / "full.html").read_text()
+    assert "could hold it" not in full.split('<section class="headline"')[1].split("</section>")[0]
+
+
 def test_boosters_that_control_nothing_are_found_from_the_partition(runs):
     run = load_run(runs["pipe17_break"])
     # the benchmark's normal state: boosters 8, 24 and 25 reach no monitored node

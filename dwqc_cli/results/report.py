@@ -128,6 +128,10 @@ def _headline(k: int, run: RunData) -> str:
                            "base"))
     tight = kp.get("tightened_band_fraction_overall")
     cards.append(_card(percent(tight), f"in the tightened band (±{run.safety_zone:g} mg/L)"))
+    att, share = kp.get("in_band_fraction_where_attainable"), kp.get("attainable_fraction")
+    if isinstance(att, (int, float)) and isinstance(share, (int, float)) and share < 0.999:
+        cards.append(_card(percent(att), f"in band where the boosters could hold it "
+                                         f"({percent(share)} of node-steps)"))
     worst = _worst_node(run)
     if worst:
         cards.append(_card(f"{worst[1]:.3f} mg/L", f"lowest chlorine (node {worst[0]})"))
