@@ -34,9 +34,17 @@ WHEEL = {"Net1": "epyt/networks/asce-tf-wdst/Net1.inp",
          "Anytown": "epyt/networks/asce-tf-wdst/Anytown.inp",
          "BWSN_Network_1": "epyt/networks/asce-tf-wdst/BWSN_Network_1.inp",
          "L-TOWN": "epyt/networks/L-TOWN.inp",
-         "MICROPOLIS_v1": "epyt/networks/asce-tf-wdst/MICROPOLIS_v1.inp"}
+         "MICROPOLIS_v1": "epyt/networks/asce-tf-wdst/MICROPOLIS_v1.inp",
+         # networks nobody tuned on (``--networks`` them to check the method is general)
+         "Net2": "epyt/networks/asce-tf-wdst/Net2.inp",
+         "ky2": "epyt/networks/asce-tf-wdst/ky2.inp",
+         "ky4": "epyt/networks/asce-tf-wdst/ky4.inp",
+         "ky6": "epyt/networks/asce-tf-wdst/ky6.inp",
+         "ky8": "epyt/networks/asce-tf-wdst/ky8.inp",
+         "Richmond_standard": "epyt/networks/exeter-benchmarks/Richmond_standard.inp"}
 SIZES = {"Net1": (2, 5), "Anytown": (3, 6), "Net3": (4, 10), "BWSN_Network_1": (4, 10),
-         "L-TOWN": (6, 15), "MICROPOLIS_v1": (6, 15)}
+         "L-TOWN": (6, 15), "MICROPOLIS_v1": (6, 15), "Net2": (3, 6), "ky2": (4, 10),
+         "ky4": (4, 10), "ky6": (4, 10), "ky8": (4, 10), "Richmond_standard": (4, 10)}
 DEFAULT = ("Net1", "Anytown", "Net3", "BWSN_Network_1")
 
 

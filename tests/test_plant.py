@@ -169,3 +169,36 @@ def test_epanet_is_imported_only_by_the_plant_adapter():
             assert rel[0] == "plant", path
         if "osqp" in mods:
             assert rel[0] == "solver", path
+
+
+def test_a_network_epanet_stops_early_is_named_with_the_fix(tmp_path):
+    """A network that does not balance under UNBALANCED STOP ends EPANET's hydraulics before
+    the run's end: one PlantError naming the time, the file and the fix (not 'the run has
+    already reached its duration'), the EPANET warning recorded, nothing printed per step."""
+    import warnings as _w
+
+    from dwqc_cli.config import Scenario
+    from dwqc_cli.errors import PlantError
+    lines = []
+    for ln in (ROOT / "inp" / "Net1.inp").read_text().splitlines():
+        if ln.strip() and ln.split()[0].lower() in ("trials", "accuracy", "unbalanced"):
+            continue
+        lines.append(ln)
+        if ln.strip().upper() == "[OPTIONS]":
+            lines += [" Trials 2", " Accuracy 0.0000000001", " Unbalanced STOP"]
+    inp = tmp_path / "stops.inp"
+    inp.write_text("\n".join(lines) + "\n")
+    net = read_network(inp)
+    sc = Scenario.model_validate({
+        "name": "stops", "network": str(inp), "time": {"duration": 7200, "control_step": 300},
+        "boosters": [{"node": "10", "type": "SETPOINT"}], "monitored": [{"node": "22"}],
+        "controller": {"type": "none"}})
+    with _w.catch_warnings():
+        _w.simplefilter("error")                     # nothing may reach the user as a warning
+        with EpanetPlant(sc, net, drive_boosters=True, record_warnings=True) as plant:
+            plant.reset()
+            with pytest.raises(PlantError, match="UNBALANCED STOP") as err:
+                for _ in range(plant.n_steps):
+                    plant.step(np.zeros(1))
+            assert "stops.inp" in str(err.value) and "UNBALANCED CONTINUE" in err.value.one_line()
+            assert plant.warnings and "EPANET warning" in plant.warnings[0]

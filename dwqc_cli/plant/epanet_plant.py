@@ -254,23 +254,29 @@ class EpanetPlant:
     # -- stepping ----------------------------------------------------------------------------
     def _solve_at(self, t: float) -> float:
         """Switch what is due at ``t``, then solve hydraulics and quality there. (The toolkit
-        raises EPANET warnings as ``Warning`` exceptions, not through ``warnings.warn``.)"""
+        reports EPANET's warnings, e.g. an unbalanced system, through ``warnings.warn``
+        (turning them into errors breaks its wrapper): they are caught here and recorded with
+        the time and the active faults, not printed once per hydraulic step.)"""
         if self.switch.faults:
             self.switch.update(t)
         if self._demand_noise:
             self.uncertain.update(t)
+        tt, said = t, []
         try:
-            tt = en.runH(self.ph)
-        except Warning as exc:
-            tt = t
-            if self._record_warnings and len(self.warnings) < 200:
-                self.warnings.append(f"hydraulics at t={t:g} s: EPANET warning ({exc}); active "
-                                     f"faults: {', '.join(self.active_faults(t)) or 'none'}")
+            with warnings.catch_warnings(record=True) as said:
+                warnings.simplefilter("always")
+                tt = en.runH(self.ph)
+        except Warning as exc:           # toolkits that raise them
+            said = [exc]
         except Exception as exc:  # noqa: BLE001
             raise PlantError(
                 f"EPANET cannot solve the hydraulics at t={t:g} s ({t / 3600:.2f} h): {exc}; "
                 f"active faults: {', '.join(self.active_faults(t)) or 'none'}",
                 fix="check the faults active then (a closed pipe may isolate demand)") from None
+        if said and self._record_warnings and len(self.warnings) < 200:
+            msg = getattr(said[0], "message", said[0])
+            self.warnings.append(f"hydraulics at t={t:g} s: EPANET warning ({msg}); active "
+                                 f"faults: {', '.join(self.active_faults(t)) or 'none'}")
         try:
             en.runQ(self.ph)
         except Warning:
@@ -329,6 +335,15 @@ class EpanetPlant:
                 raise PlantError(f"EPANET failed advancing from t={self.t:g} s: {exc}") from None
             if not tstep or tstep <= 0:
                 self.finished = True
+                if self.t < self.duration - 1e-6:
+                    stop = en.getoption(self.ph, en.UNBALANCED) < 0
+                    raise PlantError(
+                        f"EPANET stopped the hydraulics at t={self.t:g} s ({self.t / 3600:.2f} h), "
+                        f"before the run's end at {self.duration / 3600:g} h: "
+                        + (f"the network did not balance and {self.net.path.name} says "
+                           "UNBALANCED STOP" if stop else "the hydraulics ended early"),
+                        fix="fix the network, or set [OPTIONS] UNBALANCED CONTINUE 10 in the .inp "
+                            "to let EPANET go on with an unconverged step")
                 break
             t_new = self.t + float(tstep)
             self.t = self._solve_at(t_new)
