@@ -393,11 +393,30 @@ def _horizon(d: _Draft, duration: float) -> tuple[float, float]:
     return hp, warm
 
 
+def _mode(d: _Draft, mode: str | None) -> str:
+    """``mode`` if given, else decentralized only when the boosters fall into separate regions
+    (see COUPLE_MIN_GAIN), with the note."""
+    from dwqc_cli.partition.zones import zones_and_regions
+
+    if mode is not None:
+        return mode
+    coupled = {b: [n for j, n in enumerate(d.mon) if n in d.held
+                   and (int(d.best[j]) == i or d.mean[i, j] >= COUPLE_MIN_GAIN)]
+               for i, b in enumerate(d.chosen)}
+    _z, regions = zones_and_regions(coupled)
+    nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
+    mode = "decentralized" if nreg > 1 else "centralized"
+    d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters whose water meets at a held "
+                   f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
+                   "SETPOINT booster's inflow)"
+                   + (" (separate regions solve apart: same result, faster)." if nreg > 1
+                      else ": planned together."))
+    return mode
+
+
 def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baseline, k, m, t0,
             booster_type: str = "SETPOINT") -> GeneratedScenario:
     """Horizon, warm-up, mode, bounds, best constant, validation and the commented YAML."""
-    from dwqc_cli.partition.zones import zones_and_regions
-
     t3 = time.perf_counter()
     net, data = d.net, dict(d.base)
     duration = float(data["time"]["duration"])
@@ -412,18 +431,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
                    f"delay among held nodes, rounded up to the hour) to the end.")
-    coupled = {b: [n for j, n in enumerate(d.mon) if n in d.held
-                   and (int(d.best[j]) == i or d.mean[i, j] >= COUPLE_MIN_GAIN)]
-               for i, b in enumerate(d.chosen)}
-    _z, regions = zones_and_regions(coupled)
-    nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
-    if mode is None:
-        mode = "decentralized" if nreg > 1 else "centralized"
-        d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters whose water meets at a held "
-                       f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
-                       "SETPOINT booster's inflow)"
-                       + (" (separate regions solve apart: same result, faster)." if nreg > 1
-                          else ": planned together."))
+    mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
     d.notes.append("Booster bounds 0..u_max: 1.25 x the level that lifts each booster's weakest "
