@@ -292,7 +292,7 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
 
 
 _TAGS = {"pipe_break", "pipe_leak", "valve_fault", "pump_failure", "booster_failure",
-         "sensor_fault", "none", "constant", "pi", "rfmpc"}
+         "sensor_fault", "none", "constant", "pi", "rfmpc", "clairvoyant"}
 
 
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:

@@ -138,6 +138,22 @@ class PISettings(Strict):
     reference: float | None = Field(None, description="target mg/L; default the band's midpoint")
 
 
+class ClairvoyantSettings(Strict):
+    """The clairvoyant yardstick: the best open-loop schedule for the scenario's own plant,
+    knowing its future exactly, from EPANET's responses of that plant (one run per booster and
+    move) and two LPs: least band violation, then least chlorine
+    (:mod:`dwqc_cli.control.clairvoyant`)."""
+
+    type: Literal["clairvoyant"] = "clairvoyant"
+    move_every: Seconds = Field(3600.0, gt=0, description="one free move per booster this often "
+                                "(s): 1 + boosters x moves EPANET runs")
+    margin: float = Field(0.005, ge=0, description="mg/L: the chlorine stage keeps the band "
+                          "shrunk by this where it can (EPANET's quality tolerance)")
+    active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= replayed inflow + this")
+    setpoint_iterations: int = Field(4, ge=0, description="LP-replay rounds that learn the "
+                                     "SETPOINT boosters' inflows (none without SETPOINT boosters)")
+
+
 class Weights(Strict):
     tracking: float = Field(1.0, ge=0, description="weight on (y_ref - y)^2")
     du: float = Field(1.0, ge=0, description="lambda: weight on (delta u)^2")
@@ -240,7 +256,7 @@ class RFMPCSettings(Strict):
 
 
 Controller = Annotated[
-    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings],
+    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings, ClairvoyantSettings],
     Field(discriminator="type"),
 ]
 

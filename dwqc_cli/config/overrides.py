@@ -60,7 +60,7 @@ def with_overrides(loaded: LoadedScenario, overrides: Mapping[str, Any]) -> Load
     except ValidationError as exc:
         err = exc.errors()[0]
         # the controller/fault union's tag is not part of the user's key
-        tags = {"none", "constant", "pi", "rfmpc", "pipe_break", "pipe_leak", "valve_fault",
+        tags = {"none", "constant", "pi", "rfmpc", "clairvoyant", "pipe_break", "pipe_leak", "valve_fault",
                 "pump_failure", "booster_failure", "sensor_fault"}
         loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p in tags))
         msg = "unknown key" if err.get("type") == "extra_forbidden" else err["msg"]

@@ -8,8 +8,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from dwqc_cli.config.models import (ConstantSettings, NoneSettings, PISettings, RFMPCSettings,
-                                    Scenario)
+from dwqc_cli.config.models import (ClairvoyantSettings, ConstantSettings, NoneSettings,
+                                    PISettings, RFMPCSettings, Scenario)
 from dwqc_cli.control.base import ConstantControl, Controller, NoControl, initial_values
 from dwqc_cli.control.agents import QPFactory, agent_groups, agent_name, state_set
 from dwqc_cli.control.cooperation import COOP_REACH
@@ -43,12 +43,15 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
         return ConstantControl(values=vals)
     if isinstance(c, PISettings):
         return build_pi(scenario, network, inputs)
+    if isinstance(c, ClairvoyantSettings):
+        from dwqc_cli.control.clairvoyant import build_clairvoyant
+        return build_clairvoyant(scenario, network, c)
     if isinstance(c, RFMPCSettings):
         if c.mode == "distributed":
             return build_dssrfmpc(scenario, network, inputs)
         return build_rfmpc(scenario, network, inputs)
     raise NotBuiltError(f"controller type '{c.type}' is not built in this version",
-                        field="controller.type", fix="use none, constant, pi or rfmpc")
+                        field="controller.type", fix="use none, constant, pi, rfmpc or clairvoyant")
 
 
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,

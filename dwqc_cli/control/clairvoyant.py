@@ -1,0 +1,249 @@
+"""The clairvoyant yardstick: the best open-loop booster schedule for the scenario's own plant,
+knowing its future exactly (demands, decay, faults, the uncertainty realisation).
+
+Built from EPANET's responses of that very plant, never from identified models
+(:func:`dwqc_cli.plant.responses.booster_responses`: one run per booster and move block), then
+two LPs over the whole run (HiGHS):
+
+1. least band violation: min sum_r s_r, lo_r - s_r <= y_r(v) <= hi_r + s_r, s >= 0, over the
+   evaluation window's node-steps r (L1, mg/L x node-steps), u_min <= v <= u_max;
+2. then least chlorine: min w_m sum_r t_r + c'v + w_du sum |dv| with the band violation held
+   at its optimum (+1e-6 relative), t the violation of the band shrunk by ``margin`` on both
+   sides (a small safety zone against EPANET's quality tolerance), c the mass injected per unit
+   of move (all boosters together, from EPANET's source mass), w_du a small move penalty.
+
+Moves are blocked (``block_steps`` control steps per free move, 1 h by default): the schedule is
+the best one with hourly moves, which keeps the experiments at 1 + B x hours runs.
+
+SETPOINT boosters (outlet = max(setpoint, inflow)) are handled as the identification handles
+them: the responses are those of the regime in which every SETPOINT booster is active, and the
+schedule is kept there by bounds u_bj >= inflow + ``active_margin``, where the inflow is
+learned from replays: after each LP the schedule is replayed in EPANET, every step at which a
+SETPOINT booster passed a higher inflow on raises that move's lower bound to the inflow seen
+plus the margin, and the LPs are solved again (``setpoint_iterations`` times at most). This is
+an approximation: a bound learned in one replay stays when upstream changes later lower the
+inflow (it may cost chlorine, never the band the replay shows); steps still inactive after the
+last iteration are counted (``inactive_steps``). With FLOWPACED/MASS boosters it is exact up to
+EPANET's quality tolerance (the replay reproduces the prediction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from dwqc_cli.config.checks import evaluation_window
+from dwqc_cli.config.models import Scenario
+from dwqc_cli.control.base import ControllerOutputs, initial_values
+from dwqc_cli.errors import SolverError
+from dwqc_cli.plant.responses import BoosterResponses, ScheduleRun, booster_responses, run_schedule
+from dwqc_cli.solver import solve_lp
+
+DEFAULT_BLOCK_S = 3600.0     # one free move per booster and hour
+INACTIVE_TOL = 1e-3          # mg/L: SETPOINT outlet above its setpoint by more = inactive
+
+
+@dataclass(frozen=True)
+class ClairvoyantResult:
+    """The clairvoyant schedule and what it does.
+
+    ``schedule`` (K, B) booster values per control step (scenario booster order); ``times``
+    (K+1,) s; ``nodes``; ``predicted`` (K+1, N) chlorine the EPANET responses predict;
+    ``replayed`` (K+1, N) chlorine of the schedule played in EPANET (the truth; None when not
+    replayed); ``in_window`` (K+1,) the evaluation window; ``in_band`` (K+1, N) replayed (else
+    predicted) chlorine within the band; ``lo``/``hi`` (N,) the band; ``violation_mg_L`` the
+    optimal L1 band violation the LP found (mg/L x node-steps in the window); ``predicted_kg``
+    / ``replayed_kg`` chlorine injected; ``inactive_steps`` SETPOINT booster-steps still
+    inactive in the replay; ``iterations`` LP-replay rounds; ``responses`` the EPANET map."""
+
+    schedule: np.ndarray
+    times: np.ndarray
+    nodes: tuple[str, ...]
+    predicted: np.ndarray
+    replayed: np.ndarray | None
+    in_window: np.ndarray
+    in_band: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    violation_mg_L: float
+    predicted_kg: float
+    replayed_kg: float | None
+    inactive_steps: int
+    iterations: int
+    block_steps: int
+    responses: BoosterResponses = field(repr=False)
+
+    @property
+    def in_band_fraction(self) -> float:
+        """Share of the window's node-steps in band (replayed, else predicted)."""
+        return float(self.in_band[self.in_window].mean()) if self.in_window.any() else float("nan")
+
+    @property
+    def predicted_in_band(self) -> np.ndarray:
+        return (self.predicted >= self.lo - 1e-9) & (self.predicted <= self.hi + 1e-9)
+
+    def replay_rmse(self) -> float | None:
+        """RMSE (mg/L) between replayed and predicted chlorine over the window."""
+        if self.replayed is None:
+            return None
+        e = (self.replayed - self.predicted)[self.in_window]
+        return float(np.sqrt(np.mean(e ** 2)))
+
+    def summary(self) -> dict:
+        return {"in_band_fraction": self.in_band_fraction,
+                "predicted_in_band_fraction": float(self.predicted_in_band[self.in_window].mean()),
+                "violation_mg_L_node_steps": self.violation_mg_L,
+                "predicted_chlorine_kg": self.predicted_kg, "replayed_chlorine_kg": self.replayed_kg,
+                "replay_rmse_mg_L": self.replay_rmse(), "setpoint_inactive_steps": self.inactive_steps,
+                "iterations": self.iterations, "move_block_steps": self.block_steps,
+                "epanet_runs": 1 + int(self.responses.G.shape[2])}
+
+
+def _bands(scenario: Scenario, nodes: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    mon = set(scenario.monitored_ids)
+    bands = [scenario.band_of(n) if n in mon else scenario.band for n in nodes]
+    return np.array([b.low for b in bands]), np.array([b.high for b in bands])
+
+
+def _lp(resp: BoosterResponses, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+        bounds: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
+    """The two LPs of the module docstring; returns (v, optimal band violation)."""
+    Kp1, N, P = resp.G.shape
+    G = resp.G[rows].reshape(-1, P)
+    G = np.where(np.abs(G) < 1e-7, 0.0, G)
+    c0 = (resp.base.chlorine[rows] - (resp.G[rows] @ resp.v0)).reshape(-1)
+    lo_r, hi_r = np.tile(lo, rows.size), np.tile(hi, rows.size)
+    R = G.shape[0]
+    Gs, I = sp.csr_matrix(G), sp.identity(R, format="csr")
+    Zr = sp.csr_matrix((R, R))
+    # stage 1: x = [v, s]
+    A1 = sp.vstack([sp.hstack([-Gs, -I]), sp.hstack([Gs, -I])], format="csr")
+    b1 = np.concatenate([c0 - lo_r, hi_r - c0])
+    bnd_v = [tuple(b) for b in bounds]
+    ok, x, f1 = solve_lp(np.concatenate([np.zeros(P), np.ones(R)]), A1, b1,
+                         bnd_v + [(0, None)] * R)
+    if not ok:
+        raise SolverError("clairvoyant LP (band violation) infeasible: check the booster bounds")
+    # stage 2: x = [v, s, t, d]
+    B = resp.delta.size
+    J = P // B
+    Dm = (sp.identity(P, format="csr") - sp.eye(P, P, -B, format="csr")).tocsr()
+    Dm = Dm[B:] if J > 1 else sp.csr_matrix((0, P))
+    nd = Dm.shape[0]
+    Zd = lambda r, c: sp.csr_matrix((r, c))  # noqa: E731
+    Id = sp.identity(nd, format="csr")
+    A2 = sp.vstack([
+        sp.hstack([-Gs, -I, Zr, Zd(R, nd)]), sp.hstack([Gs, -I, Zr, Zd(R, nd)]),
+        sp.hstack([-Gs, Zr, -I, Zd(R, nd)]), sp.hstack([Gs, Zr, -I, Zd(R, nd)]),
+        sp.hstack([Dm, Zd(nd, 2 * R), -Id]), sp.hstack([-Dm, Zd(nd, 2 * R), -Id]),
+        sp.hstack([Zd(1, P), sp.csr_matrix(np.ones((1, R))), Zd(1, R + nd)]),
+    ], format="csr")
+    b2 = np.concatenate([c0 - lo_r, hi_r - c0, c0 - (lo_r + margin), (hi_r - margin) - c0,
+                         np.zeros(2 * nd), [f1 * (1 + 1e-6) + 1e-7]])
+    mass = resp.mass_per_unit
+    scale = max(float(np.sum(np.abs(mass))), 1e-12)
+    cost = np.concatenate([mass / scale, np.zeros(R), np.ones(R), np.full(nd, 0.01 / max(P, 1))])
+    ok, x2, _ = solve_lp(cost, A2, b2, bnd_v + [(0, None)] * (2 * R + nd))
+    v = x2[:P] if ok else x[:P]
+    return np.clip(v, bounds[:, 0], bounds[:, 1]), float(f1)
+
+
+def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None = None,
+                         nodes: list[str] | None = None, margin: float = 0.005,
+                         active_margin: float = 0.005, setpoint_iterations: int = 4,
+                         replay: bool = True, window: tuple[float, float] | None = None,
+                         workers: int | None = None,
+                         responses: BoosterResponses | None = None) -> ClairvoyantResult:
+    """The clairvoyant schedule of ``scenario``'s plant (module docstring).
+
+    ``block_steps``: control steps per free move (default 1 h); ``nodes``: where the band is
+    held (default the monitored nodes; any node ids, e.g. every junction, use the scenario's
+    default band); ``margin``: the band shrunk by this for the chlorine stage (mg/L);
+    ``window``: (start, end) s of the rows, default the evaluation window; ``replay``: play
+    the schedule in EPANET (always, and repeatedly, when there are SETPOINT boosters);
+    ``responses``: reuse measured responses (same nodes and blocking)."""
+    dt = float(scenario.time.control_step)
+    m = int(block_steps or max(1, round(DEFAULT_BLOCK_S / dt)))
+    base = initial_values(scenario, network)
+    resp = responses or booster_responses(scenario, network, base, m, nodes, workers=workers)
+    nodes = list(resp.base.nodes)
+    times = resp.base.times
+    duration = float(scenario.time.duration or network.duration_s)
+    start, end = window if window is not None else evaluation_window(scenario, duration)
+    in_win = (times >= start - 1e-9) & (times <= end + 1e-9)
+    rows = np.nonzero(in_win)[0]
+    lo, hi = _bands(scenario, nodes)
+    B = len(scenario.boosters)
+    J = resp.n_blocks
+    umin = np.tile([b.u_min for b in scenario.boosters], J)
+    umax = np.tile([b.u_max for b in scenario.boosters], J)
+    lower = umin.copy()
+    sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
+    rounds = max(1, int(setpoint_iterations) + 1) if sp_mask.any() else 1
+    run: ScheduleRun | None = None
+    inactive = 0
+    for it in range(rounds):
+        v, f1 = _lp(resp, rows, lo, hi, np.column_stack([lower, umax]), margin)
+        U = resp.schedule(v)
+        if not (replay or sp_mask.any()):
+            break
+        run = run_schedule(scenario, network, U, nodes)
+        out_next = run.outlet[1:1 + len(run.applied)]
+        bad = sp_mask[None, :] & (out_next > run.applied + INACTIVE_TOL)
+        inactive = int(bad.sum())
+        if not inactive or it == rounds - 1:
+            break
+        k_idx, b_idx = np.nonzero(bad)
+        col = resp.block_of[k_idx] * B + b_idx
+        need = out_next[k_idx, b_idx] + active_margin
+        np.maximum.at(lower, col, need)
+        lower = np.minimum(lower, umax)
+    pred = resp.predict(v)
+    y = run.chlorine if run is not None else pred
+    in_band = (y >= lo - 1e-9) & (y <= hi + 1e-9)
+    return ClairvoyantResult(
+        schedule=U, times=times, nodes=tuple(nodes), predicted=pred,
+        replayed=None if run is None else run.chlorine, in_window=in_win, in_band=in_band,
+        lo=lo, hi=hi, violation_mg_L=f1, predicted_kg=resp.predicted_mass_kg(v),
+        replayed_kg=None if run is None else float(run.mass_kg.sum()), inactive_steps=inactive,
+        iterations=it + 1, block_steps=m, responses=resp)
+
+
+@dataclass
+class ClairvoyantControl:
+    """``controller: {type: clairvoyant}``: plays the clairvoyant schedule open loop (computed
+    once, before the run, from the plant's own EPANET responses)."""
+
+    result: ClairvoyantResult
+    boosters: tuple = ()
+    drives_boosters: bool = True
+    stats: dict = field(default_factory=dict)
+
+    def make_step(self, time_s: float, measurements) -> np.ndarray:
+        dt = float(self.result.times[1] - self.result.times[0]) if self.result.times.size > 1 else 1.0
+        k = int(round(time_s / dt))
+        return self.result.schedule[min(k, len(self.result.schedule) - 1)]
+
+    def outputs(self) -> ControllerOutputs:
+        import pandas as pd
+        r = self.result
+        df = pd.DataFrame({"time_s": np.repeat(r.times[:-1], len(r.schedule[0])),
+                           "booster": np.tile(list(self.boosters), len(r.schedule)),
+                           "value": r.schedule.reshape(-1)})
+        return ControllerOutputs(
+            tables={"clairvoyant_schedule.parquet": (df, {"units": {"time_s": "s",
+                                                                    "value": "mg/L (MASS: mg/min)"}})},
+            kpis={"clairvoyant": r.summary()})
+
+
+def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantControl:
+    """``controller: {type: clairvoyant}`` from its settings."""
+    dt = float(scenario.time.control_step)
+    res = clairvoyant_schedule(
+        scenario, network, block_steps=max(1, int(round(settings.move_every / dt))),
+        margin=settings.margin, active_margin=settings.active_margin,
+        setpoint_iterations=settings.setpoint_iterations)
+    return ClairvoyantControl(result=res, boosters=tuple(scenario.booster_ids),
+                              stats={"clairvoyant": res.summary()})
