@@ -54,13 +54,17 @@ def validate(path: str | Path) -> list[str]:
 
 
 def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
-        progress: Callable[[int, int], None] | None = None, baseline: bool = True) -> RunResults:
+        progress: Callable[[int, int], None] | None = None, baseline: bool = True,
+        compare_clairvoyant: bool = False) -> RunResults:
     """Run a scenario in memory and return its results; nothing is written.
 
     ``overrides``: dotted keys -> values (``{"controller.safety_zone": 0.02}``). The result has
     ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: index time in s, one column
-    per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory)."""
-    return _run(scenario, overrides, progress=progress, baseline=baseline)
+    per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory).
+    ``compare_clairvoyant``: kpis ``gap_to_clairvoyant`` against the plant's clairvoyant
+    schedule (1 + boosters x hours EPANET runs more)."""
+    return _run(scenario, overrides, progress=progress, baseline=baseline,
+                compare_clairvoyant=compare_clairvoyant)
 
 
 @dataclass(frozen=True)
@@ -76,14 +80,17 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
              csv: bool | None = None, report: bool | None = None,
              progress: Callable[[int, int], None] | None = None,
              on_stage: Callable[[str], None] | None = None,
-             overrides: Mapping[str, Any] | None = None) -> SimulationResult:
+             overrides: Mapping[str, Any] | None = None,
+             compare_clairvoyant: bool = False) -> SimulationResult:
     """Run a scenario in closed loop against EPANET and write its run directory (``out``, else
     ``outputs.dir``, else ``runs/<name>``; checked before any work).
 
     Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json, the
-    controller's records, baseline.parquet and report.html unless ``report`` is False."""
+    controller's records, baseline.parquet and report.html unless ``report`` is False;
+    ``compare_clairvoyant``: kpis.json ``gap_to_clairvoyant`` (see :func:`run`)."""
     res, run_dir = _simulate(path, out, overrides=overrides, csv=csv, report=report,
-                             progress=progress, on_stage=on_stage)
+                             progress=progress, on_stage=on_stage,
+                             compare_clairvoyant=compare_clairvoyant)
     return SimulationResult(run_dir=run_dir, kpis=res.kpis, record=res.record,
                             warnings=res.warnings, results=res)
 

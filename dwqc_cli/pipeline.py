@@ -192,28 +192,47 @@ def serviceability_of(scenario, inputs: ControllerInputs):
     return serviceability(scenario, model, normal.controls, horizon, cache_dir=cache)
 
 
+def clairvoyant_gap(scenario, net, kpis: dict) -> dict:
+    """kpis.json ``gap_to_clairvoyant``: the in-band share of the clairvoyant schedule of the
+    scenario's own plant (:func:`dwqc_cli.control.clairvoyant.clairvoyant_schedule`, the
+    scenario's clairvoyant settings or their defaults), this run's, and the gap between them."""
+    from dwqc_cli.config.models import ClairvoyantSettings
+    from dwqc_cli.control.clairvoyant import build_clairvoyant
+    c = scenario.controller
+    res = build_clairvoyant(scenario, net, c if isinstance(c, ClairvoyantSettings)
+                            else ClairvoyantSettings()).result
+    mine = kpis.get("in_band_fraction_overall")
+    yard = res.in_band_fraction
+    return {"clairvoyant_in_band_fraction": yard, "in_band_fraction": mine,
+            "gap": None if mine is None else float(yard - mine),
+            "clairvoyant_chlorine_kg": res.replayed_kg,
+            "clairvoyant": res.summary()}
+
+
 # --------------------------------------------------------------------------- a run
 
 def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
         progress: Callable[[int, int], None] | None = None, on_stage: Stage | None = None,
-        baseline: bool = True) -> RunResults:
+        baseline: bool = True, compare_clairvoyant: bool = False) -> RunResults:
     """Run a scenario in closed loop against EPANET, in memory (nothing written).
 
     ``overrides``: dotted scenario keys -> values; ``progress(k, K)`` after each control step;
     ``on_stage(name)`` as each set-up stage starts; ``baseline``: also run the uncontrolled
-    plant (one plain EPANET run) for the comparison in the report."""
+    plant (one plain EPANET run) for the comparison in the report; ``compare_clairvoyant``:
+    also compute the clairvoyant schedule of the plant (kpis ``gap_to_clairvoyant``)."""
     t0 = time.perf_counter()
     stages: dict[str, float] = {}
     loaded, net = load_checked(source, overrides)
     stages["load_s"] = time.perf_counter() - t0
     res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
-                      baseline=baseline)
+                      baseline=baseline, compare_clairvoyant=compare_clairvoyant)
     res.overrides = dict(overrides or {})
     return res
 
 
 def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
-                on_stage: Stage | None = None, baseline: bool = True) -> RunResults:
+                on_stage: Stage | None = None, baseline: bool = True,
+                compare_clairvoyant: bool = False) -> RunResults:
     sc = loaded.scenario
     inputs = controller_inputs(loaded, net, stages=stages, on_stage=on_stage)
     if on_stage is not None:
@@ -246,6 +265,12 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     kpis["model_misfit_nodes"] = misfits
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
+    if compare_clairvoyant:
+        if on_stage is not None:
+            on_stage("clairvoyant")
+        t = time.perf_counter()
+        kpis["gap_to_clairvoyant"] = clairvoyant_gap(sc, net, kpis)
+        stages["clairvoyant_s"] = time.perf_counter() - t
     base = None
     if baseline and sc.controller.type != "none":
         t = time.perf_counter()
@@ -261,7 +286,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
 def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,
              overrides: Mapping[str, Any] | None = None, csv: bool | None = None,
              report: bool | None = None, progress: Callable[[int, int], None] | None = None,
-             on_stage: Stage | None = None) -> tuple[RunResults, Path]:
+             on_stage: Stage | None = None, compare_clairvoyant: bool = False
+             ) -> tuple[RunResults, Path]:
     """:func:`run`, then its run directory (``out``, else the scenario's ``outputs.dir``, else
     ``runs/<name>``): the target is checked before any work."""
     t0 = time.perf_counter()
@@ -269,7 +295,8 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
     loaded, net = load_checked(source, overrides)
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     stages["load_s"] = time.perf_counter() - t0
-    res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage)
+    res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
+                      compare_clairvoyant=compare_clairvoyant)
     res.overrides = dict(overrides or {})
     if on_stage is not None:
         on_stage("writing")

@@ -38,6 +38,7 @@ def kpi_columns(kpis: dict[str, Any]) -> dict[str, Any]:
     solver = kpis.get("solver") or {}
     mins = [v.get("min") for v in (kpis.get("chlorine_mg_L") or {}).values()
             if v.get("min") is not None]
+    ch = kpis.get("challenge_metrics") or {}
     switching = sum(len(v) for k, v in kpis.items() if "switch" in k and isinstance(v, list))
     return {
         "in_band_fraction_overall": kpis.get("in_band_fraction_overall"),
@@ -54,6 +55,11 @@ def kpi_columns(kpis: dict[str, Any]) -> dict[str, Any]:
         "solver_p95_ms": solver.get("p95_ms"),
         "solver_infeasible_steps": solver.get("infeasible_steps"),
         "solver_mean_iterations": solver.get("mean_iterations"),
+        "challenge_cost_injection_sum": ch.get("cost_injection_sum"),
+        "challenge_smoothness_mg_L": ch.get("smoothness_mg_L_per_step"),
+        "challenge_bound_violation_mg_L": ch.get("bound_violation_mg_L"),
+        "challenge_fairness_mg_L": ch.get("fairness_mg_L"),
+        "gap_to_clairvoyant": (kpis.get("gap_to_clairvoyant") or {}).get("gap"),
     }
 
 

@@ -43,6 +43,11 @@ def kpi_table(kpis: dict) -> Table:
                  f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
                  f"{kpis.get('max_injection_step_in_window_mg_L', kpis['max_injection_step_mg_L']):.3f} mg/L "
                  f"in the window ({kpis['max_injection_step_mg_L']:.3f} mg/L with start-up)")
+    gap = kpis.get("gap_to_clairvoyant")
+    if gap:
+        t.caption += (f" · clairvoyant schedule of this plant {percent(gap['clairvoyant_in_band_fraction'])}"
+                      f" in band, {gap['clairvoyant_chlorine_kg']:.2f} kg (gap "
+                      f"{percent(gap['gap'])})")
     s = kpis["solver"]
     if s.get("steps"):
         t.caption += (f" · controller step median {s['controller_step_median_ms']:.1f} ms, p95 "
@@ -82,6 +87,7 @@ STAGE_TEXT = {"hydraulics": "predicting the hydraulics of each operational state
               "identification": "identifying the chlorine models (cached after the first run)",
               "controller": "setting up the controller (QPs, feasible sets)",
               "closed loop": "closed loop against EPANET",
+              "clairvoyant": "clairvoyant schedule of this plant (EPANET responses, LPs)",
               "writing": "writing the run directory, baseline and report"}
 
 
@@ -93,6 +99,9 @@ def simulate(
     csv: bool = typer.Option(False, "--csv", help="Also write timeseries.csv."),
     no_report: bool = typer.Option(False, "--no-report", help="Skip report.html."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+    compare_clairvoyant: bool = typer.Option(
+        False, "--compare-clairvoyant", help="Also compute the plant's clairvoyant schedule "
+        "(1 + boosters x hours EPANET runs): kpis.json gap_to_clairvoyant."),
 ) -> None:
     """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs."""
     loaded, _ = api.load_checked(scenario)
@@ -111,7 +120,8 @@ def simulate(
             bar.update(task, completed=k, total=total, steps=f"{k}/{total} control steps")
 
         result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
-                              progress=progress, on_stage=on_stage)
+                              progress=progress, on_stage=on_stage,
+                              compare_clairvoyant=compare_clairvoyant)
     if not quiet:
         console.print(kpi_table(result.kpis))
         st = state_table(result.kpis)

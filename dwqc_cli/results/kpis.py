@@ -46,6 +46,38 @@ def _solver_block(stats: dict, step_seconds: np.ndarray) -> dict:
     return block
 
 
+def challenge_metrics(chlorine: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      injection: np.ndarray, injected_kg: float | None = None) -> dict:
+    """The four scores of the IJCAI-25 drinking-water chlorination challenge (WaterFutures,
+    CY-DBP), on dwqc's tables: ``chlorine`` (T, N) mg/L at the scored nodes over the scored
+    steps, ``lo``/``hi`` (N,) their band, ``injection`` (K, B) every booster's value per control
+    step (mg/L; MASS mg/min).
+
+    * cost of control: the raw sum of the injections (sum over boosters and steps, the
+      challenge's unit-free total) and, where given, the chlorine mass in kg;
+    * control smoothness: max over boosters of the mean |u(k+1) - u(k)|, mg/L per step;
+    * bound violations: mean violation magnitude max(lo - y, 0) + max(y - hi, 0) over
+      node-steps, mg/L;
+    * fairness: max minus min over nodes of each node's mean violation, mg/L."""
+    y = np.asarray(chlorine, float)
+    u = np.asarray(injection, float)
+    viol = np.maximum(lo - y, 0.0) + np.maximum(y - hi, 0.0)
+    per_node = np.nanmean(viol, axis=0) if y.size else np.zeros(0)
+    du = np.abs(np.diff(u, axis=0)) if len(u) > 1 else np.zeros((0, u.shape[1] if u.ndim > 1 else 0))
+    return {
+        "cost_injection_sum": float(np.nansum(u)),
+        "cost_chlorine_kg": None if injected_kg is None else float(injected_kg),
+        "smoothness_mg_L_per_step": float(np.nanmax(np.nanmean(du, axis=0))) if du.size else 0.0,
+        "bound_violation_mg_L": float(np.nanmean(viol)) if viol.size else None,
+        "fairness_mg_L": float(per_node.max() - per_node.min()) if per_node.size else None,
+        "units": {"cost_injection_sum": "sum of booster values over control steps (mg/L; MASS "
+                  "mg/min), whole run", "cost_chlorine_kg": "kg, whole run",
+                  "smoothness_mg_L_per_step": "mg/L per control step, whole run",
+                  "bound_violation_mg_L": "mg/L per monitored node-step, evaluation window, each "
+                  "node's band", "fairness_mg_L": "mg/L, evaluation window"},
+    }
+
+
 def compute_kpis(record) -> dict:
     """``kpis.json`` content. Shares count control steps with start <= t <= end; the tightened
     band of node n is [low + eps_n, high - eps_n] with eps_n = ``record.safety_zone[n]`` (mg/L),
@@ -91,6 +123,8 @@ def compute_kpis(record) -> dict:
         "fault_events": [{"time_s": float(tt), "time_h": float(tt) / 3600.0, "fault": f, "event": e}
                          for tt, f, e in record.fault_events],
         "plant_warnings": len(record.warnings),
+        "challenge_metrics": challenge_metrics(y, lo, hi, u[:-1] if len(u) > 1 else u,
+                                               float(np.sum(record.injected_kg))),
         "solver": _solver_block(record.controller_stats, record.step_seconds),
     }
 

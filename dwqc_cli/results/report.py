@@ -209,6 +209,7 @@ def _kpi_tables(run: RunData) -> str:
         ["largest injection step, start-up included (mg/L)", k.get("max_injection_step_mg_L")],
         ["EPANET warnings", k.get("plant_warnings")],
     ]
+    overall_rows += _yardstick_rows(k)
     overall = table(["KPI", "value"], overall_rows)
     per_booster = ""
     kg = k.get("chlorine_injected_kg_per_booster") or {}
@@ -224,6 +225,31 @@ def _kpi_tables(run: RunData) -> str:
               (", ".join((run.zones or {}).get(b, [])) or "–")] for b, v in kg.items()])
     return (f"<h3>KPIs</h3>{overall}<h3>Per monitored node</h3>{per_node}"
             + (f"<h3>Per booster</h3>{per_booster}" if per_booster else ""))
+
+
+def _yardstick_rows(k: dict) -> list[list]:
+    """The IJCAI-25 challenge metrics and the gap to the clairvoyant schedule, where kpis.json
+    has them."""
+    rows = []
+    ch = k.get("challenge_metrics") or {}
+    if ch:
+        rows += [["challenge: cost of control (sum of injections; kg)",
+                  f"{ch.get('cost_injection_sum', 0):.1f}; {ch.get('cost_chlorine_kg') or 0:.3f} kg"],
+                 ["challenge: smoothness (max over boosters of mean |du|, mg/L)",
+                  ch.get("smoothness_mg_L_per_step")],
+                 ["challenge: bound violation (mean per node-step, mg/L)",
+                  ch.get("bound_violation_mg_L")],
+                 ["challenge: fairness (max - min of per-node mean violation, mg/L)",
+                  ch.get("fairness_mg_L")]]
+    gap = k.get("gap_to_clairvoyant")
+    if gap:
+        rows += [["in band, clairvoyant schedule of this plant (yardstick)",
+                  pct(gap.get("clairvoyant_in_band_fraction"))],
+                 ["gap to clairvoyant (its in-band share minus this run's)",
+                  pct(gap.get("gap"))],
+                 ["chlorine injected by the clairvoyant schedule (kg)",
+                  gap.get("clairvoyant_chlorine_kg")]]
+    return rows
 
 
 def _unserved_records(run: RunData) -> tuple[list[dict], list[dict]]:
