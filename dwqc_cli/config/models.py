@@ -161,6 +161,10 @@ class Weights(Strict):
                      "u_nominal = the booster's initial value: anchors boosters that no "
                      "monitored node needs, which would otherwise drift on a flat cost")
     nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
+    chlorine: float = Field(30.0, gt=0, description="economic objective: cost of 1 mg/L on "
+                            "every booster over the whole horizon, flow-weighted (normalised "
+                            "mass); 30 keeps its gradient well above the solver tolerance and "
+                            "its band multipliers below the exact penalty")
 
 
 class Switching(Strict):
@@ -222,6 +226,10 @@ class RFMPCSettings(Strict):
     head_span: Seconds = Field(1800.0, ge=0, description="length of that head (s): finer moves "
                                "where the next decisions are made, coarse ones after")
     weights: Weights = Field(default_factory=Weights)
+    objective: Literal["tracking", "economic"] = Field(
+        "tracking", description="tracking: (y_ref - y)^2 + lambda (du)^2 (the thesis); economic: "
+        "the chlorine injected (mass, from the predicted flows through the boosters) + lambda "
+        "(du)^2, the tightened band as soft constraints with the same exact penalty")
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(
         DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "

@@ -75,7 +75,13 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
                             field="boosters", fix="re-run dwqc identify")
     groups = agent_groups(infos, list(bids), c.agents)
-    factory = QPFactory(scenario, c, dict(inputs.safety_zone))
+    costs = None
+    if c.objective == "economic":
+        from dwqc_cli.control.economic import state_costs
+        dt = float(scenario.time.control_step)
+        costs = state_costs(scenario, network, inputs.predicted, models[normal.name].n_steps,
+                            int(round(c.prediction_horizon / dt)), c.weights.chlorine)
+    factory = QPFactory(scenario, c, dict(inputs.safety_zone), costs)
     sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
             for s in infos}
     fd = c.fault_detection

@@ -66,13 +66,14 @@ class ControllerInputs:
 def needs(scenario: Scenario) -> set[str]:
     """The stages the scenario's controller reads: a subset of {'partition', 'models',
     'hydraulics'} ('hydraulics': the predicted flows of every operational state, for the
-    residual fault detector)."""
+    residual fault detector and the economic objective's chlorine mass)."""
     c = scenario.controller
     if isinstance(c, PISettings):
         return {"partition"}
     if isinstance(c, RFMPCSettings):
         out = {"partition", "models"}
-        if c.mode == "distributed" and c.fault_detection.mode == "residual":
+        if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
+                c.objective == "economic":
             out.add("hydraulics")
         return out
     return set()

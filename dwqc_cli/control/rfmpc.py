@@ -269,8 +269,13 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     mon = scenario.monitored_ids
     eps_by_node = dict(inputs.safety_zone)
     agents = []
+    cost = None
+    if c.objective == "economic":
+        from dwqc_cli.control.economic import state_costs
+        cost = state_costs(scenario, network, inputs.predicted, model.n_steps,
+                           int(round(c.prediction_horizon / dt)), c.weights.chlorine)[frozenset()]
     for z in zones:
-        qp = ZoneQP(model, z, zone_settings(scenario, c, z, eps_by_node))
+        qp = ZoneQP(model, z, zone_settings(scenario, c, z, eps_by_node, cost))
         agents.append(Agent(zone=z, qp=qp,
                             booster_cols=np.array([model.boosters.index(b) for b in z.boosters]),
                             node_cols=np.array([model.nodes.index(n) for n in z.nodes])))

@@ -100,8 +100,9 @@ class BlendQP:
             parts.append((qp, GT, f, np.repeat(tvalid, qp.Nz) & infl, c))
         return parts
 
-    def _objective(self, parts, u_past):
-        """P, q of sum_c c (GT v + f - r)' W (GT v + f - r) + lam |D v - e u_prev|^2."""
+    def _objective(self, parts, u_past, k0: int = 0):
+        """P, q of sum_c c (GT v + f - r)' W (GT v + f - r) + lam |D v - e u_prev|^2 (+ sum_c c
+        chlorine' v with the economic objective)."""
         nv = self.nb * self.Bz
         P = sp.csr_matrix((nv, nv))
         q = np.zeros(nv)
@@ -113,6 +114,9 @@ class BlendQP:
             r = np.tile(qp.ref, self.H)
             P = P + 2.0 * c * (GT.T @ W @ GT)
             q += 2.0 * c * (GT.T @ (W @ (f - r)))
+            cq = qp.chlorine_q(k0)
+            if cq is not None and cq.size == nv:
+                q += c * cq
         lam = float(self.ref.s.du_weight)
         e0 = np.zeros(nv)
         e0[:self.Bz] = u_past[-1, self.bz]
@@ -244,7 +248,7 @@ class BlendQP:
         st = self.ref.s
         rho, rho2 = float(st.slack_penalty), float(st.slack_quadratic)
         parts = self._parts(k0, u_past, bias_old, bias_new, u_others, w)
-        P, q = self._objective(parts, u_past)
+        P, q = self._objective(parts, u_past, k0)
         M, cv, lo_r, hi_r, wr = self._band_rows(parts, w)
         act = self._active_rows(k0, u_past, u_others, w)
         if act is not None:

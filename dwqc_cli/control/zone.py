@@ -50,12 +50,18 @@ class ZoneSettings:
     band_every: int = 1                 # band rows every so many steps after band_full
     active_grid: bool = True            # SETPOINT active rows on the band steps (else every step)
     solver: dict = field(default_factory=dict)
+    # economic objective: linear cost per mg/L of each booster per control step (n_steps, Bz)
+    # (dwqc_cli.control.economic.chlorine_cost); None: the tracking objective
+    chlorine_cost: np.ndarray | None = None
 
 
 def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
-                  eps_by_node: dict[str, float]) -> ZoneSettings:
+                  eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None
+                  ) -> ZoneSettings:
     """The zone QP's numbers from the scenario (bands, bounds, initial values) and the
-    controller settings; ``eps_by_node``: the resolved safety zone, mg/L per node."""
+    controller settings; ``eps_by_node``: the resolved safety zone, mg/L per node.
+    ``chlorine_cost`` (n_steps, B) in scenario booster order: with ``objective: economic`` the
+    cost is that chlorine (no tracking, no input anchor) plus the move penalty."""
     dt = float(scenario.time.control_step)
     bmap = {b.node: b for b in scenario.boosters}
     lo = np.array([scenario.band_of(n).low for n in zone.nodes])
@@ -63,6 +69,10 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     ref = np.full(len(zone.nodes), np.nan) if c.reference is None else np.full(len(zone.nodes), c.reference)
     ref = np.where(np.isnan(ref), (lo + hi) / 2, ref)
     w = np.array([c.weights.tracking * c.weights.nodes.get(n, 1.0) for n in zone.nodes])
+    economic = c.objective == "economic"
+    if economic and chlorine_cost is None:
+        raise ValueError("objective economic needs the chlorine cost (predicted flows)")
+    cols = [scenario.booster_ids.index(b) for b in zone.boosters]
     tol = c.solver_tolerance
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
@@ -73,8 +83,9 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
         band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
-        reference=ref, node_weights=w, du_weight=c.weights.du, slack_penalty=c.slack_penalty,
-        u_weight=c.weights.u,
+        reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
+        slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.u,
+        chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,
         u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
                             else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,

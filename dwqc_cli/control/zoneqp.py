@@ -17,6 +17,7 @@ active-booster constraint u_b(k0+i) >= inflow_b(k0+1+i) + margin.
 
     min  (G T v + f - r)' W (G T v + f - r) + lam * sum (v_blk - v_blk-1)^2 (v_-1 = last input)
          + rho * sum(s) + rho_a * sum(sa) + rho2 * sum(s^2 + sa^2)
+         (objective economic: W = 0 and c' v, the chlorine injected, instead of the tracking)
     s.t. G T v + S s >= lo + eps - f,   G T v - S s <= hi - eps - f   (soft, tightened band, on
                                         the band steps: every step up to ``band_full``, then
                                         every ``band_every`` steps)
@@ -41,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from dwqc_cli.control.economic import block_cost
 from dwqc_cli.control.prediction import PredictionTerms, block_starts
 from dwqc_cli.control.zone import Zone, ZoneSettings, zone_settings  # noqa: F401 (re-exported)
 from dwqc_cli.identify.model import StateModel
@@ -377,6 +379,12 @@ class ZoneQP:
             q[:self.nv] -= c["unom"]
         return q
 
+    def chlorine_q(self, k0: int) -> np.ndarray | None:
+        """The economic objective's linear cost on the moves at step k0 (None: tracking)."""
+        if self.s.chlorine_cost is None:
+            return None
+        return block_cost(self.s.chlorine_cost, np.arange(self.Bz), k0, self.blk, self.nb)
+
     def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
@@ -435,6 +443,9 @@ class ZoneQP:
             fi = c["ifree"] + known_i
         l, u = self._bounds(f, fi, valid, tvalid)
         q = self._q_of(g, f, u_prev)
+        cq = self.chlorine_q(k0)
+        if cq is not None:
+            q[:self.nv] += cq
         return _StepData(self.qp.P_pattern, self.qp.A_pattern,
                          {"Px": c["Px"].copy(), "q": q, "Ax": c["Ax"].copy(), "l": l, "u": u,
                           "f": f, "g": g, "constrained": valid.copy()})
