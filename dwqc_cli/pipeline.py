@@ -265,7 +265,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     kpis["model_misfit_nodes"] = misfits
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
-    if compare_clairvoyant:
+    if compare_clairvoyant and "gap_to_clairvoyant" not in kpis:   # (a clairvoyant run has it)
         if on_stage is not None:
             on_stage("clairvoyant")
         t = time.perf_counter()

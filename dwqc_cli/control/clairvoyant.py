@@ -235,7 +235,11 @@ class ClairvoyantControl:
         return ControllerOutputs(
             tables={"clairvoyant_schedule.parquet": (df, {"units": {"time_s": "s",
                                                                     "value": "mg/L (MASS: mg/min)"}})},
-            kpis={"clairvoyant": r.summary()})
+            kpis={"clairvoyant": r.summary(),
+                  # the run is the yardstick itself (its closed loop is the replay)
+                  "gap_to_clairvoyant": {"clairvoyant_in_band_fraction": r.in_band_fraction,
+                                         "in_band_fraction": r.in_band_fraction, "gap": 0.0,
+                                         "clairvoyant_chlorine_kg": r.replayed_kg}})
 
 
 def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantControl:
@@ -245,5 +249,4 @@ def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantContr
         scenario, network, block_steps=max(1, int(round(settings.move_every / dt))),
         margin=settings.margin, active_margin=settings.active_margin,
         setpoint_iterations=settings.setpoint_iterations)
-    return ClairvoyantControl(result=res, boosters=tuple(scenario.booster_ids),
-                              stats={"clairvoyant": res.summary()})
+    return ClairvoyantControl(result=res, boosters=tuple(scenario.booster_ids))
