@@ -81,6 +81,8 @@ def _controller_text(sc: dict[str, Any]) -> str:
         text += f" ({c['mode']}"
         sw = (c.get("switching") or {}).get("mode")
         text += f", {sw} switching)" if sw else ")"
+    if c.get("objective") == "economic":
+        text += ", economic"
     return text
 
 
@@ -400,10 +402,13 @@ def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
                      pct(r.baseline.in_band_fraction_overall) if r.baseline else None,
                      share(k.get("tightened_band_fraction_overall")),
                      worst[1] if worst else None, k.get("chlorine_injected_kg"),
-                     k.get("max_injection_step_in_window_mg_L"), s.get("median_ms"),
+                     k.get("max_injection_step_in_window_mg_L"),
+                     (k.get("challenge_metrics") or {}).get("bound_violation_mg_L"),
+                     pct((k.get("gap_to_clairvoyant") or {}).get("gap")), s.get("median_ms"),
                      s.get("infeasible_steps"), sw, (r.manifest or {}).get("wall_s")])
     summary = table(["run", "scenario", "controller", "faults", "in band", "without control",
                      "in tightened band", "min mg/L", "injected kg", "max step mg/L",
+                     "mean violation mg/L", "gap to clairvoyant",
                      "solver median ms", "steps not robustly feasible", "switching events",
                      "wall s"], rows)
     parts = ['<section id="comparison"><h2>Comparison</h2>', summary,
