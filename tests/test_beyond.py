@@ -84,6 +84,18 @@ def test_clairvoyant_replay_reproduces_its_prediction_on_flowpaced_boosters(flow
     assert r.replayed_kg == pytest.approx(r.predicted_kg, rel=1e-3)
 
 
+def test_reachable_range_bounds_every_schedule(flowpaced):
+    sc, net, r = flowpaced
+    y_min, y_max = r.reachable()
+    assert (y_min <= r.predicted + 1e-9).all() and (r.predicted <= y_max + 1e-9).all()
+    # the extreme schedules are the bounds (every gain of a FLOWPACED dose is >= 0)
+    top = run_schedule(sc, net, np.full((1, 8), 0.5))
+    bottom = run_schedule(sc, net, np.zeros((1, 8)))
+    assert np.abs(top.chlorine - y_max).max() < 1e-3
+    assert np.abs(bottom.chlorine - y_min).max() < 1e-3
+    assert r.holdable()[r.in_window].all()
+
+
 def test_clairvoyant_spends_no_more_chlorine_than_constant_dosing(flowpaced):
     sc, net, r = flowpaced
     # least chlorine among schedules in band: a constant schedule in band costs more (0.05

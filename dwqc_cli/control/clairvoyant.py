@@ -74,6 +74,25 @@ class ClairvoyantResult:
     iterations: int
     block_steps: int
     responses: BoosterResponses = field(repr=False)
+    bounds: np.ndarray | None = field(default=None, repr=False)   # (J*B, 2) the moves' bounds
+
+    def reachable(self) -> tuple[np.ndarray, np.ndarray]:
+        """(y_min, y_max) (K+1, N): the lowest and highest chlorine any schedule within the
+        moves' bounds reaches at each node-step, each node-step on its own (closed form: the
+        map is affine in the moves and the bounds are a box). A node-step whose range misses
+        the band is one no schedule can hold. For SETPOINT boosters the lower bounds are the
+        learned inflow bounds (the map holds only there), so y_min is that regime's."""
+        r = self.responses
+        G = r.G
+        c0 = r.base.chlorine - G @ r.v0
+        lo_v, hi_v = self.bounds[:, 0], self.bounds[:, 1]
+        pos, neg = np.maximum(G, 0.0), np.minimum(G, 0.0)
+        return c0 + pos @ lo_v + neg @ hi_v, c0 + pos @ hi_v + neg @ lo_v
+
+    def holdable(self) -> np.ndarray:
+        """(K+1, N) bool: some schedule within the bounds puts this node-step in band."""
+        y_min, y_max = self.reachable()
+        return (y_max >= self.lo - 1e-9) & (y_min <= self.hi + 1e-9)
 
     @property
     def in_band_fraction(self) -> float:
@@ -208,7 +227,8 @@ def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None
         replayed=None if run is None else run.chlorine, in_window=in_win, in_band=in_band,
         lo=lo, hi=hi, violation_mg_L=f1, predicted_kg=resp.predicted_mass_kg(v),
         replayed_kg=None if run is None else float(run.mass_kg.sum()), inactive_steps=inactive,
-        iterations=it + 1, block_steps=m, responses=resp)
+        iterations=it + 1, block_steps=m, responses=resp,
+        bounds=np.column_stack([lower, umax]))
 
 
 @dataclass
