@@ -379,11 +379,21 @@ class ZoneQP:
             q[:self.nv] -= c["unom"]
         return q
 
-    def chlorine_q(self, k0: int) -> np.ndarray | None:
-        """The economic objective's linear cost on the moves at step k0 (None: tracking)."""
+    def chlorine_q(self, k0: int, cache: dict | None = None) -> np.ndarray | None:
+        """The economic objective's linear cost on the moves at step k0 (None: tracking):
+        Q_b u_b per step, less Q_b x the predicted inflow of the zone's active SETPOINT
+        boosters (their dose is u - inflow, so upstream moves that raise it are credited)
+        when the step's inflow terms are given (``cache``: :meth:`_step_cache`)."""
         if self.s.chlorine_cost is None:
             return None
-        return block_cost(self.s.chlorine_cost, np.arange(self.Bz), k0, self.blk, self.nb)
+        q = block_cost(self.s.chlorine_cost, np.arange(self.Bz), k0, self.blk, self.nb)
+        if self.Na and cache is not None and "inf" in cache:
+            rows = np.clip(k0 + np.arange(self.H), 0, self.s.chlorine_cost.shape[0] - 1)
+            w = self.s.chlorine_cost[rows][:, self.act_local].reshape(-1)       # (H*Na,)
+            ib = self.inf
+            q -= np.bincount(ib.pattern_cols, weights=cache["inf"]["g"] * w[ib.pattern_rows],
+                             minlength=self.nv)
+        return q
 
     def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -443,7 +453,7 @@ class ZoneQP:
             fi = c["ifree"] + known_i
         l, u = self._bounds(f, fi, valid, tvalid)
         q = self._q_of(g, f, u_prev)
-        cq = self.chlorine_q(k0)
+        cq = self.chlorine_q(k0, c)
         if cq is not None:
             q[:self.nv] += cq
         return _StepData(self.qp.P_pattern, self.qp.A_pattern,
