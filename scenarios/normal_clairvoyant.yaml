@@ -8,4 +8,4 @@ extends: normal_base.yaml
 controller:
   type: clairvoyant
   move_every: 1h
-  margin: 0.005
+  margin: 0.01

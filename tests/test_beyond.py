@@ -119,12 +119,19 @@ controller: {{type: clairvoyant}}
 """
 
 
-def test_clairvoyant_setpoint_boosters_end_active_and_in_band(tmp_path):
+def test_clairvoyant_on_setpoint_boosters_holds_the_band_in_the_replay(tmp_path):
     loaded, net = load_checked(_write(tmp_path, SETPOINT))
     r = clairvoyant_schedule(loaded.scenario, net)
-    assert r.inactive_steps == 0                      # inflow bounds learned from replays
     assert r.in_band_fraction >= 0.99
-    assert r.replay_rmse() <= 0.02                    # SETPOINT: active regime only
+    # the replay is the truth: its chlorine and mass are what the closed loop of the same
+    # schedule shows
+    again = run_schedule(loaded.scenario, net, r.schedule)
+    assert np.allclose(again.chlorine, r.replayed) and again.mass_kg.sum() == r.replayed_kg
+    # one LP without learning (replay_rounds=0) is the round the learned rounds start from:
+    # the kept round is at least as good
+    once = clairvoyant_schedule(loaded.scenario, net, replay_rounds=0,
+                                responses=r.responses)
+    assert once.iterations == 1 and r.in_band_fraction >= once.in_band_fraction
 
 
 def test_gap_to_clairvoyant_in_kpis(tmp_path):

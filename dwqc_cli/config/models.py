@@ -147,11 +147,12 @@ class ClairvoyantSettings(Strict):
     type: Literal["clairvoyant"] = "clairvoyant"
     move_every: Seconds = Field(3600.0, gt=0, description="one free move per booster this often "
                                 "(s): 1 + boosters x moves EPANET runs")
-    margin: float = Field(0.005, ge=0, description="mg/L: the chlorine stage keeps the band "
-                          "shrunk by this where it can (EPANET's quality tolerance)")
+    margin: float = Field(0.01, ge=0, description="mg/L: the chlorine stage keeps the band "
+                          "shrunk by this where it can (EPANET's default quality tolerance)")
     active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= replayed inflow + this")
-    setpoint_iterations: int = Field(4, ge=0, description="LP-replay rounds that learn the "
-                                     "SETPOINT boosters' inflows (none without SETPOINT boosters)")
+    replay_rounds: int = Field(4, ge=0, description="LP-replay rounds after the first: each "
+                               "replays the schedule in EPANET and corrects the next LP by the "
+                               "map's error there and the SETPOINT boosters' inflows seen")
 
 
 class Weights(Strict):

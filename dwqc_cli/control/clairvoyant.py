@@ -6,25 +6,31 @@ Built from EPANET's responses of that very plant, never from identified models
 two LPs over the whole run (HiGHS):
 
 1. least band violation: min sum_r s_r, lo_r - s_r <= y_r(v) <= hi_r + s_r, s >= 0, over the
-   evaluation window's node-steps r (L1, mg/L x node-steps), u_min <= v <= u_max;
+   node-steps r from the evaluation window's start to the run's end (L1, mg/L x node-steps),
+   u_min <= v <= u_max;
 2. then least chlorine: min w_m sum_r t_r + c'v + w_du sum |dv| with the band violation held
    at its optimum (+1e-6 relative), t the violation of the band shrunk by ``margin`` on both
-   sides (a small safety zone against EPANET's quality tolerance), c the mass injected per unit
+   sides (a small safety zone: EPANET's default quality tolerance, 0.01 mg/L), c the mass
+   injected per unit
    of move (all boosters together, from EPANET's source mass), w_du a small move penalty.
 
 Moves are blocked (``block_steps`` control steps per free move, 1 h by default): the schedule is
 the best one with hourly moves, which keeps the experiments at 1 + B x hours runs.
 
+Each LP's schedule is replayed in EPANET and the LPs are solved again with what the replay
+taught (``replay_rounds`` more rounds at most, stopping when the replay holds every row in
+band and the corrected map is within 2e-3 mg/L of it; the best round is kept, by the replay's in-band share over the evaluation window, then
+chlorine): the map's error at that schedule is added to the next prediction (iterative
+learning: EPANET's quality tolerance and the tanks' fixed sources are not linear), and
 SETPOINT boosters (outlet = max(setpoint, inflow)) are handled as the identification handles
 them: the responses are those of the regime in which every SETPOINT booster is active, and the
-schedule is kept there by bounds u_bj >= inflow + ``active_margin``, where the inflow is
-learned from replays: after each LP the schedule is replayed in EPANET, every step at which a
-SETPOINT booster passed a higher inflow on raises that move's lower bound to the inflow seen
-plus the margin, and the LPs are solved again (``setpoint_iterations`` times at most). This is
-an approximation: a bound learned in one replay stays when upstream changes later lower the
-inflow (it may cost chlorine, never the band the replay shows); steps still inactive after the
-last iteration are counted (``inactive_steps``). With FLOWPACED/MASS boosters it is exact up to
-EPANET's quality tolerance (the replay reproduces the prediction).
+schedule is kept there by bounds u_bj >= inflow + ``active_margin``, every step at which a
+booster passed a higher inflow on in a replay raising that move's bound to the inflow seen plus
+the margin. This is an approximation: a bound learned in one replay stays when upstream
+changes later lower the inflow (it may cost chlorine, never the band the replay shows); steps
+still inactive in the kept round are counted (``inactive_steps``). With FLOWPACED/MASS boosters
+the map is exact up to EPANET's quality tolerance (the replay reproduces the prediction).
+``predicted`` is always the map's own prediction, without the learned correction.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from dwqc_cli.solver import solve_lp
 
 DEFAULT_BLOCK_S = 3600.0     # one free move per booster and hour
 INACTIVE_TOL = 1e-3          # mg/L: SETPOINT outlet above its setpoint by more = inactive
+LEARNED_TOL = 2e-3           # mg/L: the corrected map this close to the replay: stop learning
 
 
 @dataclass(frozen=True)
@@ -101,7 +108,7 @@ class ClairvoyantResult:
 
     @property
     def predicted_in_band(self) -> np.ndarray:
-        return (self.predicted >= self.lo - 1e-9) & (self.predicted <= self.hi + 1e-9)
+        return (self.predicted >= self.lo - 1e-6) & (self.predicted <= self.hi + 1e-6)
 
     def replay_rmse(self) -> float | None:
         """RMSE (mg/L) between replayed and predicted chlorine over the window."""
@@ -127,12 +134,16 @@ def _bands(scenario: Scenario, nodes: list[str]) -> tuple[np.ndarray, np.ndarray
 
 
 def _lp(resp: BoosterResponses, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-        bounds: np.ndarray, margin: float) -> tuple[np.ndarray, float]:
-    """The two LPs of the module docstring; returns (v, optimal band violation)."""
+        bounds: np.ndarray, margin: float, offset: np.ndarray | None = None
+        ) -> tuple[np.ndarray, float]:
+    """The two LPs of the module docstring on the map plus ``offset`` (K+1, N); returns (v,
+    optimal band violation)."""
     Kp1, N, P = resp.G.shape
     G = resp.G[rows].reshape(-1, P)
     G = np.where(np.abs(G) < 1e-7, 0.0, G)
     c0 = (resp.base.chlorine[rows] - (resp.G[rows] @ resp.v0)).reshape(-1)
+    if offset is not None:
+        c0 = c0 + offset[rows].reshape(-1)
     lo_r, hi_r = np.tile(lo, rows.size), np.tile(hi, rows.size)
     R = G.shape[0]
     Gs, I = sp.csr_matrix(G), sp.identity(R, format="csr")
@@ -169,9 +180,44 @@ def _lp(resp: BoosterResponses, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return np.clip(v, bounds[:, 0], bounds[:, 1]), float(f1)
 
 
+def _rounds(scenario, network, resp, rows, in_win, lo, hi, umin, umax, sp_mask, margin,
+            active_margin, rounds, replay):
+    """LP, replay, learn; the best round by the replay's in-band share over the window, then
+    the least chlorine: (v, band violation, replay, inactive steps, round, lower bounds)."""
+    B = sp_mask.size
+    lower = umin.copy()
+    offset = np.zeros_like(resp.base.chlorine)
+    best, best_key = None, None
+    for it in range(rounds):
+        v, f1 = _lp(resp, rows, lo, hi, np.column_stack([lower, umax]), margin, offset)
+        if not replay:
+            return v, f1, None, 0, it + 1, lower.copy()
+        run = run_schedule(scenario, network, resp.schedule(v), list(resp.base.nodes))
+        out_next = run.outlet[1:1 + len(run.applied)]
+        bad = sp_mask[None, :] & (out_next > run.applied + INACTIVE_TOL)
+        y = run.chlorine
+        inside = (y >= lo - 1e-9) & (y <= hi + 1e-9)
+        key = (float(inside[in_win].mean()) if in_win.any() else 0.0, -float(run.mass_kg.sum()))
+        if best_key is None or key > best_key:
+            best, best_key = (v, f1, run, int(bad.sum()), it + 1, lower.copy()), key
+        err = float(np.abs(y - resp.predict(v) - offset)[rows].max()) if rows.size else 0.0
+        if not bad.any() and inside[rows].all() and err < LEARNED_TOL:
+            break                        # nothing left to learn: the corrected map is right
+        if bad.any():                    # first the SETPOINT regime, uncorrected
+            k_idx, b_idx = np.nonzero(bad)
+            np.maximum.at(lower, resp.block_of[k_idx] * B + b_idx,
+                          out_next[k_idx, b_idx] + active_margin)
+            lower = np.minimum(lower, umax)
+        else:
+            # what the affine map missed at this schedule (EPANET's quality tolerance, the
+            # tanks' fixed sources): the next LP corrects by it (iterative learning)
+            offset = y - resp.predict(v)
+    return best
+
+
 def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None = None,
-                         nodes: list[str] | None = None, margin: float = 0.005,
-                         active_margin: float = 0.005, setpoint_iterations: int = 4,
+                         nodes: list[str] | None = None, margin: float = 0.01,
+                         active_margin: float = 0.005, replay_rounds: int = 4,
                          replay: bool = True, window: tuple[float, float] | None = None,
                          workers: int | None = None,
                          responses: BoosterResponses | None = None) -> ClairvoyantResult:
@@ -180,8 +226,10 @@ def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None
     ``block_steps``: control steps per free move (default 1 h); ``nodes``: where the band is
     held (default the monitored nodes; any node ids, e.g. every junction, use the scenario's
     default band); ``margin``: the band shrunk by this for the chlorine stage (mg/L);
-    ``window``: (start, end) s of the rows, default the evaluation window; ``replay``: play
-    the schedule in EPANET (always, and repeatedly, when there are SETPOINT boosters);
+    ``window``: (start, end) s of the node-steps the LPs hold in band, default the evaluation
+    window's start to the run's end (the in-band share is over the evaluation window);
+    ``replay``: play each LP's schedule in EPANET and learn from it, ``replay_rounds`` more
+    rounds at most (False: one LP on the map, nothing replayed);
     ``responses``: reuse measured responses (same nodes and blocking)."""
     dt = float(scenario.time.control_step)
     m = int(block_steps or max(1, round(DEFAULT_BLOCK_S / dt)))
@@ -190,35 +238,21 @@ def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None
     nodes = list(resp.base.nodes)
     times = resp.base.times
     duration = float(scenario.time.duration or network.duration_s)
-    start, end = window if window is not None else evaluation_window(scenario, duration)
+    start, end = evaluation_window(scenario, duration)
     in_win = (times >= start - 1e-9) & (times <= end + 1e-9)
-    rows = np.nonzero(in_win)[0]
+    # the LP holds the band from the window's start to the run's end (not only to the
+    # window's end: the boosters would stop dosing there), unless told otherwise
+    r0, r1 = window if window is not None else (start, times[-1])
+    rows = np.nonzero((times >= r0 - 1e-9) & (times <= r1 + 1e-9))[0]
     lo, hi = _bands(scenario, nodes)
-    B = len(scenario.boosters)
     J = resp.n_blocks
     umin = np.tile([b.u_min for b in scenario.boosters], J)
     umax = np.tile([b.u_max for b in scenario.boosters], J)
-    lower = umin.copy()
     sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
-    rounds = max(1, int(setpoint_iterations) + 1) if sp_mask.any() else 1
-    run: ScheduleRun | None = None
-    inactive = 0
-    for it in range(rounds):
-        v, f1 = _lp(resp, rows, lo, hi, np.column_stack([lower, umax]), margin)
-        U = resp.schedule(v)
-        if not (replay or sp_mask.any()):
-            break
-        run = run_schedule(scenario, network, U, nodes)
-        out_next = run.outlet[1:1 + len(run.applied)]
-        bad = sp_mask[None, :] & (out_next > run.applied + INACTIVE_TOL)
-        inactive = int(bad.sum())
-        if not inactive or it == rounds - 1:
-            break
-        k_idx, b_idx = np.nonzero(bad)
-        col = resp.block_of[k_idx] * B + b_idx
-        need = out_next[k_idx, b_idx] + active_margin
-        np.maximum.at(lower, col, need)
-        lower = np.minimum(lower, umax)
+    best = _rounds(scenario, network, resp, rows, in_win, lo, hi, umin, umax, sp_mask, margin,
+                   active_margin, 1 + max(0, int(replay_rounds)) if replay else 1, replay)
+    v, f1, run, inactive, it, lower = best
+    U = resp.schedule(v)
     pred = resp.predict(v)
     y = run.chlorine if run is not None else pred
     in_band = (y >= lo - 1e-9) & (y <= hi + 1e-9)
@@ -227,7 +261,7 @@ def clairvoyant_schedule(scenario: Scenario, network, *, block_steps: int | None
         replayed=None if run is None else run.chlorine, in_window=in_win, in_band=in_band,
         lo=lo, hi=hi, violation_mg_L=f1, predicted_kg=resp.predicted_mass_kg(v),
         replayed_kg=None if run is None else float(run.mass_kg.sum()), inactive_steps=inactive,
-        iterations=it + 1, block_steps=m, responses=resp,
+        iterations=it, block_steps=m, responses=resp,
         bounds=np.column_stack([lower, umax]))
 
 
@@ -268,5 +302,5 @@ def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantContr
     res = clairvoyant_schedule(
         scenario, network, block_steps=max(1, int(round(settings.move_every / dt))),
         margin=settings.margin, active_margin=settings.active_margin,
-        setpoint_iterations=settings.setpoint_iterations)
+        replay_rounds=settings.replay_rounds)
     return ClairvoyantControl(result=res, boosters=tuple(scenario.booster_ids))
