@@ -123,6 +123,9 @@ class ClairvoyantResult:
                 "violation_mg_L_node_steps": self.violation_mg_L,
                 "predicted_chlorine_kg": self.predicted_kg, "replayed_chlorine_kg": self.replayed_kg,
                 "replay_rmse_mg_L": self.replay_rmse(), "setpoint_inactive_steps": self.inactive_steps,
+                # False: the kept schedule lets SETPOINT boosters pass a higher inflow on, where
+                # the map (and its predicted chlorine and mass) does not hold; the replay does
+                "map_regime_held": self.inactive_steps == 0,
                 "iterations": self.iterations, "move_block_steps": self.block_steps,
                 "epanet_runs": 1 + int(self.responses.G.shape[2])}
 
@@ -298,6 +301,10 @@ class ClairvoyantControl:
 
 def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantControl:
     """``controller: {type: clairvoyant}`` from its settings."""
+    if not scenario.boosters:
+        from dwqc_cli.errors import ScenarioError
+        raise ScenarioError("the clairvoyant schedule needs boosters to schedule",
+                            field="boosters", fix="add boosters, or use controller: none")
     dt = float(scenario.time.control_step)
     res = clairvoyant_schedule(
         scenario, network, block_steps=max(1, int(round(settings.move_every / dt))),
