@@ -12,11 +12,12 @@ horizon costs ``weights.chlorine`` (1 by default):
 
 The default w = 30 is set by two limits: the cost's gradient per move (about w x 1e-4 per
 mg/L and step) must stand well above OSQP's tolerance (3e-4), or the solver stops before
-the inputs move (w = 1 left the benchmark's chlorine unchanged: 7.52 vs 7.46 kg over 30 h);
-the band multipliers it induces (about w x 0.012 / gain per mg/L and 12-step slack block on
-the benchmark) must stay below the exact penalty (``slack_penalty`` 3), or the QP would rather
-leave the band than pay for chlorine. Measured on normal.yaml's plant over 30 h: w = 30 gives
-6.40 kg, 100 gives 6.22 kg (tightened band 0.84), 300 gives 5.88 kg (0.77); all 100 % in band.
+the inputs move (w = 1 left the benchmark's chlorine where tracking has it: 8.16 vs 8.07 kg
+over 30 h); the band multipliers it induces (about w x 0.012 / gain per mg/L and 12-step slack
+block on the benchmark) must stay below the exact penalty (``slack_penalty`` 3), or the QP
+would rather leave the band than pay for chlorine. Measured on normal.yaml's plant over 30 h:
+w = 30 gives 6.98 kg (tightened band held 0.89 of the time, tracking 0.96), 100 gives 6.75 kg (0.85), 300
+gives 6.40 kg (0.78); all 100 % in band.
 """
 
 from __future__ import annotations
