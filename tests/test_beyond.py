@@ -172,3 +172,35 @@ def test_economic_objective_injects_less_than_tracking(tmp_path):
     # economic residuals sit lower in the band than tracking's (midpoint reference)
     mean = {o: np.mean([v["mean"] for v in k["chlorine_mg_L"].values()]) for o, k in kp.items()}
     assert mean["economic"] < mean["tracking"]
+
+
+BREAK = """
+extends: {normal}
+name: break_{objective}
+time: {{duration: 4h, control_step: 5 min}}
+evaluation: {{start: 1h, end: 4h}}
+faults:
+  - {{id: pipe17, type: pipe_break, link: 17, start: "1:30", end: "2:30"}}
+controller:
+  type: rfmpc
+  mode: distributed
+  objective: {objective}
+  prediction_horizon: 2h
+  control_horizon: 2h
+  move_blocking: 6
+  feasibility_every: 0
+  switching: {{mode: soft, steps: 2, hold_steps: 1}}
+  fault_detection: {{mode: oracle, delay_steps: 1}}
+"""
+
+
+def test_economic_objective_through_a_break_with_soft_switching(tmp_path):
+    kp = {}
+    for obj in ("tracking", "economic"):
+        body = BREAK.replace("{objective}", obj)
+        kp[obj] = api.run(_write(tmp_path, body, f"b_{obj}.yaml"), baseline=False).kpis
+    assert kp["economic"]["chlorine_injected_kg"] < kp["tracking"]["chlorine_injected_kg"]
+    assert kp["economic"]["in_band_fraction_overall"] >= 0.97
+    # the break switched the controllers softly (blend QPs with the economic cost)
+    sw = kp["economic"]["switching_events"]
+    assert any(e["switching"] == "soft" and e["to"] == "disturbed" for e in sw)
