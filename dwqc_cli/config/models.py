@@ -138,6 +138,23 @@ class PISettings(Strict):
     reference: float | None = Field(None, description="target mg/L; default the band's midpoint")
 
 
+class ClairvoyantSettings(Strict):
+    """The clairvoyant yardstick: the best open-loop schedule for the scenario's own plant,
+    knowing its future exactly, from EPANET's responses of that plant (one run per booster and
+    move) and two LPs: least band violation, then least chlorine
+    (:mod:`dwqc_cli.control.clairvoyant`)."""
+
+    type: Literal["clairvoyant"] = "clairvoyant"
+    move_every: Seconds = Field(3600.0, gt=0, description="one free move per booster this often "
+                                "(s): 1 + boosters x moves EPANET runs")
+    margin: float = Field(0.01, ge=0, description="mg/L: the chlorine stage keeps the band "
+                          "shrunk by this where it can (EPANET's default quality tolerance)")
+    active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= replayed inflow + this")
+    replay_rounds: int = Field(4, ge=0, description="LP-replay rounds after the first: each "
+                               "replays the schedule in EPANET and corrects the next LP by the "
+                               "map's error there and the SETPOINT boosters' inflows seen")
+
+
 class Weights(Strict):
     tracking: float = Field(1.0, ge=0, description="weight on (y_ref - y)^2")
     du: float = Field(1.0, ge=0, description="lambda: weight on (delta u)^2")
@@ -145,6 +162,10 @@ class Weights(Strict):
                      "u_nominal = the booster's initial value: anchors boosters that no "
                      "monitored node needs, which would otherwise drift on a flat cost")
     nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
+    chlorine: float = Field(30.0, gt=0, description="economic objective: cost of 1 mg/L on "
+                            "every booster over the whole horizon, flow-weighted (normalised "
+                            "mass); 30 keeps its gradient well above the solver tolerance and "
+                            "its band multipliers below the exact penalty")
 
 
 class Switching(Strict):
@@ -206,6 +227,10 @@ class RFMPCSettings(Strict):
     head_span: Seconds = Field(1800.0, ge=0, description="length of that head (s): finer moves "
                                "where the next decisions are made, coarse ones after")
     weights: Weights = Field(default_factory=Weights)
+    objective: Literal["tracking", "economic"] = Field(
+        "tracking", description="tracking: (y_ref - y)^2 + lambda (du)^2 (the thesis); economic: "
+        "the chlorine injected (mass, from the predicted flows through the boosters) + lambda "
+        "(du)^2, the tightened band as soft constraints with the same exact penalty")
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
     safety_zone: float | Literal["auto"] = Field(
         DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "
@@ -240,7 +265,7 @@ class RFMPCSettings(Strict):
 
 
 Controller = Annotated[
-    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings],
+    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings, ClairvoyantSettings],
     Field(discriminator="type"),
 ]
 
