@@ -3,6 +3,8 @@
     python benchmarks/bench_any_network.py                       # Net1, Net3, Anytown, BWSN-1
     python benchmarks/bench_any_network.py --networks L-TOWN MICROPOLIS_v1
     python benchmarks/bench_any_network.py --hours 12 --networks Net1
+    python benchmarks/bench_any_network.py --clairvoyant      # + the clairvoyant yardstick (* its
+                                                              #   schedule left the SETPOINT regime)
 
 Per network, in its own process (peak RSS from ``wait4``): ``scenario new`` with K boosters and
 M monitored nodes (the generated scenario unchanged), ``partition`` (strict JSON), ``identify``
@@ -73,8 +75,8 @@ def _variant(path: Path, controller: dict, out: Path) -> Path:
     return out
 
 
-def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str = "SETPOINT"
-          ) -> dict:
+def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str = "SETPOINT",
+          clairvoyant: bool = False) -> dict:
     """The chain on one network (run in a child process); a JSON-able row."""
     from dwqc_cli import api
     from dwqc_cli.cli.partition import strict_partition_json
@@ -125,15 +127,23 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str
                                         if ctrl else None)
         row[f"{label}_kg"] = kp["chlorine_injected_kg"]
         row[f"{label}_s"] = time.perf_counter() - t0
+    if clairvoyant:       # the best open-loop schedule on the plant itself (issue 17's yardstick)
+        from dwqc_cli.control.clairvoyant import clairvoyant_schedule
+        t0 = time.perf_counter()
+        cv = clairvoyant_schedule(loaded.scenario, net)
+        row["clairvoyant_in_band"] = cv.in_band_fraction
+        row["clairvoyant_regime_held"] = cv.summary().get("map_regime_held")
+        row["clairvoyant_s"] = time.perf_counter() - t0
     return row
 
 
-def run_child(name: str, hours: float, timeout: float, booster_type: str = "SETPOINT") -> dict:
+def run_child(name: str, hours: float, timeout: float, booster_type: str = "SETPOINT",
+              clairvoyant: bool = False) -> dict:
     """Run :func:`chain` for ``name`` in a child process: (row, with wall s and peak RSS MB)."""
     k, m = SIZES[name]
     with tempfile.TemporaryDirectory(prefix=f"dwqc_any_{name}_") as tmp:
         cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours), "--work", tmp,
-               "--booster-type", booster_type]
+               "--booster-type", booster_type] + (["--clairvoyant"] if clairvoyant else [])
         t0 = time.perf_counter()
         with open(Path(tmp) / "out.txt", "w+") as fo, open(Path(tmp) / "err.txt", "w+") as fe:
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=fo, stderr=fe, text=True)
@@ -167,26 +177,31 @@ def main() -> None:
     ap.add_argument("--child")
     ap.add_argument("--booster-type", default="SETPOINT", choices=["SETPOINT", "FLOWPACED"])
     ap.add_argument("--work")
+    ap.add_argument("--clairvoyant", action="store_true",
+                    help="also the clairvoyant schedule's in-band share (EPANET responses)")
     ap.add_argument("--json", type=Path, help="also write the rows here")
     a = ap.parse_args()
     if a.child:
         k, m = SIZES[a.child]
-        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), a.booster_type), default=float))
+        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), a.booster_type,
+                               a.clairvoyant), default=float))
         return
     rows = []
     for name in a.networks:
-        row = run_child(name, a.hours, a.timeout, a.booster_type)
+        row = run_child(name, a.hours, a.timeout, a.booster_type, a.clairvoyant)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
     print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | where attainable "
           "(share): rfmpc / const / PI | rfmpc / const / PI kg | new+part+ident s | loop s | "
-          "peak RSS | not served |")
-    print("|---|---|---|---:|---:|---:|---|---|---|---:|---:|---|")
+          "peak RSS | clairvoyant | not served |")
+    print("|---|---|---|---:|---:|---:|---|---|---|---:|---:|---:|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['network']} | {r['K/M']} | error: {r['error']} |")
             continue
+        cv = (f"{r['clairvoyant_in_band']:.3f}" + ("" if r.get("clairvoyant_regime_held") else "*")
+              if r.get("clairvoyant_in_band") is not None else "-")
         ns = "; ".join([f"{n}: {w}" for n, w in r["not_held"].items()]
                        + [f"{n}: {w}" for n, w in r.get("unserved", {}).items()]) or "-"
         print(f"| {r['network']} | {r['K/M']} {r['mode'][0].upper()} | {r['fit_rmse']:.4f} / "
@@ -195,7 +210,7 @@ def main() -> None:
               f"{r['rfmpc_in_band_attainable']:.3f} / {r['constant_in_band_attainable']:.3f} / "
               f"{r['pi_in_band_attainable']:.3f} | {r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
               f"{r['pi_kg']:.2f} | {r['new_s']:.0f}+{r['partition_s']:.0f}+{r['identify_s']:.0f}"
-              f" | {r['rfmpc_s']:.0f} | {r['peak_rss_mb'] or 0:.0f} MB | {ns} |")
+              f" | {r['rfmpc_s']:.0f} | {r['peak_rss_mb'] or 0:.0f} MB | {cv} | {ns} |")
     if a.json:
         a.json.write_text(json.dumps(rows, indent=2, default=float))
 
