@@ -125,6 +125,33 @@ def identified_models(loaded: LoadedScenario, net, workers: int | None = None) -
     return dict(models_for(loaded, net, identification_settings(loaded.scenario, workers)))
 
 
+def plant_cache_key(loaded: LoadedScenario, net) -> tuple[str, ...]:
+    """The cache entries (partition, identification) a run of ``loaded`` reads, as a key: two
+    runs with the same key (e.g. the Monte-Carlo seeds of one scenario) share them; () when
+    its controller reads neither."""
+    want = needs(loaded.scenario)
+    key: list[str] = []
+    if "partition" in want:
+        from dwqc_cli.partition.cache import partition_key
+        key.append("partition:" + partition_key(loaded, net))
+    if "models" in want:
+        from dwqc_cli.identify.artifacts import cache_key
+        key.append("identify:" + cache_key(loaded, net, identification_settings(loaded.scenario)))
+    return tuple(key)
+
+
+def warm_caches(loaded: LoadedScenario, net=None) -> tuple[str, ...]:
+    """Compute (or verify) the partition and the models a run of ``loaded`` reads, so that
+    runs started afterwards find them in the cache; returns :func:`plant_cache_key`."""
+    net = net if net is not None else network_of(loaded)
+    key = plant_cache_key(loaded, net)
+    if any(k.startswith("partition:") for k in key):
+        partition_states(loaded, net)
+    if any(k.startswith("identify:") for k in key):
+        identified_models(loaded, net)
+    return key
+
+
 def identification_fit(loaded: LoadedScenario, net) -> dict:
     """fit.json of the scenario's cached models ({} when there is none): per state the
     validation errors and ``missed_nodes`` (nodes whose fit misses, why and how the controller

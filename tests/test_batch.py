@@ -118,3 +118,47 @@ def test_batch_2_scenarios_x_2_samples_on_2_workers(tmp_path):
     df2 = res2.summary.set_index("param.monitored.0.node")
     assert df2.loc[3, "status"] == "ok"
     assert df2.loc[9999, "status"] == "failed" and "9999" in df2.loc[9999, "error"]
+
+
+def test_monte_carlo_seeds_share_one_identification_per_plant():
+    """The models are identified on the nominal plant, so the seeds of a Monte-Carlo batch
+    share one cache entry per plant (12 runs, 2 plants), unless identification itself runs
+    under the uncertainty (``identification.uncertainty: true``)."""
+    from dwqc_cli.batch.execute import plant_key, warm_up_specs
+
+    specs = expand([PIPE17, NORMAL], [], monte_carlo=6, seed=3)
+    assert len(specs) == 12 and len({s.seed for s in specs}) == 6
+    keys = {plant_key(s) for s in specs}
+    assert len(keys) == 2 and all(len(k) == 2 for k in keys)     # partition + identify
+    warm = warm_up_specs(specs)
+    assert [s.scenario_name for s in warm] == ["pipe17_break", "normal"]
+    under = expand([NORMAL], parse_grid(["identification.uncertainty=true"]), monte_carlo=3)
+    assert len({plant_key(s)[1] for s in under}) == 3              # one model per draw
+    assert len({plant_key(s)[0] for s in under}) == 1              # the partition is nominal
+    # controllers that read no model warm nothing
+    assert warm_up_specs(expand([NORMAL], parse_grid(SHORT), monte_carlo=2)) == []
+
+
+def test_warm_up_identifies_once_then_every_seed_reads_the_cache(tmp_path, monkeypatch):
+    """After the warm-up of the one plant, no Monte-Carlo run identifies again (counted)."""
+    from dwqc_cli import pipeline
+    from dwqc_cli.batch.execute import warm_up, warm_up_specs
+    from dwqc_cli.identify import artifacts
+
+    p = tmp_path / "short.yaml"
+    p.write_text(f"extends: {ROOT / 'scenarios' / 'normal.yaml'}\n"
+                 "time: {duration: 3h, control_step: 5 min}\nevaluation: {start: 1h, end: 3h}\n"
+                 "controller: {type: rfmpc, prediction_horizon: 1h}\n"
+                 "identification: {n_experiments: 4}\n")
+    calls = []
+    real = artifacts.identify_all
+    monkeypatch.setattr(artifacts, "identify_all",
+                        lambda *a, **k: calls.append(1) or real(*a, **k))
+    specs = expand([str(p)], [], monte_carlo=4, seed=1)
+    warm = warm_up_specs(specs)
+    assert len(warm) == 1 and warm_up(warm[0]) is None
+    assert len(calls) == 1
+    for s in specs:
+        loaded = s.loaded()
+        pipeline.identified_models(loaded, pipeline.network_of(loaded))
+    assert len(calls) == 1

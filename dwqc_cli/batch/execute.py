@@ -99,6 +99,43 @@ def execute_run(spec: RunSpec, out: str, report: bool | None = None) -> dict[str
     return row
 
 
+def plant_key(spec: RunSpec) -> tuple[str, ...]:
+    """The cache entries the run reads (:func:`dwqc_cli.pipeline.plant_cache_key`); () when it
+    reads none or its scenario cannot be checked (the run itself then reports why)."""
+    from dwqc_cli import pipeline
+
+    try:
+        loaded = spec.loaded()
+        return pipeline.plant_cache_key(loaded, pipeline.network_of(loaded))
+    except Exception:  # noqa: BLE001 - the run reports its own error
+        return ()
+
+
+def warm_up(spec: RunSpec) -> str | None:
+    """Fill the cache entries (partition, models) of ``spec``'s plant before the batch fans
+    out, so that the runs sharing them (Monte-Carlo seeds of one scenario) do not each identify
+    the same models at the same time. Never raises: the error text, else None (a failing
+    plant fails its runs with their own one-line errors)."""
+    from dwqc_cli import pipeline
+
+    try:
+        pipeline.warm_caches(spec.loaded())
+    except Exception as exc:  # noqa: BLE001 - recorded by the runs themselves
+        return f"{type(exc).__name__}: {exc}"
+    return None
+
+
+def warm_up_specs(specs: list[RunSpec]) -> list[RunSpec]:
+    """One spec per distinct plant (:func:`plant_key`) among runs that read cached entries:
+    what :func:`warm_up` is run on before the runs."""
+    first: dict[tuple[str, ...], RunSpec] = {}
+    for s in specs:
+        k = plant_key(s)
+        if k and k not in first:
+            first[k] = s
+    return list(first.values())
+
+
 def read_row(out: str | Path, spec: RunSpec) -> dict[str, Any] | None:
     p = row_path(out, spec)
     try:

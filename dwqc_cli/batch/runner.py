@@ -30,7 +30,8 @@ from typing import Any, Callable, Sequence
 
 import pandas as pd
 
-from dwqc_cli.batch.execute import base_row, execute_run, is_complete, read_row, run_dir
+from dwqc_cli.batch.execute import (base_row, execute_run, is_complete, read_row, run_dir,
+                                    warm_up, warm_up_specs)
 from dwqc_cli.batch.expand import BatchError, RunSpec
 from dwqc_cli.io import BATCH_MARKER, check_output_target, is_dwqc_batch
 from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
@@ -180,6 +181,13 @@ def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None 
         client, cluster = _client(max(1, min(n, len(todo))), scheduler)
         futures = []
         try:
+            # one partition + identification per plant, in parallel across plants, before
+            # the runs: otherwise every worker's first run of a plant identifies it again
+            warm = warm_up_specs(todo)
+            if warm and (len(warm) < len(todo)):
+                client.gather(client.map(warm_up, warm, pure=False,
+                                         key=[f"dwqc-warm-{i}-{s.input_hash[:12]}"
+                                              for i, s in enumerate(warm)]))
             futures = client.map(execute_run, todo, out=str(out), report=report, pure=False,
                                  key=[f"dwqc-run-{s.run_id}-{s.input_hash[:12]}" for s in todo])
             spec_of = {f.key: s for f, s in zip(futures, todo)}

@@ -10,7 +10,9 @@ Layout of an identification directory (``dwqc identify --out DIR`` or the cache 
 
 The cache lives in ``.dwqc-cache/identify/<key>/`` beside the scenario file; ``key`` is a hash
 of the .inp sha256, everything in the scenario that shapes the plant model (boosters, monitored
-nodes, time, plant faults, quality, uncertainty, prediction horizon), the settings, the dwqc
+nodes, time, plant faults, quality, prediction horizon; the uncertainty section only when the
+experiments run under it, ``identification.uncertainty: true``: otherwise they run on the nominal
+plant and every Monte-Carlo seed shares one entry), the settings, the dwqc
 version and the sources of identify/, partition/, hydraulics/ and plant/. An entry is verified
 on every read (:mod:`dwqc_cli.io.cache`); a corrupt or foreign one is discarded with a notice and
 identified again. Models and fit.json are byte-for-byte deterministic for given inputs and seed.
@@ -61,7 +63,10 @@ def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
         "monitored": sc.monitored_ids, "time": sc.time.model_dump(mode="json"),
         "faults": [f.model_dump(mode="json") for f in sc.faults if f.type in PLANT_FAULTS],
         "quality": sc.quality.model_dump(mode="json") if sc.quality else None,
-        "uncertainty": sc.uncertainty.model_dump(mode="json"),
+        # the experiments see the uncertainty only with settings.uncertainty (prepare_state
+        # zeroes it otherwise): a Monte-Carlo seed must not force a new identification
+        "uncertainty": (sc.uncertainty.model_dump(mode="json")
+                        if settings.uncertainty and sc.uncertainty.active else None),
         "horizon_s": horizon_of(sc, settings), "settings": settings.key()}
     return make_key(relevant)
 

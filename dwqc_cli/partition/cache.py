@@ -4,7 +4,7 @@ Every closed-loop run with an MPC controller needs the partition of its operatio
 (which boosters control which monitored nodes). That costs a hydraulic run per state plus the
 tracking (about 0.5 s on the benchmark), the same every run; the answer only depends on the
 .inp, the scenario's plant fields (boosters, monitored nodes, band, time, evaluation window,
-faults, quality, uncertainty) and the partition / hydraulics / plant sources. It is kept as
+faults, quality; not the uncertainty: the predicted hydraulics are nominal) and the partition / hydraulics / plant sources. It is kept as
 data (``partition.json`` + ``arrays.npz``, no pickle) in a verified entry
 ``.dwqc-cache/partition/<key>/`` beside the scenario file (:mod:`dwqc_cli.io.cache`: a corrupt
 or foreign entry is discarded with a notice and rebuilt). Only the default call
@@ -25,7 +25,7 @@ from dwqc_cli.sources import sources_sha256
 
 CACHE_DIR = ".dwqc-cache"
 _PLANT_FIELDS = ("network", "time", "band", "boosters", "monitored", "evaluation", "faults",
-                 "uncertainty", "quality")
+                 "quality")
 _ALLOWED = {f"{c.__module__}.{c.__qualname__}": c
             for c in (PartitionResult, StatePartition, Thresholds)}
 
