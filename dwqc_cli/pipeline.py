@@ -176,6 +176,29 @@ def model_misfits(fit: dict) -> list[dict]:
     return out
 
 
+def _partition_beside(loaded: LoadedScenario, net):
+    """A child process computing and caching the partition while this one identifies the
+    models: the two are independent, and on cold caches the partition (1.4 s on pipe17_break)
+    then runs while identification builds its first state's structure on one core. None
+    (nothing started) when either is cached already, or where fork is unavailable or this is
+    a daemonic process. The child is daemonic (ended with this process); its cache entry is
+    written atomically, so a killed run leaves nothing half-written."""
+    import multiprocessing as mp
+    from dwqc_cli.identify.artifacts import cache_dir as identify_dir
+    from dwqc_cli.io.cache import open_entry
+    from dwqc_cli.partition.cache import entry_dir
+    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return None
+    d = entry_dir(loaded, net)
+    if (open_entry(d, d.name) is not None
+            or identify_dir(loaded, net, identification_settings(loaded.scenario)).is_dir()):
+        return None
+    child = mp.get_context("fork").Process(target=partition_states, args=(loaded, net),
+                                           daemon=True, name="dwqc-partition")
+    child.start()
+    return child
+
+
 def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None,
                       on_stage: Stage | None = None, models: dict | None = None,
                       states: list | None = None) -> ControllerInputs:
@@ -196,6 +219,13 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
 
     hyd = Hydraulics(loaded, net)
     predicted = timed("hydraulics", hyd.predicted) if "hydraulics" in want else None
+    child = (_partition_beside(loaded, net)
+             if states is None and models is None and {"partition", "models"} <= want else None)
+    if child is not None:
+        # cold caches: the partition is computed (and cached) by a child process while this
+        # one identifies; partition_s below is then only the wait for it and the cache read
+        models = timed("identification", identified_models, loaded, net)
+        child.join()
     if states is None and "partition" in want:
         states = timed("partition", partition_states, loaded, net, hyd)
     if models is None and "models" in want:

@@ -140,11 +140,12 @@ _POOL: dict = {}
 
 def agent_pool(workers: int | None = None) -> ThreadPoolExecutor | None:
     """A shared thread pool for the agents' solves of one Jacobi iteration (independent: each
-    sees the same previous iterate; OSQP 1.1 holds the GIL, so on the benchmark this
-    measured no faster than one after the other, and no slower), or None on one
-    CPU / ``workers <= 1`` (or ``DWQC_COOP_THREADS=1``)."""
+    sees the same previous iterate), or None (one after the other) unless ``workers`` or
+    ``DWQC_COOP_THREADS`` asks for more than one thread. OSQP 1.1 holds the GIL, so threads
+    only add hand-over cost: pipe17_break's 48 h loop took 5.35 s with 2 threads and 5.03 s
+    without (2 cores), hence no pool by default."""
     if workers is None:
-        workers = int(os.environ.get("DWQC_COOP_THREADS", "0")) or min(4, os.cpu_count() or 1)
+        workers = int(os.environ.get("DWQC_COOP_THREADS", "1") or 1)
     if workers <= 1:
         return None
     if workers not in _POOL:

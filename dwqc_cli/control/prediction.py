@@ -96,6 +96,7 @@ class PredictionTerms:
         self.pattern_cols = (ukeys // (H * self.R)).astype(np.int64)
         pos = np.searchsorted(ukeys, np.where(valid, keys, 0))
         self.table = np.where(valid, pos, -1).reshape(T, H)  # (triple, i) -> pattern index
+        self._table_flat = self.table.reshape(-1)            # (triple * H + i): one 1-D take
         self.nnz = ukeys.size
         self._kstarts = None
 
@@ -125,7 +126,7 @@ class PredictionTerms:
         jrel = j - k0
         mine = (self.trip_of[sl] >= 0) & (jrel >= 0) & (jrel < H)
         tr = self.trip_of[sl][mine]
-        pos = self.table[tr, i[mine]]
+        pos = self._table_flat.take(tr * H + i[mine])
         gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
         known = ~mine & (jrel < H)
         kr = i[known] * R + r[known]

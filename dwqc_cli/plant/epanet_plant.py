@@ -229,6 +229,8 @@ class EpanetPlant:
                 en.setnodevalue(ph, i + 1, en.SOURCEQUAL, float(u))
         self.uncertain = Uncertain(ph, net, sc.uncertainty)
         self.switch = FaultSwitch(ph, net, self.plant_faults)
+        self._u_lo = np.array([b.u_min for b in sc.boosters], dtype=float)
+        self._u_hi = np.array([b.u_max for b in sc.boosters], dtype=float)
         self._nodes = ArrayReader(ph, net.n_nodes, nodes=True)
         self._links = ArrayReader(ph, net.n_links, nodes=False)
         self._pstep = float(en.gettimeparam(ph, en.PATTERNSTEP)) or 3600.0
@@ -301,9 +303,9 @@ class EpanetPlant:
         if u.shape != self.u.shape:
             raise PlantError(f"controller returned {u.shape[0] if u.ndim else 1} booster values, "
                              f"the scenario has {self.u.shape[0]}")
-        lo = np.array([b.u_min for b in self.scenario.boosters])
-        hi = np.array([b.u_max for b in self.scenario.boosters])
-        u = np.clip(np.nan_to_num(u, nan=0.0), lo, hi)
+        # NaN -> 0, then the bounds (np.nan_to_num and np.clip were most of this per-step
+        # call's time on a handful of boosters)
+        u = np.minimum(np.maximum(np.where(np.isnan(u), 0.0, u), self._u_lo), self._u_hi)
         for f in self.booster_faults:
             if is_active(f, self.t):
                 k = self.scenario.booster_ids.index(f.node)
