@@ -141,14 +141,14 @@ def plant_cache_key(loaded: LoadedScenario, net) -> tuple[str, ...]:
 
 
 def warm_caches(loaded: LoadedScenario, net=None) -> tuple[str, ...]:
-    """Compute (or verify) the partition and the models a run of ``loaded`` reads, so that
-    runs started afterwards find them in the cache; returns :func:`plant_cache_key`."""
+    """Compute (or verify) what a run of ``loaded`` reads from the caches: the partition, the
+    models and the controller's offline feasible sets (built with the controller, which is
+    then dropped), so that runs started afterwards find them; returns
+    :func:`plant_cache_key`."""
     net = net if net is not None else network_of(loaded)
     key = plant_cache_key(loaded, net)
-    if any(k.startswith("partition:") for k in key):
-        partition_states(loaded, net)
-    if any(k.startswith("identify:") for k in key):
-        identified_models(loaded, net)
+    if key:
+        build_controller(loaded.scenario, net, controller_inputs(loaded, net))
     return key
 
 

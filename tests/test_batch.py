@@ -140,7 +140,8 @@ def test_monte_carlo_seeds_share_one_identification_per_plant():
 
 
 def test_warm_up_identifies_once_then_every_seed_reads_the_cache(tmp_path, monkeypatch):
-    """After the warm-up of the one plant, no Monte-Carlo run identifies again (counted)."""
+    """After the warm-up of the one plant, no Monte-Carlo run identifies again (counted), and
+    the controller's offline feasible sets are cached too (one entry for every seed)."""
     from dwqc_cli import pipeline
     from dwqc_cli.batch.execute import warm_up, warm_up_specs
     from dwqc_cli.identify import artifacts
@@ -158,7 +159,11 @@ def test_warm_up_identifies_once_then_every_seed_reads_the_cache(tmp_path, monke
     warm = warm_up_specs(specs)
     assert len(warm) == 1 and warm_up(warm[0]) is None
     assert len(calls) == 1
+    feas = list((tmp_path / ".dwqc-cache" / "feasibility").iterdir())
+    assert len(feas) == 1
     for s in specs:
         loaded = s.loaded()
-        pipeline.identified_models(loaded, pipeline.network_of(loaded))
+        net = pipeline.network_of(loaded)
+        pipeline.build_controller(loaded.scenario, net, pipeline.controller_inputs(loaded, net))
     assert len(calls) == 1
+    assert list((tmp_path / ".dwqc-cache" / "feasibility").iterdir()) == feas

@@ -99,6 +99,12 @@ class PredictionTerms:
         self._table_flat = self.table.reshape(-1)            # (triple * H + i): one 1-D take
         self.nnz = ukeys.size
         self._kstarts = None
+        # per-term constants of :meth:`_prepare` (one subtraction per step instead of rebuilding
+        # the horizon index, input step and row from k, d and r every step)
+        self._j = self.k - self.d                                    # input step of the term
+        self._own = self.trip_of >= 0
+        self._tbase = np.where(self._own, self.trip_of, 0) * H + self.k   # - (k0 + 1): table index
+        self._rowk = self.k * self.R + self.r                        # - (k0 + 1) * R: output row
 
     @classmethod
     def for_outputs(cls, terms: Terms, n_rows: int, n_boosters: int) -> "PredictionTerms":
@@ -119,18 +125,16 @@ class PredictionTerms:
         the positions/booster/step of the terms on the planned inputs."""
         H, R = self.H, self.R
         sl = self.span(k0 + 1, k0 + H)
-        k, r, b, d = self.k[sl], self.r[sl], self.b[sl], self.d[sl]
         v = (self.nominal if values is None else values)[sl]
-        i = k - k0 - 1
-        j = k - d
+        j = self._j[sl]
         jrel = j - k0
-        mine = (self.trip_of[sl] >= 0) & (jrel >= 0) & (jrel < H)
-        tr = self.trip_of[sl][mine]
-        pos = self._table_flat.take(tr * H + i[mine])
+        ahead = jrel < H
+        mine = self._own[sl] & (jrel >= 0) & ahead
+        pos = self._table_flat.take(self._tbase[sl][mine] - (k0 + 1))
         gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
-        known = ~mine & (jrel < H)
-        kr = i[known] * R + r[known]
-        jk, bk = j[known], b[known]
+        known = ~mine & ahead
+        kr = self._rowk[sl][known] - (k0 + 1) * R
+        jk, bk = j[known], self.b[sl][known]
         uval = np.zeros(jk.size)
         past = jk < k0
         jp = jk[past]
