@@ -202,3 +202,17 @@ def test_a_network_epanet_stops_early_is_named_with_the_fix(tmp_path):
                     plant.step(np.zeros(1))
             assert "stops.inp" in str(err.value) and "UNBALANCED CONTINUE" in err.value.one_line()
             assert plant.warnings and "EPANET warning" in plant.warnings[0]
+
+
+def test_step_quality_is_the_measured_step_without_the_measurements():
+    """Identification experiments advance the plant with step_quality: the same chlorine at
+    every node as step(), step after step, under changing booster values."""
+    sc = load_scenario(SCENARIOS / "pipe17_break.yaml").scenario
+    net = read_network(sc.network)
+    rng = np.random.default_rng(0)
+    u = rng.uniform(0.1, 0.6, size=(40, len(sc.boosters)))
+    with EpanetPlant(sc, net, drive_boosters=True) as a, EpanetPlant(sc, net, drive_boosters=True) as b:
+        a.reset(), b.reset()
+        for k in range(len(u)):
+            np.testing.assert_array_equal(a.step(u[k]).node_quality, b.step_quality(u[k]))
+        assert a.t == b.t and a.k == b.k

@@ -216,7 +216,7 @@ def _run_one(args: tuple) -> ExperimentResult:
         q = np.empty((u.shape[0] + 1, net.n_nodes))
         q[0] = m.node_quality
         for k in range(u.shape[0]):
-            q[k + 1] = plant.step(u[k]).node_quality
+            q[k + 1] = plant.step_quality(u[k])
         nw = len(plant.warnings)
     return ExperimentResult(u=u, quality=q, warnings=nw)
 

@@ -316,6 +316,17 @@ class EpanetPlant:
         """Apply booster values ``u`` (mg/L; MASS: mg/min) from now to the next control time,
         advance EPANET there and return the measurements. ``u`` None keeps the last values (or
         the .inp's sources when the plant does not drive the boosters)."""
+        self._advance(u)
+        return self._measure()
+
+    def step_quality(self, u: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`step` without the measurements: the true chlorine at every node (mg/L)
+        after the step; what identification experiments read (reading and corrupting every
+        other quantity was a fifth of their plant time)."""
+        self._advance(u)
+        return self._nodes(en.QUALITY)
+
+    def _advance(self, u: np.ndarray | None) -> None:
         if self.finished:
             raise PlantError("the run has already reached its duration")
         if self.drive:
@@ -354,7 +365,6 @@ class EpanetPlant:
         self.k += 1
         if self.k >= self.n_steps:
             self.finished = True
-        return self._measure()
 
     def _inp_source_values(self) -> np.ndarray:
         """The .inp's own source strengths at the boosters now (strength x pattern factor)."""

@@ -65,7 +65,7 @@ def constant_run(sc: Scenario, net: Network, u: np.ndarray) -> ConstantRun:
         m = plant.reset()
         q = [m.node_quality]
         for _ in range(plant.n_steps):
-            q.append(plant.step(u).node_quality)
+            q.append(plant.step_quality(u))
     q = np.array(q)
     y, v = q[:, midx], q[:, bidx]
     w = _window(sc, net)
