@@ -297,3 +297,17 @@ def test_map_legend_names_every_marker_kind(runs):
     fills = [c for c in ax.collections if c.get_array() is not None]
     shares = [run.kpis["in_band_fraction"][n] for n in run.monitored]
     assert len(fills) == 1 and list(fills[0].get_array()) == pytest.approx(shares)
+
+
+def test_simulate_reports_zones_from_the_partition_cache():
+    """dwqc simulate of an MPC scenario hands the report the normal state's zones and
+    critical pipes from the partition it cached, the same as partitioning again."""
+    from dwqc_cli import pipeline
+    from dwqc_cli.results import report_data
+
+    loaded, net = pipeline.load_checked(ROOT / "scenarios" / "pipe17_break.yaml")
+    pipeline.partition_states(loaded, net)
+    got = report_data.cached_partition_facts(loaded, net)
+    assert got is not None
+    assert got == report_data.partition_facts(loaded.scenario.model_dump(mode="json"), net)
+    assert any(got[0].values()) and got[1]

@@ -454,13 +454,15 @@ def display_dir(path: Path) -> Path:
     return path.parent / m.group("name") if m else path
 
 
-def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None, baseline=None) -> Path:
+def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None, baseline=None,
+                 facts=None) -> Path:
     """Write the report of ``run_dirs`` to ``out`` (atomically) and return ``out``.
 
     ``record`` (a RunRecord) may be given for a single run being written, so neither the
     network nor the time series is read again; ``kpis`` is used only when the directory has no
     kpis.json yet (the file wins: controllers add switching events to it); ``baseline`` (the
-    uncontrolled run's RunRecord, single run only) instead of ``baseline.parquet``."""
+    uncontrolled run's RunRecord, single run only) instead of ``baseline.parquet``; ``facts``
+    the normal state's zones and critical pipes (single run only) when the caller has them."""
     if not run_dirs:
         raise ReportError("no run directories given", fix="pass at least one RUN_DIR")
     runs = []
@@ -473,5 +475,5 @@ def write_report(run_dirs: list[Path], out: Path, record=None, kpis=None, baseli
                              network=getattr(record, "network", None) if single else None,
                              record=record if single else None, label=run_label(d),
                              baseline=baseline if single else None,
-                             display_dir=display_dir(d)))
+                             display_dir=display_dir(d), facts=facts if single else None))
     return atomic_write_text(out, render_html(runs))

@@ -308,9 +308,27 @@ def partition_facts(scenario: dict[str, Any], network: Any) -> tuple[dict[str, l
 
     sc = Scenario.model_validate({k: v for k, v in scenario.items() if k != "extends"})
     normal = operational_states(sc, network)[:1]
-    state = partition(sc, network, states=normal).to_json()["states"][0]
+    return _facts_of(partition(sc, network, states=normal), sc.booster_ids)
+
+
+def cached_partition_facts(loaded: Any, network: Any) -> tuple[dict, list] | None:
+    """:func:`partition_facts` from the partition cache entry of ``loaded`` (a
+    LoadedScenario) when it has one, which every run of a partitioning controller leaves
+    (its normal state is the same partition: states are partitioned one by one); None
+    otherwise. ``dwqc simulate`` passes these to the report instead of partitioning again."""
+    from dwqc_cli.io.cache import open_entry
+    from dwqc_cli.partition.cache import cached_partition, entry_dir
+
+    d = entry_dir(loaded, network)
+    if open_entry(d, d.name) is None:
+        return None
+    return _facts_of(cached_partition(loaded, network), loaded.scenario.booster_ids)
+
+
+def _facts_of(result: Any, booster_ids) -> tuple[dict[str, list[str]], list[dict]]:
+    state = result.to_json()["states"][0]
     zones = _zones_from({"zones": state.get("zones")}) or {}
-    for b in state.get("boosters") or sc.booster_ids:     # boosters that control nothing
+    for b in state.get("boosters") or booster_ids:     # boosters that control nothing
         zones.setdefault(str(b), [])
     return zones, list(state.get("critical_pipes") or [])
 
@@ -344,13 +362,14 @@ def _run_series(run_dir: Path, scenario: dict[str, Any], record: Any
 
 def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = None,
              label: str | None = None, record: Any = None, baseline: Any = None,
-             display_dir: Path | None = None) -> RunData:
+             display_dir: Path | None = None, facts: tuple | None = None) -> RunData:
     """Read a run directory (or a staging directory that has the three required files).
 
     ``record`` (a RunRecord of this run) supplies the time series directly instead of
     timeseries.parquet (used while ``dwqc simulate`` writes the run); ``baseline`` (the
     uncontrolled run's RunRecord) instead of baseline.parquet; ``display_dir`` is the directory
-    the report names (the final one while a run is staged)."""
+    the report names (the final one while a run is staged); ``facts`` the (zones, critical
+    pipes) of :func:`partition_facts` when the caller has them."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise ReportError("not a directory", file=str(run_dir),
@@ -394,7 +413,7 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
     data.display_dir = display_dir or run_dir
     if network is not None and boo:
         try:
-            zones, data.critical_pipes = partition_facts(scenario, network)
+            zones, data.critical_pipes = facts or partition_facts(scenario, network)
         except DwqcError as exc:
             notes.append(f"zones and critical pipes omitted: {exc.one_line()}")
         else:

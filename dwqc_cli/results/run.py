@@ -126,8 +126,10 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
         if sc.outputs.report if report is None else report:
             t1 = time.perf_counter()
             from dwqc_cli.results.report import write_report
+            from dwqc_cli.results.report_data import cached_partition_facts
             write_report([rd.staging], rd.path("report.html"), record=rec, kpis=res.kpis,
-                         baseline=res.baseline)
+                         baseline=res.baseline,
+                         facts=cached_partition_facts(res.loaded, res.network))
             stages["report_s"] = time.perf_counter() - t1
         manifest = {
             "dwqc_version": __version__,
