@@ -8,7 +8,8 @@ measurement in benchmarks/README.md) the script alternates, ``--repeat`` times: 
 run (hydraulics + quality, 48 h, no dwqc code: ``plant.plain_epanet_run_seconds``) and
 ``api.simulate`` into a temp directory (report.html with ``--report``). Each figure is the
 median over the repeats, in seconds and as a multiple of the plain run measured next to it,
-so a loaded machine (the caption prints the load average) inflates both alike.
+so a loaded machine (the caption prints the load average) inflates both alike; ``cpu`` is the
+process CPU time of the whole ``api.simulate`` (steadier than wall on a shared machine).
 
 The per-step table splits the closed loop: the zone QPs' term assembly (``ZoneQP.step_data``:
 prediction terms, Hessian and constraint values), OSQP's update (matrix values: it
@@ -87,14 +88,14 @@ def one(scenario: Path, report: bool, profile: bool) -> dict:
         install(t)
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = api.simulate(loaded, Path(tmp) / "run", report=report)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             man = json.loads((res.run_dir / "manifest.json").read_text())
     finally:
         t.remove()
     solver = res.kpis.get("solver") or {}
-    out = {"plain": plain, "wall": wall, "in_band": res.kpis.get("in_band_fraction_overall"),
+    out = {"plain": plain, "wall": wall, "cpu": cpu, "in_band": res.kpis.get("in_band_fraction_overall"),
            "step_ms": solver.get("controller_step_median_ms"),
            "steps": len(res.record.step_seconds), **man["stages_s"]}
     for k, v in t.s.items():
@@ -126,7 +127,7 @@ def main() -> None:
                           f"plain EPANET {plain * 1e3:.1f} ms; load {os.getloadavg()[0]:.2f} at end")
         for c in ("stage", "s", "x plain EPANET"):
             tab.add_column(c, justify="right" if c != "stage" else "left")
-        keys = [k for k in timed[0] if k.endswith("_s")] + ["wall"]
+        keys = [k for k in timed[0] if k.endswith("_s")] + ["wall", "cpu"]
         for k in keys:
             v = med(r.get(k, 0.0) for r in timed)
             tab.add_row(k.removesuffix("_s"), f"{v:.3f}", f"{v / plain:.0f}")

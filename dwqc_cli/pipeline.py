@@ -180,14 +180,18 @@ def _partition_beside(loaded: LoadedScenario, net):
     """A child process computing and caching the partition while this one identifies the
     models: the two are independent, and on cold caches the partition (1.4 s on pipe17_break)
     then runs while identification builds its first state's structure on one core. None
-    (nothing started) when either is cached already, or where fork is unavailable or this is
-    a daemonic process. The child is daemonic (ended with this process); its cache entry is
-    written atomically, so a killed run leaves nothing half-written."""
+    (nothing started) when either is cached already, where fork is unavailable, or in a
+    daemonic or multi-threaded process (a Dask worker: forking threads is not safe). The child
+    is daemonic (ended with this process); its cache entry is written atomically, so a killed
+    run leaves nothing half-written."""
     import multiprocessing as mp
+    import threading
+
     from dwqc_cli.identify.artifacts import cache_dir as identify_dir
     from dwqc_cli.io.cache import open_entry
     from dwqc_cli.partition.cache import entry_dir
-    if "fork" not in mp.get_all_start_methods() or mp.current_process().daemon:
+    if ("fork" not in mp.get_all_start_methods() or mp.current_process().daemon
+            or threading.active_count() > 1):
         return None
     d = entry_dir(loaded, net)
     if (open_entry(d, d.name) is not None
