@@ -142,13 +142,15 @@ def plant_cache_key(loaded: LoadedScenario, net) -> tuple[str, ...]:
 
 def warm_caches(loaded: LoadedScenario, net=None) -> tuple[str, ...]:
     """Compute (or verify) what a run of ``loaded`` reads from the caches: the partition, the
-    models and the controller's offline feasible sets (built with the controller, which is
-    then dropped), so that runs started afterwards find them; returns
-    :func:`plant_cache_key`."""
+    models, the controller's offline feasible sets (built with the controller, which is then
+    dropped) and the joint attainability check, so that runs started afterwards find them;
+    returns :func:`plant_cache_key`."""
     net = net if net is not None else network_of(loaded)
     key = plant_cache_key(loaded, net)
     if key:
-        build_controller(loaded.scenario, net, controller_inputs(loaded, net))
+        inputs = controller_inputs(loaded, net)
+        build_controller(loaded.scenario, net, inputs)
+        serviceability_of(loaded.scenario, inputs)
     return key
 
 

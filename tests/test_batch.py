@@ -161,6 +161,7 @@ def test_warm_up_identifies_once_then_every_seed_reads_the_cache(tmp_path, monke
     assert len(calls) == 1
     feas = list((tmp_path / ".dwqc-cache" / "feasibility").iterdir())
     assert len(feas) == 1
+    assert len(list((tmp_path / ".dwqc-cache" / "joint").iterdir())) == 1
     for s in specs:
         loaded = s.loaded()
         net = pipeline.network_of(loaded)
