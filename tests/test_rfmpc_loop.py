@@ -303,34 +303,56 @@ def test_nodes_that_cannot_be_held_together_are_named(short_run):
     assert not both[12:K + 1].any()                           # never both, within the window
 
 
+_CHILD_CHECK = """
+import sys
+from pathlib import Path
+from dwqc_cli import pipeline
+from dwqc_cli.control import states_from_partition
+from dwqc_cli.partition import partition
+
+tmp = Path(sys.argv[1])
+loaded, net = pipeline.load_checked(tmp / "a" / "short.yaml")
+child = pipeline._partition_beside(loaded, net)
+assert child is not None                                   # nothing cached yet: it starts
+child.join()
+assert child.exitcode == 0
+assert list((tmp / "a" / ".dwqc-cache" / "partition").iterdir())
+assert pipeline._partition_beside(loaded, net) is None     # cached now: nothing to gain
+# the whole stage on cold caches elsewhere: identification here, partition beside it
+loaded, net = pipeline.load_checked(tmp / "b" / "short.yaml")
+stages = {}
+inputs = pipeline.controller_inputs(loaded, net, stages=stages)
+assert set(inputs.models) == {"normal"} and {"identification_s", "partition_s"} <= set(stages)
+assert list((tmp / "b" / ".dwqc-cache" / "partition").iterdir())
+direct = states_from_partition(partition(loaded, net))
+assert [(s.name, s.controls, s.zone_state) for s in inputs.states] == \\
+    [(s.name, s.controls, s.zone_state) for s in direct]
+print("ok")
+"""
+
+
 def test_cold_caches_partition_in_a_child_while_identifying(tmp_path):
     """On cold caches the partition is computed (and cached) by a child process while the
-    models are identified; the states the controller gets are the partition's own."""
-    from dwqc_cli.control import states_from_partition
-    from dwqc_cli.partition import partition
+    models are identified; the states the controller gets are the partition's own. Run in a
+    fresh interpreter: the child is only forked from a single-threaded process, and earlier
+    tests leave threads behind; here (with threads) nothing is forked."""
+    import shutil
+    import subprocess
+    import sys
+    import threading
 
     root = Path(__file__).resolve().parent.parent
-    p = tmp_path / "short.yaml"
-    p.write_text(f"extends: {root / 'scenarios' / 'normal.yaml'}\n"
-                 "time: {duration: 3h, control_step: 5 min}\nevaluation: {start: 1h, end: 3h}\n"
-                 "controller: {type: rfmpc, prediction_horizon: 1h}\n"
-                 "identification: {n_experiments: 4}\n")
-    loaded, net = pipeline.load_checked(p)
-    child = pipeline._partition_beside(loaded, net)
-    assert child is not None                      # nothing cached yet: it starts
-    child.join()
-    assert child.exitcode == 0
-    assert list((tmp_path / ".dwqc-cache" / "partition").iterdir())
-    assert pipeline._partition_beside(loaded, net) is None      # cached now: nothing to gain
-    # the whole stage on cold caches elsewhere: identification here, partition beside it
-    (tmp_path / "cold").mkdir()
-    q = tmp_path / "cold" / "short.yaml"
-    q.write_text(p.read_text())
-    loaded, net = pipeline.load_checked(q)
-    stages: dict = {}
-    inputs = pipeline.controller_inputs(loaded, net, stages=stages)
-    assert set(inputs.models) == {"normal"} and {"identification_s", "partition_s"} <= set(stages)
-    assert list((tmp_path / "cold" / ".dwqc-cache" / "partition").iterdir())
-    direct = states_from_partition(partition(loaded, net))
-    assert [(s.name, s.controls, s.zone_state) for s in inputs.states] == \
-        [(s.name, s.controls, s.zone_state) for s in direct]
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        (tmp_path / d / "short.yaml").write_text(
+            f"extends: {root / 'scenarios' / 'normal.yaml'}\n"
+            "time: {duration: 3h, control_step: 5 min}\nevaluation: {start: 1h, end: 3h}\n"
+            "controller: {type: rfmpc, prediction_horizon: 1h}\n"
+            "identification: {n_experiments: 4}\n")
+    out = subprocess.run([sys.executable, "-c", _CHILD_CHECK, str(tmp_path)], cwd=root,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
+    if threading.active_count() > 1:
+        loaded, net = pipeline.load_checked(tmp_path / "a" / "short.yaml")
+        shutil.rmtree(tmp_path / "a" / ".dwqc-cache")
+        assert pipeline._partition_beside(loaded, net) is None
