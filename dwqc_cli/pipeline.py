@@ -32,11 +32,11 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
-from dwqc_cli.control.serviceability import serviceability
+from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
-from dwqc_cli.results.kpis import compute_kpis, in_band_where_attainable
+from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
 from dwqc_cli.results.run import RunResults, write_run_directory
 from dwqc_cli.simulate import run_closed_loop
 from dwqc_cli.simulate.baseline import run_uncontrolled
@@ -310,7 +310,21 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
                              safety_zone=inputs.safety_zone)
     stages["closed_loop_s"] = time.perf_counter() - t
     outputs = controller.outputs()
+    base = None
+    if baseline and sc.controller.type != "none":
+        t = time.perf_counter()
+        try:        # the report's comparison and a check of the reach claims
+            base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
+        except (PlantError, NetworkError) as exc:
+            outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
+        stages["baseline_s"] = time.perf_counter() - t
     service = serviceability_of(sc, inputs)
+    if service is not None:     # what EPANET runs held in band was within reach
+        n = service.attainable.shape[0]
+        held = in_band_by_step(record, n)
+        if base is not None:
+            held |= in_band_by_step(base, n)
+        service = confirmed_by_runs(sc, service, held, float(sc.time.control_step))
     unserved = service.records if service is not None else []
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
     misfits = model_misfits(identification_fit(loaded, net)) if inputs.models else []
@@ -334,14 +348,6 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         t = time.perf_counter()
         kpis["gap_to_clairvoyant"] = clairvoyant_gap(sc, net, kpis)
         stages["clairvoyant_s"] = time.perf_counter() - t
-    base = None
-    if baseline and sc.controller.type != "none":
-        t = time.perf_counter()
-        try:        # only the report's comparison: a failure costs it, never the run
-            base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
-        except (PlantError, NetworkError) as exc:
-            outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
-        stages["baseline_s"] = time.perf_counter() - t
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
                       baseline=base, stages_s=stages)
 

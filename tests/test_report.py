@@ -150,10 +150,10 @@ def test_unserved_nodes_are_listed(runs, tmp_path):
     table = html.split("<h3>Unserved nodes</h3>")[1].split("</table>")[0]
     assert "<td>15</td><td>14</td><td>emergency</td><td>10:15</td><td>1 h 45 min</td>" in table
     assert "<time>10:15</time> node 15 unserved" in html
-    never = html.split("<h3>Nodes no booster can serve</h3>")[1].split("</table>")[0]
+    never = html.split("<h3>Nodes the boosters cannot serve</h3>")[1].split("</table>")[0]
     assert "<td>27</td><td>delay past horizon</td><td>node 27: the nearest booster" in never
     head = html.split('<section class="headline"')[1].split("</section>")[0]
-    assert "No booster can serve node 27 (delay past horizon)" in head
+    assert "The boosters cannot serve node 27 (delay past horizon)" in head
 
 
 def test_headline_judges_the_run_where_the_band_was_within_reach(runs, tmp_path):

@@ -254,6 +254,18 @@ def test_in_band_is_also_judged_where_the_band_is_within_reach(short_run):
     att = in_band_where_attainable(res.record, part.attainable)
     assert att["attainable_fraction"] < 1.0
     assert att["in_band_fraction_where_attainable_per_node"]["9"] is not None
+    # the claim is the cut model's, not the plant's: the real run held node 9 in band in
+    # those hours, so checked against EPANET runs the record goes and the steps count
+    from dwqc_cli.control.serviceability import confirmed_by_runs
+    from dwqc_cli.results.kpis import in_band_by_step
+    held = in_band_by_step(res.record, part.attainable.shape[0])
+    assert held[12:24, sc.monitored_ids.index("9")].all()
+    checked = confirmed_by_runs(sc, part, held, float(sc.time.control_step))
+    assert not [r for r in checked.records if r["node"] == "9"]
+    assert in_band_where_attainable(res.record, checked.attainable)["attainable_fraction"] == 1.0
+    # a run that held nothing leaves the claim as it was
+    same = confirmed_by_runs(sc, part, np.zeros_like(held), float(sc.time.control_step))
+    assert [r["reason"] for r in same.records if r["node"] == "9"] == [rec["reason"]]
 
 
 def test_nodes_that_cannot_be_held_together_are_named(short_run):

@@ -142,6 +142,45 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
     return Serviceability(records=out, attainable=attainable, joint=joint)
 
 
+def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, dt: float
+                      ) -> Serviceability:
+    """``service`` checked against what EPANET runs of the plant did: a node-step some run held
+    in band (``achieved`` (n_steps, n_monitored) bool: the closed loop, the uncontrolled
+    plant) was within reach, whatever the model said. The attainable mask takes those
+    node-steps in; a record whose out-of-reach steps a run held in band (all but fewer than
+    ``PART_MIN_STEPS``) is dropped, otherwise its share and hours are recounted and it says
+    how many steps the runs contradicted. Structural records (unreachable, delay past
+    horizon) stay. The model's claims are only as good as the model: this keeps them honest
+    where a misfit would claim too much."""
+    if not service.records and service.attainable.all():
+        return service
+    n = min(service.attainable.shape[0], achieved.shape[0])
+    att = service.attainable.copy()
+    att[:n] |= achieved[:n]
+    duration = float(scenario.time.duration or (att.shape[0] - 1) * dt)
+    start, end = evaluation_window(scenario, duration)
+    win = np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, att.shape[0]))
+    mon = scenario.monitored_ids
+    out = []
+    for r in service.records:
+        if r.get("reason") in ("unreachable", "delay past horizon") or r["node"] not in mon:
+            out.append(r)
+            continue
+        j = mon.index(r["node"])
+        off_before = ~service.attainable[win, j]
+        off = ~att[win, j]
+        if off.sum() < PART_MIN_STEPS:
+            continue
+        held = int((off_before & ~off).sum())
+        if held:
+            r = {**r, "share_of_window": float(off.mean()), "hours": _spans(off, win, dt),
+                 "held_by_a_run_steps": held,
+                 "detail": r["detail"] + f"; EPANET runs held it in band at {held} of those "
+                           "control steps (counted as within reach)"}
+        out.append(r)
+    return Serviceability(records=out, attainable=att, joint=service.joint)
+
+
 def _joint_records(scenario, controls: dict, alone: np.ndarray, joint: np.ndarray,
                    win: np.ndarray, dt: float) -> list[dict]:
     """Records of the nodes within reach on their own but not together with the others

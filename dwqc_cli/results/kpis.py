@@ -129,6 +129,23 @@ def compute_kpis(record) -> dict:
     }
 
 
+def in_band_by_step(record, n_steps: int) -> np.ndarray:
+    """(n_steps, n_monitored) bool: the run held the node in band at that control step (its
+    true chlorine; steps the record does not reach are False)."""
+    sc, t = record.scenario, record.times
+    mon = sc.monitored_ids
+    out = np.zeros((n_steps, len(mon)), dtype=bool)
+    if not t.size:
+        return out
+    k = np.round(t / float(sc.time.control_step)).astype(int)
+    ok = (k >= 0) & (k < n_steps)
+    lo = np.array([sc.band_of(n).low for n in mon])
+    hi = np.array([sc.band_of(n).high for n in mon])
+    y = record.chlorine[ok]
+    out[k[ok]] = (y >= lo) & (y <= hi)
+    return out
+
+
 def in_band_where_attainable(record, attainable: np.ndarray) -> dict:
     """In-band shares over the evaluation window's node-steps where the band was within the
     boosters' reach (``attainable`` (n_steps, n_monitored) bool, by control step:

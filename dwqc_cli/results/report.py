@@ -150,9 +150,9 @@ def _headline(k: int, run: RunData) -> str:
     explain = f'<p class="explain">{_e(note)}</p>' if note else ""
     never, _ = _unserved_records(run)
     if never:
-        explain += ('<p class="explain">No booster can serve ' + _e("; ".join(
+        explain += ('<p class="explain">The boosters cannot serve ' + _e("; ".join(
             f"node {u.get('node')} ({u.get('reason')})" for u in never)) + ": see "
-            "<i>Nodes no booster can serve</i> below.</p>")
+            "<i>Nodes the boosters cannot serve</i> below.</p>")
     name = sc.get("name")
     title = run.label + (f" (scenario {name})" if name and name != run.label else "")
     return (f'<section class="headline" id="run{k}-headline"><h2>{_e(title)}</h2>'
@@ -268,8 +268,9 @@ def _unserved(run: RunData) -> str:
     never, during = _unserved_records(run)
     out = ""
     if never:
-        out += ("<h3>Nodes no booster can serve</h3><p class=\"note\">Found before the loop from "
-                "the partition and the models of the normal state.</p>"
+        out += ("<h3>Nodes the boosters cannot serve</h3><p class=\"note\">Found from "
+                "the partition and the models of the normal state, all or part of the time, and checked "
+                "against the EPANET runs: a node-step a run held in band is not claimed.</p>"
                 + table(["node", "reason", "detail"],
                         [[u.get("node"), u.get("reason"), u.get("detail")] for u in never]))
     if during:
