@@ -213,3 +213,22 @@ def test_cli_json_and_maps(tmp_path):
     assert set(s["boosters"]["10"]["delay_min"]) >= {"11"}
     for f in ("partition.json", "partition_normal.png", "partition_pipe17.svg"):
         assert (tmp_path / f).stat().st_size > 0
+
+
+def test_a_same_level_flow_cycle_is_broken_not_fatal():
+    """Water going round links shorter than half a control step within one tracking interval
+    (a flow reversal inside tau gives A -> B and B -> A on one level: epyt's ky10 failed
+    'scenario new' on it) drops only the cycle's edges; the chain around it keeps its order."""
+    import numpy as np
+
+    from dwqc_cli.partition.reach import _acyclic, _same_level_depth
+    n, nl = 4, 1
+    # level 0: 0 -> 1, 1 -> 2, 2 -> 1 (a 2-cycle), 2 -> 3
+    sj = np.zeros(4, dtype=np.int64)
+    sn = np.array([0, 1, 2, 2])
+    st_ = np.array([1, 2, 1, 3])
+    assert _same_level_depth(sj, sn, st_, n, nl) is None
+    keep = _acyclic(sj, sn, st_, n, nl)
+    assert keep.tolist() == [True, False, False, True]
+    depth = _same_level_depth(sj[keep], sn[keep], st_[keep], n, nl)
+    assert depth is not None and depth[1] == 1 and depth[3] == 1

@@ -329,18 +329,19 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
     loop = sn == st_
     lj_, ln_, lw_ = sj[loop], sn[loop], sw[loop]
     sj, sn, st_, sw = sj[~loop], sn[~loop], st_[~loop], sw[~loop]
-    depth = np.zeros(nl * n, dtype=np.int64)
-    if sj.size:
-        src_c, tgt_c = sj * n + sn, sj * n + st_
-        for _ in range(n + 1):
-            nd_ = depth.copy()
-            np.maximum.at(nd_, tgt_c, depth[src_c] + 1)
-            if np.array_equal(nd_, depth):
-                break
-            depth = nd_
-        else:
-            raise NetworkError("flow forms a loop through zero-travel-time links",
-                               fix="check pumps/valves in series with no pipe between them")
+    depth = _same_level_depth(sj, sn, st_, n, nl)
+    if depth is None:
+        # a directed cycle of same-level edges: water that went round short links within one
+        # tracking interval (a flow reversal inside tau in a short link gives A -> B and B -> A
+        # on the same level; epyt's ky10). Its edges are dropped (what they carry circulates
+        # for less than tau between the cycle's nodes), the rest keeps its order.
+        keep = _acyclic(sj, sn, st_, n, nl)
+        sj, sn, st_, sw = sj[keep], sn[keep], st_[keep], sw[keep]
+        depth = _same_level_depth(sj, sn, st_, n, nl)
+        if depth is None:
+            raise NetworkError("the tracking found a loop of links shorter than half a control "
+                               "step that it could not break",
+                               fix="report it with the .inp; a shorter control step may help")
     gen = depth[sj * n + st_]
     o = np.lexsort((st_, gen, sj))
     sj, sn, st_, sw, gen = sj[o], sn[o], st_[o], sw[o], gen[o]
@@ -376,6 +377,37 @@ def _block(su: _Setup, j0: int, j1: int, thr: float) -> _Block:
                   l_bounds, ln_, lgen, lfac.astype(f32)[:, None], lcost[:, None], sched,
                   u_bounds)
 
+
+
+def _same_level_depth(sj, sn, st_, n: int, nl: int) -> np.ndarray | None:
+    """Generation of every (level, node) cell along the same-level edges (longest chain from a
+    cell fed only by past edges), or None when the edges form a directed cycle."""
+    depth = np.zeros(nl * n, dtype=np.int64)
+    if not sj.size:
+        return depth
+    src_c, tgt_c = sj * n + sn, sj * n + st_
+    for _ in range(n + 1):
+        nd_ = depth.copy()
+        np.maximum.at(nd_, tgt_c, depth[src_c] + 1)
+        if np.array_equal(nd_, depth):
+            return depth
+        depth = nd_
+    return None
+
+
+def _acyclic(sj, sn, st_, n: int, nl: int) -> np.ndarray:
+    """Mask of the same-level edges that are on no directed cycle (edges inside a strongly
+    connected component of more than one cell are left out)."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    src_c, tgt_c = sj * n + sn, sj * n + st_
+    cells, inv = np.unique(np.concatenate([src_c, tgt_c]), return_inverse=True)
+    a, b = inv[:src_c.size], inv[src_c.size:]
+    g = csr_matrix((np.ones(a.size), (a, b)), shape=(cells.size, cells.size))
+    _, comp = connected_components(g, directed=True, connection="strong")
+    size = np.bincount(comp)
+    return ~((comp[a] == comp[b]) & (size[comp[a]] > 1))
 
 # Tracked components are packed in one integer: (step code) << 16 | weight code, the step code
 # 1 + k (latest) or n_steps + 1 - k (earliest), the weight code 65535 - round(-ln(w) * SCALE)
