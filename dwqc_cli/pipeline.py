@@ -39,7 +39,7 @@ from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
 from dwqc_cli.results.run import RunResults, write_run_directory
 from dwqc_cli.simulate import run_closed_loop
-from dwqc_cli.simulate.baseline import run_uncontrolled
+from dwqc_cli.simulate.baseline import run_constant_dosing, run_uncontrolled
 
 CACHE_DIR = ".dwqc-cache"
 Stage = Callable[[str], None]      # told the name of each stage as it starts
@@ -293,6 +293,35 @@ def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None
     return res
 
 
+def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict):
+    """The constant-dosing yardstick (every booster at its initial value) for controllers
+    that move the boosters; None for none/constant/clairvoyant or when it fails."""
+    if sc.controller.type in ("none", "constant", "clairvoyant") or not sc.boosters:
+        return None
+    t = time.perf_counter()
+    try:
+        return run_constant_dosing(sc, net, safety_zone=inputs.safety_zone)
+    except (PlantError, NetworkError) as exc:
+        outputs.warnings.append(f"constant-dosing comparison not run: {exc.one_line()}")
+        return None
+    finally:
+        stages["constant_dosing_s"] = time.perf_counter() - t
+
+
+def _constant_kpis(sc, net, record, service) -> dict:
+    """kpis.json ``constant_dosing``: the boosters' values and what holding them did."""
+    from dwqc_cli.control.base import initial_values
+    k = compute_kpis(record)
+    out = {"values_mg_L": dict(zip(sc.booster_ids, map(float, initial_values(sc, net)))),
+           "in_band_fraction_overall": k["in_band_fraction_overall"],
+           "in_band_fraction": k["in_band_fraction"],
+           "chlorine_injected_kg": k.get("chlorine_injected_kg")}
+    if service is not None:
+        out["in_band_fraction_where_attainable"] = in_band_where_attainable(
+            record, service.attainable)["in_band_fraction_where_attainable"]
+    return out
+
+
 def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
                 on_stage: Stage | None = None, baseline: bool = True,
                 compare_clairvoyant: bool = False) -> RunResults:
@@ -318,12 +347,14 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         except (PlantError, NetworkError) as exc:
             outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
         stages["baseline_s"] = time.perf_counter() - t
+    const = _constant_dosing(sc, net, inputs, outputs, stages) if baseline else None
     service = serviceability_of(sc, inputs)
     if service is not None:     # what EPANET runs held in band was within reach
         n = service.attainable.shape[0]
         held = in_band_by_step(record, n)
-        if base is not None:
-            held |= in_band_by_step(base, n)
+        for other in (base, const):
+            if other is not None:
+                held |= in_band_by_step(other, n)
         service = confirmed_by_runs(sc, service, held, float(sc.time.control_step))
     unserved = service.records if service is not None else []
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
@@ -340,6 +371,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         kpis["joint_attainability_checked"] = bool(service.joint is not None
                                                      and service.joint.solved)
     kpis["model_misfit_nodes"] = misfits
+    if const is not None:
+        kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
     if compare_clairvoyant and "gap_to_clairvoyant" not in kpis:   # (a clairvoyant run has it)

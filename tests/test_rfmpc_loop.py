@@ -368,3 +368,21 @@ def test_cold_caches_partition_in_a_child_while_identifying(tmp_path):
         loaded, net = pipeline.load_checked(tmp_path / "a" / "short.yaml")
         shutil.rmtree(tmp_path / "a" / ".dwqc-cache")
         assert pipeline._partition_beside(loaded, net) is None
+
+
+def test_kpis_carry_the_constant_dosing_yardstick(short_run):
+    """kpis.json ``constant_dosing``: the same plant with every booster held at its initial
+    value (one EPANET run), what the run has to beat; equal to running controller constant."""
+    f, res = short_run
+    cd = res.kpis["constant_dosing"]
+    loaded, _ = api.load_checked(f)
+    sc = loaded.scenario
+    assert cd["values_mg_L"] == {b.node: pytest.approx(b.initial if b.initial is not None else
+                                                        cd["values_mg_L"][b.node])
+                                 for b in sc.boosters}
+    const = api.run(f, overrides={"controller": {"type": "constant",
+                                                 "values": cd["values_mg_L"]}},
+                    baseline=False).kpis
+    assert cd["in_band_fraction_overall"] == pytest.approx(const["in_band_fraction_overall"])
+    assert cd["chlorine_injected_kg"] == pytest.approx(const["chlorine_injected_kg"])
+    assert "constant_dosing" not in const

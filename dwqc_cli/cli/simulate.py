@@ -38,7 +38,14 @@ def kpi_table(kpis: dict) -> Table:
     overall = kpis["in_band_fraction_overall"]
     t.add_section()
     t.add_row("[bold]overall[/]", "", f"[bold]{percent(overall)}[/]", "", "", "")
-    t.caption = (f"tightened band ({safety_zone_text(kpis['safety_zone_mg_L'])}) held "
+    cd = kpis.get("constant_dosing")
+    if isinstance(cd, dict) and cd.get("in_band_fraction_overall") is not None:
+        t.add_row("[dim]constant[/]", "[dim]initial[/]",
+                  f"[dim]{percent(cd['in_band_fraction_overall'])}[/]", "", "", "")
+    t.caption = ((f"constant: every booster held at its initial value (constant dosing, "
+                  f"{cd['chlorine_injected_kg']:.2f} kg) · " if isinstance(cd, dict)
+                  and cd.get("chlorine_injected_kg") is not None else "")
+                 + f"tightened band ({safety_zone_text(kpis['safety_zone_mg_L'])}) held "
                  f"{percent(kpis['tightened_band_fraction_overall'])} · chlorine injected "
                  f"{kpis['chlorine_injected_kg']:.2f} kg · largest injection step "
                  f"{kpis.get('max_injection_step_in_window_mg_L', kpis['max_injection_step_mg_L']):.3f} mg/L "

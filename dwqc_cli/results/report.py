@@ -123,8 +123,21 @@ def _headline(k: int, run: RunData) -> str:
     if base is not None and base.in_band_fraction_overall is not None:
         lede += (f", against <b>{_e(percent(base.in_band_fraction_overall))}</b> without control "
                  "(the .inp's own sources, same plant and faults)")
+    cd = kp.get("constant_dosing") if isinstance(kp.get("constant_dosing"), dict) else None
+    if cd and cd.get("in_band_fraction_overall") is not None:
+        diff = (inside - cd["in_band_fraction_overall"]) if inside is not None else None
+        verdict = ("" if diff is None else " — better" if diff > 5e-4 else
+                   " — worse" if diff < -5e-4 else " — the same")
+        kg = cd.get("chlorine_injected_kg")
+        lede += (f"; <b>{_e(percent(cd['in_band_fraction_overall']))}</b> with every booster held "
+                 f"at its initial value (constant dosing{', ' + format(kg, '.2f') + ' kg' if kg else ''})"
+                 f"{_e(verdict)}")
     lede += "."
     cards = [_card(percent(inside), "in band (all monitored nodes)", share_class(inside))]
+    if cd and cd.get("in_band_fraction_overall") is not None:
+        cards.append(_card(percent(cd["in_band_fraction_overall"]),
+                           "in band with constant dosing (boosters at their initial values)",
+                           "base"))
     if base is not None:
         cards.append(_card(percent(base.in_band_fraction_overall), "in band without control",
                            "base"))

@@ -9,7 +9,7 @@ answers "what would the network have done without dwqc?" for the report's headli
 from __future__ import annotations
 
 from dwqc_cli.config.models import Scenario
-from dwqc_cli.control.base import NoControl
+from dwqc_cli.control.base import ConstantControl, NoControl, initial_values
 from dwqc_cli.plant import Network
 from dwqc_cli.simulate.loop import RunRecord, run_closed_loop
 
@@ -21,3 +21,13 @@ def run_uncontrolled(scenario: Scenario, network: Network,
     The record keeps ``scenario`` as given (its bands, safety zone and evaluation window are
     those of the controlled run, so KPIs computed from it compare like with like)."""
     return run_closed_loop(scenario, network, NoControl(), safety_zone=safety_zone)
+
+
+def run_constant_dosing(scenario: Scenario, network: Network,
+                        safety_zone: dict[str, float] | None = None) -> RunRecord:
+    """Run ``scenario``'s plant with every booster held at its initial value (mg/L): the
+    constant dosing a controller has to beat (``dwqc scenario new`` writes the best constant
+    dosing there; the thesis benchmark's boosters start at 0.3 mg/L). Same plant, bands and
+    window as the controlled run; one EPANET run."""
+    return run_closed_loop(scenario, network, ConstantControl(initial_values(scenario, network)),
+                           safety_zone=safety_zone)
