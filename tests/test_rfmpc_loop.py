@@ -67,10 +67,11 @@ def test_decentralized_rfmpc_holds_the_band_against_epanet(short_run):
     assert doc["infeasible_steps"] == s["infeasible_steps"]
     # slack somewhere in the 24 h plan vs slack within its first hour (what bites now)
     assert 0 <= s["infeasible_steps_next_hour"] <= s["infeasible_steps"]
-    # every infeasible step is a warning the CLI prints, and in the manifest
+    # infeasibility within the plan's first hour at a noticeable share of steps is a warning
+    # the CLI prints (slack only far ahead is the horizon's uncertainty: counted, not warned)
     man = json.loads((res.run_dir / "manifest.json").read_text())
-    if s["infeasible_steps"]:
-        assert any("not robustly feasible" in w for w in res.warnings)
+    warned = any("not robustly feasible" in w for w in res.warnings)
+    assert warned == (s["infeasible_steps_next_hour"] >= max(3, 0.02 * 36))
     assert man["controller_warnings"] == list(res.warnings)
 
 

@@ -41,6 +41,7 @@ from dwqc_cli.identify.model import StateModel
 
 SLACK_TOL = 5e-4          # mg/L of band slack counted as infeasibility (solver tolerance ~1e-4)
 NEAR_TERM_S = 3600.0      # s: slack needed within this head of the plan is the one that bites now
+NEAR_WARN_STEPS, NEAR_WARN_SHARE = 3, 0.02   # near-term slack steps that make a warning
 
 
 def needs_slack_within(slack: np.ndarray, steps: float, tol: float = SLACK_TOL) -> bool:
@@ -198,10 +199,13 @@ class RFMPC:
         """Warnings about the run (infeasible steps, inactive boosters), for the CLI."""
         out = list(self.warnings)
         n = self.stats["infeasible_steps"]
-        if n:
+        near = self.stats["infeasible_steps_next_hour"]
+        # slack only far ahead in the plan is the model's uncertainty growing with the horizon
+        # (kpis solver.infeasible_steps and the table's caption keep the count); a warning
+        # only when the tightened band is out of reach *now* at a noticeable share of steps
+        if n and near >= max(NEAR_WARN_STEPS, NEAR_WARN_SHARE * (self._k_last + 1)):
             nodes = ", ".join(f"{k} ({v} steps)" for k, v in sorted(
                 self.stats["infeasible_nodes"].items(), key=lambda kv: -kv[1]))
-            near = self.stats["infeasible_steps_next_hour"]
             out.append(f"rfmpc: {n} of {self._k_last + 1} control steps were not robustly feasible "
                        f"(tightened band needed slack) at node(s) {nodes}; {near} of them within "
                        "the plan's first hour; see feasibility_record.parquet")
