@@ -6,11 +6,9 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import yaml
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import shortest_path
 
 from dwqc_cli.config import Scenario
@@ -19,6 +17,7 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
+from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
 
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
@@ -70,49 +69,6 @@ class GeneratedScenario:
     warnings: list[str] = field(default_factory=list)
     not_held: dict[str, str] = field(default_factory=dict)   # monitored node -> why not held
     constant_values: dict[str, float] = field(default_factory=dict)  # best constant dosing
-
-
-def _adjacency(net: Network):
-    a, b = net.link_nodes[:, 0], net.link_nodes[:, 1]
-    n = net.n_nodes
-    data = np.ones(2 * len(a), dtype=np.int8)
-    return coo_matrix((data, (np.r_[a, b], np.r_[b, a])), shape=(n, n)).tocsr()
-
-
-def farthest_points(net: Network, pool: Sequence[int], k: int, seeds: Sequence[int] = ()) -> list[int]:
-    """``k`` node indices of ``pool`` spread by farthest-point sampling on hop distance (one
-    unweighted BFS per pick; unreachable nodes count as farthest). ``seeds`` start the
-    distance field (e.g. boosters) without being picked."""
-    pool = np.asarray(list(pool), dtype=np.int64)
-    if k <= 0 or pool.size == 0:
-        return []
-    if k >= pool.size:
-        return pool.tolist()
-    adj = _adjacency(net)
-    dist = np.full(net.n_nodes, np.inf)
-
-    def relax(src: int) -> None:
-        d = shortest_path(adj, unweighted=True, indices=src, directed=False)
-        np.minimum(dist, d, out=dist)
-
-    picked: list[int] = []
-    for s in seeds:
-        relax(int(s))
-    if not seeds:  # start at the pool node farthest from the first one (a periphery node)
-        d0 = shortest_path(adj, unweighted=True, indices=int(pool[0]), directed=False)[pool]
-        first = int(pool[int(np.argmax(np.where(np.isfinite(d0), d0, -1)))])
-        picked.append(first)
-        relax(first)
-    while len(picked) < k:
-        d = dist[pool]
-        d = np.where(np.isfinite(d), d, 1e9)
-        d[np.isin(pool, picked)] = -1
-        nxt = int(pool[int(np.argmax(d))])
-        if d.max() < 0:
-            break
-        picked.append(nxt)
-        relax(nxt)
-    return picked
 
 
 def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]
@@ -190,6 +146,15 @@ def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndar
     cand = [idx[j] for j in range(len(pool)) if ok[j]]
     order = farthest_points(net, cand, len(cand), seeds=seeds)
     pos = {i: j for j, i in enumerate(idx)}
+    # every booster that holds a candidate gets its first (farthest-order) one before any
+    # booster gets a second: a booster placed for its nodes must not end with none monitored
+    firsts, seen = [], set()
+    for i in order:
+        if int(best[pos[i]]) not in seen:
+            seen.add(int(best[pos[i]]))
+            firsts.append(i)
+    chosen_first = set(firsts)
+    order = firsts + [i for i in order if i not in chosen_first]
     rng: dict[int, tuple[float, float]] = {}
     picked = []
     for i in order:
@@ -198,7 +163,7 @@ def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndar
         lo, hi = rng.get(b, (g, g))
         lo, hi = min(lo, g), max(hi, g)
         if lo < ratio * hi:
-            why[j] = (f"gain {g:.3f} from its booster, whose other nodes sit at "
+            why[j] = (f"gain {g:.3f} from its booster, whose other held nodes have gains "
                       f"{rng[b][0]:.3f}-{rng[b][1]:.3f}: no one setting holds both in band")
             continue
         rng[b] = (lo, hi)
@@ -455,6 +420,11 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
         d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
                        f"held constant; scenario_gen.baseline.best_constant_values): "
                        + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
+        if bc.in_band >= 0.995 and controller == "rfmpc":
+            d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
+                           f"{bc.in_band:.1%} of the window: the MPC can at best tie it (the "
+                           "report and kpis.json constant_dosing compare the two; "
+                           "--controller constant writes the constant dosing instead)")
         for n, y in bc.free_mean_mg_L.items():
             if y > band[1]:
                 d.warns.append(f"node {n}: the network's own chlorine there averages {y:.3f} "
