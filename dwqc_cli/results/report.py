@@ -20,6 +20,8 @@ import re
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+
 from dwqc_cli._version import __version__
 from dwqc_cli.results import report_compare as compare
 from dwqc_cli.results import report_plots as plots
@@ -332,6 +334,10 @@ def _nested_text(v: Any) -> str:
     if isinstance(v, dict):
         return "; ".join(f"{k}: {_nested_text(x)}" for k, x in v.items()) or "–"
     if isinstance(v, list):
+        if len(v) > 12 and all(isinstance(x, (int, float)) for x in v):   # a per-step series
+            a = np.asarray(v, dtype=float)
+            return (f"median {fmt(float(np.median(a)))}, p95 {fmt(float(np.percentile(a, 95)))}, "
+                    f"max {fmt(float(a.max()))} ({a.size} values)")
         return ", ".join(_nested_text(x) for x in v) or "–"
     return fmt(v)
 

@@ -395,7 +395,10 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                    f"(its initial value) unless the predictions say moving gains more.")
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
-                   f"delay among held nodes, rounded up to the hour) to the end.")
+                   f"delay among held nodes, rounded up to the hour) to the end"
+                   + (f" — only {(duration - warm) / 3600:g} h are judged: --duration-h "
+                      f"{int(np.ceil((warm + 86400.0) / 3600.0))} judges a whole day."
+                      if duration - warm < 86400.0 - 1e-6 else "."))
     mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
@@ -433,6 +436,12 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
         for n, f in bc.per_node_in_band.items():
             if f < 0.5 and n not in d.not_held:
                 d.not_held[n] = f"in band only {f:.2f} of the window at the best constant"
+        at_top = [b for b in data["boosters"] if values[b["node"]] >= b["u_max"] - 1e-6]
+        if at_top:
+            d.warns.append("best constant dosing at the upper bound for " + ", ".join(
+                f"{b['node']} ({b['u_max']:g} mg/L)" for b in at_top) + ": its far nodes want "
+                "more than the bound allows (raise u_max only if such a level is acceptable "
+                "next to the booster)")
         for bb in data["boosters"]:
             c = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
             bb["initial"] = c
