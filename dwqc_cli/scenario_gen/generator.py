@@ -417,41 +417,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     sc = Scenario.model_validate(data)
     values = {b: min(mid, ub[b]) for b in d.chosen}
     if baseline:
-        from dwqc_cli.scenario_gen.baseline import best_constant_values
-        bc = best_constant_values(sc, net, gains=d.mean.T)
-        values = bc.values
-        d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
-                       f"held constant; scenario_gen.baseline.best_constant_values): "
-                       + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
-        if bc.in_band >= 0.995 and controller == "rfmpc":
-            d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
-                           f"{bc.in_band:.1%} of the window: the MPC can at best tie it (the "
-                           "report and kpis.json constant_dosing compare the two; "
-                           "--controller constant writes the constant dosing instead)")
-        for n, y in bc.free_mean_mg_L.items():
-            if y > band[1]:
-                d.warns.append(f"node {n}: the network's own chlorine there averages {y:.3f} "
-                               f"mg/L with every booster off, above the band's high {band[1]:g}:"
-                               f" boosters cannot bring it into band")
-        for n, f in bc.per_node_in_band.items():
-            if f < 0.5 and n not in d.not_held:
-                d.not_held[n] = f"in band only {f:.2f} of the window at the best constant"
-        at_top = [b for b in data["boosters"] if values[b["node"]] >= b["u_max"] - 1e-6]
-        if at_top:
-            d.warns.append("best constant dosing at the upper bound for " + ", ".join(
-                f"{b['node']} ({b['u_max']:g} mg/L)" for b in at_top) + ": its far nodes want "
-                "more than the bound allows (raise u_max only if such a level is acceptable "
-                "next to the booster)")
-        for bb in data["boosters"]:
-            c = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
-            bb["initial"] = c
-            bb["u_max"] = float(min(bb["u_max"], max(band[1], np.ceil(
-                max(REGIME_FACTOR * c, c + REGIME_MARGIN_MG_L) * 20 - 1e-9) / 20)))
-        d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
-                       f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
-                       f"keeps; identification's excitation stays inside the bounds): "
-                       + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
-                       + " mg/L.")
+        values = _best_constant(d, sc, data, band, controller)
     d.stages["baseline_s"] = time.perf_counter() - t3
     data["controller"] = _controller(controller, mode, d.dt, hp, values)
     sc = Scenario.model_validate(data)
@@ -464,6 +430,47 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                              controlled=[n for n in d.mon if n not in d.not_held],
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
                              not_held=d.not_held, constant_values=values)
+
+
+def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
+    """The best constant dosing as the boosters' initial values, with its notes and warnings,
+    and u_max drawn in around it (``data['boosters']`` edited in place); returns the values."""
+    from dwqc_cli.scenario_gen.baseline import best_constant_values
+    bc = best_constant_values(sc, d.net, gains=d.mean.T)
+    values = bc.values
+    d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
+                   f"held constant; scenario_gen.baseline.best_constant_values): "
+                   + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
+    if bc.in_band >= 0.995 and controller == "rfmpc":
+        d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
+                       f"{bc.in_band:.1%} of the window: the MPC can at best tie it (the "
+                       "report and kpis.json constant_dosing compare the two; "
+                       "--controller constant writes the constant dosing instead)")
+    for n, y in bc.free_mean_mg_L.items():
+        if y > band[1]:
+            d.warns.append(f"node {n}: the network's own chlorine there averages {y:.3f} "
+                           f"mg/L with every booster off, above the band's high {band[1]:g}:"
+                           f" boosters cannot bring it into band")
+    for n, f in bc.per_node_in_band.items():
+        if f < 0.5 and n not in d.not_held:
+            d.not_held[n] = f"in band only {f:.2f} of the window at the best constant"
+    at_top = [b for b in data["boosters"] if values[b["node"]] >= b["u_max"] - 1e-6]
+    if at_top:
+        d.warns.append("best constant dosing at the upper bound for " + ", ".join(
+            f"{b['node']} ({b['u_max']:g} mg/L)" for b in at_top) + ": its far nodes want "
+            "more than the bound allows (raise u_max only if such a level is acceptable "
+            "next to the booster)")
+    for bb in data["boosters"]:
+        c = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
+        bb["initial"] = c
+        bb["u_max"] = float(min(bb["u_max"], max(band[1], np.ceil(
+            max(REGIME_FACTOR * c, c + REGIME_MARGIN_MG_L) * 20 - 1e-9) / 20)))
+    d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
+                   f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
+                   f"keeps; identification's excitation stays inside the bounds): "
+                   + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
+                   + " mg/L.")
+    return values
 
 
 def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
