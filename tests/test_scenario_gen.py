@@ -202,3 +202,22 @@ def test_flowpaced_boosters_get_doses_that_beat_no_dosing(tmp_path):
     assert dosed.in_band > passing.in_band
     with pytest.raises(Exception, match="SETPOINT or FLOWPACED"):
         new_scenario(NET1, 2, 5, out=out, booster_type="MASS")
+
+
+def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):
+    """A SETPOINT booster's u_max is at most high / g (g: its largest mean gain to a held node),
+    unless its best constant is already higher: above that the node is over the band (Net3:
+    booster 208 feeds node 209 at gain ~0.99)."""
+    from dwqc_cli.scenario_gen.generator import _pair_stats_gain_only
+    inp = ROOT / "inp" / "Net3.inp"
+    gen = new_scenario(inp, 4, 10, out=tmp_path / "net3.yaml")
+    sc = gen.scenario
+    net = read_network(inp)
+    held = [n for n in sc.monitored_ids if n not in gen.not_held]
+    mean, _, _ = _pair_stats_gain_only(sc, net, sc.booster_ids, held)
+    high = sc.band.high
+    for i, b in enumerate(sc.boosters):
+        g = float(mean[i].max(initial=0.0))
+        if g > 0:
+            assert b.u_max <= max(b.initial, high / g + 0.01) + 1e-9, (b.node, b.u_max, g)
+    assert "high / g" in gen.yaml_text
