@@ -216,8 +216,9 @@ def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):
     held = [n for n in sc.monitored_ids if n not in gen.not_held]
     mean, _, _ = _pair_stats_gain_only(sc, net, sc.booster_ids, held)
     high = sc.band.high
+    best = mean.argmax(axis=0)
     for i, b in enumerate(sc.boosters):
-        g = float(mean[i].max(initial=0.0))
+        g = float(mean[i][best == i].max(initial=0.0))      # the nodes it holds
         if g > 0:
             assert b.u_max <= max(b.initial, high / g + 0.01) + 1e-9, (b.node, b.u_max, g)
     assert "high / g" in gen.yaml_text

@@ -468,14 +468,16 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
             max(REGIME_FACTOR * c, c + REGIME_MARGIN_MG_L) * 20 - 1e-9) / 20)))
         # a set-point above high / g puts a held node fed at mean gain g above the band
         # (whatever else reaches it only adds): never useful, and what a tank stores then
-        # comes back above the band later (Jilin: 0.946 -> 1.000 in band with the cap)
-        g = max((float(d.mean[i, j]) for j in held), default=0.0)
+        # comes back above the band later (Jilin: 0.946 -> 1.000 in band with the cap). Only
+        # the nodes this booster holds: behind another SETPOINT booster its water is masked
+        # (BWSN-1: 26 reaches 116 at 0.69 through 115, which resets it)
+        g = max((float(d.mean[i, j]) for j in held if int(d.best[j]) == i), default=0.0)
         if g > band[1] / max(bb["u_max"], 1e-9):
             bb["u_max"] = float(max(c, np.ceil(band[1] / g * 200 - 1e-9) / 200))
     d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
                    f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
                    f"keeps; identification's excitation stays inside the bounds) and at most "
-                   f"high / g for the largest mean gain g to a held node (a higher set-point "
+                   f"high / g for the largest mean gain g to a node it holds (a higher set-point "
                    f"only puts that node above the band): "
                    + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
                    + " mg/L.")
