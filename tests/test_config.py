@@ -144,3 +144,15 @@ def test_extends_replaces_a_mapping_whose_type_changes(write_scenario):
     assert load_scenario(child).scenario.controller.type == "none"
     c = load_scenario(same).scenario.controller
     assert (c.type, c.mode, c.move_blocking) == ("rfmpc", "decentralized", 6)
+
+
+def test_validation_messages_read_as_dwqc_not_pydantic(tmp_path):
+    """A value a validator refuses reads as one dwqc line (file, field with its line, the
+    reason, the fix), without pydantic's 'Value error,' prefix."""
+    f = tmp_path / "b.yaml"
+    f.write_text(f"extends: {SCENARIOS / 'normal.yaml'}\nname: b\nband: {{low: 0.5, high: 0.4}}\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(f)
+    line = err.value.one_line()
+    assert "band (line 3)" in line and "low 0.5 must be below high 0.4" in line
+    assert "Value error" not in line

@@ -380,7 +380,8 @@ def load_scenario(path: str | Path) -> LoadedScenario:
                     where_file = f
                     break
             field = _format_loc(loc) + (f" (line {line})" if line else "")
-            msg = err["msg"] if len(err["msg"]) <= 300 else err["msg"][:297] + "..."
+            text = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+            msg = text if len(text) <= 300 else text[:297] + "..."
             if err.get("type") == "extra_forbidden":
                 msg = f"unknown key {_short(loc[-1] if loc else '')}"
             problems.append(ScenarioError(msg, file=str(where_file), field=field,

@@ -63,7 +63,8 @@ def with_overrides(loaded: LoadedScenario, overrides: Mapping[str, Any]) -> Load
         tags = {"none", "constant", "pi", "rfmpc", "clairvoyant", "pipe_break", "pipe_leak", "valve_fault",
                 "pump_failure", "booster_failure", "sensor_fault"}
         loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p in tags))
-        msg = "unknown key" if err.get("type") == "extra_forbidden" else err["msg"]
+        msg = ("unknown key" if err.get("type") == "extra_forbidden"
+               else err["msg"].removeprefix("Value error, "))
         raise ScenarioError(f"overrides make the scenario invalid: {loc}: {msg}",
                             file=str(loaded.path), field=loc or None,
                             fix="check the override keys and values against "
