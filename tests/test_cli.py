@@ -161,3 +161,14 @@ def test_state_table_lists_the_fault_timeline_grouped_by_zone():
     c.print(state_table({"switching_events": later, "fault_events": []}))
     rows = [ln for ln in c.export_text().splitlines() if "zone 14" in ln]
     assert "alone from" not in rows[0] and rows[1].rstrip(" │").endswith("alone from 12:15")
+
+
+def test_simulate_without_scenario_outside_the_repository_says_what_to_pass(tmp_path, monkeypatch):
+    """The default scenario is the repository's main job; elsewhere simulate says so and names
+    the option (exit 2), instead of 'file not found' for a path the user never typed."""
+    monkeypatch.chdir(tmp_path)
+    r = _cli("simulate")
+    assert r.exit_code == 2
+    out = " ".join(r.output.split())
+    assert "no --scenario given" in out and "pass --scenario FILE" in out
+    assert not (tmp_path / "runs").exists()

@@ -110,7 +110,14 @@ def simulate(
         False, "--compare-clairvoyant", help="Also compute the plant's clairvoyant schedule "
         "(1 + boosters x hours EPANET runs): kpis.json gap_to_clairvoyant."),
 ) -> None:
-    """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs."""
+    """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs.
+    Without --scenario: the thesis benchmark's pipe-17 break, scenarios/pipe17_break.yaml of
+    the dwqc repository (run from its root)."""
+    if scenario == DEFAULT_SCENARIO and not scenario.exists():
+        from dwqc_cli.errors import ScenarioError
+        raise ScenarioError("no --scenario given, and the default (the repository's "
+                            f"{DEFAULT_SCENARIO}) is not here", file=str(Path.cwd()),
+                            fix="pass --scenario FILE (dwqc scenario new writes one for any .inp)")
     loaded, _ = api.load_checked(scenario)
     columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.fields[steps]}"), TimeElapsedColumn(), TimeRemainingColumn())
