@@ -255,30 +255,24 @@ class EpanetPlant:
 
     # -- stepping ----------------------------------------------------------------------------
     def _solve_at(self, t: float) -> float:
-        """Switch what is due at ``t``, then solve hydraulics and quality there. (The toolkit
-        reports EPANET's warnings, e.g. an unbalanced system, through ``warnings.warn``
-        (turning them into errors breaks its wrapper): they are caught here and recorded with
-        the time and the active faults, not printed once per hydraulic step.)"""
+        """Switch what is due at ``t``, then solve hydraulics and quality there. (EPANET's
+        warnings, e.g. an unbalanced system, come through ``warnings.warn`` from the toolkit:
+        the callers collect them once per control step, :meth:`_epanet_warnings`; a toolkit
+        that raises them instead is recorded here.)"""
         if self.switch.faults:
             self.switch.update(t)
         if self._demand_noise:
             self.uncertain.update(t)
-        tt, said = t, []
+        tt = t
         try:
-            with warnings.catch_warnings(record=True) as said:
-                warnings.simplefilter("always")
-                tt = en.runH(self.ph)
+            tt = en.runH(self.ph)
         except Warning as exc:           # toolkits that raise them
-            said = [exc]
+            self._note_warnings([exc], t, t)
         except Exception as exc:  # noqa: BLE001
             raise PlantError(
                 f"EPANET cannot solve the hydraulics at t={t:g} s ({t / 3600:.2f} h): {exc}; "
                 f"active faults: {', '.join(self.active_faults(t)) or 'none'}",
                 fix="check the faults active then (a closed pipe may isolate demand)") from None
-        if said and self._record_warnings and len(self.warnings) < 200:
-            msg = getattr(said[0], "message", said[0])
-            self.warnings.append(f"hydraulics at t={t:g} s: EPANET warning ({msg}); active "
-                                 f"faults: {', '.join(self.active_faults(t)) or 'none'}")
         try:
             en.runQ(self.ph)
         except Warning:
@@ -287,12 +281,30 @@ class EpanetPlant:
             raise PlantError(f"EPANET water quality failed at t={t:g} s: {exc}") from None
         return float(tt)
 
+    def _epanet_warnings(self):
+        """Collect what the toolkit warns (turning those warnings into errors breaks its
+        wrapper) around a stretch of EPANET calls, once per control step: recorded with the
+        times and active faults by :meth:`_note_warnings`, never printed per hydraulic step."""
+        return warnings.catch_warnings(record=True)
+
+    def _note_warnings(self, said: list, t0: float, t1: float) -> None:
+        if not said or not self._record_warnings or len(self.warnings) >= 200:
+            return
+        msg = getattr(said[0], "message", said[0])
+        when = f"t={t1:g} s" if t1 <= t0 else f"t={t0:g}-{t1:g} s"
+        self.warnings.append(f"hydraulics at {when}: EPANET warning ({msg})"
+                             + (f" x{len(said)}" if len(said) > 1 else "")
+                             + f"; active faults: {', '.join(self.active_faults(t1)) or 'none'}")
+
     def active_faults(self, t: float) -> list[str]:
         return [f.id for f in self.scenario.faults if is_active(f, t)]
 
     def reset(self) -> Measurements:
         """Solve t = 0 and return the first measurements."""
-        self.t = self._solve_at(0.0)
+        with self._epanet_warnings() as said:
+            warnings.simplefilter("always")
+            self.t = self._solve_at(0.0)
+        self._note_warnings(said, 0.0, 0.0)
         self.k = 0
         return self._measure()
 
@@ -339,7 +351,17 @@ class EpanetPlant:
             self._injection = u.copy()
         else:
             self._injection = self._inp_source_values()
-        target = (self.k + 1) * self.dt
+        t0 = self.t
+        with self._epanet_warnings() as said:
+            warnings.simplefilter("always")
+            self._advance_to((self.k + 1) * self.dt)
+        self._note_warnings(said, t0, self.t)
+        self.k += 1
+        if self.k >= self.n_steps:
+            self.finished = True
+
+    def _advance_to(self, target: float) -> None:
+        """EPANET's hydraulic and quality steps from now to ``target`` s."""
         while True:
             try:
                 tstep = en.nextH(self.ph)
@@ -362,9 +384,6 @@ class EpanetPlant:
             self.t = self._solve_at(t_new)
             if self.t >= target - 1e-6:
                 break
-        self.k += 1
-        if self.k >= self.n_steps:
-            self.finished = True
 
     def _inp_source_values(self) -> np.ndarray:
         """The .inp's own source strengths at the boosters now (strength x pattern factor)."""
