@@ -26,7 +26,6 @@ steps of the model.
 
 from __future__ import annotations
 
-import hashlib
 import io
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,18 +84,8 @@ def joint_reach(scenario, model, *, tol: float = TOL_MG_L, reweight: int = REWEI
 def _cache_key(scenario, model, tol: float, reweight: int) -> str:
     """Key of the joint check: the model by content, bounds, bands, window, the settings."""
     from dwqc_cli.io.cache import make_key
-    h = hashlib.sha256(b"joint-reach-v1")
-    t = model.terms
-    for arr in (t.k, t.row, t.b, t.d, t.nominal, model.free, model.inflow_terms.k,
-                model.inflow_terms.row, model.inflow_terms.b, model.inflow_terms.d,
-                model.inflow_terms.nominal):
-        h.update(np.ascontiguousarray(arr).tobytes())
-    if model.inflow_free is not None:
-        h.update(np.ascontiguousarray(model.inflow_free).tobytes())
-    h.update(repr((model.boosters, model.booster_types, model.nodes, model.control_step_s,
-                   model.n_steps)).encode())
     bmap = {b.node: b for b in scenario.boosters}
-    rel = {"kind": "joint_reach", "model_sha256": h.hexdigest(), "tol": tol,
+    rel = {"kind": "joint_reach-v1", "model_sha256": model.content_sha256(), "tol": tol,
            "reweight": reweight, "bounds": [(b, bmap[b].u_min, bmap[b].u_max)
                                             for b in model.boosters if b in bmap],
            "bands": [(n, scenario.band_of(n).low, scenario.band_of(n).high)

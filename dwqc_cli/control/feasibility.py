@@ -240,13 +240,9 @@ def _cache_key(scenario, models, zones, starts, u_init, safety_zone, grid) -> st
     """The cache key (:func:`dwqc_cli.io.cache.make_key`) of everything the boxes depend on:
     models (by content), zones, bounds, bands, safety zone, blocking, grid, reference inputs."""
     bmap = {b.node: b for b in scenario.boosters}
-    h = hashlib.sha256(b"feasibility-v2")
+    h = hashlib.sha256(b"feasibility-v3")
     for st_name, mdl in sorted(models.items()):
-        h.update(st_name.encode())
-        for arr in (mdl.terms.k, mdl.terms.row, mdl.terms.b, mdl.terms.d, mdl.terms.nominal,
-                    mdl.free):
-            h.update(np.ascontiguousarray(arr).tobytes())
-        h.update(repr((mdl.boosters, mdl.nodes)).encode())
+        h.update(st_name.encode() + mdl.content_sha256().encode())
     for z in zones:
         h.update(repr((z, [(bmap[b].u_min, bmap[b].u_max) for b in z.boosters],
                        [(scenario.band_of(n).low, scenario.band_of(n).high, safety_zone[n])

@@ -170,6 +170,21 @@ class StateModel:
         free0 = {"nominal": self.free, "lo": self.free_lo, "hi": self.free_hi}[which][0]
         return np.vstack([free0, y])
 
+    def content_sha256(self) -> str:
+        """sha256 of everything the model predicts with (terms, free responses, inflow model,
+        names, step): the key caches of results computed from it are built on."""
+        import hashlib
+        h = hashlib.sha256()
+        for t in (self.terms, self.inflow_terms):
+            for arr in (t.k, t.row, t.b, t.d, t.nominal, t.lo, t.hi):
+                h.update(np.ascontiguousarray(arr).tobytes())
+        for arr in (self.free, self.free_lo, self.free_hi, self.inflow_free):
+            if arr is not None:
+                h.update(np.ascontiguousarray(arr).tobytes())
+        h.update(repr((self.state, self.boosters, self.booster_types, self.nodes,
+                       self.control_step_s, self.n_steps)).encode())
+        return h.hexdigest()
+
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """Write ``<path>.npz`` (arrays) and ``<path>.json`` (metadata) deterministically."""
