@@ -71,6 +71,13 @@ class Serviceability:
     joint: object = None      # control.attainability.JointReach (None: not checked)
 
 
+def _window_steps(scenario, dt: float, n_steps: int) -> np.ndarray:
+    """The control steps of the evaluation window (within the first ``n_steps``)."""
+    duration = float(scenario.time.duration or (n_steps - 1) * dt)
+    start, end = evaluation_window(scenario, duration)
+    return np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, n_steps))
+
+
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
     """[from_h, to_h] of the runs of True in ``mask`` over the control steps ``steps``."""
     out, start = [], None
@@ -91,9 +98,7 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
     question (:mod:`.attainability`): node-steps no schedule holds in band with the others
     (kept under ``cache_dir`` when given)."""
     dt = float(model.control_step_s)
-    duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
-    start, end = evaluation_window(scenario, duration)
-    win = np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, model.n_steps))
+    win = _window_steps(scenario, dt, model.n_steps)
     bmap = {b.node: b for b in scenario.boosters}
     mon = scenario.monitored_ids
     attainable = np.ones((model.n_steps, len(mon)), dtype=bool)
@@ -157,9 +162,7 @@ def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, d
     n = min(service.attainable.shape[0], achieved.shape[0])
     att = service.attainable.copy()
     att[:n] |= achieved[:n]
-    duration = float(scenario.time.duration or (att.shape[0] - 1) * dt)
-    start, end = evaluation_window(scenario, duration)
-    win = np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, att.shape[0]))
+    win = _window_steps(scenario, dt, att.shape[0])
     mon = scenario.monitored_ids
     out = []
     for r in service.records:

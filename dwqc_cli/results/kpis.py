@@ -78,6 +78,22 @@ def challenge_metrics(chlorine: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     }
 
 
+def _bands(sc) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) mg/L of each monitored node, in measurement order."""
+    mon = sc.monitored_ids
+    return (np.array([sc.band_of(n).low for n in mon]),
+            np.array([sc.band_of(n).high for n in mon]))
+
+
+def _in_window(record) -> np.ndarray:
+    """Which of the record's samples lie in the evaluation window (start <= t <= end), as
+    :func:`compute_kpis` counts them."""
+    sc, t = record.scenario, record.times
+    duration = float(t[-1]) if t.size else 0.0
+    start, end = evaluation_window(sc, float(sc.time.duration or duration))
+    return (t >= start - 1e-9) & (t <= end + 1e-9)
+
+
 def compute_kpis(record) -> dict:
     """``kpis.json`` content. Shares count control steps with start <= t <= end; the tightened
     band of node n is [low + eps_n, high - eps_n] with eps_n = ``record.safety_zone[n]`` (mg/L),
@@ -89,8 +105,7 @@ def compute_kpis(record) -> dict:
     win = (t >= start - 1e-9) & (t <= end + 1e-9)
     y = record.chlorine[win]
     mon = sc.monitored_ids
-    lo = np.array([sc.band_of(n).low for n in mon])
-    hi = np.array([sc.band_of(n).high for n in mon])
+    lo, hi = _bands(sc)
     sz = np.array([float(record.safety_zone[n]) for n in mon])
     inside = (y >= lo) & (y <= hi)
     tight = (y >= lo + sz) & (y <= hi - sz)
@@ -139,8 +154,7 @@ def in_band_by_step(record, n_steps: int) -> np.ndarray:
         return out
     k = np.round(t / float(sc.time.control_step)).astype(int)
     ok = (k >= 0) & (k < n_steps)
-    lo = np.array([sc.band_of(n).low for n in mon])
-    hi = np.array([sc.band_of(n).high for n in mon])
+    lo, hi = _bands(sc)
     y = record.chlorine[ok]
     out[k[ok]] = (y >= lo) & (y <= hi)
     return out
@@ -152,16 +166,13 @@ def in_band_where_attainable(record, attainable: np.ndarray) -> dict:
     :class:`dwqc_cli.control.serviceability.Serviceability`): overall, per node, and the share
     of node-steps that were attainable."""
     sc, t = record.scenario, record.times
-    duration = float(t[-1]) if t.size else 0.0
-    start, end = evaluation_window(sc, float(sc.time.duration or duration))
-    win = (t >= start - 1e-9) & (t <= end + 1e-9)
+    win = _in_window(record)
     dt = float(sc.time.control_step)
     k = np.clip(np.round(t[win] / dt).astype(int), 0, attainable.shape[0] - 1)
     ok = attainable[k]
     y = record.chlorine[win]
     mon = sc.monitored_ids
-    lo = np.array([sc.band_of(n).low for n in mon])
-    hi = np.array([sc.band_of(n).high for n in mon])
+    lo, hi = _bands(sc)
     inside = (y >= lo) & (y <= hi)
     per = {n: (float(inside[ok[:, j], j].mean()) if ok[:, j].any() else None)
            for j, n in enumerate(mon)}
