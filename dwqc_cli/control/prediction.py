@@ -114,9 +114,18 @@ class PredictionTerms:
                    np.zeros(1, dtype=np.int64), 1)
 
     def span(self, k_lo: int, k_hi: int) -> slice:
-        """Terms with k in [k_lo, k_hi]."""
-        a = int(np.searchsorted(self.k, k_lo, side="left"))
-        b = int(np.searchsorted(self.k, k_hi, side="right"))
+        """Terms with k in [k_lo, k_hi] (the terms are sorted by k: a table of where each k
+        starts, built once, instead of two binary searches per call)."""
+        ks = self._kstarts
+        if ks is None:
+            ks = self._kstarts = np.searchsorted(
+                self.k, np.arange(int(self.k.max(initial=-1)) + 2), side="left").tolist()
+        if self.k.size and self.k[0] < 0:      # not a control-step index: search
+            return slice(int(np.searchsorted(self.k, k_lo, side="left")),
+                         int(np.searchsorted(self.k, k_hi, side="right")))
+        n = len(ks) - 1
+        a = ks[min(max(k_lo, 0), n)]
+        b = ks[min(max(k_hi + 1, 0), n)]
         return slice(a, b)
 
     def _prepare(self, k0: int, u_past: np.ndarray, values: np.ndarray | None) -> dict:
@@ -130,22 +139,25 @@ class PredictionTerms:
         jrel = j - k0
         ahead = jrel < H
         mine = self._own[sl] & (jrel >= 0) & ahead
-        pos = self._table_flat.take(self._tbase[sl][mine] - (k0 + 1))
-        gvals = np.bincount(pos, weights=v[mine], minlength=self.nnz)
-        known = ~mine & ahead
-        kr = self._rowk[sl][known] - (k0 + 1) * R
-        jk, bk = j[known], self.b[sl][known]
-        uval = np.zeros(jk.size)
+        # index arrays, not boolean masks: each selects several arrays (one take each)
+        im = np.flatnonzero(mine)
+        pos = self._table_flat.take(self._tbase[sl].take(im) - (k0 + 1))
+        gvals = np.bincount(pos, weights=v.take(im), minlength=self.nnz)
+        ik = np.flatnonzero(~mine & ahead)
+        kr = self._rowk[sl].take(ik) - (k0 + 1) * R
+        jk, bk = j.take(ik), self.b[sl].take(ik)
         past = jk < k0
-        jp = jk[past]
-        okp = (jp >= 0) & (jp < len(u_past))
-        up = np.zeros(jp.size)
-        up[okp] = u_past[jp[okp], bk[past][okp]]
-        uval[past] = up
-        fut = ~past
-        return {"g": gvals, "kr": kr, "vk": v[known], "uval": uval,
-                "fut": np.nonzero(fut)[0] if fut.any() else None,
-                "jr": jk[fut] - k0, "bf": bk[fut]}
+        # past inputs: u_past[j, b] where 0 <= j < len(u_past) (else 0); the others are the
+        # planned inputs, filled in by assemble
+        okp = past & (jk >= 0) & (jk < len(u_past))
+        uval = np.zeros(jk.size)
+        io = np.flatnonzero(okp)
+        if io.size:
+            uval[io] = u_past[jk.take(io), bk.take(io)]
+        fut = np.flatnonzero(~past)
+        return {"g": gvals, "kr": kr, "vk": v.take(ik), "uval": uval,
+                "fut": fut if fut.size else None,
+                "jr": jk.take(fut) - k0, "bf": bk.take(fut)}
 
     def assemble(self, k0: int, u_past: np.ndarray, u_future_other: np.ndarray | None,
                  values: np.ndarray | None = None, prep: dict | None = None

@@ -422,16 +422,32 @@ class ZoneQP:
         g, known = ob.assemble(k0, u_past, u_others, vals)
         f = self._free(k0, which) + known
         if bias is not None:
-            f = f + np.tile(bias, self.H)
+            f = self._add_bias(f, bias)
         return self._GT(g), f, self._valid(k0)
 
     def _valid(self, k0: int) -> np.ndarray:
         return np.arange(k0 + 1, k0 + self.H + 1) <= self.model.n_steps - 1
 
+    def _horizon(self, name: str, k0: int) -> np.ndarray:
+        """Rows k0+1 .. k0+H of the model's per-step array ``name`` (free, free_lo, free_hi,
+        inflow_free) on this zone's columns, the index clipped to the model's last step, flat;
+        a slice of a copy padded once with H copies of the last row (no per-step gather)."""
+        pads = self.__dict__.setdefault("_pads", {})
+        arr = pads.get(name)
+        if arr is None:
+            full = getattr(self.model, name)
+            cols = self.act_global if name == "inflow_free" else self.nz
+            z = np.ascontiguousarray(full[:, cols])
+            arr = pads[name] = np.concatenate([z, np.repeat(z[-1:], self.H, axis=0)])
+        s = min(k0 + 1, self.model.n_steps - 1)
+        return arr[s:s + self.H].reshape(-1)
+
     def _free(self, k0: int, which: str = "nominal") -> np.ndarray:
-        free = {"nominal": self.model.free, "lo": self.model.free_lo, "hi": self.model.free_hi}[which]
-        idx = np.clip(np.arange(k0 + 1, k0 + self.H + 1), 0, self.model.n_steps - 1)
-        return free[idx][:, self.nz].reshape(-1)
+        return self._horizon({"nominal": "free", "lo": "free_lo", "hi": "free_hi"}[which], k0)
+
+    def _add_bias(self, f: np.ndarray, bias: np.ndarray) -> np.ndarray:
+        """f (H*Nz) + the output bias (Nz,) at every horizon step."""
+        return (f.reshape(self.H, self.Nz) + bias).reshape(-1)
 
     def step_data(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
                   u_others: np.ndarray | None = None) -> dict:
@@ -445,7 +461,7 @@ class ZoneQP:
         g, known = self.out.assemble(k0, u_past, u_others, prep=c["out"])
         f = c["free"] + known
         if bias is not None:
-            f = f + np.tile(bias, self.H)
+            f = self._add_bias(f, bias)
         tvalid, valid = c["tvalid"], c["valid"]
         fi = np.zeros(0)
         if self.Na:
@@ -485,8 +501,7 @@ class ZoneQP:
              "free": self._free(k0), "tvalid": tvalid, "valid": valid}
         if self.Na:
             pi = self.inf._prepare(k0, u_past, None)
-            fidx = np.clip(np.arange(k0 + 1, k0 + self.H + 1), 0, self.model.n_steps - 1)
-            c["ifree"] = (self.model.inflow_free[fidx][:, self.act_global].reshape(-1)
+            c["ifree"] = (self._horizon("inflow_free", k0)
                           if self.model.inflow_free is not None else 0.0)
             c["inf"] = pi
             Ax[self._ax_Gi] -= pi["g"][self._gisel]      # positions are unique
@@ -511,7 +526,7 @@ class ZoneQP:
         else:
             f = self._free(k0) + self.out.assemble(k0, u_past, u_others)[1]
             if bias is not None:
-                f = f + np.tile(bias, self.H)
+                f = self._add_bias(f, bias)
         Px = d["Px"] if "Px" in d else self._cost(g, f, u_past[-1, self.bz] if len(u_past)
                                                    else self._u_min)[0]
         Ax = d["Ax"]
@@ -539,8 +554,8 @@ class ZoneQP:
         s = np.maximum(x[self.is_:self.ia].reshape(self.ns, Nz), 0.0)[self.sblk]
         sa = (np.maximum(x[self.ia:].reshape(self.ns, Na), 0.0)[self.sblk] if Na
               else np.zeros((H, 0)))
-        u_now = np.clip(U[0], self._u_min, self._u_max)
-        zs = ZoneSolution(u_now=u_now, U=np.clip(U, self._u_min, self._u_max), Y=Y, slack=s,
+        Uc = np.minimum(np.maximum(U, self._u_min), self._u_max)
+        zs = ZoneSolution(u_now=Uc[0].copy(), U=Uc, Y=Y, slack=s,
                           active_slack=sa, qp=sol)
         self._last_sol = zs
         return zs
