@@ -216,3 +216,57 @@ def test_step_quality_is_the_measured_step_without_the_measurements():
         for k in range(len(u)):
             np.testing.assert_array_equal(a.step(u[k]).node_quality, b.step_quality(u[k]))
         assert a.t == b.t and a.k == b.k
+
+
+def _net1_variant(tmp_path, name: str, junction_elev: dict | None = None,
+                  options: list[str] | None = None) -> Path:
+    """Net1 with some junction elevations changed and [OPTIONS] lines replaced."""
+    out, sec = [], None
+    drop = {o.split()[0].lower() for o in options or []}
+    for ln in (ROOT / "inp" / "Net1.inp").read_text().splitlines():
+        s = ln.strip()
+        if s.startswith("["):
+            sec = s.upper()
+        parts = s.split()
+        if sec == "[OPTIONS]" and parts and parts[0].lower() in drop:
+            continue
+        if sec == "[JUNCTIONS]" and parts and parts[0] in (junction_elev or {}):
+            parts[1] = str(junction_elev[parts[0]])
+            ln = " ".join(parts)
+        out.append(ln)
+        if s.upper() == "[OPTIONS]":
+            out += [" " + o for o in options or []]
+    path = tmp_path / name
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("case", ["negative_pressure", "unbalanced"])
+def test_an_epanet_warning_says_what_it_is_about(tmp_path, case):
+    """owa-epanet's warnings read only 'WARNING': the plant names the cause from the state
+    EPANET just solved — the junction with negative pressure and its value (junction 32 of
+    Net1 raised 1500 ft above its neighbours), or the trial limit the hydraulics hit."""
+    import warnings as _w
+
+    from dwqc_cli.config import Scenario
+    inp = (_net1_variant(tmp_path, "neg.inp", junction_elev={"32": 1500}) if case == "negative_pressure"
+           else _net1_variant(tmp_path, "unb.inp", options=["Trials 2", "Accuracy 0.0000000001",
+                                                           "Unbalanced CONTINUE 10"]))
+    sc = Scenario.model_validate({
+        "name": case, "network": str(inp), "time": {"duration": 1800, "control_step": 300},
+        "boosters": [{"node": "10", "type": "SETPOINT"}], "monitored": [{"node": "22"}],
+        "controller": {"type": "none"}})
+    with _w.catch_warnings():
+        _w.simplefilter("error")
+        with EpanetPlant(sc, read_network(inp), drive_boosters=True) as plant:
+            plant.reset()
+            for _ in range(plant.n_steps):
+                plant.step(np.zeros(1))
+    assert plant.warnings
+    first = plant.warnings[0]
+    if case == "negative_pressure":
+        assert "negative pressure at 1 junction with demand (32;" in first
+        low = float(first.split("lowest ")[1].split()[0])
+        assert low < -100 and "psi" in first
+    else:
+        assert "did not balance within 2 trials" in first

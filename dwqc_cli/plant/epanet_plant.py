@@ -23,6 +23,7 @@ from dwqc_cli.config.models import (BoosterFailure, PipeBreak, PipeLeak, PumpFai
 from dwqc_cli.errors import PlantError
 from dwqc_cli.plant._toolkit import ArrayReader, call, open_project
 from dwqc_cli.plant.faults import FaultSwitch, is_active
+from dwqc_cli.plant.diagnosis import describe_hydraulic_state
 from dwqc_cli.plant.network import Network, read_network
 from dwqc_cli.plant.sensors import SensorFaults
 
@@ -159,6 +160,7 @@ class EpanetPlant:
         self.n_steps = int(round(self.duration / self.dt))
         self.warnings: list[str] = []
         self._record_warnings = record_warnings
+        self._said, self._n_said, self._why = None, 0, None
         net = self.net
         self.booster_idx = np.array([net.node_index(b.node) for b in scenario.boosters], dtype=int)
         self.monitored_idx = np.array([net.node_index(m.node) for m in scenario.monitored], dtype=int)
@@ -273,6 +275,13 @@ class EpanetPlant:
                 f"EPANET cannot solve the hydraulics at t={t:g} s ({t / 3600:.2f} h): {exc}; "
                 f"active faults: {', '.join(self.active_faults(t)) or 'none'}",
                 fix="check the faults active then (a closed pipe may isolate demand)") from None
+        said = self._said
+        if said is not None and len(said) > self._n_said:
+            # this solve warned: say what about while its state is still there (once a step)
+            self._n_said = len(said)
+            if self._why is None:
+                self._why = (t, describe_hydraulic_state(
+                    self.ph, self.net, self._nodes(en.PRESSURE), self._nodes(en.DEMAND)))
         try:
             en.runQ(self.ph)
         except Warning:
@@ -287,14 +296,24 @@ class EpanetPlant:
         times and active faults by :meth:`_note_warnings`, never printed per hydraulic step."""
         return warnings.catch_warnings(record=True)
 
+    def _watch(self, said: list | None) -> None:
+        """Count the warnings of ``said`` (the list a catch_warnings block records into) so
+        that :meth:`_solve_at` notices which solve warned; None stops watching."""
+        self._said, self._n_said, self._why = said, 0 if said is None else len(said), None
+
     def _note_warnings(self, said: list, t0: float, t1: float) -> None:
+        why, self._why = self._why, None
         if not said or not self._record_warnings or len(self.warnings) >= 200:
             return
         msg = getattr(said[0], "message", said[0])
         when = f"t={t1:g} s" if t1 <= t0 else f"t={t0:g}-{t1:g} s"
+        what = (f"at t={why[0]:g} s ({why[0] / 3600:.2f} h) {why[1]}" if why and why[1]
+                else "nothing in the solved state explains it (possibly a disconnected part "
+                     "of the network or a valve that cannot meet its setting)")
         self.warnings.append(f"hydraulics at {when}: EPANET warning ({msg})"
                              + (f" x{len(said)}" if len(said) > 1 else "")
-                             + f"; active faults: {', '.join(self.active_faults(t1)) or 'none'}")
+                             + f": {what}; active faults: "
+                             + f"{', '.join(self.active_faults(t1)) or 'none'}")
 
     def active_faults(self, t: float) -> list[str]:
         return [f.id for f in self.scenario.faults if is_active(f, t)]
@@ -303,7 +322,9 @@ class EpanetPlant:
         """Solve t = 0 and return the first measurements."""
         with self._epanet_warnings() as said:
             warnings.simplefilter("always")
+            self._watch(said)
             self.t = self._solve_at(0.0)
+            self._said = None
         self._note_warnings(said, 0.0, 0.0)
         self.k = 0
         return self._measure()
@@ -354,7 +375,11 @@ class EpanetPlant:
         t0 = self.t
         with self._epanet_warnings() as said:
             warnings.simplefilter("always")
-            self._advance_to((self.k + 1) * self.dt)
+            self._watch(said)
+            try:
+                self._advance_to((self.k + 1) * self.dt)
+            finally:
+                self._said = None
         self._note_warnings(said, t0, self.t)
         self.k += 1
         if self.k >= self.n_steps:
