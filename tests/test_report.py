@@ -128,6 +128,10 @@ def test_percent_never_rounds_a_miss_up_and_clock_times_pass_midnight():
     assert percent(0.99996) == "99.9 %" and percent(1.0) == "100.0 %" and percent(None) == "–"
     assert percent(0.5) == "50.0 %"
     assert clock(10.0) == "10:00" and clock(10 + 5 / 60) == "10:05" and clock(30.0) == "+1d 06:00"
+    # the end of a span at midnight closes its day: a 03:00-24 h window is 03:00 - 24:00
+    assert clock(24.0) == "+1d 00:00" and clock(24.0, end=True) == "24:00"
+    assert clock(48.0, end=True) == "+1d 24:00" and clock(30.0, end=True) == "+1d 06:00"
+    assert clock(0.0, end=True) == "00:00"
 
 
 def test_hour_ticks_every_6_hours_for_runs_up_to_three_days():

@@ -21,7 +21,7 @@ def kpi_table(kpis: dict) -> Table:
     from dwqc_cli.results.story import clock, percent
     win = kpis["evaluation_window_h"]
     t = Table(title=f"{esc(kpis['scenario'])} — controller {kpis['controller']}, evaluation "
-                    f"window {clock(win[0])}-{clock(win[1])} ({win[1] - win[0]:g} h)")
+                    f"window {clock(win[0])} – {clock(win[1], end=True)} ({win[1] - win[0]:g} h)")
     t.add_column("monitored node")
     t.add_column("band mg/L")
     t.add_column("in band", justify="right")

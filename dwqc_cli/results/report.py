@@ -95,7 +95,7 @@ FAULT_WORDS = {"pipe_break": "pipe break", "pipe_leak": "pipe leak", "valve_faul
 
 def _fault_text(f) -> str:
     where = f" on link {f.link}" if f.link else (f" at node {f.node}" if f.node else "")
-    when = (f"{clock(f.start_h)} – {clock(f.end_h)} ({duration_text(f.end_h - f.start_h)})"
+    when = (f"{clock(f.start_h)} – {clock(f.end_h, end=True)} ({duration_text(f.end_h - f.start_h)})"
             if f.end_h is not None else f"from {clock(f.start_h)} to the end")
     return f"{f.id}: {FAULT_WORDS.get(f.type, f.type)}{where}, {when}"
 
@@ -183,7 +183,8 @@ def _summary(run: RunData) -> str:
         ("controller", _controller_text(sc)),
         ("duration", f"{duration_text(run.duration_h)}, control step "
                      f"{duration_text(float(tm.get('control_step', 0)) / 3600)}"),
-        ("evaluation window", " – ".join(clock(h) for h in k.get("evaluation_window_h", []))),
+        ("evaluation window", " – ".join(clock(h, end=i == 1)
+                                   for i, h in enumerate(k.get("evaluation_window_h", [])))),
         ("boosters", ", ".join(run.boosters) or "–"),
         ("monitored", ", ".join(run.monitored) or "–"),
         ("safety zone", f"±{run.safety_zone:g} mg/L (tightened band)"),

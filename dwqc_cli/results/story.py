@@ -20,12 +20,16 @@ def _sz_max(value: Any) -> float:
     return float(value or 0.0)
 
 
-def clock(hours: float | None) -> str:
-    """Hours from the start -> ``hh:mm`` (``+Nd hh:mm`` from the second day on)."""
+def clock(hours: float | None, end: bool = False) -> str:
+    """Hours from the start -> ``hh:mm`` (``+Nd hh:mm`` from the second day on); ``end``: the
+    end of a span, so midnight closing a day reads ``24:00`` of that day (a window 03:00 to
+    24 h is ``03:00 – 24:00``, not ``03:00 – +1d 00:00``)."""
     if hours is None or hours != hours:
         return "–"
     m = int(round(float(hours) * 60))
     day, rest = divmod(m, 24 * 60)
+    if end and m > 0 and rest == 0:
+        day, rest = day - 1, 24 * 60
     text = f"{rest // 60:02d}:{rest % 60:02d}"
     return f"+{day}d {text}" if day else text
 
