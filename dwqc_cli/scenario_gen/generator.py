@@ -371,11 +371,13 @@ def _mode(d: _Draft, mode: str | None) -> str:
     _z, regions = zones_and_regions(coupled)
     nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
     mode = "decentralized" if nreg > 1 else "centralized"
-    d.notes.append(f"Mode {mode}: {nreg} region(s) of boosters whose water meets at a held "
+    d.notes.append(f"Mode {mode}: {nreg} group(s) of boosters whose water meets at a held "
                    f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
                    "SETPOINT booster's inflow)"
-                   + (" (separate regions solve apart: same result, faster)." if nreg > 1
-                      else ": planned together."))
+                   + (" (separate groups solve apart: same result, faster)" if nreg > 1
+                      else ": planned together")
+                   + "; `dwqc partition` counts regions over every node a booster reaches at "
+                     "all (the thesis's zones), so it may list fewer, larger regions.")
     return mode
 
 
