@@ -266,9 +266,17 @@ def clairvoyant_gap(scenario, net, kpis: dict) -> dict:
                             else ClairvoyantSettings()).result
     mine = kpis.get("in_band_fraction_overall")
     yard = res.in_band_fraction
+    setpoint = [b.node for b in scenario.boosters if b.type == "SETPOINT"]
     return {"clairvoyant_in_band_fraction": yard, "in_band_fraction": mine,
             "gap": None if mine is None else float(yard - mine),
             "clairvoyant_chlorine_kg": res.replayed_kg,
+            # SETPOINT outlets are max(set-point, inflow): the schedule is planned on the
+            # all-active regime, an approximation a closed loop can beat, not an upper bound
+            "upper_bound": not setpoint,
+            "note": ("" if not setpoint else
+                     f"SETPOINT booster(s) {', '.join(setpoint)}: the clairvoyant schedule is "
+                     "planned with every set-point above its inflow, an approximation, not an "
+                     "upper bound (a run can beat it)"),
             "clairvoyant": res.summary()}
 
 

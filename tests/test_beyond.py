@@ -144,6 +144,8 @@ def test_gap_to_clairvoyant_in_kpis(tmp_path):
                                        - gap["in_band_fraction"])
     assert gap["clairvoyant_chlorine_kg"] < res.kpis["chlorine_injected_kg"]
     assert "challenge_metrics" in res.kpis
+    # SETPOINT boosters: the yardstick says it is an approximation, not an upper bound
+    assert gap["upper_bound"] is False and "not an upper bound" in gap["note"]
 
 
 SHORT = """

@@ -54,7 +54,9 @@ def kpi_table(kpis: dict) -> Table:
     if gap:
         t.caption += (f" · clairvoyant schedule of this plant {percent(gap['clairvoyant_in_band_fraction'])}"
                       f" in band, {gap['clairvoyant_chlorine_kg']:.2f} kg (gap "
-                      f"{percent(gap['gap'])})")
+                      f"{percent(gap['gap'])}"
+                      + ("" if gap.get("upper_bound", True) else
+                         "; SETPOINT boosters: an approximation, not an upper bound") + ")")
     s = kpis["solver"]
     if s.get("steps"):
         t.caption += (f" · controller step median {s['controller_step_median_ms']:.1f} ms, p95 "

@@ -261,7 +261,9 @@ def _yardstick_rows(k: dict) -> list[list]:
                   ch.get("fairness_mg_L")]]
     gap = k.get("gap_to_clairvoyant")
     if gap:
-        rows += [["in band, clairvoyant schedule of this plant (yardstick)",
+        rows += [["in band, clairvoyant schedule of this plant (yardstick"
+                  + ("" if gap.get("upper_bound", True) else
+                     "; with SETPOINT boosters an approximation, not an upper bound") + ")",
                   pct(gap.get("clairvoyant_in_band_fraction"))],
                  ["gap to clairvoyant (its in-band share minus this run's)",
                   pct(gap.get("gap"))],
