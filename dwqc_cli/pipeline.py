@@ -252,7 +252,8 @@ def serviceability_of(scenario, inputs: ControllerInputs):
     c = scenario.controller
     horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
     cache = Path(inputs.cache_dir) / "joint" if inputs.cache_dir is not None else None
-    return serviceability(scenario, model, normal.controls, horizon, cache_dir=cache)
+    return serviceability(scenario, model, normal.controls, horizon, cache_dir=cache,
+                          disconnected=getattr(normal, "disconnected", ()))
 
 
 def clairvoyant_gap(scenario, net, kpis: dict) -> dict:

@@ -205,6 +205,11 @@ def test_unserved_nodes_are_named_with_their_reason(short_run):
     orphan = {b: [n for n in v if n != "9"] for b, v in controls.items()}
     assert {"node": "9", "reason": "unreachable"}.items() <= \
         next(u for u in unserved_nodes(sc, model, orphan, 24) if u["node"] == "9").items()
+    # a node the partition found cut off from every source says so, not just 'no booster'
+    from dwqc_cli.control.serviceability import serviceability
+    cut = next(u for u in serviceability(sc, model, orphan, 24, joint_check=False,
+                                         disconnected=("9",)).records if u["node"] == "9")
+    assert cut["reason"] == "unreachable" and "cut off from every reservoir and tank" in cut["detail"]
     far = unserved_nodes(sc, model, controls, 0)            # a zero-step horizon sees nothing
     assert {u["reason"] for u in far} == {"delay past horizon"}
 

@@ -93,10 +93,12 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
 
 
 def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int,
-                   joint_check: bool = True, cache_dir=None) -> Serviceability:
+                   joint_check: bool = True, cache_dir=None, disconnected=()) -> Serviceability:
     """See :class:`Serviceability` and the module docstring. ``joint_check``: also the joint
     question (:mod:`.attainability`): node-steps no schedule holds in band with the others
-    (kept under ``cache_dir`` when given)."""
+    (kept under ``cache_dir`` when given). ``disconnected``: node ids the partition found cut
+    off from every reservoir and tank in the normal state (their reason says so)."""
+    cut = set(disconnected or ())
     dt = float(model.control_step_s)
     win = _window_steps(scenario, dt, model.n_steps)
     bmap = {b.node: b for b in scenario.boosters}
@@ -112,7 +114,11 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
             if own is not None:
                 attainable[:, j] = (own >= band.low) & (own <= band.high)
             out.append({"kind": "normal_state", "node": n, "reason": "unreachable",
-                        "detail": f"no booster controls node {n} in the normal state (partition)"})
+                        "detail": (f"node {n} is cut off from every reservoir and tank in the "
+                                   "normal state (closed links): no water, so no chlorine, "
+                                   "reaches it" if n in cut else
+                                   f"no booster controls node {n} in the normal state "
+                                   "(partition)")})
             continue
         _, dmin = _gain_and_delay(model, row, [model.boosters.index(b) for b in ctl])
         if int(dmin.min()) > horizon_steps:
