@@ -9,7 +9,6 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from dwqc_cli.config.checks import resolved_duration
 from dwqc_cli.config.loader import LoadedScenario
@@ -74,6 +73,9 @@ def _quality_key(q: Quality | None) -> str:
 
 def isolated_nodes(network: Network, status: np.ndarray) -> np.ndarray:
     """(T, N) bool: nodes cut off from every reservoir and tank by closed links, per step."""
+    # here, not at import (scipy.sparse.csgraph pulls in scipy.linalg: ~0.1 s a warm run)
+    from scipy.sparse.csgraph import connected_components
+
     t_count = status.shape[0]
     out = np.zeros((t_count, network.n_nodes), dtype=bool)
     supply = np.array([t in ("reservoir", "tank") for t in network.node_types])

@@ -36,6 +36,9 @@ from dwqc_cli.partition.tracking import booster_specs, masking_nodes
 from dwqc_cli.partition.transport import Transport, decay_rates, link_transport
 from dwqc_cli.partition.zones import StatePartition, Thresholds
 
+# networkx is imported by the functions that build graphs, not here: reading a cached
+# partition (every warm run) needs no graph library
+
 __all__ = ["KernelTerms", "NodeToNode", "PartitionResult", "PathKernel", "Reach", "StatePartition",
            "Thresholds", "Transport", "booster_specs", "decay_rates", "link_transport",
            "masking_nodes", "node_to_node", "partition", "path_kernel", "pipe_transit", "reach",

@@ -19,8 +19,7 @@ from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario
 from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
 from dwqc_cli.io.codec import CodecError, dumps, loads
-from dwqc_cli.partition.core import PartitionResult, partition
-from dwqc_cli.partition.zones import StatePartition, Thresholds
+from dwqc_cli.partition.zones import PartitionResult, StatePartition, Thresholds
 from dwqc_cli.sources import sources_sha256
 
 CACHE_DIR = ".dwqc-cache"
@@ -62,6 +61,8 @@ def cached_partition(loaded, net, states=None) -> PartitionResult:
     changed (only for a :class:`LoadedScenario`, which knows where its file lives).
     ``states``: the scenario's operational states (``hydraulics.operational_states``), or a
     callable giving them, used only when the partition has to be computed."""
+    from dwqc_cli.partition.core import partition   # only when it has to be computed
+
     if callable(states):
         get_states = states
     else:

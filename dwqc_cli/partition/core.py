@@ -16,40 +16,10 @@ from dwqc_cli.partition.gains import step_gains
 from dwqc_cli.partition.kernel import path_kernel
 from dwqc_cli.partition.reach import reach
 from dwqc_cli.partition.transport import link_transport
-from dwqc_cli.partition.zones import (StatePartition, Thresholds, controllability, critical_links,
-                                      faulted_links, zone_states, zones_and_regions)
+from dwqc_cli.partition.zones import (PartitionResult, StatePartition, Thresholds,  # noqa: F401
+                                      controllability, critical_links, faulted_links,
+                                      zone_states, zones_and_regions)
 from dwqc_cli.plant import Network, read_network
-
-
-@dataclass(frozen=True, eq=False)
-class PartitionResult:
-    """Partition of every state of a scenario (``states[0]`` is the normal state)."""
-
-    scenario: str
-    network: Network
-    boosters: tuple[str, ...]
-    monitored: tuple[str, ...]
-    states: list[StatePartition]
-    window_s: tuple[float, float]
-    thresholds: Thresholds
-    proposed_boosters: list[str] = field(default_factory=list)
-
-    def state(self, name: str) -> StatePartition:
-        for s in self.states:
-            if s.name == name:
-                return s
-        raise KeyError(name)
-
-    def to_json(self) -> dict:
-        out = {"scenario": self.scenario, "network": str(self.network.path),
-               "boosters": list(self.boosters), "monitored": list(self.monitored),
-               "window_h": [self.window_s[0] / 3600, self.window_s[1] / 3600],
-               "thresholds": {"min_impact": self.thresholds.min_impact,
-                              "min_share": self.thresholds.min_share},
-               "states": [s.to_json() for s in self.states]}
-        if self.proposed_boosters:
-            out["proposed_boosters"] = self.proposed_boosters
-        return out
 
 
 def _scenario(loaded: LoadedScenario | Scenario) -> Scenario:

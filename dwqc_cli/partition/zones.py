@@ -32,7 +32,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import networkx as nx
 import numpy as np
 
 from dwqc_cli.hydraulics import OperationalState
@@ -145,6 +144,8 @@ def controllability(kernel, window_steps: tuple[int, int],
 
 def zones_and_regions(controls: dict[str, list[str]]) -> tuple[list[dict], list[list[str]]]:
     """Zones (booster + nodes, with the nodes shared with other zones) and regions."""
+    import networkx as nx   # here, not at import: reading a cached partition needs no graph
+
     owners: dict[str, list[str]] = {}
     for b, nodes in controls.items():
         for n in nodes:
@@ -203,6 +204,8 @@ def critical_links(network: Network, boosters: list[str], normal_zones: dict[str
     interval). This is the topological part of criticality: a loss the hydraulics re-route
     around (the zone still gets water, from another direction) is not listed — that shows as a
     *disturbed* zone of the fault's own state."""
+    import networkx as nx
+
     n = network.n_nodes
     s_node = n
     g = nx.Graph()
@@ -273,3 +276,34 @@ def faulted_links(state: OperationalState) -> set[str]:
         elif f.type == "valve_fault" and getattr(f, "status", None) == "closed":
             out.add(f.link)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class PartitionResult:
+    """Partition of every state of a scenario (``states[0]`` is the normal state)."""
+
+    scenario: str
+    network: Network
+    boosters: tuple[str, ...]
+    monitored: tuple[str, ...]
+    states: list[StatePartition]
+    window_s: tuple[float, float]
+    thresholds: Thresholds
+    proposed_boosters: list[str] = field(default_factory=list)
+
+    def state(self, name: str) -> StatePartition:
+        for s in self.states:
+            if s.name == name:
+                return s
+        raise KeyError(name)
+
+    def to_json(self) -> dict:
+        out = {"scenario": self.scenario, "network": str(self.network.path),
+               "boosters": list(self.boosters), "monitored": list(self.monitored),
+               "window_h": [self.window_s[0] / 3600, self.window_s[1] / 3600],
+               "thresholds": {"min_impact": self.thresholds.min_impact,
+                              "min_share": self.thresholds.min_share},
+               "states": [s.to_json() for s in self.states]}
+        if self.proposed_boosters:
+            out["proposed_boosters"] = self.proposed_boosters
+        return out
