@@ -3,7 +3,7 @@ pipes, zone states; plus node-to-node models, booster selection and pipe transit
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
