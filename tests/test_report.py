@@ -7,6 +7,9 @@ import base64
 import json
 import re
 import shutil
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +25,8 @@ from dwqc_cli.results.report import plot_names, write_report
 from dwqc_cli.results.report_data import load_run
 
 ROOT = Path(__file__).resolve().parent.parent
-IMG = re.compile(r'<img data-plot="([^"]+)" alt="[^"]*" src="data:image/png;base64,([^"]+)"')
+IMG = re.compile(r'<img data-plot="([^"]+)" alt="[^"]*" src="data:image/svg\+xml;base64,([^"]+)"')
+SVG = "{http://www.w3.org/2000/svg}"
 
 
 def short_scenario(tmp: Path, base: str, name: str, hours: int = 12) -> Path:
@@ -78,13 +82,46 @@ def images(html: str) -> dict[str, bytes]:
     return {name: base64.b64decode(b64) for name, b64 in IMG.findall(html)}
 
 
+def parse_svg(data: bytes) -> ET.Element:
+    """The figure's SVG root (a standalone, well-formed SVG document with a pixel size)."""
+    root = ET.fromstring(data)
+    assert root.tag == f"{SVG}svg"
+    assert float(root.get("width")) > 300 and float(root.get("height")) > 100
+    return root
+
+
+def panel(root: ET.Element, k: int) -> tuple[ET.Element, tuple[float, float, float, float]]:
+    """Panel ``k``'s clipped data group and its pixel box (left, top, width, height)."""
+    clip = root.find(f"{SVG}clipPath[@id='p{k}']/{SVG}rect")
+    group = root.find(f"{SVG}g[@clip-path='url(#p{k})']")
+    assert clip is not None and group is not None
+    return group, tuple(float(clip.get(a)) for a in ("x", "y", "width", "height"))
+
+
+def y_scale(root: ET.Element, box: tuple[float, float, float, float]):
+    """Pixel y -> data y of a panel, from its y tick labels (value text at the tick's y)."""
+    left, top, _, height = box
+    ticks = [(float(t.get("y")), float(t.text)) for t in root.iter(f"{SVG}text")
+             if t.get("class") == "ytick" and top - 0.5 <= float(t.get("y")) <= top + height + 0.5
+             and float(t.get("x")) < left]
+    assert len(ticks) >= 2
+    (p0, v0), (p1, v1) = ticks[0], ticks[-1]
+    return lambda py: v0 + (py - p0) * (v1 - v0) / (p1 - p0)
+
+
+def polyline_points(group: ET.Element, cls: str) -> int:
+    return sum(len(p.get("points").split()) for p in group.iter(f"{SVG}polyline")
+               if p.get("class") == cls)
+
+
 def test_simulate_writes_a_self_contained_report(runs):
     html = (runs["pipe17_break"] / "report.html").read_text()
     imgs = images(html)
     assert list(imgs) == ["run0-map", "run0-chlorine", "run0-boosters"]
     for name, data in imgs.items():
-        assert data[:8] == b"\x89PNG\r\n\x1a\n", name
+        parse_svg(data)
         assert len(data) > 5000, name
+        assert b"<script" not in data and b"href" not in data, name
     # no network: a strict CSP and no external references
     assert "default-src 'none'" in html
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", html)
@@ -217,7 +254,13 @@ def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
                   "cost_centralized": cc}).to_parquet(d / "cooperation.parquet")
     html = write_report([d], tmp_path / "r.html").read_text()
     imgs = images(html)
-    assert list(imgs)[-1] == "run0-cooperation" and imgs["run0-cooperation"][:4] == b"\x89PNG"
+    assert list(imgs)[-1] == "run0-cooperation"
+    coop = parse_svg(imgs["run0-cooperation"])
+    sweeps, _ = panel(coop, 0)
+    assert polyline_points(sweeps, "sweeps") == 2 * t.size - 1          # a step line
+    gap, _ = panel(coop, 1)
+    assert polyline_points(gap, "gap") == t.size
+    assert any(g.get("class") == "one-percent" for g in gap.iter(f"{SVG}line"))
     assert plot_names([load_run(d)]) == list(imgs)
     # without the comparison only the sweeps are drawn: a smaller figure, still there
     pd.DataFrame({"time_s": t, "iterations": np.ones(t.size)}).to_parquet(d / "cooperation.parquet")
@@ -280,23 +323,98 @@ def test_zones_from_rfmpc_state_names():
 
 def test_map_legend_names_every_marker_kind(runs):
     """Critical pipes, the faulted link, boosters that control nothing and each zone are in
-    the map's legend, and the monitored nodes are coloured by their in-band share."""
-    from matplotlib.figure import Figure
-
-    from dwqc_cli.results.report_plots import _layout, _map_links, _map_nodes
+    the map's legend, and the monitored nodes are filled by their in-band share class."""
+    from dwqc_cli.results.report_map import (_layout, map_links, map_nodes, network_map,
+                                             share_color, to_pixels)
 
     run = load_run(runs["pipe17_break"])
-    fig = Figure()
-    ax = fig.add_subplot()
-    xy = _layout(run)
-    labels = [h.get_label() for h in _map_links(ax, run, xy, False) + _map_nodes(fig, ax, run, xy, False)]
+    px = to_pixels(_layout(run))
+    links, link_keys = map_links(run, px, False)
+    nodes, node_keys = map_nodes(run, px, False)
+    labels = [k[3] for k in link_keys + node_keys]
     assert "faulted link" in labels
     assert any(lab.startswith("critical pipe") for lab in labels)
     assert any(lab.startswith("booster controlling no monitored node") for lab in labels)
     assert {f"zone of booster {b}" for b in ("2", "5", "10", "14", "20")} <= set(labels)
-    fills = [c for c in ax.collections if c.get_array() is not None]
+    root = parse_svg(network_map(run))
+    fills = [c.get("fill") for c in root.iter(f"{SVG}circle") if c.get("class") == "monitored"]
     shares = [run.kpis["in_band_fraction"][n] for n in run.monitored]
-    assert len(fills) == 1 and list(fills[0].get_array()) == pytest.approx(shares)
+    assert fills == [share_color(v) for v in shares]
+    assert share_color(0.5) == "#c1121f" and share_color(0.95) == "#f4a261"
+    assert share_color(0.99) == share_color(1.0) == "#2b9348"
+    # one path per link kind, whatever the network's size; the colour scale is drawn
+    paths = [p.get("class") for p in root.iter(f"{SVG}path") if (p.get("class") or "").startswith("links-")]
+    assert len(paths) == len(set(paths)) and "links-pipe" in paths and "links-faulted" in paths
+    assert len([r for r in root.iter(f"{SVG}rect") if r.get("class") == "scale"]) == 3
+    texts = [t.text for t in root.iter(f"{SVG}text")]
+    assert "≥ 99 %" in texts and "pipe17" in texts
+
+
+def test_chlorine_figure_draws_every_step_against_the_band(runs):
+    """One chlorine point per time step in each panel, the band rect spans exactly the band
+    and the tightened band lines sit a safety zone inside it (read back through the panel's
+    own y tick labels)."""
+    from dwqc_cli.results.report_plots import chlorine_panels
+
+    run = load_run(runs["pipe17_break"])
+    root = parse_svg(chlorine_panels(run))
+    n = len(run.chlorine.t_h)
+    for k, node in enumerate(run.monitored):
+        group, box = panel(root, k)
+        assert polyline_points(group, "chlorine") == n, node
+        assert polyline_points(group, "baseline") == len(run.baseline.chlorine.t_h), node
+    group, box = panel(root, 0)
+    to_mg = y_scale(root, box)
+    lo, hi = run.band[run.monitored[0]]
+    band = next(r for r in group.iter(f"{SVG}rect") if r.get("class") == "band")
+    y, h = float(band.get("y")), float(band.get("height"))
+    assert to_mg(y) == pytest.approx(hi, abs=2e-3) and to_mg(y + h) == pytest.approx(lo, abs=2e-3)
+    tight = sorted(to_mg(float(line.get("y1"))) for line in group.iter(f"{SVG}line")
+                   if line.get("class") == "tightened")
+    assert tight == pytest.approx([lo + run.safety_zone, hi - run.safety_zone], abs=2e-3)
+    faults = [r for r in group.iter(f"{SVG}rect") if r.get("class") == "fault"]
+    assert len(faults) == 1
+    # the fault window 10-12 h on a 0..12 h axis: the last sixth of the panel
+    assert float(faults[0].get("width")) == pytest.approx(box[2] / 6, abs=0.2)
+    texts = [t.text for t in root.iter(f"{SVG}text")]
+    assert {"0", "6", "12"} <= {t.text for t in root.iter(f"{SVG}text") if t.get("class") == "xtick"}
+    assert "tightened band" in texts and "fault window" in texts and "time (h)" in texts
+
+
+def test_booster_figure_draws_bounds_and_steps(runs):
+    from dwqc_cli.results.report_plots import booster_values
+
+    run = load_run(runs["pipe17_break"])
+    root = parse_svg(booster_values(run))
+    group, box = panel(root, 0)
+    b = run.injection.ids[0]
+    assert polyline_points(group, "injection") == 2 * len(run.injection.t_h) - 1
+    to_u = y_scale(root, box)
+    lo, hi, _ = run.bounds[b]
+    bounds = sorted(to_u(float(line.get("y1"))) for line in group.iter(f"{SVG}line")
+                    if line.get("class") == "bound")
+    assert bounds == pytest.approx([lo, hi], abs=2e-3)
+
+
+def test_svg_text_is_escaped_and_ticks_are_nice():
+    from dwqc_cli.results import svg
+
+    ET.fromstring(svg.document(400, 200, [svg.text(1, 2, 'a <b> & "c"')], "x < y & z"))
+    assert svg.nice_step(0.37) == 0.1 and svg.nice_step(7.0) == 2.0 and svg.nice_step(18.0) == 5.0
+    assert svg.nice_ticks(0.17, 0.52) == pytest.approx([0.2, 0.3, 0.4, 0.5])
+    assert [svg.tick_label(v, 0.1) for v in svg.nice_ticks(-0.05, 0.35)] == ["0", "0.1", "0.2", "0.3"]
+    t, u = svg.step_xy([0.0, 1.0, 2.0], [5.0, 6.0, 7.0])
+    assert t.tolist() == [0, 1, 1, 2, 2] and u.tolist() == [5, 5, 6, 6, 7]
+    ax = svg.Axes(10, 10, 100, 50, 0.0, 10.0, 0.0, 1.0, "p0")
+    line = svg.polyline(ax, [0, 1, 2, 3, 4], [0.1, np.nan, 0.3, 0.4, 0.5], "#000")
+    assert line.count("<polyline") == 2                         # a gap at the NaN
+
+
+def test_the_report_does_not_import_matplotlib():
+    code = ("import sys, dwqc_cli.results.report, dwqc_cli.results.report_map; "
+            "print('matplotlib' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_simulate_reports_zones_from_the_partition_cache():

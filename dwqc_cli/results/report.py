@@ -1,6 +1,7 @@
 """``report.html``: one self-contained page per run or per comparison of runs.
 
-Everything is inline — figures as base64 PNG, CSS in a <style> block, no scripts — and a
+Everything is inline — figures as base64 SVG images (our own writer, :mod:`.svg`; an SVG
+loaded as ``<img>`` runs nothing), CSS in a <style> block, no scripts — and a
 Content-Security-Policy forbids any other source, so the file opens offline and never touches
 the network. A run's section starts with its headline (what happened, when, and the result:
 in band against the uncontrolled baseline), then the network map coloured by in-band share,
@@ -24,6 +25,7 @@ import numpy as np
 
 from dwqc_cli._version import __version__
 from dwqc_cli.results import report_compare as compare
+from dwqc_cli.results import report_map
 from dwqc_cli.results import report_plots as plots
 from dwqc_cli.results.report_data import ReportError, RunData, event_tables, load_run
 from dwqc_cli.results.report_html import CSS, figure, fmt, pct, share, share_class, table
@@ -387,7 +389,7 @@ def _run_section(k: int, run: RunData, label: str) -> str:
              _summary(run)]
     for note in run.notes:
         parts.append(f'<p class="note">{_e(note)}</p>')
-    parts.append(figure(f"run{k}-map", plots.network_map(run) if run.network is not None else None,
+    parts.append(figure(f"run{k}-map", report_map.network_map(run) if run.network is not None else None,
                          "Network map: monitored nodes filled by their in-band share and ringed "
                          "in their zone's colour; boosters as triangles (hollow: controls no "
                          "monitored node in the normal state), critical pipes orange, faulted "

@@ -1,18 +1,25 @@
-"""Comparison figures of several runs (matplotlib, Agg canvas), returned as PNG bytes: in-band
-share per monitored node, chlorine per node, ω per zone. Time axes in hours, chlorine in mg/L."""
+"""Comparison figures of several runs as SVG (:mod:`dwqc_cli.results.svg`), returned as
+UTF-8 SVG bytes: in-band share per monitored node, chlorine per node, ω per zone. Time axes in
+hours, chlorine in mg/L, sizes in SVG pixels."""
 
 from __future__ import annotations
 
 from typing import Sequence
 
 import numpy as np
-from matplotlib.figure import Figure
-from matplotlib.ticker import PercentFormatter
 
+from dwqc_cli.results import svg
 from dwqc_cli.results.report_data import RunData
-from dwqc_cli.results.report_plots import (COLORS, MAX_PANELS, _grid, _hour_ticks, _title, _ylim,
-                                           png)
+from dwqc_cli.results.report_plots import (BAND, COLORS, DASH, LABEL, MAX_PANELS, PX, TICK,
+                                           axes, axis_labels, grid, hour_ticks, title,
+                                           value_ticks, _ylim)
 from dwqc_cli.results.story import natural_key
+
+
+def _run_keys(labels: Sequence[str], kind: str = "line") -> list[svg.Key]:
+    """One legend key per run in its colour (a line, or a marker ``kind``)."""
+    opt = {"width": 2.0} if kind == "line" else {"edge": "#ffffff", "width": 0.8}
+    return [(kind, COLORS[k % len(COLORS)], opt, lab) for k, lab in enumerate(labels)]
 
 
 def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
@@ -24,28 +31,29 @@ def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | N
     nodes = sorted(nodes, key=natural_key)
     vals = np.array([[(r.kpis.get("in_band_fraction") or {}).get(n, np.nan) for n in nodes]
                      for r in runs], dtype=float) * 100.0
-    height = 0.28 * len(nodes) + 1.4
-    fig = Figure(figsize=(9.5, height))
-    ax = fig.add_subplot()
-    y = np.arange(len(nodes))
+    width, height = 9.5 * PX, (0.28 * len(nodes) + 1.4) * PX
     lowest = float(np.nanmin(vals)) if np.isfinite(vals).any() else 0.0
     left = max(0.0, min(95.0, np.floor((lowest - 1.0) / 5.0) * 5.0))
-    ax.set_xlim(left, 100.8)
-    ax.set_ylim(len(nodes) - 0.5, -0.5)
-    for k, (row, lab) in enumerate(zip(vals, labels)):
+    box = (0.1 * width, 0.4 * PX, 0.64 * width, height - 1.3 * PX)
+    # rows top to bottom: y runs from len(nodes) - 0.5 (bottom) up to -0.5 (top)
+    ax = svg.Axes(*box, left, 100.8, len(nodes) - 0.5, -0.5, ident="p0")
+    y = np.arange(len(nodes), dtype=float)
+    data = [f'<path d="{"".join(f"M{svg.f1(ax.left)} {svg.f1(v)}h{svg.f1(ax.width)}" for v in ax.sy(y).tolist())}" '
+            'stroke="#e9ecef" stroke-width="1" fill="none"/>',
+            svg.vline(ax, 99.0, "#2b9348", 0.9, DASH, cls="ninety-nine")]
+    for k, row in enumerate(vals):
         off = (k - (len(runs) - 1) / 2) * min(0.6 / max(len(runs), 1), 0.18)
-        ax.scatter(row, y + off, s=34, color=COLORS[k % len(COLORS)], label=lab, zorder=3,
-                   edgecolor="#ffffff", lw=0.6)
-    ax.hlines(y, left, 100.8, colors="#e9ecef", lw=0.8, zorder=1)
-    ax.axvline(99.0, color="#2b9348", lw=0.9, ls="--", zorder=2)
-    ax.set_yticks(y, [f"node {n}" for n in nodes], fontsize=8)
-    ax.xaxis.set_major_formatter(PercentFormatter(decimals=0))
-    ax.set_xlabel("share of the evaluation window in band (dashed: 99 %)", fontsize=8)
-    ax.tick_params(labelsize=8)
-    _title(ax, "in-band share per monitored node, every run")
-    ax.legend(fontsize=8, frameon=False, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.subplots_adjust(left=0.1, right=0.74, bottom=0.9 / height, top=1 - 0.4 / height)
-    return png(fig)
+        color = COLORS[k % len(COLORS)]
+        data += [svg.marker("o", float(ax.sx(v)), float(ax.sy(j + off)), 4.2, color, "#ffffff",
+                            0.8, cls=f"run{k}") for j, v in enumerate(row) if np.isfinite(v)]
+    xt = [(v, f"{v:g} %") for v in svg.nice_ticks(left, 100.8, 5)]
+    parts = [svg.clipped(ax, data),
+             svg.frame(ax, xt, [(float(j), f"node {n}") for j, n in enumerate(nodes)], LABEL),
+             svg.text(ax.left + ax.width / 2, ax.top + ax.height + 32,
+                      "share of the evaluation window in band (dashed: 99 %)", LABEL, "middle"),
+             title(ax, "in-band share per monitored node, every run", 13.3),
+             svg.legend_column(_run_keys(labels, "o"), ax.left + ax.width + 10, ax.top + 8, LABEL)[0]]
+    return svg.document(width, height, parts, "in-band share per monitored node, every run")
 
 
 def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
@@ -54,26 +62,29 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
     common = common[:MAX_PANELS]
     if not common:
         return None
-    fig, axes = _grid(len(common))
-    for j, (ax, node) in enumerate(zip(axes, common)):
+    width, height, boxes = grid(len(common))
+    t_end = max(r.duration_h for r in runs)
+    parts: list[str] = []
+    axs = []
+    for j, (box, node) in enumerate(zip(boxes, common)):
         lo, hi = runs[0].band[node]
-        ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.12, lw=0)
         seen = []
-        for k, (r, lab) in enumerate(zip(runs, labels)):
-            y = r.chlorine.column(node)
-            t = r.chlorine.t_h
+        for r in runs:
+            y, t = r.chlorine.column(node), r.chlorine.t_h
             w0 = (r.kpis.get("evaluation_window_h") or [0.0])[0]
             seen.append(y[t >= min(w0, 0.25 * r.duration_h) - 1e-9])   # settled values
-            ax.plot(t, y, lw=1.0, color=COLORS[k % len(COLORS)], label=lab if j == 0 else None)
-        ax.set_ylim(*_ylim(lo, hi, np.concatenate(seen)))
-        _hour_ticks(ax, max(r.duration_h for r in runs))
-        _title(ax, f"node {node}", 9)
-        ax.tick_params(labelsize=7)
-    for ax in axes[-min(4, len(axes)):]:
-        ax.set_xlabel("time (h)", fontsize=8)
-    axes[0].set_ylabel("mg/L", fontsize=8)
-    fig.legend(loc="upper center", ncol=min(len(runs), 5), fontsize=8, frameon=False)
-    return png(fig)
+        ax = axes(j, box, (0.0, t_end), _ylim(lo, hi, np.concatenate(seen)))
+        axs.append(ax)
+        data = [svg.hspan(ax, lo, hi, BAND, 0.12, "band")]
+        data += [svg.polyline(ax, r.chlorine.t_h, r.chlorine.column(node),
+                              COLORS[k % len(COLORS)], 1.0, cls=f"run{k}")
+                 for k, r in enumerate(runs)]
+        parts += [svg.clipped(ax, data), title(ax, f"node {node}", 12.0),
+                  svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
+                            xlabels=j >= len(common) - min(4, len(common)))]
+    parts += axis_labels(axs, min(4, len(common)), "time (h)", "mg/L")
+    parts.append(svg.legend_row(_run_keys(labels[:len(runs)]), width / 2, 14, LABEL))
+    return svg.document(width, height, parts, "chlorine per monitored node, every run")
 
 
 def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
@@ -82,19 +93,23 @@ def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | Non
     if len(have) < 2:
         return None
     zones = list(dict.fromkeys(z for r, _ in have for z in r.states["zone"]))
-    fig, axes = _grid(len(zones), ncols=2, w=5.5, h=2.2)
-    for j, (ax, z) in enumerate(zip(axes, zones)):
-        for k, (r, lab) in enumerate(have):
+    width, height, boxes = grid(len(zones), ncols=2, w=5.5, h=2.2)
+    t_end = max(r.duration_h for r, _ in have)
+    parts: list[str] = []
+    axs = []
+    for j, (box, z) in enumerate(zip(boxes, zones)):
+        ax = axes(j, box, (0.0, t_end), (-0.08, 1.08))
+        axs.append(ax)
+        data = []
+        for k, (r, _) in enumerate(have):
             d = r.states[r.states["zone"] == z]
             if not d.empty:
-                ax.step(d["time_s"].to_numpy(float) / 3600.0, d["omega"].to_numpy(float),
-                        where="post", lw=1.1, color=COLORS[k % len(COLORS)],
-                        label=lab if j == 0 else None)
-        _title(ax, f"zone {z}: ω", 9)
-        _hour_ticks(ax, max(r.duration_h for r, _ in have))
-        ax.set_ylim(-0.08, 1.08)
-        ax.tick_params(labelsize=7)
-    for ax in axes[-min(2, len(axes)):]:
-        ax.set_xlabel("time (h)", fontsize=8)
-    fig.legend(loc="upper center", ncol=min(len(have), 5), fontsize=8, frameon=False)
-    return png(fig)
+                data.append(svg.polyline(ax, *svg.step_xy(d["time_s"].to_numpy(float) / 3600.0,
+                                                          d["omega"].to_numpy(float)),
+                                         COLORS[k % len(COLORS)], 1.1, cls=f"run{k}"))
+        parts += [svg.clipped(ax, data), title(ax, f"zone {z}: ω", 12.0),
+                  svg.frame(ax, hour_ticks(t_end), [(0.0, "0"), (0.5, "0.5"), (1.0, "1")], TICK,
+                            xlabels=j >= len(zones) - min(2, len(zones)))]
+    parts += axis_labels(axs, min(2, len(zones)), "time (h)", None)
+    parts.append(svg.legend_row(_run_keys([lab for _, lab in have]), width / 2, 14, LABEL))
+    return svg.document(width, height, parts, "ω per zone, every run with states")

@@ -118,4 +118,4 @@ def figure(name: str, data: bytes | None, caption: str) -> str:
         return ""
     b64 = base64.b64encode(data).decode("ascii")
     return (f'<figure data-plot="{esc_html(name)}"><img data-plot="{esc_html(name)}" alt="{esc_html(caption)}" '
-            f'src="data:image/png;base64,{b64}"><figcaption>{esc_html(caption)}</figcaption></figure>')
+            f'src="data:image/svg+xml;base64,{b64}"><figcaption>{esc_html(caption)}</figcaption></figure>')

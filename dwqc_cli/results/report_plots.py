@@ -1,48 +1,38 @@
-"""Report figures (matplotlib, Agg canvas, no pyplot state), returned as PNG bytes.
+"""Report figures as SVG (our own small writer, :mod:`dwqc_cli.results.svg`; no plotting
+library), returned as UTF-8 SVG bytes.
 
 Every function takes :class:`~dwqc_cli.results.report_data.RunData` and returns ``bytes`` or
-None when the run has nothing to show. Time axes are in hours, chlorine in mg/L.
+None when the run has nothing to show. Time axes are in hours (ticks every
+:func:`hour_step` hours), chlorine in mg/L; sizes are SVG pixels (96 per inch). The network
+map is in :mod:`dwqc_cli.results.report_map`.
 """
 
 from __future__ import annotations
 
-import io
 import math
+from typing import Sequence
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import LineCollection
-from matplotlib.colors import BoundaryNorm, ListedColormap
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
-from matplotlib.ticker import MaxNLocator, MultipleLocator
 
+from dwqc_cli.results import svg
 from dwqc_cli.results.report_data import RunData
 from dwqc_cli.results.story import natural_key, percent
 
-DPI = 96
 COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
           "#7f7f7f", "#bcbd22", "#17becf"]
 STATE_COLORS = {"normal": "#b7e4c7", "disturbed": "#f4a261", "fault": "#f4a261",
                 "recovering": "#a8dadc", "switching": "#90caf9", "emergency": "#e63946"}
 FAULT_SHADE = "#e63946"
 FAULT_ALPHA = 0.16
+BAND = "#2a9d8f"
 MAX_PANELS = 48
+PX = 96.0            # px per inch
+TICK = 9.3           # tick label size, px (7 pt)
+LABEL = 10.7         # axis label and legend size, px (8 pt)
+DASH = "5 3"
+DOTTED = "1.5 2.5"
 
-
-def png(fig: Figure) -> bytes:
-    """Render ``fig`` to PNG bytes."""
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=DPI, pil_kwargs={"compress_level": 3})
-    return buf.getvalue()
-
-
-def _title(ax, text: str, fontsize: float = 10) -> None:
-    """A title as plain axes text: ``set_title`` makes matplotlib measure every tick label of
-    the axes on each draw to place it (a third of the report's render time)."""
-    ax.text(0.5, 1.015, text, transform=ax.transAxes, ha="center", va="bottom", fontsize=fontsize)
+FAULT_KEY = ("rect", FAULT_SHADE, {"opacity": 0.3, "edge": FAULT_SHADE}, "fault window")
 
 
 def hour_step(duration_h: float) -> float:
@@ -50,275 +40,72 @@ def hour_step(duration_h: float) -> float:
     return 6.0 if duration_h <= 72 else (12.0 if duration_h <= 144 else 24.0)
 
 
-def _hour_ticks(ax, duration_h: float) -> None:
-    ax.xaxis.set_major_locator(MultipleLocator(hour_step(duration_h)))
+def hour_ticks(t_end: float) -> list[tuple[float, str]]:
+    """Ticks of a time axis from 0 to ``t_end`` h every :func:`hour_step` hours."""
+    return [(v, f"{v:g}") for v in svg.nice_ticks(0.0, t_end, step=hour_step(t_end))]
 
 
-def _shade_faults(ax, run: RunData, label: bool = False) -> None:
-    """Fault windows: a red band with its edges drawn (visible at small sizes)."""
-    end = run.duration_h
-    for k, f in enumerate(run.faults):
-        stop = f.end_h if f.end_h is not None else end
-        ax.axvspan(f.start_h, stop, color=FAULT_SHADE, alpha=FAULT_ALPHA, lw=0,
-                   label=("fault window" if label and k == 0 else None))
-        ax.vlines([f.start_h, stop], 0.0, 1.0, transform=ax.get_xaxis_transform(),
-                  colors=FAULT_SHADE, lw=0.8, alpha=0.8)
+def value_ticks(lo: float, hi: float, n: int = 4, integer: bool = False) -> list[tuple[float, str]]:
+    """About ``n`` intervals of a 1-2-5 step inside ``[lo, hi]`` (whole numbers with
+    ``integer``), labelled with the decimals the step needs."""
+    step = svg.nice_step(hi - lo, n)
+    if integer:
+        step = max(1.0, round(step))
+    return [(v, svg.tick_label(v, step)) for v in svg.nice_ticks(lo, hi, step=step)]
 
 
-def _grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3,
-          sharey: bool = False) -> tuple[Figure, list]:
-    """``n`` small axes in rows of ``ncols`` sharing x (and y with ``sharey``); only the ``n``
-    axes are made (axes are the costly part of a figure) and margins are fixed (no tight
-    layout, which is slow)."""
+def grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3, sharey: bool = False,
+         left: float | None = None) -> tuple[float, float, list[tuple[float, float, float, float]]]:
+    """``n`` panel boxes ``(left, top, width, height)`` px in rows of ``ncols`` cells of
+    ``w`` x ``h`` inches, room above for the legend and titles and below for the time labels;
+    the figure's width and height (px) first."""
     ncols = max(1, min(ncols, n))
     nrows = max(1, math.ceil(n / ncols))
-    height = h * nrows + 0.7
-    fig = Figure(figsize=(w * ncols, height))
-    gs = fig.add_gridspec(nrows, ncols, left=0.06 if ncols > 1 else 0.12, right=0.98,
-                          bottom=0.5 / height, top=1 - 0.55 / height,
-                          wspace=0.12 if sharey else 0.28, hspace=0.35)
-    axes: list = []
+    width, height = w * ncols * PX, (h * nrows + 0.7) * PX
+    x0 = width * (left if left is not None else (0.06 if ncols > 1 else 0.12))
+    x1, y0, y1 = width * 0.98, 0.55 * PX, height - 0.5 * PX
+    wspace, hspace = (0.12 if sharey else 0.28), 0.35
+    aw = (x1 - x0) / (ncols + (ncols - 1) * wspace)
+    ah = (y1 - y0) / (nrows + (nrows - 1) * hspace)
+    boxes = []
     for k in range(n):
         r, c = divmod(k, ncols)
-        first = axes[0] if axes else None
-        ax = fig.add_subplot(gs[r, c], sharex=first, sharey=first if sharey else None)
-        # tick labels: x on the lowest axes of each column, y on the first column if shared
-        ax.xaxis.set_tick_params(labelbottom=k >= n - ncols)
-        if sharey and c > 0:
-            ax.yaxis.set_tick_params(labelleft=False)
-        ax.yaxis.set_major_locator(MaxNLocator(4))
-        axes.append(ax)
-    return fig, axes
+        boxes.append((x0 + c * aw * (1 + wspace), y0 + r * ah * (1 + hspace), aw, ah))
+    return width, height, boxes
 
 
-def _layout(run: RunData) -> np.ndarray | None:
-    """Node positions: the .inp coordinates, else a spring layout of the pipe graph."""
-    net = run.network
-    if net is None or net.n_nodes == 0:
-        return None
-    xy = np.asarray(net.coords, dtype=float)
-    if np.isfinite(xy).all():
-        return xy
-    import networkx as nx
-
-    g = nx.Graph()
-    g.add_nodes_from(range(net.n_nodes))
-    g.add_edges_from(map(tuple, net.link_nodes.tolist()))
-    fixed = [i for i in range(net.n_nodes) if np.isfinite(xy[i]).all()]
-    pos0 = {i: xy[i] for i in fixed} if fixed else None
-    pos = nx.spring_layout(g, pos=pos0, fixed=fixed or None, seed=0,
-                           iterations=30 if net.n_nodes > 2000 else 100)
-    return np.array([pos[i] for i in range(net.n_nodes)])
+def axes(k: int, box: tuple[float, float, float, float], xlim, ylim) -> svg.Axes:
+    """Panel ``k`` in its pixel box with its data limits."""
+    return svg.Axes(*box, float(xlim[0]), float(xlim[1]), float(ylim[0]), float(ylim[1]),
+                    ident=f"p{k}")
 
 
-def _map_links(ax, run: RunData, xy: np.ndarray, big: bool) -> list:
-    """Pipes, pumps and valves; critical pipes orange, faulted links dashed red; legend
-    handles."""
-    net = run.network
-    segs = xy[net.link_nodes]
-    ok = np.isfinite(segs).all(axis=(1, 2))
-    faulted = {f.link: f for f in run.faulted_links}
-    fmask = np.array([lid in faulted for lid in net.link_ids])
-    critical = {str(c.get("link")): c for c in run.critical_pipes}
-    cmask = np.array([lid in critical for lid in net.link_ids]) & ~fmask
-    kinds = np.array(net.link_types)
-    handles: list = []
-    for kind, color, lw in (("pipe", "#8d99ae", 0.6 if big else 1.3), ("pump", "#6a4c93", 2.2),
-                            ("valve", "#e76f51", 2.2)):
-        m = ok & (kinds == kind) & ~fmask & ~cmask
-        if m.any():
-            ax.add_collection(LineCollection(segs[m], colors=color, linewidths=lw, zorder=1))
-            handles.append(Line2D([], [], color=color, lw=lw + 0.4, label=kind))
-    if cmask.any():
-        ax.add_collection(LineCollection(segs[cmask & ok], colors="#f4a261", linewidths=4.0,
-                                         zorder=2))
-        for j in np.flatnonzero(cmask & ok):
-            ax.annotate(f"pipe {net.link_ids[j]}", segs[j].mean(axis=0), color="#b35c00",
-                        fontsize=7.5, xytext=(3, 3), textcoords="offset points", zorder=6)
-        handles.append(Line2D([], [], color="#f4a261", lw=4, label="critical pipe (its loss "
-                              "cuts a booster off)"))
-    if fmask.any():
-        ax.add_collection(LineCollection(segs[fmask & ok], colors="#d62828", linewidths=3.0,
-                                         linestyles="dashed", zorder=3))
-        handles.append(Line2D([], [], color="#d62828", lw=3, ls="--", label="faulted link"))
-        for j in np.flatnonzero(fmask & ok):
-            ax.annotate(faulted[net.link_ids[j]].id, segs[j].mean(axis=0), color="#d62828",
-                        fontsize=8, fontweight="bold", xytext=(3, 3), textcoords="offset points",
-                        zorder=6)
-    return handles
+def title(ax: svg.Axes, s: str, size: float = 11.3) -> str:
+    """A panel title centred above the panel."""
+    return svg.text(ax.left + ax.width / 2, ax.top - 4, s, size, "middle", cls="title")
 
 
-def _map_nodes(fig, ax, run: RunData, xy: np.ndarray, big: bool) -> list:
-    """Reservoirs and tanks, monitored nodes (fill: in-band share, ring: zone), boosters
-    (zone colour; hollow: controls no monitored node), faulted boosters and sensors, zone
-    patches and labels; legend handles."""
-    net = run.network
-    handles: list = []
-    index = {nid: i for i, nid in enumerate(net.node_ids)}
-    ax.scatter(xy[:, 0], xy[:, 1], s=2 if big else 8, color="#adb5bd", zorder=2, lw=0)
-    src = [i for i, t in enumerate(net.node_types) if t in ("reservoir", "tank")]
-    if src:
-        ax.scatter(xy[src, 0], xy[src, 1], marker="s", s=70, color="#264653", zorder=4)
-        handles.append(Line2D([], [], marker="s", ls="", color="#264653", label="reservoir / tank"))
-    # zones: each booster's colour, on its triangle and as a ring around the nodes it controls
-    zone_color: dict[str, str] = {}
-    zone_of_node: dict[str, str] = {}
-    for k, (z, nodes) in enumerate(sorted((run.zones or {}).items(), key=lambda kv: natural_key(kv[0]))):
-        if not nodes:
-            continue
-        zone_color[z] = COLORS[k % len(COLORS)]
-        for x in nodes:
-            zone_of_node.setdefault(x, z)
-    mon = [m for m in run.monitored if m in index]
-    share = run.kpis.get("in_band_fraction") or {}
-    if mon:
-        mi = [index[m] for m in mon]
-        rings = [zone_color.get(zone_of_node.get(m, ""), "#1d3557") for m in mon]
-        ax.scatter(xy[mi, 0], xy[mi, 1], marker="o", s=260, facecolor="none", edgecolor=rings,
-                   lw=3.0, zorder=5)
-        cmap = ListedColormap(["#c1121f", "#f4a261", "#2b9348"])
-        norm = BoundaryNorm([0.0, 0.9, 0.99, 1.0001], cmap.N)
-        vals = np.array([share.get(m, np.nan) for m in mon], dtype=float)
-        sc = ax.scatter(xy[mi, 0], xy[mi, 1], marker="o", s=110, c=vals, cmap=cmap, norm=norm,
-                        edgecolor="#ffffff", lw=1.0, zorder=6)
-        cax = fig.add_axes((0.72, 0.08, 0.015, 0.25))
-        cb = fig.colorbar(sc, cax=cax, ticks=[0.45, 0.945, 0.995])
-        cb.ax.set_yticklabels(["< 90 %", "90–99 %", "≥ 99 %"], fontsize=8)
-        cb.ax.set_title("in band", fontsize=8, loc="left")
-        handles.append(Line2D([], [], marker="o", ls="", mfc="#2b9348", mec="#1d3557", mew=2.5,
-                              ms=9, label="monitored node (fill: in-band share, ring: zone)"))
-    boo = [b for b in run.boosters if b in index]
-    zoneless = set(run.zoneless_boosters)
-    with_zone = [b for b in boo if b not in zoneless]
-    if with_zone:
-        bi = [index[b] for b in with_zone]
-        face = [zone_color.get(b, "#2a9d8f") for b in with_zone]
-        ax.scatter(xy[bi, 0], xy[bi, 1], marker="^", s=150, c=face, edgecolor="#1b4332",
-                   lw=1.2, zorder=7)
-        handles.append(Line2D([], [], marker="^", ls="", mfc="#2a9d8f", mec="#1b4332", ms=10,
-                              label="booster (colour: its zone)" if zone_color else "booster"))
-    free = [b for b in boo if b in zoneless]
-    if free:
-        bi = [index[b] for b in free]
-        ax.scatter(xy[bi, 0], xy[bi, 1], marker="^", s=150, facecolor="#ffffff",
-                   edgecolor="#6c757d", lw=1.8, zorder=7)
-        handles.append(Line2D([], [], marker="^", ls="", mfc="#ffffff", mec="#6c757d", mew=1.8,
-                              ms=10, label="booster controlling no monitored node\n(normal state)"))
-    failed_boosters = {f.node for f in run.faults if f.type == "booster_failure"}
-    sensor_faults = {f.node for f in run.faults if f.type == "sensor_fault" and f.node}
-    bad = [index[b] for b in failed_boosters | sensor_faults if b in index]
-    if bad:
-        ax.scatter(xy[bad, 0], xy[bad, 1], marker="x", s=160, color="#d62828", lw=2.5, zorder=8)
-        handles.append(Line2D([], [], marker="x", ls="", color="#d62828", mew=2.5,
-                              label="faulted booster / sensor"))
-    if zone_color:
-        for z, c in zone_color.items():
-            handles.append(Patch(color=c, label=f"zone of booster {z}"))
-    labelled = set(mon) | set(boo)
-    if len(labelled) <= 80:
-        for x in sorted(labelled, key=natural_key):
-            ax.annotate(x, xy[index[x]], fontsize=7.5, xytext=(6, -11),
-                        textcoords="offset points", zorder=9)
-    return handles
+def axis_labels(axs: Sequence[svg.Axes], ncols: int, xlabel: str | None,
+                ylabel: str | None) -> list[str]:
+    """``xlabel`` under the lowest panel of each column, ``ylabel`` left of the first."""
+    out = []
+    if xlabel:
+        for ax in axs[-min(ncols, len(axs)):]:
+            out.append(svg.text(ax.left + ax.width / 2, ax.top + ax.height + 29, xlabel,
+                                LABEL, "middle"))
+    if ylabel and axs:
+        out.append(svg.vtext(axs[0].left - 40, axs[0].top + axs[0].height / 2, ylabel, LABEL))
+    return out
 
 
-def network_map(run: RunData) -> bytes | None:
-    """The network with its monitored nodes coloured by their in-band share over the
-    evaluation window (red < 90 % < amber < 99 % < green), each ringed in its zone's colour;
-    boosters as triangles (zone colour; hollow grey: a booster that controls no monitored
-    node), critical pipes (their loss cuts a booster off) orange, faulted links dashed red,
-    reservoirs and tanks as squares. Every marker kind is in the legend."""
-    net = run.network
-    xy = _layout(run)
-    if xy is None:
-        return None
-    big = net.n_nodes > 500
-    fig = Figure(figsize=(11, 7.0))
-    ax = fig.add_subplot()
-    fig.subplots_adjust(left=0.01, right=0.70, bottom=0.02, top=0.94)
-    handles = _map_links(ax, run, xy, big)
-    handles += _map_nodes(fig, ax, run, xy, big)
-    ax.autoscale_view()
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    for side in ax.spines.values():
-        side.set_visible(False)
-    _title(ax, f"{net.path.name}: {net.n_nodes} nodes, {net.n_links} links — monitored nodes "
-               "coloured by their in-band share", 10)
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
-              frameon=False)
-    return png(fig)
-
-
-def chlorine_panels(run: RunData) -> bytes | None:
-    """Per monitored node: chlorine (every value inside the axes but the start-up fill from
-    0 mg/L before the band is first reached, marked in the corner) against the band (shaded) and the tightened band (dashed), the measured value where it differs, the
-    uncontrolled baseline (grey) when the run has one, fault windows in red, the evaluation
-    window's edges dotted; hour ticks every 6 h (thesis Figs 6.22-6.31)."""
-    ids = run.monitored[:MAX_PANELS]
-    if not ids:
-        return None
-    same = len({run.band[n] for n in ids}) == 1
-    fig, axes = _grid(len(ids), sharey=same, h=2.4)
-    t = run.chlorine.t_h
-    sz = run.safety_zone
-    window = run.kpis.get("evaluation_window_h") or [0.0, run.duration_h]
-    share = run.kpis.get("in_band_fraction") or {}
-    base = run.baseline
-    base_share = base.in_band_fraction if base is not None else {}
-    measured_labelled = False
-    t_end = float(t[-1]) if len(t) else run.duration_h
-    # every value is inside the axes (spikes too) except the start-up fill from 0 before the
-    # chlorine first reaches the band, which is marked in the corner instead of scaled
-    filled = {n: _after_fill(run.chlorine.column(n), run.band[n][0]) for n in ids}
-    if same:
-        lo0, hi0 = run.band[ids[0]]
-        shared_ylim = _ylim(lo0, hi0, np.concatenate([run.chlorine.column(n)[filled[n]]
-                                                      for n in ids]))
-    for k, (ax, node) in enumerate(zip(axes, ids)):
-        lo, hi = run.band[node]
-        y = run.chlorine.column(node)
-        # limits first and no autoscaling: each added artist would otherwise re-run the
-        # (shared-axes) autoscale, the larger part of this figure's build time
-        ax.set_xlim(0.0, t_end)
-        ylim = shared_ylim if same else _ylim(lo, hi, y[filled[node]])
-        ax.set_ylim(*ylim)
-        ax.set_autoscale_on(False)
-        early = y[~filled[node]]
-        if early.size and np.nanmin(early, initial=ylim[0]) < ylim[0]:
-            ax.annotate(f"start-up from {np.nanmin(early):.2f}", (0.01, 0.03),
-                        xycoords="axes fraction", fontsize=6.5, color="#6c757d")
-        _hour_ticks(ax, t_end)
-        _shade_faults(ax, run, label=(k == 0))
-        ax.axhspan(lo, hi, color="#2a9d8f", alpha=0.14, lw=0, label="band" if k == 0 else None)
-        ax.hlines([lo, hi], 0.0, t_end, colors="#2a9d8f", lw=0.9)
-        if sz > 0:
-            ax.hlines([lo + sz, hi - sz], 0.0, t_end, colors="#2a9d8f", lw=0.9, linestyles="--",
-                      label="tightened band" if k == 0 else None)
-        if base is not None and node in base.chlorine.ids:
-            ax.plot(base.chlorine.t_h, base.chlorine.column(node), color="#8d99ae", lw=1.0,
-                    label="uncontrolled" if k == 0 else None, zorder=2)
-        if run.measured is not None and node in run.measured.ids:
-            ym = run.measured.column(node)
-            if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
-                ax.plot(t, ym, color="#e76f51", lw=0.8, ls=":",
-                        label=None if measured_labelled else "measured")
-                measured_labelled = True
-        ax.vlines(window, 0.0, 1.0, transform=ax.get_xaxis_transform(), colors="#495057",
-                  lw=0.8, linestyles=":", label="evaluation window" if k == 0 else None)
-        ax.plot(t, y, color="#1d3557", lw=1.2, label="chlorine (controlled)" if k == 0 else None,
-                zorder=3)
-        title = f"node {node}: {percent(share.get(node), 1)} in band"
-        if node in base_share:
-            title += f" (uncontrolled {percent(base_share[node], 0)})"
-        _title(ax, title, 8.5)
-        ax.tick_params(labelsize=7)
-    for ax in axes[-min(4, len(axes)):]:
-        ax.set_xlabel("time (h)", fontsize=8)
-    axes[0].set_ylabel("chlorine, mg/L", fontsize=8)
-    fig.legend(loc="upper center", ncol=7, fontsize=8, frameon=False)
-    return png(fig)
+def shade_faults(ax: svg.Axes, run: RunData) -> list[str]:
+    """Fault windows: a red band with its edges drawn (visible at small sizes)."""
+    out = []
+    for f in run.faults:
+        stop = f.end_h if f.end_h is not None else run.duration_h
+        out.append(svg.vspan(ax, f.start_h, stop, FAULT_SHADE, FAULT_ALPHA, "fault"))
+        out += [svg.vline(ax, x, FAULT_SHADE, 0.8, opacity=0.8) for x in (f.start_h, stop)]
+    return out
 
 
 def _after_fill(y: np.ndarray, low: float) -> np.ndarray:
@@ -343,6 +130,88 @@ def _ylim(lo: float, hi: float, y: np.ndarray) -> tuple[float, float]:
     return ymin - pad, ymax + pad
 
 
+def _chlorine_panel(ax: svg.Axes, run: RunData, node: str, early: np.ndarray,
+                    flags: dict[str, bool]) -> list[str]:
+    """One node's panel: fault windows, band, tightened band, baseline, measured value,
+    evaluation window and the chlorine; ``flags`` records what was drawn (for the legend)."""
+    lo, hi = run.band[node]
+    sz = run.safety_zone
+    t, y = run.chlorine.t_h, run.chlorine.column(node)
+    data = shade_faults(ax, run)
+    data.append(svg.hspan(ax, lo, hi, BAND, 0.14, "band"))
+    data += [svg.hline(ax, v, BAND, 0.9, cls="band-edge") for v in (lo, hi)]
+    if sz > 0:
+        data += [svg.hline(ax, v, BAND, 0.9, DASH, cls="tightened") for v in (lo + sz, hi - sz)]
+    base = run.baseline
+    if base is not None and node in base.chlorine.ids:
+        data.append(svg.polyline(ax, base.chlorine.t_h, base.chlorine.column(node), "#8d99ae",
+                                 1.0, cls="baseline"))
+        flags["baseline"] = True
+    if run.measured is not None and node in run.measured.ids:
+        ym = run.measured.column(node)
+        if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
+            data.append(svg.polyline(ax, t, ym, "#e76f51", 0.8, DOTTED, cls="measured"))
+            flags["measured"] = True
+    window = run.kpis.get("evaluation_window_h") or [0.0, run.duration_h]
+    data += [svg.vline(ax, x, "#495057", 0.8, DOTTED, cls="window") for x in window]
+    data.append(svg.polyline(ax, t, y, "#1d3557", 1.2, cls="chlorine"))
+    out = [svg.clipped(ax, data)]
+    if early.size and np.nanmin(early, initial=ax.y0) < ax.y0:
+        out.append(svg.text(ax.left + 3, ax.top + ax.height - 4,
+                            f"start-up from {np.nanmin(early):.2f}", 8.7, color="#6c757d"))
+    share = run.kpis.get("in_band_fraction") or {}
+    base_share = base.in_band_fraction if base is not None else {}
+    head = f"node {node}: {percent(share.get(node), 1)} in band"
+    if node in base_share:
+        head += f" (uncontrolled {percent(base_share[node], 0)})"
+    out.append(title(ax, head))
+    return out
+
+
+def chlorine_panels(run: RunData) -> bytes | None:
+    """Per monitored node: chlorine (every value inside the axes but the start-up fill from
+    0 mg/L before the band is first reached, marked in the corner) against the band (shaded)
+    and the tightened band (dashed), the measured value where it differs, the uncontrolled
+    baseline (grey) when the run has one, fault windows in red, the evaluation window's edges
+    dotted; hour ticks every 6 h (thesis Figs 6.22-6.31)."""
+    ids = run.monitored[:MAX_PANELS]
+    if not ids:
+        return None
+    same = len({run.band[n] for n in ids}) == 1
+    width, height, boxes = grid(len(ids), sharey=same, h=2.4)
+    ncols = min(4, len(ids))
+    t = run.chlorine.t_h
+    t_end = float(t[-1]) if len(t) else run.duration_h
+    filled = {n: _after_fill(run.chlorine.column(n), run.band[n][0]) for n in ids}
+    if same:
+        lo0, hi0 = run.band[ids[0]]
+        shared = _ylim(lo0, hi0, np.concatenate([run.chlorine.column(n)[filled[n]] for n in ids]))
+    parts: list[str] = []
+    flags: dict[str, bool] = {}
+    axs = []
+    for k, (box, node) in enumerate(zip(boxes, ids)):
+        lo, hi = run.band[node]
+        y = run.chlorine.column(node)
+        ax = axes(k, box, (0.0, t_end), shared if same else _ylim(lo, hi, y[filled[node]]))
+        axs.append(ax)
+        parts += _chlorine_panel(ax, run, node, y[~filled[node]], flags)
+        parts.append(svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
+                               xlabels=k >= len(ids) - ncols, ylabels=not same or k % ncols == 0))
+    parts += axis_labels(axs, ncols, "time (h)", "chlorine, mg/L")
+    keys = [FAULT_KEY] if run.faults else []
+    keys.append(("rect", BAND, {"opacity": 0.25, "edge": BAND}, "band"))
+    if run.safety_zone > 0:
+        keys.append(("line", BAND, {"dash": DASH, "width": 1.2}, "tightened band"))
+    if flags.get("baseline"):
+        keys.append(("line", "#8d99ae", {"width": 1.2}, "uncontrolled"))
+    if flags.get("measured"):
+        keys.append(("line", "#e76f51", {"dash": DOTTED, "width": 1.2}, "measured"))
+    keys.append(("line", "#495057", {"dash": DOTTED, "width": 1.0}, "evaluation window"))
+    keys.append(("line", "#1d3557", {"width": 1.5}, "chlorine (controlled)"))
+    parts.append(svg.legend_row(keys, width / 2, 14, LABEL))
+    return svg.document(width, height, parts, f"{run.label}: chlorine at each monitored node")
+
+
 def booster_values(run: RunData) -> bytes | None:
     """One small panel per booster: its value over time (step-wise: each value holds over the
     step it starts) against its bounds u_min / u_max (dashed), fault windows in red; the title
@@ -351,37 +220,52 @@ def booster_values(run: RunData) -> bytes | None:
     if not inj.ids:
         return None
     ids = list(inj.ids)[:MAX_PANELS]
-    fig, axes = _grid(len(ids), h=1.9)
+    width, height, boxes = grid(len(ids), h=1.9)
+    ncols = min(4, len(ids))
     t = inj.t_h
     t_end = float(t[-1]) if len(t) else run.duration_h
-    bounds = run.bounds
     kg = run.kpis.get("chlorine_injected_kg_per_booster") or {}
     zoneless = set(run.zoneless_boosters)
-    for k, (ax, b) in enumerate(zip(axes, ids)):
+    parts: list[str] = []
+    axs = []
+    for k, (box, b) in enumerate(zip(boxes, ids)):
         u = inj.values[:, inj.ids.index(b)]
-        lo, hi, kind = bounds.get(b, (0.0, float(np.nanmax(u, initial=1.0)), "SETPOINT"))
+        lo, hi, kind = run.bounds.get(b, (0.0, float(np.nanmax(u, initial=1.0)), "SETPOINT"))
         unit = "mg/min" if kind == "MASS" else "mg/L"
         span = max(hi - lo, 1e-6)
-        ax.set_xlim(0.0, t_end)
-        ax.set_ylim(lo - 0.08 * span, hi + 0.08 * span)
-        ax.set_autoscale_on(False)
-        _hour_ticks(ax, t_end)
-        _shade_faults(ax, run, label=(k == 0))
-        ax.hlines([lo, hi], 0.0, t_end, colors="#6c757d", lw=0.9, linestyles="--",
-                  label="bounds u_min, u_max" if k == 0 else None)
-        ax.step(t, u, where="post", lw=1.2, color="#1d3557" if b not in zoneless else "#8d99ae",
-                label="injection" if k == 0 else None)
+        ax = axes(k, box, (0.0, t_end), (lo - 0.08 * span, hi + 0.08 * span))
+        axs.append(ax)
+        data = shade_faults(ax, run)
+        data += [svg.hline(ax, v, "#6c757d", 0.9, DASH, cls="bound") for v in (lo, hi)]
+        data.append(svg.polyline(ax, *svg.step_xy(t, u),
+                                 "#1d3557" if b not in zoneless else "#8d99ae", 1.2,
+                                 cls="injection"))
+        parts.append(svg.clipped(ax, data))
         extra = f" · {kg[b]:.2f} kg" if b in kg else ""
-        _title(ax, f"booster {b} · {kind} {lo:g}–{hi:g} {unit}{extra}", 8)
+        parts.append(title(ax, f"booster {b} · {kind} {lo:g}–{hi:g} {unit}{extra}", 10.7))
         if b in zoneless:
-            ax.text(0.5, 0.62, "no monitored node in the normal state", transform=ax.transAxes,
-                    ha="center", fontsize=7.5, color="#6c757d")
-        ax.tick_params(labelsize=7)
-    for ax in axes[-min(4, len(axes)):]:
-        ax.set_xlabel("time (h)", fontsize=8)
-    axes[0].set_ylabel("injection", fontsize=8)
-    fig.legend(loc="upper center", ncol=4, fontsize=8, frameon=False)
-    return png(fig)
+            parts.append(svg.text(ax.left + ax.width / 2, ax.top + 0.38 * ax.height,
+                                  "no monitored node in the normal state", 10.0, "middle",
+                                  color="#6c757d"))
+        parts.append(svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
+                               xlabels=k >= len(ids) - ncols))
+    parts += axis_labels(axs, ncols, "time (h)", "injection")
+    keys = [FAULT_KEY] if run.faults else []
+    keys += [("line", "#6c757d", {"dash": DASH, "width": 1.2}, "bounds u_min, u_max"),
+             ("line", "#1d3557", {"width": 1.5}, "injection")]
+    parts.append(svg.legend_row(keys, width / 2, 14, LABEL))
+    return svg.document(width, height, parts, f"{run.label}: booster values against bounds")
+
+
+def _spans(ax: svg.Axes, edges: np.ndarray, st: np.ndarray, colors: dict[str, str]) -> list[str]:
+    """Coloured spans of constant state between ``edges`` (h; one more than states)."""
+    out = []
+    start = 0
+    for i in range(1, len(st) + 1):
+        if i == len(st) or st[i] != st[start]:
+            out.append(svg.vspan(ax, edges[start], edges[i], colors[st[start]], 0.9, "state"))
+            start = i
+    return out
 
 
 def state_timeline(run: RunData) -> bytes | None:
@@ -390,46 +274,48 @@ def state_timeline(run: RunData) -> bytes | None:
     if df is None or df.empty:
         return None
     zones = sorted(dict.fromkeys(df["zone"]), key=natural_key)
-    fig = Figure(figsize=(11, 0.95 * len(zones) + 1.2))
-    axes = fig.subplots(len(zones), 1, squeeze=False, sharex=True).ravel()
+    width, height = 11 * PX, (0.95 * len(zones) + 1.2) * PX
+    top, bottom = 0.6 * PX, height - 0.55 * PX
+    ah = (bottom - top) / (len(zones) + 0.15 * (len(zones) - 1))
     states = list(dict.fromkeys(df["state"]))
     colors = {s: STATE_COLORS.get(s.lower(), COLORS[(k + 2) % len(COLORS)])
               for k, s in enumerate(states)}
     t_end = max(run.duration_h, float(df["time_s"].max()) / 3600.0)
-    for ax, z in zip(axes, zones):
+    parts: list[str] = []
+    ax = None
+    for j, z in enumerate(zones):
+        box = (0.1 * width, top + j * ah * 1.15, 0.88 * width, ah)
+        ax = axes(j, box, (0.0, t_end), (-0.08, 1.08))
         d = df[df["zone"] == z]
         t = d["time_s"].to_numpy(float) / 3600.0
-        st = d["state"].to_numpy()
-        edges = np.append(t, t_end)
-        start = 0
-        for i in range(1, len(st) + 1):
-            if i == len(st) or st[i] != st[start]:
-                ax.axvspan(edges[start], edges[i], color=colors[st[start]], lw=0, alpha=0.9)
-                start = i
-        om = d["omega"].to_numpy(float)
-        ax.step(t, om, where="post", color="#1d3557", lw=1.2)
-        ax.set_ylim(-0.08, 1.08)
-        ax.set_xlim(0.0, t_end)
-        ax.set_yticks([0, 1])
-        ax.set_ylabel(f"zone {z}", rotation=0, ha="right", va="center", fontsize=8)
-        ax.tick_params(labelsize=7)
-    axes[-1].set_xlabel("time (h)")
-    _hour_ticks(axes[-1], t_end)
-    _title(axes[0], "operational state (colour) and ω (line) per zone")
-    handles = [Patch(color=colors[s], label=s) for s in states]
-    handles.append(Line2D([], [], color="#1d3557", lw=1.2, label="ω"))
-    fig.legend(handles=handles, loc="upper right", fontsize=8, frameon=False,
-               ncol=min(len(handles), 6))
-    height = 0.95 * len(zones) + 1.2
-    fig.subplots_adjust(left=0.1, right=0.98, bottom=0.55 / height, top=1 - 0.6 / height,
-                        hspace=0.15)
-    return png(fig)
+        data = _spans(ax, np.append(t, t_end), d["state"].to_numpy(), colors)
+        data.append(svg.polyline(ax, *svg.step_xy(t, d["omega"].to_numpy(float)), "#1d3557",
+                                 1.2, cls="omega"))
+        parts.append(svg.clipped(ax, data))
+        parts.append(svg.frame(ax, hour_ticks(t_end), [(0.0, "0"), (1.0, "1")], TICK,
+                               xlabels=j == len(zones) - 1))
+        parts.append(svg.text(ax.left - 18, ax.top + ax.height / 2, f"zone {z}", LABEL, "end",
+                              middle=True))
+        if j == 0:
+            parts.append(title(ax, "operational state (colour) and ω (line) per zone", 13.3))
+    parts.append(svg.text(ax.left + ax.width / 2, ax.top + ax.height + 30, "time (h)", 12.0,
+                          "middle"))
+    keys = [("rect", colors[s], {"opacity": 0.9}, s) for s in states]
+    keys.append(("line", "#1d3557", {"width": 1.5}, "ω"))
+    parts.append(svg.legend_row(keys, 0.98 * width, 13, LABEL, align="end"))
+    return svg.document(width, height, parts, f"{run.label}: operational state and ω per zone")
+
+
+def _decade_ticks(lo: int, hi: int) -> list[tuple[float, str]]:
+    """Ticks of a log10 axis at whole decades ``lo``..``hi`` (every other past six)."""
+    every = 1 if hi - lo <= 6 else 2
+    return [(float(k), f"{10.0 ** k:g}") for k in range(lo, hi + 1, every)]
 
 
 def cooperation_panel(run: RunData) -> bytes | None:
     """Distributed runs: cooperative sweeps per step and, where the run compared each step
     with the centralised QP (``cooperation.compare_centralized``), how much the agreed plan's
-    cost lies above the centralised optimum (%), with the 1 % line."""
+    cost lies above the centralised optimum (%, log scale), with the 1 % line."""
     df = run.cooperation
     if df is None or df.empty:
         return None
@@ -440,31 +326,36 @@ def cooperation_panel(run: RunData) -> bytes | None:
         ok = np.isfinite(c) & np.isfinite(cc) & (cc > 0)
         has_cost = bool(ok.any())
     n = 2 if has_cost else 1
-    height = 1.9 * n + 0.9
-    fig = Figure(figsize=(11, height))
-    axes = fig.subplots(n, 1, squeeze=False, sharex=True).ravel()
-    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.5 / height, top=1 - 0.5 / height,
-                        hspace=0.35)
-    ax = axes[0]
-    ax.step(t, df["iterations"].to_numpy(float), where="post", color="#1d3557", lw=1.0)
-    ax.set_ylabel("sweeps", fontsize=8)
-    ax.set_ylim(0, float(df["iterations"].max()) + 1.0)
-    ax.yaxis.set_major_locator(MaxNLocator(4, integer=True))
-    _title(ax, "cooperation per control step")
-    if has_cost:
-        ax = axes[1]
-        gap = 100.0 * (c[ok] / cc[ok] - 1.0)
-        ax.plot(t[ok], np.maximum(gap, 1e-4), color="#e76f51", lw=0.9, marker=".", ms=2)
-        ax.axhline(1.0, color="#6c757d", lw=0.8, ls="--")
-        ax.set_yscale("log")
-        ax.set_ylabel("cost above\ncentralised, %", fontsize=8)
-        within = float(np.mean(gap <= 1.0))
-        _title(ax, f"cost above the centralised optimum: within 1 % at {within:.3f} of "
-                   f"{int(ok.sum())} steps, median {np.median(gap):.3f} %", 9)
-    for a in axes:
-        a.tick_params(labelsize=7)
+    width, height = 11 * PX, (1.9 * n + 0.9) * PX
+    top, bottom = 0.5 * PX, height - 0.5 * PX
+    ah = (bottom - top) / (n + 0.35 * (n - 1))
     t_end = max(float(t[-1]) if t.size else 0.0, run.duration_h)
-    axes[-1].set_xlim(0.0, t_end)
-    _hour_ticks(axes[-1], t_end)
-    axes[-1].set_xlabel("time (h)", fontsize=8)
-    return png(fig)
+    it = df["iterations"].to_numpy(float)
+    ax = axes(0, (0.08 * width, top, 0.9 * width, ah), (0.0, t_end),
+              (0.0, float(np.nanmax(it)) + 1.0))
+    parts = [svg.clipped(ax, [svg.polyline(ax, *svg.step_xy(t, it), "#1d3557", 1.2,
+                                           cls="sweeps")]),
+             svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1, 4, integer=True), TICK,
+                       xlabels=not has_cost),
+             svg.vtext(ax.left - 40, ax.top + ah / 2, "sweeps", LABEL),
+             title(ax, "cooperation per control step", 13.3)]
+    if has_cost:
+        gap = 100.0 * (c[ok] / cc[ok] - 1.0)
+        lg = np.log10(np.maximum(gap, 1e-4))
+        lo, hi = math.floor(min(float(lg.min()), 0.0)), math.ceil(max(float(lg.max()), 0.0))
+        hi = hi if hi > lo else lo + 1
+        ax = axes(1, (0.08 * width, top + 1.35 * ah, 0.9 * width, ah), (0.0, t_end),
+                  (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)))
+        px, py = ax.sx(t[ok]), ax.sy(lg)
+        dots = "".join(f"M{svg.f1(a)} {svg.f1(b)}h0" for a, b in zip(px.tolist(), py.tolist()))
+        parts += [svg.clipped(ax, [svg.hline(ax, 0.0, "#6c757d", 0.8, DASH, cls="one-percent"),
+                                   svg.polyline(ax, t[ok], lg, "#e76f51", 0.9, cls="gap"),
+                                   f'<path d="{dots}" stroke="#e76f51" stroke-width="2.6" '
+                                   'stroke-linecap="round" fill="none"/>']),
+                  svg.frame(ax, hour_ticks(t_end), _decade_ticks(lo, hi), TICK),
+                  svg.vtext(ax.left - 40, ax.top + ah / 2, "above centralised, %", LABEL)]
+        within = float(np.mean(gap <= 1.0))
+        parts.append(title(ax, f"cost above the centralised optimum: within 1 % at {within:.3f}"
+                               f" of {int(ok.sum())} steps, median {np.median(gap):.3f} %", 12.0))
+    parts.append(svg.text(ax.left + ax.width / 2, ax.top + ah + 29, "time (h)", LABEL, "middle"))
+    return svg.document(width, height, parts, f"{run.label}: distributed cooperation")
