@@ -92,8 +92,8 @@ def parse_svg(data: bytes) -> ET.Element:
 
 def panel(root: ET.Element, k: int) -> tuple[ET.Element, tuple[float, float, float, float]]:
     """Panel ``k``'s clipped data group and its pixel box (left, top, width, height)."""
-    clip = root.find(f"{SVG}clipPath[@id='p{k}']/{SVG}rect")
-    group = root.find(f"{SVG}g[@clip-path='url(#p{k})']")
+    clip = root.find(f".//{SVG}clipPath[@id='p{k}']/{SVG}rect")
+    group = root.find(f".//{SVG}g[@clip-path='url(#p{k})']")
     assert clip is not None and group is not None
     return group, tuple(float(clip.get(a)) for a in ("x", "y", "width", "height"))
 

@@ -12,7 +12,7 @@ from dwqc_cli.results import svg
 from dwqc_cli.results.report_data import RunData
 from dwqc_cli.results.report_plots import (BAND, COLORS, DASH, LABEL, MAX_PANELS, PX, TICK,
                                            axes, axis_labels, grid, hour_ticks, title,
-                                           value_ticks, _ylim)
+                                           value_ticks, with_legend, _ylim)
 from dwqc_cli.results.story import natural_key
 
 
@@ -83,8 +83,8 @@ def compare_chlorine(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | 
                   svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
                             xlabels=j >= len(common) - min(4, len(common)))]
     parts += axis_labels(axs, min(4, len(common)), "time (h)", "mg/L")
-    parts.append(svg.legend_row(_run_keys(labels[:len(runs)]), width / 2, 14, LABEL))
-    return svg.document(width, height, parts, "chlorine per monitored node, every run")
+    return with_legend(parts, _run_keys(labels[:len(runs)]), width, height,
+                       "chlorine per monitored node, every run")
 
 
 def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | None:
@@ -111,5 +111,5 @@ def compare_omega(runs: Sequence[RunData], labels: Sequence[str]) -> bytes | Non
                   svg.frame(ax, hour_ticks(t_end), [(0.0, "0"), (0.5, "0.5"), (1.0, "1")], TICK,
                             xlabels=j >= len(zones) - min(2, len(zones)))]
     parts += axis_labels(axs, min(2, len(zones)), "time (h)", None)
-    parts.append(svg.legend_row(_run_keys([lab for _, lab in have]), width / 2, 14, LABEL))
-    return svg.document(width, height, parts, "ω per zone, every run with states")
+    return with_legend(parts, _run_keys([lab for _, lab in have]), width, height,
+                       "ω per zone, every run with states")

@@ -62,7 +62,7 @@ def grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3, sharey: bool = 
     ncols = max(1, min(ncols, n))
     nrows = max(1, math.ceil(n / ncols))
     width, height = w * ncols * PX, (h * nrows + 0.7) * PX
-    x0 = width * (left if left is not None else (0.06 if ncols > 1 else 0.12))
+    x0 = max(width * (left if left is not None else (0.06 if ncols > 1 else 0.12)), 60.0)
     x1, y0, y1 = width * 0.98, 0.55 * PX, height - 0.5 * PX
     wspace, hspace = (0.12 if sharey else 0.28), 0.35
     aw = (x1 - x0) / (ncols + (ncols - 1) * wspace)
@@ -94,8 +94,19 @@ def axis_labels(axs: Sequence[svg.Axes], ncols: int, xlabel: str | None,
             out.append(svg.text(ax.left + ax.width / 2, ax.top + ax.height + 29, xlabel,
                                 LABEL, "middle"))
     if ylabel and axs:
-        out.append(svg.vtext(axs[0].left - 40, axs[0].top + axs[0].height / 2, ylabel, LABEL))
+        out.append(svg.vtext(max(axs[0].left - 40, 12.0), axs[0].top + axs[0].height / 2,
+                             ylabel, LABEL))
     return out
+
+
+def with_legend(parts: list[str], keys: Sequence[svg.Key], width: float, height: float,
+                doc_title: str) -> bytes:
+    """The figure with its legend centred on top, wrapped into rows on a narrow figure (the
+    panels then move down by the extra rows)."""
+    legend, rows = svg.legend_rows(keys, width / 2, 14, width - 16, LABEL)
+    extra = 18.0 * (rows - 1)
+    body = [f'<g transform="translate(0 {extra:g})">', *parts, "</g>"] if extra else parts
+    return svg.document(width, height + extra, [legend, *body], doc_title)
 
 
 def shade_faults(ax: svg.Axes, run: RunData) -> list[str]:
@@ -208,8 +219,7 @@ def chlorine_panels(run: RunData) -> bytes | None:
         keys.append(("line", "#e76f51", {"dash": DOTTED, "width": 1.2}, "measured"))
     keys.append(("line", "#495057", {"dash": DOTTED, "width": 1.0}, "evaluation window"))
     keys.append(("line", "#1d3557", {"width": 1.5}, "chlorine (controlled)"))
-    parts.append(svg.legend_row(keys, width / 2, 14, LABEL))
-    return svg.document(width, height, parts, f"{run.label}: chlorine at each monitored node")
+    return with_legend(parts, keys, width, height, f"{run.label}: chlorine at each monitored node")
 
 
 def booster_values(run: RunData) -> bytes | None:
@@ -253,8 +263,7 @@ def booster_values(run: RunData) -> bytes | None:
     keys = [FAULT_KEY] if run.faults else []
     keys += [("line", "#6c757d", {"dash": DASH, "width": 1.2}, "bounds u_min, u_max"),
              ("line", "#1d3557", {"width": 1.5}, "injection")]
-    parts.append(svg.legend_row(keys, width / 2, 14, LABEL))
-    return svg.document(width, height, parts, f"{run.label}: booster values against bounds")
+    return with_legend(parts, keys, width, height, f"{run.label}: booster values against bounds")
 
 
 def _spans(ax: svg.Axes, edges: np.ndarray, st: np.ndarray, colors: dict[str, str]) -> list[str]:

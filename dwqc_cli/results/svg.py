@@ -274,6 +274,22 @@ def legend_row(keys: Sequence[Key], x: float, y: float, size: float = 10.7,
     return f'<g class="legend">{"".join(out)}</g>'
 
 
+def legend_rows(keys: Sequence[Key], cx: float, y: float, max_width: float,
+                size: float = 10.7, gap: float = 18.0) -> tuple[str, int]:
+    """Legend keys in rows no wider than ``max_width`` px, each centred on pixel ``cx``, the
+    first at baseline-middle ``y``; the SVG and the number of rows."""
+    rows: list[list[Key]] = [[]]
+    used = 0.0
+    for k in keys:
+        w = 30 + text_width(k[3], size) + 12
+        if rows[-1] and used + w > max_width:
+            rows.append([])
+            used = 0.0
+        rows[-1].append(k)
+        used += w
+    return "".join(legend_row(r, cx, y + j * gap, size) for j, r in enumerate(rows)), len(rows)
+
+
 def legend_column(keys: Sequence[Key], x: float, y: float, size: float = 10.7,
                   gap: float = 18.0) -> tuple[str, float]:
     """Legend keys one per line from pixel (x, y) down (a label may hold a newline); the SVG
