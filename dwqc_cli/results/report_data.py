@@ -379,7 +379,9 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
         raise ReportError(f"not a dwqc run directory (missing {', '.join(missing)})",
                           file=str(run_dir), fix="pass a run directory written by 'dwqc simulate'")
     try:
-        scenario = yaml.safe_load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"))
+        # libyaml's loader where installed: the pure-Python one took ~60 ms of the report
+        scenario = yaml.load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"),
+                             Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except (OSError, yaml.YAMLError) as exc:
         raise ReportError(f"cannot read scenario.resolved.yaml: {exc}", file=str(run_dir),
                           fix="re-run the scenario") from None

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
-from xml.sax.saxutils import escape
 
 import numpy as np
 
@@ -23,7 +22,8 @@ INK = "#212529"
 
 def esc(text: object) -> str:
     """``text`` escaped for SVG text and attribute values."""
-    return escape(str(text), {'"': "&quot;"})
+    return (str(text).replace("&", "&amp;").replace("<", "&lt;").replace(">", "&gt;")
+            .replace('"', "&quot;"))
 
 
 def f1(v: float) -> str:
