@@ -179,7 +179,8 @@ class FeasibilitySets:
         b = self.boxes.get(state, {}).get(agent)
         if b is None or not len(b["k"]):
             return None
-        return int(np.clip(np.searchsorted(b["k"], k0, side="right") - 1, 0, len(b["k"]) - 1))
+        i = int(np.searchsorted(b["k"], k0, side="right")) - 1
+        return min(max(i, 0), len(b["k"]) - 1)
 
     def check(self, agent: str, k0: int, offset: np.ndarray, state: str | None = None) -> dict:
         """Box membership of the current output offset (bias) at step k0 (nearest earlier grid
@@ -192,7 +193,8 @@ class FeasibilitySets:
         res = {}
         for key, name in (("feasible", "in_feasible_box"), ("robust", "in_robust_box")):
             box = b[key][t]
-            res[name] = bool(np.all((offset >= box[:, 0] - 1e-9) & (offset <= box[:, 1] + 1e-9)))
+            # (NaN bounds compare False: outside, as before)
+            res[name] = bool(((offset >= box[:, 0] - 1e-9) & (offset <= box[:, 1] + 1e-9)).all())
         return res
 
     def intersect(self, state_a: str, state_b: str, agent: str, k0: int) -> bool | None:
