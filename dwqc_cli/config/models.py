@@ -242,8 +242,9 @@ class RFMPCSettings(Strict):
     slack_blocking: int = Field(12, ge=1, description="control steps sharing one band slack per node")
     band_full: Seconds = Field(10800.0, ge=0, description="head of the horizon with band rows at "
                                "every control step (s)")
-    band_every: Seconds = Field(3600.0, gt=0, description="spacing of the band rows after "
-                                "band_full (s), hourly by default; fewer rows, faster QP")
+    band_every: Seconds = Field(1800.0, gt=0, description="spacing of the band rows after "
+                                "band_full (s); fewer rows make each ADMM iteration cheaper "
+                                "but need more of them (hourly rows: the same solve time)")
     active_margin: float = Field(0.005, ge=0, description="SETPOINT u >= predicted inflow + margin")
     feedback_gain: float = Field(1.0, gt=0, le=1, description="filter gain of the output-bias "
                                  "estimate (1: bias = measured - predicted each step)")
