@@ -10,7 +10,8 @@ Per network, in its own process (peak RSS from ``wait4``): ``scenario new`` with
 M monitored nodes (the generated scenario unchanged), ``partition`` (strict JSON), ``identify``
 and three 24 h closed loops: the generated RFMPC, the best constant dosing the generator wrote
 (its boosters' initial values) and PI. Prints fit RMSE/max over the controlled nodes, in band
-overall per controller, chlorine injected, loop wall, peak RSS and the nodes the generator or
+overall per controller, in band within joint reach (the node-steps the best joint schedule
+shown in EPANET holds, :mod:`dwqc_cli.control.plant_reach`; and on the model's own mask), chlorine injected, loop wall, peak RSS and the nodes the generator or
 identification reports as not served, with the reason.
 
 Networks come from the ``epyt`` wheel's bundled .inp files, fetched once with
@@ -113,8 +114,13 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str
     from dwqc_cli import pipeline
     from dwqc_cli.results.kpis import in_band_where_attainable
     loaded, net = pipeline.load_checked(scen)
-    service = pipeline.serviceability_of(loaded.scenario, pipeline.controller_inputs(loaded, net))
-    row["unserved"] = {u["node"]: u["reason"] for u in service.records}
+    inputs = pipeline.controller_inputs(loaded, net)
+    model_only = pipeline.serviceability_of(loaded.scenario, inputs)
+    service = pipeline.serviceability_of(loaded.scenario, inputs, net)   # shown on the plant
+    row["unserved"] = {}
+    for u in service.records:
+        row["unserved"].setdefault(u["node"], []).append(u["reason"])
+    row["best_joint_schedule"] = service.plant.summary() if service.plant is not None else None
     for label, path in runs.items():
         t0 = time.perf_counter()
         res = api.simulate(path, work / f"run_{name}_{label}", report=False)
@@ -122,6 +128,10 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str
         att = in_band_where_attainable(res.record, service.attainable)
         row[f"{label}_in_band_attainable"] = att["in_band_fraction_where_attainable"]
         row["attainable_fraction"] = att["attainable_fraction"]
+        old = in_band_where_attainable(res.record, model_only.attainable)
+        row[f"{label}_in_band_model_mask"] = old["in_band_fraction_where_attainable"]
+        row["model_mask_fraction"] = old["attainable_fraction"]
+        row[f"{label}_kpis_where_attainable"] = kp.get("in_band_fraction_where_attainable")
         row[f"{label}_in_band"] = kp["in_band_fraction_overall"]
         row[f"{label}_in_band_held"] = (sum(kp["in_band_fraction"][n] for n in ctrl) / len(ctrl)
                                         if ctrl else None)
@@ -192,10 +202,11 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
-    print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | where attainable "
-          "(share): rfmpc / const / PI | rfmpc / const / PI kg | new+part+ident s | loop s | "
-          "peak RSS | clairvoyant | not served |")
-    print("|---|---|---|---:|---:|---:|---|---|---|---:|---:|---:|---|")
+    print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | within joint "
+          "reach shown on EPANET (share): rfmpc / const / PI | model's mask (share): rfmpc / const"
+          " | rfmpc / const / PI kg | new+part+ident s | loop s | peak RSS | clairvoyant | "
+          "not served |")
+    print("|---|---|---|---:|---:|---:|---|---|---|---|---:|---:|---:|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['network']} | {r['K/M']} | error: {r['error']} |")
@@ -203,12 +214,15 @@ def main() -> None:
         cv = (f"{r['clairvoyant_in_band']:.3f}" + ("" if r.get("clairvoyant_regime_held") else "*")
               if r.get("clairvoyant_in_band") is not None else "-")
         ns = "; ".join([f"{n}: {w}" for n, w in r["not_held"].items()]
-                       + [f"{n}: {w}" for n, w in r.get("unserved", {}).items()]) or "-"
+                       + [f"{n}: {', '.join(w) if isinstance(w, list) else w}"
+                          for n, w in r.get("unserved", {}).items()]) or "-"
         print(f"| {r['network']} | {r['K/M']} {r['mode'][0].upper()} | {r['fit_rmse']:.4f} / "
               f"{r['fit_max']:.3f} | {r['rfmpc_in_band']:.3f} | {r['constant_in_band']:.3f} | "
               f"{r['pi_in_band']:.3f} | ({r['attainable_fraction']:.3f}) "
               f"{r['rfmpc_in_band_attainable']:.3f} / {r['constant_in_band_attainable']:.3f} / "
-              f"{r['pi_in_band_attainable']:.3f} | {r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
+              f"{r['pi_in_band_attainable']:.3f} | ({r['model_mask_fraction']:.3f}) "
+              f"{r['rfmpc_in_band_model_mask']:.3f} / {r['constant_in_band_model_mask']:.3f} | "
+              f"{r['rfmpc_kg']:.2f} / {r['constant_kg']:.2f} / "
               f"{r['pi_kg']:.2f} | {r['new_s']:.0f}+{r['partition_s']:.0f}+{r['identify_s']:.0f}"
               f" | {r['rfmpc_s']:.0f} | {r['peak_rss_mb'] or 0:.0f} MB | {cv} | {ns} |")
     if a.json:

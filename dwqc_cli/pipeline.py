@@ -150,7 +150,7 @@ def warm_caches(loaded: LoadedScenario, net=None) -> tuple[str, ...]:
     if key:
         inputs = controller_inputs(loaded, net)
         build_controller(loaded.scenario, net, inputs)
-        serviceability_of(loaded.scenario, inputs)
+        serviceability_of(loaded.scenario, inputs, net)
     return key
 
 
@@ -241,9 +241,10 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
                             safety_zone=safety, warnings=tuple(warns), cache_dir=cache_dir(loaded))
 
 
-def serviceability_of(scenario, inputs: ControllerInputs):
+def serviceability_of(scenario, inputs: ControllerInputs, net=None):
     """What the boosters can do for each monitored node in the normal state, with the reasons
-    (:func:`dwqc_cli.control.serviceability.serviceability`); None for controllers without
+    (:func:`dwqc_cli.control.serviceability.serviceability`; with ``net`` the joint claim is
+    checked on the plant, :mod:`dwqc_cli.control.plant_reach`); None for controllers without
     models."""
     normal = inputs.normal
     if not inputs.models or normal is None:
@@ -251,8 +252,10 @@ def serviceability_of(scenario, inputs: ControllerInputs):
     model = inputs.models.get("normal", next(iter(inputs.models.values())))
     c = scenario.controller
     horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
-    cache = Path(inputs.cache_dir) / "joint" if inputs.cache_dir is not None else None
-    return serviceability(scenario, model, normal.controls, horizon, cache_dir=cache)
+    root = Path(inputs.cache_dir) if inputs.cache_dir is not None else None
+    return serviceability(scenario, model, normal.controls, horizon,
+                          cache_dir=root / "joint" if root else None, network=net,
+                          plant_cache_dir=root / "plant_reach" if root else None)
 
 
 def clairvoyant_gap(scenario, net, kpis: dict) -> dict:
@@ -348,7 +351,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
             outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
         stages["baseline_s"] = time.perf_counter() - t
     const = _constant_dosing(sc, net, inputs, outputs, stages) if baseline else None
-    service = serviceability_of(sc, inputs)
+    service = serviceability_of(sc, inputs, net)
     if service is not None:     # what EPANET runs held in band was within reach
         n = service.attainable.shape[0]
         held = in_band_by_step(record, n)
@@ -370,6 +373,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         kpis.update(in_band_where_attainable(record, service.attainable))
         kpis["joint_attainability_checked"] = bool(service.joint is not None
                                                      and service.joint.solved)
+        if service.plant is not None:
+            kpis["joint_reach_on_plant"] = service.plant.summary()
     kpis["model_misfit_nodes"] = misfits
     if const is not None:
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)

@@ -41,6 +41,13 @@ DELTA_MG_L = 1e-2        # reweighting offset
 MAX_ROWS = 200_000       # output rows x 2 above which the check is skipped (too large an LP)
 
 
+def window_steps(scenario, dt: float, n_steps: int) -> np.ndarray:
+    """The control steps of the evaluation window (within the first ``n_steps``)."""
+    duration = float(scenario.time.duration or (n_steps - 1) * dt)
+    start, end = evaluation_window(scenario, duration)
+    return np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, n_steps))
+
+
 @dataclass(frozen=True)
 class JointReach:
     """``ok`` (n_steps, n_monitored) bool: the node-step is in band in the best joint schedule
@@ -94,8 +101,12 @@ def _cache_key(scenario, model, tol: float, reweight: int) -> str:
     return make_key(rel)
 
 
-def _joint_reach(scenario, model, tol: float, reweight: int) -> JointReach:
-    """The LP of the module docstring, uncached."""
+def _joint_reach(scenario, model, tol: float, reweight: int,
+                 offset: np.ndarray | None = None,
+                 margin: dict[str, float] | None = None) -> JointReach:
+    """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
+    prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
+    on both sides: what an EPANET replay showed the model misses (:mod:`.plant_reach`)."""
     from dwqc_cli.solver import solve_lp
     from dwqc_cli.errors import SolverError
 
@@ -120,8 +131,11 @@ def _joint_reach(scenario, model, tol: float, reweight: int) -> JointReach:
     G, f = model.prediction(0, K, np.zeros((0, B)))            # y(1..K) | u(0..K-1)
     sel = (kw[:, None] * N + np.array([rows_of[j] for j in cols])[None, :]).reshape(-1)
     Gw, fw = G.tocsr()[sel], f[sel]
-    lo = np.tile([scenario.band_of(mon[j]).low for j in cols], kw.size)
-    hi = np.tile([scenario.band_of(mon[j]).high for j in cols], kw.size)
+    if offset is not None:
+        fw = fw + np.asarray(offset, dtype=float)[:K].reshape(-1)[sel]
+    mg = [(margin or {}).get(mon[j], 0.0) for j in cols]
+    lo = np.tile([scenario.band_of(mon[j]).low + m for j, m in zip(cols, mg)], kw.size)
+    hi = np.tile([scenario.band_of(mon[j]).high - m for j, m in zip(cols, mg)], kw.size)
     nu = K * B
     bmap = {b.node: b for b in scenario.boosters}
     ulo = np.tile([bmap[b].u_min for b in model.boosters], K)

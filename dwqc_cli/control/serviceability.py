@@ -17,7 +17,15 @@ A monitored node is *unserved* when, in the normal state,
   schedule of the boosters within their bounds holds it in band *together with* the other
   monitored nodes (a booster that must dose high for a far node over-doses a near one, or
   raises a SETPOINT booster's inflow above a nearby node's high): the best joint schedule on the
-  identified model, the future known (:mod:`.attainability`), leaves it out of band there.
+  identified model, the future known (:mod:`.attainability`), leaves it out of band there;
+* checked on the plant (with the network, :mod:`.plant_reach`): the joint LP's schedule, the
+  same corrected by what EPANET showed it missed, and the boosters at their initial values are
+  played in EPANET, and the node-steps the best of them holds are the ones within joint reach.
+  A node-step the model claims that none of this shows is ``band not shown reachable`` (the
+  LP's own schedule, replayed, leaves it out of band: the model misses the plant there, by the
+  error given, e.g. a SETPOINT booster passing a higher inflow on) or ``band unattainable
+  jointly`` (the LP's replay holds it, but that schedule holds fewer node-steps in all).
+  Node-steps the shown schedule holds are never called out of reach, whatever the model says.
 
 Besides the records, :class:`Serviceability` gives the per-step mask of where the band is
 within reach; kpis.json reports the in-band share over those node-steps too
@@ -35,7 +43,7 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from dwqc_cli.config.checks import evaluation_window
+from dwqc_cli.control.attainability import window_steps as _window_steps
 
 UNATTAINABLE_SHARE = 0.5   # share of the window the band is out of reach for "unattainable"
 PART_MIN_STEPS = 3         # control steps out of reach that make "part of the time"
@@ -69,13 +77,7 @@ class Serviceability:
     records: list
     attainable: np.ndarray
     joint: object = None      # control.attainability.JointReach (None: not checked)
-
-
-def _window_steps(scenario, dt: float, n_steps: int) -> np.ndarray:
-    """The control steps of the evaluation window (within the first ``n_steps``)."""
-    duration = float(scenario.time.duration or (n_steps - 1) * dt)
-    start, end = evaluation_window(scenario, duration)
-    return np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, n_steps))
+    plant: object = None      # control.plant_reach.PlantReach (None: not checked on the plant)
 
 
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
@@ -93,16 +95,20 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
 
 
 def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int,
-                   joint_check: bool = True, cache_dir=None) -> Serviceability:
+                   joint_check: bool = True, cache_dir=None, network=None,
+                   plant_cache_dir=None) -> Serviceability:
     """See :class:`Serviceability` and the module docstring. ``joint_check``: also the joint
     question (:mod:`.attainability`): node-steps no schedule holds in band with the others
-    (kept under ``cache_dir`` when given)."""
+    (kept under ``cache_dir`` when given). ``network``: also check that claim on the plant
+    (:mod:`.plant_reach`): the mask is then the node-steps the best joint schedule *shown* in
+    EPANET holds, and every other node-step of the window is named with its reason (kept
+    under ``plant_cache_dir`` when given)."""
     dt = float(model.control_step_s)
     win = _window_steps(scenario, dt, model.n_steps)
     bmap = {b.node: b for b in scenario.boosters}
     mon = scenario.monitored_ids
     attainable = np.ones((model.n_steps, len(mon)), dtype=bool)
-    out = []
+    out, bounds = [], {}
     for j, n in enumerate(mon):
         band = scenario.band_of(n)
         ctl = [b for b in scenario.booster_ids if n in controls.get(b, []) and b in model.boosters]
@@ -129,22 +135,41 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
         g_all, _ = _gain_and_delay(model, row, [model.boosters.index(b) for b in every])
         y_max = own + g_all @ np.array([bmap[b].u_max for b in every])
         y_min = own + g_all @ np.array([bmap[b].u_min for b in every])
-        below, above = y_max < band.low, y_min > band.high
-        attainable[:, j] = ~(below | above)
-        if not win.size:
-            continue
-        rec = _unattainable(n, ctl, band, below[win], above[win], y_max[win], y_min[win],
-                            win, dt)
-        if rec is not None:
-            out.append(rec)
-    joint = None
+        attainable[:, j] = ~((y_max < band.low) | (y_min > band.high))
+        bounds[j] = (n, ctl, band, y_max, y_min)
+        out.append(j)                       # its record (if any) once the mask is known
+    joint = plant = None
     if joint_check and win.size:
         from dwqc_cli.control.attainability import joint_reach
         joint = joint_reach(scenario, model, cache_dir=cache_dir)
-        if joint.solved:
-            out += _joint_records(scenario, controls, attainable, joint.ok, win, dt)
+        if joint.solved and network is not None:
+            from dwqc_cli.control.plant_reach import plant_reach
+            plant = plant_reach(scenario, network, model, joint, cache_dir=plant_cache_dir)
+    out = [_bounds_record(bounds[r], None if plant is None else plant.held[:, r], win, dt)
+           if isinstance(r, int) else r for r in out]
+    out = [r for r in out if r is not None]
+    if joint is not None and joint.solved:
+        shown = plant.held if plant is not None else np.zeros_like(attainable)
+        out += _joint_records(scenario, controls, attainable, joint.ok | shown, win, dt)
+        if plant is not None:
+            out += _plant_records(scenario, attainable & joint.ok & ~shown, plant, win, dt)
+            attainable = shown.copy()
+        else:
             attainable = attainable & joint.ok
-    return Serviceability(records=out, attainable=attainable, joint=joint)
+    return Serviceability(records=out, attainable=attainable, joint=joint, plant=plant)
+
+
+def _bounds_record(b, held, win, dt) -> dict | None:
+    """:func:`_unattainable` for a node judged on the boosters' bounds, ``b`` = (node,
+    boosters, band, y_max, y_min); node-steps ``held`` (bool per step, or None) by a schedule
+    shown on the plant are not counted out of reach."""
+    n, ctl, band, y_max, y_min = b
+    below, above = y_max < band.low, y_min > band.high
+    if held is not None:
+        below, above = below & ~held, above & ~held
+    if not win.size:
+        return None
+    return _unattainable(n, ctl, band, below[win], above[win], y_max[win], y_min[win], win, dt)
 
 
 def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, dt: float
@@ -181,7 +206,8 @@ def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, d
                  "detail": r["detail"] + f"; EPANET runs held it in band at {held} of those "
                            "control steps (counted as within reach)"}
         out.append(r)
-    return Serviceability(records=out, attainable=att, joint=service.joint)
+    return Serviceability(records=out, attainable=att, joint=service.joint,
+                          plant=service.plant)
 
 
 def _joint_records(scenario, controls: dict, alone: np.ndarray, joint: np.ndarray,
@@ -211,7 +237,7 @@ def _joint_records(scenario, controls: dict, alone: np.ndarray, joint: np.ndarra
                       f"in band together with the other monitored nodes"
                       f"{' (' + ', '.join(rivals[:6]) + ')' if rivals else ''} at {when} "
                       f"({share:.0%} of the window; best joint schedule on the identified model, "
-                      "the future known)"})
+                      "the future known, every SETPOINT booster at or above its inflow)"})
     return out
 
 
@@ -243,6 +269,62 @@ def _unattainable(n, ctl, band, below, above, y_max, y_min, win, dt) -> dict | N
             "detail": f"node {n}: the band is out of reach of booster(s) {', '.join(ctl)} within "
                       f"their bounds at {when} ({off.mean():.0%} of the window: "
                       f"{'their water does not reach it then, or too little' if side == 'below' else 'its own chlorine is above the band'})"}
+
+
+def _plant_records(scenario, claimed: np.ndarray, plant, win: np.ndarray,
+                  dt: float) -> list[dict]:
+    """Records of the node-steps the model calls within joint reach (``claimed``: within reach
+    alone and in band in the joint LP) that the best joint schedule shown does not hold, at
+    ``PART_MIN_STEPS`` or more steps of the window per node and reason: ``band not shown
+    reachable`` (the LP's own schedule, replayed in EPANET, leaves them out of band: the model
+    misses the plant there, by the error given) and ``band unattainable jointly`` (the LP's
+    replay holds them, but that schedule holds fewer node-steps in all than the best one)."""
+    from dwqc_cli.control.plant_reach import CONSTANT, LP
+    out = []
+    best = plant.counts.get(plant.chosen, 0)
+    lp_n = max(v for k, v in plant.counts.items() if k != CONSTANT)
+    for j, n in enumerate(scenario.monitored_ids):
+        off = claimed[win, j]
+        missed = off & ~plant.lp_held[win, j]
+        traded = off & plant.lp_held[win, j]
+        for mask, kind in ((missed, "miss"), (traded, "trade")):
+            if mask.sum() < PART_MIN_STEPS:
+                continue
+            spans = _spans(mask, win, dt)
+            when = ", ".join(f"{a:.1f}-{b:.1f} h" for a, b in spans[:4]) + (
+                " ..." if len(spans) > 4 else "")
+            share = float(mask.mean())
+            part = "" if share >= UNATTAINABLE_SHARE else " part of the time"
+            rec = {"kind": "normal_state", "node": n, "share_of_window": share, "hours": spans}
+            if kind == "miss":
+                e = plant.lp_error[win[mask], j]
+                rec.update(reason="band not shown reachable" + part,
+                           model_error_mg_L=float(np.abs(e).max()),
+                           detail=f"node {n}: the identified model puts it in band at {when} "
+                                  f"({share:.0%} of the window) under its best joint schedule, "
+                                  "but EPANET playing that schedule (and once more, corrected "
+                                  "by what it missed) leaves it out of band: the model misses "
+                                  f"node {n} there by up to {np.abs(e).max():.3f} mg/L (mean "
+                                  f"{e.mean():+.3f}){_regime_note(plant)}, so the band is not "
+                                  "shown reachable")
+            else:
+                rec.update(reason="band unattainable jointly" + part,
+                           detail=f"node {n}: in band at {when} ({share:.0%} of the window) "
+                                  "only under a schedule that holds fewer node-steps in all: "
+                                  f"{LP}, replayed in EPANET, holds it there but {lp_n} "
+                                  f"node-steps of the window, {plant.chosen} {best}")
+            out.append(rec)
+    return out
+
+
+def _regime_note(plant) -> str:
+    """Why the model may miss: SETPOINT boosters that left the model's linear piece in the
+    LP's replay (their inflow above their set-point), if any."""
+    if not plant.inactive:
+        return ""
+    got = ", ".join(f"{b} at {n} control steps" for b, n in list(plant.inactive.items())[:4])
+    return ("; in that replay SETPOINT booster(s) passed an inflow above their set-point on "
+            f"({got}): outlet = inflow, off the model's linear piece (outlet = set-point)")
 
 
 def unserved_nodes(scenario, model, controls: dict[str, list[str]], horizon_steps: int) -> list[dict]:

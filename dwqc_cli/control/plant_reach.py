@@ -1,0 +1,201 @@
+"""The joint reach claim checked on the plant: which node-steps one schedule is *shown* to hold.
+
+:mod:`.attainability` answers "which node-steps can the boosters hold in band, all together" on
+the identified model, and its answer is only as good as the model and the LP's restrictions:
+
+* the model can miss the plant at a node (its validation error; a tank's long memory), and the
+  LP's schedule sits on the band's edges, so a small miss puts a claimed node-step out of band;
+* the LP keeps every SETPOINT booster on its active piece (u >= inflow): it never considers a
+  schedule in which an upstream booster raises a SETPOINT booster's inflow above its set-point
+  (outlet = inflow). On Net1 all of booster 10's water passes SETPOINT booster 11 (u_max 0.5);
+  the best constant dosing (10 at 1, 11 at 0.36 mg/L) passes 0.86 mg/L through 11 before the
+  pump stops, and that water reaches the far nodes 23 and 32 hours later, in band. The LP
+  cannot (11's outlet at most 0.5), so it called 23 out of reach, and its schedule held 0.24
+  of the window in EPANET against the constant's 0.44;
+* its objective (reweighted L1 violation) is a surrogate of "most node-steps in band".
+
+So the claim is checked on EPANET, the scenario's own plant (:func:`dwqc_cli.plant.responses.
+run_schedule`): the LP's schedule is replayed, the LP solved once more with the model's miss at
+that schedule added to its prediction (iterative learning, as the clairvoyant controller does)
+and each node's band shrunk by that miss (its 95th percentile over the window, 5e-3 mg/L to a
+fifth of the band: the LP's schedule otherwise sits on the band's edges), that schedule
+replayed too and the same once more, and the boosters held at their initial values (for generated
+scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
+holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
+its held node-steps are the ones within joint reach. Every one of them was held by one schedule
+within the bounds, on the plant; every other one is named by :mod:`.serviceability` with the
+reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
+schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
+Units: mg/L; control steps.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROUNDS = 2               # LP schedules replayed: the model's, then corrected once
+MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
+MARGIN_SHARE = 0.2       # ... and by at most this share of the band
+INACTIVE_TOL = 5e-3      # mg/L: a SETPOINT outlet this far above its set-point passed its inflow on
+LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
+                              "the joint LP's schedule corrected by EPANET replays "
+                              "(their miss added, the band shrunk by it)",
+                              "the boosters held at their initial values")
+
+
+@dataclass(frozen=True)
+class PlantReach:
+    """``held`` (n_steps, n_monitored) bool: in band in EPANET under the best joint schedule
+    shown (True outside the evaluation window); ``chosen``: which candidate that is;
+    ``lp_held`` the same for the best LP candidate; ``lp_error`` (n_steps, n_monitored) mg/L
+    EPANET minus the model at that LP's schedule (0 outside the run); ``lp_claims`` the LP's own
+    in-band mask for it (the model's); ``counts`` node-steps each candidate held in the
+    window."""
+
+    held: np.ndarray
+    chosen: str
+    lp_held: np.ndarray
+    lp_error: np.ndarray
+    lp_claims: np.ndarray
+    counts: dict = field(default_factory=dict)
+    inactive: dict = field(default_factory=dict)   # SETPOINT booster -> steps it passed its
+    #                                                inflow on in that LP's replay
+    schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
+
+    def summary(self) -> dict:
+        """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
+        return {"best_joint_schedule": self.chosen,
+                "node_steps_held_in_window": {k: int(v) for k, v in self.counts.items()},
+                "lp_setpoint_inactive_steps": {k: int(v) for k, v in self.inactive.items()}}
+
+
+def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
+                ) -> PlantReach | None:
+    """See the module docstring. ``joint``: the model's :class:`.attainability.JointReach`
+    (None or unsolved: nothing to check, None returned). With ``cache_dir`` the result is kept
+    there, keyed on the model, the plant (network, scenario) and the joint result."""
+    if joint is None or not joint.solved or joint.schedule is None:
+        return None
+    if cache_dir is None:
+        return _plant_reach(scenario, network, model, joint)
+    from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
+    sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
+                                                   "description"})
+    key = make_key({"kind": "plant_reach-v2", "model_sha256": model.content_sha256(),
+                    "inp_sha256": network.sha256, "scenario": sc,
+                    "joint": [joint.ok.tobytes().hex()[:64], float(joint.violation.sum())]})
+    path = Path(cache_dir) / key
+    if open_entry(path, key) is not None:
+        try:
+            with np.load(path / "plant.npz", allow_pickle=False) as z:
+                names = [str(n) for n in z["count_names"]]
+                inact = [str(n) for n in z["inactive_names"]]
+                return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
+                                  z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
+                                  dict(zip(inact, z["inactive_values"].tolist())),
+                                  z["schedule"])
+        except (OSError, ValueError, KeyError) as exc:
+            discard(path, f"cannot be read ({type(exc).__name__})")
+    got = _plant_reach(scenario, network, model, joint)
+    buf = io.BytesIO()
+    np.savez(buf, held=got.held, chosen=got.chosen, lp_held=got.lp_held, lp_error=got.lp_error,
+             lp_claims=got.lp_claims, count_names=np.array(list(got.counts), dtype=str),
+             count_values=np.array(list(got.counts.values()), dtype=np.int64),
+             inactive_names=np.array(list(got.inactive), dtype=str),
+             inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
+             schedule=got.schedule)
+    put_entry(path, key, lambda staging: (staging / "plant.npz").write_bytes(buf.getvalue()))
+    return got
+
+
+def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.ndarray:
+    """The model's (K, B_model) schedule in scenario booster order (boosters the model does
+    not have at their initial values)."""
+    from dwqc_cli.control.base import initial_values
+    init = initial_values(scenario, network)
+    U = np.tile(init, (schedule.shape[0], 1))
+    for i, b in enumerate(scenario.booster_ids):
+        if b in model.boosters:
+            U[:, i] = schedule[:, model.boosters.index(b)]
+    return U
+
+
+def _plant_reach(scenario, network, model, joint) -> PlantReach:
+    """Replay, learn once, compare with the initial values; uncached."""
+    from dwqc_cli.control.attainability import _joint_reach, REWEIGHT, TOL_MG_L
+    from dwqc_cli.control.base import initial_values
+    from dwqc_cli.control.attainability import window_steps
+    from dwqc_cli.plant.responses import run_schedule
+
+    mon = scenario.monitored_ids
+    n_steps, M = joint.ok.shape
+    dt = float(model.control_step_s)
+    win = window_steps(scenario, dt, n_steps)
+    lo = np.array([scenario.band_of(n).low for n in mon])
+    hi = np.array([scenario.band_of(n).high for n in mon])
+    rows = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
+
+    sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
+
+    def held_by(U):
+        run = run_schedule(scenario, network, U, mon)
+        y = run.chlorine
+        passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
+        runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
+                              for i in sp_cols if passed[:, i].any()})
+        inside = np.zeros((n_steps, M), dtype=bool)
+        n = min(n_steps, y.shape[0])
+        inside[:n] = (y[:n] >= lo - 1e-9) & (y[:n] <= hi + 1e-9)
+        held = np.ones((n_steps, M), dtype=bool)
+        held[win] = inside[win]
+        return held, y
+
+    def count(h):
+        return int(h[win].sum()) if win.size else 0
+
+    runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
+    lp = []                               # (held, error, claims, schedule) per LP round
+    cur, off = joint, np.zeros((joint.schedule.shape[0], model.n_outputs))
+    for i in range(ROUNDS):
+        S = cur.schedule
+        U = _scenario_schedule(scenario, network, model, S)
+        held, y = held_by(U)
+        ym = model.simulate(S)                 # y(0..K) on the model
+        err = np.zeros((n_steps, M))
+        n = min(n_steps, y.shape[0], ym.shape[0])
+        for j, r in enumerate(rows):
+            if r >= 0:
+                err[:n, j] = y[:n, j] - ym[:n, r]
+        lp.append((held, err, cur.ok, U))
+        if i == ROUNDS - 1:
+            break
+        # what the corrected model still missed: added to the correction, and each node's band
+        # shrunk by it (95th percentile over the window, at least MARGIN_MIN, at most
+        # MARGIN_SHARE of the band): the LP's schedule sits on the band's edges, where any miss
+        # puts a node out
+        left = err.copy()
+        for j, r in enumerate(rows):
+            if r >= 0:
+                left[1:S.shape[0] + 1, j] -= off[:, r]
+                off[:, r] += left[1:S.shape[0] + 1, j]
+        margin = {n: float(np.clip(np.percentile(np.abs(left[win, j]), 95) if win.size else 0.0,
+                                   MARGIN_MIN, MARGIN_SHARE * (hi[j] - lo[j])))
+                  for j, n in enumerate(mon)}
+        nxt = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin)
+        if not nxt.solved or nxt.schedule is None:
+            break
+        cur = nxt
+    U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
+    const, _ = held_by(U0)
+    counts = {(LP if i == 0 else f"{LP_CORRECTED} x{i}"): count(h[0]) for i, h in enumerate(lp)}
+    counts[CONSTANT] = count(const)
+    best_lp = max(range(len(lp)), key=lambda i: count(lp[i][0]))
+    chosen = max(counts, key=lambda k: counts[k])      # ties: the LP first (dict order)
+    held = const if chosen == CONSTANT else lp[best_lp][0]
+    return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
+                      lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
+                      schedule=U0 if chosen == CONSTANT else lp[best_lp][3])

@@ -1,0 +1,136 @@
+"""The joint reach claim checked on the plant (control/plant_reach.py): the node-steps called
+within reach are ones a single schedule within the bounds held in band in EPANET, and every
+other node-step carries a reason.
+
+Net1 (inp/, generated scenario unchanged) is the case that showed the need: all of booster 10's
+water passes SETPOINT booster 11 (u_max 0.5), and the best constant dosing passes 0.86 mg/L
+through 11 (its inflow above its set-point) before the pump stops; that water holds the far node
+23 in band hours later. The model's joint LP keeps every SETPOINT booster active, so it cannot:
+its schedule held 0.24 of the window in EPANET against the constant's 0.44, and node 23 was
+called "band unattainable within bounds"."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dwqc_cli import pipeline
+from dwqc_cli.control.plant_reach import CONSTANT, LP, PlantReach
+from dwqc_cli.control.serviceability import (PART_MIN_STEPS, _plant_records, _window_steps,
+                                              serviceability)
+from dwqc_cli.plant.responses import run_schedule
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def net1(tmp_path_factory):
+    from dwqc_cli import api
+    out = tmp_path_factory.mktemp("reach") / "net1.yaml"
+    api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, out, controller="rfmpc", duration_h=24)
+    loaded, net = pipeline.load_checked(out)
+    inputs = pipeline.controller_inputs(loaded, net)
+    sc = loaded.scenario
+    model = inputs.models["normal"]
+    horizon = int(round(sc.controller.prediction_horizon / sc.time.control_step))
+    model_only = serviceability(sc, model, inputs.normal.controls, horizon)
+    shown = serviceability(sc, model, inputs.normal.controls, horizon, network=net)
+    return sc, net, model, model_only, shown
+
+
+def _in_band(sc, y):
+    lo = np.array([sc.band_of(n).low for n in sc.monitored_ids])
+    hi = np.array([sc.band_of(n).high for n in sc.monitored_ids])
+    return (y >= lo - 1e-9) & (y <= hi + 1e-9)
+
+
+def test_node_steps_within_reach_are_held_by_one_schedule_in_epanet(net1):
+    sc, net, model, _, shown = net1
+    p = shown.plant
+    assert p is not None and p.schedule is not None
+    win = _window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
+    run = run_schedule(sc, net, p.schedule)              # replayed independently
+    inside = _in_band(sc, run.chlorine)
+    assert (shown.attainable[win] == inside[win]).all()
+    # the mask is that schedule's: as many node-steps as the best candidate held
+    assert int(shown.attainable[win].sum()) == max(p.counts.values())
+
+
+def test_best_joint_schedule_shown_is_not_worse_than_constant_dosing(net1):
+    """The model's LP (SETPOINT boosters kept active) holds fewer node-steps in EPANET than the
+    boosters at their best constant: the constant's held set is the one shown, and node 23,
+    held by it from 12.5 to 19 h, is no longer called out of reach within bounds."""
+    sc, net, _, model_only, shown = net1
+    p = shown.plant
+    win = _window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
+    const = run_schedule(sc, net, np.array([[b.initial for b in sc.boosters]]))
+    const_held = int(_in_band(sc, const.chlorine)[win].sum())
+    assert int(shown.attainable[win].sum()) >= const_held
+    assert p.counts[CONSTANT] == const_held and p.counts[CONSTANT] > p.counts[LP]
+    assert p.chosen == CONSTANT
+    j = sc.monitored_ids.index("23")
+    assert shown.attainable[win, j].mean() > 0.4          # held 13-19 h by the constant
+    assert model_only.attainable[win, j].mean() < 0.1     # the model's claim: out of reach
+    r23 = [r for r in shown.records if r["node"] == "23"]
+    assert r23 and all(r["reason"] != "band unattainable within bounds" for r in r23)
+
+
+def test_every_node_step_outside_the_mask_has_a_reason(net1):
+    sc, _, _, _, shown = net1
+    dt = float(sc.time.control_step)
+    win = _window_steps(sc, dt, shown.attainable.shape[0])
+    for j, n in enumerate(sc.monitored_ids):
+        off = ~shown.attainable[win, j]
+        recs = [r for r in shown.records if r["node"] == n]
+        if off.sum() >= PART_MIN_STEPS:
+            assert recs, n
+        whole = any("hours" not in r for r in recs)    # within bounds / unreachable: the window
+        named = np.zeros(win.size, dtype=bool)
+        for r in recs:
+            for a, b in r.get("hours", []):
+                at = (win * dt >= a * 3600 - 1e-6) & (win * dt < b * 3600 - 1e-6)
+                assert not (at & ~off).any(), (n, r["reason"])   # never a held node-step
+                named |= at
+        if not whole:
+            assert (off & ~named).sum() < PART_MIN_STEPS * len(recs or [1]), n
+    assert all(r["detail"] for r in shown.records)
+
+
+def test_plant_records_name_model_misses_and_trade_offs():
+    """A claimed node-step the LP's own replay misses is 'band not shown reachable' with the
+    model's error; one the LP's replay holds but the chosen schedule does not is 'jointly'."""
+    from types import SimpleNamespace
+    sc = SimpleNamespace(monitored_ids=["a", "b"])
+    n, win = 20, np.arange(10, 20)
+    claimed = np.zeros((n, 2), dtype=bool)
+    claimed[10:16, 0] = True                  # a: claimed 10..15, the LP's replay misses them
+    claimed[12:18, 1] = True                  # b: claimed 12..17, the LP's replay holds them
+    lp_held = np.ones((n, 2), dtype=bool)
+    lp_held[10:16, 0] = False
+    err = np.zeros((n, 2))
+    err[10:16, 0] = -0.05
+    p = PlantReach(held=np.ones((n, 2), dtype=bool), chosen=CONSTANT, lp_held=lp_held,
+                   lp_error=err, lp_claims=claimed, counts={LP: 12, CONSTANT: 15},
+                   inactive={"11": 7})
+    got = {r["node"]: r for r in _plant_records(sc, claimed, p, win, 300.0)}
+    assert got["a"]["reason"] == "band not shown reachable"
+    assert got["a"]["model_error_mg_L"] == pytest.approx(0.05)
+    assert "0.050 mg/L" in got["a"]["detail"] and "11 at 7 control steps" in got["a"]["detail"]
+    assert got["b"]["reason"] == "band unattainable jointly"
+    assert "12 node-steps" in got["b"]["detail"] and "15" in got["b"]["detail"]
+    assert got["a"]["hours"] == [pytest.approx([10 * 300 / 3600, 16 * 300 / 3600])]
+
+
+def test_a_run_reports_which_joint_schedule_it_was_judged_on(tmp_path):
+    k = pipeline.run(_short_net1(tmp_path)).kpis
+    assert k["joint_reach_on_plant"]["best_joint_schedule"]
+    assert set(k["joint_reach_on_plant"]["node_steps_held_in_window"]) >= {LP, CONSTANT}
+
+
+def _short_net1(tmp_path):
+    from dwqc_cli import api
+    out = tmp_path / "short.yaml"
+    api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, out, controller="rfmpc", duration_h=14)
+    return out
