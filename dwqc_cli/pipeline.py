@@ -360,6 +360,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
                 held |= in_band_by_step(other, n)
         service = confirmed_by_runs(sc, service, held, float(sc.time.control_step))
     unserved = service.records if service is not None else []
+    if service is not None and service.plant_note:
+        outputs.warnings.append(service.plant_note)
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
     misfits = model_misfits(identification_fit(loaded, net)) if inputs.models else []
     outputs.warnings.extend(

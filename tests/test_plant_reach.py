@@ -23,6 +23,7 @@ from dwqc_cli.control.serviceability import (PART_MIN_STEPS, _plant_records, _wi
 from dwqc_cli.plant.responses import run_schedule
 
 ROOT = Path(__file__).resolve().parent.parent
+SETUP: dict = {}          # the fixture's controls and horizon
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +38,7 @@ def net1(tmp_path_factory):
     horizon = int(round(sc.controller.prediction_horizon / sc.time.control_step))
     model_only = serviceability(sc, model, inputs.normal.controls, horizon)
     shown = serviceability(sc, model, inputs.normal.controls, horizon, network=net)
+    SETUP.update(controls=inputs.normal.controls, horizon=horizon)
     return sc, net, model, model_only, shown
 
 
@@ -134,3 +136,36 @@ def _short_net1(tmp_path):
     out = tmp_path / "short.yaml"
     api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, out, controller="rfmpc", duration_h=14)
     return out
+
+
+def test_a_plant_that_fails_leaves_the_models_claim_and_says_so(net1, monkeypatch):
+    from dwqc_cli.control import plant_reach as pr
+    from dwqc_cli.errors import PlantError
+    sc, net, model, model_only, _ = net1
+
+    def boom(*a, **k):
+        raise PlantError("the hydraulics stopped at 18.5 h")
+    monkeypatch.setattr(pr, "plant_reach", boom)
+    got = serviceability(sc, model, SETUP["controls"], SETUP["horizon"], network=net)
+    assert got.plant is None and "not checked on the plant" in got.plant_note
+    assert "18.5 h" in got.plant_note
+    assert (got.attainable == model_only.attainable).all()
+
+
+def test_the_plant_check_is_cached_and_read_back(net1, tmp_path):
+    from dwqc_cli.control import plant_reach as pr
+    sc, net, model, _, shown = net1
+    first = pr.plant_reach(sc, net, model, shown.joint, cache_dir=tmp_path)
+    assert len(list(tmp_path.iterdir())) == 1
+    calls = []
+    real = pr._plant_reach
+    pr._plant_reach = lambda *a: calls.append(1) or real(*a)
+    try:
+        again = pr.plant_reach(sc, net, model, shown.joint, cache_dir=tmp_path)
+    finally:
+        pr._plant_reach = real
+    assert not calls
+    assert again.chosen == first.chosen and again.counts == first.counts
+    assert again.inactive == first.inactive
+    for f in ("held", "lp_held", "lp_error", "lp_claims", "schedule"):
+        assert np.array_equal(getattr(again, f), getattr(first, f)), f

@@ -31,6 +31,7 @@ Units: mg/L; control steps.
 
 from __future__ import annotations
 
+import hashlib
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -87,7 +88,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                                                    "description"})
     key = make_key({"kind": "plant_reach-v2", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
-                    "joint": [joint.ok.tobytes().hex()[:64], float(joint.violation.sum())]})
+                    "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
+                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
     path = Path(cache_dir) / key
     if open_entry(path, key) is not None:
         try:

@@ -78,6 +78,7 @@ class Serviceability:
     attainable: np.ndarray
     joint: object = None      # control.attainability.JointReach (None: not checked)
     plant: object = None      # control.plant_reach.PlantReach (None: not checked on the plant)
+    plant_note: str = ""      # why the plant check failed, when it did
 
 
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
@@ -138,13 +139,8 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
         attainable[:, j] = ~((y_max < band.low) | (y_min > band.high))
         bounds[j] = (n, ctl, band, y_max, y_min)
         out.append(j)                       # its record (if any) once the mask is known
-    joint = plant = None
-    if joint_check and win.size:
-        from dwqc_cli.control.attainability import joint_reach
-        joint = joint_reach(scenario, model, cache_dir=cache_dir)
-        if joint.solved and network is not None:
-            from dwqc_cli.control.plant_reach import plant_reach
-            plant = plant_reach(scenario, network, model, joint, cache_dir=plant_cache_dir)
+    joint, plant, note = (_joint_checks(scenario, model, network, cache_dir, plant_cache_dir)
+                          if joint_check and win.size else (None, None, ""))
     out = [_bounds_record(bounds[r], None if plant is None else plant.held[:, r], win, dt)
            if isinstance(r, int) else r for r in out]
     out = [r for r in out if r is not None]
@@ -156,7 +152,23 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
             attainable = shown.copy()
         else:
             attainable = attainable & joint.ok
-    return Serviceability(records=out, attainable=attainable, joint=joint, plant=plant)
+    return Serviceability(records=out, attainable=attainable, joint=joint, plant=plant,
+                          plant_note=note)
+
+
+def _joint_checks(scenario, model, network, cache_dir, plant_cache_dir):
+    """(joint reach on the model, the same checked on the plant or None, why not): see
+    :func:`serviceability`."""
+    from dwqc_cli.control.attainability import joint_reach
+    from dwqc_cli.control.plant_reach import plant_reach
+    from dwqc_cli.errors import NetworkError, PlantError
+    joint = joint_reach(scenario, model, cache_dir=cache_dir)
+    if not joint.solved or network is None:
+        return joint, None, ""
+    try:
+        return joint, plant_reach(scenario, network, model, joint, cache_dir=plant_cache_dir), ""
+    except (PlantError, NetworkError) as exc:            # the model's claim stands, said so
+        return joint, None, f"joint reach not checked on the plant: {exc.one_line()}"
 
 
 def _bounds_record(b, held, win, dt) -> dict | None:
@@ -207,7 +219,7 @@ def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, d
                            "control steps (counted as within reach)"}
         out.append(r)
     return Serviceability(records=out, attainable=att, joint=service.joint,
-                          plant=service.plant)
+                          plant=service.plant, plant_note=service.plant_note)
 
 
 def _joint_records(scenario, controls: dict, alone: np.ndarray, joint: np.ndarray,
