@@ -123,7 +123,7 @@ def _headline(k: int, run: RunData) -> str:
             f"{'Faults: ' + _e(faults) + '.' if faults else 'No faults.'} "
             f"Controller {_e(_controller_text(sc))}: the {len(run.monitored)} monitored nodes were "
             f"in their band <b>{_e(percent(inside))}</b> of the evaluation window "
-            f"({_e(clock(win[0]))} – {_e(clock(win[1]))})")
+            f"({_e(clock(win[0]))} – {_e(clock(win[1], end=True))})")
     if base is not None and base.in_band_fraction_overall is not None:
         lede += (f", against <b>{_e(percent(base.in_band_fraction_overall))}</b> without control "
                  "(the .inp's own sources, same plant and faults)")
