@@ -172,3 +172,31 @@ def test_simulate_without_scenario_outside_the_repository_says_what_to_pass(tmp_
     out = " ".join(r.output.split())
     assert "no --scenario given" in out and "pass --scenario FILE" in out
     assert not (tmp_path / "runs").exists()
+
+
+def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
+    """A generated scenario's run names many nodes: simulate prints them as two tables (one
+    row per node: why, when in clock time capped at the window's end, share) instead of a
+    wall of warning sentences; the sentences stay in kpis.json."""
+    from rich.console import Console
+
+    from dwqc_cli.cli.simulate import misfit_table, unserved_table
+    kpis = {"evaluation_window_h": [12.0, 24.0],
+            "unserved_nodes": [
+                {"kind": "normal_state", "node": "J-45", "reason": "band unattainable part of the time",
+                 "share_of_window": 0.159, "hours": [[22.1667, 24.0833]], "detail": "long sentence"},
+                {"kind": "normal_state", "node": "J-9", "reason": "unreachable", "detail": "x"},
+                {"kind": "emergency", "node": "J-1", "zone": "z", "state": "emergency"}],
+            "model_misfit_nodes": [
+                {"state": "normal", "node": "J-116", "validation_rmse_mg_L": 0.011,
+                 "validation_max_abs_mg_L": 0.062,
+                 "handling": "output-error bound (mean 0.0447 mg/L) widens the MPC's band rows at this node"}]}
+    con = Console(width=140, record=True)
+    con.print(unserved_table(kpis))
+    con.print(misfit_table(kpis))
+    text = con.export_text()
+    assert "22:10–24:00" in text and "15.9 %" in text            # capped at the window's end
+    assert "J-9" in text and "whole window" in text and "100.0 %" in text
+    assert "J-1 " not in text                                   # emergency nodes: state table
+    assert "0.0110 / 0.062" in text and "widens its band rows" in text
+    assert unserved_table({"unserved_nodes": []}) is None and misfit_table({}) is None

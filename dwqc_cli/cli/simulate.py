@@ -91,6 +91,58 @@ def state_table(kpis: dict) -> Table | None:
     return t
 
 
+def _spans_text(hours, end_h: float | None = None) -> str:
+    """[[from_h, to_h], ...] as clock times (ends capped at ``end_h``, the evaluation window's
+    end: a span's last control step ends one step after it), at most three, then how many
+    more."""
+    from dwqc_cli.results.story import clock
+    cap = float("inf") if end_h is None else float(end_h)
+    spans = [f"{clock(a)}–{clock(min(b, cap), end=True)}" for a, b in (hours or [])]
+    return (", ".join(spans[:3]) + (f" +{len(spans) - 3} more" if len(spans) > 3 else "")
+            if spans else "whole window")
+
+
+def unserved_table(kpis: dict) -> Table | None:
+    """The monitored nodes the boosters cannot serve in the normal state (kpis.json
+    ``unserved_nodes``): why, when and for what share of the evaluation window — one row each,
+    the full sentence with the numbers stays in kpis.json and the report."""
+    from dwqc_cli.results.story import percent
+    rows = [u for u in kpis.get("unserved_nodes") or [] if u.get("kind") == "normal_state"]
+    if not rows:
+        return None
+    t = Table(title="what the boosters cannot serve (normal state)",
+              caption="each row's reason with its numbers: kpis.json unserved_nodes, report.html")
+    for c in ("node", "why", "when", "share of window"):
+        t.add_column(c, justify="right" if c == "share of window" else "left")
+    win = kpis.get("evaluation_window_h") or [None, None]
+    for u in rows:
+        share = u.get("share_of_window")
+        t.add_row(esc(u.get("node", "")), esc(u.get("reason", "")),
+                  esc(_spans_text(u.get("hours"), win[-1])),
+                  percent(share) if share is not None else "100.0 %")
+    return t
+
+
+def misfit_table(kpis: dict) -> Table | None:
+    """Controlled nodes whose identified model misses fresh EPANET runs past the tolerance
+    (kpis.json ``model_misfit_nodes``) and how the controller handles them."""
+    rows = kpis.get("model_misfit_nodes") or []
+    if not rows:
+        return None
+    t = Table(title="where the identified model misses (validation against fresh EPANET runs)",
+              caption="tolerance RMSE 0.005 / max 0.02 mg/L; why and how it is handled: "
+                      "kpis.json model_misfit_nodes")
+    for c in ("node", "state", "RMSE / max mg/L", "handled by"):
+        t.add_column(c)
+    for m in rows:
+        t.add_row(esc(m.get("node", "")), esc(m.get("state", "")),
+                  f"{m.get('validation_rmse_mg_L', float('nan')):.4f} / "
+                  f"{m.get('validation_max_abs_mg_L', float('nan')):.3f}",
+                  esc(str(m.get("handling", "")).replace(
+                      " widens the MPC's band rows at this node", " widens its band rows")))
+    return t
+
+
 STAGE_TEXT = {"hydraulics": "predicting the hydraulics of each operational state",
               "partition": "partitioning the network (flow paths per operational state)",
               "identification": "identifying the chlorine models (cached after the first run)",
@@ -138,17 +190,25 @@ def simulate(
         result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
                               progress=progress, on_stage=on_stage,
                               compare_clairvoyant=compare_clairvoyant)
+    tabled: tuple[str, ...] = ()
     if not quiet:
         console.print(kpi_table(result.kpis))
         st = state_table(result.kpis)
         if st is not None:
             console.print(st)
+        for extra, prefix in ((unserved_table(result.kpis), "unserved: "),
+                              (misfit_table(result.kpis), "model: state ")):
+            if extra is not None:
+                console.print(extra)
+                tabled += (prefix,)
         for w in result.record.warnings[:3]:
             err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
         if len(result.record.warnings) > 3:
             err_console.print(f"[yellow]warning:[/] ... {len(result.record.warnings) - 3} more "
                               "EPANET warnings (manifest.json)")
     for w in getattr(result, "warnings", ()):   # controller warnings, also with --quiet
+        if tabled and w.startswith(tabled):      # shown as a table above
+            continue
         err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
         if "not robustly feasible" in w:
             from dwqc_cli.results.story import feasibility_note
