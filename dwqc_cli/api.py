@@ -27,8 +27,9 @@ from dwqc_cli.config.checks import check_scenario, output_problems
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
 from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: F401
 from dwqc_cli.errors import ScenarioError
-from dwqc_cli.pipeline import (default_run_dir, identification_settings, identified_models,  # noqa: F401
-                               load_checked, network_of)
+from dwqc_cli.pipeline import (PROGRESS_THREAD, default_run_dir,  # noqa: F401
+                               identification_settings, identified_models, load_checked,
+                               network_of)
 from dwqc_cli.pipeline import run as _run
 from dwqc_cli.pipeline import simulate as _simulate
 from dwqc_cli.plant import read_network

@@ -178,28 +178,47 @@ def model_misfits(fit: dict) -> list[dict]:
     return out
 
 
+# The CLI's progress display refreshes from a daemon thread of this name: it only redraws the
+# terminal, so a fork beside it is safe once the child leaves the parent's stdio alone
+# (:func:`_partition_quietly`). Any other thread (a Dask worker's) rules the fork out.
+PROGRESS_THREAD = "dwqc-progress"
+
+
+def _partition_quietly(loaded: LoadedScenario, net) -> None:
+    """The forked child's work: the partition, cached; its stdout/stderr are fresh handles to
+    the null device and warnings are off, so it never takes a lock the parent's progress
+    thread may have held at the fork."""
+    import os
+    import sys
+    import warnings
+    sys.stdout = sys.stderr = open(os.devnull, "w")
+    warnings.simplefilter("ignore")
+    partition_states(loaded, net)
+
+
 def _partition_beside(loaded: LoadedScenario, net):
     """A child process computing and caching the partition while this one identifies the
     models: the two are independent, and on cold caches the partition (1.4 s on pipe17_break)
     then runs while identification builds its first state's structure on one core. None
     (nothing started) when either is cached already, where fork is unavailable, or in a
-    daemonic or multi-threaded process (a Dask worker: forking threads is not safe). The child
-    is daemonic (ended with this process); its cache entry is written atomically, so a killed
-    run leaves nothing half-written."""
+    daemonic process or one with threads other than the CLI's progress display (a Dask worker:
+    forking threads is not safe). The child is daemonic (ended with this process); its cache
+    entry is written atomically, so a killed run leaves nothing half-written."""
     import multiprocessing as mp
     import threading
 
     from dwqc_cli.identify.artifacts import cache_dir as identify_dir
     from dwqc_cli.io.cache import open_entry
     from dwqc_cli.partition.cache import entry_dir
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()]
     if ("fork" not in mp.get_all_start_methods() or mp.current_process().daemon
-            or threading.active_count() > 1):
+            or any(not (t.daemon and t.name == PROGRESS_THREAD) for t in others)):
         return None
     d = entry_dir(loaded, net)
     if (open_entry(d, d.name) is not None
             or identify_dir(loaded, net, identification_settings(loaded.scenario)).is_dir()):
         return None
-    child = mp.get_context("fork").Process(target=partition_states, args=(loaded, net),
+    child = mp.get_context("fork").Process(target=_partition_quietly, args=(loaded, net),
                                            daemon=True, name="dwqc-partition")
     child.start()
     return child

@@ -328,6 +328,11 @@ from dwqc_cli import pipeline
 from dwqc_cli.control import states_from_partition
 from dwqc_cli.partition import partition
 
+import shutil
+import threading
+stop = threading.Event()
+# the CLI's progress display refreshes from a daemon thread of this name: the fork still happens
+threading.Thread(target=stop.wait, name=pipeline.PROGRESS_THREAD, daemon=True).start()
 tmp = Path(sys.argv[1])
 loaded, net = pipeline.load_checked(tmp / "a" / "short.yaml")
 child = pipeline._partition_beside(loaded, net)
@@ -345,6 +350,11 @@ assert list((tmp / "b" / ".dwqc-cache" / "partition").iterdir())
 direct = states_from_partition(partition(loaded, net))
 assert [(s.name, s.controls, s.zone_state) for s in inputs.states] == \\
     [(s.name, s.controls, s.zone_state) for s in direct]
+# any other thread (a Dask worker's) rules the fork out
+threading.Thread(target=stop.wait, name="worker", daemon=True).start()
+shutil.rmtree(tmp / "a" / ".dwqc-cache")
+assert pipeline._partition_beside(loaded, net) is None
+stop.set()
 print("ok")
 """
 
@@ -352,8 +362,9 @@ print("ok")
 def test_cold_caches_partition_in_a_child_while_identifying(tmp_path):
     """On cold caches the partition is computed (and cached) by a child process while the
     models are identified; the states the controller gets are the partition's own. Run in a
-    fresh interpreter: the child is only forked from a single-threaded process, and earlier
-    tests leave threads behind; here (with threads) nothing is forked."""
+    fresh interpreter: the child is only forked from a process whose only other thread is the
+    CLI's progress display, and earlier tests leave threads behind; here (with threads)
+    nothing is forked."""
     import shutil
     import subprocess
     import sys

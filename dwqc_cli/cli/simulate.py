@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -91,6 +93,27 @@ def state_table(kpis: dict) -> Table | None:
     return t
 
 
+@contextmanager
+def _ticking(bar: Progress, quiet: bool):
+    """Redraw ``bar`` ten times a second from a daemon thread named
+    :data:`dwqc_cli.api.PROGRESS_THREAD` while the block runs."""
+    stop = threading.Event()
+
+    def tick() -> None:
+        while not stop.wait(0.1):
+            bar.refresh()
+
+    t = None if quiet else threading.Thread(target=tick, name=api.PROGRESS_THREAD, daemon=True)
+    if t is not None:
+        t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        if t is not None:
+            t.join()
+
+
 def _spans_text(hours, end_h: float | None = None) -> str:
     """[[from_h, to_h], ...] as clock times (ends capped at ``end_h``, the evaluation window's
     end: a span's last control step ends one step after it), at most three, then how many
@@ -175,7 +198,10 @@ def simulate(
     loaded, _ = api.load_checked(scenario)
     columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.fields[steps]}"), TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=quiet) as bar:
+    # refreshed by our own named daemon thread (not rich's): the pipeline may then fork the
+    # partition beside identification on cold caches (pipeline.PROGRESS_THREAD)
+    with Progress(*columns, console=err_console, transient=True, disable=quiet,
+                  auto_refresh=False) as bar, _ticking(bar, quiet):
         name = esc(loaded.name)
         task = bar.add_task(f"{name}: loading", total=None, steps="")
 
