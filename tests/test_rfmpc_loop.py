@@ -383,8 +383,8 @@ def test_cold_caches_partition_in_a_child_while_identifying(tmp_path):
     assert out.returncode == 0 and out.stdout.strip().endswith("ok"), out.stderr[-2000:]
     if threading.active_count() > 1:
         loaded, net = pipeline.load_checked(tmp_path / "a" / "short.yaml")
-        shutil.rmtree(tmp_path / "a" / ".dwqc-cache")
-        assert pipeline._partition_beside(loaded, net) is None
+        shutil.rmtree(tmp_path / "a" / ".dwqc-cache", ignore_errors=True)  # (the child check
+        assert pipeline._partition_beside(loaded, net) is None            # may have removed it)
 
 
 def test_kpis_carry_the_constant_dosing_yardstick(short_run):
