@@ -161,6 +161,7 @@ class ZoneQP:
         self.r_v, self.r_s = 2 * ny, 2 * ny + nv
         self.r_act, self.r_sa = 2 * ny + nv + nsy, 2 * ny + nv + nsy + na
         self.mrows = 2 * ny + nv + nsy + na + nsa
+        self._pads: dict[str, np.ndarray] = {}     # see _horizon
         self._build()
         self._last_sol: ZoneSolution | None = None
         self._same_step = False
@@ -432,13 +433,12 @@ class ZoneQP:
         """Rows k0+1 .. k0+H of the model's per-step array ``name`` (free, free_lo, free_hi,
         inflow_free) on this zone's columns, the index clipped to the model's last step, flat;
         a slice of a copy padded once with H copies of the last row (no per-step gather)."""
-        pads = self.__dict__.setdefault("_pads", {})
-        arr = pads.get(name)
+        arr = self._pads.get(name)
         if arr is None:
             full = getattr(self.model, name)
             cols = self.act_global if name == "inflow_free" else self.nz
             z = np.ascontiguousarray(full[:, cols])
-            arr = pads[name] = np.concatenate([z, np.repeat(z[-1:], self.H, axis=0)])
+            arr = self._pads[name] = np.concatenate([z, np.repeat(z[-1:], self.H, axis=0)])
         s = min(k0 + 1, self.model.n_steps - 1)
         return arr[s:s + self.H].reshape(-1)
 

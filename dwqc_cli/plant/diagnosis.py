@@ -17,11 +17,8 @@ from epanet import toolkit as en
 
 from dwqc_cli.plant.network import Network
 
-_XSTATES = {}
-for _name, _text in (("PUMP_XHEAD", "cannot deliver its head (flow shut off)"),
-                     ("PUMP_XFLOW", "is asked for more flow than its curve gives")):
-    if hasattr(en, _name):
-        _XSTATES[int(getattr(en, _name))] = _text
+_XSTATES = {int(en.PUMP_XHEAD): "cannot deliver its head (flow shut off)",
+            int(en.PUMP_XFLOW): "is asked for more flow than its curve gives"}
 
 
 def _listing(ids: list[str], limit: int = 3) -> str:
@@ -39,8 +36,8 @@ def describe_hydraulic_state(ph, net: Network, pressure: np.ndarray, demand: np.
     parts = []
     try:
         trials = en.getoption(ph, en.TRIALS)
-        its = en.getstatistic(ph, en.ITERATIONS) if hasattr(en, "getstatistic") else None
-        if its is not None and trials and its >= trials:
+        its = en.getstatistic(ph, en.ITERATIONS)
+        if trials and its >= trials:
             parts.append(f"the hydraulics did not balance within {int(trials)} trials "
                          "(EPANET kept the last iterate)")
     except Exception:  # noqa: BLE001  (older toolkits: no statistic)
