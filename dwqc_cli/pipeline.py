@@ -8,6 +8,8 @@
       --identified_models----->  {state: StateModel}   (identification settings from the
                                                         scenario; cached on disk)
       --resolve_safety_zone--->  {monitored node: mg/L}  (the one place it is resolved)
+      --feedforward_plan------>  Plan   (``feedforward: plant_schedule``: the best joint
+                                 schedule shown on the nominal plant; cached on disk)
       --build_controller------>  Controller   (from ControllerInputs: nothing fetched inside)
       --run_closed_loop------->  RunRecord    (EPANET in the loop)
       --controller.outputs---->  its records; compute_kpis -> kpis   (written once), with
@@ -23,15 +25,19 @@ workers and notebooks (``dwqc_cli.run``) all go through here.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
+
+import numpy as np
 
 from dwqc_cli.config import LoadedScenario, load_scenario
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
+from dwqc_cli.control.inputs import Plan
 from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
@@ -256,8 +262,31 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
     if models is None and "models" in want:
         models = timed("identification", identified_models, loaded, net)
     safety, warns = resolve_safety_zone(sc, models, net)
-    return ControllerInputs(models=models or {}, states=states or [], predicted=predicted,
-                            safety_zone=safety, warnings=tuple(warns), cache_dir=cache_dir(loaded))
+    inputs = ControllerInputs(models=models or {}, states=states or [], predicted=predicted,
+                              safety_zone=safety, warnings=tuple(warns),
+                              cache_dir=cache_dir(loaded))
+    if "plan" not in want:
+        return inputs
+    plan, why = timed("plan", feedforward_plan, sc, inputs, net)
+    return dataclasses.replace(inputs, plan=plan, warnings=inputs.warnings + tuple(why))
+
+
+def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | None, list[str]]:
+    """(the feedforward plan, what to tell the user): the best joint schedule shown on the
+    *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
+    the run, from what is known then), :mod:`dwqc_cli.control.plant_reach`, and its EPANET
+    response. None (and why) when the joint LP has no schedule."""
+    from dwqc_cli.config.models import Uncertainty
+    nominal = scenario.model_copy(update={"faults": [], "uncertainty": Uncertainty()})
+    service = serviceability_of(nominal, inputs, net)
+    p = service.plant if service is not None else None
+    if p is None or p.schedule is None or p.response is None:
+        note = service.plant_note if service is not None and service.plant_note else \
+            "the joint LP found no schedule"
+        return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
+                      f"initial values"]
+    return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
+                source=p.chosen), []
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):
@@ -406,6 +435,10 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         if service.plant is not None:
             kpis["joint_reach_on_plant"] = service.plant.summary()
     kpis["model_misfit_nodes"] = misfits
+    if inputs.plan is not None:
+        kpis["feedforward"] = {"plan": inputs.plan.source,
+                               "note": "the boosters' anchor and the tracking reference follow "
+                                       "this schedule, shown on the nominal plant before the run"}
     if const is not None:
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)

@@ -232,6 +232,13 @@ class RFMPCSettings(Strict):
         "the chlorine injected (mass, from the predicted flows through the boosters) + lambda "
         "(du)^2, the tightened band as soft constraints with the same exact penalty")
     reference: float | None = Field(None, description="y_ref mg/L; default band midpoint")
+    feedforward: Literal["none", "plant_schedule"] = Field(
+        "none", description="none: weights.u anchors each booster at its initial value and the "
+        "tracking reference is `reference` (the thesis); plant_schedule: before the run, the "
+        "best joint schedule shown on the nominal plant (the joint LP's, corrected by EPANET "
+        "replays, or the initial values if they hold more) is each booster's anchor and its "
+        "EPANET response, clipped into the tightened band, the tracking reference; the MPC "
+        "corrects around that plan with feedback (two degrees of freedom)")
     safety_zone: float | Literal["auto"] = Field(
         DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "
         "node, from the identified model's parameter bounds)")

@@ -93,16 +93,17 @@ class QPFactory:
     """Zone QPs of one scenario: settings from the controller, the resolved safety zone."""
 
     def __init__(self, scenario: Scenario, settings: RFMPCSettings, safety_zone: dict,
-                 chlorine_costs: dict | None = None):
+                 chlorine_costs: dict | None = None, plan=None):
         self.scenario, self.settings, self.eps = scenario, settings, safety_zone
         self.costs = chlorine_costs     # economic objective: {frozenset(faults): cost}
+        self.plan = plan                # feedforward plan (control.inputs.Plan) or None
 
     def make(self, st: StateSet, name: str, boosters: tuple, nodes: tuple,
              accurate: bool = False) -> ZoneQP:
         z = Zone(name, boosters, nodes)
         cost = (self.costs.get(st.info.faults, self.costs[frozenset()])
                 if self.costs is not None else None)
-        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost)
+        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost, self.plan)
         if accurate:
             # the centralised comparator is a yardstick: solved to 1e-6, far below the agents'
             # tolerance, so that cost ratios measure cooperation, not OSQP's stopping point

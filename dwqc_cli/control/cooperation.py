@@ -62,11 +62,13 @@ def global_cost(central: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray |
     Y, valid = predict(central, k0, u_past, bias, plan)
     v = blocks_of(plan[:, central.bz], central).reshape(central.nb, central.Bz)
     u_prev = u_past[-1, central.bz] if len(u_past) else central._u_min
-    e = Y - central.ref[None, :]
+    ref, unom = central.plan_at(k0)          # the feedforward plan's, or the constants
+    e = Y - (central.ref[None, :] if ref is None else ref)
     dv = np.diff(np.vstack([u_prev[None, :], v]), axis=0)
     cost = float((central.w[None, :] * e ** 2).sum() + float(st.du_weight) * (dv ** 2).sum())
     if st.u_weight:
-        cost += float(st.u_weight) * float(((v - central._u_nom[None, :]) ** 2).sum())
+        un = central._u_nom[None, :] if unom is None else unom
+        cost += float(st.u_weight) * float(((v - un) ** 2).sum())
     tb = central.tband
     Yb = Y[tb]
     viol = np.maximum(np.maximum(central.lo_t[None, :] - Yb, Yb - central.hi_t[None, :]), 0.0)

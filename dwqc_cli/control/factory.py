@@ -81,7 +81,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         dt = float(scenario.time.control_step)
         costs = state_costs(scenario, network, inputs.predicted, models[normal.name].n_steps,
                             int(round(c.prediction_horizon / dt)), c.weights.chlorine)
-    factory = QPFactory(scenario, c, dict(inputs.safety_zone), costs)
+    factory = QPFactory(scenario, c, dict(inputs.safety_zone), costs, plan=inputs.plan)
     sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
             for s in infos}
     fd = c.fault_detection

@@ -40,6 +40,18 @@ def states_from_partition(result) -> list[StateInfo]:
 
 
 @dataclass(frozen=True)
+class Plan:
+    """A feedforward plan (``controller.feedforward: plant_schedule``): ``u`` (K, B) booster
+    values per control step, scenario booster order, mg/L; ``y`` (K+1, M) their EPANET
+    chlorine at the monitored nodes (scenario order, row k = time k dt), mg/L; ``source``: which
+    schedule it is (:mod:`dwqc_cli.control.plant_reach`)."""
+
+    u: object
+    y: object
+    source: str
+
+
+@dataclass(frozen=True)
 class ControllerInputs:
     """Stage outputs for the controller factory.
 
@@ -48,7 +60,8 @@ class ControllerInputs:
     of the predicted hydraulics (the residual fault detector compares flows with them);
     ``safety_zone``: mg/L per monitored node, as resolved once
     (:func:`dwqc_cli.control.safety.resolve_safety_zone`); ``warnings``: what resolving said;
-    ``cache_dir``: where the controller may keep verified data (offline feasible sets)."""
+    ``cache_dir``: where the controller may keep verified data (offline feasible sets);
+    ``plan``: the feedforward plan (:class:`Plan`) or None."""
 
     models: dict = field(default_factory=dict)
     states: list = field(default_factory=list)
@@ -56,6 +69,7 @@ class ControllerInputs:
     safety_zone: dict = field(default_factory=dict)
     warnings: tuple = ()
     cache_dir: Path | None = None
+    plan: Plan | None = None
 
     @property
     def normal(self) -> StateInfo | None:
@@ -65,13 +79,16 @@ class ControllerInputs:
 
 def needs(scenario: Scenario) -> set[str]:
     """The stages the scenario's controller reads: a subset of {'partition', 'models',
-    'hydraulics'} ('hydraulics': the predicted flows of every operational state, for the
-    residual fault detector and the economic objective's chlorine mass)."""
+    'hydraulics', 'plan'} ('hydraulics': the predicted flows of every operational state, for the
+    residual fault detector and the economic objective's chlorine mass; 'plan': the
+    feedforward plan)."""
     c = scenario.controller
     if isinstance(c, PISettings):
         return {"partition"}
     if isinstance(c, RFMPCSettings):
         out = {"partition", "models"}
+        if c.feedforward == "plant_schedule":
+            out.add("plan")
         if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
                 c.objective == "economic":
             out.add("hydraulics")

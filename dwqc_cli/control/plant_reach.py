@@ -66,6 +66,7 @@ class PlantReach:
     inactive: dict = field(default_factory=dict)   # SETPOINT booster -> steps it passed its
     #                                                inflow on in that LP's replay
     schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
+    response: np.ndarray | None = None   # (K+1, M) its EPANET chlorine at the monitored nodes
 
     def summary(self) -> dict:
         """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
@@ -86,7 +87,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
                                                    "description"})
-    key = make_key({"kind": "plant_reach-v2", "model_sha256": model.content_sha256(),
+    key = make_key({"kind": "plant_reach-v3", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
                         joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
@@ -99,7 +100,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
-                                  z["schedule"])
+                                  z["schedule"], z["response"])
         except (OSError, ValueError, KeyError) as exc:
             discard(path, f"cannot be read ({type(exc).__name__})")
     got = _plant_reach(scenario, network, model, joint)
@@ -109,7 +110,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
              count_values=np.array(list(got.counts.values()), dtype=np.int64),
              inactive_names=np.array(list(got.inactive), dtype=str),
              inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
-             schedule=got.schedule)
+             schedule=got.schedule, response=got.response)
     put_entry(path, key, lambda staging: (staging / "plant.npz").write_bytes(buf.getvalue()))
     return got
 
@@ -160,7 +161,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         return int(h[win].sum()) if win.size else 0
 
     runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
-    lp = []                               # (held, error, claims, schedule) per LP round
+    lp = []                           # (held, error, claims, schedule, response) per LP round
     cur, off = joint, np.zeros((joint.schedule.shape[0], model.n_outputs))
     for i in range(ROUNDS):
         S = cur.schedule
@@ -172,7 +173,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         for j, r in enumerate(rows):
             if r >= 0:
                 err[:n, j] = y[:n, j] - ym[:n, r]
-        lp.append((held, err, cur.ok, U))
+        lp.append((held, err, cur.ok, U, y))
         if i == ROUNDS - 1:
             break
         # what the corrected model still missed: added to the correction, and each node's band
@@ -192,7 +193,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
             break
         cur = nxt
     U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
-    const, _ = held_by(U0)
+    const, y0 = held_by(U0)
     counts = {(LP if i == 0 else f"{LP_CORRECTED} x{i}"): count(h[0]) for i, h in enumerate(lp)}
     counts[CONSTANT] = count(const)
     best_lp = max(range(len(lp)), key=lambda i: count(lp[i][0]))
@@ -200,4 +201,5 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     held = const if chosen == CONSTANT else lp[best_lp][0]
     return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
                       lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
-                      schedule=U0 if chosen == CONSTANT else lp[best_lp][3])
+                      schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
+                      response=y0 if chosen == CONSTANT else lp[best_lp][4])

@@ -279,7 +279,7 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
         cost = state_costs(scenario, network, inputs.predicted, model.n_steps,
                            int(round(c.prediction_horizon / dt)), c.weights.chlorine)[frozenset()]
     for z in zones:
-        qp = ZoneQP(model, z, zone_settings(scenario, c, z, eps_by_node, cost))
+        qp = ZoneQP(model, z, zone_settings(scenario, c, z, eps_by_node, cost, inputs.plan))
         agents.append(Agent(zone=z, qp=qp,
                             booster_cols=np.array([model.boosters.index(b) for b in z.boosters]),
                             node_cols=np.array([model.nodes.index(n) for n in z.nodes])))

@@ -39,6 +39,10 @@ class ZoneSettings:
     du_weight: float = 1.0
     u_weight: float = 0.0               # weight on (u - u_nominal)^2 per move block
     u_nominal: np.ndarray | None = None  # (Bz,) mg/L; default the middle of [u_min, u_max]
+    # feedforward plan (controller.feedforward): the anchor per control step (K, Bz) and the
+    # tracking reference per step (K+1, Nz, row k = y(k)), both mg/L; None: the constants above
+    u_plan: np.ndarray | None = None
+    ref_plan: np.ndarray | None = None
     slack_penalty: float = 3.0
     active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
     slack_quadratic: float = 10.0
@@ -56,12 +60,14 @@ class ZoneSettings:
 
 
 def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
-                  eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None
-                  ) -> ZoneSettings:
+                  eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None,
+                  plan=None) -> ZoneSettings:
     """The zone QP's numbers from the scenario (bands, bounds, initial values) and the
     controller settings; ``eps_by_node``: the resolved safety zone, mg/L per node.
     ``chlorine_cost`` (n_steps, B) in scenario booster order: with ``objective: economic`` the
-    cost is that chlorine (no tracking, no input anchor) plus the move penalty."""
+    cost is that chlorine (no tracking, no input anchor) plus the move penalty. ``plan``
+    (:class:`dwqc_cli.control.inputs.Plan`): the anchor follows its schedule and the reference
+    its EPANET response, clipped into the node's tightened band."""
     dt = float(scenario.time.control_step)
     bmap = {b.node: b for b in scenario.boosters}
     lo = np.array([scenario.band_of(n).low for n in zone.nodes])
@@ -74,6 +80,16 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         raise ValueError("objective economic needs the chlorine cost (predicted flows)")
     cols = [scenario.booster_ids.index(b) for b in zone.boosters]
     tol = c.solver_tolerance
+    eps = np.array([eps_by_node[n] for n in zone.nodes])
+    u_plan = ref_plan = None
+    if plan is not None and not economic:
+        u_plan = np.asarray(plan.u, float)[:, cols]
+        rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
+        lo_t, hi_t = lo + eps, hi - eps
+        mid = (lo + hi) / 2
+        lo_t, hi_t = np.minimum(lo_t, mid), np.maximum(hi_t, mid)
+        y = np.asarray(plan.y, float)[:, rows]
+        ref_plan = np.clip(np.where(np.isfinite(y), y, ref), lo_t, hi_t)
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
@@ -82,7 +98,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         head_steps=int(round(c.head_span / dt)),
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
-        band_lo=lo, band_hi=hi, safety_zone=np.array([eps_by_node[n] for n in zone.nodes]),
+        band_lo=lo, band_hi=hi, safety_zone=eps, u_plan=u_plan, ref_plan=ref_plan,
         reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
         slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.u,
         chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,

@@ -329,10 +329,10 @@ class ZoneQP:
         return sp.csr_matrix((g[self._gt_perm], self._gt_indices, self._gt_indptr),
                              shape=(self.H * self.Nz, self.nv))
 
-    def _cost(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray
+    def _cost(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray, k0: int | None = None
               ) -> tuple[np.ndarray, np.ndarray]:
         """(Px, q) of the condensed cost for prediction Y = GT v + f."""
-        return self._Px_of(g), self._q_of(g, f, u_prev)
+        return self._Px_of(g), self._q_of(g, f, u_prev, k0)
 
     def _Px_of(self, g: np.ndarray) -> np.ndarray:
         return self._px_base + np.bincount(
@@ -368,17 +368,41 @@ class ZoneQP:
                                   if st.u_weight else None)}
         return c
 
-    def _q_of(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
+    def _q_of(self, g: np.ndarray, f: np.ndarray, u_prev: np.ndarray, k0: int | None = None
+              ) -> np.ndarray:
         st, Bz = self.s, self.Bz
         c = self._consts()
         q = c["q"].copy()
         ob = self.out
-        e = 2.0 * self._wrow * (f - c["ref"])
+        ref, unom = self.plan_at(k0) if k0 is not None else (None, None)
+        e = 2.0 * self._wrow * (f - (c["ref"] if ref is None else ref.reshape(-1)))
         q[:self.nv] = np.bincount(ob.pattern_cols, weights=g * e[ob.pattern_rows], minlength=self.nv)
         q[self.iv:self.iv + Bz] -= 2.0 * st.du_weight * u_prev
         if st.u_weight:
-            q[:self.nv] -= c["unom"]
+            q[:self.nv] -= (c["unom"] if unom is None
+                            else 2.0 * st.u_weight * unom.reshape(-1))
         return q
+
+    def plan_at(self, k0: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The feedforward plan over the horizon of step k0: (reference (H, Nz) for y(k0+1..
+        k0+H), anchor (nb, Bz): the plan's mean over each move block), mg/L; (None, None)
+        without a plan. Past the plan's end its last row holds."""
+        st = self.s
+        if st.u_plan is None or st.ref_plan is None:
+            return None, None
+        pp = self._pads.get("plan")
+        if pp is None:
+            H = self.H
+            up = np.concatenate([st.u_plan, np.repeat(st.u_plan[-1:], H + 1, axis=0)])
+            cs = np.concatenate([np.zeros((1, self.Bz)), np.cumsum(up, axis=0)])
+            rp = np.concatenate([st.ref_plan, np.repeat(st.ref_plan[-1:], H + 1, axis=0)])
+            ends = np.append(self.bstart[1:], H)
+            pp = self._pads["plan"] = (cs, rp, ends, st.u_plan.shape[0], st.ref_plan.shape[0])
+        cs, rp, ends, nu, ny = pp
+        a = min(k0, nu - 1)
+        unom = (cs[a + ends] - cs[a + self.bstart]) / (ends - self.bstart)[:, None]
+        r = min(k0 + 1, ny - 1)
+        return rp[r:r + self.H], unom
 
     def chlorine_q(self, k0: int, cache: dict | None = None) -> np.ndarray | None:
         """The economic objective's linear cost on the moves at step k0 (None: tracking):
@@ -468,7 +492,7 @@ class ZoneQP:
             gi, known_i = self.inf.assemble(k0, u_past, u_others, prep=c["inf"])
             fi = c["ifree"] + known_i
         l, u = self._bounds(f, fi, valid, tvalid)
-        q = self._q_of(g, f, u_prev)
+        q = self._q_of(g, f, u_prev, k0)
         cq = self.chlorine_q(k0, c)
         if cq is not None:
             q[:self.nv] += cq
@@ -528,7 +552,7 @@ class ZoneQP:
             if bias is not None:
                 f = self._add_bias(f, bias)
         Px = d["Px"] if "Px" in d else self._cost(g, f, u_past[-1, self.bz] if len(u_past)
-                                                   else self._u_min)[0]
+                                                   else self._u_min, k0)[0]
         Ax = d["Ax"]
         pushed = getattr(self, "_pushed", None)
         if (pushed is not None and np.array_equal(pushed[0], Px) and np.array_equal(pushed[1], Ax)):

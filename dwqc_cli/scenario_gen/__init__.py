@@ -25,7 +25,8 @@ Every decision and its reason is written into the YAML as a comment. Steps:
 7. Bounds from the gains (1.25 x the level that lifts the weakest held node to the high), the
    boosters start at the best constant dosing (:mod:`.baseline`, EPANET runs), u_max at most
    max(1.25 x, + 0.1 mg/L) that constant (the regime identification excites), RFMPC
-   ``weights.u`` 2 anchoring the boosters at it.
+   ``weights.u`` 2 anchoring the boosters at the feedforward plan (``feedforward:
+   plant_schedule``: the best joint schedule shown on the nominal plant, or that constant).
 """
 
 from dwqc_cli.scenario_gen.baseline import BestConstant, best_constant_values, constant_run

@@ -34,10 +34,9 @@ LARGE_HORIZON_S = 43200.0
 # arrives within HOLD_MAX_DELAY_S, and its gain is at least (low + 0.02) / (high - 0.02) of the
 # booster's strongest pool node's (one booster setting must put both in band)
 HOLD_MIN_GAIN = 0.1
-# RFMPC weight on (u - u_nominal)^2, u_nominal = the booster's initial value = its best
-# constant dosing: the MPC leaves the best constant only where its predictions say it gains.
-# Measured (24 h, generated scenarios): BWSN Network 1 in band 0.810 (schema's 0.05) -> 0.890
-# (0.5) -> 0.916 (2) -> 0.905 (8); Net3 0.968 -> 0.974 (0.5-8); constant 0.877 / 0.973
+# RFMPC weight on (u - u_nominal)^2, u_nominal = the feedforward plan (the best constant before
+# it): measured with the constant anchor, BWSN-1 in band 0.810 (schema's 0.05) -> 0.890 (0.5)
+# -> 0.916 (2) -> 0.905 (8); Net3 0.968 -> 0.974 (0.5-8); constant 0.877 / 0.973
 U_WEIGHT = 2.0
 # booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
 # The excitation design climbs towards u_max where upstream or recirculated water could exceed
@@ -182,7 +181,7 @@ def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) 
         return {"type": controller}
     return {"type": "rfmpc", "mode": mode, "prediction_horizon": hp, "control_horizon": hp,
             "move_blocking": max(1, int(round(hp / 12 / dt))), "head_blocking": 1,
-            "head_span": 1800.0, "weights": {"u": U_WEIGHT}}
+            "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT}}
 
 
 def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[str],
@@ -393,8 +392,10 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     d.notes.append(f"Horizon {hp / 3600:g} h: the latest booster water reaches a held node "
                    f"after {warm / 3600:g} h or less (1.25 x plus 1 h); moves every step for "
                    f"30 min, then {max(1, int(round(hp / 12 / d.dt))) * d.dt / 60:g} min blocks;"
-                   f" weights.u {U_WEIGHT:g} anchors each booster at its best constant "
-                   f"(its initial value) unless the predictions say moving gains more.")
+                   f" feedforward plant_schedule: the MPC corrects, with feedback, around a "
+                   f"plan made before the run (the joint LP's, corrected by EPANET replays, or "
+                   f"the best constant if it holds more; weights.u {U_WEIGHT:g} anchors each "
+                   f"booster at it, its EPANET response is the tracking reference).")
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
                    f"delay among held nodes, rounded up to the hour) to the end"

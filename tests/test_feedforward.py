@@ -1,0 +1,117 @@
+"""The feedforward plan (``controller.feedforward: plant_schedule``): the MPC anchored at the
+best joint schedule shown on the nominal plant and tracking that schedule's EPANET response.
+
+On the zone QP (synthetic model, plant = model): with a plan whose response lies inside the
+tightened band, the closed loop reproduces the plan; without it the same loop goes to the band
+midpoint. On the pipeline (Net1, generated scenario): the plan is the nominal plant's (the same
+whatever the uncertainty seed), its stored response is what EPANET does with it, and the run
+says which plan it followed."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dwqc_cli import pipeline
+from dwqc_cli.control.inputs import needs
+from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
+from dwqc_cli.plant.responses import run_schedule
+from synthetic import synthetic_model
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _plan(m, K):
+    """A smooth time-varying schedule inside the bounds, and the model's response to it."""
+    k = np.arange(K)[:, None]
+    u = 0.32 + 0.05 * np.sin(2 * np.pi * k / 96 + np.arange(m.n_inputs)[None, :])
+    return u, m.simulate(u)
+
+
+def _closed_loop(m, qp, u_plan, k_start, steps):
+    u_hist = u_plan[:k_start].copy()
+    ys = []
+    for k0 in range(k_start, k_start + steps):
+        sol = qp.solve(k0, u_hist, bias=np.zeros(qp.Nz))
+        u = u_hist[-1].copy()
+        u[qp.bz] = sol.u_now
+        u_hist = np.vstack([u_hist, u])
+        ys.append(m.simulate(u_hist)[k0 + 1][qp.nz])
+    return np.array(ys), u_hist
+
+
+def test_zone_qp_follows_a_feasible_plan_and_its_reference():
+    m = synthetic_model(3, 3, n_steps=500, seed=4)
+    u_plan, y_plan = _plan(m, 400)
+    base = dict(horizon=72, control_horizon=72, move_blocking=6, head_blocking=1, head_steps=6,
+                band_lo=np.full(3, 0.1), band_hi=np.full(3, 0.6), safety_zone=np.full(3, 0.02),
+                du_weight=0.01, u_weight=2.0, u_nominal=np.full(3, 0.3),
+                solver={"eps_abs": 1e-6, "eps_rel": 1e-6})
+    z = Zone("z", tuple(m.boosters), tuple(m.nodes))
+    with_plan = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan))
+    ys, us = _closed_loop(m, with_plan, u_plan, 60, 60)
+    assert np.abs(us[60:] - u_plan[60:120]).max() < 0.01
+    assert np.abs(ys - y_plan[61:121]).max() < 0.01
+    # the same loop without the plan settles elsewhere: the plan is what it followed
+    plain = ZoneQP(m, z, ZoneSettings(**base))
+    ys0, us0 = _closed_loop(m, plain, u_plan, 60, 60)
+    assert np.abs(us0[60:] - u_plan[60:120]).max() > 0.03
+
+
+def test_plan_at_is_the_plans_mean_over_each_move_block_and_holds_past_its_end():
+    m = synthetic_model(2, 2, n_steps=300, seed=1)
+    K = 100
+    u_plan = np.tile(np.arange(K, dtype=float)[:, None], (1, 2)) / 1000.0
+    ref = np.tile(np.arange(K + 1, dtype=float)[:, None], (1, 2)) / 1000.0 + 0.25
+    qp = ZoneQP(m, Zone("z", tuple(m.boosters), tuple(m.nodes)),
+                ZoneSettings(horizon=24, control_horizon=24, move_blocking=6, head_blocking=1,
+                             head_steps=3, u_plan=u_plan, ref_plan=ref, u_weight=1.0))
+    r, un = qp.plan_at(10)
+    assert np.allclose(r[:, 0], (np.arange(11, 35)) / 1000.0 + 0.25)
+    starts = qp.bstart.tolist()                        # [0, 1, 2, 3, 9, 15, 21]
+    ends = starts[1:] + [24]
+    want = [np.mean(np.arange(10 + s, 10 + e)) / 1000.0 for s, e in zip(starts, ends)]
+    assert np.allclose(un[:, 1], want)
+    r, un = qp.plan_at(95)                             # past the end: the last row holds
+    assert np.allclose(r[-1], ref[-1]) and np.allclose(un[-1], u_plan[-1])
+
+
+@pytest.fixture(scope="module")
+def net1(tmp_path_factory):
+    from dwqc_cli import api
+    out = tmp_path_factory.mktemp("ff") / "net1.yaml"
+    gen = api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, out, controller="rfmpc",
+                           duration_h=24)
+    return out, gen
+
+
+def test_generated_scenario_plans_ahead_on_the_nominal_plant(net1):
+    path, gen = net1
+    assert gen.scenario.controller.feedforward == "plant_schedule"
+    assert "plan" in needs(gen.scenario)
+    loaded, net = pipeline.load_checked(path)
+    inputs = pipeline.controller_inputs(loaded, net)
+    plan = inputs.plan
+    assert plan is not None and plan.u.shape[1] == len(loaded.scenario.boosters)
+    sc = loaded.scenario
+    # its response is what EPANET does with it
+    y = run_schedule(sc, net, plan.u).chlorine
+    n = min(len(y), len(plan.y))
+    assert np.allclose(y[:n], plan.y[:n], atol=1e-9)
+    # made from what is known before the run: the nominal plant, whatever the uncertainty
+    noisy, _ = pipeline.load_checked(path, {"uncertainty.demand": 0.1, "uncertainty.seed": 3})
+    other = pipeline.controller_inputs(noisy, net).plan
+    assert np.array_equal(other.u, plan.u) and np.array_equal(other.y, plan.y)
+
+
+def test_a_run_says_which_plan_it_followed_and_holds_what_the_plan_holds(net1):
+    from dwqc_cli import api
+    path, _ = net1
+    res = api.run(path)
+    k = res.kpis
+    assert k["feedforward"]["plan"] == k["joint_reach_on_plant"]["best_joint_schedule"]
+    # the closed loop is judged on the node-steps the plan was shown to hold: it keeps them
+    assert k["in_band_fraction_where_attainable"] >= 0.95
+    assert k["in_band_fraction_overall"] >= k["constant_dosing"]["in_band_fraction_overall"] - 0.005
