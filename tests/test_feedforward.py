@@ -115,3 +115,21 @@ def test_a_run_says_which_plan_it_followed_and_holds_what_the_plan_holds(net1):
     # the closed loop is judged on the node-steps the plan was shown to hold: it keeps them
     assert k["in_band_fraction_where_attainable"] >= 0.95
     assert k["in_band_fraction_overall"] >= k["constant_dosing"]["in_band_fraction_overall"] - 0.005
+
+
+def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):
+    """Distributed mode: the normal state's QPs follow the plan, a fault state's go back to the
+    constant anchor and the band's reference (the plan's hydraulics are not theirs)."""
+    from dwqc_cli.control import build_controller
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path, {
+        "controller.mode": "distributed",
+        "faults": [{"id": "p12", "type": "pipe_break", "link": "12", "start": "14:00",
+                    "end": "16:00"}]})
+    inputs = pipeline.controller_inputs(loaded, net)
+    assert inputs.plan is not None
+    ctrl = build_controller(loaded.scenario, net, inputs)
+    normal = [q for k, st in ctrl.sets.items() if not k for q in st.qps.values() if q]
+    faulty = [q for k, st in ctrl.sets.items() if k for q in st.qps.values() if q]
+    assert normal and all(q.s.u_plan is not None for q in normal)
+    assert faulty and all(q.s.u_plan is None and q.s.ref_plan is None for q in faulty)

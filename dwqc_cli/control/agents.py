@@ -103,7 +103,10 @@ class QPFactory:
         z = Zone(name, boosters, nodes)
         cost = (self.costs.get(st.info.faults, self.costs[frozenset()])
                 if self.costs is not None else None)
-        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost, self.plan)
+        # the plan was made for the fault-free plant: a fault state's QPs go back to the
+        # constant anchor and the band's reference
+        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost,
+                           self.plan if not st.info.faults else None)
         if accurate:
             # the centralised comparator is a yardstick: solved to 1e-6, far below the agents'
             # tolerance, so that cost ratios measure cooperation, not OSQP's stopping point

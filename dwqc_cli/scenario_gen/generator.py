@@ -34,10 +34,10 @@ LARGE_HORIZON_S = 43200.0
 # arrives within HOLD_MAX_DELAY_S, and its gain is at least (low + 0.02) / (high - 0.02) of the
 # booster's strongest pool node's (one booster setting must put both in band)
 HOLD_MIN_GAIN = 0.1
-# RFMPC weight on (u - u_nominal)^2, u_nominal = the feedforward plan (the best constant before
-# it): measured with the constant anchor, BWSN-1 in band 0.810 (schema's 0.05) -> 0.890 (0.5)
-# -> 0.916 (2) -> 0.905 (8); Net3 0.968 -> 0.974 (0.5-8); constant 0.877 / 0.973
-U_WEIGHT = 2.0
+# weight on (u - plan)^2 per move block. Within reach, u 2 / 5 / 10: ky8 0.973 / 0.984 / 0.992
+# (J-825 13 h downstream: past the horizon only the plan sees it), ky2 0.989 / 0.992 / 0.994,
+# BWSN-1 0.990 / 0.987 / 0.983; demand/decay mismatch: 5 vs 2 ky2 -0.005, ky8 +0.004, ties
+U_WEIGHT = 5.0
 # booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
 # The excitation design climbs towards u_max where upstream or recirculated water could exceed
 # a booster's level (it saturates at u_max - 0.075): Micropolis' VN1060 at 0.925-1.0 mg/L with
