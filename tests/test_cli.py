@@ -189,8 +189,8 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
                 {"kind": "emergency", "node": "J-1", "zone": "z", "state": "emergency"}],
             "model_misfit_nodes": [
                 {"state": "normal", "node": "J-116", "validation_rmse_mg_L": 0.011,
-                 "validation_max_abs_mg_L": 0.062,
-                 "handling": "output-error bound (mean 0.0447 mg/L) widens the MPC's band rows at this node"}]}
+                 "validation_max_abs_mg_L": 0.062, "safety_zone_mg_L": 0.0447,
+                 "output_error_bound_mg_L": 0.0447, "handling": "long sentence"}]}
     con = Console(width=140, record=True)
     con.print(unserved_table(kpis))
     con.print(misfit_table(kpis))
@@ -198,5 +198,5 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
     assert "22:10–24:00" in text and "15.9 %" in text            # capped at the window's end
     assert "J-9" in text and "whole window" in text and "100.0 %" in text
     assert "J-1 " not in text                                   # emergency nodes: state table
-    assert "0.0110 / 0.062" in text and "widens its band rows" in text
+    assert "0.0110 / 0.062" in text and "band tightened 0.045 mg/L each side" in text
     assert unserved_table({"unserved_nodes": []}) is None and misfit_table({}) is None

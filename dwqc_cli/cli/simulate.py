@@ -158,11 +158,13 @@ def misfit_table(kpis: dict) -> Table | None:
     for c in ("node", "state", "RMSE / max mg/L", "handled by"):
         t.add_column(c)
     for m in rows:
+        eps = m.get("safety_zone_mg_L")
+        how = (f"band tightened {eps:.3f} mg/L each side (its error bound "
+               f"{m.get('output_error_bound_mg_L', float('nan')):.3f})" if eps is not None
+               else str(m.get("handling", "")))
         t.add_row(esc(m.get("node", "")), esc(m.get("state", "")),
                   f"{m.get('validation_rmse_mg_L', float('nan')):.4f} / "
-                  f"{m.get('validation_max_abs_mg_L', float('nan')):.3f}",
-                  esc(str(m.get("handling", "")).replace(
-                      " widens the MPC's band rows at this node", " widens its band rows")))
+                  f"{m.get('validation_max_abs_mg_L', float('nan')):.3f}", esc(how))
     return t
 
 
