@@ -173,22 +173,27 @@ def identification_fit(loaded: LoadedScenario, net) -> dict:
         return {}
 
 
-def model_misfits(fit: dict, safety: dict | None = None) -> list[dict]:
+def model_misfits(fit: dict, safety: dict | None = None, planned: bool = False) -> list[dict]:
     """The monitored nodes whose identified model misses fresh EPANET runs (validation RMSE or
     max error past the tolerance), one record per state and node with the reason and the
     handling (kpis.json ``model_misfit_nodes``). ``safety``: the resolved safety zone (mg/L
-    per node), so that the handling says what the MPC's band rows at that node really are."""
+    per node), so that the handling says what the MPC's band rows at that node really are;
+    ``planned``: the run has a feedforward plan (corrected by EPANET replays)."""
     out = []
     for state, f in (fit.get("states") or {}).items():
         for node, m in (f.get("missed_nodes") or {}).items():
             rec = {"state": state, "node": node, **m}
             sig = (f.get("nodes") or {}).get(node, {}).get("output_error_bound_mean_mg_L")
             if safety is not None and node in safety and sig is not None:
-                rec["safety_zone_mg_L"], rec["output_error_bound_mg_L"] = safety[node], sig
+                eps = safety[node]
+                rec["safety_zone_mg_L"], rec["output_error_bound_mg_L"] = eps, sig
                 rec["handling"] = (
-                    f"the MPC's band at this node is tightened by {safety[node]:.3f} mg/L each "
-                    f"side, at least its output-error bound (mean {sig:.4f} mg/L)"
-                    + ("" if safety[node] + 1e-9 >= sig else ", capped at 40 % of the band")
+                    f"its output-error bound (mean {sig:.4f} mg/L) is "
+                    + ("inside" if sig <= eps else "wider than")
+                    + f" the {eps:.3f} mg/L safety zone of the MPC's band rows; the output-bias "
+                    f"estimate corrects the miss in closed loop"
+                    + (", the feedforward plan was corrected by its EPANET replay there"
+                       if planned else "")
                     + "; the robust feasibility check's model interval includes the bound")
             out.append(rec)
     return out
@@ -430,8 +435,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     if service is not None and service.plant_note:
         outputs.warnings.append(service.plant_note)
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
-    misfits = (model_misfits(identification_fit(loaded, net), inputs.safety_zone)
-               if inputs.models else [])
+    misfits = (model_misfits(identification_fit(loaded, net), inputs.safety_zone,
+                             inputs.plan is not None) if inputs.models else [])
     outputs.warnings.extend(
         f"model: state {m['state']}, node {m['node']}: validation RMSE "
         f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "

@@ -198,5 +198,5 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
     assert "22:10–24:00" in text and "15.9 %" in text            # capped at the window's end
     assert "J-9" in text and "whole window" in text and "100.0 %" in text
     assert "J-1 " not in text                                   # emergency nodes: state table
-    assert "0.0110 / 0.062" in text and "band tightened 0.045 mg/L each side" in text
+    assert "0.0110 / 0.062" in text and "error bound 0.045 vs safety zone 0.045" in text
     assert unserved_table({"unserved_nodes": []}) is None and misfit_table({}) is None

@@ -134,27 +134,3 @@ def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):
     assert normal and all(q.s.u_plan is not None for q in normal)
     assert faulty and all(q.s.u_plan is None and q.s.ref_plan is None for q in faulty)
 
-
-def test_safety_zone_is_widened_to_the_models_output_error_where_it_misses():
-    """A node whose identified model misses EPANET by more than the safety zone gets its
-    output-error bound as its tightening (capped at 40 % of its band); the others keep the
-    scenario's value; the benchmark's own models fit inside 0.03 mg/L everywhere."""
-    import dataclasses
-    from dwqc_cli.control.safety import resolve_safety_zone
-    loaded, net = pipeline.load_checked(ROOT / "scenarios" / "normal.yaml")
-    models = pipeline.identified_models(loaded, net)
-    sc = loaded.scenario
-    eps, warns = resolve_safety_zone(sc, models, net)
-    assert set(eps.values()) == {0.03} and not warns
-    m = models["normal"]
-    sig = np.array(m.output_error, dtype=float, copy=True)
-    a, b = sc.monitored_ids[0], sc.monitored_ids[1]
-    wa = sc.band_of(a).high - sc.band_of(a).low
-    sa = (0.03 + 0.4 * wa) / 2                  # between the safety zone and the cap
-    sig[:, m.nodes.index(a)] = sa
-    sig[:, m.nodes.index(b)] = 0.5
-    eps, warns = resolve_safety_zone(sc, {"normal": dataclasses.replace(m, output_error=sig)}, net)
-    width = sc.band_of(b).high - sc.band_of(b).low
-    assert eps[a] == pytest.approx(sa) and eps[b] == pytest.approx(0.4 * width)
-    assert all(v == 0.03 for n, v in eps.items() if n not in (a, b))
-    assert len(warns) == 1 and a in warns[0] and b in warns[0]

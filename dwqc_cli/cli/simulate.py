@@ -159,8 +159,8 @@ def misfit_table(kpis: dict) -> Table | None:
         t.add_column(c)
     for m in rows:
         eps = m.get("safety_zone_mg_L")
-        how = (f"band tightened {eps:.3f} mg/L each side (its error bound "
-               f"{m.get('output_error_bound_mg_L', float('nan')):.3f})" if eps is not None
+        how = (f"error bound {m.get('output_error_bound_mg_L', float('nan')):.3f} vs safety "
+               f"zone {eps:.3f} mg/L; bias feedback" if eps is not None
                else str(m.get("handling", "")))
         t.add_row(esc(m.get("node", "")), esc(m.get("state", "")),
                   f"{m.get('validation_rmse_mg_L', float('nan')):.4f} / "

@@ -240,9 +240,8 @@ class RFMPCSettings(Strict):
         "EPANET response, clipped into the tightened band, the tracking reference; the MPC "
         "corrects around that plan with feedback (two degrees of freedom)")
     safety_zone: float | Literal["auto"] = Field(
-        DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L (widened at a "
-        "node to the identified model's output-error bound where that is larger), or 'auto' "
-        "(per node, from the identified model's parameter bounds)")
+        DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "
+        "node, from the identified model's parameter bounds)")
     slack_penalty: float = Field(
         3.0, gt=0, description="exact-penalty weight per mg/L of band violation and slack block "
         "(must exceed the summed band multipliers of a block, O(1) for unit weights; larger slows "

@@ -45,12 +45,9 @@ def resolve_safety_zone(scenario: Scenario, models: dict | None, network
     c = scenario.controller
     mon = scenario.monitored_ids
     value = c.safety_zone if isinstance(c, RFMPCSettings) else DEFAULT_SAFETY_ZONE_MG_L
-    model = models.get("normal", next(iter(models.values()))) if models else None
     if not isinstance(value, str):
-        out = {n: float(value) for n in mon}
-        if not isinstance(c, RFMPCSettings) or model is None:
-            return out, []
-        return widened_by_output_error(scenario, model, out)
+        return {n: float(value) for n in mon}, []
+    model = models.get("normal", next(iter(models.values()))) if models else None
     if model is None:
         return {n: DEFAULT_SAFETY_ZONE_MG_L for n in mon}, [
             "safety_zone auto needs identified models; the default "
@@ -70,30 +67,3 @@ def resolve_safety_zone(scenario: Scenario, models: dict | None, network
         warns.append(f"safety_zone auto: node(s) {', '.join(missing)} are not in the model; "
                      f"the default {DEFAULT_SAFETY_ZONE_MG_L:g} mg/L is used there")
     return out, warns
-
-
-def widened_by_output_error(scenario: Scenario, model, eps: dict[str, float]
-                            ) -> tuple[dict[str, float], list[str]]:
-    """The safety zone at each monitored node at least the identified model's output-error
-    bound there (its mean over the run, :attr:`StateModel.output_error`, calibrated on fresh
-    EPANET runs: what the model is known to miss at that node), capped at ``AUTO_CAP_SHARE``
-    of the node's band width; and one line naming the nodes widened. A node the model fits
-    keeps the scenario's value."""
-    sig = getattr(model, "output_error", None)
-    if sig is None:
-        return eps, []
-    out, wid = dict(eps), []
-    for n in scenario.monitored_ids:
-        if n not in model.nodes:
-            continue
-        s = float(np.asarray(sig)[1:, model.nodes.index(n)].mean())
-        band = scenario.band_of(n)
-        new = min(max(eps[n], s), AUTO_CAP_SHARE * (band.high - band.low))
-        if new > eps[n] + 1e-12:
-            out[n] = new
-            wid.append(f"{n} {new:.3f}")
-    if not wid:
-        return out, []
-    return out, [f"safety zone widened to the model's output-error bound at node(s) "
-                 f"{', '.join(wid)} mg/L (the identified model misses EPANET there by that "
-                 f"much on average)"]

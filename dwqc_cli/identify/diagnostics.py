@@ -168,8 +168,9 @@ def missed_nodes(model: StateModel, fit: dict, gains: np.ndarray, horizon_steps:
     own, which the model carries as the free response), the booster's water arrives only after
     the horizon, or a controlled node whose transport the per-step model misses (pump/tank
     switches or slow mains inside a control step). Handling: the calibrated output-error bound
-    (``output_error``) is part of the model's interval, so the robust MPC's band rows at that
-    node are widened by it (never silently tight)."""
+    (``output_error``) is part of the model's interval (``free_lo``/``free_hi``), which the
+    robust feasibility check and ``safety_zone: auto`` read; a run's kpis.json says how its
+    MPC's band rows compare with it (:func:`dwqc_cli.pipeline.model_misfits`)."""
     out = {}
     t = model.terms
     for n, node in enumerate(model.nodes):
@@ -196,6 +197,6 @@ def missed_nodes(model: StateModel, fit: dict, gains: np.ndarray, horizon_steps:
         widen = float(sig[1:, n].mean()) if sig is not None else 0.0
         out[node] = {"validation_rmse_mg_L": rmse, "validation_max_abs_mg_L": mx,
                      "max_gain": gmax, "reason": reason,
-                     "handling": f"output-error bound (mean {widen:.4f} mg/L) widens the "
-                                 f"MPC's band rows at this node"}
+                     "handling": f"output-error bound (mean {widen:.4f} mg/L) in the model's "
+                                 f"interval (robust feasibility check, safety_zone auto)"}
     return out
