@@ -148,8 +148,9 @@ def plant_cache_key(loaded: LoadedScenario, net) -> tuple[str, ...]:
 
 def warm_caches(loaded: LoadedScenario, net=None) -> tuple[str, ...]:
     """Compute (or verify) what a run of ``loaded`` reads from the caches: the partition, the
-    models, the controller's offline feasible sets (built with the controller, which is then
-    dropped) and the joint attainability check, so that runs started afterwards find them;
+    models, the feedforward plan, the controller's offline feasible sets (built with the
+    controller, which is then dropped) and the joint attainability check, so that runs started
+    afterwards find them;
     returns :func:`plant_cache_key`."""
     net = net if net is not None else network_of(loaded)
     key = plant_cache_key(loaded, net)
@@ -173,12 +174,16 @@ def identification_fit(loaded: LoadedScenario, net) -> dict:
         return {}
 
 
-def model_misfits(fit: dict, safety: dict | None = None, planned: bool = False) -> list[dict]:
+def model_misfits(fit: dict, safety: dict | None = None, plan_source: str | None = None,
+                  feasibility: bool = False) -> list[dict]:
     """The monitored nodes whose identified model misses fresh EPANET runs (validation RMSE or
     max error past the tolerance), one record per state and node with the reason and the
     handling (kpis.json ``model_misfit_nodes``). ``safety``: the resolved safety zone (mg/L
     per node), so that the handling says what the MPC's band rows at that node really are;
-    ``planned``: the run has a feedforward plan (corrected by EPANET replays)."""
+    ``plan_source``: the feedforward plan's schedule (None: no plan); ``feasibility``: the
+    controller computes offline feasible sets (the robust check)."""
+    from dwqc_cli.control.plant_reach import LP_CORRECTED
+    corrected = bool(plan_source) and plan_source.startswith(LP_CORRECTED)
     out = []
     for state, f in (fit.get("states") or {}).items():
         for node, m in (f.get("missed_nodes") or {}).items():
@@ -193,8 +198,9 @@ def model_misfits(fit: dict, safety: dict | None = None, planned: bool = False) 
                     + f" the {eps:.3f} mg/L safety zone of the MPC's band rows; the output-bias "
                     f"estimate corrects the miss in closed loop"
                     + (", the feedforward plan was corrected by its EPANET replay there"
-                       if planned else "")
-                    + "; the robust feasibility check's model interval includes the bound")
+                       if corrected and state == "normal" else "")
+                    + ("; the robust feasibility check's model interval includes the bound"
+                       if feasibility else ""))
             out.append(rec)
     return out
 
@@ -281,6 +287,11 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
                               safety_zone=safety, warnings=tuple(warns),
                               cache_dir=cache_dir(loaded))
     if "plan" not in want:
+        c = sc.controller
+        if getattr(c, "feedforward", "none") != "none":     # economic: no anchor, no reference
+            return dataclasses.replace(inputs, warnings=inputs.warnings + (
+                "feedforward: plant_schedule is not used with objective economic (it has no "
+                "input anchor and no reference)",))
         return inputs
     plan, why = timed("plan", feedforward_plan, sc, inputs, net)
     return dataclasses.replace(inputs, plan=plan, warnings=inputs.warnings + tuple(why))
@@ -290,9 +301,14 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     """(the feedforward plan, what to tell the user): the best joint schedule shown on the
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
     the run, from what is known then), :mod:`dwqc_cli.control.plant_reach`, and its EPANET
-    response. None (and why) when the joint LP has no schedule."""
+    response. The same for every uncertainty seed, unless ``identification.uncertainty``
+    identifies each seed's own models (then each gets its own plan). None (and why) when the
+    joint LP has no schedule."""
     from dwqc_cli.config.models import Uncertainty
-    nominal = scenario.model_copy(update={"faults": [], "uncertainty": Uncertainty()})
+    unc = scenario.uncertainty if not scenario.uncertainty.active else Uncertainty()
+    nominal = scenario.model_copy(update={     # sensor faults change no plant: kept, so that a
+        "faults": [f for f in scenario.faults if f.type == "sensor_fault"],   # fault-free run
+        "uncertainty": unc})                   # shares its own check's cache entry
     service = serviceability_of(nominal, inputs, net)
     p = service.plant if service is not None else None
     if p is None or p.schedule is None or p.response is None:
@@ -435,8 +451,10 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     if service is not None and service.plant_note:
         outputs.warnings.append(service.plant_note)
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
+    c = sc.controller
     misfits = (model_misfits(identification_fit(loaded, net), inputs.safety_zone,
-                             inputs.plan is not None) if inputs.models else [])
+                             inputs.plan.source if inputs.plan is not None else None,
+                             getattr(c, "feasibility_every", 0) > 0) if inputs.models else [])
     outputs.warnings.extend(
         f"model: state {m['state']}, node {m['node']}: validation RMSE "
         f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "
@@ -453,8 +471,9 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     kpis["model_misfit_nodes"] = misfits
     if inputs.plan is not None:
         kpis["feedforward"] = {"plan": inputs.plan.source,
-                               "note": "the boosters' anchor and the tracking reference follow "
-                                       "this schedule, shown on the nominal plant before the run"}
+                               "note": "the fault-free state's QPs anchor the boosters at this "
+                                       "schedule (weights.u) and track its EPANET response; "
+                                       "it was played on the nominal plant before the run"}
     if const is not None:
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)

@@ -74,8 +74,10 @@ def test_plan_at_is_the_plans_mean_over_each_move_block_and_holds_past_its_end()
     ends = starts[1:] + [24]
     want = [np.mean(np.arange(10 + s, 10 + e)) / 1000.0 for s, e in zip(starts, ends)]
     assert np.allclose(un[:, 1], want)
-    r, un = qp.plan_at(95)                             # past the end: the last row holds
+    r, un = qp.plan_at(95)                             # over the end: the last row holds
     assert np.allclose(r[-1], ref[-1]) and np.allclose(un[-1], u_plan[-1])
+    r, un = qp.plan_at(150)                            # past it: every row is the last
+    assert np.allclose(r, ref[-1]) and np.allclose(un, u_plan[-1])
 
 
 @pytest.fixture(scope="module")
@@ -101,6 +103,7 @@ def test_generated_scenario_plans_ahead_on_the_nominal_plant(net1):
     n = min(len(y), len(plan.y))
     assert np.allclose(y[:n], plan.y[:n], atol=1e-9)
     # made from what is known before the run: the nominal plant, whatever the uncertainty
+    # (the models are identified on the nominal plant too: identification.uncertainty false)
     noisy, _ = pipeline.load_checked(path, {"uncertainty.demand": 0.1, "uncertainty.seed": 3})
     other = pipeline.controller_inputs(noisy, net).plan
     assert np.array_equal(other.u, plan.u) and np.array_equal(other.y, plan.y)

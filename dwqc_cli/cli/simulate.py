@@ -171,6 +171,7 @@ def misfit_table(kpis: dict) -> Table | None:
 STAGE_TEXT = {"hydraulics": "predicting the hydraulics of each operational state",
               "partition": "partitioning the network (flow paths per operational state)",
               "identification": "identifying the chlorine models (cached after the first run)",
+              "plan": "planning ahead on the nominal plant (joint LP, EPANET replays; cached)",
               "controller": "setting up the controller (QPs, feasible sets)",
               "closed loop": "closed loop against EPANET",
               "clairvoyant": "clairvoyant schedule of this plant (EPANET responses, LPs)",

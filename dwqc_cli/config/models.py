@@ -235,10 +235,11 @@ class RFMPCSettings(Strict):
     feedforward: Literal["none", "plant_schedule"] = Field(
         "none", description="none: weights.u anchors each booster at its initial value and the "
         "tracking reference is `reference` (the thesis); plant_schedule: before the run, the "
-        "best joint schedule shown on the nominal plant (the joint LP's, corrected by EPANET "
-        "replays, or the initial values if they hold more) is each booster's anchor and its "
-        "EPANET response, clipped into the tightened band, the tracking reference; the MPC "
-        "corrects around that plan with feedback (two degrees of freedom)")
+        "best joint schedule shown on the nominal plant (the joint LP's, or the same corrected "
+        "by EPANET replays, or the initial values if they hold more) is each booster's anchor "
+        "and its EPANET response, clipped into the tightened band, the tracking reference "
+        "(replacing `reference`) in the fault-free state's QPs; the MPC corrects around that "
+        "plan with feedback (two degrees of freedom). Tracking objective only")
     safety_zone: float | Literal["auto"] = Field(
         DEFAULT_SAFETY_ZONE_MG_L, description="band tightening each side, mg/L, or 'auto' (per "
         "node, from the identified model's parameter bounds)")

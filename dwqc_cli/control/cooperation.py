@@ -51,7 +51,8 @@ def global_cost(central: ZoneQP, k0: int, u_past: np.ndarray, bias: np.ndarray |
                 plan: np.ndarray, slack_penalty: float | None = None) -> float:
     """The centralised zone QP's own objective at a plan (H, B) of all boosters, constants
     included, with the slacks at their smallest feasible values: sum w (Y - r)^2 over the
-    horizon + lam sum over blocks (v_blk - v_blk-1)^2 + u_weight sum (v - u_nominal)^2 +
+    horizon (r: the reference, the feedforward plan's where there is one) + lam sum over blocks
+    (v_blk - v_blk-1)^2 + u_weight sum (v - u_nominal or the plan's block mean)^2 +
     rho s + rho2 s^2 per node and slack block (s = the largest tightened-band violation on the
     QP's band steps and constrained rows) + rho_a sa + rho2 sa^2 for the SETPOINT active rows.
     The centralised optimum minimises exactly this, so cost(plan) / cost(centralised plan)

@@ -42,7 +42,7 @@ def states_from_partition(result) -> list[StateInfo]:
 @dataclass(frozen=True)
 class Plan:
     """A feedforward plan (``controller.feedforward: plant_schedule``): ``u`` (K, B) booster
-    values per control step, scenario booster order, mg/L; ``y`` (K+1, M) their EPANET
+    values per control step, scenario booster order, mg/L (MASS boosters mg/min); ``y`` (K+1, M) their EPANET
     chlorine at the monitored nodes (scenario order, row k = time k dt), mg/L; ``source``: which
     schedule it is (:mod:`dwqc_cli.control.plant_reach`)."""
 
@@ -87,8 +87,8 @@ def needs(scenario: Scenario) -> set[str]:
         return {"partition"}
     if isinstance(c, RFMPCSettings):
         out = {"partition", "models"}
-        if c.feedforward == "plant_schedule":
-            out.add("plan")
+        if c.feedforward == "plant_schedule" and c.objective == "tracking":
+            out.add("plan")         # (the economic objective has no anchor and no reference)
         if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
                 c.objective == "economic":
             out.add("hydraulics")

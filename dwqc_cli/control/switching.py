@@ -111,7 +111,8 @@ class BlendQP:
                 continue
             qp, GT, f, _, c = p
             W = sp.diags(np.tile(qp.w, self.H))
-            r = np.tile(qp.ref, self.H)
+            ref, _ = qp.plan_at(k0)           # the feedforward plan's reference, if any
+            r = np.tile(qp.ref, self.H) if ref is None else ref.reshape(-1)
             P = P + 2.0 * c * (GT.T @ W @ GT)
             q += 2.0 * c * (GT.T @ (W @ (f - r)))
             cq = qp.chlorine_q(k0)

@@ -37,10 +37,11 @@ class ZoneSettings:
     reference: np.ndarray | None = None  # (Nz,)
     node_weights: np.ndarray | None = None  # (Nz,) tracking weight
     du_weight: float = 1.0
-    u_weight: float = 0.0               # weight on (u - u_nominal)^2 per move block
+    u_weight: float = 0.0               # weight on (u - u_nominal or the plan)^2 per move block
     u_nominal: np.ndarray | None = None  # (Bz,) mg/L; default the middle of [u_min, u_max]
-    # feedforward plan (controller.feedforward): the anchor per control step (K, Bz) and the
-    # tracking reference per step (K+1, Nz, row k = y(k)), both mg/L; None: the constants above
+    # feedforward plan (controller.feedforward): the anchor per control step (K, Bz; booster
+    # units) and the tracking reference per step (K+1, Nz, row k = y(k), mg/L); None: u_nominal
+    # and reference above
     u_plan: np.ndarray | None = None
     ref_plan: np.ndarray | None = None
     slack_penalty: float = 3.0

@@ -161,7 +161,7 @@ class ZoneQP:
         self.r_v, self.r_s = 2 * ny, 2 * ny + nv
         self.r_act, self.r_sa = 2 * ny + nv + nsy, 2 * ny + nv + nsy + na
         self.mrows = 2 * ny + nv + nsy + na + nsa
-        self._pads: dict[str, np.ndarray] = {}     # see _horizon
+        self._pads: dict = {}      # padded per-step arrays (see _horizon, plan_at)
         self._build()
         self._last_sol: ZoneSolution | None = None
         self._same_step = False
