@@ -169,3 +169,35 @@ def test_the_plant_check_is_cached_and_read_back(net1, tmp_path):
     assert again.inactive == first.inactive
     for f in ("held", "lp_held", "lp_error", "lp_claims", "schedule"):
         assert np.array_equal(getattr(again, f), getattr(first, f)), f
+
+
+def test_the_plans_lp_keeps_room_inside_the_band_without_more_violations(tmp_path):
+    """The corrected LP (the feedforward plan's) prices coming within INNER_SHARE of the band's
+    edges below any violation: on Net3 (generated 4/10) the violations it reports are the
+    plain LP's, and many more node-steps of its predicted schedule keep that room (measured:
+    0.60 -> 0.92 of the window) — a plan on the edges is pushed out by any unseen disturbance."""
+    from dwqc_cli import api
+    from dwqc_cli.control.attainability import REWEIGHT, TOL_MG_L, _joint_reach
+    from dwqc_cli.control.plant_reach import INNER_SHARE
+    out = tmp_path / "net3.yaml"
+    api.scenario_new(ROOT / "inp" / "Net3.inp", 4, 10, out, controller="rfmpc", duration_h=24)
+    loaded, net = pipeline.load_checked(out)
+    sc = loaded.scenario
+    model = pipeline.controller_inputs(loaded, net).models["normal"]
+    mon = sc.monitored_ids
+    rows = [model.nodes.index(n) for n in mon]
+    lo = np.array([sc.band_of(n).low for n in mon])
+    hi = np.array([sc.band_of(n).high for n in mon])
+    d = INNER_SHARE * (hi - lo)
+    win = _window_steps(sc, float(model.control_step_s), model.n_steps)
+    got = {}
+    for label, inner in (("plain", None), ("inner", dict(zip(mon, d.tolist())))):
+        j = _joint_reach(sc, model, TOL_MG_L, REWEIGHT, inner=inner)
+        assert j.solved
+        y = model.simulate(j.schedule)[:, rows]
+        w = win[win < y.shape[0]]
+        got[label] = (int((~j.ok[w]).sum()), float(j.violation[w].sum()),
+                      float(((y[w] >= lo + d - 1e-6) & (y[w] <= hi - d + 1e-6)).mean()))
+    (n0, v0, r0), (n1, v1, r1) = got["plain"], got["inner"]
+    assert n1 <= n0 and v1 <= v0 * 1.01 + 1e-6       # no more violations bought for room
+    assert r1 >= r0 + 0.1

@@ -19,6 +19,12 @@ violation on as few node-steps as they can. A node-step whose violation stays ab
 ``tol`` mg/L is *jointly unattainable* per the model: the best any controller could do there,
 with a perfect model and the future known, still leaves it out of band.
 
+With ``inner`` (node -> mg/L; the feedforward plan's LP, :mod:`.plant_reach`) a second,
+cheaper tier (``INNER_WEIGHT`` per mg/L, against >= 1 for the band) prices coming closer than
+that to the band's edges, so that among the schedules with the fewest violations the LP takes
+one with room on both sides, which a disturbance the model did not see does not push straight
+out; the violations it reports are still the band's.
+
 It is a statement about the identified model (its nominal prediction), not about EPANET; the
 clairvoyant controller answers the same question on the plant itself. Units: mg/L; control
 steps of the model.
@@ -39,6 +45,7 @@ TOL_MG_L = 1e-3          # violation that counts as out of band
 REWEIGHT = 2             # reweighting passes after the first LP
 DELTA_MG_L = 1e-2        # reweighting offset
 MAX_ROWS = 200_000       # output rows x 2 above which the check is skipped (too large an LP)
+INNER_WEIGHT = 0.1       # cost per mg/L of a node-step inside ``inner`` of its band's edge
 
 
 def window_steps(scenario, dt: float, n_steps: int) -> np.ndarray:
@@ -102,11 +109,12 @@ def _cache_key(scenario, model, tol: float, reweight: int) -> str:
 
 
 def _joint_reach(scenario, model, tol: float, reweight: int,
-                 offset: np.ndarray | None = None,
-                 margin: dict[str, float] | None = None) -> JointReach:
+                 offset: np.ndarray | None = None, margin: dict[str, float] | None = None,
+                 inner: dict[str, float] | None = None) -> JointReach:
     """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
     prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
-    on both sides: what an EPANET replay showed the model misses (:mod:`.plant_reach`)."""
+    on both sides: what an EPANET replay showed the model misses (:mod:`.plant_reach`).
+    ``inner`` (node -> mg/L): the inner tier of the module docstring."""
     from dwqc_cli.solver import solve_lp
     from dwqc_cli.errors import SolverError
 
@@ -141,23 +149,29 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
     ulo = np.tile([bmap[b].u_min for b in model.boosters], K)
     uhi = np.tile([bmap[b].u_max for b in model.boosters], K)
     I, Z = sp.identity(m, format="csr"), sp.csr_matrix((m, m))
-    A = [sp.hstack([-Gw, -I, Z]), sp.hstack([Gw, Z, -I])]
+    n_in = 2 * m if inner else 0             # inner-tier slacks after the band's
+    Zi = sp.csr_matrix((m, n_in))
+    A = [sp.hstack([-Gw, -I, Z, Zi]), sp.hstack([Gw, Z, -I, Zi])]
     b = [fw - lo, hi - fw]
+    if inner:
+        d = np.tile([inner.get(mon[j], 0.0) for j in cols], kw.size)
+        rows, rhs = _inner_rows(Gw, fw, lo, hi, d)
+        A, b = A + rows, b + rhs
     spc = [i for i, t in enumerate(model.booster_types) if t == "SETPOINT"]
     if spc and len(model.inflow_terms) and K > 1:
         Gi, fi = model.inflow_prediction(0, K, np.zeros((0, B)))   # inflow(1..K)
         r = np.array([(j - 1) * B + c for j in range(1, K) for c in spc])
         # inflow_c(j) - u_c(j) <= 0 for j = 1..K-1 (u(0) meets the initial inflow)
         Ui = sp.csr_matrix((np.ones(r.size), (np.arange(r.size), r + B)), shape=(r.size, nu))
-        A.append(sp.hstack([Gi.tocsr()[r] - Ui, sp.csr_matrix((r.size, 2 * m))]))
+        A.append(sp.hstack([Gi.tocsr()[r] - Ui, sp.csr_matrix((r.size, 2 * m + n_in))]))
         b.append(-fi[r])
     A_ub, b_ub = sp.vstack(A).tocsc(), np.concatenate(b)
-    lb = np.concatenate([ulo, np.zeros(2 * m)])
-    ub = np.concatenate([uhi, np.full(2 * m, np.inf)])
+    lb = np.concatenate([ulo, np.zeros(2 * m + n_in)])
+    ub = np.concatenate([uhi, np.full(2 * m + n_in, np.inf)])
     w = np.ones(2 * m)
     x = None
     for _ in range(1 + reweight):
-        c = np.concatenate([np.full(nu, 1e-4 / max(nu, 1)), w])
+        c = np.concatenate([np.full(nu, 1e-4 / max(nu, 1)), w, np.full(n_in, INNER_WEIGHT)])
         try:
             feasible, got, _ = solve_lp(c, A_ub, b_ub, np.column_stack([lb, ub]))
         except SolverError:
@@ -167,10 +181,23 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
                 return JointReach(ok, viol, None, False, "the joint LP did not solve")
             break
         x = got
-        w = 1.0 / (x[nu:] + DELTA_MG_L)
-    s = x[nu:nu + m] + x[nu + m:]
+        w = 1.0 / (x[nu:nu + 2 * m] + DELTA_MG_L)
+    s = x[nu:nu + m] + x[nu + m:nu + 2 * m]
     v = s.reshape(kw.size, len(cols))
     steps = ks[win]
     viol[np.ix_(steps, cols)] = v
     ok[np.ix_(steps, cols)] = v <= tol
     return JointReach(ok, viol, x[:nu].reshape(K, B), True)
+
+
+def _inner_rows(Gw: sp.csr_matrix, fw: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                d: np.ndarray) -> tuple[list, list]:
+    """Rows of the inner tier (columns u | band slacks lo, hi | inner slacks lo, hi):
+    y + t_lo >= lo + d and y - t_hi <= hi - d, t >= 0, for each of the m window node-steps;
+    ``d`` (m,) mg/L, capped just short of the band's half-width (the inner band stays
+    non-empty)."""
+    m = fw.size
+    d = np.minimum(d, np.maximum((hi - lo) / 2.0 - 1e-3, 0.0))
+    I, Z = sp.identity(m, format="csr"), sp.csr_matrix((m, m))
+    return ([sp.hstack([-Gw, Z, Z, -I, Z]), sp.hstack([Gw, Z, Z, Z, -I])],
+            [fw - (lo + d), (hi - d) - fw])

@@ -18,7 +18,9 @@ So the claim is checked on EPANET, the scenario's own plant (:func:`dwqc_cli.pla
 run_schedule`): the LP's schedule is replayed, the LP solved once more with the model's miss at
 that schedule added to its prediction (iterative learning, as the clairvoyant controller does)
 and each node's band shrunk by that miss (its 95th percentile over the window, 5e-3 mg/L to a
-fifth of the band: the LP's schedule otherwise sits on the band's edges), that schedule
+fifth of the band: the LP's schedule otherwise sits on the band's edges) and, more cheaply
+than any violation, kept INNER_SHARE of the band away from the shrunk edges where it can be
+(:func:`.attainability._joint_reach` ``inner``), that schedule
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
@@ -41,6 +43,7 @@ import numpy as np
 ROUNDS = 2               # LP schedules replayed: the model's, then corrected once
 MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
 MARGIN_SHARE = 0.2       # ... and by at most this share of the band
+INNER_SHARE = 0.15       # the corrected LP prefers node-steps this share of the band inside it
 INACTIVE_TOL = 5e-3      # mg/L: a SETPOINT outlet this far above its set-point passed its inflow on
 LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
@@ -87,7 +90,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
                                                    "description"})
-    key = make_key({"kind": "plant_reach-v3", "model_sha256": model.content_sha256(),
+    key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
                         joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
@@ -188,7 +191,11 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         margin = {n: float(np.clip(np.percentile(np.abs(left[win, j]), 95) if win.size else 0.0,
                                    MARGIN_MIN, MARGIN_SHARE * (hi[j] - lo[j])))
                   for j, n in enumerate(mon)}
-        nxt = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin)
+        # and it prefers, more cheaply than any violation, room inside the edges (the plan is
+        # this schedule: one on the edges leaves none for a disturbance the model did not see)
+        inner = {n: INNER_SHARE * float(hi[j] - lo[j]) for j, n in enumerate(mon)}
+        nxt = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin,
+                           inner=inner)
         if not nxt.solved or nxt.schedule is None:
             break
         cur = nxt
