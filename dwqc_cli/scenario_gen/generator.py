@@ -18,6 +18,8 @@ from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
+from dwqc_cli.scenario_gen.timing import evaluation_note, latest_arrival, warm_up_s
+from dwqc_cli.scenario_gen.timing import horizon_s as horizon_of
 
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
@@ -344,19 +346,6 @@ class _Draft:
     dt: float
 
 
-def _horizon(d: _Draft, duration: float) -> tuple[float, float]:
-    """(prediction horizon, warm-up) s from the latest arrival over the held pairs: Hp covers
-    1.25 x that plus 1 h, whole hours in [3 h, 24 h] (12 h on large networks); the warm-up
-    (evaluation start) is that arrival rounded up to the hour, in [1 h, duration / 2]."""
-    lat = [float(d.delay[int(d.best[j]), j]) for j, n in enumerate(d.mon) if n in d.held]
-    lat = [x for x in lat if np.isfinite(x)]
-    dmax = max(lat) if lat else 6 * 3600.0
-    cap = LARGE_HORIZON_S if d.large else 86400.0
-    hp = float(min(cap, max(3 * 3600.0, np.ceil((1.25 * dmax + 3600.0) / 3600.0) * 3600.0)))
-    warm = float(min(duration / 2, max(3600.0, np.ceil(dmax / 3600.0) * 3600.0)))
-    return hp, warm
-
-
 def _mode(d: _Draft, mode: str | None) -> str:
     """``mode`` if given, else decentralized only when the boosters fall into separate regions
     (see COUPLE_MIN_GAIN), with the note."""
@@ -386,22 +375,20 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     t3 = time.perf_counter()
     net, data = d.net, dict(d.base)
     duration = float(data["time"]["duration"])
-    hp, warm = _horizon(d, duration)
+    dmax = latest_arrival(d.delay, d.best, d.mon, d.held)
+    hp = horizon_of(dmax, LARGE_HORIZON_S if d.large else 86400.0)
+    warm, full = warm_up_s(dmax, duration)
     if horizon_s is not None:
         hp = float(horizon_s)
     d.notes.append(f"Horizon {hp / 3600:g} h: the latest booster water reaches a held node "
-                   f"after {warm / 3600:g} h or less (1.25 x plus 1 h); moves every step for "
+                   f"after {dmax / 3600:.1f} h (1.25 x plus 1 h); moves every step for "
                    f"30 min, then {max(1, int(round(hp / 12 / d.dt))) * d.dt / 60:g} min blocks;"
                    f" feedforward plant_schedule: the MPC corrects, with feedback, around a "
                    f"plan made before the run (the joint LP's, corrected by EPANET replays, or "
                    f"the best constant if it holds more; weights.u {U_WEIGHT:g} anchors each "
                    f"booster at it, its EPANET response is the tracking reference).")
     data["evaluation"] = {"start": warm, "end": duration}
-    d.notes.append(f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node "
-                   f"delay among held nodes, rounded up to the hour) to the end"
-                   + (f" — only {(duration - warm) / 3600:g} h are judged: --duration-h "
-                      f"{int(np.ceil((warm + 86400.0) / 3600.0))} judges a whole day."
-                      if duration - warm < 86400.0 - 1e-6 else "."))
+    d.notes.append(evaluation_note(warm, full, duration))
     mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)

@@ -1,0 +1,47 @@
+"""The generated scenario's horizon and evaluation window, from the measured delays.
+
+The latest arrival is the longest delay from a held node's best booster to it (s). The
+prediction horizon covers 1.25 x that plus 1 h, whole hours in [3 h, 24 h] (12 h on large
+networks). The warm-up (evaluation start) is the arrival rounded up to the hour, at least 1 h
+and at most half the run: a longer warm-up would leave too little of a short run to judge, so
+the note then says how far into the judged window the slowest water arrives and which
+``--duration-h`` judges a whole day after a full warm-up.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+DEFAULT_ARRIVAL_S = 6 * 3600.0     # no held pair with a finite delay
+
+
+def latest_arrival(delay: np.ndarray, best: np.ndarray, monitored: list[str], held) -> float:
+    """Longest delay (s) from each held node's best booster (``delay`` (K, M) s, ``best``
+    (M,) booster index per monitored node)."""
+    lat = [float(delay[int(best[j]), j]) for j, n in enumerate(monitored) if n in held]
+    lat = [x for x in lat if np.isfinite(x)]
+    return max(lat) if lat else DEFAULT_ARRIVAL_S
+
+
+def horizon_s(arrival: float, cap: float) -> float:
+    """The prediction horizon (s) for the latest arrival, capped at ``cap``."""
+    return float(min(cap, max(3 * 3600.0, np.ceil((1.25 * arrival + 3600.0) / 3600.0) * 3600.0)))
+
+
+def warm_up_s(arrival: float, duration: float) -> tuple[float, float]:
+    """(warm-up used, warm-up uncapped) s."""
+    full = float(max(3600.0, np.ceil(arrival / 3600.0) * 3600.0))
+    return float(min(duration / 2, full)), full
+
+
+def evaluation_note(warm: float, full: float, duration: float) -> str:
+    """The YAML comment on the evaluation window."""
+    cap = (f"; capped at half the run: the slowest water arrives {(full - warm) / 3600:g} h "
+           "into the judged window" if full > warm else "")
+    tail = "."
+    if duration - warm < 86400.0 - 1e-6:
+        tail = (f" — only {(duration - warm) / 3600:g} h are judged: --duration-h "
+                f"{int(np.ceil((full + 86400.0) / 3600.0))} judges a whole day (a longer run "
+                "may place other boosters).")
+    return (f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node delay "
+            f"among held nodes, rounded up to the hour{cap}) to the end{tail}")

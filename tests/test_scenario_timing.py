@@ -1,0 +1,44 @@
+"""The generated scenario's warm-up and its note (scenario_gen/timing.py): the note states the
+real latest arrival, says when the warm-up was capped, and its --duration-h hint judges a whole
+day after the full warm-up."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+from hypothesis import given, strategies as st
+
+from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_s, latest_arrival, warm_up_s
+
+
+def test_ky3_like_case_names_the_cap_and_the_duration_that_judges_a_day():
+    warm, full = warm_up_s(16.6 * 3600, 86400.0)           # slowest water 16.6 h, 24 h run
+    assert (warm, full) == (43200.0, 61200.0)
+    note = evaluation_note(warm, full, 86400.0)
+    assert "capped at half the run" in note and "arrives 5 h into" in note
+    assert "--duration-h 41 " in note
+
+
+@given(arrival=st.floats(0, 48 * 3600), duration=st.floats(2 * 3600, 96 * 3600))
+def test_warm_up_and_hint_hold_for_any_arrival(arrival, duration):
+    warm, full = warm_up_s(arrival, duration)
+    assert full >= arrival and full - arrival < 3600.0 + 1e-6 and full >= 3600.0
+    assert warm == min(duration / 2, full)
+    note = evaluation_note(warm, full, duration)
+    assert ("capped" in note) == (full > warm)
+    m = re.search(r"--duration-h (\d+) ", note)
+    if duration - warm < 86400.0 - 1e-6:
+        assert m and int(m.group(1)) * 3600 >= full + 86400.0 - 1e-6
+    else:
+        assert m is None
+    hp = horizon_s(arrival, 86400.0)
+    assert 3 * 3600 <= hp <= 86400.0 and (hp >= 1.25 * arrival or hp == 86400.0)
+
+
+def test_latest_arrival_ignores_unheld_and_unreachable_pairs():
+    delay = np.array([[3600.0, np.inf, 9000.0], [7200.0, 5400.0, 99999.0]])
+    best = np.array([1, 1, 0])
+    assert latest_arrival(delay, best, ["a", "b", "c"], {"a", "b"}) == 7200.0
+    assert latest_arrival(delay, best, ["a", "b", "c"], {"c"}) == 9000.0
+    assert latest_arrival(delay, np.array([0, 0, 0]), ["a", "b", "c"], {"b"}) == 6 * 3600.0
