@@ -197,6 +197,26 @@ def test_unserved_nodes_are_listed(runs, tmp_path):
     assert "The boosters cannot serve node 27 (delay past horizon)" in head
 
 
+def test_per_node_table_shows_constant_dosing_next_to_the_controller(runs, tmp_path):
+    """A node the controller holds worse than constant dosing shows it in its own row."""
+    d = tmp_path / "const"
+    shutil.copytree(runs["pipe17_break"], d)
+    kp = json.loads((d / "kpis.json").read_text())
+    nodes = list(kp["in_band_fraction"])
+    const = {n: round(0.5 + 0.01 * i, 4) for i, n in enumerate(nodes)}
+    kp["constant_dosing"] = {"in_band_fraction": const, "in_band_fraction_overall": 0.55}
+    (d / "kpis.json").write_text(json.dumps(kp))
+    html = write_report([d], tmp_path / "r.html").read_text()
+    per = html.split("<h3>Per monitored node</h3>")[1].split("</table>")[0]
+    assert "<th>in band at constant dosing</th>" in per
+    for n in nodes:
+        cells = re.findall(r"<td[^>]*>(.*?)</td>", re.search(
+            rf"<tr><td>{re.escape(n)}</td>(.*?)</tr>", per).group(1))
+        assert cells[2] == f"{100 * const[n]:.1f} %"    # band, controller's share, constant's
+    plain = write_report([runs["pipe17_break"]], tmp_path / "p.html").read_text()
+    assert "in band at constant dosing" not in plain
+
+
 def test_headline_judges_the_run_where_the_band_was_within_reach(runs, tmp_path):
     """Where part of the node-steps are out of every schedule's reach, the headline also gives
     the in-band share over the rest (kpis in_band_fraction_where_attainable)."""

@@ -199,18 +199,22 @@ def _summary(run: RunData) -> str:
 def _kpi_tables(run: RunData) -> str:
     k = run.kpis
     base = run.baseline.in_band_fraction if run.baseline is not None else {}
+    const = (k.get("constant_dosing") or {}).get("in_band_fraction") or {}
     rows = []
     for n in run.monitored:
         c = (k.get("chlorine_mg_L") or {}).get(n, {})
         lo, hi = run.band[n]
         row = [n, f"{lo:g}–{hi:g}", share((k.get("in_band_fraction") or {}).get(n))]
+        if const:
+            row.append(pct(const.get(n)))
         if base:
             row.append(pct(base.get(n)))
         rows.append(row + [pct((k.get("below_band_fraction") or {}).get(n)),
                            pct((k.get("above_band_fraction") or {}).get(n)),
                            c.get("min"), c.get("mean"), c.get("max")])
-    head = ["monitored node", "band mg/L", "in band"] + (["in band without control"] if base
-                                                         else [])
+    head = (["monitored node", "band mg/L", "in band"]
+            + (["in band at constant dosing"] if const else [])
+            + (["in band without control"] if base else []))
     per_node = table(head + ["below band", "above band", "min mg/L", "mean mg/L", "max mg/L"],
                       rows)
     overall_rows = [
