@@ -123,6 +123,16 @@ def test_plant_records_name_model_misses_and_trade_offs():
     assert got["b"]["reason"] == "band unattainable jointly"
     assert "12 node-steps" in got["b"]["detail"] and "15" in got["b"]["detail"]
     assert got["a"]["hours"] == [pytest.approx([10 * 300 / 3600, 16 * 300 / 3600])]
+    assert "faults" not in got["a"] and "fault(s)" not in got["a"]["detail"]
+    # a fault acting before the missed hours (not a sensor fault, not one starting after them)
+    # is named: the LP's model is the normal state's
+    F = SimpleNamespace
+    sc.faults = [F(id="f1", type="pipe_break", link="9", start=3000.0, end=4000.0),
+                 F(id="s1", type="sensor_fault", node="a", start=0.0, end=None),
+                 F(id="late", type="pump_failure", link="7", start=6000.0, end=None)]
+    got = {r["node"]: r for r in _plant_records(sc, claimed, p, win, 300.0)}
+    assert got["a"]["faults"] == ["f1"]
+    assert "fault(s) f1 (pipe_break on 9, 00:50-01:06)" in got["a"]["detail"]
 
 
 def test_a_run_reports_which_joint_schedule_it_was_judged_on(tmp_path):

@@ -120,6 +120,7 @@ class DSSRFMPC:
     warnings: list = field(default_factory=list)
     setpoint: np.ndarray | None = None          # scenario booster k is SETPOINT
     booster_node_idx: np.ndarray | None = None  # scenario booster k -> network node index
+    idle: Any = None                  # actuators.IdleHold: boosters passing no water hold
 
     def __post_init__(self) -> None:
         B = len(self.boosters)
@@ -335,7 +336,11 @@ class DSSRFMPC:
         for a in self.agents:
             u_model[self.cols[a]] = res.plan[0, self.cols[a]]
         self._record(step, res, time_s, y, t_step)
-        return u_model[self.to_scenario]
+        u_out = u_model[self.to_scenario]
+        if self.idle is not None and k0 > 0:
+            u_out = self.idle.apply(u_out, measurements.injection, getattr(measurements, "flow", None))
+            self.stats["idle_booster_steps"] = dict(self.idle.held_steps)
+        return u_out
 
     def _begin(self, k0: int, status: dict) -> _Step:
         """The step's shared data: the shifted last plan, the prices, the sweep order and (while

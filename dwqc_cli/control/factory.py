@@ -117,5 +117,8 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
                     setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                     booster_node_idx=(np.array([network.node_index(b) for b in bids],
                                                dtype=np.int64) if network is not None else None))
+    if network is not None:
+        from dwqc_cli.control.actuators import IdleHold
+        ctrl.idle = IdleHold.of(network, bids)
     ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
     return ctrl

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from dwqc_cli.config.models import RFMPCSettings, Scenario
+from dwqc_cli.control.actuators import IdleHold
 from dwqc_cli.control.agents import agent_name, booster_groups
 from dwqc_cli.control.base import ControllerOutputs, initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
@@ -90,6 +91,7 @@ class RFMPC:
     feasibility: Any = None             # FeasibilitySets or None
     drives_boosters: bool = True
     warnings: list[str] = field(default_factory=list)
+    idle: Any = None                    # actuators.IdleHold: boosters passing no water hold
 
     def __post_init__(self) -> None:
         B = self.model.n_inputs
@@ -180,7 +182,11 @@ class RFMPC:
         if infeasible_here or self._inactive_changed:
             self.stats["warnings"] = self.finish_warnings()
             self._inactive_changed = False
-        return u_model[self.to_scenario]
+        u_out = u_model[self.to_scenario]
+        if self.idle is not None and k0 > 0:
+            u_out = self.idle.apply(u_out, measurements.injection, getattr(measurements, "flow", None))
+            self.stats["idle_booster_steps"] = dict(self.idle.held_steps)
+        return u_out
 
     def _check_inactive(self, k0: int, meas: Any, applied: np.ndarray) -> None:
         q = getattr(meas, "node_quality", None)
@@ -299,6 +305,7 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
         ctrl.feasibility = FeasibilitySets.compute(
             scenario, models, zones, {a.zone.name: a.qp.bstart for a in agents},
             initial_values(scenario, network), eps_by_node, c, cache_dir=cdir)
+    ctrl.idle = IdleHold.of(network, bids)
     ctrl.stats["uncontrolled_nodes"] = uncontrolled
     ctrl.stats["state"] = state
     return ctrl

@@ -324,7 +324,7 @@ def _plant_records(scenario, claimed: np.ndarray, plant, win: np.ndarray,
                                   "by what it missed) leaves it out of band: the model misses "
                                   f"node {n} there by up to {np.abs(e).max():.3f} mg/L (mean "
                                   f"{e.mean():+.3f}){_regime_note(plant)}, so the band is not "
-                                  "shown reachable")
+                                  f"shown reachable{_fault_note(scenario, spans, rec)}")
             else:
                 rec.update(reason="band unattainable jointly" + part,
                            detail=f"node {n}: in band at {when} ({share:.0%} of the window) "
@@ -333,6 +333,26 @@ def _plant_records(scenario, claimed: np.ndarray, plant, win: np.ndarray,
                                   f"node-steps of the window, {plant.chosen} {best}")
             out.append(rec)
     return out
+
+
+def _fault_note(scenario, spans: list, rec: dict) -> str:
+    """The scenario's non-sensor faults that start before the end of ``spans`` (h): a miss
+    then may be the fault's, which the normal-state model the check plays does not know (named
+    in ``rec["faults"]`` too)."""
+    last = max((b for _a, b in spans), default=0.0) * 3600.0
+    hit = [f for f in (getattr(scenario, "faults", None) or []) if f.type != "sensor_fault"
+           and f.start < last]
+    if not hit:
+        return ""
+    rec["faults"] = [f.id for f in hit]
+
+    def hm(t):
+        return f"{int(t // 3600):02d}:{int(t % 3600 // 60):02d}"
+    what = ", ".join(f"{f.id} ({f.type} on {getattr(f, 'link', None) or getattr(f, 'node', '')}, "
+                     f"{hm(f.start)}-{hm(f.end) if f.end is not None else 'end'})" for f in hit[:3])
+    return (f"; fault(s) {what} act before or during these hours: the check plays the "
+            "normal-state model, which does not describe the network under a fault, so part of "
+            "the miss may be the fault's")
 
 
 def _regime_note(plant) -> str:
