@@ -289,7 +289,11 @@ class _Fault(Strict):
     @model_validator(mode="after")
     def _times(self) -> "_Fault":
         if self.end is not None and self.end <= self.start:
-            raise ValueError(f"fault {self.id}: end {self.end:g} s must be after start {self.start:g} s")
+            def hm(t: float) -> str:       # as the user writes times: "14:00" = 50400 s
+                return f"{int(t // 3600):02d}:{int(t % 3600 // 60):02d}"
+            raise ValueError(f"fault {self.id}: end {hm(self.end)} ({self.end:g} s) must be after "
+                             f"start {hm(self.start)} ({self.start:g} s); give the repair time "
+                             "after the start, or omit end for a fault that lasts to the end")
         return self
 
 

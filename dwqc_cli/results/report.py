@@ -257,8 +257,9 @@ def _yardstick_rows(k: dict) -> list[list]:
     rows = []
     ch = k.get("challenge_metrics") or {}
     if ch:
-        rows += [["challenge: cost of control (sum of injections; kg)",
-                  f"{ch.get('cost_injection_sum', 0):.1f}; {ch.get('cost_chlorine_kg') or 0:.3f} kg"],
+        rows += [["challenge: cost of control (sum of the booster values over the control "
+                  "steps, mg/L x steps, unit-free; the mass is the chlorine injected above)",
+                  f"{ch.get('cost_injection_sum', 0):.1f}"],
                  ["challenge: smoothness (max over boosters of mean |du|, mg/L)",
                   ch.get("smoothness_mg_L_per_step")],
                  ["challenge: bound violation (mean per node-step, mg/L)",
