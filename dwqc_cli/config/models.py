@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from dwqc_cli.config.units import Seconds
+from dwqc_cli.config.units import Seconds, clock_text
 
 Id = Annotated[str, Field(min_length=1, description="an .inp node or link id")]
 
@@ -289,11 +289,9 @@ class _Fault(Strict):
     @model_validator(mode="after")
     def _times(self) -> "_Fault":
         if self.end is not None and self.end <= self.start:
-            def hm(t: float) -> str:       # as the user writes times: "14:00" = 50400 s
-                return f"{int(t // 3600):02d}:{int(t % 3600 // 60):02d}"
-            raise ValueError(f"fault {self.id}: end {hm(self.end)} ({self.end:g} s) must be after "
-                             f"start {hm(self.start)} ({self.start:g} s); give the repair time "
-                             "after the start, or omit end for a fault that lasts to the end")
+            raise ValueError(f"fault {self.id}: end {clock_text(self.end)} must be after start "
+                             f"{clock_text(self.start)}; give the repair time after the start, "
+                             "or omit end for a fault that lasts to the end")
         return self
 
 

@@ -50,6 +50,11 @@ def parse_seconds(value: Any) -> float:
     return seconds
 
 
+def clock_text(seconds: float) -> str:
+    """A time as a user writes it in a scenario, with its seconds: '14:00 (50400 s)'."""
+    return f"{int(seconds // 3600):02d}:{int(seconds % 3600 // 60):02d} ({seconds:g} s)"
+
+
 def _serialize(seconds: float) -> float | int:
     return int(seconds) if float(seconds).is_integer() else seconds
 
