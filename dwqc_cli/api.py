@@ -207,16 +207,19 @@ def models_for(loaded: LoadedScenario, network=None) -> dict:
 
 def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path, *,
                  controller: str = "rfmpc", mode: str | None = None, duration_h: float = 24.0,
-                 overwrite: bool = False, booster_type: str = "SETPOINT"):
+                 overwrite: bool = False, booster_type: str = "SETPOINT",
+                 band: tuple[float, float] = (0.2, 0.4)):
     """Generate a scenario for ``inp`` (see :mod:`dwqc_cli.scenario_gen`) and write it to
     ``out`` atomically; returns the :class:`dwqc_cli.scenario_gen.GeneratedScenario`.
-    ``mode`` None: the generator's choice from the partition's regions."""
+    ``mode`` None: the generator's choice from the partition's regions; ``band`` (low, high)
+    mg/L."""
     from dwqc_cli.scenario_gen import new_scenario
 
     out = Path(out)
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
     gen = new_scenario(inp, boosters, monitored, out=out, controller=controller, mode=mode,
-                       duration_h=duration_h, name=out.stem, booster_type=booster_type)
+                       duration_h=duration_h, name=out.stem, booster_type=booster_type,
+                       band=(float(band[0]), float(band[1])))
     atomic_write_text(out, gen.yaml_text)
     return gen

@@ -222,3 +222,19 @@ def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):
         if g > 0:
             assert b.u_max <= max(b.initial, high / g + 0.01) + 1e-9, (b.node, b.u_max, g)
     assert "high / g" in gen.yaml_text
+
+
+def test_scenario_new_takes_the_users_band_and_refuses_an_empty_one(tmp_path):
+    """--band LOW HIGH: the scenario's band is the user's, the comments say what follows from
+    it; LOW >= HIGH is a one-line error before any work."""
+    import yaml as _yaml
+    from dwqc_cli import api as _api
+    from dwqc_cli.errors import ScenarioError as _SE
+    out = tmp_path / "b.yaml"
+    gen = _api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, out, band=(0.25, 0.45))
+    data = _yaml.safe_load(out.read_text())
+    assert data["band"] == {"low": 0.25, "high": 0.45}
+    assert "# - Band 0.25-0.45 mg/L (--band" in gen.yaml_text
+    with pytest.raises(_SE, match="LOW must be above 0 and below HIGH"):
+        _api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, tmp_path / "c.yaml", band=(0.4, 0.2))
+    assert not (tmp_path / "c.yaml").exists()

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Optional, Tuple
 
 import typer
 
@@ -33,6 +33,9 @@ def new(
         "SETPOINT", "--booster-type", help="SETPOINT (the booster holds its outlet at the "
         "set-point when the inflow is below it, as in the thesis) or FLOWPACED (a dose added to "
         "whatever arrives: the network's response is linear in the doses)."),
+    band: Tuple[float, float] = typer.Option(
+        (0.2, 0.4), "--band", help="The chlorine band LOW HIGH in mg/L that the boosters, "
+        "monitored nodes and bounds are chosen for."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
     """Pick boosters (greedy controllability coverage, only where they hold nodes) and
@@ -42,7 +45,7 @@ def new(
     constant dosing, and write a scenario that 'dwqc simulate' runs (every decision a comment)."""
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=duration_h, overwrite=force,
-                           booster_type=booster_type.upper())
+                           booster_type=booster_type.upper(), band=band)
     console.print(f"boosters: {esc(', '.join(gen.boosters))}", highlight=False)
     console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} held "
                   f"by the boosters)", highlight=False)

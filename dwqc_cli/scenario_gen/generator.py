@@ -269,6 +269,9 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     if booster_type not in ("SETPOINT", "FLOWPACED"):
         raise ScenarioError(f"booster type {booster_type!r} is not SETPOINT or FLOWPACED",
                             fix="pass --booster-type SETPOINT or FLOWPACED")
+    if not (0.0 < band[0] < band[1]):
+        raise ScenarioError(f"--band {band[0]:g} {band[1]:g}: LOW must be above 0 and below "
+                            "HIGH", fix="pass --band LOW HIGH in mg/L, e.g. --band 0.2 0.4")
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
     inp = Path(inp).resolve()
@@ -279,7 +282,10 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
     notes = [f"Control step {dt:g} s: " + ("the default for networks over "
              f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
-             if large else "5 min, the thesis benchmark's.")]
+             if large else "5 min, the thesis benchmark's."),
+             f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
+             "monitored nodes, bounds and best constant below are chosen for it, so generate "
+             "again rather than edit it."]
     warns: list[str] = []
     chl = chlorine_setup(net, band)
     notes += chl.notes
