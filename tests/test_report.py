@@ -193,6 +193,11 @@ def test_unserved_nodes_are_listed(runs, tmp_path):
     assert "<time>10:15</time> node 15 unserved" in html
     never = html.split("<h3>Nodes the boosters cannot serve</h3>")[1].split("</table>")[0]
     assert "<td>27</td><td>delay past horizon</td><td>node 27: the nearest booster" in never
+    assert "the detail names it" not in html           # no record carries a fault
+    kp["unserved_nodes"][1]["faults"] = ["f1"]
+    (d / "kpis.json").write_text(json.dumps(kp))
+    faulted = write_report([d], tmp_path / "f.html").read_text()
+    assert "Where a fault acts before or during those hours the detail names it" in faulted
     head = html.split('<section class="headline"')[1].split("</section>")[0]
     assert "The boosters cannot serve node 27 (delay past horizon)" in head
 

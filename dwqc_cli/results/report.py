@@ -295,7 +295,10 @@ def _unserved(run: RunData) -> str:
     if never:
         out += ("<h3>Nodes the boosters cannot serve</h3><p class=\"note\">Found from "
                 "the partition and the models of the normal state, all or part of the time, and checked "
-                "against the EPANET runs: a node-step a run held in band is not claimed.</p>"
+                "against the EPANET runs: a node-step a run held in band is not claimed."
+                + (" Where a fault acts before or during those hours the detail names it: the "
+                   "normal-state models do not describe the network under a fault."
+                   if any(u.get("faults") for u in never) else "") + "</p>"
                 + table(["node", "reason", "detail"],
                         [[u.get("node"), u.get("reason"), u.get("detail")] for u in never]))
     if during:
