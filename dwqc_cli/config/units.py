@@ -50,9 +50,14 @@ def parse_seconds(value: Any) -> float:
     return seconds
 
 
+def clock_hm(seconds: float) -> str:
+    """A time as a user writes it in a scenario: 50400 -> '14:00' (hours past 24 run on)."""
+    return f"{int(seconds // 3600):02d}:{int(seconds % 3600 // 60):02d}"
+
+
 def clock_text(seconds: float) -> str:
-    """A time as a user writes it in a scenario, with its seconds: '14:00 (50400 s)'."""
-    return f"{int(seconds // 3600):02d}:{int(seconds % 3600 // 60):02d} ({seconds:g} s)"
+    """A time as a user writes it, with its seconds: '14:00 (50400 s)'."""
+    return f"{clock_hm(seconds)} ({seconds:g} s)"
 
 
 def _serialize(seconds: float) -> float | int:

@@ -53,6 +53,15 @@ class IdleHold:
             out[k] = li.size > 0 and bool(np.all(np.isfinite(ql))) and float(ql.sum()) < floor
         return out
 
+    def step(self, k0: int, u: np.ndarray, measurements, stats: dict) -> np.ndarray:
+        """A controller's output ``u`` (scenario order) at step ``k0`` with the idle boosters
+        at what they applied (``measurements.injection``), counted in ``stats``."""
+        if k0 <= 0:
+            return u
+        u = self.apply(u, measurements.injection, getattr(measurements, "flow", None))
+        stats["idle_booster_steps"] = dict(self.held_steps)
+        return u
+
     def apply(self, u: np.ndarray, last: np.ndarray, flow: np.ndarray | None) -> np.ndarray:
         """``u`` (B,) with the idle boosters at ``last`` (B,), the values they applied."""
         mask = self.idle(flow)

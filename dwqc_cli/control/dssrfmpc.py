@@ -337,10 +337,7 @@ class DSSRFMPC:
             u_model[self.cols[a]] = res.plan[0, self.cols[a]]
         self._record(step, res, time_s, y, t_step)
         u_out = u_model[self.to_scenario]
-        if self.idle is not None and k0 > 0:
-            u_out = self.idle.apply(u_out, measurements.injection, getattr(measurements, "flow", None))
-            self.stats["idle_booster_steps"] = dict(self.idle.held_steps)
-        return u_out
+        return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
     def _begin(self, k0: int, status: dict) -> _Step:
         """The step's shared data: the shifted last plan, the prices, the sweep order and (while

@@ -183,10 +183,7 @@ class RFMPC:
             self.stats["warnings"] = self.finish_warnings()
             self._inactive_changed = False
         u_out = u_model[self.to_scenario]
-        if self.idle is not None and k0 > 0:
-            u_out = self.idle.apply(u_out, measurements.injection, getattr(measurements, "flow", None))
-            self.stats["idle_booster_steps"] = dict(self.idle.held_steps)
-        return u_out
+        return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
     def _check_inactive(self, k0: int, meas: Any, applied: np.ndarray) -> None:
         q = getattr(meas, "node_quality", None)

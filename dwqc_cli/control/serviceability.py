@@ -345,11 +345,10 @@ def _fault_note(scenario, spans: list, rec: dict) -> str:
     if not hit:
         return ""
     rec["faults"] = [f.id for f in hit]
-
-    def hm(t):
-        return f"{int(t // 3600):02d}:{int(t % 3600 // 60):02d}"
+    from dwqc_cli.config.units import clock_hm
     what = ", ".join(f"{f.id} ({f.type} on {getattr(f, 'link', None) or getattr(f, 'node', '')}, "
-                     f"{hm(f.start)}-{hm(f.end) if f.end is not None else 'end'})" for f in hit[:3])
+                     f"{clock_hm(f.start)}-{clock_hm(f.end) if f.end is not None else 'end'})"
+                     for f in hit[:3])
     return (f"; fault(s) {what} act before or during these hours: the check plays the "
             "normal-state model, which does not describe the network under a fault, so part of "
             "the miss may be the fault's")
