@@ -9,7 +9,7 @@ import re
 import numpy as np
 from hypothesis import given, strategies as st
 
-from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_s, latest_arrival, warm_up_s
+from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
 
 
 def test_ky3_like_case_names_the_cap_and_the_duration_that_judges_a_day():
@@ -32,7 +32,7 @@ def test_warm_up_and_hint_hold_for_any_arrival(arrival, duration):
         assert m and int(m.group(1)) * 3600 >= full + 86400.0 - 1e-6
     else:
         assert m is None
-    hp = horizon_s(arrival, 86400.0)
+    hp = horizon_for(arrival, 86400.0)
     assert 3 * 3600 <= hp <= 86400.0 and (hp >= 1.25 * arrival or hp == 86400.0)
 
 

@@ -18,8 +18,7 @@ from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
-from dwqc_cli.scenario_gen.timing import evaluation_note, latest_arrival, warm_up_s
-from dwqc_cli.scenario_gen.timing import horizon_s as horizon_of
+from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
 
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
@@ -382,7 +381,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     net, data = d.net, dict(d.base)
     duration = float(data["time"]["duration"])
     dmax = latest_arrival(d.delay, d.best, d.mon, d.held)
-    hp = horizon_of(dmax, LARGE_HORIZON_S if d.large else 86400.0)
+    hp = horizon_for(dmax, LARGE_HORIZON_S if d.large else 86400.0)
     warm, full = warm_up_s(dmax, duration)
     if horizon_s is not None:
         hp = float(horizon_s)

@@ -23,7 +23,7 @@ def latest_arrival(delay: np.ndarray, best: np.ndarray, monitored: list[str], he
     return max(lat) if lat else DEFAULT_ARRIVAL_S
 
 
-def horizon_s(arrival: float, cap: float) -> float:
+def horizon_for(arrival: float, cap: float) -> float:
     """The prediction horizon (s) for the latest arrival, capped at ``cap``."""
     return float(min(cap, max(3 * 3600.0, np.ceil((1.25 * arrival + 3600.0) / 3600.0) * 3600.0)))
 
