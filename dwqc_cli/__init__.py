@@ -28,8 +28,10 @@ from dwqc_cli._version import __version__
 
 _API = ("run", "load", "validate", "simulate", "report", "batch", "partition", "identify",
         "models_for", "scenario_new")
+_CONTROL = ("Controller", "ControllerOutputs", "ControllerSettings", "ControllerType",
+            "register_controller")
 
-__all__ = ["__version__", *_API]
+__all__ = ["__version__", *_API, *_CONTROL]
 
 
 def __getattr__(name: str):
@@ -37,4 +39,10 @@ def __getattr__(name: str):
     if name in _API:
         from dwqc_cli import api
         return getattr(api, name)
+    if name == "ControllerSettings":
+        from dwqc_cli.config.models import ControllerSettings
+        return ControllerSettings
+    if name in _CONTROL:
+        from dwqc_cli import control
+        return getattr(control, name)
     raise AttributeError(f"module 'dwqc_cli' has no attribute {name!r}")

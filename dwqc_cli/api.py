@@ -56,16 +56,18 @@ def validate(path: str | Path) -> list[str]:
 
 def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
         progress: Callable[[int, int], None] | None = None, baseline: bool = True,
-        compare_clairvoyant: bool = False) -> RunResults:
+        compare_clairvoyant: bool = False, controller: Any = None) -> RunResults:
     """Run a scenario in memory and return its results; nothing is written.
 
     ``overrides``: dotted keys -> values (``{"controller.safety_zone": 0.02}``). The result has
     ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: index time in s, one column
     per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory).
     ``compare_clairvoyant``: kpis ``gap_to_clairvoyant`` against the plant's clairvoyant
-    schedule (1 + boosters x hours EPANET runs more)."""
+    schedule (1 + boosters x hours EPANET runs more); ``controller``: your own controller
+    object (:class:`dwqc_cli.Controller` protocol) in place of the scenario's, with the same
+    KPIs, yardsticks and report."""
     return _run(scenario, overrides, progress=progress, baseline=baseline,
-                compare_clairvoyant=compare_clairvoyant)
+                compare_clairvoyant=compare_clairvoyant, controller=controller)
 
 
 @dataclass(frozen=True)
@@ -82,16 +84,17 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
              progress: Callable[[int, int], None] | None = None,
              on_stage: Callable[[str], None] | None = None,
              overrides: Mapping[str, Any] | None = None,
-             compare_clairvoyant: bool = False) -> SimulationResult:
+             compare_clairvoyant: bool = False, controller: Any = None) -> SimulationResult:
     """Run a scenario in closed loop against EPANET and write its run directory (``out``, else
     ``outputs.dir``, else ``runs/<name>``; checked before any work).
 
     Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json, the
     controller's records, baseline.parquet and report.html unless ``report`` is False;
-    ``compare_clairvoyant``: kpis.json ``gap_to_clairvoyant`` (see :func:`run`)."""
+    ``compare_clairvoyant``: kpis.json ``gap_to_clairvoyant``; ``controller``: your own
+    controller object (see :func:`run`)."""
     res, run_dir = _simulate(path, out, overrides=overrides, csv=csv, report=report,
                              progress=progress, on_stage=on_stage,
-                             compare_clairvoyant=compare_clairvoyant)
+                             compare_clairvoyant=compare_clairvoyant, controller=controller)
     return SimulationResult(run_dir=run_dir, kpis=res.kpis, record=res.record,
                             warnings=res.warnings, results=res)
 

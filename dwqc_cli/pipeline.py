@@ -43,6 +43,7 @@ from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
+from dwqc_cli.results.misfits import model_misfits
 from dwqc_cli.results.run import RunResults, write_run_directory
 from dwqc_cli.simulate import run_closed_loop
 from dwqc_cli.simulate.baseline import run_constant_dosing, run_uncontrolled
@@ -174,37 +175,6 @@ def identification_fit(loaded: LoadedScenario, net) -> dict:
         return {}
 
 
-def model_misfits(fit: dict, safety: dict | None = None, plan_source: str | None = None,
-                  feasibility: bool = False) -> list[dict]:
-    """The monitored nodes whose identified model misses fresh EPANET runs (validation RMSE or
-    max error past the tolerance), one record per state and node with the reason and the
-    handling (kpis.json ``model_misfit_nodes``). ``safety``: the resolved safety zone (mg/L
-    per node), so that the handling says what the MPC's band rows at that node really are;
-    ``plan_source``: the feedforward plan's schedule (None: no plan); ``feasibility``: the
-    controller computes offline feasible sets (the robust check)."""
-    from dwqc_cli.control.plant_reach import LP_CORRECTED
-    corrected = bool(plan_source) and plan_source.startswith(LP_CORRECTED)
-    out = []
-    for state, f in (fit.get("states") or {}).items():
-        for node, m in (f.get("missed_nodes") or {}).items():
-            rec = {"state": state, "node": node, **m}
-            sig = (f.get("nodes") or {}).get(node, {}).get("output_error_bound_mean_mg_L")
-            if safety is not None and node in safety and sig is not None:
-                eps = safety[node]
-                rec["safety_zone_mg_L"], rec["output_error_bound_mg_L"] = eps, sig
-                rec["handling"] = (
-                    f"its output-error bound (mean {sig:.4f} mg/L) is "
-                    + ("inside" if sig <= eps else "wider than")
-                    + f" the {eps:.3f} mg/L safety zone of the MPC's band rows; the output-bias "
-                    f"estimate corrects the miss in closed loop"
-                    + (", the feedforward plan was corrected by its EPANET replay there"
-                       if corrected and state == "normal" else "")
-                    + ("; the robust feasibility check's model interval includes the bound"
-                       if feasibility else ""))
-            out.append(rec)
-    return out
-
-
 # The CLI's progress display refreshes from a daemon thread of this name: it only redraws the
 # terminal, so a fork beside it is safe once the child leaves the parent's stdio alone
 # (:func:`_partition_quietly`). Any other thread (a Dask worker's) rules the fork out.
@@ -253,12 +223,12 @@ def _partition_beside(loaded: LoadedScenario, net):
 
 def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None,
                       on_stage: Stage | None = None, models: dict | None = None,
-                      states: list | None = None) -> ControllerInputs:
-    """Run the stages the scenario's controller reads (:func:`dwqc_cli.control.needs`) and
-    resolve the safety zone. ``models``/``states`` given are used as they are (tests with
-    synthetic models)."""
+                      states: list | None = None, want: set | None = None) -> ControllerInputs:
+    """Run the stages the scenario's controller reads (:func:`dwqc_cli.control.needs`, or
+    ``want``) and resolve the safety zone. ``models``/``states`` given are used as they are
+    (tests with synthetic models)."""
     sc = loaded.scenario
-    want = needs(sc)
+    want = needs(sc) if want is None else set(want)
     stages = stages if stages is not None else {}
 
     def timed(name: str, fn, *args):
@@ -330,7 +300,8 @@ def serviceability_of(scenario, inputs: ControllerInputs, net=None):
         return None
     model = inputs.models.get("normal", next(iter(inputs.models.values())))
     c = scenario.controller
-    horizon = int(round(c.prediction_horizon / float(scenario.time.control_step)))
+    horizon = int(round(getattr(c, "prediction_horizon", 86400.0)
+                        / float(scenario.time.control_step)))
     root = Path(inputs.cache_dir) if inputs.cache_dir is not None else None
     return serviceability(scenario, model, normal.controls, horizon,
                           cache_dir=root / "joint" if root else None, network=net,
@@ -338,56 +309,45 @@ def serviceability_of(scenario, inputs: ControllerInputs, net=None):
                           disconnected=getattr(normal, "disconnected", ()))
 
 
-def clairvoyant_gap(scenario, net, kpis: dict) -> dict:
-    """kpis.json ``gap_to_clairvoyant``: the in-band share of the clairvoyant schedule of the
-    scenario's own plant (:func:`dwqc_cli.control.clairvoyant.clairvoyant_schedule`, the
-    scenario's clairvoyant settings or their defaults), this run's, and the gap between them."""
-    from dwqc_cli.config.models import ClairvoyantSettings
-    from dwqc_cli.control.clairvoyant import build_clairvoyant
-    c = scenario.controller
-    res = build_clairvoyant(scenario, net, c if isinstance(c, ClairvoyantSettings)
-                            else ClairvoyantSettings()).result
-    mine = kpis.get("in_band_fraction_overall")
-    yard = res.in_band_fraction
-    setpoint = [b.node for b in scenario.boosters if b.type == "SETPOINT"]
-    return {"clairvoyant_in_band_fraction": yard, "in_band_fraction": mine,
-            "gap": None if mine is None else float(yard - mine),
-            "clairvoyant_chlorine_kg": res.replayed_kg,
-            # SETPOINT outlets are max(set-point, inflow): the schedule is planned on the
-            # all-active regime, an approximation a closed loop can beat, not an upper bound
-            "upper_bound": not setpoint,
-            "note": ("" if not setpoint else
-                     f"SETPOINT booster(s) {', '.join(setpoint)}: the clairvoyant schedule is "
-                     "planned with every set-point above its inflow, an approximation, not an "
-                     "upper bound (a run can beat it)"),
-            "clairvoyant": res.summary()}
-
-
 # --------------------------------------------------------------------------- a run
 
 def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
         progress: Callable[[int, int], None] | None = None, on_stage: Stage | None = None,
-        baseline: bool = True, compare_clairvoyant: bool = False) -> RunResults:
+        baseline: bool = True, compare_clairvoyant: bool = False,
+        controller: Any = None) -> RunResults:
     """Run a scenario in closed loop against EPANET, in memory (nothing written).
 
     ``overrides``: dotted scenario keys -> values; ``progress(k, K)`` after each control step;
     ``on_stage(name)`` as each set-up stage starts; ``baseline``: also run the uncontrolled
     plant (one plain EPANET run) for the comparison in the report; ``compare_clairvoyant``:
-    also compute the clairvoyant schedule of the plant (kpis ``gap_to_clairvoyant``)."""
+    also compute the clairvoyant schedule of the plant (kpis ``gap_to_clairvoyant``);
+    ``controller``: your own controller object (the :class:`dwqc_cli.Controller` protocol)
+    instead of the scenario's, with the same KPIs, yardsticks and report (its ``needs``
+    attribute names the stage outputs its ``setup(scenario, network, inputs)`` reads)."""
     t0 = time.perf_counter()
     stages: dict[str, float] = {}
     loaded, net = load_checked(source, overrides)
     stages["load_s"] = time.perf_counter() - t0
     res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
-                      baseline=baseline, compare_clairvoyant=compare_clairvoyant)
+                      baseline=baseline, compare_clairvoyant=compare_clairvoyant,
+                      controller=controller)
+    _rest(stages, t0)
     res.overrides = dict(overrides or {})
     return res
 
 
-def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict):
+def _rest(stages: dict, t0: float) -> None:
+    """``stages['other_s']``: the run's time since ``t0`` that no stage timed, so that the
+    stages add up to the run's wall time."""
+    stages["other_s"] = max(0.0, time.perf_counter() - t0 - sum(stages.values()))
+
+
+def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict,
+                     force: bool = False):
     """The constant-dosing yardstick (every booster at its initial value) for controllers
-    that move the boosters; None for none/constant/clairvoyant or when it fails."""
-    if sc.controller.type in ("none", "constant", "clairvoyant") or not sc.boosters:
+    that move the boosters (``force``: a controller object given to :func:`run`); None for
+    the yardsticks themselves (none, constant, clairvoyant) or when it fails."""
+    if (type(sc.controller).yardstick and not force) or not sc.boosters:
         return None
     t = time.perf_counter()
     try:
@@ -413,15 +373,29 @@ def _constant_kpis(sc, net, record, service) -> dict:
     return out
 
 
+def _own_controller(sc, net, obj, inputs: ControllerInputs):
+    """``obj`` (``run(..., controller=obj)``) set up and guarded like ``type: python``: its
+    ``setup(scenario, network, inputs)`` is called when it has one."""
+    from dwqc_cli.control.external import Guarded
+    if hasattr(obj, "setup"):
+        obj.setup(sc, net, inputs)
+    return Guarded.of(obj, sc, net, label=getattr(obj, "label", type(obj).__name__))
+
+
 def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
                 on_stage: Stage | None = None, baseline: bool = True,
-                compare_clairvoyant: bool = False) -> RunResults:
+                compare_clairvoyant: bool = False, controller=None) -> RunResults:
+    """The stages after loading (see the module); long because it is the one place that
+    sequences them, each timed into ``stages``."""
     sc = loaded.scenario
-    inputs = controller_inputs(loaded, net, stages=stages, on_stage=on_stage)
+    own = controller
+    want = set(getattr(own, "needs", ()) or ()) if own is not None else None
+    inputs = controller_inputs(loaded, net, stages=stages, on_stage=on_stage, want=want)
     if on_stage is not None:
         on_stage("controller")
     t = time.perf_counter()
-    controller = build_controller(sc, net, inputs)
+    controller = (build_controller(sc, net, inputs) if own is None
+                  else _own_controller(sc, net, own, inputs))
     stages["controller_setup_s"] = time.perf_counter() - t
     if on_stage is not None:
         on_stage("closed loop")
@@ -431,14 +405,16 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     stages["closed_loop_s"] = time.perf_counter() - t
     outputs = controller.outputs()
     base = None
-    if baseline and sc.controller.type != "none":
+    if baseline and (own is not None or sc.controller.type != "none"):
         t = time.perf_counter()
         try:        # the report's comparison and a check of the reach claims
             base = run_uncontrolled(sc, net, safety_zone=inputs.safety_zone)
         except (PlantError, NetworkError) as exc:
             outputs.warnings.append(f"uncontrolled baseline not run: {exc.one_line()}")
         stages["baseline_s"] = time.perf_counter() - t
-    const = _constant_dosing(sc, net, inputs, outputs, stages) if baseline else None
+    const = (_constant_dosing(sc, net, inputs, outputs, stages, force=own is not None)
+             if baseline else None)
+    t = time.perf_counter()
     service = serviceability_of(sc, inputs, net)
     if service is not None:     # what EPANET runs held in band was within reach
         n = service.attainable.shape[0]
@@ -447,6 +423,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
             if other is not None:
                 held |= in_band_by_step(other, n)
         service = confirmed_by_runs(sc, service, held, float(sc.time.control_step))
+    stages["reach_s"] = time.perf_counter() - t
+    t = time.perf_counter()
     unserved = service.records if service is not None else []
     if service is not None and service.plant_note:
         outputs.warnings.append(service.plant_note)
@@ -460,6 +438,10 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "
         f"{m['reason']}; {m['handling']}" for m in misfits)
     kpis = compute_kpis(record)
+    if own is not None:
+        kpis["controller"] = "python"
+    kpis["controller_label"] = (controller.label if isinstance(getattr(controller, "label", None),
+                                                               str) else type(sc.controller).label)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     if service is not None:
@@ -478,10 +460,12 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)
     kpis["solver"]["warnings"] = list(outputs.warnings)
+    stages["kpis_s"] = time.perf_counter() - t
     if compare_clairvoyant and "gap_to_clairvoyant" not in kpis:   # (a clairvoyant run has it)
         if on_stage is not None:
             on_stage("clairvoyant")
         t = time.perf_counter()
+        from dwqc_cli.control.clairvoyant import clairvoyant_gap
         kpis["gap_to_clairvoyant"] = clairvoyant_gap(sc, net, kpis)
         stages["clairvoyant_s"] = time.perf_counter() - t
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
@@ -491,8 +475,8 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
 def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,
              overrides: Mapping[str, Any] | None = None, csv: bool | None = None,
              report: bool | None = None, progress: Callable[[int, int], None] | None = None,
-             on_stage: Stage | None = None, compare_clairvoyant: bool = False
-             ) -> tuple[RunResults, Path]:
+             on_stage: Stage | None = None, compare_clairvoyant: bool = False,
+             controller: Any = None) -> tuple[RunResults, Path]:
     """:func:`run`, then its run directory (``out``, else the scenario's ``outputs.dir``, else
     ``runs/<name>``): the target is checked before any work."""
     t0 = time.perf_counter()
@@ -501,7 +485,8 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     stages["load_s"] = time.perf_counter() - t0
     res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
-                      compare_clairvoyant=compare_clairvoyant)
+                      compare_clairvoyant=compare_clairvoyant, controller=controller)
+    _rest(stages, t0)
     res.overrides = dict(overrides or {})
     if on_stage is not None:
         on_stage("writing")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from dwqc_cli import pipeline
-from dwqc_cli.control.inputs import needs
+from dwqc_cli.control import needs
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
 from dwqc_cli.plant.responses import run_schedule
 from synthetic import synthetic_model

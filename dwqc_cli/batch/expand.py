@@ -34,6 +34,7 @@ from pydantic import ValidationError
 from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, load_scenario
 from dwqc_cli.config.overrides import set_dotted
+from dwqc_cli.config.unions import without_tags
 from dwqc_cli.errors import DwqcError, ScenarioError
 
 MC_DEFAULTS: dict[str, float] = {"demand": 0.1, "bulk": 0.2, "wall": 0.2}
@@ -120,11 +121,7 @@ def _validate(data: dict[str, Any], where: str, what: str) -> Scenario:
         return Scenario.model_validate(data)
     except ValidationError as exc:
         err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"]
-                       if not (isinstance(p, str) and p in ("pipe_break", "pipe_leak", "valve_fault",
-                                                            "pump_failure", "booster_failure",
-                                                            "sensor_fault", "none", "constant",
-                                                            "pi", "rfmpc")))
+        loc = ".".join(str(p) for p in without_tags(err["loc"]))
         msg = "unknown key" if err.get("type") == "extra_forbidden" else err["msg"]
         more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
         raise ScenarioError(f"{what} makes the scenario invalid: {loc}: {msg}{more}", file=where,

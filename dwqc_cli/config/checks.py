@@ -179,7 +179,7 @@ def _check_elements(p: _Problems, scenario: Scenario) -> None:
     for k, m in enumerate(scenario.monitored):
         p.node(f"monitored[{k}].node", m.node, "monitored node")
     ctype = getattr(scenario.controller, "type", "none")
-    if ctype in ("pi", "rfmpc"):
+    if type(scenario.controller).acts:
         if not scenario.boosters:
             p.bad("boosters", f"a '{ctype}' controller needs at least one booster",
                   "list the boosters it sets, or use controller type none")

@@ -291,20 +291,11 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     return out or "<top>"
 
 
-_TAGS = {"pipe_break", "pipe_leak", "valve_fault", "pump_failure", "booster_failure",
-         "sensor_fault", "none", "constant", "pi", "rfmpc", "clairvoyant"}
-
-
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
-    """Drop pydantic's union tags (``faults.0.pipe_break.link`` -> ``faults.0.link``)."""
-    keep: list[Any] = []
-    for part in loc:
-        if isinstance(part, str) and keep and (
-                (part in _TAGS and (keep[-1] == "controller" or isinstance(keep[-1], int)))
-                or "function-" in part):
-            continue
-        keep.append(part)
-    return tuple(keep)
+    """Drop pydantic's union tags (``faults.0.pipe_break.link`` -> ``faults.0.link``) and its
+    validator names."""
+    from dwqc_cli.config.unions import without_tags
+    return tuple(p for p in without_tags(loc) if not (isinstance(p, str) and "function-" in p))
 
 
 def _plain_path(value: str, path: Path, field: str) -> Path:
@@ -337,6 +328,7 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     data, node = _parse_yaml(text, path)
     if isinstance(data.get("network"), str):
         data["network"] = str(_plain_path(data["network"], path, "network"))
+    _own_controller_file(data, path)
     docs = [(path, node, text)]
     parent = data.get("extends")
     if parent is None:
@@ -348,6 +340,15 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     base.pop("name", None)
     merged = _deep_merge(base, data)
     return merged, docs + base_docs
+
+
+def _own_controller_file(data: dict, path: Path) -> None:
+    """``controller.object: file.py:Class`` resolved against the scenario file's folder."""
+    c = data.get("controller")
+    ref = c.get("object") if isinstance(c, dict) else None
+    if isinstance(ref, str) and ":" in ref and ref.rpartition(":")[0].endswith(".py"):
+        mod, _, name = ref.rpartition(":")
+        c["object"] = f"{_plain_path(mod, path, 'controller.object')}:{name}"
 
 
 def _plain_stem(path: Path) -> str:

@@ -3,13 +3,17 @@
 Units: chlorine in mg/L, times in seconds (strings like '10:00' or '5 min' accepted on input),
 flows and emitter coefficients in the network's own flow units. Node and link ids are the
 .inp's ids, always strings.
+
+The file is long because the scenario is one schema, read top to bottom (``dwqc schema``).
 """
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Discriminator, Field, SerializeAsAny, Tag,
+                      field_validator, model_validator)
+from pydantic.json_schema import SkipJsonSchema
 
 from dwqc_cli.config.units import Seconds, clock_text
 
@@ -116,34 +120,56 @@ class Evaluation(Strict):
 DEFAULT_SAFETY_ZONE_MG_L = 0.03   # thesis 6.3: the band tightened by 0.03 mg/L each side
 DEFAULT_MOVE_SPAN_S = 7200.0      # a free move every 2 h after the head (benchmark scenarios)
 
-class NoneSettings(Strict):
+class ControllerSettings(Strict):
+    """Base of every controller type's settings. What a type *is* is said here, once, as class
+    facts: ``label`` (its display name), ``yardstick`` (a baseline itself, so a run of it gets
+    no constant-dosing comparison) and ``acts`` (it sets the boosters from the monitored nodes,
+    so the scenario needs both). How a type is built is its registration
+    (:func:`dwqc_cli.control.registry.register_controller`)."""
+
+    label: ClassVar[str] = ""
+    yardstick: ClassVar[bool] = False
+    acts: ClassVar[bool] = True
+
+
+class NoneSettings(ControllerSettings):
     """No control: the .inp's own sources act as they are (the uncontrolled baseline)."""
 
+    label: ClassVar[str] = "no control"
+    yardstick: ClassVar[bool] = True
+    acts: ClassVar[bool] = False
     type: Literal["none"] = "none"
 
 
-class ConstantSettings(Strict):
+class ConstantSettings(ControllerSettings):
     """Every booster held at a constant value (``values`` per node, else its ``initial``)."""
 
+    label: ClassVar[str] = "constant dosing"
+    yardstick: ClassVar[bool] = True
+    acts: ClassVar[bool] = False
     type: Literal["constant"] = "constant"
     values: dict[str, float] = Field(default_factory=dict)
 
 
-class PISettings(Strict):
+class PISettings(ControllerSettings):
     """Per-booster PI on the worst (lowest-margin) monitored node of its zone."""
 
+    label: ClassVar[str] = "PI"
     type: Literal["pi"] = "pi"
     kp: float = 0.5
     ki_per_h: float = Field(0.5, description="integral gain per hour")
     reference: float | None = Field(None, description="target mg/L; default the band's midpoint")
 
 
-class ClairvoyantSettings(Strict):
+class ClairvoyantSettings(ControllerSettings):
     """The clairvoyant yardstick: the best open-loop schedule for the scenario's own plant,
     knowing its future exactly, from EPANET's responses of that plant (one run per booster and
     move) and two LPs: least band violation, then least chlorine
     (:mod:`dwqc_cli.control.clairvoyant`)."""
 
+    label: ClassVar[str] = "clairvoyant schedule"
+    yardstick: ClassVar[bool] = True
+    acts: ClassVar[bool] = False
     type: Literal["clairvoyant"] = "clairvoyant"
     move_every: Seconds = Field(3600.0, gt=0, description="one free move per booster this often "
                                 "(s): 1 + boosters x moves EPANET runs")
@@ -207,7 +233,7 @@ class Emergency(Strict):
     value: float | None = Field(None, ge=0, description="for 'constant', mg/L")
 
 
-class RFMPCSettings(Strict):
+class RFMPCSettings(ControllerSettings):
     """Robustly feasible MPC settings (thesis ch. 4-6).
 
     The defaults are the benchmark's working settings, not placeholders: 24 h horizons, moves
@@ -273,9 +299,50 @@ class RFMPCSettings(Strict):
         return int(self.move_blocking or max(1, round(DEFAULT_MOVE_SPAN_S / float(control_step_s))))
 
 
+class PythonSettings(ControllerSettings):
+    """Your own controller: a class with the :class:`dwqc_cli.Controller` protocol, built as
+    ``Class(scenario, network, inputs, **settings)`` (or by its ``build`` classmethod with the
+    same arguments); a ``Settings`` pydantic model on the class validates ``settings``."""
+
+    label: ClassVar[str] = "your controller"
+    type: Literal["python"] = "python"
+    object: str = Field(..., pattern=r"^[^:\s]+:[A-Za-z_][A-Za-z0-9_.]*$",
+                        description="the class: 'package.module:Class' (importable) or "
+                                    "'file.py:Class' (relative to the scenario file)")
+    settings: dict[str, Any] = Field(default_factory=dict, description="keyword settings for "
+                                     "the class (checked by its Settings model when it has one)")
+
+
+BUILTIN_CONTROLLERS = (NoneSettings, ConstantSettings, PISettings, RFMPCSettings,
+                       ClairvoyantSettings, PythonSettings)
+REGISTERED_SETTINGS: dict[str, type[ControllerSettings]] = {}   # tag -> settings of controller
+#   types registered at run time (:func:`dwqc_cli.control.registry.register_controller`)
+
+
+class _Registered(Strict):
+    """The union's member for a registered type: validated by that type's own settings."""
+
+    type: str
+
+    @model_validator(mode="wrap")
+    @classmethod
+    def _as_registered(cls, data: Any, handler: Any) -> Any:
+        if isinstance(data, ControllerSettings):
+            return data
+        return REGISTERED_SETTINGS[data["type"]].model_validate(data)
+
+
+def _controller_tag(value: Any) -> str | None:
+    """The union's tag of a controller value: its ``type`` (``registered`` for a registered
+    type's)."""
+    tag = value.get("type") if isinstance(value, dict) else getattr(value, "type", None)
+    return "registered" if tag in REGISTERED_SETTINGS else tag
+
+
 Controller = Annotated[
-    Union[NoneSettings, ConstantSettings, PISettings, RFMPCSettings, ClairvoyantSettings],
-    Field(discriminator="type"),
+    Union[tuple(Annotated[c, Tag(c.model_fields["type"].default)] for c in BUILTIN_CONTROLLERS)
+          + (SkipJsonSchema[Annotated[_Registered, Tag("registered")]],)],
+    Discriminator(_controller_tag),
 ]
 
 
@@ -487,7 +554,7 @@ class Scenario(Strict):
     boosters: list[Booster] = Field(default_factory=list)
     monitored: list[Monitored] = Field(default_factory=list)
     evaluation: Evaluation = Field(default_factory=Evaluation)
-    controller: Controller = Field(default_factory=NoneSettings)
+    controller: SerializeAsAny[Controller] = Field(default_factory=NoneSettings)
     faults: list[Fault] = Field(default_factory=list)
     uncertainty: Uncertainty = Field(default_factory=Uncertainty)
     quality: Quality | None = None

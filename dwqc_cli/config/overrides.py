@@ -14,6 +14,7 @@ from pydantic import ValidationError
 
 from dwqc_cli.config.loader import LoadedScenario
 from dwqc_cli.config.models import Scenario
+from dwqc_cli.config.unions import without_tags
 from dwqc_cli.errors import ScenarioError
 
 
@@ -60,9 +61,7 @@ def with_overrides(loaded: LoadedScenario, overrides: Mapping[str, Any]) -> Load
     except ValidationError as exc:
         err = exc.errors()[0]
         # the controller/fault union's tag is not part of the user's key
-        tags = {"none", "constant", "pi", "rfmpc", "clairvoyant", "pipe_break", "pipe_leak", "valve_fault",
-                "pump_failure", "booster_failure", "sensor_fault"}
-        loc = ".".join(str(p) for p in err["loc"] if not (isinstance(p, str) and p in tags))
+        loc = ".".join(str(p) for p in without_tags(err["loc"]))
         msg = ("unknown key" if err.get("type") == "extra_forbidden"
                else err["msg"].removeprefix("Value error, "))
         raise ScenarioError(f"overrides make the scenario invalid: {loc}: {msg}",

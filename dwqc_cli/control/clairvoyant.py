@@ -311,3 +311,27 @@ def build_clairvoyant(scenario: Scenario, network, settings) -> ClairvoyantContr
         margin=settings.margin, active_margin=settings.active_margin,
         replay_rounds=settings.replay_rounds)
     return ClairvoyantControl(result=res, boosters=tuple(scenario.booster_ids))
+
+
+def clairvoyant_gap(scenario, net, kpis: dict) -> dict:
+    """kpis.json ``gap_to_clairvoyant``: the in-band share of the clairvoyant schedule of the
+    scenario's own plant (:func:`dwqc_cli.control.clairvoyant.clairvoyant_schedule`, the
+    scenario's clairvoyant settings or their defaults), this run's, and the gap between them."""
+    from dwqc_cli.config.models import ClairvoyantSettings
+    c = scenario.controller
+    res = build_clairvoyant(scenario, net, c if isinstance(c, ClairvoyantSettings)
+                            else ClairvoyantSettings()).result
+    mine = kpis.get("in_band_fraction_overall")
+    yard = res.in_band_fraction
+    setpoint = [b.node for b in scenario.boosters if b.type == "SETPOINT"]
+    return {"clairvoyant_in_band_fraction": yard, "in_band_fraction": mine,
+            "gap": None if mine is None else float(yard - mine),
+            "clairvoyant_chlorine_kg": res.replayed_kg,
+            # SETPOINT outlets are max(set-point, inflow): the schedule is planned on the
+            # all-active regime, an approximation a closed loop can beat, not an upper bound
+            "upper_bound": not setpoint,
+            "note": ("" if not setpoint else
+                     f"SETPOINT booster(s) {', '.join(setpoint)}: the clairvoyant schedule is "
+                     "planned with every set-point above its inflow, an approximation, not an "
+                     "upper bound (a run can beat it)"),
+            "clairvoyant": res.summary()}

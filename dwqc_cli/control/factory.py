@@ -8,50 +8,36 @@ from dataclasses import replace
 
 import numpy as np
 
-from dwqc_cli.config.models import (ClairvoyantSettings, ConstantSettings, NoneSettings,
-                                    PISettings, RFMPCSettings, Scenario)
-from dwqc_cli.control.base import ConstantControl, Controller, NoControl, initial_values
+from dwqc_cli.config.models import BUILTIN_CONTROLLERS, RFMPCSettings, Scenario
+from dwqc_cli.control.base import Controller, initial_values
 from dwqc_cli.control.agents import QPFactory, agent_groups, agent_name, state_set
 from dwqc_cli.control.cooperation import COOP_REACH
 from dwqc_cli.control.dssrfmpc import DSSRFMPC
 from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
 from dwqc_cli.control.inputs import ControllerInputs
-from dwqc_cli.control.pi import build_pi
-from dwqc_cli.control.rfmpc import build_rfmpc
+from dwqc_cli.control.registry import controller_type
 from dwqc_cli.control.safety import resolve_safety_zone
-from dwqc_cli.errors import NotBuiltError, ScenarioError
+from dwqc_cli.errors import ScenarioError
 
 
 def build_controller(scenario: Scenario, network, inputs: ControllerInputs | None = None
                      ) -> Controller:
-    """The controller a scenario asks for, built from the stages' outputs ``inputs`` (models,
-    partition, predicted hydraulics, resolved safety zone; see
-    :func:`dwqc_cli.control.inputs.needs` for which a controller reads). Inputs without a
-    safety zone get it resolved here (:func:`~dwqc_cli.control.safety.resolve_safety_zone`)."""
-    c = scenario.controller
+    """The controller a scenario asks for, built by its type's registration
+    (:mod:`dwqc_cli.control.registry`) from the stages' outputs ``inputs`` (models, partition,
+    predicted hydraulics, resolved safety zone; :func:`dwqc_cli.control.needs` says which a
+    type reads). Inputs without a safety zone get it resolved here
+    (:func:`~dwqc_cli.control.safety.resolve_safety_zone`). A type registered from outside the
+    package is guarded (:class:`~dwqc_cli.control.external.Guarded`)."""
     inputs = inputs or ControllerInputs()
     if not inputs.safety_zone:
         sz, warns = resolve_safety_zone(scenario, inputs.models, network)
         inputs = replace(inputs, safety_zone=sz, warnings=tuple(inputs.warnings) + tuple(warns))
-    if isinstance(c, NoneSettings):
-        return NoControl()
-    if isinstance(c, ConstantSettings):
-        vals = initial_values(scenario, network)
-        for k, b in enumerate(scenario.boosters):
-            if b.node in c.values:
-                vals[k] = c.values[b.node]
-        return ConstantControl(values=vals)
-    if isinstance(c, PISettings):
-        return build_pi(scenario, network, inputs)
-    if isinstance(c, ClairvoyantSettings):
-        from dwqc_cli.control.clairvoyant import build_clairvoyant
-        return build_clairvoyant(scenario, network, c)
-    if isinstance(c, RFMPCSettings):
-        if c.mode == "distributed":
-            return build_dssrfmpc(scenario, network, inputs)
-        return build_rfmpc(scenario, network, inputs)
-    raise NotBuiltError(f"controller type '{c.type}' is not built in this version",
-                        field="controller.type", fix="use none, constant, pi, rfmpc or clairvoyant")
+    spec = controller_type(scenario)
+    built = spec.build(scenario, network, inputs)
+    if spec.settings in BUILTIN_CONTROLLERS:
+        return built
+    from dwqc_cli.control.external import Guarded    # a registered type: bounds and bad
+    return Guarded.of(built, scenario, network, label=spec.label)   # answers guarded
 
 
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,

@@ -2,7 +2,8 @@
 
 The pipeline (:mod:`dwqc_cli.pipeline`) runs the stages in order and hands the controller
 factory (:func:`dwqc_cli.control.build_controller`) a :class:`ControllerInputs`; no controller
-fetches a stage itself. Which inputs a controller needs is :func:`needs`.
+fetches a stage itself. Which inputs a controller type reads is its registration's
+:func:`~dwqc_cli.control.registry.needs`.
 """
 
 from __future__ import annotations
@@ -10,7 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dwqc_cli.config.models import PISettings, RFMPCSettings, Scenario
 
 
 @dataclass(frozen=True)
@@ -75,22 +75,3 @@ class ControllerInputs:
     def normal(self) -> StateInfo | None:
         """The fault-free state's partition (None when the partition could not analyse it)."""
         return next((s for s in self.states if not s.faults), None)
-
-
-def needs(scenario: Scenario) -> set[str]:
-    """The stages the scenario's controller reads: a subset of {'partition', 'models',
-    'hydraulics', 'plan'} ('hydraulics': the predicted flows of every operational state, for the
-    residual fault detector and the economic objective's chlorine mass; 'plan': the
-    feedforward plan)."""
-    c = scenario.controller
-    if isinstance(c, PISettings):
-        return {"partition"}
-    if isinstance(c, RFMPCSettings):
-        out = {"partition", "models"}
-        if c.feedforward == "plant_schedule" and c.objective == "tracking":
-            out.add("plan")         # (the economic objective has no anchor and no reference)
-        if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
-                c.objective == "economic":
-            out.add("hydraulics")
-        return out
-    return set()

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dwqc_cli.config.models import DEFAULT_SAFETY_ZONE_MG_L, RFMPCSettings, Scenario
+from dwqc_cli.config.models import DEFAULT_SAFETY_ZONE_MG_L, Scenario
 from dwqc_cli.control.base import initial_values
 
 AUTO_CAP_SHARE = 0.4      # auto safety zone at most this share of the node's band width
@@ -44,7 +44,7 @@ def resolve_safety_zone(scenario: Scenario, models: dict | None, network
     cover gets the default."""
     c = scenario.controller
     mon = scenario.monitored_ids
-    value = c.safety_zone if isinstance(c, RFMPCSettings) else DEFAULT_SAFETY_ZONE_MG_L
+    value = getattr(c, "safety_zone", DEFAULT_SAFETY_ZONE_MG_L)
     if not isinstance(value, str):
         return {n: float(value) for n in mon}, []
     model = models.get("normal", next(iter(models.values()))) if models else None

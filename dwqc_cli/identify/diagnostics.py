@@ -170,7 +170,7 @@ def missed_nodes(model: StateModel, fit: dict, gains: np.ndarray, horizon_steps:
     switches or slow mains inside a control step). Handling: the calibrated output-error bound
     (``output_error``) is part of the model's interval (``free_lo``/``free_hi``), which the
     robust feasibility check and ``safety_zone: auto`` read; a run's kpis.json says how its
-    MPC's band rows compare with it (:func:`dwqc_cli.pipeline.model_misfits`)."""
+    MPC's band rows compare with it (:func:`dwqc_cli.results.misfits.model_misfits`)."""
     out = {}
     t = model.terms
     for n, node in enumerate(model.nodes):

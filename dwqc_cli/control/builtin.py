@@ -1,0 +1,55 @@
+"""The built-in controller types' registrations (:mod:`dwqc_cli.control.registry`): none,
+constant, pi, rfmpc (centralized / decentralized / distributed), clairvoyant and python (your
+own class, :mod:`dwqc_cli.control.external`)."""
+
+from __future__ import annotations
+
+from dwqc_cli.config.models import (ClairvoyantSettings, ConstantSettings, NoneSettings,
+                                    PISettings, PythonSettings, RFMPCSettings, Scenario)
+from dwqc_cli.control.base import ConstantControl, NoControl, initial_values
+from dwqc_cli.control.external import build_external, external_needs
+from dwqc_cli.control.factory import build_dssrfmpc
+from dwqc_cli.control.pi import build_pi
+from dwqc_cli.control.registry import register_controller
+from dwqc_cli.control.rfmpc import build_rfmpc
+
+
+def _none(scenario: Scenario, network, inputs) -> NoControl:
+    return NoControl()
+
+
+def _constant(scenario: Scenario, network, inputs) -> ConstantControl:
+    vals = initial_values(scenario, network)
+    for k, b in enumerate(scenario.boosters):
+        if b.node in scenario.controller.values:
+            vals[k] = scenario.controller.values[b.node]
+    return ConstantControl(values=vals)
+
+
+def _clairvoyant(scenario: Scenario, network, inputs):
+    from dwqc_cli.control.clairvoyant import build_clairvoyant
+    return build_clairvoyant(scenario, network, scenario.controller)
+
+
+def _rfmpc(scenario: Scenario, network, inputs):
+    if scenario.controller.mode == "distributed":
+        return build_dssrfmpc(scenario, network, inputs)
+    return build_rfmpc(scenario, network, inputs)
+
+
+def _rfmpc_needs(c: RFMPCSettings) -> set[str]:
+    out = {"partition", "models"}
+    if c.feedforward == "plant_schedule" and c.objective == "tracking":
+        out.add("plan")         # (the economic objective has no anchor and no reference)
+    if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
+            c.objective == "economic":
+        out.add("hydraulics")
+    return out
+
+
+register_controller(NoneSettings, _none)
+register_controller(ConstantSettings, _constant)
+register_controller(PISettings, build_pi, lambda c: {"partition"})
+register_controller(RFMPCSettings, _rfmpc, _rfmpc_needs)
+register_controller(ClairvoyantSettings, _clairvoyant)
+register_controller(PythonSettings, build_external, external_needs)
