@@ -25,7 +25,7 @@ LAYERS = [
     {"results"},
     {"pipeline"},
     {"batch", "scenario_gen"},
-    {"api"},
+    {"api", "gym"},
     {"cli", "__main__", ""},
 ]
 LAYER = {name: i for i, names in enumerate(LAYERS) for name in names}
