@@ -77,3 +77,13 @@ Seconds = Annotated[
         "description": "seconds, or 'h:mm', 'h:mm:ss', '5 min', '10h', '2d'",
     }),
 ]
+
+
+TIME_TOL_S = 1e-9     # s: two times this close are one instant (control-grid arithmetic)
+
+
+def active_between(start: float, end: float | None, t: float) -> bool:
+    """Whether something that starts at ``start`` and ends at ``end`` (None: never) is on at
+    ``t``: ``start <= t < end``, all in s, with :data:`TIME_TOL_S` on both edges. The one
+    fault-activity test (plant, sensors, supervisor, operational states)."""
+    return start <= t + TIME_TOL_S and (end is None or t < end - TIME_TOL_S)

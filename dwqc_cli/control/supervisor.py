@@ -25,6 +25,7 @@ from typing import Any, Callable, Iterable, Mapping
 import numpy as np
 
 from dwqc_cli.config.models import PLANT_FAULTS
+from dwqc_cli.config.units import active_between
 
 STATES = ("normal", "disturbed", "emergency")
 
@@ -48,7 +49,7 @@ class OracleDetector:
     def update(self, time_s: float, measurements: Any = None) -> frozenset[str]:
         t = time_s - self.lag
         return frozenset(f.id for f in self.faults
-                         if f.start <= t + 1e-9 and (f.end is None or t < f.end - 1e-9))
+                         if active_between(f.start, f.end, t))
 
 
 class ResidualDetector:

@@ -14,6 +14,7 @@ from dwqc_cli.config.checks import resolved_duration
 from dwqc_cli.config.loader import LoadedScenario
 from dwqc_cli.config.models import (PLANT_FAULTS, BoosterFailure, PipeBreak, PipeLeak,
                                     PumpFailure, Quality, Scenario, ValveFault)
+from dwqc_cli.config.units import active_between
 from dwqc_cli.errors import PlantError
 from dwqc_cli.plant import HydraulicRecord, Network, read_network, simulate_hydraulics
 
@@ -146,7 +147,7 @@ def fault_groups(faults: list[Any]) -> list[tuple[Any, ...]]:
     groups: list[tuple[Any, ...]] = []
     seen: set[tuple[str, ...]] = set()
     for t in times:
-        on = tuple(f for f in faults if f.start <= t and (f.end is None or t < f.end))
+        on = tuple(f for f in faults if active_between(f.start, f.end, t))
         ids = tuple(sorted(f.id for f in on))
         if len(on) >= 2 and ids not in seen:
             seen.add(ids)

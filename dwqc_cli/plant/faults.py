@@ -31,6 +31,7 @@ from typing import Any
 import epanet.toolkit as en
 
 from dwqc_cli.config.models import PipeBreak, PipeLeak, PumpFailure, ValveFault
+from dwqc_cli.config.units import active_between
 from dwqc_cli.plant._toolkit import call
 from dwqc_cli.plant.network import Network
 
@@ -39,7 +40,8 @@ _EMITTER_OFF = 1e-12   # emitter coefficient that stands for "none" once one was
 
 
 def is_active(fault: Any, t: float) -> bool:
-    return fault.start <= t and (fault.end is None or t < fault.end)
+    """Whether ``fault`` acts at ``t`` (s): :func:`dwqc_cli.config.units.active_between`."""
+    return active_between(fault.start, fault.end, t)
 
 
 @dataclass

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from dwqc_cli.config.models import SensorFault
+from dwqc_cli.config.units import active_between
 
 
 class SensorFaults:
@@ -27,7 +28,7 @@ class SensorFaults:
             if f.variable != variable:
                 continue
             i = self.index[f.id]
-            active = f.start <= t and (f.end is None or t < f.end)
+            active = active_between(f.start, f.end, t)
             if not active:
                 if t < f.start:
                     self._last[f.id] = float(values[i])
