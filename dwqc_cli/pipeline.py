@@ -42,6 +42,7 @@ from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
+from dwqc_cli.plant.responses import forget_runs
 from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
 from dwqc_cli.results.misfits import model_misfits
 from dwqc_cli.results.run import RunResults, write_run_directory
@@ -468,6 +469,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         from dwqc_cli.control.clairvoyant import clairvoyant_gap
         kpis["gap_to_clairvoyant"] = clairvoyant_gap(sc, net, kpis)
         stages["clairvoyant_s"] = time.perf_counter() - t
+    forget_runs()
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
                       baseline=base, stages_s=stages)
 

@@ -137,3 +137,53 @@ def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):
     assert normal and all(q.s.u_plan is not None for q in normal)
     assert faulty and all(q.s.u_plan is None and q.s.ref_plan is None for q in faulty)
 
+
+
+def _counted_run(path, overrides, monkeypatch):
+    """``api.run`` with every EPANET plant opened counted by what opened it, the plan's and
+    reach check's disk caches cleared first (identification and partition stay cached)."""
+    import inspect
+    import shutil
+
+    from dwqc_cli import api
+    from dwqc_cli.plant import EpanetPlant
+    from dwqc_cli.plant import responses
+    loaded, net = pipeline.load_checked(path, overrides)
+    pipeline.controller_inputs(loaded, net)           # identification and partition cached
+    for sub in ("plant_reach", "joint"):
+        shutil.rmtree(pipeline.cache_dir(loaded) / sub, ignore_errors=True)
+    opened: list[str] = []
+    enter = EpanetPlant.__enter__
+
+    def counting(self):
+        names = [f.function for f in inspect.stack()[1:12]]
+        what = next((w for w in ("run_uncontrolled", "run_constant_dosing", "_plant_reach",
+                                 "run_closed_loop") if w in names), "other")
+        opened.append(what)
+        return enter(self)
+
+    monkeypatch.setattr(EpanetPlant, "__enter__", counting)
+    responses.PLAYED.clear()
+    res = api.run(path, overrides)
+    return res, opened, list(responses.PLAYED)
+
+
+@pytest.mark.parametrize("faults", [[], [{"id": "leak", "type": "pipe_leak", "link": "12",
+                                          "start": "12:00", "end": "16:00",
+                                          "coefficient": 0.5}]])
+def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
+    """Uncontrolled once, constant dosing once (shared with the plan's and the reach check's
+    replay of the initial values), each plan replay once, the closed loop once."""
+    path, _ = net1
+    res, opened, played = _counted_run(path, {"faults": faults} if faults else None, monkeypatch)
+    assert opened.count("run_closed_loop") == 1
+    assert opened.count("run_uncontrolled") == 1
+    assert "other" not in opened, opened
+    assert len(played) == len(set(played)), "a schedule was played twice on one plant"
+    from dwqc_cli.control.plant_reach import ROUNDS
+    plants = 1 if not faults else 2         # the nominal plant's plan; the faulted plant's check
+    # the initial values, then at most ROUNDS LP schedules (a round stops when its LP does not
+    # solve), per plant; the yardstick's constant run among them, not besides
+    made = opened.count("_plant_reach") + opened.count("run_constant_dosing")
+    assert plants + 1 <= made <= plants * (ROUNDS + 1)
+    assert "constant_dosing" in res.kpis and "joint_reach_on_plant" in res.kpis

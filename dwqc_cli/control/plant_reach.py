@@ -147,8 +147,8 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
 
     sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
 
-    def held_by(U):
-        run = run_schedule(scenario, network, U, mon)
+    def held_by(U, full=False):
+        run = run_schedule(scenario, network, U, mon, full=full)
         y = run.chlorine
         passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
@@ -200,7 +200,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
             break
         cur = nxt
     U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
-    const, y0 = held_by(U0)
+    const, y0 = held_by(U0, full=True)      # (the constant-dosing yardstick's run, shared)
     counts = {(LP if i == 0 else f"{LP_CORRECTED} x{i}"): count(h[0]) for i, h in enumerate(lp)}
     counts[CONSTANT] = count(const)
     best_lp = max(range(len(lp)), key=lambda i: count(lp[i][0]))

@@ -33,10 +33,28 @@ from dwqc_cli.plant.network import Network
 
 
 @dataclass(frozen=True)
+class FullRecord:
+    """What a closed loop records besides a :class:`ScheduleRun`'s arrays: ``measured`` (K+1,
+    M) the monitored sensors' readings, mg/L (sensor faults applied, NaN on dropout);
+    ``quality`` (K+1, Q) chlorine at ``quality_nodes`` (:func:`recorded_nodes`), mg/L; ``flow``
+    (K+1, L) true link flows, network flow units; ``pressure`` (K+1, N) true node pressures;
+    ``events`` the fault switches; ``warnings`` EPANET's."""
+
+    measured: np.ndarray
+    quality: np.ndarray
+    quality_nodes: tuple[str, ...]
+    flow: np.ndarray
+    pressure: np.ndarray
+    events: list
+    warnings: list
+
+
+@dataclass(frozen=True)
 class ScheduleRun:
     """One open-loop run: ``times`` (K+1,) s; ``chlorine`` (K+1, N) mg/L at ``nodes``;
     ``outlet`` (K+1, B) mg/L at the boosters' nodes; ``applied`` (K, B) what each booster
-    applied over step k (after bounds and booster faults); ``mass_kg`` (B,) injected."""
+    applied over step k (after bounds and booster faults); ``mass_kg`` (B,) injected;
+    ``full``: the rest of what a closed loop records (``run_schedule(..., full=True)``)."""
 
     times: np.ndarray
     nodes: tuple[str, ...]
@@ -44,38 +62,109 @@ class ScheduleRun:
     outlet: np.ndarray
     applied: np.ndarray
     mass_kg: np.ndarray
+    full: FullRecord | None = None
+
+
+def recorded_nodes(scenario: Scenario, net: Network) -> list[int]:
+    """Indices of the nodes whose chlorine a run records: every node with ``outputs.nodes:
+    all``, else the monitored nodes and the boosters."""
+    if scenario.outputs.nodes == "all":
+        return list(range(net.n_nodes))
+    ids = list(dict.fromkeys(scenario.monitored_ids + scenario.booster_ids))
+    return [net.node_index(i) for i in ids]
+
+
+# Full runs of one schedule on one plant, kept while a run's stages need them (the pipeline
+# forgets them at its end): the constant-dosing yardstick and the plan's hold-the-initial-values
+# replay are the same EPANET run on a fault-free scenario, and the after-loop reach check
+# replays the constant schedule the yardstick already played.
+_FULL_RUNS: dict[str, ScheduleRun] = {}
+_KEEP = 2
+PLAYED: list[str] = []       # the key of every EPANET run :func:`run_schedule` made (tests)
+
+
+def _plant_key(scenario: Scenario, network: Network, U: np.ndarray) -> str:
+    import hashlib
+    import os
+    st = os.stat(network.path)
+    plant = scenario.model_dump_json(include={"network", "time", "boosters", "monitored",
+                                              "faults", "uncertainty", "quality", "outputs"})
+    if len(U) > 1 and np.all(U == U[0]):
+        U = U[:1]                          # rows past the end repeat the last: one row says it
+    h = hashlib.sha256(plant.encode())
+    h.update(f"{network.path}|{st.st_size}|{st.st_mtime_ns}".encode())
+    h.update(np.ascontiguousarray(U, dtype=float).tobytes())
+    return h.hexdigest()
+
+
+def forget_runs() -> None:
+    """Drop the kept full runs (end of a pipeline run)."""
+    _FULL_RUNS.clear()
 
 
 def run_schedule(scenario: Scenario, network: Network, schedule: np.ndarray,
-                 nodes: list[str] | None = None) -> ScheduleRun:
+                 nodes: list[str] | None = None, full: bool = False) -> ScheduleRun:
     """Play ``schedule`` ((K, B): booster values per control step, mg/L, MASS mg/min, scenario
     booster order; rows past its end repeat the last) on the scenario's plant. ``nodes``:
-    where chlorine is recorded (default the monitored nodes)."""
-    nodes = list(nodes if nodes is not None else scenario.monitored_ids)
-    idx = np.array([network.node_index(n) for n in nodes], dtype=np.int64)
+    where chlorine is recorded (default the monitored nodes); ``full``: record what a closed
+    loop does too (:class:`FullRecord`) and keep the run for the rest of the pipeline's run, so
+    that playing the same schedule on the same plant again (at the monitored nodes) is not
+    another EPANET run."""
+    mon = list(scenario.monitored_ids)
+    nodes = list(nodes if nodes is not None else mon)
     U = np.atleast_2d(np.asarray(schedule, dtype=float))
-    with EpanetPlant(scenario, network, drive_boosters=True, record_warnings=False) as plant:
+    key = _plant_key(scenario, network, U)
+    kept = _FULL_RUNS.get(key)
+    if kept is not None and nodes == mon:
+        return kept
+    PLAYED.append(key)
+    run = _play(scenario, network, U, nodes, full)
+    if full and nodes == mon:
+        while len(_FULL_RUNS) >= _KEEP:
+            _FULL_RUNS.pop(next(iter(_FULL_RUNS)))
+        _FULL_RUNS[key] = run
+    return run
+
+
+def _play(scenario: Scenario, network: Network, U: np.ndarray, nodes: list[str],
+          full: bool) -> ScheduleRun:
+    idx = np.array([network.node_index(n) for n in nodes], dtype=np.int64)
+    qn = recorded_nodes(scenario, network) if full else []
+    with EpanetPlant(scenario, network, drive_boosters=True, record_warnings=full) as plant:
         K = plant.n_steps
         bidx = plant.booster_idx
         times = np.zeros(K + 1)
         y = np.full((K + 1, idx.size), np.nan)
         out = np.full((K + 1, bidx.size), np.nan)
         applied = np.full((K, bidx.size), np.nan)
+        extra = ({"measured": np.full((K + 1, len(scenario.monitored)), np.nan),
+                  "quality": np.full((K + 1, len(qn)), np.nan),
+                  "flow": np.full((K + 1, network.n_links), np.nan),
+                  "pressure": np.full((K + 1, network.n_nodes), np.nan)} if full else None)
         meas = plant.reset()
         k = 0
         while True:
             times[k] = meas.time_s
             y[k] = meas.node_quality[idx]
             out[k] = meas.node_quality[bidx]
+            if extra is not None:
+                extra["measured"][k], extra["quality"][k] = meas.chlorine, meas.node_quality[qn]
+                extra["flow"][k], extra["pressure"][k] = meas.flow_true, meas.pressure_true
             if k >= K or plant.finished:
                 break
             meas = plant.step(U[min(k, len(U) - 1)])
             applied[k] = meas.injection
             k += 1
         mass = plant.injected_mass_kg()
+        rec = None
+        if extra is not None:
+            n = k + 1
+            rec = FullRecord(**{a: v[:n] for a, v in extra.items()},
+                             quality_nodes=tuple(network.node_ids[i] for i in qn),
+                             events=list(plant.switch.events), warnings=list(plant.warnings))
     n = k + 1
     return ScheduleRun(times=times[:n], nodes=tuple(nodes), chlorine=y[:n], outlet=out[:n],
-                       applied=applied[:k], mass_kg=mass)
+                       applied=applied[:k], mass_kg=mass, full=rec)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,7 @@ answers "what would the network have done without dwqc?" for the report's headli
 from __future__ import annotations
 
 from dwqc_cli.config.models import Scenario
-from dwqc_cli.control.base import ConstantControl, NoControl, initial_values
+from dwqc_cli.control.base import NoControl, initial_values
 from dwqc_cli.plant import Network
 from dwqc_cli.simulate.loop import RunRecord, run_closed_loop
 
@@ -28,6 +28,26 @@ def run_constant_dosing(scenario: Scenario, network: Network,
     """Run ``scenario``'s plant with every booster held at its initial value (mg/L): the
     constant dosing a controller has to beat (``dwqc scenario new`` writes the best constant
     dosing there; the thesis benchmark's boosters start at 0.3 mg/L). Same plant, bands and
-    window as the controlled run; one EPANET run."""
-    return run_closed_loop(scenario, network, ConstantControl(initial_values(scenario, network)),
-                           safety_zone=safety_zone)
+    window as the controlled run; one EPANET run, shared with the plan's and the reach check's
+    replay of the same values on the same plant
+    (:func:`dwqc_cli.plant.responses.run_schedule` with ``full``)."""
+    import time
+
+    import numpy as np
+
+    from dwqc_cli.control.safety import resolve_safety_zone
+    from dwqc_cli.plant.responses import run_schedule
+    t0 = time.perf_counter()
+    run = run_schedule(scenario, network, initial_values(scenario, network)[None, :], full=True)
+    f = run.full
+    inj = np.vstack([run.applied, run.applied[-1:] if len(run.applied) else
+                     initial_values(scenario, network)[None, :]])
+    zone = {**resolve_safety_zone(scenario, None, network)[0], **(safety_zone or {})}
+    rec = RunRecord(scenario=scenario, network=network, times=run.times, chlorine=run.chlorine,
+                    chlorine_measured=f.measured, injection=inj, node_quality=f.quality,
+                    quality_nodes=f.quality_nodes, flow=f.flow, pressure=f.pressure,
+                    injected_kg=run.mass_kg, fault_events=list(f.events),
+                    warnings=list(f.warnings), step_seconds=np.zeros(len(run.applied)),
+                    safety_zone=zone)
+    rec.wall_s = time.perf_counter() - t0
+    return rec

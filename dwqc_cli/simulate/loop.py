@@ -12,6 +12,7 @@ from dwqc_cli.config.models import Scenario
 from dwqc_cli.control.base import Controller
 from dwqc_cli.control.safety import resolve_safety_zone
 from dwqc_cli.plant import EpanetPlant, Network
+from dwqc_cli.plant.responses import recorded_nodes
 
 
 @dataclass
@@ -42,13 +43,6 @@ class RunRecord:
     #                                                   tightened band (KPIs, report)
 
 
-def _quality_nodes(scenario: Scenario, net: Network) -> list[int]:
-    if scenario.outputs.nodes == "all":
-        return list(range(net.n_nodes))
-    ids = list(dict.fromkeys(scenario.monitored_ids + scenario.booster_ids))
-    return [net.node_index(i) for i in ids]
-
-
 def run_closed_loop(scenario: Scenario, network: Network, controller: Controller,
                     progress: Callable[[int, int], None] | None = None,
                     safety_zone: dict[str, float] | None = None) -> RunRecord:
@@ -63,7 +57,7 @@ def run_closed_loop(scenario: Scenario, network: Network, controller: Controller
     t_wall = time.perf_counter()
     with EpanetPlant(scenario, network, drive_boosters=controller.drives_boosters) as plant:
         K = plant.n_steps
-        qn = _quality_nodes(scenario, network)
+        qn = recorded_nodes(scenario, network)
         nb, nm = len(scenario.boosters), len(scenario.monitored)
         times = np.zeros(K + 1)
         chl = np.full((K + 1, nm), np.nan)
