@@ -6,6 +6,21 @@ file, the field (or line) and the fix. The CLI prints that line and exits with `
 
 from __future__ import annotations
 
+import re
+
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f\u2028\u2029\u202a-\u202e\u2066-\u2069]")
+
+
+def printable(value: object) -> str:
+    """``str(value)`` with every control character (C0 and C1, DEL, the Unicode line separators
+    and bidirectional overrides; tabs and newlines kept) written as a Python escape (``\\x1b``,
+    ``\\u202e``), so that a string from a file (an element id, a name, an excerpt) can never move
+    the cursor, clear or recolour the terminal, or hide the rest of a message."""
+    text = str(value)
+    if not _CONTROL.search(text):
+        return text
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
 
 class DwqcError(Exception):
     """Base of all dwqc errors. ``exit_code`` is what the CLI returns."""
@@ -30,7 +45,7 @@ class DwqcError(Exception):
         text = f"{head}: {self.message}" if head else self.message
         if self.fix:
             text += f" (fix: {self.fix})"
-        return " ".join(text.split())
+        return printable(" ".join(text.split()))
 
 
 class ScenarioError(DwqcError, ValueError):

@@ -44,6 +44,7 @@ from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
 from dwqc_cli.results.run import RunResults, write_run_directory
+from dwqc_cli.results.rundir import recover_target
 from dwqc_cli.simulate import run_closed_loop
 from dwqc_cli.simulate.baseline import run_constant_dosing, run_uncontrolled
 
@@ -218,6 +219,9 @@ def _partition_quietly(loaded: LoadedScenario, net) -> None:
     import os
     import sys
     import warnings
+
+    from dwqc_cli.io.lifeline import die_with_parent
+    die_with_parent()                   # never outlives a killed parent
     sys.stdout = sys.stderr = open(os.devnull, "w")
     warnings.simplefilter("ignore")
     partition_states(loaded, net)
@@ -499,6 +503,7 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
     stages: dict[str, float] = {}
     loaded, net = load_checked(source, overrides)
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
+    recover_target(target)      # a previous run left hidden by a killed commit comes back now
     stages["load_s"] = time.perf_counter() - t0
     res = _run_loaded(loaded, net, stages, progress=progress, on_stage=on_stage,
                       compare_clairvoyant=compare_clairvoyant)

@@ -19,6 +19,8 @@ from typing import Any
 
 from dwqc_cli.batch.expand import RunSpec
 from dwqc_cli.errors import DwqcError
+from dwqc_cli.io.jsonsafe import strict_json
+from dwqc_cli.io.oserrors import as_dwqc_error
 from dwqc_cli.results.rundir import atomic_write_text
 
 ROWS = "rows"
@@ -88,14 +90,22 @@ def execute_run(spec: RunSpec, out: str, report: bool | None = None) -> dict[str
     except DwqcError as exc:
         row.update(status="failed", error=exc.one_line())
     except Exception as exc:  # noqa: BLE001 - recorded, never fatal to the batch
+        known = as_dwqc_error(exc)
+        if known is not None:        # disk full, out of memory, ...: its one line
+            row.update(status="failed", error=known.one_line())
+            return _finish(row, out, spec, t0)
         tb = traceback.format_exc(limit=6).strip().splitlines()
         error = f"{type(exc).__name__}: {exc}"
         if "daemonic processes are not allowed to have children" in str(exc):
             error += (" (fix: start dask workers as non-daemonic processes: "
                       "DASK_DISTRIBUTED__WORKER__DAEMON=False dask worker ADDRESS)")
         row.update(status="failed", error=error, traceback=tb[-6:])
+    return _finish(row, out, spec, t0)
+
+
+def _finish(row: dict[str, Any], out: str, spec: RunSpec, t0: float) -> dict[str, Any]:
     row.update(wall_s=time.perf_counter() - t0, finished_at=_now())
-    atomic_write_text(row_path(out, spec), json.dumps(row, indent=1, default=str) + "\n")
+    atomic_write_text(row_path(out, spec), strict_json(row, indent=1) + "\n")
     return row
 
 

@@ -35,6 +35,8 @@ from dwqc_cli.batch.execute import (base_row, execute_run, is_complete, read_row
 from dwqc_cli.batch.expand import BatchError, RunSpec
 from dwqc_cli.io import BATCH_MARKER, check_output_target, is_dwqc_batch
 from dwqc_cli.io.atomic import atomic_write_bytes, atomic_write_text
+from dwqc_cli.io.lifeline import private_tmpdir, tmpdir_env
+from dwqc_cli.io.jsonsafe import strict_json
 from dwqc_cli.results.tables import parquet_bytes
 
 SUMMARY = "summary.parquet"
@@ -93,11 +95,11 @@ def write_summary(specs: Sequence[RunSpec], out: Path) -> tuple[Path, pd.DataFra
 
 
 def _plan_json(specs: Sequence[RunSpec], options: dict[str, Any]) -> str:
-    return json.dumps({"command": sys.argv, "options": options,
+    return strict_json({"command": sys.argv, "options": options,
                        "runs": [{"run_id": s.run_id, "scenario_file": s.scenario_file,
                                  "params": s.params, "mc_index": s.mc_index, "seed": s.seed,
                                  "input_hash": s.input_hash} for s in specs]},
-                      indent=1, default=str) + "\n"
+                      indent=1) + "\n"
 
 
 def _probe(address: str) -> None:
@@ -116,8 +118,9 @@ def _probe(address: str) -> None:
                              "(tcp://host:8786)") from None
 
 
-def _client(workers: int, scheduler: str | None):
-    """(client, cluster or None). Raises BatchError when the scheduler is unreachable."""
+def _client(workers: int, scheduler: str | None, tmp: Path | None = None):
+    """(client, cluster or None). Raises BatchError when the scheduler is unreachable.
+    ``tmp``: the local workers' directory (their scratch space and temporary files)."""
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -132,10 +135,12 @@ def _client(workers: int, scheduler: str | None):
 
     # non-daemonic worker processes: a run may start processes of its own (parallel EPANET
     # experiments in identification), which daemonic processes may not
-    with dask.config.set({"distributed.worker.daemon": False}):
+    local = {} if tmp is None else {"temporary-directory": str(tmp)}
+    with dask.config.set({"distributed.worker.daemon": False, **local}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.ERROR,
+                               **({} if tmp is None else {"local_directory": str(tmp)}))
     return Client(cluster, set_as_default=False), cluster
 
 
@@ -162,9 +167,9 @@ def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None 
 
     ``workers``: LocalCluster processes (default: CPU count, at most the runs to do).
     ``report``: write each run's report.html (default: each scenario's ``outputs.report``).
-    A KeyboardInterrupt cancels what is left, writes the summary (pending rows) and re-raises."""
-    from dask.distributed import as_completed
-
+    A KeyboardInterrupt cancels what is left, writes the summary (pending rows) and re-raises.
+    The local workers' temporary files live in a private directory removed on every exit path
+    (:func:`dwqc_cli.io.lifeline.private_tmpdir`)."""
     t0 = time.perf_counter()
     out = _checked_targets(specs, out)
     out.mkdir(parents=True, exist_ok=True)
@@ -174,48 +179,61 @@ def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None 
     skipped = len(specs) - len(todo)
     if progress:
         progress(skipped, len(specs), None)
-    failed = 0
-    interrupted = False
     if todo:
         n = workers or os.cpu_count() or 1
-        client, cluster = _client(max(1, min(n, len(todo))), scheduler)
-        futures = []
-        try:
-            # one partition + identification per plant, in parallel across plants, before
-            # the runs: otherwise every worker's first run of a plant identifies it again
-            warm = warm_up_specs(todo)
-            if warm and (len(warm) < len(todo)):
-                client.gather(client.map(warm_up, warm, pure=False,
-                                         key=[f"dwqc-warm-{i}-{s.input_hash[:12]}"
-                                              for i, s in enumerate(warm)]))
-            futures = client.map(execute_run, todo, out=str(out), report=report, pure=False,
-                                 key=[f"dwqc-run-{s.run_id}-{s.input_hash[:12]}" for s in todo])
-            spec_of = {f.key: s for f, s in zip(futures, todo)}
-            done = skipped
-            for fut in as_completed(futures, loop=client.loop):
-                try:
-                    row = fut.result()
-                except Exception as exc:  # noqa: BLE001 - a worker died or could not run it
-                    spec = spec_of[fut.key]
-                    row = {**base_row(spec, out), "status": "failed",
-                           "error": f"{type(exc).__name__}: {exc}"}
-                    atomic_write_text(out / "rows" / f"{spec.run_id}.json",
-                                      json.dumps(row, indent=1, default=str) + "\n")
-                failed += row.get("status") != "ok"
-                done += 1
-                if progress:
-                    progress(done, len(specs), row)
-        except KeyboardInterrupt:
-            interrupted = True
-            for f in futures:
-                f.cancel()
-            raise
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-            path, df = write_summary(specs, out)
-    else:
+        with private_tmpdir() as tmp, tmpdir_env(tmp):     # workers' temp files: removed
+            return _run_todo(specs, todo, out, _client(max(1, min(n, len(todo))), scheduler,
+                                                       tmp), t0, skipped, report, progress)
+    path, df = write_summary(specs, out)
+    return BatchResult(out=out, summary_path=path, summary=df, total=len(specs), ran=0,
+                       skipped=skipped, failed=0, wall_s=time.perf_counter() - t0)
+
+
+def _run_todo(specs, todo, out: Path, client_cluster, t0: float, skipped: int, report,
+              progress) -> BatchResult:
+    """The runs of ``todo`` on the client; summary.parquet rewritten as each row completes
+    (a kill -9 leaves it at most one run behind) and once more at the end, however it ends."""
+    from dask.distributed import as_completed
+
+    client, cluster = client_cluster
+    failed = 0
+    interrupted = False
+    futures = []
+    try:
+        # one partition + identification per plant, in parallel across plants, before
+        # the runs: otherwise every worker's first run of a plant identifies it again
+        warm = warm_up_specs(todo)
+        if warm and (len(warm) < len(todo)):
+            client.gather(client.map(warm_up, warm, pure=False,
+                                     key=[f"dwqc-warm-{i}-{s.input_hash[:12]}"
+                                          for i, s in enumerate(warm)]))
+        futures = client.map(execute_run, todo, out=str(out), report=report, pure=False,
+                             key=[f"dwqc-run-{s.run_id}-{s.input_hash[:12]}" for s in todo])
+        spec_of = {f.key: s for f, s in zip(futures, todo)}
+        done = skipped
+        for fut in as_completed(futures, loop=client.loop):
+            try:
+                row = fut.result()
+            except Exception as exc:  # noqa: BLE001 - a worker died or could not run it
+                spec = spec_of[fut.key]
+                row = {**base_row(spec, out), "status": "failed",
+                       "error": f"{type(exc).__name__}: {exc}"}
+                atomic_write_text(out / "rows" / f"{spec.run_id}.json",
+                                  strict_json(row, indent=1) + "\n")
+            failed += row.get("status") != "ok"
+            done += 1
+            write_summary(specs, out)
+            if progress:
+                progress(done, len(specs), row)
+    except KeyboardInterrupt:
+        interrupted = True
+        for f in futures:
+            f.cancel()
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
         path, df = write_summary(specs, out)
     return BatchResult(out=out, summary_path=path, summary=df, total=len(specs), ran=len(todo),
                        skipped=skipped, failed=failed, wall_s=time.perf_counter() - t0,

@@ -13,7 +13,8 @@ from rich.console import Console
 from rich.markup import escape
 
 from dwqc_cli._version import __version__
-from dwqc_cli.errors import DwqcError
+from dwqc_cli.errors import DwqcError, printable
+from dwqc_cli.io.oserrors import as_dwqc_error
 
 app = typer.Typer(
     name="dwqc",
@@ -30,8 +31,9 @@ _state = {"debug": False}
 
 def esc(value: Any) -> str:
     """``value`` as text that rich prints literally (a path with ``[/]`` or ``[bold]`` in it);
-    every message that shows a user's path or value goes through this."""
-    return escape(str(value))
+    every message that shows a user's path or value goes through this. Control characters
+    are escaped (:func:`dwqc_cli.errors.printable`)."""
+    return escape(printable(value))
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
@@ -89,6 +91,11 @@ def guarded(fn: Callable[..., Any]) -> Callable[..., Any]:
         except Exception as exc:  # noqa: BLE001
             if _state["debug"]:
                 raise
+            known = as_dwqc_error(exc)
+            if known is not None:       # disk full, read-only, out of memory, ...: one line
+                err_console.print(f"[bold red]error:[/] {esc(known.one_line())}",
+                                  highlight=False, soft_wrap=True)
+                raise typer.Exit(known.exit_code) from None
             err_console.print(f"[bold red]internal error:[/] {type(exc).__name__}: {esc(exc)} "
                               "(run with --debug for the traceback and report it)",
                               highlight=False, soft_wrap=True)

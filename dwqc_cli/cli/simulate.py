@@ -13,6 +13,7 @@ from rich.table import Table
 
 from dwqc_cli import api
 from dwqc_cli.results.kpis import safety_zone_text
+from dwqc_cli.io.oserrors import note_stage
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
@@ -209,6 +210,7 @@ def simulate(
         task = bar.add_task(f"{name}: loading", total=None, steps="")
 
         def on_stage(stage: str) -> None:   # set-up stages have no step count: phase text
+            note_stage(stage)
             text = STAGE_TEXT.get(stage, stage)
             bar.update(task, description=f"{name}: {text}",
                        **({} if stage == "closed loop" else {"total": None, "steps": ""}))

@@ -3,6 +3,7 @@ bounds ordered. :func:`check_scenario` returns every problem at once, one line e
 
 from __future__ import annotations
 
+from dwqc_cli.config.limits import memory_problems
 from dwqc_cli.config.models import (BoosterFailure, ConstantSettings, PipeBreak, PipeLeak,
                                     PumpFailure, Scenario, SensorFault, ValveFault)
 
@@ -249,6 +250,8 @@ def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
     p = _Problems(network, file)
     duration = resolved_duration(scenario, network)
     _check_time(p, scenario, duration)
+    if duration > 0:        # (config/limits.py)
+        p.out.extend(memory_problems(scenario, network, file, run_size(scenario, network)))
     _check_elements(p, scenario)
     for k, f in enumerate(scenario.faults):
         _check_fault(p, scenario, k, f, duration)

@@ -10,6 +10,7 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from dwqc_cli.config.limits import nonfinite_problems
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.errors import ScenarioError
 
@@ -388,6 +389,9 @@ def load_scenario(path: str | Path) -> LoadedScenario:
                                           fix=_fix_for(err)).one_line())
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
         raise ScenarioError(problems[0] + more, problems=problems) from None
+    bad = nonfinite_problems(scenario, str(path))     # NaN / 1e309 / .inf (config/limits.py)
+    if bad:
+        raise ScenarioError(bad[0], problems=bad)
     name = scenario.name or _plain_stem(path)
     scenario = scenario.model_copy(update={"name": name})
     hashes = {str(f): hashlib.sha256(t.encode()).hexdigest() for f, _, t in docs}

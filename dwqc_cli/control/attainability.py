@@ -76,17 +76,19 @@ def joint_reach(scenario, model, *, tol: float = TOL_MG_L, reweight: int = REWEI
     as a verified entry (:mod:`dwqc_cli.io.cache`) keyed on everything it depends on."""
     if cache_dir is None:
         return _joint_reach(scenario, model, tol, reweight)
-    from dwqc_cli.io.cache import discard, open_entry, put_entry
+    from dwqc_cli.io.cache import check_shapes, discard, open_entry, put_entry
     key = _cache_key(scenario, model, tol, reweight)
     path = Path(cache_dir) / key
     if open_entry(path, key) is not None:
         try:
             with np.load(path / "joint.npz", allow_pickle=False) as z:
+                grid = (model.n_steps, len(scenario.monitored_ids))
+                check_shapes(z, {"ok": grid, "violation": grid})
                 sched = z["schedule"] if z["schedule"].size else None
                 return JointReach(z["ok"], z["violation"], sched, bool(z["solved"]),
                                   str(z["note"]))
-        except (OSError, ValueError, KeyError) as exc:
-            discard(path, f"cannot be read ({type(exc).__name__})")
+        except (OSError, ValueError, KeyError, IndexError) as exc:
+            discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _joint_reach(scenario, model, tol, reweight)
     buf = io.BytesIO()
     np.savez(buf, ok=got.ok, violation=got.violation, solved=got.solved, note=got.note,

@@ -37,6 +37,7 @@ import scipy.sparse as sp
 from dwqc_cli.control.prediction import PredictionTerms
 from dwqc_cli.control.zone import Zone
 from dwqc_cli.errors import SolverError
+from dwqc_cli.io.jsonsafe import strict_json
 from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
 from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import solve_lp
@@ -268,7 +269,7 @@ def _save(path: Path, key: str, fs: "FeasibilitySets") -> None:
     np.savez(buf, **arrays)
 
     def write(staging: Path) -> None:
-        (staging / "boxes.json").write_text(json.dumps({"index": index}))
+        (staging / "boxes.json").write_text(strict_json({"index": index}))
         (staging / "boxes.npz").write_bytes(buf.getvalue())
     put_entry(path, key, write)
 

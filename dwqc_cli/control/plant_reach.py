@@ -87,7 +87,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
         return None
     if cache_dir is None:
         return _plant_reach(scenario, network, model, joint)
-    from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
+    from dwqc_cli.io.cache import check_shapes, discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
                                                    "description"})
     key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
@@ -98,14 +98,18 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     if open_entry(path, key) is not None:
         try:
             with np.load(path / "plant.npz", allow_pickle=False) as z:
+                grid, nb = joint.ok.shape, len(scenario.boosters)
+                check_shapes(z, {"held": grid, "lp_held": grid, "lp_error": grid,
+                                 "lp_claims": grid, "schedule": (None, nb),
+                                 "response": (None, grid[1])})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
                                   z["schedule"], z["response"])
-        except (OSError, ValueError, KeyError) as exc:
-            discard(path, f"cannot be read ({type(exc).__name__})")
+        except (OSError, ValueError, KeyError, IndexError) as exc:
+            discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _plant_reach(scenario, network, model, joint)
     buf = io.BytesIO()
     np.savez(buf, held=got.held, chosen=got.chosen, lp_held=got.lp_held, lp_error=got.lp_error,

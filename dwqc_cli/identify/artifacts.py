@@ -21,6 +21,7 @@ identified again. Models and fit.json are byte-for-byte deterministic for given 
 from __future__ import annotations
 
 import json
+import os
 import time
 import warnings
 from pathlib import Path
@@ -30,6 +31,9 @@ from dwqc_cli.config import LoadedScenario
 from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
 from dwqc_cli.io import check_output_target
+from dwqc_cli.io.jsonsafe import strict_json
+from dwqc_cli.io.lifeline import die_with_parent
+from dwqc_cli.io.safefile import read_capped
 from dwqc_cli.io.cache import (ENTRY, CacheNotice, check_entry, discard, make_key, put_entry,
                                seal)
 from dwqc_cli.sources import sources_sha256
@@ -75,7 +79,7 @@ _CODE_SHA = code_sha256()
 
 
 def _dump(obj) -> str:
-    return json.dumps(obj, indent=2, sort_keys=True) + "\n"
+    return strict_json(obj, indent=2, sort_keys=True) + "\n"
 
 
 def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Settings,
@@ -101,6 +105,10 @@ def write_results(out: Path, loaded: LoadedScenario, net: Network, settings: Set
     seal(out, manifest["cache_key"])       # every file's hash: verified when read back
 
 
+MAX_META_BYTES = 16 << 20
+"""Largest manifest or entry file of an identification directory read before its check."""
+
+
 def check_identify_out(out: str | Path) -> Path:
     """The absolute ``out`` if identification results may be written there (new, empty, or an
     identification directory), else :class:`~dwqc_cli.errors.ScenarioError` with the fix."""
@@ -116,7 +124,7 @@ def is_identification_dir(directory: Path) -> bool:
     if (d / ENTRY).is_file():
         return True
     try:
-        return "cache_key" in json.loads((d / "manifest.json").read_text(encoding="utf-8"))
+        return "cache_key" in json.loads(read_capped(d / "manifest.json", MAX_META_BYTES))
     except (OSError, ValueError, TypeError):
         return False
 
@@ -156,7 +164,7 @@ def load_models(directory: Path) -> dict[str, StateModel] | None:
 
 def _recorded_key(directory: Path) -> str | None:
     try:
-        key = json.loads((directory / ENTRY).read_text(encoding="utf-8")).get("key")
+        key = json.loads(read_capped(directory / ENTRY, MAX_META_BYTES)).get("key")
     except (OSError, ValueError, AttributeError):
         return None
     return key if isinstance(key, str) else None
@@ -178,7 +186,8 @@ def identify_all(loaded: LoadedScenario, net: Network | None = None,
         return res, time.perf_counter() - t0
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     out = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as ex:    # workers end with this process
         pending = []
         for name, faults in states:
             t_s = time.perf_counter()

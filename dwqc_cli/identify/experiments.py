@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import multiprocessing as mp
 import numpy as np
 
+from dwqc_cli.io.lifeline import die_with_parent
 from dwqc_cli.config.models import Scenario
 
 
@@ -234,5 +235,6 @@ def run_experiments(scenarios: list[Scenario], net, inputs: list[np.ndarray],
     if workers <= 1 or len(jobs) <= 1:
         return [_run_one(j) for j in jobs]
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
+                             initargs=(os.getpid(),)) as ex:    # workers end with this process
         return list(ex.map(_run_one, jobs, chunksize=max(1, len(jobs) // (4 * workers))))

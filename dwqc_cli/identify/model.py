@@ -189,6 +189,7 @@ class StateModel:
     def save(self, path: str | Path) -> None:
         """Write ``<path>.npz`` (arrays) and ``<path>.json`` (metadata) deterministically."""
         from dwqc_cli.io import atomic_write_bytes, atomic_write_text
+        from dwqc_cli.io.jsonsafe import strict_json
         import io
         path = Path(path)
         arrays = {"free": self.free, "free_lo": self.free_lo, "free_hi": self.free_hi}
@@ -206,7 +207,7 @@ class StateModel:
                 "booster_types": list(self.booster_types), "nodes": list(self.nodes),
                 "control_step_s": self.control_step_s, "n_steps": self.n_steps,
                 "metadata": self.metadata}
-        atomic_write_text(path.with_suffix(".json"), json.dumps(meta, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(path.with_suffix(".json"), strict_json(meta, indent=2, sort_keys=True) + "\n")
 
     @staticmethod
     def load(path: str | Path) -> "StateModel":

@@ -8,6 +8,12 @@ expected key; a missing, corrupt, partial or foreign entry is discarded with a o
 :class:`CacheNotice` warning and the caller rebuilds it -- never fatal, never trusted. Entries
 are written into a staging directory beside their place and renamed in (:func:`put_entry`), so
 a killed writer leaves no entry at all. Callers store JSON and ``.npz`` (no pickle) only.
+
+Nothing outside the cache is ever read, deleted or written through it: an entry holding a link,
+a FIFO or a device is bad (never opened), metadata reads are capped (:data:`MAX_ENTRY_BYTES`),
+and a cache directory that is a symbolic link (anywhere from :data:`CACHE_ROOT` down) is neither
+read nor changed. Arrays read back are checked against the shapes their reader expects
+(:func:`check_shapes`): a mismatch is a discarded entry and a rebuild.
 """
 
 from __future__ import annotations
@@ -23,9 +29,14 @@ from pathlib import Path
 from typing import Any, Callable
 
 from dwqc_cli.io.atomic import atomic_write_text, sweep_dead
+from dwqc_cli.io.safefile import UnsafeFile, linked_ancestor, open_regular, read_capped, walk_plain
 
 ENTRY = ".dwqc-entry.json"
 FORMAT = 1
+CACHE_ROOT = ".dwqc-cache"
+"""Name of the cache's root directory; no directory from it down to an entry may be a link."""
+MAX_ENTRY_BYTES = 1 << 20
+"""Largest :data:`ENTRY` file read (it lists a few hashes)."""
 
 
 class CacheNotice(UserWarning):
@@ -41,7 +52,7 @@ def make_key(relevant: dict[str, Any]) -> str:
 
 def _sha256(path: Path) -> str:
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    with os.fdopen(open_regular(path), "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
@@ -49,13 +60,8 @@ def _sha256(path: Path) -> str:
 
 def _files(directory: Path) -> dict[str, Path]:
     """Regular files under ``directory`` (relative posix path -> path), ENTRY excluded."""
-    out = {}
-    for p in sorted(directory.rglob("*")):
-        if p.is_symlink():
-            out[p.relative_to(directory).as_posix()] = p      # never valid: fails the check
-        elif p.is_file() and p.name != ENTRY:
-            out[p.relative_to(directory).as_posix()] = p
-    return out
+    files, _ = walk_plain(directory)
+    return {rel: p for rel, p in files.items() if rel != ENTRY}
 
 
 def seal(directory: str | Path, key: str) -> Path:
@@ -71,10 +77,15 @@ def check_entry(directory: str | Path, key: str) -> str | None:
     d = Path(directory)
     if d.is_symlink() or not d.is_dir():
         return "not a directory"
+    present, odd = walk_plain(d)
+    if odd:     # links, FIFOs, devices: never read, never valid
+        return f"{odd[0]} is not a regular file"
     try:
-        meta = json.loads((d / ENTRY).read_text(encoding="utf-8"))
+        meta = json.loads(read_capped(d / ENTRY, MAX_ENTRY_BYTES).decode("utf-8"))
     except FileNotFoundError:
         return f"no {ENTRY} (partial or foreign entry)"
+    except UnsafeFile as exc:
+        return f"{ENTRY} {exc.strerror}"
     except (OSError, ValueError) as exc:
         return f"unreadable {ENTRY} ({type(exc).__name__})"
     if not isinstance(meta, dict) or meta.get("format") != FORMAT \
@@ -82,7 +93,7 @@ def check_entry(directory: str | Path, key: str) -> str | None:
         return f"{ENTRY} is not a dwqc cache entry"
     if meta.get("key") != key:
         return "it was written for another key"
-    present = _files(d)
+    present.pop(ENTRY, None)
     if set(present) != set(meta["files"]):
         return "its files differ from the ones it lists"
     for rel, p in present.items():
@@ -97,8 +108,12 @@ def check_entry(directory: str | Path, key: str) -> str | None:
 
 
 def discard(directory: str | Path, reason: str) -> None:
-    """Remove a bad entry with a one-line :class:`CacheNotice`."""
+    """Remove a bad entry with a one-line :class:`CacheNotice` (an entry under a symlinked
+    cache directory is left alone: dwqc never deletes through a link)."""
     d = Path(directory)
+    if linked_ancestor(d.parent, CACHE_ROOT) is not None:
+        _linked_notice(d)
+        return
     warnings.warn(CacheNotice(f"cache entry {d} {reason}: discarded, rebuilding it"),
                   stacklevel=3)
     with contextlib.suppress(OSError):
@@ -108,10 +123,21 @@ def discard(directory: str | Path, reason: str) -> None:
             shutil.rmtree(d, ignore_errors=True)
 
 
+def _linked_notice(d: Path) -> None:
+    link = linked_ancestor(d.parent, CACHE_ROOT)
+    warnings.warn(CacheNotice(f"cache directory {link} is a symbolic link: not used, not "
+                              "changed (the run goes on without this cache; remove the link)"),
+                  stacklevel=4)
+
+
 def open_entry(directory: str | Path, key: str) -> Path | None:
     """``directory`` when it is a whole, verified entry for ``key``; None when absent or bad
-    (a bad one is discarded with a notice)."""
+    (a bad one is discarded with a notice). Under a symlinked cache directory nothing is read
+    (a notice, None)."""
     d = Path(directory)
+    if linked_ancestor(d.parent, CACHE_ROOT) is not None:
+        _linked_notice(d)
+        return None
     if not d.exists() and not d.is_symlink():
         return None
     reason = check_entry(d, key)
@@ -130,8 +156,12 @@ def put_entry(directory: str | Path, key: str, write: Callable[[Path], None]) ->
     ``directory`` (replacing an old entry). Returns ``directory``, or None when the cache cannot
     be written (read-only tree): a run still works, just without the cache."""
     d = Path(directory)
+    if linked_ancestor(d.parent, CACHE_ROOT) is not None:
+        return None                 # never write through a link (open_entry gave the notice)
     try:
         d.parent.mkdir(parents=True, exist_ok=True)
+        if linked_ancestor(d.parent, CACHE_ROOT) is not None:
+            return None
         _sweep(d.parent, d.name)
         staging = Path(tempfile.mkdtemp(prefix=f".{d.name}.partial-{os.getpid()}-", dir=d.parent))
         os.chmod(staging, 0o755)
@@ -152,3 +182,16 @@ def put_entry(directory: str | Path, key: str, write: Callable[[Path], None]) ->
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return d
+
+
+def check_shapes(arrays, expected: dict[str, tuple]) -> None:
+    """Raise ValueError (the caller discards the entry and rebuilds it) unless every array
+    ``arrays[name]`` has the shape ``expected[name]`` (``None`` in a shape: any length)."""
+    for name, shape in expected.items():
+        got = tuple(np_shape(arrays[name]))
+        if len(got) != len(shape) or any(s is not None and s != g for s, g in zip(shape, got)):
+            raise ValueError(f"{name} has shape {got}, expected {shape}")
+
+
+def np_shape(a) -> tuple:
+    return tuple(getattr(a, "shape", ()))

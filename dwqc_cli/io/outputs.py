@@ -64,7 +64,8 @@ def check_output_target(path: str | Path, *, field: str | None = None,
 
     Allowed: a path that does not exist yet (its nearest existing parent a writable directory),
     an empty directory, or a dwqc run directory. Refused: an existing file, a symbolic link,
-    any other directory, the current directory or one of its parents, the root. ``owned`` and
+    any other directory, a path whose directory is a symbolic link (``runs/`` linked elsewhere),
+    the current directory or one of its parents, the root. ``owned`` and
     ``marker`` say what counts as dwqc's own directory (default: a run directory), ``what``
     names it in the message."""
     text = str(path)
@@ -74,6 +75,9 @@ def check_output_target(path: str | Path, *, field: str | None = None,
     if p.is_symlink():
         raise _refuse(text, "is a symbolic link; dwqc never replaces a link or what it points to",
                       _FIX_NEW, field)
+    if p.parent.is_symlink():      # e.g. runs/ -> elsewhere: writes would land through the link
+        raise _refuse(text, f"its directory '{p.parent}' is a symbolic link; dwqc never writes "
+                      "through a link", "give the real directory (or remove the link)", field)
     try:
         target = p.resolve()
         cwd = Path.cwd().resolve()

@@ -16,6 +16,7 @@ import numpy as np
 
 import epanet.toolkit as en
 
+from dwqc_cli.plant.finite import check_finite
 from dwqc_cli.plant._toolkit import ArrayReader, open_project
 
 NODE_TYPES = {en.JUNCTION: "junction", en.RESERVOIR: "reservoir", en.TANK: "tank"}
@@ -203,4 +204,8 @@ def _read_network(path: Path, sha: str) -> Network:
             _lindex={k: j for j, k in enumerate(link_ids)},
             **_reaction_options(ph),
         )
+    check_finite(path, path.read_bytes().decode("utf-8", "replace"),      # (plant/finite.py)
+                 {"length": net.length, "diameter": net.diameter, "elevation": net.elevation,
+                  "base demand": net.base_demand, "bulk coefficient": net.kbulk,
+                  "wall coefficient": net.kwall, "initial quality": net.initial_quality})
     return net

@@ -28,6 +28,7 @@ from dwqc_cli.config import dump_scenario
 from dwqc_cli.config.schema import SCHEMA_PATH
 from dwqc_cli.plant import epanet_version, file_sha256
 from dwqc_cli.results.kpis import compute_kpis
+from dwqc_cli.io.jsonsafe import strict_json
 from dwqc_cli.results.rundir import RunDirectory
 from dwqc_cli.results.tables import (BASELINE, baseline_bytes, parquet_bytes, timeseries_frame,
                                      timeseries_metadata)
@@ -111,7 +112,7 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
                        parquet_bytes(df, timeseries_metadata(rec, dwqc_version=__version__)))
         if sc.outputs.csv if csv is None else csv:
             rd.write_text("timeseries.csv", df.to_csv(index=False))
-        rd.write_text("kpis.json", json.dumps(res.kpis, indent=2, default=_json_default) + "\n")
+        rd.write_text("kpis.json", strict_json(res.kpis, indent=2) + "\n")
         rd.write_text("scenario.resolved.yaml",
                       "# yaml-language-server: $schema=" + str(SCHEMA_PATH) + "\n"
                       + dump_scenario(sc.model_copy(update={"time": sc.time.model_copy(
@@ -119,7 +120,7 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
         for name, (frame, meta) in res.outputs.tables.items():
             rd.write_bytes(name, parquet_bytes(frame, meta))
         for name, doc in res.outputs.documents.items():
-            rd.write_text(name, json.dumps(doc, indent=1, default=_json_default) + "\n")
+            rd.write_text(name, strict_json(doc, indent=1) + "\n")
         if res.baseline is not None:
             rd.write_bytes(BASELINE, baseline_bytes(res.baseline, compute_kpis(res.baseline)))
         stages["write_s"] = time.perf_counter() - t0
@@ -146,7 +147,7 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
             "plant_warnings": rec.warnings[:50],
             "controller_warnings": list(res.warnings)[:50],
         }
-        rd.write_text("manifest.json", json.dumps(manifest, indent=2) + "\n")
+        rd.write_text("manifest.json", strict_json(manifest, indent=2) + "\n")
         return rd.commit()
 
 
