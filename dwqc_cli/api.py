@@ -54,6 +54,16 @@ def validate(path: str | Path) -> list[str]:
             + output_problems(loaded.scenario, str(path)))
 
 
+def hydraulics_check(path: str | Path | LoadedScenario) -> dict:
+    """Whether EPANET's hydraulics of the scenario's fault-free plant are physical (one
+    hydraulic run): kpis.json's ``hydraulics`` block (see
+    :func:`dwqc_cli.hydraulics.physical.pressure_check`). Raises ScenarioError for a scenario
+    that does not validate."""
+    from dwqc_cli.hydraulics.physical import scenario_hydraulics
+    loaded, net = load_checked(path)
+    return scenario_hydraulics(loaded.scenario, net)
+
+
 def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None = None, *,
         progress: Callable[[int, int], None] | None = None, baseline: bool = True,
         compare_clairvoyant: bool = False) -> RunResults:
@@ -223,3 +233,10 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
                        band=(float(band[0]), float(band[1])))
     atomic_write_text(out, gen.yaml_text)
     return gen
+
+
+def scenario_new_hydraulics(gen) -> dict:
+    """:func:`hydraulics_check` of a generated scenario (``scenario_new``'s result), from the
+    hydraulics its generation already ran (cached in memory)."""
+    from dwqc_cli.hydraulics.physical import scenario_hydraulics
+    return scenario_hydraulics(gen.scenario, read_network(gen.scenario.network))

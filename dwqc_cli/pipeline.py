@@ -40,6 +40,7 @@ from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve
 from dwqc_cli.control.inputs import Plan
 from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
+from dwqc_cli.hydraulics.physical import pressure_check
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
 from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_attainable
@@ -460,6 +461,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "
         f"{m['reason']}; {m['handling']}" for m in misfits)
     kpis = compute_kpis(record)
+    kpis["hydraulics"] = pressure_check(record.pressure, net, sc.hydraulics.demand_model)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     if service is not None:

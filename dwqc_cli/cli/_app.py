@@ -97,6 +97,14 @@ def guarded(fn: Callable[..., Any]) -> Callable[..., Any]:
     return wrapper
 
 
+def hydraulics_warning(check: dict | None) -> None:
+    """kpis.json ``hydraulics`` (EPANET's hydraulics not physical: negative pressures) as a
+    warning on stderr, printed before any result; nothing when they are physical."""
+    if check and not check.get("physical", True):
+        err_console.print(f"[bold yellow]warning: hydraulics not physical:[/] "
+                          f"{esc(check['message'])}", highlight=False, soft_wrap=True)
+
+
 def not_built(stage: str) -> None:
     err_console.print(f"[yellow]dwqc {stage}[/] is not built yet in this version.")
     raise typer.Exit(2)

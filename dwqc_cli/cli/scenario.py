@@ -8,7 +8,7 @@ from typing import Optional, Tuple
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded, hydraulics_warning
 
 scenario_app = typer.Typer(help="Create scenarios: `dwqc scenario new --inp NET ...` sets up any .inp.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
@@ -46,6 +46,7 @@ def new(
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=duration_h, overwrite=force,
                            booster_type=booster_type.upper(), band=band)
+    hydraulics_warning(api.scenario_new_hydraulics(gen))
     console.print(f"boosters: {esc(', '.join(gen.boosters))}", highlight=False)
     console.print(f"monitored: {esc(', '.join(gen.monitored))} ({len(gen.controlled)} held "
                   f"by the boosters)", highlight=False)

@@ -13,7 +13,7 @@ from rich.table import Table
 
 from dwqc_cli import api
 from dwqc_cli.results.kpis import safety_zone_text
-from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded, hydraulics_warning
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
@@ -220,6 +220,7 @@ def simulate(
                               progress=progress, on_stage=on_stage,
                               compare_clairvoyant=compare_clairvoyant)
     tabled: tuple[str, ...] = ()
+    hydraulics_warning(result.kpis.get("hydraulics"))     # first, before any percentage
     if not quiet:
         console.print(kpi_table(result.kpis))
         st = state_table(result.kpis)

@@ -7,7 +7,8 @@ from pathlib import Path
 import typer
 
 from dwqc_cli import api
-from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded, hydraulics_warning
+from dwqc_cli.errors import DwqcError
 
 
 @app.command("validate")
@@ -22,6 +23,16 @@ def validate(files: list[Path] = typer.Argument(..., help="Scenario YAML files."
             for p in problems:
                 err_console.print(f"[bold red]error:[/] {esc(p)}", highlight=False, soft_wrap=True)
         else:
-            console.print(f"[green]ok[/] {esc(f)}", highlight=False)
+            try:
+                check = api.hydraulics_check(f)
+            except DwqcError as exc:
+                failed += 1
+                err_console.print(f"[bold red]error:[/] {esc(exc.one_line())}", highlight=False,
+                                  soft_wrap=True)
+                continue
+            hydraulics_warning(check)
+            console.print(f"[green]ok[/] {esc(f)}" + ("" if check["physical"] else
+                          " (schema and network; hydraulics not physical, see the warning)"),
+                          highlight=False)
     if failed:
         raise typer.Exit(2)

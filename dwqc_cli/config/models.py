@@ -9,24 +9,13 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Union
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
-from dwqc_cli.config.units import Seconds, clock_text
-
-Id = Annotated[str, Field(min_length=1, description="an .inp node or link id")]
-
-
-def _to_str_id(value: Any) -> Any:
-    # YAML reads `node: 5` as an int; ids are strings in EPANET.
-    if isinstance(value, bool):
-        return value
-    if isinstance(value, (int, float)):
-        return str(int(value)) if float(value).is_integer() else str(value)
-    return value
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+from dwqc_cli.config.base import Id, Strict, _to_str_id  # noqa: F401  (re-exported)
+from dwqc_cli.config.faults import (PLANT_FAULTS, BoosterFailure, BreakOutflow,  # noqa: F401
+                                    Fault, PipeBreak, PipeLeak, PumpFailure, SensorFault,
+                                    ValveFault, _Fault)
+from dwqc_cli.config.units import Seconds
 
 
 class Band(Strict):
@@ -63,7 +52,9 @@ class Booster(Strict):
     the inflow (mg/L). MASS: u is a mass rate (mg/min)."""
 
     node: Id
-    type: Literal["SETPOINT", "FLOWPACED", "MASS"] = "SETPOINT"
+    type: Literal["SETPOINT", "FLOWPACED", "MASS"] = Field(
+        "SETPOINT", description="EPANET source type: SETPOINT (u = the concentration leaving the "
+        "node, mg/L), FLOWPACED (u = a dose added to the inflow, mg/L) or MASS (u = mg/min)")
     u_min: float = Field(0.0, ge=0, description="lower injection bound")
     u_max: float = Field(1.0, ge=0, description="upper injection bound")
     initial: float | None = Field(None, ge=0, description="value at t=0; default the .inp's source strength or u_min")
@@ -92,7 +83,8 @@ class Monitored(Strict):
     """A monitored node; ``band`` overrides the scenario's default band."""
 
     node: Id
-    band: Band | None = None
+    band: Band | None = Field(None, description="this node's band, mg/L; default the "
+                              "scenario's band")
 
     _node = field_validator("node", mode="before")(_to_str_id)
 
@@ -107,8 +99,10 @@ class Monitored(Strict):
 class Evaluation(Strict):
     """KPI window; defaults to [6 h, 30 h] clipped to the duration."""
 
-    start: Seconds | None = None
-    end: Seconds | None = None
+    start: Seconds | None = Field(None, description="start of the KPI window; default 6 h "
+                                  "(a quarter of shorter runs)")
+    end: Seconds | None = Field(None, description="end of the KPI window; default 30 h or the "
+                                "end of the run")
 
 
 # --------------------------------------------------------------------------- controllers
@@ -119,21 +113,22 @@ DEFAULT_MOVE_SPAN_S = 7200.0      # a free move every 2 h after the head (benchm
 class NoneSettings(Strict):
     """No control: the .inp's own sources act as they are (the uncontrolled baseline)."""
 
-    type: Literal["none"] = "none"
+    type: Literal["none"] = Field("none", description="no control")
 
 
 class ConstantSettings(Strict):
     """Every booster held at a constant value (``values`` per node, else its ``initial``)."""
 
-    type: Literal["constant"] = "constant"
-    values: dict[str, float] = Field(default_factory=dict)
+    type: Literal["constant"] = Field("constant", description="constant dosing")
+    values: dict[str, float] = Field(default_factory=dict, description="booster node -> value "
+                                     "held (mg/L; mg/min for MASS); default its initial value")
 
 
 class PISettings(Strict):
     """Per-booster PI on the worst (lowest-margin) monitored node of its zone."""
 
-    type: Literal["pi"] = "pi"
-    kp: float = 0.5
+    type: Literal["pi"] = Field("pi", description="one PI loop per booster")
+    kp: float = Field(0.5, description="proportional gain, mg/L of injection per mg/L of error")
     ki_per_h: float = Field(0.5, description="integral gain per hour")
     reference: float | None = Field(None, description="target mg/L; default the band's midpoint")
 
@@ -144,7 +139,7 @@ class ClairvoyantSettings(Strict):
     move) and two LPs: least band violation, then least chlorine
     (:mod:`dwqc_cli.control.clairvoyant`)."""
 
-    type: Literal["clairvoyant"] = "clairvoyant"
+    type: Literal["clairvoyant"] = Field("clairvoyant", description="the clairvoyant yardstick")
     move_every: Seconds = Field(3600.0, gt=0, description="one free move per booster this often "
                                 "(s): 1 + boosters x moves EPANET runs")
     margin: float = Field(0.01, ge=0, description="mg/L: the chlorine stage keeps the band "
@@ -176,8 +171,9 @@ class Switching(Strict):
 
 
 class Cooperation(Strict):
-    tolerance: float = Field(1e-4, gt=0)
-    max_iterations: int = Field(20, ge=1)
+    tolerance: float = Field(1e-4, gt=0, description="sweeps stop when the inputs move less "
+                             "than this, mg/L")
+    max_iterations: int = Field(20, ge=1, description="most cooperation sweeps per control step")
     relaxation: float = Field(0.5, gt=0, le=1, description="convex-combination weight of new iterate")
     prices: bool = Field(
         False, description="upstream agents add the downstream SETPOINT boosters' active-row prices "
@@ -197,13 +193,17 @@ class Cooperation(Strict):
 
 
 class FaultDetection(Strict):
-    mode: Literal["oracle", "residual"] = "oracle"
+    mode: Literal["oracle", "residual"] = Field(
+        "oracle", description="oracle: faults are known (after delay_steps); residual: detected "
+        "from measured flows and pressures against the predicted ones")
     delay_steps: int = Field(1, ge=0, description="oracle: control steps until a fault is known")
     threshold: float = Field(0.05, gt=0, description="residual: relative flow/pressure residual")
 
 
 class Emergency(Strict):
-    strategy: Literal["off", "hold", "constant"] = "off"
+    strategy: Literal["off", "hold", "constant"] = Field(
+        "off", description="boosters of a zone in emergency: off (no injection), hold (last "
+        "value) or constant (value)")
     value: float | None = Field(None, ge=0, description="for 'constant', mg/L")
 
 
@@ -215,8 +215,10 @@ class RFMPCSettings(Strict):
     booster instead of 288), the 0.03 mg/L safety zone; ``dwqc scenario new`` fits the horizon
     and blocking to a network's measured delays."""
 
-    type: Literal["rfmpc"] = "rfmpc"
-    mode: Literal["centralized", "decentralized", "distributed"] = "distributed"
+    type: Literal["rfmpc"] = Field("rfmpc", description="robustly feasible MPC")
+    mode: Literal["centralized", "decentralized", "distributed"] = Field(
+        "distributed", description="one QP for all boosters, one per agent without exchange, or "
+        "cooperating agents with fault management (DSSRFMPC)")
     prediction_horizon: Seconds = Field(86400.0, gt=0, description="Hp, s (24 h)")
     control_horizon: Seconds = Field(86400.0, gt=0, description="Hc, s (24 h)")
     move_blocking: int | None = Field(
@@ -226,7 +228,7 @@ class RFMPCSettings(Strict):
                                "of the horizon (0: move_blocking throughout)")
     head_span: Seconds = Field(1800.0, ge=0, description="length of that head (s): finer moves "
                                "where the next decisions are made, coarse ones after")
-    weights: Weights = Field(default_factory=Weights)
+    weights: Weights = Field(default_factory=Weights, description="cost weights")
     objective: Literal["tracking", "economic"] = Field(
         "tracking", description="tracking: (y_ref - y)^2 + lambda (du)^2 (the thesis); economic: "
         "the chlorine injected (mass, from the predicted flows through the boosters) + lambda "
@@ -263,10 +265,14 @@ class RFMPCSettings(Strict):
     feasibility_every: Seconds = Field(
         10800.0, ge=0, description="spacing of the offline feasible-set boxes; 0 = none")
     feasibility_horizon: Seconds = Field(21600.0, gt=0, description="horizon of the box LPs")
-    switching: Switching = Field(default_factory=Switching)
-    cooperation: Cooperation = Field(default_factory=Cooperation)
-    fault_detection: FaultDetection = Field(default_factory=FaultDetection)
-    emergency: Emergency = Field(default_factory=Emergency)
+    switching: Switching = Field(default_factory=Switching, description="switching between "
+                                 "the controllers of two operational states")
+    cooperation: Cooperation = Field(default_factory=Cooperation, description="distributed "
+                                     "agents' exchange")
+    fault_detection: FaultDetection = Field(default_factory=FaultDetection,
+                                            description="how faults become known")
+    emergency: Emergency = Field(default_factory=Emergency, description="what a zone's "
+                                 "boosters do in emergency")
 
     def moves_every(self, control_step_s: float) -> int:
         """``move_blocking``, or its default: 2 h of control steps."""
@@ -279,120 +285,6 @@ Controller = Annotated[
 ]
 
 
-# --------------------------------------------------------------------------- faults
-
-class _Fault(Strict):
-    id: Id
-    start: Seconds
-    end: Seconds | None = Field(None, description="repair time; none = until the end")
-
-    @model_validator(mode="after")
-    def _times(self) -> "_Fault":
-        if self.end is not None and self.end <= self.start:
-            raise ValueError(f"fault {self.id}: end {clock_text(self.end)} must be after start "
-                             f"{clock_text(self.start)}; give the repair time after the start, "
-                             "or omit end for a fault that lasts to the end")
-        return self
-
-
-class BreakOutflow(Strict):
-    """Water lost at a break, modelled as an emitter at one end node of the broken pipe."""
-
-    node: Id | None = Field(None, description="default: the pipe's start node")
-    coefficient: float = Field(..., gt=0, description="emitter coefficient, flow units / pressure^0.5")
-
-    _node = field_validator("node", mode="before")(_to_str_id)
-
-
-class PipeBreak(_Fault):
-    type: Literal["pipe_break"]
-    link: Id
-    outflow: BreakOutflow | None = None
-
-    _link = field_validator("link", mode="before")(_to_str_id)
-
-
-class PipeLeak(_Fault):
-    type: Literal["pipe_leak"]
-    link: Id
-    node: Id | None = Field(None, description="emitter node; default the pipe's end node")
-    coefficient: float = Field(..., gt=0, description="emitter coefficient, flow units / pressure^0.5")
-
-    _ids = field_validator("link", "node", mode="before")(_to_str_id)
-
-
-class ValveFault(_Fault):
-    """A valve stuck open/closed or at a setting. On a pipe it is the pipe's isolation valve:
-    ``status`` closes/opens the pipe, ``setting`` is the minor-loss coefficient of a valve stuck
-    part-way."""
-
-    type: Literal["valve_fault"]
-    link: Id
-    status: Literal["open", "closed"] | None = None
-    setting: float | None = Field(None, ge=0)
-
-    _link = field_validator("link", mode="before")(_to_str_id)
-
-    @model_validator(mode="after")
-    def _one(self) -> "ValveFault":
-        if (self.status is None) == (self.setting is None):
-            raise ValueError(f"valve fault {self.id}: give exactly one of 'status' or 'setting'")
-        return self
-
-
-class PumpFailure(_Fault):
-    type: Literal["pump_failure"]
-    link: Id
-
-    _link = field_validator("link", mode="before")(_to_str_id)
-
-
-class BoosterFailure(_Fault):
-    """A booster that stops injecting (``off``) or is stuck (at ``value``, else its last value)."""
-
-    type: Literal["booster_failure"]
-    node: Id
-    mode: Literal["off", "stuck"] = "off"
-    value: float | None = Field(None, ge=0)
-
-    _node = field_validator("node", mode="before")(_to_str_id)
-
-
-class SensorFault(_Fault):
-    """Corrupts measurements only, never the plant.
-
-    bias: + magnitude; drift: + magnitude per hour since start; stuck: held at ``value`` (else
-    the last good reading); dropout: NaN; noise: + N(0, magnitude^2) (seeded)."""
-
-    type: Literal["sensor_fault"]
-    node: Id | None = None
-    link: Id | None = None
-    variable: Literal["chlorine", "pressure", "flow"] = "chlorine"
-    kind: Literal["bias", "drift", "stuck", "dropout", "noise"]
-    magnitude: float = 0.0
-    value: float | None = None
-    seed: int = 0
-
-    _ids = field_validator("node", "link", mode="before")(_to_str_id)
-
-    @model_validator(mode="after")
-    def _target(self) -> "SensorFault":
-        if self.variable == "flow":
-            if self.link is None:
-                raise ValueError(f"sensor fault {self.id}: a flow sensor needs 'link'")
-        elif self.node is None:
-            raise ValueError(f"sensor fault {self.id}: a {self.variable} sensor needs 'node'")
-        return self
-
-
-Fault = Annotated[
-    Union[PipeBreak, PipeLeak, ValveFault, PumpFailure, BoosterFailure, SensorFault],
-    Field(discriminator="type"),
-]
-
-PLANT_FAULTS = ("pipe_break", "pipe_leak", "valve_fault", "pump_failure")
-
-
 # --------------------------------------------------------------------------- the rest
 
 class Uncertainty(Strict):
@@ -402,7 +294,7 @@ class Uncertainty(Strict):
     demand_period: Seconds = Field(3600.0, gt=0, description="how often demand noise is redrawn")
     bulk: float = Field(0.0, ge=0, lt=1, description="bulk coefficient x (1 +/- bulk), per pipe")
     wall: float = Field(0.0, ge=0, lt=1, description="wall coefficient x (1 +/- wall), per pipe")
-    seed: int = 0
+    seed: int = Field(0, description="seed of the random draws")
 
     @property
     def active(self) -> bool:
@@ -411,8 +303,9 @@ class Uncertainty(Strict):
 
 class Source(Strict):
     node: Id
-    type: Literal["CONCEN", "SETPOINT", "FLOWPACED", "MASS"] = "CONCEN"
-    value: float = Field(..., ge=0)
+    type: Literal["CONCEN", "SETPOINT", "FLOWPACED", "MASS"] = Field(
+        "CONCEN", description="EPANET source type")
+    value: float = Field(..., ge=0, description="source strength, mg/L (MASS: mg/min)")
 
     _node = field_validator("node", mode="before")(_to_str_id)
 
@@ -425,7 +318,8 @@ class Quality(Strict):
     tank_bulk_coeff: float | None = Field(None, le=0, description="tank bulk, 1/day; default bulk_coeff")
     initial: float | dict[str, float] | None = Field(
         None, description="initial mg/L everywhere, or per node id")
-    sources: list[Source] = Field(default_factory=list)
+    sources: list[Source] = Field(default_factory=list, description="chlorine sources (e.g. "
+                                  "the reservoirs' treated water)")
     tolerance: float | None = Field(None, gt=0, description="EPANET quality tolerance, mg/L")
 
     @field_validator("initial", mode="before")
@@ -434,6 +328,32 @@ class Quality(Strict):
         if isinstance(value, dict):
             return {str(_to_str_id(k)): v for k, v in value.items()}
         return value
+
+
+class HydraulicsSettings(Strict):
+    """EPANET's demand model. Demand-driven (DDA, the .inp's usual setting) delivers every
+    demand whatever the pressure, so an under-pressured network shows negative pressures;
+    pressure-driven (PDA, EPANET 2.2) delivers less where the pressure is below
+    ``required_pressure`` and nothing below ``minimum_pressure``. Pressures in the network's
+    units (m for SI flow units, psi for US ones)."""
+
+    demand_model: Literal["DDA", "PDA"] = Field(
+        "DDA", description="DDA: demand-driven (the .inp's demands, whatever the pressure); PDA: "
+        "pressure-driven (demands fall with the pressure; EPANET 2.2)")
+    minimum_pressure: float = Field(0.0, ge=0, description="PDA: pressure at and below which "
+                                    "a junction delivers nothing (m or psi)")
+    required_pressure: float = Field(
+        20.0, gt=0, description="PDA: pressure from which a junction delivers its full demand "
+        "(m or psi; must exceed minimum_pressure)")
+    pressure_exponent: float = Field(0.5, gt=0, description="PDA: exponent of the "
+                                     "pressure-demand relation")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "HydraulicsSettings":
+        if self.demand_model == "PDA" and self.required_pressure <= self.minimum_pressure:
+            raise ValueError(f"required_pressure {self.required_pressure:g} must exceed "
+                             f"minimum_pressure {self.minimum_pressure:g}")
+        return self
 
 
 class Identification(Strict):
@@ -459,8 +379,8 @@ class Outputs(Strict):
         if value is not None and (not value.strip() or "\x00" in value):
             raise ValueError("outputs.dir must be a directory path (not empty, no NUL)")
         return value
-    csv: bool = False
-    report: bool = True
+    csv: bool = Field(False, description="also write timeseries.csv")
+    report: bool = Field(True, description="write report.html")
     nodes: Literal["monitored", "all"] = Field(
         "monitored", description="chlorine recorded at monitored nodes and boosters, or at all nodes")
 
@@ -479,20 +399,30 @@ class Scenario(Strict):
             raise ValueError("name must be a plain name of 1-120 characters: no '/' or '\\', no "
                              "leading '.' (so not '..'), no control characters")
         return value
-    description: str = ""
+    description: str = Field("", description="free text shown in the report")
     extends: str | None = Field(None, description="base scenario file, relative to this one")
     network: str = Field(..., description=".inp path, relative to the scenario file")
-    time: TimeSettings = Field(default_factory=TimeSettings)
+    time: TimeSettings = Field(default_factory=TimeSettings, description="duration and "
+                               "control step")
     band: Band = Field(default_factory=Band, description="default band of monitored nodes, mg/L")
-    boosters: list[Booster] = Field(default_factory=list)
-    monitored: list[Monitored] = Field(default_factory=list)
-    evaluation: Evaluation = Field(default_factory=Evaluation)
-    controller: Controller = Field(default_factory=NoneSettings)
-    faults: list[Fault] = Field(default_factory=list)
-    uncertainty: Uncertainty = Field(default_factory=Uncertainty)
-    quality: Quality | None = None
-    identification: Identification = Field(default_factory=Identification)
-    outputs: Outputs = Field(default_factory=Outputs)
+    boosters: list[Booster] = Field(default_factory=list, description="the chlorine boosters "
+                                    "the controller sets")
+    monitored: list[Monitored] = Field(default_factory=list, description="the nodes whose "
+                                       "chlorine is kept in the band")
+    evaluation: Evaluation = Field(default_factory=Evaluation, description="the KPI window")
+    controller: Controller = Field(default_factory=NoneSettings, description="the controller "
+                                   "(type: none, constant, pi, rfmpc or clairvoyant)")
+    faults: list[Fault] = Field(default_factory=list, description="plant and sensor faults "
+                                "with their times")
+    uncertainty: Uncertainty = Field(default_factory=Uncertainty, description="plant-side "
+                                     "mismatch against the controller's models")
+    quality: Quality | None = Field(None, description="chlorine set-up, for networks whose "
+                                    ".inp has none")
+    hydraulics: HydraulicsSettings = Field(default_factory=lambda: HydraulicsSettings(),
+                                           description="EPANET's demand model")
+    identification: Identification = Field(default_factory=Identification, description="how "
+                                           "the controller's models are identified")
+    outputs: Outputs = Field(default_factory=Outputs, description="what the run writes")
 
     @model_validator(mode="after")
     def _unique(self) -> "Scenario":

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from dwqc_cli.config import models
+from dwqc_cli.config.base import _to_str_id
 from dwqc_cli.config.models import Scenario
 
 SCHEMA_PATH = Path(__file__).resolve().parents[2] / "schemas" / "scenario.schema.json"
@@ -48,15 +49,17 @@ SHORTHANDS: dict[str, list[dict[str, Any]]] = {
 
 def _pydantic_models() -> dict[str, type]:
     from pydantic import BaseModel
+    from dwqc_cli.config import base, faults
+    own = {models.__name__, faults.__name__, base.__name__}
     return {name: obj for name, obj in vars(models).items()
-            if isinstance(obj, type) and issubclass(obj, BaseModel) and obj.__module__ == models.__name__}
+            if isinstance(obj, type) and issubclass(obj, BaseModel) and obj.__module__ in own}
 
 
 def id_fields(model: type) -> set[str]:
     """Fields of ``model`` whose before-validator is the id coercion (numbers -> text)."""
     out: set[str] = set()
     for dec in model.__pydantic_decorators__.field_validators.values():
-        if dec.info.mode == "before" and getattr(dec.func, "__func__", dec.func) is models._to_str_id:
+        if dec.info.mode == "before" and getattr(dec.func, "__func__", dec.func) is _to_str_id:
             out.update(dec.info.fields)
     return out
 

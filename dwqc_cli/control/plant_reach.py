@@ -89,7 +89,9 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
         return _plant_reach(scenario, network, model, joint)
     from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
-                                                   "description"})
+                                                   "description"}
+                             | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
+                                else set()))
     key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(

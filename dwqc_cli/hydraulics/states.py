@@ -95,6 +95,12 @@ def isolated_nodes(network: Network, status: np.ndarray) -> np.ndarray:
     return out
 
 
+def _demand_key(scenario: Scenario | None) -> list[str]:
+    """The demand model in a state's key, only when it is not the .inp's (DDA)."""
+    h = getattr(scenario, "hydraulics", None)
+    return [repr(sorted(h.model_dump().items()))] if h is not None and h.demand_model != "DDA" else []
+
+
 def state_hydraulics(network: Network, faults: list[Any], *, duration_s: float,
                      control_step_s: float, scenario: Scenario | None = None,
                      name: str | None = None, booster_failures: tuple[str, ...] = ()
@@ -104,7 +110,8 @@ def state_hydraulics(network: Network, faults: list[Any], *, duration_s: float,
     plant = [f for f in faults if f.type in PLANT_FAULTS]
     quality = scenario.quality if scenario is not None else None
     key = hashlib.sha256("|".join([network.sha256, _fault_key(plant), f"{duration_s:.3f}",
-                                   f"{control_step_s:.3f}", _quality_key(quality)]).encode()
+                                   f"{control_step_s:.3f}", _quality_key(quality)]
+                                  + _demand_key(scenario)).encode()
                          ).hexdigest()[:20]
     ids = tuple(sorted(f.id for f in plant))
     label = name or ("+".join(ids) if ids else "normal")

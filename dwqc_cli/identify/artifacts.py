@@ -68,6 +68,8 @@ def cache_key(loaded: LoadedScenario, net: Network, settings: Settings) -> str:
         "uncertainty": (sc.uncertainty.model_dump(mode="json")
                         if settings.uncertainty and sc.uncertainty.active else None),
         "horizon_s": horizon_of(sc, settings), "settings": settings.key()}
+    if sc.hydraulics.demand_model != "DDA":      # (DDA: the keys of before)
+        relevant["hydraulics"] = sc.hydraulics.model_dump(mode="json")
     return make_key(relevant)
 
 

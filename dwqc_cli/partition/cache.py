@@ -34,6 +34,8 @@ _CODE_SHA = sources_sha256("partition", "hydraulics", "plant")
 def partition_key(loaded: LoadedScenario, net) -> str:
     """Hash of everything the default partition depends on."""
     sc = loaded.scenario.model_dump(mode="json", include=set(_PLANT_FIELDS))
+    if loaded.scenario.hydraulics.demand_model != "DDA":   # (DDA: the keys of before)
+        sc["hydraulics"] = loaded.scenario.hydraulics.model_dump(mode="json")
     return make_key({"kind": "partition", "inp_sha256": net.sha256, "dwqc_version": __version__,
                      "code_sha256": _CODE_SHA, "scenario": sc})
 

@@ -58,6 +58,16 @@ class Measurements:
     injection: np.ndarray
 
 
+def apply_demand_model(ph: Any, hydraulics: Any) -> None:
+    """Set EPANET's demand model from a scenario's ``hydraulics`` section
+    (:class:`~dwqc_cli.config.models.HydraulicsSettings`); DDA leaves the .inp as it is."""
+    if hydraulics is None or hydraulics.demand_model != "PDA":
+        return
+    call(en.setdemandmodel, ph, en.PDA, float(hydraulics.minimum_pressure),
+         float(hydraulics.required_pressure), float(hydraulics.pressure_exponent),
+         what="setting the pressure-driven demand model")
+
+
 def apply_quality(ph: Any, net: Network, quality: Quality | None, boosters_present: bool) -> None:
     """Set up chlorine in an open project from a scenario's ``quality`` section."""
     if quality is None:
@@ -223,6 +233,7 @@ class EpanetPlant:
         ph, net, sc = self.ph, self.net, self.scenario
         align_time_steps(ph, net, self.duration, self.dt)
         apply_quality(ph, net, sc.quality, bool(sc.boosters))
+        apply_demand_model(ph, sc.hydraulics)
         if self.drive:
             for b, i, u in zip(sc.boosters, self.booster_idx, self.u):
                 i = int(i)

@@ -17,7 +17,7 @@ import epanet.toolkit as en
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.errors import PlantError
 from dwqc_cli.plant._toolkit import ArrayReader, call, open_project
-from dwqc_cli.plant.epanet_plant import align_time_steps, apply_quality
+from dwqc_cli.plant.epanet_plant import align_time_steps, apply_demand_model, apply_quality
 from dwqc_cli.plant.faults import FaultSwitch, PlantFault
 from dwqc_cli.plant.network import Network, read_network
 
@@ -57,6 +57,7 @@ def simulate_hydraulics(inp: str | Path, faults: list[PlantFault], *, duration_s
         align_time_steps(ph, net, duration_s, control_step_s)
         if scenario is not None:
             apply_quality(ph, net, scenario.quality, False)
+            apply_demand_model(ph, scenario.hydraulics)
         switch = FaultSwitch(ph, net, faults)
         nodes = ArrayReader(ph, net.n_nodes, nodes=True)
         links = ArrayReader(ph, net.n_links, nodes=False)

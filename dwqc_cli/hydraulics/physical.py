@@ -1,0 +1,99 @@
+"""Is EPANET's hydraulic solution physical? Negative junction pressures, mostly.
+
+Under demand-driven analysis (DDA, the usual .inp setting) EPANET delivers every demand
+whatever the pressure, so a network whose sources cannot supply its demands shows negative
+pressures instead of failing: the flows, travel times and chlorine that follow are those of
+water that cannot be there. :func:`pressure_check` reads a pressure record and says so, with
+the counts, the worst value and the fix (EPANET's pressure-driven demand model, the scenario
+option ``hydraulics: {demand_model: PDA}``, or correcting the .inp). kpis.json keeps it under
+``hydraulics``; ``dwqc scenario new``, ``validate``, ``simulate`` and the report say it first.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+NEGATIVE_TOLERANCE = 0.01
+"""A junction pressure below ``-NEGATIVE_TOLERANCE`` (m or psi) counts as negative: EPANET's
+head balance leaves a few mm of noise around zero at junctions that just drain."""
+
+
+def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA") -> dict:
+    """The ``hydraulics`` block of kpis.json from a pressure record.
+
+    Parameters
+    ----------
+    pressure : (T, N) array
+        Node pressures per recorded step, in the network's pressure unit (m for SI flow units,
+        psi for US ones), columns in the network's node order.
+    network : :class:`~dwqc_cli.plant.Network`
+        The network (node types and units).
+    demand_model : "DDA" or "PDA"
+        EPANET's demand model in that run (the fix named in ``message`` depends on it).
+
+    Returns
+    -------
+    dict
+        ``physical`` (bool), ``negative_pressure_junctions`` (junctions below zero at any
+        step), ``junctions``, ``min_pressure`` (lowest junction pressure, m or psi; negative is
+        below zero), ``pressure_unit`` ("m" or "psi"), ``steps_negative`` (steps with any
+        junction below zero) and ``message`` (one plain sentence, with the fix when it is not
+        physical).
+    """
+    junctions = np.array([t == "junction" for t in network.node_types])
+    unit = network.pressure_units
+    p = np.asarray(pressure, dtype=float)
+    if p.ndim != 2 or not junctions.any() or p.shape[0] == 0:
+        return {"physical": True, "negative_pressure_junctions": 0,
+                "junctions": int(junctions.sum()), "min_pressure": float("nan"),
+                "pressure_unit": unit, "steps_negative": 0,
+                "message": "no junction pressures recorded."}
+    pj = p[:, junctions]
+    neg = pj < -NEGATIVE_TOLERANCE
+    n_bad = int(neg.any(axis=0).sum())
+    steps = int(neg.any(axis=1).sum())
+    low = float(np.nanmin(pj))
+    n_j = int(junctions.sum())
+    out = {"physical": n_bad == 0, "negative_pressure_junctions": n_bad, "junctions": n_j,
+           "min_pressure": round(low, 3), "pressure_unit": unit, "steps_negative": steps}
+    out["message"] = hydraulics_message(out, demand_model, total_steps=p.shape[0])
+    return out
+
+
+def hydraulics_message(check: dict, demand_model: str = "DDA", total_steps: int | None = None
+                       ) -> str:
+    """One plain sentence for a :func:`pressure_check` result: what is wrong and the fix."""
+    unit = check["pressure_unit"]
+    if check["physical"]:
+        return (f"EPANET's hydraulics are physical: no junction pressure below zero (lowest "
+                f"{check['min_pressure']:.1f} {unit}).")
+    of = f" of {total_steps}" if total_steps else ""
+    what = (f"negative pressure at {check['negative_pressure_junctions']} of "
+            f"{check['junctions']} junctions (down to {check['min_pressure']:.1f} {unit}, at "
+            f"{check['steps_negative']}{of} steps)")
+    if demand_model == "PDA":
+        return (f"Even with pressure-driven demands EPANET gives {what}, so the flows and "
+                "chlorine there are not physical: correct the .inp (junction elevations, "
+                "demands, pump curves, tank and reservoir levels).")
+    return (f"EPANET's demand-driven hydraulics give {what}: the network cannot deliver its "
+            "demands, so the flows and chlorine there are not physical; add 'hydraulics: "
+            "{demand_model: PDA}' to the scenario (EPANET's pressure-driven demands) or correct "
+            "the .inp (junction elevations, demands, pump curves, tank and reservoir levels).")
+
+
+def scenario_hydraulics(scenario: Any, network: Any) -> dict:
+    """:func:`pressure_check` of the scenario's fault-free plant: one EPANET hydraulic run
+    over the scenario's duration (cached in memory with the operational states), before any
+    control. Returns the check; an EPANET failure is raised as :class:`PlantError`."""
+    from dwqc_cli.config.checks import resolved_duration
+    from dwqc_cli.errors import PlantError
+    from dwqc_cli.hydraulics.states import state_hydraulics
+    st = state_hydraulics(network, [], duration_s=resolved_duration(scenario, network),
+                          control_step_s=float(scenario.time.control_step), scenario=scenario,
+                          name="normal")
+    if st.record is None:
+        raise PlantError(f"EPANET cannot solve the network's hydraulics: {st.error}",
+                         fix="correct the .inp")
+    return pressure_check(st.record.pressure, network, scenario.hydraulics.demand_model)

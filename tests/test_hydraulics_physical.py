@@ -1,0 +1,105 @@
+"""Honest hydraulics: a network whose demand-driven hydraulics go negative is called out first
+by `scenario new`, `validate` and `simulate`, and recorded in kpis.json (``hydraulics``); the
+pressure-driven demand model (``hydraulics: {demand_model: PDA}``) is the fix."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+
+import pytest
+
+from conftest import ROOT
+
+NET1 = ROOT / "inp" / "Net1.inp"
+WARNING = "hydraulics not physical"
+
+
+@pytest.fixture(scope="module")
+def negative(tmp_path_factory):
+    """Net1 with junction 32's demand raised from 100 to 1500 gpm: the tank and the pump can
+    no longer hold its pressure, which goes negative under demand-driven analysis."""
+    d = tmp_path_factory.mktemp("negative")
+    text = NET1.read_text()
+    raised = re.sub(r"^( 32\s+710\s+)100\b", r"\g<1>1500", text, flags=re.M)
+    assert raised != text
+    (d / "neg.inp").write_text(raised)
+    (d / "neg.yaml").write_text(
+        "network: neg.inp\ntime: {duration: 6h, control_step: 5 min}\nband: [0.2, 0.4]\n"
+        "boosters: [{node: 10, initial: 0.4}]\nmonitored: [11, 21, 31]\n"
+        "evaluation: {start: 2h, end: 6h}\ncontroller: {type: constant}\n")
+    (d / "pda.yaml").write_text("extends: neg.yaml\nhydraulics: {demand_model: PDA}\n")
+    return d
+
+
+def _dwqc(cwd, *args):
+    """The CLI as a user runs it, stdout and stderr in one stream (in the order printed)."""
+    r = subprocess.run([sys.executable, "-m", "dwqc_cli", *map(str, args)], cwd=cwd,
+                       stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, timeout=300)
+    return r.returncode, r.stdout
+
+
+def _first(out: str) -> None:
+    """The warning is there, with the counts and the fix, before any percentage."""
+    assert WARNING in out, out
+    line = next(ln for ln in out.splitlines() if WARNING in ln)
+    assert re.search(r"negative pressure at \d+ of 9 junctions \(down to -\d", line), line
+    assert "demand_model: PDA" in line and "correct the .inp" in line
+    assert "%" not in out[:out.index(WARNING)], out
+
+
+def test_pressure_check_counts_and_message(negative):
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.hydraulics.physical import scenario_hydraulics
+    from dwqc_cli.plant import read_network
+    loaded = load_scenario(negative / "neg.yaml")
+    net = read_network(loaded.scenario.network)
+    c = scenario_hydraulics(loaded.scenario, net)
+    assert set(c) == {"physical", "negative_pressure_junctions", "junctions", "min_pressure",
+                      "pressure_unit", "steps_negative", "message"}
+    assert c["physical"] is False and c["junctions"] == 9 and c["pressure_unit"] == "psi"
+    assert 0 < c["negative_pressure_junctions"] <= 9 and c["steps_negative"] > 0
+    assert c["min_pressure"] < -1.0
+    assert "." in c["message"] and c["message"].count(". ") == 0     # one sentence
+    # the shipped network is physical, and PDA makes the raised one physical
+    shipped = load_scenario(ROOT / "scenarios" / "net1.yaml")
+    assert scenario_hydraulics(shipped.scenario, read_network(NET1))["physical"] is True
+    pda = load_scenario(negative / "pda.yaml")
+    assert pda.scenario.hydraulics.demand_model == "PDA"
+    fixed = scenario_hydraulics(pda.scenario, net)
+    assert fixed["physical"] is True and fixed["min_pressure"] >= 0
+
+
+def test_validate_says_so_first(negative):
+    rc, out = _dwqc(negative, "validate", "neg.yaml", "pda.yaml")
+    assert rc == 0, out
+    _first(out)
+    assert "ok pda.yaml\n" in out             # the PDA variant is physical, no warning
+    assert out.count("warning:") == 1
+
+
+def test_scenario_new_says_so_first(negative):
+    rc, out = _dwqc(negative, "scenario", "new", "--inp", "neg.inp", "--boosters", "1",
+                    "--monitored", "3", "--duration-h", "6", "--controller", "constant",
+                    "--out", "gen.yaml")
+    assert rc == 0, out
+    _first(out)
+    assert out.index(WARNING) < out.index("boosters:")
+
+
+def test_simulate_says_so_first_and_kpis_record_it(negative):
+    rc, out = _dwqc(negative, "simulate", "--scenario", "neg.yaml", "--out", "runs/neg",
+                    "--no-report")
+    assert rc == 0, out
+    _first(out)
+    k = json.loads((negative / "runs" / "neg" / "kpis.json").read_text())["hydraulics"]
+    assert k["physical"] is False and k["negative_pressure_junctions"] > 0
+    assert k["steps_negative"] > 0 and k["min_pressure"] < 0 and k["pressure_unit"] == "psi"
+    assert isinstance(k["message"], str) and "demand_model: PDA" in k["message"]
+    rc, out = _dwqc(negative, "simulate", "--scenario", "pda.yaml", "--out", "runs/pda",
+                    "--no-report")
+    assert rc == 0 and WARNING not in out, out
+    k = json.loads((negative / "runs" / "pda" / "kpis.json").read_text())["hydraulics"]
+    assert k["physical"] is True and k["negative_pressure_junctions"] == 0
