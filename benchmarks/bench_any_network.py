@@ -11,7 +11,7 @@ M monitored nodes (the generated scenario unchanged), ``partition`` (strict JSON
 and three 24 h closed loops: the generated RFMPC, the best constant dosing the generator wrote
 (its boosters' initial values) and PI. Prints fit RMSE/max over the controlled nodes, in band
 overall per controller, in band within joint reach (the node-steps the best joint schedule
-shown in EPANET holds, :mod:`dwqc_cli.control.plant_reach`; and on the model's own mask), chlorine injected, loop wall, peak RSS and the nodes the generator or
+shown in EPANET holds, :mod:`dwqc_cli.planning.replay`; and on the model's own mask), chlorine injected, loop wall, peak RSS and the nodes the generator or
 identification reports as not served, with the reason.
 
 Networks come from the ``epyt`` wheel's bundled .inp files, fetched once with
@@ -138,7 +138,7 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str
         row[f"{label}_kg"] = kp["chlorine_injected_kg"]
         row[f"{label}_s"] = time.perf_counter() - t0
     if clairvoyant:       # the best open-loop schedule on the plant itself (issue 17's yardstick)
-        from dwqc_cli.control.clairvoyant import clairvoyant_schedule
+        from dwqc_cli.planning.clairvoyant import clairvoyant_schedule
         t0 = time.perf_counter()
         cv = clairvoyant_schedule(loaded.scenario, net)
         row["clairvoyant_in_band"] = cv.in_band_fraction

@@ -38,7 +38,7 @@ from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
 from dwqc_cli.control.inputs import Plan
-from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
+from dwqc_cli.planning.service import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.hydraulics.physical import pressure_check
 from dwqc_cli.io import check_output_target
@@ -276,7 +276,7 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
 def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | None, list[str]]:
     """(the feedforward plan, what to tell the user): the best joint schedule shown on the
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
-    the run, from what is known then), :mod:`dwqc_cli.control.plant_reach`, and its EPANET
+    the run, from what is known then), :mod:`dwqc_cli.planning.replay`, and its EPANET
     response. The same for every uncertainty seed, unless ``identification.uncertainty``
     identifies each seed's own models (then each gets its own plan). None (and why) when the
     joint LP has no schedule."""
@@ -298,8 +298,8 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):
     """What the boosters can do for each monitored node in the normal state, with the reasons
-    (:func:`dwqc_cli.control.serviceability.serviceability`; with ``net`` the joint claim is
-    checked on the plant, :mod:`dwqc_cli.control.plant_reach`); None for controllers without
+    (:func:`dwqc_cli.planning.service.serviceability`; with ``net`` the joint claim is
+    checked on the plant, :mod:`dwqc_cli.planning.replay`); None for controllers without
     models."""
     normal = inputs.normal
     if not inputs.models or normal is None:
@@ -367,7 +367,7 @@ def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict,
 
 def _constant_kpis(sc, net, record, service) -> dict:
     """kpis.json ``constant_dosing``: the boosters' values and what holding them did."""
-    from dwqc_cli.control.base import initial_values
+    from dwqc_cli.planning.values import initial_values
     k = compute_kpis(record)
     out = {"values_mg_L": dict(zip(sc.booster_ids, map(float, initial_values(sc, net)))),
            "in_band_fraction_overall": k["in_band_fraction_overall"],

@@ -20,6 +20,7 @@ LAYERS = [
     {"hydraulics"},
     {"partition"},
     {"identify"},
+    {"planning"},
     {"control"},
     {"simulate"},
     {"results"},

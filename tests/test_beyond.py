@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dwqc_cli import api
-from dwqc_cli.control.clairvoyant import clairvoyant_schedule
+from dwqc_cli.planning.clairvoyant import clairvoyant_schedule
 from dwqc_cli.pipeline import load_checked
 from dwqc_cli.plant.responses import run_schedule
 from dwqc_cli.results.kpis import challenge_metrics

@@ -180,7 +180,7 @@ def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
     assert opened.count("run_uncontrolled") == 1
     assert "other" not in opened, opened
     assert len(played) == len(set(played)), "a schedule was played twice on one plant"
-    from dwqc_cli.control.plant_reach import ROUNDS
+    from dwqc_cli.planning.replay import ROUNDS
     plants = 1 if not faults else 2         # the nominal plant's plan; the faulted plant's check
     # the initial values, then at most ROUNDS LP schedules (a round stops when its LP does not
     # solve), per plant; the yardstick's constant run among them, not besides

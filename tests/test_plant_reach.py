@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 
 from dwqc_cli import pipeline
-from dwqc_cli.control.plant_reach import CONSTANT, LP, PlantReach
-from dwqc_cli.control.serviceability import (PART_MIN_STEPS, _plant_records, _window_steps,
+from dwqc_cli.planning.replay import CONSTANT, LP, PlantReach
+from dwqc_cli.config.bands import window_steps
+from dwqc_cli.planning.service import (PART_MIN_STEPS, _plant_records,
                                               serviceability)
 from dwqc_cli.plant.responses import run_schedule
 
@@ -52,7 +53,7 @@ def test_node_steps_within_reach_are_held_by_one_schedule_in_epanet(net1):
     sc, net, model, _, shown = net1
     p = shown.plant
     assert p is not None and p.schedule is not None
-    win = _window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
+    win = window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
     run = run_schedule(sc, net, p.schedule)              # replayed independently
     inside = _in_band(sc, run.chlorine)
     assert (shown.attainable[win] == inside[win]).all()
@@ -66,7 +67,7 @@ def test_best_joint_schedule_shown_is_not_worse_than_constant_dosing(net1):
     held by it from 12.5 to 19 h, is no longer called out of reach within bounds."""
     sc, net, _, model_only, shown = net1
     p = shown.plant
-    win = _window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
+    win = window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
     const = run_schedule(sc, net, np.array([[b.initial for b in sc.boosters]]))
     const_held = int(_in_band(sc, const.chlorine)[win].sum())
     assert int(shown.attainable[win].sum()) >= const_held
@@ -82,7 +83,7 @@ def test_best_joint_schedule_shown_is_not_worse_than_constant_dosing(net1):
 def test_every_node_step_outside_the_mask_has_a_reason(net1):
     sc, _, _, _, shown = net1
     dt = float(sc.time.control_step)
-    win = _window_steps(sc, dt, shown.attainable.shape[0])
+    win = window_steps(sc, dt, shown.attainable.shape[0])
     for j, n in enumerate(sc.monitored_ids):
         off = ~shown.attainable[win, j]
         recs = [r for r in shown.records if r["node"] == n]
@@ -149,7 +150,7 @@ def _short_net1(tmp_path):
 
 
 def test_a_plant_that_fails_leaves_the_models_claim_and_says_so(net1, monkeypatch):
-    from dwqc_cli.control import plant_reach as pr
+    from dwqc_cli.planning import replay as pr
     from dwqc_cli.errors import PlantError
     sc, net, model, model_only, _ = net1
 
@@ -163,7 +164,7 @@ def test_a_plant_that_fails_leaves_the_models_claim_and_says_so(net1, monkeypatc
 
 
 def test_the_plant_check_is_cached_and_read_back(net1, tmp_path):
-    from dwqc_cli.control import plant_reach as pr
+    from dwqc_cli.planning import replay as pr
     sc, net, model, _, shown = net1
     first = pr.plant_reach(sc, net, model, shown.joint, cache_dir=tmp_path)
     assert len(list(tmp_path.iterdir())) == 1
@@ -187,8 +188,8 @@ def test_the_plans_lp_keeps_room_inside_the_band_without_more_violations(tmp_pat
     plain LP's, and many more node-steps of its predicted schedule keep that room (measured:
     0.60 -> 0.92 of the window) — a plan on the edges is pushed out by any unseen disturbance."""
     from dwqc_cli import api
-    from dwqc_cli.control.attainability import REWEIGHT, TOL_MG_L, _joint_reach
-    from dwqc_cli.control.plant_reach import INNER_SHARE
+    from dwqc_cli.planning.lp import REWEIGHT, TOL_MG_L, _joint_reach
+    from dwqc_cli.planning.replay import INNER_SHARE
     out = tmp_path / "net3.yaml"
     api.scenario_new(ROOT / "inp" / "Net3.inp", 4, 10, out, controller="rfmpc", duration_h=24)
     loaded, net = pipeline.load_checked(out)
@@ -199,7 +200,7 @@ def test_the_plans_lp_keeps_room_inside_the_band_without_more_violations(tmp_pat
     lo = np.array([sc.band_of(n).low for n in mon])
     hi = np.array([sc.band_of(n).high for n in mon])
     d = INNER_SHARE * (hi - lo)
-    win = _window_steps(sc, float(model.control_step_s), model.n_steps)
+    win = window_steps(sc, float(model.control_step_s), model.n_steps)
     got = {}
     for label, inner in (("plain", None), ("inner", dict(zip(mon, d.tolist())))):
         j = _joint_reach(sc, model, TOL_MG_L, REWEIGHT, inner=inner)

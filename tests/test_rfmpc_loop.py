@@ -190,7 +190,7 @@ def test_unserved_nodes_are_named_with_their_reason(short_run):
     """The benchmark's nodes are all servable; capped boosters make the band unattainable (with
     the numbers), a node no booster controls is unreachable, one reached only after the
     horizon is past it."""
-    from dwqc_cli.control.serviceability import unserved_nodes
+    from dwqc_cli.planning.service import unserved_nodes
     f, _ = short_run
     loaded, net = api.load_checked(f)
     inputs = pipeline.controller_inputs(loaded, net)
@@ -206,7 +206,7 @@ def test_unserved_nodes_are_named_with_their_reason(short_run):
     assert {"node": "9", "reason": "unreachable"}.items() <= \
         next(u for u in unserved_nodes(sc, model, orphan, 24) if u["node"] == "9").items()
     # a node the partition found cut off from every source says so, not just 'no booster'
-    from dwqc_cli.control.serviceability import serviceability
+    from dwqc_cli.planning.service import serviceability
     cut = next(u for u in serviceability(sc, model, orphan, 24, joint_check=False,
                                          disconnected=("9",)).records if u["node"] == "9")
     assert cut["reason"] == "unreachable" and "cut off from every reservoir and tank" in cut["detail"]
@@ -230,7 +230,7 @@ def test_centralized_qp_carries_only_boosters_that_act_on_its_nodes(short_run):
 def test_in_band_is_also_judged_where_the_band_is_within_reach(short_run):
     """A node whose band is out of the boosters' reach for some hours is named with those
     hours, and kpis judge the run on the node-steps within reach too."""
-    from dwqc_cli.control.serviceability import serviceability
+    from dwqc_cli.planning.service import serviceability
     from dwqc_cli.results.kpis import in_band_where_attainable
     f, res = short_run
     loaded, net = api.load_checked(f)
@@ -262,7 +262,7 @@ def test_in_band_is_also_judged_where_the_band_is_within_reach(short_run):
     assert att["in_band_fraction_where_attainable_per_node"]["9"] is not None
     # the claim is the cut model's, not the plant's: the real run held node 9 in band in
     # those hours, so checked against EPANET runs the record goes and the steps count
-    from dwqc_cli.control.serviceability import confirmed_by_runs
+    from dwqc_cli.planning.service import confirmed_by_runs
     from dwqc_cli.results.kpis import in_band_by_step
     held = in_band_by_step(res.record, part.attainable.shape[0])
     assert held[12:24, sc.monitored_ids.index("9")].all()
@@ -281,7 +281,7 @@ def test_nodes_that_cannot_be_held_together_are_named(short_run):
     from dataclasses import replace as dc_replace
 
     from dwqc_cli.config.models import Band
-    from dwqc_cli.control.serviceability import serviceability
+    from dwqc_cli.planning.service import serviceability
     from dwqc_cli.identify.model import Terms
     f, _ = short_run
     loaded, net = api.load_checked(f)

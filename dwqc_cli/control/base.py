@@ -64,16 +64,3 @@ class ConstantControl:
 
     def outputs(self) -> ControllerOutputs:
         return ControllerOutputs()
-
-
-def initial_values(scenario: Scenario, network) -> np.ndarray:
-    """Each booster's value at t = 0: ``initial``, else the .inp's source strength, else u_min."""
-    out = []
-    for b in scenario.boosters:
-        if b.initial is not None:
-            out.append(b.initial)
-        elif b.node in network.sources:
-            out.append(min(max(network.sources[b.node][1], b.u_min), b.u_max))
-        else:
-            out.append(b.u_min)
-    return np.array(out, dtype=float)

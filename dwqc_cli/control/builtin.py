@@ -6,7 +6,8 @@ from __future__ import annotations
 
 from dwqc_cli.config.models import (ClairvoyantSettings, ConstantSettings, NoneSettings,
                                     PISettings, PythonSettings, RFMPCSettings, Scenario)
-from dwqc_cli.control.base import ConstantControl, NoControl, initial_values
+from dwqc_cli.control.base import ConstantControl, NoControl
+from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.external import build_external, external_needs
 from dwqc_cli.control.factory import build_dssrfmpc
 from dwqc_cli.control.pi import build_pi

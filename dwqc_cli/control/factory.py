@@ -9,7 +9,8 @@ from dataclasses import replace
 import numpy as np
 
 from dwqc_cli.config.models import BUILTIN_CONTROLLERS, RFMPCSettings, Scenario
-from dwqc_cli.control.base import Controller, initial_values
+from dwqc_cli.control.base import Controller
+from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.agents import QPFactory, agent_groups, agent_name, state_set
 from dwqc_cli.control.cooperation import COOP_REACH
 from dwqc_cli.control.dssrfmpc import DSSRFMPC

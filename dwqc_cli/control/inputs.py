@@ -44,7 +44,7 @@ class Plan:
     """A feedforward plan (``controller.feedforward: plant_schedule``): ``u`` (K, B) booster
     values per control step, scenario booster order, mg/L (MASS boosters mg/min); ``y`` (K+1, M) their EPANET
     chlorine at the monitored nodes (scenario order, row k = time k dt), mg/L; ``source``: which
-    schedule it is (:mod:`dwqc_cli.control.plant_reach`)."""
+    schedule it is (:mod:`dwqc_cli.planning.replay`)."""
 
     u: object
     y: object

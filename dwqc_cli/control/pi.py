@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from dwqc_cli.config.models import PISettings, Scenario
-from dwqc_cli.control.base import ControllerOutputs, initial_values
+from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.errors import ScenarioError
 

@@ -32,7 +32,8 @@ import numpy as np
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.actuators import IdleHold
 from dwqc_cli.control.agents import agent_name, booster_groups
-from dwqc_cli.control.base import ControllerOutputs, initial_values
+from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
 from dwqc_cli.control.estimation import OutputBias, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs

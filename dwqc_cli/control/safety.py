@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from dwqc_cli.config.models import DEFAULT_SAFETY_ZONE_MG_L, Scenario
-from dwqc_cli.control.base import initial_values
+from dwqc_cli.planning.values import initial_values
 
 AUTO_CAP_SHARE = 0.4      # auto safety zone at most this share of the node's band width
 

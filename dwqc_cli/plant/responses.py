@@ -18,7 +18,7 @@ affine in such sources. A SETPOINT booster's outlet is max(setpoint, inflow): th
 those of the regime in which every SETPOINT booster is active (outlet = setpoint), the regime
 the identification excites and the RFMPC keeps, so they are exact only while the schedule
 keeps every SETPOINT booster at or above its inflow (see
-:mod:`dwqc_cli.control.clairvoyant`, which enforces that from replays).
+:mod:`dwqc_cli.planning.clairvoyant`, which enforces that from replays).
 """
 
 from __future__ import annotations

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dwqc_cli.config.bands import band_arrays, in_band
 from dwqc_cli.config.checks import evaluation_window
 
 
@@ -78,13 +79,6 @@ def challenge_metrics(chlorine: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     }
 
 
-def _bands(sc) -> tuple[np.ndarray, np.ndarray]:
-    """(low, high) mg/L of each monitored node, in measurement order."""
-    mon = sc.monitored_ids
-    return (np.array([sc.band_of(n).low for n in mon]),
-            np.array([sc.band_of(n).high for n in mon]))
-
-
 def _in_window(record) -> np.ndarray:
     """Which of the record's samples lie in the evaluation window (start <= t <= end), as
     :func:`compute_kpis` counts them."""
@@ -105,10 +99,10 @@ def compute_kpis(record) -> dict:
     win = (t >= start - 1e-9) & (t <= end + 1e-9)
     y = record.chlorine[win]
     mon = sc.monitored_ids
-    lo, hi = _bands(sc)
+    lo, hi = band_arrays(sc)
     sz = np.array([float(record.safety_zone[n]) for n in mon])
-    inside = (y >= lo) & (y <= hi)
-    tight = (y >= lo + sz) & (y <= hi - sz)
+    inside = in_band(y, lo, hi)
+    tight = in_band(y, lo + sz, hi - sz)
     u = record.injection
     du = np.abs(np.diff(u, axis=0)) if len(u) > 1 else np.zeros((0, u.shape[1]))
     below = (y < lo).mean(axis=0) if y.size else np.zeros(len(mon))
@@ -154,16 +148,16 @@ def in_band_by_step(record, n_steps: int) -> np.ndarray:
         return out
     k = np.round(t / float(sc.time.control_step)).astype(int)
     ok = (k >= 0) & (k < n_steps)
-    lo, hi = _bands(sc)
+    lo, hi = band_arrays(sc)
     y = record.chlorine[ok]
-    out[k[ok]] = (y >= lo) & (y <= hi)
+    out[k[ok]] = in_band(y, lo, hi)
     return out
 
 
 def in_band_where_attainable(record, attainable: np.ndarray) -> dict:
     """In-band shares over the evaluation window's node-steps where the band was within the
     boosters' reach (``attainable`` (n_steps, n_monitored) bool, by control step:
-    :class:`dwqc_cli.control.serviceability.Serviceability`): overall, per node, and the share
+    :class:`dwqc_cli.planning.service.Serviceability`): overall, per node, and the share
     of node-steps that were attainable."""
     sc, t = record.scenario, record.times
     win = _in_window(record)
@@ -172,8 +166,8 @@ def in_band_where_attainable(record, attainable: np.ndarray) -> dict:
     ok = attainable[k]
     y = record.chlorine[win]
     mon = sc.monitored_ids
-    lo, hi = _bands(sc)
-    inside = (y >= lo) & (y <= hi)
+    lo, hi = band_arrays(sc)
+    inside = in_band(y, lo, hi)
     per = {n: (float(inside[ok[:, j], j].mean()) if ok[:, j].any() else None)
            for j, n in enumerate(mon)}
     return {"in_band_fraction_where_attainable": float(inside[ok].mean()) if ok.any() else None,

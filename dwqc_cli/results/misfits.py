@@ -12,7 +12,7 @@ def model_misfits(fit: dict, safety: dict | None = None, plan_source: str | None
     per node), so that the handling says what the MPC's band rows at that node really are;
     ``plan_source``: the feedforward plan's schedule (None: no plan); ``feasibility``: the
     controller computes offline feasible sets (the robust check)."""
-    from dwqc_cli.control.plant_reach import LP_CORRECTED
+    from dwqc_cli.planning.replay import LP_CORRECTED
     corrected = bool(plan_source) and plan_source.startswith(LP_CORRECTED)
     out = []
     for state, f in (fit.get("states") or {}).items():

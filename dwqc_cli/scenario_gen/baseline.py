@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dwqc_cli.config import Scenario
-from dwqc_cli.config.checks import evaluation_window, resolved_duration
+from dwqc_cli.config.bands import band_arrays, in_band, window_steps
+from dwqc_cli.config.checks import resolved_duration
 from dwqc_cli.plant import Network
 
 
@@ -48,32 +49,26 @@ class BestConstant:
     tried: list[tuple[dict, float]] = field(default_factory=list)
 
 
-def _window(sc: Scenario, net: Network) -> slice:
+def _window(sc: Scenario, net: Network) -> np.ndarray:
+    """The evaluation window's control steps (:func:`dwqc_cli.config.bands.window_steps`)."""
     dt = float(sc.time.control_step)
-    w0, w1 = evaluation_window(sc, resolved_duration(sc, net))
-    return slice(max(int(round(w0 / dt)), 1), int(round(w1 / dt)) + 1)
+    return window_steps(sc, dt, int(round(resolved_duration(sc, net) / dt)) + 1)
 
 
 def constant_run(sc: Scenario, net: Network, u: np.ndarray) -> ConstantRun:
-    """Run the plant with every booster held at ``u`` (mg/L) for the scenario's duration."""
-    from dwqc_cli.plant import EpanetPlant
+    """Run the plant with every booster held at ``u`` (mg/L; MASS mg/min) for the scenario's
+    duration (one :func:`dwqc_cli.plant.responses.run_schedule`)."""
+    from dwqc_cli.plant.responses import run_schedule
 
-    bidx = [net.node_index(b) for b in sc.booster_ids]
-    midx = [net.node_index(m) for m in sc.monitored_ids]
     u = np.asarray(u, float)
-    with EpanetPlant(sc, net, drive_boosters=True, record_warnings=False) as plant:
-        m = plant.reset()
-        q = [m.node_quality]
-        for _ in range(plant.n_steps):
-            q.append(plant.step_quality(u))
-    q = np.array(q)
-    y, v = q[:, midx], q[:, bidx]
+    run = run_schedule(sc, net, u[None, :])
+    y, v = run.chlorine, run.outlet
     w = _window(sc, net)
-    lo = np.array([sc.band_of(n).low for n in sc.monitored_ids])
-    hi = np.array([sc.band_of(n).high for n in sc.monitored_ids])
-    ok = (y[w] >= lo) & (y[w] <= hi)
+    w = w[w < y.shape[0]]
+    lo, hi = band_arrays(sc)
+    ok = in_band(y[w], lo, hi)
     return ConstantRun(u=u, y=y, v=v, in_band=float(ok.mean()) if ok.size else 0.0,
-                       per_node_in_band=ok.mean(axis=0) if ok.size else np.zeros(len(midx)))
+                       per_node_in_band=ok.mean(axis=0) if ok.size else np.zeros(y.shape[1]))
 
 
 def _lsq(G: np.ndarray, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, u0: np.ndarray

@@ -9,7 +9,8 @@ answers "what would the network have done without dwqc?" for the report's headli
 from __future__ import annotations
 
 from dwqc_cli.config.models import Scenario
-from dwqc_cli.control.base import NoControl, initial_values
+from dwqc_cli.control.base import NoControl
+from dwqc_cli.planning.values import initial_values
 from dwqc_cli.plant import Network
 from dwqc_cli.simulate.loop import RunRecord, run_closed_loop
 

@@ -1,6 +1,6 @@
 """The joint reach claim checked on the plant: which node-steps one schedule is *shown* to hold.
 
-:mod:`.attainability` answers "which node-steps can the boosters hold in band, all together" on
+:mod:`.lp` answers "which node-steps can the boosters hold in band, all together" on
 the identified model, and its answer is only as good as the model and the LP's restrictions:
 
 * the model can miss the plant at a node (its validation error; a tank's long memory), and the
@@ -25,7 +25,7 @@ replayed too and the same once more, and the boosters held at their initial valu
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
-within the bounds, on the plant; every other one is named by :mod:`.serviceability` with the
+within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
 schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
 Units: mg/L; control steps.
@@ -127,7 +127,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
 def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.ndarray:
     """The model's (K, B_model) schedule in scenario booster order (boosters the model does
     not have at their initial values)."""
-    from dwqc_cli.control.base import initial_values
+    from dwqc_cli.planning.values import initial_values
     init = initial_values(scenario, network)
     U = np.tile(init, (schedule.shape[0], 1))
     for i, b in enumerate(scenario.booster_ids):
@@ -138,17 +138,16 @@ def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.nda
 
 def _plant_reach(scenario, network, model, joint) -> PlantReach:
     """Replay, learn once, compare with the initial values; uncached."""
-    from dwqc_cli.control.attainability import _joint_reach, REWEIGHT, TOL_MG_L
-    from dwqc_cli.control.base import initial_values
-    from dwqc_cli.control.attainability import window_steps
+    from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
+    from dwqc_cli.planning.values import initial_values
+    from dwqc_cli.config.bands import band_arrays, in_band, window_steps
     from dwqc_cli.plant.responses import run_schedule
 
     mon = scenario.monitored_ids
     n_steps, M = joint.ok.shape
     dt = float(model.control_step_s)
     win = window_steps(scenario, dt, n_steps)
-    lo = np.array([scenario.band_of(n).low for n in mon])
-    hi = np.array([scenario.band_of(n).high for n in mon])
+    lo, hi = band_arrays(scenario)
     rows = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
 
     sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
@@ -161,7 +160,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
                               for i in sp_cols if passed[:, i].any()})
         inside = np.zeros((n_steps, M), dtype=bool)
         n = min(n_steps, y.shape[0])
-        inside[:n] = (y[:n] >= lo - 1e-9) & (y[:n] <= hi + 1e-9)
+        inside[:n] = in_band(y[:n], lo, hi)
         held = np.ones((n_steps, M), dtype=bool)
         held[win] = inside[win]
         return held, y

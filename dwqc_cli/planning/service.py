@@ -17,8 +17,8 @@ A monitored node is *unserved* when, in the normal state,
   schedule of the boosters within their bounds holds it in band *together with* the other
   monitored nodes (a booster that must dose high for a far node over-doses a near one, or
   raises a SETPOINT booster's inflow above a nearby node's high): the best joint schedule on the
-  identified model, the future known (:mod:`.attainability`), leaves it out of band there;
-* checked on the plant (with the network, :mod:`.plant_reach`): the joint LP's schedule, the
+  identified model, the future known (:mod:`.lp`), leaves it out of band there;
+* checked on the plant (with the network, :mod:`.replay`): the joint LP's schedule, the
   same corrected by what EPANET showed it missed, and the boosters at their initial values are
   played in EPANET, and the node-steps the best of them holds are the ones within joint reach.
   A node-step the model claims that none of this shows is ``band not shown reachable`` (the
@@ -43,7 +43,7 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from dwqc_cli.control.attainability import window_steps as _window_steps
+from dwqc_cli.config.bands import window_steps as _window_steps
 
 UNATTAINABLE_SHARE = 0.5   # share of the window the band is out of reach for "unattainable"
 PART_MIN_STEPS = 3         # control steps out of reach that make "part of the time"
@@ -76,8 +76,8 @@ class Serviceability:
 
     records: list
     attainable: np.ndarray
-    joint: object = None      # control.attainability.JointReach (None: not checked)
-    plant: object = None      # control.plant_reach.PlantReach (None: not checked on the plant)
+    joint: object = None      # planning.lp.JointReach (None: not checked)
+    plant: object = None      # planning.replay.PlantReach (None: not checked on the plant)
     plant_note: str = ""      # why the plant check failed, when it did
 
 
@@ -99,9 +99,9 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
                    joint_check: bool = True, cache_dir=None, network=None,
                    plant_cache_dir=None, disconnected=()) -> Serviceability:
     """See :class:`Serviceability` and the module docstring. ``joint_check``: also the joint
-    question (:mod:`.attainability`): node-steps no schedule holds in band with the others
+    question (:mod:`.lp`): node-steps no schedule holds in band with the others
     (kept under ``cache_dir`` when given). ``network``: also check that claim on the plant
-    (:mod:`.plant_reach`): the mask is then the node-steps the best joint schedule *shown* in
+    (:mod:`.replay`): the mask is then the node-steps the best joint schedule *shown* in
     EPANET holds, and every other node-step of the window is named with its reason (kept
     under ``plant_cache_dir`` when given). ``disconnected``: node ids the partition found cut
     off from every reservoir and tank in the normal state (their reason says so)."""
@@ -165,8 +165,8 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
 def _joint_checks(scenario, model, network, cache_dir, plant_cache_dir):
     """(joint reach on the model, the same checked on the plant or None, why not): see
     :func:`serviceability`."""
-    from dwqc_cli.control.attainability import joint_reach
-    from dwqc_cli.control.plant_reach import plant_reach
+    from dwqc_cli.planning.lp import joint_reach
+    from dwqc_cli.planning.replay import plant_reach
     from dwqc_cli.errors import NetworkError, PlantError
     joint = joint_reach(scenario, model, cache_dir=cache_dir)
     if not joint.solved or network is None:
@@ -297,7 +297,7 @@ def _plant_records(scenario, claimed: np.ndarray, plant, win: np.ndarray,
     reachable`` (the LP's own schedule, replayed in EPANET, leaves them out of band: the model
     misses the plant there, by the error given) and ``band unattainable jointly`` (the LP's
     replay holds them, but that schedule holds fewer node-steps in all than the best one)."""
-    from dwqc_cli.control.plant_reach import CONSTANT, LP
+    from dwqc_cli.planning.replay import CONSTANT, LP
     out = []
     best = plant.counts.get(plant.chosen, 0)
     lp_n = max(v for k, v in plant.counts.items() if k != CONSTANT)

@@ -1,6 +1,6 @@
 """Joint attainability: which node-steps *no* booster schedule holds in band, all nodes at once.
 
-:mod:`.serviceability` asks, node by node, whether the band is within reach with every booster
+:mod:`.service` asks, node by node, whether the band is within reach with every booster
 at its bounds. Two nodes can each be within reach and still not both: a booster that must dose
 high for a far node (small gain) over-doses a near one (gain ~1), or a SETPOINT booster's inflow,
 raised by the boosters upstream of it, exceeds a nearby node's high. This module answers the
@@ -19,7 +19,7 @@ violation on as few node-steps as they can. A node-step whose violation stays ab
 ``tol`` mg/L is *jointly unattainable* per the model: the best any controller could do there,
 with a perfect model and the future known, still leaves it out of band.
 
-With ``inner`` (node -> mg/L; the feedforward plan's LP, :mod:`.plant_reach`) a second,
+With ``inner`` (node -> mg/L; the feedforward plan's LP, :mod:`.replay`) a second,
 cheaper tier (``INNER_WEIGHT`` per mg/L, against >= 1 for the band) prices coming closer than
 that to the band's edges, so that among the schedules with the fewest violations the LP takes
 one with room on both sides, which a disturbance the model did not see does not push straight
@@ -39,20 +39,13 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
-from dwqc_cli.config.checks import evaluation_window
+from dwqc_cli.config.bands import window_steps
 
 TOL_MG_L = 1e-3          # violation that counts as out of band
 REWEIGHT = 2             # reweighting passes after the first LP
 DELTA_MG_L = 1e-2        # reweighting offset
 MAX_ROWS = 200_000       # output rows x 2 above which the check is skipped (too large an LP)
 INNER_WEIGHT = 0.1       # cost per mg/L of a node-step inside ``inner`` of its band's edge
-
-
-def window_steps(scenario, dt: float, n_steps: int) -> np.ndarray:
-    """The control steps of the evaluation window (within the first ``n_steps``)."""
-    duration = float(scenario.time.duration or (n_steps - 1) * dt)
-    start, end = evaluation_window(scenario, duration)
-    return np.arange(int(np.ceil(start / dt - 1e-9)), min(int(end / dt) + 1, n_steps))
 
 
 @dataclass(frozen=True)
@@ -115,7 +108,7 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
                  inner: dict[str, float] | None = None) -> JointReach:
     """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
     prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
-    on both sides: what an EPANET replay showed the model misses (:mod:`.plant_reach`).
+    on both sides: what an EPANET replay showed the model misses (:mod:`.replay`).
     ``inner`` (node -> mg/L): the inner tier of the module docstring."""
     from dwqc_cli.solver import solve_lp
     from dwqc_cli.errors import SolverError
@@ -128,9 +121,8 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
     rows_of = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
     duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
     K = min(int(round(duration / dt)), model.n_steps - 1)
-    start, end = evaluation_window(scenario, duration)
     ks = np.arange(1, K + 1)
-    win = (ks * dt >= start - 1e-9) & (ks * dt <= end + 1e-9)
+    win = np.isin(ks, window_steps(scenario, dt, K + 1))
     cols = [j for j, r in enumerate(rows_of) if r >= 0]
     if K < 1 or not win.any() or not cols or len(model.boosters) == 0:
         return JointReach(ok, viol, None, False, "nothing to check")
