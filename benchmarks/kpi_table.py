@@ -40,7 +40,7 @@ def measure(names: list[str]) -> dict:
             k = r.kpis
             out[name] = {"in_band": k.get("in_band_fraction_overall"),
                          "tightened": k.get("tightened_band_fraction_overall"),
-                         "kg": k.get("cost_chlorine_kg"),
+                         "kg": k.get("chlorine_injected_kg"),
                          "constant": (k.get("constant_dosing") or {}).get(
                              "in_band_fraction_overall"),
                          "wall_s": round(time.perf_counter() - t0, 1)}

@@ -63,8 +63,9 @@ def test_node_steps_within_reach_are_held_by_one_schedule_in_epanet(net1):
 
 def test_best_joint_schedule_shown_is_not_worse_than_constant_dosing(net1):
     """The model's LP (SETPOINT boosters kept active) holds fewer node-steps in EPANET than the
-    boosters at their best constant: the constant's held set is the one shown, and node 23,
-    held by it from 12.5 to 19 h, is no longer called out of reach within bounds."""
+    boosters at their best constant: the set shown is the best of the constant's and the
+    corrected LP's (never fewer than the constant's), and no node the constant holds for
+    much of the window is called out of reach within bounds."""
     sc, net, _, model_only, shown = net1
     p = shown.plant
     win = window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
@@ -72,12 +73,13 @@ def test_best_joint_schedule_shown_is_not_worse_than_constant_dosing(net1):
     const_held = int(_in_band(sc, const.chlorine)[win].sum())
     assert int(shown.attainable[win].sum()) >= const_held
     assert p.counts[CONSTANT] == const_held and p.counts[CONSTANT] > p.counts[LP]
-    assert p.chosen == CONSTANT
-    j = sc.monitored_ids.index("23")
-    assert shown.attainable[win, j].mean() > 0.4          # held 13-19 h by the constant
-    assert model_only.attainable[win, j].mean() < 0.1     # the model's claim: out of reach
-    r23 = [r for r in shown.records if r["node"] == "23"]
-    assert r23 and all(r["reason"] != "band unattainable within bounds" for r in r23)
+    assert p.counts[p.chosen] == max(p.counts.values()) >= p.counts[CONSTANT]
+    # a node the constant holds for much of the window is never called out of reach
+    held = _in_band(sc, const.chlorine)
+    for j, n in enumerate(sc.monitored_ids):
+        if held[win, j].mean() > 0.4:
+            assert all(r["reason"] != "band unattainable within bounds"
+                       for r in shown.records if r["node"] == n), n
 
 
 def test_every_node_step_outside_the_mask_has_a_reason(net1):

@@ -5,6 +5,8 @@ A monitored node is *unserved* when, in the normal state,
 * ``unreachable`` — no booster controls it (the partition's forward-tracking analysis: no
   booster's chlorine reaches it with enough impact, e.g. it is fed by a source upstream of
   every booster, or masked by a SETPOINT source);
+* ``not identified`` — a booster reaches it (partition) but the identified model has no
+  response of it to that booster (so no controller can use it);
 * ``delay past horizon`` — every booster that controls it reaches it only after the MPC's
   prediction horizon (its moves cannot be seen by the controller);
 * ``band unattainable within bounds`` — at most of the evaluation window, even every booster
@@ -114,12 +116,19 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
     out, bounds = [], {}
     for j, n in enumerate(mon):
         band = scenario.band_of(n)
-        ctl = [b for b in scenario.booster_ids if n in controls.get(b, []) and b in model.boosters]
+        reaching = [b for b in scenario.booster_ids if n in controls.get(b, [])]
+        ctl = [b for b in reaching if b in model.boosters]
         row = model.nodes.index(n) if n in model.nodes else None
         own = (model.free[:, row] if row is not None else None)
         if not ctl or row is None:
             if own is not None:
                 attainable[:, j] = (own >= band.low) & (own <= band.high)
+            if reaching:     # the partition's boosters reach it; the model has no row for them
+                out.append({"kind": "normal_state", "node": n, "reason": "not identified",
+                            "detail": f"booster(s) {', '.join(reaching)} reach node {n} "
+                                      "(partition) but the identified model has no response "
+                                      "of it to them"})
+                continue
             out.append({"kind": "normal_state", "node": n, "reason": "unreachable",
                         "detail": (f"node {n} is cut off from every reservoir and tank in the "
                                    "normal state (closed links): no water, so no chlorine, "
@@ -209,7 +218,7 @@ def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, d
     mon = scenario.monitored_ids
     out = []
     for r in service.records:
-        if r.get("reason") in ("unreachable", "delay past horizon") or r["node"] not in mon:
+        if r.get("reason") in ("unreachable", "not identified", "delay past horizon") or r["node"] not in mon:
             out.append(r)
             continue
         j = mon.index(r["node"])

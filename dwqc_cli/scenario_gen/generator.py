@@ -17,6 +17,7 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
+from dwqc_cli.partition import Thresholds
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
 from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
 
@@ -68,14 +69,20 @@ class GeneratedScenario:
     stages_s: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     not_held: dict[str, str] = field(default_factory=dict)   # monitored node -> why not held
+    # monitored nodes no booster's water reaches for half of the window (the partition's test)
+    unreached: list[str] = field(default_factory=list)
     constant_values: dict[str, float] = field(default_factory=dict)  # best constant dosing
 
 
 def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(mean gain, share of window steps >= the partition's min_impact, earliest and latest
     arrival s) per (booster, node), each (B, N), over the scenario's evaluation window in the
-    normal state (delays inf where the booster's water never arrives)."""
+    normal state (delays inf where the booster's water never arrives). Gains and arrivals are
+    one map, each booster acting alone (FLOWPACED: none resets another's water), so that no
+    node is called unreached that a booster's water reaches, whatever the types: SETPOINT
+    boosters masking one another only shrink what each reaches, so a node this map leaves
+    unreached, ``dwqc partition`` of the written scenario leaves uncontrolled too."""
     from dwqc_cli.hydraulics import operational_states
     from dwqc_cli.partition import partition
 
@@ -83,7 +90,7 @@ def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str
     st = operational_states(sc, net)[0]
     delay = np.full(mean.shape, np.inf)
     data = sc.model_dump()
-    data["boosters"] = [{"node": b, "type": "SETPOINT"} for b in boosters]
+    data["boosters"] = [{"node": b, "type": "FLOWPACED"} for b in boosters]
     data["monitored"] = [{"node": n} for n in nodes]
     part = partition(Scenario.model_validate(data), net, states=[st]).states[0]
     latest = delay.copy()
@@ -96,27 +103,38 @@ def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str
     return mean, share, delay, latest
 
 
-def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
+def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray,
+                boosters: list[str] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(candidate (N,) bool, best booster (N,), reason per node): the best booster's mean gain
-    >= HOLD_MIN_GAIN, its water there >= half of the window, arriving within HOLD_MAX_DELAY_S."""
+    >= HOLD_MIN_GAIN, its water there >= half of the window, arriving within HOLD_MAX_DELAY_S.
+    A reason says whether the booster's water reaches the node (the partition's share test,
+    the same map): a weak booster is "reaches it, too weakly", never "no arrival"."""
+
+    min_share = Thresholds().min_share
     best = np.argmax(mean, axis=0)
     ok = np.zeros(mean.shape[1], bool)
     why = []
     for j in range(mean.shape[1]):
         b = int(best[j])
+        name = boosters[b] if boosters else str(b)
         g, sh, d = float(mean[b, j]), float(share[b, j]), float(delay[b, j])
         if g < HOLD_MIN_GAIN:
-            why.append(f"largest mean booster gain {g:.3f} < {HOLD_MIN_GAIN}")
-        elif sh < 0.5:
-            why.append(f"booster water there only {sh:.0%} of the window")
+            why.append(f"booster {name}'s water reaches it ({sh:.0%} of the window) but too "
+                       f"weakly to hold the band: mean gain {g:.3f} < {HOLD_MIN_GAIN}"
+                       if sh >= min_share else
+                       f"no booster's water reaches it for half of the window (largest mean "
+                       f"gain {g:.3f}, booster {name})")
+        elif sh < min_share:
+            why.append(f"booster {name}'s water there only {sh:.0%} of the window")
         elif not np.isfinite(d):
-            why.append("the partition records no arrival of the booster's water in the window")
+            why.append(f"booster {name}: the partition records no arrival time in the window")
         elif d > HOLD_MAX_DELAY_S:
-            why.append(f"delay {d / 3600:.1f} h > {HOLD_MAX_DELAY_S / 3600:g} h")
+            why.append(f"booster {name}'s water arrives after {d / 3600:.1f} h > "
+                       f"{HOLD_MAX_DELAY_S / 3600:g} h")
         else:
             ok[j] = True
-            why.append(f"held by {b}: gain {g:.3f}, delay {d / 3600:.1f} h")
+            why.append(f"held by {name}: gain {g:.3f}, delay {d / 3600:.1f} h")
     return ok, best, why
 
 
@@ -200,10 +218,11 @@ def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[st
 
 
 def _pair_stats_gain_only(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]):
-    """(mean gain, share of window steps >= min_impact, None) per (booster, node), (B, N)."""
+    """(mean gain, share of window steps >= min_impact, None) per (booster, node), (B, N),
+    each booster acting alone."""
     from dwqc_cli.config.checks import evaluation_window, resolved_duration
     from dwqc_cli.hydraulics import operational_states
-    from dwqc_cli.partition import Thresholds, step_gains
+    from dwqc_cli.partition import step_gains
 
     st = operational_states(sc, net)[0]
     dt = float(sc.time.control_step)
@@ -312,7 +331,7 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     pool = _near_boosters(net, chosen, consumers, pool, 5 * monitored)
     sc_pool = sc_pool.model_copy(update={"monitored": [Monitored(node=n) for n in pool]})
     mean, share, delay, latest = _pair_stats(sc_pool, net, chosen, pool)
-    ok, best, why = _basic_hold(mean, share, delay)
+    ok, best, why = _basic_hold(mean, share, delay, chosen)
     seeds = [net.node_index(c) for c in chosen]
     picked, why = _pick_monitored(net, pool, mean, ok, best, why, monitored, seeds, band)
     held = list(picked)
@@ -322,9 +341,12 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
         picked += rest[:monitored - len(picked)]
     mon = [pool[j] for j in picked]
     not_held = {pool[j]: why[j] for j in picked if j not in held}
+    unreached = [pool[j] for j in picked
+                 if j not in held and float(share[:, j].max()) < Thresholds().min_share]
     stages["monitored_s"] = time.perf_counter() - t2
     d = _Draft(inp=inp, net=net, base=base, chosen=chosen, mon=mon, held=[pool[j] for j in held],
-               not_held=not_held, mean=mean[:, picked], best=best[picked], delay=latest[:, picked],
+               not_held=not_held, unreached=unreached, mean=mean[:, picked], best=best[picked],
+               delay=latest[:, picked],
                notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
     return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
                    horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0,
@@ -340,6 +362,7 @@ class _Draft:
     mon: list[str]
     held: list[str]
     not_held: dict[str, str]
+    unreached: list[str]
     mean: np.ndarray            # (B, M) mean gains to the chosen monitored nodes
     best: np.ndarray            # (M,) best booster per node
     delay: np.ndarray           # (B, M) latest arrival, s
@@ -424,7 +447,8 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     return GeneratedScenario(scenario=sc, yaml_text=text, boosters=d.chosen, monitored=d.mon,
                              controlled=[n for n in d.mon if n not in d.not_held],
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
-                             not_held=d.not_held, constant_values=values)
+                             not_held=d.not_held, unreached=d.unreached,
+                             constant_values=values)
 
 
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
