@@ -24,7 +24,11 @@ In a notebook::
     res.save("runs/my_run")                            # the CLI's run directory
 """
 
-from dwqc_cli._version import __version__
+import time as _time
+
+STARTED_S = _time.perf_counter()      # when dwqc was first imported (the CLI's startup stage)
+
+from dwqc_cli._version import __version__  # noqa: E402
 
 _API = ("run", "load", "validate", "simulate", "report", "batch", "partition", "identify",
         "models_for", "scenario_new")

@@ -94,17 +94,20 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
              progress: Callable[[int, int], None] | None = None,
              on_stage: Callable[[str], None] | None = None,
              overrides: Mapping[str, Any] | None = None,
-             compare_clairvoyant: bool = False, controller: Any = None) -> SimulationResult:
+             compare_clairvoyant: bool = False, controller: Any = None,
+             startup_s: float | None = None) -> SimulationResult:
     """Run a scenario in closed loop against EPANET and write its run directory (``out``, else
     ``outputs.dir``, else ``runs/<name>``; checked before any work).
 
     Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json, the
     controller's records, baseline.parquet and report.html unless ``report`` is False;
     ``compare_clairvoyant``: kpis.json ``gap_to_clairvoyant``; ``controller``: your own
-    controller object (see :func:`run`)."""
+    controller object (see :func:`run`); ``startup_s``: seconds the caller spent before this
+    call (the CLI: imports and checks), kept as the run's first stage ``startup_s``."""
     res, run_dir = _simulate(path, out, overrides=overrides, csv=csv, report=report,
                              progress=progress, on_stage=on_stage,
-                             compare_clairvoyant=compare_clairvoyant, controller=controller)
+                             compare_clairvoyant=compare_clairvoyant, controller=controller,
+                             startup_s=startup_s)
     return SimulationResult(run_dir=run_dir, kpis=res.kpis, record=res.record,
                             warnings=res.warnings, results=res)
 

@@ -344,8 +344,10 @@ def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None
 
 def _rest(stages: dict, t0: float) -> None:
     """``stages['other_s']``: the run's time since ``t0`` that no stage timed, so that the
-    stages add up to the run's wall time."""
-    stages["other_s"] = max(0.0, time.perf_counter() - t0 - sum(stages.values()))
+    stages add up to the run's wall time (``startup_s``, the caller's time before ``t0``,
+    aside)."""
+    timed = sum(v for k, v in stages.items() if k != "startup_s")
+    stages["other_s"] = max(0.0, time.perf_counter() - t0 - timed)
 
 
 def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict,
@@ -484,11 +486,13 @@ def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None,
              overrides: Mapping[str, Any] | None = None, csv: bool | None = None,
              report: bool | None = None, progress: Callable[[int, int], None] | None = None,
              on_stage: Stage | None = None, compare_clairvoyant: bool = False,
-             controller: Any = None) -> tuple[RunResults, Path]:
+             controller: Any = None, startup_s: float | None = None
+             ) -> tuple[RunResults, Path]:
     """:func:`run`, then its run directory (``out``, else the scenario's ``outputs.dir``, else
-    ``runs/<name>``): the target is checked before any work."""
+    ``runs/<name>``): the target is checked before any work. ``startup_s``: the caller's time
+    before this call (s), the first entry of ``stages_s``."""
     t0 = time.perf_counter()
-    stages: dict[str, float] = {}
+    stages: dict[str, float] = {} if startup_s is None else {"startup_s": float(startup_s)}
     loaded, net = load_checked(source, overrides)
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     recover_target(target)      # a previous run left hidden by a killed commit comes back now

@@ -200,3 +200,22 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
     assert "J-1 " not in text                                   # emergency nodes: state table
     assert "0.0110 / 0.062" in text and "error bound 0.045 vs safety zone 0.045" in text
     assert unserved_table({"unserved_nodes": []}) is None and misfit_table({}) is None
+
+
+def test_stages_add_up_to_the_process_wall_time(tmp_path):
+    """manifest.json ``stages_s`` accounts for the whole ``dwqc simulate`` process (startup,
+    every stage, the report) within 3 s + 5 %: no work is done outside a stage."""
+    import json
+    import time
+    out = tmp_path / "run"
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "dwqc_cli", "simulate", "-s",
+                        str(ROOT / "scenarios" / "net1.yaml"), "--out", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    wall = time.perf_counter() - t0
+    assert r.returncode == 0, r.stderr
+    m = json.loads((out / "manifest.json").read_text())
+    st = m["stages_s"]
+    assert "startup_s" in st and st["startup_s"] > 0
+    assert abs(wall - sum(st.values())) <= 3.0 + 0.05 * wall, (wall, st)
+    assert m["wall_s"] == pytest.approx(sum(st.values()))

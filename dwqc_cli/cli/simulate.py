@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -11,6 +12,7 @@ from rich.progress import (BarColumn, Progress, SpinnerColumn, TextColumn, TimeE
                            TimeRemainingColumn)
 from rich.table import Table
 
+import dwqc_cli
 from dwqc_cli import api
 from dwqc_cli.results.kpis import safety_zone_text
 from dwqc_cli.io.oserrors import note_stage
@@ -220,7 +222,8 @@ def simulate(
 
         result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
                               progress=progress, on_stage=on_stage,
-                              compare_clairvoyant=compare_clairvoyant)
+                              compare_clairvoyant=compare_clairvoyant,
+                              startup_s=time.perf_counter() - dwqc_cli.STARTED_S)
     tabled: tuple[str, ...] = ()
     hydraulics_warning(result.kpis.get("hydraulics"))     # first, before any percentage
     if not quiet:
