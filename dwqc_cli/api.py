@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from dwqc_cli.config import LoadedScenario, load_scenario
-from dwqc_cli.config.checks import check_scenario, output_problems
+from dwqc_cli.config.checks import check_scenario, output_problems, with_network_problems
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
 from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: F401
 from dwqc_cli.errors import ScenarioError
@@ -49,6 +49,7 @@ def validate(path: str | Path) -> list[str]:
         loaded = load_scenario(path)
         net = network_of(loaded)
     except ScenarioError as exc:
+        exc = with_network_problems(exc, network_of)
         return exc.problems or [exc.one_line()]
     return (check_scenario(loaded.scenario, net, str(path))
             + output_problems(loaded.scenario, str(path)))

@@ -33,7 +33,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from dwqc_cli.config import LoadedScenario, load_scenario
-from dwqc_cli.config.checks import check_scenario
+from dwqc_cli.config.checks import check_scenario, with_network_problems
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
@@ -69,7 +69,10 @@ def load_checked(source: str | Path | LoadedScenario,
     """Load a scenario (a path or an already loaded one), apply ``overrides`` (dotted keys,
     e.g. ``{"controller.safety_zone": 0.02}``) and check it against its network; raise a
     ScenarioError with every problem."""
-    loaded = source if isinstance(source, LoadedScenario) else load_scenario(source)
+    try:
+        loaded = source if isinstance(source, LoadedScenario) else load_scenario(source)
+    except ScenarioError as exc:
+        raise with_network_problems(exc, network_of) from None
     if overrides:
         loaded = with_overrides(loaded, overrides)
     net = network_of(loaded)

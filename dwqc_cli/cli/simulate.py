@@ -199,6 +199,8 @@ def simulate(
                             f"{DEFAULT_SCENARIO}) is not here", file=str(Path.cwd()),
                             fix="pass --scenario FILE (dwqc scenario new writes one for any .inp)")
     loaded, _ = api.load_checked(scenario)
+    for note in loaded.notes:
+        err_console.print(f"[yellow]warning:[/] {esc(note)}", highlight=False, soft_wrap=True)
     columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
                TextColumn("{task.fields[steps]}"), TimeElapsedColumn(), TimeRemainingColumn())
     # refreshed by our own named daemon thread (not rich's): the pipeline may then fork the

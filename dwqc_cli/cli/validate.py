@@ -30,6 +30,9 @@ def validate(files: list[Path] = typer.Argument(..., help="Scenario YAML files."
                 err_console.print(f"[bold red]error:[/] {esc(exc.one_line())}", highlight=False,
                                   soft_wrap=True)
                 continue
+            for note in api.load(f).notes:
+                err_console.print(f"[yellow]warning:[/] {esc(note)}", highlight=False,
+                                  soft_wrap=True)
             hydraulics_warning(check)
             console.print(f"[green]ok[/] {esc(f)}" + ("" if check["physical"] else
                           " (schema and network; hydraulics not physical, see the warning)"),

@@ -172,12 +172,30 @@ def _check_time(p: _Problems, scenario: Scenario, duration: float) -> None:
               f"[0, {duration:g}] s", "choose evaluation.start < evaluation.end within the duration")
 
 
+NO_BOOSTER_AT = {
+    "reservoir": "a reservoir is a fixed source (its chlorine is the water's own, not a dose "
+                 "dwqc sets)",
+    "tank": "a dose into a tank mixes into its stored volume and leaves over its residence time "
+            "(hours to days), which the controller's models do not describe",
+}
+"""Node types a booster cannot sit at, and why."""
+
+
 def _check_elements(p: _Problems, scenario: Scenario) -> None:
     """Boosters, monitored nodes, the controller's needs and the chlorine set-up."""
     for k, b in enumerate(scenario.boosters):
-        p.node(f"boosters[{k}].node", b.node, "booster node", ("junction", "tank"))
+        if p.node(f"boosters[{k}].node", b.node, "booster node"):
+            why = NO_BOOSTER_AT.get(p.net.node_type(b.node))
+            if why:
+                p.bad(f"boosters[{k}].node", f"booster node '{b.node}' is a "
+                      f"{p.net.node_type(b.node)}: {why}",
+                      "put the booster at a junction (e.g. the one downstream of it)")
     for k, m in enumerate(scenario.monitored):
-        p.node(f"monitored[{k}].node", m.node, "monitored node")
+        if p.node(f"monitored[{k}].node", m.node, "monitored node") and \
+                p.net.node_type(m.node) == "reservoir":
+            p.bad(f"monitored[{k}].node", f"monitored node '{m.node}' is a reservoir: its "
+                  "chlorine is the source's own, which no booster changes",
+                  "monitor a junction or tank the water reaches")
     ctype = getattr(scenario.controller, "type", "none")
     if ctype in ("pi", "rfmpc"):
         if not scenario.boosters:
@@ -214,6 +232,8 @@ def _check_fault(p: _Problems, scenario: Scenario, k: int, f, duration: float) -
     if f.end is not None and f.end > duration:
         p.bad(f"{where}.end", f"ends at {f.end:g} s, after the end of the run ({duration:g} s)",
               "end it inside the duration or omit 'end' (no repair)")
+    if isinstance(f, (PipeBreak, ValveFault)) and net.has_link(f.link):
+        _check_changes_something(p, scenario, where, f)
     if isinstance(f, PipeBreak):
         if p.link(f"{where}.link", f.link, "broken pipe", ("pipe",)) and f.outflow and f.outflow.node:
             if f.outflow.node not in net.link_ends(f.link):
@@ -233,6 +253,11 @@ def _check_fault(p: _Problems, scenario: Scenario, k: int, f, duration: float) -
             p.bad(f"{where}.node", f"'{f.node}' is not one of the scenario's boosters",
                   "name a node listed under boosters")
     elif isinstance(f, SensorFault):
+        ctype = getattr(scenario.controller, "type", "none")
+        if ctype in ("none", "constant", "clairvoyant"):
+            p.bad(where, f"a sensor fault changes only what the controller reads, and a "
+                  f"'{ctype}' controller reads no measurement: it changes nothing",
+                  "use a controller that reads the sensors (pi, rfmpc) or remove the fault")
         if f.variable == "chlorine":
             if f.node not in scenario.monitored_ids:
                 p.bad(f"{where}.node", f"chlorine sensor '{f.node}' is not a monitored node",
@@ -241,6 +266,25 @@ def _check_fault(p: _Problems, scenario: Scenario, k: int, f, duration: float) -
             p.node(f"{where}.node", f.node, "pressure sensor node")
         else:
             p.link(f"{where}.link", f.link, "flow sensor link")
+
+
+def _check_changes_something(p: _Problems, scenario: Scenario, where: str, f) -> None:
+    """A break or a closing valve fault on a pipe the .inp already closes, or a valve stuck
+    open on a pipe that is open and closed by no other fault, changes nothing: refused."""
+    net = p.net
+    if net.link_type(f.link) != "pipe":
+        return
+    is_open = bool(net.initial_status[net.link_index(f.link)])
+    closes = isinstance(f, PipeBreak) or getattr(f, "status", None) == "closed"
+    if closes and not is_open and not getattr(getattr(f, "outflow", None), "coefficient", 0):
+        p.bad(f"{where}.link", f"pipe {f.link} is closed in {net.path.name} already, so this "
+              "fault changes nothing", "name a pipe that is open, or open it in the .inp")
+    elif getattr(f, "status", None) == "open" and is_open and not any(
+            g is not f and getattr(g, "link", None) == f.link and g.type in
+            ("pipe_break", "valve_fault", "pipe_leak") for g in scenario.faults):
+        p.bad(f"{where}.status", f"pipe {f.link} is open in {net.path.name} and no other fault "
+              "closes it, so a valve stuck open changes nothing",
+              "use status: closed or a setting, or remove the fault")
 
 
 def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
@@ -254,3 +298,25 @@ def check_scenario(scenario: Scenario, network, file: str) -> list[str]:
         _check_fault(p, scenario, k, f, duration)
     p.out.extend(_conflicting_valve_faults(scenario, file))
     return p.out
+
+
+def with_network_problems(exc, network_of) -> "Exception":
+    """A schema error of a scenario file (a :class:`ScenarioError`), with the network checks'
+    problems of what did validate (``exc.partial``, read with ``network_of(loaded)``) added,
+    so that a file's problems are reported at once."""
+    from dwqc_cli.errors import ScenarioError
+    partial = getattr(exc, "partial", None)
+    first = list(exc.problems or [exc.one_line()])
+    problems = list(first)
+    if partial is not None:
+        try:
+            net = network_of(partial)
+        except ScenarioError as net_exc:
+            extra = net_exc.problems or [net_exc.one_line()]
+        else:
+            extra = check_scenario(partial.scenario, net, str(partial.path))
+        problems += [p for p in extra if p not in problems]
+    if len(problems) == len(first):
+        return exc
+    return ScenarioError(problems[0] + f" (and {len(problems) - 1} more problem(s))",
+                         problems=problems)

@@ -10,6 +10,8 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from dwqc_cli.config.messages import (bare_time_notes, message_and_fix, partial_data,
+                                      unknown_key_fix)
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.errors import ScenarioError
 
@@ -18,7 +20,8 @@ SCHEMA_LINE = "# yaml-language-server: $schema="
 
 @dataclass(frozen=True)
 class LoadedScenario:
-    """A validated scenario plus where it came from.
+    """A validated scenario plus where it came from; ``notes``: one-line warnings (file,
+    field, fix) about values read in a way the user may not mean.
 
     ``scenario.network`` is an absolute path; ``files`` lists the scenario file and every file
     it extends (child first), with their sha256 hashes in ``hashes``."""
@@ -27,6 +30,7 @@ class LoadedScenario:
     path: Path
     files: tuple[Path, ...]
     hashes: dict[str, str] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()     # warnings that are not errors (a time without a unit)
 
     @property
     def name(self) -> str:
@@ -242,40 +246,14 @@ def _deep_merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _field_names() -> set[str]:
-    import typing
-
-    from pydantic import BaseModel
-    names: set[str] = set()
-    todo: list[Any] = [Scenario]
-    seen: set[Any] = set()
-    while todo:
-        tp = todo.pop()
-        if tp in seen:
-            continue
-        seen.add(tp)
-        if isinstance(tp, type) and issubclass(tp, BaseModel):
-            for name, f in tp.model_fields.items():
-                names.add(name)
-                todo.append(f.annotation)
-        for arg in typing.get_args(tp):
-            todo.append(arg)
-    return names
-
-
 def _fix_for(err: dict[str, Any]) -> str:
-    import difflib
+    """The fix of a pydantic error (unknown keys: did-you-mean over the model the key belongs
+    to, :func:`dwqc_cli.config.messages.unknown_key_fix`)."""
     kind = err.get("type", "")
     if kind == "extra_forbidden":
-        key = str(err["loc"][-1]) if err.get("loc") else ""
-        close = difflib.get_close_matches(key, sorted(_field_names()), n=1)
-        if close:
-            return f"did you mean '{close[0]}'?"
-        return "remove the key or check its spelling (see schemas/scenario.schema.json)"
+        return unknown_key_fix(Scenario, tuple(err.get("loc") or ()))
     if kind == "missing":
         return "add the field"
-    if kind == "union_tag_invalid":
-        return "use one of the listed types"
     if kind.endswith("_type") or kind.endswith("_parsing"):
         return "give a value of the expected type"
     return "correct the value"
@@ -291,8 +269,14 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     return out or "<top>"
 
 
-_TAGS = {"pipe_break", "pipe_leak", "valve_fault", "pump_failure", "booster_failure",
-         "sensor_fault", "none", "constant", "pi", "rfmpc", "clairvoyant"}
+def _union_tags() -> set[str]:
+    """The ``type`` tags of the scenario's unions (faults, controllers), read from the models."""
+    from dwqc_cli.config.messages import _tag_of, _unwrap
+    from dwqc_cli.config.models import Controller, Fault
+    return {tag for u in (Fault, Controller) for m in _unwrap(u) if (tag := _tag_of(m))}
+
+
+_TAGS = _union_tags()
 
 
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
@@ -369,30 +353,63 @@ def load_scenario(path: str | Path) -> LoadedScenario:
         raise ScenarioError(f"a value cannot be read ({type(exc).__name__})", file=str(path),
                             fix="check the values against schemas/scenario.schema.json") from None
     except ValidationError as exc:
-        problems = []
-        for err in exc.errors():
-            loc = _clean_loc(tuple(err["loc"]))
-            line = None
-            where_file = docs[0][0]
-            for f, node, _ in docs:
-                line = _line_of(node, loc)
-                if line is not None:
-                    where_file = f
-                    break
-            field = _format_loc(loc) + (f" (line {line})" if line else "")
-            text = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
-            msg = text if len(text) <= 300 else text[:297] + "..."
-            if err.get("type") == "extra_forbidden":
-                msg = f"unknown key {_short(loc[-1] if loc else '')}"
-            problems.append(ScenarioError(msg, file=str(where_file), field=field,
-                                          fix=_fix_for(err)).one_line())
+        problems = _problems(exc, docs)
         more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
-        raise ScenarioError(problems[0] + more, problems=problems) from None
+        err = ScenarioError(problems[0] + more, problems=problems)
+        # what validated, so the network checks can still report the rest at once
+        err.partial = _partial(data, [tuple(e["loc"]) for e in exc.errors()], path)
+        raise err from None
+    return _loaded(scenario, path, docs, data)
+
+
+def _loaded(scenario: Scenario, path: Path, docs, data: dict[str, Any]) -> LoadedScenario:
     name = scenario.name or _plain_stem(path)
     scenario = scenario.model_copy(update={"name": name})
     hashes = {str(f): hashlib.sha256(t.encode()).hexdigest() for f, _, t in docs}
+    notes = () if path.name.endswith(".resolved.yaml") else tuple(
+        bare_time_notes(data, Scenario, str(path)))
     return LoadedScenario(scenario=scenario, path=path.resolve(),
-                          files=tuple(f for f, _, _ in docs), hashes=hashes)
+                          files=tuple(f for f, _, _ in docs), hashes=hashes, notes=notes)
+
+
+def _problems(exc: ValidationError, docs) -> list[str]:
+    """One line per pydantic error: file, field (with its line), message and fix."""
+    problems = []
+    for err in exc.errors():
+        raw = tuple(err["loc"])
+        loc = _clean_loc(raw)
+        line = None
+        where_file = docs[0][0]
+        for f, node, _ in docs:
+            line = _line_of(node, loc)
+            if line is not None:
+                where_file = f
+                break
+        field = _format_loc(loc) + (f" (line {line})" if line else "")
+        text = err["msg"].removeprefix("Value error, ").removeprefix("Assertion failed, ")
+        msg = text if len(text) <= 300 else text[:297] + "..."
+        fix = _fix_for(err)
+        if err.get("type") == "extra_forbidden":
+            msg = f"unknown key {_short(loc[-1] if loc else '')}"
+        worded = message_and_fix(err, loc)
+        if worded is not None:
+            msg, fix = worded
+        problems.append(ScenarioError(msg, file=str(where_file), field=field, fix=fix).one_line())
+    return problems
+
+
+def _partial(data: dict[str, Any], locs: list[tuple[Any, ...]], path: Path
+             ) -> LoadedScenario | None:
+    """The scenario without the parts that failed validation (None when that is not valid
+    either, or the network itself failed)."""
+    rest = partial_data(data, locs)
+    if rest is None:
+        return None
+    try:
+        scenario = Scenario.model_validate(rest)
+    except (ValidationError, TypeError, OverflowError, ArithmeticError, RecursionError):
+        return None
+    return _loaded(scenario, path, [], rest)
 
 
 def dump_scenario(scenario: Scenario) -> str:
