@@ -125,6 +125,8 @@ def _model_paths():
             models = [c for c in members if isinstance(c, type) and issubclass(c, BaseModel)]
             for c in models:
                 tag = _tag_of(c)
+                if len(models) > 1 and not tag:
+                    continue    # the union's member for registered types: no fields of its own
                 todo.append(((*at, tag) if len(models) > 1 and tag else at, c))
     return out
 

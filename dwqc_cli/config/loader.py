@@ -10,6 +10,7 @@ from typing import Any
 import yaml
 from pydantic import ValidationError
 
+from dwqc_cli.config.limits import nonfinite_problems
 from dwqc_cli.config.messages import (bare_time_notes, message_and_fix, partial_data,
                                       unknown_key_fix)
 from dwqc_cli.config.models import Scenario
@@ -269,26 +270,11 @@ def _format_loc(loc: tuple[Any, ...]) -> str:
     return out or "<top>"
 
 
-def _union_tags() -> set[str]:
-    """The ``type`` tags of the scenario's unions (faults, controllers), read from the models."""
-    from dwqc_cli.config.messages import _tag_of, _unwrap
-    from dwqc_cli.config.models import Controller, Fault
-    return {tag for u in (Fault, Controller) for m in _unwrap(u) if (tag := _tag_of(m))}
-
-
-_TAGS = _union_tags()
-
-
 def _clean_loc(loc: tuple[Any, ...]) -> tuple[Any, ...]:
-    """Drop pydantic's union tags (``faults.0.pipe_break.link`` -> ``faults.0.link``)."""
-    keep: list[Any] = []
-    for part in loc:
-        if isinstance(part, str) and keep and (
-                (part in _TAGS and (keep[-1] == "controller" or isinstance(keep[-1], int)))
-                or "function-" in part):
-            continue
-        keep.append(part)
-    return tuple(keep)
+    """Drop pydantic's union tags (``faults.0.pipe_break.link`` -> ``faults.0.link``) and its
+    validator names."""
+    from dwqc_cli.config.unions import without_tags
+    return tuple(p for p in without_tags(loc) if not (isinstance(p, str) and "function-" in p))
 
 
 def _plain_path(value: str, path: Path, field: str) -> Path:
@@ -321,6 +307,7 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     data, node = _parse_yaml(text, path)
     if isinstance(data.get("network"), str):
         data["network"] = str(_plain_path(data["network"], path, "network"))
+    _own_controller_file(data, path)
     docs = [(path, node, text)]
     parent = data.get("extends")
     if parent is None:
@@ -332,6 +319,15 @@ def _raw(path: Path, seen: tuple[Path, ...]) -> tuple[dict[str, Any], list[tuple
     base.pop("name", None)
     merged = _deep_merge(base, data)
     return merged, docs + base_docs
+
+
+def _own_controller_file(data: dict, path: Path) -> None:
+    """``controller.object: file.py:Class`` resolved against the scenario file's folder."""
+    c = data.get("controller")
+    ref = c.get("object") if isinstance(c, dict) else None
+    if isinstance(ref, str) and ":" in ref and ref.rpartition(":")[0].endswith(".py"):
+        mod, _, name = ref.rpartition(":")
+        c["object"] = f"{_plain_path(mod, path, 'controller.object')}:{name}"
 
 
 def _plain_stem(path: Path) -> str:
@@ -359,6 +355,9 @@ def load_scenario(path: str | Path) -> LoadedScenario:
         # what validated, so the network checks can still report the rest at once
         err.partial = _partial(data, [tuple(e["loc"]) for e in exc.errors()], path)
         raise err from None
+    bad = nonfinite_problems(scenario, str(path))     # NaN / 1e309 / .inf (config/limits.py)
+    if bad:
+        raise ScenarioError(bad[0], problems=bad)
     return _loaded(scenario, path, docs, data)
 
 
