@@ -19,7 +19,8 @@ In a notebook::
 
     import dwqc_cli as dwqc
     res = dwqc.run("scenarios/pipe17_break.yaml", overrides={"controller.safety_zone": 0.02})
-    res.node["chlorine_mg_L"][["9", "12"]].plot()      # wide frame: index time_s, node columns
+    res.node["chlorine_mg_L"][["9", "12"]].plot()      # wide frame: index time, node columns
+    res.plot_chlorine(["9"])                           # with the band, faults, baselines
     res.kpis["in_band_fraction_overall"]
     res.save("runs/my_run")                            # the CLI's run directory
 """

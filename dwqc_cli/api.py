@@ -7,7 +7,7 @@ the stages are sequenced in :mod:`dwqc_cli.pipeline`.
     partition(path, ...)   -> PartitionResult (zones, controls, critical pipes per state)
     identify(path, ...)    -> identification result (models per state, fit.json)
     models_for(loaded)     -> {state: StateModel}, cached on disk (what controllers use)
-    run(path, overrides)   -> RunResults in memory (.node, .link, .kpis, .save(dir))
+    run(path, overrides)   -> RunResults in memory (.node, .link, .band, .baseline, .kpis, .save)
     simulate(path, ...)    -> SimulationResult (run directory, KPIs)
     report(run_dirs, ...)  -> path of a self-contained HTML report
     batch(files, ...)      -> batch summary (scenarios x grid x Monte Carlo on Dask)
@@ -71,8 +71,11 @@ def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | No
     """Run a scenario in memory and return its results; nothing is written.
 
     ``overrides``: dotted keys -> values (``{"controller.safety_zone": 0.02}``). The result has
-    ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: index time in s, one column
-    per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory).
+    ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: a ``TimedeltaIndex`` named
+    ``time``, one column per element under the .inp's text ids), ``.monitored`` /
+    ``.boosters``, ``.band``, the same frames for ``.baseline`` (uncontrolled) and
+    ``.constant`` (constant dosing), ``.plot_chlorine()`` / ``.plot_boosters()``, ``.kpis``
+    (kpis.json) and ``.save(dir)`` (the CLI's run directory).
     ``compare_clairvoyant``: kpis ``gap_to_clairvoyant`` against the plant's clairvoyant
     schedule (1 + boosters x hours EPANET runs more); ``controller``: your own controller
     object (:class:`dwqc_cli.Controller` protocol) in place of the scenario's, with the same

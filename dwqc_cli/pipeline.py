@@ -480,7 +480,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         stages["clairvoyant_s"] = time.perf_counter() - t
     forget_runs()
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
-                      baseline=base, stages_s=stages)
+                      baseline_record=base, constant_record=const, stages_s=stages)
 
 
 def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,

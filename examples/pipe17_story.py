@@ -46,16 +46,16 @@ def main() -> Path:
             print(f"  {e['time_h']:5.2f} h  zone {e['zone']}: {e['from']} -> {e['to']} "
                   f"({e['switching']})")
 
-    chlorine = res.node["chlorine_mg_L"]     # wide: index time in s, one column per node id
-    mon = res.scenario.monitored_ids
+    chlorine = res.node["chlorine_mg_L"]     # wide: index time (Timedelta), a column per node id
     fig, axes = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
     for ax, node in zip(axes, ("9", "12")):
         lo, hi = k["band_mg_L"][node]
         ax.axhspan(lo, hi, color="tab:green", alpha=0.12, label="band")
         ax.axvspan(10, 12, color="tab:red", alpha=0.15, label="pipe 17 broken")
-        ax.plot(base.times / 3600, base.chlorine[:, mon.index(node)], color="grey",
-                label="uncontrolled")
-        ax.plot(chlorine.index / 3600, chlorine[node], color="tab:blue", label="DSSRFMPC")
+        ax.plot(base.monitored.index.total_seconds() / 3600, base.monitored[node],
+                color="grey", label="uncontrolled")
+        ax.plot(chlorine.index.total_seconds() / 3600, chlorine[node], color="tab:blue",
+                label="DSSRFMPC")
         ax.set_ylabel(f"node {node}, mg/L")
         ax.set_ylim(0.15, 0.45)
     axes[0].legend(ncol=4, fontsize=8, loc="upper right")

@@ -94,8 +94,8 @@ def test_notebook_run_in_memory_then_save(short_scenario, tmp_path, monkeypatch)
     assert list(work.iterdir()) == []
     chl = res.node["chlorine_mg_L"]
     mon = res.scenario.monitored_ids
-    assert set(mon) <= set(chl.columns) and chl.index.name == "time_s"
-    assert chl.index[1] - chl.index[0] == 300.0
+    assert set(mon) <= set(chl.columns) and chl.index.name == "time"
+    assert (chl.index[1] - chl.index[0]).total_seconds() == 300.0
     assert set(res.link["flow"].columns) == set(res.network.link_ids)
     sz = res.kpis["safety_zone_mg_L"]
     assert set(sz) == set(mon) and len({round(v, 6) for v in sz.values()}) > 1
@@ -105,7 +105,8 @@ def test_notebook_run_in_memory_then_save(short_scenario, tmp_path, monkeypatch)
     y = chl[mon].to_numpy()
     lo, hi = 0.25, 0.35
     start, end = (h * 3600 for h in res.kpis["evaluation_window_h"])
-    win = (chl.index >= start - 1e-9) & (chl.index <= end + 1e-9)
+    t_s = chl.index.total_seconds()
+    win = (t_s >= start - 1e-9) & (t_s <= end + 1e-9)
     eps = np.array([sz[n] for n in mon])
     tight = ((y[win] >= lo + eps) & (y[win] <= hi - eps)).mean()
     assert res.kpis["tightened_band_fraction_overall"] == pytest.approx(tight)

@@ -1,12 +1,17 @@
 """One run's results in memory (:class:`RunResults`) and its run directory, written once.
 
 ``RunResults`` is what :func:`dwqc_cli.run` returns in a notebook: WNTR-style wide frames
-``results.node["chlorine_mg_L"]`` (index ``time_s`` in s, one column per node id) and
-``results.link["flow"]`` (the network's flow units, + in the link's direction), the KPIs
-(``results.kpis``, exactly what kpis.json holds) and ``results.save(dir)``, which writes the
-run directory the CLI writes: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml,
-the controller's records, baseline.parquet, report.html and manifest.json, staged in a hidden
-directory and swapped into place (:class:`~dwqc_cli.results.rundir.RunDirectory`).
+``results.node["chlorine_mg_L"]`` and ``results.link["flow"]``, indexed by a
+``TimedeltaIndex`` named ``time`` (time since the start of the run), one column per element
+under the .inp's text ids (:mod:`dwqc_cli.results.frames`); ``results.monitored`` /
+``results.boosters`` (the monitored nodes' chlorine, the boosters' set values),
+``results.band``, and the same frames for the uncontrolled run (``results.baseline``) and the
+constant-dosing yardstick (``results.constant``); ``results.plot_chlorine(...)`` /
+``results.plot_boosters(...)``; the KPIs (``results.kpis``, exactly what kpis.json holds) and
+``results.save(dir)``, which writes the run directory the CLI writes: timeseries.parquet
+(+ .csv), kpis.json, scenario.resolved.yaml, the controller's records, baseline.parquet,
+report.html and manifest.json, staged in a hidden directory and swapped into place
+(:class:`~dwqc_cli.results.rundir.RunDirectory`).
 """
 
 from __future__ import annotations
@@ -21,7 +26,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config import dump_scenario
@@ -29,15 +33,10 @@ from dwqc_cli.config.schema import SCHEMA_PATH
 from dwqc_cli.plant import epanet_version, file_sha256
 from dwqc_cli.results.kpis import compute_kpis
 from dwqc_cli.io.jsonsafe import strict_json
+from dwqc_cli.results.frames import RunFrames
 from dwqc_cli.results.rundir import RunDirectory
 from dwqc_cli.results.tables import (BASELINE, baseline_bytes, parquet_bytes, timeseries_frame,
                                      timeseries_metadata)
-
-def _wide(times: np.ndarray, values: np.ndarray, ids) -> pd.DataFrame:
-    df = pd.DataFrame(np.asarray(values, dtype=float), columns=list(ids),
-                      index=pd.Index(np.asarray(times, dtype=float), name="time_s"))
-    df.columns.name = "element"
-    return df
 
 
 @dataclass
@@ -46,17 +45,23 @@ class RunResults:
 
     ``record``: the loop's :class:`~dwqc_cli.simulate.RunRecord`; ``kpis``: kpis.json's content;
     ``outputs``: the controller's records (:class:`~dwqc_cli.control.ControllerOutputs`);
-    ``baseline``: the uncontrolled run of the same plant (None for ``controller: none``);
-    ``loaded``: the scenario as loaded; ``stages_s``: wall time per pipeline stage."""
+    ``baseline_record`` / ``constant_record``: the uncontrolled run and the constant-dosing run
+    of the same plant (None where not run: ``controller: none``, the yardsticks themselves);
+    ``loaded``: the scenario as loaded; ``stages_s``: wall time per pipeline stage.
+
+    The frames (``node``, ``link``, ``monitored``, ``boosters``, ``roles``, ``band``,
+    ``faults``, ``units``) and the ``plot_*`` helpers are those of
+    :class:`~dwqc_cli.results.frames.RunFrames` over ``record``."""
 
     loaded: Any
     network: Any
     record: Any
     kpis: dict
     outputs: Any
-    baseline: Any = None
+    baseline_record: Any = None
     stages_s: dict = field(default_factory=dict)
     overrides: dict = field(default_factory=dict)     # dotted keys applied over the file
+    constant_record: Any = None
 
     @property
     def scenario(self):
@@ -69,28 +74,43 @@ class RunResults:
         return tuple(self.outputs.warnings)
 
     @property
-    def node(self) -> dict[str, pd.DataFrame]:
-        """Wide node frames: ``chlorine_mg_L`` (recorded nodes: monitored and boosters, or all),
-        ``chlorine_measured_mg_L`` (monitored nodes, as the controller read them),
-        ``injection_mg_L`` (boosters; mg/min for MASS boosters) and ``pressure`` (psi or m)."""
-        r, sc = self.record, self.record.scenario
-        return {"chlorine_mg_L": _wide(r.times, r.node_quality, r.quality_nodes),
-                "chlorine_measured_mg_L": _wide(r.times, r.chlorine_measured, sc.monitored_ids),
-                "injection_mg_L": _wide(r.times, r.injection, sc.booster_ids),
-                "pressure": _wide(r.times, r.pressure, r.network.node_ids)}
+    def frames(self) -> RunFrames:
+        """The controlled run's frames (:class:`~dwqc_cli.results.frames.RunFrames`)."""
+        return RunFrames(self.record, "controlled")
 
     @property
-    def link(self) -> dict[str, pd.DataFrame]:
-        """Wide link frames: ``flow`` in the network's flow units (``units['flow']``)."""
-        r = self.record
-        return {"flow": _wide(r.times, r.flow, r.network.link_ids)}
+    def baseline(self) -> RunFrames | None:
+        """The uncontrolled run's frames (the .inp's sources as they are), or None."""
+        rec = self.baseline_record
+        return RunFrames(rec, "uncontrolled") if rec is not None else None
 
     @property
-    def units(self) -> dict[str, str]:
-        net = self.record.network
-        return {"chlorine_mg_L": "mg/L", "chlorine_measured_mg_L": "mg/L",
-                "injection_mg_L": "mg/L (MASS boosters: mg/min)", "pressure": net.pressure_units,
-                "flow": net.flow_units, "time_s": "s"}
+    def constant(self) -> RunFrames | None:
+        """The constant-dosing run's frames (every booster at its initial value), or None."""
+        rec = self.constant_record
+        return RunFrames(rec, "constant dosing") if rec is not None else None
+
+    # the controlled run's frames (RunFrames documents each)
+    node = property(lambda self: self.frames.node, doc=RunFrames.node.__doc__)
+    link = property(lambda self: self.frames.link, doc=RunFrames.link.__doc__)
+    monitored = property(lambda self: self.frames.monitored, doc=RunFrames.monitored.__doc__)
+    boosters = property(lambda self: self.frames.boosters, doc=RunFrames.boosters.__doc__)
+    roles = property(lambda self: self.frames.roles, doc=RunFrames.roles.__doc__)
+    band = property(lambda self: self.frames.band, doc=RunFrames.band.__doc__)
+    faults = property(lambda self: self.frames.faults, doc=RunFrames.faults.__doc__)
+    units = property(lambda self: self.frames.units, doc=RunFrames.units.__doc__)
+
+    def plot_chlorine(self, nodes=None, ax=None, *, compare: bool = True, **kw):
+        """Chlorine at ``nodes`` (default: the monitored nodes) against time, mg/L, with the
+        band and the fault windows; ``compare``: the uncontrolled and constant-dosing runs
+        too (grey). Returns the matplotlib axes (see
+        :meth:`~dwqc_cli.results.frames.RunFrames.plot_chlorine`)."""
+        others = [f for f in (self.baseline, self.constant) if f is not None] if compare else []
+        return self.frames.plot_chlorine(nodes, ax, others=others, **kw)
+
+    def plot_boosters(self, boosters=None, ax=None):
+        """The boosters' set values against time; returns the matplotlib axes."""
+        return self.frames.plot_boosters(boosters, ax)
 
     def save(self, directory: str | Path, *, csv: bool | None = None,
              report: bool | None = None) -> Path:
@@ -121,15 +141,16 @@ def write_run_directory(res: RunResults, target: Path, *, csv: bool | None = Non
             rd.write_bytes(name, parquet_bytes(frame, meta))
         for name, doc in res.outputs.documents.items():
             rd.write_text(name, strict_json(doc, indent=1) + "\n")
-        if res.baseline is not None:
-            rd.write_bytes(BASELINE, baseline_bytes(res.baseline, compute_kpis(res.baseline)))
+        if res.baseline_record is not None:
+            rd.write_bytes(BASELINE, baseline_bytes(res.baseline_record,
+                                                    compute_kpis(res.baseline_record)))
         stages["write_s"] = time.perf_counter() - t0
         if sc.outputs.report if report is None else report:
             t1 = time.perf_counter()
             from dwqc_cli.results.report import write_report
             from dwqc_cli.results.report_data import cached_partition_facts
             write_report([rd.staging], rd.path("report.html"), record=rec, kpis=res.kpis,
-                         baseline=res.baseline,
+                         baseline=res.baseline_record,
                          facts=cached_partition_facts(res.loaded, res.network))
             stages["report_s"] = time.perf_counter() - t1
         manifest = {
