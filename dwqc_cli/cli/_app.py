@@ -13,6 +13,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from dwqc_cli._version import __version__
+from dwqc_cli.cli import options  # noqa: F401  (the help layout: flags without a type)
 from dwqc_cli.errors import DwqcError, printable
 from dwqc_cli.io.oserrors import as_dwqc_error
 

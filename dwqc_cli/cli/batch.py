@@ -14,6 +14,7 @@ from rich.table import Table
 
 from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli.options import out_option, quiet_option, report_option, workers_option
 from dwqc_cli.results.story import percent
 
 
@@ -54,7 +55,7 @@ def summary_table(df, limit: int = 30) -> Table:
 @app.command("batch", short_help="Many runs (scenarios x grid x Monte-Carlo) on Dask; resumable; summary.parquet.")
 @guarded
 def batch(
-    files: list[Path] = typer.Argument(..., metavar="FILES...", help="Scenario YAML files."),
+    files: list[Path] = typer.Argument(..., metavar="FILE", help="Scenario YAML files."),
     grid: list[str] = typer.Option([], "--grid", "-g", metavar="KEY=V1,V2",
                                    help="Dotted scenario path and values, e.g. "
                                         "controller.safety_zone=0.02,0.03 or time.duration=6h; "
@@ -65,18 +66,15 @@ def batch(
                                                 "one get demand 0.1, bulk 0.2, wall 0.2)."),
     seed: int = typer.Option(0, "--seed", help="Batch seed; sample i uses the same uncertainty "
                                                "seed in every scenario."),
-    out: Path = typer.Option(Path("runs/batch"), "--out", "-o",
-                             help="Batch directory: summary.parquet, runs/<run_id>/, rows/."),
-    workers: int | None = typer.Option(None, "--workers", "-w", min=1,
-                                       help="LocalCluster worker processes (default: CPU count)."),
+    out: Path = out_option("Batch directory: summary.parquet, runs/<run_id>/, rows/.",
+                           Path("runs/batch")),
+    workers: int | None = workers_option("LocalCluster worker processes (default: CPU count)."),
     scheduler: str | None = typer.Option(None, "--scheduler", metavar="ADDRESS",
                                          help="Existing Dask scheduler, e.g. tcp://host:8786 "
                                               "(workers need the same files at the same paths "
                                               "and DASK_DISTRIBUTED__WORKER__DAEMON=False)."),
-    report: bool | None = typer.Option(None, "--report/--no-report",
-                                       help="Write each run's report.html (default: the "
-                                            "scenario's outputs.report)."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+    report: bool | None = report_option("each run's report.html"),
+    quiet: bool = quiet_option(),
     require: list[str] = typer.Option(
         [], "--require", "-r", metavar="KPI>=X",
         help="CI gate: every run must meet it, e.g. \"in_band_fraction_overall>=0.99\" "

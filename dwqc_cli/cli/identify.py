@@ -9,22 +9,24 @@ import typer
 from rich.table import Table
 
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli.options import out_option, scenario_file, scenario_option, workers_option
 from dwqc_cli.results.story import natural_sorted
 
 
 @app.command("identify")
 @guarded
 def identify(
-    scenario: Path = typer.Option(..., "--scenario", "-s", help="Scenario YAML file."),
-    out: Optional[Path] = typer.Option(None, "--out", "-o",
-                                       help="Write models, fit.json, manifest.json and plots here."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Parallel EPANET processes."),
+    scenario: Path = scenario_option(),
+    out: Optional[Path] = out_option("Write models, fit.json, manifest.json and plots here."),
+    workers: Optional[int] = workers_option("Parallel EPANET processes (default: up to "
+                                            "2, the CPU count if fewer)."),
 ) -> None:
     """Identify the model of every operational state (cached beside the scenario).
 
     The settings (experiments, seed, structure, uncertainty) are the scenario's
     ``identification`` section, so ``dwqc simulate`` of the same scenario uses these models."""
     from dwqc_cli import api
+    scenario = scenario_file(scenario)
     with err_console.status(f"identifying the chlorine models of {esc(scenario)}: EPANET "
                             "experiments per operational state (cached after the first run)",
                             spinner="dots"):

@@ -10,8 +10,7 @@ import typer
 from rich.table import Table
 
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
-
-DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
+from dwqc_cli.cli.options import out_option, scenario_file, scenario_option
 
 
 def _finite(obj, path: str, notes: list[str]):
@@ -89,16 +88,16 @@ def state_table(sp) -> Table:
 @app.command("partition")
 @guarded
 def partition(
-    scenario: Path = typer.Option(DEFAULT_SCENARIO, "--scenario", "-s", help="Scenario YAML."),
+    scenario: Path = scenario_option(),
     as_json: bool = typer.Option(False, "--json", help="Print the partition as JSON."),
-    out: Path | None = typer.Option(None, "--out", "-o",
-                                    help="Write partition.json and network maps (PNG, SVG) here."),
-    select: int | None = typer.Option(None, "--select-boosters", min=1,
+    out: Path | None = out_option("Write partition.json and network maps (PNG, SVG) here."),
+    select: int | None = typer.Option(None, "--select-boosters", min=1, metavar="K",
                                       help="Propose K booster locations (greedy coverage)."),
 ) -> None:
     """Which booster controls which monitored node, with delays and impacts, for every
     operational state the scenario implies (normal, each fault, overlapping faults)."""
     from dwqc_cli import api
+    scenario = scenario_file(scenario)
     if as_json:
         result = api.partition(scenario, select_boosters=select)
     else:

@@ -13,7 +13,7 @@ from dwqc_cli.cli._app import app, console, err_console, esc, guarded
 @app.command("report", short_help="Self-contained HTML report of one run or a comparison of several.")
 @guarded
 def report(
-    run_dirs: list[Path] = typer.Argument(..., metavar="RUN_DIR...", help="Run directories written by 'dwqc simulate' "
+    run_dirs: list[Path] = typer.Argument(..., metavar="RUN_DIR", help="Run directories written by 'dwqc simulate' "
                                                      "or 'dwqc batch' (several: a comparison)."),
     out: Path | None = typer.Option(None, "--out", "-o",
                                     help="HTML file to write (default: RUN_DIR/report.html for "

@@ -8,11 +8,12 @@ import typer
 
 from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, esc, guarded
+from dwqc_cli.cli.options import out_option
 
 
 @app.command("schema")
 @guarded
-def schema(out: Path = typer.Option(api.SCHEMA_PATH, "--out", "-o", help="Where to write it."),
+def schema(out: Path = out_option("Where to write it.", api.SCHEMA_PATH),
            stdout: bool = typer.Option(False, "--stdout", help="Print instead of writing.")) -> None:
     """Write schemas/scenario.schema.json (editors validate scenarios against it)."""
     if stdout:

@@ -15,8 +15,9 @@ from dwqc_cli import api
 from dwqc_cli.results.kpis import safety_zone_text
 from dwqc_cli.io.oserrors import note_stage
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded, hydraulics_warning
+from dwqc_cli.cli.options import (out_option, quiet_option, report_option, scenario_file,
+                                  scenario_option)
 
-DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
 
 def kpi_table(kpis: dict) -> Table:
@@ -182,11 +183,13 @@ STAGE_TEXT = {"hydraulics": "predicting the hydraulics of each operational state
 @app.command("simulate")
 @guarded
 def simulate(
-    scenario: Path = typer.Option(DEFAULT_SCENARIO, "--scenario", "-s", help="Scenario YAML."),
-    out: Path | None = typer.Option(None, "--out", "-o", help="Run directory (default runs/<name>)."),
-    csv: bool = typer.Option(False, "--csv", help="Also write timeseries.csv."),
-    no_report: bool = typer.Option(False, "--no-report", help="Skip report.html."),
-    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table."),
+    scenario: Path = scenario_option(),
+    out: Path | None = out_option("Run directory (default: the scenario's outputs.dir, else "
+                                  "runs/<name>)."),
+    csv: bool | None = typer.Option(None, "--csv/--no-csv", help="Write timeseries.csv "
+                                    "(default: the scenario's outputs.csv)."),
+    report: bool | None = report_option(),
+    quiet: bool = quiet_option(),
     compare_clairvoyant: bool = typer.Option(
         False, "--compare-clairvoyant", help="Also compute the plant's clairvoyant schedule "
         "(1 + boosters x hours EPANET runs): kpis.json gap_to_clairvoyant."),
@@ -194,12 +197,7 @@ def simulate(
     """Run a scenario in closed loop against EPANET; writes a run directory and prints KPIs.
     Without --scenario: the thesis benchmark's pipe-17 break, scenarios/pipe17_break.yaml of
     the dwqc repository (run from its root)."""
-    if scenario == DEFAULT_SCENARIO and not scenario.exists():
-        from dwqc_cli.errors import ScenarioError
-        raise ScenarioError("no --scenario given, and the default (the repository's "
-                            f"{DEFAULT_SCENARIO}) is not here", file=str(Path.cwd()),
-                            fix="pass --scenario FILE (dwqc scenario new writes one for any .inp)")
-    loaded, _ = api.load_checked(scenario)
+    loaded, _ = api.load_checked(scenario_file(scenario))
     for note in loaded.notes:
         err_console.print(f"[yellow]warning:[/] {esc(note)}", highlight=False, soft_wrap=True)
     columns = (SpinnerColumn(), TextColumn("[bold]{task.description}"), BarColumn(),
@@ -220,7 +218,7 @@ def simulate(
         def progress(k: int, total: int) -> None:
             bar.update(task, completed=k, total=total, steps=f"{k}/{total} control steps")
 
-        result = api.simulate(loaded, out, csv=csv or None, report=False if no_report else None,
+        result = api.simulate(loaded, out, csv=csv, report=report,
                               progress=progress, on_stage=on_stage,
                               compare_clairvoyant=compare_clairvoyant)
     tabled: tuple[str, ...] = ()

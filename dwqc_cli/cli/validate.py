@@ -13,7 +13,8 @@ from dwqc_cli.errors import DwqcError
 
 @app.command("validate")
 @guarded
-def validate(files: list[Path] = typer.Argument(..., help="Scenario YAML files.")) -> None:
+def validate(files: list[Path] = typer.Argument(..., metavar="FILE",
+                                               help="Scenario YAML files.")) -> None:
     """Check scenario files: schema, ids in the network, times inside the duration, bounds."""
     failed = 0
     for f in files:
