@@ -73,7 +73,7 @@ def batch(
                                          help="Existing Dask scheduler, e.g. tcp://host:8786 "
                                               "(workers need the same files at the same paths "
                                               "and DASK_DISTRIBUTED__WORKER__DAEMON=False)."),
-    report: bool | None = report_option("each run's report.html"),
+    report: bool | None = report_option(),
     quiet: bool = quiet_option(),
     require: list[str] = typer.Option(
         [], "--require", "-r", metavar="KPI>=X",

@@ -44,10 +44,11 @@ def quiet_option() -> Any:
     return typer.Option(False, "--quiet", "-q", help="No progress bar or table.")
 
 
-def report_option(what: str = "report.html") -> Any:
+def report_option() -> Any:
     """``--report/--no-report``, default the scenario's ``outputs.report``."""
     return typer.Option(None, "--report/--no-report",
-                        help=f"Write {what} (default: the scenario's outputs.report).")
+                        help="Write report.html in the run directory (default: the scenario's "
+                             "outputs.report).")
 
 
 def workers_option(help: str) -> Any:
