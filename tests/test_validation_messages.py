@@ -35,7 +35,8 @@ def test_sensor_fault_with_value_instead_of_magnitude_names_magnitude(write_scen
     p = _problems(write_scenario, "faults: [{id: s, type: sensor_fault, node: 13, kind: bias, "
                                   "value: 0.05, start: '1:00'}]\n")
     assert len(p) == 1 and "faults[0]" in p[0]
-    assert "takes 'magnitude'" in p[0] and "not 'value'" in p[0] and "magnitude: 0.05" in p[0]
+    assert "takes 'magnitude'" in p[0] and "not 'value'" in p[0]
+    assert p[0].endswith("(fix: write magnitude: 0.05)"), p[0]     # the fix, not "correct it"
 
 
 @pytest.mark.parametrize("fault, words", [

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import difflib
+import re
 import types
 import typing
 from typing import Any
@@ -114,6 +115,8 @@ def message_and_fix(err: dict[str, Any], loc: tuple[Any, ...]) -> tuple[str, str
         model = {"faults": "a fault", "controller": "the controller"}.get(
             str(loc[0]) if loc else "", "this mapping")
         return f"{model} needs 'type'", "add type: (see schemas/scenario.schema.json)"
+    if kind == "value_error":
+        return _split_fix(str(err.get("msg", "")).removeprefix("Value error, "))
     if kind == "literal_error":
         tags = _tags(str(ctx.get("expected", "")))
         given = err.get("input")
@@ -126,6 +129,22 @@ def message_and_fix(err: dict[str, Any], loc: tuple[Any, ...]) -> tuple[str, str
         msg = (f"{given!r} is not one of {', '.join(tags)}"
                + (f" (did you mean {close!r}?)" if close else ""))
         return msg, (f"write {close}" if close else f"choose one of {', '.join(tags)}")
+    return None
+
+
+FIX_WORDS = (": write ", "; write ", ": give ", "; give ", ": remove ", "; remove ")
+"""Where a model's own ValueError text turns from what is wrong to what to do."""
+
+
+def _split_fix(text: str) -> tuple[str, str] | None:
+    """(message, fix) of a validator's text that ends in what to do ("...: write magnitude:
+    0.05"); a text that says a field is needed gets "add '<field>'"; else None."""
+    cut = max((text.rfind(w), w) for w in FIX_WORDS)
+    if cut[0] > 0 and len(text[:cut[0]].split()) >= 5:     # not only the subject ("fault x")
+        return text[:cut[0]], text[cut[0] + 2:]
+    needed = re.search(r" needs '(\w+)'", text)
+    if needed:
+        return text, f"add {needed.group(1)}: ..."
     return None
 
 
