@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Optional
 
-import typer
 from rich.table import Table
 
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
