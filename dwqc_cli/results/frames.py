@@ -17,6 +17,7 @@ from typing import Any, Iterable
 import numpy as np
 import pandas as pd
 
+from dwqc_cli.config.bands import band_arrays
 from dwqc_cli.results.kpis import compute_kpis
 
 TIME = "time"       # the index's name
@@ -118,8 +119,7 @@ class RunFrames:
         r = self.record
         sc = r.scenario
         mon = sc.monitored_ids
-        lo = np.array([sc.band_of(n).low for n in mon], dtype=float)
-        hi = np.array([sc.band_of(n).high for n in mon], dtype=float)
+        lo, hi = band_arrays(sc, mon)
         sz = np.array([float((r.safety_zone or {}).get(n, 0.0)) for n in mon])
         return pd.DataFrame({"low": lo, "high": hi, "safety_zone": sz, "tight_low": lo + sz,
                              "tight_high": hi - sz}, index=pd.Index(mon, name="node"))
