@@ -310,7 +310,7 @@ class PythonSettings(ControllerSettings):
     same arguments); a ``Settings`` pydantic model on the class validates ``settings``."""
 
     label: ClassVar[str] = "your controller"
-    type: Literal["python"] = "python"
+    type: Literal["python"] = Field("python", description="your own controller class")
     object: str = Field(..., pattern=r"^[^:\s]+:[A-Za-z_][A-Za-z0-9_.]*$",
                         description="the class: 'package.module:Class' (importable) or "
                                     "'file.py:Class' (relative to the scenario file)")
