@@ -3,13 +3,11 @@ self-containment. The browser check is in test_report_browser.py."""
 
 from __future__ import annotations
 
-import base64
 import json
 import re
 import shutil
 import subprocess
 import sys
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +21,10 @@ from dwqc_cli.cli import app
 from dwqc_cli.config import load_scenario
 from dwqc_cli.results.report import plot_names, write_report
 from dwqc_cli.results.report_data import load_run
+from dwqc_cli.results.story import percent
 
 ROOT = Path(__file__).resolve().parent.parent
-IMG = re.compile(r'<img data-plot="([^"]+)" alt="[^"]*" src="data:image/svg\+xml;base64,([^"]+)"')
-SVG = "{http://www.w3.org/2000/svg}"
+FIG = re.compile(r'<script type="application/json" data-fig="([^"]+)">(.*?)</script>', re.S)
 
 
 def short_scenario(tmp: Path, base: str, name: str, hours: int = 12) -> Path:
@@ -78,54 +76,49 @@ def runs(tmp_path_factory) -> dict[str, Path]:
     return out
 
 
-def images(html: str) -> dict[str, bytes]:
-    return {name: base64.b64decode(b64) for name, b64 in IMG.findall(html)}
+def figures(html: str) -> dict[str, dict]:
+    """The page's figures, name -> Plotly figure dict, in page order."""
+    return {name: json.loads(text) for name, text in FIG.findall(html)}
 
 
-def parse_svg(data: bytes) -> ET.Element:
-    """The figure's SVG root (a standalone, well-formed SVG document with a pixel size)."""
-    root = ET.fromstring(data)
-    assert root.tag == f"{SVG}svg"
-    assert float(root.get("width")) > 300 and float(root.get("height")) > 100
-    return root
+def valid(fig: dict) -> dict:
+    """``fig`` checked by plotly's own validators (a misspelt property raises)."""
+    import plotly.graph_objects as go
+
+    go.Figure(fig)
+    return fig
 
 
-def panel(root: ET.Element, k: int) -> tuple[ET.Element, tuple[float, float, float, float]]:
-    """Panel ``k``'s clipped data group and its pixel box (left, top, width, height)."""
-    clip = root.find(f".//{SVG}clipPath[@id='p{k}']/{SVG}rect")
-    group = root.find(f".//{SVG}g[@clip-path='url(#p{k})']")
-    assert clip is not None and group is not None
-    return group, tuple(float(clip.get(a)) for a in ("x", "y", "width", "height"))
+def trace(fig: dict, name: str) -> dict:
+    found = [t for t in fig["data"] if t.get("name") == name]
+    assert len(found) == 1, [t.get("name") for t in fig["data"]]
+    return found[0]
 
 
-def y_scale(root: ET.Element, box: tuple[float, float, float, float]):
-    """Pixel y -> data y of a panel, from its y tick labels (value text at the tick's y)."""
-    left, top, _, height = box
-    ticks = [(float(t.get("y")), float(t.text)) for t in root.iter(f"{SVG}text")
-             if t.get("class") == "ytick" and top - 0.5 <= float(t.get("y")) <= top + height + 0.5
-             and float(t.get("x")) < left]
-    assert len(ticks) >= 2
-    (p0, v0), (p1, v1) = ticks[0], ticks[-1]
-    return lambda py: v0 + (py - p0) * (v1 - v0) / (p1 - p0)
-
-
-def polyline_points(group: ET.Element, cls: str) -> int:
-    return sum(len(p.get("points").split()) for p in group.iter(f"{SVG}polyline")
-               if p.get("class") == cls)
+def ms(hours: float) -> int:
+    return int(round(hours * 3_600_000))
 
 
 def test_simulate_writes_a_self_contained_report(runs):
     html = (runs["pipe17_break"] / "report.html").read_text()
-    imgs = images(html)
-    assert list(imgs) == ["run0-map", "run0-chlorine", "run0-boosters"]
-    for name, data in imgs.items():
-        parse_svg(data)
-        assert len(data) > 5000, name
-        assert b"<script" not in data and b"href" not in data, name
-    # no network: a strict CSP and no external references
-    assert "default-src 'none'" in html
-    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", html)
-    assert "<script" not in html
+    figs = figures(html)
+    assert list(figs) == ["run0-chlorine", "run0-fault0", "run0-map", "run0-boosters"]
+    for name, fig in figs.items():
+        valid(fig)
+        assert fig["data"] and fig["layout"]["height"] >= 300, name
+        assert f'<div class="plot" id="plot-{name}" data-plot="{name}"' in html
+    # plotly.js once, inline; the CSP allows exactly the page's two inline scripts
+    from dwqc_cli.results.report_plotly import csp_hash, plotly_js
+    scripts = re.findall(r"<script>(.*?)</script>", html, re.S)
+    assert len(scripts) == 2 and scripts[0] == plotly_js() and html.count("plotly.js v") == 1
+    csp = re.search(r'http-equiv="Content-Security-Policy" content="([^"]+)"', html).group(1)
+    assert "default-src 'none'" in csp and "unsafe-eval" not in csp
+    assert re.search(r"script-src ([^;]+)", csp).group(1).split() == [csp_hash(x) for x in scripts]
+    # no network: no external references (outside plotly.js's own source text), no script
+    # or style from elsewhere; the CSP forbids them anyway
+    page = html.replace(scripts[0], "")
+    assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//)""", page)
+    assert "<script src" not in page and "cdn" not in page.lower()
     # the label and the directory are the run's, never the staging directory's
     assert "<title>dwqc report — pipe17_break</title>" in html
     assert ".partial-" not in html
@@ -134,8 +127,9 @@ def test_simulate_writes_a_self_contained_report(runs):
     for node in kpis["in_band_fraction"]:
         assert f"<td>{node}</td>" in html
     assert "pipe17: pipe break on link 17, 10:00 – 12:00 (2 h)" in html
-    assert "±0.03 mg/L" in html
-    assert "{'" not in html and "': " not in html         # no raw dict dumps
+    assert "0.03 mg/L" in html
+    page = html.split("<script>")[0]
+    assert "{'" not in page and "': " not in page         # no raw dict dumps
 
 
 def test_headline_comes_first_with_the_result_against_the_uncontrolled_baseline(runs):
@@ -150,13 +144,16 @@ def test_headline_comes_first_with_the_result_against_the_uncontrolled_baseline(
     kpis = json.loads((d / "kpis.json").read_text())
     base = read_parquet_metadata(d / "baseline.parquet")
     assert base["in_band_fraction_overall"] != kpis["in_band_fraction_overall"]
-    assert f"<b>{percent(kpis['in_band_fraction_overall'])}</b> of the evaluation window" in head
-    assert f"against <b>{percent(base['in_band_fraction_overall'])}</b> without control" in head
+    assert (f'<p class="lede">{percent(kpis["in_band_fraction_overall"])} in band, using '
+            f'{kpis["chlorine_injected_kg"]:.2f} kg of chlorine.</p>') in head
+    assert f"without control (the .inp's own sources, same plant and faults) <b>" \
+           f"{percent(base['in_band_fraction_overall'])}</b> in band" in head
     assert "<time>10:00</time> fault pipe17 starts" in head
     assert "<time>12:00</time> fault pipe17 cleared" in head
     # everything about the solver is folded away below
-    assert "<details><summary>" in html and "QP solves" in html.split("<details>")[1]
-    assert "solve_ms" not in html.split("<details>")[0]
+    assert '<details class="more"><summary>' in html
+    assert "optimisation solves (QPs)" in html.split('<details class="more">')[1]
+    assert "solve_ms" not in html.split("<details")[0]
 
 
 def test_percent_never_rounds_a_miss_up_and_clock_times_pass_midnight():
@@ -171,11 +168,24 @@ def test_percent_never_rounds_a_miss_up_and_clock_times_pass_midnight():
     assert clock(0.0, end=True) == "00:00"
 
 
-def test_hour_ticks_every_6_hours_for_runs_up_to_three_days():
-    from dwqc_cli.results.report_plots import hour_step
+def test_time_axes_show_clock_time_and_every_axis_has_its_unit(runs):
+    """x in ms from the start on a date axis shown as hh:mm (day N on hover), the same clock
+    as the text; every y axis names its unit."""
+    run = load_run(runs["pipe17_break"])
+    from dwqc_cli.results import report_plots as plots
 
-    assert hour_step(12) == hour_step(48) == hour_step(72) == 6.0
-    assert hour_step(100) == 12.0 and hour_step(240) == 24.0
+    figs = [plots.chlorine_figure(run), plots.booster_figure(run),
+            plots.fault_zoom(run, run.faults[0])]
+    for fig in figs:
+        ax = fig["layout"]["xaxis"]
+        assert ax["type"] == "date" and ax["tickformat"] == "%H:%M"
+        assert "day %-j" in ax["hoverformat"] and "hh:mm" in ax["title"]["text"]
+        for key, axis in fig["layout"].items():
+            if key.startswith("yaxis"):
+                assert re.search(r"\((mg/L|mg/min|0\.\.1)", axis["title"]["text"]), (key, axis)
+    assert figs[0]["layout"]["xaxis"]["range"] == [0, ms(12)]
+    assert "booster set-point (mg/L)" == figs[1]["layout"]["yaxis"]["title"]["text"]
+    assert figs[0]["data"][0]["x"][:2] == [0, ms(5 / 60)]
 
 
 def test_unserved_nodes_are_listed(runs, tmp_path):
@@ -264,12 +274,21 @@ def test_states_zones_and_switching_events_are_shown(runs, tmp_path):
     add_states(d)
     out = write_report([d], tmp_path / "r.html")
     html = out.read_text()
-    assert list(images(html)) == ["run0-map", "run0-chlorine", "run0-boosters", "run0-states"]
+    figs = figures(html)
+    assert list(figs) == ["run0-chlorine", "run0-fault0", "run0-map", "run0-boosters",
+                          "run0-states"]
     assert "switching events" in html and "<td>disturbed</td>" in html
     assert "state changes" in html  # per-zone solver table
     run = load_run(d)
     assert run.zones is not None and set(run.zones) == {"A", "B"}
-    assert plot_names([run]) == list(images(html))
+    assert plot_names([run]) == list(figs)
+    states = valid(figs["run0-states"])
+    disturbed = trace(states, "disturbed")               # zone B 10-12 h, one bar
+    assert disturbed["y"] == ["zone B"] and disturbed["base"] == [ms(10)]
+    assert disturbed["x"] == [ms(2)]
+    omega = trace(states, "ω zone B")
+    assert omega["line"]["shape"] == "hv" and omega["yaxis"] == "y2"
+    assert min(omega["y"]) == 0.0 and max(omega["y"]) == 1.0
 
 
 def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
@@ -282,22 +301,25 @@ def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
     pd.DataFrame({"time_s": t, "iterations": 1 + np.arange(t.size) % 3, "cost": cost,
                   "cost_centralized": cc}).to_parquet(d / "cooperation.parquet")
     html = write_report([d], tmp_path / "r.html").read_text()
-    imgs = images(html)
-    assert list(imgs)[-1] == "run0-cooperation"
-    coop = parse_svg(imgs["run0-cooperation"])
-    sweeps, _ = panel(coop, 0)
-    assert polyline_points(sweeps, "sweeps") == 2 * t.size - 1          # a step line
-    gap, _ = panel(coop, 1)
-    assert polyline_points(gap, "gap") == t.size
-    assert any(g.get("class") == "one-percent" for g in gap.iter(f"{SVG}line"))
-    assert plot_names([load_run(d)]) == list(imgs)
-    # without the comparison only the sweeps are drawn: a smaller figure, still there
+    figs = figures(html)
+    assert list(figs)[-1] == "run0-cooperation"
+    coop = valid(figs["run0-cooperation"])
+    sweeps = trace(coop, "sweeps per step")
+    assert len(sweeps["y"]) == t.size and sweeps["line"]["shape"] == "hv"
+    gap = coop["data"][1]
+    assert gap["yaxis"] == "y2" and len(gap["y"]) == t.size
+    assert gap["y"][0] == pytest.approx(3.0, rel=1e-3) and gap["y"][1] == pytest.approx(0.1, rel=1e-3)
+    assert "within 1 % at 90." in gap["name"]
+    assert coop["layout"]["yaxis2"]["type"] == "log"
+    assert [sh["y0"] for sh in coop["layout"]["shapes"]] == [1.0]      # the 1 % line
+    assert plot_names([load_run(d)]) == list(figs)
+    # without the comparison only the sweeps are drawn, still there
     pd.DataFrame({"time_s": t, "iterations": np.ones(t.size)}).to_parquet(d / "cooperation.parquet")
-    small = images(write_report([d], tmp_path / "r2.html").read_text())["run0-cooperation"]
-    assert len(small) < len(imgs["run0-cooperation"])
+    small = figures(write_report([d], tmp_path / "r2.html").read_text())["run0-cooperation"]
+    assert len(small["data"]) == 1
     # a file with no usable iterations is left out, and the plot list agrees
     pd.DataFrame({"time_s": t, "iterations": np.full(t.size, np.nan)}).to_parquet(d / "cooperation.parquet")
-    none = images(write_report([d], tmp_path / "r3.html").read_text())
+    none = figures(write_report([d], tmp_path / "r3.html").read_text())
     assert "run0-cooperation" not in none and plot_names([load_run(d)]) == list(none)
 
 
@@ -307,18 +329,43 @@ def test_comparison_of_several_runs(runs, tmp_path):
     shutil.copytree(runs["pipe17_break"], b)
     add_states(a, soft=True)
     add_states(b, soft=False)
+    kb = json.loads((b / "kpis.json").read_text())
+    kb["constant_dosing"] = {"in_band_fraction_overall": 0.5, "chlorine_injected_kg":
+                             kb["chlorine_injected_kg"] / 2}
+    (b / "kpis.json").write_text(json.dumps(kb))
     result = CliRunner().invoke(app, ["report", str(a), str(b), str(runs["normal"]),
                                       "--out", str(tmp_path / "cmp.html")])
     assert result.exit_code == 0, result.output
     html = (tmp_path / "cmp.html").read_text()
-    names = list(images(html))
-    assert names[:3] == ["compare-in-band", "compare-chlorine", "compare-omega"]
+    figs = figures(html)
+    names = list(figs)
+    assert names[:4] == ["compare-in-band", "compare-chlorine", "compare-difference",
+                         "compare-omega"]
     assert {"run0-states", "run1-states", "run2-map"} <= set(names)
     assert "run2-states" not in names
-    cmp = html.split('<section id="comparison">')[1].split("</section>")[0]
+    for f in figs.values():
+        valid(f)
+    cmp = html.split('<section class="headline" id="comparison">')[1].split("</section>")[0]
     for label in ("soft", "hard", "normal"):
         assert f"<td>{label}</td>" in cmp
     assert cmp.count("<tr>") == 4  # header + three runs
+    # a headline, and each run's constant dosing next to it (table and sentence)
+    assert '<p class="lede">' in cmp and "holds the band best" in cmp
+    assert "<th>constant dosing</th>" in cmp and "<th>chlorine vs constant</th>" in cmp
+    assert "<td>+100 %</td>" in cmp and "<td class=\"n\">50.0 %</td>" in cmp
+    assert "hard: " in cmp and "vs 50.0 % with constant dosing" in cmp
+    # the difference plot: each later run minus the first, per node, in mg/L
+    ra, rb = load_run(a), load_run(b)
+    diff = figs["compare-difference"]
+    node = ra.monitored[0]
+    tr = next(t for t in diff["data"] if t["name"] == f"node {node}" and t["legendgroup"] == "hard")
+    want = rb.chlorine.column(node) - ra.chlorine.column(node)
+    assert np.allclose(np.array(tr["y"], float), want, atol=1e-4)
+    assert "mg/L" in diff["layout"]["yaxis"]["title"]["text"]
+    # chlorine and ω per node / zone through a menu: one button per node
+    menu = figs["compare-chlorine"]["layout"]["updatemenus"][0]["buttons"]
+    assert [m["label"] for m in menu] == [f"node {n}" for n in ra.monitored]
+    assert sum(menu[1]["args"][0]["visible"]) == 3
 
 
 def test_report_errors_are_one_line(tmp_path):
@@ -353,97 +400,210 @@ def test_zones_from_rfmpc_state_names():
 def test_map_legend_names_every_marker_kind(runs):
     """Critical pipes, the faulted link, boosters that control nothing and each zone are in
     the map's legend, and the monitored nodes are filled by their in-band share class."""
-    from dwqc_cli.results.report_map import (_layout, map_links, map_nodes, network_map,
-                                             share_color, to_pixels)
+    from dwqc_cli.results.report_map import network_map, share_color
 
     run = load_run(runs["pipe17_break"])
-    px = to_pixels(_layout(run))
-    links, link_keys = map_links(run, px, False)
-    nodes, node_keys = map_nodes(run, px, False)
-    labels = [k[3] for k in link_keys + node_keys]
+    fig = valid(network_map(run))
+    labels = [t.get("name") for t in fig["data"] if t.get("showlegend", True)]
     assert "faulted link" in labels
     assert any(lab.startswith("critical pipe") for lab in labels)
     assert any(lab.startswith("booster controlling no monitored node") for lab in labels)
     assert {f"zone of booster {b}" for b in ("2", "5", "10", "14", "20")} <= set(labels)
-    root = parse_svg(network_map(run))
-    fills = [c.get("fill") for c in root.iter(f"{SVG}circle") if c.get("class") == "monitored"]
-    shares = [run.kpis["in_band_fraction"][n] for n in run.monitored]
-    assert fills == [share_color(v) for v in shares]
+    share = run.kpis["in_band_fraction"]
+    seen = {}
+    for t in fig["data"]:
+        if (t.get("name") or "").startswith("monitored"):
+            for node in t["text"]:
+                seen[node] = t["marker"]["color"]
+    assert seen == {n: share_color(share[n]) for n in run.monitored}
     assert share_color(0.5) == "#c1121f" and share_color(0.95) == "#f4a261"
     assert share_color(0.99) == share_color(1.0) == "#2b9348"
-    # one path per link kind, whatever the network's size; the colour scale is drawn
-    paths = [p.get("class") for p in root.iter(f"{SVG}path") if (p.get("class") or "").startswith("links-")]
-    assert len(paths) == len(set(paths)) and "links-pipe" in paths and "links-faulted" in paths
-    assert len([r for r in root.iter(f"{SVG}rect") if r.get("class") == "scale"]) == 3
-    texts = [t.text for t in root.iter(f"{SVG}text")]
-    assert "≥ 99 %" in texts and "pipe17" in texts
+    # one trace per link kind whatever the network's size; the faulted link named on the map
+    pipes = trace(fig, "pipes")
+    assert pipes["x"].count(None) == sum(1 for k in run.network.link_types if k == "pipe") - 2
+    marks = [t for t in fig["data"] if t.get("legendgroup") == "faulted link"
+             and t.get("showlegend") is False]
+    assert marks[0]["text"] == ["pipe17"] and marks[0]["hovertext"] == ["link 17: fault pipe17"]
+    assert fig["layout"]["yaxis"]["scaleanchor"] == "x"          # one aspect ratio
 
 
 def test_chlorine_figure_draws_every_step_against_the_band(runs):
-    """One chlorine point per time step in each panel, the band rect spans exactly the band
-    and the tightened band lines sit a safety zone inside it (read back through the panel's
-    own y tick labels)."""
-    from dwqc_cli.results.report_plots import chlorine_panels
+    """One chlorine trace per monitored node with every time step, the band shaded exactly
+    over the band and the tightened band a safety zone inside it, the fault window over
+    10-12 h, the uncontrolled run one legend entry (hidden until clicked)."""
+    from dwqc_cli.results.report_plots import chlorine_figure
 
     run = load_run(runs["pipe17_break"])
-    root = parse_svg(chlorine_panels(run))
+    fig = valid(chlorine_figure(run))
     n = len(run.chlorine.t_h)
+    share = run.kpis["in_band_fraction"]
     for k, node in enumerate(run.monitored):
-        group, box = panel(root, k)
-        assert polyline_points(group, "chlorine") == n, node
-        assert polyline_points(group, "baseline") == len(run.baseline.chlorine.t_h), node
-    group, box = panel(root, 0)
-    to_mg = y_scale(root, box)
+        tr = fig["data"][k]
+        assert tr["name"] == f"node {node} ({percent(share[node])})"
+        assert len(tr["x"]) == n and tr["y"] == pytest.approx(
+            list(np.round(run.chlorine.column(node), 4)), abs=1e-9)
+    base = [t for t in fig["data"] if t["legendgroup"] == "uncontrolled"]
+    assert len(base) == len(run.monitored) and all(t["visible"] == "legendonly" for t in base)
+    assert sum(t["showlegend"] for t in base) == 1
     lo, hi = run.band[run.monitored[0]]
-    band = next(r for r in group.iter(f"{SVG}rect") if r.get("class") == "band")
-    y, h = float(band.get("y")), float(band.get("height"))
-    assert to_mg(y) == pytest.approx(hi, abs=2e-3) and to_mg(y + h) == pytest.approx(lo, abs=2e-3)
-    tight = sorted(to_mg(float(line.get("y1"))) for line in group.iter(f"{SVG}line")
-                   if line.get("class") == "tightened")
-    assert tight == pytest.approx([lo + run.safety_zone, hi - run.safety_zone], abs=2e-3)
-    faults = [r for r in group.iter(f"{SVG}rect") if r.get("class") == "fault"]
-    assert len(faults) == 1
-    # the fault window 10-12 h on a 0..12 h axis: the last sixth of the panel
-    assert float(faults[0].get("width")) == pytest.approx(box[2] / 6, abs=0.2)
-    texts = [t.text for t in root.iter(f"{SVG}text")]
-    assert {"0", "6", "12"} <= {t.text for t in root.iter(f"{SVG}text") if t.get("class") == "xtick"}
-    assert "tightened band" in texts and "fault window" in texts and "time (h)" in texts
+    shapes = fig["layout"]["shapes"]
+    band = [sh for sh in shapes if sh.get("name") == "band"]
+    assert [(b["y0"], b["y1"]) for b in band] == [(lo, hi)]
+    tight = sorted(sh["y0"] for sh in shapes if sh.get("legendgroup") == "tightened band")
+    assert tight == pytest.approx([lo + run.safety_zone, hi - run.safety_zone])
+    faults = [sh for sh in shapes if sh.get("legendgroup") == "fault"]
+    assert [(f["x0"], f["x1"]) for f in faults] == [(ms(10), ms(12))]
+    lo_y, hi_y = fig["layout"]["yaxis"]["range"]
+    assert lo_y < lo and hi_y > hi
+
+
+def test_fault_zoom_shows_the_hours_around_the_fault(runs, tmp_path):
+    """A 2 h fault gets its own panel from 1 h before to 2 h after the repair: chlorine,
+    boosters and ω per zone on one clock axis, switching events as lines; soft and hard
+    switching differ in the ω drawn there."""
+    from dwqc_cli.results.report_plots import fault_zoom
+
+    omegas = {}
+    for soft in (True, False):
+        d = tmp_path / f"zoom{soft}"
+        shutil.copytree(runs["pipe17_break"], d)
+        add_states(d, soft=soft)
+        run = load_run(d)
+        fig = valid(fault_zoom(run, run.faults[0]))
+        lay = fig["layout"]
+        assert lay["xaxis"]["range"] == [ms(9), ms(12)]        # the run ends at 12 h
+        assert {"yaxis", "yaxis2", "yaxis3"} <= set(lay) and lay["xaxis"]["anchor"] == "y3"
+        node = fig["data"][0]
+        assert node["x"][0] == ms(9) and node["x"][-1] == ms(12)
+        assert len([t for t in fig["data"] if t.get("yaxis") == "y2"]) == len(run.boosters)
+        om = trace(fig, "ω zone B")
+        omegas[soft] = om["y"]
+        lines = [sh for sh in lay["shapes"] if sh.get("legendgroup") == "switch"]
+        assert [sh["x0"] for sh in lines] == [ms(10), ms(12)]
+    assert omegas[True] != omegas[False]
+    assert sorted(set(omegas[True])) == [0.0, 1.0] or len(set(omegas[True])) > 2
 
 
 def test_booster_figure_draws_bounds_and_steps(runs):
-    from dwqc_cli.results.report_plots import booster_values
+    from dwqc_cli.results.report_plots import booster_figure
 
     run = load_run(runs["pipe17_break"])
-    root = parse_svg(booster_values(run))
-    group, box = panel(root, 0)
+    fig = valid(booster_figure(run))
     b = run.injection.ids[0]
-    assert polyline_points(group, "injection") == 2 * len(run.injection.t_h) - 1
-    to_u = y_scale(root, box)
+    tr = fig["data"][0]
+    assert tr["name"].startswith(f"booster {b}") and tr["line"]["shape"] == "hv"
+    assert len(tr["y"]) == len(run.injection.t_h)
     lo, hi, _ = run.bounds[b]
-    bounds = sorted(to_u(float(line.get("y1"))) for line in group.iter(f"{SVG}line")
-                    if line.get("class") == "bound")
-    assert bounds == pytest.approx([lo, hi], abs=2e-3)
+    bounds = sorted(sh["y0"] for sh in fig["layout"]["shapes"] if sh.get("legendgroup") == "bounds")
+    assert bounds == [lo, hi]
 
 
-def test_svg_text_is_escaped_and_ticks_are_nice():
-    from dwqc_cli.results import svg
-
-    ET.fromstring(svg.document(400, 200, [svg.text(1, 2, 'a <b> & "c"')], "x < y & z"))
-    assert svg.nice_step(0.37) == 0.1 and svg.nice_step(7.0) == 2.0 and svg.nice_step(18.0) == 5.0
-    assert svg.nice_ticks(0.17, 0.52) == pytest.approx([0.2, 0.3, 0.4, 0.5])
-    assert [svg.tick_label(v, 0.1) for v in svg.nice_ticks(-0.05, 0.35)] == ["0", "0.1", "0.2", "0.3"]
-    t, u = svg.step_xy([0.0, 1.0, 2.0], [5.0, 6.0, 7.0])
-    assert t.tolist() == [0, 1, 1, 2, 2] and u.tolist() == [5, 5, 6, 6, 7]
-    ax = svg.Axes(10, 10, 100, 50, 0.0, 10.0, 0.0, 1.0, "p0")
-    line = svg.polyline(ax, [0, 1, 2, 3, 4], [0.1, np.nan, 0.3, 0.4, 0.5], "#000")
-    assert line.count("<polyline") == 2                         # a gap at the NaN
+def _with_kpis(src: Path, dst: Path, **changes) -> Path:
+    shutil.copytree(src, dst)
+    kp = json.loads((dst / "kpis.json").read_text())
+    kp.update(changes)
+    (dst / "kpis.json").write_text(json.dumps(kp))
+    return dst
 
 
-def test_the_report_does_not_import_matplotlib():
-    code = ("import sys, dwqc_cli.results.report, dwqc_cli.results.report_map; "
-            "print('matplotlib' in sys.modules)")
+def _headline_of(html: str) -> str:
+    return html.split('<section class="headline"')[1].split("</section>")[0]
+
+
+def test_headline_tells_the_cost_story_and_flags_cards_outside_the_band(runs, tmp_path):
+    """With a constant-dosing comparison the first sentence gives both in-band shares and
+    both chlorine masses with the difference; the chlorine card says it too; the lowest
+    chlorine card is flagged when it is below the node's band."""
+    kp = json.loads((runs["pipe17_break"] / "kpis.json").read_text())
+    node = next(iter(kp["chlorine_mg_L"]))
+    low = {**kp["chlorine_mg_L"], node: {**kp["chlorine_mg_L"][node], "min": 0.242}}
+    kg = kp["chlorine_injected_kg"]
+    d = _with_kpis(runs["pipe17_break"], tmp_path / "cost", chlorine_mg_L=low,
+                   in_band_fraction_overall=0.9993,
+                   constant_dosing={"in_band_fraction_overall": 0.991,
+                                    "chlorine_injected_kg": kg / 1.6})
+    head = _headline_of(write_report([d], tmp_path / "r.html").read_text())
+    assert (f'<p class="lede">99.9 % in band vs 99.1 % with constant dosing, using {kg:.2f} kg '
+            f'of chlorine vs {kg / 1.6:.2f} kg (+60 %).</p>') in head
+    assert f"chlorine used; constant dosing {kg / 1.6:.2f} kg (+60 %)" in head
+    flagged = re.findall(r'<div class="card ([^"]*)"><b>([^<]*)</b><span>([^<]*)</span>'
+                         r'(?:<em class="flag">([^<]*)</em>)?', head)
+    lowest = next(c for c in flagged if c[2].startswith("lowest chlorine"))
+    assert lowest[:3] == ("bad flagged", "0.242 mg/L", f"lowest chlorine (node {node})")
+    assert lowest[3] == "⚠ below the band 0.25–0.35 mg/L"
+    # inside the band: no flag
+    plain = _headline_of((runs["pipe17_break"] / "report.html").read_text())
+    assert 'class="flag"' not in plain or "lowest chlorine" not in plain.split('class="flag"')[0][-200:]
+    # no solver terms on the first screen; the safety margin is explained in the details
+    d2 = _with_kpis(runs["pipe17_break"], tmp_path / "margin",
+                    solver={**kp["solver"], "infeasible_steps": 120})
+    html = write_report([d2], tmp_path / "m.html").read_text()
+    head = _headline_of(html)
+    for jargon in ("feasible", "QP", "OSQP", "slack", "infeasible"):
+        assert jargon not in head
+    more = html.split('<details class="more">')[1]
+    assert "Safety margin: at 120 of 144 control steps" in more
+    assert "not a fault" in more
+
+
+def test_headline_says_first_when_the_hydraulics_are_not_physical(runs, tmp_path):
+    """kpis.json hydraulics.physical false: its message is the headline's first text, before
+    any percentage; a run without the record (older kpis.json) reports as before."""
+    msg = ("EPANET's demand-driven hydraulics give negative pressures at 101 of 114 junctions "
+           "(down to -7.9 m): the results below are not physical")
+    d = _with_kpis(runs["pipe17_break"], tmp_path / "neg", hydraulics={
+        "physical": False, "negative_pressure_junctions": 101, "junctions": 114,
+        "min_pressure": -7.9, "pressure_unit": "m", "steps_negative": 144, "message": msg})
+    head = _headline_of(write_report([d], tmp_path / "r.html").read_text())
+    body = head.split("</h2>", 1)[1]
+    assert body.startswith(f'<p class="alarm" role="alert">{msg.replace(chr(39), "&#x27;")}</p>')
+    assert "%" not in re.sub(r"<[^>]+>", "", head.split("</h2>", 1)[0])
+    ok = _with_kpis(runs["pipe17_break"], tmp_path / "ok", hydraulics={
+        "physical": True, "negative_pressure_junctions": 0, "junctions": 25,
+        "min_pressure": 12.0, "pressure_unit": "m", "steps_negative": 0, "message": "fine"})
+    assert 'class="alarm"' not in write_report([ok], tmp_path / "ok.html").read_text()
+
+
+HOSTILE = '</script><script>alert(1)</script><b>x</b>&amp;"\u2028'
+
+
+def test_hostile_ids_stay_text_in_the_page_and_in_the_plots(runs, tmp_path):
+    """Node, booster and fault ids and the run's label come from the user's files: they are
+    escaped in the HTML and in every figure's JSON (no script, no markup, no entity)."""
+    from dataclasses import replace
+
+    from dwqc_cli.results.report import render_html
+    from dwqc_cli.results.report_data import Series
+
+    run = load_run(runs["pipe17_break"])
+    old = run.monitored[0]
+    ids = (HOSTILE,) + run.monitored[1:]
+    run.chlorine = Series(run.chlorine.t_h, ids, run.chlorine.values)
+    run.measured = None
+    run.band = {HOSTILE if k == old else k: v for k, v in run.band.items()}
+    run.kpis = {**run.kpis, "in_band_fraction": {HOSTILE if k == old else k: v
+                                                 for k, v in run.kpis["in_band_fraction"].items()}}
+    run.faults = [replace(run.faults[0], id=HOSTILE)]
+    run.label = HOSTILE
+    html = render_html([run])
+    assert html.count("<script") == 2 + 1 + len(figures(html))     # plotly, init, config, figs
+    assert "alert(1)</script>" not in html and "<b>x</b>" not in html.split("<script>")[0]
+    figs = figures(html)
+    chl = figs["run0-chlorine"]
+    assert chl["data"][0]["name"].startswith("&lt;/script&gt;&lt;script&gt;alert(1)")
+    assert "&amp;amp;" in chl["data"][0]["name"]
+    notes = [a["text"] for a in chl["layout"]["annotations"]]
+    assert any(t.startswith("&lt;/script&gt;") for t in notes)
+
+
+def test_the_report_does_not_import_matplotlib_or_plotly():
+    """The report draws with plotly.js from the plotly package's file; neither matplotlib nor
+    the plotly Python package is imported by the report or the simulate / report commands."""
+    code = ("import sys, dwqc_cli.results.report, dwqc_cli.results.report_map, dwqc_cli.cli; "
+            "from dwqc_cli.results.report_plotly import plotly_js; plotly_js(); "
+            "print('matplotlib' in sys.modules, 'plotly' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "False False"
 
 
 def test_simulate_reports_zones_from_the_partition_cache():

@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 
 from dwqc_cli import api
-from dwqc_cli.results.report import CSP, write_report
+from dwqc_cli.results.report import csp, write_report
 
 from test_report import ROOT, add_states, short_scenario
 
@@ -228,7 +228,7 @@ def test_console_errors_are_caught(tmp_path):
     """The check itself works: a page loading an external image logs a CSP error."""
     bad = tmp_path / "bad.html"
     bad.write_text(f'<!doctype html><html><head><meta http-equiv="Content-Security-Policy" '
-                   f'content="{CSP}"></head><body><img src="http://127.0.0.1:9/x.png"></body></html>')
+                   f'content="{csp()}"></head><body><img src="http://127.0.0.1:9/x.png"></body></html>')
     cdp = DevTools(tmp_path / "profile")
     try:
         t = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]

@@ -302,12 +302,16 @@ def _baseline(run_dir: Path, given: Any, order: tuple[str, ...]) -> Baseline | N
 def partition_facts(scenario: dict[str, Any], network: Any) -> tuple[dict[str, list[str]], list[dict]]:
     """Zones (booster -> monitored nodes it controls) and critical pipes of the normal state,
     from the partition of the resolved scenario (one hydraulic run; 0.35 s on the benchmark)."""
+    from dwqc_cli.config.checks import resolved_duration
     from dwqc_cli.config.models import Scenario
-    from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.hydraulics.states import state_hydraulics
     from dwqc_cli.partition import partition
 
     sc = Scenario.model_validate({k: v for k, v in scenario.items() if k != "extends"})
-    normal = operational_states(sc, network)[:1]
+    # the normal state alone (operational_states' first), not every fault state's hydraulics
+    normal = [state_hydraulics(network, [], duration_s=float(resolved_duration(sc, network)),
+                               control_step_s=float(sc.time.control_step), scenario=sc,
+                               name="normal")]
     return _facts_of(partition(sc, network, states=normal), sc.booster_ids)
 
 

@@ -1,128 +1,29 @@
-"""Report figures as SVG (our own small writer, :mod:`dwqc_cli.results.svg`; no plotting
-library), returned as UTF-8 SVG bytes.
+"""A run's interactive figures (Plotly figure dicts, :mod:`.report_plotly`): chlorine at the
+monitored nodes against the band, the booster values against their bounds, a zoom around each
+fault window, the operational state and ω per zone, and the distributed cooperation.
 
-Every function takes :class:`~dwqc_cli.results.report_data.RunData` and returns ``bytes`` or
-None when the run has nothing to show. Time axes are in hours (ticks every
-:func:`hour_step` hours), chlorine in mg/L; sizes are SVG pixels (96 per inch). The network
-map is in :mod:`dwqc_cli.results.report_map`.
+Every function takes :class:`~dwqc_cli.results.report_data.RunData` and returns a figure dict
+or None when the run has nothing to show. Time axes are clock time (x in ms from the start),
+chlorine and SETPOINT / FLOWPACED booster values in mg/L, MASS boosters in mg/min.
 """
 
 from __future__ import annotations
 
-import math
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 
-from dwqc_cli.results import svg
+from dwqc_cli.results import report_plotly as P
 from dwqc_cli.results.report_data import RunData
 from dwqc_cli.results.story import natural_key, percent
 
-COLORS = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
-          "#7f7f7f", "#bcbd22", "#17becf"]
-STATE_COLORS = {"normal": "#b7e4c7", "disturbed": "#f4a261", "fault": "#f4a261",
-                "recovering": "#a8dadc", "switching": "#90caf9", "emergency": "#e63946"}
-FAULT_SHADE = "#e63946"
-FAULT_ALPHA = 0.16
-BAND = "#2a9d8f"
-MAX_PANELS = 48
-PX = 96.0            # px per inch
-TICK = 9.3           # tick label size, px (7 pt)
-LABEL = 10.7         # axis label and legend size, px (8 pt)
-DASH = "5 3"
-DOTTED = "1.5 2.5"
-
-FAULT_KEY = ("rect", FAULT_SHADE, {"opacity": 0.3, "edge": FAULT_SHADE}, "fault window")
-
-
-def hour_step(duration_h: float) -> float:
-    """Major tick spacing of a time axis in hours: 6 h marks up to three days, then 12 h / 1 d."""
-    return 6.0 if duration_h <= 72 else (12.0 if duration_h <= 144 else 24.0)
-
-
-def hour_ticks(t_end: float) -> list[tuple[float, str]]:
-    """Ticks of a time axis from 0 to ``t_end`` h every :func:`hour_step` hours."""
-    return [(v, f"{v:g}") for v in svg.nice_ticks(0.0, t_end, step=hour_step(t_end))]
-
-
-def value_ticks(lo: float, hi: float, n: int = 4, integer: bool = False) -> list[tuple[float, str]]:
-    """About ``n`` intervals of a 1-2-5 step inside ``[lo, hi]`` (whole numbers with
-    ``integer``), labelled with the decimals the step needs."""
-    step = svg.nice_step(hi - lo, n)
-    if integer:
-        step = max(1.0, round(step))
-    return [(v, svg.tick_label(v, step)) for v in svg.nice_ticks(lo, hi, step=step)]
-
-
-def grid(n: int, ncols: int = 4, w: float = 3.3, h: float = 2.3, sharey: bool = False,
-         left: float | None = None) -> tuple[float, float, list[tuple[float, float, float, float]]]:
-    """``n`` panel boxes ``(left, top, width, height)`` px in rows of ``ncols`` cells of
-    ``w`` x ``h`` inches, room above for the legend and titles and below for the time labels;
-    the figure's width and height (px) first."""
-    ncols = max(1, min(ncols, n))
-    nrows = max(1, math.ceil(n / ncols))
-    width, height = w * ncols * PX, (h * nrows + 0.7) * PX
-    x0 = max(width * (left if left is not None else (0.06 if ncols > 1 else 0.12)), 60.0)
-    x1, y0, y1 = width * 0.98, 0.55 * PX, height - 0.5 * PX
-    wspace, hspace = (0.12 if sharey else 0.28), 0.35
-    aw = (x1 - x0) / (ncols + (ncols - 1) * wspace)
-    ah = (y1 - y0) / (nrows + (nrows - 1) * hspace)
-    boxes = []
-    for k in range(n):
-        r, c = divmod(k, ncols)
-        boxes.append((x0 + c * aw * (1 + wspace), y0 + r * ah * (1 + hspace), aw, ah))
-    return width, height, boxes
-
-
-def axes(k: int, box: tuple[float, float, float, float], xlim, ylim) -> svg.Axes:
-    """Panel ``k`` in its pixel box with its data limits."""
-    return svg.Axes(*box, float(xlim[0]), float(xlim[1]), float(ylim[0]), float(ylim[1]),
-                    ident=f"p{k}")
-
-
-def title(ax: svg.Axes, s: str, size: float = 11.3) -> str:
-    """A panel title centred above the panel."""
-    return svg.text(ax.left + ax.width / 2, ax.top - 4, s, size, "middle", cls="title")
-
-
-def axis_labels(axs: Sequence[svg.Axes], ncols: int, xlabel: str | None,
-                ylabel: str | None) -> list[str]:
-    """``xlabel`` under the lowest panel of each column, ``ylabel`` left of the first."""
-    out = []
-    if xlabel:
-        for ax in axs[-min(ncols, len(axs)):]:
-            out.append(svg.text(ax.left + ax.width / 2, ax.top + ax.height + 29, xlabel,
-                                LABEL, "middle"))
-    if ylabel and axs:
-        out.append(svg.vtext(max(axs[0].left - 40, 12.0), axs[0].top + axs[0].height / 2,
-                             ylabel, LABEL))
-    return out
-
-
-def with_legend(parts: list[str], keys: Sequence[svg.Key], width: float, height: float,
-                doc_title: str) -> bytes:
-    """The figure with its legend centred on top, wrapped into rows on a narrow figure (the
-    panels then move down by the extra rows)."""
-    legend, rows = svg.legend_rows(keys, width / 2, 14, width - 16, LABEL)
-    extra = 18.0 * (rows - 1)
-    body = [f'<g transform="translate(0 {extra:g})">', *parts, "</g>"] if extra else parts
-    return svg.document(width, height + extra, [legend, *body], doc_title)
-
-
-def shade_faults(ax: svg.Axes, run: RunData) -> list[str]:
-    """Fault windows: a red band with its edges drawn (visible at small sizes)."""
-    out = []
-    for f in run.faults:
-        stop = f.end_h if f.end_h is not None else run.duration_h
-        out.append(svg.vspan(ax, f.start_h, stop, FAULT_SHADE, FAULT_ALPHA, "fault"))
-        out += [svg.vline(ax, x, FAULT_SHADE, 0.8, opacity=0.8) for x in (f.start_h, stop)]
-    return out
+ZOOM_BEFORE_H, ZOOM_AFTER_H = 1.0, 2.0      # hours shown before a fault and after its repair
+ZOOM_OPEN_H = 4.0                           # hours shown after a fault that never ends
 
 
 def _after_fill(y: np.ndarray, low: float) -> np.ndarray:
-    """Mask of the values from the first one at or above ``low`` on (all of them when the
-    signal never gets there): the start-up fill before it is left out of the axis range, and
-    so is nothing else."""
+    """Mask of the values from the first one at or above ``low`` on (all when the signal
+    never gets there): the start-up fill from 0 mg/L is left out of the axis range."""
     reached = np.flatnonzero(np.asarray(y, dtype=float) >= low)
     mask = np.ones(len(y), dtype=bool)
     if reached.size:
@@ -130,241 +31,332 @@ def _after_fill(y: np.ndarray, low: float) -> np.ndarray:
     return mask
 
 
-def _ylim(lo: float, hi: float, y: np.ndarray) -> tuple[float, float]:
-    """The band with half a band-width around it, and every finite value."""
+def chlorine_range(run: RunData, nodes, t_mask: np.ndarray | None = None) -> list[float]:
+    """A y range holding the bands with half a band-width around them and every value after
+    the start-up fill (mg/L)."""
+    lo = min(run.band[n][0] for n in nodes)
+    hi = max(run.band[n][1] for n in nodes)
+    seen = []
+    for n in nodes:
+        y = run.chlorine.column(n)
+        keep = _after_fill(y, run.band[n][0])
+        if t_mask is not None:
+            keep &= t_mask
+        seen.append(y[keep])
+    y = np.concatenate(seen) if seen else np.array([])
+    y = y[np.isfinite(y)]
     span = hi - lo
-    finite = np.asarray(y, dtype=float)
-    finite = finite[np.isfinite(finite)]
-    ymin = min(lo - 0.5 * span, float(finite.min()) if finite.size else lo)
-    ymax = max(hi + 0.5 * span, float(finite.max()) if finite.size else hi)
+    ymin = min(lo - 0.5 * span, float(y.min()) if y.size else lo)
+    ymax = max(hi + 0.5 * span, float(y.max()) if y.size else hi)
     pad = 0.04 * (ymax - ymin)
-    return ymin - pad, ymax + pad
+    return [ymin - pad, ymax + pad]
 
 
-def _chlorine_panel(ax: svg.Axes, run: RunData, node: str, early: np.ndarray,
-                    flags: dict[str, bool]) -> list[str]:
-    """One node's panel: fault windows, band, tightened band, baseline, measured value,
-    evaluation window and the chlorine; ``flags`` records what was drawn (for the legend)."""
-    lo, hi = run.band[node]
+def _band_shapes(run: RunData, nodes, yref: str = "y", legend: bool = True) -> list[dict]:
+    """The band shaded and the tightened band dashed, where every node has the same band."""
+    bands = {run.band[n] for n in nodes}
+    if len(bands) != 1:
+        return []
+    lo, hi = next(iter(bands))
+    out = [P.band_rect(lo, hi, yref, legend)]
     sz = run.safety_zone
-    t, y = run.chlorine.t_h, run.chlorine.column(node)
-    data = shade_faults(ax, run)
-    data.append(svg.hspan(ax, lo, hi, BAND, 0.14, "band"))
-    data += [svg.hline(ax, v, BAND, 0.9, cls="band-edge") for v in (lo, hi)]
     if sz > 0:
-        data += [svg.hline(ax, v, BAND, 0.9, DASH, cls="tightened") for v in (lo + sz, hi - sz)]
-    base = run.baseline
-    if base is not None and node in base.chlorine.ids:
-        data.append(svg.polyline(ax, base.chlorine.t_h, base.chlorine.column(node), "#8d99ae",
-                                 1.0, cls="baseline"))
-        flags["baseline"] = True
-    if run.measured is not None and node in run.measured.ids:
-        ym = run.measured.column(node)
-        if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
-            data.append(svg.polyline(ax, t, ym, "#e76f51", 0.8, DOTTED, cls="measured"))
-            flags["measured"] = True
-    window = run.kpis.get("evaluation_window_h") or [0.0, run.duration_h]
-    data += [svg.vline(ax, x, "#495057", 0.8, DOTTED, cls="window") for x in window]
-    data.append(svg.polyline(ax, t, y, "#1d3557", 1.2, cls="chlorine"))
-    out = [svg.clipped(ax, data)]
-    if early.size and np.nanmin(early, initial=ax.y0) < ax.y0:
-        out.append(svg.text(ax.left + 3, ax.top + ax.height - 4,
-                            f"start-up from {np.nanmin(early):.2f}", 8.7, color="#6c757d"))
-    share = run.kpis.get("in_band_fraction") or {}
-    base_share = base.in_band_fraction if base is not None else {}
-    head = f"node {node}: {percent(share.get(node), 1)} in band"
-    if node in base_share:
-        head += f" (uncontrolled {percent(base_share[node], 0)})"
-    out.append(title(ax, head))
+        out += [P.hline(lo + sz, P.BAND, "dash", "tightened band" if legend else None,
+                        yref=yref, group="tightened band"),
+                P.hline(hi - sz, P.BAND, "dash", None, yref=yref, group="tightened band")]
     return out
 
 
-def chlorine_panels(run: RunData) -> bytes | None:
-    """Per monitored node: chlorine (every value inside the axes but the start-up fill from
-    0 mg/L before the band is first reached, marked in the corner) against the band (shaded)
-    and the tightened band (dashed), the measured value where it differs, the uncontrolled
-    baseline (grey) when the run has one, fault windows in red, the evaluation window's edges
-    dotted; hour ticks every 6 h (thesis Figs 6.22-6.31)."""
-    ids = run.monitored[:MAX_PANELS]
-    if not ids:
+def _node_traces(run: RunData, nodes, sl: slice, yaxis: str = "y", legend: bool = True,
+                 extras: bool = True) -> list[dict]:
+    """Per node: the chlorine (its legend entry toggles the node), where they differ the
+    measured value (dotted), its band where bands differ, and the uncontrolled run (grey,
+    shown from the legend)."""
+    t = run.chlorine.t_h[sl]
+    x = P.ms(t)
+    uniform = len({run.band[n] for n in nodes}) == 1
+    share = run.kpis.get("in_band_fraction") or {}
+    base = run.baseline
+    out: list[dict] = []
+    base_traces: list[dict] = []
+    for k, n in enumerate(nodes):
+        c, group = P.color(k), f"node {n}"
+        y = run.chlorine.column(n)[sl]
+        out.append({"type": "scatter", "mode": "lines", "x": x, "y": P.values(y),
+                    "name": P.esc(f"node {n} ({percent(share.get(n))})" if n in share
+                                  else f"node {n}"),
+                    "legendgroup": P.esc(group), "showlegend": legend, "yaxis": yaxis,
+                    "line": {"color": c, "width": 1.6},
+                    "hovertemplate": "%{y:.3f} mg/L"})
+        if not extras:
+            continue
+        if run.measured is not None and n in run.measured.ids:
+            ym = run.measured.column(n)[sl]
+            if np.nanmax(np.abs(ym - y), initial=0.0) > 1e-9:
+                out.append({"type": "scatter", "mode": "lines", "x": x, "y": P.values(ym),
+                            "name": P.esc(f"node {n} measured"), "legendgroup": P.esc(group),
+                            "showlegend": False, "yaxis": yaxis,
+                            "line": {"color": c, "width": 1.2, "dash": "dot"},
+                            "hovertemplate": "measured %{y:.3f} mg/L"})
+        if not uniform:
+            lo, hi = run.band[n]
+            out.append({"type": "scatter", "mode": "lines", "x": [x[0], x[-1], None, x[0], x[-1]],
+                        "y": [lo, lo, None, hi, hi], "name": P.esc(f"node {n} band"),
+                        "legendgroup": P.esc(group), "showlegend": False, "yaxis": yaxis,
+                        "line": {"color": c, "width": 1, "dash": "dash"}, "hoverinfo": "skip"})
+        if base is not None and n in base.chlorine.ids:
+            bt = base.chlorine.t_h
+            keep = (bt >= t[0] - 1e-9) & (bt <= t[-1] + 1e-9)
+            base_traces.append({
+                "type": "scatter", "mode": "lines", "x": P.ms(bt[keep]),
+                "y": P.values(base.chlorine.column(n)[keep]),
+                "name": "without control (every node; click to show)",
+                "legendgroup": "uncontrolled", "showlegend": legend and not base_traces,
+                "visible": "legendonly", "yaxis": yaxis,
+                "line": {"color": c, "width": 1, "dash": "longdash"}, "opacity": 0.7,
+                "hovertemplate": P.esc(f"node {n}") + " uncontrolled %{y:.3f} mg/L<extra></extra>"})
+    return out + base_traces
+
+
+def _window_shapes(run: RunData) -> list[dict]:
+    window = run.kpis.get("evaluation_window_h") or [0.0, run.duration_h]
+    return [{"type": "line", "xref": "x", "yref": "paper", "x0": w * P.MS_PER_H,
+             "x1": w * P.MS_PER_H, "y0": 0, "y1": 1, "name": "evaluation window",
+             "showlegend": k == 0, "legendgroup": "window",
+             "line": {"color": "#495057", "width": 1, "dash": "dot"}}
+            for k, w in enumerate(window)]
+
+
+def chlorine_figure(run: RunData) -> dict | None:
+    """Chlorine at every monitored node over the run (one line each; click a legend entry to
+    hide or show a node, double-click to show it alone) against the band (shaded) and the
+    tightened band (dashed); measured values where a sensor fault makes them differ (dotted),
+    the uncontrolled run (long dashes, from the legend), fault windows red, the evaluation
+    window dotted. The y range leaves out the start-up fill from 0 mg/L (zoom out to see it)."""
+    nodes = list(run.monitored)
+    if not nodes:
         return None
-    same = len({run.band[n] for n in ids}) == 1
-    width, height, boxes = grid(len(ids), sharey=same, h=2.4)
-    ncols = min(4, len(ids))
-    t = run.chlorine.t_h
-    t_end = float(t[-1]) if len(t) else run.duration_h
-    filled = {n: _after_fill(run.chlorine.column(n), run.band[n][0]) for n in ids}
-    if same:
-        lo0, hi0 = run.band[ids[0]]
-        shared = _ylim(lo0, hi0, np.concatenate([run.chlorine.column(n)[filled[n]] for n in ids]))
-    parts: list[str] = []
-    flags: dict[str, bool] = {}
-    axs = []
-    for k, (box, node) in enumerate(zip(boxes, ids)):
-        lo, hi = run.band[node]
-        y = run.chlorine.column(node)
-        ax = axes(k, box, (0.0, t_end), shared if same else _ylim(lo, hi, y[filled[node]]))
-        axs.append(ax)
-        parts += _chlorine_panel(ax, run, node, y[~filled[node]], flags)
-        parts.append(svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
-                               xlabels=k >= len(ids) - ncols, ylabels=not same or k % ncols == 0))
-    parts += axis_labels(axs, ncols, "time (h)", "chlorine, mg/L")
-    keys = [FAULT_KEY] if run.faults else []
-    keys.append(("rect", BAND, {"opacity": 0.25, "edge": BAND}, "band"))
-    if run.safety_zone > 0:
-        keys.append(("line", BAND, {"dash": DASH, "width": 1.2}, "tightened band"))
-    if flags.get("baseline"):
-        keys.append(("line", "#8d99ae", {"width": 1.2}, "uncontrolled"))
-    if flags.get("measured"):
-        keys.append(("line", "#e76f51", {"dash": DOTTED, "width": 1.2}, "measured"))
-    keys.append(("line", "#495057", {"dash": DOTTED, "width": 1.0}, "evaluation window"))
-    keys.append(("line", "#1d3557", {"width": 1.5}, "chlorine (controlled)"))
-    return with_legend(parts, keys, width, height, f"{run.label}: chlorine at each monitored node")
+    t_end = run.duration_h
+    shapes = _band_shapes(run, nodes) + _window_shapes(run)
+    fshapes, notes = P.fault_shapes(run.faults, t_end)
+    dshapes, dnotes = P.day_marks(0.0, t_end)
+    lay = P.layout(540, "chlorine (mg/L)", xaxis=P.time_axis(0.0, t_end),
+                   shapes=fshapes + dshapes + shapes, annotations=notes + dnotes)
+    lay["yaxis"]["range"] = chlorine_range(run, nodes)
+    return {"data": _node_traces(run, nodes, slice(None)), "layout": lay}
 
 
-def booster_values(run: RunData) -> bytes | None:
-    """One small panel per booster: its value over time (step-wise: each value holds over the
-    step it starts) against its bounds u_min / u_max (dashed), fault windows in red; the title
-    gives the source type, the bounds and the chlorine injected."""
+def _booster_unit(run: RunData) -> str:
+    kinds = {run.bounds.get(b, (0, 0, "SETPOINT"))[2] for b in run.boosters}
+    if kinds == {"MASS"}:
+        return "booster injection (mg/min)"
+    if "MASS" in kinds:
+        return "booster value (mg/L; MASS boosters mg/min)"
+    what = {"SETPOINT": "booster set-point", "FLOWPACED": "booster dose"}
+    return f"{what.get(next(iter(kinds)), 'booster value') if len(kinds) == 1 else 'booster value'} (mg/L)"
+
+
+def _booster_traces(run: RunData, sl: slice, yaxis: str = "y", legend: bool = True) -> list[dict]:
     inj = run.injection
-    if not inj.ids:
-        return None
-    ids = list(inj.ids)[:MAX_PANELS]
-    width, height, boxes = grid(len(ids), h=1.9)
-    ncols = min(4, len(ids))
-    t = inj.t_h
-    t_end = float(t[-1]) if len(t) else run.duration_h
+    x = P.ms(inj.t_h[sl])
     kg = run.kpis.get("chlorine_injected_kg_per_booster") or {}
     zoneless = set(run.zoneless_boosters)
-    parts: list[str] = []
-    axs = []
-    for k, (box, b) in enumerate(zip(boxes, ids)):
-        u = inj.values[:, inj.ids.index(b)]
-        lo, hi, kind = run.bounds.get(b, (0.0, float(np.nanmax(u, initial=1.0)), "SETPOINT"))
-        unit = "mg/min" if kind == "MASS" else "mg/L"
-        span = max(hi - lo, 1e-6)
-        ax = axes(k, box, (0.0, t_end), (lo - 0.08 * span, hi + 0.08 * span))
-        axs.append(ax)
-        data = shade_faults(ax, run)
-        data += [svg.hline(ax, v, "#6c757d", 0.9, DASH, cls="bound") for v in (lo, hi)]
-        data.append(svg.polyline(ax, *svg.step_xy(t, u),
-                                 "#1d3557" if b not in zoneless else "#8d99ae", 1.2,
-                                 cls="injection"))
-        parts.append(svg.clipped(ax, data))
-        extra = f" · {kg[b]:.2f} kg" if b in kg else ""
-        parts.append(title(ax, f"booster {b} · {kind} {lo:g}–{hi:g} {unit}{extra}", 10.7))
-        if b in zoneless:
-            parts.append(svg.text(ax.left + ax.width / 2, ax.top + 0.38 * ax.height,
-                                  "no monitored node in the normal state", 10.0, "middle",
-                                  color="#6c757d"))
-        parts.append(svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1), TICK,
-                               xlabels=k >= len(ids) - ncols))
-    parts += axis_labels(axs, ncols, "time (h)", "injection")
-    keys = [FAULT_KEY] if run.faults else []
-    keys += [("line", "#6c757d", {"dash": DASH, "width": 1.2}, "bounds u_min, u_max"),
-             ("line", "#1d3557", {"width": 1.5}, "injection")]
-    return with_legend(parts, keys, width, height, f"{run.label}: booster values against bounds")
-
-
-def _spans(ax: svg.Axes, edges: np.ndarray, st: np.ndarray, colors: dict[str, str]) -> list[str]:
-    """Coloured spans of constant state between ``edges`` (h; one more than states)."""
     out = []
-    start = 0
-    for i in range(1, len(st) + 1):
-        if i == len(st) or st[i] != st[start]:
-            out.append(svg.vspan(ax, edges[start], edges[i], colors[st[start]], 0.9, "state"))
-            start = i
+    for k, b in enumerate(inj.ids):
+        kind = run.bounds.get(b, (0, 0, "SETPOINT"))[2]
+        name = f"booster {b}" + (f" ({kg[b]:.2f} kg)" if b in kg else "")
+        if b in zoneless:
+            name += ", controls no monitored node"
+        out.append({"type": "scatter", "mode": "lines", "x": x,
+                    "y": P.values(inj.values[sl, k]), "name": P.esc(name),
+                    "legendgroup": P.esc(f"booster {b}"), "showlegend": legend, "yaxis": yaxis,
+                    "line": {"color": P.color(k + 13), "width": 1.5, "shape": "hv",
+                             "dash": "dot" if b in zoneless else "solid"},
+                    "hovertemplate": "%{y:.3f} " + ("mg/min" if kind == "MASS" else "mg/L")})
     return out
 
 
-def state_timeline(run: RunData) -> bytes | None:
-    """Per zone: the operational state as coloured spans and omega (0..1) as a line."""
+def _bound_shapes(run: RunData, yref: str = "y", legend: bool = True) -> list[dict]:
+    bounds = {run.bounds[b][:2] for b in run.boosters if b in run.bounds}
+    if len(bounds) != 1:
+        return []
+    lo, hi = next(iter(bounds))
+    return [P.hline(lo, "#6c757d", "dash", "bounds u_min, u_max" if legend else None, yref=yref,
+                    group="bounds"),
+            P.hline(hi, "#6c757d", "dash", None, yref=yref, group="bounds")]
+
+
+def booster_figure(run: RunData) -> dict | None:
+    """Each booster's value over the run (held over each control step) against its bounds
+    (dashed, when the boosters share them); the legend gives the chlorine each injected."""
+    if not run.boosters:
+        return None
+    t_end = run.duration_h
+    fshapes, notes = P.fault_shapes(run.faults, t_end)
+    dshapes, dnotes = P.day_marks(0.0, t_end)
+    return {"data": _booster_traces(run, slice(None)),
+            "layout": P.layout(340, _booster_unit(run), xaxis=P.time_axis(0.0, t_end),
+                               shapes=fshapes + dshapes + _bound_shapes(run),
+                               annotations=notes + dnotes)}
+
+
+def _omega_traces(run: RunData, t0: float, t1: float, yaxis: str = "y",
+                  legend: bool = True) -> list[dict]:
+    df = run.states
+    out = []
+    for k, z in enumerate(sorted(dict.fromkeys(df["zone"]), key=natural_key)):
+        d = df[df["zone"] == z]
+        t = d["time_s"].to_numpy(float) / 3600.0
+        keep = (t >= t0 - 1e-9) & (t <= t1 + 1e-9)
+        out.append({"type": "scatter", "mode": "lines", "x": P.ms(t[keep]),
+                    "y": P.values(d["omega"].to_numpy(float)[keep], 3),
+                    "name": P.esc(f"ω zone {z}"), "legendgroup": P.esc(f"zone {z}"),
+                    "showlegend": legend, "yaxis": yaxis,
+                    "line": {"color": P.color(k + 6), "width": 1.6, "shape": "hv"},
+                    "hovertemplate": "ω %{y:.2f}"})
+    return out
+
+
+def _state_bars(run: RunData) -> list[dict]:
+    """Per state one horizontal bar trace: a bar per zone and span of that state."""
+    df = run.states
+    t_end = max(run.duration_h, float(df["time_s"].max()) / 3600.0)
+    spans: dict[str, dict[str, list]] = {}
+    for z in sorted(dict.fromkeys(df["zone"]), key=natural_key):
+        d = df[df["zone"] == z]
+        t = np.append(d["time_s"].to_numpy(float) / 3600.0, t_end)
+        st = d["state"].to_numpy()
+        start = 0
+        for i in range(1, len(st) + 1):
+            if i == len(st) or st[i] != st[start]:
+                s = spans.setdefault(str(st[start]), {"base": [], "x": [], "y": []})
+                s["base"].append(t[start] * P.MS_PER_H)
+                s["x"].append((t[i] - t[start]) * P.MS_PER_H)
+                s["y"].append(P.esc(f"zone {z}"))
+                start = i
+    out = []
+    for k, (state, s) in enumerate(spans.items()):
+        out.append({"type": "bar", "orientation": "h", "base": s["base"], "x": s["x"],
+                    "y": s["y"], "name": P.esc(state), "yaxis": "y",
+                    "marker": {"color": P.STATE_COLORS.get(state.lower(), P.color(k + 2))},
+                    "hovertemplate": P.esc(state) + "<extra>%{y}</extra>"})
+    return out
+
+
+def state_figure(run: RunData) -> dict | None:
+    """Per zone: the operational state as coloured spans (top) and ω, the switching weight
+    of the new controller (0..1), as a line (bottom)."""
     df = run.states
     if df is None or df.empty:
         return None
-    zones = sorted(dict.fromkeys(df["zone"]), key=natural_key)
-    width, height = 11 * PX, (0.95 * len(zones) + 1.2) * PX
-    top, bottom = 0.6 * PX, height - 0.55 * PX
-    ah = (bottom - top) / (len(zones) + 0.15 * (len(zones) - 1))
-    states = list(dict.fromkeys(df["state"]))
-    colors = {s: STATE_COLORS.get(s.lower(), COLORS[(k + 2) % len(COLORS)])
-              for k, s in enumerate(states)}
     t_end = max(run.duration_h, float(df["time_s"].max()) / 3600.0)
-    parts: list[str] = []
-    ax = None
-    for j, z in enumerate(zones):
-        box = (0.1 * width, top + j * ah * 1.15, 0.88 * width, ah)
-        ax = axes(j, box, (0.0, t_end), (-0.08, 1.08))
-        d = df[df["zone"] == z]
-        t = d["time_s"].to_numpy(float) / 3600.0
-        data = _spans(ax, np.append(t, t_end), d["state"].to_numpy(), colors)
-        data.append(svg.polyline(ax, *svg.step_xy(t, d["omega"].to_numpy(float)), "#1d3557",
-                                 1.2, cls="omega"))
-        parts.append(svg.clipped(ax, data))
-        parts.append(svg.frame(ax, hour_ticks(t_end), [(0.0, "0"), (1.0, "1")], TICK,
-                               xlabels=j == len(zones) - 1))
-        parts.append(svg.text(ax.left - 18, ax.top + ax.height / 2, f"zone {z}", LABEL, "end",
-                              middle=True))
-        if j == 0:
-            parts.append(title(ax, "operational state (colour) and ω (line) per zone", 13.3))
-    parts.append(svg.text(ax.left + ax.width / 2, ax.top + ax.height + 30, "time (h)", 12.0,
-                          "middle"))
-    keys = [("rect", colors[s], {"opacity": 0.9}, s) for s in states]
-    keys.append(("line", "#1d3557", {"width": 1.5}, "ω"))
-    parts.append(svg.legend_row(keys, 0.98 * width, 13, LABEL, align="end"))
-    return svg.document(width, height, parts, f"{run.label}: operational state and ω per zone")
+    zones = len(set(df["zone"]))
+    fshapes, notes = P.fault_shapes(run.faults, t_end, legend=False)
+    lay = P.layout(220 + 36 * zones, "", xaxis=P.time_axis(0.0, t_end), barmode="overlay",
+                   shapes=fshapes, annotations=notes, hovermode="closest")
+    lay["yaxis"] = {"domain": [0.5, 1.0], "title": {"text": "state per zone"},
+                    "automargin": True, "autorange": "reversed"}
+    lay["yaxis2"] = {"domain": [0.0, 0.4], "range": [-0.08, 1.08], "title": {"text": "ω (0..1)"},
+                     "gridcolor": "#edf0f2", "automargin": True}
+    lay["xaxis"]["anchor"] = "y2"
+    return {"data": _state_bars(run) + _omega_traces(run, 0.0, t_end, "y2"), "layout": lay}
 
 
-def _decade_ticks(lo: int, hi: int) -> list[tuple[float, str]]:
-    """Ticks of a log10 axis at whole decades ``lo``..``hi`` (every other past six)."""
-    every = 1 if hi - lo <= 6 else 2
-    return [(float(k), f"{10.0 ** k:g}") for k in range(lo, hi + 1, every)]
+def zoom_window(run: RunData, fault: Any) -> tuple[float, float]:
+    """Hours shown around ``fault``: from 1 h before it to 2 h after its repair (4 h after
+    its start when it lasts to the end), inside the run."""
+    stop = fault.end_h if fault.end_h is not None else fault.start_h + ZOOM_OPEN_H
+    return max(0.0, fault.start_h - ZOOM_BEFORE_H), min(run.duration_h, stop + ZOOM_AFTER_H)
 
 
-def cooperation_panel(run: RunData) -> bytes | None:
-    """Distributed runs: cooperative sweeps per step and, where the run compared each step
-    with the centralised QP (``cooperation.compare_centralized``), how much the agreed plan's
-    cost lies above the centralised optimum (%, log scale), with the 1 % line."""
+def _switch_shapes(run: RunData, t0: float, t1: float) -> list[dict]:
+    """Switching events (a zone's new controller starts, or runs alone) as vertical lines."""
+    out = []
+    for e in run.kpis.get("switching_events") or []:
+        h = e.get("time_h", (e.get("time_s") or 0) / 3600.0)
+        if not isinstance(h, (int, float)) or not t0 <= h <= t1:
+            continue
+        eng = e.get("event") == "engaged"
+        out.append({"type": "line", "xref": "x", "yref": "paper", "x0": h * P.MS_PER_H,
+                    "x1": h * P.MS_PER_H, "y0": 0, "y1": 1,
+                    "name": "new controller alone" if eng else "switch starts",
+                    "legendgroup": "engaged" if eng else "switch",
+                    "line": {"color": "#1d3557" if eng else "#457b9d", "width": 1,
+                             "dash": "solid" if eng else "dash"}})
+    seen = set()
+    for s in out:
+        s["showlegend"] = s["legendgroup"] not in seen
+        seen.add(s["legendgroup"])
+    return out
+
+
+def fault_zoom(run: RunData, fault: Any) -> dict | None:
+    """The hours around one fault, readable however long the run: chlorine at the monitored
+    nodes against the band (top), the booster values (middle) and, with operational states,
+    ω per zone (bottom: a ramp over a few steps is soft switching, a jump hard switching);
+    the fault window red, switching events as vertical lines."""
+    nodes = list(run.monitored)
+    if not nodes:
+        return None
+    t0, t1 = zoom_window(run, fault)
+    t = run.chlorine.t_h
+    idx = np.flatnonzero((t >= t0 - 1e-9) & (t <= t1 + 1e-9))
+    if idx.size < 2:
+        return None
+    sl = slice(int(idx[0]), int(idx[-1]) + 1)
+    has_states = run.states is not None and not run.states.empty
+    rows = (["y", "y2", "y3"] if has_states else ["y", "y2"]) if run.boosters else ["y"]
+    domains = {1: [[0, 1]], 2: [[0.42, 1], [0, 0.34]], 3: [[0.52, 1], [0.24, 0.46], [0, 0.18]]}
+    data = _node_traces(run, nodes, sl, extras=True)
+    fshapes, notes = P.fault_shapes([fault], run.duration_h, legend=True)
+    shapes = fshapes + _band_shapes(run, nodes) + _switch_shapes(run, t0, t1)
+    lay = P.layout(680 if len(rows) == 3 else 520, "", xaxis=P.time_axis(t0, t1),
+                   shapes=shapes, annotations=notes)
+    lay["yaxis"] = {**lay["yaxis"], "title": {"text": "chlorine (mg/L)"},
+                    "domain": domains[len(rows)][0],
+                    "range": chlorine_range(run, nodes, (t >= t0) & (t <= t1))}
+    if len(rows) > 1:
+        data += _booster_traces(run, sl, "y2")
+        lay["yaxis2"] = {"domain": domains[len(rows)][1], "title": {"text": _booster_unit(run)},
+                         "gridcolor": "#edf0f2", "automargin": True}
+    if len(rows) > 2:
+        data += _omega_traces(run, t0, t1, "y3")
+        lay["yaxis3"] = {"domain": domains[3][2], "range": [-0.08, 1.08],
+                         "title": {"text": "ω (0..1)"}, "gridcolor": "#edf0f2",
+                         "automargin": True}
+    lay["xaxis"]["anchor"] = rows[-1]
+    return {"data": data, "layout": lay}
+
+
+def cooperation_figure(run: RunData) -> dict | None:
+    """Distributed runs: cooperative sweeps per control step and, where the run compared
+    each step with the centralised QP, how far (%) the agreed plan's cost lies above the
+    centralised optimum (log scale, the 1 % line dashed)."""
     df = run.cooperation
     if df is None or df.empty:
         return None
     t = df["time_s"].to_numpy(float) / 3600.0
-    has_cost = {"cost", "cost_centralized"} <= set(df.columns)
-    if has_cost:
+    t_end = max(float(t[-1]) if t.size else 0.0, run.duration_h)
+    data = [{"type": "scatter", "mode": "lines", "x": P.ms(t),
+             "y": P.values(df["iterations"].to_numpy(float), 2), "name": "sweeps per step",
+             "line": {"color": "#1d3557", "width": 1.4, "shape": "hv"},
+             "hovertemplate": "%{y} sweep(s)"}]
+    lay = P.layout(300, "sweeps per step", xaxis=P.time_axis(0.0, t_end))
+    if {"cost", "cost_centralized"} <= set(df.columns):
         c, cc = df["cost"].to_numpy(float), df["cost_centralized"].to_numpy(float)
         ok = np.isfinite(c) & np.isfinite(cc) & (cc > 0)
-        has_cost = bool(ok.any())
-    n = 2 if has_cost else 1
-    width, height = 11 * PX, (1.9 * n + 0.9) * PX
-    top, bottom = 0.5 * PX, height - 0.5 * PX
-    ah = (bottom - top) / (n + 0.35 * (n - 1))
-    t_end = max(float(t[-1]) if t.size else 0.0, run.duration_h)
-    it = df["iterations"].to_numpy(float)
-    ax = axes(0, (0.08 * width, top, 0.9 * width, ah), (0.0, t_end),
-              (0.0, float(np.nanmax(it)) + 1.0))
-    parts = [svg.clipped(ax, [svg.polyline(ax, *svg.step_xy(t, it), "#1d3557", 1.2,
-                                           cls="sweeps")]),
-             svg.frame(ax, hour_ticks(t_end), value_ticks(ax.y0, ax.y1, 4, integer=True), TICK,
-                       xlabels=not has_cost),
-             svg.vtext(ax.left - 40, ax.top + ah / 2, "sweeps", LABEL),
-             title(ax, "cooperation per control step", 13.3)]
-    if has_cost:
-        gap = 100.0 * (c[ok] / cc[ok] - 1.0)
-        lg = np.log10(np.maximum(gap, 1e-4))
-        lo, hi = math.floor(min(float(lg.min()), 0.0)), math.ceil(max(float(lg.max()), 0.0))
-        hi = hi if hi > lo else lo + 1
-        ax = axes(1, (0.08 * width, top + 1.35 * ah, 0.9 * width, ah), (0.0, t_end),
-                  (lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo)))
-        px, py = ax.sx(t[ok]), ax.sy(lg)
-        dots = "".join(f"M{svg.f1(a)} {svg.f1(b)}h0" for a, b in zip(px.tolist(), py.tolist()))
-        parts += [svg.clipped(ax, [svg.hline(ax, 0.0, "#6c757d", 0.8, DASH, cls="one-percent"),
-                                   svg.polyline(ax, t[ok], lg, "#e76f51", 0.9, cls="gap"),
-                                   f'<path d="{dots}" stroke="#e76f51" stroke-width="2.6" '
-                                   'stroke-linecap="round" fill="none"/>']),
-                  svg.frame(ax, hour_ticks(t_end), _decade_ticks(lo, hi), TICK),
-                  svg.vtext(ax.left - 40, ax.top + ah / 2, "above centralised, %", LABEL)]
-        within = float(np.mean(gap <= 1.0))
-        parts.append(title(ax, f"cost above the centralised optimum: within 1 % at {within:.3f}"
-                               f" of {int(ok.sum())} steps, median {np.median(gap):.3f} %", 12.0))
-    parts.append(svg.text(ax.left + ax.width / 2, ax.top + ah + 29, "time (h)", LABEL, "middle"))
-    return svg.document(width, height, parts, f"{run.label}: distributed cooperation")
+        if ok.any():
+            gap = np.maximum(100.0 * (c[ok] / cc[ok] - 1.0), 1e-4)
+            within = float(np.mean(gap <= 1.0))
+            data.append({"type": "scatter", "mode": "lines+markers", "x": P.ms(t[ok]),
+                         "y": P.values(gap, 5), "yaxis": "y2",
+                         "name": f"cost above centralised (within 1 % at {percent(within)} "
+                                 "of steps)",
+                         "line": {"color": "#e76f51", "width": 1}, "marker": {"size": 3},
+                         "hovertemplate": "%{y:.3g} % above centralised"})
+            lay.update(height=460, shapes=[P.hline(1.0, "#6c757d", "dash", "1 %", yref="y2")])
+            lay["yaxis"]["domain"] = [0.58, 1.0]
+            lay["yaxis2"] = {"domain": [0.0, 0.45], "type": "log", "automargin": True,
+                             "title": {"text": "above centralised (%)"}, "gridcolor": "#edf0f2"}
+            lay["xaxis"]["anchor"] = "y2"
+    return {"data": data, "layout": lay}

@@ -123,6 +123,74 @@ def feasibility_note(kpis: dict[str, Any], control_steps: int | None = None) -> 
     return text
 
 
+def change_text(value: float | None, reference: float | None) -> str:
+    """``value`` against ``reference`` as a signed whole percentage (``+60 %``, ``-12 %``,
+    ``±0 %``); "–" when either is missing or the reference is 0."""
+    if value is None or reference is None or not reference:
+        return "–"
+    d = round(100.0 * (float(value) / float(reference) - 1.0))
+    return "±0 %" if d == 0 else f"{d:+d} %"
+
+
+def hydraulics_alarm(kpis: dict[str, Any]) -> str | None:
+    """kpis.json ``hydraulics.message`` when the run's hydraulics are not physical (negative
+    pressures, ...), else None (also for runs written before kpis.json had the record)."""
+    h = kpis.get("hydraulics")
+    if not isinstance(h, dict) or h.get("physical", True) is not False:
+        return None
+    msg = h.get("message")
+    if msg:
+        return str(msg)
+    n, total = h.get("negative_pressure_junctions"), h.get("junctions")
+    return (f"EPANET's hydraulics are not physical: {n} of {total} junctions have negative "
+            f"pressure (lowest {h.get('min_pressure')} {h.get('pressure_unit', 'm')}); the "
+            "chlorine results below are not to be trusted")
+
+
+def cost_story(kpis: dict[str, Any]) -> str | None:
+    """The result and its cost against constant dosing in one sentence: "99.9 % in band vs
+    99.1 % with constant dosing, using 12.60 kg of chlorine vs 7.90 kg (+60 %)"; without a
+    constant-dosing comparison the in-band share and the chlorine alone; None without KPIs."""
+    inside = kpis.get("in_band_fraction_overall")
+    if inside is None:
+        return None
+    kg = kpis.get("chlorine_injected_kg")
+    cd = kpis.get("constant_dosing") if isinstance(kpis.get("constant_dosing"), dict) else {}
+    text = f"{percent(inside)} in band"
+    if cd.get("in_band_fraction_overall") is not None:
+        text += f" vs {percent(cd['in_band_fraction_overall'])} with constant dosing"
+    if kg is not None:
+        text += f", using {kg:.2f} kg of chlorine"
+        ckg = cd.get("chlorine_injected_kg")
+        if ckg is not None:
+            text += f" vs {ckg:.2f} kg ({change_text(kg, ckg)})"
+    return text
+
+
+def margin_note(kpis: dict[str, Any], control_steps: int | None = None) -> str | None:
+    """kpis.json ``solver.infeasible_steps`` in plain words, for the report's details: what
+    the controller gave up at those steps and whether it matters. None when none did."""
+    s = kpis.get("solver") or {}
+    n = s.get("infeasible_steps") or 0
+    if not n:
+        return None
+    sz = safety_zone_range(kpis.get("safety_zone_mg_L"))[1]
+    bands = list((kpis.get("band_mg_L") or {}).values())
+    width = min(hi - lo for lo, hi in bands) if bands else None
+    inside = kpis.get("in_band_fraction_overall")
+    of = f" of {control_steps}" if control_steps else ""
+    text = (f"Safety margin: at {n}{of} control steps the controller's plan for the hours "
+            f"ahead could not keep every worst case its models allow at least {sz:g} mg/L "
+            "inside the band, so it let that margin shrink somewhere in the plan.")
+    if width is not None and sz:
+        text += (f" With a band {width:.2f} mg/L wide and a {sz:g} mg/L margin on each side "
+                 f"only {max(width - 2 * sz, 0):.2f} mg/L is left, so this is expected and "
+                 "not a fault.")
+    if inside is not None:
+        text += f" What counts is the band itself: held {percent(inside)} of the time."
+    return text
+
+
 def natural_key(text: Any) -> list[tuple[int, int, str]]:
     """Sort key putting ids in natural order: 2, 10, 27, J-3, J-12 (not 10, 2, 27)."""
     import re
