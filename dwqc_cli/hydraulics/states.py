@@ -14,6 +14,7 @@ from dwqc_cli.config.checks import resolved_duration
 from dwqc_cli.config.loader import LoadedScenario
 from dwqc_cli.config.models import (PLANT_FAULTS, BoosterFailure, PipeBreak, PipeLeak,
                                     PumpFailure, Quality, Scenario, ValveFault)
+from dwqc_cli.config.units import active_between
 from dwqc_cli.errors import PlantError
 from dwqc_cli.plant import HydraulicRecord, Network, read_network, simulate_hydraulics
 
@@ -95,6 +96,12 @@ def isolated_nodes(network: Network, status: np.ndarray) -> np.ndarray:
     return out
 
 
+def _demand_key(scenario: Scenario | None) -> list[str]:
+    """The demand model in a state's key, only when it is not the .inp's (DDA)."""
+    h = getattr(scenario, "hydraulics", None)
+    return [repr(sorted(h.model_dump().items()))] if h is not None and h.demand_model != "DDA" else []
+
+
 def state_hydraulics(network: Network, faults: list[Any], *, duration_s: float,
                      control_step_s: float, scenario: Scenario | None = None,
                      name: str | None = None, booster_failures: tuple[str, ...] = ()
@@ -104,7 +111,8 @@ def state_hydraulics(network: Network, faults: list[Any], *, duration_s: float,
     plant = [f for f in faults if f.type in PLANT_FAULTS]
     quality = scenario.quality if scenario is not None else None
     key = hashlib.sha256("|".join([network.sha256, _fault_key(plant), f"{duration_s:.3f}",
-                                   f"{control_step_s:.3f}", _quality_key(quality)]).encode()
+                                   f"{control_step_s:.3f}", _quality_key(quality)]
+                                  + _demand_key(scenario)).encode()
                          ).hexdigest()[:20]
     ids = tuple(sorted(f.id for f in plant))
     label = name or ("+".join(ids) if ids else "normal")
@@ -146,7 +154,7 @@ def fault_groups(faults: list[Any]) -> list[tuple[Any, ...]]:
     groups: list[tuple[Any, ...]] = []
     seen: set[tuple[str, ...]] = set()
     for t in times:
-        on = tuple(f for f in faults if f.start <= t and (f.end is None or t < f.end))
+        on = tuple(f for f in faults if active_between(f.start, f.end, t))
         ids = tuple(sorted(f.id for f in on))
         if len(on) >= 2 and ids not in seen:
             seen.add(ids)
