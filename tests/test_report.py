@@ -309,7 +309,8 @@ def test_cooperation_figure_with_the_centralised_comparison(runs, tmp_path):
     gap = coop["data"][1]
     assert gap["yaxis"] == "y2" and len(gap["y"]) == t.size
     assert gap["y"][0] == pytest.approx(3.0, rel=1e-3) and gap["y"][1] == pytest.approx(0.1, rel=1e-3)
-    assert "within 1 % at 90." in gap["name"]
+    within = float(np.mean(np.arange(t.size) % 10 != 0))          # 65 of 73 steps
+    assert f"within 1 % at {percent(within)} of steps" in gap["name"]
     assert coop["layout"]["yaxis2"]["type"] == "log"
     assert [sh["y0"] for sh in coop["layout"]["shapes"]] == [1.0]      # the 1 % line
     assert plot_names([load_run(d)]) == list(figs)
@@ -516,7 +517,11 @@ def test_headline_tells_the_cost_story_and_flags_cards_outside_the_band(runs, tm
     chlorine card is flagged when it is below the node's band."""
     kp = json.loads((runs["pipe17_break"] / "kpis.json").read_text())
     node = next(iter(kp["chlorine_mg_L"]))
-    low = {**kp["chlorine_mg_L"], node: {**kp["chlorine_mg_L"][node], "min": 0.242}}
+    band = {n: [float(x) for x in v] for n, v in kp["band_mg_L"].items()}
+    inside = {n: {**v, "min": max(float(v["min"]), band[n][0] + 0.01),
+                  "max": min(float(v["max"]), band[n][1] - 0.01)}
+              for n, v in kp["chlorine_mg_L"].items()}
+    low = {**inside, node: {**inside[node], "min": band[node][0] - 0.008}}
     kg = kp["chlorine_injected_kg"]
     d = _with_kpis(runs["pipe17_break"], tmp_path / "cost", chlorine_mg_L=low,
                    in_band_fraction_overall=0.9993,
@@ -529,11 +534,13 @@ def test_headline_tells_the_cost_story_and_flags_cards_outside_the_band(runs, tm
     flagged = re.findall(r'<div class="card ([^"]*)"><b>([^<]*)</b><span>([^<]*)</span>'
                          r'(?:<em class="flag">([^<]*)</em>)?', head)
     lowest = next(c for c in flagged if c[2].startswith("lowest chlorine"))
-    assert lowest[:3] == ("bad flagged", "0.242 mg/L", f"lowest chlorine (node {node})")
-    assert lowest[3] == "⚠ below the band 0.25–0.35 mg/L"
-    # inside the band: no flag
-    plain = _headline_of((runs["pipe17_break"] / "report.html").read_text())
-    assert 'class="flag"' not in plain or "lowest chlorine" not in plain.split('class="flag"')[0][-200:]
+    lo, hi = band[node]
+    assert lowest[:3] == ("bad flagged", f"{lo - 0.008:.3f} mg/L", f"lowest chlorine (node {node})")
+    assert lowest[3] == f"⚠ below the band {lo:g}–{hi:g} mg/L"
+    # every node inside its band: no card flagged
+    ok = _with_kpis(runs["pipe17_break"], tmp_path / "inside", chlorine_mg_L=inside)
+    plain = _headline_of(write_report([ok], tmp_path / "ok.html").read_text())
+    assert "lowest chlorine" in plain and 'class="flag"' not in plain and "flagged" not in plain
     # no solver terms on the first screen; the safety margin is explained in the details
     d2 = _with_kpis(runs["pipe17_break"], tmp_path / "margin",
                     solver={**kp["solver"], "infeasible_steps": 120})
@@ -590,7 +597,7 @@ def test_hostile_ids_stay_text_in_the_page_and_in_the_plots(runs, tmp_path):
     assert "alert(1)</script>" not in html and "<b>x</b>" not in html.split("<script>")[0]
     figs = figures(html)
     chl = figs["run0-chlorine"]
-    assert chl["data"][0]["name"].startswith("&lt;/script&gt;&lt;script&gt;alert(1)")
+    assert chl["data"][0]["name"].startswith("node &lt;/script&gt;&lt;script&gt;alert(1)")
     assert "&amp;amp;" in chl["data"][0]["name"]
     notes = [a["text"] for a in chl["layout"]["annotations"]]
     assert any(t.startswith("&lt;/script&gt;") for t in notes)
