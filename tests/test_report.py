@@ -349,9 +349,15 @@ def test_comparison_of_several_runs(runs, tmp_path):
     cmp = html.split('<section class="headline" id="comparison">')[1].split("</section>")[0]
     for label in ("soft", "hard", "normal"):
         assert f"<td>{label}</td>" in cmp
-    assert cmp.count("<tr>") == 4  # header + three runs
+    table_html, more = cmp.split('<details class="more">')
+    assert table_html.count("<tr>") == 4 and more.count("<tr>") == 4  # header + three runs
+    assert "<th>wall time (s)</th>" in more and "<th>wall s</th>" not in table_html
     # a headline, and each run's constant dosing next to it (table and sentence)
-    assert '<p class="lede">' in cmp and "holds the band best" in cmp
+    shares = [percent(json.loads((d / "kpis.json").read_text())["in_band_fraction_overall"])
+              for d in (a, b, runs["normal"])]
+    assert '<p class="lede">' in cmp
+    assert ((f"All runs hold the band {shares[0]}" if len(set(shares)) == 1
+             else "holds the band best") in cmp)
     assert "<th>constant dosing</th>" in cmp and "<th>chlorine vs constant</th>" in cmp
     assert "<td>+100 %</td>" in cmp and "<td class=\"n\">50.0 %</td>" in cmp
     assert "hard: " in cmp and "vs 50.0 % with constant dosing" in cmp

@@ -1,13 +1,17 @@
 """Open a generated report in headless Chromium (Debian's ``chromium``) over the DevTools
-protocol (``--remote-debugging-pipe``): every plot must have decoded, the page must log no
-console errors, exceptions, CSP violations or failed loads, and a full-page screenshot is saved
-as an artifact (``$DWQC_ARTIFACTS`` or ``runs/test-artifacts/``)."""
+protocol (``--remote-debugging-pipe``) at 1280 x 800: the first screen tells the result, its
+constant-dosing comparison and its chlorine cost without solver terms; every Plotly figure drew
+(its SVG, its traces, its axis titles) inside the page's width and answers a legend click and a
+drag-zoom; the page logs no console errors, exceptions, CSP violations or failed loads.
+Screenshots are saved as artifacts (``$DWQC_ARTIFACTS`` or ``runs/test-artifacts/``). Without
+``/usr/bin/chromium`` (``.ci/install-chromium.sh`` installs it) the tests skip and say why."""
 
 from __future__ import annotations
 
 import base64
 import json
 import os
+import re
 import select
 import shutil
 import subprocess
@@ -17,8 +21,11 @@ from typing import Any
 
 import pytest
 
+import yaml
+
 from dwqc_cli import api
-from dwqc_cli.results.report import csp, write_report
+from dwqc_cli.results.report import csp, plot_names, write_report
+from dwqc_cli.results.report_data import load_run
 
 from test_report import ROOT, add_states, short_scenario
 
@@ -132,20 +139,155 @@ def artifacts_dir() -> Path:
     return d
 
 
+WIDTH, HEIGHT = 1280, 800
+OWN = Path(__file__).resolve().parent / "own"
+# words of the optimiser that a utility engineer should not meet on the first screen
+JARGON = re.compile(r"feasib|\bQPs?\b|OSQP|slack|solver|iteration|KKT|Lagrang|dual", re.I)
+
+
+def rule_scenario(tmp: Path, base: str, name: str, hours: int) -> Path:
+    """:func:`short_scenario` run by a rule-based controller (tests/own/rule_controller.py, a
+    ``type: python`` controller), so kpis.json has the constant-dosing comparison."""
+    shutil.copy(OWN / "rule_controller.py", tmp / "rule_controller.py")
+    p = short_scenario(tmp, base, name, hours)
+    data = yaml.safe_load(p.read_text())
+    data["controller"] = {"type": "python", "object": "rule_controller.py:LowestNodeRule",
+                          "settings": {"step": 0.02}}
+    p.write_text(yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
 def _open(cdp, page: Path) -> str:
-    """A 1400 x 1000 tab with ``page`` loaded; its session id."""
+    """A 1280 x 800 tab with ``page`` loaded and every plot drawn; its session id."""
     target = cdp.call("Target.createTarget", {"url": "about:blank"})["targetId"]
     s = cdp.call("Target.attachToTarget", {"targetId": target, "flatten": True})["sessionId"]
     for domain in ("Page", "Runtime", "Log"):
         cdp.call(f"{domain}.enable", session=s)
     cdp.call("Emulation.setDeviceMetricsOverride",
-             {"width": 1400, "height": 1000, "deviceScaleFactor": 1, "mobile": False}, session=s)
+             {"width": WIDTH, "height": HEIGHT, "deviceScaleFactor": 1, "mobile": False},
+             session=s)
     cdp.call("Page.navigate", {"url": page.resolve().as_uri()}, session=s)
     cdp.wait_event("Page.loadEventFired")
+    # two animation frames after the load: plotly.js has laid out every figure
+    _eval(cdp, s, "new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
     return s
 
 
-def test_report_renders_in_headless_chromium(tmp_path):
+def _eval(cdp, s: str, expression: str) -> Any:
+    out = cdp.call("Runtime.evaluate", {"expression": expression, "returnByValue": True,
+                                        "awaitPromise": True}, session=s)
+    if "exceptionDetails" in out:
+        raise AssertionError(out["exceptionDetails"])
+    return out["result"].get("value")
+
+
+VISIBLE_TEXT = """(() => {
+  const w = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
+  const out = [];
+  for (let n = w.nextNode(); n; n = w.nextNode()) {
+    if (!n.textContent.trim() || n.parentElement.closest('script,style')) continue;
+    const r = document.createRange(); r.selectNodeContents(n);
+    const b = r.getBoundingClientRect();
+    if (b.width > 0 && b.height > 0 && b.bottom > 0 && b.top < innerHeight) out.push(n.textContent.trim());
+  }
+  return out.join(' ');
+})()"""
+
+PLOTS = r"""Array.from(document.querySelectorAll('div.plot[data-plot]')).map(d => {
+  const r = d.getBoundingClientRect();
+  const titles = sel => Array.from(d.querySelectorAll(sel)).map(e => e.textContent);
+  return {name: d.dataset.plot, drawn: d.classList.contains('js-plotly-plot') && !!d._fullLayout,
+          svg: d.querySelectorAll('svg.main-svg').length,
+          traces: d._fullData ? d._fullData.length : 0,
+          paths: d.querySelectorAll('.scatterlayer .trace path.js-line, .scatterlayer .point').length,
+          left: r.left, right: r.right, width: r.width, height: r.height,
+          modebar: !!d.querySelector('.modebar'),
+          axes: Object.keys(d._fullLayout).filter(k => /^[xy]axis\d*$/.test(k))
+            .map(k => d._fullLayout[k]).filter(a => a.visible)
+            .map(a => ({name: a._name, type: a.type, title: (a.title && a.title.text) || ''})),
+          drawnTitles: titles('.g-xtitle, .g-ytitle, .g-y2title, .g-y3title').length};
+})"""
+
+
+def _click(cdp, s: str, x: float, y: float) -> None:
+    for kind in ("mousePressed", "mouseReleased"):
+        cdp.call("Input.dispatchMouseEvent", {"type": kind, "x": x, "y": y, "button": "left",
+                                              "clickCount": 1}, session=s)
+
+
+def _drag(cdp, s: str, x0: float, x1: float, y: float) -> None:
+    cdp.call("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": x0, "y": y}, session=s)
+    cdp.call("Input.dispatchMouseEvent", {"type": "mousePressed", "x": x0, "y": y,
+                                          "button": "left", "clickCount": 1}, session=s)
+    for k in range(1, 11):
+        cdp.call("Input.dispatchMouseEvent", {"type": "mouseMoved", "x": x0 + (x1 - x0) * k / 10,
+                                              "y": y, "button": "left", "buttons": 1}, session=s)
+    cdp.call("Input.dispatchMouseEvent", {"type": "mouseReleased", "x": x1, "y": y,
+                                          "button": "left", "clickCount": 1}, session=s)
+
+
+def _interact(cdp, s: str, name: str) -> dict[str, Any]:
+    """Click the first node's legend entry of figure ``name`` and drag-zoom its x axis: what
+    the figure's state says afterwards."""
+    gd = f"document.getElementById('plot-{name}')"
+    _eval(cdp, s, f"{gd}.scrollIntoView({{block: 'center'}})")
+    pos = _eval(cdp, s, f"""(() => {{
+      const gd = {gd};
+      const items = Array.from(gd.querySelectorAll('.legend .traces'));
+      const item = items.find(e => e.textContent.trim() === gd.data[0].name);
+      const t = item.querySelector('.legendtoggle').getBoundingClientRect();
+      const p = gd.querySelector('.nsewdrag').getBoundingClientRect();
+      return {{lx: t.left + t.width / 2, ly: t.top + t.height / 2, x0: p.left + p.width * 0.3,
+               x1: p.left + p.width * 0.6, y: p.top + p.height / 2,
+               range: gd._fullLayout.xaxis.range.slice()}};
+    }})()""")
+    _click(cdp, s, pos["lx"], pos["ly"])
+    _eval(cdp, s, "new Promise(r => setTimeout(r, 700))")     # past plotly's double-click wait
+    _drag(cdp, s, pos["x0"], pos["x1"], pos["y"])
+    _eval(cdp, s, "new Promise(r => setTimeout(r, 300))")
+    after = _eval(cdp, s, f"({{visible: {gd}.data[0].visible, "
+                          f"range: {gd}._fullLayout.xaxis.range.slice()}})")
+    return {"before": pos["range"], **after}
+
+
+def test_first_screen_tells_the_cost_story(tmp_path):
+    """A single run's report at 1280 x 800: its first screen holds the in-band share, the
+    constant-dosing comparison and the chlorine used against constant dosing (the headline
+    sentence and the cards), the fault; no solver terms; nothing wider than the window."""
+    res = api.simulate(rule_scenario(tmp_path, "pipe17_break", "pipe17_rule", 14),
+                       tmp_path / "runs" / "pipe17_rule")
+    kp = res.kpis
+    cd = kp["constant_dosing"]
+    cdp = DevTools(tmp_path / "profile")
+    try:
+        s = _open(cdp, res.run_dir / "report.html")
+        text = _eval(cdp, s, VISIBLE_TEXT)
+        wide = _eval(cdp, s, "document.documentElement.scrollWidth")
+        shot = cdp.call("Page.captureScreenshot", {"format": "png"}, session=s)
+        cdp.drain(0.3)
+    finally:
+        cdp.close()
+    png = base64.b64decode(shot["data"])
+    (artifacts_dir() / "report_first_screen_1280x800.png").write_bytes(png)
+    assert problems(cdp.events) == []
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 30_000
+    assert wide <= WIDTH
+    from dwqc_cli.results.story import change_text, percent
+    kg, ckg = kp["chlorine_injected_kg"], cd["chlorine_injected_kg"]
+    story = (f"{percent(kp['in_band_fraction_overall'])} in band vs "
+             f"{percent(cd['in_band_fraction_overall'])} with constant dosing, using {kg:.2f} kg "
+             f"of chlorine vs {ckg:.2f} kg ({change_text(kg, ckg)})")
+    assert story in text, text
+    assert "in band with constant dosing" in text
+    assert f"{kg:.2f} kg chlorine used; constant dosing {ckg:.2f} kg" in text
+    assert "fault pipe17 starts" in text and "10:00" in text
+    assert not JARGON.search(text), JARGON.search(text)
+
+
+def test_report_plots_render_and_respond(tmp_path):
+    """A comparison of two runs at 1280 x 800: every declared figure drew with plotly.js
+    (SVG, traces, an axis title with its unit) inside the window's width; a legend click hides
+    a node and a drag zooms; no console error anywhere on the page."""
     runs = []
     for base, hours in (("pipe17_break", 12), ("sensor11_bias", 16)):
         res = api.simulate(short_scenario(tmp_path, base, base, hours), tmp_path / "runs" / base,
@@ -154,23 +296,20 @@ def test_report_renders_in_headless_chromium(tmp_path):
     add_states(runs[0], soft=True)
     add_states(runs[1], soft=False)
     page = write_report(runs, tmp_path / "report.html")
-    expected = ["compare-in-band", "compare-chlorine", "compare-omega",
-                "run0-map", "run0-chlorine", "run0-boosters", "run0-states",
-                "run1-map", "run1-chlorine", "run1-boosters", "run1-states"]
-
+    expected = plot_names([load_run(d) for d in runs])
+    assert {"compare-in-band", "compare-chlorine", "compare-difference", "compare-omega",
+            "run0-chlorine", "run0-fault0", "run0-map", "run0-boosters", "run0-states",
+            "run1-chlorine", "run1-map", "run1-states"} <= set(expected)
     cdp = DevTools(tmp_path / "chromium-profile")
     try:
         s = _open(cdp, page)
-        state = cdp.call("Runtime.evaluate", {"returnByValue": True, "expression": """
-            JSON.stringify({
-              plots: Array.from(document.querySelectorAll('img[data-plot]')).map(i => ({
-                name: i.dataset.plot, ok: i.complete && i.naturalWidth > 100 && i.naturalHeight > 100,
-                shown: i.getBoundingClientRect().width > 100})),
-              declared: document.querySelector('meta[name=dwqc-plots]').content.split(' '),
-              tables: document.querySelectorAll('table').length,
-              height: document.documentElement.scrollHeight})"""}, session=s)
-        info = json.loads(state["result"]["value"])
         first = cdp.call("Page.captureScreenshot", {"format": "png"}, session=s)
+        plots = _eval(cdp, s, PLOTS)
+        declared = _eval(cdp, s, "document.querySelector('meta[name=dwqc-plots]').content")
+        wide = _eval(cdp, s, "document.documentElement.scrollWidth")
+        tables = _eval(cdp, s, "Array.from(document.querySelectorAll('table')).map(t => "
+                               "t.getBoundingClientRect().right)")
+        chl = _interact(cdp, s, "run0-chlorine")
         shot = cdp.call("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True},
                         session=s)
         cdp.drain(0.5)
@@ -182,46 +321,23 @@ def test_report_renders_in_headless_chromium(tmp_path):
     (art / "report_comparison_first_screen.png").write_bytes(base64.b64decode(first["data"]))
     shutil.copy(page, art / "report.html")
 
-    assert [p["name"] for p in info["plots"]] == expected == info["declared"]
-    assert all(p["ok"] and p["shown"] for p in info["plots"]), info["plots"]
-    assert info["tables"] >= 9
     assert problems(cdp.events) == []
+    assert [p["name"] for p in plots] == expected == declared.split()
+    for p in plots:
+        assert p["drawn"] and p["svg"] >= 1 and p["traces"] >= 1 and p["paths"] >= 1, p
+        assert p["modebar"] and p["height"] >= 200 and 0 <= p["left"] and p["right"] <= WIDTH, p
+        # every axis drawn has a title: a quantity with its unit, time as hh:mm, categories
+        # named (nodes, zones); the map's axes are hidden
+        assert p["drawnTitles"] == len(p["axes"]), p
+        for a in p["axes"]:
+            unit = {"date": r"\(hh:mm\)", "category": r"\S"}.get(a["type"], r"\((mg/L|%|0\.\.1)")
+            assert re.search(unit, a["title"]), (p["name"], a)
+    assert {a["type"] for p in plots for a in p["axes"]} >= {"date", "linear", "category"}
+    assert [a for p in plots if p["name"].endswith("map") for a in p["axes"]] == []
+    assert wide <= WIDTH and len(tables) >= 9 and max(tables) <= WIDTH
+    assert chl["visible"] == "legendonly"
+    assert chl["range"] != chl["before"]
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 100_000
-    assert info["height"] > 5000  # the whole page, not one screen
-
-
-def _first_screen(page: Path, profile: Path) -> tuple[bytes, dict[str, Any], list[str]]:
-    """The first screen (1400 x 1000) of ``page`` as PNG, where the headline sits, problems."""
-    cdp = DevTools(profile)
-    try:
-        s = _open(cdp, page)
-        state = cdp.call("Runtime.evaluate", {"returnByValue": True, "expression": """
-            JSON.stringify((() => {
-              const h = document.querySelector('section.headline').getBoundingClientRect();
-              const cards = document.querySelectorAll('section.headline .card').length;
-              return {top: h.top, bottom: h.bottom, cards: cards,
-                      text: document.querySelector('section.headline').innerText};
-            })())"""}, session=s)
-        shot = cdp.call("Page.captureScreenshot", {"format": "png"}, session=s)
-        cdp.drain(0.3)
-    finally:
-        cdp.close()
-    return base64.b64decode(shot["data"]), json.loads(state["result"]["value"]), problems(cdp.events)
-
-
-def test_first_screen_tells_the_story(tmp_path):
-    """A single run's report opens on its headline: the result against the uncontrolled
-    baseline and the fault timeline fit the first screen; the screenshot is an artifact."""
-    res = api.simulate(short_scenario(tmp_path, "pipe17_break", "pipe17_break", 14),
-                       tmp_path / "runs" / "pipe17_break")
-    png, head, errs = _first_screen(res.run_dir / "report.html", tmp_path / "profile")
-    (artifacts_dir() / "report_pipe17_first_screen.png").write_bytes(png)
-    assert errs == []
-    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 30_000
-    assert head["top"] < 200 and head["bottom"] <= 1000, head
-    assert head["cards"] >= 4
-    assert "without control" in head["text"] and "10:00" in head["text"]
-    assert "fault pipe17 starts" in head["text"]
 
 
 def test_console_errors_are_caught(tmp_path):

@@ -157,11 +157,13 @@ def _comparison_headline(runs: Sequence[RunData], labels: Sequence[str]) -> str:
     kg = [(v, lab) for v, lab in kg if v is not None]
     text = ""
     if inb:
-        best = max(inb)
-        text += f"{best[1]} holds the band best: {percent(best[0])} in band"
-        worst = min(inb)
-        if worst[1] != best[1]:
-            text += f" (lowest: {worst[1]}, {percent(worst[0])})"
+        best, worst = max(inb), min(inb)
+        if percent(best[0]) == percent(worst[0]) and len(inb) > 1:
+            text += f"{'Both' if len(inb) == 2 else 'All'} runs hold the band {percent(best[0])}"
+        else:
+            text += f"{best[1]} holds the band best: {percent(best[0])} in band"
+            if worst[1] != best[1]:
+                text += f" (lowest: {worst[1]}, {percent(worst[0])})"
     if kg:
         least = min(kg)
         text += (". " if text else "") + f"{least[1]} uses least chlorine: {least[0]:.2f} kg"
@@ -186,29 +188,40 @@ def _comparison_headline(runs: Sequence[RunData], labels: Sequence[str]) -> str:
     return out
 
 
-def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
-    rows = []
+def _comparison_tables(runs: Sequence[RunData], labels: Sequence[str]) -> tuple[str, str]:
+    """The comparison's table (the result, constant dosing and chlorine per run: 12 short
+    columns, so it fits a 1280 px window) and its details table (steps, clairvoyant, time)."""
+    rows, more = [], []
     for r, lab in zip(runs, labels):
         k, cd = r.kpis, _constant(r)
         low = extreme(r, True)
         sw = sum(len(v) for key, v in event_tables(k).items() if "switch" in key)
-        rows.append([lab, controller_text(r.scenario), ", ".join(f.id for f in r.faults) or "none",
-                     share(k.get("in_band_fraction_overall")),
+        rows.append([lab, controller_text(r.scenario, k), ", ".join(f.id for f in r.faults)
+                     or "none", share(k.get("in_band_fraction_overall")),
                      pct(cd.get("in_band_fraction_overall")),
                      pct(r.baseline.in_band_fraction_overall) if r.baseline else None,
                      share(k.get("tightened_band_fraction_overall")),
                      low[1] if low else None, k.get("chlorine_injected_kg"),
                      cd.get("chlorine_injected_kg"),
                      change_text(k.get("chlorine_injected_kg"), cd.get("chlorine_injected_kg")),
-                     k.get("max_injection_step_in_window_mg_L"),
-                     pct((k.get("gap_to_clairvoyant") or {}).get("gap")), sw,
+                     sw])
+        more.append([lab, k.get("max_injection_step_in_window_mg_L"),
+                     pct((k.get("gap_to_clairvoyant") or {}).get("gap")),
                      (r.manifest or {}).get("wall_s")])
-    summary_table = table(["run", "controller", "faults", "in band", "constant dosing",
-                           "without control", "in the margin band", "min mg/L", "chlorine kg",
-                           "constant dosing kg", "chlorine vs constant", "max step mg/L",
-                           "gap to clairvoyant", "switching events", "wall s"], rows)
+    main = table(["run", "controller", "faults", "in band", "constant dosing", "without control",
+                  "in the margin band", "min mg/L", "chlorine kg", "constant dosing kg",
+                  "chlorine vs constant", "switching events"], rows)
+    details = ('<details class="more"><summary>Run details: largest booster step, gap to the '
+               "clairvoyant schedule, wall time</summary>"
+               + table(["run", "largest step in the window (mg/L)", "gap to clairvoyant",
+                        "wall time (s)"], more) + "</details>")
+    return main, details
+
+
+def _comparison(runs: Sequence[RunData], labels: Sequence[str]) -> str:
+    summary_table, more = _comparison_tables(runs, labels)
     parts = ['<section class="headline" id="comparison"><h2>Comparison</h2>',
-             _comparison_headline(runs, labels), summary_table,
+             _comparison_headline(runs, labels), summary_table, more,
              figure("compare-in-band", compare.compare_in_band(runs, labels),
                     "In-band share per monitored node, one marker per run"),
              figure("compare-chlorine", compare.compare_chlorine(runs, labels),

@@ -42,7 +42,8 @@ def compare_in_band(runs: Sequence[RunData], labels: Sequence[str]) -> dict | No
                           "ticksuffix": " %"},
                    shapes=[{"type": "line", "xref": "x", "yref": "paper", "x0": 99, "x1": 99,
                             "y0": 0, "y1": 1, "line": {"color": "#2b9348", "dash": "dash"}}])
-    lay["yaxis"] = {"autorange": "reversed", "automargin": True, "type": "category"}
+    lay["yaxis"] = {"autorange": "reversed", "automargin": True, "type": "category",
+                    "title": {"text": "monitored node (.inp id)"}}
     return {"data": data, "layout": lay}
 
 

@@ -20,9 +20,12 @@ FAULT_WORDS = {"pipe_break": "pipe break", "pipe_leak": "pipe leak", "valve_faul
 MAX_EVENTS = 12
 
 
-def controller_text(sc: dict[str, Any]) -> str:
+def controller_text(sc: dict[str, Any], kpis: dict[str, Any] | None = None) -> str:
+    """The controller in a few words: its type (or, for your own controller, its label from
+    kpis.json ``controller_label``), mode and switching."""
     c = sc.get("controller") or {}
-    text = str(c.get("type", "?"))
+    label = (kpis or {}).get("controller_label")
+    text = str(label) if label and c.get("type") == "python" else str(c.get("type", "?"))
     if c.get("mode"):
         text += f" ({c['mode']}"
         sw = (c.get("switching") or {}).get("mode")
@@ -112,7 +115,7 @@ def _context(run: RunData) -> str:
     faults = "; ".join(fault_text(f) for f in run.faults)
     text = (f"{_e(sc.get('description') or 'Closed-loop run.')} "
             f"{'Faults: ' + _e(faults) + '.' if faults else 'No faults.'} "
-            f"Controller {_e(controller_text(sc))}, {len(run.monitored)} monitored nodes, "
+            f"Controller {_e(controller_text(sc, kp))}, {len(run.monitored)} monitored nodes, "
             f"evaluation window {_e(clock(win[0]))} – {_e(clock(win[1], end=True))}")
     base = run.baseline
     if base is not None and base.in_band_fraction_overall is not None:

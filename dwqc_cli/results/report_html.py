@@ -18,7 +18,8 @@ nav{padding:6px 24px;background:#e9ecef;font-size:13px}nav a{margin-right:14px;c
 main{padding:4px 24px 40px;max-width:1400px;margin:0 auto}section{background:#fff;
 border-radius:6px;padding:12px 20px;margin:12px 0;box-shadow:0 1px 3px rgba(0,0,0,.08)}
 h2{margin:2px 0 8px;font-size:19px}h3{font-size:15px;margin:16px 0 6px;color:#1d3557}
-table{border-collapse:collapse;font-size:12.5px;margin:6px 0 10px;max-width:100%}
+table{border-collapse:collapse;font-size:12.5px;margin:6px 0 10px;max-width:100%;
+overflow-wrap:break-word}
 th,td{border-bottom:1px solid #dee2e6;padding:3px 8px;text-align:right;vertical-align:top}
 th{background:#f1f3f5;font-weight:600}td.n{white-space:nowrap}
 th:first-child,td:first-child{text-align:left}

@@ -254,7 +254,7 @@ def state_figure(run: RunData) -> dict | None:
     fshapes, notes = P.fault_shapes(run.faults, t_end, legend=False)
     lay = P.layout(220 + 36 * zones, "", xaxis=P.time_axis(0.0, t_end), barmode="overlay",
                    shapes=fshapes, annotations=notes, hovermode="closest")
-    lay["yaxis"] = {"domain": [0.5, 1.0], "title": {"text": "state per zone"},
+    lay["yaxis"] = {"domain": [0.5, 1.0], "title": {"text": "operational state per zone"},
                     "automargin": True, "autorange": "reversed"}
     lay["yaxis2"] = {"domain": [0.0, 0.4], "range": [-0.08, 1.08], "title": {"text": "ω (0..1)"},
                      "gridcolor": "#edf0f2", "automargin": True}

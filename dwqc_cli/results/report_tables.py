@@ -21,7 +21,7 @@ def summary(run: RunData) -> str:
     tm = sc.get("time") or {}
     items = [
         ("network", network_name(sc)),
-        ("controller", controller_text(sc)),
+        ("controller", controller_text(sc, k)),
         ("duration", f"{duration_text(run.duration_h)}, control step "
                      f"{duration_text(float(tm.get('control_step', 0)) / 3600)}"),
         ("evaluation window", " – ".join(clock(h, end=i == 1)
