@@ -12,6 +12,7 @@ from pathlib import Path
 
 from dwqc_cli.results.report import write_report
 
+from test_hydraulics_physical import negative  # noqa: F401 - a pytest fixture
 from test_report import runs  # noqa: F401 - the module's real runs (a pytest fixture)
 
 
@@ -124,3 +125,24 @@ def test_headline_says_first_when_the_hydraulics_are_not_physical(runs, tmp_path
         "physical": True, "negative_pressure_junctions": 0, "junctions": 25,
         "min_pressure": 12.0, "pressure_unit": "m", "steps_negative": 0, "message": "fine"})
     assert 'class="alarm"' not in write_report([ok], tmp_path / "ok.html").read_text()
+
+
+def test_a_real_negative_pressure_run_is_called_out_first(negative):
+    """Net1 with a demand raised until its demand-driven pressures go negative (the fixture
+    of test_hydraulics_physical): the report written by simulate opens its headline with the
+    warning, before any percentage; the PDA variant of the same run has no warning."""
+    from dwqc_cli import api
+
+    res = api.simulate(negative / "neg.yaml", negative / "runs" / "neg_report")
+    html = (res.run_dir / "report.html").read_text()
+    head = _headline_of(html)
+    body = head.split("</h2>", 1)[1]
+    assert body.startswith('<p class="alarm" role="alert">'), body[:300]
+    alarm = body.split("</p>", 1)[0]
+    assert re.search(r"negative pressure at \d+ of 9 junctions \(down to -\d", alarm), alarm
+    assert "demand_model: PDA" in alarm
+    before = re.sub(r"<[^>]+>", " ", html.split("<main>")[1].split('<p class="alarm"')[0])
+    assert "%" not in before
+    assert res.kpis["hydraulics"]["physical"] is False
+    fixed = api.simulate(negative / "pda.yaml", negative / "runs" / "pda_report")
+    assert 'class="alarm"' not in (fixed.run_dir / "report.html").read_text()
