@@ -19,11 +19,11 @@ def report(
                                     help="HTML file to write (default: RUN_DIR/report.html for "
                                          "one run, ./report.html for several)."),
 ) -> None:
-    """Write one self-contained HTML report (plots embedded; opens offline) of one or more runs:
-    a headline (what happened, when, in band against the uncontrolled baseline), the network
-    map coloured by in-band share, chlorine against the band and the tightened band, each
-    booster against its bounds, operational states and omega, KPI tables, solver details
-    folded away, and a side-by-side comparison of several runs."""
+    """Write one self-contained HTML report (interactive plots embedded; opens offline) of one
+    or more runs: a headline (the result and the chlorine used against constant dosing, what
+    happened and when), chlorine against the band, a zoom on each fault, the network map
+    coloured by in-band share, each booster against its bounds, operational states and omega,
+    KPI tables, solver details folded away, and a comparison of several runs."""
     what = f"{len(run_dirs)} runs" if len(run_dirs) > 1 else esc(run_dirs[0])
     with err_console.status(f"writing the report of {what} (reading the runs, partition, "
                             "figures)", spinner="dots"):
