@@ -19,8 +19,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pandas as pd
 import pytest
-
 import yaml
 
 from dwqc_cli import api
@@ -295,11 +296,14 @@ def test_report_plots_render_and_respond(tmp_path):
         runs.append(res.run_dir)
     add_states(runs[0], soft=True)
     add_states(runs[1], soft=False)
+    t = np.arange(0, 12 * 3600 + 1, 300.0)
+    pd.DataFrame({"time_s": t, "iterations": 1 + np.arange(t.size) % 4, "cost": 1.002 + 0 * t,
+                  "cost_centralized": 1.0 + 0 * t}).to_parquet(runs[0] / "cooperation.parquet")
     page = write_report(runs, tmp_path / "report.html")
     expected = plot_names([load_run(d) for d in runs])
     assert {"compare-in-band", "compare-chlorine", "compare-difference", "compare-omega",
             "run0-chlorine", "run0-fault0", "run0-map", "run0-boosters", "run0-states",
-            "run1-chlorine", "run1-map", "run1-states"} <= set(expected)
+            "run0-cooperation", "run1-chlorine", "run1-map", "run1-states"} <= set(expected)
     cdp = DevTools(tmp_path / "chromium-profile")
     try:
         s = _open(cdp, page)
@@ -330,7 +334,8 @@ def test_report_plots_render_and_respond(tmp_path):
         # named (nodes, zones); the map's axes are hidden
         assert p["drawnTitles"] == len(p["axes"]), p
         for a in p["axes"]:
-            unit = {"date": r"\(hh:mm\)", "category": r"\S"}.get(a["type"], r"\((mg/L|%|0\.\.1)")
+            unit = {"date": r"\(hh:mm\)", "category": r"\S"}.get(a["type"],
+                                                                   r"\((mg/L|%|0\.\.1|count)")
             assert re.search(unit, a["title"]), (p["name"], a)
     assert {a["type"] for p in plots for a in p["axes"]} >= {"date", "linear", "category"}
     assert [a for p in plots if p["name"].endswith("map") for a in p["axes"]] == []

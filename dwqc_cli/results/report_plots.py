@@ -341,7 +341,7 @@ def cooperation_figure(run: RunData) -> dict | None:
              "y": P.values(df["iterations"].to_numpy(float), 2), "name": "sweeps per step",
              "line": {"color": "#1d3557", "width": 1.4, "shape": "hv"},
              "hovertemplate": "%{y} sweep(s)"}]
-    lay = P.layout(300, "sweeps per step", xaxis=P.time_axis(0.0, t_end))
+    lay = P.layout(300, "sweeps per step (count)", xaxis=P.time_axis(0.0, t_end))
     if {"cost", "cost_centralized"} <= set(df.columns):
         c, cc = df["cost"].to_numpy(float), df["cost_centralized"].to_numpy(float)
         ok = np.isfinite(c) & np.isfinite(cc) & (cc > 0)
