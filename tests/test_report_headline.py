@@ -146,3 +146,9 @@ def test_a_real_negative_pressure_run_is_called_out_first(negative):
     assert res.kpis["hydraulics"]["physical"] is False
     fixed = api.simulate(negative / "pda.yaml", negative / "runs" / "pda_report")
     assert 'class="alarm"' not in (fixed.run_dir / "report.html").read_text()
+    # comparing the two: the comparison's headline names the run that is not physical first
+    both = write_report([res.run_dir, fixed.run_dir], negative / "both.html").read_text()
+    cmp = both.split('<section class="headline" id="comparison"><h2>Comparison</h2>')[1].split(
+        "</section>")[0]
+    assert cmp.startswith('<p class="alarm" role="alert">neg_report: ')
+    assert cmp.count('class="alarm"') == 1 and "pda_report: " not in cmp.split("</p>")[0]
