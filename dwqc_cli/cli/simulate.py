@@ -13,7 +13,8 @@ from rich.table import Table
 
 from dwqc_cli import api
 from dwqc_cli.results.kpis import safety_zone_text
-from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.io.oserrors import note_stage
+from dwqc_cli.cli._app import app, console, err_console, esc, guarded, hydraulics_warning
 
 DEFAULT_SCENARIO = Path("scenarios/pipe17_break.yaml")
 
@@ -209,6 +210,7 @@ def simulate(
         task = bar.add_task(f"{name}: loading", total=None, steps="")
 
         def on_stage(stage: str) -> None:   # set-up stages have no step count: phase text
+            note_stage(stage)
             text = STAGE_TEXT.get(stage, stage)
             bar.update(task, description=f"{name}: {text}",
                        **({} if stage == "closed loop" else {"total": None, "steps": ""}))
@@ -220,6 +222,7 @@ def simulate(
                               progress=progress, on_stage=on_stage,
                               compare_clairvoyant=compare_clairvoyant)
     tabled: tuple[str, ...] = ()
+    hydraulics_warning(result.kpis.get("hydraulics"))     # first, before any percentage
     if not quiet:
         console.print(kpi_table(result.kpis))
         st = state_table(result.kpis)

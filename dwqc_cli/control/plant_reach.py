@@ -87,9 +87,11 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
         return None
     if cache_dir is None:
         return _plant_reach(scenario, network, model, joint)
-    from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
+    from dwqc_cli.io.cache import check_shapes, discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
-                                                   "description"})
+                                                   "description"}
+                             | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
+                                else set()))
     key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
@@ -98,14 +100,18 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     if open_entry(path, key) is not None:
         try:
             with np.load(path / "plant.npz", allow_pickle=False) as z:
+                grid, nb = joint.ok.shape, len(scenario.boosters)
+                check_shapes(z, {"held": grid, "lp_held": grid, "lp_error": grid,
+                                 "lp_claims": grid, "schedule": (None, nb),
+                                 "response": (None, grid[1])})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
                                   z["schedule"], z["response"])
-        except (OSError, ValueError, KeyError) as exc:
-            discard(path, f"cannot be read ({type(exc).__name__})")
+        except (OSError, ValueError, KeyError, IndexError) as exc:
+            discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _plant_reach(scenario, network, model, joint)
     buf = io.BytesIO()
     np.savez(buf, held=got.held, chosen=got.chosen, lp_held=got.lp_held, lp_error=got.lp_error,
@@ -147,8 +153,8 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
 
     sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
 
-    def held_by(U):
-        run = run_schedule(scenario, network, U, mon)
+    def held_by(U, full=False):
+        run = run_schedule(scenario, network, U, mon, full=full)
         y = run.chlorine
         passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
@@ -200,7 +206,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
             break
         cur = nxt
     U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
-    const, y0 = held_by(U0)
+    const, y0 = held_by(U0, full=True)      # (the constant-dosing yardstick's run, shared)
     counts = {(LP if i == 0 else f"{LP_CORRECTED} x{i}"): count(h[0]) for i, h in enumerate(lp)}
     counts[CONSTANT] = count(const)
     best_lp = max(range(len(lp)), key=lambda i: count(lp[i][0]))
