@@ -25,6 +25,7 @@ LAYERS = [
     {"results"},
     {"pipeline"},
     {"batch", "scenario_gen"},
+    {"operation"},
     {"api", "gym"},
     {"cli", "__main__", ""},
 ]
