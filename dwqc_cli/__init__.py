@@ -13,6 +13,7 @@ Data flows one way through the subpackages:
     results     run directory, tables, KPIs, report
     pipeline    the stages above, sequenced for one run
     batch       scenario expansion on Dask
+    operation   the controller on live measurements (Advisor), schedules out to EPANET
     api         one function per stage (what the CLI and notebooks call)
 
 In a notebook::
@@ -22,16 +23,21 @@ In a notebook::
     res.node["chlorine_mg_L"][["9", "12"]].plot()      # wide frame: index time_s, node columns
     res.kpis["in_band_fraction_overall"]
     res.save("runs/my_run")                            # the CLI's run directory
+
+On a live network (``dwqc advise``)::
+
+    adv = dwqc.Advisor("scenarios/normal.yaml", "state/")
+    sp = adv.step("2025-05-01T10:05:00", "scada/latest.csv")   # set-points, mg/L
 """
 
 from dwqc_cli._version import __version__
 
 _API = ("run", "load", "validate", "simulate", "report", "batch", "partition", "identify",
-        "models_for", "scenario_new")
+        "models_for", "scenario_new", "advise", "export")
 _CONTROL = ("Controller", "ControllerOutputs", "ControllerSettings", "ControllerType",
             "register_controller")
 
-__all__ = ["__version__", *_API, *_CONTROL]
+__all__ = ["__version__", "Advisor", *_API, *_CONTROL]
 
 
 def __getattr__(name: str):
@@ -39,6 +45,9 @@ def __getattr__(name: str):
     if name in _API:
         from dwqc_cli import api
         return getattr(api, name)
+    if name == "Advisor":
+        from dwqc_cli.operation import Advisor
+        return Advisor
     if name == "ControllerSettings":
         from dwqc_cli.config.models import ControllerSettings
         return ControllerSettings

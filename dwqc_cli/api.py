@@ -12,6 +12,8 @@ the stages are sequenced in :mod:`dwqc_cli.pipeline`.
     report(run_dirs, ...)  -> path of a self-contained HTML report
     batch(files, ...)      -> batch summary (scenarios x grid x Monte Carlo on Dask)
     scenario_new(inp, ...) -> a generated scenario file for any .inp
+    advise(path, state, .) -> SetPoints of one control step on live measurements (Advisor)
+    export(run_dir, inp)   -> a run's booster schedule as a plain EPANET .inp
 """
 
 from __future__ import annotations
@@ -243,3 +245,26 @@ def scenario_new_hydraulics(gen) -> dict:
     hydraulics its generation already ran (cached in memory)."""
     from dwqc_cli.hydraulics.physical import scenario_hydraulics
     return scenario_hydraulics(gen.scenario, read_network(gen.scenario.network))
+
+
+def advise(scenario: str | Path | LoadedScenario, state_dir: str | Path, measurements=None, *,
+           at=None, out: str | Path | None = None, overrides: Mapping[str, Any] | None = None):
+    """One control step of the scenario's controller on real measurements
+    (:class:`dwqc_cli.operation.Advisor`): reads ``measurements`` (a CSV/Parquet/JSON-lines
+    file, a DataFrame or None), commits the step to ``state_dir`` and returns its
+    :class:`~dwqc_cli.operation.SetPoints` (mg/L; MASS boosters mg/min), written to ``out``
+    (CSV or JSON, atomically) when given. ``at``: the step's clock time (ISO 8601) or seconds
+    since the state's start; None: the newest reading's."""
+    from dwqc_cli.operation import Advisor
+    sp = Advisor(scenario, state_dir, overrides=overrides).step(at, measurements)
+    if out is not None:
+        sp.write(out)
+    return sp
+
+
+def export(run_dir: str | Path, inp: str | Path) -> tuple[Path, list[str]]:
+    """A run directory's network with every booster's applied schedule as an EPANET time
+    pattern, written to ``inp``; returns (the path, what the file does not hold)
+    (:func:`dwqc_cli.operation.export.export_inp`)."""
+    from dwqc_cli.operation.export import export_inp
+    return export_inp(run_dir, inp)

@@ -10,7 +10,8 @@ import importlib
 
 from dwqc_cli.cli._app import app, main  # noqa: F401
 
-COMMANDS = ("validate", "schema", "partition", "identify", "simulate", "batch", "report", "scenario")
+COMMANDS = ("validate", "schema", "partition", "identify", "simulate", "batch", "report", "scenario",
+            "operation")
 
 for _name in COMMANDS:
     importlib.import_module(f"dwqc_cli.cli.{_name}")

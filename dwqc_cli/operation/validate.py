@@ -11,8 +11,8 @@ wrong is named, never fatal:
 * ``future`` (after t_k), ``repeated`` (already used at an earlier step), ``late`` (for a step
   already computed), ``stale`` (the newest reading older than ``max_age_s``), ``missing``
   (a monitored node without a reading),
-* ``implausible`` (negative, far above what any source can make, flows far beyond the
-  predicted ones, set-points outside the booster's bounds), ``stuck`` (a chlorine sensor at
+* ``implausible`` (chlorine below -0.05 mg/L or far above what any source can make,
+  flows far beyond the predicted ones, set-points outside the booster's bounds), ``stuck`` (a chlorine sensor at
   one value for ``stuck_after_s`` or longer).
 
 A rejected chlorine reading is NaN to the controller (its output-bias estimate holds: the
@@ -32,6 +32,8 @@ from dwqc_cli.config.units import clock_hm
 
 TIME_TOL_S = 1.0          # a reading stamped this much after t_k still counts for step k
 STUCK_TOL = 1e-12         # mg/L: readings this close are "the same value"
+NEGATIVE_TOL = 0.05       # mg/L: an analyser's noise around zero reads slightly negative;
+#                           below -NEGATIVE_TOL a chlorine reading is implausible
 
 
 @dataclass(frozen=True)
@@ -120,8 +122,8 @@ def _plausible(q: str, el: str, v: float, sensors: Sensors, lim: Limits) -> str:
     if not np.isfinite(v):
         return ""
     if q == "chlorine":
-        if v < 0:
-            return f"negative chlorine {v:g} mg/L"
+        if v < -NEGATIVE_TOL:
+            return f"negative chlorine {v:g} mg/L (below -{NEGATIVE_TOL:g})"
         if v > lim.chlorine_max_mg_L:
             return f"{v:g} mg/L, above anything the sources make ({lim.chlorine_max_mg_L:g})"
     elif q == "flow" and abs(v) > lim.flow_max:
@@ -212,11 +214,11 @@ def assess(df: pd.DataFrame, t_k: float, t_prev: float | None, tracker: dict,
         elif q == "level":
             inp.level[el] = v
     for el, i in sensors.monitored.items():
-        if inp.chlorine[i] is None and ("chlorine", el) not in chosen:
+        if inp.chlorine[i] is None and (el, "chlorine") not in chosen:
             _anomaly(out, "missing", f"chlorine {el}",
                      f"no reading for {clock_hm(t_k)} (the model's estimate is used)")
     for el, i in sensors.links.items():
-        if inp.flow[i] is None and ("flow", el) not in chosen and f"flow|{el}" in tracker:
+        if inp.flow[i] is None and (el, "flow") not in chosen and f"flow|{el}" in tracker:
             _anomaly(out, "missing", f"flow {el}",
                      f"no reading for {clock_hm(t_k)} (the predicted flow is used)")
     return inp, list(out.values()), tracker

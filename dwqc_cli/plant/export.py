@@ -47,6 +47,35 @@ def _resample_patterns(ph, step_s: int, new_step_s: int) -> None:
     call(en.settimeparam, ph, en.PATTERNSTEP, new_step_s, what="setting the pattern step")
 
 
+def _patterns_section(ph) -> str:
+    """The [PATTERNS] section of the open project with every factor written exactly (EPANET's
+    writer keeps 4 decimals: a set-point rounded so shifts which segments its quality
+    tolerance merges, up to the tolerance downstream)."""
+    lines = ["[PATTERNS]", ";ID              \tMultipliers"]
+    for p in range(1, int(en.getcount(ph, en.PATCOUNT)) + 1):
+        pid = en.getpatternid(ph, p)
+        vals = [repr(float(en.getpatternvalue(ph, p, j + 1)))
+                for j in range(int(en.getpatternlen(ph, p)))]
+        for j in range(0, len(vals), 6):
+            lines.append(f" {pid:<16}\t" + "\t".join(vals[j:j + 6]))
+    return "\n".join(lines) + "\n\n"
+
+
+def _with_patterns(text: str, section: str) -> str:
+    """``text`` (an .inp) with its [PATTERNS] section replaced by ``section``."""
+    out, skip, done = [], False, False
+    for line in text.splitlines(keepends=True):
+        head = line.strip().upper()
+        if head.startswith("["):
+            skip = head.startswith("[PATTERNS]")
+            if skip and not done:
+                out.append(section)
+                done = True
+        if not skip:
+            out.append(line)
+    return "".join(out) if done else "".join(out) + section
+
+
 def write_schedule_inp(scenario, net: Network, schedule: np.ndarray, out: str | Path,
                        comment: list[str] | None = None) -> Path:
     """Write ``net`` with ``schedule`` as its boosters' sources to ``out``.
@@ -110,6 +139,7 @@ def write_schedule_inp(scenario, net: Network, schedule: np.ndarray, out: str | 
             call(en.saveinpfile, ph, tmp, what="writing the .inp")
             text = Path(tmp).read_text(encoding="utf-8", errors="replace")
             head = "".join(f";{line}\n" for line in (comment or []))
+            text = _with_patterns(text, _patterns_section(ph))
             with open(tmp, "w", encoding="utf-8") as fh:
                 fh.write(head + text)
                 fh.flush()
