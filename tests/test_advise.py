@@ -234,3 +234,74 @@ def test_concurrent_calls_on_one_state_directory(normal_run, tmp_path):
         assert outs[0] == outs[1]
     head = json.loads((state / "state.json").read_text())
     assert head["n_steps"] == len(steps)
+
+
+def _rows(t: float, meas, sc, net) -> pd.DataFrame:
+    """What a SCADA export of the plant's measurements at ``t`` holds (CSV rows)."""
+    rows = [(t, n, "chlorine", float(v), "mg/L") for n, v in zip(sc.monitored_ids, meas.chlorine)]
+    rows += [(t, b, "chlorine", float(meas.node_quality[net.node_index(b)]), "mg/L")
+             for b in sc.booster_ids]
+    rows += [(t, b, "injection", float(v), "mg/L") for b, v in zip(sc.booster_ids, meas.injection)]
+    rows += [(t, lk, "flow", float(q), net.flow_units) for lk, q in zip(net.link_ids, meas.flow)]
+    return pd.DataFrame(rows, columns=["time", "element", "quantity", "value", "unit"])
+
+
+def test_plant_in_the_loop_with_bad_data_pipe17_break(tmp_path):
+    """EPANET played by the test, driven by the advisor's set-points, the measurements written
+    to a CSV file per step with 5 % of the rows dropped, node 11's sensor stuck 5:00-7:00, the
+    4:30 batch delivered late (with the next one) and the 6:00 batch twice. pipe17_break.yaml
+    shortened to 8 h, the break moved to 4:00-6:00, the band counted from 3:00."""
+    from dwqc_cli.plant import EpanetPlant
+    f = _short(tmp_path, "pipe17_break.yaml", "8h", "\n  - {id: pipe17, type: pipe_break, "
+               "link: 17, start: \"4:00\", end: \"6:00\"}")
+    adv = Advisor(f, tmp_path / "state")
+    sc, net = adv.loaded.scenario, adv.net
+    lo, hi = np.array([b.u_min for b in sc.boosters]), np.array([b.u_max for b in sc.boosters])
+    rng = np.random.default_rng(7)
+    dt = adv.dt
+    late_k, dup_k = int(4.5 * 3600 / dt), int(6 * 3600 / dt)
+    stuck = {"at": None}
+    held, audits, pending = [], [], None
+    with EpanetPlant(sc, net) as plant:
+        meas = plant.reset()
+        for k in range(adv.n_steps):
+            t = k * dt
+            rows = _rows(t, meas, sc, net)
+            rows = rows[rng.random(len(rows)) >= 0.05]                # 5 % dropped
+            s11 = (rows["element"] == "11") & (rows["quantity"] == "chlorine")
+            if 5 * 3600 <= t <= 7 * 3600:
+                if stuck["at"] is None and s11.any():
+                    stuck["at"] = float(rows.loc[s11, "value"].iloc[0])
+                if stuck["at"] is not None:
+                    rows.loc[s11, "value"] = stuck["at"]
+            if k == dup_k:
+                rows = pd.concat([rows, rows])
+            if k == late_k:
+                pending, rows = rows, rows.iloc[:0]
+            elif pending is not None:
+                rows, pending = pd.concat([rows, pending]), None
+            m = tmp_path / f"m{k:03d}.csv"
+            rows.to_csv(m, index=False)
+            sp = adv.step(t, m)
+            assert np.all(sp.values >= lo - 1e-12) and np.all(sp.values <= hi + 1e-12), k
+            audits.append(sp.audit)
+            if t >= 3 * 3600:
+                held.append((meas.chlorine_true >= sc.band.low - 1e-9)
+                            & (meas.chlorine_true <= sc.band.high + 1e-9))
+            meas = plant.step(sp.values)
+    assert np.mean(held) >= 0.99
+    named = {}
+    for a in audits:
+        for x in a["anomalies"]:
+            named.setdefault(x["kind"], set()).update(x["elements"])
+    assert "chlorine 11" in named["stuck"]
+    assert {"missing", "late", "duplicate"} <= set(named)
+    # the late batch is named in the call that brought it; the stuck sensor only in 6:00-7:00
+    # (it is flagged once it has stood an hour)
+    assert any(x["kind"] == "late" for x in audits[late_k + 1]["anomalies"])
+    stuck_steps = [a["step"] for a in audits
+                   if any(x["kind"] == "stuck" and "chlorine 11" in x["elements"]
+                          for x in a["anomalies"])]
+    assert min(stuck_steps) * dt >= 6 * 3600 and max(stuck_steps) * dt <= 7 * 3600
+    lines = (tmp_path / "state" / "audit.jsonl").read_text().splitlines()
+    assert len(lines) == adv.n_steps

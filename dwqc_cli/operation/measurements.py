@@ -179,8 +179,10 @@ def tidy(raw: pd.DataFrame, epoch: pd.Timestamp | None, flow_units: str, si: boo
             if v is not None:
                 val = v
         out.append((t if t is not None else float("nan"), clock, el, q, val, not why, why, i))
-    return pd.DataFrame(out, columns=["time_s", "clock", "element", "quantity", "value", "ok",
-                                      "why", "row"])
+    df = pd.DataFrame(out, columns=["time_s", "clock", "element", "quantity", "value", "ok",
+                                    "why", "row"])
+    # typed even when empty (a batch that did not come): boolean masks stay masks
+    return df.astype({"time_s": float, "value": float, "ok": bool, "row": "int64"})
 
 
 def with_epoch(df: pd.DataFrame, epoch: pd.Timestamp) -> pd.DataFrame:

@@ -12,8 +12,8 @@ wrong is named, never fatal:
   already computed), ``stale`` (the newest reading older than ``max_age_s``), ``missing``
   (a monitored node without a reading),
 * ``implausible`` (chlorine below -0.05 mg/L or far above what any source can make,
-  flows far beyond the predicted ones, set-points outside the booster's bounds), ``stuck`` (a chlorine sensor at
-  one value for ``stuck_after_s`` or longer).
+  flows far beyond the predicted ones, set-points outside the booster's bounds),
+  ``stuck`` (a chlorine sensor at one value for ``stuck_after_s`` or longer).
 
 A rejected chlorine reading is NaN to the controller (its output-bias estimate holds: the
 model's estimate for that node); a missing flow takes the predicted hydraulics of the state
