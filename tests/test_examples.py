@@ -70,6 +70,19 @@ def test_monte_carlo_batch_and_its_summary(tmp_path):
     assert "4 runs: 4 ran" in r.stdout
 
 
+def test_advise_replay_gives_the_runs_set_points_and_names_bad_data(tmp_path):
+    out = tmp_path / "out"
+    r = _run(tmp_path, "advise_replay.py", "--out", str(out), "--hours", "1")
+    assert "largest set-point difference 0.0e+00 mg/L over 12 steps" in r.stdout
+    assert "same answer True" in r.stdout
+    audit = next(x for x in r.stdout.splitlines() if x.startswith("audit:"))
+    for kind in ("duplicate 1", "implausible 1", "missing 1"):
+        assert kind in audit, audit
+    assert len(list((out / "scada").glob("*.csv"))) == 12
+    assert (out / "run.inp").read_text().startswith("; dwqc export of run")
+    assert (out / "state" / "state.json").is_file() and (out / "setpoints.json").is_file()
+
+
 def test_example_scenario_validates_and_overrides_its_base():
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
@@ -81,7 +94,8 @@ def test_example_scenario_validates_and_overrides_its_base():
     assert [f.id for f in sc.faults] == ["pipe17"]
 
 
-@pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py"])
+@pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py",
+                                    "advise_replay.py"])
 def test_examples_resolve_paths_from_their_own_file(script):
     text = (EXAMPLES / script).read_text()
     assert "Path(__file__).resolve()" in text
