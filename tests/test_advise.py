@@ -5,6 +5,7 @@ identification and the loops take seconds; every claim is on the shortened scena
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import signal
@@ -305,3 +306,39 @@ def test_plant_in_the_loop_with_bad_data_pipe17_break(tmp_path):
     assert min(stuck_steps) * dt >= 6 * 3600 and max(stuck_steps) * dt <= 7 * 3600
     lines = (tmp_path / "state" / "audit.jsonl").read_text().splitlines()
     assert len(lines) == adv.n_steps
+
+
+def test_advise_cli_bad_input_is_one_line_and_bad_values_are_named(normal_run, tmp_path):
+    f, res = normal_run
+    t, rows = batches(readings_of_run(res.run_dir))[0]
+    run = CliRunner()
+    args = ["advise", "--scenario", str(f), "--state", str(tmp_path / "state"), "--at", "0"]
+    # a file that is not a measurements table: one line naming the file, the column, the fix
+    (tmp_path / "nocol.csv").write_text("time,element,value\n0,3,0.3\n")
+    r = run.invoke(app, args + ["--measurements", str(tmp_path / "nocol.csv")])
+    assert r.exit_code == 2 and "nocol.csv" in r.output and "quantity" in r.output
+    assert "Traceback" not in r.output and len(r.output.strip().splitlines()) == 1
+    # a foreign directory as the state: refused, nothing written into it
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "notes.txt").write_text("mine")
+    rows.to_csv(tmp_path / "good.csv", index=False)
+    r = run.invoke(app, ["advise", "--scenario", str(f), "--state", str(tmp_path / "other"),
+                         "--measurements", str(tmp_path / "good.csv")])
+    assert r.exit_code == 2 and "not a dwqc advise state directory" in r.output
+    assert sorted(p.name for p in (tmp_path / "other").iterdir()) == ["notes.txt"]
+    # readings that are wrong are not errors: named in the audit line, the step answered
+    bad = rows.copy()
+    bad["value"] = bad["value"].astype(object)
+    chl = bad.index[bad["quantity"] == "chlorine"]
+    bad.loc[chl[0], "value"] = "n/a"
+    bad.loc[chl[1], "value"] = 25.0
+    bad.loc[chl[2], "unit"] = "furlongs"
+    bad.to_csv(tmp_path / "bad.csv", index=False)
+    r = run.invoke(app, args + ["--measurements", str(tmp_path / "bad.csv")])
+    assert r.exit_code == 0, r.output
+    assert "unreadable 2" in r.output and "implausible 1" in r.output
+    assert "element,quantity,value,unit,source" in r.output.replace("time,", "")
+    sp = pd.read_csv(io.StringIO(r.output[r.output.index("time,element"):]))
+    lo = [b.u_min for b in api.load(f).scenario.boosters]
+    hi = [b.u_max for b in api.load(f).scenario.boosters]
+    assert len(sp) == 8 and ((sp["value"] >= lo) & (sp["value"] <= hi)).all()
