@@ -27,7 +27,8 @@ def _cli(*args):
 def test_help_lists_every_stage():
     r = _cli("--help")
     assert r.exit_code == 0
-    for cmd in ("validate", "schema", "partition", "identify", "simulate", "batch", "report"):
+    for cmd in ("validate", "schema", "partition", "identify", "simulate", "batch", "report",
+                "advise", "export"):
         assert cmd in r.output
 
 
