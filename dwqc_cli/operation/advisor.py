@@ -173,7 +173,7 @@ class Advisor:
     def _setup(self) -> None:
         if self._inputs is not None:
             return
-        from dwqc_cli.control.base import initial_values
+        from dwqc_cli.planning.values import initial_values
         from dwqc_cli.pipeline import controller_inputs, predicted_hydraulics
         sc, net = self.loaded.scenario, self.net
         self._inputs = controller_inputs(self.loaded, net)
