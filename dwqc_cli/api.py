@@ -248,15 +248,17 @@ def scenario_new_hydraulics(gen) -> dict:
 
 
 def advise(scenario: str | Path | LoadedScenario, state_dir: str | Path, measurements=None, *,
-           at=None, out: str | Path | None = None, overrides: Mapping[str, Any] | None = None):
+           at=None, out: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
+           start=None):
     """One control step of the scenario's controller on real measurements
     (:class:`dwqc_cli.operation.Advisor`): reads ``measurements`` (a CSV/Parquet/JSON-lines
     file, a DataFrame or None), commits the step to ``state_dir`` and returns its
     :class:`~dwqc_cli.operation.SetPoints` (mg/L; MASS boosters mg/min), written to ``out``
     (CSV or JSON, atomically) when given. ``at``: the step's clock time (ISO 8601) or seconds
-    since the state's start; None: the newest reading's."""
+    since the state's start; None: the newest reading's. ``start``: a new state's step 0 (the
+    clock time of the scenario's time 0); default the first call's time."""
     from dwqc_cli.operation import Advisor
-    sp = Advisor(scenario, state_dir, overrides=overrides).step(at, measurements)
+    sp = Advisor(scenario, state_dir, overrides=overrides, start=start).step(at, measurements)
     if out is not None:
         sp.write(out)
     return sp

@@ -26,13 +26,16 @@ def advise(
                                   "reading's time)."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Write the set-points here "
                                     "(.csv, else JSON with the audit record)."),
+    start: str | None = typer.Option(None, "--start", help="A new state's step 0: the clock "
+                                     "time of the scenario's time 0 (the .inp's patterns and "
+                                     "the models start there); default the first call's time."),
 ) -> None:
     """Read the newest measurements, step the scenario's controller on them (its state kept
     in --state: versioned, written atomically, locked), print one audit line (inputs seen,
     state, decision, fallbacks, anomalies) and the booster set-points for the next control
     step. A repeated call for the same time gives the same answer; bad readings are named
     and never stop it."""
-    sp = api.advise(scenario, state, measurements, at=at, out=out)
+    sp = api.advise(scenario, state, measurements, at=at, out=out, start=start)
     err_console.print(esc(sp.audit_line()), highlight=False, soft_wrap=True)
     if out is None:
         console.print(esc(sp.frame().to_csv(index=False).rstrip()), highlight=False,
