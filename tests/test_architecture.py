@@ -26,6 +26,7 @@ LAYERS = [
     {"results"},
     {"pipeline"},
     {"batch", "scenario_gen"},
+    {"operation"},
     {"api", "gym"},
     {"cli", "__main__", ""},
 ]
