@@ -225,6 +225,21 @@ class FaultDetection(Strict):
     threshold: float = Field(0.05, gt=0, description="residual: relative flow/pressure residual")
 
 
+class Governor(Strict):
+    """Falls back, per booster, to its constant dosing (its ``initial``) when the run's record
+    says the MPC does harm: over the last ``window`` a node the booster controls was out of band
+    on the side the MPC pushed it (above with the MPC dosing more than the constant, or below
+    with it dosing less) for at least ``share`` of the steps (:mod:`dwqc_cli.control.governor`)."""
+
+    enabled: bool = Field(True, description="watch the MPC's record and fall back per booster")
+    window: Seconds = Field(7200.0, gt=0, description="trailing record judged, s (2 h)")
+    share: float = Field(0.75, gt=0, le=1, description="share of the window out of band on the "
+                         "MPC's side that triggers a fallback")
+    hold: Seconds = Field(7200.0, gt=0, description="first fallback's length, s; each further "
+                          "fallback of the booster doubles it")
+    max_hold: Seconds = Field(86400.0, gt=0, description="longest fallback, s")
+
+
 class Emergency(Strict):
     strategy: Literal["off", "hold", "constant"] = Field(
         "off", description="boosters of a zone in emergency: off (no injection), hold (last "
@@ -298,6 +313,8 @@ class RFMPCSettings(ControllerSettings):
                                             description="how faults become known")
     emergency: Emergency = Field(default_factory=Emergency, description="what a zone's "
                                  "boosters do in emergency")
+    governor: Governor = Field(default_factory=Governor, description="no harm against "
+                               "constant dosing: per-booster fallback on the run's record")
 
     def moves_every(self, control_step_s: float) -> int:
         """``move_blocking``, or its default: 2 h of control steps."""

@@ -33,9 +33,13 @@ def _clairvoyant(scenario: Scenario, network, inputs):
 
 
 def _rfmpc(scenario: Scenario, network, inputs):
-    if scenario.controller.mode == "distributed":
-        return build_dssrfmpc(scenario, network, inputs)
-    return build_rfmpc(scenario, network, inputs)
+    c = scenario.controller
+    ctrl = (build_dssrfmpc(scenario, network, inputs) if c.mode == "distributed"
+            else build_rfmpc(scenario, network, inputs))
+    if c.governor.enabled and network is not None and inputs.normal is not None:
+        from dwqc_cli.control.governor import Governed    # no harm against constant dosing
+        return Governed.of(ctrl, scenario, network, inputs.normal.controls)
+    return ctrl
 
 
 def _rfmpc_needs(c: RFMPCSettings) -> set[str]:

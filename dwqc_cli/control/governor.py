@@ -1,0 +1,144 @@
+"""No harm against constant dosing: a governor that hands a booster back to its constant dose
+when the run's own record says the MPC is doing harm there.
+
+Each control step, per booster ``b`` with constant dose ``c_b`` (its ``initial``: the best
+constant ``dwqc scenario new`` found, the constant-dosing yardstick's value) and the monitored
+nodes it controls (the partition's normal state), the step counts against the MPC when one of
+those nodes reads out of band on the side the MPC pushed it: above the band while the MPC asks
+for more than ``c_b``, or below it while the MPC asks for less. When such steps fill at least
+``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
+fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
+keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
+from the plant's real state.
+
+Only measurements are read (the sensors, as the controller sees them), never the plant's truth
+or a run of the future. Every fallback is recorded (kpis.json ``governor``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from dwqc_cli.config.bands import IN_BAND_TOL, band_arrays
+from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.planning.values import initial_values
+
+U_TOL = 1e-6        # mg/L: the MPC's value this close to the constant is "the constant"
+
+
+class Governed:
+    """``inner`` (an MPC controller) under the governor of the module docstring.
+
+    Parameters
+    ----------
+    inner
+        The controller (``make_step``, ``outputs``, ``stats``); other attributes are its own.
+    constant
+        (B,) each booster's constant dose, scenario order (mg/L; MASS boosters mg/min).
+    nodes_of
+        (B,) lists of monitored-node indices (measurement order) each booster controls.
+    low, high
+        (M,) each monitored node's band, mg/L.
+    settings
+        :class:`dwqc_cli.config.models.Governor`.
+    dt
+        Control step, s.
+    boosters
+        Booster ids, scenario order (for the records).
+    """
+
+    def __init__(self, inner: Any, constant: np.ndarray, nodes_of: list[list[int]],
+                 low: np.ndarray, high: np.ndarray, settings, dt: float,
+                 boosters: list[str]):
+        self.inner = inner
+        self.constant = np.asarray(constant, dtype=float)
+        self.nodes_of = [np.asarray(n, dtype=np.int64) for n in nodes_of]
+        self.low, self.high = np.asarray(low, float), np.asarray(high, float)
+        self.window = max(1, int(round(settings.window / dt)))
+        self.share = float(settings.share)
+        self.hold0 = max(1, int(round(settings.hold / dt)))
+        self.max_hold = max(self.hold0, int(round(settings.max_hold / dt)))
+        self.boosters = list(boosters)
+        B = len(self.boosters)
+        self.dt = float(dt)
+        self.record = [deque(maxlen=self.window) for _ in range(B)]
+        self.until = np.full(B, -1, dtype=np.int64)      # fallback until this step (exclusive)
+        self.next_hold = np.full(B, self.hold0, dtype=np.int64)
+        self.fallbacks: list[dict] = []
+        self.monitored: list[str] | None = None
+        self.steps_on_constant = np.zeros(B, dtype=np.int64)
+
+    @classmethod
+    def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]]) -> "Governed":
+        """``inner`` governed per the scenario's ``controller.governor`` with the partition's
+        normal-state ``controls`` (booster id -> monitored node ids)."""
+        mon = scenario.monitored_ids
+        low, high = band_arrays(scenario)
+        nodes_of = [[mon.index(n) for n in controls.get(b, []) if n in mon]
+                    for b in scenario.booster_ids]
+        gov = cls(inner, initial_values(scenario, network), nodes_of, low, high,
+                  scenario.controller.governor, float(scenario.time.control_step),
+                  scenario.booster_ids)
+        gov.monitored = list(mon)
+        return gov
+
+    def __getattr__(self, name: str) -> Any:       # the inner controller's own attributes
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def make_step(self, time_s: float, measurements: Any) -> np.ndarray | None:
+        """The MPC's values, with each booster in fallback at its constant dose (mg/L)."""
+        u = self.inner.make_step(time_s, measurements)
+        if u is None:
+            return None
+        u = np.asarray(u, dtype=float).copy()
+        k = int(round(time_s / self.dt))
+        y = np.asarray(getattr(measurements, "chlorine", ()), dtype=float)
+        above = y > self.high + IN_BAND_TOL          # NaN (a dropout) is neither
+        below = y < self.low - IN_BAND_TOL
+        for b, nodes in enumerate(self.nodes_of):
+            if k < self.until[b]:
+                u[b] = self.constant[b]
+                self.steps_on_constant[b] += 1
+                continue
+            more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
+            harm = bool(nodes.size and y.size and ((more and above[nodes].any())
+                                                   or (less and below[nodes].any())))
+            rec = self.record[b]
+            rec.append(harm)
+            if len(rec) == self.window and sum(rec) >= self.share * self.window:
+                self._fall_back(b, k, time_s, "above" if more else "below", nodes)
+                u[b] = self.constant[b]
+                self.steps_on_constant[b] += 1
+        return u
+
+    def _fall_back(self, b: int, k: int, time_s: float, side: str, nodes: np.ndarray) -> None:
+        hold = int(self.next_hold[b])
+        self.until[b] = k + hold
+        self.next_hold[b] = min(2 * hold, self.max_hold)
+        self.record[b].clear()
+        self.fallbacks.append({"booster": self.boosters[b], "start_s": float(time_s),
+                               "end_s": float(time_s + hold * self.dt), "side": side,
+                               "nodes": [int(n) for n in nodes],
+                               "constant": float(self.constant[b])})
+
+    def summary(self, monitored: list[str] | None = None) -> dict:
+        """kpis.json ``governor``: the fallbacks (booster, start/end s, the side the MPC pushed,
+        the nodes judged, the constant dose) and each booster's steps on its constant."""
+        falls = [dict(f, nodes=[monitored[n] for n in f["nodes"]] if monitored else f["nodes"])
+                 for f in self.fallbacks]
+        return {"enabled": True, "fallbacks": falls,
+                "steps_on_constant": {b: int(n) for b, n in
+                                      zip(self.boosters, self.steps_on_constant)},
+                "units": {"start_s": "s", "end_s": "s", "constant": "mg/L (MASS: mg/min)"}}
+
+    def outputs(self) -> ControllerOutputs:
+        """The inner controller's outputs, with kpis ``governor``."""
+        inner = getattr(self.inner, "outputs", None)
+        out = inner() if callable(inner) else ControllerOutputs()
+        out.kpis["governor"] = self.summary(self.monitored)
+        return out

@@ -1,0 +1,93 @@
+"""The governor (control/governor.py): a booster goes back to its constant dose when the run's
+record says the MPC pushes one of its nodes out of band, for a hold that doubles, and only
+then; every fallback recorded."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from dwqc_cli.config.models import Governor
+from dwqc_cli.control.governor import Governed
+
+DT = 300.0
+
+
+class Fixed:
+    """An 'MPC' that asks for fixed values."""
+
+    def __init__(self, u):
+        self.u = np.asarray(u, float)
+        self.stats = {"mine": 1}
+        self.calls = 0
+
+    def make_step(self, time_s, measurements):
+        self.calls += 1
+        return self.u.copy()
+
+
+def _governed(u, settings=None):
+    inner = Fixed(u)
+    g = Governed(inner, constant=np.array([0.3, 0.3]), nodes_of=[[0], [1]],
+                 low=np.array([0.2, 0.2]), high=np.array([0.4, 0.4]),
+                 settings=settings or Governor(window=3600, share=0.75, hold=1800,
+                                               max_hold=7200),
+                 dt=DT, boosters=["A", "B"])
+    return g, inner
+
+
+def _run(g, ys):
+    out = []
+    for k, y in enumerate(ys):
+        out.append(g.make_step(k * DT, SimpleNamespace(chlorine=np.asarray(y, float))))
+    return np.array(out)
+
+
+def test_overdosing_into_the_band_top_falls_back_for_the_hold_then_resumes():
+    g, inner = _governed([0.6, 0.6])
+    ys = [[0.45, 0.3]] * 40            # node 0 above the band, node 1 in band
+    u = _run(g, ys)
+    # 12 steps (1 h) of harm fill the window: booster A falls back at step 11 for 6 steps
+    assert np.all(u[:11, 0] == 0.6) and np.all(u[11:17, 0] == 0.3) and u[17, 0] == 0.6
+    assert np.all(u[:, 1] == 0.6)      # B's node is in band: B is never touched
+    f = g.summary(["n0", "n1"])["fallbacks"]
+    assert f[0] == {"booster": "A", "start_s": 11 * DT, "end_s": 17 * DT, "side": "above",
+                    "nodes": ["n0"], "constant": 0.3}
+    # the next fallback holds twice as long, up to max_hold
+    assert f[1]["end_s"] - f[1]["start_s"] == 12 * DT
+    assert inner.calls == 40 and g.stats == {"mine": 1}      # the MPC kept running
+
+
+def test_no_fallback_where_the_mpc_pushes_the_right_way_or_the_record_is_mixed():
+    # above the band while the MPC doses *less* than the constant: it is not the MPC's harm
+    g, _ = _governed([0.1, 0.3])
+    u = _run(g, [[0.45, 0.45]] * 40)
+    assert np.all(u[:, 0] == 0.1) and not g.fallbacks
+    # out of band on the MPC's side but only half of the time: below the share
+    g, _ = _governed([0.6, 0.6])
+    u = _run(g, [[0.45 if k % 2 else 0.3, 0.3] for k in range(40)])
+    assert np.all(u[:, 0] == 0.6) and not g.fallbacks
+    # a sensor dropout (NaN) is no evidence
+    g, _ = _governed([0.6, 0.6])
+    _run(g, [[np.nan, 0.3]] * 40)
+    assert not g.fallbacks
+
+
+def test_underdosing_below_the_band_falls_back_too():
+    g, _ = _governed([0.05, 0.3])
+    u = _run(g, [[0.15, 0.3]] * 13)
+    assert u[11, 0] == 0.3 and g.fallbacks[0]["side"] == "below"
+
+
+def test_the_thesis_benchmark_never_needs_it():
+    """On the benchmark's main job the MPC holds the band: the governor stays silent and the
+    kpis say so."""
+    from pathlib import Path
+
+    from dwqc_cli import api
+    root = Path(__file__).resolve().parent.parent
+    r = api.run(root / "scenarios" / "pipe17_break.yaml", baseline=False)
+    gov = r.kpis["governor"]
+    assert gov["enabled"] and gov["fallbacks"] == []
+    assert set(gov["steps_on_constant"].values()) == {0}
