@@ -91,3 +91,12 @@ def test_the_thesis_benchmark_never_needs_it():
     gov = r.kpis["governor"]
     assert gov["enabled"] and gov["fallbacks"] == []
     assert set(gov["steps_on_constant"].values()) == {0}
+
+
+def test_the_report_timeline_names_each_fallback():
+    from dwqc_cli.results.story import timeline
+    g, _ = _governed([0.6, 0.6])
+    _run(g, [[0.45, 0.3]] * 13)
+    rows = timeline({"governor": g.summary(["n0", "n1"])})
+    assert rows == [(11 * DT / 3600, "booster A back on its constant dose 0.3 until 01:25: the "
+                                     "MPC had kept node(s) n0 above the band")]

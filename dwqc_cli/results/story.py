@@ -92,6 +92,11 @@ def timeline(kpis: dict[str, Any]) -> list[tuple[float, str]]:
                          f"node {u.get('node')} unserved (zone {u.get('zone')}, state "
                          f"{u.get('state')}) for {float(u.get('duration_h', 0)):.1f} h, "
                          f"out of band {float(u.get('out_of_band_h', 0)):.1f} h"))
+    for f in (kpis.get("governor") or {}).get("fallbacks") or []:
+        rows.append((float(f["start_s"]) / 3600.0,
+                     f"booster {f['booster']} back on its constant dose {f['constant']:g} "
+                     f"until {clock(float(f['end_s']) / 3600.0)}: the MPC had kept node(s) "
+                     f"{', '.join(map(str, f['nodes']))} {f['side']} the band"))
     return sorted(rows, key=lambda r: r[0])
 
 
