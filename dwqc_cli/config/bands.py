@@ -10,6 +10,11 @@ from dwqc_cli.config.checks import evaluation_window
 IN_BAND_TOL = 1e-9
 """mg/L: a value this close outside a band's edge still counts as in band (float noise only)."""
 
+SETPOINT_PASS_TOL = 1e-3
+"""mg/L: a SETPOINT booster whose outlet reads this much above its set-point passed a higher
+inflow on (it was inactive over the step): one test for the MPC, its plan and the clairvoyant
+schedule."""
+
 
 def band_arrays(scenario, nodes: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each node's band.

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.actuators import IdleHold
 from dwqc_cli.control.agents import agent_name, booster_groups
@@ -52,7 +53,6 @@ def needs_slack_within(slack: np.ndarray, steps: float, tol: float = SLACK_TOL) 
     the next hour says the tightened band is out of reach now.)"""
     h = max(1, int(round(steps)))
     return bool(slack.size and slack[:h].max(initial=0.0) > tol)
-INACTIVE_TOL = 1e-3       # mg/L: SETPOINT outlet above setpoint by more than this = inactive
 
 
 def agents_of(controls: dict[str, list[str]], boosters: list[str], how: str) -> list[Zone]:
@@ -191,7 +191,7 @@ class RFMPC:
         if q is None:
             return
         outlet = np.asarray(q)[self.booster_node_idx]
-        inactive = self.setpoint & (outlet > applied + INACTIVE_TOL)
+        inactive = self.setpoint & (outlet > applied + SETPOINT_PASS_TOL)
         for k in np.nonzero(inactive)[0]:
             b = self.scenario.boosters[k].node
             d = self.stats["inactive_booster_steps"]

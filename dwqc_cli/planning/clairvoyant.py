@@ -40,7 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 
-from dwqc_cli.config.bands import band_arrays, in_band
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL, band_arrays, in_band
 from dwqc_cli.config.checks import evaluation_window
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.planning.values import initial_values
@@ -49,7 +49,6 @@ from dwqc_cli.plant.responses import BoosterResponses, ScheduleRun, booster_resp
 from dwqc_cli.solver import solve_lp
 
 DEFAULT_BLOCK_S = 3600.0     # one free move per booster and hour
-INACTIVE_TOL = 1e-3          # mg/L: SETPOINT outlet above its setpoint by more = inactive
 LEARNED_TOL = 2e-3           # mg/L: the corrected map this close to the replay: stop learning
 
 
@@ -192,7 +191,7 @@ def _rounds(scenario, network, resp, rows, in_win, lo, hi, umin, umax, sp_mask, 
             return v, f1, None, 0, it + 1, lower.copy()
         run = run_schedule(scenario, network, resp.schedule(v), list(resp.base.nodes))
         out_next = run.outlet[1:1 + len(run.applied)]
-        bad = sp_mask[None, :] & (out_next > run.applied + INACTIVE_TOL)
+        bad = sp_mask[None, :] & (out_next > run.applied + SETPOINT_PASS_TOL)
         y = run.chlorine
         inside = in_band(y, lo, hi)
         key = (float(inside[in_win].mean()) if in_win.any() else 0.0, -float(run.mass_kg.sum()))

@@ -40,11 +40,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL
+
 ROUNDS = 2               # LP schedules replayed: the model's, then corrected once
 MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
 MARGIN_SHARE = 0.2       # ... and by at most this share of the band
 INNER_SHARE = 0.15       # the corrected LP prefers node-steps this share of the band inside it
-INACTIVE_TOL = 5e-3      # mg/L: a SETPOINT outlet this far above its set-point passed its inflow on
 LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
                               "(their miss added, the band shrunk by it)",
@@ -95,7 +96,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
-                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
+                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
+                        "pass_tol": SETPOINT_PASS_TOL})
     path = Path(cache_dir) / key
     if open_entry(path, key) is not None:
         try:
@@ -155,7 +157,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     def held_by(U, full=False):
         run = run_schedule(scenario, network, U, mon, full=full)
         y = run.chlorine
-        passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
+        passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
         inside = np.zeros((n_steps, M), dtype=bool)
