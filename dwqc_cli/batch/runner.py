@@ -139,6 +139,10 @@ def _client(workers: int, scheduler: str | None, tmp: Path | None = None):
     with dask.config.set({"distributed.worker.daemon": False, **local}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                host="127.0.0.1", dashboard_address=None,
+                               # no dashboard, and the scheduler's remaining HTTP routes
+                               # on a free port (never 8787, which may be taken)
+                               scheduler_kwargs={"dashboard": False,
+                                                 "dashboard_address": "127.0.0.1:0"},
                                silence_logs=logging.ERROR,
                                **({} if tmp is None else {"local_directory": str(tmp)}))
     return Client(cluster, set_as_default=False), cluster
