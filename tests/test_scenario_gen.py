@@ -13,6 +13,7 @@ import pytest
 import yaml
 
 from dwqc_cli.config import Scenario
+from dwqc_cli.config.units import parse_seconds
 from dwqc_cli.plant import read_network
 from dwqc_cli.scenario_gen import (best_constant_values, chlorine_setup, constant_run,
                                    has_real_chlorine, new_scenario)
@@ -50,15 +51,28 @@ def test_generated_scenario_validates_and_comments_every_decision(net1_gen):
     gen, out = net1_gen
     assert api.validate(out) == []
     text = out.read_text()
-    for what in ("Control step", "Chlorine:", "Boosters", "Horizon", "Evaluation from",
-                 "Mode ", "Booster bounds", "best constant dosing", "Monitored:"):
+    for what in ("Control step", "Chlorine:", "Boosters", "Look-ahead", "Evaluation from",
+                 "Mode ", "Booster limits", "best constant dosing", "Monitored:"):
         assert what in text, what
+    # plain words: no internal names or symbols in the comments
+    comments = "\n".join(x for x in text.splitlines() if x.startswith("#"))
+    for jargon in ("high / g", "anchors", "gain g", "pool nodes", "joint LP", "scenario_gen.",
+                   "partition.select_boosters", "greedy"):
+        assert jargon not in comments, jargon
     data = yaml.safe_load(text)
     c = data["controller"]
+    # times in clock units, as a person writes them, and they read back to the model's seconds
+    assert data["time"]["control_step"] == "5 min" and c["head_span"] == "30 min"
+    assert re.fullmatch(r"\d+h", c["prediction_horizon"]) and re.fullmatch(
+        r"\d+:\d\d", data["evaluation"]["start"])
+    sc = gen.scenario
+    assert parse_seconds(c["prediction_horizon"]) == sc.controller.prediction_horizon
+    assert parse_seconds(data["evaluation"]["start"]) == sc.evaluation.start
+    assert parse_seconds(data["time"]["duration"]) == sc.time.duration
     # horizon from the measured delays, blocking with a fine head (not the schema defaults)
-    assert c["head_blocking"] == 1 and c["head_span"] == 1800.0 and c["move_blocking"] > 1
-    assert 3 * 3600 <= c["prediction_horizon"] <= 86400
-    assert data["evaluation"]["start"] >= 3600.0
+    assert c["head_blocking"] == 1 and c["move_blocking"] > 1
+    assert 3 * 3600 <= sc.controller.prediction_horizon <= 86400
+    assert sc.evaluation.start >= 3600.0
     # every booster controls something: its initial value is its best constant
     assert {b["node"]: b["initial"] for b in data["boosters"]} == pytest.approx(
         {b: min(v, next(x["u_max"] for x in data["boosters"] if x["node"] == b))
@@ -221,7 +235,7 @@ def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):
         g = float(mean[i][best == i].max(initial=0.0))      # the nodes it holds
         if g > 0:
             assert b.u_max <= max(b.initial, high / g + 0.01) + 1e-9, (b.node, b.u_max, g)
-    assert "high / g" in gen.yaml_text
+    assert "puts its most strongly fed monitored node at the band's high" in gen.yaml_text
 
 
 def test_scenario_new_takes_the_users_band_and_refuses_an_empty_one(tmp_path):

@@ -18,7 +18,9 @@ from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
-from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
+from dwqc_cli.config.units import clock_hm
+from dwqc_cli.scenario_gen.timing import (duration_text, evaluation_note, horizon_for,
+                                          latest_arrival, warm_up_s)
 
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
@@ -107,16 +109,19 @@ def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
         b = int(best[j])
         g, sh, d = float(mean[b, j]), float(share[b, j]), float(delay[b, j])
         if g < HOLD_MIN_GAIN:
-            why.append(f"largest mean booster gain {g:.3f} < {HOLD_MIN_GAIN}")
+            why.append(f"at most {g:.0%} of a booster's added chlorine arrives there "
+                       f"(needs {HOLD_MIN_GAIN:.0%})")
         elif sh < 0.5:
             why.append(f"booster water there only {sh:.0%} of the window")
         elif not np.isfinite(d):
             why.append("the partition records no arrival of the booster's water in the window")
         elif d > HOLD_MAX_DELAY_S:
-            why.append(f"delay {d / 3600:.1f} h > {HOLD_MAX_DELAY_S / 3600:g} h")
+            why.append(f"booster water takes {d / 3600:.1f} h to arrive (more than "
+                       f"{HOLD_MAX_DELAY_S / 3600:g} h)")
         else:
             ok[j] = True
-            why.append(f"held by {b}: gain {g:.3f}, delay {d / 3600:.1f} h")
+            why.append(f"held by {b}: {g:.0%} of its added chlorine arrives, after "
+                       f"{d / 3600:.1f} h")
     return ok, best, why
 
 
@@ -196,7 +201,7 @@ def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[st
     score = ((mean >= HOLD_MIN_GAIN) & (share >= 0.5)).sum(axis=1) + 1e-3 * mean.sum(axis=1)
     order = [i for i in np.argsort(-score) if score[i] >= 1]
     picked = [rest[i] for i in order[:k]]
-    return picked, [f"{rest[i]} holds {int(score[i])} pool nodes" for i in order[:k]]
+    return picked, [f"{rest[i]} holds {int(score[i])} candidate nodes" for i in order[:k]]
 
 
 def _pair_stats_gain_only(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]):
@@ -228,13 +233,15 @@ def _choose_boosters(net: Network, sc_pool: Scenario, k: int, pool: list[str],
     cand_all = [net.node_ids[i] for i in dict.fromkeys([*sorted(near_src), *spread])]
     cand = [c for c in cand_all if c not in pool] or cand_all
     chosen = select_boosters(sc_pool, k, net, candidates=cand)
-    notes.append(f"Boosters {', '.join(chosen)}: greedy coverage of the {len(pool)} candidate "
-                 f"monitored nodes (partition.select_boosters, normal state).")
+    notes.append(f"Boosters {', '.join(chosen)}: picked one at a time, each where it holds "
+                 f"the most of the {len(pool)} candidate monitored nodes not yet held "
+                 f"(normal operation, no faults).")
     if len(chosen) < k:
         more, why = _spare_boosters(sc_pool, net, chosen, cand_all, pool, k - len(chosen))
         chosen += more
-        notes.append(f"Coverage saturated after {len(chosen) - len(more)} boosters; "
-                     + (f"added where they hold the most nodes: {'; '.join(why)}."
+        notes.append(f"After {len(chosen) - len(more)} booster(s) no new candidate node could be "
+                     "held; " + (f"the rest placed where they hold the most candidate nodes: "
+                                 f"{'; '.join(why)}."
                         if more else "no other candidate holds a node: none added."))
     return chosen
 
@@ -279,9 +286,9 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     _check_counts(boosters, monitored, junctions, net, duration_h, inp)
     large = len(junctions) > LARGE_JUNCTIONS
     dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
-    notes = [f"Control step {dt:g} s: " + ("the default for networks over "
+    notes = [f"Control step {duration_text(dt)}: " + ("the default for networks over "
              f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
-             if large else "5 min, the thesis benchmark's."),
+             if large else "the thesis benchmark's."),
              f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
              "monitored nodes, bounds and best constant below are chosen for it, so generate "
              "again rather than edit it."]
@@ -364,13 +371,13 @@ def _mode(d: _Draft, mode: str | None) -> str:
     _z, regions = zones_and_regions(coupled)
     nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
     mode = "decentralized" if nreg > 1 else "centralized"
-    d.notes.append(f"Mode {mode}: {nreg} group(s) of boosters whose water meets at a held "
-                   f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
-                   "SETPOINT booster's inflow)"
-                   + (" (separate groups solve apart: same result, faster)" if nreg > 1
-                      else ": planned together")
-                   + "; `dwqc partition` counts regions over every node a booster reaches at "
-                     "all (the thesis's zones), so it may list fewer, larger regions.")
+    d.notes.append(f"Mode {mode}: {nreg} group(s) of boosters whose water meets at a "
+                   f"monitored node (at least {COUPLE_MIN_GAIN:.0%} of each booster's added "
+                   "chlorine arrives there, also through another booster's inflow)"
+                   + (": each group is planned on its own (same result, faster)" if nreg > 1
+                      else ": all boosters are planned together")
+                   + "; `dwqc partition` counts groups over every node a booster reaches at "
+                     "all, so it may list fewer, larger ones.")
     return mode
 
 
@@ -385,20 +392,23 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     warm, full = warm_up_s(dmax, duration)
     if horizon_s is not None:
         hp = float(horizon_s)
-    d.notes.append(f"Horizon {hp / 3600:g} h: the latest booster water reaches a held node "
-                   f"after {dmax / 3600:.1f} h (1.25 x plus 1 h); moves every step for "
-                   f"30 min, then {max(1, int(round(hp / 12 / d.dt))) * d.dt / 60:g} min blocks;"
-                   f" feedforward plant_schedule: the MPC corrects, with feedback, around a "
-                   f"plan made before the run (the joint LP's, corrected by EPANET replays, or "
-                   f"the best constant if it holds more; weights.u {U_WEIGHT:g} anchors each "
-                   f"booster at it, its EPANET response is the tracking reference).")
+    d.notes.append(f"Look-ahead {duration_text(hp)}: the slowest booster water reaches a "
+                   f"monitored node it holds after {dmax / 3600:.1f} h (look-ahead = 1.25 x "
+                   f"that plus 1 h); the boosters may change every "
+                   f"{duration_text(d.dt)} for the first 30 min of the look-ahead, then every "
+                   f"{duration_text(max(1, int(round(hp / 12 / d.dt))) * d.dt)}. Before the "
+                   f"run dwqc plans a dosing schedule for the whole day (the best one its "
+                   f"network model finds, checked and corrected in EPANET, or the best constant "
+                   f"dosing if that holds more); during the run the controller follows that "
+                   f"plan and corrects it from the measurements (weights.u = {U_WEIGHT:g}: "
+                   f"how strongly each booster is kept near its planned value).")
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(evaluation_note(warm, full, duration))
     mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
-    d.notes.append("Booster bounds 0..u_max: 1.25 x the level that lifts each booster's weakest "
-                   "held node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
+    d.notes.append("Booster limits 0..u_max: 1.25 x the set-point that lifts each booster's "
+                   "weakest monitored node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
                    + " mg/L).")
     mid = round((band[0] + band[1]) / 2, 6)
     data["boosters"] = [{"node": b, "type": booster_type, "u_min": 0.0, "u_max": ub[b],
@@ -433,8 +443,8 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
     from dwqc_cli.scenario_gen.baseline import best_constant_values
     bc = best_constant_values(sc, d.net, gains=d.mean.T)
     values = bc.values
-    d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
-                   f"held constant; scenario_gen.baseline.best_constant_values): "
+    d.notes.append(f"Boosters start at the best constant dosing (held constant, it keeps "
+                   f"the monitored nodes in band {bc.in_band:.1%} of the judged window): "
                    + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
     if bc.in_band >= 0.995 and controller == "rfmpc":
         d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
@@ -469,11 +479,12 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
         g = max((float(d.mean[i, j]) for j in held if int(d.best[j]) == i), default=0.0)
         if g > band[1] / max(bb["u_max"], 1e-9):
             bb["u_max"] = float(max(c, np.ceil(band[1] / g * 200 - 1e-9) / 200))
-    d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
-                   f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
-                   f"keeps; identification's excitation stays inside the bounds) and at most "
-                   f"high / g for the largest mean gain g to a node it holds (a higher set-point "
-                   f"only puts that node above the band): "
+    d.notes.append(f"Booster u_max then lowered to at most {REGIME_FACTOR:g} x its best "
+                   f"constant dosing (or that plus {REGIME_MARGIN_MG_L:g} mg/L, whichever is "
+                   f"more), so the controller and the test runs that build its model stay "
+                   f"near the dosing that works, and to at most the set-point that puts its "
+                   f"most strongly fed monitored node at the band's high (more only pushes "
+                   f"that node above the band): "
                    + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
                    + " mg/L.")
     return values
@@ -481,19 +492,36 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
 
 def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
     out_dir = Path(out).resolve().parent if out is not None else Path.cwd()
-    data = dict(data)
+    data = _clock_units(data)
     data["network"] = os.path.relpath(d.inp, out_dir)
     lines = [f"# yaml-language-server: $schema={os.path.relpath(_schema(), out_dir)}",
              f"# Generated by 'dwqc scenario new --inp {d.inp.name} --boosters {k} "
              f"--monitored {m}'. Decisions and reasons:"]
     lines += [f"# - {x}" for x in d.notes]
     held = len(d.mon) - len(d.not_held)
-    lines.append(f"# Monitored: {held} of {len(d.mon)} held by the boosters (gain and delay).")
+    lines.append(f"# Monitored: {held} of {len(d.mon)} held by the boosters (enough of a "
+                 f"booster's chlorine arrives there, soon enough).")
     lines += [f"#   not held: {n}: {w}" for n, w in d.not_held.items()]
     lines += [f"# WARNING: {w}" for w in d.warns]
     lines.append("# Constant baseline (best constant dosing): controller: {type: constant, "
                  "values: {" + ", ".join(f"'{b}': {v:g}" for b, v in values.items()) + "}}")
     return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+
+def _clock_units(data: dict) -> dict:
+    """A copy of the scenario mapping with its times as a person writes them: durations with
+    their unit ("5 min", "20h"), the evaluation window in clock time ("12:00")."""
+    data = dict(data)
+    data["time"] = {k: duration_text(v) if k in ("duration", "control_step") else v
+                    for k, v in data["time"].items()}
+    if isinstance(data.get("controller"), dict):
+        data["controller"] = {
+            k: duration_text(v) if k in ("prediction_horizon", "control_horizon", "head_span")
+            and isinstance(v, (int, float)) else v for k, v in data["controller"].items()}
+    if isinstance(data.get("evaluation"), dict):
+        data["evaluation"] = {k: clock_hm(float(v)) if isinstance(v, (int, float)) else v
+                              for k, v in data["evaluation"].items()}
+    return data
 
 
 def _check_counts(boosters: int, monitored: int, junctions: list, net: Network,

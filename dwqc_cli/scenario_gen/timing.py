@@ -6,13 +6,41 @@ networks). The warm-up (evaluation start) is the arrival rounded up to the hour,
 and at most half the run: a longer warm-up would leave too little of a short run to judge, so
 the note then says how far into the judged window the slowest water arrives and which
 ``--duration-h`` judges a whole day after a full warm-up.
+
+The generated YAML writes times as a person does: durations with their unit
+(:func:`duration_text`: ``"5 min"``, ``"20h"``) and the evaluation window in clock time
+(``"12:00"``, ``"24:00"``), never raw seconds.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from dwqc_cli.config.units import clock_hm
+
 DEFAULT_ARRIVAL_S = 6 * 3600.0     # no held pair with a finite delay
+
+
+def duration_text(seconds: float) -> str:
+    """A duration as a scenario file writes it: 300 -> '5 min', 72000 -> '20h', 86400 -> '24h',
+    45 -> '45 s'. It reads back to the same seconds (:func:`dwqc_cli.config.units.parse_seconds`).
+
+    Parameters
+    ----------
+    seconds
+        The duration, s (>= 0).
+
+    Returns
+    -------
+    str
+        Whole hours in ``h``, else whole minutes in ``min``, else seconds (``%g``) in ``s``.
+    """
+    s = float(seconds)
+    if s > 0 and s % 3600.0 == 0:
+        return f"{int(s // 3600)}h"
+    if s > 0 and s % 60.0 == 0:
+        return f"{int(s // 60)} min"
+    return f"{s:g} s"
 
 
 def latest_arrival(delay: np.ndarray, best: np.ndarray, monitored: list[str], held) -> float:
@@ -43,5 +71,6 @@ def evaluation_note(warm: float, full: float, duration: float) -> str:
         tail = (f" — only {(duration - warm) / 3600:g} h are judged: --duration-h "
                 f"{int(np.ceil((full + 86400.0) / 3600.0))} judges a whole day (a longer run "
                 "may place other boosters).")
-    return (f"Evaluation from {warm / 3600:g} h (warm-up: the longest booster-to-node delay "
-            f"among held nodes, rounded up to the hour{cap}) to the end{tail}")
+    return (f"Evaluation from {clock_hm(warm)} to the end ({clock_hm(duration)}): the hours "
+            f"before are warm-up, the longest time booster water takes to reach a monitored "
+            f"node it holds, rounded up to the hour{cap}{tail}")
