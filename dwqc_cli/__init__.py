@@ -22,6 +22,11 @@ In a notebook::
     res.node["chlorine_mg_L"][["9", "12"]].plot()      # wide frame: index time_s, node columns
     res.kpis["in_band_fraction_overall"]
     res.save("runs/my_run")                            # the CLI's run directory
+
+Your own controller follows :class:`dwqc_cli.Controller` (``make_step(time_s, measurements)``
+-> one value per booster; ``measurements`` is a :class:`dwqc_cli.Measurements`): name it in a
+scenario (``controller: {type: python, object: "file.py:Class"}``) or pass it as
+``dwqc.run(..., controller=obj)``; see ``docs/own_controller.md``.
 """
 
 from dwqc_cli._version import __version__
@@ -29,7 +34,7 @@ from dwqc_cli._version import __version__
 _API = ("run", "load", "validate", "simulate", "report", "batch", "partition", "identify",
         "models_for", "scenario_new")
 _CONTROL = ("Controller", "ControllerOutputs", "ControllerSettings", "ControllerType",
-            "register_controller")
+            "register_controller", "Measurements")
 
 __all__ = ["__version__", *_API, *_CONTROL]
 
@@ -42,6 +47,9 @@ def __getattr__(name: str):
     if name == "ControllerSettings":
         from dwqc_cli.config.models import ControllerSettings
         return ControllerSettings
+    if name == "Measurements":
+        from dwqc_cli.plant import Measurements
+        return Measurements
     if name in _CONTROL:
         from dwqc_cli import control
         return getattr(control, name)
