@@ -3,7 +3,9 @@ where they are told (or into a temporary directory), and produce what they promi
 
 from __future__ import annotations
 
+import json
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -48,8 +50,10 @@ def test_pipe17_story_plots_nodes_9_and_12(tmp_path):
 
 
 def test_own_network_sets_up_net3_and_reads_the_results(tmp_path):
+    """Over a day on Net3 control matters: the run beats the uncontrolled network by a wide
+    margin (EPANET's numbers, read back from the run directory)."""
     out = tmp_path / "out"
-    r = _run(tmp_path, "own_network.py", "--out", str(out), "--hours", "6")
+    r = _run(tmp_path, "own_network.py", "--out", str(out), "--hours", "24")
     assert (out / "my_network.yaml").is_file()
     run = out / "run"
     for f in ("timeseries.parquet", "kpis.json", "baseline.parquet", "manifest.json"):
@@ -57,6 +61,11 @@ def test_own_network_sets_up_net3_and_reads_the_results(tmp_path):
     assert not (run / "report.html").exists()
     assert "controls" in r.stdout and "links' flows in GPM" in r.stdout
     assert list((tmp_path / "tmp").iterdir()) == []      # --out given: no temp dir
+    k = json.loads((run / "kpis.json").read_text())
+    from dwqc_cli.results.tables import read_parquet_metadata
+    without = read_parquet_metadata(run / "baseline.parquet")["in_band_fraction_overall"]
+    assert k["in_band_fraction_overall"] >= without + 0.1, (k["in_band_fraction_overall"], without)
+    assert "control matters here" in r.stdout
 
 
 def test_monte_carlo_batch_and_its_summary(tmp_path):
@@ -68,6 +77,39 @@ def test_monte_carlo_batch_and_its_summary(tmp_path):
     assert df.groupby("scenario")["mc_index"].nunique().tolist() == [2, 2]
     assert (out / "monte_carlo_in_band.png").is_file()
     assert "4 runs: 4 ran" in r.stdout
+    # rfmpc is in the batch, and the script says what the samples mean
+    assert set(df["scenario"]) == {"normal", "normal_base"}         # rfmpc and constant
+    assert "RFMPC: in band" in r.stdout and "What it means" in r.stdout
+
+
+def test_my_controller_runs_through_a_scenario_file_and_dwqc_run(tmp_path):
+    out = tmp_path / "out"
+    r = _run(tmp_path, "my_controller.py", "--out", str(out), "--hours", "8")
+    k = json.loads((out / "run" / "kpis.json").read_text())
+    assert k["controller"] == "python" and k["controller_label"] == "zone rule"
+    assert (out / "run" / "report.html").is_file()
+    moves = k["solver"]["rule_raises"] + k["solver"]["rule_lowers"]
+    assert moves > 0 and k["solver"]["external_clipped_steps"] >= 0
+    # the scenario file and the object give the same run (the rule is deterministic)
+    lines = [x for x in r.stdout.splitlines() if "in band" in x]
+    assert len(lines) == 2 and lines[0].split("in band")[1] == lines[1].split("in band")[1]
+    assert f"{100 * k['in_band_fraction_overall']:6.2f} %" in lines[0]
+
+
+def test_monte_carlo_runs_when_port_8787_is_taken(tmp_path):
+    """Dask's dashboard port may be held by another program (a notebook's cluster): the batch
+    still runs, with no warning on stderr."""
+    with socket.socket() as held:
+        held.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            held.bind(("127.0.0.1", 8787))
+            held.listen()
+        except OSError:
+            pass                                    # taken already: the case under test
+        out = tmp_path / "out"
+        _run(tmp_path, "monte_carlo.py", "--out", str(out), "--samples", "1", "--hours", "2",
+             "--workers", "1")
+    assert (out / "batch" / "summary.parquet").is_file()
 
 
 def test_example_scenario_validates_and_overrides_its_base():
@@ -81,7 +123,8 @@ def test_example_scenario_validates_and_overrides_its_base():
     assert [f.id for f in sc.faults] == ["pipe17"]
 
 
-@pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py"])
+@pytest.mark.parametrize("script", ["pipe17_story.py", "own_network.py", "monte_carlo.py",
+                                    "my_controller.py"])
 def test_examples_resolve_paths_from_their_own_file(script):
     text = (EXAMPLES / script).read_text()
     assert "Path(__file__).resolve()" in text
