@@ -17,10 +17,10 @@ from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
 from dwqc_cli.scenario_gen.chlorine import DEFAULT_BULK_PER_DAY, DEFAULT_WALL_M_PER_DAY, chlorine_setup
+from dwqc_cli.partition import Thresholds
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
-from dwqc_cli.config.units import clock_hm
-from dwqc_cli.scenario_gen.timing import (duration_text, evaluation_note, horizon_for,
-                                          latest_arrival, warm_up_s)
+from dwqc_cli.scenario_gen.timing import (clock_units, duration_text, evaluation_note,
+                                          horizon_for, latest_arrival, warm_up_s)
 
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
@@ -70,14 +70,20 @@ class GeneratedScenario:
     stages_s: dict[str, float] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     not_held: dict[str, str] = field(default_factory=dict)   # monitored node -> why not held
+    # monitored nodes no booster's water reaches for half of the window (the partition's test)
+    unreached: list[str] = field(default_factory=list)
     constant_values: dict[str, float] = field(default_factory=dict)  # best constant dosing
 
 
 def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(mean gain, share of window steps >= the partition's min_impact, earliest and latest
     arrival s) per (booster, node), each (B, N), over the scenario's evaluation window in the
-    normal state (delays inf where the booster's water never arrives)."""
+    normal state (delays inf where the booster's water never arrives). Gains and arrivals are
+    one map, each booster acting alone (FLOWPACED: none resets another's water), so that no
+    node is called unreached that a booster's water reaches, whatever the types: SETPOINT
+    boosters masking one another only shrink what each reaches, so a node this map leaves
+    unreached, ``dwqc partition`` of the written scenario leaves uncontrolled too."""
     from dwqc_cli.hydraulics import operational_states
     from dwqc_cli.partition import partition
 
@@ -85,7 +91,7 @@ def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str
     st = operational_states(sc, net)[0]
     delay = np.full(mean.shape, np.inf)
     data = sc.model_dump()
-    data["boosters"] = [{"node": b, "type": "SETPOINT"} for b in boosters]
+    data["boosters"] = [{"node": b, "type": "FLOWPACED"} for b in boosters]
     data["monitored"] = [{"node": n} for n in nodes]
     part = partition(Scenario.model_validate(data), net, states=[st]).states[0]
     latest = delay.copy()
@@ -98,29 +104,39 @@ def _pair_stats(sc: Scenario, net: Network, boosters: list[str], nodes: list[str
     return mean, share, delay, latest
 
 
-def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray
+def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray,
+                boosters: list[str] | None = None
                 ) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(candidate (N,) bool, best booster (N,), reason per node): the best booster's mean gain
-    >= HOLD_MIN_GAIN, its water there >= half of the window, arriving within HOLD_MAX_DELAY_S."""
+    >= HOLD_MIN_GAIN, its water there >= half of the window, arriving within HOLD_MAX_DELAY_S.
+    A reason says whether the booster's water reaches the node (the partition's share test,
+    the same map): a weak booster is "reaches it, too weakly", never "no arrival"."""
+
+    min_share = Thresholds().min_share
     best = np.argmax(mean, axis=0)
     ok = np.zeros(mean.shape[1], bool)
     why = []
     for j in range(mean.shape[1]):
         b = int(best[j])
+        name = boosters[b] if boosters else str(b)
         g, sh, d = float(mean[b, j]), float(share[b, j]), float(delay[b, j])
         if g < HOLD_MIN_GAIN:
-            why.append(f"at most {g:.0%} of a booster's added chlorine arrives there "
-                       f"(needs {HOLD_MIN_GAIN:.0%})")
-        elif sh < 0.5:
-            why.append(f"booster water there only {sh:.0%} of the window")
+            why.append(f"booster {name}'s water reaches it ({sh:.0%} of the window) but too "
+                       f"weakly to hold the band: at most {g:.0%} of its added chlorine arrives "
+                       f"(needs {HOLD_MIN_GAIN:.0%})"
+                       if sh >= min_share else
+                       f"no booster's water reaches it for half of the window (at most "
+                       f"{g:.0%} of booster {name}'s added chlorine arrives)")
+        elif sh < min_share:
+            why.append(f"booster {name}'s water there only {sh:.0%} of the window")
         elif not np.isfinite(d):
-            why.append("the partition records no arrival of the booster's water in the window")
+            why.append(f"booster {name}: the partition records no arrival time in the window")
         elif d > HOLD_MAX_DELAY_S:
-            why.append(f"booster water takes {d / 3600:.1f} h to arrive (more than "
-                       f"{HOLD_MAX_DELAY_S / 3600:g} h)")
+            why.append(f"booster {name}'s water takes {d / 3600:.1f} h to arrive (more "
+                       f"than {HOLD_MAX_DELAY_S / 3600:g} h)")
         else:
             ok[j] = True
-            why.append(f"held by {b}: {g:.0%} of its added chlorine arrives, after "
+            why.append(f"held by {name}: {g:.0%} of its added chlorine arrives, after "
                        f"{d / 3600:.1f} h")
     return ok, best, why
 
@@ -168,8 +184,9 @@ def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndar
         lo, hi = rng.get(b, (g, g))
         lo, hi = min(lo, g), max(hi, g)
         if lo < ratio * hi:
-            why[j] = (f"gain {g:.3f} from its booster, whose other held nodes have gains "
-                      f"{rng[b][0]:.3f}-{rng[b][1]:.3f}: no one setting holds both in band")
+            why[j] = (f"{g:.0%} of its booster's added chlorine arrives there, against "
+                      f"{rng[b][0]:.0%}-{rng[b][1]:.0%} at the booster's other held nodes: no "
+                      f"one set-point holds both in band")
             continue
         rng[b] = (lo, hi)
         picked.append(j)
@@ -205,10 +222,11 @@ def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[st
 
 
 def _pair_stats_gain_only(sc: Scenario, net: Network, boosters: list[str], nodes: list[str]):
-    """(mean gain, share of window steps >= min_impact, None) per (booster, node), (B, N)."""
+    """(mean gain, share of window steps >= min_impact, None) per (booster, node), (B, N),
+    each booster acting alone."""
     from dwqc_cli.config.checks import evaluation_window, resolved_duration
     from dwqc_cli.hydraulics import operational_states
-    from dwqc_cli.partition import Thresholds, step_gains
+    from dwqc_cli.partition import step_gains
 
     st = operational_states(sc, net)[0]
     dt = float(sc.time.control_step)
@@ -319,7 +337,7 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     pool = _near_boosters(net, chosen, consumers, pool, 5 * monitored)
     sc_pool = sc_pool.model_copy(update={"monitored": [Monitored(node=n) for n in pool]})
     mean, share, delay, latest = _pair_stats(sc_pool, net, chosen, pool)
-    ok, best, why = _basic_hold(mean, share, delay)
+    ok, best, why = _basic_hold(mean, share, delay, chosen)
     seeds = [net.node_index(c) for c in chosen]
     picked, why = _pick_monitored(net, pool, mean, ok, best, why, monitored, seeds, band)
     held = list(picked)
@@ -329,9 +347,12 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
         picked += rest[:monitored - len(picked)]
     mon = [pool[j] for j in picked]
     not_held = {pool[j]: why[j] for j in picked if j not in held}
+    unreached = [pool[j] for j in picked
+                 if j not in held and float(share[:, j].max()) < Thresholds().min_share]
     stages["monitored_s"] = time.perf_counter() - t2
     d = _Draft(inp=inp, net=net, base=base, chosen=chosen, mon=mon, held=[pool[j] for j in held],
-               not_held=not_held, mean=mean[:, picked], best=best[picked], delay=latest[:, picked],
+               not_held=not_held, unreached=unreached, mean=mean[:, picked], best=best[picked],
+               delay=latest[:, picked],
                notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
     return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
                    horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0,
@@ -347,6 +368,7 @@ class _Draft:
     mon: list[str]
     held: list[str]
     not_held: dict[str, str]
+    unreached: list[str]
     mean: np.ndarray            # (B, M) mean gains to the chosen monitored nodes
     best: np.ndarray            # (M,) best booster per node
     delay: np.ndarray           # (B, M) latest arrival, s
@@ -434,7 +456,8 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     return GeneratedScenario(scenario=sc, yaml_text=text, boosters=d.chosen, monitored=d.mon,
                              controlled=[n for n in d.mon if n not in d.not_held],
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
-                             not_held=d.not_held, constant_values=values)
+                             not_held=d.not_held, unreached=d.unreached,
+                             constant_values=values)
 
 
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
@@ -492,7 +515,7 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
 
 def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
     out_dir = Path(out).resolve().parent if out is not None else Path.cwd()
-    data = _clock_units(data)
+    data = clock_units(data)
     data["network"] = os.path.relpath(d.inp, out_dir)
     lines = [f"# yaml-language-server: $schema={os.path.relpath(_schema(), out_dir)}",
              f"# Generated by 'dwqc scenario new --inp {d.inp.name} --boosters {k} "
@@ -506,22 +529,6 @@ def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
     lines.append("# Constant baseline (best constant dosing): controller: {type: constant, "
                  "values: {" + ", ".join(f"'{b}': {v:g}" for b, v in values.items()) + "}}")
     return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
-
-
-def _clock_units(data: dict) -> dict:
-    """A copy of the scenario mapping with its times as a person writes them: durations with
-    their unit ("5 min", "20h"), the evaluation window in clock time ("12:00")."""
-    data = dict(data)
-    data["time"] = {k: duration_text(v) if k in ("duration", "control_step") else v
-                    for k, v in data["time"].items()}
-    if isinstance(data.get("controller"), dict):
-        data["controller"] = {
-            k: duration_text(v) if k in ("prediction_horizon", "control_horizon", "head_span")
-            and isinstance(v, (int, float)) else v for k, v in data["controller"].items()}
-    if isinstance(data.get("evaluation"), dict):
-        data["evaluation"] = {k: clock_hm(float(v)) if isinstance(v, (int, float)) else v
-                              for k, v in data["evaluation"].items()}
-    return data
 
 
 def _check_counts(boosters: int, monitored: int, junctions: list, net: Network,

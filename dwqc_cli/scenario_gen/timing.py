@@ -74,3 +74,19 @@ def evaluation_note(warm: float, full: float, duration: float) -> str:
     return (f"Evaluation from {clock_hm(warm)} to the end ({clock_hm(duration)}): the hours "
             f"before are warm-up, the longest time booster water takes to reach a monitored "
             f"node it holds, rounded up to the hour{cap}{tail}")
+
+
+def clock_units(data: dict) -> dict:
+    """A copy of the scenario mapping with its times as a person writes them: durations with
+    their unit ("5 min", "20h"), the evaluation window in clock time ("12:00")."""
+    data = dict(data)
+    data["time"] = {k: duration_text(v) if k in ("duration", "control_step") else v
+                    for k, v in data["time"].items()}
+    if isinstance(data.get("controller"), dict):
+        data["controller"] = {
+            k: duration_text(v) if k in ("prediction_horizon", "control_horizon", "head_span")
+            and isinstance(v, (int, float)) else v for k, v in data["controller"].items()}
+    if isinstance(data.get("evaluation"), dict):
+        data["evaluation"] = {k: clock_hm(float(v)) if isinstance(v, (int, float)) else v
+                              for k, v in data["evaluation"].items()}
+    return data
