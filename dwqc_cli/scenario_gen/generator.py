@@ -1,4 +1,10 @@
-"""The scenario generator (see the package docstring for the rules and defaults)."""
+"""The scenario generator (see the package docstring for the rules and defaults).
+
+This module is long because it is one sequence of decisions (boosters, monitored nodes,
+look-ahead, mode, bounds, best constant dosing) that share one draft and write one commented
+YAML file; the times and how they are written are in ``timing.py``, the chlorine set-up in
+``chlorine.py``.
+"""
 
 from __future__ import annotations
 
@@ -310,10 +316,9 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
              f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
              "monitored nodes, bounds and best constant below are chosen for it, so generate "
              "again rather than edit it."]
-    warns: list[str] = []
     chl = chlorine_setup(net, band)
     notes += chl.notes
-    warns += chl.warnings
+    warns: list[str] = list(chl.warnings)
     consumers = [i for i in junctions if net.base_demand[i] > 0] or junctions
     pool = [net.node_ids[i] for i in
             farthest_points(net, consumers, min(len(consumers), max(5 * monitored, 50)))]
@@ -352,8 +357,8 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     stages["monitored_s"] = time.perf_counter() - t2
     d = _Draft(inp=inp, net=net, base=base, chosen=chosen, mon=mon, held=[pool[j] for j in held],
                not_held=not_held, unreached=unreached, mean=mean[:, picked], best=best[picked],
-               delay=latest[:, picked],
-               notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
+               delay=latest[:, picked], notes=notes, warns=warns, chl=chl, stages=stages,
+               large=large, dt=dt)
     return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
                    horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0,
                    booster_type=booster_type)
