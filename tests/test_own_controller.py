@@ -109,3 +109,19 @@ def test_a_controller_from_a_test_file_runs_through_run_report_and_the_ci_gate(t
                          f"in_band_fraction_overall>={share + 1e-3}", "--junit", str(junit)])
     assert r.exit_code == 1, r.output
     assert "requirement missed" in r.output and "<failure" in junit.read_text()
+
+
+def test_the_protocol_is_public_and_documented():
+    """``dwqc_cli.Controller`` and the measurements it receives are exported, with numpydoc
+    that states the contract (parameters, returns, units), and the guide exists."""
+    import dwqc_cli
+    from dwqc_cli.plant import Measurements
+
+    assert dwqc_cli.Measurements is Measurements
+    doc = dwqc_cli.Controller.make_step.__doc__
+    for what in ("Parameters", "Returns", "time_s", "measurements", "mg/L", "booster_ids",
+                 "monitored_ids"):
+        assert what in doc, what
+    assert "drives_boosters" in dwqc_cli.Controller.__doc__
+    guide = (HERE.parent.parent / "docs" / "own_controller.md").read_text()
+    assert "make_step" in guide and "type: python" in guide
