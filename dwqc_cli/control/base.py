@@ -43,7 +43,9 @@ class Controller(Protocol):
     ``Settings`` (a pydantic model validating ``controller.settings``; its errors name the
     field) and ``needs`` (stage outputs the constructor's ``inputs`` should carry, a subset
     of ``{"partition", "models", "hydraulics", "plan"}``; e.g. ``needs = ("partition",)``
-    gives ``inputs.normal.controls``, booster -> the monitored nodes it controls).
+    gives ``inputs.normal.controls``, booster -> the monitored nodes it controls). An object
+    passed to ``dwqc_cli.run(..., controller=obj)`` may have ``setup(scenario, network,
+    inputs)``: it is called once before the run, with the stage outputs ``needs`` names.
     """
 
     drives_boosters: bool
