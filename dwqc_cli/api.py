@@ -7,11 +7,13 @@ the stages are sequenced in :mod:`dwqc_cli.pipeline`.
     partition(path, ...)   -> PartitionResult (zones, controls, critical pipes per state)
     identify(path, ...)    -> identification result (models per state, fit.json)
     models_for(loaded)     -> {state: StateModel}, cached on disk (what controllers use)
-    run(path, overrides)   -> RunResults in memory (.node, .link, .kpis, .save(dir))
+    run(path, overrides)   -> RunResults in memory (.node, .link, .band, .baseline, .kpis, .save)
     simulate(path, ...)    -> SimulationResult (run directory, KPIs)
     report(run_dirs, ...)  -> path of a self-contained HTML report
     batch(files, ...)      -> batch summary (scenarios x grid x Monte Carlo on Dask)
     scenario_new(inp, ...) -> a generated scenario file for any .inp
+    advise(path, state, .) -> SetPoints of one control step on live measurements (Advisor)
+    export(run_dir, inp)   -> a run's booster schedule as a plain EPANET .inp
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from dwqc_cli.config import LoadedScenario, load_scenario
-from dwqc_cli.config.checks import check_scenario, output_problems
+from dwqc_cli.config.checks import check_scenario, output_problems, with_network_problems
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
 from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: F401
 from dwqc_cli.errors import ScenarioError
@@ -49,6 +51,7 @@ def validate(path: str | Path) -> list[str]:
         loaded = load_scenario(path)
         net = network_of(loaded)
     except ScenarioError as exc:
+        exc = with_network_problems(exc, network_of)
         return exc.problems or [exc.one_line()]
     return (check_scenario(loaded.scenario, net, str(path))
             + output_problems(loaded.scenario, str(path)))
@@ -70,8 +73,11 @@ def run(scenario: str | Path | LoadedScenario, overrides: Mapping[str, Any] | No
     """Run a scenario in memory and return its results; nothing is written.
 
     ``overrides``: dotted keys -> values (``{"controller.safety_zone": 0.02}``). The result has
-    ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: index time in s, one column
-    per element id), ``.kpis`` (kpis.json) and ``.save(dir)`` (the CLI's run directory).
+    ``.node["chlorine_mg_L"]``, ``.link["flow"]`` (wide DataFrames: a ``TimedeltaIndex`` named
+    ``time``, one column per element under the .inp's text ids), ``.monitored`` /
+    ``.boosters``, ``.band``, the same frames for ``.baseline`` (uncontrolled) and
+    ``.constant`` (constant dosing), ``.plot_chlorine()`` / ``.plot_boosters()``, ``.kpis``
+    (kpis.json) and ``.save(dir)`` (the CLI's run directory).
     ``compare_clairvoyant``: kpis ``gap_to_clairvoyant`` against the plant's clairvoyant
     schedule (1 + boosters x hours EPANET runs more); ``controller``: your own controller
     object (:class:`dwqc_cli.Controller` protocol) in place of the scenario's, with the same
@@ -94,17 +100,20 @@ def simulate(path: str | Path | LoadedScenario, out: str | Path | None = None, *
              progress: Callable[[int, int], None] | None = None,
              on_stage: Callable[[str], None] | None = None,
              overrides: Mapping[str, Any] | None = None,
-             compare_clairvoyant: bool = False, controller: Any = None) -> SimulationResult:
+             compare_clairvoyant: bool = False, controller: Any = None,
+             startup_s: float | None = None) -> SimulationResult:
     """Run a scenario in closed loop against EPANET and write its run directory (``out``, else
     ``outputs.dir``, else ``runs/<name>``; checked before any work).
 
     Files: timeseries.parquet (+ .csv), kpis.json, scenario.resolved.yaml, manifest.json, the
     controller's records, baseline.parquet and report.html unless ``report`` is False;
     ``compare_clairvoyant``: kpis.json ``gap_to_clairvoyant``; ``controller``: your own
-    controller object (see :func:`run`)."""
+    controller object (see :func:`run`); ``startup_s``: seconds the caller spent before this
+    call (the CLI: imports and checks), kept as the run's first stage ``startup_s``."""
     res, run_dir = _simulate(path, out, overrides=overrides, csv=csv, report=report,
                              progress=progress, on_stage=on_stage,
-                             compare_clairvoyant=compare_clairvoyant, controller=controller)
+                             compare_clairvoyant=compare_clairvoyant, controller=controller,
+                             startup_s=startup_s)
     return SimulationResult(run_dir=run_dir, kpis=res.kpis, record=res.record,
                             warnings=res.warnings, results=res)
 
@@ -243,3 +252,28 @@ def scenario_new_hydraulics(gen) -> dict:
     hydraulics its generation already ran (cached in memory)."""
     from dwqc_cli.hydraulics.physical import scenario_hydraulics
     return scenario_hydraulics(gen.scenario, read_network(gen.scenario.network))
+
+
+def advise(scenario: str | Path | LoadedScenario, state_dir: str | Path, measurements=None, *,
+           at=None, out: str | Path | None = None, overrides: Mapping[str, Any] | None = None,
+           start=None):
+    """One control step of the scenario's controller on real measurements
+    (:class:`dwqc_cli.operation.Advisor`): reads ``measurements`` (a CSV/Parquet/JSON-lines
+    file, a DataFrame or None), commits the step to ``state_dir`` and returns its
+    :class:`~dwqc_cli.operation.SetPoints` (mg/L; MASS boosters mg/min), written to ``out``
+    (CSV or JSON, atomically) when given. ``at``: the step's clock time (ISO 8601) or seconds
+    since the state's start; None: the newest reading's. ``start``: a new state's step 0 (the
+    clock time of the scenario's time 0); default the first call's time."""
+    from dwqc_cli.operation import Advisor
+    sp = Advisor(scenario, state_dir, overrides=overrides, start=start).step(at, measurements)
+    if out is not None:
+        sp.write(out)
+    return sp
+
+
+def export(run_dir: str | Path, inp: str | Path) -> tuple[Path, list[str]]:
+    """A run directory's network with every booster's applied schedule as an EPANET time
+    pattern, written to ``inp``; returns (the path, what the file does not hold)
+    (:func:`dwqc_cli.operation.export.export_inp`)."""
+    from dwqc_cli.operation.export import export_inp
+    return export_inp(run_dir, inp)

@@ -5,7 +5,7 @@ prediction horizon covers 1.25 x that plus 1 h, whole hours in [3 h, 24 h] (12 h
 networks). The warm-up (evaluation start) is the arrival rounded up to the hour, at least 1 h
 and at most half the run: a longer warm-up would leave too little of a short run to judge, so
 the note then says how far into the judged window the slowest water arrives and which
-``--duration-h`` judges a whole day after a full warm-up.
+``--duration`` judges a whole day after a full warm-up.
 
 The generated YAML writes times as a person does: durations with their unit
 (:func:`duration_text`: ``"5 min"``, ``"20h"``) and the evaluation window in clock time
@@ -68,8 +68,8 @@ def evaluation_note(warm: float, full: float, duration: float) -> str:
            "into the judged window" if full > warm else "")
     tail = "."
     if duration - warm < 86400.0 - 1e-6:
-        tail = (f" — only {(duration - warm) / 3600:g} h are judged: --duration-h "
-                f"{int(np.ceil((full + 86400.0) / 3600.0))} judges a whole day (a longer run "
+        tail = (f" — only {(duration - warm) / 3600:g} h are judged: --duration "
+                f"{int(np.ceil((full + 86400.0) / 3600.0))}h judges a whole day (a longer run "
                 "may place other boosters).")
     return (f"Evaluation from {clock_hm(warm)} to the end ({clock_hm(duration)}): the hours "
             f"before are warm-up, the longest time booster water takes to reach a monitored "
