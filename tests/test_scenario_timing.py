@@ -1,5 +1,5 @@
 """The generated scenario's warm-up and its note (scenario_gen/timing.py): the note states the
-real latest arrival, says when the warm-up was capped, and its --duration-h hint judges a whole
+real latest arrival, says when the warm-up was capped, and its --duration hint judges a whole
 day after the full warm-up."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ def test_ky3_like_case_names_the_cap_and_the_duration_that_judges_a_day():
     assert (warm, full) == (43200.0, 61200.0)
     note = evaluation_note(warm, full, 86400.0)
     assert "capped at half the run" in note and "arrives 5 h into" in note
-    assert "--duration-h 41 " in note
+    assert "--duration 41h " in note
 
 
 @given(arrival=st.floats(0, 48 * 3600), duration=st.floats(2 * 3600, 96 * 3600))
@@ -27,7 +27,7 @@ def test_warm_up_and_hint_hold_for_any_arrival(arrival, duration):
     assert warm == min(duration / 2, full)
     note = evaluation_note(warm, full, duration)
     assert ("capped" in note) == (full > warm)
-    m = re.search(r"--duration-h (\d+) ", note)
+    m = re.search(r"--duration (\d+)h ", note)
     if duration - warm < 86400.0 - 1e-6:
         assert m and int(m.group(1)) * 3600 >= full + 86400.0 - 1e-6
     else:

@@ -80,18 +80,20 @@ def _basic_hold(mean: np.ndarray, share: np.ndarray, delay: np.ndarray,
         g, sh, d = float(mean[b, j]), float(share[b, j]), float(delay[b, j])
         if g < HOLD_MIN_GAIN:
             why.append(f"booster {name}'s water reaches it ({sh:.0%} of the window) but too "
-                       f"weakly to hold the band: mean gain {g:.3f} < {HOLD_MIN_GAIN}"
+                       f"weakly to hold the band: at most {g:.0%} of its added chlorine "
+                       f"arrives (needs {HOLD_MIN_GAIN:.0%})"
                        if sh >= min_share else
-                       f"no booster's water reaches it for half of the window (largest mean "
-                       f"gain {g:.3f}, booster {name})")
+                       f"no booster's water reaches it for half of the window (at most "
+                       f"{g:.0%} of booster {name}'s added chlorine arrives)")
         elif sh < min_share:
             why.append(f"booster {name}'s water there only {sh:.0%} of the window")
         elif not np.isfinite(d):
             why.append(f"booster {name}: the partition records no arrival time in the window")
         elif d > HOLD_MAX_DELAY_S:
-            why.append(f"booster {name}'s water arrives after {d / 3600:.1f} h > "
-                       f"{HOLD_MAX_DELAY_S / 3600:g} h")
+            why.append(f"booster {name}'s water takes {d / 3600:.1f} h to arrive (more "
+                       f"than {HOLD_MAX_DELAY_S / 3600:g} h)")
         else:
             ok[j] = True
-            why.append(f"held by {name}: gain {g:.3f}, delay {d / 3600:.1f} h")
+            why.append(f"held by {name}: {g:.0%} of its added chlorine arrives, after "
+                       f"{d / 3600:.1f} h")
     return ok, best, why
