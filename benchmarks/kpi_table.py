@@ -80,7 +80,7 @@ def compare(before: dict, after: dict) -> int:
         c = b.get("constant")
         t.add_row(name, *cells, "" if c is None else f"{c:.4f}", "*" if flag else "")
         bad += flag
-    Console().print(t)
+    Console(width=200).print(t)
     return bad
 
 

@@ -49,6 +49,11 @@ from dwqc_cli.identify.model import StateModel
 from dwqc_cli.solver import QPProblem, QPSolution
 
 INF = np.inf
+OFF_MG_L = 1e4
+"""A band or active-booster row switched off for a step gets this bound (mg/L, far beyond any
+value a row can take) instead of an infinite one: the row stays an inequality for OSQP, whose
+rho vector, and so its factorisation, change only when a row's type does (switching rows
+between finite and infinite bounds made it refactorise twice in most steps)."""
 
 
 @dataclass
@@ -430,11 +435,12 @@ class ZoneQP:
         u = c["u"].copy()
         rb = self.rband
         vb, fb = valid[rb], f[rb]
-        l[self.r_lo:self.r_hi] = np.where(vb, c["lo_t"] - fb, -INF)
-        u[self.r_hi:self.r_v] = np.where(vb, c["hi_t"] - fb, INF)
+        l[self.r_lo:self.r_hi] = np.where(vb, c["lo_t"] - fb, -OFF_MG_L)
+        u[self.r_hi:self.r_v] = np.where(vb, c["hi_t"] - fb, OFF_MG_L)
         if Na:
             arow = np.repeat(tvalid[self.tact], Na)
-            l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin, -INF)
+            l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin,
+                                                -OFF_MG_L)
         return l, u
 
     def prediction_terms(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
