@@ -7,7 +7,10 @@
                                                               #   schedule left the SETPOINT regime)
 
 Per network, in its own process (peak RSS from ``wait4``): ``scenario new`` with K boosters and
-M monitored nodes (the generated scenario unchanged), ``partition`` (strict JSON), ``identify``
+M monitored nodes (the generated scenario unchanged), ``simulate --no-report`` of it with every
+cache cold (the stage split: identification, planning = every stage before the loop but
+identification, the loop, the checks after it; issue 23's bars are planning <= 2x and
+identification <= 3x the loop), then, warm, ``partition`` (strict JSON), ``identify``
 and three 24 h closed loops: the generated RFMPC, the best constant dosing the generator wrote
 (its boosters' initial values) and PI. Prints fit RMSE/max over the controlled nodes, in band
 overall per controller, in band within joint reach (the node-steps the best joint schedule
@@ -76,6 +79,29 @@ def _variant(path: Path, controller: dict, out: Path) -> Path:
     return out
 
 
+PRE_LOOP = ("hydraulics_s", "partition_s", "plan_s", "constant_dosing_s", "controller_setup_s")
+POST_LOOP = ("baseline_s", "reach_s", "kpis_s", "clairvoyant_s")
+
+
+def cold_split(scen: Path, work: Path) -> dict:
+    """``simulate --no-report`` of the freshly generated scenario, cold: its stages split into
+    identification, planning (everything before the loop but identification), the closed loop
+    and the checks after it (s), and their ratios to the loop."""
+    from dwqc_cli import api
+    t0 = time.perf_counter()
+    res = api.simulate(scen, work / "run_cold", report=False)
+    st = res.results.stages_s
+    loop = st.get("closed_loop_s", 0.0)
+    plan = sum(st.get(k, 0.0) for k in PRE_LOOP)
+    after = sum(st.get(k, 0.0) for k in POST_LOOP)
+    ident = st.get("identification_s", 0.0)
+    return {"cold_s": time.perf_counter() - t0, "cold_identification_s": ident,
+            "cold_planning_s": plan, "cold_loop_s": loop, "cold_after_s": after,
+            "planning_x_loop": plan / loop if loop else None,
+            "identification_x_loop": ident / loop if loop else None,
+            "cold_stages_s": st}
+
+
 def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str = "SETPOINT",
           clairvoyant: bool = False) -> dict:
     """The chain on one network (run in a child process); a JSON-able row."""
@@ -89,6 +115,7 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, booster_type: str
     gen = api.scenario_new(inp, k, m, scen, controller="rfmpc", mode=None, duration_h=hours,
                            overwrite=True, booster_type=booster_type)
     row["new_s"] = time.perf_counter() - t0
+    row.update(cold_split(scen, work))     # first, while every cache of the scenario is cold
     row["mode"] = gen.scenario.controller.mode
     row["not_held"] = gen.not_held
     row["warnings"] = gen.warnings
@@ -202,6 +229,15 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
+    print("| network | scenario new s | cold simulate s | identification s (x loop) | planning s "
+          "(x loop) | loop s | after the loop s |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        if "error" not in r:
+            print(f"| {r['network']} | {r['new_s']:.1f} | {r['cold_s']:.1f} | "
+                  f"{r['cold_identification_s']:.1f} ({r['identification_x_loop'] or 0:.2f}) | "
+                  f"{r['cold_planning_s']:.1f} ({r['planning_x_loop'] or 0:.2f}) | "
+                  f"{r['cold_loop_s']:.1f} | {r['cold_after_s']:.1f} |")
     print("| network | K/M, mode | fit RMSE / max (held) | rfmpc | constant | PI | within joint "
           "reach shown on EPANET (share): rfmpc / const / PI | model's mask (share): rfmpc / const"
           " | rfmpc / const / PI kg | new+part+ident s | loop s | peak RSS | clairvoyant | "
