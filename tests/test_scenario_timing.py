@@ -5,11 +5,15 @@ day after the full warm-up."""
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import given, strategies as st
 
 from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def test_ky3_like_case_names_the_cap_and_the_duration_that_judges_a_day():
@@ -42,3 +46,28 @@ def test_latest_arrival_ignores_unheld_and_unreachable_pairs():
     assert latest_arrival(delay, best, ["a", "b", "c"], {"a", "b"}) == 7200.0
     assert latest_arrival(delay, best, ["a", "b", "c"], {"c"}) == 9000.0
     assert latest_arrival(delay, np.array([0, 0, 0]), ["a", "b", "c"], {"b"}) == 6 * 3600.0
+
+
+def test_the_span_is_cut_to_where_the_hydraulics_stop():
+    from dwqc_cli.scenario_gen.timing import MIN_HORIZON_S, fit_span
+    # horizon cut first
+    d, h, what = fit_span(86400.0, 11 * 3600.0, 27 * 3600.0, 600.0)
+    assert d == 86400.0 and d + h < 27 * 3600.0 and h >= MIN_HORIZON_S and "27.0 h" in what
+    # then the duration, the horizon kept where it fits
+    d, h, what = fit_span(86400.0, 11 * 3600.0, 20 * 3600.0, 600.0)
+    assert d + h < 20 * 3600.0 and d >= 6 * 3600.0 and "shortened" in what
+    with pytest.raises(ValueError, match="stop at 3.0 h"):
+        fit_span(86400.0, 11 * 3600.0, 3 * 3600.0, 600.0)
+
+
+def test_scenario_new_fits_its_span_into_the_hydraulics(tmp_path, monkeypatch):
+    """A network whose hydraulics stop at 20 h (EPANET unbalanced) gets a run and look-ahead
+    that end before it, with a warning, instead of a scenario that fails in simulate."""
+    from dwqc_cli.scenario_gen import generator
+    monkeypatch.setattr(generator, "hydraulics_stop", lambda sc, net, need: 20 * 3600.0)
+    gen = generator.new_scenario(ROOT / "inp" / "Net1.inp", 2, 5, out=tmp_path / "s.yaml",
+                                 baseline=False)
+    sc = gen.scenario
+    assert sc.time.duration + sc.controller.prediction_horizon < 20 * 3600.0
+    assert any("stop at 20.0 h" in w for w in gen.warnings)
+    assert sc.evaluation.end <= sc.time.duration

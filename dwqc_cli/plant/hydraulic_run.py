@@ -80,10 +80,12 @@ def simulate_hydraulics(inp: str | Path, faults: list[PlantFault], *, duration_s
                         warns.append(f"t={t:g} s: EPANET warning ({exc})")
                 except Exception as exc:  # noqa: BLE001
                     on = [f.id for f, v in zip(switch.faults, switch.on.values()) if v]
-                    raise PlantError(
+                    err = PlantError(
                         f"EPANET cannot balance the hydraulics at t={t:g} s with faults "
                         f"{on or 'none'}: {exc}",
-                        fix="this fault combination disconnects or overloads the network") from None
+                        fix="this fault combination disconnects or overloads the network")
+                    err.at_s = float(t)          # where the hydraulics stopped, s
+                    raise err from None
                 times.append(t)
                 rec["flow"].append(links(en.FLOW))
                 rec["velocity"].append(links(en.VELOCITY))

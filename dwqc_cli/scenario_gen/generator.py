@@ -23,6 +23,7 @@ from dwqc_cli.scenario_gen.hold import (HOLD_MAX_DELAY_S, HOLD_MIN_GAIN,  # noqa
                                         _basic_hold, _pair_stats, _pair_stats_gain_only)
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
 from dwqc_cli.scenario_gen.timing import (clock_units, duration_text, evaluation_note,
+                                          fit_span, hydraulics_stop,
                                           horizon_for, latest_arrival, warm_up_s)
 
 MIN_SHARE = Thresholds().min_share    # the partition's "controls" test, one threshold
@@ -326,9 +327,10 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     duration = float(data["time"]["duration"])
     dmax = latest_arrival(d.delay, d.best, d.mon, d.held)
     hp = horizon_for(dmax, LARGE_HORIZON_S if d.large else 86400.0)
-    warm, full = warm_up_s(dmax, duration)
     if horizon_s is not None:
         hp = float(horizon_s)
+    duration, hp = _fit_hydraulics(d, data, duration, hp)
+    warm, full = warm_up_s(dmax, duration)
     d.notes.append(f"Look-ahead {duration_text(hp)}: the slowest booster water reaches a "
                    f"monitored node it holds after {dmax / 3600:.1f} h (look-ahead = 1.25 x "
                    f"that plus 1 h); the boosters may change every "
@@ -373,6 +375,23 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
                              not_held=d.not_held, unreached=d.unreached,
                              constant_values=values)
+
+
+def _fit_hydraulics(d: _Draft, data: dict, duration: float, hp: float) -> tuple[float, float]:
+    """(duration, horizon) a run can have hydraulics for: the span is run in EPANET once and
+    cut where the hydraulics stop (:func:`dwqc_cli.scenario_gen.timing.fit_span`), with a
+    warning; a network that cannot run long enough is a ScenarioError with the reason."""
+    stop = hydraulics_stop(Scenario.model_validate(data), d.net, duration + hp)
+    if stop is None:
+        return duration, hp
+    try:
+        duration, hp, what = fit_span(duration, hp, stop, d.dt)
+    except ValueError as exc:
+        raise ScenarioError(str(exc), file=str(d.inp), fix="check the .inp's hydraulics in "
+                            "EPANET (pumps, tanks, demands) or pass a shorter --duration")
+    data["time"] = {**data["time"], "duration": duration}
+    d.warns.append(what)
+    return duration, hp
 
 
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:

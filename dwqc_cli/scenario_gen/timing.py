@@ -90,3 +90,59 @@ def clock_units(data: dict) -> dict:
         data["evaluation"] = {k: clock_hm(float(v)) if isinstance(v, (int, float)) else v
                               for k, v in data["evaluation"].items()}
     return data
+
+
+MIN_HORIZON_S = 7200.0     # shortest look-ahead the generator will cut a horizon to
+MIN_DURATION_S = 6 * 3600.0
+
+
+def hydraulics_stop(scenario, network, needed_s: float) -> float | None:
+    """Where EPANET's fault-free hydraulics of ``scenario``'s network stop before ``needed_s``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its quality and demand model apply.
+    network : Network
+    needed_s : float
+        The span a run of the scenario needs hydraulics for (duration + prediction horizon), s.
+
+    Returns
+    -------
+    float or None
+        The time (s) the hydraulics stopped (unbalanced, or ended early); None when they run
+        through ``needed_s``.
+    """
+    from dwqc_cli.errors import PlantError
+    from dwqc_cli.plant.hydraulic_run import simulate_hydraulics
+
+    try:
+        rec = simulate_hydraulics(network.path, [], duration_s=needed_s,
+                                  control_step_s=float(scenario.time.control_step),
+                                  scenario=scenario, network=network)
+    except PlantError as exc:
+        return float(getattr(exc, "at_s", 0.0))
+    end = float(rec.times[-1] + rec.durations[-1]) if rec.times.size else 0.0
+    return None if end >= needed_s - 1e-6 else end
+
+
+def fit_span(duration: float, horizon: float, stop: float, dt: float
+             ) -> tuple[float, float, str]:
+    """(duration, horizon, what was done) so that duration + horizon <= ``stop`` (s, where the
+    hydraulics stop): the horizon is cut first (to at least MIN_HORIZON_S), then the duration
+    (to at least MIN_DURATION_S); raises ValueError with the reason when neither fits."""
+    room = np.floor((stop - 1.0) / dt) * dt            # whole control steps before the stop
+    if room - duration >= MIN_HORIZON_S:
+        h = float(room - duration)
+        return duration, h, (f"look-ahead cut to {duration_text(h)} (from "
+                             f"{duration_text(horizon)}): EPANET's hydraulics of this network "
+                             f"stop at {stop / 3600:.1f} h")
+    h = np.floor(min(horizon, max(MIN_HORIZON_S, room / 3)) / dt) * dt
+    d = float(room - h)
+    if d >= MIN_DURATION_S:
+        return d, float(h), (f"run shortened to {duration_text(d)} and look-ahead to "
+                             f"{duration_text(h)}: EPANET's hydraulics of this network stop at "
+                             f"{stop / 3600:.1f} h")
+    raise ValueError(f"EPANET's hydraulics of this network stop at {stop / 3600:.1f} h: too "
+                     f"short for a {duration_text(MIN_DURATION_S)} run with a "
+                     f"{duration_text(MIN_HORIZON_S)} look-ahead")
