@@ -64,11 +64,31 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
                   eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None,
                   plan=None) -> ZoneSettings:
     """The zone QP's numbers from the scenario (bands, bounds, initial values) and the
-    controller settings; ``eps_by_node``: the resolved safety zone, mg/L per node.
-    ``chlorine_cost`` (n_steps, B) in scenario booster order: with ``objective: economic`` the
-    cost is that chlorine (no tracking, no input anchor) plus the move penalty. ``plan``
-    (:class:`dwqc_cli.control.inputs.Plan`): the anchor follows its schedule and the reference
-    its EPANET response, clipped into the node's tightened band."""
+    controller settings.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    c : RFMPCSettings
+        The controller settings (horizons, blocking, weights, solver tolerance).
+    zone : Zone
+        The boosters and monitored nodes of this QP.
+    eps_by_node : dict of str to float
+        The resolved safety zone, mg/L per node (the band tightened by it on each side).
+    chlorine_cost : (n_steps, B) array, optional
+        Scenario booster order; with ``objective: economic`` the cost is that chlorine (no
+        tracking, no input anchor) plus the move penalty.
+    plan : dwqc_cli.control.inputs.Plan, optional
+        The anchor follows its schedule and the reference its EPANET response, clipped into
+        the node's tightened band (not with ``objective: economic``).
+
+    Returns
+    -------
+    ZoneSettings
+        Concentrations in mg/L, horizons and blocking in control steps; ``u_nominal`` (the
+        input anchor without a plan) is each booster's ``initial``, else 0.3 mg/L clipped to
+        its bounds.
+    """
     dt = float(scenario.time.control_step)
     bmap = {b.node: b for b in scenario.boosters}
     lo = np.array([scenario.band_of(n).low for n in zone.nodes])
@@ -107,6 +127,5 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
                             else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
         active_margin=c.active_margin, slack_blocking=c.slack_blocking,
         band_full=int(round(c.band_full / dt)), band_every=max(1, int(round(c.band_every / dt))),
-        # no Ruiz scaling: it is redone on every matrix update and did not pay (fewer
-        # iterations without it on the benchmark zones)
+        # no Ruiz scaling: it is redone on every matrix update (CHANGELOG.md, 2026-12-13 19:02)
         solver={"eps_abs": tol, "eps_rel": 10 * tol, "scaling": 0}, prune=1e-3)

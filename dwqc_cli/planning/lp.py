@@ -64,9 +64,29 @@ class JointReach:
 
 def joint_reach(scenario, model, *, tol: float = TOL_MG_L, reweight: int = REWEIGHT,
                 cache_dir: str | Path | None = None) -> JointReach:
-    """See the module docstring. ``model``: the normal state's
-    :class:`dwqc_cli.identify.model.StateModel`. With ``cache_dir`` the result is kept there
-    as a verified entry (:mod:`dwqc_cli.io.cache`) keyed on everything it depends on."""
+    """The joint LP of the module docstring.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Bands, booster bounds and the evaluation window.
+    model : StateModel
+        The normal state's identified model (:class:`dwqc_cli.identify.model.StateModel`).
+    tol : float
+        Violation (mg/L) above which a node-step counts as out of band.
+    reweight : int
+        Reweighting passes after the first LP.
+    cache_dir : path, optional
+        Keep the result there as a verified entry (:mod:`dwqc_cli.io.cache`) keyed on
+        everything it depends on.
+
+    Returns
+    -------
+    JointReach
+        Per node-step in band or not in the best joint schedule, its violation (mg/L) and
+        that schedule (mg/L, model booster order); ``solved`` False (with ``note``) when the
+        LP was skipped or failed.
+    """
     if cache_dir is None:
         return _joint_reach(scenario, model, tol, reweight)
     from dwqc_cli.io.cache import check_shapes, discard, open_entry, put_entry

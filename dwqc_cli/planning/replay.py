@@ -7,11 +7,7 @@ the identified model, and its answer is only as good as the model and the LP's r
   LP's schedule sits on the band's edges, so a small miss puts a claimed node-step out of band;
 * the LP keeps every SETPOINT booster on its active piece (u >= inflow): it never considers a
   schedule in which an upstream booster raises a SETPOINT booster's inflow above its set-point
-  (outlet = inflow). On Net1 all of booster 10's water passes SETPOINT booster 11 (u_max 0.5);
-  the best constant dosing (10 at 1, 11 at 0.36 mg/L) passes 0.86 mg/L through 11 before the
-  pump stops, and that water reaches the far nodes 23 and 32 hours later, in band. The LP
-  cannot (11's outlet at most 0.5), so it called 23 out of reach, and its schedule held 0.24
-  of the window in EPANET against the constant's 0.44;
+  (outlet = inflow), which may be what holds a far node (an example: docs/planning.md);
 * its objective (reweighted L1 violation) is a surrogate of "most node-steps in band".
 
 So the claim is checked on EPANET, the scenario's own plant (:func:`dwqc_cli.plant.responses.
@@ -20,7 +16,7 @@ that schedule added to its prediction (iterative learning, as the clairvoyant co
 and each node's band shrunk by that miss (its 95th percentile over the window, 5e-3 mg/L to a
 fifth of the band: the LP's schedule otherwise sits on the band's edges) and, more cheaply
 than any violation, kept INNER_SHARE of the band away from the shrunk edges where it can be
-(:func:`.attainability._joint_reach` ``inner``), that schedule
+(:func:`.lp._joint_reach` ``inner``), that schedule
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
@@ -80,9 +76,27 @@ class PlantReach:
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
                 ) -> PlantReach | None:
-    """See the module docstring. ``joint``: the model's :class:`.attainability.JointReach`
-    (None or unsolved: nothing to check, None returned). With ``cache_dir`` the result is kept
-    there, keyed on the model, the plant (network, scenario) and the joint result."""
+    """The joint reach claim checked on the plant (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    network : Network
+        The scenario's .inp read: the plant the schedules are replayed on.
+    model : StateModel
+        The normal state's identified model (the one ``joint`` was solved on).
+    joint : JointReach or None
+        :func:`.lp.joint_reach`'s result; None or unsolved: nothing to check.
+    cache_dir : path, optional
+        Keep the result there, keyed on the model, the plant (network, scenario) and the
+        joint result.
+
+    Returns
+    -------
+    PlantReach or None
+        The best joint schedule shown and its held node-steps (bool per control step and
+        monitored node); None when ``joint`` gives nothing to check.
+    """
     if joint is None or not joint.solved or joint.schedule is None:
         return None
     if cache_dir is None:

@@ -100,13 +100,20 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
 def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int,
                    joint_check: bool = True, cache_dir=None, network=None,
                    plant_cache_dir=None, disconnected=()) -> Serviceability:
-    """See :class:`Serviceability` and the module docstring. ``joint_check``: also the joint
-    question (:mod:`.lp`): node-steps no schedule holds in band with the others
-    (kept under ``cache_dir`` when given). ``network``: also check that claim on the plant
-    (:mod:`.replay`): the mask is then the node-steps the best joint schedule *shown* in
-    EPANET holds, and every other node-step of the window is named with its reason (kept
-    under ``plant_cache_dir`` when given). ``disconnected``: node ids the partition found cut
-    off from every reservoir and tank in the normal state (their reason says so)."""
+    """Which monitored nodes the boosters can serve, and why not (module docstring).
+
+    Parameters
+    ----------
+    scenario, model : the scenario and the normal state's identified model.
+    controls : booster id -> the monitored nodes it controls (the partition, normal state).
+    horizon_steps : the MPC's prediction horizon in control steps ("delay past horizon").
+    joint_check : also the joint question (:mod:`.lp`; LP cached under ``cache_dir``).
+    network : check that on the plant (:mod:`.replay`, cached under ``plant_cache_dir``).
+    disconnected : node ids the partition found cut off from every reservoir and tank.
+
+    Returns
+    -------
+    Serviceability : records of the nodes not served, mask of where the band is in reach."""
     cut = set(disconnected or ())
     dt = float(model.control_step_s)
     win = _window_steps(scenario, dt, model.n_steps)

@@ -27,29 +27,20 @@ MIN_SHARE = Thresholds().min_share    # the partition's "controls" test, one thr
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
 MAX_BOOSTER_CANDIDATES = 300
-# Large networks (more junctions than LARGE_JUNCTIONS): a 10 min control step and a 12 h
-# prediction/control horizon. Identification's path kernel and the MPC QPs scale with the
-# number of steps (run + Hp); 5 min / 24 h on L-Town (782 junctions) costs ~6 GB and ~60 s in
-# the kernel alone, 10 min / 12 h ~1.3 GB and ~9 s (benchmarks/README.md, bench_networks.py).
+# Why these values: docs/generator.md; what they measured: CHANGELOG.md.
+# Large networks (more junctions than LARGE_JUNCTIONS): control step (s) and prediction/control
+# horizon (s) written for them (the path kernel and the MPC QPs scale with run + Hp steps)
 LARGE_JUNCTIONS = 300
 LARGE_CONTROL_STEP_S = 600.0
 LARGE_HORIZON_S = 43200.0
-# weight on (u - plan)^2 per move block. Within reach, u 2 / 5 / 10: ky8 0.973 / 0.984 / 0.992
-# (J-825 13 h downstream: past the horizon only the plan sees it), ky2 0.989 / 0.992 / 0.994,
-# BWSN-1 0.990 / 0.987 / 0.983; demand/decay mismatch: 5 vs 2 ky2 -0.005, ky8 +0.004, ties
+# RFMPC weights.u written: cost per (mg/L)^2 of (u - plan)^2, per move block
 U_WEIGHT = 5.0
-# booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
-# The excitation design climbs towards u_max where upstream or recirculated water could exceed
-# a booster's level (it saturates at u_max - 0.075): Micropolis' VN1060 at 0.925-1.0 mg/L with
-# the loop near 0.4 drove the boosters downstream inactive, validation RMSE 0.19 mg/L. The
-# bound also limits how far a poorly fitted model can move the MPC from the best constant.
-# Measured (1.5 x / +0.2 -> 1.25 x / +0.1), in band: Micropolis 0.949 -> 0.999, Net3 0.974 ->
-# 0.974 (worst fit 0.0157 -> 0.0078 mg/L RMSE), BWSN-1 0.917 -> 0.905, Net1 0.364 -> 0.349
+# booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN_MG_L mg/L) its best
+# constant dosing (the regime identification excites and the MPC keeps)
 REGIME_FACTOR = 1.25
 REGIME_MARGIN_MG_L = 0.1
-# boosters whose water both reach one held node with at least this mean gain each are planned
-# together (one region): what one doses there changes what the other must (also through a
-# SETPOINT booster's inflow, which the gains see: they are computed additively, unmasked)
+# boosters whose water both reach one held node with at least this mean gain each (mg/L per
+# mg/L, computed additively, so a SETPOINT booster's inflow counts) are planned together
 COUPLE_MIN_GAIN = 0.05
 
 
