@@ -252,3 +252,28 @@ def test_scenario_new_takes_the_users_band_and_refuses_an_empty_one(tmp_path):
     with pytest.raises(_SE, match="LOW must be above 0 and below HIGH"):
         _api.scenario_new(ROOT / "inp" / "Net1.inp", 2, 5, tmp_path / "c.yaml", band=(0.4, 0.2))
     assert not (tmp_path / "c.yaml").exists()
+
+
+def test_generated_scenario_is_ready_for_a_pipe_break(tmp_path):
+    """The generated YAML carries a commented 4 h break of a pipe next to a booster (or a
+    critical pipe) inside the evaluation window and residual fault detection: uncommented, it
+    validates and the pipe is one of the network's."""
+    import yaml
+
+    from dwqc_cli import api
+    from dwqc_cli.scenario_gen import new_scenario
+    out = tmp_path / "gen.yaml"
+    gen = new_scenario(NET1, 2, 5, out=out, baseline=False)
+    assert gen.scenario.controller.fault_detection.mode == "residual"
+    lines = gen.yaml_text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("# faults:"))
+    fault = yaml.safe_load(lines[i + 1].lstrip("# ").lstrip("- "))
+    assert fault["type"] == "pipe_break"
+    data = yaml.safe_load(gen.yaml_text)
+    data["faults"] = [fault]
+    out.write_text(yaml.safe_dump(data))
+    assert api.validate(out) == []
+    sc = api.load(out).scenario
+    f = sc.faults[0]
+    assert sc.evaluation.start <= f.start < f.end <= sc.evaluation.end
+    assert f.end - f.start == 4 * 3600.0

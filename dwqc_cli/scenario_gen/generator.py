@@ -128,7 +128,8 @@ def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) 
         return {"type": controller}
     return {"type": "rfmpc", "mode": mode, "prediction_horizon": hp, "control_horizon": hp,
             "move_blocking": max(1, int(round(hp / 12 / dt))), "head_blocking": 1,
-            "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT}}
+            "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT},
+            "fault_detection": {"mode": "residual"}}
 
 
 def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[str],
@@ -285,6 +286,7 @@ class _Draft:
     stages: dict
     large: bool
     dt: float
+    fault: list = field(default_factory=list)      # the commented break template's lines
 
 
 def _mode(d: _Draft, mode: str | None) -> str:
@@ -359,6 +361,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     problems = check_scenario(sc, net, str(d.inp))
     if problems:
         raise ScenarioError(problems[0], problems=problems)
+    d.fault = _break_template(d, sc, (warm, duration))
     text = _yaml_text(d, data, out, k, m, values)
     d.stages["total_s"] = time.perf_counter() - t0
     return GeneratedScenario(scenario=sc, yaml_text=text, boosters=d.chosen, monitored=d.mon,
@@ -383,6 +386,15 @@ def _fit_hydraulics(d: _Draft, data: dict, duration: float, hp: float) -> tuple[
     data["time"] = {**data["time"], "duration": duration}
     d.warns.append(what)
     return duration, hp
+
+
+def _break_template(d: _Draft, sc: Scenario, window: tuple[float, float]) -> list[str]:
+    """The commented pipe break the scenario is ready for (:mod:`.faults`)."""
+    from dwqc_cli.scenario_gen.faults import break_candidate, fault_comment
+    zones = {b: [n for j, n in enumerate(d.mon) if n in d.held and int(d.best[j]) == i]
+             for i, b in enumerate(d.chosen)}
+    got = break_candidate(sc, d.net, zones)
+    return fault_comment(*got, window) if got else []
 
 
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
@@ -453,6 +465,7 @@ def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
     lines += [f"# WARNING: {w}" for w in d.warns]
     lines.append("# Constant baseline (best constant dosing): controller: {type: constant, "
                  "values: {" + ", ".join(f"'{b}': {v:g}" for b, v in values.items()) + "}}")
+    lines += d.fault
     return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
 
 
