@@ -163,15 +163,30 @@ def _too_deep(text: str) -> bool:
     return any(len(ln) - len(ln.lstrip(" ")) > 4 * MAX_DEPTH for ln in text.splitlines())
 
 
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML was built with it (about 6x faster), else PyYAML's."""
+
+
+def _compose_and_construct(text: str, path: Path) -> tuple[Any, Any]:
+    """One parse: the node tree (checked by :func:`_check_nodes`: duplicate keys, aliases;
+    its marks give the line numbers of later errors), then the data built from those nodes."""
+    loader = _LOADER(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None, None
+        _check_nodes(node, path)
+        return node, loader.construct_document(node)
+    finally:
+        loader.dispose()
+
+
 def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
     if _too_deep(text):
         raise ScenarioError(f"the YAML is nested more than {MAX_DEPTH} levels deep",
                             file=str(path), fix="write the scenario as ordinary nested mappings")
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        if node is not None:
-            _check_nodes(node, path)
-        data = yaml.safe_load(text)
+        node, data = _compose_and_construct(text, path)
     except ScenarioError:
         raise
     except yaml.MarkedYAMLError as exc:

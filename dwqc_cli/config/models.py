@@ -499,7 +499,8 @@ class Scenario(Strict):
         for what, ids in (("booster", [b.node for b in self.boosters]),
                           ("monitored node", [m.node for m in self.monitored]),
                           ("fault", [f.id for f in self.faults])):
-            dup = sorted({i for i in ids if ids.count(i) > 1})
+            seen: set[str] = set()      # (one pass: list.count made 10,000 faults quadratic)
+            dup = sorted({i for i in ids if i in seen or seen.add(i)})
             if dup:
                 raise ValueError(f"duplicate {what} id(s): {', '.join(dup)}")
         return self
