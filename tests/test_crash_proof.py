@@ -237,7 +237,7 @@ def _unblock_after(fifo: Path, seconds: float) -> threading.Thread:
 
 @pytest.mark.parametrize("name,kind", [(ENTRY, "fifo"), (ENTRY, "/dev/zero"),
                                        (ENTRY, "/etc/passwd"), (ENTRY, "sentinel"),
-                                       ("partition.json", "sentinel")])
+                                       ("partition.json", "sentinel"), ("arrays.npz", "fifo")])
 def test_cache_files_that_are_fifos_devices_or_links_are_rebuilt_unread(tmp_path, bench, name,
                                                                        kind):
     from dwqc_cli.partition.cache import cached_partition, entry_dir
@@ -265,6 +265,7 @@ def test_cache_files_that_are_fifos_devices_or_links_are_rebuilt_unread(tmp_path
     assert time.perf_counter() - t0 < 5
     notes = [str(x.message) for x in w if issubclass(x.category, CacheNotice)]
     assert len(notes) == 1 and "discarded" in notes[0] and "root:" not in notes[0], notes
+    assert "link" in notes[0] or "not a regular file" in notes[0], notes    # refused, not read
     assert again.to_json() == first.to_json()
     assert check_entry(d, d.name) is None and not (d / name).is_symlink()     # rebuilt
     assert os.stat(sentinel).st_atime == atime and sentinel.exists()          # never read
@@ -352,8 +353,9 @@ def test_ten_thousand_monitored_nodes_are_refused_at_validate_with_the_estimate(
                                                                                 monkeypatch):
     """Before: validate passed it and simulate ran out of memory after two minutes (7.4 GB on a
     machine the size of this one: 16 GiB, so the test does not depend on the machine's RAM)."""
-    from dwqc_cli.config import limits
-    monkeypatch.setattr(limits, "_physical_memory", lambda: 16 << 30)
+    with contextlib.suppress(ImportError):
+        from dwqc_cli.config import limits
+        monkeypatch.setattr(limits, "_physical_memory", lambda: 16 << 30)
     (tmp_path / "grid.inp").write_text(grid_inp(100))
     nodes = ", ".join(f"J{i}_{j}" for i in range(100) for j in range(100))
     s = scenario(tmp_path, BODY.replace("1h", "24h").replace("type: none", "type: rfmpc")
@@ -470,7 +472,7 @@ def test_batch_kill_9_leaves_no_temp_dirs_and_a_current_summary(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     quick = [scenario(tmp_path, name=f"q{k}.yaml") for k in range(2)]
-    slow = scenario(tmp_path, BODY.replace("1h", "20d"), name="slow.yaml")
+    slow = scenario(tmp_path, BODY.replace("1h", "200d"), name="slow.yaml")
     out = tmp_path / "batch"
     p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "batch", *map(str, quick), str(slow),
                           "--out", str(out), "--workers", "1", "-q"],
@@ -499,6 +501,9 @@ def test_batch_kill_9_leaves_no_temp_dirs_and_a_current_summary(tmp_path):
             left = [x.name for x in tmp.iterdir()]
             time.sleep(0.1)
         assert not left, left                            # dwqc-epanet-*, dask-scratch-space
+        while time.time() - t0 < 5 and any(_alive(k) for k in tree_pids):
+            time.sleep(0.1)
+        assert not [k for k in tree_pids if _alive(k)], "batch workers outlived dwqc by 5 s"
     finally:
         p.kill()
         _kill_all(tree_pids)

@@ -559,12 +559,18 @@ _plain = st.recursive(
 
 
 @settings(max_examples=150, deadline=None)
-@given(obj=_plain, arr=st.lists(st.floats(allow_nan=False), max_size=6))
-def test_cache_codec_round_trips_plain_data(obj, arr):
+@given(obj=_plain, arr=st.lists(st.floats(allow_nan=False), max_size=6),
+       odd=st.lists(st.sampled_from([float("nan"), float("inf"), -float("inf"), 1.5]),
+                    max_size=4))
+def test_cache_codec_round_trips_plain_data(obj, arr, odd):
+    import json
+
     from dwqc_cli.io.codec import dumps, loads
-    text, npz = dumps({"obj": obj, "arr": np.array(arr)})
+    text, npz = dumps({"obj": obj, "arr": np.array(arr), "odd": odd})
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} is not JSON"))   # strict JSON
     back = loads(text, npz, allowed={})
     assert back["obj"] == obj and np.array_equal(back["arr"], np.array(arr))
+    assert repr(back["odd"]) == repr(odd)              # NaN and infinities come back exactly
 
 
 @settings(max_examples=200, deadline=None)

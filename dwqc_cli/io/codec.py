@@ -4,7 +4,9 @@
 arrays (numeric dtypes only) into a JSON-able tree plus a list of arrays (saved as ``.npz``
 without pickle). :func:`decode` rebuilds it, creating only the dataclasses named in ``allowed``;
 anything else in the data is a :class:`CodecError`. Objects given in ``refs`` (e.g. the network
-the caller already has) are stored by name and substituted on decode.
+the caller already has) are stored by name and substituted on decode. A float that is not
+finite is stored as ``{"$float": "nan" | "inf" | "-inf"}``, so the JSON is strict (RFC 8259: no
+bare ``NaN``) and still round-trips exactly.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import io
 import json
+import math
 import zipfile
 from pathlib import Path, PurePath
 from typing import Any
@@ -36,7 +39,8 @@ def encode(obj: Any, refs: dict[str, Any] | None = None) -> tuple[Any, list[np.n
         if isinstance(o, (int, np.integer)) and not isinstance(o, np.bool_):
             return int(o)
         if isinstance(o, (float, np.floating)):
-            return float(o)
+            f = float(o)
+            return f if math.isfinite(f) else {"$float": repr(f)}
         if isinstance(o, np.bool_):
             return bool(o)
         if isinstance(o, np.ndarray):
@@ -85,6 +89,10 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
             if not isinstance(k, int) or not 0 <= k < len(arrays):
                 raise CodecError("array index out of range")
             return arrays[k]
+        if "$float" in t:
+            if t["$float"] not in _NONFINITE:
+                raise CodecError("unexpected value in the data")
+            return float(t["$float"])
         if "$path" in t:
             return Path(str(t["$path"]))
         if "$tuple" in t:
@@ -111,6 +119,9 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
     return dec(tree)
 
 
+_NONFINITE = ("nan", "inf", "-inf")
+
+
 def _hashable(v: Any) -> Any:
     if isinstance(v, list):
         return tuple(_hashable(x) for x in v)
@@ -122,7 +133,8 @@ def dumps(obj: Any, refs: dict[str, Any] | None = None) -> tuple[bytes, bytes]:
     tree, arrays = encode(obj, refs)
     buf = io.BytesIO()
     np.savez(buf, **{f"a{k}": a for k, a in enumerate(arrays)})
-    return json.dumps(tree, separators=(",", ":")).encode("utf-8"), buf.getvalue()
+    return (json.dumps(tree, separators=(",", ":"), allow_nan=False).encode("utf-8"),
+            buf.getvalue())
 
 
 def loads(text: bytes, npz: bytes, allowed: dict[str, type],
