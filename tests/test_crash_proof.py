@@ -13,6 +13,7 @@ seconds. Processes are killed by the pids the tests started (never by name).
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import os
 import resource
@@ -37,7 +38,7 @@ from dwqc_cli.io.cache import ENTRY, CacheNotice, check_entry, seal
 from dwqc_cli.plant import read_network
 from dwqc_cli.results import RunDirectory
 
-from conftest import INP
+from conftest import INP, ROOT
 
 runner = CliRunner()
 
@@ -389,19 +390,44 @@ def small_disk(tmp_path):
         subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
 
 
-def test_a_full_disk_is_one_line_exit_2_and_the_old_run_stays(tmp_path, small_disk):
+@pytest.mark.parametrize("trouble", ["full", "read-only"])
+def test_a_full_or_read_only_disk_is_one_line_exit_2_and_the_old_run_stays(tmp_path, small_disk,
+                                                                           trouble):
+    """Before: 'internal error: OSError: [Errno 28] No space left on device', exit 1."""
     s = scenario(tmp_path)
     out = small_disk / "run"
     assert cli("simulate", "-s", s, "--out", out, "-q").exit_code == 0
     old = tree(out)
-    free = shutil.disk_usage(small_disk).free
-    with open(small_disk / "filler", "wb") as fh:                # leave 8 KiB
-        fh.write(b"\0" * max(0, free - (8 << 10)))
+    if trouble == "full":
+        free = shutil.disk_usage(small_disk).free
+        with open(small_disk / "filler", "wb") as fh:            # leave 8 KiB
+            fh.write(b"\0" * max(0, free - (8 << 10)))
+    elif subprocess.run(["mount", "-o", "remount,ro", str(small_disk)],
+                        capture_output=True).returncode != 0:
+        pytest.skip("cannot remount the tmpfs read-only")
     text = one_line_error(cli("simulate", "-s", s, "--out", out, "-q"))
-    assert "no space left" in text and "fix:" in text, text
+    assert ("no space left" if trouble == "full" else "read-only") in text and "fix:" in text, text
+    assert str(small_disk) in text
     assert tree(out) == old
     assert sorted(p.name for p in small_disk.iterdir() if p.name != "filler") \
         in (["run"], [".run.lock", "run"])
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES, errno.EROFS, errno.ENOTEMPTY,
+                                  errno.EMFILE])
+def test_known_os_errors_are_one_line_naming_the_path_and_the_fix(tmp_path, monkeypatch, code):
+    """Any of these raised while a run is written: one line, exit 2 (not an internal error)."""
+    from dwqc_cli.results import run as run_mod
+    where = str(tmp_path / "run" / "kpis.json")
+
+    def fail(*a, **k):
+        raise OSError(code, os.strerror(code), where)
+    monkeypatch.setattr(run_mod, "write_run_directory", fail, raising=False)
+    from dwqc_cli import pipeline
+    monkeypatch.setattr(pipeline, "write_run_directory", fail)
+    text = one_line_error(cli("simulate", "-s", scenario(tmp_path), "--out", tmp_path / "run",
+                              "-q"))
+    assert where in text and "(fix:" in text, text
 
 
 def test_memory_running_out_is_one_line_naming_the_stage(tmp_path, monkeypatch):
@@ -468,7 +494,10 @@ def _summary_rows(path: Path):
     return None
 
 
-def test_batch_kill_9_leaves_no_temp_dirs_and_a_current_summary(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])     # (SIGINT: the same path)
+def test_a_killed_batch_leaves_no_temp_dirs_and_a_current_summary(tmp_path, sig):
+    """Before: dwqc-epanet-* and dask-scratch-space stayed in the temp dir, the workers lived
+    on, and summary.parquet was written only at the end (stale after a kill -9)."""
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     quick = [scenario(tmp_path, name=f"q{k}.yaml") for k in range(2)]
@@ -485,16 +514,17 @@ def test_batch_kill_9_leaves_no_temp_dirs_and_a_current_summary(tmp_path):
         while time.time() < deadline and p.poll() is None:
             kids = _children(p.pid)
             tree_pids.update(kids, *(_children(k) for k in kids))
-            df = _summary_rows(out / "summary.parquet")
+            df = done if done is not None else _summary_rows(out / "summary.parquet")
             if df is not None and (df["status"] == "ok").sum() >= 2:
-                done = df
-                break
-            time.sleep(0.1)
+                done = df                               # the slow run then holds its project
+                if list(tmp.rglob("dwqc-epanet-*")):
+                    break
+            time.sleep(0.05)
         assert done is not None and p.poll() is None, "the batch did not reach its slow run"
         assert set(done.loc[done["status"] == "ok", "run_id"]) == {"q0", "q1"}
-        assert list(tmp.glob("dwqc-batch-*")), "the batch does not keep its temp dir in TMPDIR"
-        p.kill()
-        p.wait()
+        p.send_signal(sig)
+        code = p.wait(timeout=60)
+        assert code == (-9 if sig == signal.SIGKILL else 130)
         t0 = time.time()
         left = ["?"]
         while time.time() - t0 < 5 and left:
@@ -504,6 +534,8 @@ def test_batch_kill_9_leaves_no_temp_dirs_and_a_current_summary(tmp_path):
         while time.time() - t0 < 5 and any(_alive(k) for k in tree_pids):
             time.sleep(0.1)
         assert not [k for k in tree_pids if _alive(k)], "batch workers outlived dwqc by 5 s"
+        after = _summary_rows(out / "summary.parquet")
+        assert set(after.loc[after["status"] == "ok", "run_id"]) == {"q0", "q1"}
     finally:
         p.kill()
         _kill_all(tree_pids)
@@ -548,7 +580,10 @@ def test_every_json_dwqc_writes_is_strict_json(tmp_path):
     (tmp_path / "batch").mkdir()
     execute_run(spec, str(tmp_path / "batch"))
     write_summary([spec], tmp_path / "batch")
-    found = sorted(tmp_path.rglob("*.json"))
+    shown = cli("partition", "-s", s, "--json")
+    assert shown.exit_code == 0, shown.output
+    json.loads(shown.stdout, parse_constant=lambda c: pytest.fail(f"partition --json: {c}"))
+    found = sorted(tmp_path.rglob("*.json")) + sorted((ROOT / "schemas").glob("*.json"))
     names = {p.name for p in found}
     assert {"kpis.json", "manifest.json", "fit.json", ENTRY, "partition.json"} <= names, names
     assert any(p.parent.name == "rows" for p in found), found

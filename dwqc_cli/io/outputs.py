@@ -56,6 +56,14 @@ def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> Scen
     return ScenarioError(message, file=str(path), field=field, fix=fix)
 
 
+def _read_only(directory: Path) -> bool:
+    """True when ``directory`` lies on a file system mounted read-only."""
+    try:
+        return bool(os.statvfs(directory).f_flag & getattr(os, "ST_RDONLY", 1))
+    except OSError:
+        return False
+
+
 def check_output_target(path: str | Path, *, field: str | None = None,
                         owned: Callable[[Path], bool] = is_dwqc_run,
                         marker: str = RUN_MARKER, what: str = "run") -> Path:
@@ -108,6 +116,9 @@ def check_output_target(path: str | Path, *, field: str | None = None,
     if not parent.is_dir():
         raise _refuse(text, f"'{parent}' is a file, not a directory", _FIX_NEW, field)
     if not os.access(parent, os.W_OK | os.X_OK):
+        if _read_only(parent):
+            raise _refuse(text, f"'{parent}' is on a read-only file system",
+                          "give --out on a writable file system", field)
         raise _refuse(text, f"cannot write in '{parent}' (permission denied)",
                       "give a directory you can write to", field)
     return target
