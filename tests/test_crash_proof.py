@@ -151,7 +151,7 @@ def test_a_kill_between_the_renames_of_the_swap_loses_neither_run(tmp_path, afte
 
 def test_concurrent_commits_into_one_target_take_turns(tmp_path):
     """Eight runs committing into one --out at once: each swap is whole (no ENOTEMPTY internal
-    error, no .old-PID left behind), the last one is what stays."""
+    error, no .old-PID left behind), and one whole run is what stays."""
     target = tmp_path / "same"
     dirs = [RunDirectory(target) for _ in range(8)]
     for k, rd in enumerate(dirs):
