@@ -77,3 +77,29 @@ def test_an_uncontrolled_run_writes_no_baseline_of_itself(tmp_path, write_scenar
     res = api.simulate(path, tmp_path / "run", report=False)
     assert res.kpis["controller"] == "none"
     assert not (res.run_dir / "baseline.parquet").exists()
+
+
+def test_the_tidy_frame_is_every_recorded_value_once_with_sorted_categories(tmp_path,
+                                                                            write_scenario):
+    """timeseries.parquet is the record row by row: built from integer codes (millions of rows
+    for a 1 s step over a day), it equals the plain construction from object arrays."""
+    from dwqc_cli.results.tables import node_roles
+    res = api.simulate(_short(write_scenario), tmp_path / "run", report=False)
+    rec, sc, net = res.record, res.record.scenario, res.record.network
+    roles = node_roles(sc)
+    parts = [(rec.node_quality, rec.quality_nodes, "chlorine_mg_L", "node"),
+             (rec.chlorine_measured, sc.monitored_ids, "chlorine_measured_mg_L", "node"),
+             (rec.injection, sc.booster_ids, "injection_mg_L", "node"),
+             (rec.flow, net.link_ids, "flow", "link"),
+             (rec.pressure, net.node_ids, "pressure", "node")]
+    rows = [(t, e, kind, roles.get(e, "other") if kind == "node" else "other", var, v[k, j])
+            for v, ids, var, kind in parts for k, t in enumerate(rec.times)
+            for j, e in enumerate(ids)]
+    plain = pd.DataFrame(rows, columns=["time_s", "element", "element_type", "role", "variable",
+                                        "value"])
+    for col in ("element", "variable"):
+        plain[col] = plain[col].astype("category")
+    plain["element_type"] = pd.Categorical(plain["element_type"], categories=["node", "link"])
+    plain["role"] = pd.Categorical(plain["role"], categories=["monitored", "booster", "other"])
+    got = pd.read_parquet(res.run_dir / "timeseries.parquet")
+    pd.testing.assert_frame_equal(got, plain, check_categorical=True)

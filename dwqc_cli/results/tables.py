@@ -26,20 +26,26 @@ UNITS = {"time_s": "s", "chlorine_mg_L": "mg/L", "chlorine_measured_mg_L": "mg/L
 
 
 def _block(times: np.ndarray, values: np.ndarray, elements, variable: str, kind: str,
-           roles: dict[str, str]) -> dict[str, np.ndarray]:
+           roles: dict[str, str]) -> dict:
+    """One variable's rows: ``time_s`` and ``value`` as arrays, the categorical columns as one
+    value per element (tiled over the times by :func:`_categorical`)."""
     values = np.asarray(values, dtype=float)
     n_t, n_e = values.shape
-    elements = np.asarray(elements, dtype=object)
-    role = np.array([roles.get(e, "other") for e in elements] if kind == "node"
-                    else ["other"] * n_e, dtype=object)
-    return {
-        "time_s": np.repeat(times.astype(float), n_e),
-        "element": np.tile(elements, n_t),
-        "element_type": np.full(n_t * n_e, kind, dtype=object),
-        "role": np.tile(role, n_t),
-        "variable": np.full(n_t * n_e, variable, dtype=object),
-        "value": values.reshape(-1),
-    }
+    elements = [str(e) for e in elements]
+    return {"n_t": n_t, "time_s": np.repeat(times.astype(float), n_e),
+            "value": values.reshape(-1), "element": elements, "element_type": [kind] * n_e,
+            "role": [roles.get(e, "other") if kind == "node" else "other" for e in elements],
+            "variable": [variable] * n_e}
+
+
+def _categorical(blocks: list[dict], key: str, categories) -> pd.Categorical:
+    """Column ``key`` of all ``blocks`` as a categorical built from integer codes (an object
+    array of ids, then hashed into categories, took gigabytes and most of the write time of
+    a 1 s step over a day: millions of rows)."""
+    index = {c: k for k, c in enumerate(categories)}
+    codes = [np.tile(np.array([index[x] for x in b[key]], dtype=np.int32), b["n_t"])
+             for b in blocks]
+    return pd.Categorical.from_codes(np.concatenate(codes), categories=list(categories))
 
 
 def node_roles(scenario) -> dict[str, str]:
@@ -66,13 +72,17 @@ def timeseries_frame(record) -> pd.DataFrame:
         _block(t, record.flow, net.link_ids, "flow", "link", roles),
         _block(t, record.pressure, net.node_ids, "pressure", "node", roles),
     ]
-    cols = {k: np.concatenate([b[k] for b in blocks]) for k in blocks[0]}
-    df = pd.DataFrame(cols)
-    df["element"] = df["element"].astype("category")
-    df["element_type"] = pd.Categorical(df["element_type"], categories=ELEMENT_TYPES)
-    df["role"] = pd.Categorical(df["role"], categories=ROLES)
-    df["variable"] = df["variable"].astype("category")
-    return df
+    # categories as astype("category") makes them: sorted ids and variables
+    elements = sorted({e for b in blocks for e in b["element"]})
+    variables = sorted({b["variable"][0] for b in blocks if b["variable"]})
+    return pd.DataFrame({
+        "time_s": np.concatenate([b["time_s"] for b in blocks]),
+        "element": _categorical(blocks, "element", elements),
+        "element_type": _categorical(blocks, "element_type", ELEMENT_TYPES),
+        "role": _categorical(blocks, "role", ROLES),
+        "variable": _categorical(blocks, "variable", variables),
+        "value": np.concatenate([b["value"] for b in blocks]),
+    })
 
 
 def timeseries_metadata(record, **extra) -> dict:
