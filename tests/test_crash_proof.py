@@ -146,7 +146,7 @@ def test_a_kill_between_the_renames_of_the_swap_loses_neither_run(tmp_path, afte
     again.write_text("kpis.json", "third")
     again.commit()
     assert (target / "kpis.json").read_text() == "third"
-    assert sorted(p.name for p in target.parent.iterdir()) == [".mine.lock", "mine"]
+    assert sorted(p.name for p in target.parent.iterdir()) == ["mine"]
 
 
 def test_concurrent_commits_into_one_target_take_turns(tmp_path):
@@ -172,7 +172,7 @@ def test_concurrent_commits_into_one_target_take_turns(tmp_path):
         t.join()
     assert not errors, errors
     assert (target / "kpis.json").read_text() in {str(k) for k in range(8)}
-    assert sorted(p.name for p in tmp_path.iterdir()) == [".same.lock", "same"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same"]
 
 
 # --------------------------------------------------------------------------- 2. pool workers
@@ -409,8 +409,7 @@ def test_a_full_or_read_only_disk_is_one_line_exit_2_and_the_old_run_stays(tmp_p
     assert ("no space left" if trouble == "full" else "read-only") in text and "fix:" in text, text
     assert str(small_disk) in text
     assert tree(out) == old
-    assert sorted(p.name for p in small_disk.iterdir() if p.name != "filler") \
-        in (["run"], [".run.lock", "run"])
+    assert sorted(p.name for p in small_disk.iterdir() if p.name != "filler") == ["run"]
 
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES, errno.EROFS, errno.ENOTEMPTY,

@@ -4,9 +4,12 @@ Two renames replace ``TARGET`` by a complete staging directory: ``TARGET -> .NAM
 then ``staging -> TARGET``. Between them neither is under the name, so the swap is journalled
 and serialised:
 
-1. the swapper holds ``.NAME.lock`` (``flock``, exclusive) from before the first rename until
-   after the journal is gone, so two commits into one target never interleave (the second
-   waits, up to :data:`LOCK_WAIT_S`, then gets a one-line error);
+1. the swapper holds an exclusive ``flock`` on the target's parent directory (no lock file is
+   left beside the runs) from before the first rename until after the journal is gone, so two
+   commits into one target never interleave (the second waits, up to :data:`LOCK_WAIT_S`,
+   then gets a one-line error). Commits into other targets of the same parent take turns
+   too; each holds it only for its renames. Where the file system has no ``flock`` (some
+   network mounts) the swap goes on unlocked;
 2. before the first rename it writes the journal ``.NAME.swap-PID`` (atomically, fsynced),
    which names the old copy and the staging directory;
 3. the renames, then the journal is removed, then the old copy.
@@ -41,14 +44,14 @@ def _names(target: Path) -> tuple[Path, str]:
 
 @contextlib.contextmanager
 def target_lock(target: Path, wait_s: float = LOCK_WAIT_S):
-    """Hold ``.NAME.lock`` beside ``target`` (exclusive ``flock``); wait for another holder up
-    to ``wait_s`` seconds, then raise :class:`ScenarioError` naming the target and the fix."""
+    """Hold the exclusive ``flock`` of ``target``'s parent directory (see the module
+    docstring); wait for another holder up to ``wait_s`` seconds, then raise
+    :class:`ScenarioError` naming the target and the fix."""
     import fcntl
 
-    parent, name = _names(target)
-    path = parent / f".{name}.lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0)
-                 | getattr(os, "O_CLOEXEC", 0), 0o644)
+    parent, _ = _names(target)
+    fd = os.open(parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
+                 | getattr(os, "O_CLOEXEC", 0))
     try:
         t0 = time.monotonic()
         while True:
@@ -61,7 +64,9 @@ def target_lock(target: Path, wait_s: float = LOCK_WAIT_S):
                         f"another dwqc process has been writing this run directory for more "
                         f"than {wait_s:g} s", file=str(target),
                         fix="wait for the other run to finish, or give another --out") from None
-                time.sleep(0.05)
+                time.sleep(0.02)
+            except OSError:         # no flock on this file system: unlocked, as before
+                break
         yield
     finally:
         os.close(fd)          # releases the lock
