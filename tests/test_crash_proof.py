@@ -535,6 +535,8 @@ def test_a_killed_batch_leaves_no_temp_dirs_and_a_current_summary(tmp_path, sig)
         assert not [k for k in tree_pids if _alive(k)], "batch workers outlived dwqc by 5 s"
         after = _summary_rows(out / "summary.parquet")
         assert set(after.loc[after["status"] == "ok", "run_id"]) == {"q0", "q1"}
+        for f in out.rglob("*.json"):                     # batch.json, rows, the runs' files
+            _strict(f)
     finally:
         p.kill()
         _kill_all(tree_pids)
@@ -556,6 +558,10 @@ def test_control_characters_from_files_are_printed_escaped(tmp_path):
     s = scenario(tmp_path, BODY.replace("[3, 4]", '[3, "\\e[2J\\e[31mRED\\e[8m"]'), name="m.yaml")
     text = one_line_error(cli("validate", s))
     assert "\x1b" not in text and r"\x1b[31mRED" in text and "(fix:" in text, repr(text)
+    (tmp_path / "bin.inp").write_bytes(b"[JUNCTIONS]\n" + bytes(range(256)) * 4 + b"\n[END]\n")
+    text = one_line_error(cli("validate", scenario(tmp_path, inp=tmp_path / "bin.inp")))
+    assert not [c for c in text if ord(c) < 32 or 127 <= ord(c) < 160], repr(text)
+    assert r"\x1b" in text and "(fix:" in text, repr(text)          # binary bytes, escaped
 
 
 # --------------------------------------------------------------------------- strict JSON
