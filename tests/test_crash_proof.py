@@ -8,6 +8,9 @@ characters in ids, wrong-shaped arrays in a re-sealed cache entry, and every JSO
 read by a strict parser. Each case failed on the tree before (a loss, a hang, a read outside the
 cache, an internal error or minutes of work) and is now a one-line error or the right result in
 seconds. Processes are killed by the pids the tests started (never by name).
+
+(Over 500 lines: one case per hole of the issue, kept in one file so that the battery runs and
+is timed as one, with ``test_hostile_inputs.py``: under 60 s together.)
 """
 
 from __future__ import annotations
