@@ -17,10 +17,12 @@ Layout of ``OUT``::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import re
+import signal
 import socket
 import sys
 import time
@@ -189,6 +191,17 @@ def run_batch(specs: Sequence[RunSpec], out: str | Path, *, workers: int | None 
                        skipped=skipped, failed=0, wall_s=time.perf_counter() - t0)
 
 
+def _end_local_workers(cluster) -> None:
+    """After Ctrl-C or SIGTERM: end the local cluster's worker processes at once (their runs
+    are cancelled; a graceful close waits seconds for a run busy in EPANET). What they were
+    writing is in staging directories named after them, swept by the next run."""
+    for worker in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(worker, "pid", None)
+        if isinstance(pid, int) and pid > 0:
+            with contextlib.suppress(OSError):
+                os.kill(pid, signal.SIGKILL)
+
+
 def _run_todo(specs, todo, out: Path, client_cluster, t0: float, skipped: int, report,
               progress) -> BatchResult:
     """The runs of ``todo`` on the client; summary.parquet rewritten as each row completes
@@ -233,6 +246,8 @@ def _run_todo(specs, todo, out: Path, client_cluster, t0: float, skipped: int, r
     finally:
         client.close()
         if cluster is not None:
+            if interrupted:
+                _end_local_workers(cluster)
             cluster.close()
         path, df = write_summary(specs, out)
     return BatchResult(out=out, summary_path=path, summary=df, total=len(specs), ran=len(todo),
