@@ -171,9 +171,10 @@ def identification_fit(loaded: LoadedScenario, net) -> dict:
     handles them)."""
     import json
     from dwqc_cli.identify.artifacts import cache_dir as identify_cache_dir
+    from dwqc_cli.io.safefile import read_capped
     p = identify_cache_dir(loaded, net, identification_settings(loaded.scenario)) / "fit.json"
     try:
-        return json.loads(p.read_text(encoding="utf-8"))
+        return json.loads(read_capped(p, 64 << 20).decode("utf-8"))
     except (OSError, ValueError):
         return {}
 

@@ -334,6 +334,50 @@ def test_a_resealed_cache_entry_with_wrong_shaped_arrays_is_rebuilt(tmp_path, wh
         .read_text() or json.loads((tmp_path / "b" / "kpis.json").read_text())
 
 
+@pytest.mark.parametrize("name,kind", [("kpis.json", "link"), ("manifest.json", "/dev/zero"),
+                                       ("timeseries.parquet", "fifo")])
+def test_a_run_directory_with_a_link_fifo_or_device_is_refused_by_report(tmp_path, name, kind):
+    """``dwqc report`` reads a run directory the user names: a link (here to a copy of the
+    run's own kpis.json outside it), a FIFO or a device in it is never opened, and the report
+    is refused in one line (before, the link was followed and read)."""
+    s = scenario(tmp_path)
+    run = tmp_path / "run"
+    assert cli("simulate", "-s", s, "--out", run, "-q").exit_code == 0
+    outside = tmp_path / "outside.json"
+    shutil.copyfile(run / name, outside)
+    st = os.stat(outside)
+    os.utime(outside, (st.st_mtime - 3 * 86400, st.st_mtime))     # a read would update it
+    atime = os.stat(outside).st_atime
+    (run / name).unlink()
+    if kind == "fifo":
+        os.mkfifo(run / name)
+        _unblock_after(run / name, 6)
+    else:
+        (run / name).symlink_to(outside if kind == "link" else kind)
+    t0 = time.perf_counter()
+    with _memory_capped():
+        r = cli("report", run, "--out", tmp_path / "r.html")
+    assert time.perf_counter() - t0 < 5
+    text = one_line_error(r)
+    assert name in text and "(fix:" in text, text
+    assert not (tmp_path / "r.html").exists() and os.stat(outside).st_atime == atime
+
+
+def test_a_batch_row_that_is_a_fifo_is_not_a_row(tmp_path):
+    """Resuming a batch reads rows/<run>.json: a FIFO there is not opened (the run is done
+    again), where the read blocked for good."""
+    from dwqc_cli.batch import expand
+    from dwqc_cli.batch.execute import read_row, row_path
+    spec = expand([scenario(tmp_path)])[0]
+    p = row_path(tmp_path / "batch", spec)
+    p.parent.mkdir(parents=True)
+    os.mkfifo(p)
+    _unblock_after(p, 6)
+    t0 = time.perf_counter()
+    assert read_row(tmp_path / "batch", spec) is None
+    assert time.perf_counter() - t0 < 2
+
+
 # --------------------------------------------------------------------------- 5. size limits
 
 def grid_inp(n: int) -> str:

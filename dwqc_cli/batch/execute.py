@@ -21,6 +21,7 @@ from dwqc_cli.batch.expand import RunSpec
 from dwqc_cli.errors import DwqcError
 from dwqc_cli.io.jsonsafe import strict_json
 from dwqc_cli.io.oserrors import as_dwqc_error
+from dwqc_cli.io.safefile import read_capped
 from dwqc_cli.results.rundir import atomic_write_text
 
 ROWS = "rows"
@@ -146,10 +147,14 @@ def warm_up_specs(specs: list[RunSpec]) -> list[RunSpec]:
     return list(first.values())
 
 
+MAX_ROW_BYTES = 16 << 20
+"""Largest row file read back (a row is a few KiB)."""
+
+
 def read_row(out: str | Path, spec: RunSpec) -> dict[str, Any] | None:
     p = row_path(out, spec)
-    try:
-        return json.loads(p.read_text(encoding="utf-8"))
+    try:        # a link, FIFO or device is never opened: not a row (the run is done again)
+        return json.loads(read_capped(p, MAX_ROW_BYTES).decode("utf-8"))
     except (OSError, ValueError):
         return None
 

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Callable
 
 from dwqc_cli.errors import ScenarioError
+from dwqc_cli.io.safefile import read_capped
 
 RUN_MARKER = ".dwqc-run"
 """Name of the marker file in every run directory dwqc writes."""
@@ -27,10 +28,8 @@ _FIX_NEW = "give a new directory (e.g. runs/NAME), an empty one, or one of dwqc'
 
 def _has_json_keys(path: Path, keys: tuple[str, ...], max_bytes: int) -> bool:
     """True when ``path`` is a JSON object (at most ``max_bytes``) holding every key."""
-    try:
-        if not path.is_file() or path.stat().st_size > max_bytes:
-            return False
-        data = json.loads(path.read_text(encoding="utf-8"))
+    try:                      # (read_capped: no link, FIFO or device is opened)
+        data = json.loads(read_capped(path, max_bytes).decode("utf-8"))
     except (OSError, ValueError):
         return False
     return isinstance(data, dict) and all(k in data for k in keys)

@@ -17,6 +17,7 @@ import pandas as pd
 import yaml
 
 from dwqc_cli.errors import DwqcError
+from dwqc_cli.io.safefile import read_capped, walk_plain
 from dwqc_cli.results.kpis import compute_kpis, safety_zone_range
 from dwqc_cli.results.tables import BASELINE, read_parquet_metadata
 
@@ -138,9 +139,14 @@ def _series(df: pd.DataFrame, variable: str, order: list[str] | None = None) -> 
                   values=wide.to_numpy(dtype=float))
 
 
+MAX_JSON_BYTES = 256 << 20
+"""Largest kpis.json / manifest.json / zones file of a run directory read (a link, FIFO or
+device is never opened: :func:`dwqc_cli.io.safefile.read_capped`)."""
+
+
 def _read_json(path: Path) -> dict[str, Any]:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(read_capped(path, MAX_JSON_BYTES).decode("utf-8"))
     except (OSError, ValueError) as exc:
         raise ReportError(f"cannot read: {exc}", file=str(path),
                           fix="re-run the scenario to rewrite its run directory") from None
@@ -157,7 +163,7 @@ def _zones(run_dir: Path) -> dict[str, list[str]] | None:
         if not p.is_file():
             continue
         try:
-            data = json.loads(p.read_text(encoding="utf-8"))
+            data = json.loads(read_capped(p, MAX_JSON_BYTES).decode("utf-8"))
         except (OSError, ValueError):
             return None
         return _zones_from(data)
@@ -378,11 +384,15 @@ def load_run(run_dir: str | Path, *, kpis: dict | None = None, network: Any = No
     if missing:
         raise ReportError(f"not a dwqc run directory (missing {', '.join(missing)})",
                           file=str(run_dir), fix="pass a run directory written by 'dwqc simulate'")
+    _, odd = walk_plain(run_dir)        # dwqc writes regular files only: never open the rest
+    if odd:
+        raise ReportError(f"{odd[0]} is a link, FIFO or device, not a file dwqc wrote",
+                          file=str(run_dir), fix="re-run the scenario to rewrite its run directory")
     try:
         # libyaml's loader where installed: the pure-Python one took ~60 ms of the report
-        scenario = yaml.load((run_dir / "scenario.resolved.yaml").read_text(encoding="utf-8"),
-                             Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
-    except (OSError, yaml.YAMLError) as exc:
+        scenario = yaml.load(read_capped(run_dir / "scenario.resolved.yaml", MAX_JSON_BYTES)
+                             .decode("utf-8"), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
+    except (OSError, ValueError, yaml.YAMLError) as exc:
         raise ReportError(f"cannot read scenario.resolved.yaml: {exc}", file=str(run_dir),
                           fix="re-run the scenario") from None
     kpis = kpis if kpis is not None else _read_json(run_dir / "kpis.json")
