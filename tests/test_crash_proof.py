@@ -178,6 +178,30 @@ def test_concurrent_commits_into_one_target_take_turns(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["same"]
 
 
+def test_a_commit_that_waits_too_long_for_another_is_one_line_and_keeps_the_old_run(
+        tmp_path, monkeypatch):
+    import fcntl
+
+    from dwqc_cli.io import swap
+    target = tmp_path / "same"
+    rd = RunDirectory(target)
+    rd.write_text("kpis.json", "old")
+    rd.commit()
+    late = RunDirectory(target)
+    late.write_text("kpis.json", "late")
+    monkeypatch.setattr(swap, "LOCK_WAIT_S", 0.3)
+    fd = os.open(tmp_path, os.O_RDONLY)         # another process's commit holds the lock
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        with pytest.raises(ScenarioError, match="another dwqc process") as e:
+            late.commit()
+    finally:
+        os.close(fd)
+    assert "(fix:" in e.value.one_line() and str(target) in e.value.one_line()
+    assert (target / "kpis.json").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["same"]      # the staging is gone
+
+
 # --------------------------------------------------------------------------- 2. pool workers
 
 def test_kill_9_during_identification_leaves_no_dwqc_process(tmp_path):

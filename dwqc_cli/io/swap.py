@@ -43,11 +43,13 @@ def _names(target: Path) -> tuple[Path, str]:
 
 
 @contextlib.contextmanager
-def target_lock(target: Path, wait_s: float = LOCK_WAIT_S):
+def target_lock(target: Path, wait_s: float | None = None):
     """Hold the exclusive ``flock`` of ``target``'s parent directory (see the module
-    docstring); wait for another holder up to ``wait_s`` seconds, then raise
-    :class:`ScenarioError` naming the target and the fix."""
+    docstring); wait for another holder up to ``wait_s`` seconds (default
+    :data:`LOCK_WAIT_S`), then raise :class:`ScenarioError` naming the target and the fix."""
     import fcntl
+
+    wait_s = LOCK_WAIT_S if wait_s is None else wait_s
 
     parent, _ = _names(target)
     fd = os.open(parent, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)
