@@ -205,10 +205,12 @@ def test_a_commit_that_waits_too_long_for_another_is_one_line_and_keeps_the_old_
 # --------------------------------------------------------------------------- 2. pool workers
 
 def test_kill_9_during_identification_leaves_no_dwqc_process(tmp_path):
-    """Before, the forked experiment workers hung for good (blocked in a queue call)."""
+    """``dwqc simulate`` from a cold cache identifies the models on forked workers (the only
+    processes it starts); before, they hung for good after a kill -9 (blocked in a queue
+    call)."""
     s = scenario(tmp_path, BODY.replace("1h", "24h").replace("type: none", "type: rfmpc"))
-    p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "identify", "-s", str(s),
-                          "--out", str(tmp_path / "ident"), "--workers", "2"], env=_env(),
+    p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "simulate", "-s", str(s),
+                          "--out", str(tmp_path / "run"), "-q"], env=_env(),
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     seen: set[int] = set()
     try:
