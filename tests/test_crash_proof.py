@@ -204,10 +204,11 @@ def test_a_commit_that_waits_too_long_for_another_is_one_line_and_keeps_the_old_
 
 # --------------------------------------------------------------------------- 2. pool workers
 
-def test_kill_9_during_identification_leaves_no_dwqc_process(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM])
+def test_kill_9_during_identification_leaves_no_dwqc_process(tmp_path, sig):
     """``dwqc simulate`` from a cold cache identifies the models on forked workers (the only
     processes it starts); before, they hung for good after a kill -9 (blocked in a queue
-    call)."""
+    call). SIGTERM: exit 130, the workers gone too."""
     s = scenario(tmp_path, BODY.replace("1h", "24h").replace("type: none", "type: rfmpc"))
     p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "simulate", "-s", str(s),
                           "--out", str(tmp_path / "run"), "-q"], env=_env(),
@@ -221,8 +222,8 @@ def test_kill_9_during_identification_leaves_no_dwqc_process(tmp_path):
         assert seen and p.poll() is None, "identification finished before its workers were seen"
         time.sleep(0.2)
         seen.update(_children(p.pid))
-        p.kill()
-        p.wait()
+        p.send_signal(sig)
+        assert p.wait(timeout=30) == (-9 if sig == signal.SIGKILL else 130)
         t0 = time.time()
         while time.time() - t0 < 5 and any(_alive(k) for k in seen):
             time.sleep(0.05)
