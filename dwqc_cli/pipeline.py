@@ -33,12 +33,12 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from dwqc_cli.config import LoadedScenario, load_scenario
-from dwqc_cli.config.checks import check_scenario
+from dwqc_cli.config.checks import check_scenario, with_network_problems
 from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
 from dwqc_cli.control.inputs import Plan
-from dwqc_cli.control.serviceability import confirmed_by_runs, serviceability
+from dwqc_cli.planning.service import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.hydraulics.physical import pressure_check
 from dwqc_cli.io import check_output_target
@@ -72,7 +72,10 @@ def load_checked(source: str | Path | LoadedScenario,
     """Load a scenario (a path or an already loaded one), apply ``overrides`` (dotted keys,
     e.g. ``{"controller.safety_zone": 0.02}``) and check it against its network; raise a
     ScenarioError with every problem."""
-    loaded = source if isinstance(source, LoadedScenario) else load_scenario(source)
+    try:
+        loaded = source if isinstance(source, LoadedScenario) else load_scenario(source)
+    except ScenarioError as exc:
+        raise with_network_problems(exc, network_of) from None
     if overrides:
         loaded = with_overrides(loaded, overrides)
     net = network_of(loaded)
@@ -277,7 +280,7 @@ def controller_inputs(loaded: LoadedScenario, net, *, stages: dict | None = None
 def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | None, list[str]]:
     """(the feedforward plan, what to tell the user): the best joint schedule shown on the
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
-    the run, from what is known then), :mod:`dwqc_cli.control.plant_reach`, and its EPANET
+    the run, from what is known then), :mod:`dwqc_cli.planning.replay`, and its EPANET
     response. The same for every uncertainty seed, unless ``identification.uncertainty``
     identifies each seed's own models (then each gets its own plan). None (and why) when the
     joint LP has no schedule."""
@@ -299,8 +302,8 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):
     """What the boosters can do for each monitored node in the normal state, with the reasons
-    (:func:`dwqc_cli.control.serviceability.serviceability`; with ``net`` the joint claim is
-    checked on the plant, :mod:`dwqc_cli.control.plant_reach`); None for controllers without
+    (:func:`dwqc_cli.planning.service.serviceability`; with ``net`` the joint claim is
+    checked on the plant, :mod:`dwqc_cli.planning.replay`); None for controllers without
     models."""
     normal = inputs.normal
     if not inputs.models or normal is None:
@@ -345,8 +348,10 @@ def run(source: str | Path | LoadedScenario, overrides: Mapping[str, Any] | None
 
 def _rest(stages: dict, t0: float) -> None:
     """``stages['other_s']``: the run's time since ``t0`` that no stage timed, so that the
-    stages add up to the run's wall time."""
-    stages["other_s"] = max(0.0, time.perf_counter() - t0 - sum(stages.values()))
+    stages add up to the run's wall time (``startup_s``, the caller's time before ``t0``,
+    aside)."""
+    timed = sum(v for k, v in stages.items() if k != "startup_s")
+    stages["other_s"] = max(0.0, time.perf_counter() - t0 - timed)
 
 
 def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict,
@@ -368,7 +373,7 @@ def _constant_dosing(sc, net, inputs: ControllerInputs, outputs, stages: dict,
 
 def _constant_kpis(sc, net, record, service) -> dict:
     """kpis.json ``constant_dosing``: the boosters' values and what holding them did."""
-    from dwqc_cli.control.base import initial_values
+    from dwqc_cli.planning.values import initial_values
     k = compute_kpis(record)
     out = {"values_mg_L": dict(zip(sc.booster_ids, map(float, initial_values(sc, net)))),
            "in_band_fraction_overall": k["in_band_fraction_overall"],
@@ -478,18 +483,20 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         stages["clairvoyant_s"] = time.perf_counter() - t
     forget_runs()
     return RunResults(loaded=loaded, network=net, record=record, kpis=kpis, outputs=outputs,
-                      baseline=base, stages_s=stages)
+                      baseline_record=base, constant_record=const, stages_s=stages)
 
 
 def simulate(source: str | Path | LoadedScenario, out: str | Path | None = None, *,
              overrides: Mapping[str, Any] | None = None, csv: bool | None = None,
              report: bool | None = None, progress: Callable[[int, int], None] | None = None,
              on_stage: Stage | None = None, compare_clairvoyant: bool = False,
-             controller: Any = None) -> tuple[RunResults, Path]:
+             controller: Any = None, startup_s: float | None = None
+             ) -> tuple[RunResults, Path]:
     """:func:`run`, then its run directory (``out``, else the scenario's ``outputs.dir``, else
-    ``runs/<name>``): the target is checked before any work."""
+    ``runs/<name>``): the target is checked before any work. ``startup_s``: the caller's time
+    before this call (s), the first entry of ``stages_s``."""
     t0 = time.perf_counter()
-    stages: dict[str, float] = {}
+    stages: dict[str, float] = {} if startup_s is None else {"startup_s": float(startup_s)}
     loaded, net = load_checked(source, overrides)
     target = check_output_target(Path(out) if out is not None else default_run_dir(loaded))
     recover_target(target)      # a previous run left hidden by a killed commit comes back now

@@ -20,11 +20,13 @@ LAYERS = [
     {"hydraulics"},
     {"partition"},
     {"identify"},
+    {"planning"},
     {"control"},
     {"simulate"},
     {"results"},
     {"pipeline"},
     {"batch", "scenario_gen"},
+    {"operation"},
     {"api", "gym"},
     {"cli", "__main__", ""},
 ]

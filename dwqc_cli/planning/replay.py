@@ -1,17 +1,13 @@
 """The joint reach claim checked on the plant: which node-steps one schedule is *shown* to hold.
 
-:mod:`.attainability` answers "which node-steps can the boosters hold in band, all together" on
+:mod:`.lp` answers "which node-steps can the boosters hold in band, all together" on
 the identified model, and its answer is only as good as the model and the LP's restrictions:
 
 * the model can miss the plant at a node (its validation error; a tank's long memory), and the
   LP's schedule sits on the band's edges, so a small miss puts a claimed node-step out of band;
 * the LP keeps every SETPOINT booster on its active piece (u >= inflow): it never considers a
   schedule in which an upstream booster raises a SETPOINT booster's inflow above its set-point
-  (outlet = inflow). On Net1 all of booster 10's water passes SETPOINT booster 11 (u_max 0.5);
-  the best constant dosing (10 at 1, 11 at 0.36 mg/L) passes 0.86 mg/L through 11 before the
-  pump stops, and that water reaches the far nodes 23 and 32 hours later, in band. The LP
-  cannot (11's outlet at most 0.5), so it called 23 out of reach, and its schedule held 0.24
-  of the window in EPANET against the constant's 0.44;
+  (outlet = inflow), which may be what holds a far node (an example: docs/planning.md);
 * its objective (reweighted L1 violation) is a surrogate of "most node-steps in band".
 
 So the claim is checked on EPANET, the scenario's own plant (:func:`dwqc_cli.plant.responses.
@@ -20,12 +16,12 @@ that schedule added to its prediction (iterative learning, as the clairvoyant co
 and each node's band shrunk by that miss (its 95th percentile over the window, 5e-3 mg/L to a
 fifth of the band: the LP's schedule otherwise sits on the band's edges) and, more cheaply
 than any violation, kept INNER_SHARE of the band away from the shrunk edges where it can be
-(:func:`.attainability._joint_reach` ``inner``), that schedule
+(:func:`.lp._joint_reach` ``inner``), that schedule
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
-within the bounds, on the plant; every other one is named by :mod:`.serviceability` with the
+within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
 schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
 Units: mg/L; control steps.
@@ -40,11 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL
+
 ROUNDS = 2               # LP schedules replayed: the model's, then corrected once
 MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
 MARGIN_SHARE = 0.2       # ... and by at most this share of the band
 INNER_SHARE = 0.15       # the corrected LP prefers node-steps this share of the band inside it
-INACTIVE_TOL = 5e-3      # mg/L: a SETPOINT outlet this far above its set-point passed its inflow on
 LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
                               "(their miss added, the band shrunk by it)",
@@ -80,9 +77,27 @@ class PlantReach:
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
                 ) -> PlantReach | None:
-    """See the module docstring. ``joint``: the model's :class:`.attainability.JointReach`
-    (None or unsolved: nothing to check, None returned). With ``cache_dir`` the result is kept
-    there, keyed on the model, the plant (network, scenario) and the joint result."""
+    """The joint reach claim checked on the plant (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    network : Network
+        The scenario's .inp read: the plant the schedules are replayed on.
+    model : StateModel
+        The normal state's identified model (the one ``joint`` was solved on).
+    joint : JointReach or None
+        :func:`.lp.joint_reach`'s result; None or unsolved: nothing to check.
+    cache_dir : path, optional
+        Keep the result there, keyed on the model, the plant (network, scenario) and the
+        joint result.
+
+    Returns
+    -------
+    PlantReach or None
+        The best joint schedule shown and its held node-steps (bool per control step and
+        monitored node); None when ``joint`` gives nothing to check.
+    """
     if joint is None or not joint.solved or joint.schedule is None:
         return None
     if cache_dir is None:
@@ -95,7 +110,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
-                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
+                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
+                        "pass_tol": SETPOINT_PASS_TOL})
     path = Path(cache_dir) / key
     if open_entry(path, key) is not None:
         try:
@@ -127,7 +143,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
 def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.ndarray:
     """The model's (K, B_model) schedule in scenario booster order (boosters the model does
     not have at their initial values)."""
-    from dwqc_cli.control.base import initial_values
+    from dwqc_cli.planning.values import initial_values
     init = initial_values(scenario, network)
     U = np.tile(init, (schedule.shape[0], 1))
     for i, b in enumerate(scenario.booster_ids):
@@ -138,17 +154,16 @@ def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.nda
 
 def _plant_reach(scenario, network, model, joint) -> PlantReach:
     """Replay, learn once, compare with the initial values; uncached."""
-    from dwqc_cli.control.attainability import _joint_reach, REWEIGHT, TOL_MG_L
-    from dwqc_cli.control.base import initial_values
-    from dwqc_cli.control.attainability import window_steps
+    from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
+    from dwqc_cli.planning.values import initial_values
+    from dwqc_cli.config.bands import band_arrays, in_band, window_steps
     from dwqc_cli.plant.responses import run_schedule
 
     mon = scenario.monitored_ids
     n_steps, M = joint.ok.shape
     dt = float(model.control_step_s)
     win = window_steps(scenario, dt, n_steps)
-    lo = np.array([scenario.band_of(n).low for n in mon])
-    hi = np.array([scenario.band_of(n).high for n in mon])
+    lo, hi = band_arrays(scenario)
     rows = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
 
     sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
@@ -156,12 +171,12 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     def held_by(U, full=False):
         run = run_schedule(scenario, network, U, mon, full=full)
         y = run.chlorine
-        passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
+        passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
         inside = np.zeros((n_steps, M), dtype=bool)
         n = min(n_steps, y.shape[0])
-        inside[:n] = (y[:n] >= lo - 1e-9) & (y[:n] <= hi + 1e-9)
+        inside[:n] = in_band(y[:n], lo, hi)
         held = np.ones((n_steps, M), dtype=bool)
         held[win] = inside[win]
         return held, y
