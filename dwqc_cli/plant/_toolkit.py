@@ -7,6 +7,7 @@ come out of the toolkit as bare ``Exception('Error 203: ...')`` and warnings as
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import os
@@ -79,6 +80,16 @@ TMP_PREFIX = "dwqc-epanet-"
 _swept = {"pid": None}
 
 
+def _remove_own_temp_dirs(pid: int, root: str) -> None:
+    """At exit: this process's EPANET directories that a signal kept :func:`open_project`
+    from removing (one landing between ``mkdtemp`` and its ``try``). Not in forked children."""
+    if os.getpid() != pid:
+        return
+    for p in Path(root).glob(f"{TMP_PREFIX}{pid}-*"):
+        if p.is_dir() and not p.is_symlink():
+            shutil.rmtree(p, ignore_errors=True)
+
+
 def sweep_temp_dirs(root: str | Path | None = None) -> list[Path]:
     """Remove the EPANET temp directories (``dwqc-epanet-<pid>-*``) of processes that are gone
     (killed runs), and ones of an older dwqc without a pid that are over a day old. Returns
@@ -118,6 +129,7 @@ def open_project(inp: str | Path) -> Iterator[Any]:
         _swept["pid"] = os.getpid()
         with contextlib.suppress(OSError):
             sweep_temp_dirs()
+        atexit.register(_remove_own_temp_dirs, os.getpid(), tempfile.gettempdir())
     tmpdir = tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{os.getpid()}-")
     rpt = os.path.join(tmpdir, "run.rpt")
     out = os.path.join(tmpdir, "run.out")
@@ -149,9 +161,11 @@ def open_project(inp: str | Path) -> Iterator[Any]:
                                fix="give a valid EPANET .inp file")
         yield ph
     finally:
-        with contextlib.suppress(Exception):
-            if opened:
-                en.close(ph)
-        with contextlib.suppress(Exception):
-            en.deleteproject(ph)
-        shutil.rmtree(tmpdir, ignore_errors=True)
+        try:            # (a Ctrl-C / SIGTERM landing in close still removes the directory)
+            with contextlib.suppress(Exception):
+                if opened:
+                    en.close(ph)
+            with contextlib.suppress(Exception):
+                en.deleteproject(ph)
+        finally:
+            shutil.rmtree(tmpdir, ignore_errors=True)
