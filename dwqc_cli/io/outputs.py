@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Callable
 
 from dwqc_cli.errors import ScenarioError
+from dwqc_cli.io.safefile import read_capped
 
 RUN_MARKER = ".dwqc-run"
 """Name of the marker file in every run directory dwqc writes."""
@@ -27,10 +28,8 @@ _FIX_NEW = "give a new directory (e.g. runs/NAME), an empty one, or one of dwqc'
 
 def _has_json_keys(path: Path, keys: tuple[str, ...], max_bytes: int) -> bool:
     """True when ``path`` is a JSON object (at most ``max_bytes``) holding every key."""
-    try:
-        if not path.is_file() or path.stat().st_size > max_bytes:
-            return False
-        data = json.loads(path.read_text(encoding="utf-8"))
+    try:                      # (read_capped: no link, FIFO or device is opened)
+        data = json.loads(read_capped(path, max_bytes).decode("utf-8"))
     except (OSError, ValueError):
         return False
     return isinstance(data, dict) and all(k in data for k in keys)
@@ -54,6 +53,14 @@ def is_dwqc_batch(directory: str | Path) -> bool:
 
 def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> ScenarioError:
     return ScenarioError(message, file=str(path), field=field, fix=fix)
+
+
+def _read_only(directory: Path) -> bool:
+    """True when ``directory`` lies on a file system mounted read-only."""
+    try:
+        return bool(os.statvfs(directory).f_flag & getattr(os, "ST_RDONLY", 1))
+    except OSError:
+        return False
 
 
 def check_output_target(path: str | Path, *, field: str | None = None,
@@ -108,6 +115,9 @@ def check_output_target(path: str | Path, *, field: str | None = None,
     if not parent.is_dir():
         raise _refuse(text, f"'{parent}' is a file, not a directory", _FIX_NEW, field)
     if not os.access(parent, os.W_OK | os.X_OK):
+        if _read_only(parent):
+            raise _refuse(text, f"'{parent}' is on a read-only file system",
+                          "give --out on a writable file system", field)
         raise _refuse(text, f"cannot write in '{parent}' (permission denied)",
                       "give a directory you can write to", field)
     return target
