@@ -290,7 +290,7 @@ def test_report_plots_render_and_respond(tmp_path):
     (SVG, traces, an axis title with its unit) inside the window's width; a legend click hides
     a node and a drag zooms; no console error anywhere on the page."""
     runs = []
-    for base, hours in (("pipe17_break", 12), ("sensor11_bias", 16)):
+    for base, hours in (("pipe17_break", 12), ("pipe14_leak", 16)):
         res = api.simulate(short_scenario(tmp_path, base, base, hours), tmp_path / "runs" / base,
                            report=False)
         runs.append(res.run_dir)

@@ -9,13 +9,13 @@ import typer
 
 from dwqc_cli import api
 from dwqc_cli.cli._app import app, console, err_console, esc, guarded
+from dwqc_cli.cli.options import scenario_file, scenario_option
 
 
 @app.command("advise", short_help="One control step on live measurements: booster set-points.")
 @guarded
 def advise(
-    scenario: Path = typer.Option(..., "--scenario", "-s", help="Scenario YAML (its controller, "
-                                  "boosters, monitored nodes, control step)."),
+    scenario: Path = scenario_option(),
     state: Path = typer.Option(..., "--state", help="State directory (new, or one an earlier "
                                "'dwqc advise' of this scenario wrote)."),
     measurements: Path | None = typer.Option(None, "--measurements", "-m", help="Newest "
@@ -35,7 +35,7 @@ def advise(
     state, decision, fallbacks, anomalies) and the booster set-points for the next control
     step. A repeated call for the same time gives the same answer; bad readings are named
     and never stop it."""
-    sp = api.advise(scenario, state, measurements, at=at, out=out, start=start)
+    sp = api.advise(scenario_file(scenario), state, measurements, at=at, out=out, start=start)
     err_console.print(esc(sp.audit_line()), highlight=False, soft_wrap=True)
     if out is None:
         console.print(esc(sp.frame().to_csv(index=False).rstrip()), highlight=False,
