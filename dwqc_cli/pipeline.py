@@ -296,8 +296,9 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
             "the joint LP found no schedule"
         return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
                       f"initial values"]
+    yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
-                source=p.chosen), []
+                source=p.chosen, y_constant=yc), []
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

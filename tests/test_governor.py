@@ -1,6 +1,6 @@
 """The governor (control/governor.py): a booster goes back to its constant dose when the run's
-record says the MPC pushes one of its nodes out of band, for a hold that doubles, and only
-then; every fallback recorded."""
+record says the MPC pushes one of its nodes out of band where the constant held them all on the
+nominal plant, for a hold that doubles, and only then; every fallback recorded."""
 
 from __future__ import annotations
 
@@ -27,13 +27,14 @@ class Fixed:
         return self.u.copy()
 
 
-def _governed(u, settings=None):
+def _governed(u, settings=None, const_held="all", nodes_of=([0], [1])):
     inner = Fixed(u)
-    g = Governed(inner, constant=np.array([0.3, 0.3]), nodes_of=[[0], [1]],
+    held = np.ones((200, 2), bool) if isinstance(const_held, str) else const_held
+    g = Governed(inner, constant=np.array([0.3, 0.3]), nodes_of=[list(n) for n in nodes_of],
                  low=np.array([0.2, 0.2]), high=np.array([0.4, 0.4]),
                  settings=settings or Governor(window=3600, share=0.75, hold=1800,
                                                max_hold=7200),
-                 dt=DT, boosters=["A", "B"])
+                 dt=DT, boosters=["A", "B"], const_held=held)
     return g, inner
 
 
@@ -72,6 +73,23 @@ def test_no_fallback_where_the_mpc_pushes_the_right_way_or_the_record_is_mixed()
     g, _ = _governed([0.6, 0.6])
     _run(g, [[np.nan, 0.3]] * 40)
     assert not g.fallbacks
+
+
+def test_no_fallback_without_evidence_that_the_constant_does_better():
+    # no nominal constant run (no feedforward plan): the governor only watches
+    g, _ = _governed([0.6, 0.6], const_held=None)
+    u = _run(g, [[0.45, 0.3]] * 40)
+    assert np.all(u[:, 0] == 0.6) and not g.fallbacks
+    # the constant did not hold the node either at those times
+    held = np.ones((200, 2), bool)
+    held[:, 0] = False
+    g, _ = _governed([0.6, 0.6], const_held=held)
+    _run(g, [[0.45, 0.3]] * 40)
+    assert not g.fallbacks
+    # a trade-off: the booster's other node is below the band while this one is above
+    g, _ = _governed([0.6, 0.6], nodes_of=([0, 1], [1]))
+    _run(g, [[0.45, 0.15]] * 40)
+    assert not [f for f in g.fallbacks if f["booster"] == "A"]
 
 
 def test_underdosing_below_the_band_falls_back_too():

@@ -38,7 +38,8 @@ def _rfmpc(scenario: Scenario, network, inputs):
             else build_rfmpc(scenario, network, inputs))
     if c.governor.enabled and network is not None and inputs.normal is not None:
         from dwqc_cli.control.governor import Governed    # no harm against constant dosing
-        return Governed.of(ctrl, scenario, network, inputs.normal.controls)
+        yc = inputs.plan.y_constant if inputs.plan is not None else None
+        return Governed.of(ctrl, scenario, network, inputs.normal.controls, yc)
     return ctrl
 
 

@@ -4,15 +4,22 @@ when the run's own record says the MPC is doing harm there.
 Each control step, per booster ``b`` with constant dose ``c_b`` (its ``initial``: the best
 constant ``dwqc scenario new`` found, the constant-dosing yardstick's value) and the monitored
 nodes it controls (the partition's normal state), the step counts against the MPC when one of
-those nodes reads out of band on the side the MPC pushed it: above the band while the MPC asks
-for more than ``c_b``, or below it while the MPC asks for less. When such steps fill at least
+those nodes reads out of band on the side the MPC pushed it (above the band while the MPC asks
+for more than ``c_b``, or below it while the MPC asks for less), the constant dose held all
+of the booster's nodes in band at that time on the nominal plant (the planning layer's run of every booster at
+its initial value, known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``),
+and no node of the booster reads out on the other side (then the MPC is trading one node
+against another, which a constant cannot do better). When such steps fill at least
 ``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
 from the plant's real state.
 
-Only measurements are read (the sensors, as the controller sees them), never the plant's truth
-or a run of the future. Every fallback is recorded (kpis.json ``governor``).
+Only measurements and what was known before the run are read (the sensors, as the controller
+sees them, and the nominal plant's constant run), never the plant's truth or a run of the
+future. Without the nominal constant run (no feedforward plan) the governor only watches:
+nothing says the constant would do better. Every fallback is recorded (kpis.json
+``governor``).
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from dwqc_cli.config.bands import IN_BAND_TOL, band_arrays
+from dwqc_cli.config.bands import IN_BAND_TOL, band_arrays, in_band
 from dwqc_cli.control.base import ControllerOutputs
 from dwqc_cli.planning.values import initial_values
 
@@ -48,11 +55,14 @@ class Governed:
         Control step, s.
     boosters
         Booster ids, scenario order (for the records).
+    const_held
+        (K+1, M) bool: the constant dose held the node in band at step k on the nominal plant;
+        None: no evidence, no fallback.
     """
 
     def __init__(self, inner: Any, constant: np.ndarray, nodes_of: list[list[int]],
                  low: np.ndarray, high: np.ndarray, settings, dt: float,
-                 boosters: list[str]):
+                 boosters: list[str], const_held: np.ndarray | None = None):
         self.inner = inner
         self.constant = np.asarray(constant, dtype=float)
         self.nodes_of = [np.asarray(n, dtype=np.int64) for n in nodes_of]
@@ -62,6 +72,7 @@ class Governed:
         self.hold0 = max(1, int(round(settings.hold / dt)))
         self.max_hold = max(self.hold0, int(round(settings.max_hold / dt)))
         self.boosters = list(boosters)
+        self.const_held = None if const_held is None else np.asarray(const_held, dtype=bool)
         B = len(self.boosters)
         self.dt = float(dt)
         self.record = [deque(maxlen=self.window) for _ in range(B)]
@@ -72,16 +83,19 @@ class Governed:
         self.steps_on_constant = np.zeros(B, dtype=np.int64)
 
     @classmethod
-    def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]]) -> "Governed":
+    def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]],
+           y_constant: np.ndarray | None = None) -> "Governed":
         """``inner`` governed per the scenario's ``controller.governor`` with the partition's
-        normal-state ``controls`` (booster id -> monitored node ids)."""
+        normal-state ``controls`` (booster id -> monitored node ids) and the nominal plant's
+        constant-dosing chlorine ``y_constant`` ((K+1, M) mg/L, or None)."""
         mon = scenario.monitored_ids
         low, high = band_arrays(scenario)
+        held = None if y_constant is None else in_band(np.asarray(y_constant, float), low, high)
         nodes_of = [[mon.index(n) for n in controls.get(b, []) if n in mon]
                     for b in scenario.booster_ids]
         gov = cls(inner, initial_values(scenario, network), nodes_of, low, high,
                   scenario.controller.governor, float(scenario.time.control_step),
-                  scenario.booster_ids)
+                  scenario.booster_ids, held)
         gov.monitored = list(mon)
         return gov
 
@@ -106,8 +120,7 @@ class Governed:
                 self.steps_on_constant[b] += 1
                 continue
             more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
-            harm = bool(nodes.size and y.size and ((more and above[nodes].any())
-                                                   or (less and below[nodes].any())))
+            harm = self._harm(k, nodes, above, below, more, less)
             rec = self.record[b]
             rec.append(harm)
             if len(rec) == self.window and sum(rec) >= self.share * self.window:
@@ -115,6 +128,16 @@ class Governed:
                 u[b] = self.constant[b]
                 self.steps_on_constant[b] += 1
         return u
+
+    def _harm(self, k: int, nodes: np.ndarray, above, below, more: bool, less: bool) -> bool:
+        """Step k counts against the MPC for a booster with ``nodes`` (module docstring)."""
+        if not nodes.size or not above.size or self.const_held is None:
+            return False
+        if above[nodes].any() and below[nodes].any():
+            return False              # a trade-off between the booster's nodes
+        side = above[nodes] if more else below[nodes] if less else np.zeros(nodes.size, bool)
+        ok = self.const_held[min(k, len(self.const_held) - 1), nodes]
+        return bool(side.any() and ok.all())      # the constant held all its nodes then
 
     def _fall_back(self, b: int, k: int, time_s: float, side: str, nodes: np.ndarray) -> None:
         hold = int(self.next_hold[b])
@@ -131,7 +154,7 @@ class Governed:
         the nodes judged, the constant dose) and each booster's steps on its constant."""
         falls = [dict(f, nodes=[monitored[n] for n in f["nodes"]] if monitored else f["nodes"])
                  for f in self.fallbacks]
-        return {"enabled": True, "fallbacks": falls,
+        return {"enabled": True, "evidence": self.const_held is not None, "fallbacks": falls,
                 "steps_on_constant": {b: int(n) for b, n in
                                       zip(self.boosters, self.steps_on_constant)},
                 "units": {"start_s": "s", "end_s": "s", "constant": "mg/L (MASS: mg/min)"}}

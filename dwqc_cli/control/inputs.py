@@ -44,11 +44,13 @@ class Plan:
     """A feedforward plan (``controller.feedforward: plant_schedule``): ``u`` (K, B) booster
     values per control step, scenario booster order, mg/L (MASS boosters mg/min); ``y`` (K+1, M) their EPANET
     chlorine at the monitored nodes (scenario order, row k = time k dt), mg/L; ``source``: which
-    schedule it is (:mod:`dwqc_cli.planning.replay`)."""
+    schedule it is (:mod:`dwqc_cli.planning.replay`); ``y_constant`` (K+1, M) the same plant's
+    chlorine with every booster at its initial value (constant dosing), mg/L, or None."""
 
     u: object
     y: object
     source: str
+    y_constant: object = None
 
 
 @dataclass(frozen=True)

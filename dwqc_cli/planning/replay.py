@@ -67,6 +67,8 @@ class PlantReach:
     #                                                inflow on in that LP's replay
     schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
     response: np.ndarray | None = None   # (K+1, M) its EPANET chlorine at the monitored nodes
+    constant_response: np.ndarray | None = None   # (K+1, M) the same with every booster held
+    #                                                at its initial value (constant dosing)
 
     def summary(self) -> dict:
         """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
@@ -107,7 +109,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                                                    "description"}
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
-    key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
+    key = make_key({"kind": "plant_reach-v5", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
                         joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
@@ -119,13 +121,14 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                 grid, nb = joint.ok.shape, len(scenario.boosters)
                 check_shapes(z, {"held": grid, "lp_held": grid, "lp_error": grid,
                                  "lp_claims": grid, "schedule": (None, nb),
-                                 "response": (None, grid[1])})
+                                 "response": (None, grid[1]),
+                                 "constant_response": (None, grid[1])})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
-                                  z["schedule"], z["response"])
+                                  z["schedule"], z["response"], z["constant_response"])
         except (OSError, ValueError, KeyError, IndexError) as exc:
             discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _plant_reach(scenario, network, model, joint)
@@ -135,7 +138,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
              count_values=np.array(list(got.counts.values()), dtype=np.int64),
              inactive_names=np.array(list(got.inactive), dtype=str),
              inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
-             schedule=got.schedule, response=got.response)
+             schedule=got.schedule, response=got.response,
+             constant_response=got.constant_response)
     put_entry(path, key, lambda staging: (staging / "plant.npz").write_bytes(buf.getvalue()))
     return got
 
@@ -230,4 +234,5 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
                       lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
                       schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
-                      response=y0 if chosen == CONSTANT else lp[best_lp][4])
+                      response=y0 if chosen == CONSTANT else lp[best_lp][4],
+                      constant_response=y0)
