@@ -1,4 +1,5 @@
 """Fit diagnostics of an identified state: validation metrics against a fresh EPANET run,
+the model against EPANET at the boosters' constant operating levels (:func:`regime_fit`),
 the inflow fit, node-to-node coefficients, booster->node impact summaries and the nodes whose
 fit misses the tolerances (with the reason). Units: mg/L; coefficients dimensionless."""
 
@@ -9,6 +10,7 @@ import numpy as np
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.identify.estimate import estimate
 from dwqc_cli.identify.model import StateModel
+from dwqc_cli.identify.simulation import simulate_with_max
 from dwqc_cli.plant import Network
 
 
@@ -57,6 +59,37 @@ def validation_metrics(model: StateModel, y_true: np.ndarray, sim: dict, sim_ls:
             "mean_interval_width_mg_L": float(np.mean(width)),
             "validation_steps": [int(k_from), int(y_true.shape[0] - 1)],
             "nodes": per}
+
+
+def regime_fit(model: StateModel, run, midx: np.ndarray, k_from: int = 1) -> dict:
+    """The model against EPANET with every booster held at its operating level.
+
+    Parameters
+    ----------
+    model : StateModel
+        The identified model (its max terms decide where a SETPOINT booster passes its inflow).
+    run : ExperimentResult
+        The constant EPANET run: ``u`` (K, B) mg/L, ``quality`` (K+1, n_nodes) mg/L.
+    midx : (N,) int array
+        Network indices of the model's monitored nodes.
+    k_from : int
+        First sample compared (row 0 is the initial state).
+
+    Returns
+    -------
+    dict
+        ``levels_mg_L`` (B,), ``rmse_mg_L`` / ``max_abs_mg_L`` over every node and sample, and
+        per node ``rmse_mg_L``, ``max_abs_mg_L`` and ``mean_bias_mg_L`` (model - EPANET)."""
+    K = min(model.n_steps, run.u.shape[0])
+    y_true = run.quality[:K][:, midx]
+    err = simulate_with_max(model, run.u[:K], bounds=False)["y"][k_from:K] - y_true[k_from:]
+    per = {node: {"rmse_mg_L": float(np.sqrt(np.mean(err[:, n] ** 2))),
+                  "max_abs_mg_L": float(np.max(np.abs(err[:, n]))),
+                  "mean_bias_mg_L": float(np.mean(err[:, n]))}
+           for n, node in enumerate(model.nodes)}
+    return {"levels_mg_L": [round(float(x), 6) for x in run.u[0]],
+            "rmse_mg_L": float(np.sqrt(np.mean(err ** 2))),
+            "max_abs_mg_L": float(np.max(np.abs(err))), "nodes": per}
 
 
 def node_to_node_fit(scenario: Scenario, net: Network, faults: list, K: int, dt: float,

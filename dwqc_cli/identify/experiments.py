@@ -23,6 +23,15 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
   over the whole step — what a per-step model can represent. (A random switch upstream would
   arrive part-way through a step and the sampled outlet would be wrong by up to the jump.)
   Closed loop has the same property: MPC moves are small and smooth.
+* **Regime experiments** (:func:`regime_design`). The ladder keeps every SETPOINT booster
+  active, so where its upstream boosters' water arrives high its levels sit above the level it
+  will run at (a generated scenario's best constant, the boosters' ``initial``): on a
+  37-junction network two boosters were excited only at 0.425-0.5 mg/L while the best constant
+  runs them at 0.4, half of the time passing their inflow. Where a booster's operating level lies
+  outside its ladder band, a few extra experiments put every booster on a random binary
+  sequence between that level -/+ amplitude/2 (no pass-through blocks, boosters active or not
+  as in closed loop); the output rows are fitted on them too (measured outlets as regressors)
+  and fit.json's ``regime_fit`` checks the model against EPANET at the constant levels.
 * Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
   bulk/wall perturbation: ``uncertainty.seed + 1000 + e``).
 
@@ -146,6 +155,51 @@ def ladder_levels(scenario: Scenario, inflow_terms: tuple[np.ndarray, ...], n_st
     nonsp = ~sp_mask
     lo[nonsp], hi[nonsp] = umin[nonsp], np.minimum(umin[nonsp] + amplitude, umax[nonsp])
     return lo, hi, up.any(axis=1) & sp_mask
+
+
+def regime_design(scenario: Scenario, design: Design, center: np.ndarray | None,
+                  amplitude: float, hold_steps: int = 1, tol: float = 1e-3) -> Design | None:
+    """The regime experiments' design, or None where the ladder already covers the regime.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its boosters' ``initial`` (mg/L; a dose for FLOWPACED) is the operating level where
+        given, else ``center``'s entry.
+    design : Design
+        The output (ladder) design; the regime design is returned only when some SETPOINT
+        booster's operating level lies outside its [lo, hi] by more than ``tol`` mg/L.
+    center : (B,) array or None
+        Operating levels (mg/L) of the boosters without ``initial``
+        (:func:`dwqc_cli.identify.regime.operating_levels`); None: those boosters keep their
+        ladder band.
+    amplitude : float
+        Width of each booster's band (mg/L), centred on its operating level and shifted inside
+        [u_min, u_max].
+    hold_steps : int
+        Control steps per random draw.
+
+    Returns
+    -------
+    Design or None
+        lo/hi per booster (mg/L), no pass-through blocks, ``center`` the operating levels."""
+    B = len(scenario.boosters)
+    umin = np.array([b.u_min for b in scenario.boosters], dtype=float)
+    umax = np.array([b.u_max for b in scenario.boosters], dtype=float)
+    sp_mask = np.array([b.type == "SETPOINT" for b in scenario.boosters])
+    c = np.array([np.nan if b.initial is None else float(b.initial) for b in scenario.boosters])
+    if center is not None:
+        c = np.where(np.isnan(c), np.asarray(center, float), c)
+    known = ~np.isnan(c)
+    outside = known & sp_mask & ((c < design.lo - tol) | (c > design.hi + tol))
+    if not outside.any():
+        return None
+    half = np.minimum(amplitude, umax - umin) / 2
+    cc = np.clip(np.where(known, c, (design.lo + design.hi) / 2), umin + half, umax - half)
+    lo = np.where(known, cc - half, design.lo)
+    hi = np.where(known, cc + half, design.hi)
+    return Design(lo=lo, hi=hi, passes=np.zeros(B, dtype=bool), hold_steps=hold_steps,
+                  pass_prob=0.0, center=np.where(known, c, cc))
 
 
 def make_inputs(design: Design, n_steps: int, seed: int, e: int) -> np.ndarray:

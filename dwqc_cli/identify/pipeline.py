@@ -12,7 +12,10 @@ Steps per state:
 2. excitation: E *output experiments* in the regime the MPC keeps (every SETPOINT booster active
    on its ladder level, random binary) + E_in *inflow experiments* with balanced pass-through
    blocks (upstream held) that observe the boosters' inflows + 1 validation experiment (fresh
-   seed, the output design) -- all run in parallel through the plant adapter;
+   seed, the output design) + where a booster's operating level lies outside its ladder band,
+   ``n_regime_experiments`` *regime experiments* around the operating levels and one constant
+   run at them (:func:`.experiments.regime_design`) -- all run in parallel through the plant
+   adapter;
 3. estimation (:mod:`.estimate`): output rows from the output and inflow experiments
    (``Settings.output_from_inflow``), inflow rows from the pass-through samples; steps whose leave-one-out residual stands out get richer structure and
    are refitted (:func:`_augment`);
@@ -36,11 +39,11 @@ from dwqc_cli._version import __version__
 from dwqc_cli.config.models import PLANT_FAULTS, Scenario
 from dwqc_cli.identify.calibration import _window_max, _with_terms, calibrate_output_error
 from dwqc_cli.identify.diagnostics import (impact_summary, inflow_fit, missed_nodes,
-                                           node_to_node_fit, pair_coefficients,
+                                           node_to_node_fit, pair_coefficients, regime_fit,
                                            validation_metrics)
 from dwqc_cli.identify.estimate import estimate
 from dwqc_cli.identify.experiments import (Design, default_workers, ladder_levels, make_inputs,
-                                           run_experiments, upstream_closure)
+                                           regime_design, run_experiments, upstream_closure)
 from dwqc_cli.identify.model import StateModel, Terms
 from dwqc_cli.identify.regime import effective_source_max, mean_gains, operating_levels
 from dwqc_cli.identify.simulation import simulate_with_max
@@ -86,7 +89,11 @@ class Settings:
     scenario's real sources the output design alone excites only above the inflow, and the
     model extrapolates: net3_rfmpc at a constant 0.3 mg/L, mean bias 0.017 -> <= 0.01 mg/L. ``fit_rmse_mg_L`` /
     ``fit_max_mg_L``: a monitored node whose validation RMSE or max error exceeds them is listed
-    in fit.json's ``missed_nodes`` with the reason, and warned about."""
+    in fit.json's ``missed_nodes`` with the reason, and warned about.
+    ``n_regime_experiments``: experiments around each booster's operating level (its
+    ``initial``, else the design centre) where the ladder does not cover it, fitted like the
+    inflow experiments' outputs, plus one run at the constant levels checked in fit.json's
+    ``regime_fit``; 0 (off) leaves the cache key as it was."""
 
     n_experiments: int = 32
     seed: int = 0
@@ -127,9 +134,12 @@ class Settings:
     output_from_inflow: bool = True
     fit_rmse_mg_L: float = 0.005
     fit_max_mg_L: float = 0.02
+    n_regime_experiments: int = 0
 
     def key(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "workers"}
+        if not self.n_regime_experiments:     # off: the key (and the caches) of before
+            d.pop("n_regime_experiments")
         return d
 
 
@@ -170,7 +180,9 @@ class Prepared:
 
     ``inputs``/``scenarios`` hold, in this order, the ``n_out`` output experiments (all SETPOINT
     boosters active: the regime the MPC keeps), the ``n_in`` inflow experiments (pass-through
-    blocks, to observe booster inflows) and the validation experiment (fresh seed, output design)."""
+    blocks, to observe booster inflows), the ``n_reg`` regime experiments
+    (:func:`.experiments.regime_design`), the validation experiment (fresh seed, output design)
+    and, with regime experiments, the constant run at the operating levels."""
 
     name: str
     faults: list
@@ -184,6 +196,8 @@ class Prepared:
     inputs: list
     scenarios: list
     timings: dict
+    regime: Design | None = None
+    n_reg: int = 0
 
 
 def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
@@ -226,7 +240,13 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
     E = settings.n_experiments
     inputs = [make_inputs(design, K, settings.seed, e) for e in range(E)]
     inputs += [make_inputs(inflow_design, K, settings.seed, 2_000_000 + i) for i in range(n_in)]
+    reg = (regime_design(scenario, design, center, settings.amplitude_mg_L, settings.hold_steps)
+           if settings.n_regime_experiments > 0 else None)
+    n_reg = settings.n_regime_experiments if reg is not None else 0
+    inputs += [make_inputs(reg, K, settings.seed, 3_000_000 + i) for i in range(n_reg)]
     inputs.append(make_inputs(design, K, settings.seed, 1_000_003))   # validation: fresh seed
+    if reg is not None:     # the constant run at the operating levels (fit.json regime_fit)
+        inputs.append(np.repeat(np.clip(reg.center, reg.lo, reg.hi)[None, :], K, axis=0))
     held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
     base = scenario.model_copy(update={
         "time": scenario.time.model_copy(update={"duration": duration}), "faults": held})
@@ -240,7 +260,7 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
         scs.append(base.model_copy(update={"uncertainty": unc}))
     return Prepared(name=name, faults=faults, K=K, dt=dt, structure=structure, design=design,
                     inflow_design=inflow_design, n_out=E, n_in=n_in, inputs=inputs,
-                    scenarios=scs, timings=tt)
+                    scenarios=scs, timings=tt, regime=reg, n_reg=n_reg)
 
 
 def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
@@ -296,7 +316,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     structure, design = prep.structure, prep.design
     outs, infl = structure.select(0), structure.select(1)
     B, N = len(scenario.boosters), len(scenario.monitored)
-    E, E_in = prep.n_out, prep.n_in
+    E, E_in, n_reg = prep.n_out, prep.n_in + prep.n_reg, prep.n_reg
     t0 = time.perf_counter()
     bidx = np.array([net.node_index(b) for b in scenario.booster_ids])
     midx = np.array([net.node_index(m) for m in scenario.monitored_ids])
@@ -337,6 +357,7 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     usable_in = np.zeros_like(Yin, dtype=bool)
     usable_in[:, 1:, :] = (V[:, :-1, :] > U[:, :-1, :] + 1e-6) | (U[:, :-1, :] == 0)
     usable_in &= sp_mask
+    usable_in[E + prep.n_in:E + E_in] = False   # regime runs: upstream switches are not held
     ei = estimate(infl.k, infl.row, infl.b, infl.d, infl.prior, B, X, active, Yin, usable_in,
                   ridge=settings.inflow_ridge, margin=settings.residual_margin_mg_L,
                   box=settings.box, free_ridge=settings.inflow_ridge,
@@ -389,7 +410,11 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0)))
     fit["inflow_fit"] = _inflow_record(model, X, Yin, usable_in, full["v"], V[:E], sp_mask)
     fit["n_experiments"] = E
-    fit["n_inflow_experiments"] = E_in
+    fit["n_inflow_experiments"] = prep.n_in
+    fit["n_regime_experiments"] = n_reg
+    if n_reg:
+        fit["regime_design"] = prep.regime.to_dict()
+        fit["regime_fit"] = regime_fit(model, results[E + E_in + 1], midx)
     fit["augmented_steps"] = int(n_flag)
     fit["widened_nodes"] = [model.nodes[r] for r in widened_rows]
     fit["n_terms"] = int(len(model.terms))
