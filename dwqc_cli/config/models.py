@@ -433,6 +433,10 @@ class Identification(Strict):
         "kernel", description="model structure: the partition's path kernel, or own tracking")
     uncertainty: bool = Field(False, description="run each experiment under its own draw of the "
                               "scenario's uncertainty")
+    n_regime_experiments: int = Field(
+        0, ge=0, description="extra experiments around each booster's operating level (its "
+        "initial value) where the ladder design does not reach it, plus one constant run there "
+        "checked in fit.json's regime_fit; 0: none")
 
 
 class Outputs(Strict):
