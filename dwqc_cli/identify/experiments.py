@@ -28,10 +28,14 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
   will run at (a generated scenario's best constant, the boosters' ``initial``): on a
   37-junction network two boosters were excited only at 0.425-0.5 mg/L while the best constant
   runs them at 0.4, half of the time passing their inflow. Where a booster's operating level lies
-  outside its ladder band, a few extra experiments put every booster on a random binary
-  sequence between that level -/+ amplitude/2 (no pass-through blocks, boosters active or not
-  as in closed loop); the output rows are fitted on them too (measured outlets as regressors)
-  and fit.json's ``regime_fit`` checks the model against EPANET at the constant levels.
+  outside its ladder band, a few extra experiments put every booster on a slow random binary
+  sequence (4 h holds by default: closed-loop moves are slow) between that level -/+
+  amplitude/2 (no pass-through blocks, boosters active or not as in closed loop); the output
+  rows are fitted on them too (measured outlets as regressors) and fit.json's ``regime_fit``
+  checks the model against EPANET at the constant levels. Off by default
+  (``identification.n_regime_experiments``): on 17 generated scenarios it brought the model's
+  RMSE at the best constant down (e.g. 0.025 -> 0.006 mg/L) but not the closed loop's in-band
+  share (benchmarks/README.md).
 * Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
   bulk/wall perturbation: ``uncertainty.seed + 1000 + e``).
 

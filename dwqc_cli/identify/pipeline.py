@@ -93,7 +93,12 @@ class Settings:
     ``n_regime_experiments``: experiments around each booster's operating level (its
     ``initial``, else the design centre) where the ladder does not cover it, fitted like the
     inflow experiments' outputs, plus one run at the constant levels checked in fit.json's
-    ``regime_fit``; 0 (off) leaves the cache key as it was."""
+    ``regime_fit``; 0 (off) leaves the cache key as it was. ``regime_hold_s``: each regime
+    level is held this long (s): a booster that passes its inflow part of the time sees the
+    upstream boosters' switches arrive inside a control step, and the sampled outlet then
+    misrepresents the step (on the thesis benchmark, 14 h, holds of one step: validation RMSE
+    0.004 -> 0.010 mg/L; 4 h holds: 0.004, and the model at the constant 0.3 mg/L improves,
+    RMSE 0.0058 -> 0.0048, max 0.141 -> 0.076 mg/L)."""
 
     n_experiments: int = 32
     seed: int = 0
@@ -135,11 +140,13 @@ class Settings:
     fit_rmse_mg_L: float = 0.005
     fit_max_mg_L: float = 0.02
     n_regime_experiments: int = 0
+    regime_hold_s: float = 14400.0
 
     def key(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "workers"}
         if not self.n_regime_experiments:     # off: the key (and the caches) of before
             d.pop("n_regime_experiments")
+            d.pop("regime_hold_s")
         return d
 
 
@@ -240,7 +247,8 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
     E = settings.n_experiments
     inputs = [make_inputs(design, K, settings.seed, e) for e in range(E)]
     inputs += [make_inputs(inflow_design, K, settings.seed, 2_000_000 + i) for i in range(n_in)]
-    reg = (regime_design(scenario, design, center, settings.amplitude_mg_L, settings.hold_steps)
+    reg = (regime_design(scenario, design, center, settings.amplitude_mg_L,
+                         max(1, int(round(settings.regime_hold_s / dt))))
            if settings.n_regime_experiments > 0 else None)
     n_reg = settings.n_regime_experiments if reg is not None else 0
     inputs += [make_inputs(reg, K, settings.seed, 3_000_000 + i) for i in range(n_reg)]
