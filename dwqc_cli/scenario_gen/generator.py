@@ -1,4 +1,5 @@
-"""The scenario generator (see the package docstring for the rules and defaults)."""
+"""The scenario generator (see the package docstring for the rules and defaults); the times
+and how the YAML writes them are in ``timing.py``, the hold test in ``hold.py``."""
 
 from __future__ import annotations
 
@@ -21,35 +22,28 @@ from dwqc_cli.partition import Thresholds
 from dwqc_cli.scenario_gen.hold import (HOLD_MAX_DELAY_S, HOLD_MIN_GAIN,  # noqa: F401
                                         _basic_hold, _pair_stats, _pair_stats_gain_only)
 from dwqc_cli.scenario_gen.spread import _adjacency, farthest_points
-from dwqc_cli.scenario_gen.timing import evaluation_note, horizon_for, latest_arrival, warm_up_s
+from dwqc_cli.scenario_gen.timing import (clock_units, duration_text, evaluation_note,
+                                          fit_span, hydraulics_stop,
+                                          horizon_for, latest_arrival, warm_up_s)
 
 MIN_SHARE = Thresholds().min_share    # the partition's "controls" test, one threshold
 DEFAULT_SOURCE_MG_L = 0.3      # the default band's centre (sources and initial use the band's)
 DEFAULT_INITIAL_MG_L = 0.3
 MAX_BOOSTER_CANDIDATES = 300
-# Large networks (more junctions than LARGE_JUNCTIONS): a 10 min control step and a 12 h
-# prediction/control horizon. Identification's path kernel and the MPC QPs scale with the
-# number of steps (run + Hp); 5 min / 24 h on L-Town (782 junctions) costs ~6 GB and ~60 s in
-# the kernel alone, 10 min / 12 h ~1.3 GB and ~9 s (benchmarks/README.md, bench_networks.py).
+# Why these values: docs/generator.md; what they measured: CHANGELOG.md.
+# Large networks (more junctions than LARGE_JUNCTIONS): control step (s) and prediction/control
+# horizon (s) written for them (the path kernel and the MPC QPs scale with run + Hp steps)
 LARGE_JUNCTIONS = 300
 LARGE_CONTROL_STEP_S = 600.0
 LARGE_HORIZON_S = 43200.0
-# weight on (u - plan)^2 per move block. Within reach, u 2 / 5 / 10: ky8 0.973 / 0.984 / 0.992
-# (J-825 13 h downstream: past the horizon only the plan sees it), ky2 0.989 / 0.992 / 0.994,
-# BWSN-1 0.990 / 0.987 / 0.983; demand/decay mismatch: 5 vs 2 ky2 -0.005, ky8 +0.004, ties
+# RFMPC weights.u written: cost per (mg/L)^2 of (u - plan)^2, per move block
 U_WEIGHT = 5.0
-# booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN) its best constant dosing.
-# The excitation design climbs towards u_max where upstream or recirculated water could exceed
-# a booster's level (it saturates at u_max - 0.075): Micropolis' VN1060 at 0.925-1.0 mg/L with
-# the loop near 0.4 drove the boosters downstream inactive, validation RMSE 0.19 mg/L. The
-# bound also limits how far a poorly fitted model can move the MPC from the best constant.
-# Measured (1.5 x / +0.2 -> 1.25 x / +0.1), in band: Micropolis 0.949 -> 0.999, Net3 0.974 ->
-# 0.974 (worst fit 0.0157 -> 0.0078 mg/L RMSE), BWSN-1 0.917 -> 0.905, Net1 0.364 -> 0.349
+# booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN_MG_L mg/L) its best
+# constant dosing (the regime identification excites and the MPC keeps)
 REGIME_FACTOR = 1.25
 REGIME_MARGIN_MG_L = 0.1
-# boosters whose water both reach one held node with at least this mean gain each are planned
-# together (one region): what one doses there changes what the other must (also through a
-# SETPOINT booster's inflow, which the gains see: they are computed additively, unmasked)
+# boosters whose water both reach one held node with at least this mean gain each (mg/L per
+# mg/L, computed additively, so a SETPOINT booster's inflow counts) are planned together
 COUPLE_MIN_GAIN = 0.05
 
 
@@ -114,8 +108,9 @@ def _pick_monitored(net: Network, pool: list[str], mean: np.ndarray, ok: np.ndar
         lo, hi = rng.get(b, (g, g))
         lo, hi = min(lo, g), max(hi, g)
         if lo < ratio * hi:
-            why[j] = (f"gain {g:.3f} from its booster, whose other held nodes have gains "
-                      f"{rng[b][0]:.3f}-{rng[b][1]:.3f}: no one setting holds both in band")
+            why[j] = (f"{g:.0%} of its booster's added chlorine arrives there, against "
+                      f"{rng[b][0]:.0%}-{rng[b][1]:.0%} at the booster's other held nodes: no "
+                      f"one set-point holds both in band")
             continue
         rng[b] = (lo, hi)
         picked.append(j)
@@ -133,7 +128,8 @@ def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) 
         return {"type": controller}
     return {"type": "rfmpc", "mode": mode, "prediction_horizon": hp, "control_horizon": hp,
             "move_blocking": max(1, int(round(hp / 12 / dt))), "head_blocking": 1,
-            "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT}}
+            "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT},
+            "fault_detection": {"mode": "residual"}}
 
 
 def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[str],
@@ -147,7 +143,7 @@ def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[st
     score = ((mean >= HOLD_MIN_GAIN) & (share >= 0.5)).sum(axis=1) + 1e-3 * mean.sum(axis=1)
     order = [i for i in np.argsort(-score) if score[i] >= 1]
     picked = [rest[i] for i in order[:k]]
-    return picked, [f"{rest[i]} holds {int(score[i])} pool nodes" for i in order[:k]]
+    return picked, [f"{rest[i]} holds {int(score[i])} candidate nodes" for i in order[:k]]
 
 
 def _choose_boosters(net: Network, sc_pool: Scenario, k: int, pool: list[str],
@@ -165,13 +161,15 @@ def _choose_boosters(net: Network, sc_pool: Scenario, k: int, pool: list[str],
     cand_all = [net.node_ids[i] for i in dict.fromkeys([*sorted(near_src), *spread])]
     cand = [c for c in cand_all if c not in pool] or cand_all
     chosen = select_boosters(sc_pool, k, net, candidates=cand)
-    notes.append(f"Boosters {', '.join(chosen)}: greedy coverage of the {len(pool)} candidate "
-                 f"monitored nodes (partition.select_boosters, normal state).")
+    notes.append(f"Boosters {', '.join(chosen)}: picked one at a time, each where it holds "
+                 f"the most of the {len(pool)} candidate monitored nodes not yet held "
+                 f"(normal operation, no faults).")
     if len(chosen) < k:
         more, why = _spare_boosters(sc_pool, net, chosen, cand_all, pool, k - len(chosen))
         chosen += more
-        notes.append(f"Coverage saturated after {len(chosen) - len(more)} boosters; "
-                     + (f"added where they hold the most nodes: {'; '.join(why)}."
+        notes.append(f"After {len(chosen) - len(more)} booster(s) no new candidate node could be "
+                     "held; " + (f"the rest placed where they hold the most candidate nodes: "
+                                 f"{'; '.join(why)}."
                         if more else "no other candidate holds a node: none added."))
     return chosen
 
@@ -216,16 +214,15 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     _check_counts(boosters, monitored, junctions, net, duration_h, inp)
     large = len(junctions) > LARGE_JUNCTIONS
     dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
-    notes = [f"Control step {dt:g} s: " + ("the default for networks over "
+    notes = [f"Control step {duration_text(dt)}: " + ("the default for networks over "
              f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
-             if large else "5 min, the thesis benchmark's."),
+             if large else "the thesis benchmark's."),
              f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
              "monitored nodes, bounds and best constant below are chosen for it, so generate "
              "again rather than edit it."]
-    warns: list[str] = []
     chl = chlorine_setup(net, band)
     notes += chl.notes
-    warns += chl.warnings
+    warns: list[str] = list(chl.warnings)
     consumers = [i for i in junctions if net.base_demand[i] > 0] or junctions
     pool = [net.node_ids[i] for i in
             farthest_points(net, consumers, min(len(consumers), max(5 * monitored, 50)))]
@@ -263,8 +260,8 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     stages["monitored_s"] = time.perf_counter() - t2
     d = _Draft(inp=inp, net=net, base=base, chosen=chosen, mon=mon, held=[pool[j] for j in held],
                not_held=not_held, unreached=unreached, mean=mean[:, picked], best=best[picked],
-               delay=latest[:, picked],
-               notes=notes, warns=warns, chl=chl, stages=stages, large=large, dt=dt)
+               delay=latest[:, picked], notes=notes, warns=warns, chl=chl, stages=stages,
+               large=large, dt=dt)
     return _finish(d, out=out, band=band, u_max=u_max, controller=controller, mode=mode,
                    horizon_s=horizon_s, baseline=baseline, k=boosters, m=monitored, t0=t0,
                    booster_type=booster_type)
@@ -289,6 +286,7 @@ class _Draft:
     stages: dict
     large: bool
     dt: float
+    fault: list = field(default_factory=list)      # the commented break template's lines
 
 
 def _mode(d: _Draft, mode: str | None) -> str:
@@ -304,13 +302,13 @@ def _mode(d: _Draft, mode: str | None) -> str:
     _z, regions = zones_and_regions(coupled)
     nreg = sum(1 for r in regions if any(x in d.chosen for x in r))
     mode = "decentralized" if nreg > 1 else "centralized"
-    d.notes.append(f"Mode {mode}: {nreg} group(s) of boosters whose water meets at a held "
-                   f"node (mean gain >= {COUPLE_MIN_GAIN:g} from each, also through a "
-                   "SETPOINT booster's inflow)"
-                   + (" (separate groups solve apart: same result, faster)" if nreg > 1
-                      else ": planned together")
-                   + "; `dwqc partition` counts regions over every node a booster reaches at "
-                     "all (the thesis's zones), so it may list fewer, larger regions.")
+    d.notes.append(f"Mode {mode}: {nreg} group(s) of boosters whose water meets at a "
+                   f"monitored node (at least {COUPLE_MIN_GAIN:.0%} of each booster's added "
+                   "chlorine arrives there, also through another booster's inflow)"
+                   + (": each group is planned on its own (same result, faster)" if nreg > 1
+                      else ": all boosters are planned together")
+                   + "; `dwqc partition` counts groups over every node a booster reaches at "
+                     "all, so it may list fewer, larger ones.")
     return mode
 
 
@@ -322,23 +320,27 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     duration = float(data["time"]["duration"])
     dmax = latest_arrival(d.delay, d.best, d.mon, d.held)
     hp = horizon_for(dmax, LARGE_HORIZON_S if d.large else 86400.0)
-    warm, full = warm_up_s(dmax, duration)
     if horizon_s is not None:
         hp = float(horizon_s)
-    d.notes.append(f"Horizon {hp / 3600:g} h: the latest booster water reaches a held node "
-                   f"after {dmax / 3600:.1f} h (1.25 x plus 1 h); moves every step for "
-                   f"30 min, then {max(1, int(round(hp / 12 / d.dt))) * d.dt / 60:g} min blocks;"
-                   f" feedforward plant_schedule: the MPC corrects, with feedback, around a "
-                   f"plan made before the run (the joint LP's, corrected by EPANET replays, or "
-                   f"the best constant if it holds more; weights.u {U_WEIGHT:g} anchors each "
-                   f"booster at it, its EPANET response is the tracking reference).")
+    duration, hp = _fit_hydraulics(d, data, duration, hp)
+    warm, full = warm_up_s(dmax, duration)
+    d.notes.append(f"Look-ahead {duration_text(hp)}: the slowest booster water reaches a "
+                   f"monitored node it holds after {dmax / 3600:.1f} h (look-ahead = 1.25 x "
+                   f"that plus 1 h); the boosters may change every "
+                   f"{duration_text(d.dt)} for the first 30 min of the look-ahead, then every "
+                   f"{duration_text(max(1, int(round(hp / 12 / d.dt))) * d.dt)}. Before the "
+                   f"run dwqc plans a dosing schedule for the whole day (the best one its "
+                   f"network model finds, checked and corrected in EPANET, or the best constant "
+                   f"dosing if that holds more); during the run the controller follows that "
+                   f"plan and corrects it from the measurements (weights.u = {U_WEIGHT:g}: "
+                   f"how strongly each booster is kept near its planned value).")
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(evaluation_note(warm, full, duration))
     mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
-    d.notes.append("Booster bounds 0..u_max: 1.25 x the level that lifts each booster's weakest "
-                   "held node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
+    d.notes.append("Booster limits 0..u_max: 1.25 x the set-point that lifts each booster's "
+                   "weakest monitored node to the band's high (" + ", ".join(f"{b} {v:g}" for b, v in ub.items())
                    + " mg/L).")
     mid = round((band[0] + band[1]) / 2, 6)
     data["boosters"] = [{"node": b, "type": booster_type, "u_min": 0.0, "u_max": ub[b],
@@ -359,6 +361,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     problems = check_scenario(sc, net, str(d.inp))
     if problems:
         raise ScenarioError(problems[0], problems=problems)
+    d.fault = _break_template(d, sc, (warm, duration))
     text = _yaml_text(d, data, out, k, m, values)
     d.stages["total_s"] = time.perf_counter() - t0
     return GeneratedScenario(scenario=sc, yaml_text=text, boosters=d.chosen, monitored=d.mon,
@@ -368,14 +371,40 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                              constant_values=values)
 
 
+def _fit_hydraulics(d: _Draft, data: dict, duration: float, hp: float) -> tuple[float, float]:
+    """(duration, horizon) a run can have hydraulics for: the span is run in EPANET once and
+    cut where the hydraulics stop (:func:`dwqc_cli.scenario_gen.timing.fit_span`), with a
+    warning; a network that cannot run long enough is a ScenarioError with the reason."""
+    stop = hydraulics_stop(Scenario.model_validate(data), d.net, duration + hp)
+    if stop is None:
+        return duration, hp
+    try:
+        duration, hp, what = fit_span(duration, hp, stop, d.dt)
+    except ValueError as exc:
+        raise ScenarioError(str(exc), file=str(d.inp), fix="check the .inp's hydraulics in "
+                            "EPANET (pumps, tanks, demands) or pass a shorter --duration")
+    data["time"] = {**data["time"], "duration": duration}
+    d.warns.append(what)
+    return duration, hp
+
+
+def _break_template(d: _Draft, sc: Scenario, window: tuple[float, float]) -> list[str]:
+    """The commented pipe break the scenario is ready for (:mod:`.faults`)."""
+    from dwqc_cli.scenario_gen.faults import break_candidate, fault_comment
+    zones = {b: [n for j, n in enumerate(d.mon) if n in d.held and int(d.best[j]) == i]
+             for i, b in enumerate(d.chosen)}
+    got = break_candidate(sc, d.net, zones)
+    return fault_comment(*got, window) if got else []
+
+
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
     """The best constant dosing as the boosters' initial values, with its notes and warnings,
     and u_max drawn in around it (``data['boosters']`` edited in place); returns the values."""
     from dwqc_cli.scenario_gen.baseline import best_constant_values
     bc = best_constant_values(sc, d.net, gains=d.mean.T)
     values = bc.values
-    d.notes.append(f"Boosters start at the best constant dosing (in band {bc.in_band:.3f} "
-                   f"held constant; scenario_gen.baseline.best_constant_values): "
+    d.notes.append(f"Boosters start at the best constant dosing (held constant, it keeps "
+                   f"the monitored nodes in band {bc.in_band:.1%} of the judged window): "
                    + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
     if bc.in_band >= 0.995 and controller == "rfmpc":
         d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
@@ -410,11 +439,12 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
         g = max((float(d.mean[i, j]) for j in held if int(d.best[j]) == i), default=0.0)
         if g > band[1] / max(bb["u_max"], 1e-9):
             bb["u_max"] = float(max(c, np.ceil(band[1] / g * 200 - 1e-9) / 200))
-    d.notes.append(f"Booster u_max then at most max({REGIME_FACTOR:g} x, + "
-                   f"{REGIME_MARGIN_MG_L:g} mg/L) the best constant (the regime the MPC "
-                   f"keeps; identification's excitation stays inside the bounds) and at most "
-                   f"high / g for the largest mean gain g to a node it holds (a higher set-point "
-                   f"only puts that node above the band): "
+    d.notes.append(f"Booster u_max then lowered to at most {REGIME_FACTOR:g} x its best "
+                   f"constant dosing (or that plus {REGIME_MARGIN_MG_L:g} mg/L, whichever is "
+                   f"more), so the controller and the test runs that build its model stay "
+                   f"near the dosing that works, and to at most the set-point that puts its "
+                   f"most strongly fed monitored node at the band's high (more only pushes "
+                   f"that node above the band): "
                    + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
                    + " mg/L.")
     return values
@@ -422,18 +452,20 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
 
 def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
     out_dir = Path(out).resolve().parent if out is not None else Path.cwd()
-    data = dict(data)
+    data = clock_units(data)
     data["network"] = os.path.relpath(d.inp, out_dir)
     lines = [f"# yaml-language-server: $schema={os.path.relpath(_schema(), out_dir)}",
              f"# Generated by 'dwqc scenario new --inp {d.inp.name} --boosters {k} "
              f"--monitored {m}'. Decisions and reasons:"]
     lines += [f"# - {x}" for x in d.notes]
     held = len(d.mon) - len(d.not_held)
-    lines.append(f"# Monitored: {held} of {len(d.mon)} held by the boosters (gain and delay).")
+    lines.append(f"# Monitored: {held} of {len(d.mon)} held by the boosters (enough of a "
+                 f"booster's chlorine arrives there, soon enough).")
     lines += [f"#   not held: {n}: {w}" for n, w in d.not_held.items()]
     lines += [f"# WARNING: {w}" for w in d.warns]
     lines.append("# Constant baseline (best constant dosing): controller: {type: constant, "
                  "values: {" + ", ".join(f"'{b}': {v:g}" for b, v in values.items()) + "}}")
+    lines += d.fault
     return "\n".join(lines) + "\n" + yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
 
 
