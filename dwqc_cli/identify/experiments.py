@@ -33,7 +33,7 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
   amplitude/2 (no pass-through blocks, boosters active or not as in closed loop); the output
   rows are fitted on them too (measured outlets as regressors) and fit.json's ``regime_fit``
   checks the model against EPANET at the constant levels. Off by default
-  (``identification.n_regime_experiments``): on 17 generated scenarios it brought the model's
+  (``identification.n_regime_experiments``): on 19 generated scenarios it brought the model's
   RMSE at the best constant down (e.g. 0.025 -> 0.006 mg/L) but not the closed loop's in-band
   share (benchmarks/README.md).
 * Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
