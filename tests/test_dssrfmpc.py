@@ -51,7 +51,8 @@ def _info(name, faults, controls, zone_state, uncontrolled=()):
                      zone_state=zone_state, uncontrolled=list(uncontrolled))
 
 
-def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
+def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")), **ctrl
+         ) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
     c = RFMPCSettings(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
                            "move_blocking": 3, "head_blocking": 0, "agents": "zone", "feasibility_every": 0,
@@ -64,8 +65,9 @@ def _run(scenario_name: str, hours: float = 13.0, **ctrl) -> tuple[DSSRFMPC, np.
         models["pipe17"] = _model(PIPE17, "pipe17")
         states.append(_info("pipe17", ("pipe17",), PIPE17, {**zs, "10": "disturbed", "2": "disturbed"}))
     if "pipe25" in [f.id for f in sc.faults]:
-        models["pipe25"] = _model(PIPE25, "pipe25")
-        states.append(_info("pipe25", ("pipe25",), PIPE25, {**zs, "14": "emergency"}, ["15", "16"]))
+        models["pipe25"] = _model(pipe25[0], "pipe25")
+        states.append(_info("pipe25", ("pipe25",), pipe25[0], {**zs, "14": "emergency"},
+                            list(pipe25[1])))
     ctrl_ = build_controller(sc, None, ControllerInputs(models=models, states=states))
     assert isinstance(ctrl_, DSSRFMPC)
     faults = [f for f in sc.faults]
@@ -142,6 +144,23 @@ def test_emergency_zone_applies_the_strategy_others_stay_normal(strategy, value)
     un = {r["node"]: r for r in ctrl.unserved()}
     assert set(un) == {"15", "16"}
     assert un["15"]["from_h"] == pytest.approx(10 + 5 / 60) and un["15"]["duration_h"] > 1.9
+
+
+def test_emergency_booster_with_an_intact_path_keeps_serving_its_nodes():
+    """Pipe 25's break cuts node 16 off but booster 14's water still reaches 15: the zone is
+    in emergency (16 is served by nobody), yet 14 keeps controlling 15 with its zone QP on the
+    fault-state model instead of going to the 'off' strategy (no injection: 15 would fall to
+    the free response, 0.02 mg/L)."""
+    cut = ({**PIPE25, "14": ["15"]}, ("16",))
+    ctrl, u, ys = _run("pipe25_break", hours=12.0, pipe25=cut, switching={"mode": "hard"})
+    j = BOOSTERS.index("14")
+    assert _row(ctrl, "14", 11)["state"] == "emergency"
+    assert _row(ctrl, "14", 11)["controller"] == "pipe25"          # its QP, not emergency:off
+    assert u[11 * 12, j] > 0.2
+    fault = ys[int(10.75 * 12):12 * 12, NODES.index("15")]          # after the switch settles
+    assert np.all((fault >= 0.25 - 1e-3) & (fault <= 0.35 + 1e-3))
+    un = {r["node"] for r in ctrl.unserved()}
+    assert un == {"16"}                         # the cut-off node is still reported unserved
 
 
 def test_outputs_states_parquet_and_kpis(soft):

@@ -73,7 +73,7 @@ class StateSet:
 
     info: StateInfo
     model: Any
-    qps: dict                 # agent -> ZoneQP | None (idle or emergency)
+    qps: dict                 # agent -> ZoneQP | None (idle, or emergency with nothing to serve)
     agent_state: dict         # agent -> normal | disturbed | emergency
     own_nodes: dict           # agent -> nodes it controls
     unserved: dict            # agent -> nodes of its normal zone nobody controls now
@@ -144,7 +144,9 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
         st.own_nodes[a] = own
         normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
         st.unserved[a] = [n for n in mon if n in normal_nodes and n not in controlled]
-        st.qps[a] = factory.make(st, a, g, nodes) if own and state != "emergency" else None
+        # an emergency agent whose water still reaches controlled nodes keeps serving them
+        # (its zone QP on this state's model); only one with nothing left runs the strategy
+        st.qps[a] = factory.make(st, a, g, nodes) if own else None
         # cooperation sees the SETPOINT active rows its boosters' chlorine reaches (the
         # downstream boosters' inflow): those boosters are pinned at the agreed plan
         down = tuple(b for b in inflow_reach(model, g, coop_reach) if b not in g and b in live_all)

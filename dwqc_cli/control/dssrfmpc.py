@@ -11,14 +11,17 @@ with the plant's state.
 
 Each control step:
 
-1. bias feedback per state model (:class:`~dwqc_cli.control.estimation.OutputBias`);
+1. bias feedback per state model (:class:`~dwqc_cli.control.estimation.OutputBias`; after a
+   detected repair the returned-to state's bias washes out over its model's memory);
 2. the fault management unit (oracle or residual detector) and the supervisory unit
    (:class:`~dwqc_cli.control.supervisor.Supervisor`) give every agent its state and switching
    phase;
 3. per agent: ``hold`` — the last agreed trajectory (shifted) is applied and exchanged;
    ``blend`` — the blended QP of the old and new controllers with weight omega
    (:class:`~dwqc_cli.control.switching.BlendQP`, eqs. 5.14-5.15); ``steady`` — the current
-   state's zone QP; emergency — the emergency strategy (``off``: no injection, ``hold``: last
+   state's zone QP (an emergency agent whose water still reaches controlled nodes too: it
+   keeps serving them); emergency with nothing left to serve (its path cut, or it served only
+   the cut-off area) — the emergency strategy (``off``: no injection, ``hold``: last
    value, ``constant``: ``emergency.value``), blended by omega with the old controller's plan
    while switching softly; idle agents (no node to control) hold their boosters;
 4. adaptive cooperation: an agent whose controller changed since the last step starts the
@@ -200,6 +203,30 @@ class DSSRFMPC:
         return ok
 
     # -- helpers ---------------------------------------------------------------------------
+    @staticmethod
+    def _off(st: StateSet, a: str) -> bool:
+        """Does agent ``a`` run the emergency strategy in state ``st``? Only an emergency agent
+        with no node left to serve (its path is cut, or it served only the cut-off area); one
+        whose water still reaches controlled nodes keeps serving them with its zone QP on the
+        state's model (:func:`~dwqc_cli.control.agents.state_set`)."""
+        return st.agent_state.get(a) == "emergency" and st.qps.get(a) is None
+
+    def _key(self, faults: frozenset) -> frozenset:
+        return self._set(faults).info.faults
+
+    def _bias(self, key: frozenset, k0: int) -> np.ndarray:
+        """The output bias of state ``key``'s model over the horizon ((n,) or (H, n), mg/L)."""
+        return self.estimators[key].at(k0, self.H)
+
+    def _state_change(self, k0: int, before: frozenset, known: frozenset) -> None:
+        """A newly assessed fault set: the left state's bias keeps its pre-fault anchor; a state
+        returned to (a detected repair) washes its bias out over its model's memory
+        (:class:`~dwqc_cli.control.estimation.OutputBias`)."""
+        old, new = self._key(before), self._key(known)
+        if old != new:
+            self.estimators[old].leave()
+            self.estimators[new].returned(k0)
+
     def _emergency_plan(self, a: str, last: np.ndarray) -> np.ndarray:
         e = self.settings.emergency
         cols = self.cols[a]
@@ -237,7 +264,7 @@ class DSSRFMPC:
             if id(qp) in step.used:
                 qp.resolve_same_step()      # same step: no second shift of the warm start
             step.used.add(id(qp))
-            b = self.estimators[key].value[qp.nz]
+            b = self._bias(key, k0)[..., qp.nz]
             data = None
             if priced is not None:
                 lin = self._prices.linear_term(priced[0], priced[1], k0, u_past, plan, qp.nv)
@@ -282,7 +309,7 @@ class DSSRFMPC:
                 continue
             cur = self._set(st.faults)
             qp = cur.qps.get(a)
-            if cur.agent_state.get(a) == "emergency":      # it will apply the strategy
+            if self._off(cur, a):                          # it will apply the strategy
                 plan[:, self.cols[a]] = self._emergency_plan(a, last)
             elif qp is None:                               # idle: it will hold
                 plan[:, self.cols[a]] = last[self.cols[a]]
@@ -290,7 +317,7 @@ class DSSRFMPC:
                 todo.append((a, cur, qp))
         lv = flow_levels([a for a, _, _ in todo], step.ups)
         for a, cur, qp in sorted(todo, key=lambda t: lv[t[0]]):
-            sol = qp.solve(step.k0, step.u_past, bias=self.estimators[cur.info.faults].value[qp.nz],
+            sol = qp.solve(step.k0, step.u_past, bias=self._bias(cur.info.faults, step.k0)[..., qp.nz],
                            u_others=plan if exchange else hold)
             step.used.add(id(qp))
             plan[:, self.cols[a]] = sol.U
@@ -314,7 +341,9 @@ class DSSRFMPC:
         for est in self.estimators.values():
             est.update(k0, self.u_hist[:k0], y)
         self._k0 = k0
+        before = self.supervisor.known
         status = self.supervisor.update(k0, time_s, measurements)
+        self._state_change(k0, before, self.supervisor.known)
         step = self._begin(k0, status)
         for a in self.agents:
             phase = status[a].phase
@@ -322,7 +351,7 @@ class DSSRFMPC:
                 self._hold(step, a)
             elif phase == "blend":
                 self._blend(step, a)
-            elif self._set(status[a].faults).agent_state.get(a) == "emergency":
+            elif self._off(self._set(status[a].faults), a):
                 self._emergency(step, a)
             else:
                 self._steady(step, a)
@@ -411,8 +440,7 @@ class DSSRFMPC:
         cur, prev = self._set(st.faults), self._set(getattr(st, "previous_faults", st.faults))
         cols, w = self.cols[a], st.omega
         old_qp, new_qp = prev.qps.get(a), cur.qps.get(a)
-        cur_em = cur.agent_state.get(a) == "emergency"
-        old_em = prev.agent_state.get(a) == "emergency"
+        cur_em, old_em = self._off(cur, a), self._off(prev, a)
         step.labels[a] = f"blend {prev.info.name}->{cur.info.name}"
         if cur_em or old_em:
             e_plan = self._emergency_plan(a, step.last)
@@ -449,8 +477,8 @@ class DSSRFMPC:
             else:
                 u_new = step.last[cols]
             box = ramp_box(step.last[cols], u_new, w, self.settings.switching.steps)
-        b_old = self.estimators[prev.info.faults].value[old_qp.nz] if old_qp is not None else None
-        b_new = self.estimators[cur.info.faults].value[new_qp.nz] if new_qp is not None else None
+        b_old = self._bias(prev.info.faults, step.k0)[..., old_qp.nz] if old_qp is not None else None
+        b_new = self._bias(cur.info.faults, step.k0)[..., new_qp.nz] if new_qp is not None else None
 
         def solve(plan, it, blend=blend, box=box, b_old=b_old, b_new=b_new, w=w):
             s = blend.solve(step.k0, step.u_past, b_old, b_new, plan, w, first_box=box)
@@ -526,7 +554,7 @@ class DSSRFMPC:
             st.central_tol = self.qp_factory.central(st, self.groups, "central_tol", accurate=False)
         if st.central is not None:
             row.update(compare_centralized(st.central, st.central_tol, step.k0, step.u_past,
-                                           self.estimators[st.info.faults].value[st.central.nz],
+                                           self._bias(st.info.faults, step.k0)[..., st.central.nz],
                                            step.plan0, plan, float(self.settings.slack_penalty)))
 
     # -- outputs ---------------------------------------------------------------------------

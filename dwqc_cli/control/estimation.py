@@ -9,6 +9,15 @@ monitored node, re-estimated every control step from the model's one-step predic
 with ``y_hat`` the model's prediction of y(k0) from the inputs applied up to k0 - 1 and ``g`` the
 filter gain (``controller.feedback_gain``; 1 = the last residual). A NaN reading (sensor
 dropout) keeps the node's estimate. Units: mg/L.
+
+At a detected repair (the controller returns to a state it left) the estimate of that state's
+model was folded in while the plant was in another state: the water still in the pipes at the
+repair is fault-state water, so the residual is a transient that washes out over the model's
+memory (the longest delay of a node's terms: every input it still sees then was applied after
+the repair), not a disturbance to hold over a day's horizon. :meth:`OutputBias.at` gives the
+prediction's bias per horizon step: while such a washout runs, the current estimate at the
+first step, going linearly to the estimate the state had when it was left (its steady model
+mismatch) at the end of each node's memory; otherwise the current estimate at every step.
 """
 
 from __future__ import annotations
@@ -16,6 +25,9 @@ from __future__ import annotations
 import numpy as np
 
 from dwqc_cli.control.prediction import PredictionTerms
+
+LEAVE_LAG_STEPS = 2     # the anchor kept at a state's exit: the estimate this many steps before
+#                         the change was assessed (detection within 2 control steps)
 
 
 class OutputBias:
@@ -31,6 +43,16 @@ class OutputBias:
         self._cols = np.array([model.nodes.index(n) if n in model.nodes else -1 for n in monitored],
                               dtype=np.int64)
         self.value = np.zeros(model.n_outputs)
+        # per output: control steps until an input no longer reaches it (its longest delay + 1)
+        mem = np.ones(model.n_outputs, dtype=np.int64)
+        t = model.terms
+        if len(t):
+            np.maximum.at(mem, t.row, t.d + 1)
+        self.memory = mem
+        self._recent: list[np.ndarray] = []     # the last LEAVE_LAG_STEPS + 1 estimates
+        self._anchor: np.ndarray | None = None  # the estimate when the state was left
+        self._k_return: int | None = None       # the step the state was re-entered
+        self.returns: list[int] = []            # every such step (the run's record)
 
     def predict(self, k0: int, u_past: np.ndarray) -> np.ndarray:
         """The model's y(k0) (n_outputs,) from ``u_past`` (k0, B): the inputs applied before
@@ -47,7 +69,36 @@ class OutputBias:
         cols = self._cols[ok]
         d_new[cols] = y[ok] - y_hat[cols]
         self.value = self.value + self.gain * (d_new - self.value)
+        self._recent = (self._recent + [self.value.copy()])[-(LEAVE_LAG_STEPS + 1):]
         return self.value
+
+    def leave(self) -> None:
+        """The controller leaves this model's state: keep its estimate from before the fault
+        (``LEAVE_LAG_STEPS`` before the assessment) as the anchor a later return washes to."""
+        self._anchor = (self._recent[0] if self._recent else self.value).copy()
+        self._k_return = None
+
+    def returned(self, k0: int) -> None:
+        """The controller is back in this model's state from step ``k0`` (a detected repair):
+        the washout of :meth:`at` starts. No-op for a state never left."""
+        if self._anchor is not None:
+            self._k_return = int(k0)
+            self.returns.append(int(k0))
+
+    def at(self, k0: int, H: int) -> np.ndarray:
+        """The bias to add to the prediction from step ``k0``: (n_outputs,) (every horizon
+        step alike), or (H, n_outputs) while a washout after a return runs (see the module
+        docstring), mg/L."""
+        if self._k_return is None or self._anchor is None:
+            return self.value
+        left = self._k_return + self.memory - int(k0)        # (n,) washout steps left
+        if np.all(left <= 0):
+            self._k_return = None
+            return self.value
+        j = np.arange(H)[:, None]
+        w = np.clip((left[None, :] - j) / np.maximum(left, 1)[None, :], 0.0, 1.0)
+        prof = self._anchor + (self.value - self._anchor) * w
+        return np.where(left[None, :] > 0, prof, self.value[None, :])
 
 
 def model_inputs(applied: np.ndarray, measurements, setpoint: np.ndarray,

@@ -470,7 +470,8 @@ class ZoneQP:
         return self._horizon({"nominal": "free", "lo": "free_lo", "hi": "free_hi"}[which], k0)
 
     def _add_bias(self, f: np.ndarray, bias: np.ndarray) -> np.ndarray:
-        """f (H*Nz) + the output bias (Nz,) at every horizon step."""
+        """f (H*Nz) + the output bias: (Nz,) at every horizon step, or (H, Nz) per step (the
+        washout after a repair, :meth:`dwqc_cli.control.estimation.OutputBias.at`)."""
         return (f.reshape(self.H, self.Nz) + bias).reshape(-1)
 
     def step_data(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
@@ -538,8 +539,8 @@ class ZoneQP:
               u_others: np.ndarray | None = None, data: dict | None = None) -> ZoneSolution:
         """Update the QP for step k0 and solve it, warm-started from the previous solution
         shifted by one step. ``u_past`` (k0, B): applied inputs of all boosters before k0
-        (row -1 = last applied); ``bias`` (Nz,): output-disturbance estimate added to the
-        prediction; ``u_others`` (H, B): planned inputs of all boosters from k0 (columns of
+        (row -1 = last applied); ``bias`` (Nz,) or (H, Nz): output-disturbance estimate added
+        to the prediction; ``u_others`` (H, B): planned inputs of all boosters from k0 (columns of
         this zone ignored; None = others hold their last value). ``data`` overrides the step's
         QP (same layout; e.g. a blend from :meth:`step_data`; a missing ``Px`` is derived from
         the G T values in ``Ax``, a missing ``f`` from the nominal prediction)."""
