@@ -51,8 +51,8 @@ def _info(name, faults, controls, zone_state, uncontrolled=()):
                      zone_state=zone_state, uncontrolled=list(uncontrolled))
 
 
-def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")), **ctrl
-         ) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
+def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")), network=None,
+         **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
     c = RFMPCSettings(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
                            "move_blocking": 3, "head_blocking": 0, "agents": "zone", "feasibility_every": 0,
@@ -68,8 +68,8 @@ def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")),
         models["pipe25"] = _model(pipe25[0], "pipe25")
         states.append(_info("pipe25", ("pipe25",), pipe25[0], {**zs, "14": "emergency"},
                             list(pipe25[1])))
-    ctrl_ = build_controller(sc, None, ControllerInputs(models=models, states=states))
-    assert isinstance(ctrl_, DSSRFMPC)
+    ctrl_ = build_controller(sc, network, ControllerInputs(models=models, states=states))
+    assert isinstance(ctrl_, DSSRFMPC) or c.mode != "distributed"
     faults = [f for f in sc.faults]
     K = int(hours * 12)
     u_hist = np.zeros((K + 1, 8))

@@ -10,6 +10,7 @@ from dwqc_cli.control.base import ConstantControl, NoControl
 from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.external import build_external, external_needs
 from dwqc_cli.control.factory import build_dssrfmpc
+from dwqc_cli.control.faultswitch import build_fault_switched, has_fault_states
 from dwqc_cli.control.pi import build_pi
 from dwqc_cli.control.registry import register_controller
 from dwqc_cli.control.rfmpc import build_rfmpc
@@ -35,15 +36,17 @@ def _clairvoyant(scenario: Scenario, network, inputs):
 def _rfmpc(scenario: Scenario, network, inputs):
     if scenario.controller.mode == "distributed":
         return build_dssrfmpc(scenario, network, inputs)
-    return build_rfmpc(scenario, network, inputs)
+    ctrl = build_rfmpc(scenario, network, inputs)
+    if has_fault_states(inputs):        # the same mode's controllers of the fault states
+        return build_fault_switched(scenario, network, inputs, ctrl)
+    return ctrl
 
 
 def _rfmpc_needs(c: RFMPCSettings) -> set[str]:
     out = {"partition", "models"}
     if c.feedforward == "plant_schedule" and c.objective == "tracking":
         out.add("plan")         # (the economic objective has no anchor and no reference)
-    if (c.mode == "distributed" and c.fault_detection.mode == "residual") or \
-            c.objective == "economic":
+    if c.fault_detection.mode == "residual" or c.objective == "economic":
         out.add("hydraulics")
     return out
 

@@ -151,7 +151,7 @@ class DSSRFMPC:
         self._stats_lock = threading.Lock()
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
                             "infeasible_steps_next_hour": 0,
-                            "mode": "distributed", "agents_by": self.settings.agents,
+                            "mode": self.settings.mode, "agents_by": self.settings.agents,
                             "agents": {a: list(self.agent_boosters[a]) for a in self.agents},
                             "states": {s.info.name: {"faults": sorted(k),
                                                      "agent_state": s.agent_state,
@@ -327,6 +327,13 @@ class DSSRFMPC:
     def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
         """Booster values (scenario order, mg/L) for the step starting at ``time_s``."""
         t_step = time.perf_counter()
+        k0, y, status = self.observe(time_s, measurements)
+        return self.act(k0, time_s, y, status, measurements, t_step)
+
+    def observe(self, time_s: float, measurements: Any) -> tuple[int, np.ndarray, dict]:
+        """Step bookkeeping: the applied inputs into the history, every state model's bias,
+        the fault management and supervisory units. Returns (k0, measured chlorine, each
+        agent's supervisor status)."""
         k0 = int(round(time_s / self.dt))
         if k0 >= self.n_steps - 1:
             raise ScenarioError(f"the models cover {self.n_steps} control steps; the run asks "
@@ -344,6 +351,12 @@ class DSSRFMPC:
         before = self.supervisor.known
         status = self.supervisor.update(k0, time_s, measurements)
         self._state_change(k0, before, self.supervisor.known)
+        return k0, y, status
+
+    def act(self, k0: int, time_s: float, y: np.ndarray, status: dict, measurements: Any,
+            t_step: float) -> np.ndarray:
+        """The agents' phases, the exchange and the records of step ``k0`` (after
+        :meth:`observe`); booster values, scenario order, mg/L."""
         step = self._begin(k0, status)
         for a in self.agents:
             phase = status[a].phase

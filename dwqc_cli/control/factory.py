@@ -42,9 +42,11 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
 
 
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
-                   coop_reach: float = COOP_REACH) -> DSSRFMPC:
+                   coop_reach: float = COOP_REACH, groups: list | None = None) -> DSSRFMPC:
     """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
-    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector."""
+    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector.
+    ``groups`` (tuples of boosters) replaces the agents of ``controller.agents`` (the fault
+    states of the centralized mode: one agent, :mod:`dwqc_cli.control.faultswitch`)."""
     c: RFMPCSettings = scenario.controller
     models = inputs.models
     infos = [s for s in inputs.states if s.name in models]
@@ -61,7 +63,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
     if missing:
         raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
                             field="boosters", fix="re-run dwqc identify")
-    groups = agent_groups(infos, list(bids), c.agents)
+    groups = groups or agent_groups(infos, list(bids), c.agents)
     costs = None
     if c.objective == "economic":
         from dwqc_cli.control.economic import state_costs

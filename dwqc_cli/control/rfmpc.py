@@ -126,6 +126,12 @@ class RFMPC:
         if k0 >= model.n_steps - 1:
             raise ScenarioError(f"the model covers {model.n_steps} control steps; the run asks for "
                                 f"step {k0}", fix="identify with the scenario's duration + horizon")
+        self.observe(k0, measurements)
+        return self.act(k0, time_s, measurements)
+
+    def observe(self, k0: int, measurements: Any) -> None:
+        """Step ``k0``'s bookkeeping: the input applied over the last step into the history
+        (SETPOINT boosters' model inputs), inactive boosters counted, the bias updated."""
         if k0 > 0:
             applied = np.asarray(measurements.injection, dtype=float)
             u = self.u_hist[k0 - 1]
@@ -133,12 +139,17 @@ class RFMPC:
                                                self.booster_node_idx)
             self._check_inactive(k0, measurements, applied)
         self.estimator.update(k0, self.u_hist[:k0], np.asarray(measurements.chlorine, dtype=float))
+
+    def act(self, k0: int, time_s: float, measurements: Any) -> np.ndarray:
+        """Every agent's QP at step ``k0`` (after :meth:`observe`); the booster values
+        (scenario order, mg/L)."""
         # hold-last plan for everyone, then each agent solves
         u_past = self.u_hist[:k0]
         last = u_past[-1] if k0 > 0 else self.u_init_model
         u_past_eff = u_past if k0 > 0 else self.u_init_model[None, :]
         H = self.agents[0].qp.H if self.agents else 1
         plan = np.tile(last, (H, 1))
+        bias = self.estimator.at(k0, H)          # (n,) or, washing out after a repair, (H, n)
         u_model = last.copy() if k0 > 0 else self.u_init_model.copy()
         infeasible_here: list[str] = []
         soon = False                   # slack needed within the plan's first hour
@@ -148,7 +159,7 @@ class RFMPC:
         # shared pool (same answers as one after the other; OSQP 1.1 holds the GIL, so no
         # faster on the benchmark either)
         sols = solve_concurrently(
-            [lambda a=a: a.qp.solve(k0, u_past_eff, bias=self.bias[a.node_cols], u_others=plan)
+            [lambda a=a: a.qp.solve(k0, u_past_eff, bias=bias[..., a.node_cols], u_others=plan)
              for a in self.agents], agent_pool(), plan, u_past_eff)
         for a, sol in zip(self.agents, sols):
             a.last = sol
@@ -185,6 +196,17 @@ class RFMPC:
             self._inactive_changed = False
         u_out = u_model[self.to_scenario]
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
+
+    def plan(self, k0: int) -> np.ndarray:
+        """The agents' last plans (H, B) in model booster order from step ``k0 - 1``, the
+        others at their last applied values (what a controller taking over holds first)."""
+        H = self.agents[0].qp.H if self.agents else 1
+        last = self.u_hist[k0 - 1] if k0 > 0 else self.u_init_model
+        plan = np.tile(last, (H, 1))
+        for a in self.agents:
+            if a.last is not None:
+                plan[:, a.booster_cols] = a.last.U
+        return plan
 
     def _check_inactive(self, k0: int, meas: Any, applied: np.ndarray) -> None:
         q = getattr(meas, "node_quality", None)

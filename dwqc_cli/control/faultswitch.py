@@ -1,0 +1,123 @@
+"""Fault-state switching for the centralized and decentralized RFMPC (thesis ch. 5 for every
+mode).
+
+``controller: {type: rfmpc, mode: centralized | decentralized}`` on a scenario with plant
+faults: fault-free, the mode's own controller runs (:class:`~dwqc_cli.control.rfmpc.RFMPC`,
+unchanged); from the step a fault is assessed (oracle or residual detection) until the
+supervisor has engaged the normal state again, the same agents' controllers of the identified
+fault-state models take over, with the switching of the distributed controller (hold, soft
+blend of the old and new controllers, emergency strategy per agent):
+:class:`~dwqc_cli.control.dssrfmpc.DSSRFMPC` with the mode's agents — one agent over every
+live booster (centralized) or the ``agents`` regions / zones without exchange
+(decentralized, ``cooperation.exchange: false``). Before, the two kept the normal-state model
+and planned through the fault.
+
+Both controllers see every step's measurements (:meth:`RFMPC.observe`,
+:meth:`DSSRFMPC.observe`): the history and the bias estimates stay current whichever acts. At
+the hand-over the fault-state controller starts from the normal controller's last agreed
+plan (its hold phase applies it); at a detected repair the normal controller's bias washes
+out over its model's memory (:class:`~dwqc_cli.control.estimation.OutputBias`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from dwqc_cli.config.models import Scenario
+from dwqc_cli.control.agents import agent_groups
+from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.control.dssrfmpc import DSSRFMPC
+from dwqc_cli.control.factory import build_dssrfmpc
+from dwqc_cli.control.inputs import ControllerInputs
+from dwqc_cli.control.rfmpc import RFMPC
+
+
+@dataclass
+class FaultSwitched:
+    """The mode's normal-state RFMPC, and its fault-state controllers from a fault's
+    assessment to the normal state's re-engagement (see the module docstring)."""
+
+    normal: RFMPC
+    faulted: DSSRFMPC
+    drives_boosters: bool = True
+    steps_faulted: int = 0
+    handovers: list = field(default_factory=list)     # {time_s, to}: who acts from then
+
+    @property
+    def supervisor(self):
+        """The fault management and supervisory units (of the fault-state controllers)."""
+        return self.faulted.supervisor
+
+    @property
+    def stats(self) -> dict:
+        """The normal controller's statistics, with the fault-state controllers' under
+        ``fault_states``."""
+        f = self.faulted.stats
+        keep = ("mode", "agents", "states", "switching", "fault_detection", "emergency_strategy",
+                "sets_intersect")
+        return {**self.normal.stats,
+                "fault_states": {**{k: f[k] for k in keep if k in f},
+                                 "steps": self.steps_faulted, "handovers": list(self.handovers)}}
+
+    def _in_fault(self, status: dict) -> bool:
+        return bool(self.supervisor.known) or any(st.phase != "steady" or st.faults
+                                                  for st in status.values())
+
+    def make_step(self, time_s: float, measurements: Any) -> np.ndarray:
+        """Booster values (scenario order, mg/L) for the step starting at ``time_s``."""
+        t_step = time.perf_counter()
+        before = self.supervisor.known
+        k0, y, status = self.faulted.observe(time_s, measurements)
+        self.normal.observe(k0, measurements)
+        known = self.supervisor.known
+        if known != before:                       # the normal controller's bias too
+            if not before:
+                self.normal.estimator.leave()
+            elif not known:
+                self.normal.estimator.returned(k0)
+        acting = "faulted" if self._in_fault(status) else "normal"
+        if not self.handovers or self.handovers[-1]["to"] != acting:
+            if acting == "faulted":               # its hold phase applies the normal plan
+                self.faulted.plan = self.normal.plan(k0)
+            self.handovers.append({"time_s": float(time_s), "to": acting})
+        if acting == "normal":
+            return self.normal.act(k0, time_s, measurements)
+        self.steps_faulted += 1
+        return self.faulted.act(k0, time_s, y, status, measurements, t_step)
+
+    def outputs(self) -> ControllerOutputs:
+        """The normal controller's records and the fault-state controllers' (states.parquet,
+        cooperation.parquet, switching and operational-state events, unserved nodes)."""
+        a, b = self.normal.outputs(), self.faulted.outputs()
+        return ControllerOutputs(tables={**a.tables, **b.tables},
+                                 documents={**a.documents, **b.documents},
+                                 kpis={**a.kpis, **b.kpis}, solver={**a.solver, **b.solver},
+                                 warnings=list(dict.fromkeys(a.warnings + b.warnings)))
+
+
+def has_fault_states(inputs: ControllerInputs) -> bool:
+    """Do the inputs hold an identified model and a partition of some fault state?"""
+    return any(s.faults and s.name in inputs.models for s in inputs.states)
+
+
+def build_fault_switched(scenario: Scenario, network, inputs: ControllerInputs,
+                         normal: RFMPC) -> FaultSwitched:
+    """``normal`` (the centralized or decentralized RFMPC) with the fault-state controllers of
+    the same mode."""
+    c = scenario.controller
+    groups = None
+    if c.mode == "centralized":
+        infos = [s for s in inputs.states if s.name in inputs.models]
+        live = tuple(b for g in agent_groups(infos, list(scenario.booster_ids), "zone")
+                     for b in g)
+        groups = [live] if live else None
+    else:
+        c = c.model_copy(update={"cooperation": c.cooperation.model_copy(
+            update={"exchange": False})})
+    sc = scenario.model_copy(update={"controller": c})
+    faulted = build_dssrfmpc(sc, network, inputs, groups=groups)
+    return FaultSwitched(normal=normal, faulted=faulted)

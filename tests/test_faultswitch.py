@@ -1,0 +1,55 @@
+"""Centralized and decentralized RFMPC switch to the identified fault-state models at the
+fault's assessment, softly, and back after the repair (control.faultswitch), on the synthetic
+per-state models of tests/test_dssrfmpc.py: pipe 17's break hands nodes 9 and 12 to booster
+8, which controls nothing in the normal state."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dwqc_cli.control.faultswitch import FaultSwitched
+from dwqc_cli.plant import read_network
+
+from conftest import INP
+from test_dssrfmpc import BOOSTERS, NODES, _run
+
+
+@pytest.fixture(scope="module")
+def net():
+    return read_network(INP)
+
+
+def _rows(ctrl, zone, h, m=0):
+    t = h * 3600.0 + m * 60.0
+    return next(r for r in ctrl.faulted.supervisor_rows if r["zone"] == zone and r["time_s"] == t)
+
+
+@pytest.mark.parametrize("mode,zone", [("decentralized", "10"), ("centralized", None)])
+def test_mode_switches_to_the_fault_state_model_softly_and_back(net, mode, zone):
+    ctrl, u, ys = _run("pipe17_break", hours=13.0, network=net, mode=mode,
+                       switching={"mode": "soft"})
+    assert isinstance(ctrl, FaultSwitched)
+    zone = zone or ctrl.faulted.agents[0]
+    if mode == "centralized":
+        assert ctrl.faulted.agents == [zone] and "8" in zone.split("+")
+    # the fault (10:00) is assessed at 10:05: hold, blend at 1/3 and 2/3, the fault state's
+    # controller alone from 10:20; the repair (12:00) the same way back
+    assert _rows(ctrl, zone, 10, 5)["phase"] == "hold"
+    assert _rows(ctrl, zone, 10, 10)["phase"] == "blend"
+    assert _rows(ctrl, zone, 10, 10)["omega"] == pytest.approx(1 / 3)
+    assert _rows(ctrl, zone, 11)["controller"] == "pipe17"
+    assert _rows(ctrl, zone, 12, 10)["phase"] == "blend"
+    assert [h["to"] for h in ctrl.handovers] == ["normal", "faulted", "normal"]
+    assert ctrl.handovers[1]["time_s"] == pytest.approx(10 * 3600 + 300)
+    assert 12 * 3600 + 300 < ctrl.handovers[2]["time_s"] <= 12 * 3600 + 1500
+    # booster 8 (no node in the normal state) serves 9 and 12 through the fault
+    j8 = BOOSTERS.index("8")
+    assert np.allclose(u[:10 * 12, j8], u[0, j8])
+    assert abs(u[11 * 12, j8] - u[0, j8]) > 1e-3
+    fault = ys[int(10.5 * 12):12 * 12][:, [NODES.index("9"), NODES.index("12")]]
+    assert np.all((fault >= 0.25 - 1e-3) & (fault <= 0.35 + 1e-3))
+    # the records of both controllers reach the run's outputs
+    out = ctrl.outputs()
+    assert "states.parquet" in out.tables and out.kpis["operational_state_events"]
+    assert ctrl.stats["fault_states"]["steps"] > 0
