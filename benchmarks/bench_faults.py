@@ -1,0 +1,262 @@
+"""Fault tolerance on generated scenarios: one 4 h pipe break on a critical pipe, mid-window.
+
+    python benchmarks/bench_faults.py                                  # Net3, ky3, BWSN_Network_1
+    python benchmarks/bench_faults.py --networks Net3 --json after.json
+    python benchmarks/bench_faults.py --compare before.json after.json
+
+Per network, in its own process: ``scenario new`` (the generated scenario, K boosters and M
+monitored nodes as in bench_any_network), ``partition`` of it (the normal state's critical
+pipes: a bridge whose loss leaves a booster or its whole zone without supply), then the break
+of one critical pipe added as a fault (the one cutting off the fewest monitored nodes, ties by
+fewest nodes; where none is critical, the pipe at a booster carrying the most water; ``--pipe
+NET=LINK`` picks another) for 4 h, centred in the evaluation window with the 6 h after the
+repair inside it (36 h generated, the window after the generator's warm-up: 24 h on these
+networks, the break from 7 h into it).
+Nothing else of the generated scenario is changed. Three closed loops on EPANET: rfmpc (the
+generated controller with the fault; its fault detection as generated), the best constant
+dosing the generator wrote (its boosters' initial values) and PI. Reported per controller: in
+band overall, during the fault, in the 6 h after the repair, chlorine (kg); for rfmpc the
+detection delays of the break and the repair (min, from ``operational_state_events``) and the
+controller's steps on the fault-state models.
+
+``--compare`` prints the rfmpc rows of two saved runs side by side (before / after a change)
+with the constant dosing's. Networks: ``/tmp/nets`` or the epyt wheel's (bench_any_network).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_any_network import SIZES, network_inp  # noqa: E402
+
+SIZES = {**SIZES, "ky3": (4, 10), "ky7": (4, 10)}
+DEFAULT = ("Net3", "ky3", "BWSN_Network_1")
+FAULT_H, AFTER_H = 4.0, 6.0
+NETS = Path("/tmp/nets")
+
+
+def _inp(name: str) -> Path:
+    local = NETS / f"{name}.inp"
+    if local.is_file():
+        return local
+    if name == "Net3" and (ROOT / "inp" / "Net3.inp").is_file():
+        return ROOT / "inp" / "Net3.inp"
+    got = network_inp(name)
+    if got is None:
+        raise SystemExit(f"{name}: no .inp (put it in {NETS})")
+    return got
+
+
+def pick_pipe(part: dict, monitored: list[str]) -> dict | None:
+    """The normal state's critical pipe cutting off the fewest monitored nodes (then nodes)."""
+    normal = next(s for s in part["states"] if not s["active_faults"])
+    pipes = [p for p in normal.get("critical_pipes", []) if p.get("boosters")]
+    mon = set(monitored)
+    pipes.sort(key=lambda p: (len(mon & set(p["nodes_cut_off"])), len(p["nodes_cut_off"]),
+                              str(p["link"])))
+    return {**pipes[0], "kind": "critical"} if pipes else None
+
+
+def main_of_top_booster(scen: Path) -> dict | None:
+    """Where no pipe is critical: the pipe at a booster's node carrying the most water (mean
+    absolute flow of the normal state's predicted hydraulics), among every booster's."""
+    from dwqc_cli import pipeline
+    loaded, net = pipeline.load_checked(scen)
+    rec = pipeline.predicted_hydraulics(loaded, net)[frozenset()]
+    q = np.abs(np.asarray(rec.flow, dtype=float)).mean(axis=0)
+    ln = np.asarray(net.link_nodes)
+    best = None
+    for b in loaded.scenario.booster_ids:
+        i = net.node_index(b)
+        for j in np.nonzero((ln[:, 0] == i) | (ln[:, 1] == i))[0]:
+            if net.link_types[j] == "pipe" and (best is None or q[j] > best[0]):
+                best = (q[j], net.link_ids[j], b)
+    return (None if best is None else
+            {"link": best[1], "boosters": [best[2]], "nodes_cut_off": [], "kind": "main"})
+
+
+def _hhmm(s: float) -> str:
+    m = int(round(s / 60.0))
+    return f"{m // 60}:{m % 60:02d}"
+
+
+def _shares(record, t0: float, t1: float) -> float | None:
+    """In-band share of the monitored node-steps with t0 <= t < t1 (true chlorine)."""
+    from dwqc_cli.config.bands import band_arrays, in_band
+    t = record.times
+    sel = (t >= t0 - 1e-9) & (t < t1 - 1e-9)
+    if not sel.any():
+        return None
+    lo, hi = band_arrays(record.scenario)
+    return float(in_band(record.chlorine[sel], lo, hi).mean())
+
+
+def _with(path: Path, out: Path, **changes) -> Path:
+    import yaml
+    data = yaml.safe_load(path.read_text())
+    data.update(changes)
+    data["name"] = out.stem
+    data["network"] = str((path.parent / data["network"]).resolve())
+    out.write_text(yaml.safe_dump(data, sort_keys=False))
+    return out
+
+
+def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None) -> dict:
+    """Generate, break, run the three controllers on one network: a JSON-able row."""
+    from dwqc_cli import api
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.config.checks import evaluation_window
+
+    row: dict = {"network": name, "K/M": f"{k}/{m}"}
+    scen = work / f"{name}.yaml"
+    t0 = time.perf_counter()
+    gen = api.scenario_new(_inp(name), k, m, scen, controller="rfmpc", mode=None,
+                           duration_h=hours, overwrite=True)
+    row["mode"] = gen.scenario.controller.mode
+    part = api.partition(scen).to_json()
+    row["new_partition_s"] = time.perf_counter() - t0
+    crit = ({"link": pipe, "boosters": [], "nodes_cut_off": [], "kind": "given"} if pipe
+            else pick_pipe(part, list(gen.monitored)) or main_of_top_booster(scen))
+    if crit is None:
+        row["error"] = "no critical pipe and no pipe at a booster"
+        return row
+    sc = gen.scenario
+    start, end = evaluation_window(sc, float(sc.time.duration))
+    # centred so that the 6 h after the repair stay inside the window
+    f0 = start + max(0.0, (end - start) / 3600.0 - FAULT_H - AFTER_H) / 2.0 * 3600.0
+    f0 = round(f0 / 300.0) * 300.0
+    f1 = f0 + FAULT_H * 3600.0
+    row.update(pipe=str(crit["link"]), pipe_kind=crit["kind"], pipe_boosters=crit["boosters"],
+               pipe_cuts_off=len(crit["nodes_cut_off"]), fault_h=[f0 / 3600, f1 / 3600],
+               window_h=[start / 3600, end / 3600])
+    fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
+             "start": _hhmm(f0), "end": _hhmm(f1)}
+    broken = _with(scen, work / f"{name}_break.yaml", faults=[fault])
+    runs = {"rfmpc": broken,
+            "constant": _with(broken, work / f"{name}_constant.yaml",
+                              controller={"type": "constant", "values": gen.constant_values}),
+            "pi": _with(broken, work / f"{name}_pi.yaml", controller={"type": "pi"})}
+    row["fault_detection"] = load_scenario(broken).scenario.controller.fault_detection.mode
+    for label, path in runs.items():
+        t0 = time.perf_counter()
+        res = api.simulate(path, work / f"run_{label}", report=False)
+        kp = res.kpis
+        row[label] = {"in_band": kp["in_band_fraction_overall"],
+                      "fault": _shares(res.record, f0, f1),
+                      "after": _shares(res.record, f1, f1 + AFTER_H * 3600.0),
+                      "kg": kp["chlorine_injected_kg"], "s": time.perf_counter() - t0}
+        if label == "rfmpc":
+            ev = kp.get("operational_state_events") or []
+            on = [e["time_s"] for e in ev if e.get("faults")]
+            off = [e["time_s"] for e in ev if not e.get("faults") and e["time_s"] > f0]
+            row[label]["detect_min"] = (on[0] - f0) / 60.0 if on else None
+            row[label]["repair_detect_min"] = (off[0] - f1) / 60.0 if off else None
+            fs = (kp.get("solver") or {}).get("fault_states") or {}
+            row[label]["fault_state_steps"] = fs.get("steps")
+    return row
+
+
+def run_child(name: str, hours: float, timeout: float, pipe: str | None, work: str | None
+              ) -> dict:
+    """:func:`chain` in a child process (row with its wall time)."""
+    k, m = SIZES[name]
+    with tempfile.TemporaryDirectory(prefix=f"dwqc_faults_{name}_") as tmp:
+        wdir = Path(work) / name if work else Path(tmp)
+        wdir.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours),
+               "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else [])
+        t0 = time.perf_counter()
+        try:
+            p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+            out, err = p.stdout, p.stderr
+        except subprocess.TimeoutExpired:
+            out, err = "", "timeout"
+    rows = [ln for ln in out.splitlines() if ln.startswith("{")]
+    row = json.loads(rows[-1]) if rows else {"network": name, "error": (
+        err.strip().splitlines() or ["?"])[-1]}
+    row["wall_s"] = time.perf_counter() - t0
+    return row
+
+
+def _f(v, fmt=".3f") -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def table(rows: list[dict]) -> None:
+    print("| network | K/M, mode | pipe (cuts off) | controller | in band | fault | 6 h after | kg "
+          "| detection / repair (min) |")
+    print("|---|---|---|---|---:|---:|---:|---:|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['network']} | error: {r['error']} |")
+            continue
+        for c in ("rfmpc", "constant", "pi"):
+            x = r[c]
+            det = (f"{_f(x.get('detect_min'), '.0f')} / {_f(x.get('repair_detect_min'), '.0f')}"
+                   if c == "rfmpc" else "")
+            print(f"| {r['network']} | {r['K/M']} {r['mode']} | {r['pipe']} ({r['pipe_cuts_off']})"
+                  f" | {c} | {_f(x['in_band'])} | {_f(x['fault'])} | {_f(x['after'])} | "
+                  f"{x['kg']:.3f} | {det} |")
+
+
+def compare(a: list[dict], b: list[dict]) -> None:
+    print("| network | pipe | rfmpc before: in band / fault / after | after | constant: in band "
+          "/ fault / after | kg before / after |")
+    print("|---|---|---|---|---|---|")
+    bb = {r["network"]: r for r in b}
+    for r in a:
+        s = bb.get(r["network"])
+        if s is None or "error" in r or "error" in s:
+            print(f"| {r['network']} | error |")
+            continue
+        x, y, c = r["rfmpc"], s["rfmpc"], s["constant"]
+        trip = lambda d: f"{_f(d['in_band'])} / {_f(d['fault'])} / {_f(d['after'])}"  # noqa
+        print(f"| {r['network']} | {r['pipe']} | {trip(x)} | {trip(y)} | {trip(c)} | "
+              f"{x['kg']:.3f} / {y['kg']:.3f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--networks", nargs="*", default=list(DEFAULT), choices=list(SIZES))
+    ap.add_argument("--hours", type=float, default=36.0, help="generated duration (its "
+                    "evaluation window starts after the warm-up the generator measures)")
+    ap.add_argument("--timeout", type=float, default=3600.0)
+    ap.add_argument("--pipe", action="append", default=[], help="NET=LINK: break this pipe")
+    ap.add_argument("--work", help="keep each network's files here (identification cached)")
+    ap.add_argument("--child")
+    ap.add_argument("--json", type=Path, help="write the rows here")
+    ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
+    a = ap.parse_args()
+    pipes = dict(p.split("=", 1) for p in a.pipe)
+    if a.compare:
+        compare(*(json.loads(p.read_text()) for p in a.compare))
+        return
+    if a.child:
+        k, m = SIZES[a.child]
+        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), pipes.get(a.child)),
+                         default=float))
+        return
+    rows = []
+    for name in a.networks:
+        row = run_child(name, a.hours, a.timeout, pipes.get(name), a.work)
+        rows.append(row)
+        print(json.dumps(row, default=float), flush=True)
+        if a.json:
+            a.json.write_text(json.dumps(rows, indent=2, default=float))
+    print(f"load average {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f}")
+    table(rows)
+
+
+if __name__ == "__main__":
+    main()
