@@ -123,8 +123,9 @@ class QPFactory:
 
 
 def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory,
-              coop_reach: float) -> StateSet:
-    """The agents' controllers of one operational state (see the module docstring)."""
+              coop_reach: float | None) -> StateSet:
+    """The agents' controllers of one operational state (see the module docstring);
+    ``coop_reach`` None: each agent's QP covers only the nodes it controls."""
     mon = factory.scenario.monitored_ids
     live_all = {b for g in groups for b in g}
     st = StateSet(info=s, model=model, qps={}, agent_state={}, own_nodes={}, unserved={})
@@ -138,8 +139,11 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
         # the global objective restricted to what the agent's inputs change: every controlled
         # node its boosters reach in this state's model (and the partition's influence), so
         # that cooperation converges to the centralised optimum
-        near = ({n for b in g for n in s.influence.get(b, [])}
-                | reach_of(model, g, coop_reach)) & controlled
+        # (coop_reach None: the agent's own nodes only, as the decentralized mode's zones:
+        # without exchange, planning a neighbour's nodes while assuming its boosters hold
+        # over-corrects them)
+        near = (({n for b in g for n in s.influence.get(b, [])}
+                 | reach_of(model, g, coop_reach)) & controlled if coop_reach is not None else set())
         nodes = tuple(n for n in mon if n in set(own) | near and n in model.nodes)
         st.own_nodes[a] = own
         normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
@@ -149,7 +153,8 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
         st.qps[a] = factory.make(st, a, g, nodes) if own else None
         # cooperation sees the SETPOINT active rows its boosters' chlorine reaches (the
         # downstream boosters' inflow): those boosters are pinned at the agreed plan
-        down = tuple(b for b in inflow_reach(model, g, coop_reach) if b not in g and b in live_all)
+        down = (tuple(b for b in inflow_reach(model, g, coop_reach) if b not in g and b in live_all)
+                if coop_reach is not None else ())
         downs[a] = {b: next(agent_name(h) for h in groups if b in h) for b in down}
         for owner in downs[a].values():
             st.upstream.setdefault(owner, set()).add(a)

@@ -42,11 +42,13 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
 
 
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
-                   coop_reach: float = COOP_REACH, groups: list | None = None) -> DSSRFMPC:
+                   coop_reach: float | None = COOP_REACH, groups: list | None = None
+                   ) -> DSSRFMPC:
     """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
     every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector.
     ``groups`` (tuples of boosters) replaces the agents of ``controller.agents`` (the fault
-    states of the centralized mode: one agent, :mod:`dwqc_cli.control.faultswitch`)."""
+    states of the centralized mode: one agent, :mod:`dwqc_cli.control.faultswitch`);
+    ``coop_reach`` None: every agent's QP over its own nodes only (the decentralized mode's)."""
     c: RFMPCSettings = scenario.controller
     models = inputs.models
     infos = [s for s in inputs.states if s.name in models]

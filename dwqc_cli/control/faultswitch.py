@@ -30,6 +30,7 @@ import numpy as np
 from dwqc_cli.config.models import Scenario
 from dwqc_cli.control.agents import agent_groups
 from dwqc_cli.control.base import ControllerOutputs
+from dwqc_cli.control.cooperation import COOP_REACH
 from dwqc_cli.control.dssrfmpc import DSSRFMPC
 from dwqc_cli.control.factory import build_dssrfmpc
 from dwqc_cli.control.inputs import ControllerInputs
@@ -51,6 +52,11 @@ class FaultSwitched:
     def supervisor(self):
         """The fault management and supervisory units (of the fault-state controllers)."""
         return self.faulted.supervisor
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The normal controller's output-bias estimate, mg/L."""
+        return self.normal.bias
 
     @property
     def stats(self) -> dict:
@@ -109,15 +115,17 @@ def build_fault_switched(scenario: Scenario, network, inputs: ControllerInputs,
     """``normal`` (the centralized or decentralized RFMPC) with the fault-state controllers of
     the same mode."""
     c = scenario.controller
-    groups = None
+    groups, reach = None, COOP_REACH
     if c.mode == "centralized":
         infos = [s for s in inputs.states if s.name in inputs.models]
         live = tuple(b for g in agent_groups(infos, list(scenario.booster_ids), "zone")
                      for b in g)
         groups = [live] if live else None
     else:
+        # no exchange, and each agent over its own nodes (the decentralized RFMPC's zones)
         c = c.model_copy(update={"cooperation": c.cooperation.model_copy(
             update={"exchange": False})})
+        reach = None
     sc = scenario.model_copy(update={"controller": c})
-    faulted = build_dssrfmpc(sc, network, inputs, groups=groups)
+    faulted = build_dssrfmpc(sc, network, inputs, groups=groups, coop_reach=reach)
     return FaultSwitched(normal=normal, faulted=faulted)
