@@ -46,8 +46,9 @@ def _model(controls: dict, state: str, n_steps: int = N_STEPS) -> StateModel:
                       inflow_free=None, metadata={"synthetic": True})
 
 
-def _info(name, faults, controls, zone_state, uncontrolled=()):
-    return StateInfo(name=name, faults=frozenset(faults), controls=controls, influence=controls,
+def _info(name, faults, controls, zone_state, uncontrolled=(), influence=None):
+    return StateInfo(name=name, faults=frozenset(faults), controls=controls,
+                     influence=controls if influence is None else influence,
                      zone_state=zone_state, uncontrolled=list(uncontrolled))
 
 
@@ -67,7 +68,7 @@ def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")),
     if "pipe25" in [f.id for f in sc.faults]:
         models["pipe25"] = _model(pipe25[0], "pipe25")
         states.append(_info("pipe25", ("pipe25",), pipe25[0], {**zs, "14": "emergency"},
-                            list(pipe25[1])))
+                            list(pipe25[1]), *pipe25[2:]))
     ctrl_ = build_controller(sc, network, ControllerInputs(models=models, states=states))
     assert isinstance(ctrl_, DSSRFMPC) or c.mode != "distributed"
     faults = [f for f in sc.faults]
@@ -161,6 +162,21 @@ def test_emergency_booster_with_an_intact_path_keeps_serving_its_nodes():
     assert np.all((fault >= 0.25 - 1e-3) & (fault <= 0.35 + 1e-3))
     un = {r["node"] for r in ctrl.unserved()}
     assert un == {"16"}                         # the cut-off node is still reported unserved
+
+
+def test_emergency_booster_whose_water_still_arrives_holds_instead_of_off():
+    """Booster 14 controls nothing in the fault state (15 and 16 are served by nobody), but its
+    water still reaches 15 (the partition's impact): with the 'off' strategy it keeps the
+    value it applied before the fault instead of going to no injection."""
+    reach = ({**PIPE25, "14": ["15"]})
+    ctrl, u, ys = _run("pipe25_break", hours=12.0, pipe25=(PIPE25, ("15", "16"), reach),
+                       emergency={"strategy": "off"}, switching={"mode": "hard"})
+    j = BOOSTERS.index("14")
+    assert _row(ctrl, "14", 11)["controller"] == "emergency:off+hold"
+    assert u[11 * 12, j] == pytest.approx(u[10 * 12, j], abs=1e-9) and u[11 * 12, j] > 0.2
+    ctrl, u, _ = _run("pipe25_break", hours=12.0, emergency={"strategy": "off"},
+                      switching={"mode": "hard"})
+    assert u[11 * 12, j] == pytest.approx(0.0)                    # path cut: off
 
 
 def test_outputs_states_parquet_and_kpis(soft):

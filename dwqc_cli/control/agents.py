@@ -87,6 +87,9 @@ class StateSet:
     # agent -> (ZoneQP over its boosters and the downstream ones it feeds, its own local
     # columns, the downstream agents), for cooperation.coupled_inputs
     coupled: dict = field(default_factory=dict)
+    # agent -> (its boosters,) bool: the booster's water still reaches a node of its normal
+    # zone in this state (the partition's impact): held, not switched off, in emergency
+    reaches: dict = field(default_factory=dict)
 
 
 class QPFactory:
@@ -146,6 +149,8 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
                  | reach_of(model, g, coop_reach)) & controlled if coop_reach is not None else set())
         nodes = tuple(n for n in mon if n in set(own) | near and n in model.nodes)
         st.own_nodes[a] = own
+        st.reaches[a] = np.array([bool(set(s.influence.get(b, [])) & set(normal.controls.get(b, [])))
+                                  for b in g])
         normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
         st.unserved[a] = [n for n in mon if n in normal_nodes and n not in controlled]
         # an emergency agent whose water still reaches controlled nodes keeps serving them

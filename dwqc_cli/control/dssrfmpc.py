@@ -20,8 +20,10 @@ Each control step:
    ``blend`` — the blended QP of the old and new controllers with weight omega
    (:class:`~dwqc_cli.control.switching.BlendQP`, eqs. 5.14-5.15); ``steady`` — the current
    state's zone QP (an emergency agent whose water still reaches controlled nodes too: it
-   keeps serving them); emergency with nothing left to serve (its path cut, or it served only
-   the cut-off area) — the emergency strategy (``off``: no injection, ``hold``: last
+   keeps serving them); emergency with nothing left to control — the emergency strategy for
+   the boosters whose path is cut or that served only the cut-off area, the value applied
+   when the emergency began for those whose water still reaches nodes of their normal zone
+   (label ``emergency:off+hold``); the strategy is (``off``: no injection, ``hold``: last
    value, ``constant``: ``emergency.value``), blended by omega with the old controller's plan
    while switching softly; idle agents (no node to control) hold their boosters;
 4. adaptive cooperation: an agent whose controller changed since the last step starts the
@@ -227,7 +229,11 @@ class DSSRFMPC:
             self.estimators[old].leave()
             self.estimators[new].returned(k0)
 
-    def _emergency_plan(self, a: str, last: np.ndarray) -> np.ndarray:
+    def _emergency_plan(self, a: str, last: np.ndarray, st: StateSet) -> np.ndarray:
+        """(H, agent's boosters) of an emergency agent with nothing to control in ``st``: the
+        strategy, except that a booster whose water still reaches nodes of its normal zone
+        (the state's partition: impact) keeps serving them at the value it applied when the
+        emergency began (no 'off' where the path is intact)."""
         e = self.settings.emergency
         cols = self.cols[a]
         bmap = {b.node: b for b in self.scenario.boosters}
@@ -239,6 +245,9 @@ class DSSRFMPC:
             val = np.clip(np.full(cols.size, e.value if e.value is not None else 0.0), lo, hi)
         else:
             val = lo.copy()
+        reach = st.reaches.get(a)
+        if reach is not None and reach.any():
+            val = np.where(reach, self._emerg_hold.setdefault(a, last[cols].copy()), val)
         return np.tile(val, (self.H, 1))
 
     def _deps(self, qp: ZoneQP) -> np.ndarray:
@@ -310,7 +319,7 @@ class DSSRFMPC:
             cur = self._set(st.faults)
             qp = cur.qps.get(a)
             if self._off(cur, a):                          # it will apply the strategy
-                plan[:, self.cols[a]] = self._emergency_plan(a, last)
+                plan[:, self.cols[a]] = self._emergency_plan(a, last, cur)
             elif qp is None:                               # idle: it will hold
                 plan[:, self.cols[a]] = last[self.cols[a]]
             else:
@@ -409,8 +418,11 @@ class DSSRFMPC:
 
     def _emergency(self, step: _Step, a: str) -> None:
         """Emergency zone, steady: the emergency strategy (no injection, hold, constant)."""
-        step.labels[a] = f"emergency:{self.settings.emergency.strategy}"
-        step.plan0[:, self.cols[a]] = self._emergency_plan(a, step.last)
+        cur = self._set(step.status[a].faults)
+        reach = cur.reaches.get(a)
+        step.labels[a] = (f"emergency:{self.settings.emergency.strategy}"
+                          + ("+hold" if reach is not None and reach.any() else ""))
+        step.plan0[:, self.cols[a]] = self._emergency_plan(a, step.last, cur)
 
     def _steady(self, step: _Step, a: str) -> None:
         """The current state's zone QP (or, with coupled inputs, the augmented one)."""
@@ -456,7 +468,7 @@ class DSSRFMPC:
         cur_em, old_em = self._off(cur, a), self._off(prev, a)
         step.labels[a] = f"blend {prev.info.name}->{cur.info.name}"
         if cur_em or old_em:
-            e_plan = self._emergency_plan(a, step.last)
+            e_plan = self._emergency_plan(a, step.last, cur if cur_em else prev)
             side = old_qp if cur_em else new_qp
             if side is None:
                 step.plan0[:, cols] = e_plan
