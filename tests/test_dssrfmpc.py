@@ -46,13 +46,14 @@ def _model(controls: dict, state: str, n_steps: int = N_STEPS) -> StateModel:
                       inflow_free=None, metadata={"synthetic": True})
 
 
-def _info(name, faults, controls, zone_state, uncontrolled=(), influence=None):
-    return StateInfo(name=name, faults=frozenset(faults), controls=controls,
-                     influence=controls if influence is None else influence,
+def _info(name, faults, controls, zone_state, uncontrolled=(), disconnected=()):
+    return StateInfo(name=name, faults=frozenset(faults), controls=controls, influence=controls,
+                     disconnected=list(disconnected),
                      zone_state=zone_state, uncontrolled=list(uncontrolled))
 
 
-def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16")), network=None,
+def _run(scenario_name: str, hours: float = 13.0, pipe25=(PIPE25, ("15", "16"), ("14", "15", "16")),
+         network=None,
          **ctrl) -> tuple[DSSRFMPC, np.ndarray, np.ndarray]:
     sc = load_scenario(SCENARIOS / f"{scenario_name}.yaml").scenario
     c = RFMPCSettings(**{"mode": "distributed", "prediction_horizon": 3600, "control_horizon": 3600,
@@ -152,7 +153,7 @@ def test_emergency_booster_with_an_intact_path_keeps_serving_its_nodes():
     in emergency (16 is served by nobody), yet 14 keeps controlling 15 with its zone QP on the
     fault-state model instead of going to the 'off' strategy (no injection: 15 would fall to
     the free response, 0.02 mg/L)."""
-    cut = ({**PIPE25, "14": ["15"]}, ("16",))
+    cut = ({**PIPE25, "14": ["15"]}, ("16",), ("16",))
     ctrl, u, ys = _run("pipe25_break", hours=12.0, pipe25=cut, switching={"mode": "hard"})
     j = BOOSTERS.index("14")
     assert _row(ctrl, "14", 11)["state"] == "emergency"
@@ -164,12 +165,12 @@ def test_emergency_booster_with_an_intact_path_keeps_serving_its_nodes():
     assert un == {"16"}                         # the cut-off node is still reported unserved
 
 
-def test_emergency_booster_whose_water_still_arrives_holds_instead_of_off():
-    """Booster 14 controls nothing in the fault state (15 and 16 are served by nobody), but its
-    water still reaches 15 (the partition's impact): with the 'off' strategy it keeps the
-    value it applied before the fault instead of going to no injection."""
-    reach = ({**PIPE25, "14": ["15"]})
-    ctrl, u, ys = _run("pipe25_break", hours=12.0, pipe25=(PIPE25, ("15", "16"), reach),
+def test_emergency_booster_whose_path_is_intact_holds_instead_of_off():
+    """Booster 14 controls nothing in the fault state (15 and 16 are served by nobody), but
+    neither it nor its zone is cut off from the sources (the partition's cut-off nodes): with
+    the 'off' strategy it keeps the value it applied before the fault instead of going to no
+    injection; cut off (14, 15, 16 disconnected, pipe 25's break on the benchmark), off."""
+    ctrl, u, ys = _run("pipe25_break", hours=12.0, pipe25=(PIPE25, ("15", "16"), ()),
                        emergency={"strategy": "off"}, switching={"mode": "hard"})
     j = BOOSTERS.index("14")
     assert _row(ctrl, "14", 11)["controller"] == "emergency:off+hold"

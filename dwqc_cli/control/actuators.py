@@ -37,6 +37,14 @@ class IdleHold:
         return cls(network.link_nodes, np.array([network.node_index(b) for b in booster_ids],
                                                 dtype=np.int64), booster_ids)
 
+    def flowing_share(self, flows: np.ndarray) -> np.ndarray:
+        """(B,) share of the rows of ``flows`` (T, links; e.g. a state's predicted hydraulics)
+        at which each booster's node passes water."""
+        f = np.asarray(flows, dtype=float)
+        if f.ndim != 2 or not f.shape[0]:
+            return np.ones(len(self.links))
+        return 1.0 - np.mean([self.idle(q) for q in f], axis=0)
+
     def idle(self, flow: np.ndarray | None) -> np.ndarray:
         """(B,) bool: the booster's node passes no water at these link flows (NaN or missing
         flows: not idle, nothing is known)."""

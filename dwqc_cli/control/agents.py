@@ -125,10 +125,18 @@ class QPFactory:
         return self.make(st, name, live, nodes, accurate=accurate) if nodes else None
 
 
+CUT_SHARE = 0.5     # a booster passing water less than this share of a state's time: path cut
+
+
 def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory,
-              coop_reach: float | None) -> StateSet:
+              coop_reach: float | None, flowing: dict | None = None) -> StateSet:
     """The agents' controllers of one operational state (see the module docstring);
-    ``coop_reach`` None: each agent's QP covers only the nodes it controls."""
+    ``coop_reach`` None: each agent's QP covers only the nodes it controls. ``flowing``
+    (booster -> share of the state's predicted time its node passes water) decides, with the
+    partition's cut-off nodes, which boosters of an emergency agent keep serving
+    (:attr:`StateSet.reaches`): one is cut (the emergency strategy) when it is cut off from
+    every source or every node of its normal zone is, and (known) it passes water less than
+    ``CUT_SHARE`` of the time; an intact path keeps its value."""
     mon = factory.scenario.monitored_ids
     live_all = {b for g in groups for b in g}
     st = StateSet(info=s, model=model, qps={}, agent_state={}, own_nodes={}, unserved={})
@@ -149,8 +157,7 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
                  | reach_of(model, g, coop_reach)) & controlled if coop_reach is not None else set())
         nodes = tuple(n for n in mon if n in set(own) | near and n in model.nodes)
         st.own_nodes[a] = own
-        st.reaches[a] = np.array([bool(set(s.influence.get(b, [])) & set(normal.controls.get(b, [])))
-                                  for b in g])
+        st.reaches[a] = np.array([_serves(b, s, normal, flowing) for b in g])
         normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
         st.unserved[a] = [n for n in mon if n in normal_nodes and n not in controlled]
         # an emergency agent whose water still reaches controlled nodes keeps serving them
@@ -171,6 +178,18 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
     if factory.settings.cooperation.coupled_inputs:
         _couple_inputs(st, groups, downs, factory)
     return st
+
+
+def _serves(b: str, s: StateInfo, normal: StateInfo, flowing: dict | None) -> bool:
+    """Does booster ``b``'s water still reach its normal zone in state ``s`` (see
+    :func:`state_set`)? A booster with no normal zone serves nothing."""
+    zone = set(normal.controls.get(b, []))
+    if not zone:
+        return False
+    disc = set(getattr(s, "disconnected", []) or [])
+    if b not in disc and not zone <= disc:
+        return True
+    return flowing is not None and flowing.get(b, 0.0) >= CUT_SHARE
 
 
 def _couple_inputs(st: StateSet, groups, downs: dict, factory: QPFactory) -> None:

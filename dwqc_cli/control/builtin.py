@@ -46,8 +46,8 @@ def _rfmpc_needs(c: RFMPCSettings) -> set[str]:
     out = {"partition", "models"}
     if c.feedforward == "plant_schedule" and c.objective == "tracking":
         out.add("plan")         # (the economic objective has no anchor and no reference)
-    if c.fault_detection.mode == "residual" or c.objective == "economic":
-        out.add("hydraulics")
+    # (the predicted hydraulics also tell which boosters pass water in each fault state)
+    out.add("hydraulics")
     return out
 
 

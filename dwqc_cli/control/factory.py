@@ -41,6 +41,15 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
     return Guarded.of(built, scenario, network, label=spec.label)   # answers guarded
 
 
+def _flowing(network, bids, predicted) -> dict:
+    """{fault set: {booster: share of the state's predicted time its node passes water}}."""
+    if network is None or not predicted:
+        return {}
+    from dwqc_cli.control.actuators import IdleHold
+    idle = IdleHold.of(network, list(bids))
+    return {k: dict(zip(bids, idle.flowing_share(rec.flow))) for k, rec in predicted.items()}
+
+
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
                    coop_reach: float | None = COOP_REACH, groups: list | None = None
                    ) -> DSSRFMPC:
@@ -73,8 +82,9 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         costs = state_costs(scenario, network, inputs.predicted, models[normal.name].n_steps,
                             int(round(c.prediction_horizon / dt)), c.weights.chlorine)
     factory = QPFactory(scenario, c, dict(inputs.safety_zone), costs, plan=inputs.plan)
-    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
-            for s in infos}
+    flowing = _flowing(network, bids, inputs.predicted)
+    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach,
+                                flowing.get(s.faults)) for s in infos}
     fd = c.fault_detection
     if fd.mode == "residual":
         if inputs.predicted is None:

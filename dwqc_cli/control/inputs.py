@@ -23,6 +23,8 @@ class StateInfo:
     influence: dict           # booster -> nodes it has an impact on
     zone_state: dict          # booster -> normal | disturbed | emergency
     uncontrolled: list = field(default_factory=list)
+    disconnected: list = field(default_factory=list)   # nodes cut off from every source at
+    #                                                    some time of the state
 
 
 def states_from_partition(result) -> list[StateInfo]:
@@ -35,7 +37,8 @@ def states_from_partition(result) -> list[StateInfo]:
         out.append(StateInfo(name=sp_.name, faults=frozenset(sp_.active_faults),
                              controls={b: list(v) for b, v in sp_.controls.items()},
                              influence={b: list(v) for b, v in sp_.impact.items()},
-                             zone_state=dict(sp_.zone_state), uncontrolled=list(sp_.uncontrolled)))
+                             zone_state=dict(sp_.zone_state), uncontrolled=list(sp_.uncontrolled),
+                             disconnected=list(getattr(sp_, "disconnected", []) or [])))
     return out
 
 
