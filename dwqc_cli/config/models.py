@@ -227,8 +227,10 @@ class FaultDetection(Strict):
 
 class Emergency(Strict):
     strategy: Literal["off", "hold", "constant"] = Field(
-        "off", description="boosters of a zone in emergency: off (no injection), hold (last "
-        "value) or constant (value)")
+        "off", description="boosters of a zone in emergency that control no node in the fault "
+        "state and are cut off (they or their whole normal zone without a source, passing no "
+        "water): off (no injection), hold (last value) or constant (value); the others keep "
+        "serving (their zone QP, or their value when the emergency began)")
     value: float | None = Field(None, ge=0, description="for 'constant', mg/L")
 
 

@@ -5,7 +5,9 @@ acts on one (the others hold their initial value).
 ``mode: decentralized`` — one independent QP per agent (a region of boosters that share
 controlled nodes, or one booster's zone, see ``agents``); an agent assumes the other agents'
 boosters hold their last applied values (no exchange). ``distributed`` is the DSSRFMPC
-(:mod:`dwqc_cli.control.dssrfmpc`).
+(:mod:`dwqc_cli.control.dssrfmpc`). With plant faults, both modes hand over to the same
+agents' controllers of the identified fault-state models from a fault's assessment to the
+normal state's re-engagement (:mod:`dwqc_cli.control.faultswitch`).
 
 Each control step k0 (t = k0 * dt):
 
