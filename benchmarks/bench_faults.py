@@ -17,7 +17,8 @@ generated controller with the fault; its fault detection as generated), the best
 dosing the generator wrote (its boosters' initial values) and PI. Reported per controller: in
 band overall, during the fault, in the 6 h after the repair, chlorine (kg); for rfmpc the
 detection delays of the break and the repair (min, from ``operational_state_events``) and the
-controller's steps on the fault-state models.
+controller's steps on the fault-state models. ``--residual``: rfmpc with the residual
+fault detector (measured flows against each state's predicted ones) instead.
 
 ``--compare`` prints the rfmpc rows of two saved runs side by side (before / after a change)
 with the constant dosing's. Networks: ``/tmp/nets`` or the epyt wheel's (bench_any_network).
@@ -112,7 +113,8 @@ def _with(path: Path, out: Path, **changes) -> Path:
     return out
 
 
-def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None) -> dict:
+def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
+          residual: bool = False) -> dict:
     """Generate, break, run the three controllers on one network: a JSON-able row."""
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
@@ -142,7 +144,12 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None)
                window_h=[start / 3600, end / 3600])
     fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
              "start": _hhmm(f0), "end": _hhmm(f1)}
-    broken = _with(scen, work / f"{name}_break.yaml", faults=[fault])
+    extra = {}
+    if residual:          # the residual detector instead of the generated detection
+        import yaml
+        c = yaml.safe_load(scen.read_text())["controller"]
+        extra["controller"] = {**c, "fault_detection": {"mode": "residual"}}
+    broken = _with(scen, work / f"{name}_break.yaml", faults=[fault], **extra)
     runs = {"rfmpc": broken,
             "constant": _with(broken, work / f"{name}_constant.yaml",
                               controller={"type": "constant", "values": gen.constant_values}),
@@ -167,15 +174,16 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None)
     return row
 
 
-def run_child(name: str, hours: float, timeout: float, pipe: str | None, work: str | None
-              ) -> dict:
+def run_child(name: str, hours: float, timeout: float, pipe: str | None, work: str | None,
+              residual: bool = False) -> dict:
     """:func:`chain` in a child process (row with its wall time)."""
     k, m = SIZES[name]
     with tempfile.TemporaryDirectory(prefix=f"dwqc_faults_{name}_") as tmp:
         wdir = Path(work) / name if work else Path(tmp)
         wdir.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours),
-               "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else [])
+               "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else []) + (
+                   ["--residual"] if residual else [])
         t0 = time.perf_counter()
         try:
             p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -234,6 +242,8 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=3600.0)
     ap.add_argument("--pipe", action="append", default=[], help="NET=LINK: break this pipe")
     ap.add_argument("--work", help="keep each network's files here (identification cached)")
+    ap.add_argument("--residual", action="store_true",
+                    help="rfmpc with residual fault detection instead of the generated one")
     ap.add_argument("--child")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
@@ -244,12 +254,12 @@ def main() -> None:
         return
     if a.child:
         k, m = SIZES[a.child]
-        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), pipes.get(a.child)),
-                         default=float))
+        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), pipes.get(a.child),
+                               a.residual), default=float))
         return
     rows = []
     for name in a.networks:
-        row = run_child(name, a.hours, a.timeout, pipes.get(name), a.work)
+        row = run_child(name, a.hours, a.timeout, pipes.get(name), a.work, a.residual)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
         if a.json:
