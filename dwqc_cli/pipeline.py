@@ -174,9 +174,10 @@ def identification_fit(loaded: LoadedScenario, net) -> dict:
     handles them)."""
     import json
     from dwqc_cli.identify.artifacts import cache_dir as identify_cache_dir
+    from dwqc_cli.io.safefile import read_capped
     p = identify_cache_dir(loaded, net, identification_settings(loaded.scenario)) / "fit.json"
     try:
-        return json.loads(p.read_text(encoding="utf-8"))
+        return json.loads(read_capped(p, 64 << 20).decode("utf-8"))
     except (OSError, ValueError):
         return {}
 
@@ -295,8 +296,9 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
             "the joint LP found no schedule"
         return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
                       f"initial values"]
+    yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
-                source=p.chosen), []
+                source=p.chosen, y_constant=yc), []
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

@@ -34,11 +34,17 @@ def _clairvoyant(scenario: Scenario, network, inputs):
 
 
 def _rfmpc(scenario: Scenario, network, inputs):
-    if scenario.controller.mode == "distributed":
-        return build_dssrfmpc(scenario, network, inputs)
-    ctrl = build_rfmpc(scenario, network, inputs)
-    if has_fault_states(inputs):        # the same mode's controllers of the fault states
-        return build_fault_switched(scenario, network, inputs, ctrl)
+    c = scenario.controller
+    if c.mode == "distributed":
+        ctrl = build_dssrfmpc(scenario, network, inputs)
+    else:
+        ctrl = build_rfmpc(scenario, network, inputs)
+        if has_fault_states(inputs):    # the same mode's controllers of the fault states
+            ctrl = build_fault_switched(scenario, network, inputs, ctrl)
+    if c.governor.enabled and network is not None and inputs.normal is not None:
+        from dwqc_cli.control.governor import Governed    # no harm against constant dosing
+        yc = inputs.plan.y_constant if inputs.plan is not None else None
+        return Governed.of(ctrl, scenario, network, inputs.normal.controls, yc)
     return ctrl
 
 

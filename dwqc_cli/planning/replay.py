@@ -7,11 +7,7 @@ the identified model, and its answer is only as good as the model and the LP's r
   LP's schedule sits on the band's edges, so a small miss puts a claimed node-step out of band;
 * the LP keeps every SETPOINT booster on its active piece (u >= inflow): it never considers a
   schedule in which an upstream booster raises a SETPOINT booster's inflow above its set-point
-  (outlet = inflow). On Net1 all of booster 10's water passes SETPOINT booster 11 (u_max 0.5);
-  the best constant dosing (10 at 1, 11 at 0.36 mg/L) passes 0.86 mg/L through 11 before the
-  pump stops, and that water reaches the far nodes 23 and 32 hours later, in band. The LP
-  cannot (11's outlet at most 0.5), so it called 23 out of reach, and its schedule held 0.24
-  of the window in EPANET against the constant's 0.44;
+  (outlet = inflow), which may be what holds a far node (an example: docs/planning.md);
 * its objective (reweighted L1 violation) is a surrogate of "most node-steps in band".
 
 So the claim is checked on EPANET, the scenario's own plant (:func:`dwqc_cli.plant.responses.
@@ -20,7 +16,7 @@ that schedule added to its prediction (iterative learning, as the clairvoyant co
 and each node's band shrunk by that miss (its 95th percentile over the window, 5e-3 mg/L to a
 fifth of the band: the LP's schedule otherwise sits on the band's edges) and, more cheaply
 than any violation, kept INNER_SHARE of the band away from the shrunk edges where it can be
-(:func:`.attainability._joint_reach` ``inner``), that schedule
+(:func:`.lp._joint_reach` ``inner``), that schedule
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
@@ -40,11 +36,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL
+
 ROUNDS = 2               # LP schedules replayed: the model's, then corrected once
 MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
 MARGIN_SHARE = 0.2       # ... and by at most this share of the band
 INNER_SHARE = 0.15       # the corrected LP prefers node-steps this share of the band inside it
-INACTIVE_TOL = 5e-3      # mg/L: a SETPOINT outlet this far above its set-point passed its inflow on
 LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
                               "(their miss added, the band shrunk by it)",
@@ -70,6 +67,8 @@ class PlantReach:
     #                                                inflow on in that LP's replay
     schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
     response: np.ndarray | None = None   # (K+1, M) its EPANET chlorine at the monitored nodes
+    constant_response: np.ndarray | None = None   # (K+1, M) the same with every booster held
+    #                                                at its initial value (constant dosing)
 
     def summary(self) -> dict:
         """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
@@ -80,9 +79,27 @@ class PlantReach:
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
                 ) -> PlantReach | None:
-    """See the module docstring. ``joint``: the model's :class:`.attainability.JointReach`
-    (None or unsolved: nothing to check, None returned). With ``cache_dir`` the result is kept
-    there, keyed on the model, the plant (network, scenario) and the joint result."""
+    """The joint reach claim checked on the plant (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    network : Network
+        The scenario's .inp read: the plant the schedules are replayed on.
+    model : StateModel
+        The normal state's identified model (the one ``joint`` was solved on).
+    joint : JointReach or None
+        :func:`.lp.joint_reach`'s result; None or unsolved: nothing to check.
+    cache_dir : path, optional
+        Keep the result there, keyed on the model, the plant (network, scenario) and the
+        joint result.
+
+    Returns
+    -------
+    PlantReach or None
+        The best joint schedule shown and its held node-steps (bool per control step and
+        monitored node); None when ``joint`` gives nothing to check.
+    """
     if joint is None or not joint.solved or joint.schedule is None:
         return None
     if cache_dir is None:
@@ -92,10 +109,11 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                                                    "description"}
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
-    key = make_key({"kind": "plant_reach-v4", "model_sha256": model.content_sha256(),
+    key = make_key({"kind": "plant_reach-v5", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
-                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS})
+                        joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
+                        "pass_tol": SETPOINT_PASS_TOL})
     path = Path(cache_dir) / key
     if open_entry(path, key) is not None:
         try:
@@ -103,13 +121,14 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                 grid, nb = joint.ok.shape, len(scenario.boosters)
                 check_shapes(z, {"held": grid, "lp_held": grid, "lp_error": grid,
                                  "lp_claims": grid, "schedule": (None, nb),
-                                 "response": (None, grid[1])})
+                                 "response": (None, grid[1]),
+                                 "constant_response": (None, grid[1])})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
-                                  z["schedule"], z["response"])
+                                  z["schedule"], z["response"], z["constant_response"])
         except (OSError, ValueError, KeyError, IndexError) as exc:
             discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _plant_reach(scenario, network, model, joint)
@@ -119,7 +138,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
              count_values=np.array(list(got.counts.values()), dtype=np.int64),
              inactive_names=np.array(list(got.inactive), dtype=str),
              inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
-             schedule=got.schedule, response=got.response)
+             schedule=got.schedule, response=got.response,
+             constant_response=got.constant_response)
     put_entry(path, key, lambda staging: (staging / "plant.npz").write_bytes(buf.getvalue()))
     return got
 
@@ -155,7 +175,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     def held_by(U, full=False):
         run = run_schedule(scenario, network, U, mon, full=full)
         y = run.chlorine
-        passed = run.outlet[1:1 + len(run.applied)] > run.applied + INACTIVE_TOL
+        passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
         inside = np.zeros((n_steps, M), dtype=bool)
@@ -214,4 +234,5 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
                       lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
                       schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
-                      response=y0 if chosen == CONSTANT else lp[best_lp][4])
+                      response=y0 if chosen == CONSTANT else lp[best_lp][4],
+                      constant_response=y0)
