@@ -29,6 +29,7 @@ def _rows(ctrl, zone, h, m=0):
 def test_mode_switches_to_the_fault_state_model_softly_and_back(net, mode, zone):
     ctrl, u, ys = _run("pipe17_break", hours=13.0, network=net, mode=mode,
                        switching={"mode": "soft"})
+    ctrl = getattr(ctrl, "inner", ctrl)              # (under the governor)
     assert isinstance(ctrl, FaultSwitched)
     zone = zone or ctrl.faulted.agents[0]
     if mode == "centralized":
