@@ -95,3 +95,24 @@ def test_residual_detector_has_no_false_alarm_over_the_48h_normal_run(hydraulics
     times, flow = _flows("normal")
     assert not any(det.update(t, _M(q)) for t, q in zip(times, flow))
     assert max(r for _, r in det.residuals) < 0.05
+
+
+def test_residual_detector_finds_a_closed_link_its_drifted_prediction_hides(hydraulics):
+    """A break whose fault-state prediction (the fault held from t = 0) has drifted from the
+    plant explains the measured flows worse than the normal one (Net3, pipe 60): the residual
+    comparison alone never declares it; the closed link's own signature (no flow where the
+    normal prediction has flow) does, within two steps, and the repair clears it."""
+    _, net, predicted = hydraulics
+    j = net.link_index("17")
+    import dataclasses
+    rec = predicted[frozenset({"pipe17"})]
+    drifted = {**predicted, frozenset({"pipe17"}): dataclasses.replace(rec, flow=rec.flow * 3.0)}
+    times, flow = _flows("pipe17_break")
+    plain = ResidualDetector(drifted, threshold=0.05)
+    assert not any(plain.update(t, _M(q)) for t, q in zip(times, flow))
+    det = ResidualDetector(drifted, threshold=0.05, closed={"pipe17": j})
+    known = [det.update(t, _M(q)) for t, q in zip(times, flow)]
+    first = next(t for t, s in zip(times, known) if s)
+    assert 10 * 3600 <= first <= 10 * 3600 + 2 * 300
+    cleared = next(t for t, s in zip(times, known) if t > first and not s)
+    assert 12 * 3600 <= cleared <= 12 * 3600 + 2 * 300

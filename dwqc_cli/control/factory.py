@@ -50,6 +50,20 @@ def _flowing(network, bids, predicted) -> dict:
     return {k: dict(zip(bids, idle.flowing_share(rec.flow))) for k, rec in predicted.items()}
 
 
+def _closed_links(scenario: Scenario, network) -> dict:
+    """{fault id: link index} of the faults that take a link out of service (the residual
+    detector's signature of them)."""
+    if network is None:
+        return {}
+    out = {}
+    for f in scenario.faults:
+        shut = f.type in ("pipe_break", "pump_failure") or (
+            f.type == "valve_fault" and getattr(f, "status", None) == "closed")
+        if shut and network.has_link(f.link):
+            out[f.id] = network.link_index(f.link)
+    return out
+
+
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
                    coop_reach: float | None = COOP_REACH, groups: list | None = None
                    ) -> DSSRFMPC:
@@ -91,7 +105,8 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
             raise ScenarioError("the residual fault detector needs the predicted hydraulics",
                                 field="controller.fault_detection.mode",
                                 fix="run through the pipeline (it predicts them)")
-        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold)
+        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold,
+                                    closed=_closed_links(scenario, network))
     else:
         dt = float(scenario.time.control_step)
         detector = OracleDetector(scenario.faults, dt, fd.delay_steps)

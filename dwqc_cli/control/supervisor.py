@@ -60,12 +60,22 @@ class ResidualDetector:
     those faults. A fault is declared when the normalised residual against the normal
     prediction exceeds ``threshold`` (relative to each link's mean absolute flow) and a fault
     state explains the measurement better than normal; a decision must repeat
-    ``confirm_steps`` times before it is reported. Measurements with NaN flows are ignored."""
+    ``confirm_steps`` times before it is reported. Measurements with NaN flows are ignored.
+
+    ``closed`` ({fault id: link index}, the faults that take a link out of service: a pipe
+    break, a failed pump, a valve stuck closed) adds the fault's own signature: the fault's
+    predicted hydraulics hold it from t = 0, so after a break mid-run its tank levels and pump
+    switching drift from the plant's and its residual can stay above the normal one (Net3,
+    pipe 60: 13-17 against 8-9) although the plant is in that state. So when the normal
+    residual exceeds the threshold, the largest candidate state whose closed links all carry
+    (almost) no flow while the normal prediction has them flowing is taken; otherwise the
+    residual comparison decides as above (leaks, partial valve faults)."""
 
     mode = "residual"
 
     def __init__(self, predicted: Mapping[frozenset[str], Any], threshold: float = 0.05,
-                 confirm_steps: int = 1, links: np.ndarray | None = None):
+                 confirm_steps: int = 1, links: np.ndarray | None = None,
+                 closed: Mapping[str, int] | None = None):
         if frozenset() not in predicted:
             raise ValueError("the normal state (empty fault set) must be among the candidates")
         self.predicted = dict(predicted)
@@ -78,6 +88,8 @@ class ResidualDetector:
         self._candidate: frozenset[str] = frozenset()
         self._count = 0
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
+        self.closed = dict(closed or {})
+        self._link_scale = np.abs(normal.flow).mean(axis=0) + 1e-3
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -85,12 +97,31 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
+    def _closed_state(self, time_s: float, flow: np.ndarray) -> frozenset[str] | None:
+        """The largest candidate state of closing faults whose links all read (almost) no flow
+        while the normal prediction has them flowing; None when there is none."""
+        if not self.closed:
+            return None
+        normal = self.predicted[frozenset()]
+        pred = normal.flow[normal.at(time_s)]
+        shut = set()
+        for fid, j in self.closed.items():
+            q, s = flow[j], self._link_scale[j]
+            if np.isfinite(q) and abs(q) <= self.threshold * s and abs(pred[j]) > self.threshold * s:
+                shut.add(fid)
+        cands = [s for s in self.predicted if s and s <= shut and all(f in self.closed for f in s)]
+        return max(cands, key=len) if cands else None
+
     def update(self, time_s: float, measurements: Any) -> frozenset[str]:
-        q = np.asarray(measurements.flow)[self.links]
+        flow = np.asarray(measurements.flow, dtype=float)
+        q = flow[self.links]
         r_normal = self._residual(frozenset(), time_s, q)
         self.residuals.append((time_s, r_normal))
+        closed = self._closed_state(time_s, flow) if r_normal > self.threshold else None
         if r_normal <= self.threshold:
             decision = frozenset()
+        elif closed is not None:
+            decision = closed
         else:
             scores = {s: self._residual(s, time_s, q) for s in self.predicted if s}
             best = min(scores, key=scores.get) if scores else frozenset()
