@@ -68,8 +68,10 @@ class ResidualDetector:
     switching drift from the plant's and its residual can stay above the normal one (Net3,
     pipe 60: 13-17 against 8-9) although the plant is in that state. So when the normal
     residual exceeds the threshold, the largest candidate state whose closed links all carry
-    (almost) no flow while the normal prediction has them flowing is taken; otherwise the
-    residual comparison decides as above (leaks, partial valve faults)."""
+    (almost) no flow while the normal prediction has them flowing is taken; a declared one
+    stays while its link reads no flow (the repair is its pipe flowing again), and a state with
+    a closing fault whose link carries water is never chosen; otherwise the residual comparison
+    decides as above (leaks, partial valve faults)."""
 
     mode = "residual"
 
@@ -97,19 +99,27 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
-    def _closed_state(self, time_s: float, flow: np.ndarray) -> frozenset[str] | None:
-        """The largest candidate state of closing faults whose links all read (almost) no flow
-        while the normal prediction has them flowing; None when there is none."""
-        if not self.closed:
-            return None
+    def _links_state(self, time_s: float, flow: np.ndarray) -> tuple[set, set]:
+        """(shut, flowing) closing faults: shut — its link reads (almost) no flow while the
+        normal prediction has it flowing, or while the fault is the one declared (a declared
+        break stays until its pipe flows again); flowing — its link carries water, so the plant
+        is not in a state with that fault."""
         normal = self.predicted[frozenset()]
         pred = normal.flow[normal.at(time_s)]
-        shut = set()
+        shut, flowing = set(), set()
         for fid, j in self.closed.items():
-            q, s = flow[j], self._link_scale[j]
-            if np.isfinite(q) and abs(q) <= self.threshold * s and abs(pred[j]) > self.threshold * s:
+            q, s = flow[j], self._link_scale[j] * self.threshold
+            if not np.isfinite(q):
+                continue
+            if abs(q) > s:
+                flowing.add(fid)
+            elif abs(pred[j]) > s or fid in self.current:
                 shut.add(fid)
-        cands = [s for s in self.predicted if s and s <= shut and all(f in self.closed for f in s)]
+        return shut, flowing
+
+    def _closed_state(self, shut: set) -> frozenset[str] | None:
+        """The largest candidate state made only of the ``shut`` closing faults."""
+        cands = [s for s in self.predicted if s and s <= shut]
         return max(cands, key=len) if cands else None
 
     def update(self, time_s: float, measurements: Any) -> frozenset[str]:
@@ -117,13 +127,17 @@ class ResidualDetector:
         q = flow[self.links]
         r_normal = self._residual(frozenset(), time_s, q)
         self.residuals.append((time_s, r_normal))
-        closed = self._closed_state(time_s, flow) if r_normal > self.threshold else None
-        if r_normal <= self.threshold:
+        shut, flowing = self._links_state(time_s, flow) if self.closed else (set(), set())
+        closed = self._closed_state(shut) if shut else None
+        sticky = closed is not None and closed <= self.current
+        if r_normal <= self.threshold and not sticky:
             decision = frozenset()
         elif closed is not None:
             decision = closed
         else:
-            scores = {s: self._residual(s, time_s, q) for s in self.predicted if s}
+            # a state with a closing fault whose link carries water is not the plant's
+            scores = {s: self._residual(s, time_s, q) for s in self.predicted
+                      if s and not (s & flowing)}
             best = min(scores, key=scores.get) if scores else frozenset()
             decision = best if best and scores[best] < r_normal else frozenset()
         if decision == self._candidate:
