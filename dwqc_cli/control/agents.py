@@ -73,7 +73,7 @@ class StateSet:
 
     info: StateInfo
     model: Any
-    qps: dict                 # agent -> ZoneQP | None (idle or emergency)
+    qps: dict                 # agent -> ZoneQP | None (idle, or emergency with nothing to serve)
     agent_state: dict         # agent -> normal | disturbed | emergency
     own_nodes: dict           # agent -> nodes it controls
     unserved: dict            # agent -> nodes of its normal zone nobody controls now
@@ -87,6 +87,9 @@ class StateSet:
     # agent -> (ZoneQP over its boosters and the downstream ones it feeds, its own local
     # columns, the downstream agents), for cooperation.coupled_inputs
     coupled: dict = field(default_factory=dict)
+    # agent -> (its boosters,) bool: the booster's water still reaches a node of its normal
+    # zone in this state (the partition's impact): held, not switched off, in emergency
+    reaches: dict = field(default_factory=dict)
 
 
 class QPFactory:
@@ -122,9 +125,18 @@ class QPFactory:
         return self.make(st, name, live, nodes, accurate=accurate) if nodes else None
 
 
+CUT_SHARE = 0.5     # a booster passing water less than this share of a state's time: path cut
+
+
 def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory,
-              coop_reach: float) -> StateSet:
-    """The agents' controllers of one operational state (see the module docstring)."""
+              coop_reach: float | None, flowing: dict | None = None) -> StateSet:
+    """The agents' controllers of one operational state (see the module docstring);
+    ``coop_reach`` None: each agent's QP covers only the nodes it controls. ``flowing``
+    (booster -> share of the state's predicted time its node passes water) decides, with the
+    partition's cut-off nodes, which boosters of an emergency agent keep serving
+    (:attr:`StateSet.reaches`): one is cut (the emergency strategy) when it is cut off from
+    every source or every node of its normal zone is, and (known) it passes water less than
+    ``CUT_SHARE`` of the time; an intact path keeps its value."""
     mon = factory.scenario.monitored_ids
     live_all = {b for g in groups for b in g}
     st = StateSet(info=s, model=model, qps={}, agent_state={}, own_nodes={}, unserved={})
@@ -138,16 +150,23 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
         # the global objective restricted to what the agent's inputs change: every controlled
         # node its boosters reach in this state's model (and the partition's influence), so
         # that cooperation converges to the centralised optimum
-        near = ({n for b in g for n in s.influence.get(b, [])}
-                | reach_of(model, g, coop_reach)) & controlled
+        # (coop_reach None: the agent's own nodes only, as the decentralized mode's zones:
+        # without exchange, planning a neighbour's nodes while assuming its boosters hold
+        # over-corrects them)
+        near = (({n for b in g for n in s.influence.get(b, [])}
+                 | reach_of(model, g, coop_reach)) & controlled if coop_reach is not None else set())
         nodes = tuple(n for n in mon if n in set(own) | near and n in model.nodes)
         st.own_nodes[a] = own
+        st.reaches[a] = np.array([_serves(b, s, normal, flowing) for b in g])
         normal_nodes = {n for b in g for n in normal.controls.get(b, [])}
         st.unserved[a] = [n for n in mon if n in normal_nodes and n not in controlled]
-        st.qps[a] = factory.make(st, a, g, nodes) if own and state != "emergency" else None
+        # an emergency agent whose water still reaches controlled nodes keeps serving them
+        # (its zone QP on this state's model); only one with nothing left runs the strategy
+        st.qps[a] = factory.make(st, a, g, nodes) if own else None
         # cooperation sees the SETPOINT active rows its boosters' chlorine reaches (the
         # downstream boosters' inflow): those boosters are pinned at the agreed plan
-        down = tuple(b for b in inflow_reach(model, g, coop_reach) if b not in g and b in live_all)
+        down = (tuple(b for b in inflow_reach(model, g, coop_reach) if b not in g and b in live_all)
+                if coop_reach is not None else ())
         downs[a] = {b: next(agent_name(h) for h in groups if b in h) for b in down}
         for owner in downs[a].values():
             st.upstream.setdefault(owner, set()).add(a)
@@ -159,6 +178,18 @@ def state_set(s: StateInfo, model, normal: StateInfo, groups, factory: QPFactory
     if factory.settings.cooperation.coupled_inputs:
         _couple_inputs(st, groups, downs, factory)
     return st
+
+
+def _serves(b: str, s: StateInfo, normal: StateInfo, flowing: dict | None) -> bool:
+    """Does booster ``b``'s water still reach its normal zone in state ``s`` (see
+    :func:`state_set`)? A booster with no normal zone serves nothing."""
+    zone = set(normal.controls.get(b, []))
+    if not zone:
+        return False
+    disc = set(getattr(s, "disconnected", []) or [])
+    if b not in disc and not zone <= disc:
+        return True
+    return flowing is not None and flowing.get(b, 0.0) >= CUT_SHARE
 
 
 def _couple_inputs(st: StateSet, groups, downs: dict, factory: QPFactory) -> None:

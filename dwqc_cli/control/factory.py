@@ -41,10 +41,37 @@ def build_controller(scenario: Scenario, network, inputs: ControllerInputs | Non
     return Guarded.of(built, scenario, network, label=spec.label)   # answers guarded
 
 
+def _flowing(network, bids, predicted) -> dict:
+    """{fault set: {booster: share of the state's predicted time its node passes water}}."""
+    if network is None or not predicted:
+        return {}
+    from dwqc_cli.control.actuators import IdleHold
+    idle = IdleHold.of(network, list(bids))
+    return {k: dict(zip(bids, idle.flowing_share(rec.flow))) for k, rec in predicted.items()}
+
+
+def _closed_links(scenario: Scenario, network) -> dict:
+    """{fault id: link index} of the faults that take a link out of service (the residual
+    detector's signature of them)."""
+    if network is None:
+        return {}
+    out = {}
+    for f in scenario.faults:
+        shut = f.type in ("pipe_break", "pump_failure") or (
+            f.type == "valve_fault" and getattr(f, "status", None) == "closed")
+        if shut and network.has_link(f.link):
+            out[f.id] = network.link_index(f.link)
+    return out
+
+
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
-                   coop_reach: float = COOP_REACH) -> DSSRFMPC:
+                   coop_reach: float | None = COOP_REACH, groups: list | None = None
+                   ) -> DSSRFMPC:
     """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
-    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector."""
+    every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector.
+    ``groups`` (tuples of boosters) replaces the agents of ``controller.agents`` (the fault
+    states of the centralized mode: one agent, :mod:`dwqc_cli.control.faultswitch`);
+    ``coop_reach`` None: every agent's QP over its own nodes only (the decentralized mode's)."""
     c: RFMPCSettings = scenario.controller
     models = inputs.models
     infos = [s for s in inputs.states if s.name in models]
@@ -61,7 +88,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
     if missing:
         raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
                             field="boosters", fix="re-run dwqc identify")
-    groups = agent_groups(infos, list(bids), c.agents)
+    groups = groups or agent_groups(infos, list(bids), c.agents)
     costs = None
     if c.objective == "economic":
         from dwqc_cli.control.economic import state_costs
@@ -69,15 +96,17 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         costs = state_costs(scenario, network, inputs.predicted, models[normal.name].n_steps,
                             int(round(c.prediction_horizon / dt)), c.weights.chlorine)
     factory = QPFactory(scenario, c, dict(inputs.safety_zone), costs, plan=inputs.plan)
-    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach)
-            for s in infos}
+    flowing = _flowing(network, bids, inputs.predicted)
+    sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach,
+                                flowing.get(s.faults)) for s in infos}
     fd = c.fault_detection
     if fd.mode == "residual":
         if inputs.predicted is None:
             raise ScenarioError("the residual fault detector needs the predicted hydraulics",
                                 field="controller.fault_detection.mode",
                                 fix="run through the pipeline (it predicts them)")
-        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold)
+        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold,
+                                    closed=_closed_links(scenario, network))
     else:
         dt = float(scenario.time.control_step)
         detector = OracleDetector(scenario.faults, dt, fd.delay_steps)

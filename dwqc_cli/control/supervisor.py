@@ -60,12 +60,24 @@ class ResidualDetector:
     those faults. A fault is declared when the normalised residual against the normal
     prediction exceeds ``threshold`` (relative to each link's mean absolute flow) and a fault
     state explains the measurement better than normal; a decision must repeat
-    ``confirm_steps`` times before it is reported. Measurements with NaN flows are ignored."""
+    ``confirm_steps`` times before it is reported. Measurements with NaN flows are ignored.
+
+    ``closed`` ({fault id: link index}, the faults that take a link out of service: a pipe
+    break, a failed pump, a valve stuck closed) adds the fault's own signature: the fault's
+    predicted hydraulics hold it from t = 0, so after a break mid-run its tank levels and pump
+    switching drift from the plant's and its residual can stay above the normal one (Net3,
+    pipe 60: 13-17 against 8-9) although the plant is in that state. So when the normal
+    residual exceeds the threshold, the largest candidate state whose closed links all carry
+    (almost) no flow while the normal prediction has them flowing is taken; a declared one
+    stays while its link reads no flow (the repair is its pipe flowing again), and a state with
+    a closing fault whose link carries water is never chosen; otherwise the residual comparison
+    decides as above (leaks, partial valve faults)."""
 
     mode = "residual"
 
     def __init__(self, predicted: Mapping[frozenset[str], Any], threshold: float = 0.05,
-                 confirm_steps: int = 1, links: np.ndarray | None = None):
+                 confirm_steps: int = 1, links: np.ndarray | None = None,
+                 closed: Mapping[str, int] | None = None):
         if frozenset() not in predicted:
             raise ValueError("the normal state (empty fault set) must be among the candidates")
         self.predicted = dict(predicted)
@@ -78,6 +90,8 @@ class ResidualDetector:
         self._candidate: frozenset[str] = frozenset()
         self._count = 0
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
+        self.closed = dict(closed or {})
+        self._link_scale = np.abs(normal.flow).mean(axis=0) + 1e-3
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -85,14 +99,45 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
+    def _links_state(self, time_s: float, flow: np.ndarray) -> tuple[set, set]:
+        """(shut, flowing) closing faults: shut — its link reads (almost) no flow while the
+        normal prediction has it flowing, or while the fault is the one declared (a declared
+        break stays until its pipe flows again); flowing — its link carries water, so the plant
+        is not in a state with that fault."""
+        normal = self.predicted[frozenset()]
+        pred = normal.flow[normal.at(time_s)]
+        shut, flowing = set(), set()
+        for fid, j in self.closed.items():
+            q, s = flow[j], self._link_scale[j] * self.threshold
+            if not np.isfinite(q):
+                continue
+            if abs(q) > s:
+                flowing.add(fid)
+            elif abs(pred[j]) > s or fid in self.current:
+                shut.add(fid)
+        return shut, flowing
+
+    def _closed_state(self, shut: set) -> frozenset[str] | None:
+        """The largest candidate state made only of the ``shut`` closing faults."""
+        cands = [s for s in self.predicted if s and s <= shut]
+        return max(cands, key=len) if cands else None
+
     def update(self, time_s: float, measurements: Any) -> frozenset[str]:
-        q = np.asarray(measurements.flow)[self.links]
+        flow = np.asarray(measurements.flow, dtype=float)
+        q = flow[self.links]
         r_normal = self._residual(frozenset(), time_s, q)
         self.residuals.append((time_s, r_normal))
-        if r_normal <= self.threshold:
+        shut, flowing = self._links_state(time_s, flow) if self.closed else (set(), set())
+        closed = self._closed_state(shut) if shut else None
+        sticky = closed is not None and closed <= self.current
+        if r_normal <= self.threshold and not sticky:
             decision = frozenset()
+        elif closed is not None:
+            decision = closed
         else:
-            scores = {s: self._residual(s, time_s, q) for s in self.predicted if s}
+            # a state with a closing fault whose link carries water is not the plant's
+            scores = {s: self._residual(s, time_s, q) for s in self.predicted
+                      if s and not (s & flowing)}
             best = min(scores, key=scores.get) if scores else frozenset()
             decision = best if best and scores[best] < r_normal else frozenset()
         if decision == self._candidate:
