@@ -54,3 +54,24 @@ def test_mode_switches_to_the_fault_state_model_softly_and_back(net, mode, zone)
     out = ctrl.outputs()
     assert "states.parquet" in out.tables and out.kpis["operational_state_events"]
     assert ctrl.stats["fault_states"]["steps"] > 0
+
+
+def test_decentralized_agents_the_fault_leaves_normal_keep_the_normal_controller(net):
+    """During pipe 17's break only booster 10's zone is disturbed: in decentralized mode the
+    other agents' boosters apply the normal-state controller's values (their model is the one
+    identified for their water), the disturbed zone's the fault-state controller's."""
+    ctrl, u, _ = _run("pipe17_break", hours=11.0, network=net, mode="decentralized",
+                      switching={"mode": "soft"})
+    ctrl = getattr(ctrl, "inner", ctrl)
+    assert ctrl.selective
+    k = int(10.75 * 12)                             # inside the break, after the blend
+    status = {r["zone"]: r for r in ctrl.faulted.supervisor_rows
+              if r["time_s"] == k * 300.0}
+    normal = [a for a, r in status.items() if r["state"] == "normal" and r["phase"] == "steady"]
+    disturbed = [a for a, r in status.items() if r["state"] != "normal"]
+    assert normal and disturbed
+    kept = ctrl.stats["fault_states"]["kept_normal_steps"]
+    for a in normal:
+        assert all(kept.get(b, 0) > 0 for b in ctrl.faulted.agent_boosters[a]), (a, kept)
+    for a in disturbed:
+        assert all(kept.get(b, 0) == 0 for b in ctrl.faulted.agent_boosters[a]), (a, kept)

@@ -10,7 +10,11 @@ blend of the old and new controllers, emergency strategy per agent):
 :class:`~dwqc_cli.control.dssrfmpc.DSSRFMPC` with the mode's agents — one agent over every
 live booster (centralized) or the ``agents`` regions / zones without exchange
 (decentralized, ``cooperation.exchange: false``). Before, the two kept the normal-state model
-and planned through the fault.
+and planned through the fault. Decentralized, only the agents whose zone the fault disturbs
+switch: an agent whose zone stays normal (and steady) keeps the normal-state controller's
+values, whose model is the one identified for its water (on the benchmark's pump-201 failure
+the fault-state model fits nodes 13/15/16 2-3x worse: in band 0.9941 switching every agent,
+0.9981 switching the disturbed ones).
 
 Both controllers see every step's measurements (:meth:`RFMPC.observe`,
 :meth:`DSSRFMPC.observe`): the history and the bias estimates stay current whichever acts. At
@@ -44,9 +48,13 @@ class FaultSwitched:
 
     normal: RFMPC
     faulted: DSSRFMPC
+    selective: bool = False      # decentralized: only the agents the fault disturbs switch
+    booster_ids: tuple = ()      # scenario booster order (for the selective merge)
     drives_boosters: bool = True
     steps_faulted: int = 0
     handovers: list = field(default_factory=list)     # {time_s, to}: who acts from then
+    kept_normal: dict = field(default_factory=dict)   # booster -> faulted steps it kept the
+    #                                                   normal controller (selective)
 
     @property
     def supervisor(self):
@@ -67,7 +75,8 @@ class FaultSwitched:
                 "sets_intersect")
         return {**self.normal.stats,
                 "fault_states": {**{k: f[k] for k in keep if k in f},
-                                 "steps": self.steps_faulted, "handovers": list(self.handovers)}}
+                                 "steps": self.steps_faulted, "handovers": list(self.handovers),
+                                 "kept_normal_steps": dict(self.kept_normal)}}
 
     def _in_fault(self, status: dict) -> bool:
         return bool(self.supervisor.known) or any(st.phase != "steady" or st.faults
@@ -93,7 +102,23 @@ class FaultSwitched:
         if acting == "normal":
             return self.normal.act(k0, time_s, measurements)
         self.steps_faulted += 1
-        return self.faulted.act(k0, time_s, y, status, measurements, t_step)
+        u = self.faulted.act(k0, time_s, y, status, measurements, t_step)
+        if not self.selective:
+            return u
+        # agents whose zone the fault leaves normal (and not switching) keep the normal-state
+        # controller: its model is the one identified for their water
+        keep = [self.booster_ids.index(b) for a, st in status.items()
+                if st.state == "normal" and st.phase == "steady"
+                for b in self.faulted.agent_boosters.get(a, ()) if b in self.booster_ids]
+        if not keep:
+            return u
+        u_n = self.normal.act(k0, time_s, measurements)
+        u = np.array(u, dtype=float, copy=True)
+        u[keep] = np.asarray(u_n, dtype=float)[keep]
+        for i in keep:
+            b = self.booster_ids[i]
+            self.kept_normal[b] = self.kept_normal.get(b, 0) + 1
+        return u
 
     def outputs(self) -> ControllerOutputs:
         """The normal controller's records and the fault-state controllers' (states.parquet,
@@ -128,4 +153,6 @@ def build_fault_switched(scenario: Scenario, network, inputs: ControllerInputs,
         reach = None
     sc = scenario.model_copy(update={"controller": c})
     faulted = build_dssrfmpc(sc, network, inputs, groups=groups, coop_reach=reach)
-    return FaultSwitched(normal=normal, faulted=faulted)
+    return FaultSwitched(normal=normal, faulted=faulted,
+                         selective=scenario.controller.mode == "decentralized",
+                         booster_ids=tuple(scenario.booster_ids))
