@@ -458,8 +458,8 @@ def test_dead_processes_epanet_temp_dirs_are_swept(tmp_path):
 def test_signals_remove_the_epanet_temp_dir(tmp_path, sig):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    s = scenario(tmp_path, name="long.yaml", body=SHORT.replace("duration: 1h", "duration: 20d")
-                 .replace("end: 1h", "end: 20d"))
+    s = scenario(tmp_path, name="long.yaml", body=SHORT.replace("duration: 1h", "duration: 300d")
+                 .replace("end: 1h", "end: 300d"))
     env = dict(os.environ, TMPDIR=str(tmp))
     p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "simulate", "-s", str(s), "--out",
                           str(tmp_path / "run"), "-q"], env=env, stdout=subprocess.PIPE,

@@ -128,6 +128,10 @@ def main() -> None:
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     try:
-        app()
+        try:
+            app()
+        except KeyboardInterrupt:        # one landing outside a command (in click, or while
+            err_console.print("[yellow]interrupted[/]")   # unwinding): still exit 130
+            sys.exit(130)
     except SystemExit as exc:
         sys.exit(exc.code)
