@@ -71,3 +71,21 @@ def test_scenario_new_fits_its_span_into_the_hydraulics(tmp_path, monkeypatch):
     assert sc.time.duration + sc.controller.prediction_horizon < 20 * 3600.0
     assert any("stop at 20.0 h" in w for w in gen.warnings)
     assert sc.evaluation.end <= sc.time.duration
+
+
+def test_the_control_step_is_lengthened_until_the_network_model_fits(monkeypatch):
+    """A network whose path kernel would not fit the memory a run may use gets a longer
+    control step (x2 until it fits, whole steps in the run), with the reason."""
+    from types import SimpleNamespace
+
+    from dwqc_cli.config import limits
+    from dwqc_cli.scenario_gen import generator
+    net = SimpleNamespace(n_nodes=12527)
+    monkeypatch.setattr(limits, "memory_limit", lambda: 12 * 2**30)
+    dt, why = generator._step_that_fits(net, 8, 86400.0, 600.0, "default")
+    assert dt == 2400.0 and "lengthened from 10 min" in why
+    need = limits.kernel_bytes(12527, 8, int((86400.0 + generator.LARGE_HORIZON_S) / dt))
+    assert need <= 0.8 * 12 * 2**30
+    # a small network keeps its step
+    assert generator._step_that_fits(SimpleNamespace(n_nodes=100), 4, 86400.0, 300.0,
+                                     "default") == (300.0, "default")

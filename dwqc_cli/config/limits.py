@@ -64,6 +64,17 @@ def _physical_memory() -> int | None:
         return None
 
 
+def memory_limit() -> int | None:
+    """Bytes a run may use: half this machine's memory (None where it cannot be read)."""
+    mem = _physical_memory()
+    return mem // 2 if mem else None
+
+
+def kernel_bytes(n_nodes: int, n_boosters: int, steps: int) -> float:
+    """The path kernel's estimated peak (bytes) for ``steps`` control steps (run + horizon)."""
+    return float(n_nodes) * n_boosters * steps * KERNEL_BYTES_PER_SLOT
+
+
 def memory_estimate(scenario, network, size: tuple[int, int, int]) -> dict[str, float]:
     """Estimated peak bytes of each memory-heavy stage of a run (see the module docstring):
     ``record``, ``kernel`` (0 unless the controller reads the partition or the models) and
@@ -74,7 +85,7 @@ def memory_estimate(scenario, network, size: tuple[int, int, int]) -> dict[str, 
     nb, nm, nn = len(scenario.boosters), len(scenario.monitored), network.n_nodes
     est = {"record": float(record), "kernel": 0.0, "models": 0.0}
     if ctype in ("pi", "rfmpc"):
-        est["kernel"] = float(nn) * nb * steps * KERNEL_BYTES_PER_SLOT
+        est["kernel"] = kernel_bytes(nn, nb, steps)
     if ctype == "rfmpc":
         from dwqc_cli.config.models import PLANT_FAULTS
         n_states = 1 + sum(f.type in PLANT_FAULTS for f in scenario.faults)
@@ -89,10 +100,9 @@ def memory_problems(scenario, network, file: str, size: tuple[int, int, int],
     """The run refused when its estimated peak (the sum of :func:`memory_estimate`'s stages)
     exceeds ``limit`` bytes (default: half the machine's memory)."""
     if limit is None:
-        mem = _physical_memory()
-        if not mem:
+        limit = memory_limit()
+        if not limit:
             return []
-        limit = mem // 2
     try:
         est = memory_estimate(scenario, network, size)
     except (OverflowError, ValueError, ZeroDivisionError):

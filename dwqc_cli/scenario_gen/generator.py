@@ -214,9 +214,12 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     _check_counts(boosters, monitored, junctions, net, duration_h, inp)
     large = len(junctions) > LARGE_JUNCTIONS
     dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
-    notes = [f"Control step {duration_text(dt)}: " + ("the default for networks over "
-             f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
-             if large else "the thesis benchmark's."),
+    why = ("the default for networks over "
+           f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
+           if large else "the thesis benchmark's.")
+    if control_step_s is None:
+        dt, why = _step_that_fits(net, boosters, duration_h * 3600.0, dt, why)
+    notes = [f"Control step {duration_text(dt)}: " + why,
              f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
              "monitored nodes, bounds and best constant below are chosen for it, so generate "
              "again rather than edit it."]
@@ -369,6 +372,29 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
                              not_held=d.not_held, unreached=d.unreached,
                              constant_values=values)
+
+
+def _step_that_fits(net: Network, boosters: int, duration_s: float, dt: float, why: str
+                    ) -> tuple[float, str]:
+    """The control step, lengthened (x2, up to 1 h) until the path kernel of a run with a
+    LARGE_HORIZON_S look-ahead fits the memory a run may use
+    (:func:`dwqc_cli.config.limits.kernel_bytes`), with the reason."""
+    from dwqc_cli.config.limits import kernel_bytes, memory_limit
+    limit = memory_limit()
+    if not limit:
+        return dt, why
+    first = dt
+
+    def need(step: float) -> float:
+        return kernel_bytes(net.n_nodes, boosters, int((duration_s + LARGE_HORIZON_S) / step))
+    while need(dt) > 0.8 * limit and dt * 2 <= 3600.0 and duration_s % (dt * 2) == 0:
+        dt *= 2
+    if dt == first:
+        return dt, why
+    return dt, (f"lengthened from {duration_text(first)} so that the network model of "
+                f"{net.n_nodes} nodes x {boosters} boosters fits this machine's memory "
+                f"(about {need(dt) / 2**30:.1f} GiB of the {limit / 2**30:.1f} GiB a run may "
+                "use).")
 
 
 def _fit_hydraulics(d: _Draft, data: dict, duration: float, hp: float) -> tuple[float, float]:
