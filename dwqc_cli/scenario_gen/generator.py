@@ -213,12 +213,7 @@ def new_scenario(inp: str | Path, boosters: int, monitored: int, *, out: str | P
     junctions = [i for i, t in enumerate(net.node_types) if t == "junction"]
     _check_counts(boosters, monitored, junctions, net, duration_h, inp)
     large = len(junctions) > LARGE_JUNCTIONS
-    dt = float(control_step_s or (LARGE_CONTROL_STEP_S if large else 300.0))
-    why = ("the default for networks over "
-           f"{LARGE_JUNCTIONS} junctions (identification and QP cost grow with the steps)."
-           if large else "the thesis benchmark's.")
-    if control_step_s is None:
-        dt, why = _step_that_fits(net, boosters, duration_h * 3600.0, dt, why)
+    dt, why = _control_step(net, large, control_step_s, boosters, duration_h * 3600.0)
     notes = [f"Control step {duration_text(dt)}: " + why,
              f"Band {band[0]:g}-{band[1]:g} mg/L (--band; default 0.2-0.4): the boosters, "
              "monitored nodes, bounds and best constant below are chosen for it, so generate "
@@ -372,6 +367,18 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                              chlorine_added=d.chl.added, stages_s=d.stages, warnings=d.warns,
                              not_held=d.not_held, unreached=d.unreached,
                              constant_values=values)
+
+
+def _control_step(net: Network, large: bool, given: float | None, boosters: int,
+                  duration_s: float) -> tuple[float, str]:
+    """(control step s, why): ``given``, else 5 min (10 min on large networks), lengthened
+    where the network model would not fit the memory (:func:`_step_that_fits`)."""
+    if given:
+        return float(given), "as asked."
+    dt = LARGE_CONTROL_STEP_S if large else 300.0
+    why = (f"the default for networks over {LARGE_JUNCTIONS} junctions (identification and QP "
+           "cost grow with the steps)." if large else "the thesis benchmark's.")
+    return _step_that_fits(net, boosters, duration_s, dt, why)
 
 
 def _step_that_fits(net: Network, boosters: int, duration_s: float, dt: float, why: str
