@@ -122,7 +122,9 @@ def hydraulics_stop(scenario, network, needed_s: float) -> float | None:
                                   scenario=scenario, network=network)
     except PlantError as exc:
         return float(getattr(exc, "at_s", 0.0))
-    end = float(rec.times[-1] + rec.durations[-1]) if rec.times.size else 0.0
+    # EPANET solves the last period at t = needed_s itself; a stop before it (UNBALANCED
+    # STOP) ends the run early
+    end = float(rec.times[-1]) if rec.times.size else 0.0
     return None if end >= needed_s - 1e-6 else end
 
 
