@@ -7,7 +7,8 @@ Data flows one way through the subpackages:
     hydraulics  predicted hydraulics per operational state (cached)
     partition   forward-tracking path analysis, controllability, zones, critical pipes
     identify    experiments and set-membership models per state
-    control     controllers (baselines, RFMPC, supervisor, soft switching)
+    planning    what the boosters can hold, and the feedforward plan (joint LP, EPANET replay)
+    control     controllers (baselines, RFMPC, supervisor, soft switching, governor)
     solver      the only OSQP importer
     simulate    the closed loop and its recorder
     results     run directory, tables, KPIs, report
