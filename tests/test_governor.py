@@ -92,6 +92,18 @@ def test_no_fallback_without_evidence_that_the_constant_does_better():
     assert not [f for f in g.fallbacks if f["booster"] == "A"]
 
 
+def test_no_fallback_while_a_fault_is_known():
+    """The evidence is the nominal plant's: while the controller's fault management knows of a
+    fault, the record does not count."""
+    g, inner = _governed([0.6, 0.6])
+    inner.supervisor = SimpleNamespace(known=frozenset({"pipe17"}))
+    _run(g, [[0.45, 0.3]] * 40)
+    assert not g.fallbacks
+    inner.supervisor.known = frozenset()
+    _run(g, [[0.45, 0.3]] * 40)
+    assert g.fallbacks
+
+
 def test_underdosing_below_the_band_falls_back_too():
     g, _ = _governed([0.05, 0.3])
     u = _run(g, [[0.15, 0.3]] * 13)

@@ -9,7 +9,8 @@ for more than ``c_b``, or below it while the MPC asks for less), the constant do
 of the booster's nodes in band at that time on the nominal plant (the planning layer's run of every booster at
 its initial value, known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``),
 and no node of the booster reads out on the other side (then the MPC is trading one node
-against another, which a constant cannot do better). When such steps fill at least
+against another, which a constant cannot do better). While the controller's fault management
+knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one. When such steps fill at least
 ``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
@@ -133,6 +134,9 @@ class Governed:
         """Step k counts against the MPC for a booster with ``nodes`` (module docstring)."""
         if not nodes.size or not above.size or self.const_held is None:
             return False
+        sup = getattr(self.inner, "supervisor", None)
+        if sup is not None and getattr(sup, "known", None):
+            return False          # a known fault: the nominal plant's run is no evidence
         if above[nodes].any() and below[nodes].any():
             return False              # a trade-off between the booster's nodes
         side = above[nodes] if more else below[nodes] if less else np.zeros(nodes.size, bool)
