@@ -31,10 +31,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from dwqc_cli import api
-from dwqc_cli.cli import app
 from dwqc_cli.config import load_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.io.cache import ENTRY, CacheNotice, check_entry, seal
@@ -42,23 +40,7 @@ from dwqc_cli.plant import read_network
 from dwqc_cli.results import RunDirectory
 
 from conftest import INP, ROOT
-
-runner = CliRunner()
-
-BODY = """\
-network: {INP}
-time: {duration: 1h, control_step: 5 min}
-boosters: [2, 5]
-monitored: [3, 4]
-evaluation: {start: 0, end: 1h}
-controller: {type: none}
-outputs: {report: false}
-"""
-
-
-def cli(*args):
-    return runner.invoke(app, [str(a) for a in args])
-
+from test_hostile_inputs import SHORT as BODY, cli  # the battery's scenario and runner
 
 def scenario(where: Path, body: str = BODY, name: str = "s.yaml", inp: Path = INP) -> Path:
     path = where / name

@@ -128,10 +128,6 @@ def main() -> None:
     if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     try:
-        try:
-            app()
-        except KeyboardInterrupt:        # one landing outside a command (in click, or while
-            err_console.print("[yellow]interrupted[/]")   # unwinding): still exit 130
-            sys.exit(130)
+        app()
     except SystemExit as exc:
         sys.exit(exc.code)

@@ -23,6 +23,7 @@ keeps every SETPOINT booster at or above its inflow (see
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,7 +81,7 @@ def recorded_nodes(scenario: Scenario, net: Network) -> list[int]:
 # replays the constant schedule the yardstick already played.
 _FULL_RUNS: dict[str, ScheduleRun] = {}
 _KEEP = 2
-PLAYED: list[str] = []       # the key of every EPANET run :func:`run_schedule` made (tests)
+PLAYED: deque = deque(maxlen=1024)   # keys of the latest EPANET runs run_schedule made (tests)
 
 
 def _plant_key(scenario: Scenario, network: Network, U: np.ndarray) -> str:
