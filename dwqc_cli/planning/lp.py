@@ -114,7 +114,7 @@ def _cache_key(scenario, model, tol: float, reweight: int) -> str:
     """Key of the joint check: the model by content, bounds, bands, window, the settings."""
     from dwqc_cli.io.cache import make_key
     bmap = {b.node: b for b in scenario.boosters}
-    rel = {"kind": "joint_reach-v1", "model_sha256": model.content_sha256(), "tol": tol,
+    rel = {"kind": "joint_reach-v2", "model_sha256": model.content_sha256(), "tol": tol,
            "reweight": reweight, "bounds": [(b, bmap[b].u_min, bmap[b].u_max)
                                             for b in model.boosters if b in bmap],
            "bands": [(n, scenario.band_of(n).low, scenario.band_of(n).high)
@@ -130,88 +130,133 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
     prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
     on both sides: what an EPANET replay showed the model misses (:mod:`.replay`).
     ``inner`` (node -> mg/L): the inner tier of the module docstring."""
-    from dwqc_cli.solver import solve_lp
-    from dwqc_cli.errors import SolverError
-
-    dt = float(model.control_step_s)
-    mon = scenario.monitored_ids
-    N, B = model.n_outputs, model.n_inputs
-    ok = np.ones((model.n_steps, len(mon)), dtype=bool)
-    viol = np.zeros((model.n_steps, len(mon)))
-    rows_of = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
-    duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
-    K = min(int(round(duration / dt)), model.n_steps - 1)
-    ks = np.arange(1, K + 1)
-    win = np.isin(ks, window_steps(scenario, dt, K + 1))
-    cols = [j for j, r in enumerate(rows_of) if r >= 0]
-    if K < 1 or not win.any() or not cols or len(model.boosters) == 0:
-        return JointReach(ok, viol, None, False, "nothing to check")
-    kw = np.nonzero(win)[0]
-    m = kw.size * len(cols)
-    if 2 * m > MAX_ROWS:
-        return JointReach(ok, viol, None, False, f"{2 * m} band rows: too large to check")
-    G, f = model.prediction(0, K, np.zeros((0, B)))            # y(1..K) | u(0..K-1)
-    sel = (kw[:, None] * N + np.array([rows_of[j] for j in cols])[None, :]).reshape(-1)
-    Gw, fw = G.tocsr()[sel], f[sel]
-    if offset is not None:
-        fw = fw + np.asarray(offset, dtype=float)[:K].reshape(-1)[sel]
-    mg = [(margin or {}).get(mon[j], 0.0) for j in cols]
-    lo = np.tile([scenario.band_of(mon[j]).low + m for j, m in zip(cols, mg)], kw.size)
-    hi = np.tile([scenario.band_of(mon[j]).high - m for j, m in zip(cols, mg)], kw.size)
-    nu = K * B
-    bmap = {b.node: b for b in scenario.boosters}
-    ulo = np.tile([bmap[b].u_min for b in model.boosters], K)
-    uhi = np.tile([bmap[b].u_max for b in model.boosters], K)
-    I, Z = sp.identity(m, format="csr"), sp.csr_matrix((m, m))
-    n_in = 2 * m if inner else 0             # inner-tier slacks after the band's
-    Zi = sp.csr_matrix((m, n_in))
-    A = [sp.hstack([-Gw, -I, Z, Zi]), sp.hstack([Gw, Z, -I, Zi])]
-    b = [fw - lo, hi - fw]
-    if inner:
-        d = np.tile([inner.get(mon[j], 0.0) for j in cols], kw.size)
-        rows, rhs = _inner_rows(Gw, fw, lo, hi, d)
-        A, b = A + rows, b + rhs
-    spc = [i for i, t in enumerate(model.booster_types) if t == "SETPOINT"]
-    if spc and len(model.inflow_terms) and K > 1:
-        Gi, fi = model.inflow_prediction(0, K, np.zeros((0, B)))   # inflow(1..K)
-        r = np.array([(j - 1) * B + c for j in range(1, K) for c in spc])
-        # inflow_c(j) - u_c(j) <= 0 for j = 1..K-1 (u(0) meets the initial inflow)
-        Ui = sp.csr_matrix((np.ones(r.size), (np.arange(r.size), r + B)), shape=(r.size, nu))
-        A.append(sp.hstack([Gi.tocsr()[r] - Ui, sp.csr_matrix((r.size, 2 * m + n_in))]))
-        b.append(-fi[r])
-    A_ub, b_ub = sp.vstack(A).tocsc(), np.concatenate(b)
-    lb = np.concatenate([ulo, np.zeros(2 * m + n_in)])
-    ub = np.concatenate([uhi, np.full(2 * m + n_in, np.inf)])
-    w = np.ones(2 * m)
-    x = None
-    for _ in range(1 + reweight):
-        c = np.concatenate([np.full(nu, 1e-4 / max(nu, 1)), w, np.full(n_in, INNER_WEIGHT)])
-        try:
-            feasible, got, _ = solve_lp(c, A_ub, b_ub, np.column_stack([lb, ub]))
-        except SolverError:
-            feasible = False
-        if not feasible:
-            if x is None:
-                return JointReach(ok, viol, None, False, "the joint LP did not solve")
-            break
-        x = got
-        w = 1.0 / (x[nu:nu + 2 * m] + DELTA_MG_L)
-    s = x[nu:nu + m] + x[nu + m:nu + 2 * m]
-    v = s.reshape(kw.size, len(cols))
-    steps = ks[win]
-    viol[np.ix_(steps, cols)] = v
-    ok[np.ix_(steps, cols)] = v <= tol
-    return JointReach(ok, viol, x[:nu].reshape(K, B), True)
+    lp = JointLP.build(scenario, model, inner=bool(inner))
+    if isinstance(lp, str):
+        n = (model.n_steps, len(scenario.monitored_ids))
+        return JointReach(np.ones(n, dtype=bool), np.zeros(n), None, False, lp)
+    return lp.solve(tol, reweight, offset, margin, inner)
 
 
-def _inner_rows(Gw: sp.csr_matrix, fw: np.ndarray, lo: np.ndarray, hi: np.ndarray,
-                d: np.ndarray) -> tuple[list, list]:
-    """Rows of the inner tier (columns u | band slacks lo, hi | inner slacks lo, hi):
-    y + t_lo >= lo + d and y - t_hi <= hi - d, t >= 0, for each of the m window node-steps;
-    ``d`` (m,) mg/L, capped just short of the band's half-width (the inner band stays
-    non-empty)."""
-    m = fw.size
-    d = np.minimum(d, np.maximum((hi - lo) / 2.0 - 1e-3, 0.0))
-    I, Z = sp.identity(m, format="csr"), sp.csr_matrix((m, m))
-    return ([sp.hstack([-Gw, Z, Z, -I, Z]), sp.hstack([Gw, Z, Z, Z, -I])],
-            [fw - (lo + d), (hi - d) - fw])
+class JointLP:
+    """The joint LP of one scenario and identified model, assembled once and kept in one
+    HiGHS instance (:class:`dwqc_cli.solver.LinearProgram`) across its reweighting passes
+    (only the costs change between them).
+
+    Columns: u (K*B, time-major) | s_lo, s_hi (m each: band slacks) | with an inner tier
+    t_lo, t_hi (m each, 0 <= t <= d). Rows: m band rows, ranged,
+
+        lo + d - f <= G u + s_lo - s_hi + t_lo - t_hi <= hi - d - f     (d = 0 without a tier)
+
+    and the SETPOINT rows ``inflow(j) - u(j) <= 0``. Every slack is priced (t at INNER_WEIGHT,
+    s at the band's weight plus INNER_WEIGHT), so at an optimum at most one side is non-zero
+    and the cheaper t fills first: s_lo + s_hi is the distance to the band, t the distance to
+    the inner band up to d, the same costs as one row per side and tier (the inner tier's
+    rows share the band rows' G instead of repeating it). Build with :meth:`build`; m = window
+    steps x modelled monitored nodes."""
+
+    def __init__(self, **kw):
+        self.__dict__.update(kw)
+        self.prog = None
+
+    @staticmethod
+    def build(scenario, model, inner: bool = False) -> "JointLP | str":
+        """The LP's data (the matrix assembled, not yet solved; with ``inner`` the inner
+        tier's columns), or why there is none (str: nothing to check, or too large an LP)."""
+        dt = float(model.control_step_s)
+        mon = scenario.monitored_ids
+        N, B = model.n_outputs, model.n_inputs
+        rows_of = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
+        duration = float(scenario.time.duration or (model.n_steps - 1) * dt)
+        K = min(int(round(duration / dt)), model.n_steps - 1)
+        ks = np.arange(1, K + 1)
+        win = np.isin(ks, window_steps(scenario, dt, K + 1))
+        cols = [j for j, r in enumerate(rows_of) if r >= 0]
+        if K < 1 or not win.any() or not cols or len(model.boosters) == 0:
+            return "nothing to check"
+        kw = np.nonzero(win)[0]
+        m = kw.size * len(cols)
+        if 2 * m > MAX_ROWS:
+            return f"{2 * m} band rows: too large to check"
+        G, f = model.prediction(0, K, np.zeros((0, B)))            # y(1..K) | u(0..K-1)
+        sel = (kw[:, None] * N + np.array([rows_of[j] for j in cols])[None, :]).reshape(-1)
+        Gw = G.tocsr()[sel]
+        nu = K * B
+        bmap = {b.node: b for b in scenario.boosters}
+        n_in = 2 * m if inner else 0             # inner-tier slacks after the band's
+        I = sp.identity(m, format="csr")
+        A = [sp.hstack([Gw, I, -I] + ([I, -I] if inner else []))]
+        spc = [i for i, t in enumerate(model.booster_types) if t == "SETPOINT"]
+        inflow_hi = np.zeros(0)
+        if spc and len(model.inflow_terms) and K > 1:
+            Gi, fi = model.inflow_prediction(0, K, np.zeros((0, B)))   # inflow(1..K)
+            r = np.array([(j - 1) * B + c for j in range(1, K) for c in spc])
+            # inflow_c(j) - u_c(j) <= 0 for j = 1..K-1 (u(0) meets the initial inflow)
+            Ui = sp.csr_matrix((np.ones(r.size), (np.arange(r.size), r + B)), shape=(r.size, nu))
+            A.append(sp.hstack([Gi.tocsr()[r] - Ui, sp.csr_matrix((r.size, 2 * m + n_in))]))
+            inflow_hi = -fi[r]
+        band = [scenario.band_of(mon[j]) for j in cols]
+        return JointLP(
+            mon=mon, K=K, B=B, nu=nu, m=m, kw=kw, cols=cols, steps=ks[win], sel=sel,
+            n_steps=model.n_steps, fw=f[sel], A=sp.vstack(A, format="csc"), n_in=n_in,
+            inflow_hi=inflow_hi, band_lo=np.array([b.low for b in band]),
+            band_hi=np.array([b.high for b in band]),
+            lb=np.concatenate([np.tile([bmap[b].u_min for b in model.boosters], K),
+                               np.zeros(2 * m + n_in)]),
+            ub=np.concatenate([np.tile([bmap[b].u_max for b in model.boosters], K),
+                               np.full(2 * m + n_in, np.inf)]))
+
+    def _bounds(self, offset, margin, inner) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(row_lo, row_hi, column ub) for a correction: ``offset`` (K, N) added to the
+        prediction, bands shrunk by ``margin`` (node -> mg/L), inner tier at ``inner`` (node ->
+        mg/L, capped just short of the band's half-width: the inner band stays non-empty)."""
+        fw = self.fw
+        if offset is not None:
+            fw = fw + np.asarray(offset, dtype=float)[:self.K].reshape(-1)[self.sel]
+        names = [self.mon[j] for j in self.cols]
+        mg = np.array([(margin or {}).get(n, 0.0) for n in names])
+        lo = np.tile(self.band_lo + mg, self.kw.size)
+        hi = np.tile(self.band_hi - mg, self.kw.size)
+        ub = self.ub
+        d = np.zeros(self.m)
+        if self.n_in:
+            d = np.tile([(inner or {}).get(n, 0.0) for n in names], self.kw.size)
+            d = np.minimum(d, np.maximum((hi - lo) / 2.0 - 1e-3, 0.0))
+            ub = np.concatenate([self.ub[:self.nu + 2 * self.m], d, d])
+        return (np.concatenate([lo + d - fw, np.full(self.inflow_hi.size, -np.inf)]),
+                np.concatenate([hi - d - fw, self.inflow_hi]), ub)
+
+    def solve(self, tol: float, reweight: int, offset=None, margin=None, inner=None
+              ) -> JointReach:
+        """Solve for one correction (see :func:`_joint_reach`): 1 + ``reweight`` passes."""
+        from dwqc_cli.solver import LinearProgram
+        from dwqc_cli.errors import SolverError
+        nu, m = self.nu, self.m
+        ok = np.ones((self.n_steps, len(self.mon)), dtype=bool)
+        viol = np.zeros((self.n_steps, len(self.mon)))
+        rlo, rhi, ub = self._bounds(offset, margin, inner)
+        tier = INNER_WEIGHT if self.n_in else 0.0
+        w, x = np.ones(2 * m), None
+        for i in range(1 + reweight):
+            c = np.concatenate([np.full(nu, 1e-4 / max(nu, 1)), w + tier,
+                                np.full(self.n_in, tier)])
+            try:
+                if self.prog is None:
+                    self.prog = LinearProgram(c, self.A, rlo, rhi, self.lb, ub)
+                else:
+                    self.prog.set_cost(c)
+                # the first two passes change the costs wholesale: interior point (measured
+                # ~2x dual simplex from a cold or hot start on these LPs); later passes move
+                # the weights a little: dual simplex hot-started from the last optimal basis
+                feasible, got, _ = self.prog.solve("ipm" if i < 2 else "simplex")
+            except SolverError:
+                feasible = False
+            if not feasible:
+                if x is None:
+                    return JointReach(ok, viol, None, False, "the joint LP did not solve")
+                break
+            x = got
+            w = 1.0 / (x[nu:nu + 2 * m] + DELTA_MG_L)
+        v = (x[nu:nu + m] + x[nu + m:nu + 2 * m]).reshape(self.kw.size, len(self.cols))
+        viol[np.ix_(self.steps, self.cols)] = v
+        ok[np.ix_(self.steps, self.cols)] = v <= tol
+        return JointReach(ok, viol, x[:nu].reshape(self.K, self.B), True)

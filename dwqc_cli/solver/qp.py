@@ -232,18 +232,3 @@ class QPProblem:
     def vectors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Current (q, l, u)."""
         return self._q, self._l, self._u
-
-
-def solve_lp(c: np.ndarray, A_ub: sp.spmatrix | None, b_ub: np.ndarray | None,
-             bounds: list[tuple[float | None, float | None]] | np.ndarray,
-             A_eq: sp.spmatrix | None = None, b_eq: np.ndarray | None = None
-             ) -> tuple[bool, np.ndarray | None, float]:
-    """min c'x s.t. A_ub x <= b_ub, A_eq x = b_eq, bounds (HiGHS). Returns (feasible, x, c'x);
-    infeasible -> (False, None, nan); any other failure raises SolverError."""
-    from scipy.optimize import linprog
-    res = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
-    if res.status == 0:
-        return True, res.x, float(res.fun)
-    if res.status == 2:
-        return False, None, float("nan")
-    raise SolverError(f"LP failed: {res.message}")
