@@ -40,7 +40,7 @@ from dwqc_cli.errors import SolverError
 from dwqc_cli.io.jsonsafe import strict_json
 from dwqc_cli.io.cache import discard, make_key, open_entry, put_entry
 from dwqc_cli.identify.model import StateModel
-from dwqc_cli.solver import solve_lp
+from dwqc_cli.solver import LinearProgram
 
 
 D_CAP = 10.0      # mg/L, bound on the offset in the box LPs
@@ -84,17 +84,25 @@ def offset_boxes(model: StateModel, zone: Zone, k0: int, horizon: int, starts: n
     # d is boxed at +-D_CAP mg/L: a node with no row the decision influences in this horizon
     # (transport delay longer than what is left of the model) puts no condition on d, and
     # the LP would be unbounded; its box comes out as the whole [-D_CAP, D_CAP]
-    bounds = [(a, b) for a, b in zip(np.tile(u_min, nb), np.tile(u_max, nb))] + [(-D_CAP, D_CAP)]
+    # one LP for every node: columns v | d_1 .. d_Nz, ranged rows lo - f <= G T v + d_n <= hi - f;
+    # node n's box frees d_n (the others held at 0) and minimises, then maximises it, each
+    # solve hot-started from the last (only costs and column bounds change)
+    nv = nb * Bz
+    E = sp.csr_matrix((np.ones(node_of_row.size), (np.arange(node_of_row.size), node_of_row)),
+                      shape=(node_of_row.size, Nz))
+    lb = np.concatenate([np.tile(u_min, nb), np.zeros(Nz)])
+    ub = np.concatenate([np.tile(u_max, nb), np.zeros(Nz)])
+    prog = LinearProgram(np.zeros(nv + Nz), sp.hstack([GT, E], format="csc"), lo_r, hi_r, lb, ub)
     for n in range(Nz):
-        e = sp.csr_matrix((node_of_row == n).astype(float)[:, None])
-        A = sp.vstack([sp.hstack([GT, e]), sp.hstack([-GT, -e])], format="csr")
-        b = np.concatenate([hi_r, -lo_r])
-        c = np.zeros(nb * Bz + 1)
-        c[-1] = 1.0
-        ok1, _, dmin = solve_lp(c, A, b, bounds)
+        lb_n, ub_n, c = lb.copy(), ub.copy(), np.zeros(nv + Nz)
+        lb_n[nv + n], ub_n[nv + n], c[nv + n] = -D_CAP, D_CAP, 1.0
+        prog.set_col_bounds(lb_n, ub_n)
+        prog.set_cost(c)
+        ok1, _, dmin = prog.solve()
         if not ok1:
             continue
-        ok2, _, dmax = solve_lp(-c, A, b, bounds)
+        prog.set_cost(-c)
+        ok2, _, dmax = prog.solve()
         out[n] = (dmin, -dmax) if ok2 else (dmin, np.nan)
     return out
 

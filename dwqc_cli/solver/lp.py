@@ -120,6 +120,19 @@ class LinearProgram:
                 for r in rows.tolist():
                     h.changeRowBounds(r, lo[r], hi[r])
 
+    def set_col_bounds(self, lb, ub) -> None:
+        """New column bounds (n,) each; the next solve starts from the current basis."""
+        lb, ub = _finite_or_inf(lb), _finite_or_inf(ub)
+        if lb.size != self._lb.size or ub.size != self._ub.size:
+            raise SolverError(f"LP column bounds of size {lb.size}/{ub.size}, "
+                              f"{self._lb.size} expected")
+        old_lb, old_ub = self._lb, self._ub
+        self._lb, self._ub = lb.copy(), ub.copy()
+        if self._highs is not None:
+            h, cols = self._highs, np.nonzero((lb != old_lb) | (ub != old_ub))[0]
+            if cols.size:
+                h.changeColsBounds(cols.size, cols.astype(np.int32), lb[cols], ub[cols])
+
     def solve(self, method: str = "choose") -> tuple[bool, np.ndarray | None, float]:
         """Solve (the simplex hot-started after a change).
 
