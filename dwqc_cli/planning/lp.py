@@ -46,6 +46,7 @@ REWEIGHT = 2             # reweighting passes after the first LP
 DELTA_MG_L = 1e-2        # reweighting offset
 MAX_ROWS = 200_000       # output rows x 2 above which the check is skipped (too large an LP)
 INNER_WEIGHT = 0.1       # cost per mg/L of a node-step inside ``inner`` of its band's edge
+HARD_ITERATIONS = 1.0    # simplex iterations per band row above which a first pass was hard
 
 
 @dataclass(frozen=True)
@@ -129,7 +130,8 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
     """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
     prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
     on both sides: what an EPANET replay showed the model misses (:mod:`.replay`).
-    ``inner`` (node -> mg/L): the inner tier of the module docstring."""
+    ``inner`` (node -> mg/L, a number or (K,) per step of y(1..K)): the inner tier of the
+    module docstring."""
     lp = JointLP.build(scenario, model, inner=bool(inner))
     if isinstance(lp, str):
         n = (model.n_steps, len(scenario.monitored_ids))
@@ -219,7 +221,8 @@ class JointLP:
         ub = self.ub
         d = np.zeros(self.m)
         if self.n_in:
-            d = np.tile([(inner or {}).get(n, 0.0) for n in names], self.kw.size)
+            d = np.column_stack([_per_step(inner.get(n, 0.0), self.kw, self.K)
+                                 for n in names]).reshape(-1)
             d = np.minimum(d, np.maximum((hi - lo) / 2.0 - 1e-3, 0.0))
             ub = np.concatenate([self.ub[:self.nu + 2 * self.m], d, d])
         return (np.concatenate([lo + d - fw, np.full(self.inflow_hi.size, -np.inf)]),
@@ -236,6 +239,7 @@ class JointLP:
         rlo, rhi, ub = self._bounds(offset, margin, inner)
         tier = INNER_WEIGHT if self.n_in else 0.0
         w, x = np.ones(2 * m), None
+        method = "simplex"
         for i in range(1 + reweight):
             c = np.concatenate([np.full(nu, 1e-4 / max(nu, 1)), w + tier,
                                 np.full(self.n_in, tier)])
@@ -244,10 +248,7 @@ class JointLP:
                     self.prog = LinearProgram(c, self.A, rlo, rhi, self.lb, ub)
                 else:
                     self.prog.set_cost(c)
-                # the first two passes change the costs wholesale: interior point (measured
-                # ~2x dual simplex from a cold or hot start on these LPs); later passes move
-                # the weights a little: dual simplex hot-started from the last optimal basis
-                feasible, got, _ = self.prog.solve("ipm" if i < 2 else "simplex")
+                feasible, got, _ = self.prog.solve(method)
             except SolverError:
                 feasible = False
             if not feasible:
@@ -256,7 +257,19 @@ class JointLP:
                 break
             x = got
             w = 1.0 / (x[nu:nu + 2 * m] + DELTA_MG_L)
+            # the first reweighting changes the costs wholesale: where the first pass took the
+            # simplex many iterations (a hard LP, ~2x the interior point's time on ky8), the
+            # interior point solves it; later passes move the weights a little: dual simplex,
+            # hot-started from the last optimal basis (a few hundred iterations)
+            method = "ipm" if i == 0 and self.prog.iterations > HARD_ITERATIONS * m else "simplex"
         v = (x[nu:nu + m] + x[nu + m:nu + 2 * m]).reshape(self.kw.size, len(self.cols))
         viol[np.ix_(self.steps, self.cols)] = v
         ok[np.ix_(self.steps, self.cols)] = v <= tol
         return JointReach(ok, viol, x[:nu].reshape(self.K, self.B), True)
+
+
+def _per_step(v, kw: np.ndarray, K: int) -> np.ndarray:
+    """An inner distance (mg/L) at the window's steps ``kw`` (indices into y(1..K)): ``v`` a
+    number (every step) or (K,) per step of y(1..K)."""
+    v = np.asarray(v, dtype=float)
+    return np.full(kw.size, float(v)) if v.ndim == 0 else v[:K][kw]

@@ -66,6 +66,7 @@ class LinearProgram:
                 and self._rlo.size == self._rhi.size == m):
             raise SolverError(f"LP of {m} rows x {n} columns given vectors of the wrong size")
         self._highs = None
+        self.iterations = 0          # simplex + interior-point iterations of the last solve
         if _h is not None:
             self._highs = self._build()
 
@@ -161,10 +162,11 @@ class LinearProgram:
         h.setOptionValue("solver", method)
         if h.run() == _h.HighsStatus.kError:
             raise SolverError(f"LP failed: {h.modelStatusToString(h.getModelStatus())}")
-        st = h.getModelStatus()
+        st, info = h.getModelStatus(), h.getInfo()
+        self.iterations = int(info.simplex_iteration_count) + int(info.ipm_iteration_count)
         if st == _h.HighsModelStatus.kOptimal:
             x = np.array(h.getSolution().col_value, dtype=float)
-            return True, x, float(h.getInfo().objective_function_value)
+            return True, x, float(info.objective_function_value)
         if st == _h.HighsModelStatus.kInfeasible:
             return False, None, float("nan")
         raise SolverError(f"LP failed: {h.modelStatusToString(st)}")
@@ -179,6 +181,7 @@ class LinearProgram:
                                   self._ub])
         res = linprog(self._c, A_ub=A if A.shape[0] else None, b_ub=b if b.size else None,
                       bounds=bounds, method=method)
+        self.iterations = int(getattr(res, "nit", 0) or 0)
         if res.status == 0:
             return True, res.x, float(res.fun)
         if res.status == 2:
