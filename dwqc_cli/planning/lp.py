@@ -130,8 +130,7 @@ def _joint_reach(scenario, model, tol: float, reweight: int,
     """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
     prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
     on both sides: what an EPANET replay showed the model misses (:mod:`.replay`).
-    ``inner`` (node -> mg/L, a number or (K,) per step of y(1..K)): the inner tier of the
-    module docstring."""
+    ``inner`` (node -> mg/L): the inner tier of the module docstring."""
     lp = JointLP.build(scenario, model, inner=bool(inner))
     if isinstance(lp, str):
         n = (model.n_steps, len(scenario.monitored_ids))
@@ -221,8 +220,7 @@ class JointLP:
         ub = self.ub
         d = np.zeros(self.m)
         if self.n_in:
-            d = np.column_stack([_per_step(inner.get(n, 0.0), self.kw, self.K)
-                                 for n in names]).reshape(-1)
+            d = np.tile([(inner or {}).get(n, 0.0) for n in names], self.kw.size)
             d = np.minimum(d, np.maximum((hi - lo) / 2.0 - 1e-3, 0.0))
             ub = np.concatenate([self.ub[:self.nu + 2 * self.m], d, d])
         return (np.concatenate([lo + d - fw, np.full(self.inflow_hi.size, -np.inf)]),
@@ -267,9 +265,3 @@ class JointLP:
         ok[np.ix_(self.steps, self.cols)] = v <= tol
         return JointReach(ok, viol, x[:nu].reshape(self.K, self.B), True)
 
-
-def _per_step(v, kw: np.ndarray, K: int) -> np.ndarray:
-    """An inner distance (mg/L) at the window's steps ``kw`` (indices into y(1..K)): ``v`` a
-    number (every step) or (K,) per step of y(1..K)."""
-    v = np.asarray(v, dtype=float)
-    return np.full(kw.size, float(v)) if v.ndim == 0 else v[:K][kw]
