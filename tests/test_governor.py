@@ -54,7 +54,7 @@ def test_overdosing_into_the_band_top_falls_back_for_the_hold_then_resumes():
     assert np.all(u[:, 1] == 0.6)      # B's node is in band: B is never touched
     f = g.summary(["n0", "n1"])["fallbacks"]
     assert f[0] == {"booster": "A", "start_s": 11 * DT, "end_s": 17 * DT, "side": "above",
-                    "nodes": ["n0"], "constant": 0.3}
+                    "nodes": ["n0"], "constant": 0.3, "evidence": "nominal"}
     # the next fallback holds twice as long, up to max_hold
     assert f[1]["end_s"] - f[1]["start_s"] == 12 * DT
     assert inner.calls == 40 and g.stats == {"mine": 1}      # the MPC kept running
@@ -94,14 +94,63 @@ def test_no_fallback_without_evidence_that_the_constant_does_better():
 
 def test_no_fallback_while_a_fault_is_known():
     """The evidence is the nominal plant's: while the controller's fault management knows of a
-    fault, the record does not count."""
+    fault, the record does not count; nor after it without a model to weigh the constant."""
     g, inner = _governed([0.6, 0.6])
     inner.supervisor = SimpleNamespace(known=frozenset({"pipe17"}))
     _run(g, [[0.45, 0.3]] * 40)
     assert not g.fallbacks
     inner.supervisor.known = frozenset()
     _run(g, [[0.45, 0.3]] * 40)
-    assert g.fallbacks
+    assert not g.fallbacks          # no held_response: nothing says the constant does better
+
+
+class Faulted(Fixed):
+    """An MPC whose fault management knew of a fault for the first ``known_steps`` steps and
+    whose model says holding a booster at its constant changes the chlorine by ``dy``."""
+
+    def __init__(self, u, dy, known_steps=10):
+        super().__init__(u)
+        self.dy = np.asarray(dy, float)
+        self.supervisor = SimpleNamespace(known=frozenset({"break"}))
+        self.known_steps = known_steps
+        self.asked = []
+
+    def make_step(self, time_s, measurements):
+        if self.calls >= self.known_steps:
+            self.supervisor.known = frozenset()
+        return super().make_step(time_s, measurements)
+
+    def held_response(self, k, b, value):
+        self.asked.append((k, b, value))
+        return self.dy
+
+
+def _after_fault(u, dy, ys, nodes_of=([0], [1]), known_steps=10):
+    g, _ = _governed(u, const_held=np.zeros((200, 2), bool), nodes_of=nodes_of)
+    g.inner = Faulted(u, dy, known_steps)
+    _run(g, ys)
+    return g
+
+
+def test_after_a_repair_the_models_estimate_of_the_constant_is_the_evidence():
+    """After a known fault the nominal plant's constant run (here: it held nothing) is stale;
+    the measurements plus the model's change under the constant are the evidence."""
+    g = _after_fault([0.6, 0.6], [-0.1, 0.0], [[0.45, 0.3]] * 40)
+    f = [x for x in g.fallbacks if x["booster"] == "A"]
+    # 10 steps in the fault count nothing; the window then fills with 9 harmful steps (3/4 of
+    # 12) after it: A falls back at step 18 on the model's evidence
+    assert f and f[0]["start_s"] == 18 * DT and f[0]["evidence"] == "model"
+    assert not [x for x in g.fallbacks if x["booster"] == "B"]   # B's node is in band
+    assert g.inner.asked[0] == (10, 0, 0.3)
+
+
+def test_after_a_repair_a_trade_off_is_weighed_not_excused():
+    """One node above and one below: the constant counts when the model says it puts more of
+    the booster's nodes in band, and does not when it puts none back."""
+    g = _after_fault([0.6, 0.6], [-0.1, -0.01], [[0.45, 0.15]] * 40, nodes_of=([0, 1], [1]))
+    assert [x for x in g.fallbacks if x["booster"] == "A"]
+    g = _after_fault([0.6, 0.6], [-0.02, -0.01], [[0.45, 0.15]] * 40, nodes_of=([0, 1], [1]))
+    assert not [x for x in g.fallbacks if x["booster"] == "A"]
 
 
 def test_underdosing_below_the_band_falls_back_too():

@@ -68,13 +68,14 @@ from typing import Any
 
 import numpy as np
 
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.agents import QPFactory, StateSet, UnservedLog
 from dwqc_cli.control.base import ControllerOutputs
 from dwqc_cli.control.cooperation import (ActivePrices, CoopAgent, agent_pool, compare_centralized,
                                           cooperate, cooperation_summary, decentralize,
                                           flow_levels, plan_deps)
-from dwqc_cli.control.estimation import OutputBias, model_inputs
+from dwqc_cli.control.estimation import OutputBias, held_inputs, model_inputs
 from dwqc_cli.control.feasibility import sets_intersect
 from dwqc_cli.control.rfmpc import NEAR_TERM_S, SLACK_TOL, needs_slack_within
 from dwqc_cli.control.supervisor import Supervisor
@@ -131,6 +132,7 @@ class DSSRFMPC:
         B = len(self.boosters)
         self.n_steps = min(s.model.n_steps for s in self.sets.values())
         self.u_hist = np.zeros((self.n_steps, B))
+        self.passed = np.zeros((self.n_steps, B), dtype=bool)   # SETPOINT passed its inflow
         self.estimators = {k: OutputBias(s.model, self.monitored, self.settings.feedback_gain)
                            for k, s in self.sets.items()}
         self.cols = {a: np.array([self.boosters.index(b) for b in self.agent_boosters[a]])
@@ -339,6 +341,18 @@ class DSSRFMPC:
         k0, y, status = self.observe(time_s, measurements)
         return self.act(k0, time_s, y, status, measurements, t_step)
 
+    def held_response(self, k0: int, booster: int, value: float) -> np.ndarray | None:
+        """The normal state model's change of the monitored chlorine at step ``k0`` (after
+        :meth:`observe`) had scenario booster ``booster`` been held at ``value`` (mg/L) since
+        the start: (M,) mg/L in measurement order, None without a normal state (the governor's
+        evidence after a repair)."""
+        est = self.estimators.get(frozenset())
+        if est is None:
+            return None
+        col = int(self.to_scenario[booster])
+        u = self.u_hist[:k0]
+        return est.change(k0, u, held_inputs(u, self.passed[:k0, col], col, value))
+
     def observe(self, time_s: float, measurements: Any) -> tuple[int, np.ndarray, dict]:
         """Step bookkeeping: the applied inputs into the history, every state model's bias,
         the fault management and supervisory units. Returns (k0, measured chlorine, each
@@ -349,10 +363,12 @@ class DSSRFMPC:
                                 f"for step {k0}", fix="identify with the scenario's duration + horizon")
         if k0 > 0:
             applied = np.asarray(measurements.injection, dtype=float)
+            model_u = applied
             if self.setpoint is not None and self.booster_node_idx is not None:
-                applied = model_inputs(applied, measurements, self.setpoint,
+                model_u = model_inputs(applied, measurements, self.setpoint,
                                        self.booster_node_idx)
-            self.u_hist[k0 - 1][self.to_scenario] = applied
+            self.u_hist[k0 - 1][self.to_scenario] = model_u
+            self.passed[k0 - 1][self.to_scenario] = model_u > applied + SETPOINT_PASS_TOL
         y = np.asarray(measurements.chlorine, dtype=float)
         for est in self.estimators.values():
             est.update(k0, self.u_hist[:k0], y)

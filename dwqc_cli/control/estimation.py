@@ -60,6 +60,16 @@ class OutputBias:
         m = self.model
         return m.free[min(k0, m.n_steps - 1)] + self._predictor.one_step(k0, u_past)
 
+    def change(self, k0: int, u_past: np.ndarray, u_alt: np.ndarray) -> np.ndarray:
+        """The model's change of y(k0) had the inputs been ``u_alt`` instead of ``u_past``
+        (both (k0, B), model booster order): (M,) in monitored order, mg/L; 0 at a node the
+        model does not have. The free response cancels: only the input terms count."""
+        d = self._predictor.one_step(k0, u_alt) - self._predictor.one_step(k0, u_past)
+        out = np.zeros(self._cols.size)
+        ok = self._cols >= 0
+        out[ok] = np.asarray(d, dtype=float)[self._cols[ok]]
+        return out
+
     def update(self, k0: int, u_past: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Fold in the measurements ``y`` (monitored order, NaN = no reading) at step k0 and
         return the new estimate."""
@@ -99,6 +109,17 @@ class OutputBias:
         w = np.clip((left[None, :] - j) / np.maximum(left, 1)[None, :], 0.0, 1.0)
         prof = self._anchor + (self.value - self._anchor) * w
         return np.where(left[None, :] > 0, prof, self.value[None, :])
+
+
+def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float) -> np.ndarray:
+    """``u_past`` (k0, B; model inputs, mg/L) with input ``col`` held at ``value`` throughout:
+    where that booster passed its inflow (``passed`` (k0,) bool: a SETPOINT booster whose
+    outlet was above what was applied, the outlet being its inflow) it would have passed it at
+    ``value`` too, so the input is at least the outlet there."""
+    alt = np.array(u_past, dtype=float, copy=True)
+    if alt.size:
+        alt[:, col] = np.where(passed, np.maximum(value, alt[:, col]), value)
+    return alt
 
 
 def model_inputs(applied: np.ndarray, measurements, setpoint: np.ndarray,

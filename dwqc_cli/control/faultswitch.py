@@ -78,6 +78,11 @@ class FaultSwitched:
                                  "steps": self.steps_faulted, "handovers": list(self.handovers),
                                  "kept_normal_steps": dict(self.kept_normal)}}
 
+    def held_response(self, k0: int, booster: int, value: float) -> np.ndarray:
+        """The normal controller's :meth:`RFMPC.held_response` (the governor's evidence after a
+        repair: the normal-state model is the one for the plant then)."""
+        return self.normal.held_response(k0, booster, value)
+
     def _in_fault(self, status: dict) -> bool:
         return bool(self.supervisor.known) or any(st.phase != "steady" or st.faults
                                                   for st in status.values())

@@ -10,7 +10,15 @@ of the booster's nodes in band at that time on the nominal plant (the planning l
 its initial value, known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``),
 and no node of the booster reads out on the other side (then the MPC is trading one node
 against another, which a constant cannot do better). While the controller's fault management
-knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one. When such steps fill at least
+knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one.
+After a known fault (from the first step the fault management knows none again to the run's
+end) the nominal run says nothing about the repaired plant either (its tanks and pipes hold the
+fault's water for hours): the evidence is then the MPC's own model against the plant — the
+measured chlorine plus the model's change of it had the booster been held at ``c_b`` since the
+start (the inner controller's ``held_response``; without it, nothing counts) — and a step counts
+against the MPC when that estimate puts more of the booster's nodes in band than the
+measurements do (a trade-off between its nodes included: the estimate weighs it). When such
+steps fill at least
 ``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
@@ -82,6 +90,7 @@ class Governed:
         self.fallbacks: list[dict] = []
         self.monitored: list[str] | None = None
         self.steps_on_constant = np.zeros(B, dtype=np.int64)
+        self.after_fault = False       # a fault was known and is no longer (module docstring)
 
     @classmethod
     def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]],
@@ -115,17 +124,27 @@ class Governed:
         y = np.asarray(getattr(measurements, "chlorine", ()), dtype=float)
         above = y > self.high + IN_BAND_TOL          # NaN (a dropout) is neither
         below = y < self.low - IN_BAND_TOL
+        sup = getattr(self.inner, "supervisor", None)
+        known = bool(sup is not None and getattr(sup, "known", None))
+        if known:
+            self.after_fault = True
         for b, nodes in enumerate(self.nodes_of):
             if k < self.until[b]:
                 u[b] = self.constant[b]
                 self.steps_on_constant[b] += 1
                 continue
             more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
-            harm = self._harm(k, nodes, above, below, more, less)
+            if known:                 # the nominal plant's run is no evidence on a faulted one
+                harm = False
+            elif self.after_fault:
+                harm = self._harm_on_model(k, b, nodes, y, more or less)
+            else:
+                harm = self._harm(k, nodes, above, below, more, less)
             rec = self.record[b]
             rec.append(harm)
             if len(rec) == self.window and sum(rec) >= self.share * self.window:
-                self._fall_back(b, k, time_s, "above" if more else "below", nodes)
+                self._fall_back(b, k, time_s, "above" if more else "below", nodes,
+                                "model" if self.after_fault else "nominal")
                 u[b] = self.constant[b]
                 self.steps_on_constant[b] += 1
         return u
@@ -134,16 +153,30 @@ class Governed:
         """Step k counts against the MPC for a booster with ``nodes`` (module docstring)."""
         if not nodes.size or not above.size or self.const_held is None:
             return False
-        sup = getattr(self.inner, "supervisor", None)
-        if sup is not None and getattr(sup, "known", None):
-            return False          # a known fault: the nominal plant's run is no evidence
         if above[nodes].any() and below[nodes].any():
             return False              # a trade-off between the booster's nodes
         side = above[nodes] if more else below[nodes] if less else np.zeros(nodes.size, bool)
         ok = self.const_held[min(k, len(self.const_held) - 1), nodes]
         return bool(side.any() and ok.all())      # the constant held all its nodes then
 
-    def _fall_back(self, b: int, k: int, time_s: float, side: str, nodes: np.ndarray) -> None:
+    def _harm_on_model(self, k: int, b: int, nodes: np.ndarray, y: np.ndarray,
+                       moved: bool) -> bool:
+        """After a known fault: step k counts against the MPC for booster ``b`` when the
+        measurements ``y`` (mg/L, measurement order) plus the model's change of them had ``b``
+        been held at its constant put more of its ``nodes`` in band (module docstring)."""
+        held = getattr(self.inner, "held_response", None)
+        if not nodes.size or not y.size or not moved or held is None:
+            return False
+        dy = held(k, b, float(self.constant[b]))
+        if dy is None:
+            return False
+        lo, hi = self.low[nodes], self.high[nodes]
+        now = int(in_band(y[nodes], lo, hi).sum())          # NaN (a dropout): in neither
+        alt = int(in_band(y[nodes] + np.asarray(dy, float)[nodes], lo, hi).sum())
+        return alt > now
+
+    def _fall_back(self, b: int, k: int, time_s: float, side: str, nodes: np.ndarray,
+                   evidence: str = "nominal") -> None:
         hold = int(self.next_hold[b])
         self.until[b] = k + hold
         self.next_hold[b] = min(2 * hold, self.max_hold)
@@ -151,7 +184,7 @@ class Governed:
         self.fallbacks.append({"booster": self.boosters[b], "start_s": float(time_s),
                                "end_s": float(time_s + hold * self.dt), "side": side,
                                "nodes": [int(n) for n in nodes],
-                               "constant": float(self.constant[b])})
+                               "constant": float(self.constant[b]), "evidence": evidence})
 
     def summary(self, monitored: list[str] | None = None) -> dict:
         """kpis.json ``governor``: the fallbacks (booster, start/end s, the side the MPC pushed,

@@ -38,7 +38,7 @@ from dwqc_cli.control.agents import agent_name, booster_groups
 from dwqc_cli.control.base import ControllerOutputs
 from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
-from dwqc_cli.control.estimation import OutputBias, model_inputs
+from dwqc_cli.control.estimation import OutputBias, held_inputs, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
 from dwqc_cli.errors import ScenarioError
@@ -99,6 +99,7 @@ class RFMPC:
     def __post_init__(self) -> None:
         B = self.model.n_inputs
         self.u_hist = np.zeros((self.model.n_steps, B))
+        self.passed = np.zeros((self.model.n_steps, B), dtype=bool)   # SETPOINT passed inflow
         self.estimator = OutputBias(self.model, self.scenario.monitored_ids,
                                     self.settings.feedback_gain)
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
@@ -139,6 +140,8 @@ class RFMPC:
             u = self.u_hist[k0 - 1]
             u[self.to_scenario] = model_inputs(applied, measurements, self.setpoint,
                                                self.booster_node_idx)
+            self.passed[k0 - 1][self.to_scenario] = (
+                u[self.to_scenario] > applied + SETPOINT_PASS_TOL)
             self._check_inactive(k0, measurements, applied)
         self.estimator.update(k0, self.u_hist[:k0], np.asarray(measurements.chlorine, dtype=float))
 
@@ -198,6 +201,14 @@ class RFMPC:
             self._inactive_changed = False
         u_out = u_model[self.to_scenario]
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
+
+    def held_response(self, k0: int, booster: int, value: float) -> np.ndarray:
+        """The model's change of the monitored chlorine at step ``k0`` (after :meth:`observe`)
+        had scenario booster ``booster`` been held at ``value`` (mg/L) since the start: (M,)
+        mg/L in measurement order (the governor's evidence after a fault)."""
+        col = int(self.to_scenario[booster])
+        u = self.u_hist[:k0]
+        return self.estimator.change(k0, u, held_inputs(u, self.passed[:k0, col], col, value))
 
     def plan(self, k0: int) -> np.ndarray:
         """The agents' last plans (H, B) in model booster order from step ``k0 - 1``, the
