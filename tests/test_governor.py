@@ -179,3 +179,43 @@ def test_the_report_timeline_names_each_fallback():
     rows = timeline({"governor": g.summary(["n0", "n1"])})
     assert rows == [(11 * DT / 3600, "booster A back on its constant dose 0.3 until 01:25: the "
                                      "MPC had kept node(s) n0 above the band")]
+
+
+def test_the_models_estimate_of_the_constant_is_what_epanet_does():
+    """The evidence after a repair, on EPANET: a run that moves booster b (measured), plus
+    :meth:`RFMPC.held_response` for b at its constant, is close to the run of the same schedule
+    with b at its constant: much closer than the measured run is."""
+    from pathlib import Path
+
+    from dwqc_cli import pipeline
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.plant.responses import run_schedule
+    root = Path(__file__).resolve().parent.parent
+    loaded, net = pipeline.load_checked(root / "scenarios" / "normal_centralized.yaml")
+    sc = loaded.scenario
+    ctrl = build_controller(sc, net, pipeline.controller_inputs(loaded, net))
+    rf = getattr(ctrl, "inner", ctrl)
+    c = np.array([b.initial for b in sc.boosters], dtype=float)
+    K = int(round(float(sc.time.duration) / float(sc.time.control_step)))
+    t = np.arange(K)
+    # the booster the model says reaches the most
+    n_terms = np.bincount(rf.model.terms.b, minlength=rf.model.n_inputs)
+    b = int(np.argmax(n_terms[rf.to_scenario]))
+    moved = np.tile(c, (K, 1))       # booster b 0.15 mg/L above its constant half the time
+    moved[:, b] = np.minimum(c[b] + 0.15 * (np.sin(2 * np.pi * t / 48.0) > 0),
+                             sc.boosters[b].u_max)
+    a, h = run_schedule(sc, net, moved), run_schedule(sc, net, c[None, :])
+    bidx = [net.node_index(x) for x in sc.booster_ids]
+    est, diff = [], []
+    for k in range(1, len(a.chlorine)):
+        q = np.zeros(net.n_nodes)
+        q[bidx] = a.outlet[k]
+        rf.observe(k, SimpleNamespace(injection=a.applied[k - 1], chlorine=a.chlorine[k],
+                                      node_quality=q))
+        if k >= K // 4:                          # past the first arrivals
+            est.append(a.chlorine[k] + rf.held_response(k, b, float(c[b])) - h.chlorine[k])
+            diff.append(a.chlorine[k] - h.chlorine[k])
+    est, diff = np.array(est), np.array(diff)
+    rms = lambda x: float(np.sqrt(np.nanmean(x ** 2)))  # noqa: E731
+    assert rms(diff) > 0.01                   # the swing reaches the monitored nodes
+    assert rms(est) < 0.1 * rms(diff)        # 0.002 against 0.037 mg/L on the benchmark
