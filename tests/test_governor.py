@@ -142,6 +142,11 @@ def test_after_a_repair_the_models_estimate_of_the_constant_is_the_evidence():
     assert f and f[0]["start_s"] == 18 * DT and f[0]["evidence"] == "model"
     assert not [x for x in g.fallbacks if x["booster"] == "B"]   # B's node is in band
     assert g.inner.asked[0] == (10, 0, 0.3)
+    from dwqc_cli.results.story import timeline
+    rows = timeline({"governor": g.summary(["n0", "n1"])})
+    assert rows[0] == (18 * DT / 3600, "booster A back on its constant dose 0.3 until 02:00: "
+                       "after the fault, its model put more of node(s) n0 in band at the "
+                       "constant than the MPC's higher dose held")
 
 
 def test_after_a_repair_a_trade_off_is_weighed_not_excused():

@@ -188,7 +188,9 @@ class Governed:
 
     def summary(self, monitored: list[str] | None = None) -> dict:
         """kpis.json ``governor``: the fallbacks (booster, start/end s, the side the MPC pushed,
-        the nodes judged, the constant dose) and each booster's steps on its constant."""
+        the nodes judged, the constant dose, the evidence: ``nominal`` the nominal plant's
+        constant run, ``model`` after a fault the model's estimate against the measurements)
+        and each booster's steps on its constant."""
         falls = [dict(f, nodes=[monitored[n] for n in f["nodes"]] if monitored else f["nodes"])
                  for f in self.fallbacks]
         return {"enabled": True, "evidence": self.const_held is not None, "fallbacks": falls,

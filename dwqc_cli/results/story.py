@@ -93,10 +93,14 @@ def timeline(kpis: dict[str, Any]) -> list[tuple[float, str]]:
                          f"{u.get('state')}) for {float(u.get('duration_h', 0)):.1f} h, "
                          f"out of band {float(u.get('out_of_band_h', 0)):.1f} h"))
     for f in (kpis.get("governor") or {}).get("fallbacks") or []:
+        nodes = ", ".join(map(str, f["nodes"]))
+        why = (f"after the fault, its model put more of node(s) {nodes} in band at the constant "
+               f"than the MPC's {'higher' if f['side'] == 'above' else 'lower'} dose held"
+               if f.get("evidence") == "model" else
+               f"the MPC had kept node(s) {nodes} {f['side']} the band")
         rows.append((float(f["start_s"]) / 3600.0,
                      f"booster {f['booster']} back on its constant dose {f['constant']:g} "
-                     f"until {clock(float(f['end_s']) / 3600.0)}: the MPC had kept node(s) "
-                     f"{', '.join(map(str, f['nodes']))} {f['side']} the band"))
+                     f"until {clock(float(f['end_s']) / 3600.0)}: {why}"))
     return sorted(rows, key=lambda r: r[0])
 
 
