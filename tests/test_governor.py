@@ -125,8 +125,9 @@ class Faulted(Fixed):
         return self.dy
 
 
-def _after_fault(u, dy, ys, nodes_of=([0], [1]), known_steps=10):
-    g, _ = _governed(u, const_held=np.zeros((200, 2), bool), nodes_of=nodes_of)
+def _after_fault(u, dy, ys, nodes_of=([0], [1]), known_steps=10, settings=None):
+    g, _ = _governed(u, const_held=np.zeros((200, 2), bool), nodes_of=nodes_of,
+                     settings=settings)
     g.inner = Faulted(u, dy, known_steps)
     _run(g, ys)
     return g
@@ -147,6 +148,14 @@ def test_after_a_repair_the_models_estimate_of_the_constant_is_the_evidence():
     assert rows[0] == (18 * DT / 3600, "booster A back on its constant dose 0.3 until 02:00: "
                        "after the fault, its model put more of node(s) n0 in band at the "
                        "constant than the MPC's higher dose held")
+
+
+def test_after_a_fault_the_record_is_judged_over_the_shorter_window():
+    """``window_after_fault`` (here 30 min, 6 steps, against a 2 h window): 5 harmful steps
+    after the fault (3/4 of 6, rounded up) are enough."""
+    st = Governor(window=7200, window_after_fault=1800, share=0.75, hold=1800, max_hold=7200)
+    g = _after_fault([0.6, 0.6], [-0.1, 0.0], [[0.45, 0.3]] * 40, settings=st)
+    assert g.fallbacks[0]["start_s"] == 14 * DT and g.fallbacks[0]["evidence"] == "model"
 
 
 def test_after_a_repair_a_trade_off_is_weighed_not_excused():

@@ -17,8 +17,9 @@ fault's water for hours): the evidence is then the MPC's own model against the p
 measured chlorine plus the model's change of it had the booster been held at ``c_b`` since the
 start (the inner controller's ``held_response``; without it, nothing counts) — and a step counts
 against the MPC when that estimate puts more of the booster's nodes in band than the
-measurements do (a trade-off between its nodes included: the estimate weighs it). When such
-steps fill at least
+measurements do (a trade-off between its nodes included: the estimate weighs it), judged over
+``window_after_fault`` (the repair's transient lasts about the model's memory, a few hours: a
+2 h record sees it only when it is mostly over). When such steps fill at least
 ``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
@@ -77,6 +78,7 @@ class Governed:
         self.nodes_of = [np.asarray(n, dtype=np.int64) for n in nodes_of]
         self.low, self.high = np.asarray(low, float), np.asarray(high, float)
         self.window = max(1, int(round(settings.window / dt)))
+        self.window_after_fault = max(1, int(round(settings.window_after_fault / dt)))
         self.share = float(settings.share)
         self.hold0 = max(1, int(round(settings.hold / dt)))
         self.max_hold = max(self.hold0, int(round(settings.max_hold / dt)))
@@ -126,8 +128,10 @@ class Governed:
         below = y < self.low - IN_BAND_TOL
         sup = getattr(self.inner, "supervisor", None)
         known = bool(sup is not None and getattr(sup, "known", None))
-        if known:
+        if known and not self.after_fault:      # from now on the record of the model's evidence
             self.after_fault = True
+            self.window = self.window_after_fault
+            self.record = [deque(rec, maxlen=self.window) for rec in self.record]
         for b, nodes in enumerate(self.nodes_of):
             if k < self.until[b]:
                 u[b] = self.constant[b]
