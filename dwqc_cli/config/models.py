@@ -233,9 +233,9 @@ class Governor(Strict):
 
     enabled: bool = Field(True, description="watch the MPC's record and fall back per booster")
     window: Seconds = Field(7200.0, gt=0, description="trailing record judged, s (2 h)")
-    window_after_fault: Seconds = Field(3600.0, gt=0, description="the same after a known "
+    window_after_fault: Seconds = Field(1800.0, gt=0, description="the same after a known "
                                         "fault, where the evidence is the model's estimate of "
-                                        "the constant against the measurements, s (1 h)")
+                                        "the constant against the measurements, s (30 min)")
     share: float = Field(0.75, gt=0, le=1, description="share of the window out of band on the "
                          "MPC's side that triggers a fallback")
     hold: Seconds = Field(7200.0, gt=0, description="first fallback's length, s; each further "

@@ -18,8 +18,9 @@ measured chlorine plus the model's change of it had the booster been held at ``c
 start (the inner controller's ``held_response``; without it, nothing counts) — and a step counts
 against the MPC when that estimate puts more of the booster's nodes in band than the
 measurements do (a trade-off between its nodes included: the estimate weighs it), judged over
-``window_after_fault`` (the repair's transient lasts about the model's memory, a few hours: a
-2 h record sees it only when it is mostly over). When such steps fill at least
+``window_after_fault`` (30 min: the repair's transient lasts about the model's memory, a few
+hours, which a 2 h record sees only when it is mostly over; each step's estimate is direct
+evidence, not a run of another plant, so a short record suffices). When such steps fill at least
 ``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
