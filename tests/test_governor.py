@@ -32,8 +32,8 @@ def _governed(u, settings=None, const_held="all", nodes_of=([0], [1])):
     held = np.ones((200, 2), bool) if isinstance(const_held, str) else const_held
     g = Governed(inner, constant=np.array([0.3, 0.3]), nodes_of=[list(n) for n in nodes_of],
                  low=np.array([0.2, 0.2]), high=np.array([0.4, 0.4]),
-                 settings=settings or Governor(window=3600, share=0.75, hold=1800,
-                                               max_hold=7200),
+                 settings=settings or Governor(window=3600, window_after_fault=3600,
+                                               share=0.75, hold=1800, max_hold=7200),
                  dt=DT, boosters=["A", "B"], const_held=held)
     return g, inner
 
