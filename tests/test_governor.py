@@ -233,3 +233,54 @@ def test_the_models_estimate_of_the_constant_is_what_epanet_does():
     rms = lambda x: float(np.sqrt(np.nanmean(x ** 2)))  # noqa: E731
     assert rms(diff) > 0.01                   # the swing reaches the monitored nodes
     assert rms(est) < 0.1 * rms(diff)        # 0.002 against 0.037 mg/L on the benchmark
+
+
+def test_the_estimate_follows_a_booster_through_the_setpoint_boosters_it_feeds(tmp_path):
+    """Generated Net3: a SETPOINT booster that passes its inflow (outlet = inflow, above its
+    set-point) hands on the water of the booster upstream; the model's inputs are outlets, so
+    only the identified inflow terms carry the upstream booster's change to the nodes behind it.
+    With them the estimate of holding the upstream booster matches EPANET; without, it misses
+    those nodes entirely."""
+    from pathlib import Path
+
+    from dwqc_cli import api, pipeline
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.control.cooperation import inflow_reach
+    from dwqc_cli.plant.responses import run_schedule
+    root = Path(__file__).resolve().parent.parent
+    path = tmp_path / "net3.yaml"
+    api.scenario_new(root / "inp" / "Net3.inp", 4, 10, path, controller="rfmpc", duration_h=36)
+    loaded, net = pipeline.load_checked(path)
+    sc = loaded.scenario
+    rf = getattr(build_controller(sc, net, pipeline.controller_inputs(loaded, net)), "inner")
+    rf = getattr(rf, "normal", rf)
+    m = rf.model
+    c = np.array([x.initial for x in sc.boosters], dtype=float)
+    h = run_schedule(sc, net, c[None, :])
+    passes = dict(zip(sc.booster_ids, (h.outlet[1:] > c + 1e-3).mean(axis=0)))
+    # a booster feeding a SETPOINT one that passes its inflow most of the time
+    b_id, down = next((b, d) for b in sc.booster_ids
+                      for d in inflow_reach(m, (b,), 0.3) if passes[d] > 0.5)
+    b = sc.booster_ids.index(b_id)
+    K = int(round(float(sc.time.duration) / float(sc.time.control_step)))
+    moved = np.tile(c, (K, 1))
+    moved[:, b] = np.minimum(c[b] + 0.1 * (np.sin(2 * np.pi * np.arange(K) / 48.0) > 0),
+                             sc.boosters[b].u_max)
+    a = run_schedule(sc, net, moved)
+    bidx = [net.node_index(x) for x in sc.booster_ids]
+    est, flat, diff = [], [], []
+    for k in range(1, len(a.chlorine) - 1):
+        q = np.zeros(net.n_nodes)
+        q[bidx] = a.outlet[k]
+        rf.observe(k, SimpleNamespace(injection=a.applied[k - 1], chlorine=a.chlorine[k],
+                                      node_quality=q))
+        if k >= K // 4:
+            est.append(a.chlorine[k] + rf.held_response(k, b, float(c[b])) - h.chlorine[k])
+            inflow, rf.estimator.inflow = rf.estimator.inflow, None     # without the chain
+            flat.append(a.chlorine[k] + rf.held_response(k, b, float(c[b])) - h.chlorine[k])
+            rf.estimator.inflow = inflow
+            diff.append(a.chlorine[k] - h.chlorine[k])
+    assert rf.passed[:K, m.boosters.index(down)].mean() > 0.5    # it passed its inflow
+    rms = lambda x: float(np.sqrt(np.nanmean(np.asarray(x) ** 2)))  # noqa: E731
+    assert rms(diff) > 0.02
+    assert rms(est) < 0.4 * rms(diff) < rms(flat)

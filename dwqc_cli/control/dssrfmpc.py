@@ -133,6 +133,7 @@ class DSSRFMPC:
         self.n_steps = min(s.model.n_steps for s in self.sets.values())
         self.u_hist = np.zeros((self.n_steps, B))
         self.passed = np.zeros((self.n_steps, B), dtype=bool)   # SETPOINT passed its inflow
+        self.applied = np.zeros((self.n_steps, B))              # what was applied
         self.estimators = {k: OutputBias(s.model, self.monitored, self.settings.feedback_gain)
                            for k, s in self.sets.items()}
         self.cols = {a: np.array([self.boosters.index(b) for b in self.agent_boosters[a]])
@@ -351,7 +352,8 @@ class DSSRFMPC:
             return None
         col = int(self.to_scenario[booster])
         u = self.u_hist[:k0]
-        return est.change(k0, u, held_inputs(u, self.passed[:k0, col], col, value))
+        return est.change(k0, u, held_inputs(u, self.passed[:k0], col, value,
+                                             self.applied[:k0], est.inflow))
 
     def observe(self, time_s: float, measurements: Any) -> tuple[int, np.ndarray, dict]:
         """Step bookkeeping: the applied inputs into the history, every state model's bias,
@@ -369,6 +371,7 @@ class DSSRFMPC:
                                        self.booster_node_idx)
             self.u_hist[k0 - 1][self.to_scenario] = model_u
             self.passed[k0 - 1][self.to_scenario] = model_u > applied + SETPOINT_PASS_TOL
+            self.applied[k0 - 1][self.to_scenario] = applied
         y = np.asarray(measurements.chlorine, dtype=float)
         for est in self.estimators.values():
             est.update(k0, self.u_hist[:k0], y)

@@ -40,6 +40,9 @@ class OutputBias:
         self.model = model
         self.gain = float(gain)
         self._predictor = PredictionTerms.for_outputs(model.terms, model.n_outputs, model.n_inputs)
+        it = getattr(model, "inflow_terms", None)
+        self.inflow = (PredictionTerms.for_outputs(it, model.n_inputs, model.n_inputs)
+                       if it is not None and len(it) else None)
         self._cols = np.array([model.nodes.index(n) if n in model.nodes else -1 for n in monitored],
                               dtype=np.int64)
         self.value = np.zeros(model.n_outputs)
@@ -111,14 +114,31 @@ class OutputBias:
         return np.where(left[None, :] > 0, prof, self.value[None, :])
 
 
-def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float) -> np.ndarray:
-    """``u_past`` (k0, B; model inputs, mg/L) with input ``col`` held at ``value`` throughout:
-    where that booster passed its inflow (``passed`` (k0,) bool: a SETPOINT booster whose
+def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float,
+                applied: np.ndarray | None = None, inflow=None) -> np.ndarray:
+    """``u_past`` (k0, B; model inputs, mg/L) with input ``col`` held at ``value`` throughout.
+
+    Where that booster passed its inflow (``passed`` (k0, B) bool: a SETPOINT booster whose
     outlet was above what was applied, the outlet being its inflow) it would have passed it at
-    ``value`` too, so the input is at least the outlet there."""
+    ``value`` too, so its input is at least the outlet there. With ``applied`` (k0, B, what
+    was applied) and ``inflow`` (the model's one-step inflow predictor,
+    :meth:`PredictionTerms.one_step` rows = boosters), the SETPOINT boosters downstream that
+    passed their inflow pass the inflow the change brings them (outlet = max(applied,
+    inflow)): the water of ``col`` reaches their nodes through them (one level)."""
     alt = np.array(u_past, dtype=float, copy=True)
-    if alt.size:
-        alt[:, col] = np.where(passed, np.maximum(value, alt[:, col]), value)
+    if not alt.size:
+        return alt
+    alt[:, col] = np.where(passed[:, col], np.maximum(value, alt[:, col]), value)
+    if applied is None or inflow is None:
+        return alt
+    down = [j for j in range(alt.shape[1]) if j != col and passed[:, j].any()]
+    if not down:
+        return alt
+    for i in np.nonzero(passed[:, down].any(axis=1))[0]:
+        d_in = inflow.one_step(int(i), alt[:i]) - inflow.one_step(int(i), u_past[:i])
+        for j in down:
+            if passed[i, j]:
+                alt[i, j] = max(applied[i, j], u_past[i, j] + d_in[j])
     return alt
 
 

@@ -94,6 +94,7 @@ class Governed:
         self.monitored: list[str] | None = None
         self.steps_on_constant = np.zeros(B, dtype=np.int64)
         self.after_fault = False       # a fault was known and is no longer (module docstring)
+        self.model_nodes_of = self.nodes_of   # the nodes judged on the model's evidence
 
     @classmethod
     def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]],
@@ -110,6 +111,14 @@ class Governed:
                   scenario.controller.governor, float(scenario.time.control_step),
                   scenario.booster_ids, held)
         gov.monitored = list(mon)
+        model = _normal_model(inner)
+        if model is not None:         # after a fault: every node the booster's model reaches,
+            from dwqc_cli.control.cooperation import inflow_reach, reach_of   # itself or through
+            #                               the SETPOINT boosters whose inflow it feeds
+            reached = [reach_of(model, (b, *inflow_reach(model, (b,)))) if b in model.boosters
+                       else set() for b in scenario.booster_ids]
+            gov.model_nodes_of = [np.union1d(nodes_of[i], [mon.index(n) for n in r if n in mon]
+                                             ).astype(np.int64) for i, r in enumerate(reached)]
         return gov
 
     def __getattr__(self, name: str) -> Any:       # the inner controller's own attributes
@@ -142,13 +151,14 @@ class Governed:
             if known:                 # the nominal plant's run is no evidence on a faulted one
                 harm = False
             elif self.after_fault:
-                harm = self._harm_on_model(k, b, nodes, y, more or less)
+                harm = self._harm_on_model(k, b, self.model_nodes_of[b], y, more or less)
             else:
                 harm = self._harm(k, nodes, above, below, more, less)
             rec = self.record[b]
             rec.append(harm)
             if len(rec) == self.window and sum(rec) >= self.share * self.window:
-                self._fall_back(b, k, time_s, "above" if more else "below", nodes,
+                judged = self.model_nodes_of[b] if self.after_fault else nodes
+                self._fall_back(b, k, time_s, "above" if more else "below", judged,
                                 "model" if self.after_fault else "nominal")
                 u[b] = self.constant[b]
                 self.steps_on_constant[b] += 1
@@ -209,3 +219,15 @@ class Governed:
         out = inner() if callable(inner) else ControllerOutputs()
         out.kpis["governor"] = self.summary(self.monitored)
         return out
+
+
+def _normal_model(inner: Any):
+    """The normal state's identified model of an MPC controller (RFMPC, its fault-switched
+    form, DSSRFMPC), or None."""
+    for c in (inner, getattr(inner, "normal", None)):
+        m = getattr(c, "model", None) if c is not None else None
+        if m is not None and hasattr(m, "terms"):
+            return m
+    sets = getattr(inner, "sets", None)
+    st = sets.get(frozenset()) if isinstance(sets, dict) else None
+    return getattr(st, "model", None)

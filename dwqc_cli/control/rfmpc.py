@@ -100,6 +100,7 @@ class RFMPC:
         B = self.model.n_inputs
         self.u_hist = np.zeros((self.model.n_steps, B))
         self.passed = np.zeros((self.model.n_steps, B), dtype=bool)   # SETPOINT passed inflow
+        self.applied = np.zeros((self.model.n_steps, B))   # what was applied (model order)
         self.estimator = OutputBias(self.model, self.scenario.monitored_ids,
                                     self.settings.feedback_gain)
         self.stats: dict = {"solve_ms": [], "iterations": [], "infeasible_steps": 0,
@@ -142,6 +143,7 @@ class RFMPC:
                                                self.booster_node_idx)
             self.passed[k0 - 1][self.to_scenario] = (
                 u[self.to_scenario] > applied + SETPOINT_PASS_TOL)
+            self.applied[k0 - 1][self.to_scenario] = applied
             self._check_inactive(k0, measurements, applied)
         self.estimator.update(k0, self.u_hist[:k0], np.asarray(measurements.chlorine, dtype=float))
 
@@ -208,7 +210,9 @@ class RFMPC:
         mg/L in measurement order (the governor's evidence after a fault)."""
         col = int(self.to_scenario[booster])
         u = self.u_hist[:k0]
-        return self.estimator.change(k0, u, held_inputs(u, self.passed[:k0, col], col, value))
+        est = self.estimator
+        return est.change(k0, u, held_inputs(u, self.passed[:k0], col, value,
+                                             self.applied[:k0], est.inflow))
 
     def plan(self, k0: int) -> np.ndarray:
         """The agents' last plans (H, B) in model booster order from step ``k0 - 1``, the
