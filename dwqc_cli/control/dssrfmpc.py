@@ -353,7 +353,8 @@ class DSSRFMPC:
         col = int(self.to_scenario[booster])
         u = self.u_hist[:k0]
         return est.change(k0, u, held_inputs(u, self.passed[:k0], col, value,
-                                             self.applied[:k0], est.inflow))
+                                             self.applied[:k0], est.inflow,
+                                             since=k0 - int(est.memory.max(initial=1))))
 
     def observe(self, time_s: float, measurements: Any) -> tuple[int, np.ndarray, dict]:
         """Step bookkeeping: the applied inputs into the history, every state model's bias,

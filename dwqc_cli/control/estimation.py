@@ -115,16 +115,35 @@ class OutputBias:
 
 
 def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float,
-                applied: np.ndarray | None = None, inflow=None) -> np.ndarray:
-    """``u_past`` (k0, B; model inputs, mg/L) with input ``col`` held at ``value`` throughout.
+                applied: np.ndarray | None = None, inflow=None, since: int = 0) -> np.ndarray:
+    """The model inputs had booster ``col`` been held at ``value`` throughout.
 
-    Where that booster passed its inflow (``passed`` (k0, B) bool: a SETPOINT booster whose
-    outlet was above what was applied, the outlet being its inflow) it would have passed it at
-    ``value`` too, so its input is at least the outlet there. With ``applied`` (k0, B, what
-    was applied) and ``inflow`` (the model's one-step inflow predictor,
-    :meth:`PredictionTerms.one_step` rows = boosters), the SETPOINT boosters downstream that
-    passed their inflow pass the inflow the change brings them (outlet = max(applied,
-    inflow)): the water of ``col`` reaches their nodes through them (one level)."""
+    Parameters
+    ----------
+    u_past : (k0, B) array
+        The model inputs applied before step k0 (outlets of SETPOINT boosters), mg/L.
+    passed : (k0, B) bool array
+        A SETPOINT booster passed its inflow at that step (outlet above what was applied:
+        the outlet is its inflow). ``col`` passing then would have passed it at ``value`` too,
+        so its input is at least the outlet there.
+    col : int
+        The booster held (model booster order).
+    value : float
+        Its value, mg/L (MASS boosters mg/min).
+    applied : (k0, B) array, optional
+        What was applied, mg/L. With ``inflow``: the SETPOINT boosters downstream that passed
+        their inflow pass the inflow the change brings them (outlet = max(applied, inflow)),
+        so the water of ``col`` reaches their nodes through them (one level).
+    inflow : PredictionTerms, optional
+        The model's one-step inflow predictor (rows = boosters).
+    since : int
+        The downstream outlets are recomputed from this step on only (the steps before it are
+        beyond the memory of the output asked for).
+
+    Returns
+    -------
+    (k0, B) array, mg/L.
+    """
     alt = np.array(u_past, dtype=float, copy=True)
     if not alt.size:
         return alt
@@ -135,6 +154,8 @@ def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float,
     if not down:
         return alt
     for i in np.nonzero(passed[:, down].any(axis=1))[0]:
+        if i < since:
+            continue
         d_in = inflow.one_step(int(i), alt[:i]) - inflow.one_step(int(i), u_past[:i])
         for j in down:
             if passed[i, j]:

@@ -212,7 +212,8 @@ class RFMPC:
         u = self.u_hist[:k0]
         est = self.estimator
         return est.change(k0, u, held_inputs(u, self.passed[:k0], col, value,
-                                             self.applied[:k0], est.inflow))
+                                             self.applied[:k0], est.inflow,
+                                             since=k0 - int(est.memory.max(initial=1))))
 
     def plan(self, k0: int) -> np.ndarray:
         """The agents' last plans (H, B) in model booster order from step ``k0 - 1``, the
