@@ -40,6 +40,9 @@ class OutputBias:
         self.model = model
         self.gain = float(gain)
         self._predictor = PredictionTerms.for_outputs(model.terms, model.n_outputs, model.n_inputs)
+        it = getattr(model, "inflow_terms", None)
+        self.inflow = (PredictionTerms.for_outputs(it, model.n_inputs, model.n_inputs)
+                       if it is not None and len(it) else None)
         self._cols = np.array([model.nodes.index(n) if n in model.nodes else -1 for n in monitored],
                               dtype=np.int64)
         self.value = np.zeros(model.n_outputs)
@@ -59,6 +62,16 @@ class OutputBias:
         k0, in model booster order."""
         m = self.model
         return m.free[min(k0, m.n_steps - 1)] + self._predictor.one_step(k0, u_past)
+
+    def change(self, k0: int, u_past: np.ndarray, u_alt: np.ndarray) -> np.ndarray:
+        """The model's change of y(k0) had the inputs been ``u_alt`` instead of ``u_past``
+        (both (k0, B), model booster order): (M,) in monitored order, mg/L; 0 at a node the
+        model does not have. The free response cancels: only the input terms count."""
+        d = self._predictor.one_step(k0, u_alt) - self._predictor.one_step(k0, u_past)
+        out = np.zeros(self._cols.size)
+        ok = self._cols >= 0
+        out[ok] = np.asarray(d, dtype=float)[self._cols[ok]]
+        return out
 
     def update(self, k0: int, u_past: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Fold in the measurements ``y`` (monitored order, NaN = no reading) at step k0 and
@@ -99,6 +112,55 @@ class OutputBias:
         w = np.clip((left[None, :] - j) / np.maximum(left, 1)[None, :], 0.0, 1.0)
         prof = self._anchor + (self.value - self._anchor) * w
         return np.where(left[None, :] > 0, prof, self.value[None, :])
+
+
+def held_inputs(u_past: np.ndarray, passed: np.ndarray, col: int, value: float,
+                applied: np.ndarray | None = None, inflow=None, since: int = 0) -> np.ndarray:
+    """The model inputs had booster ``col`` been held at ``value`` throughout.
+
+    Parameters
+    ----------
+    u_past : (k0, B) array
+        The model inputs applied before step k0 (outlets of SETPOINT boosters), mg/L.
+    passed : (k0, B) bool array
+        A SETPOINT booster passed its inflow at that step (outlet above what was applied:
+        the outlet is its inflow). ``col`` passing then would have passed it at ``value`` too,
+        so its input is at least the outlet there.
+    col : int
+        The booster held (model booster order).
+    value : float
+        Its value, mg/L (MASS boosters mg/min).
+    applied : (k0, B) array, optional
+        What was applied, mg/L. With ``inflow``: the SETPOINT boosters downstream that passed
+        their inflow pass the inflow the change brings them (outlet = max(applied, inflow)),
+        so the water of ``col`` reaches their nodes through them (one level).
+    inflow : PredictionTerms, optional
+        The model's one-step inflow predictor (rows = boosters).
+    since : int
+        The downstream outlets are recomputed from this step on only (the steps before it are
+        beyond the memory of the output asked for).
+
+    Returns
+    -------
+    (k0, B) array, mg/L.
+    """
+    alt = np.array(u_past, dtype=float, copy=True)
+    if not alt.size:
+        return alt
+    alt[:, col] = np.where(passed[:, col], np.maximum(value, alt[:, col]), value)
+    if applied is None or inflow is None:
+        return alt
+    down = [j for j in range(alt.shape[1]) if j != col and passed[:, j].any()]
+    if not down:
+        return alt
+    for i in np.nonzero(passed[:, down].any(axis=1))[0]:
+        if i < since:
+            continue
+        d_in = inflow.one_step(int(i), alt[:i]) - inflow.one_step(int(i), u_past[:i])
+        for j in down:
+            if passed[i, j]:
+                alt[i, j] = max(applied[i, j], u_past[i, j] + d_in[j])
+    return alt
 
 
 def model_inputs(applied: np.ndarray, measurements, setpoint: np.ndarray,
