@@ -281,7 +281,8 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     """(the feedforward plan, what to tell the user): the best joint schedule shown on the
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
     the run, from what is known then), :mod:`dwqc_cli.planning.replay`, and its EPANET
-    response. The same for every uncertainty seed, unless ``identification.uncertainty``
+    response; constant dosing where that schedule holds too few node-steps more than it
+    (:func:`dwqc_cli.planning.replay.feedforward_choice`). The same for every uncertainty seed, unless ``identification.uncertainty``
     identifies each seed's own models (then each gets its own plan). None (and why) when the
     joint LP has no schedule."""
     from dwqc_cli.config.models import Uncertainty

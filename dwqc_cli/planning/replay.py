@@ -20,7 +20,8 @@ than any violation, kept INNER_SHARE of the band away from the shrunk edges wher
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
-its held node-steps are the ones within joint reach. Every one of them was held by one schedule
+its held node-steps are the ones within joint reach (the feedforward plan is that schedule
+unless it gains too little over constant dosing: :func:`feedforward_choice`). Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
 schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
