@@ -25,7 +25,7 @@ Every decision and its reason is written into the YAML as a comment. Steps:
 7. Bounds from the gains (1.25 x the level that lifts the weakest held node to the high), the
    boosters start at the best constant dosing (:mod:`.baseline`, EPANET runs), u_max at most
    max(1.25 x, + 0.1 mg/L) that constant (the regime identification excites), RFMPC
-   ``weights.u`` 5 anchoring the boosters at the feedforward plan (``feedforward:
+   ``weights.u`` 10 anchoring the boosters at the feedforward plan (``feedforward:
    plant_schedule``: the best joint schedule shown on the nominal plant, or that constant).
 """
 

@@ -36,8 +36,8 @@ MAX_BOOSTER_CANDIDATES = 300
 LARGE_JUNCTIONS = 300
 LARGE_CONTROL_STEP_S = 600.0
 LARGE_HORIZON_S = 43200.0
-# RFMPC weights.u written: cost per (mg/L)^2 of (u - plan)^2, per move block
-U_WEIGHT = 5.0
+# RFMPC weights.u written: cost per (mg/L)^2 of (u - plan)^2, per move block (docs/generator.md)
+U_WEIGHT = 10.0
 # booster upper bound: at most max(REGIME_FACTOR x, + REGIME_MARGIN_MG_L mg/L) its best
 # constant dosing (the regime identification excites and the MPC keeps)
 REGIME_FACTOR = 1.25
