@@ -297,12 +297,9 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
             "the joint LP found no schedule"
         return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
                       f"initial values"]
-    from dwqc_cli.config.bands import window_steps
-    from dwqc_cli.planning.replay import feedforward_choice
-    from dwqc_cli.planning.values import initial_values
+    from dwqc_cli.planning.replay import feedforward_of
     yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
-    n_win = window_steps(scenario, float(scenario.time.control_step), p.held.shape[0]).size
-    u, y, source = feedforward_choice(p, n_win * p.held.shape[1], initial_values(scenario, net))
+    u, y, source = feedforward_of(p, scenario, net)
     return Plan(u=np.asarray(u, float), y=np.asarray(y, float), source=source,
                 y_constant=yc), []
 

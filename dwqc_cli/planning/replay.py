@@ -118,6 +118,16 @@ def feedforward_choice(reach: PlantReach, window_node_steps: int, constant: np.n
             np.asarray(reach.constant_response, float), CONSTANT)
 
 
+def feedforward_of(reach: PlantReach, scenario, network) -> tuple[np.ndarray, np.ndarray, str]:
+    """:func:`feedforward_choice` for ``scenario`` (its evaluation window, its boosters'
+    initial values on ``network``)."""
+    from dwqc_cli.config.bands import window_steps
+    from dwqc_cli.planning.values import initial_values
+    n_win = window_steps(scenario, float(scenario.time.control_step), reach.held.shape[0]).size
+    return feedforward_choice(reach, n_win * reach.held.shape[1],
+                              initial_values(scenario, network))
+
+
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
                 ) -> PlantReach | None:
     """The joint reach claim checked on the plant (module docstring).
