@@ -14,7 +14,7 @@ from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.agents import QPFactory, agent_groups, agent_name, state_set
 from dwqc_cli.control.cooperation import COOP_REACH
 from dwqc_cli.control.dssrfmpc import DSSRFMPC
-from dwqc_cli.control.supervisor import OracleDetector, ResidualDetector, Supervisor
+from dwqc_cli.control.supervisor import OracleDetector, Supervisor, residual_detector
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.registry import controller_type
 from dwqc_cli.control.safety import resolve_safety_zone
@@ -48,20 +48,6 @@ def _flowing(network, bids, predicted) -> dict:
     from dwqc_cli.control.actuators import IdleHold
     idle = IdleHold.of(network, list(bids))
     return {k: dict(zip(bids, idle.flowing_share(rec.flow))) for k, rec in predicted.items()}
-
-
-def _closed_links(scenario: Scenario, network) -> dict:
-    """{fault id: link index} of the faults that take a link out of service (the residual
-    detector's signature of them)."""
-    if network is None:
-        return {}
-    out = {}
-    for f in scenario.faults:
-        shut = f.type in ("pipe_break", "pump_failure") or (
-            f.type == "valve_fault" and getattr(f, "status", None) == "closed")
-        if shut and network.has_link(f.link):
-            out[f.id] = network.link_index(f.link)
-    return out
 
 
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
@@ -105,8 +91,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
             raise ScenarioError("the residual fault detector needs the predicted hydraulics",
                                 field="controller.fault_detection.mode",
                                 fix="run through the pipeline (it predicts them)")
-        detector = ResidualDetector(inputs.predicted, threshold=fd.threshold,
-                                    closed=_closed_links(scenario, network))
+        detector = residual_detector(scenario, network, inputs.predicted)
     else:
         dt = float(scenario.time.control_step)
         detector = OracleDetector(scenario.faults, dt, fd.delay_steps)

@@ -52,38 +52,58 @@ class OracleDetector:
                          if active_between(f.start, f.end, t))
 
 
+H_TOL = 0.01
+"""Head difference (ft or m) below which a pipe's two ends read as one: an open pipe carrying
+(almost) no flow has (almost) no headloss; EPANET's heads converge far below this."""
+FLOW_FLOOR = 0.01
+"""Floor of a link's residual scale, as a share of the network's median link flow (mean
+absolute, normal state): a link that carries (almost) no water scores its solver noise against
+this, not against its own near-zero mean."""
+HEADLOSS_EXPONENT = 1.852   # Hazen-Williams; the fit below only sizes a tolerance
+
+
 class ResidualDetector:
     """Finds the operational state whose predicted link flows explain the measured ones.
 
     ``predicted`` maps each candidate fault set (frozenset of fault ids; the empty set is the
     normal state) to a :class:`~dwqc_cli.plant.HydraulicRecord` of EPANET's hydraulics with
     those faults. A fault is declared when the normalised residual against the normal
-    prediction exceeds ``threshold`` (relative to each link's mean absolute flow) and a fault
-    state explains the measurement better than normal; a decision must repeat
-    ``confirm_steps`` times before it is reported. Measurements with NaN flows are ignored.
+    prediction exceeds ``threshold`` (relative to each link's mean absolute flow, floored at
+    ``FLOW_FLOOR`` of the network's median one) and a fault state explains the measurement
+    better than normal; a decision must repeat ``confirm_steps`` times before it is reported.
+    Measurements with NaN flows are ignored.
 
     ``closed`` ({fault id: link index}, the faults that take a link out of service: a pipe
-    break, a failed pump, a valve stuck closed) adds the fault's own signature: the fault's
-    predicted hydraulics hold it from t = 0, so after a break mid-run its tank levels and pump
-    switching drift from the plant's and its residual can stay above the normal one (Net3,
-    pipe 60: 13-17 against 8-9) although the plant is in that state. So when the normal
-    residual exceeds the threshold, the largest candidate state whose closed links all carry
-    (almost) no flow while the normal prediction has them flowing is taken; a declared one
-    stays while its link reads no flow (the repair is its pipe flowing again), and a state with
-    a closing fault whose link carries water is never chosen; otherwise the residual comparison
-    decides as above (leaks, partial valve faults)."""
+    break, a failed pump, a valve stuck closed) adds the fault's own signature, because the
+    fault's predicted hydraulics hold it from t = 0, so after a break mid-run its tank levels
+    and pump switching drift from the plant's. A closing fault whose link carries water is
+    never chosen. ``ends`` ({fault id: (start node, end node) indices}, the closing faults on
+    pipes) decides those from the link alone when the measurements carry node heads: the pipe
+    is shut when it reads no flow (at most ``threshold`` of its mean) while its ends' heads
+    differ by more than an open pipe's headloss at that flow (``H_TOL`` at least) and the
+    normal state has it open — whatever the other links read, so a break is seen when it
+    happens even where the rest of the network hardly notices, and its repair when the pipe's
+    ends meet again even if the pipe then carries nothing (its pump stopped). A pipe whose
+    ends read one head while carrying no water is not shut (a break there changes nothing
+    yet). Without heads, and for pumps and valves: a closing fault is taken when the normal
+    residual exceeds the threshold and its link reads (almost) no flow while the normal
+    prediction has it flowing, and a declared one stays while its link reads no flow (the
+    repair is its link flowing again)."""
 
     mode = "residual"
 
     def __init__(self, predicted: Mapping[frozenset[str], Any], threshold: float = 0.05,
                  confirm_steps: int = 1, links: np.ndarray | None = None,
-                 closed: Mapping[str, int] | None = None):
+                 closed: Mapping[str, int] | None = None,
+                 ends: Mapping[str, tuple[int, int]] | None = None):
         if frozenset() not in predicted:
             raise ValueError("the normal state (empty fault set) must be among the candidates")
         self.predicted = dict(predicted)
         normal = self.predicted[frozenset()]
+        mean = np.abs(normal.flow).mean(axis=0)
+        floor = max(FLOW_FLOOR * float(np.median(mean)) if mean.size else 0.0, 1e-3)
         self.links = links if links is not None else np.arange(normal.flow.shape[1])
-        self.scale = np.abs(normal.flow[:, self.links]).mean(axis=0) + 1e-3
+        self.scale = np.maximum(mean[self.links], floor)
         self.threshold = threshold
         self.confirm = max(1, confirm_steps)
         self.current: frozenset[str] = frozenset()
@@ -91,7 +111,23 @@ class ResidualDetector:
         self._count = 0
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
         self.closed = dict(closed or {})
-        self._link_scale = np.abs(normal.flow).mean(axis=0) + 1e-3
+        self._link_scale = mean + 1e-3
+        self.ends = {f: e for f, e in (ends or {}).items() if f in self.closed}
+        self.head_tol = {f: self._head_tol(normal, self.closed[f], e)
+                         for f, e in self.ends.items()}
+
+    def _head_tol(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
+        """Largest head difference an open pipe ``j`` shows at the flow read as none: its
+        headloss there, from the normal prediction's (flow, head difference) pairs, doubled;
+        ``H_TOL`` at least."""
+        q_eps = self._link_scale[j] * self.threshold
+        q = np.abs(normal.flow[:, j])
+        dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
+        on = (q > q_eps) & (normal.status[:, j] > 0)
+        if not on.any():
+            return H_TOL
+        r = float(np.median(dh[on] / q[on] ** HEADLOSS_EXPONENT))
+        return max(H_TOL, 2.0 * r * q_eps ** HEADLOSS_EXPONENT)
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -99,23 +135,34 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
-    def _links_state(self, time_s: float, flow: np.ndarray) -> tuple[set, set]:
-        """(shut, flowing) closing faults: shut — its link reads (almost) no flow while the
-        normal prediction has it flowing, or while the fault is the one declared (a declared
-        break stays until its pipe flows again); flowing — its link carries water, so the plant
-        is not in a state with that fault."""
+    def _links_state(self, time_s: float, flow: np.ndarray, head: np.ndarray | None
+                     ) -> tuple[set, set, set]:
+        """(shut, flowing, seen) closing faults. With heads, a pipe fault is shut exactly when
+        the pipe reads closed (no flow, its ends apart, open in the normal state) and is seen
+        (decided by its link alone), else counted as flowing. Otherwise shut: its link reads
+        (almost) no flow while the normal prediction has it flowing, or while the fault is the
+        one declared; flowing: its link carries water."""
         normal = self.predicted[frozenset()]
-        pred = normal.flow[normal.at(time_s)]
-        shut, flowing = set(), set()
+        k = normal.at(time_s)
+        pred = normal.flow[k]
+        shut, flowing, seen = set(), set(), set()
         for fid, j in self.closed.items():
             q, s = flow[j], self._link_scale[j] * self.threshold
             if not np.isfinite(q):
                 continue
-            if abs(q) > s:
+            ends = self.ends.get(fid) if head is not None else None
+            if ends is not None and np.isfinite(head[list(ends)]).all():
+                dh = abs(head[ends[0]] - head[ends[1]])
+                if abs(q) <= s and dh > self.head_tol[fid] and normal.status[k, j] > 0:
+                    shut.add(fid)
+                    seen.add(fid)
+                else:
+                    flowing.add(fid)
+            elif abs(q) > s:
                 flowing.add(fid)
             elif abs(pred[j]) > s or fid in self.current:
                 shut.add(fid)
-        return shut, flowing
+        return shut, flowing, seen
 
     def _closed_state(self, shut: set) -> frozenset[str] | None:
         """The largest candidate state made only of the ``shut`` closing faults."""
@@ -123,17 +170,22 @@ class ResidualDetector:
         return max(cands, key=len) if cands else None
 
     def update(self, time_s: float, measurements: Any) -> frozenset[str]:
+        """The fault set known after reading ``measurements`` (``flow`` per link, optional
+        ``head`` per node) at ``time_s`` (s)."""
         flow = np.asarray(measurements.flow, dtype=float)
+        head = getattr(measurements, "head", None)
+        head = None if head is None else np.asarray(head, dtype=float)
         q = flow[self.links]
         r_normal = self._residual(frozenset(), time_s, q)
         self.residuals.append((time_s, r_normal))
-        shut, flowing = self._links_state(time_s, flow) if self.closed else (set(), set())
+        shut, flowing, seen = (self._links_state(time_s, flow, head) if self.closed
+                               else (set(), set(), set()))
         closed = self._closed_state(shut) if shut else None
         sticky = closed is not None and closed <= self.current
-        if r_normal <= self.threshold and not sticky:
-            decision = frozenset()
-        elif closed is not None:
+        if closed is not None and (r_normal > self.threshold or sticky or closed & seen):
             decision = closed
+        elif r_normal <= self.threshold:
+            decision = frozenset()
         else:
             # a state with a closing fault whose link carries water is not the plant's
             scores = {s: self._residual(s, time_s, q) for s in self.predicted
@@ -147,6 +199,57 @@ class ResidualDetector:
         if self._count >= self.confirm:
             self.current = decision
         return self.current
+
+
+def closing_faults(faults: Iterable[Any], network: Any) -> tuple[dict, dict]:
+    """The faults that take a link out of service, as the residual detector reads them.
+
+    Parameters
+    ----------
+    faults : iterable of Fault
+        The scenario's faults (the candidate states' faults).
+    network : Network or None
+
+    Returns
+    -------
+    closed : dict
+        {fault id: link index} of pipe breaks, pump failures and valves stuck closed.
+    ends : dict
+        {fault id: (start node index, end node index)} of those on pipes (the head test).
+    """
+    closed, ends = {}, {}
+    if network is None:
+        return closed, ends
+    for f in faults:
+        shut = f.type in ("pipe_break", "pump_failure") or (
+            f.type == "valve_fault" and getattr(f, "status", None) == "closed")
+        if shut and network.has_link(f.link):
+            j = network.link_index(f.link)
+            closed[f.id] = j
+            if network.link_types[j] == "pipe":
+                ends[f.id] = tuple(int(i) for i in network.link_nodes[j])
+    return closed, ends
+
+
+def residual_detector(scenario: Any, network: Any, predicted: Mapping[frozenset[str], Any]
+                      ) -> ResidualDetector:
+    """The residual detector of ``scenario``'s controller settings (``fault_detection``).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Its faults name the closing links; ``controller.fault_detection.threshold`` is used.
+    network : Network or None
+    predicted : dict
+        {fault set: HydraulicRecord} of every candidate operational state, normal included.
+
+    Returns
+    -------
+    ResidualDetector
+    """
+    closed, ends = closing_faults(scenario.faults, network)
+    return ResidualDetector(predicted, threshold=scenario.controller.fault_detection.threshold,
+                            closed=closed, ends=ends)
 
 
 # --------------------------------------------------------------------------- supervision
