@@ -3,6 +3,7 @@
     python benchmarks/bench_faults.py                                  # Net3, ky3, BWSN_Network_1
     python benchmarks/bench_faults.py --networks Net3 --json after.json
     python benchmarks/bench_faults.py --compare before.json after.json
+    python benchmarks/bench_faults.py --detection --networks Net3 ky3 --work DIR --json det.json
 
 Per network, in its own process: ``scenario new`` (the generated scenario, K boosters and M
 monitored nodes as in bench_any_network), ``partition`` of it (the normal state's critical
@@ -20,6 +21,14 @@ detection delays of the break and the repair (min, from ``operational_state_even
 controller's steps on the fault-state models. ``--residual``: rfmpc with the residual
 fault detector (measured flows against each state's predicted ones) instead.
 
+``--detection`` runs no closed loop: per network, the generated residual detector is replayed
+on the plant's hydraulics (what it reads, flows and heads, no booster changes) with the break,
+giving the break's and the repair's detection delays (and the break's first effect on the
+plant: a pipe that carries no water at the break changes nothing until water would pass), and
+on a fault-free 48 h run of the same scenario with the break still a candidate state, giving
+every operational-state event (a false alarm: any switch away from normal). Seconds per
+network after the generated scenario and its partition, which ``--work`` keeps.
+
 ``--compare`` prints the rfmpc rows of two saved runs side by side (before / after a change)
 with the constant dosing's. Networks: ``/tmp/nets`` or the epyt wheel's (bench_any_network).
 """
@@ -34,6 +43,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -234,6 +244,138 @@ def compare(a: list[dict], b: list[dict]) -> None:
               f"{x['kg']:.3f} / {y['kg']:.3f} |")
 
 
+# --------------------------------------------------------------------------- detection alone
+
+def _replay(broken: Path, faults: list, hours: float | None = None) -> dict:
+    """The scenario's residual detector against its plant's hydraulics, no controller.
+
+    The detector reads link flows and node heads, which no booster's chlorine changes, so
+    EPANET's hydraulics with ``faults`` switched at their times are what the closed loop's
+    plant measures at each control step (``tests/test_detection_replay.py`` checks it). The
+    candidate states are the scenario's (its faults held from t = 0); ``hours`` replaces the
+    duration. Returns {events: [(time_s, [fault ids])], plant: HydraulicRecord, normal, dt,
+    max_residual, cpu_s}."""
+    import yaml
+    from dwqc_cli import pipeline
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.control.supervisor import residual_detector
+    from dwqc_cli.plant import simulate_hydraulics
+
+    c0 = time.process_time()
+    path = broken
+    if hours is not None:
+        data = yaml.safe_load(broken.read_text())
+        data["time"]["duration"] = f"{hours:g}h"
+        path = broken.with_name(f"{broken.stem}_{hours:g}h.yaml")
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+    loaded = load_scenario(path)
+    sc, net = loaded.scenario, pipeline.network_of(loaded)
+    pred = pipeline.predicted_hydraulics(loaded, net)
+    dt, dur = float(sc.time.control_step), float(sc.time.duration)
+    plant = simulate_hydraulics(net.path, faults, duration_s=dur, control_step_s=dt,
+                                scenario=sc, network=net)
+    det = residual_detector(sc, net, pred)
+    events, known = [], frozenset()
+    for k in range(int(round(dur / dt))):
+        t = k * dt
+        i = plant.at(t)
+        got = det.update(t, SimpleNamespace(flow=plant.flow[i], head=plant.head[i]))
+        if got != known:
+            events.append((t, sorted(got)))
+            known = got
+    return {"events": events, "plant": plant, "normal": pred[frozenset()], "dt": dt,
+            "max_residual": max((r for _, r in det.residuals), default=0.0),
+            "cpu_s": time.process_time() - c0}
+
+
+def _first_effect(plant, normal, t0: float, t1: float, dt: float) -> float | None:
+    """First control step in [t0, t1) at which the faulted plant's flows or heads differ from
+    the fault-free plant's at all (0.1 % of a link's mean flow, 1 cm of head): a break of a
+    pipe that carries no water then changes nothing until the network would send water
+    through it, and no detector can see it earlier."""
+    from dwqc_cli.control.supervisor import H_TOL
+    scale = np.abs(normal.flow).mean(axis=0) + 1e-3
+    t = t0
+    while t < t1:
+        i, j = plant.at(t), normal.at(t)
+        dq = np.abs(plant.flow[i] - normal.flow[j]) / scale
+        dh = np.abs(plant.head[i] - normal.head[j])
+        if np.nanmax(dq) > 1e-3 or np.nanmax(dh) > H_TOL:
+            return t
+        t += dt
+    return None
+
+
+def detection(name: str, k: int, m: int, work: Path, pipe: str | None, hours: float,
+              fault_free_h: float = 48.0) -> dict:
+    """Residual detection on one network's generated scenario, without a controller: the
+    break's and the repair's detection delays (from the fault's start and end, and from the
+    break's first effect on the plant), and every operational-state event of a fault-free
+    ``fault_free_h`` run of the same scenario with the break still a candidate state (a false
+    alarm: any switch away from normal). The generated scenario is reused from ``work``."""
+    from dwqc_cli import api
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.config.checks import evaluation_window
+
+    row: dict = {"network": name, "K/M": f"{k}/{m}"}
+    scen = work / f"{name}.yaml"
+    if not scen.is_file():
+        api.scenario_new(_inp(name), k, m, scen, controller="rfmpc", mode=None,
+                         duration_h=hours, overwrite=True)
+    sc = load_scenario(scen).scenario
+    part = api.partition(scen).to_json()
+    crit = ({"link": pipe, "boosters": [], "nodes_cut_off": [], "kind": "given"} if pipe
+            else pick_pipe(part, list(sc.monitored_ids)) or main_of_top_booster(scen))
+    if crit is None:
+        row["error"] = "no critical pipe and no pipe at a booster"
+        return row
+    start, end = evaluation_window(sc, float(sc.time.duration))
+    f0 = start + max(0.0, (end - start) / 3600.0 - FAULT_H - AFTER_H) / 2.0 * 3600.0
+    f0 = round(f0 / 300.0) * 300.0
+    f1 = f0 + FAULT_H * 3600.0
+    row.update(pipe=str(crit["link"]), pipe_kind=crit["kind"], fault_h=[f0 / 3600, f1 / 3600],
+               fault_detection=sc.controller.fault_detection.mode
+               if hasattr(sc.controller, "fault_detection") else None)
+    fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
+             "start": _hhmm(f0), "end": _hhmm(f1)}
+    broken = _with(scen, work / f"{name}_break.yaml", faults=[fault])
+    faults = list(load_scenario(broken).scenario.faults)
+    run = _replay(broken, faults)
+    dt = run["dt"]
+    on = [t for t, f in run["events"] if f and t >= f0]
+    off = [t for t, f in run["events"] if not f and t >= f1]
+    eff = _first_effect(run["plant"], run["normal"], f0, f1, dt)
+    row.update(dt_min=dt / 60.0, effect_min=None if eff is None else (eff - f0) / 60.0,
+               detect_min=(on[0] - f0) / 60.0 if on else None,
+               repair_detect_min=(off[0] - f1) / 60.0 if off else None,
+               events=[[t / 3600.0, f] for t, f in run["events"]], replay_cpu_s=run["cpu_s"])
+    free = _replay(broken, [], hours=fault_free_h)
+    row.update(false_alarm_h=fault_free_h,
+               false_alarms=[[t / 3600.0, f] for t, f in free["events"]],
+               false_alarm_max_residual=free["max_residual"], fault_free_cpu_s=free["cpu_s"])
+    return row
+
+
+def detection_table(rows: list[dict]) -> None:
+    """Markdown table of :func:`detection` rows."""
+    def steps(v, dt):
+        return "never" if v is None else f"{v:.0f} ({v / dt:.0f})"
+    print("| network | pipe | break (h) | first effect (min) | detection: break, min (steps) "
+          "| repair, min (steps) | false alarms, fault-free run |")
+    print("|---|---|---|---:|---:|---:|---|")
+    for r in rows:
+        if "error" in r:
+            print(f"| {r['network']} | error: {r['error']} |")
+            continue
+        dt = r["dt_min"]
+        fa = len([e for e in r["false_alarms"] if e[1]])
+        print(f"| {r['network']} | {r['pipe']} ({r['pipe_kind']}) | {r['fault_h'][0]:g}-"
+              f"{r['fault_h'][1]:g} | {_f(r['effect_min'], '.0f')} | "
+              f"{steps(r['detect_min'], dt)} | {steps(r['repair_detect_min'], dt)} | "
+              f"{fa} in {r['false_alarm_h']:g} h (max residual "
+              f"{r['false_alarm_max_residual']:.3f}) |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--networks", nargs="*", default=list(DEFAULT), choices=list(SIZES))
@@ -244,6 +386,10 @@ def main() -> None:
     ap.add_argument("--work", help="keep each network's files here (identification cached)")
     ap.add_argument("--residual", action="store_true",
                     help="rfmpc with residual fault detection instead of the generated one")
+    ap.add_argument("--detection", action="store_true",
+                    help="no closed loop: the generated residual detector against the plant's "
+                    "hydraulics (break and repair detection delays) and a fault-free 48 h run "
+                    "of the same scenario with the break a candidate (false alarms)")
     ap.add_argument("--child")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
@@ -251,6 +397,22 @@ def main() -> None:
     pipes = dict(p.split("=", 1) for p in a.pipe)
     if a.compare:
         compare(*(json.loads(p.read_text()) for p in a.compare))
+        return
+    if a.detection:
+        rows = []
+        for name in a.networks:
+            wdir = Path(a.work or tempfile.mkdtemp(prefix="dwqc_detect_")) / name
+            wdir.mkdir(parents=True, exist_ok=True)
+            k, m = SIZES[name]
+            try:
+                row = detection(name, k, m, wdir, pipes.get(name), a.hours)
+            except Exception as exc:  # noqa: BLE001  (one network's failure is its row)
+                row = {"network": name, "error": f"{type(exc).__name__}: {exc}"}
+            rows.append(row)
+            print(json.dumps(row, default=float), flush=True)
+            if a.json:
+                a.json.write_text(json.dumps(rows, indent=2, default=float))
+        detection_table(rows)
         return
     if a.child:
         k, m = SIZES[a.child]
