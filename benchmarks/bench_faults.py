@@ -251,7 +251,7 @@ def _replay(broken: Path, faults: list, hours: float | None = None) -> dict:
 
     The detector reads link flows and node heads, which no booster's chlorine changes, so
     EPANET's hydraulics with ``faults`` switched at their times are what the closed loop's
-    plant measures at each control step (``tests/test_detection_replay.py`` checks it). The
+    plant measures at each control step (``tests/test_detection.py`` checks it). The
     candidate states are the scenario's (its faults held from t = 0); ``hours`` replaces the
     duration. Returns {events: [(time_s, [fault ids])], plant: HydraulicRecord, normal, dt,
     max_residual, cpu_s}."""
@@ -288,6 +288,52 @@ def _replay(broken: Path, faults: list, hours: float | None = None) -> dict:
             "cpu_s": time.process_time() - c0}
 
 
+class _Watch:
+    """A controller wrapper feeding every measurement to a detector first (as the DSSRFMPC's
+    supervisor reads them) and keeping the detector's changes of state."""
+
+    def __init__(self, inner, detector):
+        self.inner, self.detector, self.events = inner, detector, []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def make_step(self, time_s, measurements):
+        got = sorted(self.detector.update(time_s, measurements))
+        if got != (self.events[-1][1] if self.events else []):
+            self.events.append((time_s, got))
+        return self.inner.make_step(time_s, measurements)
+
+
+def _noisy_free(broken: Path, hours: float, demand: float, seed: int) -> dict:
+    """A fault-free closed loop of ``hours`` on a plant whose junction demands are off by up
+    to +-``demand`` (redrawn hourly), the best constant dosing in the loop, with the
+    scenario's residual detector (the break still a candidate state) watching it: its events
+    and largest normal residual."""
+    import yaml
+    from dwqc_cli import pipeline
+    from dwqc_cli.config import load_scenario
+    from dwqc_cli.config.models import ConstantSettings, Uncertainty
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.control.supervisor import residual_detector
+    from dwqc_cli.simulate import run_closed_loop
+
+    c0 = time.process_time()
+    data = yaml.safe_load(broken.read_text())
+    data["time"]["duration"] = f"{hours:g}h"
+    path = broken.with_name(f"{broken.stem}_{hours:g}h.yaml")
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    loaded = load_scenario(path)
+    sc, net = loaded.scenario, pipeline.network_of(loaded)
+    det = residual_detector(sc, net, pipeline.predicted_hydraulics(loaded, net))
+    free = sc.model_copy(update={"faults": [], "controller": ConstantSettings(),
+                                 "uncertainty": Uncertainty(demand=demand, seed=seed)})
+    watch = _Watch(build_controller(free, net), det)
+    run_closed_loop(free, net, watch)
+    return {"events": watch.events, "cpu_s": time.process_time() - c0,
+            "max_residual": max((r for _, r in det.residuals), default=0.0)}
+
+
 def _first_effect(plant, normal, t0: float, t1: float, dt: float) -> float | None:
     """First control step in [t0, t1) at which the faulted plant's flows or heads differ from
     the fault-free plant's at all (0.1 % of a link's mean flow, 1 cm of head): a break of a
@@ -307,12 +353,14 @@ def _first_effect(plant, normal, t0: float, t1: float, dt: float) -> float | Non
 
 
 def detection(name: str, k: int, m: int, work: Path, pipe: str | None, hours: float,
-              fault_free_h: float = 48.0) -> dict:
+              fault_free_h: float = 48.0, demand: float = 0.1, seed: int = 1) -> dict:
     """Residual detection on one network's generated scenario, without a controller: the
     break's and the repair's detection delays (from the fault's start and end, and from the
     break's first effect on the plant), and every operational-state event of a fault-free
     ``fault_free_h`` run of the same scenario with the break still a candidate state (a false
-    alarm: any switch away from normal). The generated scenario is reused from ``work``."""
+    alarm: any switch away from normal) — on the plant the predictions describe, and on one
+    whose demands are off by +-``demand`` (0: not run). The generated scenario is reused from
+    ``work``."""
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
     from dwqc_cli.config.checks import evaluation_window
@@ -353,6 +401,11 @@ def detection(name: str, k: int, m: int, work: Path, pipe: str | None, hours: fl
     row.update(false_alarm_h=fault_free_h,
                false_alarms=[[t / 3600.0, f] for t, f in free["events"]],
                false_alarm_max_residual=free["max_residual"], fault_free_cpu_s=free["cpu_s"])
+    if demand > 0:
+        noisy = _noisy_free(broken, fault_free_h, demand, seed)
+        row.update(noisy_demand=demand, noisy_seed=seed,
+                   noisy_false_alarms=[[t / 3600.0, f] for t, f in noisy["events"]],
+                   noisy_max_residual=noisy["max_residual"], noisy_cpu_s=noisy["cpu_s"])
     return row
 
 
@@ -361,19 +414,22 @@ def detection_table(rows: list[dict]) -> None:
     def steps(v, dt):
         return "never" if v is None else f"{v:.0f} ({v / dt:.0f})"
     print("| network | pipe | break (h) | first effect (min) | detection: break, min (steps) "
-          "| repair, min (steps) | false alarms, fault-free run |")
-    print("|---|---|---|---:|---:|---:|---|")
+          "| repair, min (steps) | false alarms, fault-free run | ... demand +-x |")
+    print("|---|---|---|---:|---:|---:|---|---|")
     for r in rows:
         if "error" in r:
             print(f"| {r['network']} | error: {r['error']} |")
             continue
         dt = r["dt_min"]
         fa = len([e for e in r["false_alarms"] if e[1]])
+        noisy = ("-" if "noisy_false_alarms" not in r else
+                 f"{len([e for e in r['noisy_false_alarms'] if e[1]])} at +-{r['noisy_demand']:g}"
+                 f" (max residual {r['noisy_max_residual']:.2f})")
         print(f"| {r['network']} | {r['pipe']} ({r['pipe_kind']}) | {r['fault_h'][0]:g}-"
               f"{r['fault_h'][1]:g} | {_f(r['effect_min'], '.0f')} | "
               f"{steps(r['detect_min'], dt)} | {steps(r['repair_detect_min'], dt)} | "
               f"{fa} in {r['false_alarm_h']:g} h (max residual "
-              f"{r['false_alarm_max_residual']:.3f}) |")
+              f"{r['false_alarm_max_residual']:.3f}) | {noisy} |")
 
 
 def main() -> None:
@@ -390,6 +446,8 @@ def main() -> None:
                     help="no closed loop: the generated residual detector against the plant's "
                     "hydraulics (break and repair detection delays) and a fault-free 48 h run "
                     "of the same scenario with the break a candidate (false alarms)")
+    ap.add_argument("--demand", type=float, default=0.1, help="--detection: the fault-free "
+                    "48 h run again on a plant with demands off by +-this (0: skip)")
     ap.add_argument("--child")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
@@ -405,7 +463,7 @@ def main() -> None:
             wdir.mkdir(parents=True, exist_ok=True)
             k, m = SIZES[name]
             try:
-                row = detection(name, k, m, wdir, pipes.get(name), a.hours)
+                row = detection(name, k, m, wdir, pipes.get(name), a.hours, demand=a.demand)
             except Exception as exc:  # noqa: BLE001  (one network's failure is its row)
                 row = {"network": name, "error": f"{type(exc).__name__}: {exc}"}
             rows.append(row)
