@@ -1,0 +1,124 @@
+"""Residual fault detection of pipe breaks on Net3 against EPANET, in the closed loop's plant.
+
+The detector watches the plant's measurements (flows, node heads) exactly as the DSSRFMPC's
+supervisor reads them, with constant dosing in the loop (no identification needed). The pipe
+is 101, the main leaving the Lake pump, which runs 1-15 h and 25-39 h (Net3's controls): a
+break or a repair while the pump is off leaves the pipe carrying nothing either way."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dwqc_cli.config import load_scenario
+from dwqc_cli.config.models import ConstantSettings, PipeBreak, RFMPCSettings, Uncertainty
+from dwqc_cli.control import build_controller
+from dwqc_cli.control.supervisor import residual_detector
+from dwqc_cli.plant import read_network, simulate_hydraulics
+from dwqc_cli.simulate import run_closed_loop
+
+from conftest import SCENARIOS
+
+DT = 300.0
+
+
+class _Watch:
+    """Constant dosing in the loop; every measurement goes to the detector first."""
+
+    def __init__(self, inner, detector):
+        self.inner, self.detector = inner, detector
+        self.known: list[tuple[float, frozenset]] = []
+        self.read: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+    def make_step(self, time_s, m):
+        self.known.append((time_s, self.detector.update(time_s, m)))
+        self.read.append((time_s, np.array(m.flow), np.array(m.head)))
+        return self.inner.make_step(time_s, m)
+
+
+def _run(start_h: float, end_h: float, hours: float = 24.0, plant_faults: bool = True,
+         demand: float = 0.0):
+    """(watch, predicted, scenario, network): the pipe-101 break as the detector's candidate
+    (its state held from t = 0, as the pipeline predicts it), the plant with the break (or
+    fault-free) and demands off by +-``demand``."""
+    base = load_scenario(SCENARIOS / "net3.yaml").scenario
+    brk = PipeBreak(id="brk", type="pipe_break", link="101", start=start_h * 3600,
+                    end=end_h * 3600)
+    sc = base.model_copy(update={
+        "faults": [brk], "controller": RFMPCSettings(fault_detection={"mode": "residual"}),
+        "time": base.time.model_copy(update={"duration": hours * 3600})})
+    net = read_network(sc.network)
+    kw = dict(duration_s=hours * 3600, control_step_s=DT, network=net, scenario=sc)
+    predicted = {frozenset(): simulate_hydraulics(net.path, [], **kw),
+                 frozenset({"brk"}): simulate_hydraulics(net.path, [brk], hold=True, **kw)}
+    plant = sc.model_copy(update={"faults": [brk] if plant_faults else [],
+                                  "controller": ConstantSettings(),
+                                  "uncertainty": Uncertainty(demand=demand, seed=1)})
+    watch = _Watch(build_controller(plant, net), residual_detector(sc, net, predicted))
+    run_closed_loop(plant, net, watch)
+    return watch, predicted, sc, net
+
+
+def _changes(watch):
+    out, last = [], frozenset()
+    for t, s in watch.known:
+        if s != last:
+            out.append((t / 3600.0, sorted(s)))
+            last = s
+    return out
+
+
+def test_repair_is_seen_although_the_repaired_pipe_carries_nothing():
+    """Break 10-16 h; the pump stops at 15 h, so after the repair the pipe reads no flow,
+    as it did broken: its ends' heads, apart while it is shut, meet again at the repair.
+    (Before: the break stayed declared until the pump restarted at 25 h.)"""
+    watch, *_ = _run(10.0, 16.0)
+    ch = _changes(watch)
+    assert ch[0][1] == ["brk"] and 10.0 <= ch[0][0] <= 10.0 + 2 * DT / 3600
+    assert ch[1][1] == [] and 16.0 <= ch[1][0] <= 16.0 + 2 * DT / 3600
+    assert len(ch) == 2
+
+
+def test_break_of_a_pipe_carrying_nothing_is_seen_when_it_breaks():
+    """Break 16-20 h while the pump is off: the pipe carries nothing before and after, but
+    shut it leaves the pump's discharge node without its water (its head falls away from the
+    network's), and the detector sees that within two steps, and the repair too. (Before:
+    never seen: every flow is the normal state's.)"""
+    watch, predicted, _, net = _run(16.0, 20.0)
+    j = net.link_index("101")
+    normal = predicted[frozenset()]
+    idle = [abs(normal.flow[normal.at(t), j]) for t, _ in watch.known if 16 * 3600 <= t < 20 * 3600]
+    assert max(idle) < 1.0                       # the normal state has it idle too (gpm)
+    ch = _changes(watch)
+    assert ch[0][1] == ["brk"] and 16.0 <= ch[0][0] <= 16.0 + 2 * DT / 3600
+    assert ch[1][1] == [] and 20.0 <= ch[1][0] <= 20.0 + 2 * DT / 3600
+    assert len(ch) == 2
+
+
+def test_no_false_alarm_over_48h_with_tank_cycling_and_demand_noise():
+    """Fault-free 48 h plant (Net3's three tanks fill and drain, the Lake pump switches every
+    day) whose demands are off by +-10 %, redrawn hourly: the flows are far from the normal
+    prediction (residual > 1), yet the candidate break is never declared — its pipe either
+    carries water or its ends read one head. (Before: declared at 0, 17 and 47 h, whenever
+    the pump was off and the drifted break state fitted the noisy flows better.)"""
+    watch, *_ = _run(20.0, 24.0, hours=48.0, plant_faults=False, demand=0.1)
+    assert len(watch.known) == 48 * 12
+    assert max(r for _, r in watch.detector.residuals) > 1.0
+    assert not any(s for _, s in watch.known)
+
+
+@pytest.mark.parametrize("window", [(10.0, 16.0)])
+def test_replaying_hydraulics_reads_what_the_loop_measures(window):
+    """The premise of ``bench_faults.py --detection``: EPANET's hydraulics with the fault
+    switched at its times give, at each control step, the flows and heads the closed loop's
+    plant measures (no booster changes them)."""
+    watch, _, sc, net = _run(*window)
+    rec = simulate_hydraulics(net.path, list(sc.faults), duration_s=sc.time.duration,
+                              control_step_s=DT, scenario=sc, network=net)
+    for t, flow, head in watch.read:
+        i = rec.at(t)
+        np.testing.assert_allclose(flow, rec.flow[i], rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(head, rec.head[i], rtol=1e-6, atol=1e-6)
