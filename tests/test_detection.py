@@ -122,3 +122,25 @@ def test_replaying_hydraulics_reads_what_the_loop_measures(window):
         i = rec.at(t)
         np.testing.assert_allclose(flow, rec.flow[i], rtol=1e-6, atol=1e-6)
         np.testing.assert_allclose(head, rec.head[i], rtol=1e-6, atol=1e-6)
+
+
+def test_a_link_carrying_no_water_scores_its_noise_against_the_network_flow():
+    """A dead-end link (mean flow ~0) reading 0.002 gpm of solver noise is not a residual of
+    2 (the noise over its own near-zero mean; BWSN-1's dead links scored 1.4 that way and
+    pushed a break's detection 20 min late): its scale is floored at 1 % of the network's
+    median link flow."""
+    import dataclasses
+    from dwqc_cli.control.supervisor import FLOW_FLOOR, ResidualDetector
+
+    net = read_network(SCENARIOS.parent / "inp" / "Net3.inp")
+    rec = simulate_hydraulics(net.path, [], duration_s=86400.0, control_step_s=DT, network=net)
+    flow = rec.flow.copy()
+    flow[:, 0] = 0.0                                     # link 0 as a dead end
+    normal = dataclasses.replace(rec, flow=flow)
+    det = ResidualDetector({frozenset(): normal}, threshold=0.05)
+    q = flow[rec.at(36000.0)].copy()
+    q[0] = 0.002
+    det.update(36000.0, type("M", (), {"flow": q})())
+    floor = FLOW_FLOOR * float(np.median(np.abs(flow).mean(axis=0)))
+    assert det.residuals[-1][1] == pytest.approx(0.002 / floor)
+    assert det.residuals[-1][1] < 0.05
