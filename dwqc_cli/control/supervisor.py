@@ -52,9 +52,10 @@ class OracleDetector:
                          if active_between(f.start, f.end, t))
 
 
-H_TOL = 0.01
-"""Head difference (ft or m) below which a pipe's two ends read as one: an open pipe carrying
-(almost) no flow has (almost) no headloss; EPANET's heads converge far below this."""
+H_TOL = 1e-4
+"""Least head difference (ft or m) at which a pipe's two ends read apart: an open pipe
+carrying (almost) no flow has (almost) no headloss, and EPANET's heads converge far below
+this; a closed pipe between two parts of a network usually has far more."""
 FLOW_FLOOR = 0.01
 """Floor of a link's residual scale, as a share of the network's median link flow (mean
 absolute, normal state): a link that carries (almost) no water scores its solver noise against
@@ -77,18 +78,23 @@ class ResidualDetector:
     break, a failed pump, a valve stuck closed) adds the fault's own signature, because the
     fault's predicted hydraulics hold it from t = 0, so after a break mid-run its tank levels
     and pump switching drift from the plant's. A closing fault whose link carries water is
-    never chosen. ``ends`` ({fault id: (start node, end node) indices}, the closing faults on
-    pipes) decides those from the link alone when the measurements carry node heads: the pipe
-    is shut when it reads no flow (at most ``threshold`` of its mean) while its ends' heads
-    differ by more than an open pipe's headloss at that flow (``H_TOL`` at least) and the
-    normal state has it open — whatever the other links read, so a break is seen when it
-    happens even where the rest of the network hardly notices, and its repair when the pipe's
-    ends meet again even if the pipe then carries nothing (its pump stopped). A pipe whose
-    ends read one head while carrying no water is not shut (a break there changes nothing
-    yet). Without heads, and for pumps and valves: a closing fault is taken when the normal
-    residual exceeds the threshold and its link reads (almost) no flow while the normal
-    prediction has it flowing, and a declared one stays while its link reads no flow (the
-    repair is its link flowing again)."""
+    never chosen.
+
+    ``ends`` ({fault id: (start node, end node) indices}, the closing faults on pipes)
+    decides those from the pipe alone when the measurements carry node heads, whatever the
+    other links read. Reading no flow (at most ``threshold`` of its mean), the pipe is *apart*
+    when its ends' heads differ by more than an open pipe's headloss at that flow (``H_TOL``
+    at least), else its ends *meet*. Apart while open in the normal state: shut, the break is
+    declared — so a break is seen when it happens even where the rest of the network hardly
+    notices. Meeting: the pipe is open if the break state's prediction has its ends apart
+    now, or the normal state's has water passing (its repair is seen even if the pipe then
+    carries nothing, its pump stopped); otherwise a closed and an idle pipe read alike and a
+    declared break stays. Carrying water: open.
+
+    Without heads, and for pumps and valves: a closing fault is taken when the normal residual
+    exceeds the threshold and its link reads (almost) no flow while the normal prediction has
+    it flowing, and a declared one stays while its link reads no flow (the repair is its link
+    flowing again)."""
 
     mode = "residual"
 
@@ -135,13 +141,32 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
+    def _pipe_shut(self, fid: str, k: int, flow: np.ndarray, head: np.ndarray) -> bool | None:
+        """Whether pipe fault ``fid`` holds at normal-state step ``k`` by its pipe's reading
+        (class docstring): True shut, False open, None (ends meet, both states alike) keep."""
+        j, (a, b) = self.closed[fid], self.ends[fid]
+        normal = self.predicted[frozenset()]
+        s, tol = self._link_scale[j] * self.threshold, self.head_tol[fid]
+        if abs(flow[j]) > s:
+            return False
+        if abs(head[a] - head[b]) > tol:
+            return bool(normal.status[k, j] > 0) or None
+        fault = self.predicted.get(frozenset({fid}))
+        if abs(normal.flow[k, j]) > s:
+            return False
+        if fault is not None:
+            i = fault.at(normal.times[k])
+            if abs(fault.head[i, a] - fault.head[i, b]) > tol:
+                return False
+        return None
+
     def _links_state(self, time_s: float, flow: np.ndarray, head: np.ndarray | None
                      ) -> tuple[set, set, set]:
-        """(shut, flowing, seen) closing faults. With heads, a pipe fault is shut exactly when
-        the pipe reads closed (no flow, its ends apart, open in the normal state) and is seen
-        (decided by its link alone), else counted as flowing. Otherwise shut: its link reads
-        (almost) no flow while the normal prediction has it flowing, or while the fault is the
-        one declared; flowing: its link carries water."""
+        """(shut, flowing, seen) closing faults. With heads, a pipe fault is decided by its
+        pipe (:meth:`_pipe_shut`): shut and seen, open (counted as flowing), or kept as
+        declared (shut while it is the one declared). Otherwise shut: its link reads (almost)
+        no flow while the normal prediction has it flowing, or while the fault is the one
+        declared; flowing: its link carries water."""
         normal = self.predicted[frozenset()]
         k = normal.at(time_s)
         pred = normal.flow[k]
@@ -152,11 +177,13 @@ class ResidualDetector:
                 continue
             ends = self.ends.get(fid) if head is not None else None
             if ends is not None and np.isfinite(head[list(ends)]).all():
-                dh = abs(head[ends[0]] - head[ends[1]])
-                if abs(q) <= s and dh > self.head_tol[fid] and normal.status[k, j] > 0:
+                got = self._pipe_shut(fid, k, flow, head)
+                if got is None:
+                    got = True if fid in self.current else None
+                if got:
                     shut.add(fid)
                     seen.add(fid)
-                else:
+                elif got is False:
                     flowing.add(fid)
             elif abs(q) > s:
                 flowing.add(fid)
