@@ -336,17 +336,17 @@ def _noisy_free(broken: Path, hours: float, demand: float, seed: int) -> dict:
 
 def _first_effect(plant, normal, t0: float, t1: float, dt: float) -> float | None:
     """First control step in [t0, t1) at which the faulted plant's flows or heads differ from
-    the fault-free plant's at all (0.1 % of a link's mean flow, 1 cm of head): a break of a
-    pipe that carries no water then changes nothing until the network would send water
-    through it, and no detector can see it earlier."""
-    from dwqc_cli.control.supervisor import H_TOL
-    scale = np.abs(normal.flow).mean(axis=0) + 1e-3
+    the fault-free plant's at all (0.1 % of a link's mean flow, floored at 1 % of the median
+    link's; 1 mm of head): a break of a pipe that carries no water changes nothing until the
+    network would send water through it, and no detector can see it earlier."""
+    mean = np.abs(normal.flow).mean(axis=0)
+    scale = np.maximum(mean, 0.01 * float(np.median(mean)))
     t = t0
     while t < t1:
         i, j = plant.at(t), normal.at(t)
         dq = np.abs(plant.flow[i] - normal.flow[j]) / scale
         dh = np.abs(plant.head[i] - normal.head[j])
-        if np.nanmax(dq) > 1e-3 or np.nanmax(dh) > H_TOL:
+        if np.nanmax(dq) > 1e-3 or np.nanmax(dh) > 1e-3:
             return t
         t += dt
     return None

@@ -52,15 +52,15 @@ class OracleDetector:
                          if active_between(f.start, f.end, t))
 
 
-H_TOL = 1e-4
-"""Least head difference (ft or m) at which a pipe's two ends read apart: an open pipe
-carrying (almost) no flow has (almost) no headloss, and EPANET's heads converge far below
-this; a closed pipe between two parts of a network usually has far more."""
+H_TOL = 1e-6
+"""Least head difference (ft or m) at which a pipe's two ends read apart, over the open
+pipe's own headloss at the flow read as none: EPANET's heads satisfy each open pipe's headloss
+equation to far better than this; a closed pipe between two parts of a network has more (a
+closed 1 gpm loop pipe of a large network: 1e-4 ft)."""
 FLOW_FLOOR = 0.01
 """Floor of a link's residual scale, as a share of the network's median link flow (mean
 absolute, normal state): a link that carries (almost) no water scores its solver noise against
 this, not against its own near-zero mean."""
-HEADLOSS_EXPONENT = 1.852   # Hazen-Williams; the fit below only sizes a tolerance
 
 
 class ResidualDetector:
@@ -82,14 +82,16 @@ class ResidualDetector:
 
     ``ends`` ({fault id: (start node, end node) indices}, the closing faults on pipes)
     decides those from the pipe alone when the measurements carry node heads, whatever the
-    other links read. Reading no flow (at most ``threshold`` of its mean), the pipe is *apart*
+    other links read. Reading no flow (at most ``threshold`` of its mean flow, floored as the
+    residual's scale), the pipe is *apart*
     when its ends' heads differ by more than an open pipe's headloss at that flow (``H_TOL``
     at least), else its ends *meet*. Apart while open in the normal state: shut, the break is
     declared — so a break is seen when it happens even where the rest of the network hardly
     notices. Meeting: the pipe is open if the break state's prediction has its ends apart
-    now, or the normal state's has water passing (its repair is seen even if the pipe then
-    carries nothing, its pump stopped); otherwise a closed and an idle pipe read alike and a
-    declared break stays. Carrying water: open.
+    now (its repair is seen even if the pipe then carries nothing, its pump stopped); else
+    shut if the normal state has water passing (a low-headloss pipe whose closing hardly
+    moves a head); else a closed and an idle pipe read alike and a declared break stays.
+    Carrying water: open. A pipe fault is never chosen by the residual comparison.
 
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has
@@ -117,23 +119,28 @@ class ResidualDetector:
         self._count = 0
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
         self.closed = dict(closed or {})
-        self._link_scale = mean + 1e-3
+        self._link_scale = np.maximum(mean, floor)      # all links (the closing faults)
         self.ends = {f: e for f, e in (ends or {}).items() if f in self.closed}
         self.head_tol = {f: self._head_tol(normal, self.closed[f], e)
                          for f, e in self.ends.items()}
 
     def _head_tol(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
-        """Largest head difference an open pipe ``j`` shows at the flow read as none: its
-        headloss there, from the normal prediction's (flow, head difference) pairs, doubled;
-        ``H_TOL`` at least."""
+        """Largest head difference an open pipe ``j`` shows at a flow read as none (at most
+        ``q_eps``), doubled, ``H_TOL`` at least. A pipe's headloss over its flow grows with
+        the flow (EPANET's is linear at low flow, then a power of it), so ``q_eps`` times that
+        ratio at the normal prediction's lowest flows above ``q_eps`` bounds it; a pipe that
+        never carries more than ``q_eps``: the largest head difference it shows open."""
         q_eps = self._link_scale[j] * self.threshold
         q = np.abs(normal.flow[:, j])
         dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
-        on = (q > q_eps) & (normal.status[:, j] > 0)
-        if not on.any():
-            return H_TOL
-        r = float(np.median(dh[on] / q[on] ** HEADLOSS_EXPONENT))
-        return max(H_TOL, 2.0 * r * q_eps ** HEADLOSS_EXPONENT)
+        on = normal.status[:, j] > 0
+        big = on & (q >= q_eps)
+        if big.any():
+            low = np.argsort(q[big])[:10]
+            tol = q_eps * float(np.median(dh[big][low] / q[big][low]))
+        else:
+            tol = float(dh[on].max()) if on.any() else 0.0
+        return max(H_TOL, 2.0 * tol)
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -152,12 +159,12 @@ class ResidualDetector:
         if abs(head[a] - head[b]) > tol:
             return bool(normal.status[k, j] > 0) or None
         fault = self.predicted.get(frozenset({fid}))
-        if abs(normal.flow[k, j]) > s:
-            return False
         if fault is not None:
             i = fault.at(normal.times[k])
             if abs(fault.head[i, a] - fault.head[i, b]) > tol:
                 return False
+        if abs(normal.flow[k, j]) > s and normal.status[k, j] > 0:
+            return True
         return None
 
     def _links_state(self, time_s: float, flow: np.ndarray, head: np.ndarray | None
@@ -208,6 +215,7 @@ class ResidualDetector:
         shut, flowing, seen = (self._links_state(time_s, flow, head) if self.closed
                                else (set(), set(), set()))
         closed = self._closed_state(shut) if shut else None
+        decided = set(self.ends) if head is not None else set()   # by their pipe alone
         sticky = closed is not None and closed <= self.current
         if closed is not None and (r_normal > self.threshold or sticky or closed & seen):
             decision = closed
@@ -216,7 +224,7 @@ class ResidualDetector:
         else:
             # a state with a closing fault whose link carries water is not the plant's
             scores = {s: self._residual(s, time_s, q) for s in self.predicted
-                      if s and not (s & flowing)}
+                      if s and not (s & flowing) and not (s & decided - shut)}
             best = min(scores, key=scores.get) if scores else frozenset()
             decision = best if best and scores[best] < r_normal else frozenset()
         if decision == self._candidate:
