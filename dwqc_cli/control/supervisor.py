@@ -53,10 +53,10 @@ class OracleDetector:
 
 
 H_TOL = 1e-6
-"""Least head difference (ft or m) at which a pipe's two ends read apart, over the open
-pipe's own headloss at the flow read as none: EPANET's heads satisfy each open pipe's headloss
-equation to far better than this; a closed pipe between two parts of a network has more (a
-closed 1 gpm loop pipe of a large network: 1e-4 ft)."""
+"""Head difference (ft or m) beyond an open pipe's own headloss at which its two ends read
+apart: EPANET's heads satisfy each open pipe's headloss equation far closer; a closed pipe
+between two parts of a network differs by more (a closed 1 gpm loop pipe of a large network:
+1e-4 ft)."""
 FLOW_FLOOR = 0.01
 """Floor of a link's residual scale, as a share of the network's median link flow (mean
 absolute, normal state): a link that carries (almost) no water scores its solver noise against
@@ -82,16 +82,16 @@ class ResidualDetector:
 
     ``ends`` ({fault id: (start node, end node) indices}, the closing faults on pipes)
     decides those from the pipe alone when the measurements carry node heads, whatever the
-    other links read. Reading no flow (at most ``threshold`` of its mean flow, floored as the
-    residual's scale), the pipe is *apart*
-    when its ends' heads differ by more than an open pipe's headloss at that flow (``H_TOL``
-    at least), else its ends *meet*. Apart while open in the normal state: shut, the break is
-    declared — so a break is seen when it happens even where the rest of the network hardly
-    notices. Meeting: the pipe is open if the break state's prediction has its ends apart
-    now (its repair is seen even if the pipe then carries nothing, its pump stopped); else
-    shut if the normal state has water passing (a low-headloss pipe whose closing hardly
-    moves a head); else a closed and an idle pipe read alike and a declared break stays.
-    Carrying water: open. A pipe fault is never chosen by the residual comparison.
+    other links read (pipes the normal state itself closes at times, check valves and
+    controlled pipes, excepted). Carrying water (more than ``threshold`` of its mean flow,
+    floored as the residual's scale): open. Else its ends are *apart* when their heads differ
+    by more than twice the open pipe's headloss at the flow read (``H_TOL`` more; the pipe's
+    headloss over flow from the normal prediction): shut, the break is declared — so a break
+    is seen when it happens even where the rest of the network hardly notices, and a pipe
+    whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
+    the break state's prediction has them apart now (its repair is seen even if the pipe
+    then carries nothing, its pump stopped), else a closed and an idle pipe read alike and a
+    declared break stays. A pipe fault is never chosen by the residual comparison.
 
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has
@@ -120,16 +120,18 @@ class ResidualDetector:
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
         self.closed = dict(closed or {})
         self._link_scale = np.maximum(mean, floor)      # all links (the closing faults)
-        self.ends = {f: e for f, e in (ends or {}).items() if f in self.closed}
-        self.head_tol = {f: self._head_tol(normal, self.closed[f], e)
-                         for f, e in self.ends.items()}
+        # pipes the normal state itself closes at times (check valves, controls): by flow
+        self.ends = {f: e for f, e in (ends or {}).items()
+                     if f in self.closed and normal.status[:, self.closed[f]].min() > 0}
+        self.head_ratio = {f: self._head_ratio(normal, self.closed[f], e)
+                           for f, e in self.ends.items()}
 
-    def _head_tol(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
-        """Largest head difference an open pipe ``j`` shows at a flow read as none (at most
-        ``q_eps``), doubled, ``H_TOL`` at least. A pipe's headloss over its flow grows with
-        the flow (EPANET's is linear at low flow, then a power of it), so ``q_eps`` times that
-        ratio at the normal prediction's lowest flows above ``q_eps`` bounds it; a pipe that
-        never carries more than ``q_eps``: the largest head difference it shows open."""
+    def _head_ratio(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
+        """Largest headloss over flow an open pipe ``j`` shows at flows read as none (at most
+        ``q_eps``). It grows with the flow (EPANET's headloss is linear at low flow, then a
+        power of it), so its value at the normal prediction's lowest flows above ``q_eps``
+        bounds it (the median of the ten lowest); a pipe that never carries more than
+        ``q_eps``: its largest open head difference over ``q_eps``."""
         q_eps = self._link_scale[j] * self.threshold
         q = np.abs(normal.flow[:, j])
         dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
@@ -137,10 +139,8 @@ class ResidualDetector:
         big = on & (q >= q_eps)
         if big.any():
             low = np.argsort(q[big])[:10]
-            tol = q_eps * float(np.median(dh[big][low] / q[big][low]))
-        else:
-            tol = float(dh[on].max()) if on.any() else 0.0
-        return max(H_TOL, 2.0 * tol)
+            return float(np.median(dh[big][low] / q[big][low]))
+        return float(dh[on].max()) / q_eps if on.any() else 0.0
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -148,23 +148,25 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
+    def _apart(self, fid: str, q: float, dh: float) -> bool:
+        """Whether head difference ``dh`` across pipe fault ``fid``'s pipe is more than the
+        open pipe shows at flow ``q`` (twice, ``H_TOL`` more)."""
+        return abs(dh) > 2.0 * self.head_ratio[fid] * abs(q) + H_TOL
+
     def _pipe_shut(self, fid: str, k: int, flow: np.ndarray, head: np.ndarray) -> bool | None:
         """Whether pipe fault ``fid`` holds at normal-state step ``k`` by its pipe's reading
         (class docstring): True shut, False open, None (ends meet, both states alike) keep."""
         j, (a, b) = self.closed[fid], self.ends[fid]
-        normal = self.predicted[frozenset()]
-        s, tol = self._link_scale[j] * self.threshold, self.head_tol[fid]
+        s = self._link_scale[j] * self.threshold
         if abs(flow[j]) > s:
             return False
-        if abs(head[a] - head[b]) > tol:
-            return bool(normal.status[k, j] > 0) or None
+        if self._apart(fid, flow[j], head[a] - head[b]):
+            return True
         fault = self.predicted.get(frozenset({fid}))
         if fault is not None:
-            i = fault.at(normal.times[k])
-            if abs(fault.head[i, a] - fault.head[i, b]) > tol:
+            i = fault.at(self.predicted[frozenset()].times[k])
+            if self._apart(fid, s, fault.head[i, a] - fault.head[i, b]):
                 return False
-        if abs(normal.flow[k, j]) > s and normal.status[k, j] > 0:
-            return True
         return None
 
     def _links_state(self, time_s: float, flow: np.ndarray, head: np.ndarray | None

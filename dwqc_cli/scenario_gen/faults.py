@@ -58,5 +58,5 @@ def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]
             "# faults:",
             f"#   - {{id: break_{link}, type: pipe_break, link: '{link}', start: "
             f"'{clock_hm(start)}', end: '{clock_hm(end)}'}}",
-            "#   (the controller's fault detection is residual: it finds the break from the "
-            "measured flows and pressures)"]
+            "#   (the controller's fault detection is residual: the broken pipe reads no flow "
+            "while its ends' heads part, and its repair the pipe flowing or its ends meeting)"]
