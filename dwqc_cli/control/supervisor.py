@@ -125,6 +125,8 @@ class ResidualDetector:
                      if f in self.closed and normal.status[:, self.closed[f]].min() > 0}
         self.head_ratio = {f: self._head_ratio(normal, self.closed[f], e)
                            for f, e in self.ends.items()}
+        self.head_noise = {f: self._head_noise(normal, self.closed[f], e)
+                           for f, e in self.ends.items()}
 
     def _head_ratio(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
         """Largest headloss over flow an open pipe ``j`` shows at flows read as none (at most
@@ -148,10 +150,23 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
+    def _head_noise(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
+        """How far EPANET's heads across open pipe ``j`` stray from its headloss at the flows
+        read as none: the largest excess of the normal prediction's head difference over
+        the open pipe's headloss (:meth:`_head_ratio` times the flow) at those flows."""
+        q_eps = self._link_scale[j] * self.threshold
+        q = np.abs(normal.flow[:, j])
+        dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
+        low = q <= q_eps
+        if not low.any():
+            return 0.0
+        fid = next(f for f, k in self.closed.items() if k == j)
+        return float(np.max(np.maximum(dh[low] - self.head_ratio[fid] * q[low], 0.0)))
+
     def _apart(self, fid: str, q: float, dh: float) -> bool:
         """Whether head difference ``dh`` across pipe fault ``fid``'s pipe is more than the
         open pipe shows at flow ``q`` (twice, ``H_TOL`` more)."""
-        return abs(dh) > 2.0 * self.head_ratio[fid] * abs(q) + H_TOL
+        return abs(dh) > 2.0 * (self.head_ratio[fid] * abs(q) + self.head_noise[fid]) + H_TOL
 
     def _pipe_shut(self, fid: str, k: int, flow: np.ndarray, head: np.ndarray) -> bool | None:
         """Whether pipe fault ``fid`` holds at normal-state step ``k`` by its pipe's reading
