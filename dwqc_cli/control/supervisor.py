@@ -85,8 +85,9 @@ class ResidualDetector:
     other links read (pipes the normal state itself closes at times, check valves and
     controlled pipes, excepted). Carrying water (more than ``threshold`` of its mean flow,
     floored as the residual's scale): open. Else its ends are *apart* when their heads differ
-    by more than twice the open pipe's headloss at the flow read (``H_TOL`` more; the pipe's
-    headloss over flow from the normal prediction): shut, the break is declared — so a break
+    by more than twice what the open pipe shows at the flow read — its headloss there plus
+    the scatter of EPANET's heads across it, both from the normal prediction — and
+    ``H_TOL``: shut, the break is declared — so a break
     is seen when it happens even where the rest of the network hardly notices, and a pipe
     whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
     the break state's prediction has them apart now (its repair is seen even if the pipe
@@ -96,14 +97,16 @@ class ResidualDetector:
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has
     it flowing, and a declared one stays while its link reads no flow (the repair is its link
-    flowing again)."""
+    flowing again); ``tanks`` (bool per node) adds that a pipe at a tank that is full or empty
+    (its head where the normal state's EPANET closes the pipe) reads no flow by itself."""
 
     mode = "residual"
 
     def __init__(self, predicted: Mapping[frozenset[str], Any], threshold: float = 0.05,
                  confirm_steps: int = 1, links: np.ndarray | None = None,
                  closed: Mapping[str, int] | None = None,
-                 ends: Mapping[str, tuple[int, int]] | None = None):
+                 ends: Mapping[str, tuple[int, int]] | None = None,
+                 tanks: np.ndarray | None = None):
         if frozenset() not in predicted:
             raise ValueError("the normal state (empty fault set) must be among the candidates")
         self.predicted = dict(predicted)
@@ -123,26 +126,50 @@ class ResidualDetector:
         # pipes the normal state itself closes at times (check valves, controls): by flow
         self.ends = {f: e for f, e in (ends or {}).items()
                      if f in self.closed and normal.status[:, self.closed[f]].min() > 0}
-        self.head_ratio = {f: self._head_ratio(normal, self.closed[f], e)
-                           for f, e in self.ends.items()}
-        self.head_noise = {f: self._head_noise(normal, self.closed[f], e)
-                           for f, e in self.ends.items()}
+        # {fault id: (headloss over flow, head scatter)} of its open pipe at no flow
+        self.open_pipe = {f: self._open_pipe(normal, self.closed[f], e)
+                          for f, e in self.ends.items()}
+        self.tank_stops = {} if tanks is None else {
+            f: got for f, e in (ends or {}).items() if f in self.closed and f not in self.ends
+            and (got := self._tank_stops(normal, self.closed[f], e, tanks)) is not None}
 
-    def _head_ratio(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
-        """Largest headloss over flow an open pipe ``j`` shows at flows read as none (at most
-        ``q_eps``). It grows with the flow (EPANET's headloss is linear at low flow, then a
-        power of it), so its value at the normal prediction's lowest flows above ``q_eps``
-        bounds it (the median of the ten lowest); a pipe that never carries more than
-        ``q_eps``: its largest open head difference over ``q_eps``."""
+    def _open_pipe(self, normal: Any, j: int, ends: tuple[int, int]) -> tuple[float, float]:
+        """(ratio, scatter) of open pipe ``j`` at the flows read as none (at most ``q_eps``):
+        the largest headloss over flow there, and how far EPANET's heads across it stray
+        beyond that headloss, both from the normal prediction. The ratio grows with the flow
+        (EPANET's headloss is linear at low flow, then a power of it), so its value at the
+        lowest flows above ``q_eps`` bounds it (the median of the ten lowest; a pipe that
+        never carries more: its largest open head difference over ``q_eps``); the scatter
+        is the largest excess of the head difference over ratio x flow at flows below."""
         q_eps = self._link_scale[j] * self.threshold
         q = np.abs(normal.flow[:, j])
         dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
-        on = normal.status[:, j] > 0
-        big = on & (q >= q_eps)
+        big = q >= q_eps
         if big.any():
             low = np.argsort(q[big])[:10]
-            return float(np.median(dh[big][low] / q[big][low]))
-        return float(dh[on].max()) / q_eps if on.any() else 0.0
+            ratio = float(np.median(dh[big][low] / q[big][low]))
+        else:
+            ratio = float(dh.max()) / q_eps if dh.size else 0.0
+        small = ~big
+        scatter = float(np.max(dh[small] - ratio * q[small], initial=0.0))
+        return ratio, max(scatter, 0.0)
+
+    @staticmethod
+    def _tank_stops(normal: Any, j: int, ends: tuple[int, int], tanks: np.ndarray
+                    ) -> tuple[int, float, float] | None:
+        """(tank node, full head, empty head) of a pipe ``j`` at a tank that the normal
+        state's EPANET closes when the tank is full or empty (the tank's head at those
+        closures: its highest and lowest head of the run), or None."""
+        t = next((i for i in ends if tanks[i]), None)
+        if t is None:
+            return None
+        shut = normal.status[:, j] <= 0
+        if not shut.any():
+            return None
+        h, at = normal.head[:, t], normal.head[shut, t]
+        full = float(at.max()) if at.max() >= h.max() - 1e-3 else np.inf
+        empty = float(at.min()) if at.min() <= h.min() + 1e-3 else -np.inf
+        return t, full, empty
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -150,23 +177,11 @@ class ResidualDetector:
         ok = ~np.isnan(q)
         return float(np.max(np.abs(q[ok] - pred[ok]) / self.scale[ok])) if ok.any() else 0.0
 
-    def _head_noise(self, normal: Any, j: int, ends: tuple[int, int]) -> float:
-        """How far EPANET's heads across open pipe ``j`` stray from its headloss at the flows
-        read as none: the largest excess of the normal prediction's head difference over
-        the open pipe's headloss (:meth:`_head_ratio` times the flow) at those flows."""
-        q_eps = self._link_scale[j] * self.threshold
-        q = np.abs(normal.flow[:, j])
-        dh = np.abs(normal.head[:, ends[0]] - normal.head[:, ends[1]])
-        low = q <= q_eps
-        if not low.any():
-            return 0.0
-        fid = next(f for f, k in self.closed.items() if k == j)
-        return float(np.max(np.maximum(dh[low] - self.head_ratio[fid] * q[low], 0.0)))
-
     def _apart(self, fid: str, q: float, dh: float) -> bool:
         """Whether head difference ``dh`` across pipe fault ``fid``'s pipe is more than the
-        open pipe shows at flow ``q`` (twice, ``H_TOL`` more)."""
-        return abs(dh) > 2.0 * (self.head_ratio[fid] * abs(q) + self.head_noise[fid]) + H_TOL
+        open pipe shows at flow ``q``: twice its headloss and scatter, ``H_TOL`` more."""
+        ratio, scatter = self.open_pipe[fid]
+        return abs(dh) > 2.0 * (ratio * abs(q) + scatter) + H_TOL
 
     def _pipe_shut(self, fid: str, k: int, flow: np.ndarray, head: np.ndarray) -> bool | None:
         """Whether pipe fault ``fid`` holds at normal-state step ``k`` by its pipe's reading
@@ -211,9 +226,19 @@ class ResidualDetector:
                     flowing.add(fid)
             elif abs(q) > s:
                 flowing.add(fid)
+            elif self._tank_stopped(fid, head):
+                continue          # its tank is full or empty: EPANET closes the pipe itself
             elif abs(pred[j]) > s or fid in self.current:
                 shut.add(fid)
         return shut, flowing, seen
+
+    def _tank_stopped(self, fid: str, head: np.ndarray | None) -> bool:
+        """Whether pipe fault ``fid``'s pipe is at a tank that is now full or empty (read
+        from the tank's head), as when the normal state's EPANET closes it."""
+        got = self.tank_stops.get(fid)
+        if got is None or head is None or not np.isfinite(head[got[0]]):
+            return False
+        return bool(head[got[0]] >= got[1] - 1e-3 or head[got[0]] <= got[2] + 1e-3)
 
     def _closed_state(self, shut: set) -> frozenset[str] | None:
         """The largest candidate state made only of the ``shut`` closing faults."""
@@ -241,7 +266,7 @@ class ResidualDetector:
         else:
             # a state with a closing fault whose link carries water is not the plant's
             scores = {s: self._residual(s, time_s, q) for s in self.predicted
-                      if s and not (s & flowing) and not (s & decided - shut)}
+                      if s and not (s & flowing) and not (s & (decided - shut))}
             best = min(scores, key=scores.get) if scores else frozenset()
             decision = best if best and scores[best] < r_normal else frozenset()
         if decision == self._candidate:
@@ -300,8 +325,10 @@ def residual_detector(scenario: Any, network: Any, predicted: Mapping[frozenset[
     ResidualDetector
     """
     closed, ends = closing_faults(scenario.faults, network)
+    tanks = (None if network is None else
+             np.array([t == "tank" for t in network.node_types], dtype=bool))
     return ResidualDetector(predicted, threshold=scenario.controller.fault_detection.threshold,
-                            closed=closed, ends=ends)
+                            closed=closed, ends=ends, tanks=tanks)
 
 
 # --------------------------------------------------------------------------- supervision
