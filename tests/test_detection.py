@@ -7,6 +7,9 @@ break or a repair while the pump is off leaves the pipe carrying nothing either 
 
 from __future__ import annotations
 
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -40,12 +43,14 @@ class _Watch:
 
 
 def _run(start_h: float, end_h: float, hours: float = 24.0, plant_faults: bool = True,
-         demand: float = 0.0):
-    """(watch, predicted, scenario, network): the pipe-101 break as the detector's candidate
+         demand: float = 0.0, link: str = "101", seed: int = 1, inp: Path | None = None):
+    """(watch, predicted, scenario, network): the ``link`` break as the detector's candidate
     (its state held from t = 0, as the pipeline predicts it), the plant with the break (or
-    fault-free) and demands off by +-``demand``."""
+    fault-free) and demands off by +-``demand``; ``inp`` replaces the network."""
     base = load_scenario(SCENARIOS / "net3.yaml").scenario
-    brk = PipeBreak(id="brk", type="pipe_break", link="101", start=start_h * 3600,
+    if inp is not None:
+        base = base.model_copy(update={"network": str(inp)})
+    brk = PipeBreak(id="brk", type="pipe_break", link=link, start=start_h * 3600,
                     end=end_h * 3600)
     sc = base.model_copy(update={
         "faults": [brk], "controller": RFMPCSettings(fault_detection={"mode": "residual"}),
@@ -56,7 +61,7 @@ def _run(start_h: float, end_h: float, hours: float = 24.0, plant_faults: bool =
                  frozenset({"brk"}): simulate_hydraulics(net.path, [brk], hold=True, **kw)}
     plant = sc.model_copy(update={"faults": [brk] if plant_faults else [],
                                   "controller": ConstantSettings(),
-                                  "uncertainty": Uncertainty(demand=demand, seed=1)})
+                                  "uncertainty": Uncertainty(demand=demand, seed=seed)})
     watch = _Watch(build_controller(plant, net), residual_detector(sc, net, predicted))
     run_closed_loop(plant, net, watch)
     return watch, predicted, sc, net
@@ -108,6 +113,26 @@ def test_no_false_alarm_over_48h_with_tank_cycling_and_demand_noise():
     assert len(watch.known) == 48 * 12
     assert max(r for _, r in watch.detector.residuals) > 1.0
     assert not any(s for _, s in watch.known)
+
+
+@pytest.mark.parametrize("max_level", [35.2, 35.4])
+def test_a_tank_pipe_closed_by_its_full_tank_is_no_break(tmp_path, max_level):
+    """Pipe 20 joins tank 3 to the network; EPANET closes it while the tank is full. With tank
+    3's top lowered to ``max_level`` (35.5 ft in Net3) and demands off by +-10 %, the plant's
+    tank fills at about 32.5 h: the pipe then reads no flow with its ends apart, as broken,
+    but the tank's head is at its full level, so no break is declared — whether the normal
+    prediction fills it too (35.2 ft, a few hours apart) or never (35.4 ft). A break of the
+    pipe is still seen at once and its repair too. (Before: declared while the tank was full.)"""
+    text = (SCENARIOS.parent / "inp" / "Net3.inp").read_text()
+    inp = tmp_path / "Net3_tank3.inp"
+    inp.write_text(re.sub(r"(\n 3\s+129\.0\s+29\.0\s+4\.0\s+)35\.5", rf"\g<1>{max_level}", text))
+    watch, _, _, net = _run(20.0, 24.0, hours=48.0, plant_faults=False, demand=0.1,
+                            link="20", inp=inp)
+    j = net.link_index("20")
+    assert any(abs(q[j]) < 1e-3 for _, q, _ in watch.read)      # the full tank closed it
+    assert not any(s for _, s in watch.known)
+    broken, *_ = _run(20.0, 24.0, hours=48.0, link="20", inp=inp)
+    assert _changes(broken) == [(20.0, ["brk"]), (24.0, [])]
 
 
 @pytest.mark.parametrize("window", [(10.0, 16.0)])

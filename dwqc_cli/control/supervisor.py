@@ -57,6 +57,8 @@ H_TOL = 1e-6
 apart: EPANET's heads satisfy each open pipe's headloss equation far closer; a closed pipe
 between two parts of a network differs by more (a closed 1 gpm loop pipe of a large network:
 1e-4 ft)."""
+TANK_TOL = 1e-3
+"""Head (ft or m) within which a tank reads empty or full (EPANET holds it at the level)."""
 FLOW_FLOOR = 0.01
 """Floor of a link's residual scale, as a share of the network's median link flow (mean
 absolute, normal state): a link that carries (almost) no water scores its solver noise against
@@ -97,8 +99,9 @@ class ResidualDetector:
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has
     it flowing, and a declared one stays while its link reads no flow (the repair is its link
-    flowing again); ``tanks`` (bool per node) adds that a pipe at a tank that is full or empty
-    (its head where the normal state's EPANET closes the pipe) reads no flow by itself."""
+    flowing again). ``tanks`` ((N, 2) heads, ft or m: each tank's empty and full head, NaN
+    elsewhere): a pipe at a tank that is empty or full reads no flow by itself (EPANET closes
+    it), so no closing fault is taken on it then."""
 
     mode = "residual"
 
@@ -129,9 +132,12 @@ class ResidualDetector:
         # {fault id: (headloss over flow, head scatter)} of its open pipe at no flow
         self.open_pipe = {f: self._open_pipe(normal, self.closed[f], e)
                           for f, e in self.ends.items()}
-        self.tank_stops = {} if tanks is None else {
-            f: got for f, e in (ends or {}).items() if f in self.closed and f not in self.ends
-            and (got := self._tank_stops(normal, self.closed[f], e, tanks)) is not None}
+        # {fault id: (tank node, empty head, full head)} of the pipes at a tank
+        self.tank_stops: dict[str, tuple[int, float, float]] = {}
+        for f, e in (ends or {}).items() if tanks is not None else ():
+            t = next((i for i in e if np.isfinite(tanks[i]).all()), None)
+            if f in self.closed and t is not None:
+                self.tank_stops[f] = (t, float(tanks[t, 0]), float(tanks[t, 1]))
 
     def _open_pipe(self, normal: Any, j: int, ends: tuple[int, int]) -> tuple[float, float]:
         """(ratio, scatter) of open pipe ``j`` at the flows read as none (at most ``q_eps``):
@@ -153,23 +159,6 @@ class ResidualDetector:
         small = ~big
         scatter = float(np.max(dh[small] - ratio * q[small], initial=0.0))
         return ratio, max(scatter, 0.0)
-
-    @staticmethod
-    def _tank_stops(normal: Any, j: int, ends: tuple[int, int], tanks: np.ndarray
-                    ) -> tuple[int, float, float] | None:
-        """(tank node, full head, empty head) of a pipe ``j`` at a tank that the normal
-        state's EPANET closes when the tank is full or empty (the tank's head at those
-        closures: its highest and lowest head of the run), or None."""
-        t = next((i for i in ends if tanks[i]), None)
-        if t is None:
-            return None
-        shut = normal.status[:, j] <= 0
-        if not shut.any():
-            return None
-        h, at = normal.head[:, t], normal.head[shut, t]
-        full = float(at.max()) if at.max() >= h.max() - 1e-3 else np.inf
-        empty = float(at.min()) if at.min() <= h.min() + 1e-3 else -np.inf
-        return t, full, empty
 
     def _residual(self, state: frozenset[str], t: float, q: np.ndarray) -> float:
         rec = self.predicted[state]
@@ -203,7 +192,8 @@ class ResidualDetector:
                      ) -> tuple[set, set, set]:
         """(shut, flowing, seen) closing faults. With heads, a pipe fault is decided by its
         pipe (:meth:`_pipe_shut`): shut and seen, open (counted as flowing), or kept as
-        declared (shut while it is the one declared). Otherwise shut: its link reads (almost)
+        declared (shut while it is the one declared). A pipe at an empty or full tank reading no
+        flow is kept as declared, else counted as flowing. Otherwise shut: its link reads (almost)
         no flow while the normal prediction has it flowing, or while the fault is the one
         declared; flowing: its link carries water."""
         normal = self.predicted[frozenset()]
@@ -215,6 +205,10 @@ class ResidualDetector:
             if not np.isfinite(q):
                 continue
             ends = self.ends.get(fid) if head is not None else None
+            if abs(q) <= s and self._tank_stopped(fid, head):
+                # its tank is empty or full: EPANET closes the pipe itself; kept if declared
+                (shut if fid in self.current else flowing).add(fid)
+                continue
             if ends is not None and np.isfinite(head[list(ends)]).all():
                 got = self._pipe_shut(fid, k, flow, head)
                 if got is None:
@@ -226,19 +220,18 @@ class ResidualDetector:
                     flowing.add(fid)
             elif abs(q) > s:
                 flowing.add(fid)
-            elif self._tank_stopped(fid, head):
-                continue          # its tank is full or empty: EPANET closes the pipe itself
             elif abs(pred[j]) > s or fid in self.current:
                 shut.add(fid)
         return shut, flowing, seen
 
     def _tank_stopped(self, fid: str, head: np.ndarray | None) -> bool:
-        """Whether pipe fault ``fid``'s pipe is at a tank that is now full or empty (read
-        from the tank's head), as when the normal state's EPANET closes it."""
+        """Whether pipe fault ``fid``'s pipe is at a tank that is now empty or full (its
+        head at its lowest or highest level), when EPANET closes the pipe by itself."""
         got = self.tank_stops.get(fid)
         if got is None or head is None or not np.isfinite(head[got[0]]):
             return False
-        return bool(head[got[0]] >= got[1] - 1e-3 or head[got[0]] <= got[2] + 1e-3)
+        i, empty, full = got
+        return bool(head[i] <= empty + TANK_TOL or head[i] >= full - TANK_TOL)
 
     def _closed_state(self, shut: set) -> frozenset[str] | None:
         """The largest candidate state made only of the ``shut`` closing faults."""
@@ -308,6 +301,16 @@ def closing_faults(faults: Iterable[Any], network: Any) -> tuple[dict, dict]:
     return closed, ends
 
 
+def tank_heads(network: Any) -> np.ndarray:
+    """(N, 2) each tank's empty and full head (elevation + min / max level, ft or m), NaN at
+    the other nodes."""
+    out = np.full((len(network.node_ids), 2), np.nan)
+    for tid, (lo, hi) in getattr(network, "tank_levels", {}).items():
+        i = network.node_index(tid)
+        out[i] = network.elevation[i] + lo, network.elevation[i] + hi
+    return out
+
+
 def residual_detector(scenario: Any, network: Any, predicted: Mapping[frozenset[str], Any]
                       ) -> ResidualDetector:
     """The residual detector of ``scenario``'s controller settings (``fault_detection``).
@@ -325,8 +328,7 @@ def residual_detector(scenario: Any, network: Any, predicted: Mapping[frozenset[
     ResidualDetector
     """
     closed, ends = closing_faults(scenario.faults, network)
-    tanks = (None if network is None else
-             np.array([t == "tank" for t in network.node_types], dtype=bool))
+    tanks = None if network is None else tank_heads(network)
     return ResidualDetector(predicted, threshold=scenario.controller.fault_detection.threshold,
                             closed=closed, ends=ends, tanks=tanks)
 

@@ -65,6 +65,9 @@ class Network:
     quality_step_s: float
     pattern_step_s: float
     report_step_s: float
+    # tank -> (min level, max level) above its elevation, ft or m (EPANET closes its pipes
+    # when it is empty or full)
+    tank_levels: dict[str, tuple[float, float]] = field(default_factory=dict)
     _index: dict[str, int] = field(default_factory=dict, repr=False)
     _lindex: dict[str, int] = field(default_factory=dict, repr=False)
     # [OPTIONS] relative to water/chlorine (1.0 = 1.1e-5 ft^2/s, 1.3e-8 ft^2/s) and reaction orders
@@ -185,6 +188,9 @@ def _read_network(path: Path, sha: str) -> Network:
                 sources[node_ids[i]] = (stype, float(strength), pat)
         tank_bulk = {node_ids[i]: float(en.getnodevalue(ph, i + 1, en.TANK_KBULK))
                      for i in range(n) if node_types[i] == "tank"}
+        tank_levels = {node_ids[i]: (float(en.getnodevalue(ph, i + 1, en.MINLEVEL)),
+                                     float(en.getnodevalue(ph, i + 1, en.MAXLEVEL)))
+                       for i in range(n) if node_types[i] == "tank"}
         qinfo = en.getqualinfo(ph)
         net = Network(
             path=path, sha256=sha, node_ids=node_ids, node_types=node_types,
@@ -193,6 +199,7 @@ def _read_network(path: Path, sha: str) -> Network:
             length=links(en.LENGTH), diameter=links(en.DIAMETER), kbulk=links(en.KBULK),
             kwall=links(en.KWALL), initial_status=links(en.INITSTATUS),
             initial_quality=nodes(en.INITQUAL), sources=sources, tank_bulk=tank_bulk,
+            tank_levels=tank_levels,
             flow_units=FLOW_UNITS[en.getflowunits(ph)], quality_type=int(qinfo[0]),
             quality_name=str(qinfo[1]), quality_units=str(qinfo[2]),
             duration_s=float(en.gettimeparam(ph, en.DURATION)),
