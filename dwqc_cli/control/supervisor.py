@@ -6,7 +6,8 @@ The fault management unit decides which plant faults are known at each control s
   starts (and of its repair as long after it ends) — the thesis's assumption (fault 10:00,
   assessed 10:05).
 * :class:`ResidualDetector` finds faults from measured link flows against EPANET's predicted
-  hydraulics of each known operational state (beyond the thesis).
+  hydraulics of each known operational state, and a pipe break from its own pipe: no flow
+  while its ends' heads part (beyond the thesis).
 
 The supervisory unit (:class:`Supervisor`) maps the known fault set to each zone's operational
 state (normal / disturbed / emergency, from the partition stage) and runs, per zone, the
