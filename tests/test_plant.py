@@ -270,3 +270,22 @@ def test_an_epanet_warning_says_what_it_is_about(tmp_path, case):
         assert low < -100 and "psi" in first
     else:
         assert "did not balance within 2 trials" in first
+
+
+def test_a_break_of_a_link_with_simple_controls_keeps_it_shut_then_hands_it_back():
+    """Net3's pipe 330 is opened and closed by two simple controls on tank 1's level; a break
+    disables them for its span (the pipe stays shut although the controls would open it) and
+    enables them again at the repair (the pipe runs as in the fault-free plant afterwards)."""
+    from dwqc_cli.config.faults import PipeBreak
+    from dwqc_cli.plant import simulate_hydraulics
+    net = read_network(ROOT / "inp" / "Net3.inp")
+    j = net.link_index("330")
+    kw = dict(duration_s=48 * 3600.0, control_step_s=300.0, network=net)
+    free = simulate_hydraulics(net.path, [], **kw)
+    brk = simulate_hydraulics(net.path, [PipeBreak(id="b", type="pipe_break", link="330",
+                                                   start=0.0, end=24 * 3600.0)], **kw)
+    first = free.times < 24 * 3600
+    assert np.abs(free.flow[first, j]).max() > 1.0           # the controls open it fault-free
+    during = brk.times < 24 * 3600
+    assert np.all(brk.flow[during, j] == 0.0)
+    assert np.abs(brk.flow[~during, j]).max() > 1.0          # the repair hands it back

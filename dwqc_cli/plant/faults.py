@@ -86,7 +86,7 @@ class FaultSwitch:
         out = []
         for c in range(1, en.getcount(self.ph, en.CONTROLCOUNT) + 1):
             ctype, link, *_ = en.getcontrol(self.ph, c)
-            if link == j and en.getcontrolenabled(self.ph, c):
+            if link == j and _control_enabled(self.ph, c):
                 out.append(c)
         return out
 
@@ -194,3 +194,11 @@ class FaultSwitch:
              what=what, at=t)
         if not active:
             del self._emitters[i]
+
+
+def _control_enabled(ph, index: int) -> bool:
+    """Whether simple control ``index`` (1-based) is enabled. owa-epanet's binding takes the
+    output as an ``int *`` (an ``intArray``), not as a return value."""
+    out = en.intArray(1)
+    en.getcontrolenabled(ph, index, out)
+    return bool(out[0])
