@@ -147,6 +147,10 @@ class _Edges:
     tgt: np.ndarray
     w: np.ndarray
 
+    def src_key(self, n_nodes: int) -> np.ndarray:
+        """Sort key (level, target, source node)."""
+        return (self.j * n_nodes + self.tgt) * n_nodes + self.node
+
 
 def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: tuple[str, ...],
            masked: set[str], tank_kb: dict[str, float], col_of, dt: float):
@@ -250,73 +254,134 @@ def _by_level(j: np.ndarray, n_lev: int) -> tuple[np.ndarray, np.ndarray]:
     return o, bounds
 
 
-class _History:
-    """All G_j rows in one growing store: row (j, node) -> slice of (col, value) arrays."""
+try:            # scipy's compiled sparse product on raw CSR arrays (no wrapper per call)
+    from scipy.sparse._sparsetools import csr_matmat as _csr_matmat
+    from scipy.sparse._sparsetools import csr_matmat_maxnnz as _csr_maxnnz
+except ImportError:     # pragma: no cover - a scipy without the module: the public product
+    _csr_matmat = _csr_maxnnz = None
 
-    def __init__(self, n_lev: int, n_nodes: int):
-        self.start = np.zeros((n_lev + 1, n_nodes), dtype=np.int64)
-        self.count = np.zeros((n_lev + 1, n_nodes), dtype=np.int32)
-        self.cols = np.zeros(1 << 16, dtype=np.int64)
-        self.vals = np.zeros(1 << 16)
-        self.size = 0
-        self.n_nodes = n_nodes
 
-    def append(self, j: int, rows: np.ndarray, cols: np.ndarray, vals: np.ndarray) -> None:
-        """Store level j; ``rows`` sorted ascending."""
-        nnz = rows.size
+def _matmat(n_rows: int, n_cols: int, a: tuple, b: tuple) -> tuple:
+    """(indptr, indices, data) of the product of CSR ``a`` (n_rows rows) and CSR ``b``
+    (n_cols columns; rows past those ``a`` reads may be absent from its arrays' tails).
+    Each output row sums its terms in ``a``'s entry order (SMMP); exact zeros are dropped."""
+    ap, aj, ax = a
+    bp, bj, bx = b
+    if _csr_matmat is None:     # pragma: no cover
+        from scipy.sparse import csr_matrix
+        n_b = int(bp.size - 1)
+        c = (csr_matrix((ax, aj, ap), shape=(n_rows, n_b))
+             @ csr_matrix((bx, bj, bp), shape=(n_b, n_cols))).tocsr()
+        c.eliminate_zeros()
+        return c.indptr.astype(np.int64), c.indices.astype(np.int64), c.data
+    nnz = _csr_maxnnz(n_rows, n_cols, ap, aj, bp, bj)
+    cp = np.empty(n_rows + 1, dtype=np.int64)
+    cj = np.empty(nnz, dtype=np.int64)
+    cx = np.empty(nnz)
+    _csr_matmat(n_rows, n_cols, ap, aj, ax, bp, bj, bx, cp, cj, cx)
+    return cp, cj[:cp[-1]], cx[:cp[-1]]
+
+
+def _pruned(g: tuple, prune: float) -> tuple:
+    """CSR ``g`` without the entries below ``prune`` in magnitude."""
+    gp, gj, gx = g
+    keep = np.abs(gx) >= prune
+    if keep.all():
+        return g
+    cs = np.concatenate([[0], np.cumsum(keep)])
+    return cs[gp], gj[keep], gx[keep]
+
+
+def _summed(parts: list, n_rows: int, n_cols: int) -> tuple:
+    """CSR sum of the CSR ``parts`` (each n_rows rows), each entry summed in part order."""
+    p = len(parts)
+    nz = np.cumsum([0] + [int(x[0][-1]) for x in parts])
+    bp = np.concatenate([x[0][:-1] + o for x, o in zip(parts, nz)] + [nz[-1:]])
+    bj = np.concatenate([x[1] for x in parts])
+    bx = np.concatenate([x[2] for x in parts])
+    sj = (np.arange(p)[None, :] * n_rows + np.arange(n_rows)[:, None]).ravel()
+    return _matmat(n_rows, n_cols, (np.arange(n_rows + 1) * p, sj, np.ones(sj.size)),
+                   (bp, bj, bx))
+
+
+class _Store:
+    """The rows later levels still read, as one CSR matrix: first the n_cols unit rows (an
+    emission of column c reads row c), then the G_j rows, row ``n_cols + j * n_nodes + node``
+    (empty once the last past edge reading it has run: the store is compacted as it grows).
+
+    ``last_use[r]``: the last level whose past edges read (level, node) row r (-1: none)."""
+
+    def __init__(self, n_lev: int, n_nodes: int, n_cols: int, last_use: np.ndarray):
+        self.n_nodes, self.n_cols, self.last_use = n_nodes, n_cols, last_use
+        self.indptr = np.full(n_cols + (n_lev + 1) * n_nodes + 1, n_cols, dtype=np.int64)
+        self.indptr[:n_cols + 1] = np.arange(n_cols + 1)
+        cap = max(n_cols, 1 << 16)
+        self.cols, self.vals = np.zeros(cap, dtype=np.int64), np.zeros(cap)
+        self.cols[:n_cols], self.vals[:n_cols] = np.arange(n_cols), 1.0
+        self.size, self.dead = n_cols, 0
+        self.dies = np.zeros(n_lev + 2, dtype=np.int64)    # entries no longer read after level j
+
+    def csr(self) -> tuple:
+        return self.indptr, self.cols, self.vals
+
+    def append(self, j: int, g: tuple) -> None:
+        """Store level j (CSR of n_nodes rows)."""
+        gp, gj, gx = g
+        nnz = int(gp[-1])
         if self.size + nnz > self.cols.size:
-            cap = max(self.cols.size * 2, self.size + nnz)
-            self.cols = np.resize(self.cols, cap)
-            self.vals = np.resize(self.vals, cap)
-        self.cols[self.size:self.size + nnz] = cols
-        self.vals[self.size:self.size + nnz] = vals
-        cnt = np.bincount(rows, minlength=self.n_nodes)
-        self.start[j] = self.size + np.cumsum(cnt) - cnt
-        self.count[j] = cnt
+            if self.dead * 2 > self.size:
+                self._compact(j)
+            if self.size + nnz > self.cols.size:
+                cap = max(self.cols.size + self.cols.size // 2, self.size + nnz)
+                self.cols = _grown(self.cols, cap, self.size)
+                self.vals = _grown(self.vals, cap, self.size)
+        self.cols[self.size:self.size + nnz] = gj
+        self.vals[self.size:self.size + nnz] = gx
+        r0 = self.n_cols + j * self.n_nodes
+        self.indptr[r0 + 1:r0 + self.n_nodes + 1] = self.size + gp[1:]
+        self.indptr[r0 + self.n_nodes + 1:] = self.size + nnz
         self.size += nnz
+        lu = self.last_use[j * self.n_nodes:(j + 1) * self.n_nodes]
+        np.add.at(self.dies, np.maximum(lu, j), np.diff(gp))
+        self.dead += int(self.dies[j])
 
-    def gather(self, lev: np.ndarray, node: np.ndarray, w: np.ndarray, tgt: np.ndarray):
-        """Entries w * G_lev[node] placed in row tgt (unreduced)."""
-        ct = self.count[lev, node].astype(np.int64)
-        tot = int(ct.sum())
-        if tot == 0:
-            return _EMPTY
-        st = self.start[lev, node]
-        offs = np.cumsum(ct) - ct
-        idx = np.repeat(st - offs, ct) + np.arange(tot)
-        return np.repeat(tgt, ct), self.cols[idx], self.vals[idx] * np.repeat(w, ct)
+    def _compact(self, j: int) -> None:
+        """Drop the rows no level after ``j - 1`` reads (called before level j is stored)."""
+        n = self.n_cols + j * self.n_nodes
+        ln = np.diff(self.indptr[:n + 1])
+        ln[self.n_cols:][self.last_use[:j * self.n_nodes] < j] = 0
+        tot = int(ln.sum())
+        ptr = np.concatenate([[0], np.cumsum(ln)])
+        idx = np.repeat(self.indptr[:n] - ptr[:-1], ln) + np.arange(tot)
+        cap = max(tot + tot // 2, 1 << 16)
+        self.cols = _grown(self.cols[idx], cap, tot)
+        self.vals = _grown(self.vals[idx], cap, tot)
+        self.indptr[:n + 1] = ptr
+        self.indptr[n + 1:] = tot
+        self.size, self.dead = tot, 0
+        self.dies[:j] = 0
 
 
-_EMPTY = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+def _grown(a: np.ndarray, cap: int, size: int) -> np.ndarray:
+    out = np.empty(cap, dtype=a.dtype)
+    out[:size] = a[:size]
+    return out
 
 
-def _reduce(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, n_cols: int, prune: float):
-    """Sum duplicate (row, col) entries, drop |v| < prune; result sorted by (row, col)."""
-    if rows.size == 0:
-        return _EMPTY
-    key = rows * n_cols + cols
+def _level_csr(j_of: np.ndarray, tgt: np.ndarray, *cols, n_nodes: int):
+    """Sort entries by (level, target row), stably; return the sorted key and arrays and a
+    function giving level j's CSR (indptr over n_nodes rows, then the column arrays)."""
+    key = j_of * n_nodes + tgt
     o = np.argsort(key, kind="stable")
     ks = key[o]
-    first = np.ones(ks.size, dtype=bool)
-    first[1:] = ks[1:] != ks[:-1]
-    starts = np.nonzero(first)[0]
-    v = np.add.reduceat(vals[o], starts)
-    k = ks[starts]
-    keep = np.abs(v) >= prune
-    k, v = k[keep], v[keep]
-    return k // n_cols, k % n_cols, v
+    arrs = [c[o] for c in cols]
+    rows = np.arange(n_nodes + 1)
 
-
-def _expand(x_rows, x_cols, x_vals, a_ptr, a_cnt, a_tgt, a_w):
-    """One same-level step: entries of X at node r pushed along the edges leaving r."""
-    ct = a_cnt[x_rows]
-    tot = int(ct.sum())
-    if tot == 0:
-        return _EMPTY
-    st = a_ptr[x_rows]
-    offs = np.cumsum(ct) - ct
-    idx = np.repeat(st - offs, ct) + np.arange(tot)
-    return a_tgt[idx], np.repeat(x_cols, ct), np.repeat(x_vals, ct) * a_w[idx]
+    def level(j: int):
+        ptr = np.searchsorted(ks, j * n_nodes + rows)
+        a, b = ptr[0], ptr[-1]
+        return (ptr - a, *(x[a:b] for x in arrs))
+    return level
 
 
 def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
@@ -324,50 +389,45 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
               n_cols: int, col_of, dt: float, sample_every: int, rows: np.ndarray,
               prune: float = DEFAULT_PRUNE) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """Run the DP; return, for each control time t_m (m = 1..), the entries (row index into
-    ``rows``, column, value) of G at that time."""
+    ``rows``, column, value) of G at that time.
+
+    Level j is sparse products on CSR arrays: G_j = [P_j E_j] [H; I] (P_j: the past edges
+    arriving at level j, reading the stored rows H of earlier levels; E_j: the emissions,
+    reading unit rows), entries below ``prune`` dropped; then the same-level edges A_j
+    applied until nothing is left (X <- A_j X, pruned; G_j = G_j + X + ..., pruned). Each
+    coefficient is summed in the order of the edges, as the DP is written."""
     n_nodes = network.n_nodes
     n_lev = tr.times.size - 1
     past, same, emis = _edges(network, tr, boosters, btypes, masked, tank_kb, col_of, dt)
-    po, pb = _by_level(past.j, n_lev)
-    so, sb = _by_level(same.j, n_lev)
-    eo, eb = _by_level(emis[0], n_lev)
-    p_lev, p_node, p_w, p_tgt = past.lev[po], past.node[po], past.w[po], past.tgt[po]
-    e_tgt, e_col, e_w = emis[1][eo], emis[2][eo].astype(np.int64), emis[3][eo]
-    s_src, s_tgt, s_w = same.node[so], same.tgt[so], same.w[so]
-    hist = _History(n_lev, n_nodes)
+    ref = n_cols + past.lev * n_nodes + past.node
+    last_use = np.full((n_lev + 1) * n_nodes, -1, dtype=np.int64)
+    np.maximum.at(last_use, ref - n_cols, past.j)
+    # past edges first, then emissions, each in its own order, within a (level, target) row
+    past_lv = _level_csr(np.concatenate([past.j, emis[0]]), np.concatenate([past.tgt, emis[1]]),
+                         np.concatenate([ref, emis[2].astype(np.int64)]),
+                         np.concatenate([past.w, emis[3]]), n_nodes=n_nodes)
+    o = np.argsort(same.src_key(n_nodes), kind="stable")     # within a row: by source node
+    same_lv = _level_csr(same.j[o], same.tgt[o], same.node[o], same.w[o], n_nodes=n_nodes)
+    store = _Store(n_lev, n_nodes, n_cols, last_use)
+    out = []
+    pos = np.arange(rows.size)
     for j in range(1, n_lev + 1):
-        a, b = pb[j], pb[j + 1]
-        r_, c_, v_ = hist.gather(p_lev[a:b], p_node[a:b], p_w[a:b], p_tgt[a:b])
-        a, b = eb[j], eb[j + 1]
-        if b > a:
-            r_ = np.concatenate([r_, e_tgt[a:b]])
-            c_ = np.concatenate([c_, e_col[a:b]])
-            v_ = np.concatenate([v_, e_w[a:b]])
-        r_, c_, v_ = _reduce(r_, c_, v_, n_cols, prune)
-        a, b = sb[j], sb[j + 1]
-        if b > a and r_.size:
-            src = s_src[a:b]
-            o = np.argsort(src, kind="stable")
-            a_tgt, a_w = s_tgt[a:b][o], s_w[a:b][o]
-            a_cnt = np.bincount(src, minlength=n_nodes)
-            a_ptr = np.cumsum(a_cnt) - a_cnt
-            parts = [(r_, c_, v_)]
-            x = (r_, c_, v_)
+        g = _pruned(_matmat(n_nodes, n_cols, past_lv(j), store.csr()), prune)
+        a = same_lv(j)
+        if a[0][-1] and g[0][-1]:
+            parts, x = [g], g
             for _ in range(min(n_nodes, 200)):
-                x = _expand(*x, a_ptr, a_cnt, a_tgt, a_w)
-                if x[0].size == 0:
-                    break
-                x = _reduce(*x, n_cols, prune)
-                if x[0].size == 0:
+                x = _pruned(_matmat(n_nodes, n_cols, a, x), prune)
+                if x[0][-1] == 0:
                     break
                 parts.append(x)
             if len(parts) > 1:
-                r_, c_, v_ = _reduce(*(np.concatenate(p) for p in zip(*parts)), n_cols, prune)
-        hist.append(j, r_, c_, v_)
-    out = []
-    pos = np.arange(rows.size)
-    for j in range(sample_every, n_lev + 1, sample_every):
-        out.append(hist.gather(np.full(rows.size, j), rows, np.ones(rows.size), pos))
+                g = _pruned(_summed(parts, n_nodes, n_cols), prune)
+        if j % sample_every == 0:
+            ln = np.diff(g[0])[rows]
+            idx = np.repeat(g[0][rows] - (np.cumsum(ln) - ln), ln) + np.arange(int(ln.sum()))
+            out.append((np.repeat(pos, ln), g[1][idx], g[2][idx]))
+        store.append(j, g)
     return out
 
 
