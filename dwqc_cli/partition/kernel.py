@@ -256,9 +256,8 @@ def _by_level(j: np.ndarray, n_lev: int) -> tuple[np.ndarray, np.ndarray]:
 
 try:            # scipy's compiled sparse product on raw CSR arrays (no wrapper per call)
     from scipy.sparse._sparsetools import csr_matmat as _csr_matmat
-    from scipy.sparse._sparsetools import csr_matmat_maxnnz as _csr_maxnnz
 except ImportError:     # pragma: no cover - a scipy without the module: the public product
-    _csr_matmat = _csr_maxnnz = None
+    _csr_matmat = None
 
 
 def _matmat(n_rows: int, n_cols: int, a: tuple, b: tuple) -> tuple:
@@ -274,7 +273,7 @@ def _matmat(n_rows: int, n_cols: int, a: tuple, b: tuple) -> tuple:
              @ csr_matrix((bx, bj, bp), shape=(n_b, n_cols))).tocsr()
         c.eliminate_zeros()
         return c.indptr.astype(np.int64), c.indices.astype(np.int64), c.data
-    nnz = _csr_maxnnz(n_rows, n_cols, ap, aj, bp, bj)
+    nnz = min(int((bp[aj + 1] - bp[aj]).sum()), n_rows * n_cols)    # flops bound the nnz
     cp = np.empty(n_rows + 1, dtype=np.int64)
     cj = np.empty(nnz, dtype=np.int64)
     cx = np.empty(nnz)
@@ -307,7 +306,8 @@ def _summed(parts: list, n_rows: int, n_cols: int) -> tuple:
 class _Store:
     """The rows later levels still read, as one CSR matrix: first the n_cols unit rows (an
     emission of column c reads row c), then the G_j rows, row ``n_cols + j * n_nodes + node``
-    (empty once the last past edge reading it has run: the store is compacted as it grows).
+    (empty once the last past edge reading it has run: the store is compacted before it
+    grows). Rows of levels not yet stored are undefined (no product reads them).
 
     ``last_use[r]``: the last level whose past edges read (level, node) row r (-1: none)."""
 
@@ -332,14 +332,13 @@ class _Store:
             if self.dead * 2 > self.size:
                 self._compact(j)
             if self.size + nnz > self.cols.size:
-                cap = max(self.cols.size + self.cols.size // 2, self.size + nnz)
+                cap = max(2 * self.cols.size, self.size + nnz)
                 self.cols = _grown(self.cols, cap, self.size)
                 self.vals = _grown(self.vals, cap, self.size)
         self.cols[self.size:self.size + nnz] = gj
         self.vals[self.size:self.size + nnz] = gx
         r0 = self.n_cols + j * self.n_nodes
         self.indptr[r0 + 1:r0 + self.n_nodes + 1] = self.size + gp[1:]
-        self.indptr[r0 + self.n_nodes + 1:] = self.size + nnz
         self.size += nnz
         lu = self.last_use[j * self.n_nodes:(j + 1) * self.n_nodes]
         np.add.at(self.dies, np.maximum(lu, j), np.diff(gp))
@@ -353,11 +352,9 @@ class _Store:
         tot = int(ln.sum())
         ptr = np.concatenate([[0], np.cumsum(ln)])
         idx = np.repeat(self.indptr[:n] - ptr[:-1], ln) + np.arange(tot)
-        cap = max(tot + tot // 2, 1 << 16)
-        self.cols = _grown(self.cols[idx], cap, tot)
-        self.vals = _grown(self.vals[idx], cap, tot)
+        self.cols[:tot] = self.cols[idx]       # idx[i] >= i: in place
+        self.vals[:tot] = self.vals[idx]
         self.indptr[:n + 1] = ptr
-        self.indptr[n + 1:] = tot
         self.size, self.dead = tot, 0
         self.dies[:j] = 0
 
