@@ -1,0 +1,82 @@
+"""The path kernel's sparse-product propagation gives the terms of the original propagation
+(every G_j row kept, duplicates summed by sorting: tests/_kernel_reference.py), on the benchmark's
+normal and pipe-17 break states, with FLOWPACED and MASS boosters, and on Net3 (tanks, pumps,
+long transit lags); and its store holds only the rows later levels still read."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import dwqc_cli.partition.kernel as kernel
+from dwqc_cli.config import load_scenario
+from dwqc_cli.hydraulics import operational_states
+from dwqc_cli.partition import path_kernel
+from dwqc_cli.plant import read_network
+
+from _kernel_reference import propagate as reference_propagate
+
+SC = Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def _both(monkeypatch, *args, **kw):
+    new = path_kernel(*args, **kw)
+    with monkeypatch.context() as m:
+        m.setattr(kernel, "propagate", reference_propagate)
+        ref = path_kernel(*args, **kw)
+    return new, ref
+
+
+def _same(new, ref):
+    for which in ("terms", "inflow"):
+        a, b = getattr(new, which), getattr(ref, which)
+        assert len(a) == len(b) > 0, which
+        for f in ("b", "row", "inj_step", "d"):
+            assert np.array_equal(getattr(a, f), getattr(b, f)), (which, f)
+        assert np.abs(a.coef - b.coef).max() <= 1e-12, which
+
+
+@pytest.fixture(scope="module")
+def bench():
+    loaded = load_scenario(SC / "pipe17_break.yaml")
+    net = read_network(loaded.scenario.network)
+    return loaded.scenario, net, operational_states(loaded, net)
+
+
+@pytest.mark.parametrize("state", ["normal", "pipe17"])
+def test_benchmark_states(bench, state, monkeypatch):
+    sc, net, states = bench
+    st = next(s for s in states if s.name == state)
+    _same(*_both(monkeypatch, net, st, sc.boosters, sc.monitored_ids, tau_s=60))
+
+
+def test_flowpaced_and_mass_boosters(bench, monkeypatch):
+    sc, net, states = bench
+    ids = [b.node for b in sc.boosters]
+    types = ["FLOWPACED", "MASS"] + ["SETPOINT"] * (len(ids) - 2)
+    _same(*_both(monkeypatch, net, states[0], ids, sc.monitored_ids, booster_types=types))
+
+
+def test_net3(monkeypatch):
+    loaded = load_scenario(SC / "net3.yaml")
+    net = read_network(loaded.scenario.network)
+    st = operational_states(loaded, net)[0]
+    _same(*_both(monkeypatch, net, st, loaded.scenario.boosters, loaded.scenario.monitored_ids))
+
+
+def test_store_keeps_only_rows_still_read(bench, monkeypatch):
+    """Net3-like long lags aside, most rows are read by a few later levels only: the store's
+    peak holds far fewer entries than all levels together."""
+    sc, net, states = bench
+    seen = {"total": 0, "peak": 0}
+    append = kernel._Store.append
+
+    def spy(self, j, g):
+        append(self, j, g)
+        seen["total"] += int(g[0][-1])
+        seen["peak"] = max(seen["peak"], self.size)
+    monkeypatch.setattr(kernel._Store, "append", spy)
+    path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60)
+    assert seen["total"] > 0 and seen["peak"] < 0.5 * seen["total"], seen
