@@ -40,7 +40,7 @@ from dwqc_cli.sources import sources_sha256
 import multiprocessing as mp
 from concurrent.futures import ProcessPoolExecutor
 
-from dwqc_cli.identify.experiments import _run_one, default_workers
+from dwqc_cli.identify.experiments import ExperimentBatch, default_workers
 from dwqc_cli.identify.pipeline import (Settings, StateResult, fit_state, horizon_of,
                                         identify_state, prepare_state, state_faults)
 from dwqc_cli.plant import Network, epanet_version, read_network
@@ -195,10 +195,10 @@ def identify_all(loaded: LoadedScenario, net: Network | None = None,
             t_s = time.perf_counter()
             prep = prepare_state(sc, net, name, faults, settings)
             t_sub = time.perf_counter()
-            futs = [ex.submit(_run_one, (s, net, u)) for s, u in zip(prep.scenarios, prep.inputs)]
-            pending.append((prep, futs, t_s, t_sub))
-        for prep, futs, t_s, t_sub in pending:
-            results = [f.result() for f in futs]
+            batch = ExperimentBatch(ex, prep.scenarios, net, prep.inputs)
+            pending.append((prep, batch, t_s, t_sub))
+        for prep, batch, t_s, t_sub in pending:
+            results = batch.results()
             # wall time from submission until this state's last experiment finished (the
             # states' experiments overlap on the pool)
             prep.timings["experiments_s"] = time.perf_counter() - t_sub

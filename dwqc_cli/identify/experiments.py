@@ -39,7 +39,8 @@ Design, per operational state and SETPOINT semantics (outlet = max(u, inflow)):
 * Optionally each experiment runs under its own draw of the scenario's uncertainty (demand noise,
   bulk/wall perturbation: ``uncertainty.seed + 1000 + e``).
 
-Experiments are independent EPANET runs; :func:`run_experiments` spreads them over processes.
+Experiments are independent EPANET runs; :func:`run_experiments` spreads them over processes
+(:class:`ExperimentBatch`: on one hydraulic solution, the first run's, where they share it).
 """
 
 from __future__ import annotations
@@ -267,17 +268,80 @@ class ExperimentResult:
     warnings: int
 
 
+def _drive(plant, u: np.ndarray) -> np.ndarray:
+    m = plant.reset()
+    q = np.empty((u.shape[0] + 1, plant.net.n_nodes))
+    q[0] = m.node_quality
+    for k in range(u.shape[0]):
+        q[k + 1] = plant.step_quality(u[k])
+    return q
+
+
 def _run_one(args: tuple) -> ExperimentResult:
-    scenario, net, u = args
+    """One experiment in the full plant: ``args`` (scenario, network, u[, path]); with a
+    path, the run's hydraulics are written there (:mod:`dwqc_cli.plant.quality_run`)."""
+    scenario, net, u, *save = args
     from dwqc_cli.plant import EpanetPlant
-    with EpanetPlant(scenario, net, drive_boosters=True, record_warnings=True) as plant:
-        m = plant.reset()
-        q = np.empty((u.shape[0] + 1, net.n_nodes))
-        q[0] = m.node_quality
-        for k in range(u.shape[0]):
-            q[k + 1] = plant.step_quality(u[k])
+    from dwqc_cli.plant.quality_run import save_hydraulics
+    with EpanetPlant(scenario, net, drive_boosters=True, record_warnings=True,
+                     save_hydraulics=bool(save)) as plant:
+        q = _drive(plant, u)
         nw = len(plant.warnings)
+        if save:
+            save_hydraulics(plant, save[0])
     return ExperimentResult(u=u, quality=q, warnings=nw)
+
+
+def _run_quality(args: tuple) -> ExperimentResult:
+    """One experiment on saved hydraulics: ``args`` (scenario, network, u, hydraulics file,
+    the warnings of the run that wrote it: the same hydraulics warn the same)."""
+    scenario, net, u, hyd, nw = args
+    from dwqc_cli.plant.quality_run import QualityOnlyPlant
+    with QualityOnlyPlant(scenario, net, hydraulics_file=hyd) as plant:
+        q = _drive(plant, u)
+    return ExperimentResult(u=u, quality=q, warnings=nw)
+
+
+class ExperimentBatch:
+    """The experiments of one state, started on ``pool`` (an executor; None: run here, now).
+
+    When they share their hydraulics (:func:`~dwqc_cli.plant.quality_run.shares_hydraulics`:
+    the identification experiments of a state differ only in the boosters' inputs) the first
+    runs here in full and writes its hydraulics to a private file, and the others run EPANET's
+    quality solver alone on it (half the time of a full run; chlorine within about 1e-7 mg/L
+    of a full run's). Else every experiment runs in full. :meth:`results` waits for them, in
+    input order, and removes the file."""
+
+    def __init__(self, pool, scenarios: list[Scenario], net, inputs: list[np.ndarray]):
+        from concurrent.futures import Future
+
+        from dwqc_cli.plant.quality_run import scratch_dir, shares_hydraulics
+
+        def submit(fn, job):
+            if pool is not None:
+                return pool.submit(fn, job)
+            f = Future()
+            f.set_result(fn(job))
+            return f
+        jobs = list(zip(scenarios, [net] * len(inputs), inputs))
+        self._dir = None
+        if len(jobs) > 1 and shares_hydraulics(scenarios):
+            self._dir = scratch_dir()
+            hyd = self._dir / "run.hyd"
+            first = submit(_run_one, jobs[0] + (hyd,))
+            nw = first.result().warnings
+            self._futs = [first] + [submit(_run_quality, j + (hyd, nw)) for j in jobs[1:]]
+        else:
+            self._futs = [submit(_run_one, j) for j in jobs]
+
+    def results(self) -> list[ExperimentResult]:
+        try:
+            return [f.result() for f in self._futs]
+        finally:
+            if self._dir is not None:
+                import shutil
+                shutil.rmtree(self._dir, ignore_errors=True)
+                self._dir = None
 
 
 def default_workers() -> int:
@@ -288,11 +352,10 @@ def run_experiments(scenarios: list[Scenario], net, inputs: list[np.ndarray],
                     workers: int | None = None) -> list[ExperimentResult]:
     """Run experiment i with ``scenarios[i]`` and ``inputs[i]``, in parallel over ``workers``
     processes (fork), results in input order."""
-    jobs = list(zip(scenarios, [net] * len(inputs), inputs))
     workers = default_workers() if workers is None else workers
-    if workers <= 1 or len(jobs) <= 1:
-        return [_run_one(j) for j in jobs]
+    if workers <= 1 or len(inputs) <= 1:
+        return ExperimentBatch(None, scenarios, net, inputs).results()
     ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
                              initargs=(os.getpid(),)) as ex:    # workers end with this process
-        return list(ex.map(_run_one, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+        return ExperimentBatch(ex, scenarios, net, inputs).results()

@@ -16,6 +16,31 @@ from dwqc_cli.identify.structure import Structure, tracking_structure
 from dwqc_cli.plant import Network, simulate_hydraulics
 
 
+def _merged(kd, row, k, b, d, c, source: str) -> Structure:
+    """The Structure of terms (kind, row, output step k, booster b, delay d) with priors ``c``,
+    duplicates merged (priors summed in input order), sorted by (kind, row, k, b, d)."""
+    cols = [np.asarray(x, dtype=np.int64) for x in (kd, row, k, b, d)]
+    c = np.asarray(c, dtype=float)
+    radix = [int(x.max()) + 1 if x.size else 1 for x in cols]
+    if cols[0].size and min(int(x.min()) for x in cols) >= 0 and np.prod(
+            np.array(radix, dtype=float)) < 2.0 ** 62:
+        key = cols[0]
+        for x, r in zip(cols[1:], radix[1:]):      # mixed radix: the lexicographic order
+            key = key * r + x
+        ukey, inv = np.unique(key, return_inverse=True)
+        uniq = np.empty((ukey.size, 5), dtype=np.int64)
+        for i in range(4, -1, -1):
+            uniq[:, i] = ukey % radix[i]
+            ukey = ukey // radix[i]
+    else:
+        uniq, inv = np.unique(np.stack(cols, axis=1).reshape(-1, 5), axis=0,
+                              return_inverse=True)
+    prior = np.zeros(len(uniq))
+    np.add.at(prior, inv.ravel(), c)
+    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
+                     kind=uniq[:, 0], source=source)
+
+
 def _structure(kind: str, scenario: Scenario, net: Network, faults: list, duration: float,
                dt: float, K: int, name: str, widen: int | None = None) -> tuple[Structure, float]:
     t0 = time.perf_counter()
@@ -37,12 +62,7 @@ def _structure(kind: str, scenario: Scenario, net: Network, faults: list, durati
             parts.append((k[ok], t.row[ok], t.b[ok], t.d[ok], t.coef[ok],
                           np.full(ok.sum(), kd)))
         k, row, b, d, c, kd = (np.concatenate(x) for x in zip(*parts))
-        key = np.stack([kd, row, k, b, d], axis=1)
-        uniq, inv = np.unique(key, axis=0, return_inverse=True)
-        prior = np.zeros(len(uniq))
-        np.add.at(prior, inv.ravel(), c)
-        s = Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
-                      kind=uniq[:, 0], source="partition.path_kernel")
+        s = _merged(kd, row, k, b, d, c, "partition.path_kernel")
         widen = 1 if widen is None else widen
     else:
         held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
@@ -68,12 +88,7 @@ def _widen(s: Structure, widen: int, K: int) -> Structure:
     row, b, kd = (np.tile(x, sh.size) for x in (s.row, s.b, s.kind))
     c = np.concatenate([s.prior * (1.0 if x == 0 else 0.0) for x in sh])
     ok = (k >= 1) & (k < K) & (d >= 1)
-    key = np.stack([kd[ok], row[ok], k[ok], b[ok], d[ok]], axis=1)
-    uniq, inv = np.unique(key, axis=0, return_inverse=True)
-    prior = np.zeros(len(uniq))
-    np.add.at(prior, inv.ravel(), c[ok])
-    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
-                     kind=uniq[:, 0], source=s.source)
+    return _merged(kd[ok], row[ok], k[ok], b[ok], d[ok], c[ok], s.source)
 
 
 def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
@@ -118,12 +133,7 @@ def _time_union(s: Structure, reach: int, K: int, kinds: tuple[int, ...] = (0,),
         parts.append((s.kind[m][ok], s.row[m][ok], k[ok], s.b[m][ok], s.d[m][ok],
                       np.zeros(ok.sum())))
     kd, row, k, b, d, c = (np.concatenate(x) for x in zip(*parts))
-    key = np.stack([kd, row, k, b, d], axis=1)
-    uniq, inv = np.unique(key, axis=0, return_inverse=True)
-    prior = np.zeros(len(uniq))
-    np.add.at(prior, inv.ravel(), c)
-    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
-                     kind=uniq[:, 0], source=s.source)
+    return _merged(kd, row, k, b, d, c, s.source)
 
 
 def _augment(s: Structure, loo_rms: np.ndarray, reach: int, K: int, factor: float,
@@ -154,13 +164,7 @@ def _augment(s: Structure, loo_rms: np.ndarray, reach: int, K: int, factor: floa
         n = int(ok.sum())
         parts.append((np.full(n, k), np.full(n, r), bb[ok], dd[ok], np.zeros(n)))
     k, row, b, d, c = (np.concatenate(x) for x in zip(*parts))
-    kd = np.zeros_like(k)
-    keyu = np.stack([kd, row, k, b, d], axis=1)
-    uniq, inv = np.unique(keyu, axis=0, return_inverse=True)
-    prior = np.zeros(len(uniq))
-    np.add.at(prior, inv.ravel(), c)
-    return Structure(k=uniq[:, 2], row=uniq[:, 1], b=uniq[:, 3], d=uniq[:, 4], prior=prior,
-                     kind=uniq[:, 0], source=s.source), int(fk.size)
+    return _merged(np.zeros_like(k), row, k, b, d, c, s.source), int(fk.size)
 
 
 def _select_widen(outs: Structure, eo, N: int, X: np.ndarray, active: np.ndarray,

@@ -157,11 +157,13 @@ class EpanetPlant:
 
     ``drive_boosters`` False leaves the .inp's own sources alone (the uncontrolled baseline);
     True turns each scenario booster into a source of its type with no pattern whose strength
-    the controller sets every control step."""
+    the controller sets every control step; ``save_hydraulics``: see :mod:`.quality_run`."""
 
     def __init__(self, scenario: Scenario, network: Network | None = None, *,
-                 drive_boosters: bool = True, record_warnings: bool = True):
+                 drive_boosters: bool = True, record_warnings: bool = True,
+                 save_hydraulics: bool = False):
         self.scenario = scenario
+        self._save_hyd = save_hydraulics
         self.net = network or read_network(scenario.network)
         self.drive = drive_boosters and bool(scenario.boosters)
         self.dt = float(scenario.time.control_step)
@@ -261,10 +263,14 @@ class EpanetPlant:
                 factors = [en.getpatternvalue(ph, pat, p + 1)
                            for p in range(en.getpatternlen(ph, pat))]
             self._inp_sources.append((src[1], factors))
-        call(en.openH, ph, what="opening hydraulics")
-        call(en.initH, ph, 0, what="initialising hydraulics")
-        call(en.openQ, ph, what="opening water quality")
-        call(en.initQ, ph, 0, what="initialising water quality")
+        self._open_solvers()
+
+    def _open_solvers(self) -> None:
+        """Open the solvers (``save_hydraulics``: keep the hydraulics; initQ's flag decides)."""
+        call(en.openH, self.ph, what="opening hydraulics")
+        call(en.initH, self.ph, int(self._save_hyd), what="initialising hydraulics")
+        call(en.openQ, self.ph, what="opening water quality")
+        call(en.initQ, self.ph, int(self._save_hyd), what="initialising water quality")
 
     # -- stepping ----------------------------------------------------------------------------
     def _solve_at(self, t: float) -> float:
@@ -400,8 +406,7 @@ class EpanetPlant:
         """EPANET's hydraulic and quality steps from now to ``target`` s."""
         while True:
             try:
-                tstep = en.nextH(self.ph)
-                en.nextQ(self.ph)
+                tstep = self._next_step()
             except Exception as exc:  # noqa: BLE001
                 raise PlantError(f"EPANET failed advancing from t={self.t:g} s: {exc}") from None
             if not tstep or tstep <= 0:
@@ -420,6 +425,10 @@ class EpanetPlant:
             self.t = self._solve_at(t_new)
             if self.t >= target - 1e-6:
                 break
+
+    def _next_step(self) -> float:
+        tstep, _ = en.nextH(self.ph), en.nextQ(self.ph)
+        return tstep
 
     def _inp_source_values(self) -> np.ndarray:
         """The .inp's own source strengths at the boosters now (strength x pattern factor)."""
