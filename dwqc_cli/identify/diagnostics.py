@@ -100,7 +100,8 @@ def node_to_node_fit(scenario: Scenario, net: Network, faults: list, K: int, dt:
     :func:`node_to_node` in this state's hydraulics, the coefficients estimated by the same
     point-parametric estimator from the output experiments' node qualities ``Q`` (E, K+1, n).
     Returns per pair the summed src -> dst coefficient over hour ``hour`` (prior / nominal / box)."""
-    if not settings.node_pairs:
+    pairs = [(a, b) for a, b in settings.node_pairs if net.has_node(a) and net.has_node(b)]
+    if not pairs:           # (the benchmark's pair on another network: no hydraulics to run)
         return {}
     try:
         from dwqc_cli.hydraulics import state_hydraulics
@@ -117,9 +118,7 @@ def node_to_node_fit(scenario: Scenario, net: Network, faults: list, K: int, dt:
     n2n = node_to_node(net, st, dt)
     K = Kn
     Q = Q[:, :K + 1]
-    for src, dst in settings.node_pairs:
-        if not (net.has_node(src) and net.has_node(dst)):
-            continue
+    for src, dst in pairs:
         j = net.node_index(dst)
         sel = (n2n.dst == j) & (n2n.m >= 1) & (n2n.m < K) & (n2n.d >= 1)
         srcs = np.unique(n2n.src[sel])
