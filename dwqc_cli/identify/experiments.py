@@ -328,8 +328,12 @@ class ExperimentBatch:
         if len(jobs) > 1 and shares_hydraulics(scenarios):
             self._dir = scratch_dir()
             hyd = self._dir / "run.hyd"
-            first = submit(_run_one, jobs[0] + (hyd,))
-            nw = first.result().warnings
+            try:
+                first = submit(_run_one, jobs[0] + (hyd,))
+                nw = first.result().warnings
+            except BaseException:
+                self._remove()
+                raise
             self._futs = [first] + [submit(_run_quality, j + (hyd, nw)) for j in jobs[1:]]
         else:
             self._futs = [submit(_run_one, j) for j in jobs]
@@ -338,10 +342,13 @@ class ExperimentBatch:
         try:
             return [f.result() for f in self._futs]
         finally:
-            if self._dir is not None:
-                import shutil
-                shutil.rmtree(self._dir, ignore_errors=True)
-                self._dir = None
+            self._remove()
+
+    def _remove(self) -> None:
+        if self._dir is not None:
+            import shutil
+            shutil.rmtree(self._dir, ignore_errors=True)
+            self._dir = None
 
 
 def default_workers() -> int:
