@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from dwqc_cli.config.models import Scenario
-from dwqc_cli.identify.estimate import estimate
+from dwqc_cli.identify.estimate import Estimate, estimate
 from dwqc_cli.identify.structure import Structure, tracking_structure
 from dwqc_cli.plant import Network, simulate_hydraulics
 
@@ -189,8 +189,26 @@ def _select_widen(outs: Structure, eo, N: int, X: np.ndarray, active: np.ndarray
     keep0, keep1 = ~np.isin(outs.row, rows), np.isin(wide.row, rows)
     s = Structure(*(np.concatenate([getattr(outs, a)[keep0], getattr(wide, a)[keep1]])
                     for a in ("k", "row", "b", "d", "prior", "kind")), outs.source)
-    est = estimate(s.k, s.row, s.b, s.d, s.prior, N, X, active, Y, usable, **kw)
+    if kw.get("box", "scaled") == "lp":     # one LP over the blocks: estimate it again
+        est = estimate(s.k, s.row, s.b, s.d, s.prior, N, X, active, Y, usable, **kw)
+    else:       # each (row, step) is estimated on its own: take the rows from the two fits
+        est = _rows_of(eo, keep0, ew, keep1, rows)
     return s, est, [int(r) for r in rows]
+
+
+def _rows_of(eo: Estimate, keep0: np.ndarray, ew: Estimate, keep1: np.ndarray,
+             rows: np.ndarray) -> Estimate:
+    """The estimate of the terms ``keep0`` of ``eo``'s structure followed by the terms ``keep1``
+    of ``ew``'s: output rows ``rows`` from ``ew``, the others from ``eo`` (what estimating the
+    joined structure gives, since :func:`estimate` fits each (row, step) on its own)."""
+    per_term = {f: np.concatenate([getattr(eo, f)[keep0], getattr(ew, f)[keep1]])
+                for f in ("nominal", "lo", "hi", "ls")}
+    per_step = {}
+    for f in ("free", "free_lo", "free_hi", "free_ls", "n_used", "loo_rms"):
+        a = getattr(eo, f).copy()
+        a[:, rows] = getattr(ew, f)[:, rows]
+        per_step[f] = a
+    return Estimate(**per_term, **per_step)
 
 
 def _prune(s: Structure, thr: float) -> Structure:
