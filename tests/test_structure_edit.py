@@ -55,3 +55,24 @@ def test_merged_sorts_and_sums_like_unique_rows():
     np.add.at(prior, inv.ravel(), c)
     assert np.array_equal(np.stack([s.kind, s.row, s.k, s.b, s.d], axis=1), uniq)
     assert np.array_equal(s.prior, prior)
+
+
+def test_refit_of_changed_groups_equals_the_full_fit():
+    from dwqc_cli.identify.structure_edit import _refit_changed
+    outs, X, Y, R, K = _toy(2)
+    act, use = np.ones_like(X, dtype=bool), np.ones_like(Y, dtype=bool)
+
+    def fit(s):
+        return estimate(s.k, s.row, s.b, s.d, s.prior, R, X, act, Y, use)
+    eo = fit(outs)
+    # two (row, step) groups gain a neighbour delay, prior 0 (what augmentation adds)
+    add = [(7, 0, 1, 3), (12, 2, 0, 3)]
+    k, row, b, d = (np.array(x) for x in zip(*add))
+    new = _merged(np.zeros(outs.k.size + 2, dtype=int), np.concatenate([outs.row, row]),
+                  np.concatenate([outs.k, k]), np.concatenate([outs.b, b]),
+                  np.concatenate([outs.d, d]), np.concatenate([outs.prior, np.zeros(2)]), "toy")
+    got, full = _refit_changed(outs, eo, new, fit), fit(new)
+    for f in ("nominal", "lo", "hi", "ls", "free", "free_lo", "free_hi", "free_ls", "n_used",
+              "loo_rms"):
+        assert np.allclose(getattr(got, f), getattr(full, f), rtol=0, atol=1e-12), f
+    assert not np.allclose(full.free[7, 0], eo.free[7, 0], atol=1e-9)   # that group moved

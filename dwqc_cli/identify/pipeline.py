@@ -48,7 +48,8 @@ from dwqc_cli.identify.model import StateModel, Terms
 from dwqc_cli.identify.regime import effective_source_max, mean_gains, operating_levels
 from dwqc_cli.identify.simulation import simulate_with_max
 from dwqc_cli.identify.structure import Structure
-from dwqc_cli.identify.structure_edit import (_augment, _prune, _select_widen, _structure,
+from dwqc_cli.identify.structure_edit import (_augment, _prune, _refit_changed, _select_widen,
+                                              _structure,
                                               _time_union, _widen)
 from dwqc_cli.plant import Network, epanet_version
 
@@ -354,11 +355,13 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         # residual-driven structure augmentation: where the leave-one-out residual of a
         # (node, step) stands out, the path analysis missed a path (a switch inside the step);
         # give that step the neighbouring steps' (booster, delay +- 1) pairs and refit
+        before = outs
         outs, n_flag = _augment(outs, eo.loo_rms, settings.augment_reach, K,
                                 settings.augment_factor, settings.augment_floor_mg_L)
         if n_flag:
-            eo = estimate(outs.k, outs.row, outs.b, outs.d, outs.prior, N, X[:Eo], active[:Eo],
-                          Y, usable, **kw)
+            eo = _refit_changed(before, eo, outs, lambda t: estimate(
+                t.k, t.row, t.b, t.d, t.prior, N, X[:Eo], active[:Eo], Y, usable, **kw),
+                kw.get("box", "scaled") != "lp")
     # inflow rows (all experiments): observed at sample k when the booster passed its inflow
     # on over step k-1
     Yin = Q[:, :K, :][:, :, bidx]

@@ -211,6 +211,40 @@ def _rows_of(eo: Estimate, keep0: np.ndarray, ew: Estimate, keep1: np.ndarray,
     return Estimate(**per_term, **per_step)
 
 
+def _refit_changed(old: Structure, eo: Estimate, new: Structure, fit, separable: bool = True
+                   ) -> Estimate:
+    """The estimate of ``new``, a structure that adds terms to ``old`` (estimated as ``eo``)
+    at some (row, step) groups: only those groups are fitted again (``fit(structure)``, the
+    estimator on the experiments); the others keep ``eo``'s values, which is what fitting all of
+    ``new`` gives when each (row, step) is fitted on its own (``separable``; else all of
+    ``new`` is fitted)."""
+    K, R = eo.free.shape
+    grp = lambda s: s.row.astype(np.int64) * K + s.k           # noqa: E731
+    changed = np.bincount(grp(new), minlength=R * K) != np.bincount(grp(old), minlength=R * K)
+    if not separable:
+        return fit(new)
+    if not changed.any():
+        return eo
+    sel = changed[grp(new)]
+    es = fit(Structure(*(getattr(new, a)[sel] for a in ("k", "row", "b", "d", "prior", "kind")),
+                       new.source))
+    nb = int(max(old.b.max(initial=0), new.b.max(initial=0))) + 1
+    nd = int(max(old.d.max(initial=0), new.d.max(initial=0))) + 1
+    key = lambda s: (grp(s) * nb + s.b) * nd + s.d               # noqa: E731
+    ko = key(old)
+    o = np.argsort(ko, kind="stable")
+    at = o[np.searchsorted(ko[o], key(new)[~sel])]              # unchanged terms in ``old``
+    out = {}
+    for f in ("nominal", "lo", "hi", "ls"):
+        a = np.empty(new.k.size)
+        a[~sel], a[sel] = getattr(eo, f)[at], getattr(es, f)
+        out[f] = a
+    cm = changed.reshape(R, K).T                                 # (K, R) like the step arrays
+    for f in ("free", "free_lo", "free_hi", "free_ls", "n_used", "loo_rms"):
+        out[f] = np.where(cm, getattr(es, f), getattr(eo, f))
+    return Estimate(**out)
+
+
 def _prune(s: Structure, thr: float) -> Structure:
     # keep every term of a (kind, row, k, b) whose total prior reaches thr (the widened
     # neighbours carry prior 0 and stay with their kernel term)
