@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import dwqc_cli.partition.kernel as kernel
+import dwqc_cli.partition.sparse_dp as sparse_dp
 from dwqc_cli.config import load_scenario
 from dwqc_cli.hydraulics import operational_states
 from dwqc_cli.partition import path_kernel
@@ -71,12 +72,20 @@ def test_store_keeps_only_rows_still_read(bench, monkeypatch):
     peak holds far fewer entries than all levels together."""
     sc, net, states = bench
     seen = {"total": 0, "peak": 0}
-    append = kernel._Store.append
+    append = sparse_dp.Store.append
 
     def spy(self, j, g):
         append(self, j, g)
         seen["total"] += int(g[0][-1])
         seen["peak"] = max(seen["peak"], self.size)
-    monkeypatch.setattr(kernel._Store, "append", spy)
+    monkeypatch.setattr(sparse_dp.Store, "append", spy)
     path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60)
     assert seen["total"] > 0 and seen["peak"] < 0.5 * seen["total"], seen
+
+
+def test_public_scipy_product_route(bench, monkeypatch):
+    """Without scipy's compiled product the kernel falls back on the public one: same terms."""
+    sc, net, states = bench
+    ref = path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60)
+    monkeypatch.setattr(sparse_dp, "_csr_matmat", None)
+    _same(path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60), ref)

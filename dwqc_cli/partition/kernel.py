@@ -14,7 +14,9 @@ time t_j = j*tau are kept as sparse linear functionals of the booster inputs u_b
 G_j (nodes x (booster, step) columns) says how much of u_b(k) is in the node's mixed inflow at
 t_j. G_j is a sparse combination of earlier rows (exact link transit, linear interpolation
 between tracking times) plus the exact booster emissions; links shorter than tau are resolved on
-the same level by a nilpotent iteration (flow is acyclic at an instant).
+the same level by a nilpotent iteration (flow is acyclic at an instant). Each level is a few sparse
+products on CSR arrays (:mod:`.sparse_dp`), reading a store that keeps only the rows later levels
+still read.
 
 The result is the time-varying kernel of thesis eq. 3.25-3.27 in COO form:
 ``y_n(m) = sum_b sum_d coef * u_b(m - d) + free_n(m)`` with entries (b, n, k = m - d, d, coef),
@@ -30,6 +32,7 @@ import numpy as np
 
 from dwqc_cli.config.models import Booster, Quality
 from dwqc_cli.hydraulics import OperationalState
+from dwqc_cli.partition.sparse_dp import Store, level_csr, matmat, pruned, summed
 from dwqc_cli.partition.tracking import (interpolated_edges, tracking_setup)
 from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor)
 from dwqc_cli.plant import Network
@@ -254,133 +257,6 @@ def _by_level(j: np.ndarray, n_lev: int) -> tuple[np.ndarray, np.ndarray]:
     return o, bounds
 
 
-try:            # scipy's compiled sparse product on raw CSR arrays (no wrapper per call)
-    from scipy.sparse._sparsetools import csr_matmat as _csr_matmat
-except ImportError:     # pragma: no cover - a scipy without the module: the public product
-    _csr_matmat = None
-
-
-def _matmat(n_rows: int, n_cols: int, a: tuple, b: tuple) -> tuple:
-    """(indptr, indices, data) of the product of CSR ``a`` (n_rows rows) and CSR ``b``
-    (n_cols columns; rows past those ``a`` reads may be absent from its arrays' tails).
-    Each output row sums its terms in ``a``'s entry order (SMMP); exact zeros are dropped."""
-    ap, aj, ax = a
-    bp, bj, bx = b
-    if _csr_matmat is None:     # pragma: no cover
-        from scipy.sparse import csr_matrix
-        n_b = int(bp.size - 1)
-        c = (csr_matrix((ax, aj, ap), shape=(n_rows, n_b))
-             @ csr_matrix((bx, bj, bp), shape=(n_b, n_cols))).tocsr()
-        c.eliminate_zeros()
-        return c.indptr.astype(np.int64), c.indices.astype(np.int64), c.data
-    nnz = min(int((bp[aj + 1] - bp[aj]).sum()), n_rows * n_cols)    # flops bound the nnz
-    cp = np.empty(n_rows + 1, dtype=np.int64)
-    cj = np.empty(nnz, dtype=np.int64)
-    cx = np.empty(nnz)
-    _csr_matmat(n_rows, n_cols, ap, aj, ax, bp, bj, bx, cp, cj, cx)
-    return cp, cj[:cp[-1]], cx[:cp[-1]]
-
-
-def _pruned(g: tuple, prune: float) -> tuple:
-    """CSR ``g`` without the entries below ``prune`` in magnitude."""
-    gp, gj, gx = g
-    keep = np.abs(gx) >= prune
-    if keep.all():
-        return g
-    cs = np.concatenate([[0], np.cumsum(keep)])
-    return cs[gp], gj[keep], gx[keep]
-
-
-def _summed(parts: list, n_rows: int, n_cols: int) -> tuple:
-    """CSR sum of the CSR ``parts`` (each n_rows rows), each entry summed in part order."""
-    p = len(parts)
-    nz = np.cumsum([0] + [int(x[0][-1]) for x in parts])
-    bp = np.concatenate([x[0][:-1] + o for x, o in zip(parts, nz)] + [nz[-1:]])
-    bj = np.concatenate([x[1] for x in parts])
-    bx = np.concatenate([x[2] for x in parts])
-    sj = (np.arange(p)[None, :] * n_rows + np.arange(n_rows)[:, None]).ravel()
-    return _matmat(n_rows, n_cols, (np.arange(n_rows + 1) * p, sj, np.ones(sj.size)),
-                   (bp, bj, bx))
-
-
-class _Store:
-    """The rows later levels still read, as one CSR matrix: first the n_cols unit rows (an
-    emission of column c reads row c), then the G_j rows, row ``n_cols + j * n_nodes + node``
-    (empty once the last past edge reading it has run: the store is compacted before it
-    grows). Rows of levels not yet stored are undefined (no product reads them).
-
-    ``last_use[r]``: the last level whose past edges read (level, node) row r (-1: none)."""
-
-    def __init__(self, n_lev: int, n_nodes: int, n_cols: int, last_use: np.ndarray):
-        self.n_nodes, self.n_cols, self.last_use = n_nodes, n_cols, last_use
-        self.indptr = np.full(n_cols + (n_lev + 1) * n_nodes + 1, n_cols, dtype=np.int64)
-        self.indptr[:n_cols + 1] = np.arange(n_cols + 1)
-        cap = max(n_cols, 1 << 16)
-        self.cols, self.vals = np.zeros(cap, dtype=np.int64), np.zeros(cap)
-        self.cols[:n_cols], self.vals[:n_cols] = np.arange(n_cols), 1.0
-        self.size, self.dead = n_cols, 0
-        self.dies = np.zeros(n_lev + 2, dtype=np.int64)    # entries no longer read after level j
-
-    def csr(self) -> tuple:
-        return self.indptr, self.cols, self.vals
-
-    def append(self, j: int, g: tuple) -> None:
-        """Store level j (CSR of n_nodes rows)."""
-        gp, gj, gx = g
-        nnz = int(gp[-1])
-        if self.size + nnz > self.cols.size:
-            if self.dead * 2 > self.size:
-                self._compact(j)
-            if self.size + nnz > self.cols.size:
-                cap = max(2 * self.cols.size, self.size + nnz)
-                self.cols = _grown(self.cols, cap, self.size)
-                self.vals = _grown(self.vals, cap, self.size)
-        self.cols[self.size:self.size + nnz] = gj
-        self.vals[self.size:self.size + nnz] = gx
-        r0 = self.n_cols + j * self.n_nodes
-        self.indptr[r0 + 1:r0 + self.n_nodes + 1] = self.size + gp[1:]
-        self.size += nnz
-        lu = self.last_use[j * self.n_nodes:(j + 1) * self.n_nodes]
-        np.add.at(self.dies, np.maximum(lu, j), np.diff(gp))
-        self.dead += int(self.dies[j])
-
-    def _compact(self, j: int) -> None:
-        """Drop the rows no level after ``j - 1`` reads (called before level j is stored)."""
-        n = self.n_cols + j * self.n_nodes
-        ln = np.diff(self.indptr[:n + 1])
-        ln[self.n_cols:][self.last_use[:j * self.n_nodes] < j] = 0
-        tot = int(ln.sum())
-        ptr = np.concatenate([[0], np.cumsum(ln)])
-        idx = np.repeat(self.indptr[:n] - ptr[:-1], ln) + np.arange(tot)
-        self.cols[:tot] = self.cols[idx]       # idx[i] >= i: in place
-        self.vals[:tot] = self.vals[idx]
-        self.indptr[:n + 1] = ptr
-        self.size, self.dead = tot, 0
-        self.dies[:j] = 0
-
-
-def _grown(a: np.ndarray, cap: int, size: int) -> np.ndarray:
-    out = np.empty(cap, dtype=a.dtype)
-    out[:size] = a[:size]
-    return out
-
-
-def _level_csr(j_of: np.ndarray, tgt: np.ndarray, *cols, n_nodes: int):
-    """Sort entries by (level, target row), stably; return the sorted key and arrays and a
-    function giving level j's CSR (indptr over n_nodes rows, then the column arrays)."""
-    key = j_of * n_nodes + tgt
-    o = np.argsort(key, kind="stable")
-    ks = key[o]
-    arrs = [c[o] for c in cols]
-    rows = np.arange(n_nodes + 1)
-
-    def level(j: int):
-        ptr = np.searchsorted(ks, j * n_nodes + rows)
-        a, b = ptr[0], ptr[-1]
-        return (ptr - a, *(x[a:b] for x in arrs))
-    return level
-
-
 def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
               btypes: tuple[str, ...], masked: set[str], tank_kb: dict[str, float], *,
               n_cols: int, col_of, dt: float, sample_every: int, rows: np.ndarray,
@@ -400,26 +276,26 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
     last_use = np.full((n_lev + 1) * n_nodes, -1, dtype=np.int64)
     np.maximum.at(last_use, ref - n_cols, past.j)
     # past edges first, then emissions, each in its own order, within a (level, target) row
-    past_lv = _level_csr(np.concatenate([past.j, emis[0]]), np.concatenate([past.tgt, emis[1]]),
+    past_lv = level_csr(np.concatenate([past.j, emis[0]]), np.concatenate([past.tgt, emis[1]]),
                          np.concatenate([ref, emis[2].astype(np.int64)]),
                          np.concatenate([past.w, emis[3]]), n_nodes=n_nodes)
     o = np.argsort(same.src_key(n_nodes), kind="stable")     # within a row: by source node
-    same_lv = _level_csr(same.j[o], same.tgt[o], same.node[o], same.w[o], n_nodes=n_nodes)
-    store = _Store(n_lev, n_nodes, n_cols, last_use)
+    same_lv = level_csr(same.j[o], same.tgt[o], same.node[o], same.w[o], n_nodes=n_nodes)
+    store = Store(n_lev, n_nodes, n_cols, last_use)
     out = []
     pos = np.arange(rows.size)
     for j in range(1, n_lev + 1):
-        g = _pruned(_matmat(n_nodes, n_cols, past_lv(j), store.csr()), prune)
+        g = pruned(matmat(n_nodes, n_cols, past_lv(j), store.csr()), prune)
         a = same_lv(j)
         if a[0][-1] and g[0][-1]:
             parts, x = [g], g
             for _ in range(min(n_nodes, 200)):
-                x = _pruned(_matmat(n_nodes, n_cols, a, x), prune)
+                x = pruned(matmat(n_nodes, n_cols, a, x), prune)
                 if x[0][-1] == 0:
                     break
                 parts.append(x)
             if len(parts) > 1:
-                g = _pruned(_summed(parts, n_nodes, n_cols), prune)
+                g = pruned(summed(parts, n_nodes, n_cols), prune)
         if j % sample_every == 0:
             ln = np.diff(g[0])[rows]
             idx = np.repeat(g[0][rows] - (np.cumsum(ln) - ln), ln) + np.arange(int(ln.sum()))
