@@ -307,18 +307,18 @@ class ExperimentBatch:
 
     When they share their hydraulics (:func:`~dwqc_cli.plant.quality_run.shares_hydraulics`:
     the identification experiments of a state differ only in the boosters' inputs) the first
-    runs here in full and writes its hydraulics to a private file, and the others run EPANET's
-    quality solver alone on it (half the time of a full run; chlorine within about 1e-7 mg/L
-    of a full run's). Else every experiment runs in full. :meth:`results` waits for them, in
-    input order, and removes the file."""
+    runs in this process, in full, and writes its hydraulics to a private file, and the others
+    run EPANET's quality solver alone on it (half the time of a full run; chlorine within
+    about 1e-7 mg/L of a full run's). Else every experiment runs in full. :meth:`results`
+    waits for them, in input order, and removes the file."""
 
     def __init__(self, pool, scenarios: list[Scenario], net, inputs: list[np.ndarray]):
         from concurrent.futures import Future
 
         from dwqc_cli.plant.quality_run import scratch_dir, shares_hydraulics
 
-        def submit(fn, job):
-            if pool is not None:
+        def submit(fn, job, here: bool = False):
+            if pool is not None and not here:
                 return pool.submit(fn, job)
             f = Future()
             f.set_result(fn(job))
@@ -329,7 +329,8 @@ class ExperimentBatch:
             self._dir = scratch_dir()
             hyd = self._dir / "run.hyd"
             try:
-                first = submit(_run_one, jobs[0] + (hyd,))
+                # here, not on the pool: it would queue behind an earlier state's experiments
+                first = submit(_run_one, jobs[0] + (hyd,), here=True)
                 nw = first.result().warnings
             except BaseException:
                 self._remove()
