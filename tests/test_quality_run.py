@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from dwqc_cli.config import load_scenario
-from dwqc_cli.identify.experiments import ExperimentBatch, _run_one
+from dwqc_cli.identify.experiments import ExperimentBatch, _run_one, experiment_pool
 from dwqc_cli.identify.pipeline import Settings, prepare_state, state_faults
 from dwqc_cli.plant import read_network
 from dwqc_cli.plant.quality_run import shares_hydraulics
@@ -20,14 +20,19 @@ SC = Path(__file__).resolve().parent.parent / "scenarios"
 
 
 @pytest.mark.parametrize("scenario, state", [("pipe17_break.yaml", 1), ("net3.yaml", 0)])
-def test_quality_only_runs_match_full_runs(scenario, state):
+def test_quality_only_runs_match_full_runs(scenario, state, tmp_path, monkeypatch):
     sc = load_scenario(SC / scenario).scenario
     net = read_network(sc.network)
     name, faults = state_faults(sc)[state]
     prep = prepare_state(sc, net, name, faults, Settings(n_experiments=3, n_inflow_experiments=1))
     scs, us = prep.scenarios[:4], prep.inputs[:4]
     assert shares_hydraulics(scs)
-    got = ExperimentBatch(None, scs, net, us).results()
+    monkeypatch.chdir(tmp_path)
+    with experiment_pool(2) as pool:
+        batch = ExperimentBatch(pool, scs, net, us)
+        assert batch._dir is not None and (batch._dir / "run.hyd").is_file()
+        got = batch.results()
+    assert list(tmp_path.iterdir()) == []        # EPANET's scratch file is not left here
     full = [_run_one((s, net, u)) for s, u in zip(scs, us)]
     assert np.array_equal(got[0].quality, full[0].quality)       # the first is the full run
     for g, f in zip(got[1:], full[1:]):

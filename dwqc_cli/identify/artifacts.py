@@ -21,7 +21,6 @@ identified again. Models and fit.json are byte-for-byte deterministic for given 
 from __future__ import annotations
 
 import json
-import os
 import time
 import warnings
 from pathlib import Path
@@ -32,15 +31,12 @@ from dwqc_cli.config.models import PLANT_FAULTS
 from dwqc_cli.identify.model import StateModel
 from dwqc_cli.io import check_output_target
 from dwqc_cli.io.jsonsafe import strict_json
-from dwqc_cli.io.lifeline import die_with_parent
 from dwqc_cli.io.safefile import read_capped
 from dwqc_cli.io.cache import (ENTRY, CacheNotice, check_entry, discard, make_key, put_entry,
                                seal)
 from dwqc_cli.sources import sources_sha256
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
 
-from dwqc_cli.identify.experiments import ExperimentBatch, default_workers
+from dwqc_cli.identify.experiments import ExperimentBatch, default_workers, experiment_pool
 from dwqc_cli.identify.pipeline import (Settings, StateResult, fit_state, horizon_of,
                                         identify_state, prepare_state, state_faults)
 from dwqc_cli.plant import Network, epanet_version, read_network
@@ -186,10 +182,8 @@ def identify_all(loaded: LoadedScenario, net: Network | None = None,
     if workers <= 1:
         res = [identify_state(sc, net, name, faults, settings) for name, faults in states]
         return res, time.perf_counter() - t0
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
     out = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
-                             initargs=(os.getpid(),)) as ex:    # workers end with this process
+    with experiment_pool(workers) as ex:      # workers end with this process
         pending = []
         for name, faults in states:
             t_s = time.perf_counter()

@@ -46,7 +46,9 @@ Experiments are independent EPANET runs; :func:`run_experiments` spreads them ov
 from __future__ import annotations
 
 import os
+import shutil
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import multiprocessing as mp
@@ -306,31 +308,32 @@ class ExperimentBatch:
     """The experiments of one state, started on ``pool`` (an executor; None: run here, now).
 
     When they share their hydraulics (:func:`~dwqc_cli.plant.quality_run.shares_hydraulics`:
-    the identification experiments of a state differ only in the boosters' inputs) the first
-    runs in this process, in full, and writes its hydraulics to a private file, and the others
-    run EPANET's quality solver alone on it (half the time of a full run; chlorine within
-    about 1e-7 mg/L of a full run's). Else every experiment runs in full. :meth:`results`
-    waits for them, in input order, and removes the file."""
+    the identification experiments of a state differ only in the boosters' inputs) and run on
+    a pool made by :func:`experiment_pool`, the first runs in full and writes its hydraulics
+    to a private file, and the others run EPANET's quality solver alone on it (half the time
+    of a full run; chlorine within about 1e-7 mg/L of a full run's). Else every experiment
+    runs in full. :meth:`results` waits for them, in input order, and removes the file."""
 
     def __init__(self, pool, scenarios: list[Scenario], net, inputs: list[np.ndarray]):
         from concurrent.futures import Future
 
         from dwqc_cli.plant.quality_run import scratch_dir, shares_hydraulics
 
-        def submit(fn, job, here: bool = False):
-            if pool is not None and not here:
+        def submit(fn, job):
+            if pool is not None:
                 return pool.submit(fn, job)
             f = Future()
             f.set_result(fn(job))
             return f
         jobs = list(zip(scenarios, [net] * len(inputs), inputs))
         self._dir = None
-        if len(jobs) > 1 and shares_hydraulics(scenarios):
+        # on a pool only: EPANET keeps a run's hydraulics in a scratch file it names in the
+        # working directory, which the pool's workers have private (:func:`experiment_pool`)
+        if pool is not None and len(jobs) > 1 and shares_hydraulics(scenarios):
             self._dir = scratch_dir()
             hyd = self._dir / "run.hyd"
             try:
-                # here, not on the pool: it would queue behind an earlier state's experiments
-                first = submit(_run_one, jobs[0] + (hyd,), here=True)
+                first = submit(_run_one, jobs[0] + (hyd,))
                 nw = first.result().warnings
             except BaseException:
                 self._remove()
@@ -347,13 +350,33 @@ class ExperimentBatch:
 
     def _remove(self) -> None:
         if self._dir is not None:
-            import shutil
             shutil.rmtree(self._dir, ignore_errors=True)
             self._dir = None
 
 
 def default_workers() -> int:
     return max(1, min(2, os.cpu_count() or 1))
+
+
+def _init_worker(parent_pid: int, cwd: str) -> None:
+    die_with_parent(parent_pid)
+    os.chdir(cwd)
+
+
+@contextmanager
+def experiment_pool(workers: int):
+    """A process pool (fork where available) for :class:`ExperimentBatch`: its workers end
+    with this process and work in a private directory (EPANET's scratch files land there, and
+    go with it, also when a run is killed), removed when the pool closes."""
+    from dwqc_cli.plant.quality_run import scratch_dir
+    cwd = scratch_dir()
+    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
+    try:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(os.getpid(), str(cwd))) as ex:
+            yield ex
+    finally:
+        shutil.rmtree(cwd, ignore_errors=True)
 
 
 def run_experiments(scenarios: list[Scenario], net, inputs: list[np.ndarray],
@@ -363,7 +386,5 @@ def run_experiments(scenarios: list[Scenario], net, inputs: list[np.ndarray],
     workers = default_workers() if workers is None else workers
     if workers <= 1 or len(inputs) <= 1:
         return ExperimentBatch(None, scenarios, net, inputs).results()
-    ctx = mp.get_context("fork") if "fork" in mp.get_all_start_methods() else None
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=die_with_parent,
-                             initargs=(os.getpid(),)) as ex:    # workers end with this process
+    with experiment_pool(workers) as ex:
         return ExperimentBatch(ex, scenarios, net, inputs).results()
