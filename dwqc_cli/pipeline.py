@@ -281,8 +281,7 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     """(the feedforward plan, what to tell the user): the best joint schedule shown on the
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
     the run, from what is known then), :mod:`dwqc_cli.planning.replay`, and its EPANET
-    response; constant dosing where that schedule holds too few node-steps more than it
-    (:func:`dwqc_cli.planning.replay.feedforward_choice`). The same for every uncertainty seed, unless ``identification.uncertainty``
+    response. The same for every uncertainty seed, unless ``identification.uncertainty``
     identifies each seed's own models (then each gets its own plan). None (and why) when the
     joint LP has no schedule."""
     from dwqc_cli.config.models import Uncertainty
@@ -297,11 +296,9 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
             "the joint LP found no schedule"
         return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
                       f"initial values"]
-    from dwqc_cli.planning.replay import feedforward_of
     yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
-    u, y, source = feedforward_of(p, scenario, net)
-    return Plan(u=np.asarray(u, float), y=np.asarray(y, float), source=source,
-                y_constant=yc), []
+    return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
+                source=p.chosen, y_constant=yc), []
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

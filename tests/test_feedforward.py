@@ -114,56 +114,10 @@ def test_a_run_says_which_plan_it_followed_and_holds_what_the_plan_holds(net1):
     path, _ = net1
     res = api.run(path)
     k = res.kpis
-    from dwqc_cli.planning.replay import CONSTANT
-    # the best joint schedule shown, or constant dosing where that schedule gains too little
-    assert k["feedforward"]["plan"] in (k["joint_reach_on_plant"]["best_joint_schedule"],
-                                        CONSTANT)
+    assert k["feedforward"]["plan"] == k["joint_reach_on_plant"]["best_joint_schedule"]
     # the closed loop is judged on the node-steps the plan was shown to hold: it keeps them
     assert k["in_band_fraction_where_attainable"] >= 0.95
     assert k["in_band_fraction_overall"] >= k["constant_dosing"]["in_band_fraction_overall"] - 0.005
-
-
-def test_a_joint_schedule_that_barely_beats_constant_dosing_is_not_the_plan(net1):
-    """The plan is the best joint schedule shown only where it holds at least PLAN_GAIN_MIN of
-    the window's node-steps more than constant dosing on the nominal plant; else the plan is
-    constant dosing itself: the initial values and their EPANET run."""
-    import dataclasses
-
-    from dwqc_cli.config.bands import window_steps
-    from dwqc_cli.planning.replay import CONSTANT, LP_CORRECTED, PLAN_GAIN_MIN, \
-        feedforward_choice
-    from dwqc_cli.planning.values import initial_values
-    path, _ = net1
-    loaded, net = pipeline.load_checked(path)
-    sc = loaded.scenario
-    inputs = pipeline.controller_inputs(loaded, net)
-    reach = pipeline.serviceability_of(sc, inputs, net).plant
-    assert reach is not None and reach.constant_response is not None
-    n_win = window_steps(sc, float(sc.time.control_step), reach.held.shape[0]).size
-    N = n_win * reach.held.shape[1]
-    const = initial_values(sc, net)
-    # the plan the pipeline hands the controller is the rule's
-    u, y, source = feedforward_choice(reach, N, const)
-    assert inputs.plan.source == source and np.array_equal(inputs.plan.u, u)
-    # a corrected LP schedule that holds a few node-steps more than constant dosing: not kept
-    lp_u = reach.schedule + 0.01
-    c = reach.counts[CONSTANT]
-    few = max(1, int(PLAN_GAIN_MIN * N) - 1)
-    barely = dataclasses.replace(reach, chosen=f"{LP_CORRECTED} x1", schedule=lp_u,
-                                 response=reach.constant_response + 0.01,
-                                 counts={**reach.counts, f"{LP_CORRECTED} x1": c + few})
-    u, y, source = feedforward_choice(barely, N, const)
-    assert source == CONSTANT
-    assert np.allclose(u, np.tile(const, (lp_u.shape[0], 1)))
-    played = run_schedule(sc, net, u).chlorine           # its response is EPANET's of it
-    n = min(len(played), len(y))
-    assert np.allclose(played[:n], y[:n], atol=1e-9)
-    # one that holds PLAN_GAIN_MIN of the window more keeps the plan
-    enough = dataclasses.replace(barely, counts={**barely.counts,
-                                                 f"{LP_CORRECTED} x1": c + int(np.ceil(
-                                                     PLAN_GAIN_MIN * N))})
-    u, y, source = feedforward_choice(enough, N, const)
-    assert source == f"{LP_CORRECTED} x1" and np.array_equal(u, lp_u)
 
 
 def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):

@@ -283,8 +283,7 @@ class RFMPCSettings(ControllerSettings):
         "none", description="none: weights.u anchors each booster at its initial value and the "
         "tracking reference is `reference` (the thesis); plant_schedule: before the run, the "
         "best joint schedule shown on the nominal plant (the joint LP's, or the same corrected "
-        "by EPANET replays, or the initial values if they hold more or the schedule holds "
-        "less than 1 % of the window more) is each booster's anchor "
+        "by EPANET replays, or the initial values if they hold more) is each booster's anchor "
         "and its EPANET response, clipped into the tightened band, the tracking reference "
         "(replacing `reference`) in the fault-free state's QPs; the MPC corrects around that "
         "plan with feedback (two degrees of freedom). Tracking objective only")

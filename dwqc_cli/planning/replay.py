@@ -20,8 +20,7 @@ than any violation, kept INNER_SHARE of the band away from the shrunk edges wher
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
-its held node-steps are the ones within joint reach (the feedforward plan is that schedule
-unless it gains too little over constant dosing: :func:`feedforward_choice`). Every one of them was held by one schedule
+its held node-steps are the ones within joint reach. Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
 schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
@@ -43,8 +42,6 @@ ROUNDS = 2               # LP schedules replayed: the model's, then corrected on
 MARGIN_MIN = 5e-3        # mg/L: the corrected LP's band shrunk by at least this on each side
 MARGIN_SHARE = 0.2       # ... and by at most this share of the band
 INNER_SHARE = 0.15       # the corrected LP prefers node-steps this share of the band inside it
-PLAN_GAIN_MIN = 0.01     # share of the window's node-steps a joint schedule must hold more than
-#                          constant dosing, on the nominal plant, to be the feedforward plan
 LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
                               "(their miss added, the band shrunk by it)",
@@ -78,54 +75,6 @@ class PlantReach:
         return {"best_joint_schedule": self.chosen,
                 "node_steps_held_in_window": {k: int(v) for k, v in self.counts.items()},
                 "lp_setpoint_inactive_steps": {k: int(v) for k, v in self.inactive.items()}}
-
-
-def feedforward_choice(reach: PlantReach, window_node_steps: int, constant: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, str]:
-    """The feedforward plan from the best joint schedule shown: that schedule, unless it holds
-    fewer than :data:`PLAN_GAIN_MIN` of the window's node-steps more than constant dosing on the
-    nominal plant; then constant dosing itself (the MPC corrects around it with feedback).
-
-    A joint schedule moves the boosters off their constants, often above them (room inside the
-    band, a far node's low); the water it doses above the constant also goes where the model
-    does not see it (a tank, beyond the model's memory) and comes back later, at a node the
-    constant held. On the nominal plant the replay shows that return; on a plant whose demand or
-    decay differs it is larger. A gain of a few node-steps in a thousand on the nominal plant is
-    smaller than what such a mismatch moves (the same scenario's constant dosing varies by about
-    1 % of the window over bench_mismatch's seeds), so it does not pay for that exposure; a
-    schedule that holds percent more keeps the plan (measured: docs/planning.md).
-
-    Parameters
-    ----------
-    reach : PlantReach
-        The replay's result (its ``schedule``, ``response``, ``constant_response``, ``counts``).
-    window_node_steps : int
-        Node-steps in the evaluation window (steps x monitored nodes).
-    constant : (B,) array
-        Each booster's constant dose (its initial value), scenario order (mg/L; MASS mg/min).
-
-    Returns
-    -------
-    (u, y, source) : the plan's (K, B) schedule, its (K+1, M) EPANET chlorine (mg/L) and which
-    candidate it is (:data:`LP`, :data:`LP_CORRECTED` ..., or :data:`CONSTANT`).
-    """
-    u, y, chosen = reach.schedule, reach.response, reach.chosen
-    c = reach.counts.get(CONSTANT)
-    if (chosen == CONSTANT or c is None or reach.constant_response is None
-            or reach.counts.get(chosen, 0) - c >= PLAN_GAIN_MIN * window_node_steps):
-        return u, y, chosen
-    return (np.tile(np.asarray(constant, float), (np.asarray(u).shape[0], 1)),
-            np.asarray(reach.constant_response, float), CONSTANT)
-
-
-def feedforward_of(reach: PlantReach, scenario, network) -> tuple[np.ndarray, np.ndarray, str]:
-    """:func:`feedforward_choice` for ``scenario`` (its evaluation window, its boosters'
-    initial values on ``network``)."""
-    from dwqc_cli.config.bands import window_steps
-    from dwqc_cli.planning.values import initial_values
-    n_win = window_steps(scenario, float(scenario.time.control_step), reach.held.shape[0]).size
-    return feedforward_choice(reach, n_win * reach.held.shape[1],
-                              initial_values(scenario, network))
 
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
