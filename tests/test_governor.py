@@ -167,35 +167,6 @@ def test_after_a_repair_a_trade_off_is_weighed_not_excused():
     assert not [x for x in g.fallbacks if x["booster"] == "A"]
 
 
-class Weighing(Fixed):
-    """A fault-free MPC whose model says holding a booster at its constant changes the
-    chlorine by ``dy``."""
-
-    def __init__(self, u, dy):
-        super().__init__(u)
-        self.dy = np.asarray(dy, float)
-
-    def held_response(self, k, b, value):
-        return self.dy
-
-
-def test_a_fault_free_trade_off_is_weighed_on_the_model():
-    """Booster A's nodes read out on both sides (0 above, 1 below) while the MPC doses above
-    the constant: a trade-off is no longer excused when the model says the constant would have
-    kept more of A's nodes in band; it stays excused when the model says it would not, or
-    when there is no nominal constant run to say the constant works at all."""
-    ys = [[0.45, 0.15]] * 40
-    for dy, held, expect in (([-0.1, 0.0], "all", True), ([0.0, 0.0], "all", False),
-                             ([-0.1, 0.0], None, False)):
-        g, _ = _governed([0.6, 0.6], nodes_of=([0, 1], [1]), const_held=held)
-        g.inner = Weighing([0.6, 0.6], dy)
-        _run(g, ys)
-        got = [f for f in g.fallbacks if f["booster"] == "A"]
-        assert bool(got) == expect, (dy, held)
-        if expect:
-            assert got[0]["evidence"] == "model" and got[0]["side"] == "above"
-
-
 def test_underdosing_below_the_band_falls_back_too():
     g, _ = _governed([0.05, 0.3])
     u = _run(g, [[0.15, 0.3]] * 13)

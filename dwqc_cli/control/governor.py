@@ -8,11 +8,8 @@ those nodes reads out of band on the side the MPC pushed it (above the band whil
 for more than ``c_b``, or below it while the MPC asks for less), the constant dose held all
 of the booster's nodes in band at that time on the nominal plant (the planning layer's run of every booster at
 its initial value, known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``),
-and no node of the booster reads out on the other side. Where its nodes read out on both
-sides (the MPC trading one node against another), the trade-off is weighed on the MPC's own
-model as after a fault (below): the step counts when the model says the constant would have
-kept more of the booster's nodes in band (a held-out network, ky15, lost 0.09 to constant
-dosing on such trades; excusing every trade-off kept it there). While the controller's fault management
+and no node of the booster reads out on the other side (then the MPC is trading one node
+against another, which a constant cannot do better). While the controller's fault management
 knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one.
 After a known fault (from the first step the fault management knows none again to the run's
 end) the nominal run says nothing about the repaired plant either (its tanks and pipes hold the
@@ -151,22 +148,18 @@ class Governed:
                 self.steps_on_constant[b] += 1
                 continue
             more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
-            trade = bool(nodes.size and above.size and above[nodes].any()
-                         and below[nodes].any())
-            on_model = self.after_fault or trade
             if known:                 # the nominal plant's run is no evidence on a faulted one
                 harm = False
-            elif on_model:            # after a fault, or a trade-off: the model weighs it
-                harm = self._harm_on_model(k, b, self.model_nodes_of[b], y, more or less,
-                                           need=self.after_fault or self.const_held is not None)
+            elif self.after_fault:
+                harm = self._harm_on_model(k, b, self.model_nodes_of[b], y, more or less)
             else:
                 harm = self._harm(k, nodes, above, below, more, less)
             rec = self.record[b]
             rec.append(harm)
             if len(rec) == self.window and sum(rec) >= self.share * self.window:
-                judged = self.model_nodes_of[b] if on_model else nodes
+                judged = self.model_nodes_of[b] if self.after_fault else nodes
                 self._fall_back(b, k, time_s, "above" if more else "below", judged,
-                                "model" if on_model else "nominal")
+                                "model" if self.after_fault else "nominal")
                 u[b] = self.constant[b]
                 self.steps_on_constant[b] += 1
         return u
@@ -182,13 +175,12 @@ class Governed:
         return bool(side.any() and ok.all())      # the constant held all its nodes then
 
     def _harm_on_model(self, k: int, b: int, nodes: np.ndarray, y: np.ndarray,
-                       moved: bool, need: bool = True) -> bool:
-        """After a known fault, or where booster ``b``'s nodes read out on both sides (a
-        trade-off): step k counts against the MPC for ``b`` when the measurements ``y`` (mg/L,
-        measurement order) plus the model's change of them had ``b`` been held at its constant
-        put more of its ``nodes`` in band (module docstring). ``need`` False: nothing counts."""
+                       moved: bool) -> bool:
+        """After a known fault: step k counts against the MPC for booster ``b`` when the
+        measurements ``y`` (mg/L, measurement order) plus the model's change of them had ``b``
+        been held at its constant put more of its ``nodes`` in band (module docstring)."""
         held = getattr(self.inner, "held_response", None)
-        if not need or not nodes.size or not y.size or not moved or held is None:
+        if not nodes.size or not y.size or not moved or held is None:
             return False
         dy = held(k, b, float(self.constant[b]))
         if dy is None:
