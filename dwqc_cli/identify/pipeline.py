@@ -37,7 +37,7 @@ import numpy as np
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config.models import PLANT_FAULTS, Scenario
-from dwqc_cli.identify.calibration import _window_max, _with_terms, calibrate_output_error
+from dwqc_cli.identify.calibration import _with_terms, calibrate_output_error
 from dwqc_cli.identify.diagnostics import (impact_summary, inflow_fit, missed_nodes,
                                            node_to_node_fit, pair_coefficients, regime_fit,
                                            validation_metrics)

@@ -1,5 +1,8 @@
 """The scenario generator (see the package docstring for the rules and defaults); the times
-and how the YAML writes them are in ``timing.py``, the hold test in ``hold.py``."""
+and how the YAML writes them are in ``timing.py``, the hold test in ``hold.py``.
+
+Long because every decision the YAML's comments explain (boosters, monitored nodes, bounds,
+step, look-ahead, mode) is made here in the order it is written, each from the one before."""
 
 from __future__ import annotations
 
