@@ -123,6 +123,25 @@ def _with(path: Path, out: Path, **changes) -> Path:
     return out
 
 
+def the_break(scen: Path, sc, part: dict, monitored: list[str], pipe: str | None):
+    """The break a network's run gets: (the pipe picked, as :func:`pick_pipe` records it, its
+    start and end in s, the fault as the scenario writes it), or None where no pipe qualifies.
+    ``pipe`` names one instead; the 4 h break is centred in the evaluation window so that the
+    6 h after the repair stay inside it."""
+    from dwqc_cli.config.checks import evaluation_window
+    crit = ({"link": pipe, "boosters": [], "nodes_cut_off": [], "kind": "given"} if pipe
+            else pick_pipe(part, monitored) or main_of_top_booster(scen))
+    if crit is None:
+        return None
+    start, end = evaluation_window(sc, float(sc.time.duration))
+    f0 = start + max(0.0, (end - start) / 3600.0 - FAULT_H - AFTER_H) / 2.0 * 3600.0
+    f0 = round(f0 / 300.0) * 300.0
+    f1 = f0 + FAULT_H * 3600.0
+    fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
+             "start": _hhmm(f0), "end": _hhmm(f1)}
+    return crit, f0, f1, fault
+
+
 def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
           residual: bool = False) -> dict:
     """Generate, break, run the three controllers on one network: a JSON-able row."""
@@ -138,22 +157,16 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
     row["mode"] = gen.scenario.controller.mode
     part = api.partition(scen).to_json()
     row["new_partition_s"] = time.perf_counter() - t0
-    crit = ({"link": pipe, "boosters": [], "nodes_cut_off": [], "kind": "given"} if pipe
-            else pick_pipe(part, list(gen.monitored)) or main_of_top_booster(scen))
-    if crit is None:
+    sc = gen.scenario
+    got = the_break(scen, sc, part, list(gen.monitored), pipe)
+    if got is None:
         row["error"] = "no critical pipe and no pipe at a booster"
         return row
-    sc = gen.scenario
+    crit, f0, f1, fault = got
     start, end = evaluation_window(sc, float(sc.time.duration))
-    # centred so that the 6 h after the repair stay inside the window
-    f0 = start + max(0.0, (end - start) / 3600.0 - FAULT_H - AFTER_H) / 2.0 * 3600.0
-    f0 = round(f0 / 300.0) * 300.0
-    f1 = f0 + FAULT_H * 3600.0
     row.update(pipe=str(crit["link"]), pipe_kind=crit["kind"], pipe_boosters=crit["boosters"],
                pipe_cuts_off=len(crit["nodes_cut_off"]), fault_h=[f0 / 3600, f1 / 3600],
                window_h=[start / 3600, end / 3600])
-    fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
-             "start": _hhmm(f0), "end": _hhmm(f1)}
     extra = {}
     if residual:          # the residual detector instead of the generated detection
         import yaml
@@ -363,7 +376,6 @@ def detection(name: str, k: int, m: int, work: Path, pipe: str | None, hours: fl
     ``work``."""
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
-    from dwqc_cli.config.checks import evaluation_window
 
     row: dict = {"network": name, "K/M": f"{k}/{m}"}
     scen = work / f"{name}.yaml"
@@ -372,20 +384,14 @@ def detection(name: str, k: int, m: int, work: Path, pipe: str | None, hours: fl
                          duration_h=hours, overwrite=True)
     sc = load_scenario(scen).scenario
     part = api.partition(scen).to_json()
-    crit = ({"link": pipe, "boosters": [], "nodes_cut_off": [], "kind": "given"} if pipe
-            else pick_pipe(part, list(sc.monitored_ids)) or main_of_top_booster(scen))
-    if crit is None:
+    got = the_break(scen, sc, part, list(sc.monitored_ids), pipe)
+    if got is None:
         row["error"] = "no critical pipe and no pipe at a booster"
         return row
-    start, end = evaluation_window(sc, float(sc.time.duration))
-    f0 = start + max(0.0, (end - start) / 3600.0 - FAULT_H - AFTER_H) / 2.0 * 3600.0
-    f0 = round(f0 / 300.0) * 300.0
-    f1 = f0 + FAULT_H * 3600.0
+    crit, f0, f1, fault = got
     row.update(pipe=str(crit["link"]), pipe_kind=crit["kind"], fault_h=[f0 / 3600, f1 / 3600],
                fault_detection=sc.controller.fault_detection.mode
                if hasattr(sc.controller, "fault_detection") else None)
-    fault = {"id": "break", "type": "pipe_break", "link": str(crit["link"]),
-             "start": _hhmm(f0), "end": _hhmm(f1)}
     broken = _with(scen, work / f"{name}_break.yaml", faults=[fault])
     faults = list(load_scenario(broken).scenario.faults)
     run = _replay(broken, faults)
