@@ -3,14 +3,19 @@ when the run's own record says the MPC is doing harm there.
 
 Each control step, per booster ``b`` with constant dose ``c_b`` (its ``initial``: the best
 constant ``dwqc scenario new`` found, the constant-dosing yardstick's value) and the monitored
-nodes it controls (the partition's normal state), the step counts against the MPC when one of
-those nodes reads out of band on the side the MPC pushed it (above the band while the MPC asks
-for more than ``c_b``, or below it while the MPC asks for less), the constant dose held all
-of the booster's nodes in band at that time on the nominal plant (the planning layer's run of every booster at
-its initial value, known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``),
-and no node of the booster reads out on the other side (then the MPC is trading one node
-against another, which a constant cannot do better). While the controller's fault management
-knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one.
+nodes it controls (the partition's normal state), the step scores against the MPC when it asks
+for more or less than ``c_b``: the number of those nodes that the constant dose held in band at
+that time on the nominal plant (the planning layer's run of every booster at its initial value,
+known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``) and that read out of
+band on the side the MPC pushed them (above the band while the MPC asks for more than ``c_b``,
+or below it while it asks for less), less the number of those nodes the constant did not hold
+then that read in band (what the MPC gained where the constant cannot hold: a trade-off is
+weighed, node for node), at least 0. The step scores 0 when a node the constant held reads out
+on the other side (the plant is not doing what the nominal run says, so the run is no
+evidence). A booster whose nodes the constant holds only in part is judged too: an MPC that
+trades nodes the constant holds for nodes nobody holds (it doses less to pull a node the
+constant leaves above the band and loses three it held) is doing harm. While the controller's
+fault management knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one.
 After a known fault (from the first step the fault management knows none again to the run's
 end) the nominal run says nothing about the repaired plant either (its tanks and pipes hold the
 fault's water for hours): the evidence is then the MPC's own model against the plant — the
@@ -20,8 +25,9 @@ against the MPC when that estimate puts more of the booster's nodes in band than
 measurements do (a trade-off between its nodes included: the estimate weighs it), judged over
 ``window_after_fault`` (30 min: the repair's transient lasts about the model's memory, a few
 hours, which a 2 h record sees only when it is mostly over; each step's estimate is direct
-evidence, not a run of another plant, so a short record suffices). When such steps fill at least
-``share`` of the last ``window``, the booster is set to ``c_b`` for ``hold`` (each further
+evidence, not a run of another plant, so a short record suffices; each such step scores 1). When
+the scores over the last ``window`` average at least ``share`` (with one node per booster: such
+steps fill at least ``share`` of it), the booster is set to ``c_b`` for ``hold`` (each further
 fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
 keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
 from the plant's real state.
@@ -149,11 +155,11 @@ class Governed:
                 continue
             more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
             if known:                 # the nominal plant's run is no evidence on a faulted one
-                harm = False
+                harm = 0
             elif self.after_fault:
                 harm = self._harm_on_model(k, b, self.model_nodes_of[b], y, more or less)
             else:
-                harm = self._harm(k, nodes, above, below, more, less)
+                harm = self._harm(k, nodes, y, above, below, more, less)
             rec = self.record[b]
             rec.append(harm)
             if len(rec) == self.window and sum(rec) >= self.share * self.window:
@@ -164,15 +170,24 @@ class Governed:
                 self.steps_on_constant[b] += 1
         return u
 
-    def _harm(self, k: int, nodes: np.ndarray, above, below, more: bool, less: bool) -> bool:
-        """Step k counts against the MPC for a booster with ``nodes`` (module docstring)."""
-        if not nodes.size or not above.size or self.const_held is None:
-            return False
-        if above[nodes].any() and below[nodes].any():
-            return False              # a trade-off between the booster's nodes
-        side = above[nodes] if more else below[nodes] if less else np.zeros(nodes.size, bool)
+    def _harm(self, k: int, nodes: np.ndarray, y: np.ndarray, above: np.ndarray,
+              below: np.ndarray, more: bool, less: bool) -> int:
+        """Step k's score against the MPC for a booster with ``nodes`` (measurement order) from
+        the measurements ``y`` (mg/L; ``above``/``below``: out of band on that side) and the
+        side the MPC pushed (``more``/``less`` than the constant): the nodes the constant held
+        then on the nominal plant that read out on the MPC's side, less the nodes it did not
+        hold that read in band, at least 0; 0 where a node the constant held reads out on the
+        other side (module docstring)."""
+        if not nodes.size or not above.size or self.const_held is None or not (more or less):
+            return 0
         ok = self.const_held[min(k, len(self.const_held) - 1), nodes]
-        return bool(side.any() and ok.all())      # the constant held all its nodes then
+        hi, lo = above[nodes], below[nodes]
+        side, other = (hi, lo) if more else (lo, hi)
+        if (other & ok).any():
+            return 0          # a node the constant held is pushed the other way: no evidence
+        lost = int((side & ok).sum())
+        gained = int((~ok & ~hi & ~lo & np.isfinite(y[nodes])).sum())   # NaN: a dropout
+        return max(lost - gained, 0)
 
     def _harm_on_model(self, k: int, b: int, nodes: np.ndarray, y: np.ndarray,
                        moved: bool) -> bool:
