@@ -1,7 +1,7 @@
 """The governor (control/governor.py): a booster goes back to its constant dose when the run's
-record says the MPC pushes one of its nodes out of band where the constant held them all on the
-nominal plant, for a hold that doubles, and only then; every fallback recorded."""
-
+record says the MPC pushes the nodes the constant held on the nominal plant out of band, node for
+node more than it gains where the constant did not hold, for a hold that doubles, and only then;
+every fallback recorded."""
 from __future__ import annotations
 
 from types import SimpleNamespace
@@ -284,3 +284,73 @@ def test_the_estimate_follows_a_booster_through_the_setpoint_boosters_it_feeds(t
     rms = lambda x: float(np.sqrt(np.nanmean(np.asarray(x) ** 2)))  # noqa: E731
     assert rms(diff) > 0.02
     assert rms(est) < 0.4 * rms(diff) < rms(flat)
+
+
+def test_a_trade_of_nodes_the_constant_holds_for_one_it_does_not_is_weighed():
+    """Booster A controls three nodes; the constant holds 0 and 1 and leaves 2 above the band.
+    An MPC that doses less to pull node 2 down and loses 0 and 1 scores 2 a step (1 when node 2
+    is then in band: two lost, one gained); one that loses one node for one gained scores 0."""
+    st = Governor(window=3600, window_after_fault=3600, share=0.75, hold=1800, max_hold=7200)
+    held = np.ones((200, 3), bool)
+    held[:, 2] = False
+
+    def run(ys):
+        g = Governed(Fixed([0.2]), constant=np.array([0.3]), nodes_of=[[0, 1, 2]],
+                     low=np.full(3, 0.2), high=np.full(3, 0.4), settings=st, dt=DT,
+                     boosters=["A"], const_held=held)
+        return g, _run(g, ys)
+
+    g, u = run([[0.15, 0.15, 0.45]] * 20)          # lost two, node 2 still above
+    assert u[11, 0] == 0.3 and g.fallbacks[0]["side"] == "below"
+    g, u = run([[0.15, 0.15, 0.3]] * 20)           # lost two, gained one
+    assert u[11, 0] == 0.3
+    g, u = run([[0.15, 0.3, 0.3]] * 20)            # lost one, gained one: a fair trade
+    assert not g.fallbacks and np.all(u[:, 0] == 0.2)
+    # two nodes lost together half of the time: 1 node a step on average, over the share
+    g, u = run([[0.15, 0.15, 0.45] if k % 2 else [0.3, 0.3, 0.45] for k in range(20)])
+    assert g.fallbacks
+
+
+def test_on_epanet_an_mpc_trading_held_nodes_for_an_unheld_one_is_handed_back():
+    """Thesis benchmark, one node's band set just above what the best constant gives there
+    (the constant leaves it below the band, as a generated scenario's "not held" node): an MPC
+    that doses that node's booster 0.2 mg/L over its constant to lift it pushes the booster's
+    other nodes, which the constant held, above the band. The governor hands the booster back
+    to its constant and those nodes come back in band; before, a booster whose nodes the
+    constant held only in part was never judged."""
+    from pathlib import Path
+
+    from dwqc_cli import api, pipeline
+    from dwqc_cli.config.bands import band_arrays, in_band
+    from dwqc_cli.partition import partition
+    from dwqc_cli.plant.responses import run_schedule
+    root = Path(__file__).resolve().parent.parent
+    loaded, net = pipeline.load_checked(root / "scenarios" / "normal_centralized.yaml")
+    mon = loaded.scenario.monitored_ids
+    controls = partition(loaded.scenario, net).states[0].controls
+    own = {b: [n for n in ns if all(n not in controls[o] for o in controls if o != b)]
+           for b, ns in controls.items()}
+    b_id = max(own, key=lambda b: len(own[b]))        # the booster with most nodes of its own
+    nodes = [mon.index(n) for n in own[b_id]]
+    assert len(nodes) >= 3
+    c = np.array([b.initial for b in loaded.scenario.boosters], float)
+    yc = run_schedule(loaded.scenario, net, c[None, :]).chlorine
+    far = nodes[-1]                   # its band just above the constant's level there
+    low_far = float(yc[:, far].max()) + 0.02
+    loaded, net = pipeline.load_checked(loaded, {f"monitored.{far}.band":
+                                                 [low_far, low_far + 0.1]})
+    sc = loaded.scenario
+    low, high = band_arrays(sc)
+    b = sc.booster_ids.index(b_id)
+    u = c.copy()
+    u[b] += 0.2
+    nodes_of = [[mon.index(n) for n in controls.get(x, [])] for x in sc.booster_ids]
+    g = Governed(Fixed(u), c, nodes_of, low, high, Governor(), float(sc.time.control_step),
+                 sc.booster_ids, const_held=in_band(yc, low, high))
+    gov = api.run(loaded, controller=g, baseline=False).kpis
+    raw = api.run(loaded, controller=Fixed(u), baseline=False).kpis
+    falls = gov["governor"]["fallbacks"]
+    assert falls and {f["booster"] for f in falls} == {b_id} and falls[0]["side"] == "above"
+    held = [mon[n] for n in nodes if n != far]
+    share = lambda k: np.mean([k["in_band_fraction"][n] for n in held])  # noqa: E731
+    assert share(raw) < 0.2 and share(gov) > share(raw) + 0.3
