@@ -286,10 +286,11 @@ def test_the_estimate_follows_a_booster_through_the_setpoint_boosters_it_feeds(t
     assert rms(est) < 0.4 * rms(diff) < rms(flat)
 
 
-def test_a_trade_of_nodes_the_constant_holds_for_one_it_does_not_is_weighed():
-    """Booster A controls three nodes; the constant holds 0 and 1 and leaves 2 above the band.
-    An MPC that doses less to pull node 2 down and loses 0 and 1 scores 2 a step (1 when node 2
-    is then in band: two lost, one gained); one that loses one node for one gained scores 0."""
+def test_a_trade_of_nodes_the_constant_holds_for_one_it_cannot_is_weighed_node_for_node():
+    """Booster A controls three nodes; the constant holds 0 and 1 and never node 2. An MPC that
+    doses less to pull node 2 down and loses 0 and 1 falls back, whether node 2 comes into the
+    band (two lost for one gained) or not; one node lost for node 2 gained is a fair trade; a
+    node the constant holds pushed the other way is no evidence."""
     st = Governor(window=3600, window_after_fault=3600, share=0.75, hold=1800, max_hold=7200)
     held = np.ones((200, 3), bool)
     held[:, 2] = False
@@ -301,14 +302,13 @@ def test_a_trade_of_nodes_the_constant_holds_for_one_it_does_not_is_weighed():
         return g, _run(g, ys)
 
     g, u = run([[0.15, 0.15, 0.45]] * 20)          # lost two, node 2 still above
-    assert u[11, 0] == 0.3 and g.fallbacks[0]["side"] == "below"
+    assert np.all(u[:11, 0] == 0.2) and u[11, 0] == 0.3 and g.fallbacks[0]["side"] == "below"
     g, u = run([[0.15, 0.15, 0.3]] * 20)           # lost two, gained one
     assert u[11, 0] == 0.3
-    g, u = run([[0.15, 0.3, 0.3]] * 20)            # lost one, gained one: a fair trade
+    g, u = run([[0.15, 0.3, 0.3]] * 20)            # lost one, gained one
     assert not g.fallbacks and np.all(u[:, 0] == 0.2)
-    # two nodes lost together half of the time: 1 node a step on average, over the share
-    g, u = run([[0.15, 0.15, 0.45] if k % 2 else [0.3, 0.3, 0.45] for k in range(20)])
-    assert g.fallbacks
+    g, u = run([[0.45, 0.15, 0.45]] * 20)          # node 0 above while the MPC doses less
+    assert not g.fallbacks
 
 
 def test_on_epanet_an_mpc_trading_held_nodes_for_an_unheld_one_is_handed_back():

@@ -3,34 +3,36 @@ when the run's own record says the MPC is doing harm there.
 
 Each control step, per booster ``b`` with constant dose ``c_b`` (its ``initial``: the best
 constant ``dwqc scenario new`` found, the constant-dosing yardstick's value) and the monitored
-nodes it controls (the partition's normal state), the step scores against the MPC when it asks
-for more or less than ``c_b``: the number of those nodes that the constant dose held in band at
-that time on the nominal plant (the planning layer's run of every booster at its initial value,
-known before the run: :class:`dwqc_cli.control.inputs.Plan` ``y_constant``) and that read out of
-band on the side the MPC pushed them (above the band while the MPC asks for more than ``c_b``,
-or below it while it asks for less), less the number of those nodes the constant did not hold
-then that read in band (what the MPC gained where the constant cannot hold: a trade-off is
-weighed, node for node), at least 0. The step scores 0 when a node the constant held reads out
-on the other side (the plant is not doing what the nominal run says, so the run is no
-evidence). A booster whose nodes the constant holds only in part is judged too: an MPC that
-trades nodes the constant holds for nodes nobody holds (it doses less to pull a node the
-constant leaves above the band and loses three it held) is doing harm. While the controller's
-fault management knows of a fault, nothing counts: the nominal plant's run says nothing about the faulted one.
-After a known fault (from the first step the fault management knows none again to the run's
-end) the nominal run says nothing about the repaired plant either (its tanks and pipes hold the
-fault's water for hours): the evidence is then the MPC's own model against the plant — the
-measured chlorine plus the model's change of it had the booster been held at ``c_b`` since the
-start (the inner controller's ``held_response``; without it, nothing counts) — and a step counts
-against the MPC when that estimate puts more of the booster's nodes in band than the
-measurements do (a trade-off between its nodes included: the estimate weighs it), judged over
-``window_after_fault`` (30 min: the repair's transient lasts about the model's memory, a few
-hours, which a 2 h record sees only when it is mostly over; each step's estimate is direct
-evidence, not a run of another plant, so a short record suffices; each such step scores 1). When
-the scores over the last ``window`` average at least ``share`` (with one node per booster: such
-steps fill at least ``share`` of it), the booster is set to ``c_b`` for ``hold`` (each further
-fallback of that booster doubles it, up to ``max_hold``); then the MPC has it again. The MPC
-keeps running throughout and sees what was applied (``measurements.injection``), so it resumes
-from the plant's real state.
+nodes it controls (the partition's normal state), the evidence is the nominal plant's run of
+every booster at its initial value (the planning layer's, known before the run:
+:class:`dwqc_cli.control.inputs.Plan` ``y_constant``). Of the booster's nodes, those that run
+holds in band less than half of the evaluation window (``UNHELD_SHARE``: the generator's "not
+held" test) are nodes the constant cannot hold; the others it holds. Where it holds them all,
+the step counts against the MPC when one of them reads out of band on the side the MPC pushed it
+(above the band while the MPC asks for more than ``c_b``, or below it while it asks for less),
+the constant held all of them in band at that time, and none reads out on the other side (then
+the MPC is trading one node against another, which a constant cannot do better). Where the
+booster also controls nodes the constant cannot hold, the MPC may trade for those, but node for
+node: the step counts when more of the nodes the constant holds, and held then, read out on the
+MPC's side than nodes it cannot hold read in band, none of the nodes it holds reading out on the
+other side (an MPC that doses less to pull down a node the constant leaves above the band, and
+loses three nodes the constant held, is doing harm; one that pushes a held node over the band
+while others the constant holds read below it is not judged: the plant is not where the nominal
+run is). While the controller's fault management knows of a fault, nothing counts: the nominal
+plant's run says nothing about the faulted one. After a known fault (from the first step the
+fault management knows none again to the run's end) the nominal run says nothing about the
+repaired plant either (its tanks and pipes hold the fault's water for hours): the evidence is
+then the MPC's own model against the plant — the measured chlorine plus the model's change of it
+had the booster been held at ``c_b`` since the start (the inner controller's ``held_response``;
+without it, nothing counts) — and a step counts against the MPC when that estimate puts more of
+the booster's nodes in band than the measurements do (a trade-off between its nodes included:
+the estimate weighs it), judged over ``window_after_fault`` (30 min: the repair's transient
+lasts about the model's memory, a few hours, which a 2 h record sees only when it is mostly
+over; each step's estimate is direct evidence, not a run of another plant, so a short record
+suffices). When such steps fill at least ``share`` of the last ``window``, the booster is set to
+``c_b`` for ``hold`` (each further fallback of that booster doubles it, up to ``max_hold``);
+then the MPC has it again. The MPC keeps running throughout and sees what was applied
+(``measurements.injection``), so it resumes from the plant's real state.
 
 Only measurements and what was known before the run are read (the sensors, as the controller
 sees them, and the nominal plant's constant run), never the plant's truth or a run of the
@@ -46,11 +48,14 @@ from typing import Any
 
 import numpy as np
 
-from dwqc_cli.config.bands import IN_BAND_TOL, band_arrays, in_band
+from dwqc_cli.config.bands import IN_BAND_TOL, band_arrays, in_band, window_steps
 from dwqc_cli.control.base import ControllerOutputs
 from dwqc_cli.planning.values import initial_values
 
 U_TOL = 1e-6        # mg/L: the MPC's value this close to the constant is "the constant"
+# a node the constant dose holds in band less than this share of the evaluation window on the
+# nominal plant is one it cannot hold (the generator's "not held" test, the same share)
+UNHELD_SHARE = 0.5
 
 
 class Governed:
@@ -75,11 +80,16 @@ class Governed:
     const_held
         (K+1, M) bool: the constant dose held the node in band at step k on the nominal plant;
         None: no evidence, no fallback.
+    unheld
+        (M,) bool: the nodes the constant dose cannot hold (in band less than ``UNHELD_SHARE``
+        of the evaluation window on the nominal plant); None: from all of ``const_held``'s
+        steps.
     """
 
     def __init__(self, inner: Any, constant: np.ndarray, nodes_of: list[list[int]],
                  low: np.ndarray, high: np.ndarray, settings, dt: float,
-                 boosters: list[str], const_held: np.ndarray | None = None):
+                 boosters: list[str], const_held: np.ndarray | None = None,
+                 unheld: np.ndarray | None = None):
         self.inner = inner
         self.constant = np.asarray(constant, dtype=float)
         self.nodes_of = [np.asarray(n, dtype=np.int64) for n in nodes_of]
@@ -94,6 +104,10 @@ class Governed:
         B = len(self.boosters)
         self.dt = float(dt)
         self.record = [deque(maxlen=self.window) for _ in range(B)]
+        if unheld is None and self.const_held is not None:
+            unheld = self.const_held.mean(axis=0) < UNHELD_SHARE
+        self.unheld = (np.zeros(self.low.size, bool) if unheld is None
+                       else np.asarray(unheld, dtype=bool))
         self.until = np.full(B, -1, dtype=np.int64)      # fallback until this step (exclusive)
         self.next_hold = np.full(B, self.hold0, dtype=np.int64)
         self.fallbacks: list[dict] = []
@@ -110,12 +124,16 @@ class Governed:
         constant-dosing chlorine ``y_constant`` ((K+1, M) mg/L, or None)."""
         mon = scenario.monitored_ids
         low, high = band_arrays(scenario)
-        held = None if y_constant is None else in_band(np.asarray(y_constant, float), low, high)
+        dt = float(scenario.time.control_step)
+        held = unheld = None
+        if y_constant is not None:
+            held = in_band(np.asarray(y_constant, float), low, high)
+            w = window_steps(scenario, dt, len(held))
+            unheld = held[w if w.size else slice(None)].mean(axis=0) < UNHELD_SHARE
         nodes_of = [[mon.index(n) for n in controls.get(b, []) if n in mon]
                     for b in scenario.booster_ids]
         gov = cls(inner, initial_values(scenario, network), nodes_of, low, high,
-                  scenario.controller.governor, float(scenario.time.control_step),
-                  scenario.booster_ids, held)
+                  scenario.controller.governor, dt, scenario.booster_ids, held, unheld)
         gov.monitored = list(mon)
         model = _normal_model(inner)
         if model is not None:         # after a fault: every node the booster's model reaches,
@@ -155,7 +173,7 @@ class Governed:
                 continue
             more, less = u[b] > self.constant[b] + U_TOL, u[b] < self.constant[b] - U_TOL
             if known:                 # the nominal plant's run is no evidence on a faulted one
-                harm = 0
+                harm = False
             elif self.after_fault:
                 harm = self._harm_on_model(k, b, self.model_nodes_of[b], y, more or less)
             else:
@@ -171,23 +189,24 @@ class Governed:
         return u
 
     def _harm(self, k: int, nodes: np.ndarray, y: np.ndarray, above: np.ndarray,
-              below: np.ndarray, more: bool, less: bool) -> int:
-        """Step k's score against the MPC for a booster with ``nodes`` (measurement order) from
-        the measurements ``y`` (mg/L; ``above``/``below``: out of band on that side) and the
-        side the MPC pushed (``more``/``less`` than the constant): the nodes the constant held
-        then on the nominal plant that read out on the MPC's side, less the nodes it did not
-        hold that read in band, at least 0; 0 where a node the constant held reads out on the
-        other side (module docstring)."""
+              below: np.ndarray, more: bool, less: bool) -> bool:
+        """Step k counts against the MPC for a booster with ``nodes`` (measurement order;
+        module docstring), from the measurements ``y`` (mg/L; ``above`` / ``below``: out of
+        band on that side) and the side the MPC pushed (``more`` / ``less`` than the
+        constant)."""
         if not nodes.size or not above.size or self.const_held is None or not (more or less):
-            return 0
+            return False
+        un = self.unheld[nodes]
         ok = self.const_held[min(k, len(self.const_held) - 1), nodes]
         hi, lo = above[nodes], below[nodes]
         side, other = (hi, lo) if more else (lo, hi)
-        if (other & ok).any():
-            return 0          # a node the constant held is pushed the other way: no evidence
-        lost = int((side & ok).sum())
-        gained = int((~ok & ~hi & ~lo & np.isfinite(y[nodes])).sum())   # NaN: a dropout
-        return max(lost - gained, 0)
+        if not un.any():              # the constant holds every node of the booster
+            return bool(side.any() and ok.all() and not other.any())
+        if (other & ~un).any():
+            return False              # a node the constant holds is pushed the other way
+        lost = int((side & ok & ~un).sum())
+        gained = int((un & ~hi & ~lo & np.isfinite(y[nodes])).sum())   # NaN: a dropout
+        return lost > gained
 
     def _harm_on_model(self, k: int, b: int, nodes: np.ndarray, y: np.ndarray,
                        moved: bool) -> bool:
