@@ -89,3 +89,22 @@ def test_public_scipy_product_route(bench, monkeypatch):
     ref = path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60)
     monkeypatch.setattr(sparse_dp, "_csr_matmat", None)
     _same(path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60), ref)
+
+
+def test_only_rows_the_samples_read_are_propagated(monkeypatch):
+    """Rows of G that lead to no sampled row are dropped before the DP (Net3: most of the
+    network lies downstream of the boosters but upstream of no monitored node); the terms stay
+    those of the reference, which keeps every row."""
+    loaded = load_scenario(SC / "net3.yaml")
+    net = read_network(loaded.scenario.network)
+    st = operational_states(loaded, net)[0]
+    seen = {}
+    needed = kernel.needed_rows
+
+    def spy(*a, **kw):
+        out = needed(*a, **kw)
+        seen["share"] = float(out[1:].mean())
+        return out
+    monkeypatch.setattr(kernel, "needed_rows", spy)
+    _same(*_both(monkeypatch, net, st, loaded.scenario.boosters, loaded.scenario.monitored_ids))
+    assert 0.0 < seen["share"] < 0.8, seen

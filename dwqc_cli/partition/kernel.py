@@ -154,6 +154,52 @@ class _Edges:
         """Sort key (level, target, source node)."""
         return (self.j * n_nodes + self.tgt) * n_nodes + self.node
 
+    def select(self, mask: np.ndarray) -> "_Edges":
+        return _Edges(self.j[mask], self.lev[mask], self.node[mask], self.tgt[mask],
+                      self.w[mask])
+
+
+def needed_rows(past: _Edges, same: _Edges, n_lev: int, n_nodes: int, rows: np.ndarray,
+                sample_every: int) -> np.ndarray:
+    """Which (level, node) rows of G the sampled ``rows`` depend on.
+
+    Parameters
+    ----------
+    past, same : _Edges
+        The DP's past-level and same-level edges (target (j, tgt) reads source (lev, node)).
+    n_lev, n_nodes : int
+        Tracking levels after level 0; network nodes.
+    rows : np.ndarray
+        Node indices whose rows are sampled at every level j with ``j % sample_every == 0``.
+    sample_every : int
+        Tracking levels per control step.
+
+    Returns
+    -------
+    np.ndarray
+        ((n_lev + 1), n_nodes) bool: a row is needed when it is sampled or a needed row reads
+        it (backwards over the levels; the same-level edges closed within each level). Edges
+        into rows not needed can be dropped before the DP: every needed row keeps its value
+        exactly, entry for entry (water tracked to nodes that lead to no sampled row).
+    """
+    need = np.zeros((n_lev + 1, n_nodes), dtype=bool)
+    need[sample_every::sample_every, rows] = True
+    po, pb = _by_level(past.j, n_lev)
+    so, sb = _by_level(same.j, n_lev)
+    for j in range(n_lev, 0, -1):
+        s = so[sb[j]:sb[j + 1]]
+        if s.size:
+            tgt, src = same.tgt[s], same.node[s]
+            while True:     # close: a needed row's same-level sources are needed
+                add = need[j, tgt] & ~need[j, src]
+                if not add.any():
+                    break
+                need[j, src[add]] = True
+        p = po[pb[j]:pb[j + 1]]
+        hit = p[need[j, past.tgt[p]]]
+        need[past.lev[hit], past.node[hit]] = True
+    return need
+
 
 def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: tuple[str, ...],
            masked: set[str], tank_kb: dict[str, float], col_of, dt: float):
@@ -272,6 +318,10 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
     n_nodes = network.n_nodes
     n_lev = tr.times.size - 1
     past, same, emis = _edges(network, tr, boosters, btypes, masked, tank_kb, col_of, dt)
+    need = needed_rows(past, same, n_lev, n_nodes, rows, sample_every)
+    past, same = past.select(need[past.j, past.tgt]), same.select(need[same.j, same.tgt])
+    keep = need[emis[0], emis[1]]
+    emis = tuple(x[keep] for x in emis)
     ref = n_cols + past.lev * n_nodes + past.node
     last_use = np.full((n_lev + 1) * n_nodes, -1, dtype=np.int64)
     np.maximum.at(last_use, ref - n_cols, past.j)
