@@ -36,9 +36,11 @@ from dwqc_cli.io.cache import (ENTRY, CacheNotice, check_entry, discard, make_ke
                                seal)
 from dwqc_cli.sources import sources_sha256
 
-from dwqc_cli.identify.experiments import ExperimentBatch, default_workers, experiment_pool
+from dwqc_cli.identify.experiments import (ExperimentBatch, SharedHydraulics, default_workers,
+                                          experiment_pool)
 from dwqc_cli.identify.pipeline import (Settings, StateResult, fit_state, horizon_of,
-                                        identify_state, prepare_state, state_faults)
+                                        hydraulics_scenario, identify_state, prepare_state,
+                                        state_faults)
 from dwqc_cli.plant import Network, epanet_version, read_network
 
 CACHE_DIR = ".dwqc-cache"
@@ -184,13 +186,23 @@ def identify_all(loaded: LoadedScenario, net: Network | None = None,
         return res, time.perf_counter() - t0
     out = []
     with experiment_pool(workers) as ex:      # workers end with this process
+        hyd = []
+        for name, faults in states:     # the hydraulics first: they need no structure
+            got = hydraulics_scenario(sc, net, faults, settings)
+            hyd.append(SharedHydraulics(ex, got[0], net, got[1], len(sc.boosters))
+                       if got is not None else None)
         pending = []
-        for name, faults in states:
-            t_s = time.perf_counter()
-            prep = prepare_state(sc, net, name, faults, settings)
-            t_sub = time.perf_counter()
-            batch = ExperimentBatch(ex, prep.scenarios, net, prep.inputs)
-            pending.append((prep, batch, t_s, t_sub))
+        try:
+            for (name, faults), h in zip(states, hyd):
+                t_s = time.perf_counter()
+                prep = prepare_state(sc, net, name, faults, settings)
+                t_sub = time.perf_counter()
+                batch = ExperimentBatch(ex, prep.scenarios, net, prep.inputs, hydraulics=h)
+                pending.append((prep, batch, t_s, t_sub))
+        finally:
+            for h in hyd[len(pending):]:
+                if h is not None:
+                    h.cancel()
         for prep, batch, t_s, t_sub in pending:
             results = batch.results()
             # wall time from submission until this state's last experiment finished (the

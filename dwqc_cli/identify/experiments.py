@@ -304,17 +304,40 @@ def _run_quality(args: tuple) -> ExperimentResult:
     return ExperimentResult(u=u, quality=q, warnings=nw)
 
 
+class SharedHydraulics:
+    """One run that writes a state's hydraulics to a private file, started on ``pool`` before
+    the experiments' inputs are known (the hydraulics do not depend on them: the identification
+    can build its structure meanwhile). ``scenario``: the experiments' scenario (no demand
+    noise); ``steps``/``n_boosters`` size the run's inputs (zeros: the boosters pass their
+    inflow; its chlorine is not used). Handed to :class:`ExperimentBatch`, which removes the
+    file; :meth:`cancel` removes it when no batch takes it."""
+
+    def __init__(self, pool, scenario: Scenario, net, steps: int, n_boosters: int):
+        from dwqc_cli.plant.quality_run import scratch_dir
+        self.scenario = scenario
+        self.dir = scratch_dir()
+        self.path = self.dir / "run.hyd"
+        self.future = pool.submit(_run_one, (scenario, net, np.zeros((steps, n_boosters)),
+                                             self.path))
+
+    def cancel(self) -> None:
+        self.future.cancel()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
 class ExperimentBatch:
     """The experiments of one state, started on ``pool`` (an executor; None: run here, now).
 
     When they share their hydraulics (:func:`~dwqc_cli.plant.quality_run.shares_hydraulics`:
     the identification experiments of a state differ only in the boosters' inputs) and run on
-    a pool made by :func:`experiment_pool`, the first runs in full and writes its hydraulics
-    to a private file, and the others run EPANET's quality solver alone on it (half the time
+    a pool made by :func:`experiment_pool`, one run writes its hydraulics to a private file
+    (``hydraulics``, a :class:`SharedHydraulics` started earlier; else the first experiment,
+    run in full) and the others run EPANET's quality solver alone on it (half the time
     of a full run; chlorine within about 1e-7 mg/L of a full run's). Else every experiment
     runs in full. :meth:`results` waits for them, in input order, and removes the file."""
 
-    def __init__(self, pool, scenarios: list[Scenario], net, inputs: list[np.ndarray]):
+    def __init__(self, pool, scenarios: list[Scenario], net, inputs: list[np.ndarray],
+                 hydraulics: SharedHydraulics | None = None):
         from concurrent.futures import Future
 
         from dwqc_cli.plant.quality_run import scratch_dir, shares_hydraulics
@@ -327,9 +350,22 @@ class ExperimentBatch:
             return f
         jobs = list(zip(scenarios, [net] * len(inputs), inputs))
         self._dir = None
+        shared = pool is not None and shares_hydraulics(scenarios)
+        if hydraulics is not None and not (shared and shares_hydraulics(
+                [hydraulics.scenario] + list(scenarios))):
+            hydraulics.cancel()
+            hydraulics = None
         # on a pool only: EPANET keeps a run's hydraulics in a scratch file it names in the
         # working directory, which the pool's workers have private (:func:`experiment_pool`)
-        if pool is not None and len(jobs) > 1 and shares_hydraulics(scenarios):
+        if hydraulics is not None:
+            self._dir = hydraulics.dir
+            try:
+                nw = hydraulics.future.result().warnings
+            except BaseException:
+                self._remove()
+                raise
+            self._futs = [submit(_run_quality, j + (hydraulics.path, nw)) for j in jobs]
+        elif shared and len(jobs) > 1:
             self._dir = scratch_dir()
             hyd = self._dir / "run.hyd"
             try:

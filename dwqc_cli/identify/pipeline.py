@@ -55,6 +55,7 @@ from dwqc_cli.plant import Network, epanet_version
 
 # re-exported: these names lived here before the module was split
 __all__ = ["Settings", "StateResult", "Prepared", "horizon_of", "state_faults", "prepare_state",
+           "experiment_base", "hydraulics_scenario",
            "identify_state", "fit_state", "simulate_with_max", "validation_metrics",
            "node_to_node_fit", "pair_coefficients", "impact_summary", "default_workers",
            "Structure", "_augment", "_prune", "_select_widen", "_structure", "_time_union",
@@ -208,13 +209,48 @@ class Prepared:
     n_reg: int = 0
 
 
+def experiment_base(scenario: Scenario, net: Network, faults: list, settings: Settings
+                    ) -> tuple[Scenario, int]:
+    """The scenario every experiment of a state runs (before its own uncertainty draw) and its
+    length in control steps.
+
+    Parameters
+    ----------
+    scenario, net
+        The scenario and its network.
+    faults : list
+        The state's plant faults; held on from t = 0 to the end.
+    settings : Settings
+        Identification settings (the horizon added to the run).
+
+    Returns
+    -------
+    (Scenario, int)
+        The scenario with the duration of the run plus the horizon and the faults held, and
+        that duration in control steps K. Its hydraulics are every experiment's (no demand
+        noise unless ``settings.uncertainty``): they can start before the structure is known.
+    """
+    dt = float(scenario.time.control_step)
+    run = float(scenario.time.duration if scenario.time.duration is not None else net.duration_s)
+    K = int(round((run + horizon_of(scenario, settings)) / dt))
+    held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
+    base = scenario.model_copy(update={
+        "time": scenario.time.model_copy(update={"duration": K * dt}), "faults": held})
+    return base, K
+
+
+def _quiet(scenario: Scenario) -> Scenario:
+    unc = scenario.uncertainty.model_copy(update={"demand": 0.0, "bulk": 0.0, "wall": 0.0})
+    return scenario.model_copy(update={"uncertainty": unc})
+
+
 def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
                   settings: Settings) -> Prepared:
     """Structure, excitation designs, input sequences and per-experiment scenarios of a state."""
     tt: dict[str, float] = {}
     dt = float(scenario.time.control_step)
     run = float(scenario.time.duration if scenario.time.duration is not None else net.duration_s)
-    K = int(round((run + horizon_of(scenario, settings)) / dt))
+    base, K = experiment_base(scenario, net, faults, settings)
     duration = K * dt
     B = len(scenario.boosters)
     structure, tt["structure_s"] = _structure(settings.structure, scenario, net, faults,
@@ -256,20 +292,29 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
     inputs.append(make_inputs(design, K, settings.seed, 1_000_003))   # validation: fresh seed
     if reg is not None:     # the constant run at the operating levels (fit.json regime_fit)
         inputs.append(np.repeat(np.clip(reg.center, reg.lo, reg.hi)[None, :], K, axis=0))
-    held = [f.model_copy(update={"start": 0.0, "end": None}) for f in faults]
-    base = scenario.model_copy(update={
-        "time": scenario.time.model_copy(update={"duration": duration}), "faults": held})
     scs = []
     for e in range(len(inputs)):
         unc = base.uncertainty
         if settings.uncertainty and unc.active:
-            unc = unc.model_copy(update={"seed": int(unc.seed) + 1000 + e})
+            scs.append(base.model_copy(update={"uncertainty": unc.model_copy(
+                update={"seed": int(unc.seed) + 1000 + e})}))
         elif not settings.uncertainty:
-            unc = unc.model_copy(update={"demand": 0.0, "bulk": 0.0, "wall": 0.0})
-        scs.append(base.model_copy(update={"uncertainty": unc}))
+            scs.append(_quiet(base))
+        else:
+            scs.append(base)
     return Prepared(name=name, faults=faults, K=K, dt=dt, structure=structure, design=design,
                     inflow_design=inflow_design, n_out=E, n_in=n_in, inputs=inputs,
                     scenarios=scs, timings=tt, regime=reg, n_reg=n_reg)
+
+
+def hydraulics_scenario(scenario: Scenario, net: Network, faults: list, settings: Settings
+                        ) -> tuple[Scenario, int] | None:
+    """The scenario whose hydraulics every experiment of a state shares, and K; None when the
+    experiments do not share one (each draws its own demand noise)."""
+    base, K = experiment_base(scenario, net, faults, settings)
+    if settings.uncertainty and base.uncertainty.active:
+        return None
+    return (_quiet(base) if not settings.uncertainty else base), K
 
 
 def identify_state(scenario: Scenario, net: Network, name: str, faults: list,
