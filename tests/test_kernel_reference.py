@@ -108,3 +108,24 @@ def test_only_rows_the_samples_read_are_propagated(monkeypatch):
     monkeypatch.setattr(kernel, "needed_rows", spy)
     _same(*_both(monkeypatch, net, st, loaded.scenario.boosters, loaded.scenario.monitored_ids))
     assert 0.0 < seen["share"] < 0.8, seen
+
+
+def test_only_links_upstream_of_the_rows_are_tracked(monkeypatch):
+    """The kernel tracks transit only through links whose water can reach a monitored node or
+    a booster (:func:`upstream_links`); tracking every link gives the same terms, bit for
+    bit."""
+    import dwqc_cli.partition.tracking as tracking
+    loaded = load_scenario(SC / "net3.yaml")
+    net = read_network(loaded.scenario.network)
+    st = operational_states(loaded, net)[0]
+    sc = loaded.scenario
+    marked = tracking.upstream_links(net, st, list(sc.monitored_ids) + [b.node for b in sc.boosters])
+    new = path_kernel(net, st, sc.boosters, sc.monitored_ids)
+    with monkeypatch.context() as m:
+        m.setattr(tracking, "upstream_links", lambda network, *a: np.ones(network.n_links, bool))
+        ref = path_kernel(net, st, sc.boosters, sc.monitored_ids)
+    for which in ("terms", "inflow"):
+        for f in ("b", "row", "inj_step", "d", "coef"):
+            assert np.array_equal(getattr(getattr(new, which), f),
+                                  getattr(getattr(ref, which), f)), (which, f)
+    assert 0.5 < marked.mean() < 0.95, marked.mean()     # Net3: 87 % of its links

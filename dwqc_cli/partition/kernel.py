@@ -215,8 +215,9 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
     flowing = tr.exit >= 0
     jj = np.broadcast_to(np.arange(n_lev + 1)[:, None], tr.exit.shape)
     # total inflow per (level, node) (including water that was already in the link at t=0)
-    sumin = np.zeros((n_lev + 1, n_nodes))
-    np.add.at(sumin, (jj[flowing], tr.exit[flowing]), qa[flowing])
+    size = (n_lev + 1) * n_nodes      # bincount: np.add.at's sums, in the same order, faster
+    sumin = np.bincount(jj[flowing] * n_nodes + tr.exit[flowing], weights=qa[flowing],
+                        minlength=size).reshape(n_lev + 1, n_nodes)
     supply = np.where((ntype == "junction")[None, :] & (tr.demand < 0), -tr.demand, 0.0)
     denom = sumin + supply
     # tanks: completely mixed, c_j = (c_{j-1} V_{j-1} e^{-k tau} + tau sum Qin c_in)/(V_{j-1} + tau Qin)
@@ -226,9 +227,9 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
     # outflow per (level, node), for MASS boosters (L/min)
     start, end = network.link_nodes[:, 0], network.link_nodes[:, 1]
     upstream = np.where(tr.flow > 0, start[None, :], np.where(tr.flow < 0, end[None, :], -1))
-    sumout = np.zeros((n_lev + 1, n_nodes))
     up_ok = upstream >= 0
-    np.add.at(sumout, (jj[up_ok], upstream[up_ok]), qa[up_ok])
+    sumout = np.bincount(jj[up_ok] * n_nodes + upstream[up_ok], weights=qa[up_ok],
+                         minlength=size).reshape(n_lev + 1, n_nodes)
 
     valid = flowing & (tr.src >= 0) & ~is_res[np.maximum(tr.exit, 0)]
     j_e = jj[valid]
@@ -368,7 +369,7 @@ def path_kernel(network: Network, state: OperationalState, boosters: Sequence[st
     dt/5; dt/tau is made an integer; thesis eq. 3.30 asks dt/5 <= tau <= dt/2). Coefficients
     below ``prune`` are dropped as they arise."""
     ts = tracking_setup(network, state, boosters, targets, control_step_s, n_steps, tau_s,
-                        booster_types, quality)
+                        booster_types, quality, upstream_only=True)
     dt, n_steps, ids, tps, targets = ts.dt, ts.n_steps, list(ts.ids), list(ts.tps), ts.targets
     tau, ratio, tr, tank_kb, masked = ts.tau, ts.ratio, ts.transport, ts.tank_kb, ts.masked
     n_b = len(ids)

@@ -97,10 +97,42 @@ class TrackingSetup:
     masked: object
 
 
+def upstream_links(network: Network, state: OperationalState, seeds: Sequence[str]
+                   ) -> np.ndarray:
+    """(n_links,) bool: the links whose water can reach a ``seeds`` node at some time.
+
+    A node is upstream when a path of links leads from it to a seed, each link taken in a
+    direction it flows at some hydraulic step of ``state`` (open, not isolated); a link is
+    marked when both its ends are upstream. Every link that carries water into an upstream
+    node at any time is marked (its source end is then upstream too), so tracking only the
+    marked links changes nothing at the seeds."""
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+    rec = state.record
+    q = rec.flow * (rec.status > 0)
+    a, b = network.link_nodes[:, 0], network.link_nodes[:, 1]
+    if state.isolated is not None:
+        q = np.where(state.isolated[:, a] | state.isolated[:, b], 0.0, q)
+    fwd, bwd = (q > 0).any(axis=0), (q < 0).any(axis=0)
+    n = network.n_nodes
+    rev = csr_matrix((np.ones(int(fwd.sum() + bwd.sum())),
+                      (np.concatenate([b[fwd], a[bwd]]), np.concatenate([a[fwd], b[bwd]]))),
+                     shape=(n, n))
+    up = np.zeros(n, dtype=bool)
+    for sid in seeds:
+        i = network.node_index(str(sid))
+        if not up[i]:
+            up[breadth_first_order(rev, i, directed=True, return_predecessors=False)] = True
+    return up[a] & up[b]
+
+
 def tracking_setup(network: Network, state: OperationalState, boosters, targets,
                    control_step_s: float | None, n_steps: int | None, tau_s: float | None,
-                   booster_types, quality: Quality | None) -> TrackingSetup:
-    """Check the arguments of a tracking route and prepare its shared inputs."""
+                   booster_types, quality: Quality | None, *,
+                   upstream_only: bool = False) -> TrackingSetup:
+    """Check the arguments of a tracking route and prepare its shared inputs.
+    ``upstream_only``: track only the links whose water can reach a target or a booster
+    (:func:`upstream_links`; for routes that read those nodes alone)."""
     if not state.ok:
         raise NetworkError(f"state '{state.name}' has no hydraulics: {state.error}",
                            fix="drop the fault combination or correct the network")
@@ -120,7 +152,8 @@ def tracking_setup(network: Network, state: OperationalState, boosters, targets,
     targets = tuple(str(t) for t in targets)
     q = quality if quality is not None else state.quality
     tau, ratio = choose_tau(dt, tau_s)
-    tr = link_transport(network, state, tau, n_steps * dt, q)
+    links = upstream_links(network, state, targets + ids) if upstream_only else None
+    tr = link_transport(network, state, tau, n_steps * dt, q, links=links)
     _, _, tank_kb = reaction_coefficients(network, q)
     masked = masking_nodes(network, ids, q)
     return TrackingSetup(dt=dt, n_steps=n_steps, ids=tuple(ids), tps=tuple(tps), targets=targets,

@@ -164,12 +164,16 @@ def _merge_steps(t_h: np.ndarray, q: np.ndarray, demand: np.ndarray, tank_v: np.
 
 
 def link_transport(network: Network, state: OperationalState, tau_s: float, horizon_s: float,
-                   quality: Quality | None = None, chunk: int = 2048) -> Transport:
+                   quality: Quality | None = None, chunk: int = 2048,
+                   links: np.ndarray | None = None) -> Transport:
     """Transport of every link on the grid j * tau_s, 0 <= j * tau_s <= horizon_s.
 
     Runs of hydraulic steps with identical flows are merged first (exact); the transit search
-    then works link-chunk by link-chunk so temporaries stay (levels x chunk). Long because the
-    chunk loop's arrays (entry times, decay, exit levels) are built and consumed together."""
+    then works link-chunk by link-chunk so temporaries stay (levels x chunk). ``links``
+    (n_links,) bool: search the transit of these links only; the others keep their flows and
+    exit nodes (every node's inflow stays whole) but no source (``src`` -1, ``survive`` 0).
+    Long because the chunk loop's arrays (entry times, decay, exit levels) are built and
+    consumed together."""
     rec = state.record
     q_all = rec.flow * (rec.status > 0)
     if state.isolated is not None:
@@ -205,8 +209,11 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
     # links whose flow never changes sign have a monotone W: the search is a searchsorted
     up_all = np.all(q >= 0, axis=0)
     mono = up_all | np.all(q <= 0, axis=0)
-    for c0 in range(0, n_links, chunk):
-        sl = slice(c0, min(n_links, c0 + chunk))
+    sub = None if links is None else np.flatnonzero(links)
+    n_sub = n_links if sub is None else sub.size
+    for c0 in range(0, n_sub, chunk):
+        sl = slice(c0, min(n_links, c0 + chunk)) if sub is None else sub[c0:c0 + chunk]
+        lk = np.arange(n_links)[sl]
         wv = cw[:, sl]
         qs = q_j[:, sl]
         qvs = qv[:, sl]
@@ -215,10 +222,10 @@ def link_transport(network: Network, state: OperationalState, tau_s: float, hori
         lo = np.where(qs > 0, wt - v, wt)
         hi = np.where(qs > 0, wt, wt + v)
         del wt
-        cols = np.broadcast_to(np.arange(sl.stop - sl.start)[None, :], qs.shape)
+        cols = np.broadcast_to(np.arange(lk.size)[None, :], qs.shape)
         pos = np.broadcast_to(seg[:, None], qs.shape).copy()
         for c in np.flatnonzero(mono[sl]):
-            if up_all[c0 + c]:
+            if up_all[lk[c]]:
                 pc = np.searchsorted(wv[:, c], lo[:, c], side="right") - 1
             else:
                 pc = np.searchsorted(-wv[:, c], -hi[:, c], side="right") - 1
