@@ -172,9 +172,10 @@ def _recorded_key(directory: Path) -> str | None:
 
 def identify_all(loaded: LoadedScenario, net: Network | None = None,
                  settings: Settings | None = None) -> tuple[list[StateResult], float]:
-    """Identify every operational state. The states are pipelined over one process pool: while
-    the EPANET experiments of a state run on the workers, the main process builds the next
-    state's structure, then fits the finished states."""
+    """Identify every operational state. The states are pipelined over one process pool: each
+    state's hydraulics start first, the structures of the states after the first are built on
+    the pool while this process builds the first's, and while the EPANET experiments of a
+    state run on the workers this process fits the finished states."""
     net = net or read_network(loaded.scenario.network)
     settings = settings or Settings()
     t0 = time.perf_counter()
@@ -191,18 +192,23 @@ def identify_all(loaded: LoadedScenario, net: Network | None = None,
             got = hydraulics_scenario(sc, net, faults, settings)
             hyd.append(SharedHydraulics(ex, got[0], net, got[1], len(sc.boosters))
                        if got is not None else None)
+        early = [None] + [ex.submit(prepare_state, sc, net, name, faults, settings)
+                          for name, faults in states[1:]]
         pending = []
         try:
-            for (name, faults), h in zip(states, hyd):
+            for (name, faults), h, fut in zip(states, hyd, early):
                 t_s = time.perf_counter()
-                prep = prepare_state(sc, net, name, faults, settings)
+                prep = prepare_state(sc, net, name, faults, settings) if fut is None \
+                    else fut.result()
                 t_sub = time.perf_counter()
                 batch = ExperimentBatch(ex, prep.scenarios, net, prep.inputs, hydraulics=h)
                 pending.append((prep, batch, t_s, t_sub))
         finally:
-            for h in hyd[len(pending):]:
+            for h, fut in zip(hyd[len(pending):], early[len(pending):]):
                 if h is not None:
                     h.cancel()
+                if fut is not None:
+                    fut.cancel()
         for prep, batch, t_s, t_sub in pending:
             results = batch.results()
             # wall time from submission until this state's last experiment finished (the
