@@ -16,7 +16,11 @@ t_j. G_j is a sparse combination of earlier rows (exact link transit, linear int
 between tracking times) plus the exact booster emissions; links shorter than tau are resolved on
 the same level by a nilpotent iteration (flow is acyclic at an instant). Each level is a few sparse
 products on CSR arrays (:mod:`.sparse_dp`), reading a store that keeps only the rows later levels
-still read.
+still read. Only what the sampled rows (the targets and the boosters' inlets) depend on is
+computed: transit times only on the links whose water can reach one of them at some time
+(:func:`~.tracking.upstream_links`), and, backwards over the levels, only the rows a sampled row
+reads (:func:`needed_rows`): a generated ky4 scenario propagates 9 % of its rows. Both leave
+every sampled coefficient as it was, bit for bit.
 
 The result is the time-varying kernel of thesis eq. 3.25-3.27 in COO form:
 ``y_n(m) = sum_b sum_d coef * u_b(m - d) + free_n(m)`` with entries (b, n, k = m - d, d, coef),
