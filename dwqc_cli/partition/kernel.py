@@ -16,7 +16,11 @@ t_j. G_j is a sparse combination of earlier rows (exact link transit, linear int
 between tracking times) plus the exact booster emissions; links shorter than tau are resolved on
 the same level by a nilpotent iteration (flow is acyclic at an instant). Each level is a few sparse
 products on CSR arrays (:mod:`.sparse_dp`), reading a store that keeps only the rows later levels
-still read.
+still read. Only what the sampled rows (the targets and the boosters' inlets) depend on is
+computed: transit times only on the links whose water can reach one of them at some time
+(:func:`~.tracking.upstream_links`), and, backwards over the levels, only the rows a sampled row
+reads (:func:`needed_rows`): a generated ky4 scenario propagates 9 % of its rows. Both leave
+every sampled coefficient as it was, bit for bit.
 
 The result is the time-varying kernel of thesis eq. 3.25-3.27 in COO form:
 ``y_n(m) = sum_b sum_d coef * u_b(m - d) + free_n(m)`` with entries (b, n, k = m - d, d, coef),
@@ -154,6 +158,52 @@ class _Edges:
         """Sort key (level, target, source node)."""
         return (self.j * n_nodes + self.tgt) * n_nodes + self.node
 
+    def select(self, mask: np.ndarray) -> "_Edges":
+        return _Edges(self.j[mask], self.lev[mask], self.node[mask], self.tgt[mask],
+                      self.w[mask])
+
+
+def needed_rows(past: _Edges, same: _Edges, n_lev: int, n_nodes: int, rows: np.ndarray,
+                sample_every: int) -> np.ndarray:
+    """Which (level, node) rows of G the sampled ``rows`` depend on.
+
+    Parameters
+    ----------
+    past, same : _Edges
+        The DP's past-level and same-level edges (target (j, tgt) reads source (lev, node)).
+    n_lev, n_nodes : int
+        Tracking levels after level 0; network nodes.
+    rows : np.ndarray
+        Node indices whose rows are sampled at every level j with ``j % sample_every == 0``.
+    sample_every : int
+        Tracking levels per control step.
+
+    Returns
+    -------
+    np.ndarray
+        ((n_lev + 1), n_nodes) bool: a row is needed when it is sampled or a needed row reads
+        it (backwards over the levels; the same-level edges closed within each level). Edges
+        into rows not needed can be dropped before the DP: every needed row keeps its value
+        exactly, entry for entry (water tracked to nodes that lead to no sampled row).
+    """
+    need = np.zeros((n_lev + 1, n_nodes), dtype=bool)
+    need[sample_every::sample_every, rows] = True
+    po, pb = _by_level(past.j, n_lev)
+    so, sb = _by_level(same.j, n_lev)
+    for j in range(n_lev, 0, -1):
+        s = so[sb[j]:sb[j + 1]]
+        if s.size:
+            tgt, src = same.tgt[s], same.node[s]
+            while True:     # close: a needed row's same-level sources are needed
+                add = need[j, tgt] & ~need[j, src]
+                if not add.any():
+                    break
+                need[j, src[add]] = True
+        p = po[pb[j]:pb[j + 1]]
+        hit = p[need[j, past.tgt[p]]]
+        need[past.lev[hit], past.node[hit]] = True
+    return need
+
 
 def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: tuple[str, ...],
            masked: set[str], tank_kb: dict[str, float], col_of, dt: float):
@@ -169,8 +219,9 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
     flowing = tr.exit >= 0
     jj = np.broadcast_to(np.arange(n_lev + 1)[:, None], tr.exit.shape)
     # total inflow per (level, node) (including water that was already in the link at t=0)
-    sumin = np.zeros((n_lev + 1, n_nodes))
-    np.add.at(sumin, (jj[flowing], tr.exit[flowing]), qa[flowing])
+    size = (n_lev + 1) * n_nodes      # bincount: np.add.at's sums, in the same order, faster
+    sumin = np.bincount(jj[flowing] * n_nodes + tr.exit[flowing], weights=qa[flowing],
+                        minlength=size).reshape(n_lev + 1, n_nodes)
     supply = np.where((ntype == "junction")[None, :] & (tr.demand < 0), -tr.demand, 0.0)
     denom = sumin + supply
     # tanks: completely mixed, c_j = (c_{j-1} V_{j-1} e^{-k tau} + tau sum Qin c_in)/(V_{j-1} + tau Qin)
@@ -180,9 +231,9 @@ def _edges(network: Network, tr: Transport, boosters: tuple[str, ...], btypes: t
     # outflow per (level, node), for MASS boosters (L/min)
     start, end = network.link_nodes[:, 0], network.link_nodes[:, 1]
     upstream = np.where(tr.flow > 0, start[None, :], np.where(tr.flow < 0, end[None, :], -1))
-    sumout = np.zeros((n_lev + 1, n_nodes))
     up_ok = upstream >= 0
-    np.add.at(sumout, (jj[up_ok], upstream[up_ok]), qa[up_ok])
+    sumout = np.bincount(jj[up_ok] * n_nodes + upstream[up_ok], weights=qa[up_ok],
+                         minlength=size).reshape(n_lev + 1, n_nodes)
 
     valid = flowing & (tr.src >= 0) & ~is_res[np.maximum(tr.exit, 0)]
     j_e = jj[valid]
@@ -272,6 +323,10 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
     n_nodes = network.n_nodes
     n_lev = tr.times.size - 1
     past, same, emis = _edges(network, tr, boosters, btypes, masked, tank_kb, col_of, dt)
+    need = needed_rows(past, same, n_lev, n_nodes, rows, sample_every)
+    past, same = past.select(need[past.j, past.tgt]), same.select(need[same.j, same.tgt])
+    keep = need[emis[0], emis[1]]
+    emis = tuple(x[keep] for x in emis)
     ref = n_cols + past.lev * n_nodes + past.node
     last_use = np.full((n_lev + 1) * n_nodes, -1, dtype=np.int64)
     np.maximum.at(last_use, ref - n_cols, past.j)
@@ -318,7 +373,7 @@ def path_kernel(network: Network, state: OperationalState, boosters: Sequence[st
     dt/5; dt/tau is made an integer; thesis eq. 3.30 asks dt/5 <= tau <= dt/2). Coefficients
     below ``prune`` are dropped as they arise."""
     ts = tracking_setup(network, state, boosters, targets, control_step_s, n_steps, tau_s,
-                        booster_types, quality)
+                        booster_types, quality, upstream_only=True)
     dt, n_steps, ids, tps, targets = ts.dt, ts.n_steps, list(ts.ids), list(ts.tps), ts.targets
     tau, ratio, tr, tank_kb, masked = ts.tau, ts.ratio, ts.transport, ts.tank_kb, ts.masked
     n_b = len(ids)
