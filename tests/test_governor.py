@@ -321,7 +321,6 @@ def test_on_epanet_an_mpc_trading_held_nodes_for_an_unheld_one_is_handed_back():
     from pathlib import Path
 
     from dwqc_cli import api, pipeline
-    from dwqc_cli.config.bands import band_arrays, in_band
     from dwqc_cli.partition import partition
     from dwqc_cli.plant.responses import run_schedule
     root = Path(__file__).resolve().parent.parent
@@ -340,17 +339,15 @@ def test_on_epanet_an_mpc_trading_held_nodes_for_an_unheld_one_is_handed_back():
     loaded, net = pipeline.load_checked(loaded, {f"monitored.{far}.band":
                                                  [low_far, low_far + 0.1]})
     sc = loaded.scenario
-    low, high = band_arrays(sc)
     b = sc.booster_ids.index(b_id)
     u = c.copy()
     u[b] += 0.2
-    nodes_of = [[mon.index(n) for n in controls.get(x, [])] for x in sc.booster_ids]
-    g = Governed(Fixed(u), c, nodes_of, low, high, Governor(), float(sc.time.control_step),
-                 sc.booster_ids, const_held=in_band(yc, low, high))
+    g = Governed.of(Fixed(u), sc, net, controls, yc)
+    assert [mon[j] for j in np.flatnonzero(g.unheld)] == [mon[far]]   # over the window
     gov = api.run(loaded, controller=g, baseline=False).kpis
     raw = api.run(loaded, controller=Fixed(u), baseline=False).kpis
     falls = gov["governor"]["fallbacks"]
     assert falls and {f["booster"] for f in falls} == {b_id} and falls[0]["side"] == "above"
     held = [mon[n] for n in nodes if n != far]
     share = lambda k: np.mean([k["in_band_fraction"][n] for n in held])  # noqa: E731
-    assert share(raw) < 0.2 and share(gov) > share(raw) + 0.3
+    assert share(raw) < 0.2 and share(gov) > share(raw) + 0.3      # 0.00 and 0.84
