@@ -294,11 +294,31 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     if p is None or p.schedule is None or p.response is None:
         note = service.plant_note if service is not None and service.plant_note else \
             "the joint LP found no schedule"
-        return None, [f"feedforward: no plan ({note}); the boosters are anchored at their "
-                      f"initial values"]
+        return _constant_plan(nominal, net, note)
     yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
                 source=p.chosen, y_constant=yc), []
+
+
+def _constant_plan(nominal, net, note: str) -> tuple[Plan | None, list[str]]:
+    """Without a joint schedule the one schedule shown on the plant is constant dosing (every
+    booster at its initial value, the constant-dosing yardstick's run, played once): it is the
+    plan, and the governor's constant run. None (and why) when that run fails too."""
+    from dwqc_cli.planning.replay import CONSTANT
+    from dwqc_cli.planning.values import initial_values
+    from dwqc_cli.plant.responses import run_schedule
+    dt = float(nominal.time.control_step)
+    dur = float(nominal.time.duration if nominal.time.duration is not None else net.duration_s)
+    u0 = initial_values(nominal, net)
+    try:
+        run = run_schedule(nominal, net, u0[None, :], full=True)
+    except (PlantError, NetworkError) as exc:
+        return None, [f"feedforward: no plan ({note}; constant dosing did not run either: "
+                      f"{exc.one_line()}); the boosters are anchored at their initial values"]
+    y = np.asarray(run.chlorine, float)
+    return Plan(u=np.tile(u0, (int(round(dur / dt)), 1)), y=y, source=CONSTANT, y_constant=y), \
+        [f"feedforward: {note}; the plan is constant dosing (the boosters at their initial "
+         f"values)"]
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

@@ -187,3 +187,22 @@ def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
     made = opened.count("_plant_reach") + opened.count("run_constant_dosing")
     assert plants + 1 <= made <= plants * (ROUNDS + 1)
     assert "constant_dosing" in res.kpis and "joint_reach_on_plant" in res.kpis
+
+
+def test_without_a_joint_schedule_the_plan_is_constant_dosing(net1, monkeypatch):
+    """When the joint LP has no schedule, the one schedule shown on the plant is every booster
+    at its initial value: it is the plan (its EPANET response the reference) and the
+    governor's constant run, instead of no plan and a governor that can only watch."""
+    from dwqc_cli.planning.replay import CONSTANT
+    from dwqc_cli.planning.values import initial_values
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path)
+    monkeypatch.setattr(pipeline, "serviceability_of", lambda *a, **k: None)
+    inputs = pipeline.controller_inputs(loaded, net)
+    plan, sc = inputs.plan, loaded.scenario
+    assert plan is not None and plan.source == CONSTANT
+    assert np.allclose(plan.u, initial_values(sc, net)[None, :])
+    assert plan.u.shape == (int(round(sc.time.duration / sc.time.control_step)), len(sc.boosters))
+    y = run_schedule(sc, net, plan.u).chlorine
+    assert np.allclose(plan.y, y, atol=1e-9) and plan.y_constant is plan.y
+    assert any("the plan is constant dosing" in w for w in inputs.warnings)
