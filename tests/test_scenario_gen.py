@@ -238,6 +238,19 @@ def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):
     assert "puts its most strongly fed monitored node at the band's high" in gen.yaml_text
 
 
+def test_no_room_above_a_constant_that_puts_its_node_in_the_safety_zone():
+    """Where the best constant already puts the booster's most strongly fed node inside the
+    controller's safety zone (Extended_Hanoi: 0.3975 mg/L at gain ~0.99 against a band's high
+    of 0.4), u_max is that constant; with room below the zone the high / g cap of before; a
+    FLOWPACED dose is not capped at its constant."""
+    from dwqc_cli.scenario_gen.generator import near_node_cap
+    assert near_node_cap(0.55, 0.3975, 0.988, 0.4, 0.37) == 0.3975
+    assert near_node_cap(0.55, 0.30, 0.988, 0.4, 0.37) == pytest.approx(0.405)
+    assert near_node_cap(0.55, 0.30, 0.5, 0.4, 0.37) == 0.55          # the cap does not bind
+    assert near_node_cap(0.55, 0.3975, 0.988, 0.4, 0.37, "FLOWPACED") == pytest.approx(0.405)
+    assert near_node_cap(0.55, 0.45, 0.95, 0.4, 0.37) == 0.45         # never below the constant
+
+
 def test_scenario_new_takes_the_users_band_and_refuses_an_empty_one(tmp_path):
     """--band LOW HIGH: the scenario's band is the user's, the comments say what follows from
     it; LOW >= HIGH is a one-line error before any work."""

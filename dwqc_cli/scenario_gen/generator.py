@@ -16,7 +16,7 @@ import yaml
 from scipy.sparse.csgraph import shortest_path
 
 from dwqc_cli.config import Scenario
-from dwqc_cli.config.models import Monitored
+from dwqc_cli.config.models import DEFAULT_SAFETY_ZONE_MG_L, Monitored
 from dwqc_cli.config.checks import check_scenario
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.plant import Network, read_network
@@ -462,6 +462,7 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
             "more than the bound allows (raise u_max only if such a level is acceptable "
             "next to the booster)")
     held = [j for j, n in enumerate(d.mon) if n in d.held]
+    top = band[1] - min(DEFAULT_SAFETY_ZONE_MG_L, (band[1] - band[0]) / 4)
     for i, bb in enumerate(data["boosters"]):
         c = float(min(max(values[bb["node"]], 0.0), bb["u_max"]))
         bb["initial"] = c
@@ -472,18 +473,55 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
         # comes back above the band later (Jilin: 0.946 -> 1.000 in band with the cap). Only
         # the nodes this booster holds: behind another SETPOINT booster its water is masked
         # (BWSN-1: 26 reaches 116 at 0.69 through 115, which resets it)
+        # ... and where the best constant already puts that node inside the MPC's safety zone
+        # (c g above high less the zone) there is no room above the constant: any more only
+        # far nodes ask for, traded against a node at the band's edge that the model's error
+        # puts over (Extended_Hanoi: best constants 0.3975-0.4 mg/L, rfmpc 0.970 against the
+        # constant's 1.000 with booster 20 allowed up to high / g; capped at its constant,
+        # 1.000)
         g = max((float(d.mean[i, j]) for j in held if int(d.best[j]) == i), default=0.0)
-        if g > band[1] / max(bb["u_max"], 1e-9):
-            bb["u_max"] = float(max(c, np.ceil(band[1] / g * 200 - 1e-9) / 200))
+        bb["u_max"] = near_node_cap(bb["u_max"], c, g, band[1], top, bb["type"])
     d.notes.append(f"Booster u_max then lowered to at most {REGIME_FACTOR:g} x its best "
                    f"constant dosing (or that plus {REGIME_MARGIN_MG_L:g} mg/L, whichever is "
                    f"more), so the controller and the test runs that build its model stay "
                    f"near the dosing that works, and to at most the set-point that puts its "
                    f"most strongly fed monitored node at the band's high (more only pushes "
-                   f"that node above the band): "
+                   f"that node above the band), or to the best constant where that already "
+                   f"puts the node above {top:g} mg/L, inside the controller's safety zone "
+                   f"(no room above it): "
                    + ", ".join(f"{bb['node']} {bb['u_max']:g}" for bb in data["boosters"])
                    + " mg/L.")
     return values
+
+
+def near_node_cap(u_max: float, c: float, g: float, high: float, top: float,
+                  booster_type: str = "SETPOINT") -> float:
+    """A booster's u_max drawn in for the held node it feeds most strongly.
+
+    Parameters
+    ----------
+    u_max, c : float
+        The booster's bound so far and its best constant dose, mg/L.
+    g : float
+        Mean gain from the booster to its most strongly fed held node (0: none).
+    high, top : float
+        The band's high and the top of the controller's tightened band (high less the
+        safety zone), mg/L.
+    booster_type : str
+        SETPOINT boosters only get the no-room cap (a FLOWPACED dose adds to its inflow).
+
+    Returns
+    -------
+    float
+        ``c`` where ``g c`` already exceeds ``top`` (the constant puts the node inside the
+        safety zone: no room above it); else at most the 5e-3-rounded set-point ``high / g``
+        that puts the node at the band's high, never below ``c``; else ``u_max``.
+    """
+    if booster_type == "SETPOINT" and g * c > top:
+        return float(min(u_max, c))
+    if g > high / max(u_max, 1e-9):
+        return float(max(c, np.ceil(high / g * 200 - 1e-9) / 200))
+    return float(u_max)
 
 
 def _yaml_text(d: _Draft, data: dict, out, k: int, m: int, values: dict) -> str:
