@@ -38,6 +38,7 @@ from dwqc_cli.config.overrides import with_overrides
 from dwqc_cli.control import (ControllerInputs, build_controller, needs, resolve_safety_zone,
                               states_from_partition)
 from dwqc_cli.control.inputs import Plan
+from dwqc_cli.planning.replay import constant_reach
 from dwqc_cli.planning.service import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
 from dwqc_cli.hydraulics.physical import pressure_check
@@ -282,43 +283,26 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     *nominal* plant (the scenario without its faults and uncertainty: the plan is made before
     the run, from what is known then), :mod:`dwqc_cli.planning.replay`, and its EPANET
     response. The same for every uncertainty seed, unless ``identification.uncertainty``
-    identifies each seed's own models (then each gets its own plan). None (and why) when the
-    joint LP has no schedule."""
+    identifies each seed's own models (then each gets its own plan). Without a joint schedule
+    it is constant dosing (:func:`~dwqc_cli.planning.replay.constant_reach`; None if that fails)."""
     from dwqc_cli.config.models import Uncertainty
     unc = scenario.uncertainty if not scenario.uncertainty.active else Uncertainty()
     nominal = scenario.model_copy(update={     # sensor faults change no plant: kept, so that a
         "faults": [f for f in scenario.faults if f.type == "sensor_fault"],   # fault-free run
         "uncertainty": unc})                   # shares its own check's cache entry
     service = serviceability_of(nominal, inputs, net)
-    p = service.plant if service is not None else None
+    p, why = service.plant if service is not None else None, []
     if p is None or p.schedule is None or p.response is None:
         note = service.plant_note if service is not None and service.plant_note else \
             "the joint LP found no schedule"
-        return _constant_plan(nominal, net, note)
+        try:
+            p = constant_reach(nominal, net)
+        except (PlantError, NetworkError) as exc:
+            return None, [f"feedforward: no plan ({note}; nor constant dosing: {exc.one_line()})"]
+        why = [f"feedforward: {note}; the plan is constant dosing (the initial values)"]
     yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
-                source=p.chosen, y_constant=yc), []
-
-
-def _constant_plan(nominal, net, note: str) -> tuple[Plan | None, list[str]]:
-    """Without a joint schedule the one schedule shown on the plant is constant dosing (every
-    booster at its initial value, the constant-dosing yardstick's run, played once): it is the
-    plan, and the governor's constant run. None (and why) when that run fails too."""
-    from dwqc_cli.planning.replay import CONSTANT
-    from dwqc_cli.planning.values import initial_values
-    from dwqc_cli.plant.responses import run_schedule
-    dt = float(nominal.time.control_step)
-    dur = float(nominal.time.duration if nominal.time.duration is not None else net.duration_s)
-    u0 = initial_values(nominal, net)
-    try:
-        run = run_schedule(nominal, net, u0[None, :], full=True)
-    except (PlantError, NetworkError) as exc:
-        return None, [f"feedforward: no plan ({note}; constant dosing did not run either: "
-                      f"{exc.one_line()}); the boosters are anchored at their initial values"]
-    y = np.asarray(run.chlorine, float)
-    return Plan(u=np.tile(u0, (int(round(dur / dt)), 1)), y=y, source=CONSTANT, y_constant=y), \
-        [f"feedforward: {note}; the plan is constant dosing (the boosters at their initial "
-         f"values)"]
+                source=p.chosen, y_constant=yc), why
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

@@ -156,6 +156,48 @@ def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.nda
     return U
 
 
+def constant_reach(scenario, network) -> PlantReach:
+    """The plant check when the joint LP has no schedule: constant dosing (every booster at its
+    initial value) is then the one schedule shown on the plant, played once (the run is the
+    constant-dosing yardstick's, :func:`dwqc_cli.plant.responses.run_schedule` with ``full``).
+
+    Parameters
+    ----------
+    scenario
+        The scenario whose plant is played (for the plan: the nominal one).
+    network
+        Its network.
+
+    Returns
+    -------
+    PlantReach
+        ``chosen`` :data:`CONSTANT`; ``held`` its in-band mask (True outside the evaluation
+        window); ``schedule`` (K, B) the initial values for the K control steps of the run,
+        mg/L (MASS boosters mg/min); ``response`` = ``constant_response`` (K+1, M) its chlorine at
+        the monitored nodes, mg/L; no LP fields (``lp_claims`` all False, ``lp_error`` 0).
+    """
+    from dwqc_cli.config.bands import band_arrays, in_band, window_steps
+    from dwqc_cli.planning.values import initial_values
+    from dwqc_cli.plant.responses import run_schedule
+    dt = float(scenario.time.control_step)
+    dur = float(scenario.time.duration if scenario.time.duration is not None
+                else network.duration_s)
+    K, M = int(round(dur / dt)), len(scenario.monitored_ids)
+    u0 = initial_values(scenario, network)
+    y = np.asarray(run_schedule(scenario, network, u0[None, :], full=True).chlorine, float)
+    lo, hi = band_arrays(scenario)
+    win = window_steps(scenario, dt, K)
+    held = np.ones((K, M), dtype=bool)
+    n = min(K, y.shape[0])
+    inside = np.zeros((K, M), dtype=bool)
+    inside[:n] = in_band(y[:n], lo, hi)
+    held[win] = inside[win]
+    return PlantReach(held=held, chosen=CONSTANT, lp_held=held, lp_error=np.zeros((K, M)),
+                      lp_claims=np.zeros((K, M), dtype=bool),
+                      counts={CONSTANT: int(held[win].sum()) if win.size else 0},
+                      schedule=np.tile(u0, (K, 1)), response=y, constant_response=y)
+
+
 def _plant_reach(scenario, network, model, joint) -> PlantReach:
     """Replay, learn once, compare with the initial values; uncached."""
     from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
