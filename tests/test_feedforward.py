@@ -206,3 +206,28 @@ def test_without_a_joint_schedule_the_plan_is_constant_dosing(net1, monkeypatch)
     y = run_schedule(sc, net, plan.u).chlorine
     assert np.allclose(plan.y, y, atol=1e-9) and plan.y_constant is plan.y
     assert any("the plan is constant dosing" in w for w in inputs.warnings)
+
+
+def test_a_booster_in_no_agent_plays_the_plan(tmp_path):
+    """Generated Net3 (4 boosters / 10 nodes): booster 60 controls no monitored node the model
+    sees, so no agent moves it; it plays the plan shown on the plant (which the agents' own
+    plan assumes) instead of holding its initial value, whose water returns through the tanks
+    beyond the model's memory."""
+    from dwqc_cli import api
+    from dwqc_cli.control import build_controller
+    out = tmp_path / "net3.yaml"
+    api.scenario_new(ROOT / "inp" / "Net3.inp", 4, 10, out, controller="rfmpc", duration_h=24)
+    loaded, net = pipeline.load_checked(out)
+    sc = loaded.scenario
+    inputs = pipeline.controller_inputs(loaded, net)
+    ctrl = build_controller(sc, net, inputs)
+    inner = getattr(ctrl, "inner", ctrl)
+    in_agent = {b for a in inner.agents for b in a.zone.boosters}
+    free = [i for i, b in enumerate(sc.booster_ids) if b not in in_agent]
+    assert free, "the generated Net3 keeps a booster out of every agent"
+    res = api.run(out)
+    u = np.asarray(res.record.injection)
+    plan = np.asarray(inputs.plan.u)
+    n = min(len(u), len(plan))
+    assert np.allclose(u[:n, free], plan[:n, free], atol=1e-9)
+    assert not np.allclose(plan[:n, free], [sc.boosters[i].initial for i in free])

@@ -95,6 +95,8 @@ class RFMPC:
     drives_boosters: bool = True
     warnings: list[str] = field(default_factory=list)
     idle: Any = None                    # actuators.IdleHold: boosters passing no water hold
+    free_plan: np.ndarray | None = None  # (K, B) model order: the feedforward plan the boosters
+    #                                      in no agent play (None: they hold their initial value)
 
     def __post_init__(self) -> None:
         B = self.model.n_inputs
@@ -115,6 +117,9 @@ class RFMPC:
                             "infeasible_nodes": {}, "solver_status": {},
                             "safety_zone_mg_L": self.safety_zone}
         self.record: list[dict] = []
+        in_agent = {int(c) for a in self.agents for c in a.booster_cols}
+        self._free_cols = np.array([int(c) for c in self.to_scenario if int(c) not in in_agent],
+                                   dtype=np.int64)
         self._k_last = -1
         self._inactive_changed = False
         self.stats["warnings"] = list(self.warnings)
@@ -156,8 +161,12 @@ class RFMPC:
         u_past_eff = u_past if k0 > 0 else self.u_init_model[None, :]
         H = self.agents[0].qp.H if self.agents else 1
         plan = np.tile(last, (H, 1))
-        bias = self.estimator.at(k0, H)          # (n,) or, washing out after a repair, (H, n)
         u_model = last.copy() if k0 > 0 else self.u_init_model.copy()
+        if self.free_plan is not None:        # the boosters in no agent play the plan
+            fp, free = self.free_plan, self._free_cols
+            plan[:, free] = fp[np.minimum(np.arange(k0, k0 + H), fp.shape[0] - 1)][:, free]
+            u_model[free] = fp[min(k0, fp.shape[0] - 1), free]
+        bias = self.estimator.at(k0, H)          # (n,) or, washing out after a repair, (H, n)
         infeasible_here: list[str] = []
         soon = False                   # slack needed within the plan's first hour
         status_counts = self.stats["solver_status"]
@@ -332,8 +341,15 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     u0_m[to_scen] = initial_values(scenario, network)
     # (nodes no booster controls are named with the reason by the pipeline's serviceability)
     uncontrolled = [n for n in mon if not any(n in z.nodes for z in zones)]
+    free_plan = None
+    if inputs.plan is not None and c.objective != "economic":
+        # a booster in no agent gets no feedback: it plays the plan shown on the plant (the
+        # agents' plan assumes its values there; held at its initial value instead, its water
+        # reaches the nodes through tanks, beyond the model's memory: Net3's booster 60)
+        free_plan = np.zeros((np.asarray(inputs.plan.u).shape[0], model.n_inputs))
+        free_plan[:, to_scen] = np.asarray(inputs.plan.u, float)
     ctrl = RFMPC(scenario=scenario, model=model, agents=agents, settings=c, dt=dt,
-                 u_init_model=u0_m, to_scenario=to_scen,
+                 u_init_model=u0_m, to_scenario=to_scen, free_plan=free_plan,
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),
                  setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                  safety_zone=eps_by_node, warnings=warns)
