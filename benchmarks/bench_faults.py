@@ -259,6 +259,19 @@ def compare(a: list[dict], b: list[dict]) -> None:
 
 # --------------------------------------------------------------------------- detection alone
 
+def _loaded_for(broken: Path, hours: float | None):
+    """The scenario at ``broken``, its duration replaced by ``hours`` (a copy beside it)."""
+    import yaml
+    from dwqc_cli.config import load_scenario
+    if hours is None:
+        return load_scenario(broken)
+    data = yaml.safe_load(broken.read_text())
+    data["time"]["duration"] = f"{hours:g}h"
+    path = broken.with_name(f"{broken.stem}_{hours:g}h.yaml")
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return load_scenario(path)
+
+
 def _replay(broken: Path, faults: list, hours: float | None = None) -> dict:
     """The scenario's residual detector against its plant's hydraulics, no controller.
 
@@ -268,20 +281,12 @@ def _replay(broken: Path, faults: list, hours: float | None = None) -> dict:
     candidate states are the scenario's (its faults held from t = 0); ``hours`` replaces the
     duration. Returns {events: [(time_s, [fault ids])], plant: HydraulicRecord, normal, dt,
     max_residual, cpu_s}."""
-    import yaml
     from dwqc_cli import pipeline
-    from dwqc_cli.config import load_scenario
     from dwqc_cli.control.supervisor import residual_detector
     from dwqc_cli.plant import simulate_hydraulics
 
     c0 = time.process_time()
-    path = broken
-    if hours is not None:
-        data = yaml.safe_load(broken.read_text())
-        data["time"]["duration"] = f"{hours:g}h"
-        path = broken.with_name(f"{broken.stem}_{hours:g}h.yaml")
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
-    loaded = load_scenario(path)
+    loaded = _loaded_for(broken, hours)
     sc, net = loaded.scenario, pipeline.network_of(loaded)
     pred = pipeline.predicted_hydraulics(loaded, net)
     dt, dur = float(sc.time.control_step), float(sc.time.duration)
@@ -323,20 +328,14 @@ def _noisy_free(broken: Path, hours: float, demand: float, seed: int) -> dict:
     to +-``demand`` (redrawn hourly), the best constant dosing in the loop, with the
     scenario's residual detector (the break still a candidate state) watching it: its events
     and largest normal residual."""
-    import yaml
     from dwqc_cli import pipeline
-    from dwqc_cli.config import load_scenario
     from dwqc_cli.config.models import ConstantSettings, Uncertainty
     from dwqc_cli.control import build_controller
     from dwqc_cli.control.supervisor import residual_detector
     from dwqc_cli.simulate import run_closed_loop
 
     c0 = time.process_time()
-    data = yaml.safe_load(broken.read_text())
-    data["time"]["duration"] = f"{hours:g}h"
-    path = broken.with_name(f"{broken.stem}_{hours:g}h.yaml")
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
-    loaded = load_scenario(path)
+    loaded = _loaded_for(broken, hours)
     sc, net = loaded.scenario, pipeline.network_of(loaded)
     det = residual_detector(sc, net, pipeline.predicted_hydraulics(loaded, net))
     free = sc.model_copy(update={"faults": [], "controller": ConstantSettings(),

@@ -156,6 +156,20 @@ def _scenario_schedule(scenario, network, model, schedule: np.ndarray) -> np.nda
     return U
 
 
+def held_in_window(y: np.ndarray, band: tuple, win: np.ndarray, n_steps: int) -> np.ndarray:
+    """(n_steps, M) bool: chlorine ``y`` (rows k = time k dt, mg/L) in ``band`` (lo, hi arrays)
+    at the evaluation window's steps ``win``; True outside the window (and False where ``y``
+    stops short of it)."""
+    from dwqc_cli.config.bands import in_band
+    M = y.shape[1]
+    inside = np.zeros((n_steps, M), dtype=bool)
+    n = min(n_steps, y.shape[0])
+    inside[:n] = in_band(y[:n], *band)
+    held = np.ones((n_steps, M), dtype=bool)
+    held[win] = inside[win]
+    return held
+
+
 def constant_reach(scenario, network) -> PlantReach:
     """The plant check when the joint LP has no schedule: constant dosing (every booster at its
     initial value) is then the one schedule shown on the plant, played once (the run is the
@@ -176,7 +190,7 @@ def constant_reach(scenario, network) -> PlantReach:
         mg/L (MASS boosters mg/min); ``response`` = ``constant_response`` (K+1, M) its chlorine at
         the monitored nodes, mg/L; no LP fields (``lp_claims`` all False, ``lp_error`` 0).
     """
-    from dwqc_cli.config.bands import band_arrays, in_band, window_steps
+    from dwqc_cli.config.bands import band_arrays, window_steps
     from dwqc_cli.planning.values import initial_values
     from dwqc_cli.plant.responses import run_schedule
     dt = float(scenario.time.control_step)
@@ -185,13 +199,8 @@ def constant_reach(scenario, network) -> PlantReach:
     K, M = int(round(dur / dt)), len(scenario.monitored_ids)
     u0 = initial_values(scenario, network)
     y = np.asarray(run_schedule(scenario, network, u0[None, :], full=True).chlorine, float)
-    lo, hi = band_arrays(scenario)
     win = window_steps(scenario, dt, K)
-    held = np.ones((K, M), dtype=bool)
-    n = min(K, y.shape[0])
-    inside = np.zeros((K, M), dtype=bool)
-    inside[:n] = in_band(y[:n], lo, hi)
-    held[win] = inside[win]
+    held = held_in_window(y, band_arrays(scenario), win, K)
     return PlantReach(held=held, chosen=CONSTANT, lp_held=held, lp_error=np.zeros((K, M)),
                       lp_claims=np.zeros((K, M), dtype=bool),
                       counts={CONSTANT: int(held[win].sum()) if win.size else 0},
@@ -202,7 +211,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     """Replay, learn once, compare with the initial values; uncached."""
     from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
     from dwqc_cli.planning.values import initial_values
-    from dwqc_cli.config.bands import band_arrays, in_band, window_steps
+    from dwqc_cli.config.bands import band_arrays, window_steps
     from dwqc_cli.plant.responses import run_schedule
 
     mon = scenario.monitored_ids
@@ -220,12 +229,7 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
-        inside = np.zeros((n_steps, M), dtype=bool)
-        n = min(n_steps, y.shape[0])
-        inside[:n] = in_band(y[:n], lo, hi)
-        held = np.ones((n_steps, M), dtype=bool)
-        held[win] = inside[win]
-        return held, y
+        return held_in_window(y, (lo, hi), win, n_steps), y
 
     def count(h):
         return int(h[win].sum()) if win.size else 0
