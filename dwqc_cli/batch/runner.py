@@ -145,7 +145,11 @@ def _client(workers: int, scheduler: str | None, tmp: Path | None = None):
                                # on a free port (never 8787, which may be taken)
                                scheduler_kwargs={"dashboard": False,
                                                  "dashboard_address": "127.0.0.1:0"},
-                               silence_logs=logging.ERROR,
+                               # CRITICAL: a worker whose heartbeat meets the scheduler
+                               # closing at the batch's end logs a traceback at ERROR (a
+                               # shutdown race in distributed); a run's own failure reaches
+                               # the client through its future and becomes a failed row
+                               silence_logs=logging.CRITICAL,
                                **({} if tmp is None else {"local_directory": str(tmp)}))
     return Client(cluster, set_as_default=False), cluster
 
