@@ -1,7 +1,10 @@
 """The path kernel's sparse-product propagation gives the terms of the original propagation
 (every G_j row kept, duplicates summed by sorting: tests/_kernel_reference.py), on the benchmark's
 normal and pipe-17 break states, with FLOWPACED and MASS boosters, and on Net3 (tanks, pumps,
-long transit lags); and its store holds only the rows later levels still read."""
+long transit lags) -- the same terms, coefficients within 1e-7 (the same-level closure sums its
+powers by repeated squaring, the reference one power at a time: another order of sums, and
+another point where entries below the 1e-6 prune drop); and its store holds only the rows later
+levels still read."""
 
 from __future__ import annotations
 
@@ -36,7 +39,7 @@ def _same(new, ref):
         assert len(a) == len(b) > 0, which
         for f in ("b", "row", "inj_step", "d"):
             assert np.array_equal(getattr(a, f), getattr(b, f)), (which, f)
-        assert np.abs(a.coef - b.coef).max() <= 1e-12, which
+        assert np.abs(a.coef - b.coef).max() <= 1e-7, which
 
 
 @pytest.fixture(scope="module")
@@ -84,10 +87,12 @@ def test_store_keeps_only_rows_still_read(bench, monkeypatch):
 
 
 def test_public_scipy_product_route(bench, monkeypatch):
-    """Without scipy's compiled product the kernel falls back on the public one: same terms."""
+    """Without scipy's compiled product and sum the kernel falls back on the public ones: same
+    terms."""
     sc, net, states = bench
     ref = path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60)
     monkeypatch.setattr(sparse_dp, "_csr_matmat", None)
+    monkeypatch.setattr(sparse_dp, "_csr_plus_csr", None)
     _same(path_kernel(net, states[0], sc.boosters, sc.monitored_ids, tau_s=60), ref)
 
 

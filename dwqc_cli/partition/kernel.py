@@ -36,7 +36,7 @@ import numpy as np
 
 from dwqc_cli.config.models import Booster, Quality
 from dwqc_cli.hydraulics import OperationalState
-from dwqc_cli.partition.sparse_dp import Store, level_csr, matmat, pruned, summed
+from dwqc_cli.partition.sparse_dp import Store, level_csr, matmat, plus, pruned
 from dwqc_cli.partition.tracking import (interpolated_edges, tracking_setup)
 from dwqc_cli.partition.transport import (LITRES_PER_VOLUME, Transport, flow_factor)
 from dwqc_cli.plant import Network
@@ -308,6 +308,30 @@ def _by_level(j: np.ndarray, n_lev: int) -> tuple[np.ndarray, np.ndarray]:
     return o, bounds
 
 
+def _closed(g: tuple, a: tuple, n_nodes: int, n_cols: int, prune: float) -> tuple:
+    """(I + A + A^2 + ...) g for one level's same-level edges ``a`` (n_nodes x n_nodes CSR,
+    acyclic but for self-loops of weight below 1) and that level's rows ``g`` (CSR, n_nodes
+    x n_cols), by repeated squaring on the part that moves: y = A g, then y <- (I + P) y,
+    P <- P^2 from P = A, which holds the powers 1 .. 2^r after r rounds (rows only where
+    same-level edges arrive); g + y at the end. Chains of zero-delay links 50 deep
+    (Micropolis) take 6 rounds where the series took 50 products. Entries below ``prune``
+    are dropped from every product (a power's entry below it moves a coefficient of at most
+    1 by less)."""
+    y = pruned(matmat(n_nodes, n_cols, a, g), prune)
+    if y[0][-1] == 0:
+        return g
+    p = a
+    for _ in range(8):      # powers up to 2^8: past the 200 terms the series ran to
+        py = pruned(matmat(n_nodes, n_cols, p, y), prune)
+        if py[0][-1] == 0:
+            break
+        y = pruned(plus(y, py, n_nodes, n_cols), prune)
+        p = pruned(matmat(n_nodes, n_nodes, p, p), prune)
+        if p[0][-1] == 0:
+            break
+    return pruned(plus(g, y, n_nodes, n_cols), prune)
+
+
 def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
               btypes: tuple[str, ...], masked: set[str], tank_kb: dict[str, float], *,
               n_cols: int, col_of, dt: float, sample_every: int, rows: np.ndarray,
@@ -343,14 +367,7 @@ def propagate(network: Network, tr: Transport, boosters: tuple[str, ...],
         g = pruned(matmat(n_nodes, n_cols, past_lv(j), store.csr()), prune)
         a = same_lv(j)
         if a[0][-1] and g[0][-1]:
-            parts, x = [g], g
-            for _ in range(min(n_nodes, 200)):
-                x = pruned(matmat(n_nodes, n_cols, a, x), prune)
-                if x[0][-1] == 0:
-                    break
-                parts.append(x)
-            if len(parts) > 1:
-                g = pruned(summed(parts, n_nodes, n_cols), prune)
+            g = _closed(g, a[:3], n_nodes, n_cols, prune)
         if j % sample_every == 0:
             ln = np.diff(g[0])[rows]
             idx = np.repeat(g[0][rows] - (np.cumsum(ln) - ln), ln) + np.arange(int(ln.sum()))

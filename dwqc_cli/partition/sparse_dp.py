@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import numpy as np
 
-try:            # scipy's compiled sparse product on raw CSR arrays (no wrapper per call)
+try:            # scipy's compiled sparse product and sum on raw CSR arrays (no wrapper per call)
     from scipy.sparse._sparsetools import csr_matmat as _csr_matmat
-except ImportError:     # pragma: no cover - a scipy without it: the public product below
-    _csr_matmat = None
+    from scipy.sparse._sparsetools import csr_plus_csr as _csr_plus_csr
+except ImportError:     # pragma: no cover - a scipy without them: the public operations below
+    _csr_matmat = _csr_plus_csr = None
 
 
 def matmat(n_rows: int, n_cols: int, a: tuple, b: tuple) -> tuple:
@@ -59,6 +60,21 @@ def pruned(g: tuple, prune: float) -> tuple:
         return g
     cs = np.concatenate([[0], np.cumsum(keep)])
     return cs[gp], gj[keep], gx[keep]
+
+
+def plus(a: tuple, b: tuple, n_rows: int, n_cols: int) -> tuple:
+    """CSR ``a + b`` (raw arrays, n_rows rows each; columns may be unsorted within a row):
+    each entry is a's plus b's, exact zeros dropped, columns unsorted within a row."""
+    if _csr_plus_csr is None:       # pragma: no cover - a scipy without the compiled module
+        return summed([a, b], n_rows, n_cols)
+    ap, aj, ax = a
+    bp, bj, bx = b
+    nnz = int(ap[-1] - ap[0] + bp[-1] - bp[0])
+    cp = np.empty(n_rows + 1, dtype=np.int64)
+    cj = np.empty(nnz, dtype=np.int64)
+    cx = np.empty(nnz)
+    _csr_plus_csr(n_rows, n_cols, ap, aj, ax, bp, bj, bx, cp, cj, cx)
+    return cp, cj[:cp[-1]], cx[:cp[-1]]
 
 
 def summed(parts: list, n_rows: int, n_cols: int) -> tuple:
