@@ -461,9 +461,12 @@ def test_signals_remove_the_epanet_temp_dir(tmp_path, sig):
     s = scenario(tmp_path, name="long.yaml", body=SHORT.replace("duration: 1h", "duration: 300d")
                  .replace("end: 1h", "end: 300d"))
     env = dict(os.environ, TMPDIR=str(tmp))
+    # the default SIGINT action in the child: a test run started in the background by a shell
+    # without job control inherits SIGINT ignored, and Python then keeps it ignored
     p = subprocess.Popen([sys.executable, "-m", "dwqc_cli", "simulate", "-s", str(s), "--out",
                           str(tmp_path / "run"), "-q"], env=env, stdout=subprocess.PIPE,
-                         stderr=subprocess.STDOUT, text=True)
+                         stderr=subprocess.STDOUT, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.time() + 30
     held = 0                     # the closed loop holds its project (reading the network is brief)
     while held < 5 and time.time() < deadline and p.poll() is None:

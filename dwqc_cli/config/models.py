@@ -459,6 +459,14 @@ class Identification(Strict):
         0, ge=0, description="extra experiments around each booster's operating level (its "
         "initial value) where the ladder design does not reach it, plus one constant run there "
         "checked in fit.json's regime_fit; 0: none")
+    experiment_tolerance_mg_L: float | None = Field(
+        None, gt=0, description="EPANET quality tolerance of the estimation experiments where "
+        "the plant's is coarser (mg/L, e.g. 0.001; the .inp's default 0.01 merges water "
+        "differing by less into one segment, an error a linear model cannot follow): the model "
+        "is fitted to the network's transport, and a twin of one experiment at the plant's "
+        "tolerance adds the plant's segment-merging error to the output-error bound. Lower "
+        "validation max error, but the model then predicts the plant itself slightly less "
+        "well (docs/identification.md); null (default): the plant's tolerance, no twin")
 
 
 class Outputs(Strict):

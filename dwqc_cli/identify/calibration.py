@@ -38,12 +38,16 @@ def _window_max(a: np.ndarray, w: int) -> np.ndarray:
 
 def calibrate_output_error(box_model: StateModel, outs, X: np.ndarray, active: np.ndarray,
                            usable: np.ndarray, U: np.ndarray, Y_out: np.ndarray, settings,
-                           kw: dict, nodes) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+                           kw: dict, nodes, noise: np.ndarray | None = None
+                           ) -> tuple[np.ndarray, np.ndarray, dict, dict]:
     """(sigma (K, N) output-error bound, held-out residuals (E, K, N), the full box model's
     max-term simulation of the output experiments, the calibration record for the metadata).
     ``outs`` the output structure, X/active/usable/U/Y_out the output experiments' arrays,
     ``settings`` the identification Settings (calibration_folds, error_window_steps,
-    error_quantile, error_factor), ``kw`` the estimator keywords."""
+    error_quantile, error_factor), ``kw`` the estimator keywords. ``noise`` (K, N): the
+    plant's output minus an estimation experiment's on the same input where the experiments
+    ran at a finer quality tolerance (mg/L: the plant's segment-merging error); its per-node
+    ``error_quantile`` of |noise| is added to the bound."""
     E, K, N = Y_out.shape
     folds = max(2, min(settings.calibration_folds, E))
     resid = np.zeros((E, K, N))
@@ -64,10 +68,14 @@ def calibrate_output_error(box_model: StateModel, outs, X: np.ndarray, active: n
     exc[:, 0] = 0.0
     floor = np.quantile(exc[:, 1:].reshape(-1, N), settings.error_quantile, axis=0)
     sigma = np.maximum(_window_max(exc.max(axis=0), settings.error_window_steps), floor)
-    sigma = sigma * settings.error_factor
+    merge = (np.quantile(np.abs(noise[1:]), settings.error_quantile, axis=0)
+             if noise is not None else np.zeros(N))
+    sigma = (sigma + merge[None, :]) * settings.error_factor
     record = {"folds": folds, "window_steps": settings.error_window_steps,
               "quantile": settings.error_quantile,
               "floor_mg_L": {n: float(x) for n, x in zip(nodes, floor)},
               "factor": settings.error_factor,
-              "cv_rmse_mg_L": float(np.sqrt(np.mean(resid[:, 1:] ** 2)))}
+              "cv_rmse_mg_L": float(np.sqrt(np.mean(resid[:, 1:] ** 2))),
+              "segment_merging_mg_L": ({n: float(x) for n, x in zip(nodes, merge)}
+                                       if noise is not None else None)}
     return sigma, resid, full, record

@@ -36,7 +36,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dwqc_cli._version import __version__
-from dwqc_cli.config.models import PLANT_FAULTS, Scenario
+from dwqc_cli.config.models import PLANT_FAULTS, Quality, Scenario
 from dwqc_cli.identify.calibration import _with_terms, calibrate_output_error
 from dwqc_cli.identify.diagnostics import (impact_summary, inflow_fit, missed_nodes,
                                            node_to_node_fit, pair_coefficients, regime_fit,
@@ -51,7 +51,7 @@ from dwqc_cli.identify.structure import Structure
 from dwqc_cli.identify.structure_edit import (_augment, _prune, _refit_changed, _select_widen,
                                               _structure,
                                               _time_union, _widen)
-from dwqc_cli.plant import Network, epanet_version
+from dwqc_cli.plant import Network, epanet_version, quality_tolerance
 
 # re-exported: these names lived here before the module was split
 __all__ = ["Settings", "StateResult", "Prepared", "horizon_of", "state_faults", "prepare_state",
@@ -100,7 +100,11 @@ class Settings:
     upstream boosters' switches arrive inside a control step, and the sampled outlet then
     misrepresents the step (on the thesis benchmark, 14 h, holds of one step: validation RMSE
     0.004 -> 0.010 mg/L; 4 h holds: 0.004, and the model at the constant 0.3 mg/L improves,
-    RMSE 0.0058 -> 0.0048, max 0.141 -> 0.076 mg/L)."""
+    RMSE 0.0058 -> 0.0048, max 0.141 -> 0.076 mg/L). ``experiment_tolerance_mg_L``: EPANET's
+    quality tolerance (mg/L) in the estimation experiments where the plant's is coarser, with
+    a twin of output experiment 0 at the plant's tolerance whose difference (the plant's
+    segment merging) widens the output-error bound; None: the plant's, no twin
+    (docs/identification.md)."""
 
     n_experiments: int = 32
     seed: int = 0
@@ -143,12 +147,15 @@ class Settings:
     fit_max_mg_L: float = 0.02
     n_regime_experiments: int = 0
     regime_hold_s: float = 14400.0
+    experiment_tolerance_mg_L: float | None = None
 
     def key(self) -> dict:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "workers"}
         if not self.n_regime_experiments:     # off: the key (and the caches) of before
             d.pop("n_regime_experiments")
             d.pop("regime_hold_s")
+        if self.experiment_tolerance_mg_L is None:
+            d.pop("experiment_tolerance_mg_L")
         return d
 
 
@@ -190,8 +197,11 @@ class Prepared:
     ``inputs``/``scenarios`` hold, in this order, the ``n_out`` output experiments (all SETPOINT
     boosters active: the regime the MPC keeps), the ``n_in`` inflow experiments (pass-through
     blocks, to observe booster inflows), the ``n_reg`` regime experiments
-    (:func:`.experiments.regime_design`), the validation experiment (fresh seed, output design)
-    and, with regime experiments, the constant run at the operating levels."""
+    (:func:`.experiments.regime_design`), the validation experiment (fresh seed, output design),
+    with regime experiments the constant run at the operating levels, and where the estimation
+    experiments run at a finer quality tolerance than the plant's, ``twin``: the index of
+    output experiment 0's input run at the plant's (its difference from experiment 0 is the
+    plant's segment-merging error, :func:`.calibration.calibrate_output_error`)."""
 
     name: str
     faults: list
@@ -207,6 +217,7 @@ class Prepared:
     timings: dict
     regime: Design | None = None
     n_reg: int = 0
+    twin: int | None = None
 
 
 def experiment_base(scenario: Scenario, net: Network, faults: list, settings: Settings
@@ -302,9 +313,25 @@ def prepare_state(scenario: Scenario, net: Network, name: str, faults: list,
             scs.append(_quiet(base))
         else:
             scs.append(base)
+    twin = None
+    tol = settings.experiment_tolerance_mg_L
+    if tol is not None and tol < quality_tolerance(base.quality, net):
+        # the estimation experiments at the finer tolerance; the validation run, the
+        # regime check and a twin of output experiment 0 at the plant's
+        n_est = E + n_in + n_reg
+        inputs.append(inputs[0])
+        scs.append(scs[0])
+        scs[:n_est] = [_with_tolerance(x, tol) for x in scs[:n_est]]
+        twin = len(inputs) - 1
     return Prepared(name=name, faults=faults, K=K, dt=dt, structure=structure, design=design,
                     inflow_design=inflow_design, n_out=E, n_in=n_in, inputs=inputs,
-                    scenarios=scs, timings=tt, regime=reg, n_reg=n_reg)
+                    scenarios=scs, timings=tt, regime=reg, n_reg=n_reg, twin=twin)
+
+
+def _with_tolerance(scenario: Scenario, tol: float) -> Scenario:
+    q = scenario.quality
+    q = q.model_copy(update={"tolerance": tol}) if q is not None else Quality(tolerance=tol)
+    return scenario.model_copy(update={"quality": q})
 
 
 def hydraulics_scenario(scenario: Scenario, net: Network, faults: list, settings: Settings
@@ -443,9 +470,11 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         inflow_free=inflow_free, metadata=meta)
     tt["estimation_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    noise = None if prep.twin is None else (results[prep.twin].quality[:K][:, midx]
+                                            - results[0].quality[:K][:, midx])
     sigma, resid, full, meta["calibration"] = calibrate_output_error(
         box_model, outs, X[:E], active[:E], usable[:E], U[:E], Q[:E, :K, :][:, :, midx],
-        settings, kw, scenario.monitored_ids)
+        settings, kw, scenario.monitored_ids, noise=noise)
     model = _with_terms(box_model, box_model.terms, eo.free, eo.free_lo - sigma,
                         eo.free_hi + sigma, output_error=sigma, metadata=meta)
     tt["calibration_s"] = time.perf_counter() - t0

@@ -76,6 +76,9 @@ class Network:
     bulk_order: float = 1.0
     wall_order: float = 1.0
     tank_order: float = 1.0
+    # [OPTIONS] TOLERANCE: EPANET merges a pipe's new water into its last segment when the two
+    # differ by less (mg/L)
+    quality_tolerance: float = 0.01
 
     @property
     def n_nodes(self) -> int:
@@ -209,6 +212,7 @@ def _read_network(path: Path, sha: str) -> Network:
             report_step_s=float(en.gettimeparam(ph, en.REPORTSTEP)),
             _index={k: i for i, k in enumerate(node_ids)},
             _lindex={k: j for j, k in enumerate(link_ids)},
+            quality_tolerance=float(en.getoption(ph, en.TOLERANCE)),
             **_reaction_options(ph),
         )
     check_finite(path, path.read_bytes().decode("utf-8", "replace"),      # (plant/finite.py)
