@@ -39,6 +39,9 @@ def test_identify_writes_models_fit_and_plots_then_reloads(short_scenario, tmp_p
     for key in ("validation_rmse_mg_L", "validation_max_abs_mg_L",
                 "validation_inside_bounds_fraction"):
         assert key in st and all(key in n for n in st["nodes"].values())
+    # the validation's own resolution, the benchmark .inp's quality tolerance, shown with it
+    assert st["plant_quality_tolerance_mg_L"] == 0.01
+    assert "quality tolerance 0.01 mg/L" in " ".join(r.output.split())
     assert (out / "models" / "normal.npz").is_file() and (out / "models" / "normal.json").is_file()
     man = json.loads((out / "manifest.json").read_text())
     assert "total_s" in man["time_per_state_s"]["normal"]

@@ -43,6 +43,11 @@ def identify(
                       f"{d['validation_max_abs_mg_L']:.4f}",
                       f"{100 * d['validation_inside_bounds_fraction']:.1f}",
                       f"{d['mean_interval_width_mg_L']:.4f}")
+    tols = {f.get("plant_quality_tolerance_mg_L") for f in res.fit["states"].values()} - {None}
+    if tols:
+        t.caption = (f"validation on the plant as the scenario defines it: EPANET quality "
+                     f"tolerance {max(tols):g} mg/L (water differing by less is merged into one "
+                     f"segment; errors of that order are the solver's, docs/identification.md)")
     console.print(t)
     p = Table(title="impact coefficients, hour [10, 11] (booster -> node, summed over the delay "
                     "set; a dimensionless gain: mg/L at the node per mg/L injected)")

@@ -415,6 +415,8 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
     fit["impact_coefficients"] = impact_summary(model)
     fit["node_to_node"] = node_to_node_fit(scenario, net, faults, K, dt, Q[:E], settings)
     fit["plant_warnings"] = int(sum(r.warnings for r in results))
+    # the validation run's own resolution: EPANET merges water differing by less than this
+    fit["plant_quality_tolerance_mg_L"] = quality_tolerance(scenario.quality, net)
     _misfits(fit, model, name, int(round(horizon_of(scenario, settings) / dt)), settings)
     tt["validation_s"] = time.perf_counter() - t0
     tt["total_s"] = time.perf_counter() - t_start
