@@ -55,6 +55,15 @@ class Plan:
     source: str
     y_constant: object = None
 
+    def in_model_order(self, n_inputs: int, to_model) -> "np.ndarray":
+        """(K, n_inputs) ``u`` in a model's booster order: column ``to_model[i]`` holds the
+        scenario's booster i (mg/L; columns of no scenario booster 0)."""
+        import numpy as np
+        u = np.asarray(self.u, float)
+        out = np.zeros((u.shape[0], n_inputs))
+        out[:, np.asarray(to_model, dtype=np.int64)] = u
+        return out
+
 
 @dataclass(frozen=True)
 class ControllerInputs:

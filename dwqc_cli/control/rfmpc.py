@@ -16,7 +16,8 @@ Each control step k0 (t = k0 * dt):
 2. every agent's QP (:class:`~dwqc_cli.control.zoneqp.ZoneQP`) is updated with the step's
    time-varying model terms, the free response + d, the other boosters' planned inputs, and
    solved warm-started from its shifted previous solution;
-3. the first move of each agent is applied; boosters in no agent hold their initial value.
+3. the first move of each agent is applied; boosters in no agent play the feedforward plan
+   (without one they hold their initial value).
 
 A step whose QP needs slack on the tightened band (beyond ``SLACK_TOL``) is *infeasible*: the
 current initial output lies outside the robustly feasible set of that agent's controller; the
@@ -346,8 +347,7 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
         # a booster in no agent gets no feedback: it plays the plan shown on the plant (the
         # agents' plan assumes its values there; held at its initial value instead, its water
         # reaches the nodes through tanks, beyond the model's memory: Net3's booster 60)
-        free_plan = np.zeros((np.asarray(inputs.plan.u).shape[0], model.n_inputs))
-        free_plan[:, to_scen] = np.asarray(inputs.plan.u, float)
+        free_plan = inputs.plan.in_model_order(model.n_inputs, to_scen)
     ctrl = RFMPC(scenario=scenario, model=model, agents=agents, settings=c, dt=dt,
                  u_init_model=u0_m, to_scenario=to_scen, free_plan=free_plan,
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),
