@@ -56,8 +56,20 @@ class Plan:
     y_constant: object = None
 
     def in_model_order(self, n_inputs: int, to_model) -> "np.ndarray":
-        """(K, n_inputs) ``u`` in a model's booster order: column ``to_model[i]`` holds the
-        scenario's booster i (mg/L; columns of no scenario booster 0)."""
+        """The plan in a model's booster order.
+
+        Parameters
+        ----------
+        n_inputs : int
+            The model's booster count.
+        to_model : array of int
+            ``to_model[i]``: the model column of the scenario's booster i.
+
+        Returns
+        -------
+        np.ndarray
+            (K, n_inputs) mg/L (MASS boosters mg/min); columns of no scenario booster 0.
+        """
         import numpy as np
         u = np.asarray(self.u, float)
         out = np.zeros((u.shape[0], n_inputs))

@@ -63,8 +63,21 @@ def pruned(g: tuple, prune: float) -> tuple:
 
 
 def plus(a: tuple, b: tuple, n_rows: int, n_cols: int) -> tuple:
-    """CSR ``a + b`` (raw arrays, n_rows rows each; columns may be unsorted within a row):
-    each entry is a's plus b's, exact zeros dropped, columns unsorted within a row."""
+    """Sum of two CSR matrices given as raw arrays.
+
+    Parameters
+    ----------
+    a, b : tuple of (indptr, indices, data)
+        ``n_rows`` rows each, int64 index arrays; columns may be unsorted within a row.
+    n_rows, n_cols : int
+        The matrices' shape.
+
+    Returns
+    -------
+    tuple of (indptr, indices, data)
+        ``a + b``: each entry a's plus b's, exact zeros dropped, columns unsorted within a
+        row.
+    """
     if _csr_plus_csr is None:       # pragma: no cover - a scipy without the compiled module
         return summed([a, b], n_rows, n_cols)
     ap, aj, ax = a

@@ -102,8 +102,21 @@ def apply_quality(ph: Any, net: Network, quality: Quality | None, boosters_prese
 
 
 def quality_tolerance(quality: Quality | None, net: Network) -> float:
-    """EPANET's quality tolerance a plant of this ``quality`` section runs at (mg/L): the
-    section's ``tolerance``, else the .inp's."""
+    """EPANET's quality tolerance of a plant.
+
+    Parameters
+    ----------
+    quality : Quality or None
+        The scenario's ``quality`` section.
+    net : Network
+        The network (its .inp's ``[OPTIONS] TOLERANCE``).
+
+    Returns
+    -------
+    float
+        mg/L: the section's ``tolerance``, else the .inp's (EPANET merges water that differs
+        from a pipe's last segment by less into that segment).
+    """
     if quality is not None and quality.tolerance is not None:
         return float(quality.tolerance)
     return float(net.quality_tolerance)
