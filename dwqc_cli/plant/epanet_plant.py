@@ -101,27 +101,6 @@ def apply_quality(ph: Any, net: Network, quality: Quality | None, boosters_prese
         en.setnodevalue(ph, i, en.SOURCEQUAL, src.value)
 
 
-def quality_tolerance(quality: Quality | None, net: Network) -> float:
-    """EPANET's quality tolerance of a plant.
-
-    Parameters
-    ----------
-    quality : Quality or None
-        The scenario's ``quality`` section.
-    net : Network
-        The network (its .inp's ``[OPTIONS] TOLERANCE``).
-
-    Returns
-    -------
-    float
-        mg/L: the section's ``tolerance``, else the .inp's (EPANET merges water that differs
-        from a pipe's last segment by less into that segment).
-    """
-    if quality is not None and quality.tolerance is not None:
-        return float(quality.tolerance)
-    return float(net.quality_tolerance)
-
-
 def align_time_steps(ph: Any, net: Network, duration_s: float, control_step_s: float) -> None:
     """Make EPANET's hydraulic steps land on every control time (only ever shortens them)."""
     call(en.settimeparam, ph, en.DURATION, int(round(duration_s)), what="setting the duration")

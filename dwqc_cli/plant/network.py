@@ -220,3 +220,24 @@ def _read_network(path: Path, sha: str) -> Network:
                   "base demand": net.base_demand, "bulk coefficient": net.kbulk,
                   "wall coefficient": net.kwall, "initial quality": net.initial_quality})
     return net
+
+
+def quality_tolerance(quality, net: Network) -> float:
+    """EPANET's quality tolerance of a plant.
+
+    Parameters
+    ----------
+    quality : dwqc_cli.config.models.Quality or None
+        The scenario's ``quality`` section.
+    net : Network
+        The network (its .inp's ``[OPTIONS] TOLERANCE``).
+
+    Returns
+    -------
+    float
+        mg/L: the section's ``tolerance``, else the .inp's (EPANET merges water that differs
+        from a pipe's last segment by less into that segment).
+    """
+    if quality is not None and quality.tolerance is not None:
+        return float(quality.tolerance)
+    return float(net.quality_tolerance)
