@@ -115,3 +115,21 @@ def test_step_gains_dense_batches_match_sparse(monkeypatch):
     sparse = step_gains(net, st, cands, mon, control_step_s=300, tau_s=150, dense=False)
     assert dense.shape == sparse.shape
     assert np.abs(dense - sparse).max() < 1e-4
+
+
+def test_delay_range_narrows_where_the_earliest_component_faded():
+    """Arrival tracking may keep the latest significant component of a booster's water at a
+    node while the earliest faded below the threshold at every step (exnet-3's booster 41:
+    `dwqc partition` printed a delay of '140--inf'): the node's delay range is then d_min
+    alone, never minus infinity."""
+    from types import SimpleNamespace
+
+    from dwqc_cli.partition.zones import controllability
+    gain = np.full((1, 2, 4), 0.5)
+    dmin = np.array([[[np.nan, 3, 4, 5], [np.nan, 2, 2, 2]]], float)
+    dmax = np.array([[[np.nan, np.nan, np.nan, np.nan], [np.nan, 6, 7, 8]]], float)
+    k = SimpleNamespace(gain_matrix=lambda: gain, delays=lambda: (dmin, dmax),
+                        control_step_s=600.0, boosters=["b"], targets=["n1", "n2"])
+    _, delays, _, _ = controllability(k, (0, 4))
+    assert delays["b"]["n1"] == (30.0, 30.0)          # 3 steps of 10 min, d_min alone
+    assert delays["b"]["n2"] == (20.0, 80.0)

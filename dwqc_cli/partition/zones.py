@@ -120,6 +120,9 @@ def controllability(kernel, window_steps: tuple[int, int],
     anyd = np.isfinite(dmin).any(axis=2)
     lo = np.where(np.isfinite(dmin), dmin, np.inf).min(axis=2, initial=np.inf)
     hi = np.where(np.isfinite(dmax), dmax, -np.inf).max(axis=2, initial=-np.inf)
+    # arrival tracking may keep a node's latest significant component where the earliest
+    # faded below its threshold at every step (no d_max): the range is then d_min alone
+    hi = np.where(np.isfinite(hi), hi, lo)
     over = gw >= th.min_impact
     imin = np.where(over, gw, np.inf).min(axis=2, initial=np.inf)
     imax = np.where(over, gw, -np.inf).max(axis=2, initial=-np.inf)
