@@ -214,3 +214,17 @@ def test_the_plans_lp_keeps_room_inside_the_band_without_more_violations(tmp_pat
     (n0, v0, r0), (n1, v1, r1) = got["plain"], got["inner"]
     assert n1 <= n0 and v1 <= v0 * 1.01 + 1e-6       # no more violations bought for room
     assert r1 >= r0 + 0.1
+
+
+def test_out_of_band_spans_never_run_past_the_window():
+    """kpis.json ``unserved_nodes[].hours``: a span still on at the window's last sample ends
+    there (the run's end), not a control step after it (a 24 h run printed 24.17 h)."""
+    import numpy as np
+
+    from dwqc_cli.planning.service import _spans
+    steps = np.arange(72, 145)                    # 12:00-24:00 at 10 min
+    mask = np.zeros(steps.size, bool)
+    mask[10:20] = True                            # 13:40-15:20
+    mask[-4:] = True                              # 23:30 to the end
+    got = _spans(mask, steps, 600.0)
+    assert np.allclose(got, [[13 + 40 / 60, 15 + 20 / 60], [23.5, 24.0]])

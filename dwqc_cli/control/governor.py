@@ -115,6 +115,7 @@ class Governed:
         self.steps_on_constant = np.zeros(B, dtype=np.int64)
         self.after_fault = False       # a fault was known and is no longer (module docstring)
         self.model_nodes_of = self.nodes_of   # the nodes judged on the model's evidence
+        self.end_s = float("inf")     # the run's end (s): a fallback's recorded end stops there
 
     @classmethod
     def of(cls, inner: Any, scenario, network, controls: dict[str, list[str]],
@@ -135,6 +136,8 @@ class Governed:
         gov = cls(inner, initial_values(scenario, network), nodes_of, low, high,
                   scenario.controller.governor, dt, scenario.booster_ids, held, unheld)
         gov.monitored = list(mon)
+        if scenario.time.duration is not None:
+            gov.end_s = float(scenario.time.duration)
         model = _normal_model(inner)
         if model is not None:         # after a fault: every node the booster's model reaches,
             from dwqc_cli.control.cooperation import inflow_reach, reach_of   # itself or through
@@ -231,7 +234,8 @@ class Governed:
         self.next_hold[b] = min(2 * hold, self.max_hold)
         self.record[b].clear()
         self.fallbacks.append({"booster": self.boosters[b], "start_s": float(time_s),
-                               "end_s": float(time_s + hold * self.dt), "side": side,
+                               "end_s": float(min(time_s + hold * self.dt, self.end_s)),
+                               "side": side,
                                "nodes": [int(n) for n in nodes],
                                "constant": float(self.constant[b]), "evidence": evidence})
 

@@ -84,7 +84,9 @@ class Serviceability:
 
 
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
-    """[from_h, to_h] of the runs of True in ``mask`` over the control steps ``steps``."""
+    """[from_h, to_h] of the runs of True in ``mask`` over the samples ``steps`` (a run ends
+    at the first sample after it; one still on at the window's last sample ends there, the
+    run's end, never past it)."""
     out, start = [], None
     for k, on in zip(steps, mask):
         if on and start is None:
@@ -93,7 +95,7 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
             out.append([float(start * dt / 3600.0), float(k * dt / 3600.0)])
             start = None
     if start is not None:
-        out.append([float(start * dt / 3600.0), float((steps[-1] + 1) * dt / 3600.0)])
+        out.append([float(start * dt / 3600.0), float(steps[-1] * dt / 3600.0)])
     return out
 
 
