@@ -325,9 +325,18 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
         hp = float(horizon_s)
     duration, hp = _fit_hydraulics(d, data, duration, hp)
     warm, full = warm_up_s(dmax, duration)
+    full_hp = horizon_for(dmax, 86400.0)
+    why_hp = ("look-ahead = 1.25 x that plus 1 h" if horizon_s is not None or hp >= full_hp
+              else (f"1.25 x that plus 1 h would be {duration_text(full_hp)}, capped at "
+                    f"{duration_text(hp)}" + (f" on networks over {LARGE_JUNCTIONS} "
+                                              "junctions" if d.large else "")
+                    + ": the controller does not see its dosing arrive at the farthest "
+                      "nodes"))
+    if horizon_s is not None:
+        why_hp = "as asked"
     d.notes.append(f"Look-ahead {duration_text(hp)}: the slowest booster water reaches a "
-                   f"monitored node it holds after {dmax / 3600:.1f} h (look-ahead = 1.25 x "
-                   f"that plus 1 h); the boosters may change every "
+                   f"monitored node it holds after {dmax / 3600:.1f} h ({why_hp}); the "
+                   f"boosters may change every "
                    f"{duration_text(d.dt)} for the first 30 min of the look-ahead, then every "
                    f"{duration_text(max(1, int(round(hp / 12 / d.dt))) * d.dt)}. Before the "
                    f"run dwqc plans a dosing schedule for the whole day (the best one its "
