@@ -114,3 +114,12 @@ def test_scenario_new_duration_needs_a_unit(tmp_path):
     r = runner.invoke(app, ["scenario", "new", "--inp", str(INP), "-k", "2", "-m", "3",
                             "-o", str(tmp_path / "s.yaml"), "--controller", "mpc"])
     assert r.exit_code == 2 and "rfmpc" in r.output, r.output
+
+
+def test_scenario_new_missing_inp_points_at_the_option(tmp_path):
+    r = runner.invoke(app, ["scenario", "new", "--inp", str(tmp_path / "nosuch.inp"), "-k", "2",
+                            "-m", "3", "-o", str(tmp_path / "s.yaml")])
+    lines = [ln for ln in r.output.strip().splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    assert "nosuch.inp" in r.output and "--inp" in r.output and "'network:'" not in r.output
+    assert not (tmp_path / "s.yaml").exists()

@@ -45,6 +45,10 @@ def new(
     when it is real and within the band, else documented defaults or overridden sources, with
     a warning), measure horizon and warm-up from the delays, start the boosters at the best
     constant dosing, and write a scenario that 'dwqc simulate' runs (every decision a comment)."""
+    if not inp.is_file():
+        from dwqc_cli.errors import NetworkError
+        raise NetworkError("network file not found", file=str(inp),
+                           fix="check the --inp path (an EPANET .inp file)")
     hours = duration_h if duration_h is not None else _hours(duration)
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=hours, overwrite=force,
