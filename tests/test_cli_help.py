@@ -123,3 +123,13 @@ def test_scenario_new_missing_inp_points_at_the_option(tmp_path):
     assert r.exit_code == 2 and len(lines) == 1, r.output
     assert "nosuch.inp" in r.output and "--inp" in r.output and "'network:'" not in r.output
     assert not (tmp_path / "s.yaml").exists()
+
+
+def test_a_negative_time_says_so(tmp_path):
+    from conftest import INP
+    r = runner.invoke(app, ["scenario", "new", "--inp", str(INP), "-k", "2", "-m", "3",
+                            "-o", str(tmp_path / "s.yaml"), "--duration", "-6h"])
+    assert r.exit_code == 2 and "negative" in r.output and "positive" in r.output, r.output
+    from dwqc_cli.config.units import parse_seconds
+    with pytest.raises(ValueError, match="negative"):
+        parse_seconds("-6h")

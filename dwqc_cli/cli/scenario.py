@@ -79,8 +79,10 @@ def _hours(text: str) -> float:
             raise ValueError(f"{text!r} has no unit")
         seconds = parse_seconds(text)
     except ValueError as exc:
+        fix = ("write a positive time: '24h'" if "negative" in str(exc)
+               else "write it with its unit: '24h', '2d', '90 min'")
         raise ScenarioError(f"cannot read --duration {text!r}: {exc}", field="--duration",
-                            fix="write it with its unit: '24h', '2d', '90 min'") from None
+                            fix=fix) from None
     if seconds <= 0:
         raise ScenarioError(f"--duration {text!r} is not positive", field="--duration",
                             fix="write a positive time: '24h'")

@@ -35,6 +35,9 @@ def parse_seconds(value: Any) -> float:
             seconds = int(h) * 3600.0 + int(mnt) * 60.0 + (float(s) if s else 0.0)
         else:
             m = _NUM_UNIT.match(value)
+            if not m and _NUM_UNIT.match(value.strip().lstrip("-")):
+                raise ValueError(f"time {value!r} is negative: a time is a duration or a "
+                                 "clock time from the run's start, never below 0")
             if not m:
                 raise ValueError(
                     f"cannot read time {value!r}: use seconds or '10:00', '5 min', '48h', '2d'")
