@@ -103,3 +103,20 @@ def test_simulate_says_so_first_and_kpis_record_it(negative):
     assert rc == 0 and WARNING not in out, out
     k = json.loads((negative / "runs" / "pda" / "kpis.json").read_text())["hydraulics"]
     assert k["physical"] is True and k["negative_pressure_junctions"] == 0
+
+
+def test_a_network_that_moves_no_water_is_not_physical():
+    """Pressure-driven demands on a network whose heads cannot push water anywhere (the
+    hanoi-exeter .inp under PDA: every flow about 1e-10, every pressure about 0) gave
+    'physical' and 100 % in band: flows that carry nothing say so."""
+    import numpy as np
+
+    from dwqc_cli.hydraulics.physical import pressure_check
+    from dwqc_cli.plant import read_network
+    net = read_network(ROOT / "inp" / "thesis_benchmark.inp")
+    p = np.zeros((5, net.n_nodes))
+    still = pressure_check(p, net, "PDA", flow=np.full((5, net.n_links), 1e-10))
+    assert still["physical"] is False and still["no_flow"] is True
+    assert "moves no water" in still["message"]
+    moving = pressure_check(p, net, "PDA", flow=np.full((5, net.n_links), 50.0))
+    assert moving["physical"] is True and "no_flow" not in moving

@@ -20,7 +20,13 @@ NEGATIVE_TOLERANCE = 0.01
 head balance leaves a few mm of noise around zero at junctions that just drain."""
 
 
-def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA") -> dict:
+NO_FLOW_SHARE = 1e-3
+"""Every link's flow below this share of the junctions' total base demand at every step: no
+water moves (a pressure-driven network whose heads cannot push any to its demands)."""
+
+
+def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA",
+                   flow: np.ndarray | None = None) -> dict:
     """The ``hydraulics`` block of kpis.json from a pressure record.
 
     Parameters
@@ -32,6 +38,10 @@ def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA"
         The network (node types and units).
     demand_model : "DDA" or "PDA"
         EPANET's demand model in that run (the fix named in ``message`` depends on it).
+    flow : (T, L) array, optional
+        Link flows of the same run, in the network's flow units: where no link carries
+        more than ``NO_FLOW_SHARE`` of the junctions' base demand at any step, nothing is
+        delivered and the run is not physical either (``no_flow``).
 
     Returns
     -------
@@ -58,6 +68,11 @@ def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA"
     n_j = int(junctions.sum())
     out = {"physical": n_bad == 0, "negative_pressure_junctions": n_bad, "junctions": n_j,
            "min_pressure": round(low, 3), "pressure_unit": unit, "steps_negative": steps}
+    base = float(np.clip(np.asarray(network.base_demand, float)[junctions], 0, None).sum())
+    if flow is not None and np.size(flow) and base > 0:
+        top = float(np.nanmax(np.abs(np.asarray(flow, float))))
+        if top < NO_FLOW_SHARE * base:
+            out.update(physical=False, no_flow=True, max_flow=top)
     out["message"] = hydraulics_message(out, demand_model, total_steps=p.shape[0])
     return out
 
@@ -66,6 +81,12 @@ def hydraulics_message(check: dict, demand_model: str = "DDA", total_steps: int 
                        ) -> str:
     """One plain sentence for a :func:`pressure_check` result: what is wrong and the fix."""
     unit = check["pressure_unit"]
+    if check.get("no_flow"):
+        return (f"EPANET moves no water: no link carries more than {check['max_flow']:.2g} "
+                f"(flow units) at any step, so nothing reaches the demands and no chlorine "
+                f"travels{' (pressure-driven demands: the heads cannot push water to them)' if demand_model == 'PDA' else ''}; "
+                "correct the .inp (junction elevations, tank and reservoir levels, pump "
+                "curves, closed links).")
     if check["physical"]:
         return (f"EPANET's hydraulics are physical: no junction pressure below zero (lowest "
                 f"{check['min_pressure']:.1f} {unit}).")
@@ -96,4 +117,5 @@ def scenario_hydraulics(scenario: Any, network: Any) -> dict:
     if st.record is None:
         raise PlantError(f"EPANET cannot solve the network's hydraulics: {st.error}",
                          fix="correct the .inp")
-    return pressure_check(st.record.pressure, network, scenario.hydraulics.demand_model)
+    return pressure_check(st.record.pressure, network, scenario.hydraulics.demand_model,
+                          st.record.flow)
