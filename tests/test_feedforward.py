@@ -231,3 +231,27 @@ def test_a_booster_in_no_agent_plays_the_plan(tmp_path):
     n = min(len(u), len(plan))
     assert np.allclose(u[:n, free], plan[:n, free], atol=1e-9)
     assert not np.allclose(plan[:n, free], [sc.boosters[i].initial for i in free])
+
+
+def test_band_rows_admit_the_plans_level_inside_the_safety_zone():
+    """A plan shown on the plant whose response enters the safety zone (but not past the
+    band) is followed: the band rows admit the plan's own level at those steps, and the
+    tracking reference is the plan's response, not that response clipped to the tightened
+    band (a generated Battle of the Calibration Networks run lowered two boosters below the
+    plan for their near nodes' safety zone: 0.983 -> 0.993 in band with it). Without the
+    plan's level the same loop is pushed off the plan."""
+    m = synthetic_model(3, 3, n_steps=500, seed=4)
+    u_plan, y_plan = _plan(m, 400)
+    hi = float(y_plan[60:200].max()) + 0.005         # the plan peaks 0.005 below the band's top
+    base = dict(horizon=72, control_horizon=72, move_blocking=6, head_blocking=1, head_steps=6,
+                band_lo=np.full(3, 0.05), band_hi=np.full(3, hi), safety_zone=np.full(3, 0.04),
+                du_weight=0.01, u_weight=2.0, u_nominal=np.full(3, 0.3),
+                solver={"eps_abs": 1e-6, "eps_rel": 1e-6})
+    z = Zone("z", tuple(m.boosters), tuple(m.nodes))
+    assert (y_plan[61:121] > hi - 0.04).any()        # the plan enters the safety zone
+    follows = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan, plan_y=y_plan))
+    ys, us = _closed_loop(m, follows, u_plan, 60, 60)
+    assert np.abs(us[60:] - u_plan[60:120]).max() < 0.01
+    pushed = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan))
+    ys0, us0 = _closed_loop(m, pushed, u_plan, 60, 60)
+    assert np.abs(us0[60:] - u_plan[60:120]).max() > 0.015

@@ -231,6 +231,9 @@ class DSSRFMPC:
         if old != new:
             self.estimators[old].leave()
             self.estimators[new].returned(k0)
+            for qp in self.sets[frozenset()].qps.values() if frozenset() in self.sets else ():
+                if qp is not None:      # the plan's plant run no longer describes the plant
+                    qp.plan_band = False
 
     def _emergency_plan(self, a: str, last: np.ndarray, st: StateSet) -> np.ndarray:
         """(H, agent's boosters) of an emergency agent with nothing to control in ``st``: the

@@ -44,6 +44,9 @@ class ZoneSettings:
     # and reference above
     u_plan: np.ndarray | None = None
     ref_plan: np.ndarray | None = None
+    # the plan's EPANET chlorine unclipped (K+1, Nz, mg/L): where it lies inside the safety
+    # zone the band row at that step admits it (the plan was shown on the plant)
+    plan_y: np.ndarray | None = None
     slack_penalty: float = 3.0
     active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
     slack_quadratic: float = 10.0
@@ -102,7 +105,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     cols = [scenario.booster_ids.index(b) for b in zone.boosters]
     tol = c.solver_tolerance
     eps = np.array([eps_by_node[n] for n in zone.nodes])
-    u_plan = ref_plan = None
+    u_plan = ref_plan = plan_y = None
     if plan is not None and not economic:
         u_plan = np.asarray(plan.u, float)[:, cols]
         rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
@@ -110,7 +113,8 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         mid = (lo + hi) / 2
         lo_t, hi_t = np.minimum(lo_t, mid), np.maximum(hi_t, mid)
         y = np.asarray(plan.y, float)[:, rows]
-        ref_plan = np.clip(np.where(np.isfinite(y), y, ref), lo_t, hi_t)
+        plan_y = np.where(np.isfinite(y), y, ref)
+        ref_plan = np.clip(plan_y, lo, hi)
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
@@ -120,6 +124,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
         band_lo=lo, band_hi=hi, safety_zone=eps, u_plan=u_plan, ref_plan=ref_plan,
+        plan_y=plan_y,
         reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
         slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.u,
         chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,

@@ -167,6 +167,10 @@ class ZoneQP:
         self.r_act, self.r_sa = 2 * ny + nv + nsy, 2 * ny + nv + nsy + na
         self.mrows = 2 * ny + nv + nsy + na + nsa
         self._pads: dict = {}      # padded per-step arrays (see _horizon, plan_at)
+        # the band rows admit the plan's EPANET level inside the safety zone while that run
+        # describes the plant: until the first known fault (after it the tanks and pipes hold
+        # the fault's water for hours; the controller sets this False then)
+        self.plan_band = True
         self._build()
         self._last_sol: ZoneSolution | None = None
         self._same_step = False
@@ -368,6 +372,7 @@ class ZoneQP:
         q[self.is_:self.ia] = st.slack_penalty
         q[self.ia:] = st.active_penalty
         c = self._cst = {"l": l, "u": u, "lo_t": np.tile(self.lo_t, nt), "hi_t": np.tile(self.hi_t, nt),
+                         "lo_b": np.tile(self.band_lo, nt), "hi_b": np.tile(self.band_hi, nt),
                          "ref": np.tile(self.ref, H), "q": q,
                          "unom": (2.0 * st.u_weight * np.tile(self._u_nom, self.nb)
                                   if st.u_weight else None)}
@@ -387,6 +392,19 @@ class ZoneQP:
             q[:self.nv] -= (c["unom"] if unom is None
                             else 2.0 * st.u_weight * unom.reshape(-1))
         return q
+
+    def _plan_rows(self, k0: int) -> np.ndarray | None:
+        """The plan's EPANET chlorine at y(k0+1..k0+H) on this zone's nodes, flat (H*Nz),
+        mg/L (past the plan's end its last row holds); None without a plan."""
+        py = self.s.plan_y
+        if py is None:
+            return None
+        pad = self._pads.get("plan_y")
+        if pad is None:
+            pad = self._pads["plan_y"] = np.concatenate([py, np.repeat(py[-1:], self.H + 1,
+                                                                       axis=0)])
+        r = min(k0 + 1, py.shape[0] - 1)
+        return pad[r:r + self.H].reshape(-1)
 
     def plan_at(self, k0: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The feedforward plan over the horizon of step k0: (reference (H, Nz) for y(k0+1..
@@ -425,18 +443,25 @@ class ZoneQP:
                              minlength=self.nv)
         return q
 
-    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray]:
+    def _bounds(self, f: np.ndarray, fi: np.ndarray, valid: np.ndarray, tvalid: np.ndarray,
+                k0: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
-        horizon steps the model covers."""
+        horizon steps the model covers. With a plan, a band row whose step the plan's EPANET
+        chlorine puts inside the safety zone admits that level (never past the band)."""
         Na = self.Na
         c = self._consts()
         l = c["l"].copy()
         u = c["u"].copy()
         rb = self.rband
         vb, fb = valid[rb], f[rb]
-        l[self.r_lo:self.r_hi] = np.where(vb, c["lo_t"] - fb, -OFF_MG_L)
-        u[self.r_hi:self.r_v] = np.where(vb, c["hi_t"] - fb, OFF_MG_L)
+        lo_t, hi_t = c["lo_t"], c["hi_t"]
+        py = self._plan_rows(k0) if k0 is not None and self.plan_band else None
+        if py is not None:
+            y = py[rb]
+            lo_t = np.minimum(lo_t, np.maximum(y, c["lo_b"]))
+            hi_t = np.maximum(hi_t, np.minimum(y, c["hi_b"]))
+        l[self.r_lo:self.r_hi] = np.where(vb, lo_t - fb, -OFF_MG_L)
+        u[self.r_hi:self.r_v] = np.where(vb, hi_t - fb, OFF_MG_L)
         if Na:
             arow = np.repeat(tvalid[self.tact], Na)
             l[self.r_act:self.r_sa] = np.where(arow, fi[self._arow_sel] + self.s.active_margin,
@@ -498,7 +523,7 @@ class ZoneQP:
         if self.Na:
             gi, known_i = self.inf.assemble(k0, u_past, u_others, prep=c["inf"])
             fi = c["ifree"] + known_i
-        l, u = self._bounds(f, fi, valid, tvalid)
+        l, u = self._bounds(f, fi, valid, tvalid, k0)
         q = self._q_of(g, f, u_prev, k0)
         cq = self.chlorine_q(k0, c)
         if cq is not None:
