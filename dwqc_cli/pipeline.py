@@ -459,8 +459,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         kpis["controller"] = "python"
     kpis["controller_label"] = (controller.label if isinstance(getattr(controller, "label", None),
                                                                str) else type(sc.controller).label)
-    kpis["hydraulics"] = pressure_check(record.pressure, net, sc.hydraulics.demand_model,
-                                        record.flow)
+    kpis["hydraulics"] = pressure_check(record.pressure, net, sc.hydraulics.demand_model, record.flow)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     if service is not None:
