@@ -308,8 +308,9 @@ def _mode(d: _Draft, mode: str | None) -> str:
                    "chlorine arrives there, also through another booster's inflow)"
                    + (": each group is planned on its own (same result, faster)" if nreg > 1
                       else ": all boosters are planned together")
-                   + "; `dwqc partition` counts groups over every node a booster reaches at "
-                     "all, so it may list fewer, larger ones.")
+                   + "; `dwqc partition` draws its regions with its own impact thresholds "
+                     "over every node a booster reaches, and the controller's agents follow "
+                     "the partition's zones, so either count may differ from this one.")
     return mode
 
 
