@@ -134,3 +134,15 @@ def test_any_text_either_parses_or_is_a_one_line_batch_error(text):
         assert "\n" not in exc.one_line()
     else:
         assert req.kpi in gate_kpis()
+
+
+def test_summary_carries_the_constant_dosing_yardstick():
+    """Every row of summary.parquet has the run's constant-dosing yardstick beside its own
+    KPIs (kpis.json ``constant_dosing``, the same plant), None where the run has none."""
+    from dwqc_cli.batch.execute import kpi_columns
+    row = kpi_columns({"in_band_fraction_overall": 0.97, "chlorine_injected_kg": 1.2,
+                       "constant_dosing": {"in_band_fraction_overall": 0.93,
+                                           "chlorine_injected_kg": 1.6}})
+    assert row["constant_in_band_fraction_overall"] == 0.93
+    assert row["constant_chlorine_injected_kg"] == 1.6
+    assert kpi_columns({})["constant_in_band_fraction_overall"] is None

@@ -43,8 +43,12 @@ def kpi_columns(kpis: dict[str, Any]) -> dict[str, Any]:
             if v.get("min") is not None]
     ch = kpis.get("challenge_metrics") or {}
     switching = sum(len(v) for k, v in kpis.items() if "switch" in k and isinstance(v, list))
+    const = kpis.get("constant_dosing") or {}
     return {
         "in_band_fraction_overall": kpis.get("in_band_fraction_overall"),
+        # the constant-dosing yardstick on the same plant (None where the run has none)
+        "constant_in_band_fraction_overall": const.get("in_band_fraction_overall"),
+        "constant_chlorine_injected_kg": const.get("chlorine_injected_kg"),
         "tightened_band_fraction_overall": kpis.get("tightened_band_fraction_overall"),
         "chlorine_min_mg_L": min(mins) if mins else None,
         "chlorine_injected_kg": kpis.get("chlorine_injected_kg"),
