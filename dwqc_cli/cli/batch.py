@@ -24,9 +24,11 @@ def _sigterm(signum: int, frame: Any) -> None:
 
 def summary_table(df, limit: int = 30) -> Table:
     t = Table(title=f"batch: {len(df)} runs")
-    for c in ("run", "status", "in band", "tightened", "min mg/L", "injected kg",
-              "wall s"):
-        t.add_column(c, justify="left" if c in ("run", "status") else "right")
+    for c in ("run", "status", "in band", "constant dosing in band", "tightened", "min mg/L",
+              "injected kg", "wall s"):
+        # a run id is never cut: the grid point it names is what tells the rows apart
+        t.add_column(c, justify="left" if c in ("run", "status") else "right",
+                     overflow="fold" if c == "run" else "ellipsis")
 
     def f(v: Any, spec: str = ".3f") -> str:
         try:
@@ -44,6 +46,7 @@ def summary_table(df, limit: int = 30) -> Table:
         style = {"ok": "green", "failed": "red"}.get(r["status"], "yellow")
         t.add_row(str(r["run_id"]), f"[{style}]{r['status']}[/]",
                   pct(r.get("in_band_fraction_overall")),
+                  pct(r.get("constant_in_band_fraction_overall")),
                   pct(r.get("tightened_band_fraction_overall")),
                   f(r.get("chlorine_min_mg_L")), f(r.get("chlorine_injected_kg"), ".2f"),
                   f(r.get("wall_s"), ".1f"))
