@@ -59,4 +59,6 @@ def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]
             f"#   - {{id: break_{link}, type: pipe_break, link: '{link}', start: "
             f"'{clock_hm(start)}', end: '{clock_hm(end)}'}}",
             "#   (the controller's fault detection is residual: the broken pipe reads no flow "
-            "while its ends' heads part, and its repair the pipe flowing or its ends meeting)"]
+            "while its ends' heads part, and its repair the pipe flowing or its ends meeting;",
+            "#   change name: as well, or the run with the break replaces the fault-free one in "
+            "runs/<name>)"]
