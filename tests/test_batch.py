@@ -18,6 +18,20 @@ PIPE17 = str(ROOT / "scenarios" / "pipe17_break.yaml")
 # 12 h runs with constant boosters keep the suite fast (and independent of the library
 # scenarios' controller settings); the grid value replaces the whole controller section
 SHORT = ["time.duration=12h", "evaluation.end=12h", "controller={type: constant}"]
+# a controller of the user's that fails while the run runs (after every check passed)
+BOOM = """
+import numpy as np
+
+
+class Boom:
+    def __init__(self, scenario, network, inputs, fail=False):
+        self.fail, self.n = fail, len(scenario.boosters)
+
+    def make_step(self, time_s, measurements):
+        if self.fail and time_s > 3600:
+            raise RuntimeError("boom at run time")
+        return np.full(self.n, 0.3)
+"""
 
 
 def test_parse_grid_reads_yaml_values():
@@ -111,13 +125,22 @@ def test_batch_2_scenarios_x_2_samples_on_2_workers(tmp_path):
     assert df["chlorine_injected_kg"].nunique() == 4
     assert [x[0] for x in seen] == [0, 1, 2, 3, 4] and seen[0][2] is None
 
-    # a run that fails (a monitored node the network lacks) is recorded, the others run
-    res2 = api.batch([NORMAL], tmp_path / "b2", grid=SHORT + ["monitored.0.node=3,9999"],
+    # a grid value the network refuses (a monitored node it lacks) stops the batch before
+    # anything runs, naming the grid point; a run that fails while it runs (a controller
+    # that raises) is recorded and the others run
+    with pytest.raises(ScenarioError, match="9999"):
+        api.batch([NORMAL], tmp_path / "b0", grid=SHORT + ["monitored.0.node=3,9999"],
+                  workers=1, report=False)
+    assert not (tmp_path / "b0").exists()
+    (tmp_path / "boom.py").write_text(BOOM)
+    sc = tmp_path / "boom.yaml"
+    sc.write_text(f"extends: {NORMAL}\ncontroller: {{type: python, object: 'boom.py:Boom'}}\n")
+    res2 = api.batch([sc], tmp_path / "b2", grid=SHORT[:2] + ["controller.settings.fail=false,true"],
                      workers=1, report=False)
     assert (res2.total, res2.failed) == (2, 1)
-    df2 = res2.summary.set_index("param.monitored.0.node")
-    assert df2.loc[3, "status"] == "ok"
-    assert df2.loc[9999, "status"] == "failed" and "9999" in df2.loc[9999, "error"]
+    df2 = res2.summary.set_index("param.controller.settings.fail")
+    assert df2.loc[False, "status"] == "ok"
+    assert df2.loc[True, "status"] == "failed" and "boom at run time" in df2.loc[True, "error"]
 
 
 def test_monte_carlo_seeds_share_one_identification_per_plant():

@@ -129,6 +129,17 @@ def _validate(data: dict[str, Any], where: str, what: str) -> Scenario:
                                 "schemas/scenario.schema.json") from None
 
 
+def _check_network(sc: Scenario, net, where: str, what: str) -> None:
+    """The scenario's problems against its network (:func:`check_scenario`), raised as one
+    :class:`ScenarioError` naming the first (and the grid point that made it, if any)."""
+    from dwqc_cli.config.checks import check_scenario
+    problems = check_scenario(sc, net, where)
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        head = f"{what} makes the scenario invalid: " if what else ""
+        raise ScenarioError(head + problems[0] + more)
+
+
 def input_hash(scenario: Scenario, network_sha256: str) -> str:
     """sha256 over the resolved scenario (network by content), dropping ``outputs.dir``."""
     data = scenario.model_dump(mode="json", exclude={"extends"})
@@ -147,7 +158,8 @@ def expand(files: Sequence[str | Path], grid: Sequence[GridAxis] = (), *,
            monte_carlo: int | None = None, seed: int = 0) -> list[RunSpec]:
     """Every run of the batch, in order scenario -> grid point -> sample. Raises
     :class:`ScenarioError`/:class:`BatchError` before anything runs when a scenario or a grid
-    value is invalid (network checks happen in the run, whose failure is recorded)."""
+    value is invalid, against its network too (the checks of ``dwqc validate``: an unknown
+    node or link, a fault that cannot compose); a run that fails while it runs is recorded."""
     from dwqc_cli.plant import file_sha256
 
     if not files:
@@ -158,6 +170,13 @@ def expand(files: Sequence[str | Path], grid: Sequence[GridAxis] = (), *,
     specs: list[RunSpec] = []
     seen: dict[str, RunSpec] = {}
     net_sha: dict[str, str] = {}
+    nets: dict[str, Any] = {}
+
+    def net_of(path: str):
+        if path not in nets:
+            from dwqc_cli.plant import read_network
+            nets[path] = read_network(path)
+        return nets[path]
     for f in files:
         loaded = load_scenario(f)
         base = loaded.scenario.model_dump(mode="json", exclude={"extends"})
@@ -190,6 +209,7 @@ def expand(files: Sequence[str | Path], grid: Sequence[GridAxis] = (), *,
                 what = ("--grid " + " ".join(f"{a.key}={t}" for a, (_, t) in zip(grid, point))
                         if grid else "Monte-Carlo sampling")
                 sc = _validate(data, where, what)
+                _check_network(sc, net_of(net), where, what if (grid or i is not None) else "")
                 h = input_hash(sc, net_sha[net])
                 rid = loaded.name + "".join(f"__{a.key}={_fmt_value(t)}"
                                             for a, (_, t) in zip(grid, point))
