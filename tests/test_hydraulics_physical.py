@@ -120,3 +120,20 @@ def test_a_network_that_moves_no_water_is_not_physical():
     assert "moves no water" in still["message"]
     moving = pressure_check(p, net, "PDA", flow=np.full((5, net.n_links), 50.0))
     assert moving["physical"] is True and "no_flow" not in moving
+
+
+def test_a_diverged_solution_is_named_so():
+    """Pressures of -1e35 m are no network short of water: the message says the hydraulic
+    solution diverged instead of printing the number as a pressure deficit."""
+    import numpy as np
+
+    from dwqc_cli.hydraulics.physical import pressure_check
+    from dwqc_cli.plant import read_network
+    net = read_network(ROOT / "inp" / "thesis_benchmark.inp")
+    p = np.full((3, net.n_nodes), 20.0)
+    p[1, 3] = -6.8e35
+    out = pressure_check(p, net, "DDA")
+    assert out["physical"] is False and "diverged" in out["message"]
+    assert "6.8e+35" in out["message"] and "-680469" not in out["message"]
+    p[1, 3] = -12.0
+    assert "diverged" not in pressure_check(p, net, "DDA")["message"]

@@ -20,6 +20,11 @@ NEGATIVE_TOLERANCE = 0.01
 head balance leaves a few mm of noise around zero at junctions that just drain."""
 
 
+DIVERGED = 1e4
+"""A junction pressure below ``-DIVERGED`` (m or psi: far below any network's vacuum) is not
+a network short of water but a hydraulic solution that diverged (EPANET printed -6.8e35 m on
+hanoi-exeter)."""
+
 NO_FLOW_SHARE = 1e-3
 """Every link's flow below this share of the junctions' total base demand at every step: no
 water moves (a pressure-driven network whose heads cannot push any to its demands)."""
@@ -91,8 +96,15 @@ def hydraulics_message(check: dict, demand_model: str = "DDA", total_steps: int 
         return (f"EPANET's hydraulics are physical: no junction pressure below zero (lowest "
                 f"{check['min_pressure']:.1f} {unit}).")
     of = f" of {total_steps}" if total_steps else ""
+    low = check["min_pressure"]
+    if low < -DIVERGED:
+        return (f"EPANET's hydraulic solution diverged: pressures down to {low:.3g} {unit} at "
+                f"{check['negative_pressure_junctions']} of {check['junctions']} junctions "
+                f"({check['steps_negative']}{of} steps), so no flow, travel time or chlorine "
+                "computed on it means anything; correct the .inp (junction elevations, "
+                "demands, pump curves, tank and reservoir levels, closed or missing links).")
     what = (f"negative pressure at {check['negative_pressure_junctions']} of "
-            f"{check['junctions']} junctions (down to {check['min_pressure']:.1f} {unit}, at "
+            f"{check['junctions']} junctions (down to {low:.1f} {unit}, at "
             f"{check['steps_negative']}{of} steps)")
     if demand_model == "PDA":
         return (f"Even with pressure-driven demands EPANET gives {what}, so the flows and "
