@@ -18,9 +18,10 @@ the stages are sequenced in :mod:`dwqc_cli.pipeline`.
 
 from __future__ import annotations
 
+
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
@@ -243,6 +244,12 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     gen = new_scenario(inp, boosters, monitored, out=out, controller=controller, mode=mode,
                        duration_h=duration_h, name=out.stem, booster_type=booster_type,
                        band=(float(band[0]), float(band[1])))
+    check = scenario_new_hydraulics(gen)
+    if not check.get("physical", True):
+        # said in the file too, beside the generator's own warnings, where the user reads it
+        lines = gen.yaml_text.split("\n")
+        lines.insert(2, f"# WARNING: hydraulics not physical: {check['message']}")
+        gen = replace(gen, yaml_text="\n".join(lines))
     atomic_write_text(out, gen.yaml_text)
     return gen
 

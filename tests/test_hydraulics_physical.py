@@ -87,6 +87,10 @@ def test_scenario_new_says_so_first(negative):
     assert rc == 0, out
     _first(out)
     assert out.index(WARNING) < out.index("boosters:")
+    # the generated file says it too, among its warnings (the YAML is what the user keeps)
+    text = (negative / "gen.yaml").read_text()
+    assert "# WARNING: hydraulics not physical: " in text
+    assert text.index("# WARNING: hydraulics not physical") < text.index("\nboosters:")
 
 
 def test_simulate_says_so_first_and_kpis_record_it(negative):
