@@ -143,8 +143,9 @@ def fit_span(duration: float, horizon: float, stop: float, dt: float
     d = float(room - h)
     if d >= MIN_DURATION_S:
         return d, float(h), (f"run shortened to {duration_text(d)} and look-ahead to "
-                             f"{duration_text(h)}: EPANET's hydraulics of this network stop at "
-                             f"{stop / 3600:.1f} h")
+                             f"{duration_text(h)}, so that the run plus its look-ahead end "
+                             f"before EPANET's hydraulics of this network stop at "
+                             f"{stop / 3600:.1f} h (a longer --duration cannot help)")
     raise ValueError(f"EPANET's hydraulics of this network stop at {stop / 3600:.1f} h: too "
                      f"short for a {duration_text(MIN_DURATION_S)} run with a "
                      f"{duration_text(MIN_HORIZON_S)} look-ahead")
