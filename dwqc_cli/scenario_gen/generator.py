@@ -324,6 +324,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     hp = horizon_for(dmax, LARGE_HORIZON_S if d.large else 86400.0)
     if horizon_s is not None:
         hp = float(horizon_s)
+    asked = duration
     duration, hp = _fit_hydraulics(d, data, duration, hp)
     warm, full = warm_up_s(dmax, duration)
     full_hp = horizon_for(dmax, 86400.0)
@@ -346,7 +347,7 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
                    f"plan and corrects it from the measurements (weights.u = {U_WEIGHT:g}: "
                    f"how strongly each booster is kept near its planned value).")
     data["evaluation"] = {"start": warm, "end": duration}
-    d.notes.append(evaluation_note(warm, full, duration))
+    d.notes.append(evaluation_note(warm, full, duration, can_extend=duration >= asked - 1e-6))
     mode = _mode(d, mode)
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)

@@ -62,15 +62,18 @@ def warm_up_s(arrival: float, duration: float) -> tuple[float, float]:
     return float(min(duration / 2, full)), full
 
 
-def evaluation_note(warm: float, full: float, duration: float) -> str:
-    """The YAML comment on the evaluation window."""
-    cap = (f"; capped at half the run: the slowest water arrives {(full - warm) / 3600:g} h "
+def evaluation_note(warm: float, full: float, duration: float, can_extend: bool = True) -> str:
+    """The YAML comment on the evaluation window (``can_extend`` False: the run was shortened
+    to the network's hydraulics, so no longer ``--duration`` is suggested)."""
+    cap = (f"; capped at half the run: the slowest water arrives {(full - warm) / 3600:.4g} h "
            "into the judged window" if full > warm else "")
     tail = "."
     if duration - warm < 86400.0 - 1e-6:
-        tail = (f" — only {(duration - warm) / 3600:g} h are judged: --duration "
+        judged = f" — only {(duration - warm) / 3600:.4g} h are judged"
+        tail = (judged + ": --duration "
                 f"{int(np.ceil((full + 86400.0) / 3600.0))}h judges a whole day (a longer run "
-                "may place other boosters).")
+                "may place other boosters)." if can_extend else
+                judged + " (the network's hydraulics allow no longer run).")
     return (f"Evaluation from {clock_hm(warm)} to the end ({clock_hm(duration)}): the hours "
             f"before are warm-up, the longest time booster water takes to reach a monitored "
             f"node it holds, rounded up to the hour{cap}{tail}")
