@@ -220,3 +220,15 @@ def test_stages_add_up_to_the_process_wall_time(tmp_path):
     assert "startup_s" in st and st["startup_s"] > 0
     assert abs(wall - sum(st.values())) <= 3.0 + 0.05 * wall, (wall, st)
     assert m["wall_s"] == pytest.approx(sum(st.values()))
+
+
+def test_a_misspelt_key_is_one_line_not_its_consequences(tmp_path):
+    """`monitord:` for `monitored:` is one problem: the 'did you mean' line, not also the
+    missing monitored nodes that follow from it."""
+    p = tmp_path / "s.yaml"
+    p.write_text(GOOD.replace("controller: {type: constant}", "controller: {type: rfmpc}")
+                 .replace("monitored:", "monitord:"))
+    r = _cli("validate", p)
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert r.exit_code == 2 and len(lines) == 1, r.output
+    assert "did you mean 'monitored'" in " ".join(r.output.split())

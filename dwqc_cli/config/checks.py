@@ -318,7 +318,12 @@ def with_network_problems(exc, network_of) -> "Exception":
             extra = net_exc.problems or [net_exc.one_line()]
         else:
             extra = check_scenario(partial.scenario, net, str(partial.path))
-        problems += [p for p in extra if p not in problems]
+        # a field the schema's problems say was misspelt ("did you mean 'monitored'?") is
+        # missing from what validated: its own problem is that typo's consequence, not news
+        import re
+        typos = re.findall(r"did you mean '([^']+)'", " ".join(first))
+        problems += [p for p in extra if p not in problems
+                     and not any(f": {k}:" in p or f": {k} (" in p for k in typos)]
     if len(problems) == len(first):
         return exc
     return ScenarioError(problems[0] + f" (and {len(problems) - 1} more problem(s))",
