@@ -47,6 +47,7 @@ class BestConstant:
     inflow_mean_mg_L: dict[str, float]    # each booster's inflow with u = 0
     gains: np.ndarray                     # (N, B) mean gains used
     tried: list[tuple[dict, float]] = field(default_factory=list)
+    free_in_band: float = 0.0             # in band with every booster adding nothing
 
 
 def _window(sc: Scenario, net: Network) -> np.ndarray:
@@ -134,4 +135,5 @@ def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None
         per_node_in_band={n: float(x) for n, x in zip(sc.monitored_ids, best.per_node_in_band)},
         free_mean_mg_L={n: float(x) for n, x in zip(sc.monitored_ids, y0)},
         inflow_mean_mg_L={b: float(x) for b, x in zip(ids, v0)}, gains=G,
-        tried=[({b: float(x) for b, x in zip(ids, uu)}, r.in_band) for uu, r in tried])
+        tried=[({b: float(x) for b, x in zip(ids, uu)}, r.in_band) for uu, r in tried],
+        free_in_band=float(free.in_band))

@@ -453,7 +453,12 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
     d.notes.append(f"Boosters start at the best constant dosing (held constant, it keeps "
                    f"the monitored nodes in band {bc.in_band:.1%} of the judged window): "
                    + ", ".join(f"{b} {v:g}" for b, v in values.items()) + " mg/L.")
-    if bc.in_band >= 0.995 and controller == "rfmpc":
+    if bc.free_in_band >= 0.995:
+        d.warns.append(f"with every booster adding nothing the network's own chlorine already "
+                       f"holds the monitored nodes in band {bc.free_in_band:.1%} of the window: "
+                       "no booster is needed here (the best constant below costs chlorine the "
+                       "band does not ask for; --controller none runs the network as it is)")
+    elif bc.in_band >= 0.995 and controller == "rfmpc":
         d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
                        f"{bc.in_band:.1%} of the window: the MPC can at best tie it (the "
                        "report and kpis.json constant_dosing compare the two; "
