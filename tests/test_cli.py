@@ -187,6 +187,8 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
                 {"kind": "normal_state", "node": "J-45", "reason": "band unattainable part of the time",
                  "share_of_window": 0.159, "hours": [[22.1667, 24.0833]], "detail": "long sentence"},
                 {"kind": "normal_state", "node": "J-9", "reason": "unreachable", "detail": "x"},
+                {"kind": "normal_state", "node": "J-333", "reason": "r", "share_of_window": 0.795,
+                 "detail": "x"},
                 {"kind": "emergency", "node": "J-1", "zone": "z", "state": "emergency"}],
             "model_misfit_nodes": [
                 {"state": "normal", "node": "J-116", "validation_rmse_mg_L": 0.011,
@@ -198,6 +200,9 @@ def test_simulate_tables_what_cannot_be_served_and_where_the_model_misses():
     text = con.export_text()
     assert "22:10–24:00" in text and "15.9 %" in text            # capped at the window's end
     assert "J-9" in text and "whole window" in text and "100.0 %" in text
+    # no spans recorded and 79.5 % of the window: never called the whole window
+    row = next(ln for ln in text.splitlines() if "J-333" in ln)
+    assert "part of the window" in row and "whole window" not in row and "79.5 %" in row
     assert "J-1 " not in text                                   # emergency nodes: state table
     assert "0.0110 / 0.062" in text and "error bound 0.045 vs safety zone 0.045" in text
     assert unserved_table({"unserved_nodes": []}) is None and misfit_table({}) is None

@@ -144,8 +144,10 @@ def unserved_table(kpis: dict) -> Table | None:
     win = kpis.get("evaluation_window_h") or [None, None]
     for u in rows:
         share = u.get("share_of_window")
-        t.add_row(esc(u.get("node", "")), esc(u.get("reason", "")),
-                  esc(_spans_text(u.get("hours"), win[-1])),
+        when = (_spans_text(u.get("hours"), win[-1]) if u.get("hours")
+                else "whole window" if share is None or share >= 0.999
+                else "part of the window")       # no spans recorded: never "whole" at 79 %
+        t.add_row(esc(u.get("node", "")), esc(u.get("reason", "")), esc(when),
                   percent(share) if share is not None else "100.0 %")
     return t
 
