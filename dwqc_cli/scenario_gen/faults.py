@@ -1,5 +1,5 @@
 """The pipe whose break a generated scenario is ready for: the partition's first critical pipe
-(a bridge whose loss cuts boosters or their zones off every source), or, where there is none,
+(a bridge whose loss leaves boosters or their zones without a path to any reservoir or tank), or, where there is none,
 the main leaving the booster that carries the most water. Written into the scenario as a
 commented fault with times in the evaluation window, for the user to switch on."""
 
@@ -31,8 +31,9 @@ def break_candidate(scenario, network, zones: dict[str, list[str]]) -> tuple[str
     crit = critical_links(network, boosters, zones)
     if crit:
         c = crit[0]
-        return c["link"], (f"critical pipe (`dwqc partition`): its loss cuts booster(s) "
-                           f"{', '.join(c['boosters'])} off every source")
+        return c["link"], (f"critical pipe (`dwqc partition`): its loss leaves booster(s) "
+                           f"{', '.join(c['boosters'])}, or the nodes they hold, without a "
+                           f"path to any reservoir or tank")
     st = operational_states(scenario, network)[0]
     if not st.ok:
         return None
