@@ -1,7 +1,8 @@
 """The pipe whose break a generated scenario is ready for: the partition's first critical pipe
 (a bridge whose loss leaves boosters or their zones without a path to any reservoir or
-tank), or, where there is none, the main leaving the booster that carries the most water. Written into the scenario as a
-commented fault with times in the evaluation window, for the user to switch on."""
+tank), or, where there is none, the main leaving the booster that carries the most water.
+Written into the scenario as a commented fault with times in the evaluation window, for the
+user to switch on."""
 
 from __future__ import annotations
 
