@@ -18,7 +18,6 @@ the stages are sequenced in :mod:`dwqc_cli.pipeline`.
 
 from __future__ import annotations
 
-
 import json
 import time
 from dataclasses import dataclass, replace
@@ -29,7 +28,7 @@ from dwqc_cli.config import LoadedScenario, load_scenario
 from dwqc_cli.config.checks import check_scenario, output_problems, with_network_problems
 # the editor schema lives in config/schema.py; re-exported here for the CLI and notebooks
 from dwqc_cli.config.schema import SCHEMA_PATH, schema_text, scenario_json_schema, write_schema  # noqa: F401
-from dwqc_cli.errors import ScenarioError
+from dwqc_cli.errors import NetworkError, ScenarioError
 from dwqc_cli.pipeline import (PROGRESS_THREAD, default_run_dir,  # noqa: F401
                                identification_settings, identified_models, load_checked,
                                network_of)
@@ -241,6 +240,9 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     out = Path(out)
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
+    if not Path(inp).is_file():
+        raise NetworkError("network file not found", file=str(inp),
+                           fix="check the --inp path (an EPANET .inp file)")
     gen = new_scenario(inp, boosters, monitored, out=out, controller=controller, mode=mode,
                        duration_h=duration_h, name=out.stem, booster_type=booster_type,
                        band=(float(band[0]), float(band[1])))

@@ -55,6 +55,14 @@ class ScenarioError(DwqcError, ValueError):
         self.problems = problems or []
         super().__init__(message, **kw)
 
+    @classmethod
+    def of(cls, problems: list[str], head: str = "") -> "ScenarioError":
+        """One error for a list of problem lines: the first (after ``head``) and how many
+        more; ``problems`` keeps them all (the CLI prints each)."""
+        problems = [head + problems[0]] + list(problems[1:])
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        return cls(problems[0] + more, problems=problems)
+
 
 class NetworkError(DwqcError, ValueError):
     """An EPANET input file is missing, corrupt, or lacks what a scenario needs."""

@@ -82,8 +82,7 @@ def load_checked(source: str | Path | LoadedScenario,
     net = network_of(loaded)
     problems = check_scenario(loaded.scenario, net, str(loaded.path))
     if problems:
-        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
-        raise ScenarioError(problems[0] + more, problems=problems)
+        raise ScenarioError.of(problems)
     return loaded, net
 
 

@@ -135,9 +135,7 @@ def _check_network(sc: Scenario, net, where: str, what: str) -> None:
     from dwqc_cli.config.checks import check_scenario
     problems = check_scenario(sc, net, where)
     if problems:
-        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
-        head = f"{what} makes the scenario invalid: " if what else ""
-        raise ScenarioError(head + problems[0] + more)
+        raise ScenarioError.of(problems, f"{what} makes the scenario invalid: " if what else "")
 
 
 def input_hash(scenario: Scenario, network_sha256: str) -> str:

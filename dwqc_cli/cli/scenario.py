@@ -45,10 +45,6 @@ def new(
     when it is real and within the band, else documented defaults or overridden sources, with
     a warning), measure horizon and warm-up from the delays, start the boosters at the best
     constant dosing, and write a scenario that 'dwqc simulate' runs (every decision a comment)."""
-    if not inp.is_file():
-        from dwqc_cli.errors import NetworkError
-        raise NetworkError("network file not found", file=str(inp),
-                           fix="check the --inp path (an EPANET .inp file)")
     hours = duration_h if duration_h is not None else _hours(duration)
     gen = api.scenario_new(inp, boosters, monitored, out, controller=controller, mode=mode,
                            duration_h=hours, overwrite=force,
@@ -79,7 +75,7 @@ def _hours(text: str) -> float:
             raise ValueError(f"{text!r} has no unit")
         seconds = parse_seconds(text)
     except ValueError as exc:
-        fix = ("write a positive time: '24h'" if "negative" in str(exc)
+        fix = ("write a positive time: '24h'" if text.strip().startswith("-")
                else "write it with its unit: '24h', '2d', '90 min'")
         raise ScenarioError(f"cannot read --duration {text!r}: {exc}", field="--duration",
                             fix=fix) from None

@@ -120,8 +120,7 @@ def _ticking(bar: Progress, quiet: bool):
 
 def _spans_text(hours, end_h: float | None = None) -> str:
     """[[from_h, to_h], ...] as clock times (ends capped at ``end_h``, the evaluation window's
-    end: a span's last control step ends one step after it), at most three, then how many
-    more."""
+    end), at most three, then how many more."""
     from dwqc_cli.results.story import clock
     cap = float("inf") if end_h is None else float(end_h)
     spans = [f"{clock(a)}–{clock(min(b, cap), end=True)}" for a, b in (hours or [])]

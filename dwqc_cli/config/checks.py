@@ -3,6 +3,8 @@ bounds ordered. :func:`check_scenario` returns every problem at once, one line e
 
 from __future__ import annotations
 
+import re
+
 from dwqc_cli.config.limits import memory_problems
 from dwqc_cli.config.models import (BoosterFailure, ConstantSettings, PipeBreak, PipeLeak,
                                     PumpFailure, Scenario, SensorFault, ValveFault)
@@ -320,11 +322,9 @@ def with_network_problems(exc, network_of) -> "Exception":
             extra = check_scenario(partial.scenario, net, str(partial.path))
         # a field the schema's problems say was misspelt ("did you mean 'monitored'?") is
         # missing from what validated: its own problem is that typo's consequence, not news
-        import re
         typos = re.findall(r"did you mean '([^']+)'", " ".join(first))
         problems += [p for p in extra if p not in problems
                      and not any(f": {k}:" in p or f": {k} (" in p for k in typos)]
     if len(problems) == len(first):
         return exc
-    return ScenarioError(problems[0] + f" (and {len(problems) - 1} more problem(s))",
-                         problems=problems)
+    return ScenarioError.of(problems)

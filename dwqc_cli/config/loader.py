@@ -364,9 +364,7 @@ def load_scenario(path: str | Path) -> LoadedScenario:
         raise ScenarioError(f"a value cannot be read ({type(exc).__name__})", file=str(path),
                             fix="check the values against schemas/scenario.schema.json") from None
     except ValidationError as exc:
-        problems = _problems(exc, docs)
-        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
-        err = ScenarioError(problems[0] + more, problems=problems)
+        err = ScenarioError.of(_problems(exc, docs))
         # what validated, so the network checks can still report the rest at once
         err.partial = _partial(data, [tuple(e["loc"]) for e in exc.errors()], path)
         raise err from None

@@ -97,8 +97,7 @@ class FaultSwitched:
         if known != before:                       # the normal controller's bias too
             if not before:
                 self.normal.estimator.leave()
-                for ag in self.normal.agents:     # the plan's plant run no longer describes it
-                    ag.qp.plan_band = False
+                self.normal.plan_is_stale()
             elif not known:
                 self.normal.estimator.returned(k0)
         acting = "faulted" if self._in_fault(status) else "normal"

@@ -225,6 +225,13 @@ class RFMPC:
                                              self.applied[:k0], est.inflow,
                                              since=k0 - int(est.memory.max(initial=1))))
 
+    def plan_is_stale(self) -> None:
+        """A fault became known: the plan's plant run no longer describes the plant, so the
+        band rows stop admitting its level (:attr:`ZoneQP.plan_band`) for the rest of the run;
+        the plan itself still anchors the QPs."""
+        for ag in self.agents:
+            ag.qp.plan_band = False
+
     def plan(self, k0: int) -> np.ndarray:
         """The agents' last plans (H, B) in model booster order from step ``k0 - 1``, the
         others at their last applied values (what a controller taking over holds first)."""

@@ -87,11 +87,12 @@ def hydraulics_message(check: dict, demand_model: str = "DDA", total_steps: int 
     """One plain sentence for a :func:`pressure_check` result: what is wrong and the fix."""
     unit = check["pressure_unit"]
     if check.get("no_flow"):
+        pda = (" (pressure-driven demands: the heads cannot push water to them)"
+               if demand_model == "PDA" else "")
         return (f"EPANET moves no water: no link carries more than {check['max_flow']:.2g} "
                 f"(flow units) at any step, so nothing reaches the demands and no chlorine "
-                f"travels{' (pressure-driven demands: the heads cannot push water to them)' if demand_model == 'PDA' else ''}; "
-                "correct the .inp (junction elevations, tank and reservoir levels, pump "
-                "curves, closed links).")
+                f"travels{pda}; correct the .inp (junction elevations, tank and reservoir "
+                "levels, pump curves, closed links).")
     if check["physical"]:
         return (f"EPANET's hydraulics are physical: no junction pressure below zero (lowest "
                 f"{check['min_pressure']:.1f} {unit}).")

@@ -328,14 +328,15 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     duration, hp = _fit_hydraulics(d, data, duration, hp)
     warm, full = warm_up_s(dmax, duration)
     full_hp = horizon_for(dmax, 86400.0)
-    why_hp = ("look-ahead = 1.25 x that plus 1 h" if horizon_s is not None or hp >= full_hp
-              else (f"1.25 x that plus 1 h would be {duration_text(full_hp)}, capped at "
-                    f"{duration_text(hp)}" + (f" on networks over {LARGE_JUNCTIONS} "
-                                              "junctions" if d.large else "")
-                    + ": the controller does not see its dosing arrive at the farthest "
-                      "nodes"))
     if horizon_s is not None:
         why_hp = "as asked"
+    elif hp >= full_hp:
+        why_hp = "look-ahead = 1.25 x that plus 1 h"
+    else:
+        large = f" on networks over {LARGE_JUNCTIONS} junctions" if d.large else ""
+        why_hp = (f"1.25 x that plus 1 h would be {duration_text(full_hp)}, capped at "
+                  f"{duration_text(hp)}{large}: the controller does not see its dosing arrive "
+                  "at the farthest nodes")
     d.notes.append(f"Look-ahead {duration_text(hp)}: the slowest booster water reaches a "
                    f"monitored node it holds after {dmax / 3600:.1f} h ({why_hp}); the "
                    f"boosters may change every "
