@@ -249,9 +249,61 @@ def test_band_rows_admit_the_plans_level_inside_the_safety_zone():
                 solver={"eps_abs": 1e-6, "eps_rel": 1e-6})
     z = Zone("z", tuple(m.boosters), tuple(m.nodes))
     assert (y_plan[61:121] > hi - 0.04).any()        # the plan enters the safety zone
-    follows = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan, plan_y=y_plan))
+    follows = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan, plan_lo=y_plan,
+                                        plan_hi=y_plan))
     ys, us = _closed_loop(m, follows, u_plan, 60, 60)
     assert np.abs(us[60:] - u_plan[60:120]).max() < 0.01
     pushed = ZoneQP(m, z, ZoneSettings(**base, u_plan=u_plan, ref_plan=y_plan))
     ys0, us0 = _closed_loop(m, pushed, u_plan, 60, 60)
     assert np.abs(us0[60:] - u_plan[60:120]).max() > 0.015
+
+
+def test_in_the_warm_up_the_plan_is_the_reference_past_the_band(net1):
+    """Before the evaluation window (the warm-up the scenario does not judge) the reference
+    and the levels the band rows admit are the plan's own EPANET response, past the band
+    too (the plan's dosing there sets up the window: on a generated Battle of the Calibration
+    Networks run over 48 h the nodes are fed in the first hours and only decay afterwards,
+    and an MPC pulling them into the band then starved the window, 0.54 against the plan's
+    0.81); from the window's first step on both are clipped into the band."""
+    from dwqc_cli.config.bands import window_steps
+    from dwqc_cli.control.inputs import Plan
+    from dwqc_cli.control.zone import zone_settings
+    path, _ = net1
+    loaded, _net = pipeline.load_checked(path)
+    sc = loaded.scenario
+    dt = float(sc.time.control_step)
+    K = int(round(sc.time.duration / dt))
+    first = int(window_steps(sc, dt, K + 1)[0])
+    assert first > 0, "the generated scenario has a warm-up"
+    rng = np.random.default_rng(0)
+    y = rng.uniform(0.0, 0.8, (K + 1, len(sc.monitored_ids)))   # in and out of the band
+    plan = Plan(u=np.full((K, len(sc.boosters)), 0.3), y=y, source="test")
+    zone = Zone("z", tuple(sc.booster_ids), tuple(sc.monitored_ids))
+    eps = {n: 0.02 for n in sc.monitored_ids}
+    st = zone_settings(sc, sc.controller, zone, eps, None, plan)
+    lo, hi = st.band_lo, st.band_hi
+    for a in (st.ref_plan, st.plan_lo, st.plan_hi):
+        assert np.array_equal(a[:first], y[:first])
+    assert np.array_equal(st.ref_plan[first:], np.clip(y[first:], lo, hi))
+    assert np.array_equal(st.plan_lo[first:], np.maximum(y[first:], lo))
+    assert np.array_equal(st.plan_hi[first:], np.minimum(y[first:], hi))
+
+
+def test_a_horizon_that_ends_before_the_window_plays_the_plan(net1):
+    """While no step of the look-ahead lies in the evaluation window there is nothing for the
+    QPs to judge: every booster plays the plan shown on the plant (not the QPs' answer); from
+    the first step whose horizon reaches the window the QPs decide."""
+    from dwqc_cli import api
+    path, _ = net1
+    ov = {"controller.prediction_horizon": "2h", "controller.control_horizon": "2h",
+          "evaluation.start": "12:00"}
+    loaded, net = pipeline.load_checked(path, ov)
+    sc = loaded.scenario
+    dt = float(sc.time.control_step)
+    until = int(round(12 * 3600 / dt)) - int(round(2 * 3600 / dt))
+    res = api.run(path, overrides=ov)
+    u = np.asarray(res.record.injection)
+    plan = np.asarray(pipeline.controller_inputs(loaded, net).plan.u)
+    n = min(len(u), len(plan))
+    assert np.allclose(u[:until], plan[:until], atol=1e-9)
+    assert not np.allclose(u[until:n], plan[until:n], atol=1e-3)

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from dwqc_cli.config.bands import SETPOINT_PASS_TOL
+from dwqc_cli.config.bands import SETPOINT_PASS_TOL, window_steps
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 from dwqc_cli.control.actuators import IdleHold
 from dwqc_cli.control.agents import agent_name, booster_groups
@@ -98,6 +98,8 @@ class RFMPC:
     idle: Any = None                    # actuators.IdleHold: boosters passing no water hold
     free_plan: np.ndarray | None = None  # (K, B) model order: the feedforward plan the boosters
     #                                      in no agent play (None: they hold their initial value)
+    plan_until: int = 0                 # steps before it: no judged step in the look-ahead,
+    #                                     every booster plays free_plan (no QP)
 
     def __post_init__(self) -> None:
         B = self.model.n_inputs
@@ -167,6 +169,11 @@ class RFMPC:
             fp, free = self.free_plan, self._free_cols
             plan[:, free] = fp[np.minimum(np.arange(k0, k0 + H), fp.shape[0] - 1)][:, free]
             u_model[free] = fp[min(k0, fp.shape[0] - 1), free]
+        if k0 < self.plan_until:
+            u_model[:] = self.free_plan[min(k0, self.free_plan.shape[0] - 1)]
+            self._k_last = k0
+            u_out = u_model[self.to_scenario]
+            return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
         bias = self.estimator.at(k0, H)          # (n,) or, washing out after a repair, (H, n)
         infeasible_here: list[str] = []
         soon = False                   # slack needed within the plan's first hour
@@ -227,8 +234,10 @@ class RFMPC:
 
     def plan_is_stale(self) -> None:
         """A fault became known: the plan's plant run no longer describes the plant, so the
-        band rows stop admitting its level (:attr:`ZoneQP.plan_band`) for the rest of the run;
+        band rows stop admitting its level (:attr:`ZoneQP.plan_band`) and the QPs decide from
+        the next step on, before the window too (:attr:`plan_until`), for the rest of the run;
         the plan itself still anchors the QPs."""
+        self.plan_until = 0
         for ag in self.agents:
             ag.qp.plan_band = False
 
@@ -360,6 +369,12 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),
                  setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                  safety_zone=eps_by_node, warnings=warns)
+    if free_plan is not None and agents:
+        # while the look-ahead ends before the evaluation window, no step the QPs weigh is
+        # judged and the plan was chosen (on the plant) for the window: play it
+        first = window_steps(scenario, dt, model.n_steps)
+        ctrl.plan_until = max(0, int(first[0]) - agents[0].qp.H) if first.size else 0
+        ctrl.stats["plan_played_steps"] = ctrl.plan_until
     if c.feasibility_every > 0 and agents:
         from dwqc_cli.control.feasibility import FeasibilitySets
         cdir = inputs.cache_dir / "feasibility" if inputs.cache_dir is not None else None

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dwqc_cli.config.bands import window_steps
 from dwqc_cli.config.models import RFMPCSettings, Scenario
 
 
@@ -44,9 +45,11 @@ class ZoneSettings:
     # and reference above
     u_plan: np.ndarray | None = None
     ref_plan: np.ndarray | None = None
-    # the plan's EPANET chlorine unclipped (K+1, Nz, mg/L): where it lies inside the safety
-    # zone the band row at that step admits it (the plan was shown on the plant)
-    plan_y: np.ndarray | None = None
+    # the levels each step's band rows admit because the plan's EPANET chlorine reaches them
+    # (K+1, Nz, mg/L; low side, high side): inside the band where it lies in the safety zone,
+    # unclipped in the warm-up before the evaluation window (the plan was shown on the plant)
+    plan_lo: np.ndarray | None = None
+    plan_hi: np.ndarray | None = None
     slack_penalty: float = 3.0
     active_penalty: float = 30.0        # per mg/L of active-booster constraint relaxation
     slack_quadratic: float = 10.0
@@ -83,7 +86,9 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         tracking, no input anchor) plus the move penalty.
     plan : dwqc_cli.control.inputs.Plan, optional
         The anchor follows its schedule and the reference its EPANET response, clipped into
-        the node's tightened band (not with ``objective: economic``).
+        the node's band from the evaluation window's first step on and unclipped before it
+        (the warm-up, whose band the scenario does not judge: the plan's dosing there sets up
+        the window), not with ``objective: economic``.
 
     Returns
     -------
@@ -105,16 +110,17 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     cols = [scenario.booster_ids.index(b) for b in zone.boosters]
     tol = c.solver_tolerance
     eps = np.array([eps_by_node[n] for n in zone.nodes])
-    u_plan = ref_plan = plan_y = None
+    u_plan = ref_plan = plan_lo = plan_hi = None
     if plan is not None and not economic:
         u_plan = np.asarray(plan.u, float)[:, cols]
         rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
-        lo_t, hi_t = lo + eps, hi - eps
-        mid = (lo + hi) / 2
-        lo_t, hi_t = np.minimum(lo_t, mid), np.maximum(hi_t, mid)
         y = np.asarray(plan.y, float)[:, rows]
-        plan_y = np.where(np.isfinite(y), y, ref)
-        ref_plan = np.clip(plan_y, lo, hi)
+        y = np.where(np.isfinite(y), y, ref)
+        first = window_steps(scenario, dt, y.shape[0])
+        warm = (np.arange(y.shape[0]) < (first[0] if first.size else 0))[:, None]
+        ref_plan = np.where(warm, y, np.clip(y, lo, hi))
+        plan_lo = np.where(warm, y, np.maximum(y, lo))
+        plan_hi = np.where(warm, y, np.minimum(y, hi))
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
@@ -124,7 +130,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         u_min=np.array([bmap[b].u_min for b in zone.boosters]),
         u_max=np.array([bmap[b].u_max for b in zone.boosters]),
         band_lo=lo, band_hi=hi, safety_zone=eps, u_plan=u_plan, ref_plan=ref_plan,
-        plan_y=plan_y,
+        plan_lo=plan_lo, plan_hi=plan_hi,
         reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
         slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.u,
         chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,

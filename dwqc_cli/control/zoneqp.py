@@ -372,7 +372,6 @@ class ZoneQP:
         q[self.is_:self.ia] = st.slack_penalty
         q[self.ia:] = st.active_penalty
         c = self._cst = {"l": l, "u": u, "lo_t": np.tile(self.lo_t, nt), "hi_t": np.tile(self.hi_t, nt),
-                         "lo_b": np.tile(self.band_lo, nt), "hi_b": np.tile(self.band_hi, nt),
                          "ref": np.tile(self.ref, H), "q": q,
                          "unom": (2.0 * st.u_weight * np.tile(self._u_nom, self.nb)
                                   if st.u_weight else None)}
@@ -393,18 +392,20 @@ class ZoneQP:
                             else 2.0 * st.u_weight * unom.reshape(-1))
         return q
 
-    def _plan_rows(self, k0: int) -> np.ndarray | None:
-        """The plan's EPANET chlorine at y(k0+1..k0+H) on this zone's nodes, flat (H*Nz),
+    def _plan_rows(self, k0: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The levels the band rows of y(k0+1..k0+H) admit because the plan reaches them
+        (:attr:`ZoneSettings.plan_lo`, ``plan_hi``) on this zone's nodes, flat (H*Nz) each,
         mg/L (past the plan's end its last row holds); None without a plan."""
-        py = self.s.plan_y
-        if py is None:
+        st = self.s
+        if st.plan_lo is None:
             return None
-        pad = self._pads.get("plan_y")
+        pad = self._pads.get("plan_band")
         if pad is None:
-            pad = self._pads["plan_y"] = np.concatenate([py, np.repeat(py[-1:], self.H + 1,
-                                                                       axis=0)])
-        r = min(k0 + 1, py.shape[0] - 1)
-        return pad[r:r + self.H].reshape(-1)
+            pad = self._pads["plan_band"] = tuple(
+                np.concatenate([a, np.repeat(a[-1:], self.H + 1, axis=0)])
+                for a in (st.plan_lo, st.plan_hi))
+        r = min(k0 + 1, st.plan_lo.shape[0] - 1)
+        return pad[0][r:r + self.H].reshape(-1), pad[1][r:r + self.H].reshape(-1)
 
     def plan_at(self, k0: int) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The feedforward plan over the horizon of step k0: (reference (H, Nz) for y(k0+1..
@@ -447,7 +448,8 @@ class ZoneQP:
                 k0: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """l, u of every row; ``valid`` (H*Nz) output rows that keep their band, ``tvalid`` (H)
         horizon steps the model covers. With a plan, a band row whose step the plan's EPANET
-        chlorine puts inside the safety zone admits that level (never past the band)."""
+        chlorine puts inside the safety zone admits that level (past the band only in the
+        warm-up before the evaluation window)."""
         Na = self.Na
         c = self._consts()
         l = c["l"].copy()
@@ -457,9 +459,8 @@ class ZoneQP:
         lo_t, hi_t = c["lo_t"], c["hi_t"]
         py = self._plan_rows(k0) if k0 is not None and self.plan_band else None
         if py is not None:
-            y = py[rb]
-            lo_t = np.minimum(lo_t, np.maximum(y, c["lo_b"]))
-            hi_t = np.maximum(hi_t, np.minimum(y, c["hi_b"]))
+            lo_t = np.minimum(lo_t, py[0][rb])
+            hi_t = np.maximum(hi_t, py[1][rb])
         l[self.r_lo:self.r_hi] = np.where(vb, lo_t - fb, -OFF_MG_L)
         u[self.r_hi:self.r_v] = np.where(vb, hi_t - fb, OFF_MG_L)
         if Na:
