@@ -300,8 +300,9 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
             return None, [f"feedforward: no plan ({note}; nor constant dosing: {exc.one_line()})"]
         why = [f"feedforward: {note}; the plan is constant dosing (the initial values)"]
     yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
+    um = None if p.model_input is None else np.asarray(p.model_input, float)
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
-                source=p.chosen, y_constant=yc), why
+                source=p.chosen, y_constant=yc, u_model=um), why
 
 
 def serviceability_of(scenario, inputs: ControllerInputs, net=None):

@@ -307,3 +307,41 @@ def test_a_horizon_that_ends_before_the_window_plays_the_plan(net1):
     n = min(len(u), len(plan))
     assert np.allclose(u[:until], plan[:until], atol=1e-9)
     assert not np.allclose(u[until:n], plan[until:n], atol=1e-3)
+
+
+def test_the_qps_anchor_is_the_plans_model_input(net1):
+    """The QPs' moves are the model's inputs (a SETPOINT booster's outlet), so their anchor is
+    what those inputs were when the plan was played: a booster whose inflow was above its
+    set-point is anchored at that outlet, not at the set-point (anchored below its inflow,
+    the QP could only get there by lowering the boosters upstream)."""
+    from dwqc_cli.control.inputs import Plan
+    from dwqc_cli.control.zone import zone_settings
+    from dwqc_cli.planning.replay import model_input_of
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path)
+    sc = loaded.scenario
+    plan = pipeline.controller_inputs(loaded, net).plan
+    run = run_schedule(sc, net, plan.u)
+    want = model_input_of(sc, run)
+    n = min(len(want), len(plan.u_model))
+    assert np.allclose(plan.u_model[:n], want[:n], atol=1e-9)
+    sp = np.array([b.type == "SETPOINT" for b in sc.boosters])
+    assert np.all(plan.u_model[:, sp] >= plan.u[:len(plan.u_model), sp] - 1e-12)
+    # the anchor follows u_model, not u
+    other = Plan(u=plan.u, y=plan.y, source=plan.source, u_model=plan.u + 0.05)
+    zone = Zone("z", tuple(sc.booster_ids), tuple(sc.monitored_ids))
+    st = zone_settings(sc, sc.controller, zone, {n: 0.02 for n in sc.monitored_ids}, None, other)
+    assert np.allclose(st.u_plan, np.asarray(plan.u) + 0.05)
+
+
+def test_model_input_of_takes_the_outlet_where_a_setpoint_booster_passed_its_inflow():
+    from types import SimpleNamespace
+    from dwqc_cli.planning.replay import model_input_of
+    sc = SimpleNamespace(boosters=[SimpleNamespace(type="SETPOINT"),
+                                   SimpleNamespace(type="FLOWPACED")])
+    applied = np.array([[0.3, 0.1], [0.3, 0.1], [0.3, 0.1]])
+    outlet = np.array([[0.0, 0.0], [0.3, 0.5], [0.45, 0.6], [0.2, 0.7]])   # (K+1, B)
+    run = SimpleNamespace(applied=applied, outlet=outlet)
+    got = model_input_of(sc, run)
+    assert np.allclose(got[:, 0], [0.3, 0.45, 0.3])     # max(set-point, outlet at step end)
+    assert np.allclose(got[:, 1], 0.1)                  # a dose is the model's input as is

@@ -175,3 +175,25 @@ def test_model_inputs_take_an_inactive_setpoint_boosters_outlet():
     got = model_inputs(applied, meas, setpoint, idx)
     np.testing.assert_allclose(got, [0.52, 0.35, 0.20, 0.10])
     np.testing.assert_allclose(model_inputs(applied, SimpleNamespace(), setpoint, idx), applied)
+
+
+def test_an_inflow_above_u_max_does_not_pull_the_booster_upstream_down():
+    """A SETPOINT booster cannot lower what flows in: where its predicted inflow exceeds its
+    ``u_max`` its outlet (the model's input) may be that inflow, so the active-booster rows
+    do not force the booster upstream down (generated ky2 with two boosters: 0.45 in band
+    against constant dosing's 0.63 before). The set-point applied stays within u_max."""
+    m = synthetic_model(2, 2, n_steps=400, seed=5, series=[(0, 1)], links=[(0, 0), (1, 1), (1, 0)])
+    st = ZoneSettings(horizon=48, control_horizon=48, move_blocking=3,
+                      band_lo=np.array([0.4, 0.0]), band_hi=np.array([0.6, 1.0]),
+                      safety_zone=np.zeros(2), reference=np.array([0.5, 0.3]),
+                      u_min=np.zeros(2), u_max=np.array([1.0, 0.3]), active_margin=0.01)
+    qp = ZoneQP(m, _zone(m), st)
+    u_past = np.full((60, 2), 0.5)
+    sol = qp.solve(60, u_past)
+    assert sol.slack[:, 0].max() < 1e-3                 # node 0 kept in band by booster 0
+    assert sol.U[:, 0].min() > 0.4
+    assert np.all(sol.U[:, 1] <= 0.3 + 1e-12)           # the set-point within its bounds
+    # the cap is the predicted inflow (+ margin) where that is above u_max
+    d = qp.step_data(60, u_past)
+    cap = d["u"][qp.r_v:qp.r_s].reshape(qp.nb, qp.Bz)
+    assert np.all(cap[:, 0] == 1.0) and cap[:, 1].max() > 0.4

@@ -48,12 +48,16 @@ class Plan:
     values per control step, scenario booster order, mg/L (MASS boosters mg/min); ``y`` (K+1, M) their EPANET
     chlorine at the monitored nodes (scenario order, row k = time k dt), mg/L; ``source``: which
     schedule it is (:mod:`dwqc_cli.planning.replay`); ``y_constant`` (K+1, M) the same plant's
-    chlorine with every booster at its initial value (constant dosing), mg/L, or None."""
+    chlorine with every booster at its initial value (constant dosing), mg/L, or None;
+    ``u_model`` (K, B) what the identified model's inputs were when the plan was played: ``u``,
+    except where a SETPOINT booster passed a higher inflow on (its outlet), or None (``u``).
+    The QPs anchor their moves (model inputs) at ``u_model``; the plan played is ``u``."""
 
     u: object
     y: object
     source: str
     y_constant: object = None
+    u_model: object = None
 
     def in_model_order(self, n_inputs: int, to_model) -> "np.ndarray":
         """The plan in a model's booster order.

@@ -85,7 +85,9 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         Scenario booster order; with ``objective: economic`` the cost is that chlorine (no
         tracking, no input anchor) plus the move penalty.
     plan : dwqc_cli.control.inputs.Plan, optional
-        The anchor follows its schedule and the reference its EPANET response, clipped into
+        The anchor follows its model inputs (``u_model``: a SETPOINT booster that passed a
+        higher inflow on is anchored at that outlet, not at a set-point below it, which would
+        pull the boosters upstream down) and the reference its EPANET response, clipped into
         the node's band from the evaluation window's first step on and unclipped before it
         (the warm-up, whose band the scenario does not judge: the plan's dosing there sets up
         the window), not with ``objective: economic``.
@@ -112,7 +114,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     eps = np.array([eps_by_node[n] for n in zone.nodes])
     u_plan = ref_plan = plan_lo = plan_hi = None
     if plan is not None and not economic:
-        u_plan = np.asarray(plan.u, float)[:, cols]
+        u_plan = np.asarray(plan.u if plan.u_model is None else plan.u_model, float)[:, cols]
         rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
         y = np.asarray(plan.y, float)[:, rows]
         y = np.where(np.isfinite(y), y, ref)

@@ -469,6 +469,29 @@ class ZoneQP:
                                                 -OFF_MG_L)
         return l, u
 
+    def _outlet_cap(self, k0: int, fi: np.ndarray, gi: np.ndarray, u_prev: np.ndarray
+                    ) -> np.ndarray:
+        """The moves' upper bounds (nb*Bz, block-major, mg/L): ``u_max``, raised for a
+        SETPOINT booster to its inflow predicted over the move block (+ the active margin)
+        where that is higher. A set-point cannot lower what flows in: where the inflow exceeds
+        ``u_max`` the outlet (the model's input) is the inflow, so the active-booster rows
+        ``v >= inflow + margin`` would otherwise only hold by lowering the boosters upstream
+        (generated ky2, 2 boosters: the upstream booster held 0.04 mg/L below the constant
+        dosing that holds the band, 0.45 against 0.63 in band). The inflow is predicted with
+        the zone's boosters at the plan's values (feedforward), else at their last values;
+        the set-point applied stays within ``u_max`` (:meth:`solve` clips it)."""
+        nb, H, Na = self.nb, self.H, self.Na
+        _, vref = self.plan_at(k0)
+        vref = (np.tile(u_prev, nb) if vref is None else np.asarray(vref, float).reshape(-1))
+        ib = self.inf
+        inflow = fi + np.bincount(ib.pattern_rows, weights=gi * vref[ib.pattern_cols],
+                                  minlength=H * Na)
+        peak = np.maximum.reduceat(inflow.reshape(H, Na), self.bstart, axis=0)   # (nb, Na)
+        cap = np.tile(self._u_max, (nb, 1))
+        cap[:, self.act_local] = np.maximum(cap[:, self.act_local],
+                                            peak + self.s.active_margin)
+        return cap.reshape(-1)
+
     def prediction_terms(self, k0: int, u_past: np.ndarray, bias: np.ndarray | None = None,
                          u_others: np.ndarray | None = None, which: str = "nominal"
                          ) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
@@ -525,6 +548,8 @@ class ZoneQP:
             gi, known_i = self.inf.assemble(k0, u_past, u_others, prep=c["inf"])
             fi = c["ifree"] + known_i
         l, u = self._bounds(f, fi, valid, tvalid, k0)
+        if self.Na:
+            u[self.r_v:self.r_s] = self._outlet_cap(k0, fi, gi, u_prev)
         q = self._q_of(g, f, u_prev, k0)
         cq = self.chlorine_q(k0, c)
         if cq is not None:

@@ -69,12 +69,35 @@ class PlantReach:
     response: np.ndarray | None = None   # (K+1, M) its EPANET chlorine at the monitored nodes
     constant_response: np.ndarray | None = None   # (K+1, M) the same with every booster held
     #                                                at its initial value (constant dosing)
+    model_input: np.ndarray | None = None   # (K, B) what the identified model's inputs were in
+    #                                          the chosen schedule's run (model_input_of)
 
     def summary(self) -> dict:
         """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
         return {"best_joint_schedule": self.chosen,
                 "node_steps_held_in_window": {k: int(v) for k, v in self.counts.items()},
                 "lp_setpoint_inactive_steps": {k: int(v) for k, v in self.inactive.items()}}
+
+
+def model_input_of(scenario, run) -> np.ndarray:
+    """What the identified model's inputs were in a schedule's run.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    run : dwqc_cli.plant.responses.ScheduleRun
+
+    Returns
+    -------
+    (K, B) array, scenario booster order, mg/L (MASS mg/min): the values applied, except a
+    SETPOINT booster whose outlet at the step's end is above its set-point (its inflow was
+    higher: outlet = max(set-point, inflow)) takes the outlet, as the closed loop's history
+    does (:func:`dwqc_cli.control.estimation.model_inputs`).
+    """
+    applied = np.asarray(run.applied, float)
+    outlet = np.asarray(run.outlet, float)[1:1 + len(applied)]
+    sp = np.array([b.type == "SETPOINT" for b in scenario.boosters])
+    return np.where(sp[None, :] & np.isfinite(outlet), np.maximum(applied, outlet), applied)
 
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
@@ -109,7 +132,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                                                    "description"}
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
-    key = make_key({"kind": "plant_reach-v5", "model_sha256": model.content_sha256(),
+    key = make_key({"kind": "plant_reach-v6", "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
                         joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
@@ -122,13 +145,15 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                 check_shapes(z, {"held": grid, "lp_held": grid, "lp_error": grid,
                                  "lp_claims": grid, "schedule": (None, nb),
                                  "response": (None, grid[1]),
-                                 "constant_response": (None, grid[1])})
+                                 "constant_response": (None, grid[1]),
+                                 "model_input": (None, nb)})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
-                                  z["schedule"], z["response"], z["constant_response"])
+                                  z["schedule"], z["response"], z["constant_response"],
+                                  z["model_input"])
         except (OSError, ValueError, KeyError, IndexError) as exc:
             discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
     got = _plant_reach(scenario, network, model, joint)
@@ -139,7 +164,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
              inactive_names=np.array(list(got.inactive), dtype=str),
              inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
              schedule=got.schedule, response=got.response,
-             constant_response=got.constant_response)
+             constant_response=got.constant_response, model_input=got.model_input)
     put_entry(path, key, lambda staging: (staging / "plant.npz").write_bytes(buf.getvalue()))
     return got
 
@@ -198,13 +223,15 @@ def constant_reach(scenario, network) -> PlantReach:
                 else network.duration_s)
     K, M = int(round(dur / dt)), len(scenario.monitored_ids)
     u0 = initial_values(scenario, network)
-    y = np.asarray(run_schedule(scenario, network, u0[None, :], full=True).chlorine, float)
+    run = run_schedule(scenario, network, u0[None, :], full=True)
+    y = np.asarray(run.chlorine, float)
     win = window_steps(scenario, dt, K)
     held = held_in_window(y, band_arrays(scenario), win, K)
     return PlantReach(held=held, chosen=CONSTANT, lp_held=held, lp_error=np.zeros((K, M)),
                       lp_claims=np.zeros((K, M), dtype=bool),
                       counts={CONSTANT: int(held[win].sum()) if win.size else 0},
-                      schedule=np.tile(u0, (K, 1)), response=y, constant_response=y)
+                      schedule=np.tile(u0, (K, 1)), response=y, constant_response=y,
+                      model_input=model_input_of(scenario, run))
 
 
 def _plant_reach(scenario, network, model, joint) -> PlantReach:
@@ -229,12 +256,14 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
+        runs_input.append(model_input_of(scenario, run))
         return held_in_window(y, (lo, hi), win, n_steps), y
 
     def count(h):
         return int(h[win].sum()) if win.size else 0
 
     runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
+    runs_input: list[np.ndarray] = []         # per replay: the model's inputs (model_input_of)
     lp = []                           # (held, error, claims, schedule, response) per LP round
     cur, off = joint, np.zeros((joint.schedule.shape[0], model.n_outputs))
     for i in range(ROUNDS):
@@ -281,4 +310,5 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
                       lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
                       schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
                       response=y0 if chosen == CONSTANT else lp[best_lp][4],
-                      constant_response=y0)
+                      constant_response=y0,
+                      model_input=runs_input[-1] if chosen == CONSTANT else runs_input[best_lp])
