@@ -345,3 +345,57 @@ def test_model_input_of_takes_the_outlet_where_a_setpoint_booster_passed_its_inf
     got = model_input_of(sc, run)
     assert np.allclose(got[:, 0], [0.3, 0.45, 0.3])     # max(set-point, outlet at step end)
     assert np.allclose(got[:, 1], 0.1)                  # a dose is the model's input as is
+
+
+def test_a_booster_reaching_a_node_the_model_cannot_judge_plays_the_plan(net1):
+    """Where the model's calibrated output-error bound at a node is wider than the node's band
+    (a tank mixing a booster's water for hours beyond the model's memory: generated ky5 with
+    dosing boosters, 0.30-0.68 mg/L, the MPC 0.87 in band against constant dosing's 0.95),
+    every booster whose water reaches that node plays the plan and the node leaves the QPs;
+    the others keep their agents. The run says which and why."""
+    import dataclasses
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.control.trust import blind_nodes
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path)
+    sc = loaded.scenario
+    inputs = pipeline.controller_inputs(loaded, net)
+    model = inputs.models["normal"]
+    assert blind_nodes(sc, model) == {}                 # the identified Net1 model judges all
+    inner = getattr(build_controller(sc, net, inputs), "inner", None)
+    before = {b for a in inner.agents for b in a.zone.boosters}
+    node = next(n for n in sc.monitored_ids if any(n in a.zone.nodes for a in inner.agents))
+    oe = np.zeros((model.n_steps, model.n_outputs))
+    oe[:, model.nodes.index(node)] = 0.5                # wider than the 0.2 mg/L band
+    blurred = dataclasses.replace(model, output_error=oe)
+    assert set(blind_nodes(sc, blurred)) == {node}
+    inputs2 = dataclasses.replace(inputs, models={**inputs.models, "normal": blurred})
+    ctrl = build_controller(sc, net, inputs2)
+    inner2 = getattr(ctrl, "inner", ctrl)
+    pinned = inner2.stats["pinned_boosters"]
+    assert pinned and all(v == [node] for v in pinned.values())
+    after = {b for a in inner2.agents for b in a.zone.boosters}
+    assert after == before - set(pinned)
+    assert all(node not in a.zone.nodes for a in inner2.agents)
+    assert any("plays the plan" in w and node in w for w in inner2.stats["warnings"])
+
+
+def test_the_plans_drift_is_how_the_models_miss_of_the_plan_moves_along_the_horizon():
+    """The plan's EPANET response minus the model's prediction of the plan (its inputs as
+    played) is the model's miss along the plan; the drift at step k0 is that miss from
+    k0 + 1 on, less the miss at k0 (which the output bias measures), the last row held."""
+    from types import SimpleNamespace
+    from dwqc_cli.control.inputs import Plan
+    from dwqc_cli.control.trust import plan_drift, plan_miss
+    m = synthetic_model(3, 3, n_steps=300, seed=2)
+    u, y = _plan(m, 200)
+    k = np.arange(y.shape[0])[:, None]
+    off = 0.1 * np.sin(2 * np.pi * k / 96 + np.arange(3)[None, :])   # what the model misses
+    sc = SimpleNamespace(monitored_ids=list(m.nodes)[::-1])          # another node order
+    plan = Plan(u=u, y=(y + off)[:, ::-1], source="test", u_model=u)
+    miss = plan_miss(sc, m, plan, np.arange(3))
+    assert np.allclose(miss, off, atol=1e-12)
+    d = plan_drift(miss, 50, 24)
+    assert d.shape == (24, 3) and np.allclose(d, off[51:75] - off[50])
+    tail = plan_drift(miss, 190, 24)                                  # past the plan's end
+    assert np.allclose(tail[-1], off[-1] - off[190])

@@ -13,11 +13,15 @@ Each control step k0 (t = k0 * dt):
 
 1. the input applied over the last step (``measurements.injection``) is appended to the
    history, and the output bias is updated (:class:`~dwqc_cli.control.estimation.OutputBias`);
+   with a feedforward plan, the plan's drift along the horizon is added to it
+   (:func:`~dwqc_cli.control.trust.plan_drift`); while the look-ahead ends before the
+   evaluation window every booster plays the plan instead of steps 2-3;
 2. every agent's QP (:class:`~dwqc_cli.control.zoneqp.ZoneQP`) is updated with the step's
    time-varying model terms, the free response + d, the other boosters' planned inputs, and
    solved warm-started from its shifted previous solution;
 3. the first move of each agent is applied; boosters in no agent play the feedforward plan
-   (without one they hold their initial value).
+   (without one they hold their initial value), among them every booster whose water reaches
+   a node the model cannot judge (:func:`~dwqc_cli.control.trust.blind_nodes`).
 
 A step whose QP needs slack on the tightened band (beyond ``SLACK_TOL``) is *infeasible*: the
 current initial output lies outside the robustly feasible set of that agent's controller; the
@@ -41,6 +45,7 @@ from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
 from dwqc_cli.control.estimation import OutputBias, held_inputs, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs
+from dwqc_cli.control.trust import blind_nodes, plan_drift, plan_miss
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.identify.model import StateModel
@@ -100,6 +105,8 @@ class RFMPC:
     #                                      in no agent play (None: they hold their initial value)
     plan_until: int = 0                 # steps before it: no judged step in the look-ahead,
     #                                     every booster plays free_plan (no QP)
+    plan_miss: np.ndarray | None = None  # (K+1, n_outputs): the plan's EPANET chlorine minus
+    #                                      the model's prediction of it (plan_miss, plan_drift)
 
     def __post_init__(self) -> None:
         B = self.model.n_inputs
@@ -175,6 +182,8 @@ class RFMPC:
             u_out = u_model[self.to_scenario]
             return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
         bias = self.estimator.at(k0, H)          # (n,) or, washing out after a repair, (H, n)
+        if self.plan_miss is not None:
+            bias = bias + plan_drift(self.plan_miss, k0, H)
         infeasible_here: list[str] = []
         soon = False                   # slack needed within the plan's first hour
         status_counts = self.stats["solver_status"]
@@ -238,6 +247,7 @@ class RFMPC:
         the next step on, before the window too (:attr:`plan_until`), for the rest of the run;
         the plan itself still anchors the QPs."""
         self.plan_until = 0
+        self.plan_miss = None
         for ag in self.agents:
             ag.qp.plan_band = False
 
@@ -305,6 +315,35 @@ class RFMPC:
                                  warnings=list(self.stats["warnings"]))
 
 
+def _without_blind(scenario: Scenario, model: StateModel, controls: dict, plan
+                   ) -> tuple[dict, dict, list[str]]:
+    """(controls without the nodes the model cannot judge and without the boosters whose
+    water reaches one, {pinned booster: those nodes}, a warning per pinned booster): a pinned
+    booster is in no agent, so it plays the plan (:func:`~dwqc_cli.control.trust.blind_nodes`)."""
+    blind = blind_nodes(scenario, model)
+    pinned = {b: sorted(n for n in set(controls.get(b, [])) | reach_of(model, (b,)) if n in blind)
+              for b in scenario.booster_ids}
+    pinned = {b: v for b, v in pinned.items() if v}
+    kept = {b: [n for n in v if n not in blind] for b, v in controls.items() if b not in pinned}
+    what = "plan" if plan is not None else "initial value"
+    warns = [f"rfmpc: booster {b} plays the {what}: the model's uncertainty at node(s) "
+             + ", ".join(f"{n} ({blind[n]:.2f} mg/L)" for n in v)
+             + " is wider than their band (the MPC cannot judge its moves there)"
+             for b, v in pinned.items()]
+    return kept, pinned, warns
+
+
+def _use_plan(ctrl: RFMPC, plan) -> None:
+    """The plan's drift (:func:`~dwqc_cli.control.trust.plan_drift`) and, while the
+    look-ahead ends before the evaluation window, the plan played (no step the QPs weigh is
+    judged and the plan was chosen, on the plant, for the window)."""
+    ctrl.plan_miss = plan_miss(ctrl.scenario, ctrl.model, plan, ctrl.to_scenario)
+    if ctrl.agents:
+        first = window_steps(ctrl.scenario, ctrl.dt, ctrl.model.n_steps)
+        ctrl.plan_until = max(0, int(first[0]) - ctrl.agents[0].qp.H) if first.size else 0
+        ctrl.stats["plan_played_steps"] = ctrl.plan_until
+
+
 def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     """``controller.type: rfmpc``, modes centralized / decentralized, on the normal state's
     model and partition (``inputs``)."""
@@ -330,16 +369,18 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     controls = {b: [n for n in v if n in model.nodes] for b, v in normal.controls.items()
                 if b in model.boosters}
     bids = scenario.booster_ids
+    controls, pinned, pin_warns = _without_blind(scenario, model, controls, inputs.plan)
     if c.mode == "centralized":
         nodes = list(dict.fromkeys(n for b in bids for n in controls.get(b, [])))
         nodes = [n for n in scenario.monitored_ids if n in nodes]
         # a booster that controls no node and whose identified gain reaches none of them only
         # costs the QP time: it holds its initial value, as in the decentralized mode
-        live = tuple(b for b in bids if controls.get(b) or reach_of(model, (b,)) & set(nodes))
+        live = tuple(b for b in bids if b not in pinned
+                     and (controls.get(b) or reach_of(model, (b,)) & set(nodes)))
         zones = [Zone("central", live, tuple(nodes))] if nodes else []
     else:
         zones = agents_of(controls, bids, c.agents)
-    warns: list[str] = list(inputs.warnings)
+    warns: list[str] = list(inputs.warnings) + pin_warns
     mon = scenario.monitored_ids
     eps_by_node = dict(inputs.safety_zone)
     agents = []
@@ -369,12 +410,9 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
                  booster_node_idx=np.array([network.node_index(b) for b in bids], dtype=np.int64),
                  setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                  safety_zone=eps_by_node, warnings=warns)
-    if free_plan is not None and agents:
-        # while the look-ahead ends before the evaluation window, no step the QPs weigh is
-        # judged and the plan was chosen (on the plant) for the window: play it
-        first = window_steps(scenario, dt, model.n_steps)
-        ctrl.plan_until = max(0, int(first[0]) - agents[0].qp.H) if first.size else 0
-        ctrl.stats["plan_played_steps"] = ctrl.plan_until
+    ctrl.stats["pinned_boosters"] = pinned
+    if free_plan is not None:
+        _use_plan(ctrl, inputs.plan)
     if c.feasibility_every > 0 and agents:
         from dwqc_cli.control.feasibility import FeasibilitySets
         cdir = inputs.cache_dir / "feasibility" if inputs.cache_dir is not None else None

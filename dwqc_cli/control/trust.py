@@ -1,0 +1,94 @@
+"""What the plan's plant run and the model's own fit say about where the MPC may act.
+
+:func:`plan_miss` / :func:`plan_drift`: the feedforward plan was played on the plant before the
+run, so how far the identified model misses the plan's EPANET response, step by step, is
+known; the closed loop's output bias measures the miss now, the drift how it moves along the
+horizon. :func:`blind_nodes`: monitored nodes where the model's calibrated uncertainty is
+wider than the band itself, so a QP cannot judge what a booster's move does there. Units:
+chlorine mg/L; steps are control steps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dwqc_cli.config.models import Scenario
+from dwqc_cli.identify.model import StateModel
+
+
+def plan_miss(scenario: Scenario, model: StateModel, plan, to_model: np.ndarray) -> np.ndarray:
+    """The plan's EPANET chlorine minus the model's prediction of it.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    model : StateModel
+    plan : dwqc_cli.control.inputs.Plan
+        Its ``y`` (K+1, M) and the model's inputs when it was played (``u_model``, else ``u``).
+    to_model : (B,) int array
+        Model column of each scenario booster.
+
+    Returns
+    -------
+    (K+1, n_outputs) array, mg/L, model node order; 0 at nodes that are not monitored.
+    """
+    u = np.asarray(plan.u if plan.u_model is None else plan.u_model, float)
+    um = np.zeros((len(u), model.n_inputs))
+    um[:, to_model] = u
+    ym = model.simulate(um)
+    py = np.asarray(plan.y, float)
+    n = min(len(ym), len(py))
+    miss = np.zeros((n, model.n_outputs))
+    for j, node in enumerate(scenario.monitored_ids):
+        if node in model.nodes:
+            r = model.nodes.index(node)
+            miss[:, r] = py[:n, j] - ym[:n, r]
+    return np.nan_to_num(miss)
+
+
+def plan_drift(miss: np.ndarray, k0: int, H: int) -> np.ndarray:
+    """How the model's miss of the plan changes over the horizon of step ``k0``: (H, n) with
+    row i = miss(k0 + 1 + i) - miss(k0), mg/L (past the plan's end its last row holds).
+
+    The output bias (measured minus predicted) says what the model misses now; the plan's
+    EPANET run says how that miss moves along the plan, where the model's memory or a tank
+    leaves it systematically off (generated ky9 with dosing boosters: the model predicted
+    the plan's nodes at 0.0-0.1 mg/L 10-12 h ahead where EPANET had 0.3-0.35, and the QPs
+    pulsed a booster to lift them; 0.80 in band against constant dosing's 0.87, 0.90 with
+    the drift). Added to the bias until the first known fault (:meth:`RFMPC.plan_is_stale`).
+    """
+    idx = np.minimum(np.arange(k0 + 1, k0 + H + 1), miss.shape[0] - 1)
+    return miss[idx] - miss[min(k0, miss.shape[0] - 1)]
+
+
+def blind_nodes(scenario: Scenario, model: StateModel) -> dict[str, float]:
+    """Monitored nodes the model cannot tell in band from out of band.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    model : StateModel
+        Its calibrated output-error bound (``output_error``, the interval's half-width on new
+        inputs, held out from the fit) is what is read.
+
+    Returns
+    -------
+    dict
+        {node: mean output-error bound over the model's steps, mg/L} for each monitored node
+        of the model whose bound is wider than the node's band (empty without the bound). On
+        the public networks the bound is 0.01-0.16 mg/L everywhere but where a tank mixes a
+        booster's water for hours beyond the model's memory (0.3-0.7 mg/L; CHANGELOG.md,
+        2026-12-24).
+    """
+    oe = model.output_error
+    if oe is None or oe.shape[0] < 2:
+        return {}
+    mean = np.asarray(oe, float)[1:].mean(axis=0)
+    out = {}
+    for n in scenario.monitored_ids:
+        if n in model.nodes:
+            b = scenario.band_of(n)
+            e = float(mean[model.nodes.index(n)])
+            if e > b.high - b.low:
+                out[n] = e
+    return out
