@@ -399,3 +399,20 @@ def test_the_plans_drift_is_how_the_models_miss_of_the_plan_moves_along_the_hori
     assert d.shape == (24, 3) and np.allclose(d, off[51:75] - off[50])
     tail = plan_drift(miss, 190, 24)                                  # past the plan's end
     assert np.allclose(tail[-1], off[-1] - off[190])
+
+
+def test_the_distributed_modes_fault_free_state_carries_the_plans_drift(net1):
+    """mode distributed (the DSSRFMPC): the fault-free state's bias over the horizon is the
+    estimate plus the plan's drift."""
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.control.trust import plan_drift
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path, {"controller.mode": "distributed"})
+    sc = loaded.scenario
+    inputs = pipeline.controller_inputs(loaded, net)
+    ctrl = build_controller(sc, net, inputs)
+    inner = getattr(ctrl, "inner", ctrl)
+    assert inner.plan_miss is not None and np.abs(inner.plan_miss).max() > 0
+    k0 = 30
+    est = inner.estimators[frozenset()].at(k0, inner.H)
+    assert np.allclose(inner._bias(frozenset(), k0), est + plan_drift(inner.plan_miss, k0, inner.H))

@@ -80,6 +80,7 @@ from dwqc_cli.control.feasibility import sets_intersect
 from dwqc_cli.control.rfmpc import NEAR_TERM_S, SLACK_TOL, needs_slack_within
 from dwqc_cli.control.supervisor import Supervisor
 from dwqc_cli.control.switching import BlendQP, ramp_box, ramp_steps
+from dwqc_cli.control.trust import plan_drift
 from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
 from dwqc_cli.errors import ScenarioError
 
@@ -127,6 +128,8 @@ class DSSRFMPC:
     setpoint: np.ndarray | None = None          # scenario booster k is SETPOINT
     booster_node_idx: np.ndarray | None = None  # scenario booster k -> network node index
     idle: Any = None                  # actuators.IdleHold: boosters passing no water hold
+    plan_miss: np.ndarray | None = None   # (K+1, n): the normal model's miss of the plan's
+    #                                       EPANET response (control.trust.plan_miss)
 
     def __post_init__(self) -> None:
         B = len(self.boosters)
@@ -220,8 +223,13 @@ class DSSRFMPC:
         return self._set(faults).info.faults
 
     def _bias(self, key: frozenset, k0: int) -> np.ndarray:
-        """The output bias of state ``key``'s model over the horizon ((n,) or (H, n), mg/L)."""
-        return self.estimators[key].at(k0, self.H)
+        """The output bias of state ``key``'s model over the horizon ((n,) or (H, n), mg/L);
+        the fault-free state's with the plan's drift (:func:`~dwqc_cli.control.trust.plan_drift`)
+        until the first known fault."""
+        b = self.estimators[key].at(k0, self.H)
+        if not key and self.plan_miss is not None:
+            b = b + plan_drift(self.plan_miss, k0, self.H)
+        return b
 
     def _state_change(self, k0: int, before: frozenset, known: frozenset) -> None:
         """A newly assessed fault set: the left state's bias keeps its pre-fault anchor; a state
@@ -229,6 +237,7 @@ class DSSRFMPC:
         (:class:`~dwqc_cli.control.estimation.OutputBias`)."""
         old, new = self._key(before), self._key(known)
         if old != new:
+            self.plan_miss = None           # the plan's plant run is not this plant's any more
             self.estimators[old].leave()
             self.estimators[new].returned(k0)
             for qp in self.sets[frozenset()].qps.values() if frozenset() in self.sets else ():

@@ -18,6 +18,7 @@ from dwqc_cli.control.supervisor import OracleDetector, Supervisor, residual_det
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.registry import controller_type
 from dwqc_cli.control.safety import resolve_safety_zone
+from dwqc_cli.control.trust import plan_miss
 from dwqc_cli.errors import ScenarioError
 
 
@@ -122,4 +123,6 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         from dwqc_cli.control.actuators import IdleHold
         ctrl.idle = IdleHold.of(network, bids)
     ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
+    if inputs.plan is not None and c.objective != "economic" and frozenset() in sets:
+        ctrl.plan_miss = plan_miss(scenario, sets[frozenset()].model, inputs.plan, to_scen)
     return ctrl

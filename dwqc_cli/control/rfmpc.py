@@ -125,7 +125,7 @@ class RFMPC:
                             "solve_ms_per_agent": {a.zone.name: [] for a in self.agents},
                             "inactive_booster_steps": {}, "active_constraint_relaxed_steps": 0,
                             "infeasible_nodes": {}, "solver_status": {},
-                            "safety_zone_mg_L": self.safety_zone}
+                            "safety_zone_mg_L": self.safety_zone, "plan_played_steps": 0}
         self.record: list[dict] = []
         in_agent = {int(c) for a in self.agents for c in a.booster_cols}
         self._free_cols = np.array([int(c) for c in self.to_scenario if int(c) not in in_agent],
