@@ -216,6 +216,14 @@ def test_flowpaced_boosters_get_doses_that_beat_no_dosing(tmp_path):
     assert dosed.in_band > passing.in_band
     with pytest.raises(Exception, match="SETPOINT or FLOWPACED"):
         new_scenario(NET1, 2, 5, out=out, booster_type="MASS")
+    # its identification writes strict JSON (no SETPOINT booster: none inactive, not NaN)
+    import json
+    from dwqc_cli import api
+    out.write_text(gen.yaml_text)
+    res = api.identify(out, tmp_path / "id", plots=False)
+    fit = json.loads((res.directory / "fit.json").read_text(),
+                     parse_constant=lambda c: pytest.fail(f"fit.json holds {c}"))
+    assert fit["states"]["normal"]["boosters_inactive_fraction_validation"] == 0.0
 
 
 def test_no_set_point_above_what_its_nearest_held_node_can_take(tmp_path):

@@ -395,8 +395,10 @@ def fit_state(scenario: Scenario, net: Network, prep: Prepared, results: list,
         fit["nodes"][node]["output_error_bound_mean_mg_L"] = float(sigma[1:, n].mean())
         fit["nodes"][node]["cv_rmse_mg_L"] = float(np.sqrt(np.mean(resid[:, 1:, n] ** 2)))
     v_true = vq[1:K + 1][:, bidx]
+    # (no SETPOINT booster: none can be inactive)
     fit["boosters_inactive_fraction_validation"] = float(
-        np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0)))
+        np.mean((v_true > val.u + 1e-6)[:, sp_mask] & (val.u[:, sp_mask] > 0))) \
+        if sp_mask.any() else 0.0
     fit["inflow_fit"] = _inflow_record(model, X, Yin, usable_in, full["v"], V[:E], sp_mask)
     fit["n_experiments"] = E
     fit["n_inflow_experiments"] = prep.n_in
