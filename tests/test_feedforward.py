@@ -92,6 +92,9 @@ def net1(tmp_path_factory):
 def test_generated_scenario_plans_ahead_on_the_nominal_plant(net1):
     path, gen = net1
     assert gen.scenario.controller.feedforward == "plant_schedule"
+    # a booster a fault cuts off passes no water: it holds (its first water after the repair
+    # is dosed; "off" sent it out undosed)
+    assert gen.scenario.controller.emergency.strategy == "hold"
     assert "plan" in needs(gen.scenario)
     loaded, net = pipeline.load_checked(path)
     inputs = pipeline.controller_inputs(loaded, net)

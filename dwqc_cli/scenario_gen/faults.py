@@ -62,5 +62,7 @@ def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]
             f"'{clock_hm(start)}', end: '{clock_hm(end)}'}}",
             "#   (the controller's fault detection is residual: the broken pipe reads no flow "
             "while its ends' heads part, and its repair the pipe flowing or its ends meeting;",
+            "#   a booster the break cuts off holds its value (emergency: strategy hold): no "
+            "water passes it, and the first water after the repair is dosed;",
             "#   change name: as well, or the run with the break replaces the fault-free one in "
             "runs/<name>)"]

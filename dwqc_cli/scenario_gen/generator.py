@@ -132,7 +132,11 @@ def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) 
     return {"type": "rfmpc", "mode": mode, "prediction_horizon": hp, "control_horizon": hp,
             "move_blocking": max(1, int(round(hp / 12 / dt))), "head_blocking": 1,
             "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT},
-            "fault_detection": {"mode": "residual"}}
+            "fault_detection": {"mode": "residual"},
+            # a booster a fault cuts off passes no water: holding its value costs no chlorine,
+            # and the first water after the repair is dosed ("off" sent it out undosed:
+            # generated Net2 + pipe 1, 0.995 against constant dosing's 1.000; 1.000 held)
+            "emergency": {"strategy": "hold"}}
 
 
 def _spare_boosters(sc: Scenario, net: Network, chosen: list[str], cand: list[str],
