@@ -299,8 +299,7 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
         except (PlantError, NetworkError) as exc:
             return None, [f"feedforward: no plan ({note}; nor constant dosing: {exc.one_line()})"]
         why = [f"feedforward: {note}; the plan is constant dosing (the initial values)"]
-    yc = None if p.constant_response is None else np.asarray(p.constant_response, float)
-    um = None if p.model_input is None else np.asarray(p.model_input, float)
+    yc, um = (a if a is None else np.asarray(a, float) for a in (p.constant_response, p.model_input))
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
                 source=p.chosen, y_constant=yc, u_model=um), why
 
@@ -447,9 +446,10 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         outputs.warnings.append(service.plant_note)
     outputs.warnings.extend(f"unserved: {u['detail']}" for u in unserved)
     c = sc.controller
+    pins = (record.controller_stats or {}).get("pinned_boosters")
     misfits = (model_misfits(identification_fit(loaded, net), inputs.safety_zone,
                              inputs.plan.source if inputs.plan is not None else None,
-                             getattr(c, "feasibility_every", 0) > 0) if inputs.models else [])
+                             getattr(c, "feasibility_every", 0) > 0, pins) if inputs.models else [])
     outputs.warnings.extend(
         f"model: state {m['state']}, node {m['node']}: validation RMSE "
         f"{m['validation_rmse_mg_L']:.4f} / max {m['validation_max_abs_mg_L']:.4f} mg/L: "

@@ -419,3 +419,18 @@ def test_the_distributed_modes_fault_free_state_carries_the_plans_drift(net1):
     k0 = 30
     est = inner.estimators[frozenset()].at(k0, inner.H)
     assert np.allclose(inner._bias(frozenset(), k0), est + plan_drift(inner.plan_miss, k0, inner.H))
+
+
+def test_a_misfit_node_left_out_of_the_qps_says_so():
+    """kpis.json model_misfit_nodes: a node whose boosters play the plan because the model
+    cannot judge it names them, instead of claiming the bias feedback handles it."""
+    from dwqc_cli.results.misfits import model_misfits
+    fit = {"states": {"normal": {
+        "missed_nodes": {"A": {"reason": "r"}, "B": {"reason": "r"}},
+        "nodes": {"A": {"output_error_bound_mean_mg_L": 0.5},
+                  "B": {"output_error_bound_mean_mg_L": 0.02}}}}}
+    got = {m["node"]: m for m in model_misfits(fit, {"A": 0.03, "B": 0.03},
+                                               pinned={"b2": ["A"], "b1": ["A"]})}
+    assert got["A"]["pinned_boosters"] == ["b1", "b2"]
+    assert "play the plan" in got["A"]["handling"] and "b1, b2" in got["A"]["handling"]
+    assert "pinned_boosters" not in got["B"] and "output-bias" in got["B"]["handling"]

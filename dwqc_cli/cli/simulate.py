@@ -164,7 +164,9 @@ def misfit_table(kpis: dict) -> Table | None:
         t.add_column(c)
     for m in rows:
         eps = m.get("safety_zone_mg_L")
-        how = (f"error bound {m.get('output_error_bound_mg_L', float('nan')):.3f} vs safety "
+        how = (f"left out of the MPC; {', '.join(m['pinned_boosters'])} play the plan"
+               if m.get("pinned_boosters") else
+               f"error bound {m.get('output_error_bound_mg_L', float('nan')):.3f} vs safety "
                f"zone {eps:.3f} mg/L; bias feedback" if eps is not None
                else str(m.get("handling", "")))
         t.add_row(esc(m.get("node", "")), esc(m.get("state", "")),
