@@ -16,6 +16,28 @@ inflow on (it was inactive over the step): one test for the MPC, its plan and th
 schedule."""
 
 
+def delivered(applied: np.ndarray, outlet: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
+    """What the boosters delivered over a step: the identified model's input.
+
+    Parameters
+    ----------
+    applied : (..., B) array
+        The values applied (set-points or doses), mg/L (MASS mg/min).
+    outlet : (..., B) array
+        Chlorine at the boosters' nodes at the step's end, mg/L (NaN: unknown).
+    setpoint : (B,) bool array
+        SETPOINT boosters.
+
+    Returns
+    -------
+    (..., B) array: ``applied``, except a SETPOINT booster takes ``max(applied, outlet)`` (its
+    inflow was above the set-point: it passed the inflow on).
+    """
+    applied = np.asarray(applied, dtype=float)
+    outlet = np.asarray(outlet, dtype=float)
+    return np.where(setpoint & np.isfinite(outlet), np.maximum(applied, outlet), applied)
+
+
 def band_arrays(scenario, nodes: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Each node's band.
 

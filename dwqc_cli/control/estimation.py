@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dwqc_cli.config.bands import delivered
 from dwqc_cli.control.prediction import PredictionTerms
 
 LEAVE_LAG_STEPS = 2     # the anchor kept at a state's exit: the estimate this many steps before
@@ -176,5 +177,4 @@ def model_inputs(applied: np.ndarray, measurements, setpoint: np.ndarray,
     q = getattr(measurements, "node_quality", None)
     if q is None or not np.any(setpoint):
         return applied
-    outlet = np.asarray(q, dtype=float)[booster_node_idx]
-    return np.where(setpoint & np.isfinite(outlet), np.maximum(applied, outlet), applied)
+    return delivered(applied, np.asarray(q, dtype=float)[booster_node_idx], setpoint)

@@ -51,11 +51,8 @@ def plan_drift(miss: np.ndarray, k0: int, H: int) -> np.ndarray:
     row i = miss(k0 + 1 + i) - miss(k0), mg/L (past the plan's end its last row holds).
 
     The output bias (measured minus predicted) says what the model misses now; the plan's
-    EPANET run says how that miss moves along the plan, where the model's memory or a tank
-    leaves it systematically off (generated ky9 with dosing boosters: the model predicted
-    the plan's nodes at 0.0-0.1 mg/L 10-12 h ahead where EPANET had 0.3-0.35, and the QPs
-    pulsed a booster to lift them; 0.80 in band against constant dosing's 0.87, 0.90 with
-    the drift). Added to the bias until the first known fault (:meth:`RFMPC.plan_is_stale`).
+    EPANET run says how that miss moves along the plan (docs/control.md). The controllers add
+    it to the bias until the first known fault.
     """
     idx = np.minimum(np.arange(k0 + 1, k0 + H + 1), miss.shape[0] - 1)
     return miss[idx] - miss[min(k0, miss.shape[0] - 1)]
@@ -75,10 +72,8 @@ def blind_nodes(scenario: Scenario, model: StateModel) -> dict[str, float]:
     -------
     dict
         {node: mean output-error bound over the model's steps, mg/L} for each monitored node
-        of the model whose bound is wider than the node's band (empty without the bound). On
-        the public networks the bound is 0.01-0.16 mg/L everywhere but where a tank mixes a
-        booster's water for hours beyond the model's memory (0.3-0.7 mg/L; CHANGELOG.md,
-        2026-12-24).
+        of the model whose bound is wider than the node's band (empty without the bound;
+        docs/control.md).
     """
     oe = model.output_error
     if oe is None or oe.shape[0] < 2:

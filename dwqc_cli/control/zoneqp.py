@@ -473,13 +473,11 @@ class ZoneQP:
                     ) -> np.ndarray:
         """The moves' upper bounds (nb*Bz, block-major, mg/L): ``u_max``, raised for a
         SETPOINT booster to its inflow predicted over the move block (+ the active margin)
-        where that is higher. A set-point cannot lower what flows in: where the inflow exceeds
-        ``u_max`` the outlet (the model's input) is the inflow, so the active-booster rows
-        ``v >= inflow + margin`` would otherwise only hold by lowering the boosters upstream
-        (generated ky2, 2 boosters: the upstream booster held 0.04 mg/L below the constant
-        dosing that holds the band, 0.45 against 0.63 in band). The inflow is predicted with
-        the zone's boosters at the plan's values (feedforward), else at their last values;
-        the set-point applied stays within ``u_max`` (:meth:`solve` clips it)."""
+        where that is higher: a set-point cannot lower what flows in, so there the outlet (the
+        model's input) is the inflow and the active-booster rows must not force the boosters
+        upstream down (docs/control.md). The inflow is predicted with the zone's boosters at
+        the plan's values (feedforward), else at their last values; the set-point applied
+        stays within ``u_max`` (:meth:`solve` clips it)."""
         nb, H, Na = self.nb, self.H, self.Na
         _, vref = self.plan_at(k0)
         vref = (np.tile(u_prev, nb) if vref is None else np.asarray(vref, float).reshape(-1))

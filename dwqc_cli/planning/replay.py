@@ -89,15 +89,13 @@ def model_input_of(scenario, run) -> np.ndarray:
 
     Returns
     -------
-    (K, B) array, scenario booster order, mg/L (MASS mg/min): the values applied, except a
-    SETPOINT booster whose outlet at the step's end is above its set-point (its inflow was
-    higher: outlet = max(set-point, inflow)) takes the outlet, as the closed loop's history
-    does (:func:`dwqc_cli.control.estimation.model_inputs`).
+    (K, B) array, scenario booster order, mg/L (MASS mg/min):
+    :func:`dwqc_cli.config.bands.delivered` of each step, as the closed loop's history is.
     """
+    from dwqc_cli.config.bands import delivered
     applied = np.asarray(run.applied, float)
-    outlet = np.asarray(run.outlet, float)[1:1 + len(applied)]
     sp = np.array([b.type == "SETPOINT" for b in scenario.boosters])
-    return np.where(sp[None, :] & np.isfinite(outlet), np.maximum(applied, outlet), applied)
+    return delivered(applied, np.asarray(run.outlet, float)[1:1 + len(applied)], sp)
 
 
 def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None

@@ -134,8 +134,7 @@ def _controller(controller: str, mode: str, dt: float, hp: float, values: dict) 
             "head_span": 1800.0, "feedforward": "plant_schedule", "weights": {"u": U_WEIGHT},
             "fault_detection": {"mode": "residual"},
             # a booster a fault cuts off passes no water: holding its value costs no chlorine,
-            # and the first water after the repair is dosed ("off" sent it out undosed:
-            # generated Net2 + pipe 1, 0.995 against constant dosing's 1.000; 1.000 held)
+            # and the first water after the repair is dosed ("off" sends it out undosed)
             "emergency": {"strategy": "hold"}}
 
 
