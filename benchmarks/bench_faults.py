@@ -197,14 +197,15 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
     return row
 
 
-def run_child(name: str, hours: float, timeout: float, pipe: str | None, work: str | None,
+def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: str | None,
               residual: bool = False) -> dict:
-    """:func:`chain` in a child process (row with its wall time)."""
-    k, m = SIZES[name]
+    """:func:`chain` in a child process (row with its wall time); ``spec`` as
+    :func:`size_of`."""
+    name, k, m = size_of(spec)
     with tempfile.TemporaryDirectory(prefix=f"dwqc_faults_{name}_") as tmp:
-        wdir = Path(work) / name if work else Path(tmp)
+        wdir = Path(work) / spec.replace(":", "_") if work else Path(tmp)
         wdir.mkdir(parents=True, exist_ok=True)
-        cmd = [sys.executable, __file__, "--child", name, "--hours", str(hours),
+        cmd = [sys.executable, __file__, "--child", spec, "--hours", str(hours),
                "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else []) + (
                    ["--residual"] if residual else [])
         t0 = time.perf_counter()
@@ -218,6 +219,20 @@ def run_child(name: str, hours: float, timeout: float, pipe: str | None, work: s
         err.strip().splitlines() or ["?"])[-1]}
     row["wall_s"] = time.perf_counter() - t0
     return row
+
+
+def size_of(spec: str) -> tuple[str, int, int]:
+    """``NAME`` (a network of :data:`SIZES`, at its size) or ``NAME:K:M`` (any network of
+    ``/tmp/nets`` or the epyt wheel, K boosters and M monitored nodes)."""
+    name, *km = spec.split(":")
+    if km:
+        if len(km) != 2 or not all(x.isdigit() and int(x) > 0 for x in km):
+            raise SystemExit(f"{spec}: give NAME or NAME:K:M (K boosters, M monitored nodes)")
+        return name, int(km[0]), int(km[1])
+    if name not in SIZES:
+        raise SystemExit(f"{spec}: not one of {', '.join(SIZES)}; give NAME:K:M for another "
+                         "network")
+    return (name, *SIZES[name])
 
 
 def _f(v, fmt=".3f") -> str:
@@ -439,7 +454,9 @@ def detection_table(rows: list[dict]) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--networks", nargs="*", default=list(DEFAULT), choices=list(SIZES))
+    ap.add_argument("--networks", nargs="*", default=list(DEFAULT), metavar="NAME[:K:M]",
+                    help=f"networks ({', '.join(SIZES)} at their sizes, or any other network "
+                    "of /tmp/nets or the epyt wheel as NAME:K:M)")
     ap.add_argument("--hours", type=float, default=36.0, help="generated duration (its "
                     "evaluation window starts after the warm-up the generator measures)")
     ap.add_argument("--timeout", type=float, default=3600.0)
@@ -463,10 +480,10 @@ def main() -> None:
         return
     if a.detection:
         rows = []
-        for name in a.networks:
+        for spec in a.networks:
+            name, k, m = size_of(spec)
             wdir = Path(a.work or tempfile.mkdtemp(prefix="dwqc_detect_")) / name
             wdir.mkdir(parents=True, exist_ok=True)
-            k, m = SIZES[name]
             try:
                 row = detection(name, k, m, wdir, pipes.get(name), a.hours, demand=a.demand)
             except Exception as exc:  # noqa: BLE001  (one network's failure is its row)
@@ -478,13 +495,14 @@ def main() -> None:
         detection_table(rows)
         return
     if a.child:
-        k, m = SIZES[a.child]
-        print(json.dumps(chain(a.child, k, m, a.hours, Path(a.work), pipes.get(a.child),
+        name, k, m = size_of(a.child)
+        print(json.dumps(chain(name, k, m, a.hours, Path(a.work), pipes.get(name),
                                a.residual), default=float))
         return
     rows = []
-    for name in a.networks:
-        row = run_child(name, a.hours, a.timeout, pipes.get(name), a.work, a.residual)
+    for spec in a.networks:
+        row = run_child(spec, a.hours, a.timeout, pipes.get(size_of(spec)[0]), a.work,
+                        a.residual)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
         if a.json:
