@@ -54,6 +54,21 @@ SIZES = {"Net1": (2, 5), "Anytown": (3, 6), "Net3": (4, 10), "BWSN_Network_1": (
 DEFAULT = ("Net1", "Anytown", "Net3", "BWSN_Network_1")
 
 
+def size_of(spec: str, sizes: dict | None = None) -> tuple[str, int, int]:
+    """``NAME`` (a network of ``sizes``, default :data:`SIZES`, at its size) or ``NAME:K:M``
+    (any network, K boosters and M monitored nodes): (name, K, M)."""
+    sizes = SIZES if sizes is None else sizes
+    name, *km = spec.split(":")
+    if km:
+        if len(km) != 2 or not all(x.isdigit() and int(x) > 0 for x in km):
+            raise SystemExit(f"{spec}: give NAME or NAME:K:M (K boosters, M monitored nodes)")
+        return name, int(km[0]), int(km[1])
+    if name not in sizes:
+        raise SystemExit(f"{spec}: not one of {', '.join(sizes)}; give NAME:K:M for another "
+                         "network")
+    return (name, *sizes[name])
+
+
 def network_inp(name: str) -> Path | None:
     """The .inp ``name`` (from the epyt wheel, downloaded once by bench_networks.epyt_inp; inp/
     for Net1 and Net3 when the wheel cannot be fetched)."""

@@ -49,7 +49,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_any_network import SIZES, network_inp  # noqa: E402
+from bench_any_network import SIZES, network_inp, size_of as _size_of  # noqa: E402
 
 SIZES = {**SIZES, "ky3": (4, 10), "ky7": (4, 10)}
 DEFAULT = ("Net3", "ky3", "BWSN_Network_1")
@@ -224,15 +224,7 @@ def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: s
 def size_of(spec: str) -> tuple[str, int, int]:
     """``NAME`` (a network of :data:`SIZES`, at its size) or ``NAME:K:M`` (any network of
     ``/tmp/nets`` or the epyt wheel, K boosters and M monitored nodes)."""
-    name, *km = spec.split(":")
-    if km:
-        if len(km) != 2 or not all(x.isdigit() and int(x) > 0 for x in km):
-            raise SystemExit(f"{spec}: give NAME or NAME:K:M (K boosters, M monitored nodes)")
-        return name, int(km[0]), int(km[1])
-    if name not in SIZES:
-        raise SystemExit(f"{spec}: not one of {', '.join(SIZES)}; give NAME:K:M for another "
-                         "network")
-    return (name, *SIZES[name])
+    return _size_of(spec, SIZES)
 
 
 def _f(v, fmt=".3f") -> str:

@@ -23,16 +23,18 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_any_network import SIZES, network_inp  # noqa: E402
+from bench_any_network import SIZES, size_of  # noqa: E402
+from bench_sweep import network_inp  # noqa: E402  (any network of the epyt wheel)
 
 BAR = 0.002
 
 
-def run_network(name: str, seeds: list[int], demand: float, decay: float, work: Path) -> list:
-    """Rows (network, seed, rfmpc / constant in band and kg, wall s) for one network."""
+def run_network(spec: str, seeds: list[int], demand: float, decay: float, work: Path) -> list:
+    """Rows (network, seed, rfmpc / constant in band and kg, wall s) for one network
+    (``spec``: NAME or NAME:K:M, :func:`bench_any_network.size_of`)."""
     from dwqc_cli import api
-    k, m = SIZES[name]
-    scen = work / f"{name}.yaml"
+    name, k, m = size_of(spec)
+    scen = work / f"{name}_{k}_{m}.yaml"
     api.scenario_new(network_inp(name), k, m, scen, controller="rfmpc", overwrite=True)
     rows = []
     for seed in seeds:
@@ -41,7 +43,7 @@ def run_network(name: str, seeds: list[int], demand: float, decay: float, work: 
                            "uncertainty.wall": decay, "uncertainty.seed": seed})
         kp = r.kpis
         cd = kp.get("constant_dosing") or {}
-        rows.append({"network": name, "seed": seed, "rfmpc": kp["in_band_fraction_overall"],
+        rows.append({"network": spec, "seed": seed, "rfmpc": kp["in_band_fraction_overall"],
                      "constant": cd.get("in_band_fraction_overall"),
                      "rfmpc_kg": kp["chlorine_injected_kg"],
                      "constant_kg": cd.get("chlorine_injected_kg"),
@@ -54,7 +56,8 @@ def run_network(name: str, seeds: list[int], demand: float, decay: float, work: 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--networks", nargs="*", default=["Net3", "BWSN_Network_1", "ky2"],
-                    choices=list(SIZES))
+                    metavar="NAME[:K:M]", help=f"networks ({', '.join(SIZES)} at their sizes, "
+                    "or any network of the epyt wheel as NAME:K:M)")
     ap.add_argument("--seeds", nargs="*", type=int, default=[1, 2, 3, 4])
     ap.add_argument("--demand", type=float, default=0.1)
     ap.add_argument("--decay", type=float, default=0.2)
