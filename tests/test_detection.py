@@ -169,3 +169,47 @@ def test_a_link_carrying_no_water_scores_its_noise_against_the_network_flow():
     floor = FLOW_FLOOR * float(np.median(np.abs(flow).mean(axis=0)))
     assert det.residuals[-1][1] == pytest.approx(0.002 / floor)
     assert det.residuals[-1][1] < 0.05
+
+
+class _Rec:
+    """The parts of a HydraulicRecord the detector reads (hourly rows)."""
+
+    def __init__(self, flow, head):
+        self.flow, self.head = np.asarray(flow, float), np.asarray(head, float)
+        self.status = np.ones_like(self.flow)
+        self.times = np.arange(self.flow.shape[0]) * 3600.0
+
+    def at(self, t):
+        return int(np.clip(np.searchsorted(self.times, t, side="right") - 1, 0,
+                           len(self.times) - 1))
+
+
+def test_repair_of_a_main_left_idle_is_seen_when_its_ends_meet_again():
+    """A main (link 0 between nodes 0 and 1) carries 4000 flow units with 8 ft of headloss
+    in the normal state; the break state has it shut, its ends 0.004 ft apart (the two parts
+    it joins sit at almost the same head). After the repair the plant's main carries
+    nothing (the network around it changed during the break) and its ends meet to 1e-12 ft:
+    an open idle pipe, the repair. The allowance at the flow counted as none (5 % of 4000
+    through this pipe: 0.8 ft of headloss) dwarfs 0.004 ft; judged at the flow read, the
+    break state's ends are apart. (Before: the break stayed declared to the run's end, as on
+    ky5 after a 4 h break of its main.)"""
+    T = 48
+    q = np.linspace(3000.0, 5000.0, T)
+    normal = _Rec(np.c_[q, np.full(T, 50.0)], np.c_[100 + 0.002 * q, np.full(T, 100.0)])
+    broken = _Rec(np.c_[np.zeros(T), np.full(T, 50.0)], np.c_[np.full(T, 100.004),
+                                                              np.full(T, 100.0)])
+    det = residual_detector_of({frozenset(): normal, frozenset({"brk"}): broken})
+
+    class M:
+        def __init__(self, flow, head):
+            self.flow, self.head = np.array(flow), np.array(head)
+
+    assert det.update(10 * 3600.0, M([4000.0, 50.0], [108.0, 100.0])) == frozenset()
+    assert det.update(11 * 3600.0, M([0.0, 50.0], [100.03, 100.0])) == {"brk"}   # shut
+    assert det.update(12 * 3600.0, M([0.0, 50.0], [100.03, 100.0])) == {"brk"}
+    assert det.update(13 * 3600.0, M([1e-5, 50.0], [100.0 + 1e-12, 100.0])) == frozenset()
+
+
+def residual_detector_of(predicted):
+    from dwqc_cli.control.supervisor import ResidualDetector
+    return ResidualDetector(predicted, closed={"brk": 0}, ends={"brk": (0, 1)})

@@ -93,9 +93,12 @@ class ResidualDetector:
     ``H_TOL``: shut, the break is declared — so a break
     is seen when it happens even where the rest of the network hardly notices, and a pipe
     whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
-    the break state's prediction has them apart now (its repair is seen even if the pipe
-    then carries nothing, its pump stopped), else a closed and an idle pipe read alike and a
-    declared break stays. A pipe fault is never chosen by the residual comparison.
+    the break state's prediction has them apart now, by the same test at the flow read (its
+    repair is seen even if the pipe then carries nothing, its pump stopped: on ky5 a main
+    that carried water before a 4 h break carries none after the repair, its ends meet to
+    1e-12 ft where the break state has them 0.004 ft apart; judged at the flow that counts
+    as none, whose headloss is 0.9 ft there, the repair was never seen), else a closed and
+    an idle pipe read alike and a declared break stays. A pipe fault is never chosen by the residual comparison.
 
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has
@@ -185,7 +188,7 @@ class ResidualDetector:
         fault = self.predicted.get(frozenset({fid}))
         if fault is not None:
             i = fault.at(self.predicted[frozenset()].times[k])
-            if self._apart(fid, s, fault.head[i, a] - fault.head[i, b]):
+            if self._apart(fid, flow[j], fault.head[i, a] - fault.head[i, b]):
                 return False
         return None
 
