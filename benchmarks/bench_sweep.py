@@ -48,7 +48,10 @@ def network_inp(name: str) -> Path:
         wheels = sorted(CACHE.glob("epyt-*.whl"))
     if wheels:
         with zipfile.ZipFile(wheels[-1]) as z:
-            hits = [m for m in z.namelist() if m.endswith(f"/{name}.inp")]
+            # the wheel spells some names with spaces (Battle of the Calibration Networks
+            # System); a spec cannot, so an underscore stands for a space
+            want = {f"/{name}.inp", f"/{name.replace('_', ' ')}.inp"}
+            hits = [m for m in z.namelist() if any(m.endswith(w) for w in want)]
             if hits:
                 target.write_bytes(z.read(sorted(hits, key=len)[0]))
                 return target
