@@ -383,6 +383,49 @@ def test_a_booster_reaching_a_node_the_model_cannot_judge_plays_the_plan(net1):
     assert any("plays the plan" in w and node in w for w in inner2.stats["warnings"])
 
 
+def test_the_distributed_mode_pins_a_booster_reaching_a_node_the_model_cannot_judge(net1):
+    """mode distributed (the DSSRFMPC, whose fault-free state is its own): the same rule as
+    the centralized and decentralized RFMPC's. The node leaves the fault-free state's QPs, the
+    boosters whose water reaches it are in no agent and apply the plan step by step while no
+    fault is known. (Generated ky5 with dosing boosters, distributed: 0.894 in band against
+    constant dosing's 0.952 before, 0.952 after.)"""
+    import dataclasses
+    from types import SimpleNamespace
+    from dwqc_cli.control import build_controller
+    path, _ = net1
+    loaded, net = pipeline.load_checked(path, {"controller.mode": "distributed"})
+    sc = loaded.scenario
+    inputs = pipeline.controller_inputs(loaded, net)
+    model = inputs.models["normal"]
+    inner = getattr(build_controller(sc, net, inputs), "inner", None)
+    assert inner.stats["pinned_boosters"] == {}
+    node = next(n for n in sc.monitored_ids if n in model.nodes)
+    oe = np.zeros((model.n_steps, model.n_outputs))
+    oe[:, model.nodes.index(node)] = 0.5                # wider than the 0.2 mg/L band
+    blurred = dataclasses.replace(model, output_error=oe)
+    inputs2 = dataclasses.replace(inputs, models={**inputs.models, "normal": blurred})
+    ctrl = getattr(build_controller(sc, net, inputs2), "inner", None)
+    pinned = ctrl.stats["pinned_boosters"]
+    assert pinned and all(v == [node] for v in pinned.values())
+    in_agents = {b for g in ctrl.agent_boosters.values() for b in g}
+    assert not in_agents & set(pinned)
+    normal = ctrl.sets[frozenset()]
+    assert all(node not in q.zone.nodes for q in normal.qps.values() if q is not None)
+    assert any("plays the plan" in w and node in w for w in ctrl.warnings)
+    plan = inputs2.plan.u                               # (K, B) scenario order
+    cols = [sc.booster_ids.index(b) for b in pinned]
+    B, M = len(sc.boosters), len(sc.monitored_ids)
+    hyd = inputs2.predicted[frozenset()]               # the plant as predicted: no fault
+    for k in range(3):
+        t = k * float(sc.time.control_step)
+        meas = SimpleNamespace(chlorine=np.full(M, 0.3), injection=plan[max(k - 1, 0)],
+                               flow=hyd.flow[hyd.at(t)], head=hyd.head[hyd.at(t)],
+                               outlet=np.full(B, 0.3), inflow=np.full(B, 0.3))
+        u = np.asarray(ctrl.make_step(t, meas))
+        assert not ctrl.supervisor.known
+        assert np.allclose(u[cols], plan[k, cols])
+
+
 def test_the_plans_drift_is_how_the_models_miss_of_the_plan_moves_along_the_horizon():
     """The plan's EPANET response minus the model's prediction of the plan (its inputs as
     played) is the model's miss along the plan; the drift at step k0 is that miss from

@@ -36,7 +36,7 @@ def _clairvoyant(scenario: Scenario, network, inputs):
 def _rfmpc(scenario: Scenario, network, inputs):
     c = scenario.controller
     if c.mode == "distributed":
-        ctrl = build_dssrfmpc(scenario, network, inputs)
+        ctrl = build_dssrfmpc(scenario, network, inputs, pin=True)
     else:
         ctrl = build_rfmpc(scenario, network, inputs)
         if has_fault_states(inputs):    # the same mode's controllers of the fault states

@@ -130,6 +130,8 @@ class DSSRFMPC:
     idle: Any = None                  # actuators.IdleHold: boosters passing no water hold
     plan_miss: np.ndarray | None = None   # (K+1, n): the normal model's miss of the plan's
     #                                       EPANET response (control.trust.plan_miss)
+    free_plan: np.ndarray | None = None   # (K, B) model order: the plan the boosters in no
+    #                                       agent play while no fault is known (pinned ones)
 
     def __post_init__(self) -> None:
         B = len(self.boosters)
@@ -416,6 +418,7 @@ class DSSRFMPC:
         self.plan = res.plan
         self._labels = step.labels
         u_model = step.last.copy()
+        u_model[self.fixed_cols] = step.plan0[0, self.fixed_cols]   # (held, or the plan)
         for a in self.agents:
             u_model[self.cols[a]] = res.plan[0, self.cols[a]]
         self._record(step, res, time_s, y, t_step)
@@ -432,6 +435,9 @@ class DSSRFMPC:
         else:
             plan0 = np.vstack([self.plan[1:], self.plan[-1:]])
             plan0[:, self.fixed_cols] = last[self.fixed_cols]
+        if self.free_plan is not None and not self.supervisor.known:
+            fp, fixed = self.free_plan, self.fixed_cols     # the pinned boosters play the plan
+            plan0[:, fixed] = fp[np.minimum(np.arange(k0, k0 + self.H), fp.shape[0] - 1)][:, fixed]
         # last step's active-row prices, shifted one step, start this step's first sweep;
         # only agents that run their steady QP this step keep publishing them
         steady_cols = {int(j) for a in self.agents if status[a].phase not in ("hold", "blend")

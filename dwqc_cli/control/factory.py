@@ -18,7 +18,7 @@ from dwqc_cli.control.supervisor import OracleDetector, Supervisor, residual_det
 from dwqc_cli.control.inputs import ControllerInputs
 from dwqc_cli.control.registry import controller_type
 from dwqc_cli.control.safety import resolve_safety_zone
-from dwqc_cli.control.trust import plan_miss
+from dwqc_cli.control.trust import blind_nodes, pin_blind, plan_miss
 from dwqc_cli.errors import ScenarioError
 
 
@@ -51,14 +51,52 @@ def _flowing(network, bids, predicted) -> dict:
     return {k: dict(zip(bids, idle.flowing_share(rec.flow))) for k, rec in predicted.items()}
 
 
+def _pinned(scenario: Scenario, model, normal, infos: list, groups: list, plan,
+            boosters: tuple) -> tuple:
+    """:func:`~dwqc_cli.control.trust.pin_blind` for the distributed controller: (the normal
+    state's info and the states' infos without the blind nodes, the agent groups without the
+    pinned boosters, {pinned booster: blind nodes}, warnings, the plan (K, B) in model order or
+    None when nothing is pinned)."""
+    ctl = {b: [n for n in v if n in model.nodes] for b, v in normal.controls.items()}
+    _, pinned, warns = pin_blind(scenario, model, ctl, plan)
+    blind = set(blind_nodes(scenario, model))
+    if blind:
+        clean = replace(normal, controls={b: [n for n in v if n not in blind]
+                                          for b, v in normal.controls.items()})
+        infos = [clean if s is normal else s for s in infos]
+        normal = clean
+    if not pinned:
+        return normal, infos, groups, {}, warns, None
+    groups = [h for h in (tuple(b for b in g if b not in pinned) for g in groups) if h]
+    cols = np.array([boosters.index(b) for b in scenario.booster_ids], dtype=np.int64)
+    return normal, infos, groups, pinned, warns, plan.in_model_order(len(boosters), cols)
+
+
+def _detector(scenario: Scenario, network, inputs: ControllerInputs):
+    """The fault management unit of ``controller.fault_detection``: the residual detector on
+    the predicted hydraulics, or the oracle."""
+    fd = scenario.controller.fault_detection
+    if fd.mode == "residual":
+        if inputs.predicted is None:
+            raise ScenarioError("the residual fault detector needs the predicted hydraulics",
+                                field="controller.fault_detection.mode",
+                                fix="run through the pipeline (it predicts them)")
+        return residual_detector(scenario, network, inputs.predicted)
+    return OracleDetector(scenario.faults, float(scenario.time.control_step), fd.delay_steps)
+
+
 def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
-                   coop_reach: float | None = COOP_REACH, groups: list | None = None
-                   ) -> DSSRFMPC:
+                   coop_reach: float | None = COOP_REACH, groups: list | None = None,
+                   pin: bool = False) -> DSSRFMPC:
     """``controller: {type: rfmpc, mode: distributed}`` from the models and the partition of
     every operational state (``inputs``); ``inputs.predicted`` feeds the residual detector.
     ``groups`` (tuples of boosters) replaces the agents of ``controller.agents`` (the fault
     states of the centralized mode: one agent, :mod:`dwqc_cli.control.faultswitch`);
-    ``coop_reach`` None: every agent's QP over its own nodes only (the decentralized mode's)."""
+    ``coop_reach`` None: every agent's QP over its own nodes only (the decentralized mode's).
+    ``pin`` (the controller of the fault-free state too, with a plan): the nodes the normal
+    model cannot judge leave its QPs and the boosters whose water reaches them are in no
+    agent, playing the plan while no fault is known (:func:`~dwqc_cli.control.trust.pin_blind`,
+    as :func:`~dwqc_cli.control.rfmpc.build_rfmpc` does)."""
     c: RFMPCSettings = scenario.controller
     models = inputs.models
     infos = [s for s in inputs.states if s.name in models]
@@ -76,6 +114,10 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         raise ScenarioError(f"booster(s) {', '.join(missing)} have no identified model",
                             field="boosters", fix="re-run dwqc identify")
     groups = groups or agent_groups(infos, list(bids), c.agents)
+    pinned, pin_warns, free_plan = {}, [], None
+    if pin and inputs.plan is not None and c.objective != "economic":
+        normal, infos, groups, pinned, pin_warns, free_plan = _pinned(
+            scenario, models[normal.name], normal, infos, groups, inputs.plan, boosters)
     costs = None
     if c.objective == "economic":
         from dwqc_cli.control.economic import state_costs
@@ -86,16 +128,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
     flowing = _flowing(network, bids, inputs.predicted)
     sets = {s.faults: state_set(s, models[s.name], normal, groups, factory, coop_reach,
                                 flowing.get(s.faults)) for s in infos}
-    fd = c.fault_detection
-    if fd.mode == "residual":
-        if inputs.predicted is None:
-            raise ScenarioError("the residual fault detector needs the predicted hydraulics",
-                                field="controller.fault_detection.mode",
-                                fix="run through the pipeline (it predicts them)")
-        detector = residual_detector(scenario, network, inputs.predicted)
-    else:
-        dt = float(scenario.time.control_step)
-        detector = OracleDetector(scenario.faults, dt, fd.delay_steps)
+    detector = _detector(scenario, network, inputs)
     agents = [agent_name(g) for g in groups]
 
     def zone_states(faults: frozenset) -> dict:
@@ -115,7 +148,8 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
                     H=int(round(c.prediction_horizon / dt)), u_init_model=u0_m,
                     to_scenario=to_scen, monitored=list(scenario.monitored_ids), supervisor=sup,
                     qp_factory=factory, safety_zone=dict(inputs.safety_zone),
-                    price_active=bool(c.cooperation.prices), warnings=list(inputs.warnings),
+                    price_active=bool(c.cooperation.prices),
+                    warnings=list(inputs.warnings) + pin_warns, free_plan=free_plan,
                     setpoint=np.array([b.type == "SETPOINT" for b in scenario.boosters]),
                     booster_node_idx=(np.array([network.node_index(b) for b in bids],
                                                dtype=np.int64) if network is not None else None))
@@ -123,6 +157,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
         from dwqc_cli.control.actuators import IdleHold
         ctrl.idle = IdleHold.of(network, bids)
     ctrl.stats["uncontrolled_nodes"] = {st.info.name: st.info.uncontrolled for st in sets.values()}
+    ctrl.stats["pinned_boosters"] = pinned
     if inputs.plan is not None and c.objective != "economic" and frozenset() in sets:
         ctrl.plan_miss = plan_miss(scenario, sets[frozenset()].model, inputs.plan, to_scen)
     return ctrl

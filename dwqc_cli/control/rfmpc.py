@@ -21,7 +21,7 @@ Each control step k0 (t = k0 * dt):
    solved warm-started from its shifted previous solution;
 3. the first move of each agent is applied; boosters in no agent play the feedforward plan
    (without one they hold their initial value), among them every booster whose water reaches
-   a node the model cannot judge (:func:`~dwqc_cli.control.trust.blind_nodes`).
+   a node the model cannot judge (:func:`~dwqc_cli.control.trust.pin_blind`).
 
 A step whose QP needs slack on the tightened band (beyond ``SLACK_TOL``) is *infeasible*: the
 current initial output lies outside the robustly feasible set of that agent's controller; the
@@ -45,7 +45,7 @@ from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
 from dwqc_cli.control.estimation import OutputBias, held_inputs, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs
-from dwqc_cli.control.trust import blind_nodes, plan_drift, plan_miss
+from dwqc_cli.control.trust import pin_blind, plan_drift, plan_miss
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.identify.model import StateModel
@@ -315,24 +315,6 @@ class RFMPC:
                                  warnings=list(self.stats["warnings"]))
 
 
-def _without_blind(scenario: Scenario, model: StateModel, controls: dict, plan
-                   ) -> tuple[dict, dict, list[str]]:
-    """(controls without the nodes the model cannot judge and without the boosters whose
-    water reaches one, {pinned booster: those nodes}, a warning per pinned booster): a pinned
-    booster is in no agent, so it plays the plan (:func:`~dwqc_cli.control.trust.blind_nodes`)."""
-    blind = blind_nodes(scenario, model)
-    pinned = {b: sorted(n for n in set(controls.get(b, [])) | reach_of(model, (b,)) if n in blind)
-              for b in scenario.booster_ids}
-    pinned = {b: v for b, v in pinned.items() if v}
-    kept = {b: [n for n in v if n not in blind] for b, v in controls.items() if b not in pinned}
-    what = "plan" if plan is not None else "initial value"
-    warns = [f"rfmpc: booster {b} plays the {what}: the model's uncertainty at node(s) "
-             + ", ".join(f"{n} ({blind[n]:.2f} mg/L)" for n in v)
-             + " is wider than their band (the MPC cannot judge its moves there)"
-             for b, v in pinned.items()]
-    return kept, pinned, warns
-
-
 def _use_plan(ctrl: RFMPC, plan) -> None:
     """The plan's drift (:func:`~dwqc_cli.control.trust.plan_drift`) and, while the
     look-ahead ends before the evaluation window, the plan played (no step the QPs weigh is
@@ -369,7 +351,7 @@ def build_rfmpc(scenario: Scenario, network, inputs: ControllerInputs) -> RFMPC:
     controls = {b: [n for n in v if n in model.nodes] for b, v in normal.controls.items()
                 if b in model.boosters}
     bids = scenario.booster_ids
-    controls, pinned, pin_warns = _without_blind(scenario, model, controls, inputs.plan)
+    controls, pinned, pin_warns = pin_blind(scenario, model, controls, inputs.plan)
     if c.mode == "centralized":
         nodes = list(dict.fromkeys(n for b in bids for n in controls.get(b, [])))
         nodes = [n for n in scenario.monitored_ids if n in nodes]

@@ -4,8 +4,9 @@
 run, so how far the identified model misses the plan's EPANET response, step by step, is
 known; the closed loop's output bias measures the miss now, the drift how it moves along the
 horizon. :func:`blind_nodes`: monitored nodes where the model's calibrated uncertainty is
-wider than the band itself, so a QP cannot judge what a booster's move does there. Units:
-chlorine mg/L; steps are control steps.
+wider than the band itself, so a QP cannot judge what a booster's move does there, and
+:func:`pin_blind` the boosters that play the plan for them. Units: chlorine mg/L; steps are
+control steps.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from dwqc_cli.config.models import Scenario
+from dwqc_cli.control.cooperation import reach_of
 from dwqc_cli.identify.model import StateModel
 
 
@@ -87,3 +89,40 @@ def blind_nodes(scenario: Scenario, model: StateModel) -> dict[str, float]:
             if e > b.high - b.low:
                 out[n] = e
     return out
+
+
+def pin_blind(scenario: Scenario, model: StateModel, controls: dict, plan
+              ) -> tuple[dict, dict, list[str]]:
+    """The boosters whose water reaches a node the model cannot judge, taken off the QPs.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    model : StateModel
+        The fault-free state's model (:func:`blind_nodes` reads its bound).
+    controls : dict
+        {booster: monitored nodes it controls} (the partition's, on the model's nodes).
+    plan : dwqc_cli.control.inputs.Plan or None
+        Named in the warnings only (a pinned booster plays it, else its initial value).
+
+    Returns
+    -------
+    kept : dict
+        ``controls`` without the blind nodes and without the pinned boosters.
+    pinned : dict
+        {booster: the blind nodes it controls or its water reaches}: each plays the plan
+        while the plan describes the plant (the controllers' fault-free state).
+    warnings : list of str
+        One line per pinned booster.
+    """
+    blind = blind_nodes(scenario, model)
+    pinned = {b: sorted(n for n in set(controls.get(b, [])) | reach_of(model, (b,)) if n in blind)
+              for b in scenario.booster_ids}
+    pinned = {b: v for b, v in pinned.items() if v}
+    kept = {b: [n for n in v if n not in blind] for b, v in controls.items() if b not in pinned}
+    what = "plan" if plan is not None else "initial value"
+    warns = [f"rfmpc: booster {b} plays the {what}: the model's uncertainty at node(s) "
+             + ", ".join(f"{n} ({blind[n]:.2f} mg/L)" for n in v)
+             + " is wider than their band (the MPC cannot judge its moves there)"
+             for b, v in pinned.items()]
+    return kept, pinned, warns
