@@ -426,6 +426,41 @@ def test_the_distributed_mode_pins_a_booster_reaching_a_node_the_model_cannot_ju
         assert np.allclose(u[cols], plan[k, cols])
 
 
+def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net1, tmp_path):
+    """For the normal model's memory after a detected repair the output bias is the fault's
+    water washing out, and a move beyond both values played on the nominal plant (the plan's,
+    the constant dose) rests on it: each booster is kept between the two (generated Net3
+    over 48 h with a 4 h break of its main: the MPC raised two boosters past both to lift
+    nodes the repair's transport was about to refill, and put four others over the band:
+    0.898 in band against constant dosing's 0.917; 0.920 with the box)."""
+    import yaml
+    from dwqc_cli import api
+    path, _ = net1
+    doc = yaml.safe_load(path.read_text())
+    doc["faults"] = [{"id": "break", "type": "pipe_break", "link": "10",
+                      "start": "12:00", "end": "15:00"}]
+    broken = tmp_path / "net1_break.yaml"
+    broken.write_text(yaml.safe_dump(doc))
+    loaded, net = pipeline.load_checked(broken)
+    sc = loaded.scenario
+    inputs = pipeline.controller_inputs(loaded, net)
+    model = inputs.models["normal"]
+    memory = int(model.terms.d.max()) + 1
+    res = api.run(broken, baseline=False)
+    ev = [e for e in res.kpis["operational_state_events"] if not e["faults"]]
+    assert ev and ev[0]["time_s"] >= 15 * 3600          # the repair, detected
+    assert res.kpis["solver"]["repair_box_steps"] > 0
+    dt = float(sc.time.control_step)
+    k_rep = int(round(ev[0]["time_s"] / dt))
+    plan = np.asarray(inputs.plan.u, float)
+    const = np.array([b.initial for b in sc.boosters])
+    u = np.asarray(res.record.injection, float)         # (K, B) applied, scenario order
+    ks = np.arange(k_rep, min(k_rep + memory, len(u), len(plan)))
+    lo = np.minimum(plan[ks], const) - 1e-9
+    hi = np.maximum(plan[ks], const) + 1e-9
+    assert np.all((u[ks] >= lo) & (u[ks] <= hi))
+
+
 def test_the_plans_drift_is_how_the_models_miss_of_the_plan_moves_along_the_horizon():
     """The plan's EPANET response minus the model's prediction of the plan (its inputs as
     played) is the model's miss along the plan; the drift at step k0 is that miss from

@@ -106,7 +106,17 @@ class FaultSwitched:
                 self.faulted.plan = self.normal.plan(k0)
             self.handovers.append({"time_s": float(time_s), "to": acting})
         if acting == "normal":
-            return self.normal.act(k0, time_s, measurements)
+            u = self.normal.act(k0, time_s, measurements)
+        else:
+            u = self._faulted_act(k0, time_s, y, status, measurements, t_step)
+        # no fault known (normal, or blending back after a repair): for the normal model's
+        # memory after the repair each booster stays between its plan and its constant
+        return u if known else self.normal.after_repair(k0, np.asarray(u, dtype=float))
+
+    def _faulted_act(self, k0: int, time_s: float, y, status: dict, measurements: Any,
+                     t_step: float) -> np.ndarray:
+        """The fault-state controllers' values (scenario order, mg/L); decentralized, the
+        agents the fault leaves normal keep the normal controller's."""
         self.steps_faulted += 1
         u = self.faulted.act(k0, time_s, y, status, measurements, t_step)
         if not self.selective:

@@ -21,7 +21,9 @@ Each control step k0 (t = k0 * dt):
    solved warm-started from its shifted previous solution;
 3. the first move of each agent is applied; boosters in no agent play the feedforward plan
    (without one they hold their initial value), among them every booster whose water reaches
-   a node the model cannot judge (:func:`~dwqc_cli.control.trust.pin_blind`).
+   a node the model cannot judge (:func:`~dwqc_cli.control.trust.pin_blind`); for the model's
+   memory after a detected repair every booster stays between its plan and its constant dose
+   (:meth:`RFMPC.after_repair`, applied by :mod:`dwqc_cli.control.faultswitch`).
 
 A step whose QP needs slack on the tightened band (beyond ``SLACK_TOL``) is *infeasible*: the
 current initial output lies outside the robustly feasible set of that agent's controller; the
@@ -125,7 +127,8 @@ class RFMPC:
                             "solve_ms_per_agent": {a.zone.name: [] for a in self.agents},
                             "inactive_booster_steps": {}, "active_constraint_relaxed_steps": 0,
                             "infeasible_nodes": {}, "solver_status": {},
-                            "safety_zone_mg_L": self.safety_zone, "plan_played_steps": 0}
+                            "safety_zone_mg_L": self.safety_zone, "plan_played_steps": 0,
+                            "repair_box_steps": 0}
         self.record: list[dict] = []
         in_agent = {int(c) for a in self.agents for c in a.booster_cols}
         self._free_cols = np.array([int(c) for c in self.to_scenario if int(c) not in in_agent],
@@ -229,6 +232,23 @@ class RFMPC:
             self._inactive_changed = False
         u_out = u_model[self.to_scenario]
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
+
+    def after_repair(self, k0: int, u: np.ndarray) -> np.ndarray:
+        """``u`` (scenario order, mg/L; MASS mg/min), each booster kept between its plan's value
+        and its constant dose (its ``initial``) while the output bias washes out after a
+        detected repair: from the last return to this state for the model's memory (its
+        longest delay). Both were played on the nominal plant before the run; a move beyond
+        them rests on a model whose residual is the fault's water still in the pipes and
+        tanks (docs/control.md). Unchanged without a plan or a repair."""
+        est = self.estimator
+        if (self.free_plan is None or not est.returns
+                or k0 >= est.returns[-1] + int(est.memory.max(initial=1))):
+            return u
+        plan = self.free_plan[min(k0, self.free_plan.shape[0] - 1)][self.to_scenario]
+        const = self.u_init_model[self.to_scenario]
+        got = np.clip(u, np.minimum(plan, const), np.maximum(plan, const))
+        self.stats["repair_box_steps"] += int(np.any(np.abs(got - u) > 1e-9))
+        return got
 
     def held_response(self, k0: int, booster: int, value: float) -> np.ndarray:
         """The model's change of the monitored chlorine at step ``k0`` (after :meth:`observe`)
