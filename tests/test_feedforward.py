@@ -426,7 +426,9 @@ def test_the_distributed_mode_pins_a_booster_reaching_a_node_the_model_cannot_ju
         assert np.allclose(u[cols], plan[k, cols])
 
 
-def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net1, tmp_path):
+@pytest.mark.parametrize("mode", ["centralized", "distributed"])
+def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net1, tmp_path,
+                                                                              mode):
     """For the normal model's memory after a detected repair the output bias is the fault's
     water washing out, and a move beyond both values played on the nominal plant (the plan's,
     the constant dose) rests on it: each booster is kept between the two (generated Net3
@@ -441,12 +443,13 @@ def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net
                       "start": "12:00", "end": "15:00"}]
     broken = tmp_path / "net1_break.yaml"
     broken.write_text(yaml.safe_dump(doc))
-    loaded, net = pipeline.load_checked(broken)
+    over = {"controller.mode": mode}
+    loaded, net = pipeline.load_checked(broken, over)
     sc = loaded.scenario
     inputs = pipeline.controller_inputs(loaded, net)
     model = inputs.models["normal"]
     memory = int(model.terms.d.max()) + 1
-    res = api.run(broken, baseline=False)
+    res = api.run(broken, over, baseline=False)
     ev = [e for e in res.kpis["operational_state_events"] if not e["faults"]]
     assert ev and ev[0]["time_s"] >= 15 * 3600          # the repair, detected
     assert res.kpis["solver"]["repair_box_steps"] > 0

@@ -80,7 +80,7 @@ from dwqc_cli.control.feasibility import sets_intersect
 from dwqc_cli.control.rfmpc import NEAR_TERM_S, SLACK_TOL, needs_slack_within
 from dwqc_cli.control.supervisor import Supervisor
 from dwqc_cli.control.switching import BlendQP, ramp_box, ramp_steps
-from dwqc_cli.control.trust import plan_drift
+from dwqc_cli.control.trust import plan_drift, repair_box
 from dwqc_cli.control.zoneqp import ZoneQP, ZoneSolution
 from dwqc_cli.errors import ScenarioError
 
@@ -132,6 +132,8 @@ class DSSRFMPC:
     #                                       EPANET response (control.trust.plan_miss)
     free_plan: np.ndarray | None = None   # (K, B) model order: the plan the boosters in no
     #                                       agent play while no fault is known (pinned ones)
+    plan_u: np.ndarray | None = None      # (K, B) scenario order: the plan, for the box after
+    #                                       a repair (control.trust.repair_box)
 
     def __post_init__(self) -> None:
         B = len(self.boosters)
@@ -176,6 +178,7 @@ class DSSRFMPC:
                             "emergency_strategy": self.settings.emergency.strategy,
                             "cooperation_tolerance_mg_L": self.tolerance,
                             "adaptive_presolves": 0, "blend_solves": 0, "blend_setups": 0,
+                            "repair_box_steps": 0,
                             "safety_zone_mg_L": dict(self.safety_zone)}
         self.coop_rows: list[dict] = []
         self.supervisor_rows: list[dict] = []
@@ -423,6 +426,11 @@ class DSSRFMPC:
             u_model[self.cols[a]] = res.plan[0, self.cols[a]]
         self._record(step, res, time_s, y, t_step)
         u_out = u_model[self.to_scenario]
+        if self.plan_u is not None and not self.supervisor.known:
+            boxed = repair_box(self.estimators[frozenset()], k0, u_out, self.plan_u,
+                               self.u_init_model[self.to_scenario])
+            self.stats["repair_box_steps"] += int(np.any(np.abs(boxed - u_out) > 1e-9))
+            u_out = boxed
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
     def _begin(self, k0: int, status: dict) -> _Step:

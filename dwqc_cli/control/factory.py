@@ -160,4 +160,6 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
     ctrl.stats["pinned_boosters"] = pinned
     if inputs.plan is not None and c.objective != "economic" and frozenset() in sets:
         ctrl.plan_miss = plan_miss(scenario, sets[frozenset()].model, inputs.plan, to_scen)
+        if pin:                 # its own fault-free state: the box after a repair as well
+            ctrl.plan_u = np.asarray(inputs.plan.u, dtype=float)
     return ctrl

@@ -47,7 +47,7 @@ from dwqc_cli.planning.values import initial_values
 from dwqc_cli.control.cooperation import agent_pool, reach_of, solve_concurrently
 from dwqc_cli.control.estimation import OutputBias, held_inputs, model_inputs
 from dwqc_cli.control.inputs import ControllerInputs
-from dwqc_cli.control.trust import pin_blind, plan_drift, plan_miss
+from dwqc_cli.control.trust import pin_blind, plan_drift, plan_miss, repair_box
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSolution, zone_settings
 from dwqc_cli.errors import ScenarioError
 from dwqc_cli.identify.model import StateModel
@@ -234,19 +234,12 @@ class RFMPC:
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
     def after_repair(self, k0: int, u: np.ndarray) -> np.ndarray:
-        """``u`` (scenario order, mg/L; MASS mg/min), each booster kept between its plan's value
-        and its constant dose (its ``initial``) while the output bias washes out after a
-        detected repair: from the last return to this state for the model's memory (its
-        longest delay). Both were played on the nominal plant before the run; a move beyond
-        them rests on a model whose residual is the fault's water still in the pipes and
-        tanks (docs/control.md). Unchanged without a plan or a repair."""
-        est = self.estimator
-        if (self.free_plan is None or not est.returns
-                or k0 >= est.returns[-1] + int(est.memory.max(initial=1))):
-            return u
-        plan = self.free_plan[min(k0, self.free_plan.shape[0] - 1)][self.to_scenario]
-        const = self.u_init_model[self.to_scenario]
-        got = np.clip(u, np.minimum(plan, const), np.maximum(plan, const))
+        """``u`` (scenario order, mg/L; MASS mg/min) through
+        :func:`~dwqc_cli.control.trust.repair_box` (each booster between its plan and its
+        constant dose for the model's memory after a detected repair), counted in
+        ``repair_box_steps`` when it changed a value."""
+        plan = None if self.free_plan is None else self.free_plan[:, self.to_scenario]
+        got = repair_box(self.estimator, k0, u, plan, self.u_init_model[self.to_scenario])
         self.stats["repair_box_steps"] += int(np.any(np.abs(got - u) > 1e-9))
         return got
 

@@ -5,8 +5,10 @@ run, so how far the identified model misses the plan's EPANET response, step by 
 known; the closed loop's output bias measures the miss now, the drift how it moves along the
 horizon. :func:`blind_nodes`: monitored nodes where the model's calibrated uncertainty is
 wider than the band itself, so a QP cannot judge what a booster's move does there, and
-:func:`pin_blind` the boosters that play the plan for them. Units: chlorine mg/L; steps are
-control steps.
+:func:`pin_blind` the boosters that play the plan for them. :func:`repair_box`: after a
+detected repair, while the output bias is the fault's water washing out, a booster stays
+between the two values shown on the nominal plant. Units: chlorine mg/L (MASS boosters
+mg/min); steps are control steps.
 """
 
 from __future__ import annotations
@@ -126,3 +128,38 @@ def pin_blind(scenario: Scenario, model: StateModel, controls: dict, plan
              + " is wider than their band (the MPC cannot judge its moves there)"
              for b, v in pinned.items()]
     return kept, pinned, warns
+
+
+def repair_box(estimator, k0: int, u: np.ndarray, plan: np.ndarray | None,
+               constant: np.ndarray) -> np.ndarray:
+    """``u`` kept between the plan and the constant dose after a detected repair.
+
+    Parameters
+    ----------
+    estimator : dwqc_cli.control.estimation.OutputBias
+        The fault-free state's bias estimate: its ``returns`` (the steps the controller came
+        back to that state) and ``memory`` (each output's longest delay + 1).
+    k0 : int
+        The control step.
+    u : (B,) array
+        The controller's values, scenario order.
+    plan : (K, B) array or None
+        The feedforward plan, scenario order (its last row holds past its end).
+    constant : (B,) array
+        Each booster's constant dose (its ``initial``).
+
+    Returns
+    -------
+    (B,) array
+        ``u`` clipped into [min(plan, constant), max(plan, constant)] from the last return for
+        the model's longest memory; ``u`` itself without a plan, a return, or after that
+        memory. Both values were played on the nominal plant before the run; over that memory
+        the output bias measures the fault's water still in the pipes and tanks, and a move
+        beyond both rests on it (docs/control.md).
+    """
+    if plan is None or not estimator.returns:
+        return u
+    if k0 >= estimator.returns[-1] + int(estimator.memory.max(initial=1)):
+        return u
+    row = np.asarray(plan[min(k0, plan.shape[0] - 1)], float)
+    return np.clip(u, np.minimum(row, constant), np.maximum(row, constant))
