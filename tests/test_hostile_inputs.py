@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
@@ -578,6 +578,11 @@ def test_cache_codec_round_trips_plain_data(obj, arr, odd):
 
 @settings(max_examples=200, deadline=None)
 @given(tree_=_docs)
+@example(tree_={"$tuple": None})              # (found by hypothesis: a TypeError escaped)
+@example(tree_={"$dict": [[1]]})
+@example(tree_={"$set": [{"a": 1}]})
+@example(tree_={"$path": 3})
+@example(tree_={"$tuple": [1, {"$set": [2, 3]}], "$x": 1})
 def test_cache_codec_refuses_anything_it_did_not_write(tree_):
     import json
 
@@ -589,8 +594,20 @@ def test_cache_codec_refuses_anything_it_did_not_write(tree_):
         got = loads(text, empty_npz, allowed={"x.Thresholds": Thresholds})
     except CodecError:
         return
-    # what it accepts is plain data: the JSON tree itself, with no object made from it
-    assert json.dumps(got, default=repr) == json.dumps(json.loads(text))
+    # what it accepts is plain data (what the codec itself writes for tuples, sets, dicts
+    # with other keys, paths and non-finite floats included), with no object made from it
+    assert _plain(got)
+
+
+def _plain(v) -> bool:
+    from pathlib import PurePath
+    if v is None or isinstance(v, (bool, int, float, str, PurePath)):
+        return True
+    if isinstance(v, (list, tuple, set, frozenset)):
+        return all(_plain(x) for x in v)
+    if isinstance(v, dict):
+        return all(_plain(k) and _plain(x) for k, x in v.items())
+    return False
 
 
 def test_report_never_replaces_a_file_it_did_not_write(tmp_path):

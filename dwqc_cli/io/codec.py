@@ -94,13 +94,18 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
                 raise CodecError("unexpected value in the data")
             return float(t["$float"])
         if "$path" in t:
-            return Path(str(t["$path"]))
+            if not isinstance(t["$path"], str):
+                raise CodecError("unexpected value in the data")
+            return Path(t["$path"])
         if "$tuple" in t:
-            return tuple(dec(v) for v in t["$tuple"])
+            return tuple(dec(v) for v in _items(t["$tuple"]))
         if "$set" in t:
-            return {dec(v) for v in t["$set"]}
+            return {_hashable(dec(v)) for v in _items(t["$set"])}
         if "$dict" in t:
-            return {_hashable(dec(k)): dec(v) for k, v in t["$dict"]}
+            pairs = _items(t["$dict"])
+            if not all(isinstance(p, list) and len(p) == 2 for p in pairs):
+                raise CodecError("unexpected value in the data")
+            return {_hashable(dec(k)): dec(v) for k, v in pairs}
         if "$class" in t:
             cls = allowed.get(t["$class"])
             if cls is None or not isinstance(t.get("fields"), dict):
@@ -116,15 +121,27 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
             return obj
         raise CodecError("unexpected value in the data")
 
-    return dec(tree)
+    try:
+        return dec(tree)
+    except TypeError:           # e.g. an unhashable key, a class's rejected field values
+        raise CodecError("unexpected value in the data") from None
 
 
 _NONFINITE = ("nan", "inf", "-inf")
 
 
+def _items(v: Any) -> list:
+    """The list a ``$tuple``, ``$set`` or ``$dict`` entry holds (anything else is refused)."""
+    if not isinstance(v, list):
+        raise CodecError("unexpected value in the data")
+    return v
+
+
 def _hashable(v: Any) -> Any:
     if isinstance(v, list):
         return tuple(_hashable(x) for x in v)
+    if isinstance(v, dict):
+        raise CodecError("unexpected value in the data")
     return v
 
 
