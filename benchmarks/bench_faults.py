@@ -143,17 +143,17 @@ def the_break(scen: Path, sc, part: dict, monitored: list[str], pipe: str | None
 
 
 def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
-          residual: bool = False) -> dict:
+          residual: bool = False, booster_type: str = "SETPOINT") -> dict:
     """Generate, break, run the three controllers on one network: a JSON-able row."""
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
     from dwqc_cli.config.checks import evaluation_window
 
-    row: dict = {"network": name, "K/M": f"{k}/{m}"}
+    row: dict = {"network": name, "K/M": f"{k}/{m}", "booster_type": booster_type}
     scen = work / f"{name}.yaml"
     t0 = time.perf_counter()
     gen = api.scenario_new(_inp(name), k, m, scen, controller="rfmpc", mode=None,
-                           duration_h=hours, overwrite=True)
+                           duration_h=hours, overwrite=True, booster_type=booster_type)
     row["mode"] = gen.scenario.controller.mode
     part = api.partition(scen).to_json()
     row["new_partition_s"] = time.perf_counter() - t0
@@ -198,7 +198,7 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
 
 
 def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: str | None,
-              residual: bool = False) -> dict:
+              residual: bool = False, booster_type: str = "SETPOINT") -> dict:
     """:func:`chain` in a child process (row with its wall time); ``spec`` as
     :func:`size_of`."""
     name, k, m = size_of(spec)
@@ -207,7 +207,7 @@ def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: s
         wdir.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, __file__, "--child", spec, "--hours", str(hours),
                "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else []) + (
-                   ["--residual"] if residual else [])
+                   ["--residual"] if residual else []) + ["--booster-type", booster_type]
         t0 = time.perf_counter()
         try:
             p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -462,6 +462,8 @@ def main() -> None:
                     "of the same scenario with the break a candidate (false alarms)")
     ap.add_argument("--demand", type=float, default=0.1, help="--detection: the fault-free "
                     "48 h run again on a plant with demands off by +-this (0: skip)")
+    ap.add_argument("--booster-type", default="SETPOINT", choices=["SETPOINT", "FLOWPACED"],
+                    help="the generated boosters' type (FLOWPACED: dosing pumps)")
     ap.add_argument("--child")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
@@ -489,12 +491,12 @@ def main() -> None:
     if a.child:
         name, k, m = size_of(a.child)
         print(json.dumps(chain(name, k, m, a.hours, Path(a.work), pipes.get(name),
-                               a.residual), default=float))
+                               a.residual, a.booster_type), default=float))
         return
     rows = []
     for spec in a.networks:
         row = run_child(spec, a.hours, a.timeout, pipes.get(size_of(spec)[0]), a.work,
-                        a.residual)
+                        a.residual, a.booster_type)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
         if a.json:
