@@ -192,7 +192,8 @@ def test_repair_of_a_main_left_idle_is_seen_when_its_ends_meet_again():
     an open idle pipe, the repair. The allowance at the flow counted as none (5 % of 4000
     through this pipe: 0.8 ft of headloss) dwarfs 0.004 ft; judged at the flow read, the
     break state's ends are apart. (Before: the break stayed declared to the run's end, as on
-    ky5 after a 4 h break of its main.)"""
+    ky5 after a 4 h break of its main.) One reading of a broken pipe's sides within 1e-6 ft is
+    not a repair: the ends must meet ``MEET_STEPS`` readings in a row."""
     T = 48
     q = np.linspace(3000.0, 5000.0, T)
     normal = _Rec(np.c_[q, np.full(T, 50.0)], np.c_[100 + 0.002 * q, np.full(T, 100.0)])
@@ -207,7 +208,12 @@ def test_repair_of_a_main_left_idle_is_seen_when_its_ends_meet_again():
     assert det.update(10 * 3600.0, M([4000.0, 50.0], [108.0, 100.0])) == frozenset()
     assert det.update(11 * 3600.0, M([0.0, 50.0], [100.03, 100.0])) == {"brk"}   # shut
     assert det.update(12 * 3600.0, M([0.0, 50.0], [100.03, 100.0])) == {"brk"}
-    assert det.update(13 * 3600.0, M([1e-5, 50.0], [100.0 + 1e-12, 100.0])) == frozenset()
+    # still broken, its two sides reading within 1e-6 ft once (both at one level): kept
+    assert det.update(13 * 3600.0, M([0.0, 50.0], [100.0 + 5e-7, 100.0])) == {"brk"}
+    assert det.update(14 * 3600.0, M([0.0, 50.0], [100.02, 100.0])) == {"brk"}
+    # repaired, idle: the ends meet two readings in a row (MEET_STEPS)
+    assert det.update(15 * 3600.0, M([1e-5, 50.0], [100.0 + 1e-12, 100.0])) == {"brk"}
+    assert det.update(16 * 3600.0, M([1e-5, 50.0], [100.0 + 1e-12, 100.0])) == frozenset()
 
 
 def residual_detector_of(predicted):

@@ -403,7 +403,13 @@ def test_the_distributed_mode_pins_a_booster_reaching_a_node_the_model_cannot_ju
     oe = np.zeros((model.n_steps, model.n_outputs))
     oe[:, model.nodes.index(node)] = 0.5                # wider than the 0.2 mg/L band
     blurred = dataclasses.replace(model, output_error=oe)
-    inputs2 = dataclasses.replace(inputs, models={**inputs.models, "normal": blurred})
+    # the generated Net1's plan is its constant dose: vary it, so that playing it is not
+    # holding the initial value
+    k = np.arange(np.asarray(inputs.plan.u).shape[0])[:, None]
+    varied = np.asarray(inputs.plan.u) * (0.8 + 0.1 * np.sin(2 * np.pi * k / 7))
+    inputs2 = dataclasses.replace(inputs, models={**inputs.models, "normal": blurred},
+                                  plan=dataclasses.replace(inputs.plan, u=varied,
+                                                           u_model=varied))
     ctrl = getattr(build_controller(sc, net, inputs2), "inner", None)
     pinned = ctrl.stats["pinned_boosters"]
     assert pinned and all(v == [node] for v in pinned.values())
@@ -435,8 +441,10 @@ def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net
     over 48 h with a 4 h break of its main: the MPC raised two boosters past both to lift
     nodes the repair's transport was about to refill, and put four others over the band:
     0.898 in band against constant dosing's 0.917; 0.920 with the box)."""
+    import dataclasses
     import yaml
-    from dwqc_cli import api
+    from dwqc_cli.control import build_controller
+    from dwqc_cli.simulate import run_closed_loop
     path, _ = net1
     doc = yaml.safe_load(path.read_text())
     doc["faults"] = [{"id": "break", "type": "pipe_break", "link": "10",
@@ -447,21 +455,33 @@ def test_after_a_repair_each_booster_stays_between_its_plan_and_its_constant(net
     loaded, net = pipeline.load_checked(broken, over)
     sc = loaded.scenario
     inputs = pipeline.controller_inputs(loaded, net)
-    model = inputs.models["normal"]
-    memory = int(model.terms.d.max()) + 1
-    res = api.run(broken, over, baseline=False)
-    ev = [e for e in res.kpis["operational_state_events"] if not e["faults"]]
+    # the generated Net1's plan is its constant dose: vary it in time, so that the box (one
+    # value per booster and step) is an interval and the step it is read at matters
+    k = np.arange(np.asarray(inputs.plan.u).shape[0])[:, None]
+    const = np.array([b.initial for b in sc.boosters])
+    umax = np.array([b.u_max for b in sc.boosters])
+    plan = np.minimum(const * (1.1 + 0.1 * np.sin(2 * np.pi * k / 37 + np.arange(len(const)))),
+                      umax)
+    inputs = dataclasses.replace(inputs, plan=dataclasses.replace(inputs.plan, u=plan,
+                                                                  u_model=plan))
+    memory = int(inputs.models["normal"].terms.d.max()) + 1
+    ctrl = build_controller(sc, net, inputs)
+    rec = run_closed_loop(sc, net, ctrl, safety_zone=inputs.safety_zone)
+    inner = getattr(ctrl, "inner", ctrl)
+    kp = inner.outputs().kpis
+    ev = [e for e in kp["operational_state_events"] if not e["faults"]]
     assert ev and ev[0]["time_s"] >= 15 * 3600          # the repair, detected
-    assert res.kpis["solver"]["repair_box_steps"] > 0
+    stats = getattr(inner, "normal", inner).stats
+    assert stats["repair_box_steps"] > 0
     dt = float(sc.time.control_step)
     k_rep = int(round(ev[0]["time_s"] / dt))
-    plan = np.asarray(inputs.plan.u, float)
-    const = np.array([b.initial for b in sc.boosters])
-    u = np.asarray(res.record.injection, float)         # (K, B) applied, scenario order
+    u = np.asarray(rec.injection, float)                # (K, B) applied, scenario order
     ks = np.arange(k_rep, min(k_rep + memory, len(u), len(plan)))
-    lo = np.minimum(plan[ks], const) - 1e-9
-    hi = np.maximum(plan[ks], const) + 1e-9
-    assert np.all((u[ks] >= lo) & (u[ks] <= hi))
+    lo, hi = np.minimum(plan[ks], const), np.maximum(plan[ks], const)
+    assert np.all((u[ks] >= lo - 1e-9) & (u[ks] <= hi + 1e-9))
+    # where it binds it is at that step's plan (not the next step's, nor the constant)
+    assert np.any((np.abs(u[ks] - plan[ks]) < 1e-9) & (np.abs(plan[ks] - const) > 1e-3)
+                  & (np.abs(u[ks] - plan[np.minimum(ks + 1, len(plan) - 1)]) > 1e-6))
 
 
 def test_the_plans_drift_is_how_the_models_miss_of_the_plan_moves_along_the_horizon():

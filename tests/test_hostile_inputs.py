@@ -580,9 +580,8 @@ def test_cache_codec_round_trips_plain_data(obj, arr, odd):
 @given(tree_=_docs)
 @example(tree_={"$tuple": None})              # (found by hypothesis: a TypeError escaped)
 @example(tree_={"$dict": [[1]]})
-@example(tree_={"$set": [{"a": 1}]})
-@example(tree_={"$path": 3})
-@example(tree_={"$tuple": [1, {"$set": [2, 3]}], "$x": 1})
+@example(tree_={"$set": [{"$dict": []}]})
+@example(tree_={"$tuple": [1, {"$set": [2, 3]}]})
 def test_cache_codec_refuses_anything_it_did_not_write(tree_):
     import json
 
@@ -597,6 +596,23 @@ def test_cache_codec_refuses_anything_it_did_not_write(tree_):
     # what it accepts is plain data (what the codec itself writes for tuples, sets, dicts
     # with other keys, paths and non-finite floats included), with no object made from it
     assert _plain(got)
+
+
+@pytest.mark.parametrize("tree_", [
+    {"$tuple": None}, {"$set": 3}, {"$dict": [[1]]}, {"$dict": [[{"$dict": []}, 1]]},
+    {"$set": [{"$dict": []}]}, {"$path": 3}, {"$tuple": [1], "$x": 1},
+    {"$class": "x.Thresholds"}, {"$ref": "net", "x": 1}])
+def test_cache_codec_refuses_wrong_shapes_of_what_it_writes(tree_):
+    """Each of these has the tag the codec writes with a payload it never writes: refused
+    (CodecError), never a TypeError or an object; so is nesting deeper than any cache."""
+    import json
+    from dwqc_cli.io.codec import CodecError, dumps, loads
+    _, empty_npz = dumps(None)
+    with pytest.raises(CodecError):
+        loads(json.dumps(tree_).encode(), empty_npz, allowed={})
+    deep = '{"$tuple":[' * 3000 + "1" + "]}" * 3000
+    with pytest.raises(CodecError):
+        loads(deep.encode(), empty_npz, allowed={})
 
 
 def _plain(v) -> bool:

@@ -52,11 +52,14 @@ def _flowing(network, bids, predicted) -> dict:
 
 
 def _pinned(scenario: Scenario, model, normal, infos: list, groups: list, plan,
-            boosters: tuple) -> tuple:
+            boosters: tuple, how: str) -> tuple:
     """:func:`~dwqc_cli.control.trust.pin_blind` for the distributed controller: (the normal
-    state's info and the states' infos without the blind nodes, the agent groups without the
-    pinned boosters, {pinned booster: blind nodes}, warnings, the plan (K, B) in model order or
-    None when nothing is pinned)."""
+    state's info and the states' infos without the blind nodes, the agent groups of the other
+    boosters, {pinned booster: blind nodes}, warnings, the plan (K, B) in model order or None
+    when nothing is pinned). The agents are fixed over the run, so a pinned booster is in none
+    in the fault states either: there it holds its last value (the emergency strategy
+    ``hold``'s rule), where the centralized and decentralized modes' fault-state controllers
+    move it."""
     ctl = {b: [n for n in v if n in model.nodes] for b, v in normal.controls.items()}
     _, pinned, warns = pin_blind(scenario, model, ctl, plan)
     blind = set(blind_nodes(scenario, model))
@@ -67,7 +70,7 @@ def _pinned(scenario: Scenario, model, normal, infos: list, groups: list, plan,
         normal = clean
     if not pinned:
         return normal, infos, groups, {}, warns, None
-    groups = [h for h in (tuple(b for b in g if b not in pinned) for g in groups) if h]
+    groups = agent_groups(infos, [b for b in scenario.booster_ids if b not in pinned], how)
     cols = np.array([boosters.index(b) for b in scenario.booster_ids], dtype=np.int64)
     return normal, infos, groups, pinned, warns, plan.in_model_order(len(boosters), cols)
 
@@ -117,7 +120,7 @@ def build_dssrfmpc(scenario: Scenario, network, inputs: ControllerInputs, *,
     pinned, pin_warns, free_plan = {}, [], None
     if pin and inputs.plan is not None and c.objective != "economic":
         normal, infos, groups, pinned, pin_warns, free_plan = _pinned(
-            scenario, models[normal.name], normal, infos, groups, inputs.plan, boosters)
+            scenario, models[normal.name], normal, infos, groups, inputs.plan, boosters, c.agents)
     costs = None
     if c.objective == "economic":
         from dwqc_cli.control.economic import state_costs

@@ -233,13 +233,16 @@ class RFMPC:
         u_out = u_model[self.to_scenario]
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
-    def after_repair(self, k0: int, u: np.ndarray) -> np.ndarray:
+    def after_repair(self, k0: int, u: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
         """``u`` (scenario order, mg/L; MASS mg/min) through
         :func:`~dwqc_cli.control.trust.repair_box` (each booster between its plan and its
         constant dose for the model's memory after a detected repair), counted in
-        ``repair_box_steps`` when it changed a value."""
+        ``repair_box_steps`` when it changed a value; the boosters ``keep`` (bool mask: those
+        held because they pass no water) keep their value."""
         plan = None if self.free_plan is None else self.free_plan[:, self.to_scenario]
         got = repair_box(self.estimator, k0, u, plan, self.u_init_model[self.to_scenario])
+        if keep is not None and keep.any():
+            got = np.where(keep, u, got)
         self.stats["repair_box_steps"] += int(np.any(np.abs(got - u) > 1e-9))
         return got
 

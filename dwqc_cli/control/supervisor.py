@@ -58,6 +58,10 @@ H_TOL = 1e-6
 apart: EPANET's heads satisfy each open pipe's headloss equation far closer; a closed pipe
 between two parts of a network differs by more (a closed 1 gpm loop pipe of a large network:
 1e-4 ft)."""
+MEET_STEPS = 2
+"""Readings in a row for which an idle pipe's ends must meet while the break state has them
+apart before that alone says the pipe is open again: a broken pipe whose two sides happen to
+read within ``H_TOL`` at one step (both at one tank's level, say) then keeps its break."""
 TANK_TOL = 1e-3
 """Head (ft or m) within which a tank reads empty or full (EPANET holds it at the level)."""
 FLOW_FLOOR = 0.01
@@ -93,8 +97,9 @@ class ResidualDetector:
     ``H_TOL``: shut, the break is declared — so a break
     is seen when it happens even where the rest of the network hardly notices, and a pipe
     whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
-    the break state's prediction has them apart now, by the same test at the flow read (its
-    repair is seen even if the pipe then carries nothing, its pump stopped: on ky5 a main
+    the break state's prediction has them apart now, by the same test at the flow read, for
+    ``MEET_STEPS`` readings in a row (its repair is seen even if the pipe then carries nothing,
+    its pump stopped: on ky5 a main
     that carried water before a 4 h break carries none after the repair, its ends meet to
     1e-12 ft where the break state has them 0.004 ft apart; judged at the flow that counts
     as none, whose headloss is 0.9 ft there, the repair was never seen), else a closed and
@@ -127,6 +132,7 @@ class ResidualDetector:
         self.current: frozenset[str] = frozenset()
         self._candidate: frozenset[str] = frozenset()
         self._count = 0
+        self._meets: dict[str, int] = {}       # fault id -> readings in a row its ends met
         self.residuals: list[tuple[float, float]] = []  # (t, residual against normal)
         self.closed = dict(closed or {})
         self._link_scale = np.maximum(mean, floor)      # all links (the closing faults)
@@ -181,6 +187,7 @@ class ResidualDetector:
         (class docstring): True shut, False open, None (ends meet, both states alike) keep."""
         j, (a, b) = self.closed[fid], self.ends[fid]
         s = self._link_scale[j] * self.threshold
+        met = self._meets.pop(fid, 0)
         if abs(flow[j]) > s:
             return False
         if self._apart(fid, flow[j], head[a] - head[b]):
@@ -189,7 +196,8 @@ class ResidualDetector:
         if fault is not None:
             i = fault.at(self.predicted[frozenset()].times[k])
             if self._apart(fid, flow[j], fault.head[i, a] - fault.head[i, b]):
-                return False
+                self._meets[fid] = met + 1      # open once it held MEET_STEPS readings
+                return False if met + 1 >= MEET_STEPS else None
         return None
 
     def _links_state(self, time_s: float, flow: np.ndarray, head: np.ndarray | None

@@ -78,7 +78,8 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
             return t
         if isinstance(t, list):
             return [dec(v) for v in t]
-        if not isinstance(t, dict) or len(t) not in (1, 2):
+        # what encode writes: one tagged key, or a class's {"$class", "fields"}
+        if not isinstance(t, dict) or not (len(t) == 1 or set(t) == {"$class", "fields"}):
             raise CodecError("unexpected value in the data")
         if "$ref" in t:
             if t["$ref"] not in refs:
@@ -125,6 +126,8 @@ def decode(tree: Any, arrays: list[np.ndarray], allowed: dict[str, type],
         return dec(tree)
     except TypeError:           # e.g. an unhashable key, a class's rejected field values
         raise CodecError("unexpected value in the data") from None
+    except RecursionError:      # nesting no cache of dwqc's has
+        raise CodecError("data nested too deep") from None
 
 
 _NONFINITE = ("nan", "inf", "-inf")
@@ -161,6 +164,7 @@ def loads(text: bytes, npz: bytes, allowed: dict[str, type],
         tree = json.loads(text.decode("utf-8"))
         with np.load(io.BytesIO(npz), allow_pickle=False) as z:
             arrays = [z[f"a{k}"] for k in range(len(z.files))]
-    except (ValueError, OSError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+    except (ValueError, OSError, KeyError, EOFError, RecursionError,
+            zipfile.BadZipFile) as exc:
         raise CodecError(f"unreadable data ({type(exc).__name__})") from None
     return decode(tree, arrays, allowed, refs)
