@@ -97,9 +97,10 @@ class ResidualDetector:
     ``H_TOL``: shut, the break is declared — so a break
     is seen when it happens even where the rest of the network hardly notices, and a pipe
     whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
-    the break state's prediction has them apart now, by the same test at the flow read, for
-    ``MEET_STEPS`` readings in a row (its repair is seen even if the pipe then carries nothing,
-    its pump stopped: on ky5 a main
+    the break state's prediction has them apart now: at once where they are apart even at the
+    flow counted as none, else by the same test at the flow read for ``MEET_STEPS`` readings
+    in a row (its repair is seen even if the pipe then carries nothing, its pump stopped: on
+    ky5 a main
     that carried water before a 4 h break carries none after the repair, its ends meet to
     1e-12 ft where the break state has them 0.004 ft apart; judged at the flow that counts
     as none, whose headloss is 0.9 ft there, the repair was never seen), else a closed and
@@ -195,7 +196,10 @@ class ResidualDetector:
         fault = self.predicted.get(frozenset({fid}))
         if fault is not None:
             i = fault.at(self.predicted[frozenset()].times[k])
-            if self._apart(fid, flow[j], fault.head[i, a] - fault.head[i, b]):
+            dh_shut = fault.head[i, a] - fault.head[i, b]
+            if self._apart(fid, s, dh_shut):    # apart even at the flow counted as none
+                return False
+            if self._apart(fid, flow[j], dh_shut):
                 self._meets[fid] = met + 1      # open once it held MEET_STEPS readings
                 return False if met + 1 >= MEET_STEPS else None
         return None
