@@ -110,14 +110,9 @@ class FaultSwitched:
         else:
             u = self._faulted_act(k0, time_s, y, status, measurements, t_step)
         # no fault known (normal, or blending back after a repair): for the normal model's
-        # memory after the repair each booster stays between its plan and its constant (one
-        # held because it passes no water keeps what it applied)
-        if known:
-            return u
-        idle = getattr(self.normal, "idle", None)
-        keep = (idle.idle(getattr(measurements, "flow", None))
-                if idle is not None and k0 > 0 else None)
-        return self.normal.after_repair(k0, np.asarray(u, dtype=float), keep)
+        # memory after the repair each booster stays between its plan and its constant
+        return u if known else self.normal.after_repair(k0, np.asarray(u, dtype=float),
+                                                        measurements)
 
     def _faulted_act(self, k0: int, time_s: float, y, status: dict, measurements: Any,
                      t_step: float) -> np.ndarray:

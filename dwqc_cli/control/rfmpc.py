@@ -135,6 +135,7 @@ class RFMPC:
                                    dtype=np.int64)
         self._k_last = -1
         self._inactive_changed = False
+        self._box: tuple | None = None      # (plan, constant), scenario order (after_repair)
         self.stats["warnings"] = list(self.warnings)
 
     @property
@@ -233,16 +234,22 @@ class RFMPC:
         u_out = u_model[self.to_scenario]
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
 
-    def after_repair(self, k0: int, u: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+    def after_repair(self, k0: int, u: np.ndarray, measurements: Any = None) -> np.ndarray:
         """``u`` (scenario order, mg/L; MASS mg/min) through
         :func:`~dwqc_cli.control.trust.repair_box` (each booster between its plan and its
         constant dose for the model's memory after a detected repair), counted in
-        ``repair_box_steps`` when it changed a value; the boosters ``keep`` (bool mask: those
-        held because they pass no water) keep their value."""
-        plan = None if self.free_plan is None else self.free_plan[:, self.to_scenario]
-        got = repair_box(self.estimator, k0, u, plan, self.u_init_model[self.to_scenario])
-        if keep is not None and keep.any():
-            got = np.where(keep, u, got)
+        ``repair_box_steps`` when it changed a value; a booster held because its node passes
+        no water (``measurements.flow``, :class:`~dwqc_cli.control.actuators.IdleHold`) keeps
+        its value. ``u`` itself, nothing computed, outside that memory."""
+        if self.free_plan is None or not self.estimator.returns:
+            return u
+        if self._box is None:           # the plan and the constant dose, scenario order
+            self._box = (self.free_plan[:, self.to_scenario], self.u_init_model[self.to_scenario])
+        got = repair_box(self.estimator, k0, u, *self._box)
+        if got is u:
+            return u
+        if self.idle is not None and k0 > 0 and measurements is not None:
+            got = np.where(self.idle.idle(getattr(measurements, "flow", None)), u, got)
         self.stats["repair_box_steps"] += int(np.any(np.abs(got - u) > 1e-9))
         return got
 

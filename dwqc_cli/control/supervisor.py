@@ -99,12 +99,10 @@ class ResidualDetector:
     whose flow merely crosses zero is never taken for one. Else (the ends *meet*): open if
     the break state's prediction has them apart now: at once where they are apart even at the
     flow counted as none, else by the same test at the flow read for ``MEET_STEPS`` readings
-    in a row (its repair is seen even if the pipe then carries nothing, its pump stopped: on
-    ky5 a main
-    that carried water before a 4 h break carries none after the repair, its ends meet to
-    1e-12 ft where the break state has them 0.004 ft apart; judged at the flow that counts
-    as none, whose headloss is 0.9 ft there, the repair was never seen), else a closed and
-    an idle pipe read alike and a declared break stays. A pipe fault is never chosen by the residual comparison.
+    in a row (its repair is seen even if the pipe then carries nothing, its pump stopped, or a
+    main is left idle by the repair: CHANGELOG.md 2026-12-24 11:05), else a closed and an
+    idle pipe read alike and a declared break stays. A pipe fault is never chosen by the
+    residual comparison.
 
     Without heads, and for pumps and valves: a closing fault is taken when the normal residual
     exceeds the threshold and its link reads (almost) no flow while the normal prediction has

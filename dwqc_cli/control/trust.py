@@ -152,8 +152,8 @@ def repair_box(estimator, k0: int, u: np.ndarray, plan: np.ndarray | None,
     -------
     (B,) array
         ``u`` clipped into [min(plan, constant), max(plan, constant)] from the last return for
-        the model's longest memory; ``u`` itself without a plan, a return, or after that
-        memory. Both values were played on the nominal plant before the run; over that memory
+        the model's longest memory; ``u`` itself (the same object) without a plan, a return,
+        or after that memory. Both values were played on the nominal plant before the run; over that memory
         the output bias measures the fault's water still in the pipes and tanks, and a move
         beyond both rests on it (docs/control.md).
     """
