@@ -285,11 +285,12 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
     identifies each seed's own models (then each gets its own plan). Without a joint schedule
     it is constant dosing (:func:`~dwqc_cli.planning.replay.constant_reach`; None if that fails)."""
     from dwqc_cli.config.models import Uncertainty
+    from dwqc_cli.planning.faults import declared_plant_faults
     unc = scenario.uncertainty if not scenario.uncertainty.active else Uncertainty()
     nominal = scenario.model_copy(update={     # sensor faults change no plant: kept, so that a
         "faults": [f for f in scenario.faults if f.type == "sensor_fault"],   # fault-free run
         "uncertainty": unc})                   # shares its own check's cache entry
-    service = serviceability_of(nominal, inputs, net)
+    service = serviceability_of(nominal, inputs, net, faults=declared_plant_faults(scenario))
     p, why = service.plant if service is not None else None, []
     if p is None or p.schedule is None or p.response is None:
         note = service.plant_note if service is not None and service.plant_note else \
@@ -301,14 +302,14 @@ def feedforward_plan(scenario, inputs: ControllerInputs, net) -> tuple[Plan | No
         why = [f"feedforward: {note}; the plan is constant dosing (the initial values)"]
     yc, um = (a if a is None else np.asarray(a, float) for a in (p.constant_response, p.model_input))
     return Plan(u=np.asarray(p.schedule, float), y=np.asarray(p.response, float),
-                source=p.chosen, y_constant=yc, u_model=um), why
+                source=p.chosen, y_constant=yc, u_model=um, shown=p.summary()), why
 
 
-def serviceability_of(scenario, inputs: ControllerInputs, net=None):
+def serviceability_of(scenario, inputs: ControllerInputs, net=None, faults=()):
     """What the boosters can do for each monitored node in the normal state, with the reasons
     (:func:`dwqc_cli.planning.service.serviceability`; with ``net`` the joint claim is
-    checked on the plant, :mod:`dwqc_cli.planning.replay`); None for controllers without
-    models."""
+    checked on the plant, :mod:`dwqc_cli.planning.replay`, each candidate also under the
+    declared plant ``faults`` when given); None for controllers without models."""
     normal = inputs.normal
     if not inputs.models or normal is None:
         return None
@@ -320,7 +321,7 @@ def serviceability_of(scenario, inputs: ControllerInputs, net=None):
     return serviceability(scenario, model, normal.controls, horizon,
                           cache_dir=root / "joint" if root else None, network=net,
                           plant_cache_dir=root / "plant_reach" if root else None,
-                          disconnected=getattr(normal, "disconnected", ()))
+                          disconnected=getattr(normal, "disconnected", ()), faults=faults)
 
 
 # --------------------------------------------------------------------------- a run
@@ -470,10 +471,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
             kpis["joint_reach_on_plant"] = service.plant.summary()
     kpis["model_misfit_nodes"] = misfits
     if inputs.plan is not None:
-        kpis["feedforward"] = {"plan": inputs.plan.source,
-                               "note": "the fault-free state's QPs anchor the boosters at this "
-                                       "schedule (weights.u) and track its EPANET response; "
-                                       "it was played on the nominal plant before the run"}
+        kpis["feedforward"] = inputs.plan.kpis()
     if const is not None:
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)

@@ -155,13 +155,15 @@ def _counted_run(path, overrides, monkeypatch):
     pipeline.controller_inputs(loaded, net)           # identification and partition cached
     for sub in ("plant_reach", "joint"):
         shutil.rmtree(pipeline.cache_dir(loaded) / sub, ignore_errors=True)
+    responses.forget_runs()                           # what the set-up above played, kept
     opened: list[str] = []
     enter = EpanetPlant.__enter__
 
     def counting(self):
         names = [f.function for f in inspect.stack()[1:12]]
-        what = next((w for w in ("run_uncontrolled", "run_constant_dosing", "_plant_reach",
-                                 "run_closed_loop") if w in names), "other")
+        what = next((w for w in ("run_uncontrolled", "run_constant_dosing",
+                                 "held_under_faults", "_plant_reach", "run_closed_loop")
+                     if w in names), "other")
         opened.append(what)
         return enter(self)
 
@@ -172,11 +174,14 @@ def _counted_run(path, overrides, monkeypatch):
 
 
 @pytest.mark.parametrize("faults", [[], [{"id": "leak", "type": "pipe_leak", "link": "12",
-                                          "start": "12:00", "end": "16:00",
+                                          "start": "12:10", "end": "16:10",
                                           "coefficient": 0.5}]])
 def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
     """Uncontrolled once, constant dosing once (shared with the plan's and the reach check's
-    replay of the initial values), each plan replay once, the closed loop once."""
+    replay of the initial values), each plan replay once, the closed loop once. (A declared
+    fault starting on the plan's grid of fault replays, :mod:`dwqc_cli.planning.faults`, has
+    its faulted plant's constant dosing played once more: the yardstick's full record cannot
+    be read from the plan's replay at the monitored nodes; the leak here starts off it.)"""
     path, _ = net1
     res, opened, played = _counted_run(path, {"faults": faults} if faults else None, monkeypatch)
     assert opened.count("run_closed_loop") == 1
@@ -189,6 +194,17 @@ def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
     # solve), per plant; the yardstick's constant run among them, not besides
     made = opened.count("_plant_reach") + opened.count("run_constant_dosing")
     assert plants + 1 <= made <= plants * (ROUNDS + 1)
+    # and the plan's candidates (at most ROUNDS + 1) once under each of the declared fault's
+    # replays (dwqc_cli.planning.faults), none without one
+    from dwqc_cli.config.bands import window_steps
+    from dwqc_cli.planning.faults import fault_variants
+    sc = pipeline.load_checked(path, {"faults": faults} if faults else None)[0].scenario
+    dt = float(sc.time.control_step)
+    win = window_steps(sc, dt, int(round(float(sc.time.duration) / dt)) + 1)
+    n_var = len(fault_variants(sc.model_copy(update={"faults": []}),
+                               [f for f in sc.faults], dt, win))
+    assert (n_var > 0) == bool(faults)
+    assert 2 * n_var <= opened.count("held_under_faults") <= (ROUNDS + 1) * n_var
     assert "constant_dosing" in res.kpis and "joint_reach_on_plant" in res.kpis
 
 

@@ -228,3 +228,50 @@ def test_out_of_band_spans_never_run_past_the_window():
     mask[-4:] = True                              # 23:30 to the end
     got = _spans(mask, steps, 600.0)
     assert np.allclose(got, [[13 + 40 / 60, 15 + 20 / 60], [23.5, 24.0]])
+
+
+def _held_under(sc, net, schedule, link, start_h, hours, n):
+    """Node-steps of the window (of ``n`` steps, the reach mask's) in band with ``schedule``
+    played under a break of ``link`` from ``start_h`` for ``hours``."""
+    from dwqc_cli.config.models import PipeBreak
+    f = PipeBreak(id="b", type="pipe_break", link=link, start=start_h * 3600.0,
+                  end=(start_h + hours) * 3600.0)
+    faulted = sc.model_copy(update={"faults": [f]})
+    win = window_steps(sc, float(sc.time.control_step), n)
+    inside = _in_band(sc, run_schedule(faulted, net, schedule).chlorine)
+    return int(inside[win].sum())
+
+
+def test_each_candidate_is_also_judged_under_the_declared_faults_whenever_they_come(net1):
+    """A declared break is replayed at every 3 h of the window whatever its declared start; each
+    candidate's mean there is what EPANET holds under those breaks; the plan is the candidate
+    with the most node-steps fault-free plus that mean; without faults nothing changes."""
+    from dwqc_cli.config.models import PipeBreak
+    from dwqc_cli.planning import replay as pr
+    from dwqc_cli.planning.faults import FAULT_EVERY_S
+    sc, net, model, _, shown = net1
+    dt = float(sc.time.control_step)
+    n = shown.attainable.shape[0]
+    win = window_steps(sc, dt, n)
+    got = {}
+    for start in (10.0, 15.5):             # the declared start is not the plan's to know
+        f = PipeBreak(id="b", type="pipe_break", link="10", start=start * 3600.0,
+                      end=(start + 4.0) * 3600.0)
+        got[start] = pr.plant_reach(sc, net, model, shown.joint, faults=(f,))
+    a, b = got[10.0], got[15.5]
+    assert a.fault_counts == b.fault_counts and a.chosen == b.chosen
+    assert set(a.fault_counts) == set(a.counts)
+    w0, w1 = win[0] * dt / 3600.0, (win[-1] + 1) * dt / 3600.0
+    starts = np.arange(w0, w1 - 4.0 + 1e-6, FAULT_EVERY_S / 3600.0)
+    assert starts.size >= 2
+    from dwqc_cli.planning.values import initial_values
+    for name, U in ((a.chosen, a.schedule), (CONSTANT, initial_values(sc, net)[None, :])):
+        mean = np.mean([_held_under(sc, net, U, "10", s, 4.0, n) for s in starts])
+        assert a.fault_counts[name] == pytest.approx(mean), name
+    score = {k: a.counts[k] + a.fault_counts[k] for k in a.counts}
+    assert score[a.chosen] == max(score.values())
+    assert a.summary()["node_steps_held_under_declared_faults"][a.chosen] == \
+        pytest.approx(a.fault_counts[a.chosen], abs=0.05)
+    plain = pr.plant_reach(sc, net, model, shown.joint)
+    assert plain.fault_counts == {} and plain.chosen == shown.plant.chosen
+    assert "node_steps_held_under_declared_faults" not in plain.summary()

@@ -51,13 +51,30 @@ class Plan:
     chlorine with every booster at its initial value (constant dosing), mg/L, or None;
     ``u_model`` (K, B) what the identified model's inputs were when the plan was played: ``u``,
     except where a SETPOINT booster passed a higher inflow on (its outlet), or None (``u``).
-    The QPs anchor their moves (model inputs) at ``u_model``; the plan played is ``u``."""
+    The QPs anchor their moves (model inputs) at ``u_model``; the plan played is ``u``.
+    ``shown``: what each candidate held on the nominal plant, and under the declared plant
+    faults (:meth:`dwqc_cli.planning.replay.PlantReach.summary`), or None."""
 
     u: object
     y: object
     source: str
     y_constant: object = None
     u_model: object = None
+    shown: dict | None = None
+
+    def kpis(self) -> dict:
+        """kpis.json ``feedforward``: which schedule, what it is for, and (with declared plant
+        faults) what each candidate held fault-free and under them."""
+        out = {"plan": self.source,
+               "note": "the fault-free state's QPs anchor the boosters at this schedule "
+                       "(weights.u) and track its EPANET response; it was played on the "
+                       "nominal plant before the run"}
+        shown = self.shown or {}
+        if "node_steps_held_under_declared_faults" in shown:
+            out["node_steps_held"] = {
+                "fault_free": shown["node_steps_held_in_window"],
+                "under_declared_faults": shown["node_steps_held_under_declared_faults"]}
+        return out
 
     def in_model_order(self, n_inputs: int, to_model) -> "np.ndarray":
         """The plan in a model's booster order.

@@ -8,6 +8,8 @@ schedule, answered on two maps of one plant:
   a tier that prices room inside the band), ``joint_reach``;
 - :mod:`.replay`: that LP's schedule replayed on EPANET and corrected once (``plant_reach``),
   which is the feedforward plan the MPC follows;
+- :mod:`.faults`: the scenario's declared plant faults replayed at every start over the
+  window, so that the plan is also judged on the days a fault comes;
 - :mod:`.clairvoyant`: the same two-stage LP on EPANET's own response map of the scenario's
   plant (the clairvoyant yardstick);
 - :mod:`.service`: per node, what the above say is within reach (``serviceability``) and the

@@ -19,11 +19,13 @@ than any violation, kept INNER_SHARE of the band away from the shrunk edges wher
 (:func:`.lp._joint_reach` ``inner``), that schedule
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
-holds the most node-steps of the evaluation window in band is the *best joint schedule shown*;
+holds the most node-steps of the evaluation window in band (with declared plant faults: plus its
+mean under them, whenever they come, :mod:`.faults`) is the *best joint schedule shown*;
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
-schedule that holds fewer node-steps in all). Three EPANET runs and one more LP, cached.
+schedule that holds fewer node-steps in all). Three EPANET runs and one more LP (and one run
+per candidate and fault replay), cached.
 Units: mg/L; control steps.
 """
 
@@ -63,6 +65,9 @@ class PlantReach:
     lp_error: np.ndarray
     lp_claims: np.ndarray
     counts: dict = field(default_factory=dict)
+    fault_counts: dict = field(default_factory=dict)   # candidate -> mean node-steps held in
+    #                                                    the window under the declared faults
+    #                                                    (:mod:`.faults`; empty without any)
     inactive: dict = field(default_factory=dict)   # SETPOINT booster -> steps it passed its
     #                                                inflow on in that LP's replay
     schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
@@ -74,9 +79,13 @@ class PlantReach:
 
     def summary(self) -> dict:
         """kpis.json ``joint_reach_on_plant``: which schedule, and what each candidate held."""
-        return {"best_joint_schedule": self.chosen,
-                "node_steps_held_in_window": {k: int(v) for k, v in self.counts.items()},
-                "lp_setpoint_inactive_steps": {k: int(v) for k, v in self.inactive.items()}}
+        out = {"best_joint_schedule": self.chosen,
+               "node_steps_held_in_window": {k: int(v) for k, v in self.counts.items()},
+               "lp_setpoint_inactive_steps": {k: int(v) for k, v in self.inactive.items()}}
+        if self.fault_counts:
+            out["node_steps_held_under_declared_faults"] = {
+                k: round(float(v), 1) for k, v in self.fault_counts.items()}
+        return out
 
 
 def model_input_of(scenario, run) -> np.ndarray:
@@ -98,8 +107,8 @@ def model_input_of(scenario, run) -> np.ndarray:
     return delivered(applied, np.asarray(run.outlet, float)[1:1 + len(applied)], sp)
 
 
-def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None
-                ) -> PlantReach | None:
+def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None = None,
+                faults: tuple = ()) -> PlantReach | None:
     """The joint reach claim checked on the plant (module docstring).
 
     Parameters
@@ -112,8 +121,13 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     joint : JointReach or None
         :func:`.lp.joint_reach`'s result; None or unsolved: nothing to check.
     cache_dir : path, optional
-        Keep the result there, keyed on the model, the plant (network, scenario) and the
-        joint result.
+        Keep the result there, keyed on the model, the plant (network, scenario), the
+        joint result and ``faults``.
+    faults : tuple of plant faults, optional
+        Declared plant faults (:func:`.faults.declared_plant_faults` of the scenario as
+        written; ``scenario`` itself is the nominal one): each candidate is also played under
+        each of them at every start of :func:`.faults.fault_variants`, and the best schedule
+        is the one holding the most node-steps fault-free plus the mean under those faults.
 
     Returns
     -------
@@ -124,13 +138,15 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
     if joint is None or not joint.solved or joint.schedule is None:
         return None
     if cache_dir is None:
-        return _plant_reach(scenario, network, model, joint)
+        return _plant_reach(scenario, network, model, joint, faults)
     from dwqc_cli.io.cache import check_shapes, discard, make_key, open_entry, put_entry
     sc = scenario.model_dump(mode="json", exclude={"controller", "outputs", "name",
                                                    "description"}
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
-    key = make_key({"kind": "plant_reach-v6", "model_sha256": model.content_sha256(),
+    from dwqc_cli.planning.faults import FAULT_EVERY_S, fault_key
+    key = make_key({"kind": "plant_reach-v7", "faults": fault_key(faults),
+                    "fault_every_s": FAULT_EVERY_S, "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
                         joint.schedule, dtype=float).tobytes()).hexdigest(), "rounds": ROUNDS,
@@ -147,18 +163,22 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                                  "model_input": (None, nb)})
                 names = [str(n) for n in z["count_names"]]
                 inact = [str(n) for n in z["inactive_names"]]
+                fnames = [str(n) for n in z["fault_names"]]
                 return PlantReach(z["held"], str(z["chosen"]), z["lp_held"], z["lp_error"],
                                   z["lp_claims"], dict(zip(names, z["count_values"].tolist())),
+                                  dict(zip(fnames, z["fault_values"].tolist())),
                                   dict(zip(inact, z["inactive_values"].tolist())),
                                   z["schedule"], z["response"], z["constant_response"],
                                   z["model_input"])
         except (OSError, ValueError, KeyError, IndexError) as exc:
             discard(path, f"cannot be read ({type(exc).__name__}: {exc})")
-    got = _plant_reach(scenario, network, model, joint)
+    got = _plant_reach(scenario, network, model, joint, faults)
     buf = io.BytesIO()
     np.savez(buf, held=got.held, chosen=got.chosen, lp_held=got.lp_held, lp_error=got.lp_error,
              lp_claims=got.lp_claims, count_names=np.array(list(got.counts), dtype=str),
              count_values=np.array(list(got.counts.values()), dtype=np.int64),
+             fault_names=np.array(list(got.fault_counts), dtype=str),
+             fault_values=np.array(list(got.fault_counts.values()), dtype=float),
              inactive_names=np.array(list(got.inactive), dtype=str),
              inactive_values=np.array(list(got.inactive.values()), dtype=np.int64),
              schedule=got.schedule, response=got.response,
@@ -232,8 +252,23 @@ def constant_reach(scenario, network) -> PlantReach:
                       model_input=model_input_of(scenario, run))
 
 
-def _plant_reach(scenario, network, model, joint) -> PlantReach:
-    """Replay, learn once, compare with the initial values; uncached."""
+def _margins(left: np.ndarray, win: np.ndarray, mon, lo: np.ndarray, hi: np.ndarray
+             ) -> tuple[dict, dict]:
+    """(margin, inner), node -> mg/L, for the corrected LP from what the corrected model
+    still missed, ``left`` (n_steps, M) mg/L: each node's band shrunk by the miss (95th
+    percentile over the window, at least MARGIN_MIN, at most MARGIN_SHARE of the band: the LP's
+    schedule sits on the band's edges, where any miss puts a node out), and, more cheaply than
+    any violation, INNER_SHARE of the band kept inside the edges (the plan is this schedule:
+    one on the edges leaves no room for a disturbance the model did not see)."""
+    margin = {n: float(np.clip(np.percentile(np.abs(left[win, j]), 95) if win.size else 0.0,
+                               MARGIN_MIN, MARGIN_SHARE * (hi[j] - lo[j])))
+              for j, n in enumerate(mon)}
+    inner = {n: INNER_SHARE * float(hi[j] - lo[j]) for j, n in enumerate(mon)}
+    return margin, inner
+
+
+def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
+    """Replay, learn once, compare with the initial values (and under ``faults``); uncached."""
     from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
     from dwqc_cli.planning.values import initial_values
     from dwqc_cli.config.bands import band_arrays, window_steps
@@ -260,6 +295,9 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
     def count(h):
         return int(h[win].sum()) if win.size else 0
 
+    from dwqc_cli.planning.faults import fault_variants, held_under_faults
+    variants = fault_variants(scenario, faults, dt, win)
+
     runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
     runs_input: list[np.ndarray] = []         # per replay: the model's inputs (model_input_of)
     lp = []                           # (held, error, claims, schedule, response) per LP round
@@ -277,21 +315,13 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         lp.append((held, err, cur.ok, U, y))
         if i == ROUNDS - 1:
             break
-        # what the corrected model still missed: added to the correction, and each node's band
-        # shrunk by it (95th percentile over the window, at least MARGIN_MIN, at most
-        # MARGIN_SHARE of the band): the LP's schedule sits on the band's edges, where any miss
-        # puts a node out
+        # what the corrected model still missed: added to the correction, and the band shrunk
         left = err.copy()
         for j, r in enumerate(rows):
             if r >= 0:
                 left[1:S.shape[0] + 1, j] -= off[:, r]
                 off[:, r] += left[1:S.shape[0] + 1, j]
-        margin = {n: float(np.clip(np.percentile(np.abs(left[win, j]), 95) if win.size else 0.0,
-                                   MARGIN_MIN, MARGIN_SHARE * (hi[j] - lo[j])))
-                  for j, n in enumerate(mon)}
-        # and it prefers, more cheaply than any violation, room inside the edges (the plan is
-        # this schedule: one on the edges leaves none for a disturbance the model did not see)
-        inner = {n: INNER_SHARE * float(hi[j] - lo[j]) for j, n in enumerate(mon)}
+        margin, inner = _margins(left, win, mon, lo, hi)
         nxt = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin,
                            inner=inner)
         if not nxt.solved or nxt.schedule is None:
@@ -299,13 +329,20 @@ def _plant_reach(scenario, network, model, joint) -> PlantReach:
         cur = nxt
     U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
     const, y0 = held_by(U0, full=True)      # (the constant-dosing yardstick's run, shared)
-    counts = {(LP if i == 0 else f"{LP_CORRECTED} x{i}"): count(h[0]) for i, h in enumerate(lp)}
+    names = [LP if i == 0 else f"{LP_CORRECTED} x{i}" for i in range(len(lp))]
+    counts = {nm: count(h[0]) for nm, h in zip(names, lp)}
     counts[CONSTANT] = count(const)
-    best_lp = max(range(len(lp)), key=lambda i: count(lp[i][0]))
-    chosen = max(counts, key=lambda k: counts[k])      # ties: the LP first (dict order)
+    # with declared faults each candidate also counts its mean under them (.faults)
+    fcounts = {nm: held_under_faults(variants, network, U, lambda y: count(
+        held_in_window(y, (lo, hi), win, n_steps))) for nm, U in
+        zip([*names, CONSTANT], [h[3] for h in lp] + [U0])} if variants else {}
+    score = {k: counts[k] + fcounts.get(k, 0.0) for k in counts}
+    best_lp = max(range(len(lp)), key=lambda i: score[names[i]])
+    chosen = max(score, key=lambda k: score[k])      # ties: the LP first (dict order)
     held = const if chosen == CONSTANT else lp[best_lp][0]
     return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
-                      lp_claims=lp[best_lp][2], counts=counts, inactive=runs_inactive[best_lp],
+                      lp_claims=lp[best_lp][2], counts=counts, fault_counts=fcounts,
+                      inactive=runs_inactive[best_lp],
                       schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
                       response=y0 if chosen == CONSTANT else lp[best_lp][4],
                       constant_response=y0,

@@ -101,7 +101,7 @@ def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
 
 def serviceability(scenario, model, controls: dict[str, list[str]], horizon_steps: int,
                    joint_check: bool = True, cache_dir=None, network=None,
-                   plant_cache_dir=None, disconnected=()) -> Serviceability:
+                   plant_cache_dir=None, disconnected=(), faults=()) -> Serviceability:
     """Which monitored nodes the boosters can serve, and why not (module docstring).
 
     Parameters
@@ -110,7 +110,8 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
     controls : booster id -> the monitored nodes it controls (the partition, normal state).
     horizon_steps : the MPC's prediction horizon in control steps ("delay past horizon").
     joint_check : also the joint question (:mod:`.lp`; LP cached under ``cache_dir``).
-    network : check that on the plant (:mod:`.replay`, cached under ``plant_cache_dir``).
+    network : check that on the plant (:mod:`.replay`, cached under ``plant_cache_dir``;
+        judged under the declared plant ``faults`` too, :func:`.replay.plant_reach`).
     disconnected : node ids the partition found cut off from every reservoir and tank.
 
     Returns
@@ -163,8 +164,8 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
         attainable[:, j] = ~((y_max < band.low) | (y_min > band.high))
         bounds[j] = (n, ctl, band, y_max, y_min)
         out.append(j)                       # its record (if any) once the mask is known
-    joint, plant, note = (_joint_checks(scenario, model, network, cache_dir, plant_cache_dir)
-                          if joint_check and win.size else (None, None, ""))
+    joint, plant, note = (_joint_checks(scenario, model, network, cache_dir, plant_cache_dir,
+                                        faults) if joint_check and win.size else (None, None, ""))
     out = [_bounds_record(bounds[r], None if plant is None else plant.held[:, r], win, dt)
            if isinstance(r, int) else r for r in out]
     out = [r for r in out if r is not None]
@@ -180,7 +181,7 @@ def serviceability(scenario, model, controls: dict[str, list[str]], horizon_step
                           plant_note=note)
 
 
-def _joint_checks(scenario, model, network, cache_dir, plant_cache_dir):
+def _joint_checks(scenario, model, network, cache_dir, plant_cache_dir, faults=()):
     """(joint reach on the model, the same checked on the plant or None, why not): see
     :func:`serviceability`."""
     from dwqc_cli.planning.lp import joint_reach
@@ -190,7 +191,8 @@ def _joint_checks(scenario, model, network, cache_dir, plant_cache_dir):
     if not joint.solved or network is None:
         return joint, None, ""
     try:
-        return joint, plant_reach(scenario, network, model, joint, cache_dir=plant_cache_dir), ""
+        return joint, plant_reach(scenario, network, model, joint, cache_dir=plant_cache_dir,
+                                  faults=faults), ""
     except (PlantError, NetworkError) as exc:            # the model's claim stands, said so
         return joint, None, f"joint reach not checked on the plant: {exc.one_line()}"
 

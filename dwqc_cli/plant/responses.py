@@ -81,6 +81,11 @@ def recorded_nodes(scenario: Scenario, net: Network) -> list[int]:
 # replays the constant schedule the yardstick already played.
 _FULL_RUNS: dict[str, ScheduleRun] = {}
 _KEEP = 2
+# Runs recorded at the monitored nodes only (a few KB each), kept the same way: the plan's
+# replays under the declared faults (dwqc_cli.planning.faults) include the faulted plant the
+# after-loop reach check replays the same LP schedule on.
+_RUNS: dict[str, ScheduleRun] = {}
+_KEEP_SMALL = 64
 PLAYED: deque = deque(maxlen=1024)   # keys of the latest EPANET runs run_schedule made (tests)
 
 
@@ -89,7 +94,8 @@ def _plant_key(scenario: Scenario, network: Network, U: np.ndarray) -> str:
     import os
     st = os.stat(network.path)
     plant = scenario.model_dump_json(include={"network", "time", "boosters", "monitored",
-                                              "faults", "uncertainty", "quality", "outputs"})
+                                              "faults", "uncertainty", "quality", "outputs",
+                                              "hydraulics"})
     if len(U) > 1 and np.all(U == U[0]):
         U = U[:1]                          # rows past the end repeat the last: one row says it
     h = hashlib.sha256(plant.encode())
@@ -99,8 +105,9 @@ def _plant_key(scenario: Scenario, network: Network, U: np.ndarray) -> str:
 
 
 def forget_runs() -> None:
-    """Drop the kept full runs (end of a pipeline run)."""
+    """Drop the kept runs (end of a pipeline run)."""
     _FULL_RUNS.clear()
+    _RUNS.clear()
 
 
 def run_schedule(scenario: Scenario, network: Network, schedule: np.ndarray,
@@ -108,22 +115,23 @@ def run_schedule(scenario: Scenario, network: Network, schedule: np.ndarray,
     """Play ``schedule`` ((K, B): booster values per control step, mg/L, MASS mg/min, scenario
     booster order; rows past its end repeat the last) on the scenario's plant. ``nodes``:
     where chlorine is recorded (default the monitored nodes); ``full``: record what a closed
-    loop does too (:class:`FullRecord`) and keep the run for the rest of the pipeline's run, so
-    that playing the same schedule on the same plant again (at the monitored nodes) is not
-    another EPANET run."""
+    loop does too (:class:`FullRecord`). A run recorded at the monitored nodes is kept for the
+    rest of the pipeline's run (:func:`forget_runs`), so that playing the same schedule on the
+    same plant again there is not another EPANET run."""
     mon = list(scenario.monitored_ids)
     nodes = list(nodes if nodes is not None else mon)
     U = np.atleast_2d(np.asarray(schedule, dtype=float))
     key = _plant_key(scenario, network, U)
-    kept = _FULL_RUNS.get(key)
+    kept = _FULL_RUNS.get(key) or (None if full else _RUNS.get(key))
     if kept is not None and nodes == mon:
         return kept
     PLAYED.append(key)
     run = _play(scenario, network, U, nodes, full)
-    if full and nodes == mon:
-        while len(_FULL_RUNS) >= _KEEP:
-            _FULL_RUNS.pop(next(iter(_FULL_RUNS)))
-        _FULL_RUNS[key] = run
+    if nodes == mon:
+        kept, cap = (_FULL_RUNS, _KEEP) if full else (_RUNS, _KEEP_SMALL)
+        while len(kept) >= cap:
+            kept.pop(next(iter(kept)))
+        kept[key] = run
     return run
 
 
