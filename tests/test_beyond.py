@@ -14,7 +14,7 @@ import pytest
 from dwqc_cli import api
 from dwqc_cli.planning.clairvoyant import clairvoyant_schedule
 from dwqc_cli.pipeline import load_checked
-from dwqc_cli.plant.responses import run_schedule
+from dwqc_cli.plant.responses import forget_runs, run_schedule
 from dwqc_cli.results.kpis import challenge_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,6 +79,7 @@ def test_clairvoyant_replay_reproduces_its_prediction_on_flowpaced_boosters(flow
     assert r.violation_mg_L == pytest.approx(0.0, abs=1e-9)
     assert r.in_band_fraction == 1.0
     # the replay is the plant itself: the same schedule through run_schedule gives the same
+    forget_runs()                    # a fresh EPANET run, not the kept one
     again = run_schedule(sc, net, r.schedule)
     assert np.allclose(again.chlorine, r.replayed)
     assert r.replayed_kg == pytest.approx(r.predicted_kg, rel=1e-3)
@@ -125,6 +126,7 @@ def test_clairvoyant_on_setpoint_boosters_holds_the_band_in_the_replay(tmp_path)
     assert r.in_band_fraction >= 0.99
     # the replay is the truth: its chlorine and mass are what the closed loop of the same
     # schedule shows
+    forget_runs()                    # a fresh EPANET run, not the kept one
     again = run_schedule(loaded.scenario, net, r.schedule)
     assert np.allclose(again.chlorine, r.replayed) and again.mass_kg.sum() == r.replayed_kg
     # one LP without learning (replay_rounds=0) is the round the learned rounds start from:

@@ -17,6 +17,7 @@ import pytest
 from dwqc_cli import pipeline
 from dwqc_cli.control import needs
 from dwqc_cli.control.zoneqp import Zone, ZoneQP, ZoneSettings
+from dwqc_cli.plant import responses
 from dwqc_cli.plant.responses import run_schedule
 from synthetic import synthetic_model
 
@@ -102,6 +103,7 @@ def test_generated_scenario_plans_ahead_on_the_nominal_plant(net1):
     assert plan is not None and plan.u.shape[1] == len(loaded.scenario.boosters)
     sc = loaded.scenario
     # its response is what EPANET does with it
+    responses.forget_runs()          # a fresh EPANET run, not the kept one
     y = run_schedule(sc, net, plan.u).chlorine
     n = min(len(y), len(plan.y))
     assert np.allclose(y[:n], plan.y[:n], atol=1e-9)
@@ -150,7 +152,6 @@ def _counted_run(path, overrides, monkeypatch):
 
     from dwqc_cli import api
     from dwqc_cli.plant import EpanetPlant
-    from dwqc_cli.plant import responses
     loaded, net = pipeline.load_checked(path, overrides)
     pipeline.controller_inputs(loaded, net)           # identification and partition cached
     for sub in ("plant_reach", "joint"):
@@ -173,21 +174,26 @@ def _counted_run(path, overrides, monkeypatch):
     return res, opened, list(responses.PLAYED)
 
 
-@pytest.mark.parametrize("faults", [[], [{"id": "leak", "type": "pipe_leak", "link": "12",
-                                          "start": "12:10", "end": "16:10",
-                                          "coefficient": 0.5}]])
-def test_each_plant_run_is_made_once(net1, faults, monkeypatch):
+def _leak(start: str, end: str) -> list:
+    return [{"id": "leak", "type": "pipe_leak", "link": "12", "start": start, "end": end,
+             "coefficient": 0.5}]
+
+
+@pytest.mark.parametrize("faults, twice", [([], 0), (_leak("12:10", "16:10"), 0),
+                                           (_leak("12:00", "16:00"), 1)])
+def test_each_plant_run_is_made_once(net1, faults, twice, monkeypatch):
     """Uncontrolled once, constant dosing once (shared with the plan's and the reach check's
-    replay of the initial values), each plan replay once, the closed loop once. (A declared
-    fault starting on the plan's grid of fault replays, :mod:`dwqc_cli.planning.faults`, has
-    its faulted plant's constant dosing played once more: the yardstick's full record cannot
-    be read from the plan's replay at the monitored nodes; the leak here starts off it.)"""
+    replay of the initial values), each plan replay once, the closed loop once. A declared
+    fault starting on the plan's grid of fault replays (:mod:`dwqc_cli.planning.faults`: every
+    3 h from the window's start, 12:00 here) has its faulted plant's constant dosing played
+    once more: the yardstick's full record cannot be read from the plan's replay of it at the
+    monitored nodes."""
     path, _ = net1
     res, opened, played = _counted_run(path, {"faults": faults} if faults else None, monkeypatch)
     assert opened.count("run_closed_loop") == 1
     assert opened.count("run_uncontrolled") == 1
     assert "other" not in opened, opened
-    assert len(played) == len(set(played)), "a schedule was played twice on one plant"
+    assert len(played) - len(set(played)) == twice, "a schedule was played twice on one plant"
     from dwqc_cli.planning.replay import ROUNDS
     plants = 1 if not faults else 2         # the nominal plant's plan; the faulted plant's check
     # the initial values, then at most ROUNDS LP schedules (a round stops when its LP does not
@@ -222,6 +228,7 @@ def test_without_a_joint_schedule_the_plan_is_constant_dosing(net1, monkeypatch)
     assert plan is not None and plan.source == CONSTANT
     assert np.allclose(plan.u, initial_values(sc, net)[None, :])
     assert plan.u.shape == (int(round(sc.time.duration / sc.time.control_step)), len(sc.boosters))
+    responses.forget_runs()          # a fresh EPANET run, not the kept one
     y = run_schedule(sc, net, plan.u).chlorine
     assert np.allclose(plan.y, y, atol=1e-9) and plan.y_constant is plan.y
     assert any("the plan is constant dosing" in w for w in inputs.warnings)
@@ -340,6 +347,7 @@ def test_the_qps_anchor_is_the_plans_model_input(net1):
     loaded, net = pipeline.load_checked(path)
     sc = loaded.scenario
     plan = pipeline.controller_inputs(loaded, net).plan
+    responses.forget_runs()          # a fresh EPANET run, not the kept one
     run = run_schedule(sc, net, plan.u)
     want = model_input_of(sc, run)
     n = min(len(want), len(plan.u_model))

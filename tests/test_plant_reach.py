@@ -21,7 +21,7 @@ from dwqc_cli.planning.replay import CONSTANT, LP, PlantReach
 from dwqc_cli.config.bands import window_steps
 from dwqc_cli.planning.service import (PART_MIN_STEPS, _plant_records,
                                               serviceability)
-from dwqc_cli.plant.responses import run_schedule
+from dwqc_cli.plant.responses import forget_runs, run_schedule
 
 ROOT = Path(__file__).resolve().parent.parent
 SETUP: dict = {}          # the fixture's controls and horizon
@@ -54,6 +54,7 @@ def test_node_steps_within_reach_are_held_by_one_schedule_in_epanet(net1):
     p = shown.plant
     assert p is not None and p.schedule is not None
     win = window_steps(sc, float(sc.time.control_step), shown.attainable.shape[0])
+    forget_runs()                                        # (not the run kept from the check)
     run = run_schedule(sc, net, p.schedule)              # replayed independently
     inside = _in_band(sc, run.chlorine)
     assert (shown.attainable[win] == inside[win]).all()
@@ -275,3 +276,31 @@ def test_each_candidate_is_also_judged_under_the_declared_faults_whenever_they_c
     plain = pr.plant_reach(sc, net, model, shown.joint)
     assert plain.fault_counts == {} and plain.chosen == shown.plant.chosen
     assert "node_steps_held_under_declared_faults" not in plain.summary()
+
+
+def test_a_fault_replay_epanet_cannot_run_is_left_out_not_the_plan(net1, monkeypatch):
+    """A declared fault that does not balance at one of its replayed starts costs that replay,
+    for every candidate alike, never the plant check."""
+    from dwqc_cli.config.models import PipeBreak
+    from dwqc_cli.errors import PlantError
+    from dwqc_cli.plant import responses
+    from dwqc_cli.planning import replay as pr
+    sc, net, model, _, shown = net1
+    f = PipeBreak(id="b", type="pipe_break", link="10", start=36000.0, end=50400.0)
+    whole = pr.plant_reach(sc, net, model, shown.joint, faults=(f,))
+    real = responses.run_schedule
+
+    def unbalanced_at_noon(scenario, network, U, nodes=None, full=False):
+        if any(g.id == "b" and g.start == 12 * 3600.0 for g in scenario.faults):
+            raise PlantError("EPANET cannot balance the hydraulics at 12:00")
+        return real(scenario, network, U, nodes, full)
+    monkeypatch.setattr(responses, "run_schedule", unbalanced_at_noon)
+    responses.forget_runs()
+    got = pr.plant_reach(sc, net, model, shown.joint, faults=(f,))
+    assert got is not None and set(got.fault_counts) == set(whole.fault_counts)
+    assert got.counts == whole.counts
+    # the mean is over the two later starts only (15:00 and 18:00)
+    for name, U in ((got.chosen, got.schedule),):
+        held = [_held_under(sc, net, U, "10", s, 4.0, shown.attainable.shape[0])
+                for s in (15.0, 18.0)]
+        assert got.fault_counts[name] == pytest.approx(np.mean(held))

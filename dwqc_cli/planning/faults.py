@@ -36,7 +36,9 @@ def fault_key(faults) -> list:
 def fault_variants(scenario, faults, dt: float, win: np.ndarray) -> list:
     """The scenario once per (declared fault, start): that fault alone, with its declared
     duration, starting every :data:`FAULT_EVERY_S` from the evaluation window's start while it
-    still ends inside the window (at least once, at the window's start).
+    still ends inside the window (at least once, at the window's start; a fault without an end
+    while it starts inside the window). Faults declared together are replayed one at a time,
+    and the mean pools every (fault, start).
 
     Parameters
     ----------
@@ -85,10 +87,16 @@ def held_under_faults(variants, network, schedule: np.ndarray, held_of) -> float
     Returns
     -------
     float
-        The mean over the variants (0.0 without any).
+        The mean over the variants EPANET runs through (0.0 without any): a variant EPANET
+        cannot run (a fault at an hour the network does not balance with it) is left out; it
+        is one of hydraulics, so left out for every candidate alike.
     """
+    from dwqc_cli.errors import NetworkError, PlantError
     from dwqc_cli.plant.responses import run_schedule
-    if not variants:
-        return 0.0
-    return float(np.mean([held_of(run_schedule(v, network, schedule).chlorine)
-                          for v in variants]))
+    got = []
+    for v in variants:
+        try:
+            got.append(held_of(run_schedule(v, network, schedule).chlorine))
+        except (PlantError, NetworkError):
+            continue
+    return float(np.mean(got)) if got else 0.0

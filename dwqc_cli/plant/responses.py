@@ -81,11 +81,13 @@ def recorded_nodes(scenario: Scenario, net: Network) -> list[int]:
 # replays the constant schedule the yardstick already played.
 _FULL_RUNS: dict[str, ScheduleRun] = {}
 _KEEP = 2
-# Runs recorded at the monitored nodes only (a few KB each), kept the same way: the plan's
+# Runs recorded at the monitored nodes only (K x M: ~25 KB for 5 nodes over a day, 64 at most
+# and 64 MB at most together), kept the same way, read-only: the plan's
 # replays under the declared faults (dwqc_cli.planning.faults) include the faulted plant the
 # after-loop reach check replays the same LP schedule on.
 _RUNS: dict[str, ScheduleRun] = {}
 _KEEP_SMALL = 64
+_KEEP_SMALL_BYTES = 64 << 20
 PLAYED: deque = deque(maxlen=1024)   # keys of the latest EPANET runs run_schedule made (tests)
 
 
@@ -127,11 +129,19 @@ def run_schedule(scenario: Scenario, network: Network, schedule: np.ndarray,
         return kept
     PLAYED.append(key)
     run = _play(scenario, network, U, nodes, full)
-    if nodes == mon:
-        kept, cap = (_FULL_RUNS, _KEEP) if full else (_RUNS, _KEEP_SMALL)
-        while len(kept) >= cap:
-            kept.pop(next(iter(kept)))
-        kept[key] = run
+    if nodes == mon and full:
+        while len(_FULL_RUNS) >= _KEEP:
+            _FULL_RUNS.pop(next(iter(_FULL_RUNS)))
+        _FULL_RUNS[key] = run
+    elif nodes == mon:                  # kept read-only: every caller gets the same arrays
+        for a in (run.times, run.chlorine, run.outlet, run.applied, run.mass_kg):
+            if isinstance(a, np.ndarray):
+                a.setflags(write=False)
+        while _RUNS and (len(_RUNS) >= _KEEP_SMALL or sum(
+                r.chlorine.nbytes + r.outlet.nbytes for r in _RUNS.values())
+                >= _KEEP_SMALL_BYTES):
+            _RUNS.pop(next(iter(_RUNS)))
+        _RUNS[key] = run
     return run
 
 
