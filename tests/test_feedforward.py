@@ -559,3 +559,30 @@ def test_a_misfit_node_left_out_of_the_qps_says_so():
     assert got["A"]["pinned_boosters"] == ["b1", "b2"]
     assert "play the plan" in got["A"]["handling"] and "b1, b2" in got["A"]["handling"]
     assert "pinned_boosters" not in got["B"] and "output-bias" in got["B"]["handling"]
+
+
+def test_a_declared_fault_is_in_how_the_plan_was_chosen_and_the_report_says_so(net1, tmp_path):
+    """With a declared break, kpis.json says what each candidate held fault-free and with the
+    break at every start, the plan is the best of both together, and the report's details say
+    it in words with the same figures."""
+    import json
+    from dwqc_cli import api
+    from dwqc_cli.planning.replay import CONSTANT
+    path, _ = net1
+    over = {"faults": [{"id": "b", "type": "pipe_break", "link": "10", "start": "13:00",
+                        "end": "16:00"}]}
+    res = api.simulate(path, tmp_path / "run", overrides=over, report=True)
+    k = json.loads((res.run_dir / "kpis.json").read_text())
+    held = k["feedforward"]["node_steps_held"]
+    free, faulted = held["fault_free"], held["under_declared_faults"]
+    assert set(free) == set(faulted) and len(free) >= 2 and CONSTANT in free
+    best = max(free, key=lambda n: free[n] + faulted[n])
+    assert free[k["feedforward"]["plan"]] + faulted[k["feedforward"]["plan"]] == \
+        pytest.approx(free[best] + faulted[best], abs=0.1)
+    html = next(res.run_dir.glob("*.html")).read_text()
+    assert "starting every 3 h of the judged window" in html
+    chosen = k["feedforward"]["plan"]
+    assert f"{free[chosen]} / {faulted[chosen]:.1f}" in html
+    # without the fault none of it
+    plain = api.run(path).kpis
+    assert "node_steps_held" not in plain["feedforward"]

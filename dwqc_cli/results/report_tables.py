@@ -13,7 +13,7 @@ from dwqc_cli.results.report_data import RunData, event_tables
 from dwqc_cli.results.report_headline import controller_text, fault_text, network_name
 from dwqc_cli.results.report_html import esc_html as _e
 from dwqc_cli.results.report_html import fmt, pct, share, table
-from dwqc_cli.results.story import clock, duration_text, margin_note
+from dwqc_cli.results.story import clock, duration_text, margin_note, plan_note
 
 
 def summary(run: RunData) -> str:
@@ -199,11 +199,12 @@ def _nested_text(v: Any) -> str:
 
 
 def details(run: RunData) -> str:
-    """The safety margin in plain words, solver statistics, per-zone solver table, stage
-    times, event records: folded away at the end of the run's section."""
+    """The plan and the safety margin in plain words, solver statistics, per-zone solver
+    table, stage times, event records: folded away at the end of the run's section."""
     s = run.kpis.get("solver") or {}
-    note = margin_note(run.kpis, control_steps=max(len(run.chlorine.t_h) - 1, 0))
-    intro = f'<p class="explain">{_e(note)}</p>' if note else ""
+    notes = (plan_note(run.kpis),
+             margin_note(run.kpis, control_steps=max(len(run.chlorine.t_h) - 1, 0)))
+    intro = "".join(f'<p class="explain">{_e(n)}</p>' for n in notes if n)
     rows = [[SOLVER_WORDS.get(key, key.replace("_", " ")), v] for key, v in s.items()
             if not isinstance(v, (list, dict))]
     rows += [[key.replace("_", " "), _nested_text(v)] for key, v in s.items()

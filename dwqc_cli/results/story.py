@@ -176,6 +176,27 @@ def cost_story(kpis: dict[str, Any]) -> str | None:
     return text
 
 
+def plan_note(kpis: dict[str, Any]) -> str | None:
+    """kpis.json ``feedforward`` in plain words for the report's details: which schedule the
+    controller corrects around and, where the scenario declares plant faults, how it was
+    chosen with them. None without a plan."""
+    ff = kpis.get("feedforward")
+    if not isinstance(ff, dict) or not ff.get("plan"):
+        return None
+    text = f"Plan made before the run: {ff['plan']}."
+    held = ff.get("node_steps_held") or {}
+    free, faulted = held.get("fault_free") or {}, held.get("under_declared_faults") or {}
+    if free and faulted:
+        text += (" The scenario declares plant faults, so each candidate schedule was also "
+                 "played with each of them starting every 3 h of the judged window (not only "
+                 "at its declared start), and the plan is the one holding the most node-steps "
+                 "in band fault-free plus its mean with the faults. Node-steps in band, "
+                 "fault-free / with the faults: "
+                 + "; ".join(f"{name}: {free[name]} / {faulted.get(name, float('nan')):.1f}"
+                             for name in free) + ".")
+    return text
+
+
 def margin_note(kpis: dict[str, Any], control_steps: int | None = None) -> str | None:
     """kpis.json ``solver.infeasible_steps`` in plain words, for the report's details: what
     the controller gave up at those steps and whether it matters. None when none did."""
