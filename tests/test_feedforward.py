@@ -163,7 +163,8 @@ def _counted_run(path, overrides, monkeypatch):
     def counting(self):
         names = [f.function for f in inspect.stack()[1:12]]
         what = next((w for w in ("run_uncontrolled", "run_constant_dosing",
-                                 "held_under_faults", "_plant_reach", "run_closed_loop")
+                                 "held_under_faults", "fault_deficits", "_plant_reach",
+                                 "run_closed_loop")
                      if w in names), "other")
         opened.append(what)
         return enter(self)
@@ -185,7 +186,7 @@ def test_each_plant_run_is_made_once(net1, faults, twice, monkeypatch):
     """Uncontrolled once, constant dosing once (shared with the plan's and the reach check's
     replay of the initial values), each plan replay once, the closed loop once. A declared
     fault starting on the plan's grid of fault replays (:mod:`dwqc_cli.planning.faults`: every
-    3 h from the window's start, 12:00 here) has its faulted plant's constant dosing played
+    2 h from the window's start, 12:00 here) has its faulted plant's constant dosing played
     once more: the yardstick's full record cannot be read from the plan's replay of it at the
     monitored nodes."""
     path, _ = net1
@@ -199,9 +200,11 @@ def test_each_plant_run_is_made_once(net1, faults, twice, monkeypatch):
     # the initial values, then at most ROUNDS LP schedules (a round stops when its LP does not
     # solve), per plant; the yardstick's constant run among them, not besides
     made = opened.count("_plant_reach") + opened.count("run_constant_dosing")
-    assert plants + 1 <= made <= plants * (ROUNDS + 1)
-    # and the plan's candidates (at most ROUNDS + 1) once under each of the declared fault's
-    # replays (dwqc_cli.planning.faults), none without one
+    # (with declared faults one more LP schedule on the nominal plant: the one with room)
+    assert plants + 1 <= made <= plants * (ROUNDS + 1) + bool(faults)
+    # and the plan's candidates (at most ROUNDS + 2) at most once under each of the declared
+    # fault's replays (dwqc_cli.planning.faults), the constant dosing under every one, none
+    # without a fault
     from dwqc_cli.config.bands import window_steps
     from dwqc_cli.planning.faults import fault_variants
     sc = pipeline.load_checked(path, {"faults": faults} if faults else None)[0].scenario
@@ -210,7 +213,8 @@ def test_each_plant_run_is_made_once(net1, faults, twice, monkeypatch):
     n_var = len(fault_variants(sc.model_copy(update={"faults": []}),
                                [f for f in sc.faults], dt, win))
     assert (n_var > 0) == bool(faults)
-    assert 2 * n_var <= opened.count("held_under_faults") <= (ROUNDS + 1) * n_var
+    replays = opened.count("held_under_faults") + opened.count("fault_deficits")
+    assert n_var <= replays <= (ROUNDS + 2) * n_var
     assert "constant_dosing" in res.kpis and "joint_reach_on_plant" in res.kpis
 
 
@@ -580,7 +584,7 @@ def test_a_declared_fault_is_in_how_the_plan_was_chosen_and_the_report_says_so(n
     assert free[k["feedforward"]["plan"]] + faulted[k["feedforward"]["plan"]] == \
         pytest.approx(free[best] + faulted[best], abs=0.1)
     html = next(res.run_dir.glob("*.html")).read_text()
-    assert "starting every 3 h of the judged window" in html
+    assert "starting every 2 h of the judged window" in html
     chosen = k["feedforward"]["plan"]
     assert f"{free[chosen]} / {faulted[chosen]:.1f}" in html
     # without the fault none of it

@@ -244,9 +244,10 @@ def _held_under(sc, net, schedule, link, start_h, hours, n):
 
 
 def test_each_candidate_is_also_judged_under_the_declared_faults_whenever_they_come(net1):
-    """A declared break is replayed at every 3 h of the window whatever its declared start; each
-    candidate's mean there is what EPANET holds under those breaks; the plan is the candidate
-    with the most node-steps fault-free plus that mean; without faults nothing changes."""
+    """A declared break is replayed every FAULT_EVERY_S of the window whatever its declared
+    start; each candidate's count there is what EPANET holds under the worst of those breaks;
+    the plan is the candidate with the most node-steps fault-free plus that; without faults
+    nothing changes."""
     from dwqc_cli.config.models import PipeBreak
     from dwqc_cli.planning import replay as pr
     from dwqc_cli.planning.faults import FAULT_EVERY_S
@@ -267,8 +268,8 @@ def test_each_candidate_is_also_judged_under_the_declared_faults_whenever_they_c
     assert starts.size >= 2
     from dwqc_cli.planning.values import initial_values
     for name, U in ((a.chosen, a.schedule), (CONSTANT, initial_values(sc, net)[None, :])):
-        mean = np.mean([_held_under(sc, net, U, "10", s, 4.0, n) for s in starts])
-        assert a.fault_counts[name] == pytest.approx(mean), name
+        worst = min(_held_under(sc, net, U, "10", s, 4.0, n) for s in starts)
+        assert a.fault_counts[name] == pytest.approx(worst), name
     score = {k: a.counts[k] + a.fault_counts[k] for k in a.counts}
     assert score[a.chosen] == max(score.values())
     assert a.summary()["node_steps_held_under_declared_faults"][a.chosen] == \
@@ -299,8 +300,9 @@ def test_a_fault_replay_epanet_cannot_run_is_left_out_not_the_plan(net1, monkeyp
     got = pr.plant_reach(sc, net, model, shown.joint, faults=(f,))
     assert got is not None and set(got.fault_counts) == set(whole.fault_counts)
     assert got.counts == whole.counts
-    # the mean is over the two later starts only (15:00 and 18:00)
-    for name, U in ((got.chosen, got.schedule),):
-        held = [_held_under(sc, net, U, "10", s, 4.0, shown.attainable.shape[0])
-                for s in (15.0, 18.0)]
-        assert got.fault_counts[name] == pytest.approx(np.mean(held))
+    # the worst is over the later starts only
+    from dwqc_cli.planning.faults import FAULT_EVERY_S
+    later = np.arange(12.0, 20.0 + 1e-6, FAULT_EVERY_S / 3600.0)[1:]
+    held = [_held_under(sc, net, got.schedule, "10", s, 4.0, shown.attainable.shape[0])
+            for s in later]
+    assert got.fault_counts[got.chosen] == pytest.approx(min(held))

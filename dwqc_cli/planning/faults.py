@@ -8,15 +8,17 @@ stops that node's water for hours (the water then stands and decays; no booster 
 time), where a schedule with more chlorine in that water does not. So each candidate schedule
 is also played with each declared plant fault, with its own duration, starting every
 :data:`FAULT_EVERY_S` over the evaluation window (the scenario's own start is not used), and
-its record there counts beside its fault-free one (:func:`dwqc_cli.planning.replay.plant_reach`).
-Rationale and measurements: docs/planning.md.
+its record there at the worst start counts beside its fault-free one
+(:func:`dwqc_cli.planning.replay.plant_reach`); :func:`fault_deficits` says how far out of band
+the faults put each node, which the plan's LP is given as room. Rationale and measurements:
+docs/planning.md.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-FAULT_EVERY_S = 3 * 3600.0     # a declared fault replayed starting every 3 h of the window
+FAULT_EVERY_S = 2 * 3600.0     # a declared fault replayed starting every 2 h of the window
 
 
 def declared_plant_faults(scenario) -> tuple:
@@ -38,7 +40,7 @@ def fault_variants(scenario, faults, dt: float, win: np.ndarray) -> list:
     duration, starting every :data:`FAULT_EVERY_S` from the evaluation window's start while it
     still ends inside the window (at least once, at the window's start; a fault without an end
     while it starts inside the window). Faults declared together are replayed one at a time,
-    and the mean pools every (fault, start).
+    and :func:`held_under_faults` takes the worst of every (fault, start).
 
     Parameters
     ----------
@@ -70,8 +72,10 @@ def fault_variants(scenario, faults, dt: float, win: np.ndarray) -> list:
     return out
 
 
-def held_under_faults(variants, network, schedule: np.ndarray, held_of) -> float:
-    """Mean node-steps of the window in band when ``schedule`` is played on each variant.
+def held_under_faults(variants, network, schedule: np.ndarray, held_of,
+                      floor: float = -np.inf) -> float:
+    """The fewest node-steps of the window in band when ``schedule`` is played on each
+    variant: the fault at its worst start for that schedule.
 
     Parameters
     ----------
@@ -83,20 +87,63 @@ def held_under_faults(variants, network, schedule: np.ndarray, held_of) -> float
     held_of : callable
         ``held_of(y)`` -> node-steps of the window in band for a run's chlorine ``y`` (K+1, M)
         at the monitored nodes, mg/L.
+    floor : float, optional
+        Stop as soon as the fewest falls below it (the caller's candidate can no longer win):
+        the value returned is then the fewest so far, at least the true one.
 
     Returns
     -------
     float
-        The mean over the variants EPANET runs through (0.0 without any): a variant EPANET
+        The fewest over the variants EPANET runs through (0.0 without any): a variant EPANET
         cannot run (a fault at an hour the network does not balance with it) is left out; it
         is one of hydraulics, so left out for every candidate alike.
     """
     from dwqc_cli.errors import NetworkError, PlantError
     from dwqc_cli.plant.responses import run_schedule
-    got = []
+    fewest = None
     for v in variants:
         try:
-            got.append(held_of(run_schedule(v, network, schedule).chlorine))
+            held = float(held_of(run_schedule(v, network, schedule).chlorine))
         except (PlantError, NetworkError):
             continue
-    return float(np.mean(got)) if got else 0.0
+        fewest = held if fewest is None else min(fewest, held)
+        if fewest < floor:
+            break
+    return fewest if fewest is not None else 0.0
+
+
+def fault_deficits(variants, network, schedule: np.ndarray, band: tuple, win: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """How far below and above the band ``schedule`` leaves each monitored node under the
+    declared faults: the most over the variants (those EPANET runs through) and the window.
+
+    Parameters
+    ----------
+    variants : list of Scenario
+        :func:`fault_variants`.
+    network : Network
+    schedule : (K, B) array
+        Booster values per control step, scenario booster order, mg/L (MASS mg/min).
+    band : (lo, hi) arrays (M,), mg/L
+    win : array of int
+        The evaluation window's control steps.
+
+    Returns
+    -------
+    (below, above) : arrays (M,), mg/L, >= 0
+        ``lo - y`` and ``y - hi`` at their largest (0 where the node stays in band).
+    """
+    from dwqc_cli.errors import NetworkError, PlantError
+    from dwqc_cli.plant.responses import run_schedule
+    lo, hi = (np.asarray(b, float) for b in band)
+    below, above = np.zeros(lo.size), np.zeros(lo.size)
+    for v in variants:
+        try:
+            y = np.asarray(run_schedule(v, network, schedule).chlorine, float)
+        except (PlantError, NetworkError):
+            continue
+        w = win[win < y.shape[0]]
+        if w.size:
+            below = np.maximum(below, np.nanmax(lo - y[w], axis=0))
+            above = np.maximum(above, np.nanmax(y[w] - hi, axis=0))
+    return np.maximum(below, 0.0), np.maximum(above, 0.0)

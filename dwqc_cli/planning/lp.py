@@ -208,15 +208,17 @@ class JointLP:
 
     def _bounds(self, offset, margin, inner) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(row_lo, row_hi, column ub) for a correction: ``offset`` (K, N) added to the
-        prediction, bands shrunk by ``margin`` (node -> mg/L), inner tier at ``inner`` (node ->
+        prediction, bands shrunk by ``margin`` (node -> mg/L on both sides, or (low side,
+        high side)), inner tier at ``inner`` (node ->
         mg/L, capped just short of the band's half-width: the inner band stays non-empty)."""
         fw = self.fw
         if offset is not None:
             fw = fw + np.asarray(offset, dtype=float)[:self.K].reshape(-1)[self.sel]
         names = [self.mon[j] for j in self.cols]
-        mg = np.array([(margin or {}).get(n, 0.0) for n in names])
-        lo = np.tile(self.band_lo + mg, self.kw.size)
-        hi = np.tile(self.band_hi - mg, self.kw.size)
+        mg = np.array([np.broadcast_to((margin or {}).get(n, 0.0), 2) for n in names],
+                      dtype=float).reshape(len(names), 2)
+        lo = np.tile(self.band_lo + mg[:, 0], self.kw.size)
+        hi = np.tile(self.band_hi - mg[:, 1], self.kw.size)
         ub = self.ub
         d = np.zeros(self.m)
         if self.n_in:

@@ -20,7 +20,7 @@ than any violation, kept INNER_SHARE of the band away from the shrunk edges wher
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band (with declared plant faults: plus its
-mean under them, whenever they come, :mod:`.faults`) is the *best joint schedule shown*;
+count under them at their worst start, :mod:`.faults`) is the *best joint schedule shown*;
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
@@ -48,6 +48,8 @@ LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "the joint LP's schedule corrected by EPANET replays "
                               "(their miss added, the band shrunk by it)",
                               "the boosters held at their initial values")
+LP_FAULTS = ("the corrected schedule with room for the declared faults (the band raised or "
+             "lowered by how far they put each node out)")
 
 
 @dataclass(frozen=True)
@@ -65,9 +67,11 @@ class PlantReach:
     lp_error: np.ndarray
     lp_claims: np.ndarray
     counts: dict = field(default_factory=dict)
-    fault_counts: dict = field(default_factory=dict)   # candidate -> mean node-steps held in
-    #                                                    the window under the declared faults
-    #                                                    (:mod:`.faults`; empty without any)
+    fault_counts: dict = field(default_factory=dict)   # candidate -> node-steps held in the
+    #                                                    window under the declared faults at
+    #                                                    their worst start (:mod:`.faults`;
+    #                                                    empty without any; a candidate that
+    #                                                    cannot win: the fewest seen until then)
     inactive: dict = field(default_factory=dict)   # SETPOINT booster -> steps it passed its
     #                                                inflow on in that LP's replay
     schedule: np.ndarray | None = None   # (K, B) the chosen schedule, scenario booster order
@@ -127,7 +131,8 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
         Declared plant faults (:func:`.faults.declared_plant_faults` of the scenario as
         written; ``scenario`` itself is the nominal one): each candidate is also played under
         each of them at every start of :func:`.faults.fault_variants`, and the best schedule
-        is the one holding the most node-steps fault-free plus the mean under those faults.
+        is the one holding the most node-steps fault-free plus under those faults at their
+        worst start; with them a fourth candidate, the corrected LP with room for the faults.
 
     Returns
     -------
@@ -145,7 +150,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
     from dwqc_cli.planning.faults import FAULT_EVERY_S, fault_key
-    key = make_key({"kind": "plant_reach-v7", "faults": fault_key(faults),
+    key = make_key({"kind": "plant_reach-v10", "faults": fault_key(faults),
                     "fault_every_s": FAULT_EVERY_S, "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
@@ -267,83 +272,118 @@ def _margins(left: np.ndarray, win: np.ndarray, mon, lo: np.ndarray, hi: np.ndar
     return margin, inner
 
 
+def _room(variants, network, U: np.ndarray, band: tuple, win: np.ndarray, margin: dict, mon
+          ) -> dict | None:
+    """The corrected LP's margins (node -> (low side, high side), mg/L) raised at each node by
+    as much as the declared faults put it below (above) the band under schedule ``U``
+    (:func:`.faults.fault_deficits`), each by at most MARGIN_SHARE of the band; None where the
+    faults put no node out."""
+    from dwqc_cli.planning.faults import fault_deficits
+    lo, hi = band
+    below, above = fault_deficits(variants, network, U, band, win)
+    if not (below.any() or above.any()):
+        return None
+    cap = MARGIN_SHARE * (hi - lo)
+    return {n: (margin[n] + min(below[j], cap[j]), margin[n] + min(above[j], cap[j]))
+            for j, n in enumerate(mon)}
+
+
+def _under_faults(variants, network, counts: dict, schedules: dict, held_of) -> dict:
+    """Each candidate's fewest node-steps in band under the declared faults' replays
+    (:func:`.faults.held_under_faults`; {} without any), the constant dosing first, then by
+    fault-free count: a candidate's replays stop once its fault-free count plus its fewest so
+    far is below the best score yet (it cannot be the plan)."""
+    from dwqc_cli.planning.faults import held_under_faults
+    if not variants:
+        return {}
+    out, best = {}, -np.inf
+    for name in sorted(counts, key=lambda k: (k != CONSTANT, -counts[k])):
+        out[name] = held_under_faults(variants, network, schedules[name], held_of,
+                                      floor=best - counts[name])
+        best = max(best, counts[name] + out[name])
+    return {k: out[k] for k in counts}
+
+
 def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
-    """Replay, learn once, compare with the initial values (and under ``faults``); uncached."""
+    """Replay, learn once, compare with the initial values (and under ``faults``); uncached.
+    Long because the LP rounds, the round with room for the faults and the choice share the
+    replays' records (``lp``, ``runs_inactive``, ``runs_input``) through its closures."""
     from dwqc_cli.planning.lp import _joint_reach, REWEIGHT, TOL_MG_L
     from dwqc_cli.planning.values import initial_values
     from dwqc_cli.config.bands import band_arrays, window_steps
     from dwqc_cli.plant.responses import run_schedule
-
+    from dwqc_cli.planning.faults import fault_variants
     mon = scenario.monitored_ids
     n_steps, M = joint.ok.shape
     dt = float(model.control_step_s)
     win = window_steps(scenario, dt, n_steps)
     lo, hi = band_arrays(scenario)
     rows = [model.nodes.index(n) if n in model.nodes else -1 for n in mon]
-
     sp_cols = [i for i, b in enumerate(scenario.boosters) if b.type == "SETPOINT"]
+    variants = fault_variants(scenario, faults, dt, win)
 
     def held_by(U, full=False):
         run = run_schedule(scenario, network, U, mon, full=full)
-        y = run.chlorine
         passed = run.outlet[1:1 + len(run.applied)] > run.applied + SETPOINT_PASS_TOL
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
         runs_input.append(model_input_of(scenario, run))
-        return held_in_window(y, (lo, hi), win, n_steps), y
+        return held_in_window(run.chlorine, (lo, hi), win, n_steps), run.chlorine
 
     def count(h):
         return int(h[win].sum()) if win.size else 0
 
-    from dwqc_cli.planning.faults import fault_variants, held_under_faults
-    variants = fault_variants(scenario, faults, dt, win)
-
-    runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
-    runs_input: list[np.ndarray] = []         # per replay: the model's inputs (model_input_of)
-    lp = []                           # (held, error, claims, schedule, response) per LP round
-    cur, off = joint, np.zeros((joint.schedule.shape[0], model.n_outputs))
-    for i in range(ROUNDS):
-        S = cur.schedule
-        U = _scenario_schedule(scenario, network, model, S)
+    def replay(cur, name):          # an LP round's schedule on the plant, and the model's miss
+        U = _scenario_schedule(scenario, network, model, cur.schedule)
         held, y = held_by(U)
-        ym = model.simulate(S)                 # y(0..K) on the model
+        ym = model.simulate(cur.schedule)                 # y(0..K) on the model
         err = np.zeros((n_steps, M))
         n = min(n_steps, y.shape[0], ym.shape[0])
         for j, r in enumerate(rows):
             if r >= 0:
                 err[:n, j] = y[:n, j] - ym[:n, r]
         lp.append((held, err, cur.ok, U, y))
+        names.append(name)
+        return err.copy()
+
+    runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
+    runs_input: list[np.ndarray] = []         # per replay: the model's inputs (model_input_of)
+    lp, names = [], []                # (held, error, claims, schedule, response) per LP round
+    cur, off, margin = joint, np.zeros((joint.schedule.shape[0], model.n_outputs)), None
+    for i in range(ROUNDS):
+        left = replay(cur, LP if i == 0 else f"{LP_CORRECTED} x{i}")
         if i == ROUNDS - 1:
             break
         # what the corrected model still missed: added to the correction, and the band shrunk
-        left = err.copy()
+        S = cur.schedule
         for j, r in enumerate(rows):
             if r >= 0:
                 left[1:S.shape[0] + 1, j] -= off[:, r]
                 off[:, r] += left[1:S.shape[0] + 1, j]
         margin, inner = _margins(left, win, mon, lo, hi)
-        nxt = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin,
+        cur = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=margin,
                            inner=inner)
-        if not nxt.solved or nxt.schedule is None:
+        if not cur.solved or cur.schedule is None:
             break
-        cur = nxt
+    room = (_room(variants, network, lp[-1][3], (lo, hi), win, margin, mon)
+            if variants and margin is not None and len(lp) == ROUNDS else None)
+    if room is not None:          # the corrected LP again, with room for the declared faults
+        cur = _joint_reach(scenario, model, TOL_MG_L, REWEIGHT, offset=off, margin=room,
+                           inner=inner)
+        if cur.solved and cur.schedule is not None:
+            replay(cur, LP_FAULTS)
     U0 = np.tile(initial_values(scenario, network), (joint.schedule.shape[0], 1))
     const, y0 = held_by(U0, full=True)      # (the constant-dosing yardstick's run, shared)
-    names = [LP if i == 0 else f"{LP_CORRECTED} x{i}" for i in range(len(lp))]
-    counts = {nm: count(h[0]) for nm, h in zip(names, lp)}
-    counts[CONSTANT] = count(const)
-    # with declared faults each candidate also counts its mean under them (.faults)
-    fcounts = {nm: held_under_faults(variants, network, U, lambda y: count(
-        held_in_window(y, (lo, hi), win, n_steps))) for nm, U in
-        zip([*names, CONSTANT], [h[3] for h in lp] + [U0])} if variants else {}
+    counts = {nm: count(h[0]) for nm, h in zip(names, lp)} | {CONSTANT: count(const)}
+    fcounts = _under_faults(variants, network, counts, dict(zip(names, [h[3] for h in lp]))
+                            | {CONSTANT: U0}, lambda y: count(
+                                held_in_window(y, (lo, hi), win, n_steps)))
     score = {k: counts[k] + fcounts.get(k, 0.0) for k in counts}
     best_lp = max(range(len(lp)), key=lambda i: score[names[i]])
     chosen = max(score, key=lambda k: score[k])      # ties: the LP first (dict order)
-    held = const if chosen == CONSTANT else lp[best_lp][0]
-    return PlantReach(held=held, chosen=chosen, lp_held=lp[best_lp][0], lp_error=lp[best_lp][1],
-                      lp_claims=lp[best_lp][2], counts=counts, fault_counts=fcounts,
-                      inactive=runs_inactive[best_lp],
-                      schedule=U0 if chosen == CONSTANT else lp[best_lp][3],
-                      response=y0 if chosen == CONSTANT else lp[best_lp][4],
-                      constant_response=y0,
-                      model_input=runs_input[-1] if chosen == CONSTANT else runs_input[best_lp])
+    c = chosen == CONSTANT
+    return PlantReach(held=const if c else lp[best_lp][0], chosen=chosen, lp_held=lp[best_lp][0],
+                      lp_error=lp[best_lp][1], lp_claims=lp[best_lp][2], counts=counts,
+                      fault_counts=fcounts, inactive=runs_inactive[best_lp],
+                      schedule=U0 if c else lp[best_lp][3], response=y0 if c else lp[best_lp][4],
+                      constant_response=y0, model_input=runs_input[-1 if c else best_lp])

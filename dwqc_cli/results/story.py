@@ -188,10 +188,10 @@ def plan_note(kpis: dict[str, Any]) -> str | None:
     free, faulted = held.get("fault_free") or {}, held.get("under_declared_faults") or {}
     if free and faulted:
         text += (" The scenario declares plant faults, so each candidate schedule was also "
-                 "played with each of them starting every 3 h of the judged window (not only "
+                 "played with each of them starting every 2 h of the judged window (not only "
                  "at its declared start), and the plan is the one holding the most node-steps "
-                 "in band fault-free plus its mean with the faults. Node-steps in band, "
-                 "fault-free / with the faults: "
+                 "in band fault-free plus under the fault at its worst start. Node-steps in "
+                 "band, fault-free / with the faults at their worst: "
                  + "; ".join(f"{name}: {free[name]} / {faulted.get(name, float('nan')):.1f}"
                              for name in free) + ".")
     return text
