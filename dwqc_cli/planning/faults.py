@@ -72,6 +72,19 @@ def fault_variants(scenario, faults, dt: float, win: np.ndarray) -> list:
     return out
 
 
+def _played(variants, network, schedule: np.ndarray):
+    """Yield the chlorine (K+1, M) at the monitored nodes, mg/L, of ``schedule`` played on each
+    variant EPANET runs through (a fault at an hour the network does not balance with it is
+    left out: one of hydraulics, so for every schedule alike)."""
+    from dwqc_cli.errors import NetworkError, PlantError
+    from dwqc_cli.plant.responses import run_schedule
+    for v in variants:
+        try:
+            yield np.asarray(run_schedule(v, network, schedule).chlorine, float)
+        except (PlantError, NetworkError):
+            continue
+
+
 def held_under_faults(variants, network, schedule: np.ndarray, held_of,
                       floor: float = -np.inf) -> float:
     """The fewest node-steps of the window in band when ``schedule`` is played on each
@@ -98,14 +111,9 @@ def held_under_faults(variants, network, schedule: np.ndarray, held_of,
         cannot run (a fault at an hour the network does not balance with it) is left out; it
         is one of hydraulics, so left out for every candidate alike.
     """
-    from dwqc_cli.errors import NetworkError, PlantError
-    from dwqc_cli.plant.responses import run_schedule
     fewest = None
-    for v in variants:
-        try:
-            held = float(held_of(run_schedule(v, network, schedule).chlorine))
-        except (PlantError, NetworkError):
-            continue
+    for y in _played(variants, network, schedule):
+        held = float(held_of(y))
         fewest = held if fewest is None else min(fewest, held)
         if fewest < floor:
             break
@@ -119,11 +127,8 @@ def fault_deficits(variants, network, schedule: np.ndarray, band: tuple, win: np
 
     Parameters
     ----------
-    variants : list of Scenario
-        :func:`fault_variants`.
-    network : Network
-    schedule : (K, B) array
-        Booster values per control step, scenario booster order, mg/L (MASS mg/min).
+    variants, network, schedule
+        As :func:`held_under_faults`.
     band : (lo, hi) arrays (M,), mg/L
     win : array of int
         The evaluation window's control steps.
@@ -133,15 +138,9 @@ def fault_deficits(variants, network, schedule: np.ndarray, band: tuple, win: np
     (below, above) : arrays (M,), mg/L, >= 0
         ``lo - y`` and ``y - hi`` at their largest (0 where the node stays in band).
     """
-    from dwqc_cli.errors import NetworkError, PlantError
-    from dwqc_cli.plant.responses import run_schedule
     lo, hi = (np.asarray(b, float) for b in band)
     below, above = np.zeros(lo.size), np.zeros(lo.size)
-    for v in variants:
-        try:
-            y = np.asarray(run_schedule(v, network, schedule).chlorine, float)
-        except (PlantError, NetworkError):
-            continue
+    for y in _played(variants, network, schedule):
         w = win[win < y.shape[0]]
         if w.size:
             below = np.maximum(below, np.nanmax(lo - y[w], axis=0))
