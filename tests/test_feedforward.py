@@ -563,6 +563,14 @@ def test_a_misfit_node_left_out_of_the_qps_says_so():
     assert got["A"]["pinned_boosters"] == ["b1", "b2"]
     assert "play the plan" in got["A"]["handling"] and "b1, b2" in got["A"]["handling"]
     assert "pinned_boosters" not in got["B"] and "output-bias" in got["B"]["handling"]
+    # a plan corrected by its EPANET replay (also the one with room for declared faults) says
+    # so; the LP's own schedule or constant dosing do not
+    from dwqc_cli.planning.replay import CONSTANT, LP, LP_CORRECTED, LP_FAULTS
+    for source, said in ((f"{LP_CORRECTED} x1", True), (LP_FAULTS, True), (LP, False),
+                         (CONSTANT, False)):
+        h = {m["node"]: m for m in model_misfits(fit, {"A": 0.03, "B": 0.03},
+                                                 plan_source=source)}["B"]["handling"]
+        assert ("corrected by its EPANET replay" in h) == said, source
 
 
 def test_a_declared_fault_is_in_how_the_plan_was_chosen_and_the_report_says_so(net1, tmp_path):
@@ -586,7 +594,7 @@ def test_a_declared_fault_is_in_how_the_plan_was_chosen_and_the_report_says_so(n
     html = next(res.run_dir.glob("*.html")).read_text()
     assert "starting every 2 h of the judged window" in html
     chosen = k["feedforward"]["plan"]
-    assert f"{free[chosen]} / {faulted[chosen]:.1f}" in html
+    assert f"{free[chosen]} / {faulted[chosen]:g}" in html
     # without the fault none of it
     plain = api.run(path).kpis
     assert "node_steps_held" not in plain["feedforward"]

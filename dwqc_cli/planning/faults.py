@@ -142,7 +142,8 @@ def fault_deficits(variants, network, schedule: np.ndarray, band: tuple, win: np
     below, above = np.zeros(lo.size), np.zeros(lo.size)
     for y in _played(variants, network, schedule):
         w = win[win < y.shape[0]]
-        if w.size:
-            below = np.maximum(below, np.nanmax(lo - y[w], axis=0))
-            above = np.maximum(above, np.nanmax(y[w] - hi, axis=0))
+        if w.size:                          # (a node without readings adds nothing)
+            yw = y[w]
+            below = np.fmax(below, np.max(np.where(np.isnan(yw), -np.inf, lo - yw), axis=0))
+            above = np.fmax(above, np.max(np.where(np.isnan(yw), -np.inf, yw - hi), axis=0))
     return np.maximum(below, 0.0), np.maximum(above, 0.0)

@@ -125,11 +125,12 @@ def _cache_key(scenario, model, tol: float, reweight: int) -> str:
 
 
 def _joint_reach(scenario, model, tol: float, reweight: int,
-                 offset: np.ndarray | None = None, margin: dict[str, float] | None = None,
+                 offset: np.ndarray | None = None, margin: dict | None = None,
                  inner: dict[str, float] | None = None) -> JointReach:
     """The LP of the module docstring, uncached. ``offset`` (K, N) mg/L, added to the model's
-    prediction of y(1..K), and ``margin`` (node -> mg/L) by which each node's band is shrunk
-    on both sides: what an EPANET replay showed the model misses (:mod:`.replay`).
+    prediction of y(1..K), and ``margin`` (node -> mg/L, on both sides, or a (low side, high
+    side) pair) by which each node's band is shrunk: what an EPANET replay showed the model
+    misses, and room for declared faults (:mod:`.replay`).
     ``inner`` (node -> mg/L): the inner tier of the module docstring."""
     lp = JointLP.build(scenario, model, inner=bool(inner))
     if isinstance(lp, str):

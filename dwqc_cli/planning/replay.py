@@ -24,8 +24,8 @@ count under them at their worst start, :mod:`.faults`) is the *best joint schedu
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
-schedule that holds fewer node-steps in all). Three EPANET runs and one more LP (and one run
-per candidate and fault replay), cached.
+schedule that holds fewer node-steps in all). Three EPANET runs and one more LP; with declared
+faults one more LP and its run, and the replays under the faults (:mod:`.faults`); cached.
 Units: mg/L; control steps.
 """
 
@@ -49,7 +49,7 @@ LP, LP_CORRECTED, CONSTANT = ("the joint LP's schedule",
                               "(their miss added, the band shrunk by it)",
                               "the boosters held at their initial values")
 LP_FAULTS = ("the corrected schedule with room for the declared faults (the band raised or "
-             "lowered by how far they put each node out)")
+             "lowered by how far they put each node out of band)")
 
 
 @dataclass(frozen=True)
@@ -379,8 +379,10 @@ def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
                             | {CONSTANT: U0}, lambda y: count(
                                 held_in_window(y, (lo, hi), win, n_steps)))
     score = {k: counts[k] + fcounts.get(k, 0.0) for k in counts}
-    best_lp = max(range(len(lp)), key=lambda i: score[names[i]])
     chosen = max(score, key=lambda k: score[k])      # ties: the LP first (dict order)
+    # the LP candidate reported (lp_held, lp_error, ...): the plan, or the best fault-free
+    best_lp = names.index(chosen) if chosen in names else max(
+        range(len(lp)), key=lambda i: counts[names[i]])
     c = chosen == CONSTANT
     return PlantReach(held=const if c else lp[best_lp][0], chosen=chosen, lp_held=lp[best_lp][0],
                       lp_error=lp[best_lp][1], lp_claims=lp[best_lp][2], counts=counts,

@@ -14,8 +14,9 @@ def model_misfits(fit: dict, safety: dict | None = None, plan_source: str | None
     controller computes offline feasible sets (the robust check); ``pinned``: {booster: nodes}
     the controller left out of its QPs, their boosters playing the plan (kpis.json
     ``solver.pinned_boosters``, :func:`dwqc_cli.control.trust.blind_nodes`)."""
-    from dwqc_cli.planning.replay import LP_CORRECTED
-    corrected = bool(plan_source) and plan_source.startswith(LP_CORRECTED)
+    from dwqc_cli.planning.replay import LP_CORRECTED, LP_FAULTS
+    corrected = bool(plan_source) and (plan_source.startswith(LP_CORRECTED)
+                                       or plan_source == LP_FAULTS)
     blind: dict[str, list[str]] = {}
     for b, nodes in (pinned or {}).items():
         for n in nodes:

@@ -187,12 +187,15 @@ def plan_note(kpis: dict[str, Any]) -> str | None:
     held = ff.get("node_steps_held") or {}
     free, faulted = held.get("fault_free") or {}, held.get("under_declared_faults") or {}
     if free and faulted:
+        from dwqc_cli.planning.faults import FAULT_EVERY_S
         text += (" The scenario declares plant faults, so each candidate schedule was also "
-                 "played with each of them starting every 2 h of the judged window (not only "
-                 "at its declared start), and the plan is the one holding the most node-steps "
-                 "in band fault-free plus under the fault at its worst start. Node-steps in "
-                 "band, fault-free / with the faults at their worst: "
-                 + "; ".join(f"{name}: {free[name]} / {faulted.get(name, float('nan')):.1f}"
+                 f"played with each of them starting every {FAULT_EVERY_S / 3600:g} h of the "
+                 "judged window (not only at its declared start), and the plan is the one "
+                 "holding the most node-steps in band fault-free plus under the faults at "
+                 "their worst start (a candidate that could no longer win stopped early: its "
+                 "count is the fewest until then). Node-steps in band, fault-free / with the "
+                 "faults at their worst: "
+                 + "; ".join(f"{name}: {free[name]} / {faulted.get(name, float('nan')):g}"
                              for name in free) + ".")
     return text
 
