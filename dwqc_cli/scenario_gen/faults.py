@@ -53,6 +53,7 @@ def break_candidate(scenario, network, zones: dict[str, list[str]]) -> tuple[str
 
 def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]:
     """YAML comment lines: a 4 h break of ``link`` starting mid-``window`` (s), to uncomment."""
+    from dwqc_cli.planning.faults import FAULT_EVERY_S
     w0, w1 = window
     start = float(np.floor(((w0 + w1) / 2) / 3600.0) * 3600.0)
     end = min(start + BREAK_S, w1)
@@ -64,5 +65,8 @@ def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]
             "while its ends' heads part, and its repair the pipe flowing or its ends meeting;",
             "#   a booster the break cuts off holds its value (emergency: strategy hold): no "
             "water passes it, and the first water after the repair is dosed;",
+            "#   the plan made before the run is then also judged with the break starting "
+            f"every {FAULT_EVERY_S / 3600:g} h of the window, whatever its start here, and may "
+            "dose more to survive it;",
             "#   change name: as well, or the run with the break replaces the fault-free one in "
             "runs/<name>)"]
