@@ -183,6 +183,14 @@ def test_the_plant_check_is_cached_and_read_back(net1, tmp_path):
     assert again.inactive == first.inactive
     for f in ("held", "lp_held", "lp_error", "lp_claims", "schedule"):
         assert np.array_equal(getattr(again, f), getattr(first, f)), f
+    # with a declared fault: its own entry, its counts under the fault read back
+    from dwqc_cli.config.models import PipeBreak
+    brk = (PipeBreak(id="b", type="pipe_break", link="10", start=36000.0, end=50400.0),)
+    faulted = pr.plant_reach(sc, net, model, shown.joint, cache_dir=tmp_path, faults=brk)
+    assert len(list(tmp_path.iterdir())) == 2 and faulted.fault_counts
+    back = pr.plant_reach(sc, net, model, shown.joint, cache_dir=tmp_path, faults=brk)
+    assert back.fault_counts == faulted.fault_counts and back.chosen == faulted.chosen
+    assert len(list(tmp_path.iterdir())) == 2
 
 
 def test_the_plans_lp_keeps_room_inside_the_band_without_more_violations(tmp_path):
