@@ -426,9 +426,9 @@ class DSSRFMPC:
             u_model[self.cols[a]] = res.plan[0, self.cols[a]]
         self._record(step, res, time_s, y, t_step)
         u_out = u_model[self.to_scenario]
-        if self.plan_u is not None and not self.supervisor.known:
-            boxed = repair_box(self.estimators[frozenset()], k0, u_out, self.plan_u,
-                               self.u_init_model[self.to_scenario])
+        est = self.estimators.get(frozenset()) if self.plan_u is not None else None
+        if est is not None and est.returns and not self.supervisor.known:
+            boxed = repair_box(est, k0, u_out, self.plan_u, self.u_init_model[self.to_scenario])
             self.stats["repair_box_steps"] += int(np.any(np.abs(boxed - u_out) > 1e-9))
             u_out = boxed
         return self.idle.step(k0, u_out, measurements, self.stats) if self.idle else u_out
