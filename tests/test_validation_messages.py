@@ -171,6 +171,22 @@ def test_times_without_a_unit_are_read_as_seconds_with_a_note(write_scenario):
     assert load_scenario(write_scenario(GOOD, name="u.yaml")).notes == ()
 
 
+def test_an_unquoted_clock_time_is_a_clock_time(write_scenario):
+    """YAML 1.1 (PyYAML) reads unquoted 13:10 as the base-60 number 790; dwqc's loader reads
+    it as the text, so a fault at 13:10 starts at 13 h 10 min, like '13:10' quoted, with no
+    note; a batch --grid value the same."""
+    from dwqc_cli.batch.expand import parse_grid
+    body = GOOD + ("faults:\n  - {id: a, type: pipe_break, link: 17, start: 13:10, "
+                   "end: 14:00:30}\nevaluation: {start: 1:30}\n")
+    loaded = load_scenario(write_scenario(body))
+    f = loaded.scenario.faults[0]
+    assert (f.start, f.end) == (13 * 3600 + 600, 14 * 3600 + 30)
+    assert loaded.scenario.evaluation.start == 5400
+    assert loaded.notes == ()
+    axis = parse_grid(["faults.0.start=13:10,7200"])[0]
+    assert axis.values == ("13:10", 7200)
+
+
 def test_boosters_and_monitored_nodes_that_make_no_sense_are_refused(write_scenario):
     p = _problems(write_scenario, "", GOOD.replace("{node: 8, initial: 0.3}", "{node: 17}")
                   .replace("[13, 7]", "[13, 100]"))

@@ -33,6 +33,7 @@ from pydantic import ValidationError
 
 from dwqc_cli._version import __version__
 from dwqc_cli.config import LoadedScenario, Scenario, load_scenario
+from dwqc_cli.config.loader import yaml_value
 from dwqc_cli.config.overrides import set_dotted
 from dwqc_cli.config.unions import without_tags
 from dwqc_cli.errors import DwqcError, ScenarioError
@@ -96,7 +97,7 @@ def parse_grid(items: Sequence[str]) -> list[GridAxis]:
         values = []
         for t in texts:
             try:
-                values.append(yaml.safe_load(t))
+                values.append(yaml_value(t))
             except yaml.YAMLError:
                 values.append(t)
         axes.append(GridAxis(key=key, values=tuple(values), texts=texts))

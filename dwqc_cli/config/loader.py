@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -167,8 +168,24 @@ def _too_deep(text: str) -> bool:
     return any(len(ln) - len(ln.lstrip(" ")) > 4 * MAX_DEPTH for ln in text.splitlines())
 
 
-_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
-"""libyaml's safe loader where PyYAML was built with it (about 6x faster), else PyYAML's."""
+class _Loader(getattr(yaml, "CSafeLoader", yaml.SafeLoader)):
+    """libyaml's safe loader where PyYAML was built with it (about 6x faster), else PyYAML's,
+    reading ``13:10`` as the text it looks like (a clock time), as YAML 1.2 does. YAML 1.1,
+    PyYAML's, reads unquoted colon-separated digits as a base-60 number (``13:10`` -> 790),
+    so ``start: 13:10`` would silently be 790 s; as text the clock-time parser reads it as
+    13 h 10 min."""
+
+
+_SEXAGESIMAL = re.compile(r"^[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+(?:\.[0-9_]*)?$")
+_Loader.yaml_implicit_resolvers = {
+    ch: ([("tag:yaml.org,2002:str", _SEXAGESIMAL)] if ch in "+-0123456789" else []) + list(rs)
+    for ch, rs in _Loader.yaml_implicit_resolvers.items()}
+_LOADER = _Loader
+
+
+def yaml_value(text: str) -> Any:
+    """One YAML value (a ``--grid`` or ``--set`` item) read as a scenario file is."""
+    return yaml.load(text, Loader=_LOADER)
 
 
 def _compose_and_construct(text: str, path: Path) -> tuple[Any, Any]:
