@@ -41,7 +41,7 @@ from dwqc_cli.control.inputs import Plan
 from dwqc_cli.planning.replay import constant_reach
 from dwqc_cli.planning.service import confirmed_by_runs, serviceability
 from dwqc_cli.errors import NetworkError, PlantError, ScenarioError
-from dwqc_cli.hydraulics.physical import pressure_check
+from dwqc_cli.hydraulics.physical import run_hydraulics
 from dwqc_cli.io import check_output_target
 from dwqc_cli.plant import read_network
 from dwqc_cli.plant.responses import forget_runs
@@ -460,7 +460,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
         kpis["controller"] = "python"
     kpis["controller_label"] = (controller.label if isinstance(getattr(controller, "label", None),
                                                                str) else type(sc.controller).label)
-    kpis["hydraulics"] = pressure_check(record.pressure, net, sc.hydraulics.demand_model, record.flow)
+    kpis["hydraulics"] = run_hydraulics(loaded, net, record)
     kpis.update(outputs.kpis)
     kpis["unserved_nodes"] = unserved + list(outputs.kpis.get("unserved_nodes", []))
     if service is not None:

@@ -58,7 +58,7 @@ def test_pressure_check_counts_and_message(negative):
     net = read_network(loaded.scenario.network)
     c = scenario_hydraulics(loaded.scenario, net)
     assert set(c) == {"physical", "negative_pressure_junctions", "junctions", "min_pressure",
-                      "pressure_unit", "steps_negative", "message"}
+                      "pressure_unit", "steps_negative", "cut_off_junctions", "message"}
     assert c["physical"] is False and c["junctions"] == 9 and c["pressure_unit"] == "psi"
     assert 0 < c["negative_pressure_junctions"] <= 9 and c["steps_negative"] > 0
     assert c["min_pressure"] < -1.0
@@ -141,3 +141,38 @@ def test_a_diverged_solution_is_named_so():
     assert "6.8e+35" in out["message"] and "-680469" not in out["message"]
     p[1, 3] = -12.0
     assert "diverged" not in pressure_check(p, net, "DDA")["message"]
+
+
+def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
+    """A break that cuts junctions off from every source leaves EPANET's pressures there
+    meaningless (a demand-driven solve diverges on them: -4e6 psi on ky6): those node-steps
+    are left out and counted, the rest of the network is judged as before; the mask follows
+    the run's fault events and the states' cut-off nodes."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from dwqc_cli.hydraulics.physical import fault_cut_off, pressure_check
+    from dwqc_cli.plant import read_network
+    net = read_network(ROOT / "inp" / "thesis_benchmark.inp")
+    times = np.arange(6) * 600.0
+    iso = np.zeros((6, net.n_nodes), bool)
+    iso[:, 3] = True                               # the break's state: node 3 cut off
+    states = [SimpleNamespace(active_faults=(), isolated=np.zeros_like(iso)),
+              SimpleNamespace(active_faults=("b",), isolated=iso)]
+    cut = fault_cut_off(times, [(1200.0, "b", "on"), (3000.0, "b", "off")], states, net.n_nodes)
+    assert cut[:, 3].tolist() == [False, False, True, True, True, False]
+    assert not cut[:, np.arange(net.n_nodes) != 3].any()
+    open_ended = fault_cut_off(times, [(1200.0, "b", "on")], states, net.n_nodes)
+    assert open_ended[:, 3].tolist() == [False, False, True, True, True, True]
+    p = np.full((6, net.n_nodes), 20.0)
+    p[2:5, 3] = -4e6                               # only while it is cut off
+    bad = pressure_check(p, net, "DDA")
+    assert bad["physical"] is False and "diverged" in bad["message"]
+    ok = pressure_check(p, net, "DDA", cut_off=cut)
+    assert ok["physical"] is True and ok["cut_off_junctions"] == 1
+    assert "leaving out the 1 junction a fault cuts off" in ok["message"]
+    p[0, 3] = -5.0                                 # negative before the break: still counted
+    still = pressure_check(p, net, "DDA", cut_off=cut)
+    assert still["physical"] is False and still["negative_pressure_junctions"] == 1
+    assert still["min_pressure"] == -5.0

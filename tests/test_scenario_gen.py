@@ -4,6 +4,7 @@ and identification experiments run on exactly the scenario's plant, around the b
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -11,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given
+from hypothesis import strategies as st
 
 from dwqc_cli.config import Scenario
 from dwqc_cli.config.units import parse_seconds
@@ -298,3 +301,65 @@ def test_generated_scenario_is_ready_for_a_pipe_break(tmp_path):
     f = sc.faults[0]
     assert sc.evaluation.start <= f.start < f.end <= sc.evaluation.end
     assert f.end - f.start == 4 * 3600.0
+
+
+@given(w0=st.floats(0, 40 * 3600), span=st.floats(1800, 48 * 3600))
+def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
+    """The commented break lasts 4 h (at most half the window), starts inside the window and
+    is repaired at least an hour (a quarter of a short window) before the window ends, so
+    uncommented the run sees the repair too (Richmond's 6 h window: it ended at the end)."""
+    from dwqc_cli.scenario_gen.faults import BREAK_S, break_times
+    w1 = w0 + span
+    s, e = break_times((w0, w1))
+    assert w0 <= s < e
+    assert e - s == pytest.approx(min(BREAK_S, span / 2))
+    assert e <= w1 - min(3600.0, span / 4) + 1e-6
+
+
+def test_the_template_break_is_one_epanet_runs_with_water_in_it(tmp_path):
+    """On Net3 the commented break closes a pipe that carries water over the break's hours in
+    the fault-free run (else nothing changes and no detector can see it: Net2's pipe 1), and
+    EPANET runs the network with it closed from the start, as its state's model is identified,
+    without negative pressures outside the nodes it cuts off."""
+    from dwqc_cli.config.checks import resolved_duration
+    from dwqc_cli.config.faults import PipeBreak
+    from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.hydraulics.physical import pressure_check
+    from dwqc_cli.hydraulics.states import state_hydraulics
+    from dwqc_cli.scenario_gen import new_scenario
+    gen = new_scenario(ROOT / "inp" / "Net3.inp", 3, 6, out=tmp_path / "n3.yaml", baseline=False)
+    lines = gen.yaml_text.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith("# faults:"))
+    fault = yaml.safe_load(lines[i + 1].lstrip("# ").lstrip("- "))
+    sc, net = gen.scenario, read_network(ROOT / "inp" / "Net3.inp")
+    normal = operational_states(sc, net)[0].record
+    j = net.link_index(str(fault["link"]))
+    f0, f1 = parse_seconds(fault["start"]), parse_seconds(fault["end"])
+    q = [abs(normal.flow[normal.at(t), j]) for t in np.arange(f0, f1, 300.0)]
+    assert max(q) > 0.05 * np.abs(normal.flow[:, j]).mean()
+    st_ = state_hydraulics(net, [PipeBreak(id="x", type="pipe_break", link=str(fault["link"]),
+                                           start=0.0)],
+                           duration_s=resolved_duration(sc, net),
+                           control_step_s=float(sc.time.control_step), scenario=sc)
+    assert st_.record is not None and st_.record.times[-1] >= normal.times[-1] - 300.0
+    base = pressure_check(normal.pressure, net, "DDA")
+    got = pressure_check(st_.record.pressure, net, "DDA", cut_off=st_.isolated)
+    assert got["negative_pressure_junctions"] <= base["negative_pressure_junctions"]
+
+
+def test_no_break_to_uncomment_where_epanet_cannot_run_any(tmp_path, monkeypatch):
+    """Where EPANET stops with every candidate pipe closed (Richmond's .inp says UNBALANCED
+    STOP), the YAML says so and why instead of a break that would stop the run."""
+    import dwqc_cli.hydraulics.states as hs
+    from dwqc_cli.scenario_gen import new_scenario
+    real = hs.state_hydraulics
+
+    def stops(network, faults, **kw):
+        st_ = real(network, faults, **kw)
+        return (dataclasses.replace(st_, record=None, error="EPANET stopped")
+                if any(f.type == "pipe_break" for f in faults) else st_)
+    monkeypatch.setattr(hs, "state_hydraulics", stops)
+    gen = new_scenario(NET1, 2, 5, out=tmp_path / "r.yaml", baseline=False)
+    assert not any(ln.startswith("# faults:") for ln in gen.yaml_text.splitlines())
+    note = next(ln for ln in gen.yaml_text.splitlines() if "Fault tolerance" in ln)
+    assert "no pipe break to uncomment" in note and "EPANET stopped" in note

@@ -31,7 +31,7 @@ water moves (a pressure-driven network whose heads cannot push any to its demand
 
 
 def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA",
-                   flow: np.ndarray | None = None) -> dict:
+                   flow: np.ndarray | None = None, cut_off: np.ndarray | None = None) -> dict:
     """The ``hydraulics`` block of kpis.json from a pressure record.
 
     Parameters
@@ -47,6 +47,11 @@ def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA"
         Link flows of the same run, in the network's flow units: where no link carries
         more than ``NO_FLOW_SHARE`` of the junctions' base demand at any step, nothing is
         delivered and the run is not physical either (``no_flow``).
+    cut_off : (T, N) bool array, optional
+        Nodes a fault cuts off from every reservoir and tank at that step
+        (:func:`fault_cut_off`): no water reaches them, EPANET's pressures there mean nothing
+        (a demand-driven solve diverges on them), so they are left out of the check and
+        counted in ``cut_off_junctions`` (0 without).
 
     Returns
     -------
@@ -63,16 +68,22 @@ def pressure_check(pressure: np.ndarray, network: Any, demand_model: str = "DDA"
     if p.ndim != 2 or not junctions.any() or p.shape[0] == 0:
         return {"physical": True, "negative_pressure_junctions": 0,
                 "junctions": int(junctions.sum()), "min_pressure": float("nan"),
-                "pressure_unit": unit, "steps_negative": 0,
+                "pressure_unit": unit, "steps_negative": 0, "cut_off_junctions": 0,
                 "message": "no junction pressures recorded."}
     pj = p[:, junctions]
+    n_cut = 0
+    if cut_off is not None and np.shape(cut_off) == p.shape:
+        cj = np.asarray(cut_off, bool)[:, junctions]
+        n_cut = int(cj.any(axis=0).sum())
+        pj = np.where(cj, np.nan, pj)
     neg = pj < -NEGATIVE_TOLERANCE
     n_bad = int(neg.any(axis=0).sum())
     steps = int(neg.any(axis=1).sum())
-    low = float(np.nanmin(pj))
+    low = float(np.nanmin(pj)) if np.isfinite(pj).any() else float("nan")
     n_j = int(junctions.sum())
     out = {"physical": n_bad == 0, "negative_pressure_junctions": n_bad, "junctions": n_j,
-           "min_pressure": round(low, 3), "pressure_unit": unit, "steps_negative": steps}
+           "min_pressure": round(low, 3), "pressure_unit": unit, "steps_negative": steps,
+           "cut_off_junctions": n_cut}
     base = float(np.clip(np.asarray(network.base_demand, float)[junctions], 0, None).sum())
     if flow is not None and np.size(flow) and base > 0:
         top = float(np.nanmax(np.abs(np.asarray(flow, float))))
@@ -93,20 +104,25 @@ def hydraulics_message(check: dict, demand_model: str = "DDA", total_steps: int 
                 f"(flow units) at any step, so nothing reaches the demands and no chlorine "
                 f"travels{pda}; correct the .inp (junction elevations, tank and reservoir "
                 "levels, pump curves, closed links).")
+    cut = check.get("cut_off_junctions", 0)
+    one = cut == 1
+    left = (f", leaving out the {cut} junction{'' if one else 's'} a fault cuts off from every "
+            f"source (no water reaches {'it' if one else 'them'} then; EPANET's pressures there "
+            f"mean nothing)" if cut else "")
     if check["physical"]:
         return (f"EPANET's hydraulics are physical: no junction pressure below zero (lowest "
-                f"{check['min_pressure']:.1f} {unit}).")
+                f"{check['min_pressure']:.1f} {unit}){left}.")
     of = f" of {total_steps}" if total_steps else ""
     low = check["min_pressure"]
     if low < -DIVERGED:
         return (f"EPANET's hydraulic solution diverged: pressures down to {low:.3g} {unit} at "
                 f"{check['negative_pressure_junctions']} of {check['junctions']} junctions "
-                f"({check['steps_negative']}{of} steps), so no flow, travel time or chlorine "
+                f"({check['steps_negative']}{of} steps){left}, so no flow, travel time or chlorine "
                 "computed on it means anything; correct the .inp (junction elevations, "
                 "demands, pump curves, tank and reservoir levels, closed or missing links).")
     what = (f"negative pressure at {check['negative_pressure_junctions']} of "
             f"{check['junctions']} junctions (down to {low:.1f} {unit}, at "
-            f"{check['steps_negative']}{of} steps)")
+            f"{check['steps_negative']}{of} steps){left}")
     if demand_model == "PDA":
         return (f"Even with pressure-driven demands EPANET gives {what}, so the flows and "
                 "chlorine there are not physical: correct the .inp (junction elevations, "
@@ -132,3 +148,56 @@ def scenario_hydraulics(scenario: Any, network: Any) -> dict:
                          fix="correct the .inp")
     return pressure_check(st.record.pressure, network, scenario.hydraulics.demand_model,
                           st.record.flow)
+
+
+def fault_cut_off(times: np.ndarray, events, states, n_nodes: int) -> np.ndarray:
+    """(T, N) bool: the nodes the faults active at each of ``times`` cut off from every
+    reservoir and tank.
+
+    Parameters
+    ----------
+    times : (T,) array
+        Record times, s.
+    events : sequence of (time_s, fault id, "on" | "off")
+        The run's fault switching (RunRecord ``fault_events``).
+    states : sequence of OperationalState
+        The scenario's operational states (:func:`dwqc_cli.hydraulics.operational_states`):
+        each single fault's state names the nodes it cuts off (``disconnected``, ids) and
+        ``isolated`` their per-step mask; a node is taken as cut off while its fault is on.
+    n_nodes : int
+    """
+    t = np.asarray(times, float)
+    out = np.zeros((t.size, n_nodes), dtype=bool)
+    on: dict[str, list[float]] = {}
+    spans: dict[str, list[tuple[float, float]]] = {}
+    for when, fid, what in sorted(events, key=lambda e: e[0]):
+        if what == "on":
+            on.setdefault(fid, []).append(float(when))
+        elif on.get(fid):
+            spans.setdefault(fid, []).append((on[fid].pop(0), float(when)))
+    for fid, starts in on.items():
+        spans.setdefault(fid, []).extend((s0, np.inf) for s0 in starts)
+    for st in states:
+        if len(st.active_faults) != 1 or st.isolated is None or st.active_faults[0] not in spans:
+            continue
+        cut = np.asarray(st.isolated, bool).any(axis=0)
+        if not cut.any():
+            continue
+        for s0, s1 in spans[st.active_faults[0]]:
+            out[(t >= s0 - 1e-6) & (t < s1 - 1e-6)] |= cut
+    return out
+
+
+def run_hydraulics(loaded: Any, network: Any, record: Any) -> dict:
+    """kpis.json ``hydraulics`` of a closed-loop run's plant (``record``: its RunRecord):
+    :func:`pressure_check` with the nodes a fault cuts off from every source left out while
+    it is on (the operational states are EPANET runs the partition and the detector already
+    made, kept in memory)."""
+    sc = getattr(loaded, "scenario", loaded)
+    cut = None
+    if record.fault_events:
+        from dwqc_cli.hydraulics.states import operational_states
+        cut = fault_cut_off(record.times, record.fault_events,
+                            operational_states(loaded, network), network.n_nodes)
+    return pressure_check(record.pressure, network, sc.hydraulics.demand_model, record.flow,
+                          cut_off=cut)

@@ -1,67 +1,197 @@
-"""The pipe whose break a generated scenario is ready for: the partition's first critical pipe
-(a bridge whose loss leaves boosters or their zones without a path to any reservoir or
-tank), or, where there is none, the main leaving the booster that carries the most water.
-Written into the scenario as a commented fault with times in the evaluation window, for the
-user to switch on."""
+"""The pipe whose break a generated scenario is ready for, written into the scenario as a
+commented fault with times in the evaluation window, for the user to switch on.
+
+The candidates: the partition's critical pipes (bridges whose loss leaves boosters or their
+zones without a path to any reservoir or tank), those cutting off the fewest nodes first,
+then the pipes next to a booster, the one carrying the most water first. Each is tried as
+the fault-state identification will run it (EPANET's hydraulics with the pipe closed for the
+whole run) until one is usable: EPANET balances with it (else uncommenting it stops the
+run), its hydraulics do not diverge nor add negative pressures (under demand-driven
+analysis the nodes a bridge cuts off keep their demands), and the pipe carries water during
+the break in the fault-free run (else the break changes nothing and no detector can see it).
+Where none of the first :data:`MAX_TRIED` is usable on every count, the least bad one is
+written with what is wrong with it.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from dwqc_cli.config.units import clock_hm
 
 BREAK_S = 4 * 3600.0       # the template's break: 4 h, starting mid-window
+MAX_TRIED = 6              # candidate pipes tried (one EPANET hydraulic run each)
 
 
-def break_candidate(scenario, network, zones: dict[str, list[str]]) -> tuple[str, str] | None:
-    """(link id, why) of the pipe to break, or None when the network has no pipe next to a
-    booster.
+@dataclass(frozen=True)
+class BreakTemplate:
+    """The pipe a generated scenario's commented break closes, and why."""
+
+    link: str
+    why: str                       # how it was chosen (critical pipe, or main at a booster)
+    start_s: float
+    end_s: float
+    caveats: tuple[str, ...] = ()  # what is wrong with it where no candidate is clean
+    needs_pda: bool = False        # its hydraulics are physical only with PDA demands
+    fails: bool = False            # EPANET cannot run the network with it (nor any tried)
+    tried: int = 1                 # candidates tried
+
+
+def break_times(window: tuple[float, float]) -> tuple[float, float]:
+    """(start, end) s of the template's break in the evaluation ``window`` (s): 4 h (at most
+    half the window) from the window's middle hour, moved earlier where the repair would
+    otherwise come less than an hour (a quarter of the window) before its end."""
+    w0, w1 = window
+    dur = min(BREAK_S, (w1 - w0) / 2)
+    after = min(3600.0, (w1 - w0) / 4)
+    start = min(np.floor((w0 + w1) / 2 / 3600.0) * 3600.0, w1 - dur - after)
+    start = max(w0, np.floor(start / 600.0) * 600.0)
+    return float(start), float(start + dur)
+
+
+def _candidates(scenario, network, zones: dict[str, list[str]]) -> list[tuple[str, str]]:
+    """(link id, why) in the order they are tried (the module docstring)."""
+    from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.partition.zones import critical_links
+
+    out = []
+    for c in sorted(critical_links(network, scenario.booster_ids, zones),
+                    key=lambda c: len(c["nodes_cut_off"])):
+        out.append((c["link"], f"critical pipe (`dwqc partition`): its loss leaves booster(s) "
+                               f"{', '.join(c['boosters'])}, or the nodes they hold, without "
+                               f"a path to any reservoir or tank"))
+    st = operational_states(scenario, network)[0]
+    if st.ok:
+        q = np.abs(np.asarray(st.record.flow)).mean(axis=0)         # (L,) mean |flow|
+        mains = []
+        for b in scenario.booster_ids:
+            i = network.node_index(b)
+            for j in np.flatnonzero((network.link_nodes == i).any(axis=1)):
+                if network.link_types[j] == "pipe":
+                    mains.append((-float(q[j]), network.link_ids[j], b))
+        seen, crit = {x[0] for x in out}, bool(out)
+        for r, (_, lid, b) in enumerate(sorted(mains)):
+            if lid not in seen:
+                seen.add(lid)
+                out.append((lid, ("" if crit else "no critical pipe: ")
+                            + f"the main next to booster {b}"
+                            + (", the booster pipe carrying the most water" if r == 0 else "")))
+    return out
+
+
+def _judge(scenario, network, link: str, times: tuple[float, float], normal) -> tuple:
+    """(rank, caveats, needs_pda) of breaking ``link``: rank (fails, diverges, adds negative
+    pressures, idle) with 0 for each count it passes."""
+    from dwqc_cli.config.checks import resolved_duration
+    from dwqc_cli.config.faults import PipeBreak
+    from dwqc_cli.hydraulics.physical import DIVERGED, pressure_check
+    from dwqc_cli.hydraulics.states import state_hydraulics
+
+    dm = scenario.hydraulics.demand_model
+    fault = [PipeBreak(id="template", type="pipe_break", link=link, start=0.0)]
+
+    def check(sc):
+        st = state_hydraulics(network, fault, duration_s=resolved_duration(sc, network),
+                              control_step_s=float(sc.time.control_step), scenario=sc)
+        if st.record is None:
+            return None, st.error
+        if float(st.record.times[-1]) < float(normal.record.times[-1]) - float(
+                sc.time.control_step):
+            return None, (f"EPANET stops the hydraulics at "
+                          f"{float(st.record.times[-1]) / 3600:g} h")
+        got = pressure_check(st.record.pressure, network, sc.hydraulics.demand_model,
+                             st.record.flow, cut_off=st.isolated)
+        return got, None
+
+    got, err = check(scenario)
+    if got is None:
+        return (1, 1, 1, 1), (f"EPANET cannot balance the network with this pipe closed "
+                              f"from the start, as the break's own model is identified ({err}):"
+                              f" uncommenting it stops the run",), False
+    base = pressure_check(normal.record.pressure, network, dm, normal.record.flow)
+    diverged = int(got["min_pressure"] < -DIVERGED)
+    extra = int(got["negative_pressure_junctions"] > base["negative_pressure_junctions"])
+    j = network.link_index(link)
+    dt = float(scenario.time.control_step)
+    steps = np.arange(times[0], times[1], dt)
+    flow = np.array([abs(float(normal.record.flow[normal.record.at(t), j])) for t in steps])
+    mean = np.abs(np.asarray(normal.record.flow)).mean(axis=0)
+    scale = max(float(mean[j]), 1e-3 * float(np.median(mean)), 1e-9)
+    idle = int(flow.size == 0 or float(flow.max()) <= 0.05 * scale)
+    caveats, pda = [], False
+    if diverged or extra:
+        if dm == "DDA":
+            p_sc = scenario.model_copy(update={"hydraulics": scenario.hydraulics.model_copy(
+                update={"demand_model": "PDA"})})
+            with_pda, _ = check(p_sc)
+            pda = with_pda is not None and with_pda["min_pressure"] > -DIVERGED and (
+                with_pda["negative_pressure_junctions"] <= base["negative_pressure_junctions"])
+        caveats.append(f"with this pipe closed: {got['message'].rstrip('.')}"
+                       + (" The nodes it cuts off keep their demands under demand-driven "
+                          "analysis; uncomment the hydraulics line above with it." if pda
+                          else ""))
+    if idle:
+        caveats.append("in the fault-free run this pipe carries (almost) no water over the "
+                       "break's hours: closing it changes nothing there, and the residual "
+                       "detector cannot see it")
+    return (0, diverged, extra, idle), tuple(caveats), pda
+
+
+def break_candidate(scenario, network, zones: dict[str, list[str]],
+                    window: tuple[float, float]) -> BreakTemplate | None:
+    """The template's break (the module docstring), or None when the network has no pipe to
+    break next to a booster. Where every candidate tried stops EPANET, the first, with that
+    caveat (:func:`fault_comment` then writes no fault to uncomment).
 
     Parameters
     ----------
     scenario : Scenario
-        Its boosters and fault-free hydraulics (demand model) are used.
+        Its boosters, duration, control step and demand model are used.
     network : Network
     zones : dict
         Booster id -> the monitored nodes it holds (the critical-pipe test's zones).
+    window : (float, float)
+        The evaluation window, s.
     """
     from dwqc_cli.hydraulics import operational_states
-    from dwqc_cli.partition.zones import critical_links
 
-    boosters = scenario.booster_ids
-    crit = critical_links(network, boosters, zones)
-    if crit:
-        c = crit[0]
-        return c["link"], (f"critical pipe (`dwqc partition`): its loss leaves booster(s) "
-                           f"{', '.join(c['boosters'])}, or the nodes they hold, without a "
-                           f"path to any reservoir or tank")
-    st = operational_states(scenario, network)[0]
-    if not st.ok:
+    cands = _candidates(scenario, network, zones)
+    normal = operational_states(scenario, network)[0]
+    if not cands or not normal.ok:
         return None
-    q = np.abs(np.asarray(st.record.flow)).mean(axis=0)         # (L,) mean |flow|
+    times = break_times(window)
     best = None
-    for b in boosters:
-        i = network.node_index(b)
-        for j in np.flatnonzero((network.link_nodes == i).any(axis=1)):
-            if network.link_types[j] == "pipe" and (best is None or q[j] > best[0]):
-                best = (float(q[j]), j, b)
-    if best is None:
-        return None
-    return network.link_ids[best[1]], (f"no critical pipe: the main next to booster "
-                                       f"{best[2]}, the booster pipe carrying the most water")
+    tried = 0
+    for k, (link, why) in enumerate(cands[:MAX_TRIED]):
+        tried += 1
+        rank, caveats, pda = _judge(scenario, network, link, times, normal)
+        if best is None or (rank, k) < best[0]:
+            best = ((rank, k), BreakTemplate(link, why, *times, caveats, pda,
+                                             fails=bool(rank[0])))
+        if not any(rank):
+            break
+    return replace(best[1], tried=tried)
 
 
-def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]:
-    """YAML comment lines: a 4 h break of ``link`` starting mid-``window`` (s), to uncomment."""
+def fault_comment(t: BreakTemplate) -> list[str]:
+    """YAML comment lines of the template's break, to uncomment (or, where EPANET cannot run
+    the network with it, why there is none)."""
     from dwqc_cli.planning.faults import FAULT_EVERY_S
-    w0, w1 = window
-    start = float(np.floor(((w0 + w1) / 2) / 3600.0) * 3600.0)
-    end = min(start + BREAK_S, w1)
-    return [f"# Fault tolerance: to study a break of pipe {link} ({why}), uncomment:",
-            "# faults:",
-            f"#   - {{id: break_{link}, type: pipe_break, link: '{link}', start: "
-            f"'{clock_hm(start)}', end: '{clock_hm(end)}'}}",
-            "#   (the controller's fault detection is residual: the broken pipe reads no flow "
+    if t.fails:
+        return [f"# Fault tolerance: no pipe break to uncomment: EPANET cannot balance the "
+                f"network with any of the {t.tried} pipes tried closed (the first, {t.link}: "
+                f"{t.why}; {t.caveats[0]}). Where the .inp says UNBALANCED STOP, UNBALANCED "
+                f"CONTINUE 10 lets EPANET go on (check the hydraulics it then gives)."]
+    out = [f"# Fault tolerance: to study a break of pipe {t.link} ({t.why}), uncomment:",
+           "# faults:",
+           f"#   - {{id: break_{t.link}, type: pipe_break, link: '{t.link}', start: "
+           f"'{clock_hm(t.start_s)}', end: '{clock_hm(t.end_s)}'}}"]
+    if t.needs_pda:
+        out.append("# hydraulics: {demand_model: PDA}")
+    out += [f"#   (note: {c})" for c in t.caveats]
+    out += ["#   (the controller's fault detection is residual: the broken pipe reads no flow "
             "while its ends' heads part, and its repair the pipe flowing or its ends meeting;",
             "#   a booster the break cuts off holds its value (emergency: strategy hold): no "
             "water passes it, and the first water after the repair is dosed;",
@@ -70,3 +200,4 @@ def fault_comment(link: str, why: str, window: tuple[float, float]) -> list[str]
             "dose more to survive it;",
             "#   change name: as well, or the run with the break replaces the fault-free one in "
             "runs/<name>)"]
+    return out

@@ -444,8 +444,8 @@ def _break_template(d: _Draft, sc: Scenario, window: tuple[float, float]) -> lis
     from dwqc_cli.scenario_gen.faults import break_candidate, fault_comment
     zones = {b: [n for j, n in enumerate(d.mon) if n in d.held and int(d.best[j]) == i]
              for i, b in enumerate(d.chosen)}
-    got = break_candidate(sc, d.net, zones)
-    return fault_comment(*got, window) if got else []
+    got = break_candidate(sc, d.net, zones, window)
+    return fault_comment(got) if got else []
 
 
 def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -> dict:
