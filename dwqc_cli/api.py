@@ -238,6 +238,8 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     from dwqc_cli.scenario_gen import new_scenario
 
     out = Path(out)
+    from dwqc_cli.io.outputs import refuse_inside_package
+    refuse_inside_package(out, "--out", "scenarios")
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
     if not Path(inp).is_file():

@@ -54,6 +54,9 @@ def test_mode_switches_to_the_fault_state_model_softly_and_back(net, mode, zone)
     out = ctrl.outputs()
     assert "states.parquet" in out.tables and out.kpis["operational_state_events"]
     assert ctrl.stats["fault_states"]["steps"] > 0
+    # ... but no cooperation record: these agents exchange no plans (one sweep a step)
+    assert "cooperation.parquet" not in out.tables
+    assert not any(k.startswith("cooperation_") for k in out.solver)
 
 
 def test_decentralized_agents_the_fault_leaves_normal_keep_the_normal_controller(net):

@@ -101,6 +101,24 @@ def test_simulate_refuses_to_replace_what_is_not_a_dwqc_run(workdir, out):
     assert time.perf_counter() - t0 < 5             # refused before any work
 
 
+def test_nothing_is_written_inside_dwqcs_own_package(workdir):
+    """A run directory, a report or a scenario inside the installed dwqc_cli package (new
+    paths there included) is refused up front with the fix: results never go among dwqc's
+    code, where a reinstall would delete them."""
+    from dwqc_cli.io.outputs import PACKAGE_DIR
+    root, s = workdir
+    before = set(PACKAGE_DIR.rglob("*"))
+    for args in (("simulate", "-s", s, "--out", str(PACKAGE_DIR / "newrun"), "-q"),
+                 ("report", str(root), "--out", str(PACKAGE_DIR / "r.html")),
+                 ("scenario", "new", "--inp", str(INP), "--boosters", "1", "--monitored",
+                  "2", "--out", str(PACKAGE_DIR / "x" / "s.yaml"))):
+        r = cli(*args)
+        assert r.exit_code == 2, (args, r.output)
+        no_traceback(r)
+        assert "inside dwqc's own package" in r.output and "(fix:" in r.output, r.output
+    assert set(PACKAGE_DIR.rglob("*")) == before
+
+
 def test_scenario_name_and_outputs_dir_cannot_point_elsewhere(workdir):
     root, _ = workdir
     before = tree(root)

@@ -139,11 +139,16 @@ class FaultSwitched:
 
     def outputs(self) -> ControllerOutputs:
         """The normal controller's records and the fault-state controllers' (states.parquet,
-        cooperation.parquet, switching and operational-state events, unserved nodes)."""
+        switching and operational-state events, unserved nodes). Not their cooperation
+        (cooperation.parquet, ``solver.cooperation_*``): these agents exchange no plans (one
+        agent centralized, none shared decentralized), so it would read one sweep a step."""
         a, b = self.normal.outputs(), self.faulted.outputs()
-        return ControllerOutputs(tables={**a.tables, **b.tables},
+        tables = {k: v for k, v in b.tables.items() if k != "cooperation.parquet"}
+        solver = {k: v for k, v in b.solver.items()
+                  if not k.startswith(("cooperation_", "cost_ratio_", "centralized_at_"))}
+        return ControllerOutputs(tables={**a.tables, **tables},
                                  documents={**a.documents, **b.documents},
-                                 kpis={**a.kpis, **b.kpis}, solver={**a.solver, **b.solver},
+                                 kpis={**a.kpis, **b.kpis}, solver={**a.solver, **solver},
                                  warnings=list(dict.fromkeys(a.warnings + b.warnings)))
 
 

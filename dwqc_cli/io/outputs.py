@@ -55,6 +55,25 @@ def _refuse(path: str | Path, message: str, fix: str, field: str | None) -> Scen
     return ScenarioError(message, file=str(path), field=field, fix=fix)
 
 
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+"""dwqc's own code (the installed ``dwqc_cli`` package): never a place for results."""
+
+
+def refuse_inside_package(path: str | Path, field: str | None = None, what: str = "results"
+                          ) -> None:
+    """Raise :class:`ScenarioError` where ``path`` lies inside dwqc's package directory
+    (:data:`PACKAGE_DIR`): writing there would mix results with dwqc's code (and an upgrade
+    or reinstall would delete them)."""
+    try:
+        target = Path(os.path.abspath(os.path.expanduser(str(path)))).resolve()
+    except (OSError, RuntimeError):
+        return
+    if target == PACKAGE_DIR or PACKAGE_DIR in target.parents:
+        raise _refuse(str(path), f"is inside dwqc's own package ({PACKAGE_DIR}); {what} never "
+                      "go among its code", "give a path outside it (e.g. runs/NAME in your "
+                      "project directory)", field)
+
+
 def _read_only(directory: Path) -> bool:
     """True when ``directory`` lies on a file system mounted read-only."""
     try:
@@ -93,6 +112,7 @@ def check_output_target(path: str | Path, *, field: str | None = None,
                       field) from None
     if target == Path(target.anchor):
         raise _refuse(text, "is the file-system root", _FIX_NEW, field)
+    refuse_inside_package(target, field)
     if target == cwd or target in cwd.parents:
         raise _refuse(text, "is the current directory or contains it; dwqc would replace it",
                       _FIX_NEW, field)
@@ -152,6 +172,7 @@ def check_report_target(path: str | Path) -> Path:
         raise _refuse(text, "is a symbolic link; dwqc never replaces a link", fix, "--out")
     if p.is_dir():
         raise _refuse(text, "is a directory, not a report file", fix, "--out")
+    refuse_inside_package(p, "--out", "reports")
     if p.exists() and not is_dwqc_report(p):
         raise _refuse(text, "exists and is not a report dwqc wrote; dwqc never replaces "
                       "another file", fix, "--out")

@@ -124,7 +124,9 @@ def _figures(k: int, run: RunData) -> list[str]:
                         "Each booster's value over the run against its bounds (dashed); the "
                         "legend gives the chlorine each one injected"))
     parts.append(figure(f"run{k}-states", plots.state_figure(run),
-                        "Operational state and ω (the new controller's weight) per zone"))
+                        "Operational state per zone, and the switching weight ω between "
+                        "its controllers (0: the old state's alone, 1: the new one's; a ramp "
+                        "is soft switching, a jump hard switching)"))
     parts.append(figure(f"run{k}-cooperation", plots.cooperation_figure(run),
                         "Distributed cooperation: sweeps per step and, when compared, the agreed "
                         "plan's cost above the centralised optimum, %"))
