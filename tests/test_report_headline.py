@@ -30,7 +30,7 @@ def test_headline_comes_first_with_the_result_against_the_uncontrolled_baseline(
     assert base["in_band_fraction_overall"] != kpis["in_band_fraction_overall"]
     assert (f'<p class="lede">{percent(kpis["in_band_fraction_overall"])} in band, using '
             f'{kpis["chlorine_injected_kg"]:.2f} kg of chlorine.</p>') in head
-    assert f"without control (the .inp's own sources, same plant and faults) <b>" \
+    assert f"without control (no dwqc dosing: the network's own chlorine sources, same plant and faults) <b>" \
            f"{percent(base['in_band_fraction_overall'])}</b> in band" in head
     assert "<time>10:00</time> fault pipe17 starts" in head
     assert "<time>12:00</time> fault pipe17 cleared" in head

@@ -89,7 +89,8 @@ def cards(run: RunData) -> list[str]:
         out.append(card(f"{kg:.2f} kg", what, "cost"))
     if run.baseline is not None:
         out.append(card(percent(run.baseline.in_band_fraction_overall),
-                        "in band without control (the .inp's own sources)", "base"))
+                        "in band without control (no dwqc dosing: the network's own "
+                        "chlorine sources)", "base"))
     out.append(card(percent(kp.get("tightened_band_fraction_overall")),
                     f"in the band kept {run.safety_zone:g} mg/L from its edges"))
     att, share = kp.get("in_band_fraction_where_attainable"), kp.get("attainable_fraction")
@@ -119,7 +120,8 @@ def _context(run: RunData) -> str:
             f"evaluation window {_e(clock(win[0]))} – {_e(clock(win[1], end=True))}")
     base = run.baseline
     if base is not None and base.in_band_fraction_overall is not None:
-        text += (f"; without control (the .inp's own sources, same plant and faults) "
+        text += (f"; without control (no dwqc dosing: the network's own chlorine sources, same "
+                 f"plant and faults) "
                  f"<b>{_e(percent(base.in_band_fraction_overall))}</b> in band")
     return text + "."
 
