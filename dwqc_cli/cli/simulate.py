@@ -24,10 +24,11 @@ from dwqc_cli.cli.options import (out_option, quiet_option, report_option, scena
 
 def kpi_table(kpis: dict) -> Table:
     """The KPIs of a run: shares of the evaluation window in %, chlorine in mg/L."""
-    from dwqc_cli.results.story import clock, percent
+    from dwqc_cli.results.story import clock, duration_text, percent
     win = kpis["evaluation_window_h"]
     t = Table(title=f"{esc(kpis['scenario'])} — controller {kpis['controller']}, evaluation "
-                    f"window {clock(win[0])} – {clock(win[1], end=True)} ({win[1] - win[0]:g} h)")
+                    f"window {clock(win[0])} – {clock(win[1], end=True)} "
+                    f"({duration_text(win[1] - win[0])})")
     t.add_column("monitored node")
     t.add_column("band mg/L")
     t.add_column("in band", justify="right")
@@ -250,7 +251,9 @@ def simulate(
         err_console.print(f"[yellow]warning:[/] {esc(w)}", highlight=False, soft_wrap=True)
         if "not robustly feasible" in w:
             from dwqc_cli.results.story import feasibility_note
-            note = feasibility_note(result.kpis, control_steps=len(result.record.times) - 1)
+            # no count of steps: the warning above gives the controller's own (a fault-state
+            # controller acts on some steps of a run with faults)
+            note = feasibility_note(result.kpis)
             if note:
                 err_console.print(f"  [dim]what it means:[/] {esc(note)}", highlight=False,
                                   soft_wrap=True)
