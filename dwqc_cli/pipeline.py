@@ -49,6 +49,7 @@ from dwqc_cli.results.kpis import compute_kpis, in_band_by_step, in_band_where_a
 from dwqc_cli.results.misfits import model_misfits
 from dwqc_cli.results.run import RunResults, write_run_directory
 from dwqc_cli.results.rundir import recover_target
+from dwqc_cli.results.story import undetected_faults
 from dwqc_cli.simulate import run_closed_loop
 from dwqc_cli.simulate.baseline import run_constant_dosing, run_uncontrolled
 
@@ -475,6 +476,7 @@ def _run_loaded(loaded: LoadedScenario, net, stages: dict, *, progress=None,
     if const is not None:
         kpis["constant_dosing"] = _constant_kpis(sc, net, const, service)
     kpis["solver"].update(outputs.solver)
+    outputs.warnings.extend(undetected_faults(kpis, sc))
     kpis["solver"]["warnings"] = list(outputs.warnings)
     stages["kpis_s"] = time.perf_counter() - t
     if compare_clairvoyant and "gap_to_clairvoyant" not in kpis:   # (a clairvoyant run has it)

@@ -219,3 +219,29 @@ def test_repair_of_a_main_left_idle_is_seen_when_its_ends_meet_again():
 def residual_detector_of(predicted):
     from dwqc_cli.control.supervisor import ResidualDetector
     return ResidualDetector(predicted, closed={"brk": 0}, ends={"brk": (0, 1)})
+
+
+def test_a_fault_the_residual_detector_never_saw_is_said():
+    """A declared plant fault that no operational-state assessment named while it was on
+    (Net2's pipe 1, which carries no water from 18 to 22 h: its break changes no flow) gets a
+    warning naming it, its start and the detector's threshold; a detected one, a sensor fault
+    and oracle detection get none."""
+    from types import SimpleNamespace as NS
+
+    from dwqc_cli.results.story import undetected_faults
+    sc = NS(controller=NS(fault_detection=NS(mode="residual", threshold=0.05)),
+            faults=[NS(id="b1", type="pipe_break"), NS(id="b2", type="pipe_break"),
+                    NS(id="s", type="sensor_fault")])
+    kpis = {"fault_events": [{"fault": f, "event": ev, "time_h": h} for f, ev, h in
+                             (("b1", "on", 18.0), ("b1", "off", 22.0), ("b2", "on", 5.5),
+                              ("s", "on", 3.0))],
+            "operational_state_events": [{"faults": ["b2"], "time_h": 5.6}]}
+    got = undetected_faults(kpis, sc)
+    assert len(got) == 1 and got[0].startswith("fault b1 (on at 18:00) was never detected")
+    assert "threshold (0.05)" in got[0]
+    assert undetected_faults({**kpis, "operational_state_events": [
+        {"faults": ["b1"]}, {"faults": ["b2"]}]}, sc) == []
+    oracle = NS(controller=NS(fault_detection=NS(mode="oracle", threshold=0.05)),
+                faults=sc.faults)
+    assert undetected_faults(kpis, oracle) == []
+    assert undetected_faults({"fault_events": kpis["fault_events"]}, sc) == []

@@ -233,3 +233,36 @@ def natural_key(text: Any) -> list[tuple[int, int, str]]:
 
 def natural_sorted(ids: Any) -> list:
     return sorted(ids, key=natural_key)
+
+
+def undetected_faults(kpis: dict[str, Any], scenario: Any) -> list[str]:
+    """Warnings for the plant faults a residual detector never assessed while they were on:
+    the controllers then kept the fault-free state's models through them. Nothing for oracle
+    detection (faults known by construction) or runs without a fault-management unit.
+
+    Parameters
+    ----------
+    kpis : dict
+        The run's kpis.json (``fault_events``, ``operational_state_events``).
+    scenario : Scenario
+        Its controller (``fault_detection``) and faults.
+    """
+    from dwqc_cli.config.models import PLANT_FAULTS
+    det = getattr(scenario.controller, "fault_detection", None)
+    if det is None or det.mode != "residual" or "operational_state_events" not in kpis:
+        return []
+    plant = {f.id for f in scenario.faults if f.type in PLANT_FAULTS}
+    seen = {x for e in kpis.get("operational_state_events") or [] for x in e.get("faults") or []}
+    out = []
+    for e in kpis.get("fault_events") or []:
+        f = e.get("fault")
+        if e.get("event") != "on" or f not in plant or f in seen:
+            continue
+        out.append(f"fault {f} (on at {clock(float(e['time_h']))}) was never detected: the "
+                   f"measured flows and heads stayed within the residual detector's threshold "
+                   f"({det.threshold:g}) of the fault-free prediction, so the controllers kept "
+                   f"the fault-free models through it (a fault that changes no flow changes "
+                   f"nothing they act on; fault_detection.mode: oracle if operators report "
+                   f"faults)")
+        seen.add(f)
+    return out
