@@ -275,7 +275,11 @@ def advise(scenario: str | Path | LoadedScenario, state_dir: str | Path, measure
     (CSV or JSON, atomically) when given. ``at``: the step's clock time (ISO 8601) or seconds
     since the state's start; None: the newest reading's. ``start``: a new state's step 0 (the
     clock time of the scenario's time 0); default the first call's time."""
+    from dwqc_cli.io.outputs import refuse_inside_package
     from dwqc_cli.operation import Advisor
+    refuse_inside_package(state_dir, "--state", "controller states")
+    if out is not None:
+        refuse_inside_package(out, "--out", "set-points")
     sp = Advisor(scenario, state_dir, overrides=overrides, start=start).step(at, measurements)
     if out is not None:
         sp.write(out)

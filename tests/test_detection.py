@@ -240,8 +240,13 @@ def test_a_fault_the_residual_detector_never_saw_is_said():
     assert len(got) == 1 and got[0].startswith("fault b1 (on at 18:00) was never detected")
     assert "threshold (0.05)" in got[0]
     assert undetected_faults({**kpis, "operational_state_events": [
-        {"faults": ["b1"]}, {"faults": ["b2"]}]}, sc) == []
+        {"faults": ["b2"], "time_h": 5.6}, {"faults": ["b1", "b2"], "time_h": 18.1}]}, sc) == []
     oracle = NS(controller=NS(fault_detection=NS(mode="oracle", threshold=0.05)),
                 faults=sc.faults)
     assert undetected_faults(kpis, oracle) == []
     assert undetected_faults({"fault_events": kpis["fault_events"]}, sc) == []
+    # a false alarm naming b1 at 05:00, hours before it came, is no detection of it
+    alarm = {**kpis, "operational_state_events": [{"faults": ["b1"], "time_h": 5.0},
+                                                   {"faults": [], "time_h": 5.5},
+                                                   {"faults": ["b2"], "time_h": 5.6}]}
+    assert [w.split(" (")[0] for w in undetected_faults(alarm, sc)] == ["fault b1"]

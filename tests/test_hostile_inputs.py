@@ -111,7 +111,9 @@ def test_nothing_is_written_inside_dwqcs_own_package(workdir):
     for args in (("simulate", "-s", s, "--out", str(PACKAGE_DIR / "newrun"), "-q"),
                  ("report", str(root), "--out", str(PACKAGE_DIR / "r.html")),
                  ("scenario", "new", "--inp", str(INP), "--boosters", "1", "--monitored",
-                  "2", "--out", str(PACKAGE_DIR / "x" / "s.yaml"))):
+                  "2", "--out", str(PACKAGE_DIR / "x" / "s.yaml")),
+                 ("partition", "-s", s, "--out", str(PACKAGE_DIR / "maps")),
+                 ("advise", "-s", s, "--state", str(PACKAGE_DIR / "state"))):
         r = cli(*args)
         assert r.exit_code == 2, (args, r.output)
         no_traceback(r)

@@ -165,6 +165,18 @@ def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
     assert not cut[:, np.arange(net.n_nodes) != 3].any()
     open_ended = fault_cut_off(times, [(1200.0, "b", "on")], states, net.n_nodes)
     assert open_ended[:, 3].tolist() == [False, False, True, True, True, True]
+    # two breaks that cut node 4 off only together: while both are on; a node the
+    # fault-free state itself cuts off at some hour (5) is never excused
+    both = np.zeros_like(iso)
+    both[:, 4] = both[:, 5] = True
+    normal = np.zeros_like(iso)
+    normal[2, 5] = True
+    two = [SimpleNamespace(active_faults=(), isolated=normal),
+           SimpleNamespace(active_faults=("b", "c"), isolated=both)]
+    ev = [(600.0, "b", "on"), (3000.0, "b", "off"), (1800.0, "c", "on"), (2400.0, "c", "off")]
+    m = fault_cut_off(times, ev, two, net.n_nodes)
+    assert m[:, 4].tolist() == [False, False, False, True, False, False]
+    assert not m[:, 5].any()
     p = np.full((6, net.n_nodes), 20.0)
     p[2:5, 3] = -4e6                               # only while it is cut off
     bad = pressure_check(p, net, "DDA")
@@ -176,3 +188,25 @@ def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
     still = pressure_check(p, net, "DDA", cut_off=cut)
     assert still["physical"] is False and still["negative_pressure_junctions"] == 1
     assert still["min_pressure"] == -5.0
+
+
+def test_a_run_with_two_breaks_that_cut_a_node_off_together_is_judged_without_it(tmp_path):
+    """The thesis benchmark with pipes 19 and 20 broken at once (10-14 h and 11-13 h): node
+    11 has no source while both are, and a demand-driven solve diverges there (-2e7 psi):
+    kpis.json's hydraulics leave it out while both are on and the run is physical."""
+    import yaml as _yaml
+
+    from dwqc_cli import api
+    base = _yaml.safe_load((ROOT / "scenarios" / "normal_base.yaml").read_text())
+    base["network"] = str(ROOT / "inp" / "thesis_benchmark.inp")
+    base["time"]["duration"] = "16h"
+    base["faults"] = [{"id": "b19", "type": "pipe_break", "link": 19, "start": "10:00",
+                       "end": "14:00"},
+                      {"id": "b20", "type": "pipe_break", "link": 20, "start": "11:00",
+                       "end": "13:00"}]
+    base["controller"] = {"type": "none"}
+    base.pop("evaluation", None)
+    p = tmp_path / "two.yaml"
+    p.write_text(_yaml.safe_dump(base))
+    h = api.run(p).kpis["hydraulics"]
+    assert h["physical"] is True and h["cut_off_junctions"] == 1, h

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dwqc_cli.config import Scenario
@@ -304,6 +304,7 @@ def test_generated_scenario_is_ready_for_a_pipe_break(tmp_path):
 
 
 @given(w0=st.floats(0, 40 * 3600), span=st.floats(1800, 48 * 3600))
+@settings(deadline=None)
 def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
     """The commented break lasts 4 h (at most half the window), starts inside the window and
     is repaired at least an hour (a quarter of a short window) before the window ends, so
@@ -313,7 +314,9 @@ def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
     s, e = break_times((w0, w1))
     assert w0 <= s < e
     assert e - s == pytest.approx(min(BREAK_S, span / 2))
-    assert e <= w1 - min(3600.0, span / 4) + 1e-6
+    assert e <= w1 - min(3600.0, span / 4) + 60.0      # (the start on a whole minute)
+    from dwqc_cli.config.units import clock_hm
+    assert w0 <= parse_seconds(clock_hm(s)) == s         # written as it is, inside the window
 
 
 def test_the_template_break_is_one_epanet_runs_with_water_in_it(tmp_path):
@@ -363,3 +366,25 @@ def test_no_break_to_uncomment_where_epanet_cannot_run_any(tmp_path, monkeypatch
     assert not any(ln.startswith("# faults:") for ln in gen.yaml_text.splitlines())
     note = next(ln for ln in gen.yaml_text.splitlines() if "Fault tolerance" in ln)
     assert "no pipe break to uncomment" in note and "EPANET stopped" in note
+
+
+def test_the_template_break_is_a_pipe_even_where_a_pump_is_the_bridge(tmp_path):
+    """A pump can be a critical link (here the only way from the reservoir to a loop); the
+    template's pipe_break must name a pipe, or uncommented it fails validation."""
+    from dwqc_cli import api
+    inp = ROOT / "tests" / "data" / "pump_bridge.inp"
+    gen = new_scenario(inp, 1, 2, out=tmp_path / "p.yaml", baseline=False)
+    lines = gen.yaml_text.splitlines()
+    i = next((k for k, ln in enumerate(lines) if ln.startswith("# faults:")), None)
+    if i is None:                       # no usable pipe: said so, nothing to uncomment
+        assert any("Fault tolerance" in ln for ln in lines)
+        return
+    fault = yaml.safe_load(lines[i + 1].lstrip("# ").lstrip("- "))
+    net = read_network(inp)
+    assert net.link_types[net.link_index(str(fault["link"]))] == "pipe"
+    data = yaml.safe_load(gen.yaml_text)
+    data["faults"] = [fault]
+    data["network"] = str(inp)
+    out = tmp_path / "q.yaml"
+    out.write_text(yaml.safe_dump(data))
+    assert api.validate(out) == []

@@ -185,6 +185,13 @@ def test_an_unquoted_clock_time_is_a_clock_time(write_scenario):
     assert loaded.notes == ()
     axis = parse_grid(["faults.0.start=13:10,7200"])[0]
     assert axis.values == ("13:10", 7200)
+    assert parse_grid(["faults.0.start=2020-02-30"])[0].values == ("2020-02-30",)   # no date
+    # a length of time written h:mm is read so, with a note (YAML 1.1 read 5:00 as 300 s)
+    step = load_scenario(write_scenario(GOOD.replace("control_step: 5 min", "control_step: 0:10"),
+                                        name="s.yaml"))
+    assert step.scenario.time.control_step == 600.0
+    assert any("time.control_step: '0:10' is a length of time read as 0 h 10 min" in n
+               and "'0 min 10 s' if that was meant" in n for n in step.notes), step.notes
 
 
 def test_boosters_and_monitored_nodes_that_make_no_sense_are_refused(write_scenario):

@@ -98,8 +98,8 @@ def parse_grid(items: Sequence[str]) -> list[GridAxis]:
         for t in texts:
             try:
                 values.append(yaml_value(t))
-            except yaml.YAMLError:
-                values.append(t)
+            except (yaml.YAMLError, ValueError, TypeError, OverflowError):   # e.g. 2020-02-30
+                values.append(t)      # the text: the scenario's validation names it
         axes.append(GridAxis(key=key, values=tuple(values), texts=texts))
     return axes
 

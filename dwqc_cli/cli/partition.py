@@ -98,6 +98,9 @@ def partition(
     operational state the scenario implies (normal, each fault, overlapping faults)."""
     from dwqc_cli import api
     scenario = scenario_file(scenario)
+    if out is not None:          # before any work: never among dwqc's own code
+        from dwqc_cli.io.outputs import refuse_inside_package
+        refuse_inside_package(out, "--out", "partition files")
     if as_json:
         result = api.partition(scenario, select_boosters=select)
     else:

@@ -161,6 +161,14 @@ def _seconds_fields(model: type) -> dict[str, Any]:
     return out
 
 
+CLOCK_FIELDS = ("start", "end")
+"""Time fields that are clock times (a fault's, the evaluation window's): ``10:00`` there is
+ten o'clock. Every other time field is a length of time, where ``5:00`` (read h:mm, 5 h) may
+have been meant as 5 min (m:ss, YAML 1.1's reading of it unquoted)."""
+
+_HMM = re.compile(r"^\d+:\d{1,2}(:\d{1,2})?$")
+
+
 def _as_read(seconds: float) -> str:
     """'3600 s (1 h)', '90 s (1.5 min)', '10 s'."""
     if seconds >= 3600:
@@ -191,7 +199,14 @@ def bare_time_notes(data: Any, root: type, file: str, where: str = "") -> list[s
         spec = fields.get(key)
         field = f"{where}.{key}" if where else str(key)
         if spec is True:
-            if isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
+            if isinstance(value, str) and key not in CLOCK_FIELDS and _HMM.match(value.strip()):
+                h, mm = (int(x) for x in value.strip().split(":")[:2])
+                as_h = f"{h} h" + (f" {mm} min" if mm else "")
+                as_m = f"{h} min" + (f" {mm} s" if mm else "")
+                notes.append(f"{file}: {field}: '{value}' is a length of time read as {as_h} "
+                             f"(h:mm) (fix: write it with its unit: '{as_h}', or '{as_m}' if "
+                             f"that was meant)")
+            elif isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0:
                 notes.append(f"{file}: {field}: {value:g} has no unit and is read as "
                              f"{_as_read(float(value))} (fix: write it with its unit: "
                              f"'{value:g} s'" + (f", or '{value:g} min' if minutes were meant"

@@ -162,29 +162,38 @@ def fault_cut_off(times: np.ndarray, events, states, n_nodes: int) -> np.ndarray
         The run's fault switching (RunRecord ``fault_events``).
     states : sequence of OperationalState
         The scenario's operational states (:func:`dwqc_cli.hydraulics.operational_states`):
-        each single fault's state names the nodes it cuts off (``disconnected``, ids) and
-        ``isolated`` their per-step mask; a node is taken as cut off while its fault is on.
+        a state's ``isolated`` mask (its faults held over the whole run) names the nodes its
+        faults cut off; those the fault-free state cuts off at some hour itself are not
+        counted. They are taken as cut off while every fault of the state is on (two breaks
+        that isolate a node only together: while both are).
     n_nodes : int
     """
     t = np.asarray(times, float)
     out = np.zeros((t.size, n_nodes), dtype=bool)
     on: dict[str, list[float]] = {}
-    spans: dict[str, list[tuple[float, float]]] = {}
+    active: dict[str, np.ndarray] = {}
     for when, fid, what in sorted(events, key=lambda e: e[0]):
         if what == "on":
             on.setdefault(fid, []).append(float(when))
         elif on.get(fid):
-            spans.setdefault(fid, []).append((on[fid].pop(0), float(when)))
+            s0 = on[fid].pop(0)
+            active[fid] = active.get(fid, np.zeros(t.size, bool)) | (
+                (t >= s0 - 1e-6) & (t < float(when) - 1e-6))
     for fid, starts in on.items():
-        spans.setdefault(fid, []).extend((s0, np.inf) for s0 in starts)
+        for s0 in starts:
+            active[fid] = active.get(fid, np.zeros(t.size, bool)) | (t >= s0 - 1e-6)
+    base = np.zeros(n_nodes, bool)
     for st in states:
-        if len(st.active_faults) != 1 or st.isolated is None or st.active_faults[0] not in spans:
+        if not st.active_faults and st.isolated is not None:
+            base |= np.asarray(st.isolated, bool).any(axis=0)
+    for st in states:
+        if not st.active_faults or st.isolated is None or \
+                any(f not in active for f in st.active_faults):
             continue
-        cut = np.asarray(st.isolated, bool).any(axis=0)
-        if not cut.any():
-            continue
-        for s0, s1 in spans[st.active_faults[0]]:
-            out[(t >= s0 - 1e-6) & (t < s1 - 1e-6)] |= cut
+        cut = np.asarray(st.isolated, bool).any(axis=0) & ~base
+        if cut.any():
+            when = np.logical_and.reduce([active[f] for f in st.active_faults])
+            out[when] |= cut
     return out
 
 

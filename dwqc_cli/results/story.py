@@ -252,11 +252,20 @@ def undetected_faults(kpis: dict[str, Any], scenario: Any) -> list[str]:
     if det is None or det.mode != "residual" or "operational_state_events" not in kpis:
         return []
     plant = {f.id for f in scenario.faults if f.type in PLANT_FAULTS}
-    seen = {x for e in kpis.get("operational_state_events") or [] for x in e.get("faults") or []}
-    out = []
-    for e in kpis.get("fault_events") or []:
+    events = kpis.get("fault_events") or []
+    assessed = [(float(e.get("time_h", 0.0)), set(e.get("faults") or []))
+                for e in kpis.get("operational_state_events") or []]
+    out, seen = [], set()
+    for k, e in enumerate(events):
         f = e.get("fault")
         if e.get("event") != "on" or f not in plant or f in seen:
+            continue
+        t0 = float(e["time_h"])
+        t1 = next((float(x["time_h"]) for x in events[k + 1:]
+                   if x.get("fault") == f and x.get("event") == "off"), float("inf"))
+        # named while on (or within half an hour of its repair): a false alarm naming it at
+        # another hour is no detection of it
+        if any(t0 - 1e-9 <= t <= t1 + 0.5 and f in fs for t, fs in assessed):
             continue
         out.append(f"fault {f} (on at {clock(float(e['time_h']))}) was never detected: the "
                    f"measured flows and heads stayed within the residual detector's threshold "

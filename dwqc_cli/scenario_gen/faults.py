@@ -47,7 +47,8 @@ def break_times(window: tuple[float, float]) -> tuple[float, float]:
     dur = min(BREAK_S, (w1 - w0) / 2)
     after = min(3600.0, (w1 - w0) / 4)
     start = min(np.floor((w0 + w1) / 2 / 3600.0) * 3600.0, w1 - dur - after)
-    start = max(w0, np.floor(start / 600.0) * 600.0)
+    # whole 10 min where the window allows, whole minutes at least (the YAML's HH:MM)
+    start = max(np.ceil(w0 / 60.0) * 60.0, np.floor(start / 600.0) * 600.0)
     return float(start), float(start + dur)
 
 
@@ -57,8 +58,9 @@ def _candidates(scenario, network, zones: dict[str, list[str]]) -> list[tuple[st
     from dwqc_cli.partition.zones import critical_links
 
     out = []
-    for c in sorted(critical_links(network, scenario.booster_ids, zones),
-                    key=lambda c: len(c["nodes_cut_off"])):
+    crit = [c for c in critical_links(network, scenario.booster_ids, zones)
+            if network.link_types[network.link_index(c["link"])] == "pipe"]   # (not a pump)
+    for c in sorted(crit, key=lambda c: len(c["nodes_cut_off"])):
         out.append((c["link"], f"critical pipe (`dwqc partition`): its loss leaves booster(s) "
                                f"{', '.join(c['boosters'])}, or the nodes they hold, without "
                                f"a path to any reservoir or tank"))
@@ -128,10 +130,16 @@ def _judge(scenario, network, link: str, times: tuple[float, float], normal) -> 
             with_pda, _ = check(p_sc)
             pda = with_pda is not None and with_pda["min_pressure"] > -DIVERGED and (
                 with_pda["negative_pressure_junctions"] <= base["negative_pressure_junctions"])
-        caveats.append(f"with this pipe closed: {got['message'].rstrip('.')}"
-                       + (" The nodes it cuts off keep their demands under demand-driven "
-                          "analysis; uncomment the hydraulics line above with it." if pda
-                          else ""))
+        what = (f"EPANET's hydraulic solution diverges (pressures down to "
+                f"{got['min_pressure']:.3g} {got['pressure_unit']})" if diverged else
+                f"EPANET gives negative pressure at {got['negative_pressure_junctions']} "
+                f"junctions (down to {got['min_pressure']:.1f} {got['pressure_unit']}), more "
+                f"than without the break")
+        caveats.append(f"with this pipe closed {what}: "
+                       + ("pressure-driven demands mend it; uncomment the hydraulics line "
+                          "above with it" if pda else
+                          "pressure-driven demands do not mend it either; the run's results "
+                          "with this break are not physical"))
     if idle:
         caveats.append("in the fault-free run this pipe carries (almost) no water over the "
                        "break's hours: closing it changes nothing there, and the residual "
