@@ -11,7 +11,7 @@ import pytest
 from dwqc_cli.control.faultswitch import FaultSwitched
 from dwqc_cli.plant import read_network
 
-from conftest import INP
+from conftest import INP, ROOT
 from test_dssrfmpc import BOOSTERS, NODES, _run
 
 
@@ -78,3 +78,26 @@ def test_decentralized_agents_the_fault_leaves_normal_keep_the_normal_controller
         assert all(kept.get(b, 0) > 0 for b in ctrl.faulted.agent_boosters[a]), (a, kept)
     for a in disturbed:
         assert all(kept.get(b, 0) == 0 for b in ctrl.faulted.agent_boosters[a]), (a, kept)
+
+
+def test_a_fault_states_anchor_is_not_the_plans_weight():
+    """weights.u anchors the boosters at the plan in a generated scenario (10); a fault state
+    drops the plan and anchors at the constant dose, where that weight held the boosters at
+    it through a break with their nodes far out of band (ky10 with dosing pumps, an open break:
+    0.343 against constant dosing's 0.405; at 0.05: 0.381): there the anchor takes 0.05 unless
+    weights.u_fault says otherwise; without a plan every state keeps weights.u."""
+    from dwqc_cli.config.models import RFMPCSettings, Weights
+    from dwqc_cli.control.zone import Zone, zone_settings
+    from dwqc_cli.config import load_scenario
+    w = Weights(u=10.0)
+    assert (w.of_state(False, True), w.of_state(True, True), w.of_state(True, False)) == (
+        10.0, 0.05, 10.0)
+    assert Weights(u=10.0, u_fault=2.0).of_state(True, True) == 2.0
+    assert Weights(u=0.01).of_state(True, True) == 0.01          # never raised
+    sc = load_scenario(ROOT / "scenarios" / "pipe17_break.yaml").scenario
+    z = Zone("z", (sc.booster_ids[0],), (sc.monitored_ids[0],))
+    eps = {n: 0.03 for n in sc.monitored_ids}
+    for ff, want in (("none", 10.0), ("plant_schedule", 0.05)):
+        c = RFMPCSettings(weights=Weights(u=10.0), feedforward=ff)
+        assert zone_settings(sc, c, z, eps, faulted=True).u_weight == want
+        assert zone_settings(sc, c, z, eps).u_weight == 10.0

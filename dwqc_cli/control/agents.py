@@ -109,7 +109,8 @@ class QPFactory:
         # the plan was made for the fault-free plant: a fault state's QPs go back to the
         # constant anchor and the band's reference
         zs = zone_settings(self.scenario, self.settings, z, self.eps, cost,
-                           self.plan if not st.info.faults else None)
+                           self.plan if not st.info.faults else None,
+                           faulted=bool(st.info.faults))
         if accurate:
             # the centralised comparator is a yardstick: solved to 1e-6, far below the agents'
             # tolerance, so that cost ratios measure cooperation, not OSQP's stopping point

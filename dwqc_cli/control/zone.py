@@ -68,7 +68,7 @@ class ZoneSettings:
 
 def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
                   eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None,
-                  plan=None) -> ZoneSettings:
+                  plan=None, faulted: bool = False) -> ZoneSettings:
     """The zone QP's numbers from the scenario (bands, bounds, initial values) and the
     controller settings.
 
@@ -91,6 +91,9 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         the node's band from the evaluation window's first step on and unclipped before it
         (the warm-up, whose band the scenario does not judge: the plan's dosing there sets up
         the window), not with ``objective: economic``.
+    faulted : bool
+        A fault state's QP (no plan): the input anchor's weight is
+        :meth:`Weights.of_state` of a fault state (``weights.u_fault``).
 
     Returns
     -------
@@ -134,7 +137,8 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         band_lo=lo, band_hi=hi, safety_zone=eps, u_plan=u_plan, ref_plan=ref_plan,
         plan_lo=plan_lo, plan_hi=plan_hi,
         reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
-        slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.u,
+        slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.of_state(
+            faulted, c.feedforward == "plant_schedule"),
         chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,
         u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
                             else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
