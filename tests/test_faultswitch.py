@@ -80,24 +80,33 @@ def test_decentralized_agents_the_fault_leaves_normal_keep_the_normal_controller
         assert all(kept.get(b, 0) == 0 for b in ctrl.faulted.agent_boosters[a]), (a, kept)
 
 
-def test_a_fault_states_anchor_is_not_the_plans_weight():
-    """weights.u anchors the boosters at the plan in a generated scenario (10); a fault state
-    drops the plan and anchors at the constant dose, where that weight held the boosters at
-    it through a break with their nodes far out of band (ky10 with dosing pumps, an open break:
-    0.343 against constant dosing's 0.405; at 0.05: 0.381): there the anchor takes 0.05 unless
-    weights.u_fault says otherwise; without a plan every state keeps weights.u."""
+def test_a_fault_state_keeps_the_plans_inputs_as_its_anchor_with_the_bands_reference():
+    """The plan was judged under the declared faults, playing its inputs through them: a fault
+    state's QPs keep those inputs as the anchor (before: the constant dose, which held
+    ky10's I-Pump-6 at 0.05-0.08 mg/L for 20 h of an open break with its nodes far below the
+    band: 0.343 in band against constant dosing's 0.405; now 0.425) with weights.u (or
+    weights.u_fault), but track the band's reference, not the plan's fault-free response,
+    and have no plan band rows."""
+    from types import SimpleNamespace as NS
+
+    from dwqc_cli.config import load_scenario
     from dwqc_cli.config.models import RFMPCSettings, Weights
     from dwqc_cli.control.zone import Zone, zone_settings
-    from dwqc_cli.config import load_scenario
-    w = Weights(u=10.0)
-    assert (w.of_state(False, True), w.of_state(True, True), w.of_state(True, False)) == (
-        10.0, 0.05, 10.0)
-    assert Weights(u=10.0, u_fault=2.0).of_state(True, True) == 2.0
-    assert Weights(u=0.01).of_state(True, True) == 0.01          # never raised
+    assert Weights(u=10.0).of_state(True) == 10.0 and Weights(u=10.0).of_state(False) == 10.0
+    assert Weights(u=10.0, u_fault=2.0).of_state(True) == 2.0
+    assert Weights(u=10.0, u_fault=2.0).of_state(False) == 10.0
     sc = load_scenario(ROOT / "scenarios" / "pipe17_break.yaml").scenario
     z = Zone("z", (sc.booster_ids[0],), (sc.monitored_ids[0],))
     eps = {n: 0.03 for n in sc.monitored_ids}
-    for ff, want in (("none", 10.0), ("plant_schedule", 0.05)):
-        c = RFMPCSettings(weights=Weights(u=10.0), feedforward=ff)
-        assert zone_settings(sc, c, z, eps, faulted=True).u_weight == want
-        assert zone_settings(sc, c, z, eps).u_weight == 10.0
+    K, B, M = 20, len(sc.booster_ids), len(sc.monitored_ids)
+    u = np.full((K, B), 0.41)
+    y = np.full((K + 1, M), 0.27)
+    plan = NS(u=u, u_model=None, y=y)
+    c = RFMPCSettings(weights=Weights(u=10.0, u_fault=3.0), feedforward="plant_schedule")
+    normal = zone_settings(sc, c, z, eps, plan=plan)
+    fault = zone_settings(sc, c, z, eps, plan=plan, faulted=True)
+    assert np.allclose(normal.u_plan, 0.41) and np.allclose(fault.u_plan, 0.41)
+    assert normal.u_weight == 10.0 and fault.u_weight == 3.0
+    assert np.allclose(normal.ref_plan[-1], 0.27)              # the plan's response
+    assert np.allclose(fault.ref_plan, normal.reference)       # the band's reference
+    assert fault.plan_lo is None and fault.plan_hi is None

@@ -125,9 +125,11 @@ def test_a_run_says_which_plan_it_followed_and_holds_what_the_plan_holds(net1):
     assert k["in_band_fraction_overall"] >= k["constant_dosing"]["in_band_fraction_overall"] - 0.005
 
 
-def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):
-    """Distributed mode: the normal state's QPs follow the plan, a fault state's go back to the
-    constant anchor and the band's reference (the plan's hydraulics are not theirs)."""
+def test_fault_states_keep_the_plans_inputs_but_not_its_fault_free_response(net1):
+    """Distributed mode: the normal state's QPs follow the plan; a fault state's keep its
+    inputs as their anchor (the plan was judged under the declared fault) but track the band's
+    reference, not the plan's response (the plan's hydraulics are not theirs), with no plan
+    band rows."""
     from dwqc_cli.control import build_controller
     path, _ = net1
     loaded, net = pipeline.load_checked(path, {
@@ -140,7 +142,9 @@ def test_fault_states_drop_the_plan_made_for_the_fault_free_plant(net1):
     normal = [q for k, st in ctrl.sets.items() if not k for q in st.qps.values() if q]
     faulty = [q for k, st in ctrl.sets.items() if k for q in st.qps.values() if q]
     assert normal and all(q.s.u_plan is not None for q in normal)
-    assert faulty and all(q.s.u_plan is None and q.s.ref_plan is None for q in faulty)
+    assert faulty and all(q.s.u_plan is not None and q.s.plan_lo is None for q in faulty)
+    assert all(np.allclose(q.s.ref_plan, q.s.reference) for q in faulty)
+    assert not all(np.allclose(q.s.ref_plan, q.s.reference) for q in normal)
 
 
 

@@ -175,12 +175,6 @@ class ClairvoyantSettings(ControllerSettings):
                                "map's error there and the SETPOINT boosters' inflows seen")
 
 
-FAULT_ANCHOR_WEIGHT = 0.05
-"""A fault state's input-anchor weight where ``weights.u`` anchors the plan (the default of
-``weights.u``): measured on the fault bench, the plan's 10 there held the boosters at their
-constant doses through a break even with their nodes far out of band (docs/planning.md)."""
-
-
 class Weights(Strict):
     tracking: float = Field(1.0, ge=0, description="weight on (y_ref - y)^2")
     du: float = Field(1.0, ge=0, description="lambda: weight on (delta u)^2")
@@ -188,25 +182,15 @@ class Weights(Strict):
                      "u_nominal = the booster's initial value: anchors boosters that no "
                      "monitored node needs, which would otherwise drift on a flat cost")
     u_fault: float | None = Field(
-        None, ge=0, description="weight on (u - initial)^2 in the QPs of a fault state (the "
-        "plan is not tracked there); default weights.u, except with feedforward: "
-        "plant_schedule, where weights.u holds the boosters at the plan and a fault state's "
-        "anchor at the constant dose takes 0.05 (only keeping boosters no node needs from "
-        "drifting)")
+        None, ge=0, description="weight on (u - anchor)^2 in the QPs of a fault state, where "
+        "the anchor is the plan's inputs (feedforward: plant_schedule; the plan was judged "
+        "under the declared faults) or the initial values; default weights.u")
     nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
 
-    def of_state(self, faulted: bool, plan_tracked: bool) -> float:
-        """The input anchor's weight in a QP: ``u``, or in a fault state ``u_fault`` (default:
-        ``u``, or 0.05 where ``u`` is the plan's anchor, ``plan_tracked``)."""
-        if not faulted:
-            return float(self.u)
-        if self.u_fault is not None:
-            return float(self.u_fault)
-        return float(min(self.u, FAULT_ANCHOR_WEIGHT)) if plan_tracked else float(self.u)
-    chlorine: float = Field(30.0, gt=0, description="economic objective: cost of 1 mg/L on "
-                            "every booster over the whole horizon, flow-weighted (normalised "
-                            "mass); 30 keeps its gradient well above the solver tolerance and "
-                            "its band multipliers below the exact penalty")
+    def of_state(self, faulted: bool) -> float:
+        """The input anchor's weight in a QP: ``u``, or in a fault state ``u_fault`` where
+        set."""
+        return float(self.u_fault if faulted and self.u_fault is not None else self.u)
 
 
 class Switching(Strict):

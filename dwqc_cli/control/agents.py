@@ -106,10 +106,10 @@ class QPFactory:
         z = Zone(name, boosters, nodes)
         cost = (self.costs.get(st.info.faults, self.costs[frozenset()])
                 if self.costs is not None else None)
-        # the plan was made for the fault-free plant: a fault state's QPs go back to the
-        # constant anchor and the band's reference
-        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost,
-                           self.plan if not st.info.faults else None,
+        # a fault state's QPs keep the plan's inputs as their anchor (the plan was judged
+        # under the declared faults) with the band's reference (its response is the
+        # fault-free flows'): zone_settings(faulted=True)
+        zs = zone_settings(self.scenario, self.settings, z, self.eps, cost, self.plan,
                            faulted=bool(st.info.faults))
         if accurate:
             # the centralised comparator is a yardstick: solved to 1e-6, far below the agents'

@@ -92,8 +92,10 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         (the warm-up, whose band the scenario does not judge: the plan's dosing there sets up
         the window), not with ``objective: economic``.
     faulted : bool
-        A fault state's QP (no plan): the input anchor's weight is
-        :meth:`Weights.of_state` of a fault state (``weights.u_fault``).
+        A fault state's QP: the anchor is still the plan's inputs (they were judged under the
+        declared faults) but the reference is the band's, not the plan's fault-free response
+        (no plan band rows either); the anchor's weight is :meth:`Weights.of_state` of a
+        fault state (``weights.u_fault``, default ``weights.u``).
 
     Returns
     -------
@@ -126,6 +128,11 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         ref_plan = np.where(warm, y, np.clip(y, lo, hi))
         plan_lo = np.where(warm, y, np.maximum(y, lo))
         plan_hi = np.where(warm, y, np.minimum(y, hi))
+        if faulted:
+            # the plan's inputs were judged under the declared faults (planning.faults), its
+            # response is the fault-free flows': the anchor stays, the reference is the band's
+            ref_plan = np.broadcast_to(ref, y.shape).copy()
+            plan_lo = plan_hi = None
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
@@ -138,7 +145,7 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
         plan_lo=plan_lo, plan_hi=plan_hi,
         reference=ref, node_weights=0.0 * w if economic else w, du_weight=c.weights.du,
         slack_penalty=c.slack_penalty, u_weight=0.0 if economic else c.weights.of_state(
-            faulted, c.feedforward == "plant_schedule"),
+            faulted),
         chlorine_cost=np.asarray(chlorine_cost)[:, cols] if economic else None,
         u_nominal=np.array([bmap[b].initial if bmap[b].initial is not None
                             else min(max(0.3, bmap[b].u_min), bmap[b].u_max) for b in zone.boosters]),
