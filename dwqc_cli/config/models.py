@@ -186,6 +186,10 @@ class Weights(Strict):
         "the anchor is the plan's inputs (feedforward: plant_schedule; the plan was judged "
         "under the declared faults) or the initial values; default weights.u")
     nodes: dict[str, float] = Field(default_factory=dict, description="per-node tracking weight")
+    chlorine: float = Field(30.0, gt=0, description="economic objective: cost of 1 mg/L on "
+                            "every booster over the whole horizon, flow-weighted (normalised "
+                            "mass); 30 keeps its gradient well above the solver tolerance and "
+                            "its band multipliers below the exact penalty")
 
     def of_state(self, faulted: bool) -> float:
         """The input anchor's weight in a QP: ``u``, or in a fault state ``u_fault`` where
