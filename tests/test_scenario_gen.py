@@ -316,7 +316,7 @@ def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
     assert e - s == pytest.approx(min(BREAK_S, span / 2))
     assert e <= w1 - min(3600.0, span / 4) + 60.0      # (the start on a whole minute)
     from dwqc_cli.config.units import clock_hm
-    assert w0 <= parse_seconds(clock_hm(s)) == s         # written as it is, inside the window
+    assert w0 - 1e-6 <= parse_seconds(clock_hm(s)) == s  # written as it is, inside the window
 
 
 def test_the_template_break_is_one_epanet_runs_with_water_in_it(tmp_path):

@@ -66,6 +66,24 @@ class ZoneSettings:
     chlorine_cost: np.ndarray | None = None
 
 
+def _plan_rows(scenario: Scenario, zone: Zone, plan, cols: list, dt: float, ref: np.ndarray,
+               lo: np.ndarray, hi: np.ndarray, faulted: bool) -> tuple:
+    """(u_plan, ref_plan, plan_lo, plan_hi) of :func:`zone_settings` (its ``plan`` and
+    ``faulted``): the anchor, the reference and the levels the band rows admit."""
+    u_plan = np.asarray(plan.u if plan.u_model is None else plan.u_model, float)[:, cols]
+    rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
+    y = np.asarray(plan.y, float)[:, rows]
+    y = np.where(np.isfinite(y), y, ref)
+    if faulted:
+        # the plan's inputs were judged under the declared faults (planning.faults), its
+        # response is the fault-free flows': the anchor stays, the reference is the band's
+        return u_plan, np.broadcast_to(ref, y.shape).copy(), None, None
+    first = window_steps(scenario, dt, y.shape[0])
+    warm = (np.arange(y.shape[0]) < (first[0] if first.size else 0))[:, None]
+    return (u_plan, np.where(warm, y, np.clip(y, lo, hi)), np.where(warm, y, np.maximum(y, lo)),
+            np.where(warm, y, np.minimum(y, hi)))
+
+
 def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
                   eps_by_node: dict[str, float], chlorine_cost: np.ndarray | None = None,
                   plan=None, faulted: bool = False) -> ZoneSettings:
@@ -119,20 +137,8 @@ def zone_settings(scenario: Scenario, c: RFMPCSettings, zone: Zone,
     eps = np.array([eps_by_node[n] for n in zone.nodes])
     u_plan = ref_plan = plan_lo = plan_hi = None
     if plan is not None and not economic:
-        u_plan = np.asarray(plan.u if plan.u_model is None else plan.u_model, float)[:, cols]
-        rows = [scenario.monitored_ids.index(n) for n in zone.nodes]
-        y = np.asarray(plan.y, float)[:, rows]
-        y = np.where(np.isfinite(y), y, ref)
-        first = window_steps(scenario, dt, y.shape[0])
-        warm = (np.arange(y.shape[0]) < (first[0] if first.size else 0))[:, None]
-        ref_plan = np.where(warm, y, np.clip(y, lo, hi))
-        plan_lo = np.where(warm, y, np.maximum(y, lo))
-        plan_hi = np.where(warm, y, np.minimum(y, hi))
-        if faulted:
-            # the plan's inputs were judged under the declared faults (planning.faults), its
-            # response is the fault-free flows': the anchor stays, the reference is the band's
-            ref_plan = np.broadcast_to(ref, y.shape).copy()
-            plan_lo = plan_hi = None
+        u_plan, ref_plan, plan_lo, plan_hi = _plan_rows(scenario, zone, plan, cols, dt, ref,
+                                                        lo, hi, faulted)
     return ZoneSettings(
         horizon=int(round(c.prediction_horizon / dt)),
         control_horizon=int(round(c.control_horizon / dt)),
