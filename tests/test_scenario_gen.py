@@ -303,10 +303,11 @@ def test_generated_scenario_is_ready_for_a_pipe_break(tmp_path):
     assert f.end - f.start == 4 * 3600.0
 
 
-@given(w0=st.floats(0, 40 * 3600), span=st.floats(1800, 48 * 3600))
+@given(w0=st.integers(0, 40 * 3600).map(float), span=st.integers(1800, 48 * 3600).map(float))
 @settings(deadline=None)
 def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
-    """The commented break lasts 4 h (at most half the window), starts inside the window and
+    """(Windows in whole seconds, as control steps are.) The commented break lasts 4 h (at
+    most half the window), starts inside the window and
     is repaired at least an hour (a quarter of a short window) before the window ends, so
     uncommented the run sees the repair too (Richmond's 6 h window: it ended at the end)."""
     from dwqc_cli.scenario_gen.faults import BREAK_S, break_times
@@ -316,7 +317,7 @@ def test_the_template_break_ends_inside_the_window_with_time_after_it(w0, span):
     assert e - s == pytest.approx(min(BREAK_S, span / 2))
     assert e <= w1 - min(3600.0, span / 4) + 60.0      # (the start on a whole minute)
     from dwqc_cli.config.units import clock_hm
-    assert w0 - 1e-6 <= parse_seconds(clock_hm(s)) == s  # written as it is, inside the window
+    assert w0 <= parse_seconds(clock_hm(s)) == s         # written as it is, inside the window
 
 
 def test_the_template_break_is_one_epanet_runs_with_water_in_it(tmp_path):
