@@ -147,7 +147,7 @@ def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
     """A break that cuts junctions off from every source leaves EPANET's pressures there
     meaningless (a demand-driven solve diverges on them: -4e6 psi on ky6): those node-steps
     are left out and counted, the rest of the network is judged as before; the mask follows
-    the run's fault events and the states' cut-off nodes."""
+    the faults' times (the one activity test) and the states' cut-off nodes."""
     from types import SimpleNamespace
 
     import numpy as np
@@ -160,10 +160,12 @@ def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
     iso[:, 3] = True                               # the break's state: node 3 cut off
     states = [SimpleNamespace(active_faults=(), isolated=np.zeros_like(iso)),
               SimpleNamespace(active_faults=("b",), isolated=iso)]
-    cut = fault_cut_off(times, [(1200.0, "b", "on"), (3000.0, "b", "off")], states, net.n_nodes)
+    b = SimpleNamespace(id="b", start=1200.0, end=3000.0)
+    cut = fault_cut_off(times, [b], states, net.n_nodes)
     assert cut[:, 3].tolist() == [False, False, True, True, True, False]
     assert not cut[:, np.arange(net.n_nodes) != 3].any()
-    open_ended = fault_cut_off(times, [(1200.0, "b", "on")], states, net.n_nodes)
+    open_ended = fault_cut_off(times, [SimpleNamespace(id="b", start=1200.0, end=None)], states,
+                               net.n_nodes)
     assert open_ended[:, 3].tolist() == [False, False, True, True, True, True]
     # two breaks that cut node 4 off only together: while both are on; a node the
     # fault-free state itself cuts off at some hour (5) is never excused
@@ -173,7 +175,8 @@ def test_nodes_a_fault_cuts_off_are_left_out_while_it_is_on():
     normal[2, 5] = True
     two = [SimpleNamespace(active_faults=(), isolated=normal),
            SimpleNamespace(active_faults=("b", "c"), isolated=both)]
-    ev = [(600.0, "b", "on"), (3000.0, "b", "off"), (1800.0, "c", "on"), (2400.0, "c", "off")]
+    ev = [SimpleNamespace(id="b", start=600.0, end=3000.0),
+          SimpleNamespace(id="c", start=1800.0, end=2400.0)]
     m = fault_cut_off(times, ev, two, net.n_nodes)
     assert m[:, 4].tolist() == [False, False, False, True, False, False]
     assert not m[:, 5].any()

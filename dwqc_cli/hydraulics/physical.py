@@ -150,7 +150,7 @@ def scenario_hydraulics(scenario: Any, network: Any) -> dict:
                           st.record.flow)
 
 
-def fault_cut_off(times: np.ndarray, events, states, n_nodes: int) -> np.ndarray:
+def fault_cut_off(times: np.ndarray, faults, states, n_nodes: int) -> np.ndarray:
     """(T, N) bool: the nodes the faults active at each of ``times`` cut off from every
     reservoir and tank.
 
@@ -158,8 +158,9 @@ def fault_cut_off(times: np.ndarray, events, states, n_nodes: int) -> np.ndarray
     ----------
     times : (T,) array
         Record times, s.
-    events : sequence of (time_s, fault id, "on" | "off")
-        The run's fault switching (RunRecord ``fault_events``).
+    faults : sequence of faults
+        The scenario's faults (id, start, end: :func:`dwqc_cli.config.units.active_between`
+        says when each is on).
     states : sequence of OperationalState
         The scenario's operational states (:func:`dwqc_cli.hydraulics.operational_states`):
         a state's ``isolated`` mask (its faults held over the whole run) names the nodes its
@@ -168,20 +169,11 @@ def fault_cut_off(times: np.ndarray, events, states, n_nodes: int) -> np.ndarray
         that isolate a node only together: while both are).
     n_nodes : int
     """
+    from dwqc_cli.config.units import active_between
     t = np.asarray(times, float)
     out = np.zeros((t.size, n_nodes), dtype=bool)
-    on: dict[str, list[float]] = {}
-    active: dict[str, np.ndarray] = {}
-    for when, fid, what in sorted(events, key=lambda e: e[0]):
-        if what == "on":
-            on.setdefault(fid, []).append(float(when))
-        elif on.get(fid):
-            s0 = on[fid].pop(0)
-            active[fid] = active.get(fid, np.zeros(t.size, bool)) | (
-                (t >= s0 - 1e-6) & (t < float(when) - 1e-6))
-    for fid, starts in on.items():
-        for s0 in starts:
-            active[fid] = active.get(fid, np.zeros(t.size, bool)) | (t >= s0 - 1e-6)
+    active = {f.id: np.array([active_between(f.start, f.end, x) for x in t], dtype=bool)
+              for f in faults}
     base = np.zeros(n_nodes, bool)
     for st in states:
         if not st.active_faults and st.isolated is not None:
@@ -202,11 +194,13 @@ def run_hydraulics(loaded: Any, network: Any, record: Any) -> dict:
     :func:`pressure_check` with the nodes a fault cuts off from every source left out while
     it is on (the operational states are EPANET runs the partition and the detector already
     made, kept in memory)."""
+    from dwqc_cli.config.models import PLANT_FAULTS
     sc = getattr(loaded, "scenario", loaded)
+    plant = [f for f in sc.faults if f.type in PLANT_FAULTS]
     cut = None
-    if record.fault_events:
+    if plant:
         from dwqc_cli.hydraulics.states import operational_states
-        cut = fault_cut_off(record.times, record.fault_events,
-                            operational_states(loaded, network), network.n_nodes)
+        cut = fault_cut_off(record.times, plant, operational_states(loaded, network),
+                            network.n_nodes)
     return pressure_check(record.pressure, network, sc.hydraulics.demand_model, record.flow,
                           cut_off=cut)

@@ -83,11 +83,14 @@ def _candidates(scenario, network, zones: dict[str, list[str]]) -> list[tuple[st
     return out
 
 
-def _judge(scenario, network, link: str, times: tuple[float, float], normal) -> tuple:
+def _judge(scenario, network, link: str, times: tuple[float, float], normal, base: dict
+           ) -> tuple:
     """(rank, caveats, needs_pda) of breaking ``link``: rank (fails, diverges, adds negative
-    pressures, idle) with 0 for each count it passes."""
+    pressures, idle) with 0 for each count it passes. ``base``: the fault-free run's
+    :func:`pressure_check`."""
     from dwqc_cli.config.checks import resolved_duration
     from dwqc_cli.config.faults import PipeBreak
+    from dwqc_cli.control.supervisor import FLOW_FLOOR
     from dwqc_cli.hydraulics.physical import DIVERGED, pressure_check
     from dwqc_cli.hydraulics.states import state_hydraulics
 
@@ -112,16 +115,18 @@ def _judge(scenario, network, link: str, times: tuple[float, float], normal) -> 
         return (1, 1, 1, 1), (f"EPANET cannot balance the network with this pipe closed "
                               f"from the start, as the break's own model is identified ({err}):"
                               f" uncommenting it stops the run",), False
-    base = pressure_check(normal.record.pressure, network, dm, normal.record.flow)
     diverged = int(got["min_pressure"] < -DIVERGED)
     extra = int(got["negative_pressure_junctions"] > base["negative_pressure_junctions"])
     j = network.link_index(link)
     dt = float(scenario.time.control_step)
     steps = np.arange(times[0], times[1], dt)
     flow = np.array([abs(float(normal.record.flow[normal.record.at(t), j])) for t in steps])
+    # idle as the residual detector reads flows: against the link's mean |flow|, floored at
+    # FLOW_FLOOR of the median link's, within the detection threshold
     mean = np.abs(np.asarray(normal.record.flow)).mean(axis=0)
-    scale = max(float(mean[j]), 1e-3 * float(np.median(mean)), 1e-9)
-    idle = int(flow.size == 0 or float(flow.max()) <= 0.05 * scale)
+    scale = max(float(mean[j]), FLOW_FLOOR * float(np.median(mean)), 1e-9)
+    det = getattr(scenario.controller, "fault_detection", None)
+    idle = int(flow.size == 0 or float(flow.max()) <= (det.threshold if det else 0.05) * scale)
     caveats, pda = [], False
     if diverged or extra:
         if dm == "DDA":
@@ -164,23 +169,24 @@ def break_candidate(scenario, network, zones: dict[str, list[str]],
         The evaluation window, s.
     """
     from dwqc_cli.hydraulics import operational_states
+    from dwqc_cli.hydraulics.physical import pressure_check
 
     cands = _candidates(scenario, network, zones)
     normal = operational_states(scenario, network)[0]
     if not cands or not normal.ok:
         return None
     times = break_times(window)
+    base = pressure_check(normal.record.pressure, network, scenario.hydraulics.demand_model,
+                          normal.record.flow)
     best = None
-    tried = 0
     for k, (link, why) in enumerate(cands[:MAX_TRIED]):
-        tried += 1
-        rank, caveats, pda = _judge(scenario, network, link, times, normal)
+        rank, caveats, pda = _judge(scenario, network, link, times, normal, base)
         if best is None or (rank, k) < best[0]:
             best = ((rank, k), BreakTemplate(link, why, *times, caveats, pda,
                                              fails=bool(rank[0])))
         if not any(rank):
             break
-    return replace(best[1], tried=tried)
+    return replace(best[1], tried=k + 1)
 
 
 def fault_comment(t: BreakTemplate) -> list[str]:
