@@ -19,5 +19,10 @@ boosters:
   - {node: 24, type: SETPOINT, u_min: 0.0, u_max: 1.0, initial: 0.3}
 monitored: [3, 4, 6, 7, 9, 11, 12, 13, 15, 16, 22, 23, 27]
 evaluation: {start: 6h, end: 30h}
+# The .inp's quality tolerance (0.01 mg/L) is a tenth of the band: EPANET merges water that
+# differs by less into one segment, which a linear model cannot follow. The estimation
+# experiments run at 0.001 mg/L (the plant and the validation run keep the .inp's 0.01):
+# validation max error 0.015 -> 0.011 mg/L (docs/identification.md).
+identification: {experiment_tolerance_mg_L: 0.001}
 controller:
   type: constant

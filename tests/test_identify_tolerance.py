@@ -68,3 +68,23 @@ def test_the_plants_merging_is_measured_and_the_bounds_cover_the_plant(short):
     assert r.fit["validation_inside_bounds_fraction"] >= 0.99
     # the bound includes the merging allowance at every step
     assert (r.model.output_error[1:] >= np.array([merge[n] for n in r.model.nodes]) - 1e-12).all()
+
+
+def test_benchmark_identification_meets_the_thesis_validation_bars():
+    """``dwqc identify`` of the pipe-17 scenario (its own settings: the benchmark's estimation
+    experiments at 0.001 mg/L, the validation run on the plant at the .inp's 0.01): every state
+    validates at RMSE <= 0.005 and max error <= 0.015 mg/L at every monitored node, inside its
+    bounds."""
+    from dwqc_cli.identify.artifacts import identify_all
+    from dwqc_cli.pipeline import identification_settings
+    ld = load_scenario(ROOT / "scenarios" / "pipe17_break.yaml")
+    settings = identification_settings(ld.scenario)
+    assert settings.experiment_tolerance_mg_L == pytest.approx(1e-3)
+    results, _ = identify_all(ld, read_network(ld.scenario.network), settings)
+    assert {r.model.state for r in results} == {"normal", "pipe17"}
+    for r in results:
+        assert r.fit["plant_quality_tolerance_mg_L"] == pytest.approx(0.01)
+        for n, d in r.fit["nodes"].items():
+            assert d["validation_rmse_mg_L"] <= 0.005, (r.model.state, n, d)
+            assert d["validation_max_abs_mg_L"] <= 0.015, (r.model.state, n, d)
+        assert r.fit["validation_inside_bounds_fraction"] >= 0.99
