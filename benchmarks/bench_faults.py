@@ -20,6 +20,10 @@ band overall, during the fault, in the 6 h after the repair, chlorine (kg); for 
 detection delays of the break and the repair (min, from ``operational_state_events``) and the
 controller's steps on the fault-state models. ``--residual``: rfmpc with the residual
 fault detector (measured flows against each state's predicted ones) instead.
+``--clairvoyant``: a fourth closed loop, the clairvoyant yardstick (the best hourly schedule
+for this very plant, break included, knowing its future: planning.clairvoyant), which says
+how much of the break and the 6 h after it any schedule holds (it minimises the violation
+over the whole window, so it bounds what is attainable there only roughly).
 
 ``--detection`` runs no closed loop: per network, the generated residual detector is replayed
 on the plant's hydraulics (what it reads, flows and heads, no booster changes) with the break,
@@ -143,7 +147,8 @@ def the_break(scen: Path, sc, part: dict, monitored: list[str], pipe: str | None
 
 
 def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
-          residual: bool = False, booster_type: str = "SETPOINT") -> dict:
+          residual: bool = False, booster_type: str = "SETPOINT",
+          clairvoyant: bool = False) -> dict:
     """Generate, break, run the three controllers on one network: a JSON-able row."""
     from dwqc_cli import api
     from dwqc_cli.config import load_scenario
@@ -177,6 +182,9 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
             "constant": _with(broken, work / f"{name}_constant.yaml",
                               controller={"type": "constant", "values": gen.constant_values}),
             "pi": _with(broken, work / f"{name}_pi.yaml", controller={"type": "pi"})}
+    if clairvoyant:
+        runs["clairvoyant"] = _with(broken, work / f"{name}_clairvoyant.yaml",
+                                    controller={"type": "clairvoyant"})
     row["fault_detection"] = load_scenario(broken).scenario.controller.fault_detection.mode
     for label, path in runs.items():
         t0 = time.perf_counter()
@@ -198,7 +206,8 @@ def chain(name: str, k: int, m: int, hours: float, work: Path, pipe: str | None,
 
 
 def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: str | None,
-              residual: bool = False, booster_type: str = "SETPOINT") -> dict:
+              residual: bool = False, booster_type: str = "SETPOINT",
+              clairvoyant: bool = False) -> dict:
     """:func:`chain` in a child process (row with its wall time); ``spec`` as
     :func:`size_of`."""
     name, k, m = size_of(spec)
@@ -207,7 +216,8 @@ def run_child(spec: str, hours: float, timeout: float, pipe: str | None, work: s
         wdir.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, __file__, "--child", spec, "--hours", str(hours),
                "--work", str(wdir)] + (["--pipe", f"{name}={pipe}"] if pipe else []) + (
-                   ["--residual"] if residual else []) + ["--booster-type", booster_type]
+                   ["--residual"] if residual else []) + ["--booster-type", booster_type] + (
+                   ["--clairvoyant"] if clairvoyant else [])
         t0 = time.perf_counter()
         try:
             p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
@@ -239,7 +249,9 @@ def table(rows: list[dict]) -> None:
         if "error" in r:
             print(f"| {r['network']} | error: {r['error']} |")
             continue
-        for c in ("rfmpc", "constant", "pi"):
+        for c in ("rfmpc", "constant", "pi", "clairvoyant"):
+            if c not in r:
+                continue
             x = r[c]
             det = (f"{_f(x.get('detect_min'), '.0f')} / {_f(x.get('repair_detect_min'), '.0f')}"
                    if c == "rfmpc" else "")
@@ -464,6 +476,9 @@ def main() -> None:
                     "48 h run again on a plant with demands off by +-this (0: skip)")
     ap.add_argument("--booster-type", default="SETPOINT", choices=["SETPOINT", "FLOWPACED"],
                     help="the generated boosters' type (FLOWPACED: dosing pumps)")
+    ap.add_argument("--clairvoyant", action="store_true",
+                    help="also the clairvoyant yardstick under the break (what any schedule "
+                    "holds)")
     ap.add_argument("--child")
     ap.add_argument("--json", type=Path, help="write the rows here")
     ap.add_argument("--compare", nargs=2, type=Path, metavar=("BEFORE", "AFTER"))
@@ -491,12 +506,12 @@ def main() -> None:
     if a.child:
         name, k, m = size_of(a.child)
         print(json.dumps(chain(name, k, m, a.hours, Path(a.work), pipes.get(name),
-                               a.residual, a.booster_type), default=float))
+                               a.residual, a.booster_type, a.clairvoyant), default=float))
         return
     rows = []
     for spec in a.networks:
         row = run_child(spec, a.hours, a.timeout, pipes.get(size_of(spec)[0]), a.work,
-                        a.residual, a.booster_type)
+                        a.residual, a.booster_type, a.clairvoyant)
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
         if a.json:

@@ -240,6 +240,14 @@ def scenario_new(inp: str | Path, boosters: int, monitored: int, out: str | Path
     out = Path(out)
     from dwqc_cli.io.outputs import refuse_inside_package
     refuse_inside_package(out, "--out", "scenarios")
+    if out.is_symlink() or out.is_dir():
+        raise ScenarioError("is a directory or a symbolic link, not a scenario file",
+                            file=str(out), field="--out",
+                            fix="give a file path, e.g. scenarios/NAME.yaml")
+    if out.exists() and Path(inp).exists() and out.resolve() == Path(inp).resolve():
+        raise ScenarioError("is the network itself; dwqc never replaces a user's .inp",
+                            file=str(out), field="--out",
+                            fix="give a scenario path, e.g. scenarios/NAME.yaml")
     if out.exists() and not overwrite:
         raise ScenarioError("file exists", file=str(out), fix="pass --force or another --out")
     if not Path(inp).is_file():
@@ -275,11 +283,13 @@ def advise(scenario: str | Path | LoadedScenario, state_dir: str | Path, measure
     (CSV or JSON, atomically) when given. ``at``: the step's clock time (ISO 8601) or seconds
     since the state's start; None: the newest reading's. ``start``: a new state's step 0 (the
     clock time of the scenario's time 0); default the first call's time."""
-    from dwqc_cli.io.outputs import refuse_inside_package
+    from dwqc_cli.io.outputs import check_file_target, is_dwqc_setpoints, refuse_inside_package
     from dwqc_cli.operation import Advisor
     refuse_inside_package(state_dir, "--state", "controller states")
-    if out is not None:
-        refuse_inside_package(out, "--out", "set-points")
+    if out is not None:         # before any work: a new file or one advise wrote
+        check_file_target(out, owned=is_dwqc_setpoints, what="set-points",
+                          fix="give a new file (e.g. setpoints.csv) or one 'dwqc advise "
+                          "--out' wrote")
     sp = Advisor(scenario, state_dir, overrides=overrides, start=start).step(at, measurements)
     if out is not None:
         sp.write(out)

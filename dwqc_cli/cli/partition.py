@@ -98,9 +98,11 @@ def partition(
     operational state the scenario implies (normal, each fault, overlapping faults)."""
     from dwqc_cli import api
     scenario = scenario_file(scenario)
-    if out is not None:          # before any work: never among dwqc's own code
-        from dwqc_cli.io.outputs import refuse_inside_package
-        refuse_inside_package(out, "--out", "partition files")
+    if out is not None:          # before any work: a new, empty or dwqc's own directory
+        from dwqc_cli.io.outputs import (PARTITION_MARKER, RUN_MARKER, check_output_target,
+                                          is_dwqc_partition)
+        check_output_target(out, field="--out", owned=is_dwqc_partition,
+                            marker=PARTITION_MARKER, what="partition")
     if as_json:
         result = api.partition(scenario, select_boosters=select)
     else:
@@ -112,6 +114,8 @@ def partition(
         from dwqc_cli.partition.zones import faulted_links
         out.mkdir(parents=True, exist_ok=True)
         from dwqc_cli.results.rundir import atomic_write_text
+        if not (out / RUN_MARKER).is_file():      # (a run directory keeps its own marker)
+            atomic_write_text(out / PARTITION_MARKER, "dwqc partition --out\n")
         atomic_write_text(out / "partition.json", json.dumps(data, indent=2, allow_nan=False) + "\n")
         by_name = {s.name: s for s in result.states}
         from dwqc_cli.hydraulics import operational_states

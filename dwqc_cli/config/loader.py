@@ -203,6 +203,10 @@ def _compose_and_construct(text: str, path: Path) -> tuple[Any, Any]:
 
 
 def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
+    if path.suffix.lower() == ".inp" or text.lstrip().upper().startswith("[TITLE]"):
+        raise ScenarioError("is an EPANET network, not a scenario", file=str(path),
+                            fix=f"generate a scenario for it: dwqc scenario new --inp {path} "
+                            "-k 3 -m 8 --out scenarios/NAME.yaml, then pass that YAML")
     if _too_deep(text):
         raise ScenarioError(f"the YAML is nested more than {MAX_DEPTH} levels deep",
                             file=str(path), fix="write the scenario as ordinary nested mappings")

@@ -43,6 +43,19 @@ def is_dwqc_run(directory: str | Path) -> bool:
                                                          ("dwqc_version", "stages_s"), 1 << 20)
 
 
+PARTITION_MARKER = ".dwqc-partition"
+"""Name of the marker file in every directory ``dwqc partition --out`` writes."""
+
+
+def is_dwqc_partition(directory: str | Path) -> bool:
+    """True when ``directory`` holds the partition marker, a ``partition.json`` that an older
+    ``dwqc partition --out`` wrote (a JSON object with ``scenario``, ``network`` and
+    ``states``), or is a dwqc run directory (its partition.json gives the report its zones)."""
+    d = Path(directory)
+    return ((d / PARTITION_MARKER).is_file() or is_dwqc_run(d)
+            or _has_json_keys(d / "partition.json", ("scenario", "network", "states"), 64 << 20))
+
+
 def is_dwqc_batch(directory: str | Path) -> bool:
     """True when ``directory`` holds dwqc's batch marker, or a ``batch.json`` plan that an
     older dwqc wrote (a JSON object with ``runs`` and ``options``)."""
@@ -149,37 +162,92 @@ REPORT_MARK = b'name="dwqc-plots"'
 
 def is_dwqc_report(path: str | Path) -> bool:
     """True when ``path`` is a regular file whose first 4 KiB carry dwqc's report mark."""
-    p = Path(path)
+    return REPORT_MARK in _head(Path(path))
+
+
+def _head(path: Path, n: int = 4096) -> bytes:
+    """The first ``n`` bytes of a regular file (b"" for a link, a directory or an error)."""
     try:
-        if p.is_symlink() or not p.is_file():
-            return False
-        with open(p, "rb") as fh:
-            return REPORT_MARK in fh.read(4096)
+        if path.is_symlink() or not path.is_file():
+            return b""
+        with open(path, "rb") as fh:
+            return fh.read(n)
     except OSError:
-        return False
+        return b""
 
 
-def check_report_target(path: str | Path) -> Path:
-    """The absolute report file for ``path`` if dwqc may write it (new, or a report dwqc wrote),
-    else raise :class:`ScenarioError` naming it and the fix: a directory, a link or any other
-    existing file is never replaced; the parent must be writable."""
+EXPORT_MARK = b"dwqc export of run"
+"""What every .inp ``dwqc export`` writes carries in its first comment block."""
+SETPOINTS_CSV_HEADER = b"time,element,quantity,value,unit,source"
+"""The first line of every set-points CSV ``dwqc advise --out`` writes."""
+
+
+def is_dwqc_export(path: str | Path) -> bool:
+    """True when ``path`` is a regular file whose first 4 KiB carry dwqc export's comment."""
+    return EXPORT_MARK in _head(Path(path))
+
+
+def is_dwqc_setpoints(path: str | Path) -> bool:
+    """True when ``path`` is a set-points file ``dwqc advise --out`` wrote: a CSV starting
+    with :data:`SETPOINTS_CSV_HEADER`, or a JSON object with ``setpoints`` and ``audit``."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return _head(p, len(SETPOINTS_CSV_HEADER) + 2).lstrip(b"\xef\xbb\xbf").startswith(
+            SETPOINTS_CSV_HEADER)
+    return p.is_file() and not p.is_symlink() and _has_json_keys(p, ("setpoints", "audit"),
+                                                                   16 << 20)
+
+
+def check_file_target(path: str | Path, *, owned: Callable[[Path], bool], what: str,
+                      fix: str, field: str = "--out") -> Path:
+    """The absolute file for ``path`` if dwqc may write it there (new, or a file of its own
+    that ``owned`` recognises), else raise :class:`ScenarioError` naming it and the fix, before
+    any work: a directory, a link or any other existing file is never replaced; the target is
+    never inside dwqc's package; its nearest existing parent must be a writable directory.
+
+    Parameters
+    ----------
+    path : path
+        The file to write.
+    owned : callable
+        True for an existing file dwqc wrote itself (and may replace).
+    what : str
+        What dwqc writes there, for the messages (e.g. "report", "exported .inp").
+    fix : str
+        The fix the message gives.
+    field : str
+        The option or field named in the message.
+
+    Returns
+    -------
+    Path
+        The absolute path.
+    """
     text = str(path)
-    fix = "give a new file name (e.g. report.html) or one of dwqc's own reports"
     if not text.strip() or "\x00" in text:
-        raise _refuse(repr(text), "not a usable file name", fix, "--out")
+        raise _refuse(repr(text), "not a usable file name", fix, field)
     p = Path(os.path.abspath(os.path.expanduser(text)))
     if p.is_symlink():
-        raise _refuse(text, "is a symbolic link; dwqc never replaces a link", fix, "--out")
+        raise _refuse(text, "is a symbolic link; dwqc never replaces a link", fix, field)
     if p.is_dir():
-        raise _refuse(text, "is a directory, not a report file", fix, "--out")
-    refuse_inside_package(p, "--out", "reports")
-    if p.exists() and not is_dwqc_report(p):
-        raise _refuse(text, "exists and is not a report dwqc wrote; dwqc never replaces "
-                      "another file", fix, "--out")
+        raise _refuse(text, f"is a directory, not a {what} file", fix, field)
+    refuse_inside_package(p, field, f"{what}s")
+    if p.exists() and not owned(p):
+        article = "an" if what[:1].lower() in "aeiou" else "a"
+        raise _refuse(text, f"exists and is not {article} {what} dwqc wrote; dwqc never "
+                      "replaces another file", fix, field)
     parent = p.parent
     while not parent.exists() and parent != parent.parent:
         parent = parent.parent
     if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
         raise _refuse(text, f"cannot write in '{parent}'", "give a directory you can write to",
-                      "--out")
+                      field)
     return p
+
+
+def check_report_target(path: str | Path) -> Path:
+    """The absolute report file for ``path`` if dwqc may write it (new, or a report dwqc wrote),
+    else raise :class:`ScenarioError` naming it and the fix (:func:`check_file_target`)."""
+    return check_file_target(path, owned=is_dwqc_report, what="report",
+                             fix="give a new file name (e.g. report.html) or one of dwqc's own "
+                             "reports")

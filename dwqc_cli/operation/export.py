@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from dwqc_cli.errors import DwqcError
+from dwqc_cli.io.outputs import check_file_target, is_dwqc_export
 
 
 class ExportError(DwqcError, ValueError):
@@ -77,10 +78,17 @@ def export_inp(run_dir: str | Path, out: str | Path) -> tuple[Path, list[str]]:
     if out.suffix.lower() != ".inp":
         raise ExportError("the target is not an .inp file", file=str(out), field="--inp",
                           fix="give a path ending in .inp")
+    # a new file or one dwqc export wrote: never the user's network (nor any other file)
+    check_file_target(out, owned=is_dwqc_export, what="exported .inp", field="--inp",
+                      fix="give a new .inp path (e.g. runs/NAME/schedule.inp) or one 'dwqc "
+                      "export' wrote")
     if not out.parent.is_dir():
         raise ExportError("its directory does not exist", file=str(out), field="--inp",
                           fix="create the directory first")
     loaded, net = load_checked(resolved)
+    if out.resolve() == Path(net.path).resolve():
+        raise ExportError("is the run's own network", file=str(out), field="--inp",
+                          fix="give a new .inp path (e.g. runs/NAME/schedule.inp)")
     sc = loaded.scenario
     dt = float(sc.time.control_step)
     dur = float(sc.time.duration if sc.time.duration is not None else net.duration_s)
