@@ -97,6 +97,27 @@ def test_best_constant_beats_passing_and_stays_in_bounds(net1_gen):
     assert again.in_band == pytest.approx(bc.in_band)
 
 
+def test_best_constant_ties_go_to_the_least_chlorine(net1_gen):
+    """Where several candidates hold as many samples in band (a band so wide that every
+    dose holds it), the yardstick is the one adding the least chlorine, not the first tried
+    (the probe above the inflows); no dosing at all is a candidate."""
+    gen, _ = net1_gen
+    net = read_network(NET1)
+    sc = gen.scenario.model_copy(update={"band": gen.scenario.band.model_copy(
+        update={"low": 1e-3, "high": 10.0})})
+    bc = best_constant_values(sc, net, iterations=1)
+    free = constant_run(sc, net, np.zeros(len(sc.boosters)))
+    tied = [u for u, f in bc.tried if f == bc.in_band]
+    assert len(tied) >= 2                                  # the question is real
+    inflow = bc.inflow_mean_mg_L
+
+    def added(u):
+        return sum(max(u[b] - inflow[b], 0.0) for b in u)
+    assert added(bc.values) <= min(added(u) for u in tied) + 1e-3
+    if free.in_band == bc.in_band:                         # no dosing holds as many
+        assert all(v == 0.0 for v in bc.values.values())
+
+
 def _empty_chlorine_inp(tmp_path: Path) -> Path:
     """Net1 with chlorine declared but empty: zero decay, zero initial quality, no source."""
     text = NET1.read_text()

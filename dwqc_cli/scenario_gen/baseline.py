@@ -11,7 +11,8 @@ is set to the constant that puts the monitored nodes nearest their band centres 
 squares (u within [max(u_min, inflow), u_max]), then refined by ``iterations`` Newton steps on
 fresh EPANET runs at the candidate values (the response is not linear: SETPOINT masking, decay
 of mixed water). The candidate with the highest fraction of (node, step) samples in band over
-the evaluation window is kept. Units: mg/L; window in s.
+the evaluation window is kept (no dosing among the candidates; ties to the least chlorine
+added). Units: mg/L; window in s.
 """
 
 from __future__ import annotations
@@ -84,6 +85,15 @@ def _lsq(G: np.ndarray, r: np.ndarray, lo: np.ndarray, hi: np.ndarray, u0: np.nd
     return lsq_linear(A, b, bounds=(lo, hi)).x
 
 
+def _pick(tried: list, v_eff: np.ndarray) -> tuple:
+    """The candidate (u, ConstantRun) holding the most samples in band; among those holding
+    as many, the one adding the least chlorine above the boosters' inflows (sum over boosters
+    of (u - v_eff)_+, mg/L): where no dosing already holds the band the yardstick is no
+    dosing, not a dose that holds it at more cost."""
+    return max(tried, key=lambda t: (round(t[1].in_band, 9),
+                                     -float(np.clip(t[0] - v_eff, 0.0, None).sum())))
+
+
 def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None = None,
                          iterations: int = 2, probe_mg_L: float = 0.1,
                          scales: tuple[float, ...] = (0.7, 1.3)) -> BestConstant:
@@ -92,8 +102,9 @@ def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None
     booster -> node gains (e.g. :func:`dwqc_cli.partition.step_gains` over the window), else
     one run per booster at inflow + ``probe_mg_L``; then least squares to the band centres
     and ``iterations`` Newton refinements on fresh runs, then the doses above the inflows
-    scaled by each of ``scales``; the candidate with the most samples in band wins.
-    2 + iterations + len(scales) EPANET runs (+ B without ``gains``)."""
+    scaled by each of ``scales``, and no dosing at all (u = 0, where every u_min is 0); the
+    candidate with the most samples in band wins, ties to the least chlorine added
+    (:func:`_pick`). 2 + iterations + len(scales) EPANET runs (+ B without ``gains``)."""
     B = len(sc.boosters)
     w = _window(sc, net)
     umin = np.array([b.u_min for b in sc.boosters], float)
@@ -123,12 +134,14 @@ def best_constant_values(sc: Scenario, net: Network, *, gains: np.ndarray | None
         run = constant_run(sc, net, u)
         tried.append((u, run))
         u = _lsq(G, mid - run.y[w].mean(axis=0), lo_u, umax, u)
-    best_u, best = max(tried, key=lambda t: t[1].in_band)
+    best_u, best = _pick(tried, v_eff)
     for f in scales:           # short search on the in-band fraction itself around the optimum
         u = np.clip(lo_u + f * (best_u - lo_u), lo_u, umax)
         run = constant_run(sc, net, u)
         tried.append((u, run))
-    best_u, best = max(tried, key=lambda t: t[1].in_band)
+    if not umin.any():         # no dosing at all (every booster adds nothing): a candidate too
+        tried.append((np.zeros(B), free))
+    best_u, best = _pick(tried, v_eff)
     ids = sc.booster_ids
     return BestConstant(
         values={b: round(float(x), 4) for b, x in zip(ids, best_u)}, in_band=best.in_band,

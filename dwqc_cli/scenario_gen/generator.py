@@ -460,8 +460,11 @@ def _best_constant(d: _Draft, sc: Scenario, data: dict, band, controller: str) -
     if bc.free_in_band >= 0.995:
         d.warns.append(f"with every booster adding nothing the network's own chlorine already "
                        f"holds the monitored nodes in band {bc.free_in_band:.1%} of the window: "
-                       "no booster is needed here (the best constant below costs chlorine the "
-                       "band does not ask for; --controller none runs the network as it is)")
+                       "no booster is needed here ("
+                       + ("the best constant dosing is no dosing, every booster at 0, and the "
+                          "yardstick's chlorine is 0" if not any(values.values()) else
+                          "the best constant below holds more, at chlorine the band hardly "
+                          "asks for") + "; --controller none runs the network as it is)")
     elif bc.in_band >= 0.995 and controller == "rfmpc":
         d.warns.append(f"the best constant dosing already holds the monitored nodes in band "
                        f"{bc.in_band:.1%} of the window: the MPC can at best tie it (the "
