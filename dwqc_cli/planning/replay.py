@@ -20,7 +20,8 @@ than any violation, kept INNER_SHARE of the band away from the shrunk edges wher
 replayed too and the same once more, and the boosters held at their initial values (for generated
 scenarios: the best constant dosing) run as a third candidate. The candidate whose EPANET run
 holds the most node-steps of the evaluation window in band (with declared plant faults: plus its
-count under them at their worst start, :mod:`.faults`) is the *best joint schedule shown*;
+count under them at their worst start, :mod:`.faults`; ties: the least chlorine injected) is
+the *best joint schedule shown*;
 its held node-steps are the ones within joint reach. Every one of them was held by one schedule
 within the bounds, on the plant; every other one is named by :mod:`.service` with the
 reason (out of reach per the model, the model's claim not borne out by EPANET, or held only by a
@@ -150,7 +151,7 @@ def plant_reach(scenario, network, model, joint, *, cache_dir: str | Path | None
                              | ({"hydraulics"} if scenario.hydraulics.demand_model == "DDA"
                                 else set()))
     from dwqc_cli.planning.faults import FAULT_EVERY_S, fault_key
-    key = make_key({"kind": "plant_reach-v10", "faults": fault_key(faults),
+    key = make_key({"kind": "plant_reach-v11", "faults": fault_key(faults),
                     "fault_every_s": FAULT_EVERY_S, "model_sha256": model.content_sha256(),
                     "inp_sha256": network.sha256, "scenario": sc,
                     "joint": hashlib.sha256(joint.ok.tobytes() + np.ascontiguousarray(
@@ -328,6 +329,7 @@ def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
         runs_inactive.append({scenario.booster_ids[i]: int(passed[:, i].sum())
                               for i in sp_cols if passed[:, i].any()})
         runs_input.append(model_input_of(scenario, run))
+        runs_kg.append(float(np.sum(run.mass_kg)))
         return held_in_window(run.chlorine, (lo, hi), win, n_steps), run.chlorine
 
     def count(h):
@@ -348,6 +350,7 @@ def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
 
     runs_inactive: list[dict] = []            # per replay: SETPOINT booster -> steps passed on
     runs_input: list[np.ndarray] = []         # per replay: the model's inputs (model_input_of)
+    runs_kg: list[float] = []                 # per replay: chlorine injected, kg
     lp, names = [], []                # (held, error, claims, schedule, response) per LP round
     cur, off, margin = joint, np.zeros((joint.schedule.shape[0], model.n_outputs)), None
     for i in range(ROUNDS):
@@ -379,7 +382,9 @@ def _plant_reach(scenario, network, model, joint, faults=()) -> PlantReach:
                             | {CONSTANT: U0}, lambda y: count(
                                 held_in_window(y, (lo, hi), win, n_steps)))
     score = {k: counts[k] + fcounts.get(k, 0.0) for k in counts}
-    chosen = max(score, key=lambda k: score[k])      # ties: the LP first (dict order)
+    kg = dict(zip(names, runs_kg)) | {CONSTANT: runs_kg[-1]}
+    # ties: the least chlorine (where the constant dose holds as much, it is the plan)
+    chosen = max(score, key=lambda k: (score[k], -kg[k]))
     # the LP candidate reported (lp_held, lp_error, ...): the plan, or the best fault-free
     best_lp = names.index(chosen) if chosen in names else max(
         range(len(lp)), key=lambda i: counts[names[i]])
