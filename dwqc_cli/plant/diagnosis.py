@@ -26,6 +26,13 @@ def _listing(ids: list[str], limit: int = 3) -> str:
     return ", ".join(ids[:limit]) + (f" and {more} more" if more > 0 else "")
 
 
+
+def _pressure_text(p: float) -> str:
+    """A pressure for a message: one decimal, or 3 significant digits where EPANET's solution
+    diverged (-6.8e+35, not 36 digits)."""
+    return f"{p:.1f}" if abs(p) < 1e6 else f"{p:.3g}"
+
+
 def describe_hydraulic_state(ph, net: Network, pressure: np.ndarray, demand: np.ndarray) -> str:
     """One clause per problem found in the hydraulics just solved (``pressure`` and ``demand``
     of every node, in the .inp's units), joined by '; ', or '' when nothing stands out.
@@ -60,6 +67,6 @@ def describe_hydraulic_state(ph, net: Network, pressure: np.ndarray, demand: np.
         lowest = neg[np.argsort(pressure[neg])]
         ids = [net.node_ids[i] for i in lowest]
         parts.append(f"negative pressure at {neg.size} junction{'s' if neg.size > 1 else ''} with "
-                     f"demand ({_listing(ids)}; lowest {pressure[lowest[0]]:.1f} "
+                     f"demand ({_listing(ids)}; lowest {_pressure_text(pressure[lowest[0]])} "
                      f"{net.pressure_units}): EPANET's demand-driven solution is not physical there")
     return "; ".join(parts)
