@@ -83,6 +83,17 @@ class Serviceability:
     plant_note: str = ""      # why the plant check failed, when it did
 
 
+def _mask_of(spans: list, steps: np.ndarray, dt: float) -> np.ndarray:
+    """The inverse of :func:`_spans`: True at the samples ``steps`` inside one of ``spans``
+    ([from_h, to_h], to_h excluded but for a span ending at the last sample)."""
+    h = np.asarray(steps, float) * dt / 3600.0
+    last = h[-1] if h.size else 0.0
+    on = np.zeros(h.shape, dtype=bool)
+    for a, b in spans:
+        on |= (h >= a - 1e-9) & ((h < b - 1e-9) | ((b >= last - 1e-9) & (h <= b + 1e-9)))
+    return on
+
+
 def _spans(mask: np.ndarray, steps: np.ndarray, dt: float) -> list[list[float]]:
     """[from_h, to_h] of the runs of True in ``mask`` over the samples ``steps`` (a run ends
     at the first sample after it; one still on at the window's last sample ends there, the
@@ -233,8 +244,11 @@ def confirmed_by_runs(scenario, service: Serviceability, achieved: np.ndarray, d
             out.append(r)
             continue
         j = mon.index(r["node"])
-        off_before = ~service.attainable[win, j]
-        off = ~att[win, j]
+        # the record's own steps (a node can have two records: out of reach alone at some
+        # steps, jointly at others), less those a run held
+        off_before = (_mask_of(r["hours"], win, dt) if r.get("hours")
+                      else ~service.attainable[win, j])
+        off = off_before & ~att[win, j]
         if off.sum() < PART_MIN_STEPS:
             continue
         held = int((off_before & ~off).sum())
