@@ -353,6 +353,16 @@ def _finish(d: _Draft, *, out, band, u_max, controller, mode, horizon_s, baselin
     data["evaluation"] = {"start": warm, "end": duration}
     d.notes.append(evaluation_note(warm, full, duration, can_extend=duration >= asked - 1e-6))
     mode = _mode(d, mode)
+    idle = [b for i, b in enumerate(d.chosen)
+            if not any(n in d.held and int(d.best[j]) == i for j, n in enumerate(d.mon))]
+    if idle and len(idle) < len(d.chosen):
+        one = len(idle) == 1
+        d.warns.append(f"booster{'' if one else 's'} {', '.join(idle)} {'is' if one else 'are'} "
+                       "no held monitored node's main supply (the other boosters' water "
+                       "reaches every held node more strongly, or a downstream set-point resets "
+                       f"{'its' if one else 'theirs'}): {'it' if one else 'they'} may control "
+                       "none in 'dwqc partition' and inject almost nothing; fewer boosters "
+                       "(--boosters) may hold the same nodes")
     ub = _bounds(d.chosen, d.mean, list(range(len(d.mon))) if not d.held else
                  [j for j, n in enumerate(d.mon) if n in d.held], d.best, band, u_max)
     d.notes.append("Booster limits 0..u_max: 1.25 x the set-point that lifts each booster's "
