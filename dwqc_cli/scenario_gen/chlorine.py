@@ -56,6 +56,27 @@ def has_real_chlorine(net: Network) -> tuple[bool, str]:
     return True, "the .inp's own chlorine set-up (decay, sources, initial quality)"
 
 
+def _not_like_chlorine(net: Network) -> list[str]:
+    """Warnings for a kept .inp chemical that does not behave as chlorine: no decay anywhere
+    (chlorine always decays; a conservative substance never leaves the band it starts in),
+    or a name that is not chlorine's."""
+    out = []
+    name = (net.quality_name or "").strip()
+    decay = bool(np.any(net.kbulk != 0) or np.any(net.kwall != 0)
+                 or any(v != 0 for v in net.tank_bulk.values()))
+    if not decay:
+        out.append(f"the .inp's chemical{' ' + repr(name) if name else ''} does not decay "
+                   "(bulk, wall and tank coefficients all 0): it is kept as written, so the "
+                   "results are those of a conservative substance; for chlorine give the "
+                   f"scenario quality: {{bulk_coeff: {DEFAULT_BULK_PER_DAY}, wall_coeff: "
+                   f"{DEFAULT_WALL_M_PER_DAY * (1.0 if net.si else M_TO_FT):.4g}}} (1/day, "
+                   f"{'m' if net.si else 'ft'}/day) or your measured coefficients")
+    elif name and not any(w in name.lower() for w in ("chlor", "cl2", "cl", "free")):
+        out.append(f"the .inp's chemical is named {name!r}, not chlorine: its decay and "
+                   "sources are kept as chlorine's; check them (scenario quality:)")
+    return out
+
+
 def _own_levels(net: Network) -> dict[str, float]:
     """Chlorine each reservoir, tank and source node brings in (mg/L)."""
     out = {}
@@ -88,15 +109,17 @@ def chlorine_setup(net: Network, band: tuple[float, float], *,
         return ChlorineSetup(quality=q, source_mg_L=centre if reservoirs else 0.0, added=True,
                              notes=[note])
     own = {n: v for n, v in _own_levels(net).items() if n not in boosters}
+    warns = _not_like_chlorine(net)
     too_high = {n: v for n, v in own.items() if v > high + 1e-9}
     init_high = float(np.max(net.initial_quality)) > high + 1e-9
     if not too_high and not init_high:
         return ChlorineSetup(quality=None, source_mg_L=max(own.values(), default=0.0),
                              added=False, notes=[f"Chlorine: {why}, kept (it enters at "
                                                  f"{max(own.values(), default=0.0):g} mg/L max, "
-                                                 f"within the band's high {high:g})."])
+                                                 f"within the band's high {high:g})."],
+                             warnings=warns)
     q: dict = {"initial": centre, "sources": []}
-    notes, warns = [], []
+    notes = []
     if too_high:
         for n in sorted(too_high):
             typ = net.sources.get(n, ("CONCEN",))[0] if net.node_type(n) != "reservoir" else "CONCEN"
