@@ -167,11 +167,14 @@ def _comparison_headline(runs: Sequence[RunData], labels: Sequence[str]) -> str:
             if worst[1] != best[1]:
                 text += f" (lowest: {worst[1]}, {percent(worst[0])})"
     if kg:
-        least = min(kg)
-        text += (". " if text else "") + f"{least[1]} uses least chlorine: {least[0]:.2f} kg"
-        most = max(kg)
-        if most[1] != least[1]:
-            text += f" (most: {most[1]}, {most[0]:.2f} kg, {change_text(most[0], least[0])})"
+        least, most = min(kg), max(kg)
+        if len(kg) > 1 and f"{least[0]:.2f}" == f"{most[0]:.2f}":
+            text += (". " if text else "") + (f"{'Both' if len(kg) == 2 else 'All'} use "
+                                              f"{least[0]:.2f} kg of chlorine")
+        else:
+            text += (". " if text else "") + f"{least[1]} uses least chlorine: {least[0]:.2f} kg"
+            if most[1] != least[1]:
+                text += f" (most: {most[1]}, {most[0]:.2f} kg, {change_text(most[0], least[0])})"
     rows = []
     for r, lab in zip(runs, labels):
         cd = _constant(r)
