@@ -24,8 +24,9 @@ def _sigterm(signum: int, frame: Any) -> None:
 
 def summary_table(df, limit: int = 30) -> Table:
     t = Table(title=f"batch: {len(df)} runs")
-    for c in ("run", "status", "in band", "constant dosing in band", "tightened", "min mg/L",
-              "injected kg", "wall s"):
+    # headers on two lines so that an 80-column terminal shows them whole
+    for c in ("run", "status", "in band", "constant\nin band", "tightened\nband",
+              "min\nmg/L", "injected\nkg", "wall\ns"):
         # a run id is never cut: the grid point it names is what tells the rows apart
         t.add_column(c, justify="left" if c in ("run", "status") else "right",
                      overflow="fold" if c == "run" else "ellipsis")
