@@ -410,3 +410,17 @@ def test_the_template_break_is_a_pipe_even_where_a_pump_is_the_bridge(tmp_path):
     out = tmp_path / "q.yaml"
     out.write_text(yaml.safe_dump(data))
     assert api.validate(out) == []
+
+
+def test_a_kept_chemical_that_does_not_decay_is_warned_about(tmp_path):
+    """A .inp chemical kept as the scenario's chlorine: no warning for the benchmark's
+    decaying 'Chlorine'; with every decay coefficient 0 it is a conservative substance, and
+    the generator says so."""
+    inp = ROOT / "inp" / "thesis_benchmark.inp"
+    assert chlorine_setup(read_network(inp), (0.2, 0.4)).warnings == []
+    text = inp.read_text().replace("Global Bulk -0.5", "Global Bulk 0").replace(
+        "Global Wall -1", "Global Wall 0")
+    flat = tmp_path / "no_decay.inp"
+    flat.write_text(text)
+    w = chlorine_setup(read_network(flat), (0.2, 0.4)).warnings
+    assert any("does not decay" in x for x in w), w

@@ -203,7 +203,7 @@ def _compose_and_construct(text: str, path: Path) -> tuple[Any, Any]:
 
 
 def _parse_yaml(text: str, path: Path) -> tuple[dict[str, Any], Any]:
-    if path.suffix.lower() == ".inp" or text.lstrip().upper().startswith("[TITLE]"):
+    if path.suffix.lower() == ".inp" or text[:4096].lstrip()[:7].upper() == "[TITLE]":
         raise ScenarioError("is an EPANET network, not a scenario", file=str(path),
                             fix=f"generate a scenario for it: dwqc scenario new --inp {path} "
                             "-k 3 -m 8 --out scenarios/NAME.yaml, then pass that YAML")

@@ -192,8 +192,7 @@ def is_dwqc_setpoints(path: str | Path) -> bool:
     with :data:`SETPOINTS_CSV_HEADER`, or a JSON object with ``setpoints`` and ``audit``."""
     p = Path(path)
     if p.suffix.lower() == ".csv":
-        return _head(p, len(SETPOINTS_CSV_HEADER) + 2).lstrip(b"\xef\xbb\xbf").startswith(
-            SETPOINTS_CSV_HEADER)
+        return _head(p, len(SETPOINTS_CSV_HEADER)) == SETPOINTS_CSV_HEADER
     return p.is_file() and not p.is_symlink() and _has_json_keys(p, ("setpoints", "audit"),
                                                                    16 << 20)
 

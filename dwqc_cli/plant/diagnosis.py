@@ -26,7 +26,6 @@ def _listing(ids: list[str], limit: int = 3) -> str:
     return ", ".join(ids[:limit]) + (f" and {more} more" if more > 0 else "")
 
 
-
 def _pressure_text(p: float) -> str:
     """A pressure for a message: one decimal, or 3 significant digits where EPANET's solution
     diverged (-6.8e+35, not 36 digits)."""

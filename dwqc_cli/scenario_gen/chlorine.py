@@ -39,12 +39,18 @@ class ChlorineSetup:
     warnings: list[str] = field(default_factory=list)
 
 
+def _decays(net: Network) -> bool:
+    """True when some pipe or tank decays the .inp's chemical (bulk, wall or tank
+    coefficient non-zero)."""
+    return bool(np.any(net.kbulk != 0) or np.any(net.kwall != 0)
+                or any(v != 0 for v in net.tank_bulk.values()))
+
+
 def has_real_chlorine(net: Network) -> tuple[bool, str]:
     """(real, why) -- see the module docstring."""
     if not net.has_chlorine:
         return False, "the .inp has no chlorine (quality is not CHEMICAL)"
-    decay = bool(np.any(net.kbulk != 0) or np.any(net.kwall != 0)
-                 or any(v != 0 for v in net.tank_bulk.values()))
+    decay = _decays(net)
     store = [i for i, t in enumerate(net.node_types) if t in ("reservoir", "tank")]
     enters = bool(any(v[1] > 0 for v in net.sources.values())
                   or any(net.initial_quality[i] > 0 for i in store))
@@ -62,16 +68,14 @@ def _not_like_chlorine(net: Network) -> list[str]:
     or a name that is not chlorine's."""
     out = []
     name = (net.quality_name or "").strip()
-    decay = bool(np.any(net.kbulk != 0) or np.any(net.kwall != 0)
-                 or any(v != 0 for v in net.tank_bulk.values()))
-    if not decay:
+    if not _decays(net):
         out.append(f"the .inp's chemical{' ' + repr(name) if name else ''} does not decay "
                    "(bulk, wall and tank coefficients all 0): it is kept as written, so the "
                    "results are those of a conservative substance; for chlorine give the "
                    f"scenario quality: {{bulk_coeff: {DEFAULT_BULK_PER_DAY}, wall_coeff: "
                    f"{DEFAULT_WALL_M_PER_DAY * (1.0 if net.si else M_TO_FT):.4g}}} (1/day, "
                    f"{'m' if net.si else 'ft'}/day) or your measured coefficients")
-    elif name and not any(w in name.lower() for w in ("chlor", "cl2", "cl", "free")):
+    elif name and not any(w in name.lower() for w in ("chlor", "cl")):
         out.append(f"the .inp's chemical is named {name!r}, not chlorine: its decay and "
                    "sources are kept as chlorine's; check them (scenario quality:)")
     return out
